@@ -1,0 +1,307 @@
+"""The paper's controller: hybrid force/position control with a nonlinear velocity observer.
+
+Gudiño-Lau & Arteaga, "Force control with a velocity observer", eqs. (6)–(26), as corrected in
+DESIGN §2. Measured at each sample: q (encoders) and λ (normal force). Not measured: q̇.
+State carried between samples: q̂, v_o, ΔF.
+
+    z      = q − q̂                                                        (6)
+    q̇̂      = v_o + (Λ + k_d I) z                                          (25)
+    q̇_o    = q̇̂ − Λz = v_o + k_d z                                         (16)
+    Δp     = φ(q) − p_d,  Δλ = λ − λ_d,  ΔF = ∫Δλ dt                       (7), (8), (11)
+    a      = q̇_d − Λ(q̂ − q_d),   b = ṗ_d − βΔp + ξΔF
+    q̇_r    = Q a + J⁺ b                                                    (9)
+    q̈̂_r    = Q̇[q̇_o] a + J̇⁺[q̇_o] b + Q(q̈_d − Λ(q̇̂ − q̇_d))
+             + J⁺(p̈_d − β(J_φ q̇_o − ṗ_d) + ξΔλ)                           (19)
+    τ      = H q̈̂_r + C(q, q̇_r)q̇_r + D q̇_r + g − K_R(q̇_o − q̇_r) − J_φᵀ(λ_d − k_f ΔF)   (22)
+    d/dt q̂   = q̇̂                                                          (25)
+    d/dt v_o = q̈̂_r + k_d Λ z + H⁻¹J_φᵀ(Δλ + k_f ΔF)                      (26)
+
+On a rigid surface p_d = ṗ_d = p̈_d = 0. With no constraint (m = 0) it is the free-motion
+observer-based tracking controller (Q = I, no J⁺ or force terms).
+
+Implementation notes (hot path): H q̈̂_r + C(q,q̇_r)q̇_r + g is one RNEA call; Q and Q̇ are never
+formed: with e = b − J_φa,  q̇_r = a + J⁺e and
+q̈̂_r = u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa), u = q̈_d − Λ(q̇̂ − q̇_d), c = −βJ_φq̇_o + ξΔλ,
+which is (19) expanded with Q = I − J⁺J_φ and Q̇ = −(J̇⁺J_φ + J⁺J̇_φ).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ModelError
+from ..robot import RobotModel
+from ..surfaces import Constraint
+
+__all__ = ["ObserverGains", "HybridObserverController"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+JointRef = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
+ForceRef = Callable[[float], np.ndarray]
+
+
+def _diag(v, size: int, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.size == 1:
+        a = np.full(size, float(a[0]))
+    if a.size != size:
+        raise ModelError(f"gain {name} has {a.size} entries, expected {size}")
+    if np.any(a <= 0):
+        raise ModelError(f"gain {name} must be positive, got {a.tolist()}")
+    return a
+
+
+@dataclass
+class ObserverGains:
+    """Gains of the paper's controller (diagonal matrices as vectors).
+
+    Parameters
+    ----------
+    Lambda
+        Λ (n), observer and sliding-surface gain.
+    K_R
+        K_R (n), velocity-error gain of (22).
+    k_d
+        Observer gain k_d of (25)–(26).
+    k_f
+        Force-integral gain of (22), (26).
+    xi
+        ξ (m), force-error weight in q̇_r (9).
+    beta
+        β, constrained-position gain in q̇_r (9) (not given in the paper).
+    """
+
+    Lambda: np.ndarray | float = 20.0
+    K_R: np.ndarray | float = 20.0
+    k_d: float = 60.0
+    k_f: float = 10.0
+    xi: np.ndarray | float = 0.001
+    beta: float = 10.0
+
+    def resolved(self, n: int, m: int) -> "ObserverGains":
+        if self.k_d <= 0 or self.k_f <= 0 or self.beta <= 0:
+            raise ModelError("gains k_d, k_f and beta must be positive")
+        return ObserverGains(
+            Lambda=_diag(self.Lambda, n, "Lambda"),
+            K_R=_diag(self.K_R, n, "K_R"),
+            k_d=float(self.k_d),
+            k_f=float(self.k_f),
+            xi=_diag(self.xi, m, "xi") if m > 0 else np.zeros(0),
+            beta=float(self.beta),
+        )
+
+
+class HybridObserverController:
+    """The paper's observer-based hybrid force/position controller, at sample time T.
+
+    Parameters
+    ----------
+    robot
+        The controller's own robot model (may differ from the plant's).
+    constraint
+        The controller's constraint model, or ``None`` for free motion (m = 0).
+    joint_reference
+        Callable t ↦ (q_d, q̇_d, q̈_d).
+    force_reference
+        Callable t ↦ λ_d ∈ Rᵐ (ignored when m = 0).
+    gains
+        :class:`ObserverGains`.
+    T
+        Sample time (s); the observer and ΔF are integrated over T by explicit Euler.
+    q_hat0, qdot_o0
+        Initial estimate q̂(0) and initial velocity estimate q̇_o(0) (v_o(0) = q̇_o(0) − k_d z(0)
+        is set at the first update, when z(0) is known).
+
+    Notes
+    -----
+    After each :meth:`update` the quantities used at that sample are readable as attributes
+    ``q_hat``, ``z``, ``qdot_hat``, ``qdot_o``, ``qdot_r``, ``qddot_r_hat``, ``delta_F``,
+    ``delta_lambda``, ``tau`` (and through :meth:`signals`); the state for the next sample is
+    ``state``.
+    """
+
+    name = "hybrid_observer"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        constraint: Constraint | None,
+        joint_reference: JointRef,
+        force_reference: ForceRef | None,
+        gains: ObserverGains,
+        T: float,
+        q_hat0: np.ndarray,
+        qdot_o0: np.ndarray | None = None,
+    ) -> None:
+        self.robot = robot
+        self.n = robot.n
+        self.T = float(T)
+        self.joint_reference = joint_reference
+        self.force_reference = force_reference
+        self._set_constraint(constraint)
+        self.gains = gains.resolved(self.n, self.m)
+        g = self.gains
+        self._Lam = g.Lambda
+        self._Lkd = g.Lambda + g.k_d
+        self._kdLam = g.k_d * g.Lambda
+        self._KR = g.K_R
+        self._D = robot.damping.copy()
+        self._qhat = np.array(q_hat0, dtype=float)
+        self._qdot_o0 = np.zeros(self.n) if qdot_o0 is None else np.array(qdot_o0, dtype=float)
+        self._vo: np.ndarray | None = None
+        self._dF = np.zeros(self.m)
+        self._model, self._data, self._fid = robot.model, robot.data, robot.frame_id
+        # logged quantities of the last update
+        self.q_hat = self._qhat.copy()
+        self.z = np.zeros(self.n)
+        self.qdot_hat = np.zeros(self.n)
+        self.qdot_o = np.zeros(self.n)
+        self.qdot_r = np.zeros(self.n)
+        self.qddot_r_hat = np.zeros(self.n)
+        self.delta_F = self._dF.copy()
+        self.delta_lambda = np.zeros(self.m)
+        self.lambda_d = np.zeros(self.m)
+        self.tau = np.zeros(self.n)
+
+    # ------------------------------------------------------------------ modes
+    def _set_constraint(self, constraint: Constraint | None) -> None:
+        self.constraint = constraint
+        self.m = 0 if constraint is None else constraint.m
+        if constraint is not None:
+            if constraint.robot is not self.robot:
+                raise ModelError("the controller's constraint must be built on the controller's own robot model")
+            self._surface = constraint.surface
+
+    def switch(
+        self,
+        constraint: Constraint | None,
+        joint_reference: JointRef | None = None,
+        force_reference: ForceRef | None = None,
+        gains: ObserverGains | None = None,
+    ) -> None:
+        """Switch mode (free motion ↔ constrained) keeping the observer state q̂, v_o.
+
+        ΔF restarts at zero when entering contact (no force error has been integrated yet).
+        """
+        old_m = self.m
+        self._set_constraint(constraint)
+        if joint_reference is not None:
+            self.joint_reference = joint_reference
+        if force_reference is not None:
+            self.force_reference = force_reference
+        base = gains if gains is not None else ObserverGains(
+            Lambda=self.gains.Lambda, K_R=self.gains.K_R, k_d=self.gains.k_d, k_f=self.gains.k_f,
+            xi=self.gains.xi if self.gains.xi.size else 0.001, beta=self.gains.beta)
+        if self.m != old_m and np.asarray(base.xi).size not in (1, self.m):
+            base.xi = float(np.asarray(base.xi).reshape(-1)[0])
+        self.gains = base.resolved(self.n, self.m)
+        g = self.gains
+        self._Lam, self._Lkd, self._kdLam, self._KR = g.Lambda, g.Lambda + g.k_d, g.k_d * g.Lambda, g.K_R
+        self._dF = np.zeros(self.m)
+        self.delta_F = self._dF.copy()
+        self.delta_lambda = np.zeros(self.m)
+        self.lambda_d = np.zeros(self.m)
+
+    @property
+    def state(self) -> dict[str, np.ndarray]:
+        """Observer/controller state for the next sample: q̂, v_o, ΔF."""
+        vo = self._vo if self._vo is not None else self._qdot_o0.copy()
+        return {"q_hat": self._qhat.copy(), "v_o": vo.copy(), "delta_F": self._dF.copy()}
+
+    # ------------------------------------------------------------------ the law
+    def update(self, t: float, q_measured: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
+        """One sample of (6)–(26): returns τ (22) and advances q̂, v_o, ΔF by explicit Euler over T."""
+        q = q_measured
+        qh = self._qhat
+        z = q - qh
+        if self._vo is None:  # first sample: v_o(0) such that q̇_o(0) = qdot_o0
+            self._vo = self._qdot_o0 - self.gains.k_d * z
+        vo = self._vo
+        qdot_hat = vo + self._Lkd * z
+        qdot_o = vo + self.gains.k_d * z
+        q_d, qdot_d, qddot_d = self.joint_reference(t)
+        Lam = self._Lam
+        a = qdot_d - Lam * (qh - q_d)
+        u = qddot_d - Lam * (qdot_hat - qdot_d)
+        model, data = self._model, self._data
+        if self.m == 0:
+            qdot_r = a
+            qddot_r = u
+            tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - self._KR * (qdot_o - qdot_r)
+            vo_dot = qddot_r + self._kdLam * z
+            dlam = self.delta_lambda
+        else:
+            g = self.gains
+            fid = self._fid
+            surf = self._surface
+            pin.computeJointJacobiansTimeVariation(model, data, q, qdot_o)
+            x = pin.updateFramePlacement(model, data, fid).translation
+            Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+            dJx = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)[:3]
+            G = surf.gradient(x)
+            phi = surf.value(x)
+            J = G @ Jx
+            Jd = G @ dJx
+            if not surf.flat:
+                Jd = Jd + (surf.hessian(x) @ (Jx @ qdot_o)) @ Jx
+            JT = J.T
+            A = J @ JT
+            Ainv = 1.0 / A if self.m == 1 else np.linalg.inv(A)
+            Jp = JT @ Ainv
+            lam_d = self.force_reference(t)
+            dF = self._dF
+            dlam = force_measured - lam_d
+            b = g.xi * dF - g.beta * phi
+            e = b - J @ a
+            qdot_r = a + Jp @ e
+            Ae = Ainv @ e
+            Adot = Jd @ JT
+            Adot = Adot + Adot.T
+            c = g.xi * dlam - g.beta * (J @ qdot_o)
+            qddot_r = u + (Jd.T @ Ae - Jp @ (Adot @ Ae)) + Jp @ (c - J @ u - Jd @ a)
+            kfdF = g.k_f * dF
+            tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r
+                   - self._KR * (qdot_o - qdot_r) - JT @ (lam_d - kfdF))
+            Minv = pin.computeMinverse(model, data, q)
+            vo_dot = qddot_r + self._kdLam * z + Minv @ (JT @ (dlam + kfdF))
+            self.delta_F = dF
+            self._dF = dF + self.T * dlam
+            self.lambda_d = lam_d
+        # expose what was used at this sample
+        self.q_hat, self.z, self.qdot_hat, self.qdot_o = qh, z, qdot_hat, qdot_o
+        self.qdot_r, self.qddot_r_hat, self.delta_lambda, self.tau = qdot_r, qddot_r, dlam, tau
+        # explicit Euler over T (25)-(26)
+        self._qhat = qh + self.T * qdot_hat
+        self._vo = vo + self.T * vo_dot
+        return tau
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Quantities of the last update, in the paper's names."""
+        return {
+            "q_hat": self.q_hat, "z": self.z, "qdot_hat": self.qdot_hat, "qdot_o": self.qdot_o,
+            "qdot_r": self.qdot_r, "qddot_r_hat": self.qddot_r_hat, "delta_F": self.delta_F,
+            "delta_lambda": self.delta_lambda, "tau": self.tau,
+        }
+
+    def velocity_estimate(self) -> np.ndarray:
+        """q̇_o of the last update: the velocity estimate the law uses (16)."""
+        return self.qdot_o
+
+    def lyapunov(self, q: np.ndarray, qdot_true: np.ndarray) -> tuple[float, float]:
+        """V(x) of (37) and ‖x‖ of (32) at the last sample, with the plant's true q̇ (analysis only).
+
+        s = q̇ − q̇_r, r = q̇ − q̇_o (= ż + Λz, eq. 18), x = (s, r, ΔF).
+        """
+        s = qdot_true - self.qdot_r
+        r = qdot_true - self.qdot_o
+        H = pin.crba(self._model, self._data, q)
+        H = np.triu(H) + np.triu(H, 1).T
+        dF = self.delta_F
+        xi = self.gains.xi
+        V = 0.5 * (s @ H @ s + r @ H @ r + dF @ (xi * dF))
+        nx = float(np.sqrt(s @ s + r @ r + dF @ dF))
+        return float(V), nx

@@ -1,0 +1,110 @@
+"""Domain exception hierarchy of forcectl.
+
+Every error forcectl raises on purpose derives from :class:`ForcectlError`, so a caller can
+catch the whole family with one ``except`` clause and still tell the kinds apart.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "ForcectlError",
+    "ModelError",
+    "ScenarioError",
+    "KinematicsError",
+    "UnreachableError",
+    "JointLimitError",
+    "SimulationError",
+    "DivergenceError",
+    "DependencyError",
+]
+
+
+class ForcectlError(Exception):
+    """Base class of every error forcectl raises on purpose."""
+
+
+class ModelError(ForcectlError):
+    """A robot description, frame or parameter that cannot be used."""
+
+
+class ScenarioError(ForcectlError, ValueError):
+    """A malformed scenario; the message names the key path and the problem.
+
+    Parameters
+    ----------
+    problems
+        List of ``(key_path, message)`` pairs.
+    """
+
+    def __init__(self, problems: list[tuple[str, str]] | str) -> None:
+        if isinstance(problems, str):
+            problems = [("", problems)]
+        self.problems = problems
+        lines = [f"{path}: {msg}" if path else msg for path, msg in problems]
+        super().__init__("invalid scenario:\n  " + "\n  ".join(lines))
+
+
+class KinematicsError(ForcectlError):
+    """Inverse kinematics failed."""
+
+
+class UnreachableError(KinematicsError):
+    """A Cartesian target the contact point cannot reach.
+
+    Attributes
+    ----------
+    point
+        The target point (world frame, m).
+    time
+        The reference time at which the target was asked for, if known.
+    """
+
+    def __init__(self, message: str, point: Any = None, time: float | None = None) -> None:
+        self.point = point
+        self.time = time
+        super().__init__(message)
+
+
+class JointLimitError(UnreachableError):
+    """The target is reachable only outside the joint limits (or on the other branch)."""
+
+
+class SimulationError(ForcectlError):
+    """A simulation that could not go on. ``result`` keeps what was computed so far."""
+
+    def __init__(self, message: str, result: Any = None) -> None:
+        self.result = result
+        super().__init__(message)
+
+
+class DivergenceError(SimulationError):
+    """The closed loop diverged.
+
+    Attributes
+    ----------
+    time
+        Simulation time (s) at which divergence was detected.
+    quantity
+        Name of the quantity that left its bound.
+    value
+        Its value when detected.
+    hint
+        The likely cause, in words.
+    result
+        The partial :class:`~forcectl.results.Result` up to that time.
+    """
+
+    def __init__(self, time: float, quantity: str, value: float, hint: str, result: Any = None) -> None:
+        self.time = time
+        self.quantity = quantity
+        self.value = value
+        self.hint = hint
+        msg = f"simulation diverged at t = {time:.4f} s: {quantity} = {value:.4g}"
+        if hint:
+            msg += f"\n  likely cause: {hint}"
+        super().__init__(msg, result)
+
+
+class DependencyError(ForcectlError, ImportError):
+    """An optional dependency (e.g. MuJoCo) is needed but not installed."""

@@ -1,0 +1,162 @@
+"""From a :class:`~forcectl.scenario.Scenario` to a :class:`~forcectl.results.Result`.
+
+``build(scenario)`` assembles the parts (the controller's and the plant's models are built
+separately, so model error is a plant/controller mismatch and nothing else); ``run(*, scenario)``
+simulates them and, with ``out``, writes the run folder.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .control.hybrid_observer import HybridObserverController, ObserverGains
+from .errors import DivergenceError, ForcectlError, ModelError, ScenarioError, UnreachableError
+from .loop import Limits, Switch, simulate
+from .plants.rigid import RigidContactPlant
+from .reference import JointReference, make_force, make_path
+from .results import Result, compute_metrics
+from .robot import RobotModel, load_robot
+from .scenario import Scenario
+from .surfaces import Constraint, Surface, make_surface
+
+__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
+
+
+def sample_times(t_start: float, t_end: float, T: float) -> np.ndarray:
+    """The controller's sample instants t_start + kT ≤ t_end."""
+    N = int(np.floor((t_end - t_start) / T + 1e-9)) + 1
+    return t_start + T * np.arange(N)
+
+
+class PaperReference:
+    """q_d, x_d and λ_d of the scenario (the controller's reference, also used for logging)."""
+
+    def __init__(self, joint: JointReference, force: Callable[[float], np.ndarray]) -> None:
+        self._joint = joint
+        self._force = force
+
+    def joint(self, t: float):
+        return self._joint(t)
+
+    def cartesian(self, t: float) -> np.ndarray:
+        return self._joint.cartesian(t)
+
+    def force(self, t: float) -> np.ndarray:
+        return self._force(t)
+
+
+@dataclass
+class Experiment:
+    """The assembled parts of one scenario."""
+
+    scenario: Scenario
+    controller_robot: RobotModel
+    plant_robot: RobotModel
+    surface: Surface
+    reference: PaperReference
+    controller: Any
+    plant: Any
+    limits: Limits
+    switches: list[Switch] = field(default_factory=list)
+    sensors: Any = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def simulate(self, progress: Callable[[float], None] | None = None) -> Result:
+        sc = self.scenario
+        return simulate(controller=self.controller, plant=self.plant, reference=self.reference,
+                        t_start=sc.timing.t_start, t_end=sc.timing.t_end, sensors=self.sensors,
+                        limits=self.limits, switches=self.switches, progress=progress, meta=self.meta)
+
+
+def _robot(sc: Scenario) -> RobotModel:
+    return load_robot(sc.robot.model, contact_frame=sc.robot.contact_frame)
+
+
+def build(scenario: Scenario) -> Experiment:
+    """Assemble controller, plant and reference for ``scenario``.
+
+    Raises
+    ------
+    ScenarioError
+        When a part cannot be built (names the key).
+    UnreachableError
+        When the reference leaves the workspace (names the time and the point).
+    """
+    sc = scenario
+    try:
+        rc = _robot(sc)
+        rp = _robot(sc)
+    except ModelError as exc:
+        raise ScenarioError([("robot.model", str(exc))]) from None
+    surface = make_surface(sc.surface.model_dump())
+    cc, cp = Constraint(rc, surface), Constraint(rp, surface)
+    ref = sc.reference
+    path = make_path(ref.path.model_dump(), ref.t_i, ref.t_f)
+    force = make_force(ref.force.model_dump(), ref.t_i)
+    branch = sc.robot.branch
+    if branch is not None and branch not in rc.branches:
+        raise ScenarioError([("robot.branch", f"unknown branch {branch!r}; the robot has {list(rc.branches)}")])
+    jref = JointReference(rc, path, branch=branch)
+    T = sc.timing.T
+    times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
+    jref.precompute(times)  # raises UnreachableError naming the time and point
+    q0 = jref(sc.timing.t_start)[0]
+    phi0 = float(np.abs(cp.phi(q0)).max())
+    if phi0 > 1e-6:
+        raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
+    z0 = np.broadcast_to(np.asarray(sc.initial.observation_error, dtype=float), (rc.n,)).astype(float)
+    qdo0 = np.broadcast_to(np.asarray(sc.initial.velocity_estimate, dtype=float), (rc.n,)).astype(float)
+    c = sc.controller
+    gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
+                          k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
+    try:
+        controller = HybridObserverController(rc, cc, jref, force, gains, T, q_hat0=q0 - z0, qdot_o0=qdo0)
+    except ModelError as exc:
+        raise ScenarioError([("controller", str(exc))]) from None
+    tau0 = None
+    if sc.initial.hold_torque:
+        tau0 = rp.gravity(q0) - cp.jacobian(q0).T @ force(sc.timing.t_start)
+    p = sc.plant
+    plant = RigidContactPlant(rp, cp, q0, h=p.h, baumgarte=p.baumgarte, coulomb=p.coulomb,
+                              coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
+    push = -surface.gradient(rp.contact_point(q0))[0]
+    meta = {
+        "scenario": sc.name,
+        "controller": controller.name,
+        "plant": plant.name,
+        "plot_window": [max(ref.t_i, sc.timing.t_start), min(ref.t_f, sc.timing.t_end)],
+        "metrics_from": max(ref.t_i, sc.timing.t_start) + sc.metrics.transient,
+        "push_direction": push.tolist(),
+        "controller_model": rc.describe(),
+        "plant_model": rp.describe(),
+    }
+    return Experiment(scenario=sc, controller_robot=rc, plant_robot=rp, surface=surface,
+                      reference=PaperReference(jref, force), controller=controller, plant=plant,
+                      limits=Limits(**sc.limits.model_dump()), meta=meta)
+
+
+def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable[[float], None] | None = None,
+        figures: bool = True) -> Result:
+    """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges).
+
+    Raises
+    ------
+    DivergenceError
+        After writing the partial result (when ``out`` is given); ``exc.result`` holds it.
+    """
+    exp = build(scenario)
+    try:
+        result = exp.simulate(progress=progress)
+    except DivergenceError as exc:
+        if exc.result is not None:
+            exc.result.metrics = compute_metrics(exc.result, v_tolerance=scenario.metrics.v_tolerance)
+            if out is not None:
+                exc.result.save(out, scenario.to_yaml(), figures=figures)
+        raise
+    result.metrics = compute_metrics(result, v_tolerance=scenario.metrics.v_tolerance)
+    if out is not None:
+        result.save(out, scenario.to_yaml(), figures=figures)
+    return result

@@ -1,0 +1,121 @@
+"""Paper-style figures. Every function returns a :class:`matplotlib.figure.Figure`; nothing here
+calls ``plt.show()``. The Agg backend is used unless the caller already chose one.
+
+* :func:`fig2` — Fig. 2 of the paper: tracking errors q̃ᵢ (left) and observation errors zᵢ (right).
+* :func:`fig3` — Fig. 3: Cartesian errors x̃, ỹ, z̃ (left) and forces F_x, F_y, F_z (right),
+  measured solid, desired dashed (F_y, F_z are the tangential components; desired 0).
+* :func:`lyapunov` — V(x) of (37) and ‖x‖ of (32) on a log scale.
+
+All plot over the window ``meta['plot_window']`` (t ∈ [t_i, t_f] for the paper's experiment).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "ps", "cairo"):
+    try:
+        matplotlib.use("Agg")
+    except Exception:  # pragma: no cover - a backend already in use
+        pass
+import numpy as np
+from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from .results import Result
+
+__all__ = ["fig2", "fig3", "lyapunov", "save_all"]
+
+
+def _window(r: "Result") -> np.ndarray:
+    lo, hi = r.meta.get("plot_window", (r.t[0], r.t[-1]))
+    return (r.t >= lo - 1e-9) & (r.t <= hi + 1e-9)
+
+
+def fig2(r: "Result") -> Figure:
+    """Tracking errors q̃ = q − q_d and observation errors z = q − q̂ per joint (paper Fig. 2)."""
+    sel = _window(r)
+    t = r.t[sel]
+    qt, z = r.q_tilde[sel], r.z[sel]
+    n = qt.shape[1]
+    fig = Figure(figsize=(9, 2.2 * n + 0.6), layout="constrained")
+    axes = fig.subplots(n, 2, squeeze=False, sharex=True)
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    for i in range(n):
+        axes[i, 0].plot(t, qt[:, i], "k-", lw=0.8)
+        axes[i, 0].set_ylabel(f"q̃{i + 1} [rad]")
+        axes[i, 0].set_title(f"{letters[i]}) tracking error q̃{i + 1}", fontsize=9, loc="left")
+        axes[i, 1].plot(t, z[:, i], "k-", lw=0.8)
+        axes[i, 1].set_ylabel(f"z{i + 1} [rad]")
+        axes[i, 1].set_title(f"{letters[n + i]}) observation error z{i + 1}", fontsize=9, loc="left")
+    for ax in axes.flat:
+        ax.grid(True, lw=0.3)
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(r.meta.get("title", "Tracking and observation errors in joint coordinates"), fontsize=10)
+    return fig
+
+
+def fig3(r: "Result") -> Figure:
+    """Cartesian errors and contact forces, measured (solid) vs desired (dashed) (paper Fig. 3)."""
+    sel = _window(r)
+    t = r.t[sel]
+    xt = r.x_tilde[sel]
+    F = r["F"][sel]
+    lam_d = r["lambda_d"][sel]
+    # desired force vector: λ_d along the pushing direction (−∇ψ), zero tangentially
+    normal = np.asarray(r.meta.get("push_direction", [1.0, 0.0, 0.0]), dtype=float)
+    Fd = lam_d[:, :1] * normal[None, :] if lam_d.shape[1] else np.zeros_like(F)
+    fig = Figure(figsize=(9, 7.2), layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
+    for i, lab in enumerate("xyz"):
+        axes[i, 0].plot(t, xt[:, i], "k-", lw=0.8)
+        axes[i, 0].set_ylabel(f"{lab}̃ [m]")
+        axes[i, 0].set_title(f"{'abc'[i]}) tracking error {lab}̃", fontsize=9, loc="left")
+        axes[i, 1].plot(t, F[:, i], "k-", lw=0.8, label="measured")
+        axes[i, 1].plot(t, Fd[:, i], "k--", lw=0.8, label="desired")
+        axes[i, 1].set_ylabel(f"F{lab} [N]")
+        axes[i, 1].set_title(f"{'def'[i]}) force F{lab}", fontsize=9, loc="left")
+    axes[0, 1].legend(fontsize=8, loc="best")
+    for ax in axes.flat:
+        ax.grid(True, lw=0.3)
+    for ax in axes[:, 0]:
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(r.meta.get("title", "Tracking errors in Cartesian coordinates and contact forces"), fontsize=10)
+    return fig
+
+
+def lyapunov(r: "Result") -> Figure:
+    """V(x) (37) and ‖x‖ (32) on a log scale."""
+    fig = Figure(figsize=(8, 5), layout="constrained")
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    V, nx = r["V"], r["norm_x"]
+    ax1.semilogy(r.t, np.where(V > 0, V, np.nan), "k-", lw=0.8)
+    ax1.set_ylabel("V(x)")
+    ax1.set_title("Lyapunov function (37), true q̇", fontsize=9, loc="left")
+    ax2.semilogy(r.t, np.where(nx > 0, nx, np.nan), "k-", lw=0.8)
+    ax2.set_ylabel("‖x‖")
+    ax2.set_xlabel("t [s]")
+    ax2.set_title("state norm (32), x = (s, r, ΔF)", fontsize=9, loc="left")
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", lw=0.3)
+    return fig
+
+
+def save_all(r: "Result", folder: str | Path, dpi: int = 110) -> list[Path]:
+    """Write fig2.png, fig3.png and (when V was logged) lyapunov.png into ``folder``."""
+    folder = Path(folder)
+    out = []
+    makers = [("fig2.png", fig2), ("fig3.png", fig3)]
+    if "V" in r.signals and np.any(np.isfinite(r["V"])):
+        makers.append(("lyapunov.png", lyapunov))
+    for name, fn in makers:
+        fig = fn(r)
+        fig.savefig(folder / name, dpi=dpi)
+        out.append(folder / name)
+    return out

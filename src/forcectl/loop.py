@@ -1,0 +1,264 @@
+"""The digital loop: sample, controller update, zero-order hold, integrate, log.
+
+At each sample t_k = t_start + kT: the plant is measured (through the sensor models, if any),
+the controller computes τ_k from the measurement alone, the truth is logged, and the plant
+integrates over [t_k, t_k + T) with τ_k held. Divergence is checked every sample; when it is
+detected the loop stops, and the :class:`~forcectl.errors.DivergenceError` it raises carries the
+partial :class:`~forcectl.results.Result`.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from .errors import DivergenceError, ModelError
+from .plants.base import Measurement, Plant
+from .results import Result
+
+__all__ = ["Limits", "ReferenceBundle", "Switch", "simulate", "Progress"]
+
+
+@dataclass
+class Limits:
+    """Bounds past which a run is declared diverged (checked every sample)."""
+
+    max_observation_error: float = 0.5  # rad, |z|
+    max_velocity: float = 20.0  # rad/s, |q̇| and |q̇_o|
+    max_drift: float = 0.01  # m, |φ| on a rigid plant (penetration + separation on a compliant one)
+    max_force: float = 1e4  # N, |λ|
+    max_torque: float = 1e5  # N·m, |τ| commanded
+
+
+class ReferenceBundle(Protocol):
+    """What the logger needs of the reference: q_d, x_d and λ_d at time t."""
+
+    def joint(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def cartesian(self, t: float) -> np.ndarray: ...
+
+    def force(self, t: float) -> np.ndarray: ...
+
+
+@dataclass
+class Switch:
+    """A scheduled action at time ``t`` (e.g. free motion → force control), logged as an event."""
+
+    t: float
+    kind: str
+    action: Callable[[], None]
+    detail: str = ""
+
+
+class Progress:
+    """A one-line progress bar on stderr: only on a terminal, only for runs longer than ``after`` s."""
+
+    def __init__(self, total: float, enabled: bool = True, after: float = 1.0, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total = total
+        self.after = after
+        self.t0 = _time.perf_counter()
+        self.shown = False
+        self._last = 0.0
+
+    def __call__(self, done: float) -> None:
+        if not self.enabled:
+            return
+        now = _time.perf_counter()
+        if now - self.t0 < self.after or now - self._last < 0.1:
+            return
+        self._last = now
+        frac = min(1.0, done / self.total) if self.total > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        self.stream.write(f"\r  simulating [{bar:<30}] {100 * frac:5.1f}%  {now - self.t0:5.1f} s")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\r" + " " * 70 + "\r")
+            self.stream.flush()
+
+
+def _n_samples(t_start: float, t_end: float, T: float) -> int:
+    k = (t_end - t_start) / T
+    return int(math.floor(k + 1e-9)) + 1
+
+
+def simulate(
+    *,
+    controller: Any,
+    plant: Plant,
+    reference: ReferenceBundle,
+    t_start: float,
+    t_end: float,
+    sensors: Any = None,
+    limits: Limits | None = None,
+    switches: list[Switch] | None = None,
+    lyapunov: bool = True,
+    progress: Callable[[float], None] | None = None,
+    meta: dict[str, Any] | None = None,
+) -> Result:
+    """Run ``controller`` against ``plant`` from ``t_start`` to ``t_end`` at the controller's T.
+
+    Parameters
+    ----------
+    controller
+        Any object with ``T``, ``update(t, q_measured, force_measured) -> tau`` and optionally
+        ``velocity_estimate()``, ``signals()``, ``lyapunov(q, qdot)`` and ``stability_hint(q)``.
+    plant
+        A plant: ``step(tau, dt)``, ``measure()``, ``truth()``.
+    reference
+        q_d, x_d and λ_d for the log.
+    sensors
+        Optional object with ``measure(t, measurement, truth) -> Measurement`` (encoder and force
+        sensor models) and ``actuate(t, tau) -> tau`` (saturation).
+    limits
+        Divergence bounds.
+    switches
+        Scheduled mode changes, executed before the controller update at the first sample with
+        t ≥ switch.t.
+
+    Returns
+    -------
+    Result
+        Named time series at the sample instants and metadata.
+
+    Raises
+    ------
+    DivergenceError
+        With the time, the diverging quantity, a likely cause and the partial result.
+    """
+    T = float(controller.T)
+    limits = limits or Limits()
+    N = _n_samples(t_start, t_end, T)
+    n = plant.truth().q.size
+    m = plant.truth().lam.size
+    log = _Log(N, n, m)
+    switches = sorted(switches or [], key=lambda s: s.t)
+    events: list[dict[str, Any]] = []
+    has_v = hasattr(controller, "velocity_estimate")
+    has_V = lyapunov and hasattr(controller, "lyapunov")
+    has_sat = sensors is not None and hasattr(sensors, "actuate")
+    k = 0
+    failure: DivergenceError | None = None
+    t = t_start
+    try:
+        for k in range(N):
+            t = t_start + k * T
+            while switches and switches[0].t <= t + 1e-12:
+                sw = switches.pop(0)
+                sw.action()
+                events.append({"t": t, "kind": sw.kind, "detail": sw.detail})
+            truth = plant.truth()
+            meas = plant.measure()
+            if sensors is not None:
+                meas = sensors.measure(t, meas, truth)
+            tau = controller.update(t, meas.q, meas.force)
+            tau_applied = sensors.actuate(t, tau) if has_sat else tau
+            q_d = reference.joint(t)[0]
+            vel = controller.velocity_estimate() if has_v else np.full(n, np.nan)
+            V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
+            log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
+                      vel, tau_applied, V, nx)
+            bad = _check(t, truth, controller, tau, vel, limits)
+            if bad is not None:
+                quantity, value = bad
+                hint = _hint(controller, truth.q, quantity)
+                failure = DivergenceError(t, quantity, value, hint)
+                break
+            plant.step(tau_applied, T)
+            if progress is not None:
+                progress(t - t_start)
+    finally:
+        pass
+    rows = k + 1
+    for ev in getattr(plant, "events", []):
+        events.append({"t": ev.t, "kind": ev.kind, "detail": ev.detail})
+    events.sort(key=lambda e: e["t"])
+    md = dict(meta or {})
+    md.update({"t_start": t_start, "t_end": t if failure else t_end, "T": T, "n": n, "m": m,
+               "status": "diverged" if failure else "ok"})
+    if failure is not None:
+        md["divergence"] = {"time": failure.time, "quantity": failure.quantity, "value": failure.value,
+                            "hint": failure.hint}
+    result = log.result(rows, md, events)
+    if failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
+def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] | None:
+    """The first quantity out of bounds (or non-finite), else None."""
+    z = getattr(controller, "z", None)
+    checks = [
+        ("torque command |tau|", np.abs(tau).max(), limits.max_torque),
+        ("velocity |qdot|", np.abs(truth.qdot).max(), limits.max_velocity),
+        ("contact force |lambda|", np.abs(truth.lam).max() if truth.lam.size else 0.0, limits.max_force),
+        ("constraint drift |phi|", np.abs(truth.phi).max() if truth.phi.size else 0.0, limits.max_drift),
+        ("velocity estimate |qdot_o|", np.abs(vel).max() if np.all(np.isfinite(vel)) else 0.0, limits.max_velocity),
+    ]
+    if z is not None:
+        checks.insert(0, ("observation error |z|", np.abs(z).max(), limits.max_observation_error))
+    for name, value, bound in checks:
+        if not np.isfinite(value) or value > bound:
+            return name, float(value)
+    if not np.all(np.isfinite(tau)):
+        return "torque command |tau|", float("nan")
+    return None
+
+
+def _hint(controller, q, quantity: str) -> str:
+    fn = getattr(controller, "stability_hint", None)
+    hint = fn(q) if fn is not None else ""
+    if not hint:
+        if "drift" in quantity:
+            hint = "the plant left the surface: contact force or Baumgarte settings"
+        else:
+            hint = "gains too aggressive for the sample time, or a model mismatch"
+    return hint
+
+
+class _Log:
+    """Preallocated per-sample storage; signal names are those of ``timeseries.csv``."""
+
+    def __init__(self, N: int, n: int, m: int) -> None:
+        self.N, self.n, self.m = N, n, m
+        z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
+        self.t = np.full(N, np.nan)
+        self.s = {
+            "q": z(n), "qd": z(n), "qhat": z(n), "qdot": z(n), "qdot_o": z(n),
+            "x": z(3), "xd": z(3), "lambda": z(m), "lambda_d": z(m), "phi": z(m), "tau": z(n),
+            "lambda_meas": z(m), "F": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
+        }
+
+    def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
+        s = self.s
+        self.t[k] = t
+        s["q"][k] = truth.q
+        s["qd"][k] = q_d
+        s["qhat"][k] = getattr(controller, "q_hat", meas.q)
+        s["qdot"][k] = truth.qdot
+        s["qdot_o"][k] = vel
+        s["x"][k] = truth.x
+        s["xd"][k] = x_d
+        if self.m:
+            s["lambda"][k] = truth.lam
+            s["lambda_d"][k] = lam_d
+            s["phi"][k] = truth.phi
+            s["lambda_meas"][k] = meas.force
+        s["F"][k] = truth.force
+        s["tau"][k] = tau
+        s["q_meas"][k] = meas.q
+        s["V"][k] = V
+        s["norm_x"][k] = nx
+
+    def result(self, rows: int, meta: dict, events: list) -> Result:
+        return Result(t=self.t[:rows].copy(), signals={k: v[:rows].copy() for k, v in self.s.items()},
+                      meta=meta, events=events)

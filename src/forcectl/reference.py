@@ -1,0 +1,225 @@
+"""Reference trajectories: time scalings, paths on a surface, joint references via IK, force profiles.
+
+The paper's experiment (Section 4, eqs. 54–55) is a circle of radius 0.05 m on the wall
+x = 0.626 m, traversed once with a quintic time scaling between t_i and t_f, and a sinusoidal
+desired normal force.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import ModelError, UnreachableError
+from .robot import RobotModel
+
+__all__ = [
+    "QuinticScaling",
+    "CartesianPath",
+    "CirclePath",
+    "PointPath",
+    "ForceProfile",
+    "ConstantForce",
+    "SineForce",
+    "JointReference",
+    "JointQuintic",
+    "make_path",
+    "make_force",
+]
+
+
+@dataclass(frozen=True)
+class QuinticScaling:
+    """s(u) = 10u³ − 15u⁴ + 6u⁵ on [t0, t1]: zero velocity and acceleration at both ends.
+
+    ``value(t)`` returns (s, ds/dt, d²s/dt²), clamped to s = 0 before t0 and s = 1 after t1.
+    """
+
+    t0: float
+    t1: float
+
+    def value(self, t: float) -> tuple[float, float, float]:
+        D = self.t1 - self.t0
+        u = (t - self.t0) / D
+        if u <= 0.0:
+            return 0.0, 0.0, 0.0
+        if u >= 1.0:
+            return 1.0, 0.0, 0.0
+        u2 = u * u
+        s = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+        ds = 30.0 * u2 * (1.0 - 2.0 * u + u2) / D
+        dds = 60.0 * u * (1.0 - 3.0 * u + 2.0 * u2) / (D * D)
+        return s, ds, dds
+
+
+class CartesianPath(ABC):
+    """x_d(t), ẋ_d(t), ẍ_d(t) of the contact point, world frame."""
+
+    @abstractmethod
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ...
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        ...
+
+
+class CirclePath(CartesianPath):
+    """x_d = c + ρ(sin θ u + cos θ v), θ(t) = 2π·turns·s(t) with a quintic s (eq. 54).
+
+    The paper's circle: c = (0.626, 0, 0.535), ρ = 0.05, u = e_y, v = e_z, starting at the top
+    point (0.626, 0, 0.585) at t_i.
+    """
+
+    def __init__(self, center, radius: float, u, v, t_i: float, t_f: float, turns: float = 1.0) -> None:
+        self.center = np.asarray(center, dtype=float).reshape(3)
+        self.radius = float(radius)
+        self.u = np.asarray(u, dtype=float).reshape(3)
+        self.v = np.asarray(v, dtype=float).reshape(3)
+        if t_f <= t_i:
+            raise ModelError(f"circle: t_f ({t_f}) must be after t_i ({t_i})")
+        self.scaling = QuinticScaling(float(t_i), float(t_f))
+        self.turns = float(turns)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, ds, dds = self.scaling.value(t)
+        k = 2.0 * math.pi * self.turns
+        th, dth, ddth = k * s, k * ds, k * dds
+        st, ct = math.sin(th), math.cos(th)
+        r, u, v = self.radius, self.u, self.v
+        x = self.center + r * (st * u + ct * v)
+        dx_dth = r * (ct * u - st * v)
+        d2x_dth2 = -r * (st * u + ct * v)
+        return x, dx_dth * dth, d2x_dth2 * dth * dth + dx_dth * ddth
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "circle", "center": self.center.tolist(), "radius": self.radius,
+                "u": self.u.tolist(), "v": self.v.tolist(), "turns": self.turns}
+
+
+class PointPath(CartesianPath):
+    """A fixed point (static pushing)."""
+
+    def __init__(self, point) -> None:
+        self.point = np.asarray(point, dtype=float).reshape(3)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = np.zeros(3)
+        return self.point.copy(), z, z.copy()
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "point", "point": self.point.tolist()}
+
+
+class ForceProfile(ABC):
+    """λ_d(t) ∈ Rᵐ, the desired normal force (N)."""
+
+    @abstractmethod
+    def __call__(self, t: float) -> np.ndarray:
+        ...
+
+
+@dataclass(frozen=True)
+class ConstantForce(ForceProfile):
+    value: float
+
+    def __call__(self, t: float) -> np.ndarray:
+        return np.array([self.value])
+
+
+@dataclass(frozen=True)
+class SineForce(ForceProfile):
+    """λ_d = mean + amplitude·sin(2π(t − t0)/period) (eq. 55: 45 + 30 sin(2π(t − t_i)/40) N)."""
+
+    mean: float
+    amplitude: float
+    period: float
+    t0: float
+
+    def __call__(self, t: float) -> np.ndarray:
+        return np.array([self.mean + self.amplitude * math.sin(2.0 * math.pi * (t - self.t0) / self.period)])
+
+
+def make_path(spec: dict[str, Any], t_i: float, t_f: float) -> CartesianPath:
+    kind = spec.get("type", "circle")
+    if kind == "circle":
+        return CirclePath(spec["center"], spec["radius"], spec["u"], spec["v"], t_i, t_f, spec.get("turns", 1.0))
+    if kind == "point":
+        return PointPath(spec["point"])
+    raise ModelError(f"unknown path type {kind!r}; known: circle, point")
+
+
+def make_force(spec: dict[str, Any], t_i: float) -> ForceProfile:
+    kind = spec.get("type", "sine")
+    if kind == "sine":
+        return SineForce(spec["mean"], spec["amplitude"], spec["period"], t_i)
+    if kind == "constant":
+        return ConstantForce(spec["value"])
+    raise ModelError(f"unknown force profile {kind!r}; known: sine, constant")
+
+
+class JointReference:
+    """Joint-space reference q_d, q̇_d, q̈_d from a Cartesian path by inverse kinematics.
+
+    q_d = IK(x_d) on the chosen branch (warm-started along the path), q̇_d = J_x⁺ẋ_d and
+    q̈_d = J_x⁺(ẍ_d − J̇_x q̇_d) (least squares: exact when J_x is square, the in-plane solution
+    for a planar arm). A path lying on the surface gives φ(q_d) = 0 and J_φq̇_d = 0.
+
+    Samples are cached per time, so the controller and the logger asking for the same instant
+    cost one IK.
+    """
+
+    def __init__(self, robot: RobotModel, path: CartesianPath, branch: str | None = None) -> None:
+        self.robot = robot
+        self.path = path
+        self.branch = branch
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._last_q: np.ndarray | None = None
+
+    def _solve(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, xd, xdd = self.path.sample(t)
+        q = self.robot.inverse_kinematics(x, q_seed=self._last_q, branch=self.branch, time=t)
+        self._last_q = q
+        _, Jx, _ = self.robot.contact_kinematics(q, np.zeros(self.robot.n))
+        Jpinv = np.linalg.pinv(Jx)
+        qd = Jpinv @ xd
+        dJ = self.robot.contact_jacobian_dot(q, qd)
+        qdd = Jpinv @ (xdd - dJ @ qd)
+        return q, qd, qdd
+
+    def precompute(self, times: np.ndarray) -> None:
+        """Solve the IK at every time in ``times`` now (raises on the first unreachable point)."""
+        for t in times:
+            t = float(t)
+            if t not in self._cache:
+                self._cache[t] = self._solve(t)
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_d, q̇_d, q̈_d) at time t."""
+        s = self._cache.get(t)
+        if s is None:
+            s = self._solve(t)
+            if len(self._cache) < 1_000_000:
+                self._cache[t] = s
+        return s
+
+    def cartesian(self, t: float) -> np.ndarray:
+        """x_d(t)."""
+        return self.path.sample(t)[0]
+
+
+class JointQuintic:
+    """Joint-space quintic move q_a → q_b over [t0, t1] (used for the approach in free space)."""
+
+    def __init__(self, q_a, q_b, t0: float, t1: float) -> None:
+        self.q_a = np.asarray(q_a, dtype=float)
+        self.q_b = np.asarray(q_b, dtype=float)
+        self.scaling = QuinticScaling(float(t0), float(t1))
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, ds, dds = self.scaling.value(t)
+        d = self.q_b - self.q_a
+        return self.q_a + s * d, ds * d, dds * d

@@ -1,0 +1,264 @@
+"""Simulation results: named time series, metadata, metrics, files.
+
+A :class:`Result` holds one array per signal, sampled at the controller's instants:
+
+=============  =====  ==========================================================
+name           shape  meaning
+=============  =====  ==========================================================
+q              (N,n)  true joint positions (rad)
+qd             (N,n)  desired joint positions q_d
+qhat           (N,n)  observer estimate q̂ used at the sample
+qdot           (N,n)  true joint velocities (rad/s)
+qdot_o         (N,n)  the controller's velocity estimate (q̇_o for the paper's law)
+x, xd          (N,3)  contact point and its desired value (m)
+lambda         (N,m)  true normal contact force (N, ≥ 0 when pushing)
+lambda_d       (N,m)  desired normal force
+lambda_meas    (N,m)  what the force sensor gave the controller
+phi            (N,m)  constraint value φ(q) (m; drift on a rigid plant)
+F              (N,3)  contact force the robot exerts on the surface, world frame (N)
+tau            (N,n)  applied joint torque (N·m)
+q_meas         (N,n)  encoder readings given to the controller
+V, norm_x      (N,)   Lyapunov function (37) and ‖x‖ (32), computed with the true q̇
+=============  =====  ==========================================================
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Result", "compute_metrics", "CSV_LAYOUT"]
+
+# (signal, column prefix or names); the CSV is written in this order
+CSV_LAYOUT: list[tuple[str, Any]] = [
+    ("q", "q"), ("qd", "qd"), ("qhat", "qhat"), ("qdot", "qdot"), ("qdot_o", "qdot_o"),
+    ("x", ["x", "y", "z"]), ("xd", ["xd", "yd", "zd"]),
+    ("lambda", "lambda"), ("lambda_d", "lambda_d"), ("phi", "phi"), ("tau", "tau"),
+    ("lambda_meas", "lambda_meas"), ("F", [None, "Fy", "Fz"]), ("q_meas", "q_meas"),
+    ("V", "V"), ("norm_x", "norm_x"),
+]
+_PER_CONSTRAINT = {"lambda", "lambda_d", "phi", "lambda_meas"}
+
+
+def _names(signal: str, spec: Any, width: int) -> list[str | None]:
+    if isinstance(spec, list):
+        return spec
+    if width == 0:
+        return []
+    if signal in ("V", "norm_x"):
+        return [spec]
+    if signal in _PER_CONSTRAINT and width == 1:
+        return [spec]
+    return [f"{spec}{i + 1}" for i in range(width)]
+
+
+@dataclass
+class Result:
+    """Named time series of one run, with metadata and events.
+
+    Attributes
+    ----------
+    t
+        Sample instants (s).
+    signals
+        Signal name → array of shape (N,) or (N, k); see the module docstring.
+    meta
+        Run metadata (scenario name, status, timing, divergence details).
+    events
+        Discrete events: ``{"t", "kind", "detail"}`` (mode switches, contact loss, ...).
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    meta: dict[str, Any] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    @property
+    def status(self) -> str:
+        return self.meta.get("status", "ok")
+
+    @property
+    def q_tilde(self) -> np.ndarray:
+        """q̃ = q − q_d (5)."""
+        return self.signals["q"] - self.signals["qd"]
+
+    @property
+    def z(self) -> np.ndarray:
+        """Observation error z = q − q̂ (6)."""
+        return self.signals["q"] - self.signals["qhat"]
+
+    @property
+    def x_tilde(self) -> np.ndarray:
+        """Cartesian tracking error x − x_d."""
+        return self.signals["x"] - self.signals["xd"]
+
+    @property
+    def delta_lambda(self) -> np.ndarray:
+        """Δλ = λ − λ_d (8), true force."""
+        return self.signals["lambda"] - self.signals["lambda_d"]
+
+    # ------------------------------------------------------------------ export
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat columns in the order of ``timeseries.csv``."""
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        for sig, spec in CSV_LAYOUT:
+            a = self.signals.get(sig)
+            if a is None:
+                continue
+            a2 = a.reshape(len(self.t), -1)
+            for j, name in enumerate(_names(sig, spec, a2.shape[1])):
+                if name is not None:
+                    cols[name] = a2[:, j]
+        return cols
+
+    def to_pandas(self):
+        """A ``pandas.DataFrame`` of :meth:`columns` (pandas is imported lazily)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns())
+
+    def to_csv(self, path: str | Path) -> None:
+        cols = self.columns()
+        names = list(cols)
+        data = np.column_stack([cols[k] for k in names])
+        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+    @classmethod
+    def from_csv(cls, path: str | Path, meta: dict[str, Any] | None = None) -> "Result":
+        """Load a ``timeseries.csv`` back (signals regrouped by their CSV prefixes)."""
+        path = Path(path)
+        with open(path) as f:
+            header = f.readline().strip().split(",")
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        col = {name: data[:, i] for i, name in enumerate(header)}
+        signals: dict[str, np.ndarray] = {}
+        for sig, spec in CSV_LAYOUT:
+            if isinstance(spec, list):
+                names = [s for s in spec if s is not None]
+                if all(s in col for s in names):
+                    arr = np.full((len(data), len(spec)), np.nan)
+                    for j, s in enumerate(spec):
+                        if s is not None:
+                            arr[:, j] = col[s]
+                    signals[sig] = arr
+                continue
+            if spec in col and sig in ("V", "norm_x"):
+                signals[sig] = col[spec]
+                continue
+            if spec in col:
+                signals[sig] = col[spec][:, None]
+                continue
+            i, arr = 1, []
+            while f"{spec}{i}" in col:
+                arr.append(col[f"{spec}{i}"])
+                i += 1
+            if arr:
+                signals[sig] = np.column_stack(arr)
+        return cls(t=col["t"], signals=signals, meta=meta or {})
+
+    def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True) -> Path:
+        """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        self.to_csv(folder / "timeseries.csv")
+        if not self.metrics:
+            self.metrics = compute_metrics(self)
+        doc = {"meta": self.meta, "metrics": self.metrics, "events": self.events}
+        (folder / "metrics.json").write_text(json.dumps(_jsonable(doc), indent=2))
+        if scenario_yaml is not None:
+            (folder / "scenario.yaml").write_text(scenario_yaml)
+        if figures and len(self.t) > 1:
+            from . import figures as figs
+
+            figs.save_all(self, folder)
+        return folder
+
+    def plot(self, kind: str = "fig3"):
+        """Paper-style figure: ``"fig2"`` (q̃, z), ``"fig3"`` (x̃ and forces) or ``"lyapunov"``."""
+        from . import figures as figs
+
+        return {"fig2": figs.fig2, "fig3": figs.fig3, "lyapunov": figs.lyapunov}[kind](self)
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return f if np.isfinite(f) else None
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    return o
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
+
+
+def _absmax(a: np.ndarray) -> float:
+    return float(np.max(np.abs(a))) if a.size else float("nan")
+
+
+def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: float = 1e-9) -> dict[str, Any]:
+    """RMS and max errors after the transient (t ≥ ``t_from``, default ``meta['metrics_from']``).
+
+    Joint errors (q̃, z) are reported per joint and as the RMS over all joints; Cartesian errors per
+    axis and as the RMS of ‖x − x_d‖; force errors from the true λ. ``V_increase_fraction`` is the
+    fraction of consecutive samples after the transient where V increases by more than
+    ``v_tolerance``·max(V, 1e-12) + 1e-15 (relative); ``V_max_increase`` the largest increase.
+    """
+    t = result.t
+    if t_from is None:
+        t_from = result.meta.get("metrics_from", t[0] if len(t) else 0.0)
+    sel = t >= t_from - 1e-12
+    out: dict[str, Any] = {"t_from": float(t_from), "samples": int(sel.sum())}
+    if not sel.any():
+        out["note"] = "no samples after the transient"
+        return out
+    qt, z, xt = result.q_tilde[sel], result.z[sel], result.x_tilde[sel]
+    out["rms_q_tilde"] = _rms(qt)
+    out["max_q_tilde"] = _absmax(qt)
+    out["rms_q_tilde_per_joint"] = [_rms(qt[:, i]) for i in range(qt.shape[1])]
+    out["rms_z"] = _rms(z)
+    out["max_z"] = _absmax(z)
+    out["rms_z_per_joint"] = [_rms(z[:, i]) for i in range(z.shape[1])]
+    out["rms_cartesian_error"] = _rms(np.linalg.norm(xt, axis=1))
+    out["max_cartesian_error"] = float(np.max(np.linalg.norm(xt, axis=1)))
+    out["rms_cartesian_error_xyz"] = [_rms(xt[:, i]) for i in range(3)]
+    qdot_err = result["qdot"][sel] - result["qdot_o"][sel]
+    if np.all(np.isfinite(qdot_err)):
+        out["rms_velocity_error"] = _rms(qdot_err)
+    if result["lambda"].shape[1]:
+        dl = result.delta_lambda[sel]
+        out["rms_delta_lambda"] = _rms(dl)
+        out["max_delta_lambda"] = _absmax(dl)
+        out["max_abs_phi"] = _absmax(result["phi"][np.isfinite(result["phi"][:, 0])])
+    tau = result["tau"][sel]
+    dt = np.diff(t[sel])
+    out["peak_torque"] = _absmax(tau)
+    if len(tau) > 1 and dt.sum() > 0:
+        out["torque_variation_per_s"] = float(np.abs(np.diff(tau, axis=0)).sum() / dt.sum())
+    V = result["V"][sel]
+    if np.all(np.isfinite(V)) and len(V) > 1:
+        dV = np.diff(V)
+        tol = v_tolerance * np.maximum(V[:-1], 1e-12) + 1e-15
+        inc = dV > tol
+        out["V_increase_tolerance"] = f"dV > {v_tolerance:g}*max(V,1e-12) + 1e-15"
+        out["V_increase_fraction"] = float(inc.mean())
+        out["V_max_increase"] = float(dV.max())
+        out["V_final"] = float(V[-1])
+    out["status"] = result.status
+    return out

@@ -1,0 +1,288 @@
+"""Typed scenarios: YAML in and out, validation with key paths, and ``run(*, scenario)``.
+
+A scenario fixes everything about one experiment: robot, surface, reference, controller gains,
+plant, timing, initial conditions, metrics window and divergence limits. Unknown keys and bad
+values are rejected, naming the key path (``controller.K_R: must be > 0``).
+"""
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import ScenarioError
+
+__all__ = [
+    "Scenario",
+    "load_scenario",
+    "builtin_scenarios",
+    "builtin_scenario_text",
+    "apply_overrides",
+    "scenario_to_yaml",
+]
+
+Vec = Union[float, list[float]]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def _positive(v: Vec, what: str = "value") -> Vec:
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        raise ValueError("must not be empty")
+    for x in vals:
+        if not np.isfinite(x) or x <= 0:
+            raise ValueError(f"must be > 0 (got {x})")
+    return v
+
+
+class RobotSpec(_Strict):
+    model: str = Field("a465_3dof", description="built-in robot name, or a robot parameter YAML / URDF path")
+    contact_frame: str | None = None
+    branch: str | None = Field(None, description="IK branch (e.g. elbow_up); default of the robot if omitted")
+
+
+class PlaneSpec(_Strict):
+    type: Literal["plane"] = "plane"
+    normal: Vec3 = Field(description="unit normal pointing to the free side (toward the robot)")
+    point: Vec3 = Field(description="any point of the plane (m)")
+
+    @field_validator("normal")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("normal must be non-zero")
+        return v
+
+
+class SphereSpec(_Strict):
+    type: Literal["sphere"]
+    center: Vec3
+    radius: float = Field(gt=0)
+    outside: bool = True
+
+
+SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec], Field(discriminator="type")]
+
+
+class CircleSpec(_Strict):
+    type: Literal["circle"] = "circle"
+    center: Vec3
+    radius: float = Field(gt=0)
+    u: Vec3 = Field(description="in-plane unit vector: x = c + r(sin θ u + cos θ v)")
+    v: Vec3
+    turns: float = Field(1.0, gt=0)
+
+
+class PointSpec(_Strict):
+    type: Literal["point"]
+    point: Vec3
+
+
+PathSpec = Annotated[Union[CircleSpec, PointSpec], Field(discriminator="type")]
+
+
+class SineForceSpec(_Strict):
+    type: Literal["sine"] = "sine"
+    mean: float
+    amplitude: float
+    period: float = Field(gt=0)
+
+
+class ConstantForceSpec(_Strict):
+    type: Literal["constant"]
+    value: float
+
+
+ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminator="type")]
+
+
+class ReferenceSpec(_Strict):
+    t_i: float = Field(description="start of the path and of force control (s)")
+    t_f: float = Field(description="end of the path (s)")
+    path: PathSpec
+    force: ForceSpec
+
+    @model_validator(mode="after")
+    def _order(self) -> "ReferenceSpec":
+        if self.t_f <= self.t_i:
+            raise ValueError(f"t_f ({self.t_f}) must be after t_i ({self.t_i})")
+        return self
+
+
+class ControllerSpec(_Strict):
+    type: Literal["hybrid_observer"] = "hybrid_observer"
+    Lambda: Vec = 20.0
+    K_R: Vec = 20.0
+    k_d: float = 60.0
+    k_f: float = 10.0
+    xi: Vec = 0.001
+    beta: float = 10.0
+
+    _pos = field_validator("Lambda", "K_R", "xi", "k_d", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+class PlantSpec(_Strict):
+    type: Literal["rigid"] = "rigid"
+    h: float = Field(1e-3, gt=0, description="integration step (s); must divide T")
+    baumgarte: float = Field(50.0, gt=0, description="Baumgarte α (1/s)")
+    coulomb: bool = Field(False, description="apply the robot's Coulomb friction (unmodelled)")
+    coulomb_velocity: float = Field(1e-3, gt=0)
+
+
+class TimingSpec(_Strict):
+    T: float = Field(0.007, gt=0, description="controller sample time (s)")
+    t_start: float
+    t_end: float
+
+    @model_validator(mode="after")
+    def _order(self) -> "TimingSpec":
+        if self.t_end <= self.t_start:
+            raise ValueError(f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+        return self
+
+
+class InitialSpec(_Strict):
+    observation_error: Vec = Field(0.01, description="z(0) = q(0) − q̂(0) per joint (rad)")
+    velocity_estimate: Vec = Field(0.0, description="q̇_o(0) (rad/s); v_o(0) = q̇_o(0) − k_d z(0)")
+    hold_torque: bool = Field(True, description="torque held before the first sample: g(q0) − J_φᵀλ_d(t0)")
+
+
+class MetricsSpec(_Strict):
+    transient: float = Field(2.0, ge=0, description="metrics are computed for t ≥ t_i + transient (s)")
+    v_tolerance: float = Field(1e-9, ge=0, description="relative tolerance for counting V increases")
+
+
+class LimitsSpec(_Strict):
+    max_observation_error: float = Field(0.5, gt=0)
+    max_velocity: float = Field(20.0, gt=0)
+    max_drift: float = Field(0.01, gt=0)
+    max_force: float = Field(1e4, gt=0)
+    max_torque: float = Field(1e5, gt=0)
+
+
+class Scenario(_Strict):
+    """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
+
+    name: str = "scenario"
+    description: str = ""
+    robot: RobotSpec = RobotSpec()
+    surface: SurfaceSpec
+    reference: ReferenceSpec
+    controller: ControllerSpec = ControllerSpec()
+    plant: PlantSpec = PlantSpec()
+    timing: TimingSpec
+    initial: InitialSpec = InitialSpec()
+    metrics: MetricsSpec = MetricsSpec()
+    limits: LimitsSpec = LimitsSpec()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Scenario":
+        T, h = self.timing.T, self.plant.h
+        k = T / h
+        if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+            raise ValueError(f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
+        return self
+
+    # ------------------------------------------------------------------ I/O
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "scenario") -> "Scenario":
+        if not isinstance(data, dict):
+            raise ScenarioError([("", f"{source}: a scenario must be a mapping, got {type(data).__name__}")])
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise ScenarioError(_problems(exc)) from None
+
+    @classmethod
+    def from_yaml(cls, text: str, source: str = "scenario") -> "Scenario":
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
+        return cls.from_dict(data, source)
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json")
+
+    def to_yaml(self) -> str:
+        return scenario_to_yaml(self.to_dict())
+
+
+def scenario_to_yaml(d: dict[str, Any]) -> str:
+    return yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=100)
+
+
+def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+    out = []
+    for err in exc.errors():
+        loc = [str(p) for p in err["loc"] if not (isinstance(p, str) and p in ("plane", "sphere", "circle", "point", "sine", "constant", "function-after[_order()]"))]
+        loc = [p for p in loc if not p.startswith("function-")]
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        out.append((".".join(loc), msg))
+    return out
+
+
+def builtin_scenarios() -> list[str]:
+    root = resources.files("forcectl") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def builtin_scenario_text(name: str) -> str:
+    root = resources.files("forcectl") / "scenarios"
+    f = root / f"{name}.yaml"
+    if not f.is_file():
+        raise ScenarioError([("", f"no built-in scenario {name!r}; known: {', '.join(builtin_scenarios())}")])
+    return f.read_text()
+
+
+def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Load a built-in scenario by name or a YAML file by path, then apply ``key.path=value`` overrides."""
+    s = str(spec)
+    if s in builtin_scenarios():
+        text, source = builtin_scenario_text(s), s
+    else:
+        p = Path(s)
+        if not p.is_file():
+            raise ScenarioError([("", f"no scenario file {s!r} and no built-in of that name "
+                                      f"(built-ins: {', '.join(builtin_scenarios())})")])
+        text, source = p.read_text(), str(p)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
+    if overrides:
+        data = apply_overrides(data, overrides)
+    return Scenario.from_dict(data, source)
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Layer ``a.b.c=value`` overrides (values parsed as YAML) on a scenario mapping."""
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError([(item, "an override must look like key.path=value")])
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = data
+        for p in parts[:-1]:
+            if not isinstance(node, dict):
+                raise ScenarioError([(key, "cannot set a key inside a non-mapping")])
+            node = node.setdefault(p, {})
+        try:
+            node[parts[-1]] = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ScenarioError([(key, f"value is not valid YAML: {exc}")]) from None
+    return data
