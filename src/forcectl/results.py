@@ -226,8 +226,13 @@ def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: fl
     sel = t >= t_from - 1e-12
     out: dict[str, Any] = {"t_from": float(t_from), "samples": int(sel.sum())}
     if not sel.any():
-        out["note"] = "no samples after the transient"
-        return out
+        if not len(t):
+            out["note"] = "no samples"
+            return out
+        sel = np.ones(len(t), dtype=bool)  # a run that stopped early: report what there is
+        out["t_from"] = float(t[0])
+        out["samples"] = int(len(t))
+        out["note"] = f"the run ended before t = {t_from:g} s; metrics cover the whole run"
     qt, z, xt = result.q_tilde[sel], result.z[sel], result.x_tilde[sel]
     out["rms_q_tilde"] = _rms(qt)
     out["max_q_tilde"] = _absmax(qt)

@@ -287,6 +287,23 @@ class HybridObserverController:
             "delta_lambda": self.delta_lambda, "tau": self.tau,
         }
 
+    def stability_hint(self, q: np.ndarray) -> str:
+        """The likely cause of a divergence, from condition (44) at the pose q.
+
+        The observer's r-dynamics are H ṙ = −(k_d H − K_R) r + … (30): when k_d·λ_min(H(q)) ≤
+        λ_max(K_R) nothing damps them in the constrained direction, where the plant cannot move.
+        """
+        H = self.robot.inertia(q)
+        lam_h = float(np.linalg.eigvalsh(H)[0])
+        kr = float(np.max(self.gains.K_R))
+        kd = self.gains.k_d
+        if kd * lam_h <= kr:
+            return (f"k_d*lambda_h = {kd:g} * {lam_h:.4g} = {kd * lam_h:.4g} < lambda_max(K_R) = {kr:g} "
+                    f"(lambda_h = min eigenvalue of H at the current pose): condition (44) fails and the "
+                    f"observer error dynamics H r' = -(k_d H - K_R) r + ... are unstable; raise k_d above "
+                    f"{kr / lam_h:.4g} or lower K_R below {kd * lam_h:.4g} (see `forcectl gains check`)")
+        return ""
+
     def velocity_estimate(self) -> np.ndarray:
         """q̇_o of the last update: the velocity estimate the law uses (16)."""
         return self.qdot_o

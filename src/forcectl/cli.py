@@ -1,0 +1,168 @@
+"""The ``forcectl`` command line.
+
+    forcectl reproduce [--out DIR] [--quiet]          the paper's experiment (a465-paper)
+    forcectl run FILE|NAME [--out DIR] [--set k=v]    any scenario
+    forcectl scenario list | show NAME                built-in scenarios as YAML
+
+Exit status: 0 on success, 1 when a simulation diverged (its partial results are still written),
+2 on bad input (malformed scenario, unreachable target, ...).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+from .errors import DivergenceError, ForcectlError
+
+__all__ = ["main", "format_metrics_table"]
+
+_TABLE_ROWS = [
+    ("rms_q_tilde", "RMS q~ [rad]"),
+    ("max_q_tilde", "max |q~| [rad]"),
+    ("rms_z", "RMS z [rad]"),
+    ("max_z", "max |z| [rad]"),
+    ("rms_cartesian_error", "RMS |x - x_d| [m]"),
+    ("max_cartesian_error", "max |x - x_d| [m]"),
+    ("rms_delta_lambda", "RMS d_lambda [N]"),
+    ("max_delta_lambda", "max |d_lambda| [N]"),
+    ("max_abs_phi", "max |phi| [m]"),
+    ("rms_velocity_error", "RMS qdot - qdot_o [rad/s]"),
+    ("peak_torque", "peak |tau| [N m]"),
+]
+
+
+def format_metrics_table(columns: dict[str, dict[str, Any]], title: str = "") -> str:
+    """A plain-text table: one row per metric, one column per run."""
+    names = list(columns)
+    w0 = max(len(lbl) for _, lbl in _TABLE_ROWS) + 2
+    w = max(14, *(len(n) + 2 for n in names))
+    lines = []
+    if title:
+        lines.append(title)
+    first = next(iter(columns.values()), {})
+    if "t_from" in first:
+        lines.append(f"(after the transient: t >= {first['t_from']:g} s)")
+    lines.append("metric".ljust(w0) + "".join(n.rjust(w) for n in names))
+    lines.append("-" * (w0 + w * len(names)))
+    for key, label in _TABLE_ROWS:
+        if not any(key in c for c in columns.values()):
+            continue
+        cells = []
+        for n in names:
+            v = columns[n].get(key)
+            cells.append(("-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3e}").rjust(w))
+        lines.append(label.ljust(w0) + "".join(cells))
+    lines.append("status".ljust(w0) + "".join(str(columns[n].get("status", "?")).rjust(w) for n in names))
+    return "\n".join(lines)
+
+
+def _progress(args, total: float):
+    from .loop import Progress
+
+    return Progress(total, enabled=not getattr(args, "quiet", False))
+
+
+def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
+    from .experiment import run
+
+    prog = _progress(args, scenario.timing.t_end - scenario.timing.t_start)
+    t0 = time.perf_counter()
+    try:
+        result = run(scenario=scenario, out=out, progress=prog)
+        code = 0
+    except DivergenceError as exc:
+        prog.close()
+        print(f"error: {exc}", file=sys.stderr)
+        if out is not None:
+            print(f"partial results up to t = {exc.time:.4f} s written to {out}", file=sys.stderr)
+        return exc.result, 1
+    prog.close()
+    if not args.quiet:
+        print(f"{scenario.name}: simulated {scenario.timing.t_end - scenario.timing.t_start:g} s "
+              f"in {time.perf_counter() - t0:.2f} s wall", file=sys.stderr)
+    return result, code
+
+
+def _cmd_run(args) -> int:
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario, args.set)
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    result, code = _run_one(args, sc, out)
+    if result is not None and result.metrics:
+        print(format_metrics_table({sc.name: result.metrics}, title=f"scenario {sc.name}"))
+        print(f"results in {out}")
+    return code
+
+
+def _cmd_reproduce(args) -> int:
+    from .scenario import load_scenario
+
+    sc = load_scenario("a465-paper", args.set)
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    result, code = _run_one(args, sc, out)
+    if result is not None and result.metrics:
+        print(format_metrics_table({sc.name: result.metrics},
+                                   title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
+        print(f"results in {out}: timeseries.csv, metrics.json, scenario.yaml, fig2.png, fig3.png")
+    return code
+
+
+def _cmd_scenario(args) -> int:
+    from .scenario import builtin_scenario_text, builtin_scenarios, load_scenario
+
+    if args.action == "list":
+        for name in builtin_scenarios():
+            sc = load_scenario(name)
+            first = sc.description.split(". ")[0].strip()
+            print(f"{name:24s} {first[:90]}")
+        return 0
+    if not args.name:
+        print("error: scenario show needs a NAME", file=sys.stderr)
+        return 2
+    print(builtin_scenario_text(args.name), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="forcectl", description="Hybrid force/position control with a velocity observer.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp):
+        sp.add_argument("--out", help="output folder (default runs/<scenario name>)")
+        sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a scenario key, e.g. --set controller.k_d=80 (repeatable)")
+        sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
+
+    sp = sub.add_parser("reproduce", help="run the paper's experiment (scenario a465-paper)")
+    common(sp)
+    sp.set_defaults(func=_cmd_reproduce)
+
+    sp = sub.add_parser("run", help="run a scenario file (or a built-in by name)")
+    sp.add_argument("scenario", help="YAML file or built-in scenario name")
+    common(sp)
+    sp.set_defaults(func=_cmd_run)
+
+    sp = sub.add_parser("scenario", help="list or show built-in scenarios")
+    sp.add_argument("action", choices=["list", "show"])
+    sp.add_argument("name", nargs="?")
+    sp.set_defaults(func=_cmd_scenario)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ForcectlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
