@@ -75,6 +75,27 @@ def _robot(sc: Scenario) -> RobotModel:
     return load_robot(sc.robot.model, contact_frame=sc.robot.contact_frame)
 
 
+def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | None, jref, force,
+                    q_hat0: np.ndarray, qdot_o0: np.ndarray) -> Any:
+    """The controller named by ``sc.controller.type``, on the controller's own model."""
+    c = sc.controller
+    gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
+                          k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
+    try:
+        return HybridObserverController(robot, constraint, jref, force, gains, sc.timing.T,
+                                        q_hat0=q_hat0, qdot_o0=qdot_o0)
+    except ModelError as exc:
+        raise ScenarioError([("controller", str(exc))]) from None
+
+
+def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.ndarray,
+               tau0: np.ndarray | None) -> Any:
+    """The plant named by ``sc.plant.type``, on the plant's own model."""
+    p = sc.plant
+    return RigidContactPlant(robot, constraint, q0, h=p.h, baumgarte=p.baumgarte, coulomb=p.coulomb,
+                             coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
+
+
 def build(scenario: Scenario) -> Experiment:
     """Assemble controller, plant and reference for ``scenario``.
 
@@ -109,19 +130,11 @@ def build(scenario: Scenario) -> Experiment:
         raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
     z0 = np.broadcast_to(np.asarray(sc.initial.observation_error, dtype=float), (rc.n,)).astype(float)
     qdo0 = np.broadcast_to(np.asarray(sc.initial.velocity_estimate, dtype=float), (rc.n,)).astype(float)
-    c = sc.controller
-    gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
-                          k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
-    try:
-        controller = HybridObserverController(rc, cc, jref, force, gains, T, q_hat0=q0 - z0, qdot_o0=qdo0)
-    except ModelError as exc:
-        raise ScenarioError([("controller", str(exc))]) from None
+    controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0)
     tau0 = None
     if sc.initial.hold_torque:
         tau0 = rp.gravity(q0) - cp.jacobian(q0).T @ force(sc.timing.t_start)
-    p = sc.plant
-    plant = RigidContactPlant(rp, cp, q0, h=p.h, baumgarte=p.baumgarte, coulomb=p.coulomb,
-                              coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
+    plant = make_plant(sc, rp, cp, q0, tau0)
     push = -surface.gradient(rp.contact_point(q0))[0]
     meta = {
         "scenario": sc.name,
