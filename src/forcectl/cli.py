@@ -10,6 +10,7 @@ Exit status: 0 on success, 1 when a simulation diverged (its partial results are
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
 import time
@@ -19,6 +20,9 @@ from typing import Any, Sequence
 from .errors import DivergenceError, ForcectlError
 
 __all__ = ["main", "format_metrics_table"]
+
+#: modules adding sub-commands: each has ``register(subparsers)`` and sets ``func`` on its parsers
+_EXTENSIONS: list[str] = []
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),
@@ -146,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     common(sp)
     sp.set_defaults(func=_cmd_run)
+
+    for module in _EXTENSIONS:
+        importlib.import_module(module).register(sub)
 
     sp = sub.add_parser("scenario", help="list or show built-in scenarios")
     sp.add_argument("action", choices=["list", "show"])
