@@ -223,3 +223,29 @@ class JointQuintic:
         s, ds, dds = self.scaling.value(t)
         d = self.q_b - self.q_a
         return self.q_a + s * d, ds * d, dds * d
+
+
+class SegmentPath(CartesianPath):
+    """A straight segment a → b traversed with a quintic time scaling on [t_i, t_f]
+    (``back=True`` returns to a: θ-profile 0 → 1 → 0 using two quintics)."""
+
+    def __init__(self, start, end, t_i: float, t_f: float, back: bool = False) -> None:
+        self.a = np.asarray(start, dtype=float).reshape(3)
+        self.b = np.asarray(end, dtype=float).reshape(3)
+        if t_f <= t_i:
+            raise ModelError(f"segment: t_f ({t_f}) must be after t_i ({t_i})")
+        self.back = bool(back)
+        mid = 0.5 * (t_i + t_f)
+        self._go = QuinticScaling(float(t_i), mid if back else float(t_f))
+        self._ret = QuinticScaling(mid, float(t_f)) if back else None
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, ds, dds = self._go.value(t)
+        if self._ret is not None and t > self._ret.t0:
+            r, dr, ddr = self._ret.value(t)
+            s, ds, dds = 1.0 - r, -dr, -ddr
+        d = self.b - self.a
+        return self.a + s * d, ds * d, dds * d
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "segment", "start": self.a.tolist(), "end": self.b.tolist(), "back": self.back}

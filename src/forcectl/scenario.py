@@ -30,6 +30,14 @@ Vec = Union[float, list[float]]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
+class FieldProblem(ValueError):
+    """Raised by cross-field validators: ``key`` is the offending key relative to the model."""
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        super().__init__(message)
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -114,7 +122,7 @@ class ReferenceSpec(_Strict):
     @model_validator(mode="after")
     def _order(self) -> "ReferenceSpec":
         if self.t_f <= self.t_i:
-            raise ValueError(f"t_f ({self.t_f}) must be after t_i ({self.t_i})")
+            raise FieldProblem("t_f", f"t_f ({self.t_f}) must be after t_i ({self.t_i})")
         return self
 
 
@@ -146,7 +154,7 @@ class TimingSpec(_Strict):
     @model_validator(mode="after")
     def _order(self) -> "TimingSpec":
         if self.t_end <= self.t_start:
-            raise ValueError(f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+            raise FieldProblem("t_end", f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
         return self
 
 
@@ -189,7 +197,7 @@ class Scenario(_Strict):
         T, h = self.timing.T, self.plant.h
         k = T / h
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
-            raise ValueError(f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
+            raise FieldProblem("timing.T", f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
         return self
 
     # ------------------------------------------------------------------ I/O
@@ -227,7 +235,11 @@ def _problems(exc: ValidationError) -> list[tuple[str, str]]:
         loc = [str(p) for p in err["loc"] if not (isinstance(p, str) and p in ("plane", "sphere", "circle", "point", "sine", "constant", "function-after[_order()]"))]
         loc = [p for p in loc if not p.startswith("function-")]
         msg = err["msg"]
-        if err["type"] == "extra_forbidden":
+        cause = (err.get("ctx") or {}).get("error")
+        if isinstance(cause, FieldProblem):
+            loc = loc + cause.key.split(".")
+            msg = str(cause)
+        elif err["type"] == "extra_forbidden":
             msg = "unknown key"
         elif msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
