@@ -135,3 +135,43 @@ def test_paper_gains_stop_with_a_clear_message(tmp_path):
     assert (tmp_path / "timeseries.csv").is_file() and (tmp_path / "metrics.json").is_file()
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["meta"]["status"] == "diverged" and doc["meta"]["divergence"]["quantity"] == e.quantity
+
+
+def test_two_constraints_corner_m2(a465):
+    """Generic m = 2: the A465 slides along the corner of the wall x = 0.626 and the floor z = 0.55,
+    pushing on both (λ_d = (20, 10) N); n − m = 1 free direction."""
+    from forcectl.reference import ConstantForce
+    from forcectl.surfaces import PlaneSet
+
+    corner = PlaneSet([[-1, 0, 0], [0, 0, 1]], [[0.626, 0, 0], [0, 0, 0.55]])
+    rc, rp = a465, a465.copy()
+    cc, cp = Constraint(rc, corner), Constraint(rp, corner)
+    path = SegmentPath([0.626, -0.03, 0.55], [0.626, 0.03, 0.55], 0.0, 3.0)
+    jref = JointReference(rc, path, branch="elbow_up")
+    force = ConstantForce([20.0, 10.0])
+    q0 = jref(0.0)[0]
+    ctrl = HybridObserverController(rc, cc, jref, force, ObserverGains(Lambda=20, K_R=20, k_d=60, k_f=10, xi=0.001, beta=10),
+                                    0.007, q_hat0=q0 - 0.01)
+    plant = RigidContactPlant(rp, cp, q0, tau0=rp.gravity(q0) - cp.jacobian(q0).T @ force(0.0))
+    res = simulate(controller=ctrl, plant=plant, reference=PaperReference(jref, force), t_start=0.0, t_end=3.5,
+                   meta={"metrics_from": 1.0})
+    m = compute_metrics(res)
+    assert res["lambda"].shape[1] == 2
+    assert np.abs(res["lambda"][-1] - [20.0, 10.0]).max() < 1e-2
+    assert m["rms_delta_lambda"] < 0.05 and m["rms_z"] < 1e-4 and m["max_abs_phi"] < 1e-6
+    assert res["x"][-1][1] == pytest.approx(0.03, abs=1e-4)
+
+
+def test_rigid_plant_logs_when_lambda_turns_negative(a465, paper_plane):
+    """Pulling away from the wall makes λ < 0 (a real contact would separate): an event is logged."""
+    q0 = a465.inverse_kinematics(np.array([0.626, 0.0, 0.585]))
+    cons = Constraint(a465, paper_plane)
+    J = cons.jacobian(q0)
+    plant = RigidContactPlant(a465, cons, q0, tau0=a465.gravity(q0) - J.T @ np.array([5.0]))
+    assert plant.measure().force[0] == pytest.approx(5.0, abs=1e-6) and not plant.events
+    plant.step(a465.gravity(q0) + J.T @ np.array([20.0]), 0.01)  # pull: +J_φᵀ moves away from the wall
+    assert plant.measure().force[0] == pytest.approx(-20.0, rel=1e-3)
+    assert [e.kind for e in plant.events] == ["lambda_negative"]
+    plant.step(a465.gravity(q0) - J.T @ np.array([5.0]), 0.01)
+    assert [e.kind for e in plant.events] == ["lambda_negative", "lambda_positive"]
+    assert np.all(np.isfinite(plant.q))

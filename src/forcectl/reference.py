@@ -122,12 +122,14 @@ class ForceProfile(ABC):
         ...
 
 
-@dataclass(frozen=True)
 class ConstantForce(ForceProfile):
-    value: float
+    """λ_d constant (a scalar for m = 1, or one value per constraint)."""
+
+    def __init__(self, value) -> None:
+        self.value = np.atleast_1d(np.asarray(value, dtype=float)).copy()
 
     def __call__(self, t: float) -> np.ndarray:
-        return np.array([self.value])
+        return self.value.copy()
 
 
 @dataclass(frozen=True)

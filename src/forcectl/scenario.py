@@ -13,7 +13,8 @@ from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 
 from .errors import ScenarioError
 
@@ -78,7 +79,19 @@ class SphereSpec(_Strict):
     outside: bool = True
 
 
-SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec], Field(discriminator="type")]
+class PlanesSpec(_Strict):
+    type: Literal["planes"]
+    normals: list[Vec3] = Field(min_length=1, description="one unit normal per constraint (m = len)")
+    points: list[Vec3] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _same_length(self) -> "PlanesSpec":
+        if len(self.normals) != len(self.points):
+            raise FieldProblem("points", f"{len(self.points)} points for {len(self.normals)} normals")
+        return self
+
+
+SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, PlanesSpec], Field(discriminator="type")]
 
 
 class CircleSpec(_Strict):
@@ -107,7 +120,7 @@ class SineForceSpec(_Strict):
 
 class ConstantForceSpec(_Strict):
     type: Literal["constant"]
-    value: float
+    value: Vec = Field(description="λ_d (N): a number, or one per constraint")
 
 
 ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminator="type")]
@@ -138,12 +151,41 @@ class ControllerSpec(_Strict):
     _pos = field_validator("Lambda", "K_R", "xi", "k_d", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
 
-class PlantSpec(_Strict):
+class RigidPlantSpec(_Strict):
     type: Literal["rigid"] = "rigid"
     h: float = Field(1e-3, gt=0, description="integration step (s); must divide T")
     baumgarte: float = Field(50.0, gt=0, description="Baumgarte α (1/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction (unmodelled)")
     coulomb_velocity: float = Field(1e-3, gt=0)
+
+
+class CompliantPlantSpec(_Strict):
+    """Unilateral spring–damper contact with regularised Coulomb friction (plants/compliant.py)."""
+
+    type: Literal["compliant"]
+    h: float = Field(5e-4, gt=0, description="integration step (s); must divide T")
+    stiffness: float = Field(2e5, gt=0, description="normal contact stiffness k (N/m)")
+    damping: float = Field(2e3, ge=0, description="normal contact damping c (N·s/m)")
+    friction: float = Field(0.1, ge=0, description="tangential Coulomb friction coefficient μ")
+    friction_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of μλ·v/√(v²+v_ε²) (m/s)")
+    coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
+    coulomb_velocity: float = Field(1e-3, gt=0)
+
+
+def _plant_tag(v: Any) -> str:
+    """The plant type of a mapping or spec; ``rigid`` when omitted."""
+    if isinstance(v, dict):
+        return str(v.get("type", "rigid"))
+    return str(getattr(v, "type", "rigid"))
+
+
+PlantSpec = Annotated[
+    Union[
+        Annotated[RigidPlantSpec, Tag("rigid")],
+        Annotated[CompliantPlantSpec, Tag("compliant")],
+    ],
+    Discriminator(_plant_tag),
+]
 
 
 class TimingSpec(_Strict):
@@ -186,7 +228,7 @@ class Scenario(_Strict):
     surface: SurfaceSpec
     reference: ReferenceSpec
     controller: ControllerSpec = ControllerSpec()
-    plant: PlantSpec = PlantSpec()
+    plant: PlantSpec = RigidPlantSpec()
     timing: TimingSpec
     initial: InitialSpec = InitialSpec()
     metrics: MetricsSpec = MetricsSpec()
@@ -229,10 +271,16 @@ def scenario_to_yaml(d: dict[str, Any]) -> str:
     return yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=100)
 
 
+#: discriminator tags pydantic puts into error locations; they are not keys of the YAML
+_TAGS = {"plane", "sphere", "planes", "circle", "point", "segment", "sine", "constant", "rigid", "compliant",
+         "mujoco", "hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
+         "parallel"}
+
+
 def _problems(exc: ValidationError) -> list[tuple[str, str]]:
     out = []
     for err in exc.errors():
-        loc = [str(p) for p in err["loc"] if not (isinstance(p, str) and p in ("plane", "sphere", "circle", "point", "sine", "constant", "function-after[_order()]"))]
+        loc = [str(p) for p in err["loc"] if not (isinstance(p, str) and p in _TAGS)]
         loc = [p for p in loc if not p.startswith("function-")]
         msg = err["msg"]
         cause = (err.get("ctx") or {}).get("error")

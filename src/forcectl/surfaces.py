@@ -19,7 +19,7 @@ import numpy as np
 from .errors import ModelError
 from .robot import RobotModel
 
-__all__ = ["Surface", "Plane", "Sphere", "Constraint", "ConstraintTerms", "make_surface"]
+__all__ = ["Surface", "Plane", "PlaneSet", "Sphere", "Constraint", "ConstraintTerms", "make_surface"]
 
 
 class Surface(ABC):
@@ -115,6 +115,34 @@ class Sphere(Surface):
                 "outside": self.sign > 0}
 
 
+class PlaneSet(Surface):
+    """m planes at once, ψᵢ(x) = nᵢᵀ(x − pᵢ) (e.g. m = 2: a tool sliding in a corner, pushing on both)."""
+
+    flat = True
+
+    def __init__(self, normals, points) -> None:
+        planes = [Plane(n, p) for n, p in zip(normals, points)]
+        if not planes or len(planes) != len(points):
+            raise ModelError("plane set: give as many points as normals (at least one)")
+        self.planes = planes
+        self.m = len(planes)
+        self._G = np.vstack([p.normal for p in planes])
+        self._off = np.array([p.offset for p in planes])
+        self._Hs = np.zeros((self.m, 3, 3))
+
+    def value(self, x: np.ndarray) -> np.ndarray:
+        return self._G @ x - self._off
+
+    def gradient(self, x: np.ndarray) -> np.ndarray:
+        return self._G
+
+    def hessian(self, x: np.ndarray) -> np.ndarray:
+        return self._Hs
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "planes", "normals": self._G.tolist(), "points": [p.point.tolist() for p in self.planes]}
+
+
 def make_surface(spec: dict[str, Any]) -> Surface:
     """Build a surface from its plain-data description (see :meth:`Surface.describe`)."""
     kind = spec.get("type", "plane")
@@ -122,6 +150,8 @@ def make_surface(spec: dict[str, Any]) -> Surface:
         return Plane(spec["normal"], spec["point"])
     if kind == "sphere":
         return Sphere(spec["center"], spec["radius"], spec.get("outside", True))
+    if kind == "planes":
+        return PlaneSet(spec["normals"], spec["points"])
     raise ModelError(f"unknown surface type {kind!r}; known: plane, sphere")
 
 
