@@ -92,6 +92,25 @@ def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.n
                tau0: np.ndarray | None) -> Any:
     """The plant named by ``sc.plant.type``, on the plant's own model."""
     p = sc.plant
+    if p.type == "compliant":
+        from .plants.compliant import CompliantContactPlant
+
+        try:
+            return CompliantContactPlant(robot, constraint, q0, h=p.h, stiffness=p.stiffness, damping=p.damping,
+                                         friction=p.friction, friction_velocity=p.friction_velocity,
+                                         coulomb=p.coulomb, coulomb_velocity=p.coulomb_velocity, tau0=tau0,
+                                         t0=sc.timing.t_start)
+        except ModelError as exc:
+            raise ScenarioError([("plant", str(exc))]) from None
+    if p.type == "mujoco":
+        from .plants.mujoco import MujocoContactPlant  # imports MuJoCo lazily: DependencyError if missing
+
+        try:
+            return MujocoContactPlant(robot, constraint, q0, h=p.h, coulomb=p.coulomb, friction=p.friction,
+                                      tip_radius=p.tip_radius, solref=(p.timeconst or 2.0 * p.h, p.dampratio),
+                                      solimp=p.solimp, integrator=p.integrator, tau0=tau0, t0=sc.timing.t_start)
+        except ModelError as exc:
+            raise ScenarioError([("plant", str(exc))]) from None
     return RigidContactPlant(robot, constraint, q0, h=p.h, baumgarte=p.baumgarte, coulomb=p.coulomb,
                              coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
 

@@ -201,7 +201,9 @@ def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] 
         ("torque command |tau|", np.abs(tau).max(), limits.max_torque),
         ("velocity |qdot|", np.abs(truth.qdot).max(), limits.max_velocity),
         ("contact force |lambda|", np.abs(truth.lam).max() if truth.lam.size else 0.0, limits.max_force),
-        ("constraint drift |phi|", np.abs(truth.phi).max() if truth.phi.size else 0.0, limits.max_drift),
+        # a plant may define its own drift (a compliant one: the penetration, not the distance in free space)
+        ("constraint drift |phi|", truth.extra["drift"] if "drift" in truth.extra
+         else (np.abs(truth.phi).max() if truth.phi.size else 0.0), limits.max_drift),
         ("velocity estimate |qdot_o|", np.abs(vel).max() if np.all(np.isfinite(vel)) else 0.0, limits.max_velocity),
     ]
     if z is not None:

@@ -1,0 +1,272 @@
+"""Compliant, unilateral contact: a spring–damper wall with regularised Coulomb friction.
+
+The manipulator is free; the surface pushes back only while the contact point penetrates it:
+
+    H(q)q̈ + C(q,q̇)q̇ + D q̇ + g(q) + τ_c(q̇) = τ + J_xᵀ(q) F_s
+
+    δᵢ = −φᵢ(q)                                         penetration of constraint i (φ = ψ(x(q)))
+    λᵢ = max(0, k δᵢ + c δ̇ᵢ)  if δᵢ > 0,  else 0         normal force (N), never pulling
+    v_t = (I − Gᵀ(GGᵀ)⁻¹G) ẋ                             tangential sliding velocity, G = ∇ψ(x)ᵀ
+    f_t = −μ (Σλᵢ) v_t / √(‖v_t‖² + v_ε²)                 regularised Coulomb friction on the robot
+    F_s = Gᵀλ + f_t                                      force of the surface on the robot
+
+With the signed-distance convention of DESIGN §1, λ ≥ 0 is the push of the robot on the surface
+(the same λ as in the rigid plant's J_φᵀλ = J_xᵀGᵀλ), and the force the robot exerts on the
+surface is F = −F_s: its normal part is −Gᵀλ, its tangential part drags the surface along the
+sliding direction, so F_y, F_z are the friction forces of the paper's Fig. 3.
+
+The wall is a Kelvin–Voigt element clamped at zero (a pure spring–damper would pull while it
+rebounds faster than k δ/c); with it the force is continuous in the penetration except for the
+damper's c·δ̇ step at the instant of impact. As k → ∞ the contact approaches the rigid, bilateral
+constraint of :mod:`forcectl.plants.rigid` for any push λ > 0 (penetration λ/k → 0).
+
+Integrated by RK4 at step ``h`` with τ held over each controller sample (zero-order hold).
+Contact loss and re-contact are detected at every step, timed by linear interpolation of φ
+inside the step, and logged as :class:`~forcectl.plants.base.PlantEvent` (``contact_lost``,
+``contact_made``). Nothing here is specific to n = 3 or m = 1.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ModelError
+from ..robot import RobotModel
+from ..surfaces import Constraint
+from .base import Measurement, PlantEvent, PlantState
+
+__all__ = ["CompliantContactPlant", "critical_damping"]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def critical_damping(robot: RobotModel, constraint: Constraint, q: np.ndarray, stiffness: float,
+                     ratio: float = 1.0) -> float:
+    """Contact damping c = 2ζ√(k m_n) giving damping ratio ζ to the contact mode at pose ``q``.
+
+    m_n = 1 / (∇ψᵀ J_x H⁻¹ J_xᵀ ∇ψ) is the robot's effective (operational-space) mass along the
+    first surface normal at ``q``; the mode is the robot's tool bouncing on the wall spring.
+
+    Parameters
+    ----------
+    robot, constraint
+        The plant's model and constraint.
+    q
+        Pose (rad), e.g. the start of the circle.
+    stiffness
+        k (N/m).
+    ratio
+        ζ.
+
+    Returns
+    -------
+    float
+        c (N·s/m).
+    """
+    J = constraint.jacobian(q)[:1]
+    m_n = 1.0 / float((J @ robot.inertia_inverse(q) @ J.T)[0, 0])
+    return 2.0 * ratio * math.sqrt(stiffness * m_n)
+
+
+class CompliantContactPlant:
+    """Manipulator with a unilateral spring–damper contact on a surface, RK4 at step ``h``.
+
+    Parameters
+    ----------
+    robot
+        The plant's own robot model.
+    constraint
+        The plant's constraint (built on ``robot``); its surface is the wall.
+    q0, qdot0
+        Initial state (free space, on or in the surface — anything).
+    h
+        Integration step (s).
+    stiffness
+        Normal stiffness k (N/m), > 0.
+    damping
+        Normal damping c (N·s/m), ≥ 0.
+    friction
+        Tangential Coulomb coefficient μ, ≥ 0.
+    friction_velocity
+        Regularisation speed v_ε (m/s) of the friction, > 0.
+    coulomb
+        Apply the robot's joint Coulomb friction F_c·tanh(q̇/v_c) (unmodelled by the controller).
+    coulomb_velocity
+        v_c (rad/s) of the joint Coulomb regularisation.
+    tau0
+        Torque held before the first :meth:`step`.
+    t0
+        Initial time (s).
+
+    Raises
+    ------
+    ModelError
+        For a non-positive stiffness or step, a negative damping or friction, or a constraint not
+        built on ``robot``.
+    """
+
+    name = "compliant"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        constraint: Constraint,
+        q0: np.ndarray,
+        qdot0: np.ndarray | None = None,
+        *,
+        h: float = 5e-4,
+        stiffness: float = 2e5,
+        damping: float = 2e3,
+        friction: float = 0.1,
+        friction_velocity: float = 1e-3,
+        coulomb: bool = False,
+        coulomb_velocity: float = 1e-3,
+        tau0: np.ndarray | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        if constraint.robot is not robot:
+            raise ModelError("the plant's constraint must be built on the plant's own robot model")
+        for name, value, ok in (("h", h, h > 0), ("stiffness", stiffness, stiffness > 0),
+                                ("damping", damping, damping >= 0), ("friction", friction, friction >= 0),
+                                ("friction_velocity", friction_velocity, friction_velocity > 0)):
+            if not (np.isfinite(value) and ok):
+                raise ModelError(f"compliant plant: {name} = {value} is out of range "
+                                 f"({'≥ 0' if name in ('damping', 'friction') else '> 0'} required)")
+        self.robot = robot
+        self.constraint = constraint
+        self.n, self.m = robot.n, constraint.m
+        self.h = float(h)
+        self.k = float(stiffness)
+        self.c = float(damping)
+        self.mu = float(friction)
+        self.v_eps2 = float(friction_velocity) ** 2
+        self.q = np.array(q0, dtype=float)
+        self.qdot = np.zeros(self.n) if qdot0 is None else np.array(qdot0, dtype=float)
+        self.t = float(t0)
+        self.tau = np.zeros(self.n) if tau0 is None else np.array(tau0, dtype=float)
+        self._D = robot.damping.copy()
+        self._Fc = robot.coulomb_friction.copy() if coulomb else None
+        self._vc = float(coulomb_velocity)
+        self._m, self._d, self._fid = robot.model, robot.data, robot.frame_id
+        self._surf = constraint.surface
+        self.events: list[PlantEvent] = []
+        self.lam = np.zeros(self.m)
+        self._phi = np.zeros(self.m)
+        self._x = np.zeros(3)
+        self._F_s = np.zeros(3)
+        self._accel(self.q, self.qdot, self.tau)
+        self._contact = self._phi < 0.0
+
+    # ------------------------------------------------------------------ contact law
+    def contact_force(self, x: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """λ, φ and the force F_s of the surface on the robot at contact point x moving at ẋ.
+
+        Returns
+        -------
+        lam : ndarray (m,)
+            Normal forces λᵢ ≥ 0 (N).
+        phi : ndarray (m,)
+            Signed distances ψᵢ(x) (m; < 0 penetrating).
+        F_s : ndarray (3,)
+            Gᵀλ + f_t (N), world frame.
+        """
+        surf = self._surf
+        phi = surf.value(x)
+        pen = phi < 0.0
+        if not pen.any():
+            return np.zeros(self.m), phi, np.zeros(3)
+        G = surf.gradient(x)
+        phidot = G @ xdot
+        lam = np.where(pen, np.maximum(0.0, -self.k * phi - self.c * phidot), 0.0)
+        F = G.T @ lam
+        if self.mu > 0.0:
+            if self.m == 1:
+                g = G[0]
+                vt = xdot - g * (phidot[0] / (g @ g))
+            else:
+                vt = xdot - G.T @ np.linalg.solve(G @ G.T, phidot)
+            F = F - (self.mu * lam.sum() / math.sqrt(vt @ vt + self.v_eps2)) * vt
+        return lam, phi, F
+
+    # ------------------------------------------------------------------ dynamics
+    def _accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        model, data, fid = self._m, self._d, self._fid
+        pin.computeJointJacobians(model, data, q)
+        x = pin.updateFramePlacement(model, data, fid).translation
+        Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+        lam, phi, F = self.contact_force(x, Jx @ v)
+        tnet = tau - self._D * v + Jx.T @ F
+        if self._Fc is not None:
+            tnet = tnet - self._Fc * np.tanh(v / self._vc)
+        self.lam, self._phi, self._x, self._F_s = lam, phi, np.array(x), F
+        return pin.aba(model, data, q, v, tnet)
+
+    def step(self, tau: np.ndarray, dt: float) -> None:
+        """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
+        k = dt / self.h
+        nsteps = int(round(k))
+        if nsteps < 1 or abs(k - nsteps) > 1e-9 * max(1.0, k):
+            raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
+        self.tau = tau = np.array(tau, dtype=float)
+        h = self.h
+        h2, h6 = 0.5 * h, h / 6.0
+        q, v = self.q, self.qdot
+        f = self._accel
+        phi_prev = self._phi.copy()
+        for i in range(nsteps):
+            a1 = f(q, v, tau)
+            if i:
+                self._log_contact(phi_prev, self._phi, self.t + i * h)
+                phi_prev = self._phi.copy()
+            v2 = v + h2 * a1
+            a2 = f(q + h2 * v, v2, tau)
+            v3 = v + h2 * a2
+            a3 = f(q + h2 * v2, v3, tau)
+            v4 = v + h * a3
+            a4 = f(q + h * v3, v4, tau)
+            q = q + h6 * (v + v4 + 2.0 * (v2 + v3))
+            v = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
+        self.q, self.qdot = q, v
+        self.t += nsteps * h
+        self._accel(q, v, tau)  # λ, φ, x at the new state
+        self._log_contact(phi_prev, self._phi, self.t)
+
+    def _log_contact(self, phi_a: np.ndarray, phi_b: np.ndarray, t_b: float) -> None:
+        """Record contact_made / contact_lost for each constraint whose sign of φ changed in the last step."""
+        now = phi_b < 0.0
+        for i in np.flatnonzero(now != self._contact):
+            # linear interpolation of φ over the step [t_b − h, t_b]
+            a, b = float(phi_a[i]), float(phi_b[i])
+            frac = a / (a - b) if a != b else 1.0
+            t_ev = t_b - self.h + min(1.0, max(0.0, frac)) * self.h
+            speed = (b - a) / self.h
+            label = f" (constraint {i})" if self.m > 1 else ""
+            if now[i]:
+                self.events.append(PlantEvent(t_ev, "contact_made",
+                                              f"contact made{label} at {-speed * 1e3:.3g} mm/s into the surface"))
+            else:
+                self.events.append(PlantEvent(t_ev, "contact_lost",
+                                              f"contact lost{label}: separating at {speed * 1e3:.3g} mm/s"))
+        self._contact = now
+
+    # ------------------------------------------------------------------ output
+    @property
+    def in_contact(self) -> np.ndarray:
+        """Whether each constraint is penetrated (φᵢ < 0) at the current state."""
+        return self._contact.copy()
+
+    def measure(self) -> Measurement:
+        """Exact joint positions and normal force(s) λ (sensors are modelled elsewhere)."""
+        return Measurement(q=self.q.copy(), force=self.lam.copy())
+
+    def truth(self) -> PlantState:
+        """The state: λ (normal force, ≥ 0), φ (signed distance), the force on the surface −F_s.
+
+        ``extra["drift"]`` is the deepest penetration max(0, −φ) (m): what the loop's ``max_drift``
+        limit bounds on this plant (being away from the surface is not a drift here).
+        """
+        pen = float(max(0.0, -float(self._phi.min()))) if self.m else 0.0
+        return PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=self._x,
+                          force=-self._F_s, extra={"drift": pen, "penetration": pen})
