@@ -82,8 +82,15 @@ class RigidContactPlant:
         self._D = robot.damping.copy()
         self._Fc = robot.coulomb_friction.copy() if coulomb else None
         self._veps = float(coulomb_velocity)
-        self._m, self._d, self._fid = robot.model, robot.data, robot.frame_id
-        self._surf = constraint.surface
+        # a private Pinocchio Data: nothing else computes into the buffers the plant reads
+        self._m, self._d, self._fid = robot.model, robot.model.createData(), robot.frame_id
+        self._surf = surf = constraint.surface
+        self._G6: np.ndarray | None = None
+        if surf.flat:  # ψ(x) = ∇ψᵀx + ψ(0): precompute ∇ψ (padded to the 6 rows of a frame Jacobian)
+            G = np.array(surf.gradient(np.zeros(3)), dtype=float).reshape(self.m, 3)
+            self._G6 = np.hstack([G, np.zeros((self.m, 3))])
+            self._a2G = self._alpha2 * G
+            self._a2psi0 = self._alpha2 * np.asarray(surf.value(np.zeros(3)), dtype=float)
         self.events: list[PlantEvent] = []
         self._separating = False
         self.lam = np.zeros(self.m)
@@ -93,30 +100,39 @@ class RigidContactPlant:
 
     # ------------------------------------------------------------------ dynamics
     def _accel(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        model, data, fid, surf = self._m, self._d, self._fid, self._surf
-        pin.computeJointJacobiansTimeVariation(model, data, q, v)
+        """q̈ of the constrained dynamics at (q, q̇) with torque τ; λ is left in ``data.lambda_c``.
+
+        One ``computeAllTerms`` pass gives H, C q̇ + g, the contact-point Jacobians J_x, J̇_x and x;
+        Pinocchio's ``forwardDynamics`` then solves the KKT system
+
+            [H  J_φᵀ] [ q̈ ]   [τ − Dq̇ − τ_c − (Cq̇ + g)]
+            [J_φ  0 ] [−λ ] = [−γ_p                    ],   γ_p = J̇_φq̇ + 2αφ̇ + α²φ,
+
+        by a Cholesky factorisation of H, i.e. λ = (J_φH⁻¹J_φᵀ)⁻¹(γ − J_φa₀), q̈ = a₀ + H⁻¹J_φᵀλ
+        with γ = −γ_p (the form in the module docstring), in compiled code.
+        """
+        model, data, fid = self._m, self._d, self._fid
+        pin.computeAllTerms(model, data, q, v)
+        J6 = pin.getFrameJacobian(model, data, fid, _LWA)  # rows 0..2: J_x, rows 3..5: angular
+        dJ6 = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)
         x = pin.updateFramePlacement(model, data, fid).translation
-        Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-        dJx = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)[:3]
-        G = surf.gradient(x)
-        phi = surf.value(x)
-        J = G @ Jx
-        # γ = −J̇_φq̇ − 2αφ̇ − α²φ, with J̇_φq̇ = ∇ψᵀJ̇_x q̇ (+ ẋᵀ∇²ψẋ on curved surfaces)
-        xdot = Jx @ v
-        gamma = -(G @ (dJx @ v + self._2alpha * xdot)) - self._alpha2 * phi
-        if not surf.flat:
-            gamma = gamma - np.einsum("i,kij,j->k", xdot, surf.hessian(x), xdot)
+        G6 = self._G6
+        if G6 is not None:  # flat surface: ∇ψ constant (zero-padded to 6 rows), ψ affine, ∇²ψ = 0
+            J = G6.dot(J6)
+            gamma = (G6.dot(dJ6) + self._2alpha * J).dot(v) + self._a2G.dot(x) + self._a2psi0
+        else:
+            surf = self._surf
+            Jx = J6[:3]
+            G = surf.gradient(x)
+            J = G.dot(Jx)
+            xdot = Jx.dot(v)
+            # γ_p = ∇ψᵀ(J̇_x q̇ + 2α ẋ) + ẋᵀ∇²ψ ẋ + α²φ
+            gamma = (G.dot(dJ6[:3].dot(v) + self._2alpha * xdot) + self._alpha2 * surf.value(x)
+                     + np.einsum("i,kij,j->k", xdot, surf.hessian(x), xdot))
         tnet = tau - self._D * v
         if self._Fc is not None:
             tnet = tnet - self._Fc * np.tanh(v / self._veps)
-        a0 = pin.aba(model, data, q, v, tnet)
-        HiJt = pin.computeMinverse(model, data, q) @ J.T
-        if self.m == 1:
-            lam = (gamma - J @ a0) / (J @ HiJt)[0, 0]
-        else:
-            lam = np.linalg.solve(J @ HiJt, gamma - J @ a0)
-        self.lam, self._phi, self._x = lam, phi, x
-        return a0 + HiJt @ lam
+        return pin.forwardDynamics(model, data, tnet, J, gamma)
 
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
@@ -145,8 +161,19 @@ class RigidContactPlant:
         self._evaluate()
 
     def _evaluate(self) -> None:
-        """λ, φ, x at the current state with the held torque; logs separation events."""
+        """λ, φ, x at the current state with the held torque; logs separation events.
+
+        Only here (once per :meth:`step`, not at every RK4 stage) are λ, φ, x and the truth stored.
+        """
         self._accel(self.q, self.qdot, self.tau)
+        data = self._d
+        self.lam = np.array(data.lambda_c, dtype=float)  # a copy: data.lambda_c is Pinocchio's buffer
+        self._x = x = np.array(data.oMf[self._fid].translation)
+        self._phi = self._surf.value(x)
+        G = self._surf.gradient(x)
+        # contact force the robot exerts on the surface: it pushes against +∇ψ
+        self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x,
+                                 force=-(G.T @ self.lam))
         neg = bool(np.any(self.lam < 0.0))
         if neg and not self._separating:
             self.events.append(PlantEvent(self.t, "lambda_negative",
@@ -160,7 +187,5 @@ class RigidContactPlant:
         return Measurement(q=self.q.copy(), force=self.lam.copy())
 
     def truth(self) -> PlantState:
-        G = self._surf.gradient(self._x)
-        force = -(G.T @ self.lam)  # the robot pushes against +∇ψ
-        return PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=self._x,
-                          force=force)
+        """The true state after the last step (computed once per step, shared by every caller)."""
+        return self._truth
