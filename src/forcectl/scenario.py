@@ -139,7 +139,9 @@ class ReferenceSpec(_Strict):
         return self
 
 
-class ControllerSpec(_Strict):
+class HybridObserverSpec(_Strict):
+    """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
+
     type: Literal["hybrid_observer"] = "hybrid_observer"
     Lambda: Vec = 20.0
     K_R: Vec = 20.0
@@ -149,6 +151,131 @@ class ControllerSpec(_Strict):
     beta: float = 10.0
 
     _pos = field_validator("Lambda", "K_R", "xi", "k_d", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+#: the name this spec had before ``controller`` became a union (kept for existing imports)
+ControllerSpec = HybridObserverSpec
+
+
+class FullStateSpec(_Strict):
+    """The law (22) with q̂ = q and the plant's true q̇ from a tachometer (control/full_state.py): the ideal."""
+
+    type: Literal["full_state"]
+    Lambda: Vec = 20.0
+    K_R: Vec = 20.0
+    k_f: float = 10.0
+    xi: Vec = 0.001
+    beta: float = 10.0
+
+    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+class BackwardDifferenceSpec(_Strict):
+    """The law (22) with q̂ = q, q̇ ≈ (q_k − q_{k−1})/T (control/backward_difference.py)."""
+
+    type: Literal["backward_difference"]
+    Lambda: Vec = 20.0
+    K_R: Vec = 20.0
+    k_f: float = 10.0
+    xi: Vec = 0.001
+    beta: float = 10.0
+
+    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+class DirtyDerivativeSpec(_Strict):
+    """The law (22) with q̂ = q and a first-order filtered derivative (control/dirty_derivative.py)."""
+
+    type: Literal["dirty_derivative"]
+    Lambda: Vec = 20.0
+    K_R: Vec = 20.0
+    k_f: float = 10.0
+    xi: Vec = 0.001
+    beta: float = 10.0
+    cutoff_hz: float = Field(10.0, gt=0, description="cut-off f_c of the filtered derivative (Hz)")
+
+    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+class ImpedanceSpec(_Strict):
+    """Cartesian impedance, the force from a rest point λ_d/K_n inside the surface (control/impedance.py)."""
+
+    type: Literal["impedance"]
+    stiffness: float = Field(1000.0, gt=0, description="tangential stiffness K_t (N/m)")
+    damping: float = Field(100.0, gt=0, description="tangential damping B_t (N·s/m)")
+    stiffness_normal: float = Field(1000.0, gt=0, description="normal stiffness K_n (N/m)")
+    damping_normal: float = Field(100.0, gt=0, description="normal damping B_n (N·s/m)")
+    cutoff_hz: float = Field(10.0, gt=0, description="cut-off of the dirty derivative (Hz)")
+
+
+class ParallelSpec(_Strict):
+    """Parallel force/position control: PD on x plus PI on λ (control/parallel.py)."""
+
+    type: Literal["parallel"]
+    kp_position: float = Field(1000.0, gt=0, description="position stiffness K_P (N/m)")
+    kd_position: float = Field(100.0, gt=0, description="position damping K_D (N·s/m)")
+    kp_force: float = Field(0.2, ge=0, description="proportional force gain k_P (must be < 1 on a rigid wall)")
+    ki_force: float = Field(10.0, gt=0, description="integral force gain k_I (1/s)")
+    cutoff_hz: float = Field(10.0, gt=0, description="cut-off of the dirty derivative (Hz)")
+
+
+#: every controller type, the paper's first
+CONTROLLER_TYPES: tuple[str, ...] = ("hybrid_observer", "full_state", "backward_difference", "dirty_derivative",
+                                     "impedance", "parallel")
+CONTROLLER_SPECS: dict[str, type[_Strict]] = {
+    "hybrid_observer": HybridObserverSpec, "full_state": FullStateSpec,
+    "backward_difference": BackwardDifferenceSpec, "dirty_derivative": DirtyDerivativeSpec,
+    "impedance": ImpedanceSpec, "parallel": ParallelSpec,
+}
+ControllerType = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
+                         "parallel"]
+
+
+def _controller_tag(v: Any) -> str:
+    """The controller type of a mapping or spec; ``hybrid_observer`` when omitted."""
+    if isinstance(v, dict):
+        return str(v.get("type", "hybrid_observer"))
+    return str(getattr(v, "type", "hybrid_observer"))
+
+
+AnyControllerSpec = Annotated[
+    Union[
+        Annotated[HybridObserverSpec, Tag("hybrid_observer")],
+        Annotated[FullStateSpec, Tag("full_state")],
+        Annotated[BackwardDifferenceSpec, Tag("backward_difference")],
+        Annotated[DirtyDerivativeSpec, Tag("dirty_derivative")],
+        Annotated[ImpedanceSpec, Tag("impedance")],
+        Annotated[ParallelSpec, Tag("parallel")],
+    ],
+    Discriminator(_controller_tag, custom_error_type="controller_type",
+                  custom_error_message="unknown controller type; known: " + ", ".join(CONTROLLER_TYPES)),
+]
+
+
+class CompareSpec(_Strict):
+    """What ``forcectl compare`` runs (see :mod:`forcectl.compare` for how each spec is derived).
+
+    ``controllers`` lists the controller types to run (default: all, the paper's first);
+    ``overrides`` maps a controller type to the parameters to use for it instead of the derived ones,
+    e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
+    """
+
+    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1)
+    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _valid_overrides(self) -> "CompareSpec":
+        for name, params in self.overrides.items():
+            if "type" in params and params["type"] != name:
+                raise FieldProblem(f"overrides.{name}.type", f"must be {name!r} (or omitted)")
+            try:
+                CONTROLLER_SPECS[name].model_validate({**params, "type": name})
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                key = ".".join(str(p) for p in err["loc"])
+                msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"].removeprefix("Value error, ")
+                raise FieldProblem(f"overrides.{name}.{key}", msg) from None
+        return self
 
 
 class RigidPlantSpec(_Strict):
@@ -227,12 +354,14 @@ class Scenario(_Strict):
     robot: RobotSpec = RobotSpec()
     surface: SurfaceSpec
     reference: ReferenceSpec
-    controller: ControllerSpec = ControllerSpec()
+    controller: AnyControllerSpec = HybridObserverSpec()
     plant: PlantSpec = RigidPlantSpec()
     timing: TimingSpec
     initial: InitialSpec = InitialSpec()
     metrics: MetricsSpec = MetricsSpec()
     limits: LimitsSpec = LimitsSpec()
+    compare: CompareSpec = Field(default_factory=CompareSpec,
+                                 description="controllers and their parameters for `forcectl compare`")
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":

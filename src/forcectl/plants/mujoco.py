@@ -1,0 +1,536 @@
+"""MuJoCo as an independent plant: the same URDF, a wall geom and a rounded tool tip.
+
+The controller's equations (DESIGN §2) are checked here against a physics engine nobody in this
+project wrote. :class:`MujocoContactPlant` loads the URDF its :class:`~forcectl.robot.RobotModel`
+came from into MuJoCo (``mujoco.MjSpec.from_file``) and edits the spec so that MuJoCo integrates
+
+    H(q)q̈ + C(q,q̇)q̇ + D q̇ + g(q) + τ_c = τ + J_cᵀ(q) f_c                  (paper eq. 1)
+
+with the plant model's own parameters, not the URDF's:
+
+- **Inertias carried over exactly.** Every moving body gets the mass, centre of mass and
+  rotational inertia Pinocchio holds for its joint (``model.inertias``, static child links
+  already lumped in); static bodies get zero mass and are fused (``fusestatic``); the compiler
+  never computes inertia from geoms (``inertiafromgeom="false"``) and every URDF geom (visual or
+  collision) is deleted, so only the two contact geoms below exist and neither carries mass.
+  A model with scaled or perturbed inertias (model error) is simulated as it is.
+- **Armature, damping, friction.** ``dof_armature`` = the RobotModel's armature (reflected motor
+  inertia, part of H), ``dof_damping`` = D (MuJoCo integrates it implicitly with the
+  ``implicitfast`` integrator), ``frictionloss`` = the Coulomb friction F_c when ``coulomb`` is
+  on (MuJoCo's dry friction is a true Coulomb constraint, regularised only by its ``solref``, not
+  the tanh of :mod:`~forcectl.plants.rigid`); zero otherwise.
+- **Gravity** = the Pinocchio model's gravity; **timestep** = ``h`` (1 ms by default).
+- **Tool tip.** A sphere of radius r (default 5 mm) whose centre is the contact frame x(q)
+  (attached to the body of the frame's parent joint at the frame's placement).
+- **Wall.** A ``plane`` geom for a :class:`~forcectl.surfaces.Plane`, a ``sphere`` geom for a
+  :class:`~forcectl.surfaces.Sphere` with the robot outside. The wall geom is placed r behind
+  the scenario's surface (the plane moved by −r·n, the sphere's radius ρ − r), so MuJoCo's
+  contact distance equals ψ(x(q)) = φ(q) exactly for every tool orientation: the contact point
+  x(q) the controller regulates is on the scenario's surface exactly when the sphere touches the
+  wall geom.
+- **Contact.** One explicit contact pair (tip, wall) per constraint row (a
+  :class:`~forcectl.surfaces.PlaneSet` gives one wall per plane) with its own parameters (no mixing
+  of geom properties), elliptic friction cone, ``condim`` 1 (frictionless, as the rigid plant and
+  the controller's model) when ``friction`` = 0, else 3 with Coulomb coefficient μ = ``friction``.
+
+Contact parameters (MuJoCo's soft-constraint model, solref = (t_c, ζ), solimp =
+(d₀, d_w, width, mid, power)), chosen for a **stiff wall**:
+
+- ``solref = (0.002, 1.0)`` (the scenario default is t_c = 2h): t_c = 2h is the smallest time
+  constant MuJoCo accepts (below 2h its ``refsafe`` rule clamps it, because the step would
+  ring); ζ = 1 is
+  critical damping, so an impact does not bounce. The contact's own dynamics (≈ 500 rad/s)
+  are then far faster than the controller's 7 ms sampling.
+- ``solimp = (0.99, 0.999, 0.001, 0.5, 2)``: impedance d from 0.99 at zero penetration to 0.999
+  at 1 mm. In static equilibrium the soft constraint penetrates by about
+  r = (1 − d)/d · d_w² t_c² · a₀, with a₀ = J_φH⁻¹J_φᵀ λ the normal acceleration the push would
+  cause without the wall. On the A465 at the paper's start pose (J_φH⁻¹J_φᵀ ≈ 0.063 kg⁻¹) this
+  predicts 1.1e-7 m at 45 N; measured (holding g − J_φᵀλ_d for 2 s): λ = 45.01 N, penetration
+  1.07e-7 m, i.e. a wall of ≈ 4e8 N/m — practically rigid, as the paper's wall and the rigid
+  plant. MuJoCo's defaults (solref 0.02, solimp 0.9/0.95) measured ≈ 2.6e6 N/m, 160× softer.
+- The pair's detection ``margin`` is :data:`CONTACT_MARGIN` = 1 nm, so a start point computed by
+  IK to 1e-13 m is seen in contact from the first sample (the wall is effectively 1 nm further
+  out, 1 % of the static penetration).
+- Friction (μ > 0): the friction directions use ``solref`` too unless ``friction_solref`` is
+  given, i.e. stiff stiction. With it the paper's controller meets genuine stick–slip: on
+  ``a465-paper`` with μ = 0.1 and no joint friction, RMS Δλ ≈ 60 N with contact losses;
+  ``friction_solref = (0.1, 1)`` regularises the stiction (RMS Δλ ≈ 3.5 N, as the compliant
+  plant's regularised friction), and with the joints' Coulomb friction on as well the
+  motion is damped enough that RMS Δλ ≈ 0.4 N even with stiff stiction. Frictionless is the
+  default, like the rigid plant and the controller's model.
+
+Integrator: ``implicitfast`` (default) — MuJoCo's recommended semi-implicit Euler, with the
+velocity-dependent passive forces (the viscous friction D) integrated implicitly and the
+constraint forces from the soft-constraint model at the start of each step, which is the step
+solref/solimp and ``refsafe`` are designed for; or ``RK4`` (4th order, the constraint forces
+recomputed at each stage). On ``a465-paper`` (t ∈ [17, 18] s) they agree to three digits:
+RMS Δλ 3.248e-4 N (implicitfast) against 3.249e-4 N (RK4); implicitfast is the cheaper.
+
+Torque enters as ``qfrc_applied`` = τ held over the controller period (zero-order hold); torque
+saturation belongs to the loop's actuator model, not here. MuJoCo's joint limits (from the URDF)
+are kept as mechanical stops. The force returned is read from MuJoCo (``mj_contactForce`` in the
+contact frame, rotated to the world frame); λᵢ ≥ 0 is the normal component of the contact
+force on wall i. :meth:`measure` gives exact q and λ, which the loop's sensor models (if any) then
+corrupt like any plant's.
+
+MuJoCo is an optional dependency (``pip install 'forcectl[mujoco]'``); without it, building this
+plant raises :class:`~forcectl.errors.DependencyError`. This module imports MuJoCo lazily.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+from ..errors import DependencyError, ModelError
+from ..robot import RobotModel
+from ..surfaces import Constraint, Plane, PlaneSet, Sphere, Surface
+from .base import Measurement, PlantEvent, PlantState
+
+if TYPE_CHECKING:  # pragma: no cover
+    import mujoco as _mj
+
+__all__ = ["MujocoContactPlant", "build_mujoco_model", "import_mujoco", "DEFAULT_SOLREF", "DEFAULT_SOLIMP",
+           "INTEGRATORS"]
+
+#: (time constant t_c = 2h at h = 1 ms, damping ratio ζ = 1): see the module docstring
+DEFAULT_SOLREF: tuple[float, float] = (0.002, 1.0)
+#: (d₀, d_width, width, midpoint, power): see the module docstring
+DEFAULT_SOLIMP: tuple[float, float, float, float, float] = (0.99, 0.999, 0.001, 0.5, 2.0)
+#: integrator names accepted by :class:`MujocoContactPlant`
+INTEGRATORS = ("implicitfast", "RK4")
+
+#: contact detection margin (m): a start point computed by IK to 1e-13 m may lie a hair off the wall;
+#: 1 nm (vs ≈ 1e-7 m static penetration at 45 N) makes MuJoCo see that contact from the first sample
+CONTACT_MARGIN = 1e-9
+
+_TIP, _WALL = "forcectl_tool_tip", "forcectl_wall"
+
+
+def import_mujoco() -> Any:
+    """The ``mujoco`` module, or a :class:`DependencyError` saying how to install it."""
+    try:
+        import mujoco
+    except ImportError as exc:
+        raise DependencyError(
+            "the MuJoCo plant (plant.type: mujoco, --plant mujoco) needs the 'mujoco' package, "
+            f"which is not installed ({exc}): pip install 'forcectl[mujoco]'"
+        ) from exc
+    return mujoco
+
+
+def _walls(surface: Surface | None) -> list[Plane | Sphere]:
+    """One MuJoCo wall per constraint row ψᵢ: a Plane, each plane of a PlaneSet, an outside Sphere."""
+    if surface is None:
+        return []
+    if isinstance(surface, Plane):
+        return [surface]
+    if isinstance(surface, PlaneSet):
+        return list(surface.planes)
+    if isinstance(surface, Sphere) and surface.sign > 0:
+        return [surface]
+    raise ModelError(f"the MuJoCo plant supports planes and spheres with the robot outside, not "
+                     f"{surface.describe()}")
+
+
+def _pin_joint_index(robot: RobotModel) -> dict[str, int]:
+    m = robot.model
+    return {m.names[i]: i for i in range(1, m.njoints)}
+
+
+def build_mujoco_model(
+    robot: RobotModel,
+    surface: Surface | None,
+    *,
+    h: float = 1e-3,
+    tip_radius: float = 0.005,
+    coulomb: bool = False,
+    friction: float = 0.0,
+    solref: Sequence[float] = DEFAULT_SOLREF,
+    solimp: Sequence[float] = DEFAULT_SOLIMP,
+    integrator: str = "implicitfast",
+    friction_solref: Sequence[float] | None = None,
+) -> tuple["_mj.MjModel", np.ndarray]:
+    """Compile the MuJoCo model of ``robot`` (its URDF, its parameters) against ``surface``.
+
+    Parameters
+    ----------
+    robot
+        The plant's robot model; ``robot.source`` must be the URDF it was built from.
+    surface
+        The wall (``Plane``, or ``Sphere`` with the robot outside); ``None`` for free space.
+    h
+        MuJoCo timestep (s).
+    tip_radius
+        Radius r of the rounded tool tip (m), centred on the contact frame.
+    coulomb
+        Carry the robot's Coulomb friction over as MuJoCo ``frictionloss``.
+    friction
+        Contact Coulomb coefficient μ (0: frictionless contact, ``condim`` 1).
+    solref, solimp
+        MuJoCo contact parameters of the tip–wall pair (module docstring).
+    integrator
+        ``"implicitfast"`` or ``"RK4"``.
+
+    Returns
+    -------
+    model, qpos_address
+        The compiled ``MjModel`` and, for Pinocchio's joint order, each joint's ``qpos``/``qvel``
+        address in MuJoCo.
+
+    Raises
+    ------
+    DependencyError
+        MuJoCo is not installed.
+    ModelError
+        No URDF, a joint MuJoCo does not see as a hinge, an unsupported surface, a bad parameter.
+    """
+    mujoco = import_mujoco()
+    if integrator not in INTEGRATORS:
+        raise ModelError(f"MuJoCo integrator {integrator!r} is not supported; choose one of {list(INTEGRATORS)}")
+    if not h > 0:
+        raise ModelError(f"MuJoCo timestep h must be positive (got {h})")
+    if not tip_radius > 0:
+        raise ModelError(f"tool-tip radius must be positive (got {tip_radius})")
+    if friction < 0:
+        raise ModelError(f"contact friction coefficient must be ≥ 0 (got {friction})")
+    src = Path(robot.source) if robot.source else None
+    if src is None or src.suffix.lower() != ".urdf" or not src.is_file():
+        raise ModelError(f"{robot.name}: the MuJoCo plant loads the robot's URDF, but the model's source "
+                         f"{robot.source!r} is not a URDF file")
+    try:
+        spec = mujoco.MjSpec.from_file(str(src))
+    except Exception as exc:  # MuJoCo raises ValueError on parse errors
+        raise ModelError(f"MuJoCo cannot load {src}: {exc}") from exc
+
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    spec.compiler.fusestatic = True
+    spec.compiler.discardvisual = False  # (the URDF default is True: it would drop the contact-free tip in free space)
+    for g in list(spec.geoms):  # visual/collision geometry of the URDF: no mass, no contact, no mesh files
+        spec.delete(g)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
+
+    pm = robot.model
+    pin_index = _pin_joint_index(robot)
+    seen: set[str] = set()
+    body_of_joint: dict[int, Any] = {}
+    for b in spec.bodies:
+        if b.name == "world":
+            continue
+        joints = list(b.joints)
+        if not joints:  # static: lumped into its moving parent by Pinocchio already
+            b.mass = 0.0
+            b.ipos = [0.0, 0.0, 0.0]
+            b.inertia = [0.0, 0.0, 0.0]
+            b.fullinertia = [np.nan] * 6
+            b.explicitinertial = False
+            continue
+        if len(joints) > 1:
+            raise ModelError(f"{robot.name}: MuJoCo body {b.name!r} has {len(joints)} joints; one expected")
+        js = joints[0]
+        if js.name not in pin_index:
+            raise ModelError(f"{robot.name}: MuJoCo joint {js.name!r} is not in the Pinocchio model "
+                             f"({list(pin_index)})")
+        if js.type != mujoco.mjtJoint.mjJNT_HINGE:
+            raise ModelError(f"{robot.name}: joint {js.name!r} is not a hinge in MuJoCo")
+        i = pin_index[js.name]
+        seen.add(js.name)
+        body_of_joint[i] = b
+        Y = pm.inertias[i]
+        I = np.asarray(Y.inertia, dtype=float)
+        b.mass = float(Y.mass)
+        b.ipos = np.asarray(Y.lever, dtype=float)
+        b.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+        b.explicitinertial = True
+        iv = pm.joints[i].idx_v
+        js.armature = float(pm.armature[iv])
+        js.damping = [float(robot.damping[iv]), 0.0, 0.0]
+        js.frictionloss = float(robot.coulomb_friction[iv]) if coulomb else 0.0
+        js.solref_friction = [float(solref[0]), float(solref[1])]
+    missing = sorted(set(pin_index) - seen)
+    if missing:
+        raise ModelError(f"{robot.name}: joints {missing} of the Pinocchio model are missing in MuJoCo's model")
+
+    spec.option.timestep = float(h)
+    spec.option.gravity = np.asarray(pm.gravity.linear, dtype=float)
+    spec.option.integrator = (mujoco.mjtIntegrator.mjINT_IMPLICITFAST if integrator == "implicitfast"
+                              else mujoco.mjtIntegrator.mjINT_RK4)
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+
+    # tool tip: a sphere centred on the contact frame, on the body of the frame's parent joint
+    frame = pm.frames[robot.frame_id]
+    if frame.parentJoint == 0:
+        raise ModelError(f"{robot.name}: contact frame {robot.contact_frame!r} is fixed to the world")
+    tip = body_of_joint[frame.parentJoint].add_geom()
+    tip.name = _TIP
+    tip.type = mujoco.mjtGeom.mjGEOM_SPHERE
+    tip.size = [float(tip_radius), 0.0, 0.0]
+    tip.pos = np.asarray(frame.placement.translation, dtype=float)
+    tip.contype = 0
+    tip.conaffinity = 0
+
+    mu = float(friction)
+    for i, wall_surface in enumerate(_walls(surface)):
+        wall = spec.worldbody.add_geom()
+        wall.name = f"{_WALL}{i}"
+        wall.contype = 0
+        wall.conaffinity = 0
+        if isinstance(wall_surface, Plane):
+            n = wall_surface.normal
+            wall.type = mujoco.mjtGeom.mjGEOM_PLANE
+            wall.size = [0.0, 0.0, 0.05]  # infinite plane
+            wall.pos = wall_surface.point - tip_radius * n
+            quat = np.zeros(4)
+            mujoco.mju_quatZ2Vec(quat, n)  # the plane's local +z is the free side
+            wall.quat = quat
+        else:  # Sphere, robot outside
+            if wall_surface.radius <= tip_radius:
+                raise ModelError(f"sphere surface radius {wall_surface.radius} m must exceed the tool-tip radius "
+                                 f"{tip_radius} m")
+            wall.type = mujoco.mjtGeom.mjGEOM_SPHERE
+            wall.size = [wall_surface.radius - tip_radius, 0.0, 0.0]
+            wall.pos = wall_surface.center
+        spec.add_pair(name=f"forcectl_contact{i}", geomname1=_TIP, geomname2=wall.name,
+                      condim=3 if mu > 0 else 1, friction=[mu, mu, 0.0, 0.0, 0.0], margin=CONTACT_MARGIN,
+                      solref=[float(solref[0]), float(solref[1])], solimp=[float(x) for x in solimp],
+                      solreffriction=[0.0, 0.0] if friction_solref is None else [float(v) for v in friction_solref])
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise ModelError(f"MuJoCo cannot compile the model of {robot.name}: {exc}") from exc
+    adr = np.empty(robot.n, dtype=int)
+    for name, i in pin_index.items():
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        adr[pm.joints[i].idx_q] = model.jnt_qposadr[jid]
+    if not np.array_equal(np.sort(adr), np.arange(robot.n)) or model.nq != robot.n or model.nv != robot.n:
+        raise ModelError(f"{robot.name}: MuJoCo's joints ({model.nq}) do not map one-to-one onto the model's "
+                         f"{robot.n}")
+    return model, adr
+
+
+class MujocoContactPlant:
+    """The manipulator and its wall simulated by MuJoCo (module docstring), torque held over ``dt``.
+
+    Parameters
+    ----------
+    robot
+        The plant's own robot model (loaded from a URDF; its inertias, armature, D, F_c are used).
+    constraint
+        The plant's constraint (built on ``robot``); its surface becomes the wall. ``None`` for a
+        robot in free space.
+    q0, qdot0
+        Initial state (on the surface, or at a home pose in free space).
+    h
+        MuJoCo timestep (s); ``dt`` of :meth:`step` must be a whole multiple of it.
+    coulomb
+        Apply the robot's Coulomb friction (MuJoCo ``frictionloss``), unmodelled by the controller.
+    tip_radius
+        Radius of the rounded tool tip (m).
+    friction
+        Contact Coulomb coefficient μ (0: frictionless).
+    solref, solimp
+        Contact parameters (defaults :data:`DEFAULT_SOLREF`, :data:`DEFAULT_SOLIMP`).
+    integrator
+        ``"implicitfast"`` (default) or ``"RK4"``.
+    tau0
+        Torque held before the first :meth:`step` (what the measurement at t0 sees).
+    t0
+        Initial time (s).
+    check_tolerance
+        Construction check: MuJoCo's contact point and mass matrix must agree with Pinocchio's at
+        q0 within this tolerance (m, kg·m²), else :class:`ModelError` (a URDF the two parse
+        differently).
+
+    Notes
+    -----
+    Events: ``contact_lost`` when the tip leaves the wall (no active contact or zero normal
+    force), ``contact_made`` when it touches again; checked at every MuJoCo step, stamped with the
+    time of the state at which MuJoCo evaluated the contact.
+    """
+
+    name = "mujoco"
+
+    def __init__(
+        self,
+        robot: RobotModel,
+        constraint: Constraint | None,
+        q0: np.ndarray,
+        qdot0: np.ndarray | None = None,
+        *,
+        h: float = 1e-3,
+        coulomb: bool = False,
+        tip_radius: float = 0.005,
+        friction: float = 0.0,
+        solref: Sequence[float] = DEFAULT_SOLREF,
+        solimp: Sequence[float] = DEFAULT_SOLIMP,
+        integrator: str = "implicitfast",
+        friction_solref: Sequence[float] | None = None,
+        tau0: np.ndarray | None = None,
+        t0: float = 0.0,
+        check_tolerance: float = 1e-9,
+    ) -> None:
+        self._mj = mujoco = import_mujoco()
+        if constraint is not None and constraint.robot is not robot:
+            raise ModelError("the plant's constraint must be built on the plant's own robot model")
+        self.robot = robot
+        self.constraint = constraint
+        self.surface = constraint.surface if constraint is not None else None
+        self.n = robot.n
+        self.m = constraint.m if constraint is not None else 0
+        self.h = float(h)
+        self.tip_radius = float(tip_radius)
+        self.model, self._adr = build_mujoco_model(
+            robot, self.surface, h=h, tip_radius=tip_radius, coulomb=coulomb, friction=friction,
+            solref=solref, solimp=solimp, integrator=integrator, friction_solref=friction_solref)
+        self.data = mujoco.MjData(self.model)
+        self._tip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, _TIP)
+        #: MuJoCo geom id of the wall of constraint row i
+        self._walls = {mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{_WALL}{i}"): i
+                       for i in range(len(_walls(self.surface)))}
+        self._f6 = np.zeros(6)
+        self.t = float(t0)
+        self.data.time = self.t
+        q0 = np.asarray(q0, dtype=float).reshape(self.n)
+        self.data.qpos[self._adr] = q0
+        self.data.qvel[self._adr] = 0.0 if qdot0 is None else np.asarray(qdot0, dtype=float).reshape(self.n)
+        self.tau = np.zeros(self.n) if tau0 is None else np.array(tau0, dtype=float).reshape(self.n)
+        self.data.qfrc_applied[self._adr] = self.tau
+        self.events: list[PlantEvent] = []
+        self.lam = np.zeros(self.m)
+        self._force = np.zeros(3)
+        self._ncon = 0
+        mujoco.mj_forward(self.model, self.data)
+        self._check(q0, check_tolerance)
+        self._read()
+        self._touching = self._touching_now()
+
+    # ------------------------------------------------------------------ checks
+    def _check(self, q0: np.ndarray, tol: float) -> None:
+        """MuJoCo and Pinocchio must agree on x(q0) and H(q0) (same URDF, same parameters)."""
+        x_mj = self.data.geom_xpos[self._tip]
+        x_pin = self.robot.contact_point(q0)
+        if np.abs(x_mj - x_pin).max() > tol:
+            raise ModelError(f"{self.robot.name}: MuJoCo places the contact point at {np.round(x_mj, 9).tolist()} m, "
+                             f"Pinocchio at {np.round(x_pin, 9).tolist()} m (q0 = {np.round(q0, 6).tolist()})")
+        H = self.mass_matrix()
+        H_pin = self.robot.inertia(q0)
+        err = float(np.abs(H - H_pin).max())
+        if err > tol * max(1.0, float(np.abs(H_pin).max())):
+            raise ModelError(f"{self.robot.name}: MuJoCo's mass matrix differs from Pinocchio's by {err:.3g} kg·m² "
+                             f"at q0: the inertias were not carried over")
+
+    def mass_matrix(self) -> np.ndarray:
+        """MuJoCo's dense H(q) at the current state, in Pinocchio's joint order (armature included).
+
+        Uses ``mj_fullM`` on the sparse ``d.M`` (MuJoCo ≥ 4; needs a forward pass at this state).
+        """
+        M = np.zeros((self.model.nv, self.model.nv))
+        self._mj.mj_fullM(self.model, self.data, M)
+        a = self._adr
+        return M[np.ix_(a, a)]
+
+    def bias_forces(self) -> np.ndarray:
+        """MuJoCo's ``qfrc_bias`` = C(q,q̇)q̇ + g(q) at the current state, Pinocchio's joint order."""
+        return np.array(self.data.qfrc_bias[self._adr])
+
+    def set_state(self, q: np.ndarray, qdot: np.ndarray) -> None:
+        """Put the plant at (q, q̇) with the held torque and evaluate (for analysis and tests)."""
+        self.data.qpos[self._adr] = q
+        self.data.qvel[self._adr] = qdot
+        self._mj.mj_forward(self.model, self.data)
+        self._read()
+
+    # ------------------------------------------------------------------ simulation
+    def _contact(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """From MuJoCo's contacts: λ (normal force of each wall row, ≥ 0), the total force the robot
+        exerts on the walls (world frame) and the number of tip–wall contacts."""
+        d, f6 = self.data, self._f6
+        lam = np.zeros(self.m)
+        total = np.zeros(3)
+        count = 0
+        for k in range(d.ncon):
+            c = d.contact[k]
+            if c.exclude != 0 or c.efc_address < 0:
+                continue
+            g1, g2 = int(c.geom[0]), int(c.geom[1])
+            if g1 == self._tip and g2 in self._walls:
+                row, sign = self._walls[g2], 1.0
+            elif g2 == self._tip and g1 in self._walls:
+                row, sign = self._walls[g1], -1.0
+            else:
+                continue
+            self._mj.mj_contactForce(self.model, d, k, f6)
+            # contact frame rows: the normal (from geom1 to geom2) and two tangents; f6[:3] is the
+            # force geom1 exerts on geom2 in that frame, f6[0] ≥ 0 its normal component
+            total += sign * (c.frame.reshape(3, 3).T @ f6[:3])
+            lam[row] += f6[0]
+            count += 1
+        return lam, total, count
+
+    def _read(self) -> None:
+        d = self.data
+        self.q = np.array(d.qpos[self._adr])
+        self.qdot = np.array(d.qvel[self._adr])
+        self._x = np.array(d.geom_xpos[self._tip])
+        if self.surface is not None:
+            self._phi = self.surface.value(self._x)
+            self.lam, self._force, self._ncon = self._contact()
+        else:
+            self._phi = np.zeros(0)
+            self._force = np.zeros(3)
+            self._ncon = 0
+
+    def _touching_now(self) -> bool:
+        """In contact: every wall row pushes back (λᵢ > 0)."""
+        return self._ncon > 0 and bool(np.all(self.lam > 0.0))
+
+    def _update_touching(self, t: float) -> None:
+        touching = self._touching_now()
+        if touching != self._touching:
+            phi = self.surface.value(np.array(self.data.geom_xpos[self._tip]))
+            if touching:
+                self.events.append(PlantEvent(t, "contact_made", f"tool tip touches the wall, "
+                                              f"λ = {np.round(self.lam, 4).tolist()} N, φ = {np.round(phi, 9).tolist()} m"))
+            else:
+                self.events.append(PlantEvent(t, "contact_lost", f"tool tip left the wall, "
+                                              f"λ = {np.round(self.lam, 4).tolist()} N, φ = {np.round(phi, 9).tolist()} m"))
+            self._touching = touching
+
+    def step(self, tau: np.ndarray, dt: float) -> None:
+        """Hold τ over [t, t + dt); dt must be a whole number of MuJoCo steps h."""
+        k = dt / self.h
+        nsteps = int(round(k))
+        if nsteps < 1 or abs(k - nsteps) > 1e-9 * max(1.0, k):
+            raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
+        mj, m, d = self._mj, self.model, self.data
+        self.tau = np.array(tau, dtype=float).reshape(self.n)
+        d.qfrc_applied[self._adr] = self.tau
+        for j in range(nsteps):
+            mj.mj_step(m, d)
+            if not np.all(np.isfinite(d.qvel)):
+                break
+            if j > 0 and self.surface is not None:
+                # mj_step's forward pass evaluated the contact at the state of t + j h (the state
+                # the previous step reached; approximately so for RK4, whose last stage is
+                # evaluated at a predicted state): track loss/re-contact at MuJoCo's resolution
+                self.lam, _, self._ncon = self._contact()
+                self._update_touching(self.t + j * self.h)
+        self.t += nsteps * self.h
+        d.time = self.t
+        mj.mj_forward(m, d)  # contact force and λ at the current state with the held torque
+        self._read()
+        if self.surface is not None:
+            self._update_touching(self.t)
+
+    def measure(self) -> Measurement:
+        """Exact joint positions and normal force λ (sensor models are applied by the loop)."""
+        return Measurement(q=self.q.copy(), force=self.lam.copy())
+
+    def truth(self) -> PlantState:
+        """q, q̇, λ ≥ 0, φ = ψ(x) (signed distance of the tip point to the surface), x, and the force
+        vector the robot exerts on the surface (world frame, from MuJoCo)."""
+        pen = float(max(0.0, -float(self._phi.min()))) if self._phi.size else 0.0
+        return PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=self._x,
+                          force=self._force, extra={"penetration": pen, "contacts": float(self._ncon)})
