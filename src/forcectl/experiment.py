@@ -76,9 +76,23 @@ def _robot(sc: Scenario) -> RobotModel:
 
 
 def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | None, jref, force,
-                    q_hat0: np.ndarray, qdot_o0: np.ndarray) -> Any:
-    """The controller named by ``sc.controller.type``, on the controller's own model."""
+                    q_hat0: np.ndarray, qdot_o0: np.ndarray,
+                    tachometer: Callable[[], np.ndarray] | None = None) -> Any:
+    """The controller named by ``sc.controller.type``, on the controller's own model.
+
+    ``tachometer`` (a callable returning q̇) is the velocity sensor of the ``full_state`` baseline;
+    :func:`build` binds it to the plant's true velocity. The baselines are built by
+    :func:`forcectl.control.factory.make_baseline`.
+    """
     c = sc.controller
+    if c.type != "hybrid_observer":
+        from .control.factory import make_baseline
+
+        try:
+            return make_baseline(c, robot, constraint, jref, force, sc.timing.T, qdot0=qdot_o0,
+                                 tachometer=tachometer)
+        except ModelError as exc:
+            raise ScenarioError([("controller", str(exc))]) from None
     gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
                           k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
     try:
@@ -151,11 +165,18 @@ def build(scenario: Scenario) -> Experiment:
         raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
     z0 = np.broadcast_to(np.asarray(sc.initial.observation_error, dtype=float), (rc.n,)).astype(float)
     qdo0 = np.broadcast_to(np.asarray(sc.initial.velocity_estimate, dtype=float), (rc.n,)).astype(float)
-    controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0)
+    plants: list[Any] = []  # the plant is built below; the tachometer reads it at run time
+
+    def tachometer() -> np.ndarray:
+        """The plant's true q̇: the ideal velocity sensor of the ``full_state`` baseline only."""
+        return np.array(plants[0].truth().qdot, dtype=float)
+
+    controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0, tachometer=tachometer)
     tau0 = None
     if sc.initial.hold_torque:
         tau0 = rp.gravity(q0) - cp.jacobian(q0).T @ force(sc.timing.t_start)
     plant = make_plant(sc, rp, cp, q0, tau0)
+    plants.append(plant)
     push = -surface.gradient(rp.contact_point(q0))[0]
     meta = {
         "scenario": sc.name,
