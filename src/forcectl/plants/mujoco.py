@@ -105,6 +105,11 @@ INTEGRATORS = ("implicitfast", "RK4")
 #: 1 nm (vs ≈ 1e-7 m static penetration at 45 N) makes MuJoCo see that contact from the first sample
 CONTACT_MARGIN = 1e-9
 
+#: a loss of contact is an event once the tip is this far off the wall (m). The stiff soft contact
+#: can bounce by a few nanometres for a MuJoCo step (seen with contact friction while the free-motion
+#: controller presses the tool into the wall before t_i); such bounces stay in the time series only.
+SEPARATION_EVENT = 1e-6
+
 _TIP, _WALL = "forcectl_tool_tip", "forcectl_wall"
 
 
@@ -345,9 +350,9 @@ class MujocoContactPlant:
 
     Notes
     -----
-    Events: ``contact_lost`` when the tip leaves the wall (no active contact or zero normal
-    force), ``contact_made`` when it touches again; checked at every MuJoCo step, stamped with the
-    time of the state at which MuJoCo evaluated the contact.
+    Events: ``contact_lost`` when the tip has left the wall (no pushing contact) by more than
+    :data:`SEPARATION_EVENT` = 1 µm, ``contact_made`` when it pushes on the wall again; checked at
+    every MuJoCo step, stamped with the time of the state at which MuJoCo evaluated the contact.
     """
 
     name = "mujoco"
@@ -487,16 +492,20 @@ class MujocoContactPlant:
         return self._ncon > 0 and bool(np.all(self.lam > 0.0))
 
     def _update_touching(self, t: float) -> None:
+        """Log ``contact_made`` when the wall pushes back again after a logged loss, ``contact_lost``
+        when the tip is off the wall by more than :data:`SEPARATION_EVENT` (hysteresis)."""
         touching = self._touching_now()
-        if touching != self._touching:
-            phi = self.surface.value(np.array(self.data.geom_xpos[self._tip]))
-            if touching:
-                self.events.append(PlantEvent(t, "contact_made", f"tool tip touches the wall, "
-                                              f"λ = {np.round(self.lam, 4).tolist()} N, φ = {np.round(phi, 9).tolist()} m"))
-            else:
-                self.events.append(PlantEvent(t, "contact_lost", f"tool tip left the wall, "
-                                              f"λ = {np.round(self.lam, 4).tolist()} N, φ = {np.round(phi, 9).tolist()} m"))
-            self._touching = touching
+        if touching == self._touching:
+            return
+        phi = self.surface.value(np.array(self.data.geom_xpos[self._tip]))
+        if touching:
+            self.events.append(PlantEvent(t, "contact_made", f"tool tip touches the wall, "
+                                          f"λ = {np.round(self.lam, 4).tolist()} N, φ = {np.round(phi, 9).tolist()} m"))
+            self._touching = True
+        elif float(phi.min()) > SEPARATION_EVENT:
+            self.events.append(PlantEvent(t, "contact_lost", f"tool tip left the wall: φ = "
+                                          f"{np.round(phi, 9).tolist()} m > {SEPARATION_EVENT:g} m, λ = 0"))
+            self._touching = False
 
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of MuJoCo steps h."""
@@ -530,7 +539,12 @@ class MujocoContactPlant:
 
     def truth(self) -> PlantState:
         """q, q̇, λ ≥ 0, φ = ψ(x) (signed distance of the tip point to the surface), x, and the force
-        vector the robot exerts on the surface (world frame, from MuJoCo)."""
+        vector the robot exerts on the surface (world frame, from MuJoCo).
+
+        ``extra["drift"]`` is the deepest penetration max(0, −φ) (m): what the loop's ``max_drift``
+        bounds on this unilateral plant (being away from the wall, e.g. during an approach, is not a
+        drift); ``extra["contacts"]`` the number of active tip–wall contacts.
+        """
         pen = float(max(0.0, -float(self._phi.min()))) if self._phi.size else 0.0
         return PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=self._x,
-                          force=self._force, extra={"penetration": pen, "contacts": float(self._ncon)})
+                          force=self._force, extra={"drift": pen, "penetration": pen, "contacts": float(self._ncon)})
