@@ -339,6 +339,9 @@ class MujocoContactPlant:
         Contact parameters (defaults :data:`DEFAULT_SOLREF`, :data:`DEFAULT_SOLIMP`).
     integrator
         ``"implicitfast"`` (default) or ``"RK4"``.
+    friction_solref
+        solref of the friction directions (``None``: the contact's ``solref``, stiff stiction; a
+        longer time constant regularises stick–slip, see the module docstring).
     tau0
         Torque held before the first :meth:`step` (what the measurement at t0 sees).
     t0
