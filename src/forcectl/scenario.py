@@ -315,6 +315,114 @@ PlantSpec = Annotated[
 ]
 
 
+def _nonnegative(v: Vec) -> Vec:
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        raise ValueError("must not be empty")
+    for x in vals:
+        if not np.isfinite(x) or x < 0:
+            raise ValueError(f"must be >= 0 (got {x})")
+    return v
+
+
+class EncoderSpec(_Strict):
+    """Joint encoders (sensors.py): q_meas = ρ·round((q + n_q)/ρ)."""
+
+    resolution: Vec = Field(0.0, description="quantisation step ρ per joint (rad); 0 = ideal. A465: 1.571e-5")
+    noise: Vec = Field(0.0, description="white noise σ_q added before quantisation (rad)")
+
+    _nonneg = field_validator("resolution", "noise")(classmethod(lambda cls, v: _nonnegative(v)))
+
+
+class ForceSensorSpec(_Strict):
+    """3-axis wrist force sensor (sensors.py): low-pass, delay, bias, noise, quantisation."""
+
+    noise: float = Field(0.0, ge=0, description="white noise σ per axis (N)")
+    resolution: float = Field(0.0, ge=0, description="quantisation step per axis (N); 0 = none")
+    bias: Vec = Field(0.0, description="constant offset (N): one number for all axes or [bx, by, bz] (world axes)")
+    cutoff: float | None = Field(None, gt=0, description="first-order low-pass cut-off (Hz); null = no filter")
+    delay: float = Field(0.0, ge=0, description="transport delay (s); a whole number of samples of timing.T")
+
+    @field_validator("bias")
+    @classmethod
+    def _bias(cls, v: Vec) -> Vec:
+        vals = v if isinstance(v, list) else [v]
+        if len(vals) not in (1, 3) or not all(np.isfinite(x) for x in vals):
+            raise ValueError(f"must be one finite number or three (got {v})")
+        return v
+
+
+class SensorsSpec(_Strict):
+    """What the controller's measurements go through; absent = ideal sensors."""
+
+    seed: int = Field(0, ge=0, description="seed of all sensor noise (same seed, same run)")
+    encoder: EncoderSpec = EncoderSpec()
+    force: ForceSensorSpec = ForceSensorSpec()
+
+
+class ActuatorsSpec(_Strict):
+    """Torque saturation (sensors.py); the saturated time goes into the metrics."""
+
+    saturate: bool = Field(True, description="clip the commanded torque at the limits")
+    torque_limits: list[float] | None = Field(None, description="per joint (N·m); null = the plant robot's limits")
+
+    @field_validator("torque_limits")
+    @classmethod
+    def _lim(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None:
+            _positive(v)
+        return v
+
+
+class PerturbSpec(_Strict):
+    """Random model error: each factor is multiplied by 1 + r·u, u ~ U(−1, 1) from ``seed``."""
+
+    seed: int = Field(0, ge=0)
+    mass: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link masses")
+    inertia: float = Field(0.0, ge=0, lt=1)
+    com: float = Field(0.0, ge=0, lt=1)
+    armature: float = Field(0.0, ge=0, lt=1)
+    damping: float = Field(0.0, ge=0, lt=1)
+    coulomb: float = Field(0.0, ge=0, lt=1)
+
+
+class ModelScaleSpec(_Strict):
+    """Scale factors of one robot model (model_error.py): a number, or one per link / joint."""
+
+    mass: Vec = Field(1.0, description="link masses")
+    inertia: Vec = Field(1.0, description="link rotational inertias about the centre of mass")
+    com: Vec = Field(1.0, description="centre-of-mass levers")
+    armature: Vec = Field(1.0, description="reflected motor inertias")
+    damping: Vec = Field(1.0, description="viscous friction D")
+    coulomb: Vec = Field(1.0, description="Coulomb friction")
+    perturb: PerturbSpec | None = None
+
+    _pos = field_validator("mass", "inertia")(classmethod(lambda cls, v: _positive(v)))
+    _nonneg = field_validator("com", "armature", "damping", "coulomb")(classmethod(lambda cls, v: _nonnegative(v)))
+
+
+class ModelErrorSpec(_Strict):
+    """The plant's and the controller's robot models, each scaled from the nominal one."""
+
+    plant: ModelScaleSpec = ModelScaleSpec()
+    controller: ModelScaleSpec = ModelScaleSpec()
+
+
+class ApproachSpec(_Strict):
+    """Start in free space at ``home``; free-motion (m = 0) observer control until t_i, then force control.
+
+    The move runs from timing.t_start for ``duration`` s to the start of the path pushed ``press`` m
+    beyond the surface (so that contact is made despite position errors), and holds there until
+    reference.t_i, when the controller switches to hybrid force control (experiment.py).
+    """
+
+    home: list[float] = Field(min_length=1, description="joint home pose (rad)")
+    path: Literal["cartesian", "joint"] = Field(
+        "cartesian", description="cartesian: straight line of the contact point (IK); joint: joint-space quintic")
+    duration: float = Field(gt=0, description="duration of the move (s), from timing.t_start")
+    press: float = Field(0.002, ge=0, description="end point beyond the surface along its inward normal (m)")
+
+
 class TimingSpec(_Strict):
     T: float = Field(0.007, gt=0, description="controller sample time (s)")
     t_start: float
@@ -360,6 +468,10 @@ class Scenario(_Strict):
     initial: InitialSpec = InitialSpec()
     metrics: MetricsSpec = MetricsSpec()
     limits: LimitsSpec = LimitsSpec()
+    sensors: SensorsSpec | None = Field(None, description="encoder and force-sensor models; null = ideal")
+    actuators: ActuatorsSpec | None = Field(None, description="torque saturation; null = none")
+    model_error: ModelErrorSpec | None = Field(None, description="scale / perturb the plant's and controller's models")
+    approach: ApproachSpec | None = Field(None, description="free-space approach from a home pose before t_i")
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
 
@@ -369,6 +481,23 @@ class Scenario(_Strict):
         k = T / h
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
             raise FieldProblem("timing.T", f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
+        return self
+
+    @model_validator(mode="after")
+    def _testbed_consistent(self) -> "Scenario":
+        T = self.timing.T
+        if self.sensors is not None:
+            d = self.sensors.force.delay / T
+            if abs(d - round(d)) > 1e-9 * max(1.0, d):
+                raise FieldProblem("sensors.force.delay", f"{self.sensors.force.delay:g} s is not a whole number of "
+                                                          f"samples of timing.T = {T:g} s ({d:.4g} samples)")
+        if self.approach is not None:
+            t_i, t0 = self.reference.t_i, self.timing.t_start
+            if t0 >= t_i:
+                raise FieldProblem("approach", f"an approach needs timing.t_start ({t0:g}) before reference.t_i ({t_i:g})")
+            if t0 + self.approach.duration > t_i + 1e-12:
+                raise FieldProblem("approach.duration", f"the move ({self.approach.duration:g} s from t_start = "
+                                                        f"{t0:g} s) must end by reference.t_i = {t_i:g} s")
         return self
 
     # ------------------------------------------------------------------ I/O

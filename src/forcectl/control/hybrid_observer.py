@@ -22,10 +22,15 @@ observer-based tracking controller (Q = I, no J⁺ or force terms).
 Implementation notes (hot path): H q̈̂_r + C(q,q̇_r)q̇_r + g is one RNEA call; Q and Q̇ are never
 formed: with e = b − J_φa,  q̇_r = a + J⁺e and
 q̈̂_r = u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa), u = q̈_d − Λ(q̇̂ − q̇_d), c = −βJ_φq̇_o + ξΔλ,
-which is (19) expanded with Q = I − J⁺J_φ and Q̇ = −(J̇⁺J_φ + J⁺J̇_φ).
+which is (19) expanded with Q = I − J⁺J_φ and Q̇ = −(J̇⁺J_φ + J⁺J̇_φ). For m = 1, J_φ is a row j,
+A = j·j a scalar, J⁺ = j/A and Ȧ = 2 j̇·j, so the update runs on n-vectors and scalars only; on a
+flat surface ∇ψ is a constant and ψ affine, so nothing of the surface is evaluated per sample.
+D q̇_r + K_R q̇_r is one product with the precomputed D + K_R. The Lyapunov function (37) uses
+½sᵀHs = kinetic energy at velocity s (one Pinocchio call, armature included).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -143,18 +148,16 @@ class HybridObserverController:
         self.joint_reference = joint_reference
         self.force_reference = force_reference
         self._set_constraint(constraint)
-        self.gains = gains.resolved(self.n, self.m)
-        g = self.gains
-        self._Lam = g.Lambda
-        self._Lkd = g.Lambda + g.k_d
-        self._kdLam = g.k_d * g.Lambda
-        self._KR = g.K_R
         self._D = robot.damping.copy()
+        self.gains = gains.resolved(self.n, self.m)
+        self._cache_gains()
         self._qhat = np.array(q_hat0, dtype=float)
         self._qdot_o0 = np.zeros(self.n) if qdot_o0 is None else np.array(qdot_o0, dtype=float)
         self._vo: np.ndarray | None = None
         self._dF = np.zeros(self.m)
         self._model, self._data, self._fid = robot.model, robot.data, robot.frame_id
+        #: take the scalar-A branch of :meth:`update` when m = 1 (False: the general branch, for tests)
+        self._fast_m1 = True
         # logged quantities of the last update
         self.q_hat = self._qhat.copy()
         self.z = np.zeros(self.n)
@@ -171,10 +174,30 @@ class HybridObserverController:
     def _set_constraint(self, constraint: Constraint | None) -> None:
         self.constraint = constraint
         self.m = 0 if constraint is None else constraint.m
+        self._flat = False
         if constraint is not None:
             if constraint.robot is not self.robot:
                 raise ModelError("the controller's constraint must be built on the controller's own robot model")
-            self._surface = constraint.surface
+            self._surface = surf = constraint.surface
+            # flat surface: ∇ψ is constant and ψ affine, ψ(x) = ∇ψᵀx + ψ(0); the gradient rows are
+            # padded to the 6 rows of a frame Jacobian so that J_φ = ∇ψ₆ᵀJ₆ needs no slicing
+            self._flat = bool(surf.flat)
+            if self._flat:
+                G = np.array(surf.gradient(np.zeros(3)), dtype=float).reshape(self.m, 3)
+                self._G = G
+                self._G6 = np.hstack([G, np.zeros((self.m, 3))])
+                self._psi0 = np.asarray(surf.value(np.zeros(3)), dtype=float).reshape(self.m)
+
+    def _cache_gains(self) -> None:
+        """Constants of the law derived from the gains (recomputed when the gains change)."""
+        g = self.gains
+        self._Lam = g.Lambda
+        self._kd = g.k_d
+        self._Lkd = g.Lambda + g.k_d  # Λ + k_d I (25)
+        self._kdLam = g.k_d * g.Lambda  # k_d Λ (26)
+        self._KR = g.K_R
+        self._DKR = self._D + g.K_R  # D q̇_r + K_R q̇_r of (22) in one product
+        self._xi0 = float(g.xi[0]) if self.m == 1 else 0.0
 
     def switch(
         self,
@@ -199,8 +222,7 @@ class HybridObserverController:
         if self.m != old_m and np.asarray(base.xi).size not in (1, self.m):
             base.xi = float(np.asarray(base.xi).reshape(-1)[0])
         self.gains = base.resolved(self.n, self.m)
-        g = self.gains
-        self._Lam, self._Lkd, self._kdLam, self._KR = g.Lambda, g.Lambda + g.k_d, g.k_d * g.Lambda, g.K_R
+        self._cache_gains()
         self._dF = np.zeros(self.m)
         self.delta_F = self._dF.copy()
         self.delta_lambda = np.zeros(self.m)
@@ -214,21 +236,64 @@ class HybridObserverController:
 
     # ------------------------------------------------------------------ the law
     def update(self, t: float, q_measured: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
-        """One sample of (6)–(26): returns τ (22) and advances q̂, v_o, ΔF by explicit Euler over T."""
+        """One sample of (6)–(26): returns τ (22) and advances q̂, v_o, ΔF by explicit Euler over T.
+
+        m = 1 takes a fast branch in which J_φ is a row j and A = jjᵀ a scalar (the same algebra
+        as the general branch, with J⁺ = jᵀ/A and Ȧ = 2 j̇·j); any m > 1 takes the general branch.
+        """
         q = q_measured
         qh = self._qhat
         z = q - qh
         if self._vo is None:  # first sample: v_o(0) such that q̇_o(0) = qdot_o0
-            self._vo = self._qdot_o0 - self.gains.k_d * z
+            self._vo = self._qdot_o0 - self._kd * z
         vo = self._vo
-        qdot_hat = vo + self._Lkd * z
-        qdot_o = vo + self.gains.k_d * z
+        qdot_hat = vo + self._Lkd * z  # (25)
+        qdot_o = vo + self._kd * z  # (16)
         q_d, qdot_d, qddot_d = self.joint_reference(t)
         Lam = self._Lam
         a = qdot_d - Lam * (qh - q_d)
         u = qddot_d - Lam * (qdot_hat - qdot_d)
         model, data = self._model, self._data
-        if self.m == 0:
+        if self.m == 1 and self._fast_m1:
+            g = self.gains
+            fid = self._fid
+            pin.computeJointJacobiansTimeVariation(model, data, q, qdot_o)
+            J6 = pin.getFrameJacobian(model, data, fid, _LWA)  # rows 0..2: J_x
+            dJ6 = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)  # J̇_x[q̇_o]
+            x = pin.updateFramePlacement(model, data, fid).translation
+            if self._flat:
+                g6 = self._G6[0]
+                j = g6.dot(J6)  # J_φ (a row, as a vector)
+                jd = g6.dot(dJ6)  # J̇_φ[q̇_o]
+                phi = self._G[0].dot(x) + self._psi0[0]
+            else:
+                surf = self._surface
+                Jx = J6[:3]
+                grad = surf.gradient(x)[0]
+                j = grad.dot(Jx)
+                jd = grad.dot(dJ6[:3]) + (surf.hessian(x)[0].dot(Jx.dot(qdot_o))).dot(Jx)
+                phi = surf.value(x)[0]
+            iA = 1.0 / j.dot(j)  # A⁻¹, A = J_φJ_φᵀ
+            jp = iA * j  # J⁺
+            lam_d = self.force_reference(t)
+            dF = self._dF
+            dlam = force_measured - lam_d
+            dF0, dl0, kf = dF[0], dlam[0], g.k_f
+            beta, xi = g.beta, self._xi0
+            e = xi * dF0 - beta * phi - j.dot(a)  # e = b − J_φa, b = ṗ_d − βΔp + ξΔF
+            qdot_r = a + e * jp  # (9) = Qa + J⁺b
+            Ae = iA * e
+            # (19): u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa), c = −βJ_φq̇_o + ξΔλ, J̇⁺e = j̇ᵀA⁻¹e − J⁺ȦA⁻¹e
+            qddot_r = u + Ae * jd + (xi * dl0 - beta * j.dot(qdot_o) - j.dot(u) - jd.dot(a)
+                                     - 2.0 * jd.dot(j) * Ae) * jp
+            tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + self._DKR * qdot_r - self._KR * qdot_o
+                   - (lam_d[0] - kf * dF0) * j)  # (22)
+            Minv = pin.computeMinverse(model, data, q)
+            vo_dot = qddot_r + self._kdLam * z + (dl0 + kf * dF0) * Minv.dot(j)  # (26)
+            self.delta_F = dF
+            self._dF = dF + self.T * dlam
+            self.lambda_d = lam_d
+        elif self.m == 0:
             qdot_r = a
             qddot_r = u
             tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - self._KR * (qdot_o - qdot_r)
@@ -312,13 +377,13 @@ class HybridObserverController:
         """V(x) of (37) and ‖x‖ of (32) at the last sample, with the plant's true q̇ (analysis only).
 
         s = q̇ − q̇_r, r = q̇ − q̇_o (= ż + Λz, eq. 18), x = (s, r, ΔF).
+        ½sᵀH(q)s and ½rᵀH(q)r are kinetic energies (armature included), one Pinocchio call each.
         """
         s = qdot_true - self.qdot_r
         r = qdot_true - self.qdot_o
-        H = pin.crba(self._model, self._data, q)
-        H = np.triu(H) + np.triu(H, 1).T
+        model, data = self._model, self._data
         dF = self.delta_F
-        xi = self.gains.xi
-        V = 0.5 * (s @ H @ s + r @ H @ r + dF @ (xi * dF))
-        nx = float(np.sqrt(s @ s + r @ r + dF @ dF))
+        V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
+             + 0.5 * dF.dot(self.gains.xi * dF))
+        nx = math.sqrt(s.dot(s) + r.dot(r) + dF.dot(dF))
         return float(V), nx
