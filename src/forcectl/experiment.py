@@ -21,6 +21,7 @@ from .results import Result, compute_metrics
 from .robot import RobotModel, load_robot
 from .scenario import Scenario
 from .surfaces import Constraint, Surface, make_surface
+from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
 
 __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
 
@@ -147,6 +148,7 @@ def build(scenario: Scenario) -> Experiment:
         rp = _robot(sc)
     except ModelError as exc:
         raise ScenarioError([("robot.model", str(exc))]) from None
+    rc, rp, model_error = apply_scenario_model_error(sc, rc, rp)  # separate, possibly different models
     surface = make_surface(sc.surface.model_dump())
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     ref = sc.reference
@@ -158,11 +160,18 @@ def build(scenario: Scenario) -> Experiment:
     jref = JointReference(rc, path, branch=branch)
     T = sc.timing.T
     times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
+    approach = None
+    if sc.approach is not None:  # free-space start at home, force control from t_i (testbed.py)
+        approach = prepare_approach(sc, rc, cc, jref, force, times)
+        times = times[times >= ref.t_i - 1e-12]
     jref.precompute(times)  # raises UnreachableError naming the time and point
-    q0 = jref(sc.timing.t_start)[0]
-    phi0 = float(np.abs(cp.phi(q0)).max())
-    if phi0 > 1e-6:
-        raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
+    if approach is None:
+        q0 = jref(sc.timing.t_start)[0]
+        phi0 = float(np.abs(cp.phi(q0)).max())
+        if phi0 > 1e-6:
+            raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
+    else:
+        q0 = approach.q0
     z0 = np.broadcast_to(np.asarray(sc.initial.observation_error, dtype=float), (rc.n,)).astype(float)
     qdo0 = np.broadcast_to(np.asarray(sc.initial.velocity_estimate, dtype=float), (rc.n,)).astype(float)
     plants: list[Any] = []  # the plant is built below; the tachometer reads it at run time
@@ -171,13 +180,19 @@ def build(scenario: Scenario) -> Experiment:
         """The plant's true q̇: the ideal velocity sensor of the ``full_state`` baseline only."""
         return np.array(plants[0].truth().qdot, dtype=float)
 
-    controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0, tachometer=tachometer)
+    if approach is None:
+        controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0, tachometer=tachometer)
+    else:  # free motion (m = 0) until the switch at t_i
+        controller = make_controller(sc, rc, None, approach.free_reference, force, q_hat0=q0 - z0, qdot_o0=qdo0,
+                                     tachometer=tachometer)
     tau0 = None
     if sc.initial.hold_torque:
-        tau0 = rp.gravity(q0) - cp.jacobian(q0).T @ force(sc.timing.t_start)
+        tau0 = rp.gravity(q0)
+        if approach is None:
+            tau0 = tau0 - cp.jacobian(q0).T @ force(sc.timing.t_start)
     plant = make_plant(sc, rp, cp, q0, tau0)
     plants.append(plant)
-    push = -surface.gradient(rp.contact_point(q0))[0]
+    push = -surface.gradient(rp.contact_point(q0) if approach is None else approach.x_target)[0]
     meta = {
         "scenario": sc.name,
         "controller": controller.name,
@@ -188,9 +203,25 @@ def build(scenario: Scenario) -> Experiment:
         "controller_model": rc.describe(),
         "plant_model": rp.describe(),
     }
+    sensors = scenario_sensors(sc, rp, surface)  # encoders, force sensor, torque limits (any plant)
+    switches: list[Switch] = []
+    reference: Any = PaperReference(jref, force)
+    if model_error is not None:
+        meta["model_error"] = model_error
+    if sensors is not None:
+        meta["sensors"] = sensors.describe()
+    if approach is not None:
+        gains = None
+        if sc.controller.type == "hybrid_observer":
+            c = sc.controller
+            gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
+                                  k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
+        switches.append(approach.switch(controller, cc, jref, force, gains))
+        reference = approach.reference
+        meta["approach"] = approach.meta
     return Experiment(scenario=sc, controller_robot=rc, plant_robot=rp, surface=surface,
-                      reference=PaperReference(jref, force), controller=controller, plant=plant,
-                      limits=Limits(**sc.limits.model_dump()), meta=meta)
+                      reference=reference, controller=controller, plant=plant,
+                      limits=Limits(**sc.limits.model_dump()), switches=switches, sensors=sensors, meta=meta)
 
 
 def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable[[float], None] | None = None,
@@ -208,10 +239,18 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
     except DivergenceError as exc:
         if exc.result is not None:
             exc.result.metrics = compute_metrics(exc.result, v_tolerance=scenario.metrics.v_tolerance)
+            _sensor_metrics(exp, exc.result)
             if out is not None:
                 exc.result.save(out, scenario.to_yaml(), figures=figures)
         raise
     result.metrics = compute_metrics(result, v_tolerance=scenario.metrics.v_tolerance)
+    _sensor_metrics(exp, result)
     if out is not None:
         result.save(out, scenario.to_yaml(), figures=figures)
     return result
+
+
+def _sensor_metrics(exp: Experiment, result: Result) -> None:
+    """Add the actuator-saturation statistics (saturated time, s) of the sensor suite to the metrics."""
+    if exp.sensors is not None and hasattr(exp.sensors, "metrics"):
+        result.metrics.update(exp.sensors.metrics(result.metrics.get("t_from")))
