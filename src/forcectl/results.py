@@ -212,13 +212,26 @@ def _absmax(a: np.ndarray) -> float:
     return float(np.max(np.abs(a))) if a.size else float("nan")
 
 
-def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: float = 1e-9) -> dict[str, Any]:
+#: default relative tolerance of the V-increase count (see :func:`compute_metrics`)
+V_TOLERANCE = 1e-2
+
+
+def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: float = V_TOLERANCE) -> dict[str, Any]:
     """RMS and max errors after the transient (t ≥ ``t_from``, default ``meta['metrics_from']``).
 
     Joint errors (q̃, z) are reported per joint and as the RMS over all joints; Cartesian errors per
-    axis and as the RMS of ‖x − x_d‖; force errors from the true λ. ``V_increase_fraction`` is the
-    fraction of consecutive samples after the transient where V increases by more than
-    ``v_tolerance``·max(V, 1e-12) + 1e-15 (relative); ``V_max_increase`` the largest increase.
+    axis and as the RMS of ‖x − x_d‖; force errors from the true λ.
+
+    Lyapunov evidence (V of (37), logged with the true q̇): ``V_increase_fraction`` is the fraction
+    of consecutive samples after the transient where V increases by more than
+    ``v_tolerance``·max(V, 1e-12) + 1e-15, i.e. by more than the relative tolerance in one sample;
+    ``V_transient_increase_fraction`` the same over the transient (from the first sample to
+    ``t_from``), where V is far above its floor and must fall at every sample; ``V_max_increase``
+    and ``V_max_relative_increase`` the largest increase after the transient; ``V_decay`` the
+    largest V after the transient over V at the first sample. The default tolerance 1e-2 is set by
+    the sampled-data floor: with T fixed, V settles at a floor O(T²) that follows the reference
+    (on a465-paper V_floor ≈ 1.4e-8 at T = 7 ms, 3.4e-9 at 3.5 ms) and moves with it by up to
+    ≈ 0.5 % per sample, while a diverging loop grows V by orders of magnitude more.
     """
     t = result.t
     if t_from is None:
@@ -264,6 +277,15 @@ def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: fl
         out["V_increase_tolerance"] = f"dV > {v_tolerance:g}*max(V,1e-12) + 1e-15"
         out["V_increase_fraction"] = float(inc.mean())
         out["V_max_increase"] = float(dV.max())
+        out["V_max_relative_increase"] = float(np.max(dV / np.maximum(V[:-1], 1e-300)))
         out["V_final"] = float(V[-1])
+        V_all = result["V"]
+        if np.isfinite(V_all[0]) and V_all[0] > 0:
+            out["V_decay"] = float(V.max() / V_all[0])
+        pre = V_all[(t < t_from - 1e-12) & np.isfinite(V_all)]
+        if len(pre) > 1:
+            dpre = np.diff(pre)
+            out["V_transient_increase_fraction"] = float(
+                (dpre > v_tolerance * np.maximum(pre[:-1], 1e-12) + 1e-15).mean())
     out["status"] = result.status
     return out

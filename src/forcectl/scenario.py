@@ -443,7 +443,8 @@ class InitialSpec(_Strict):
 
 class MetricsSpec(_Strict):
     transient: float = Field(2.0, ge=0, description="metrics are computed for t ≥ t_i + transient (s)")
-    v_tolerance: float = Field(1e-9, ge=0, description="relative tolerance for counting V increases")
+    v_tolerance: float = Field(1e-2, ge=0, description="relative tolerance for counting V increases per sample "
+                                                       "(above the sampled-data floor of V; see compute_metrics)")
 
 
 class LimitsSpec(_Strict):
