@@ -225,3 +225,45 @@ def test_controller_type_errors_name_the_key():
     # a controller section without a type is the paper's controller (existing scenarios keep working)
     sc = load_scenario("a465-paper", ["controller={K_R: 25}"])
     assert sc.controller.type == "hybrid_observer" and sc.controller.K_R == 25
+
+
+@pytest.mark.parametrize("name", list(BASELINES))
+def test_baselines_are_generic_planar_arm_on_a_line(name, planar_urdf):
+    """n = 2, m = 1 (a 3×2 J_x: the Cartesian laws take the pseudo-inverse path): every baseline
+    pushes with 10 N on the line x = 0.5 m while sliding along it."""
+    from conftest import make_planar
+    from forcectl.experiment import PaperReference
+    from forcectl.loop import simulate
+    from forcectl.plants.rigid import RigidContactPlant
+    from forcectl.reference import ConstantForce, JointReference, SegmentPath
+    from forcectl.results import compute_metrics
+    from forcectl.surfaces import Constraint, Plane
+
+    rc, rp = make_planar(planar_urdf), make_planar(planar_urdf)
+    line = Plane([-1, 0, 0], [0.5, 0, 0])
+    cc, cp = Constraint(rc, line), Constraint(rp, line)
+    jref = JointReference(rc, SegmentPath([0.5, 0, 0.2], [0.5, 0, 0.4], 0.0, 3.0, back=True))
+    force = ConstantForce(10.0)
+    Ts = 0.005
+    q0 = jref(0.0)[0]
+    plant = RigidContactPlant(rp, cp, q0, h=1e-3, tau0=rp.gravity(q0) - cp.jacobian(q0).T @ force(0.0))
+    if name in ("impedance", "parallel"):
+        ctrl = BASELINES[name](rc, cc, jref, force, Ts, **({"stiffness": 400.0, "damping": 40.0,
+                                                            "stiffness_normal": 400.0, "damping_normal": 40.0}
+                                                           if name == "impedance" else
+                                                           {"kp_position": 400.0, "kd_position": 40.0}))
+    else:
+        kw = {"tachometer": lambda: plant.truth().qdot.copy()} if name == "full_state" else {}
+        ctrl = BASELINES[name](rc, cc, jref, force, HybridGains(Lambda=20, K_R=3, k_f=10, xi=0.001, beta=10),
+                               Ts, **kw)
+    res = simulate(controller=ctrl, plant=plant, reference=PaperReference(jref, force), t_start=0.0, t_end=3.0,
+                   meta={"metrics_from": 1.0})
+    m = compute_metrics(res)
+    # the segment is run at up to 0.27 m/s: the 16 ms lag of the 10 Hz dirty derivative costs
+    # ~0.4 mm of tracking there (measured 3.6e-4 to 4.1e-4 m), the exact velocities < 1e-5 m
+    x_tol = 1e-3 if name in ("dirty_derivative", "impedance", "parallel") else 1e-4
+    assert m["rms_cartesian_error"] < x_tol, m["rms_cartesian_error"]
+    # impedance has no force feedback: its force error follows the tracking error and the
+    # sampling lag (measured 0.13 N here)
+    assert m["rms_delta_lambda"] < (0.05 if name != "impedance" else 0.3), m["rms_delta_lambda"]
+    assert m["max_abs_phi"] < 1e-6

@@ -103,7 +103,7 @@ def _scenario_for(scenario: Scenario, name: str) -> Scenario:
 def _saturated_time(result: Result) -> float:
     """Time (s) after the transient during which at least one actuator saturated; 0 without actuators."""
     m = result.metrics
-    for key in ("saturated_time", "saturation_time", "time_saturated"):
+    for key in ("saturated_time_after_transient", "saturated_time"):  # sensors.ActuatorModel.report
         if key in m and m[key] is not None:
             return float(m[key])
     sat = result.signals.get("saturated")

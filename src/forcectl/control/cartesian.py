@@ -6,7 +6,8 @@ compensation, a velocity v from the dirty derivative of the encoders
 
     ẋ̂    = J_x(q) v
     Λ_x  = (J_x H⁻¹ J_xᵀ)⁺                                   (operational-space inertia)
-    q̈_ff = H⁻¹ J_xᵀ Λ_x (ẍ_d − J̇_x(q, v) v)                  (dynamically consistent feedforward)
+    q̈_ff = H⁻¹ J_xᵀ Λ_x (ẍ_d − J̇_x(q, v) v)                  (dynamically consistent feedforward;
+                                                             = J_x⁻¹(ẍ_d − J̇_x v) for a square J_x)
     τ    = H q̈_ff + C(q, v)v + D v + g(q) + J_xᵀ F           (one RNEA call + D v + J_xᵀF)
          = J_xᵀ(Λ_x(ẍ_d − J̇_x v) + F) + C(q, v)v + D v + g(q)
 
@@ -163,15 +164,23 @@ class CartesianBaseline:
         dJ = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)[:3]
         xdot_hat = J @ v
         F = self._command(t, q, x, xdot_hat, x_d, xdot_d, np.asarray(force_measured, dtype=float))
-        Minv = pin.computeMinverse(model, data, q)
-        Minv = np.triu(Minv) + np.triu(Minv, 1).T
-        MiJT = Minv @ J.T
-        Lam_x = np.linalg.pinv(J @ MiJT, rcond=1e-10)
-        qddot_ff = MiJT @ (Lam_x @ (xddot_d - dJ @ v))
+        qddot_ff = self._feedforward(q, J, xddot_d - dJ @ v)
         tau = pin.rnea(model, data, q, v, qddot_ff) + self._D * v + J.T @ F
         self.q_hat, self.qdot_o = q, v
         self.x, self.x_d, self.F, self.tau = x, x_d, F, tau
         return tau
+
+    def _feedforward(self, q: np.ndarray, J: np.ndarray, a_x: np.ndarray) -> np.ndarray:
+        """q̈_ff = H⁻¹J_xᵀΛ_x a_x, Λ_x = (J_xH⁻¹J_xᵀ)⁺ (= J_x⁻¹a_x when J_x is square and regular)."""
+        if J.shape[0] == self.n:
+            try:
+                return np.linalg.solve(J, a_x)
+            except np.linalg.LinAlgError:
+                pass
+        Minv = pin.computeMinverse(self._model, self._data, q)
+        Minv = np.triu(Minv) + np.triu(Minv, 1).T
+        MiJT = Minv @ J.T
+        return MiJT @ (np.linalg.pinv(J @ MiJT, rcond=1e-10) @ a_x)
 
     def velocity_estimate(self) -> np.ndarray:
         """The dirty-derivative velocity v used at the last sample."""

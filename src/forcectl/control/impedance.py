@@ -92,7 +92,8 @@ class ImpedanceController(CartesianBaseline):
             return self.K_t * (x_d - x) + self.B_t * edot
         lam_d = np.asarray(self.force_reference(t), dtype=float)
         G = self._surface.gradient(x_d)  # m×3, rows ∇ψᵢ
-        Gp = np.linalg.solve(G @ G.T, G)  # (n nᵀ)⁻¹ n
+        A = G @ G.T
+        Gp = G / A[0, 0] if self.m == 1 else np.linalg.solve(A, G)  # (n nᵀ)⁻¹ n
         x_ref = x_d - (G.T @ lam_d) / self.K_n
         e = x_ref - x
         en = G.T @ (Gp @ e)
