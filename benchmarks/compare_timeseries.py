@@ -1,6 +1,12 @@
 """Compare two ``timeseries.csv`` files column by column (used to prove an optimisation changed nothing).
 
     /work/venv/bin/python benchmarks/compare_timeseries.py BEFORE.csv AFTER.csv [--tol 1e-9]
+    /work/venv/bin/python benchmarks/compare_timeseries.py --dump OUT.npz [--set timing.t_end=20]
+    /work/venv/bin/python benchmarks/compare_timeseries.py BEFORE.npz AFTER.npz
+
+``timeseries.csv`` holds 10 significant digits, so a CSV comparison cannot see below ~1e-9 of a
+column's scale (a flipped last digit); ``--dump`` runs ``a465-paper`` in process and saves the same
+columns at full precision (``.npz``) for a sharper comparison.
 
 For every column the maximum absolute difference is divided by the column's scale, the largest
 |value| of the physical quantity the column belongs to (all joint angles share one scale, all
@@ -34,6 +40,10 @@ def _group(name: str) -> str:
 
 
 def load(path: str) -> tuple[list[str], np.ndarray]:
+    if path.endswith(".npz"):
+        z = np.load(path)
+        names = list(z.files)
+        return names, np.column_stack([z[k] for k in names])
     with open(path) as f:
         header = f.readline().strip().split(",")
     return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
@@ -78,10 +88,22 @@ def compare(before: str, after: str, tol: float) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="compare two timeseries.csv files")
-    ap.add_argument("before")
-    ap.add_argument("after")
+    ap.add_argument("before", nargs="?")
+    ap.add_argument("after", nargs="?")
     ap.add_argument("--tol", type=float, default=1e-9, help="max |diff| / column scale (default 1e-9)")
+    ap.add_argument("--dump", metavar="OUT.npz", help="run a465-paper and save its columns at full precision")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override for --dump")
     args = ap.parse_args(argv)
+    if args.dump:
+        from forcectl.experiment import build
+        from forcectl.scenario import load_scenario
+
+        result = build(load_scenario("a465-paper", args.set)).simulate()
+        np.savez(args.dump, **result.columns())
+        print(f"wrote {args.dump} ({len(result.t)} rows)")
+        return 0
+    if not (args.before and args.after):
+        ap.error("give BEFORE and AFTER (or --dump OUT.npz)")
     return compare(args.before, args.after, args.tol)
 
 

@@ -12,9 +12,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from .errors import ModelError, UnreachableError
 from .robot import RobotModel
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 __all__ = [
     "QuinticScaling",
@@ -172,25 +175,105 @@ class JointReference:
 
     Samples are cached per time, so the controller and the logger asking for the same instant
     cost one IK.
+
+    Notes
+    -----
+    When J_x is square (n = 3, a point in space) a sample close in time to the previous one is
+    solved by Newton steps q ← q + J_x⁻¹(x_d − x(q)), started from the second-order prediction
+    q_d(t') + q̇_d(t')Δt + ½q̈_d(t')Δt² and using the J_x⁻¹ of the previous sample (a chord method:
+    the start is within ~1e-8 rad, each step gains about three digits), to the residual bound of
+    :meth:`RobotModel.inverse_kinematics` (|x(q) − x_d| < 1e-12 m). q̇_d and q̈_d then use J_x⁻¹ at
+    the converged point, and J̇_xq̇_d is the contact point's acceleration at zero joint
+    acceleration. The first sample, a sample far from the previous one, a start that does not
+    converge in a few steps or lands off the branch or outside the joint limits, and every robot
+    with n ≠ 3 take the general path (damped Gauss–Newton of :meth:`RobotModel.inverse_kinematics`
+    and the pseudo-inverse), which also raises the errors.
     """
+
+    #: largest |Δt| (s) from the previous sample for the predicted Newton start
+    warm_start_horizon: float = 0.1
+    #: Newton (chord) steps tried before falling back to the general IK
+    newton_steps: int = 8
 
     def __init__(self, robot: RobotModel, path: CartesianPath, branch: str | None = None) -> None:
         self.robot = robot
         self.path = path
         self.branch = branch
         self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._xcache: dict[float, np.ndarray] = {}
         self._last_q: np.ndarray | None = None
+        # (t, q_d, q̇_d, q̈_d, J_x⁻¹ or None) of the last solved sample
+        self._last: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        n = robot.n
+        self._square = n == 3
+        self._branch_obj = robot.branches.get(branch or robot.default_branch or "", None)
+        self._zeros = np.zeros(n)
+        self._lower, self._upper = robot.lower.tolist(), robot.upper.tolist()
 
-    def _solve(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x, xd, xdd = self.path.sample(t)
+    def _rates(self, q: np.ndarray, Jinv: np.ndarray, xd: np.ndarray, xdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """q̇_d = J_x⁻¹ẋ_d and q̈_d = J_x⁻¹(ẍ_d − J̇_xq̇_d) for a square, invertible J_x."""
+        r = self.robot
+        qd = Jinv.dot(xd)
+        pin.forwardKinematics(r.model, r.data, q, qd, self._zeros)  # J̇_x q̇_d = ẍ at q̈ = 0
+        dJqd = pin.getFrameClassicalAcceleration(r.model, r.data, r.frame_id, _LWA).linear
+        return qd, Jinv.dot(xdd - dJqd)
+
+    def _solve_general(self, t: float, x, xd, xdd):
         q = self.robot.inverse_kinematics(x, q_seed=self._last_q, branch=self.branch, time=t)
-        self._last_q = q
-        _, Jx, _ = self.robot.contact_kinematics(q, np.zeros(self.robot.n))
+        _, Jx, _ = self.robot.contact_kinematics(q, self._zeros)
+        if self._square:
+            try:
+                Jinv = np.linalg.inv(Jx)
+            except np.linalg.LinAlgError:
+                pass
+            else:
+                return q, *self._rates(q, Jinv, xd, xdd), Jinv
         Jpinv = np.linalg.pinv(Jx)
         qd = Jpinv @ xd
         dJ = self.robot.contact_jacobian_dot(q, qd)
         qdd = Jpinv @ (xdd - dJ @ qd)
-        return q, qd, qdd
+        return q, qd, qdd, None
+
+    def _solve_newton(self, t: float, x, xd, xdd):
+        """The warm-started square path; None when it does not apply or does not converge."""
+        t0, q0, qd0, qdd0, Jinv = self._last
+        dt = t - t0
+        if Jinv is None or abs(dt) > self.warm_start_horizon:
+            return None
+        r = self.robot
+        model, data, fid = r.model, r.data, r.frame_id
+        q = q0 + dt * (qd0 + (0.5 * dt) * qdd0)
+        tol2 = 1e-24  # the residual bound of RobotModel.inverse_kinematics: |x − x_d| < 1e-12 m
+        for _ in range(self.newton_steps):
+            pin.forwardKinematics(model, data, q)
+            e = x - pin.updateFramePlacement(model, data, fid).translation
+            if e.dot(e) < tol2:
+                break
+            q = q + Jinv.dot(e)
+        else:
+            return None
+        br = self._branch_obj
+        if (br is not None and not br.contains(q)) or not all(lo <= qi <= hi for lo, qi, hi in zip(self._lower, q.tolist(), self._upper)):
+            return None  # the general path decides (and raises with the full message)
+        pin.computeJointJacobians(model, data, q)
+        try:
+            Jinv = np.linalg.inv(pin.getFrameJacobian(model, data, fid, _LWA)[:3])
+        except np.linalg.LinAlgError:
+            return None
+        return q, *self._rates(q, Jinv, xd, xdd), Jinv
+
+    def _solve(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, xd, xdd = self.path.sample(t)
+        s = None
+        if self._square and self._last is not None:
+            s = self._solve_newton(t, x, xd, xdd)
+        if s is None:
+            s = self._solve_general(t, x, xd, xdd)
+        self._last = (t, *s)
+        self._last_q = s[0]
+        if len(self._xcache) < 1_000_000:
+            self._xcache[t] = x
+        return s[:3]
 
     def precompute(self, times: np.ndarray) -> None:
         """Solve the IK at every time in ``times`` now (raises on the first unreachable point)."""
@@ -209,8 +292,9 @@ class JointReference:
         return s
 
     def cartesian(self, t: float) -> np.ndarray:
-        """x_d(t)."""
-        return self.path.sample(t)[0]
+        """x_d(t) (cached with the IK samples)."""
+        x = self._xcache.get(t)
+        return self.path.sample(t)[0] if x is None else x
 
 
 class JointQuintic:
