@@ -145,6 +145,8 @@ def simulate(
     has_v = hasattr(controller, "velocity_estimate")
     has_V = lyapunov and hasattr(controller, "lyapunov")
     has_sat = sensors is not None and hasattr(sensors, "actuate")
+    no_vel = np.full(n, np.nan)
+    screen = _Screen(limits)
     k = 0
     failure: DivergenceError | None = None
     t = t_start
@@ -162,11 +164,11 @@ def simulate(
             tau = controller.update(t, meas.q, meas.force)
             tau_applied = sensors.actuate(t, tau) if has_sat else tau
             q_d = reference.joint(t)[0]
-            vel = controller.velocity_estimate() if has_v else np.full(n, np.nan)
+            vel = controller.velocity_estimate() if has_v else no_vel
             V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
             log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
                       vel, tau_applied, V, nx)
-            bad = _check(t, truth, controller, tau, vel, limits)
+            bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel, limits)
             if bad is not None:
                 quantity, value = bad
                 hint = _hint(controller, truth.q, quantity)
@@ -192,6 +194,40 @@ def simulate(
         failure.result = result
         raise failure
     return result
+
+
+class _Screen:
+    """A cheap per-sample screen in front of :func:`_check`: one fused test of every value it checks.
+
+    ``passes`` is True only when every value is finite and within its bound, and then
+    :func:`_check` would find nothing; otherwise :func:`_check` runs, names the quantity, or finds
+    nothing (it ignores a non-finite velocity estimate, as from a controller that has none).
+    """
+
+    def __init__(self, limits: Limits) -> None:
+        self.limits = limits
+        self._inv: np.ndarray | None = None  # 1/bound per concatenated entry
+        self._key: tuple[int, int] = (-1, -1)  # (number of entries, size of the drift part)
+
+    def passes(self, truth, controller, tau, vel) -> bool:
+        lim = self.limits
+        z = getattr(controller, "z", None)
+        extra = truth.extra
+        drift = (extra["drift"],) if "drift" in extra else truth.phi
+        parts = [tau, truth.qdot, truth.lam, drift, vel]
+        bounds = [lim.max_torque, lim.max_velocity, lim.max_force, lim.max_drift, lim.max_velocity]
+        if z is not None:
+            parts.append(z)
+            bounds.append(lim.max_observation_error)
+        vals = np.concatenate(parts)
+        key = (vals.size, len(drift))
+        if key != self._key:  # the layout is fixed for a run; rebuilt if a plant changes it
+            self._key = key
+            sizes = tuple(np.size(p) for p in parts)
+            with np.errstate(divide="ignore"):
+                self._inv = np.concatenate([np.full(k, 1.0 / np.float64(b)) for k, b in zip(sizes, bounds)])
+        # NaN anywhere (also inf·0 for an infinite value under an infinite bound) fails the test
+        return bool((np.abs(vals) * self._inv).max() <= 1.0)
 
 
 def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] | None:
