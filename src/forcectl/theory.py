@@ -844,8 +844,13 @@ class GainReport:
         """The conditions that fail."""
         return [c for c in self.conditions if not c.holds]
 
-    def evaluate(self, K_R: float | Sequence[float] | None = None, k_d: float | None = None) -> "GainReport":
-        """The same report for other K_R, k_d (domain, reference and region bounds do not depend on them)."""
+    def evaluate(self, K_R: float | Sequence[float] | None = None, k_d: float | None = None, *,
+                 thresholds: bool = True) -> "GainReport":
+        """The same report for other K_R, k_d (domain, reference and region bounds do not depend on them).
+
+        With ``thresholds=False`` the certified radius and the frozen-linearisation k_d threshold
+        (bisections) are skipped and set to nan — the conditions are still evaluated.
+        """
         g = dict(self.gains)
         n = len(g["Lambda"])
         if K_R is not None:
@@ -853,7 +858,7 @@ class GainReport:
         if k_d is not None:
             g["k_d"] = float(k_d)
         return _assemble(self.scenario, g, self.robot, self.reference, self.region, self.limit,
-                         [a for a in self.assumptions if a not in ASSUMPTIONS], self.region.z_max)
+                         [a for a in self.assumptions if a not in ASSUMPTIONS], thresholds=thresholds)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (for JSON)."""
@@ -881,9 +886,11 @@ def _theorem_holds(rb: RobotBounds, reg: RegionBounds, K_R: np.ndarray, k_d: flo
     return bool(np.min(K_R) > reg.mu1 + 1.0 and k_d > (np.max(K_R) + reg.alpha) / rb.lambda_h.conservative)
 
 
-def _certified_radius(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, K_R: np.ndarray, k_d: float,
-                      z0: float) -> float:
-    """Largest a with (43)–(44) true (the bounds grow with a), by bisection in log a; 0 if none."""
+def _certified_radius(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, K_R: np.ndarray, k_d: float) -> float:
+    """Largest a with (43)–(44) true (the bounds grow with a), by bisection in log a; 0 if none.
+
+    The region is taken with z(0) inside its own bound (‖z(0)‖ ≤ x_max/λ_min(Λ)).
+    """
     def ok(a: float) -> bool:
         return _theorem_holds(rb, _region(g, rb, ref, a, 0.0, 0.0), K_R, k_d)
 
@@ -906,7 +913,7 @@ def _certified_radius(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, K
 
 
 def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, reg: RegionBounds,
-              lim: RegionBounds, extra_notes: list[str], z0: float) -> GainReport:
+              lim: RegionBounds, extra_notes: list[str], thresholds: bool = True) -> GainReport:
     K_R = np.asarray(g["K_R"], dtype=float)
     k_d = float(g["k_d"])
     Lam = np.asarray(g["Lambda"], dtype=float)
@@ -937,8 +944,8 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
     ]
     notes = list(ASSUMPTIONS) + list(extra_notes)
     return GainReport(scenario=name, gains=g, robot=rb, region=reg, limit=lim, reference=ref, conditions=conds,
-                      certified_radius=_certified_radius(g, rb, ref, K_R, k_d, z0),
-                      frozen_kd=frozen_kd_for(ref, g, K_R), assumptions=notes)
+                      certified_radius=_certified_radius(g, rb, ref, K_R, k_d) if thresholds else math.nan,
+                      frozen_kd=frozen_kd_for(ref, g, K_R) if thresholds else math.nan, assumptions=notes)
 
 
 # ---------------------------------------------------------------------------------- the check
@@ -1058,7 +1065,7 @@ def check_gains(scenario: Scenario | str, radius: float | None = None, *, overri
         notes.append(f"plant.type = {ptype!r}: the theorem assumes a rigid surface; the numbers are for that idealisation")
     if x0 > a:
         notes.append(f"||x(0)|| = {x0:.4g} > a = {a:.4g}: the scenario starts outside S_a (33)")
-    return _assemble(st.sc.name, g, rb, ref, reg, lim, notes, z0n)
+    return _assemble(st.sc.name, g, rb, ref, reg, lim, notes)
 
 
 # ---------------------------------------------------------------------------------- suggestion
