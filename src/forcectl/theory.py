@@ -364,7 +364,7 @@ def robot_bounds(robot: RobotModel, *, budget: int = 2500, points_per_axis: int 
     points_per_axis
         Overrides P.
     refine
-        Number of best centres each extremum is refined from.
+        Number of best centres each extremum is refined from (0: no local refinement).
     levels, max_points, max_points_kc
         Branch-and-bound depth and evaluation budget per eigenvalue extremum and for k_c.
 
@@ -409,7 +409,7 @@ def robot_bounds(robot: RobotModel, *, budget: int = 2500, points_per_axis: int 
 
     def best_indices(vals: np.ndarray, largest: bool) -> list[int]:
         order = np.argsort(-vals if largest else vals)
-        return [int(i) for i in order[:max(1, refine)]]
+        return [int(i) for i in order[:max(0, refine)]]
 
     # ---- k_c: grid, refinement, branch and bound with the neighbour-slope Lipschitz constant
     L_kc = []
