@@ -263,7 +263,11 @@ def compute_metrics(result: Result, t_from: float | None = None, v_tolerance: fl
         dl = result.delta_lambda[sel]
         out["rms_delta_lambda"] = _rms(dl)
         out["max_delta_lambda"] = _absmax(dl)
-        out["max_abs_phi"] = _absmax(result["phi"][np.isfinite(result["phi"][:, 0])])
+        # the constraint value from the start of force control on (before it, e.g. during a free-space
+        # approach, φ is the distance to the surface, not a drift)
+        t_force = result.meta.get("plot_window", (t[0] if len(t) else 0.0,))[0]
+        phi = result["phi"][(t >= t_force - 1e-12) & np.isfinite(result["phi"][:, 0])]
+        out["max_abs_phi"] = _absmax(phi)
     tau = result["tau"][sel]
     dt = np.diff(t[sel])
     out["peak_torque"] = _absmax(tau)

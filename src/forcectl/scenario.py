@@ -291,8 +291,10 @@ class CompliantPlantSpec(_Strict):
 
     type: Literal["compliant"]
     h: float = Field(5e-4, gt=0, description="integration step (s); must divide T")
-    stiffness: float = Field(2e5, gt=0, description="normal contact stiffness k (N/m)")
-    damping: float = Field(2e3, ge=0, description="normal contact damping c (N·s/m)")
+    stiffness: float = Field(1e7, gt=0, description="normal contact stiffness k (N/m); default a stiff wall "
+                                                     "(7.5 µm at 75 N)")
+    damping: float = Field(5e3, ge=0, description="normal contact damping c (N·s/m); default ≈ 0.2 of critical for "
+                                                  "the A465 at the circle's start (m_n ≈ 16 kg)")
     friction: float = Field(0.1, ge=0, description="tangential Coulomb friction coefficient μ")
     friction_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of μλ·v/√(v²+v_ε²) (m/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
