@@ -91,10 +91,20 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
     return result, code
 
 
-def _cmd_run(args) -> int:
-    from .scenario import load_scenario
+def _load(args, spec: str):
+    """The scenario ``spec`` with the ``--set`` overrides; with ``--plant TYPE`` on that plant
+    (:func:`~forcectl.scenario.replace_plant`), the overrides then applying to the new plant."""
+    from .scenario import Scenario, apply_overrides, load_scenario, replace_plant
 
-    sc = load_scenario(args.scenario, args.set)
+    kind = getattr(args, "plant", None)
+    if not kind:
+        return load_scenario(spec, args.set)
+    sc = replace_plant(load_scenario(spec), kind)
+    return Scenario.from_dict(apply_overrides(sc.to_dict(), args.set), sc.name) if args.set else sc
+
+
+def _cmd_run(args) -> int:
+    sc = _load(args, args.scenario)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
@@ -104,9 +114,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .scenario import load_scenario
-
-    sc = load_scenario("a465-paper", args.set)
+    sc = _load(args, "a465-paper")
     out = Path(args.out) if args.out else Path("runs") / sc.name
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
@@ -141,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scenario key, e.g. --set controller.k_d=80 (repeatable)")
         sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
+        sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
+                        help="run on this plant instead of the scenario's, keeping its step h (mujoco needs "
+                             "pip install 'forcectl[mujoco]'); the run is named <scenario>-<plant>")
 
     sp = sub.add_parser("reproduce", help="run the paper's experiment (scenario a465-paper)")
     common(sp)

@@ -25,6 +25,7 @@ __all__ = [
     "builtin_scenario_text",
     "apply_overrides",
     "scenario_to_yaml",
+    "replace_plant",
 ]
 
 Vec = Union[float, list[float]]
@@ -301,6 +302,42 @@ class CompliantPlantSpec(_Strict):
     coulomb_velocity: float = Field(1e-3, gt=0)
 
 
+class MujocoPlantSpec(_Strict):
+    """The same URDF simulated by MuJoCo against a wall geom (plants/mujoco.py, extra ``forcectl[mujoco]``)."""
+
+    type: Literal["mujoco"]
+    h: float = Field(1e-3, gt=0, description="MuJoCo timestep (s); must divide T")
+    coulomb: bool = Field(False, description="apply the robot's Coulomb friction as MuJoCo frictionloss (unmodelled)")
+    friction: float = Field(0.0, ge=0, description="contact Coulomb coefficient μ (0: frictionless, condim 1)")
+    tip_radius: float = Field(0.005, gt=0, description="radius of the rounded tool tip, centred on the contact frame (m)")
+    timeconst: float | None = Field(None, gt=0, description="contact solref time constant (s); default 2h, the stiffest "
+                                                            "MuJoCo allows")
+    dampratio: float = Field(1.0, gt=0, description="contact solref damping ratio (1: critical)")
+    solimp: Annotated[list[float], Field(min_length=5, max_length=5)] = Field(
+        [0.99, 0.999, 0.001, 0.5, 2.0], description="contact solimp (d0, d_width, width, midpoint, power)")
+    friction_timeconst: float | None = Field(None, gt=0, description="solref time constant of the friction "
+                                                                     "directions (s); default: timeconst (stiff "
+                                                                     "stiction); larger regularises stick–slip")
+    integrator: Literal["implicitfast", "RK4"] = "implicitfast"
+
+    @field_validator("solimp")
+    @classmethod
+    def _solimp(cls, v: list[float]) -> list[float]:
+        d0, dw, width, mid, power = v
+        if not (0 < d0 < 1 and 0 < dw < 1):
+            raise ValueError(f"impedances d0 and d_width must lie in (0, 1) (got {d0}, {dw})")
+        if width <= 0 or not (0 < mid < 1) or power < 1:
+            raise ValueError(f"need width > 0, 0 < midpoint < 1, power >= 1 (got {width}, {mid}, {power})")
+        return v
+
+    @model_validator(mode="after")
+    def _stable(self) -> "MujocoPlantSpec":
+        if self.timeconst is not None and self.timeconst < 2 * self.h:
+            raise FieldProblem("timeconst", f"timeconst = {self.timeconst} s is below 2h = {2 * self.h} s: MuJoCo "
+                                            f"would clamp it (refsafe), the contact would not be what was asked")
+        return self
+
+
 def _plant_tag(v: Any) -> str:
     """The plant type of a mapping or spec; ``rigid`` when omitted."""
     if isinstance(v, dict):
@@ -312,6 +349,7 @@ PlantSpec = Annotated[
     Union[
         Annotated[RigidPlantSpec, Tag("rigid")],
         Annotated[CompliantPlantSpec, Tag("compliant")],
+        Annotated[MujocoPlantSpec, Tag("mujoco")],
     ],
     Discriminator(_plant_tag),
 ]
@@ -607,3 +645,35 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         except yaml.YAMLError as exc:
             raise ScenarioError([(key, f"value is not valid YAML: {exc}")]) from None
     return data
+
+
+#: plant type → its spec (for :func:`replace_plant`)
+PLANT_SPECS: dict[str, type[_Strict]] = {"rigid": RigidPlantSpec, "compliant": CompliantPlantSpec,
+                                         "mujoco": MujocoPlantSpec}
+
+
+def replace_plant(scenario: Scenario, plant_type: str) -> Scenario:
+    """The same scenario on another plant (``forcectl run FILE --plant mujoco``).
+
+    The new plant keeps the settings both plant types share: the step ``h``, the joints' Coulomb
+    friction switch ``coulomb`` and the contact friction coefficient ``friction`` (μ) where both
+    have them; everything else takes the new type's defaults. The name gets a ``-<type>`` suffix
+    (so the run folder does not overwrite the original's).
+
+    Raises
+    ------
+    ScenarioError
+        An unknown plant type (naming the known ones).
+    """
+    if plant_type not in PLANT_SPECS:
+        raise ScenarioError([("plant.type", f"unknown plant {plant_type!r}; known: {', '.join(PLANT_SPECS)}")])
+    old = scenario.plant
+    if old.type == plant_type:
+        return scenario
+    shared = (set(type(old).model_fields) & set(PLANT_SPECS[plant_type].model_fields)) - {"type"}
+    plant = {"type": plant_type, **{k: getattr(old, k) for k in sorted(shared) if k in ("h", "coulomb", "friction")}}
+    data = scenario.to_dict()
+    data["plant"] = plant
+    data["name"] = f"{scenario.name}-{plant_type}"
+    data["description"] = (scenario.description + f" [plant replaced: {old.type} -> {plant_type}]").strip()
+    return Scenario.from_dict(data, f"{scenario.name} on {plant_type}")
