@@ -15,7 +15,10 @@ from typing import TYPE_CHECKING
 
 import matplotlib
 
-if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "ps", "cairo"):
+# The backend as chosen so far, without resolving an unset one: ``matplotlib.get_backend()`` would
+# import pyplot to auto-detect it (~0.1 s), which these Figure-only functions never need.
+_chosen = getattr(matplotlib.rcParams, "_get_backend_or_none", matplotlib.get_backend)()
+if _chosen is None or _chosen.lower() not in ("agg", "pdf", "svg", "ps", "cairo"):
     try:
         matplotlib.use("Agg")
     except Exception:  # pragma: no cover - a backend already in use

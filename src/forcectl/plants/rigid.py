@@ -168,13 +168,13 @@ class RigidContactPlant:
         self._accel(self.q, self.qdot, self.tau)
         data = self._d
         self.lam = np.array(data.lambda_c, dtype=float)  # a copy: data.lambda_c is Pinocchio's buffer
-        self._x = x = np.array(data.oMf[self._fid].translation)
+        self._x = x = pin.updateFramePlacement(self._m, data, self._fid).translation.copy()
         self._phi = self._surf.value(x)
         G = self._surf.gradient(x)
         # contact force the robot exerts on the surface: it pushes against +∇ψ
         self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x,
                                  force=-(G.T @ self.lam))
-        neg = bool(np.any(self.lam < 0.0))
+        neg = bool((self.lam < 0.0).any())
         if neg and not self._separating:
             self.events.append(PlantEvent(self.t, "lambda_negative",
                                           f"λ = {np.round(self.lam, 4).tolist()} N < 0: a real contact would separate"))
