@@ -242,6 +242,22 @@ def test_sample_time_bound_numerically():
     assert not rep.condition("sample_time").holds and rep.condition("sample_time").rhs == EULER_BOUND
 
 
+def test_velocity_loop_sample_time_bound_numerically():
+    """T λ_max(H⁻¹(K_R + D)) ≈ 1.8 converges and ≈ 2.1 diverges (k_d above the frozen threshold)."""
+    outcomes = {}
+    for kr in (95.0, 110.0):
+        rep = check_gains("a465-paper", overrides=["timing.t_end=17"], K_R=kr)
+        kd = 1.3 * rep.frozen_kd
+        ratio = rep.evaluate(k_d=kd, thresholds=False).condition("sample_time_velocity").lhs
+        try:
+            run(scenario=load_scenario("a465-paper", ["timing.t_end=17", f"controller.K_R={kr}", f"controller.k_d={kd}"]))
+            outcomes[kr] = (ratio, True)
+        except DivergenceError:
+            outcomes[kr] = (ratio, False)
+    assert outcomes[95.0][0] < 2.0 and outcomes[95.0][1]
+    assert outcomes[110.0][0] > 2.0 and not outcomes[110.0][1]
+
+
 def test_frozen_linearisation_predicts_divergence():
     """The frozen-pose threshold for K_R = 70 over the window [15, 16.5] s separates the outcomes."""
     rep = check_gains("a465-paper", overrides=["timing.t_end=16.5"], K_R=70.0)

@@ -86,7 +86,13 @@ class MapCell:
     constrained_direction: bool = False
     frozen_abscissa: float = math.nan
     sample_time_ratio: float = math.nan
+    sample_time_velocity_ratio: float = math.nan
     message: str = ""
+
+    @property
+    def sampled_ok(self) -> bool:
+        """Both sample-time figures below 2."""
+        return self.sample_time_ratio < 2.0 and self.sample_time_velocity_ratio < 2.0
 
     @property
     def theorem(self) -> bool:
@@ -220,9 +226,9 @@ class GainMap:
             "converged_certified_by_43_44": frac(conv, lambda c: c.theorem),
             "converged_with_frozen_stable": frac(conv, lambda c: c.frozen_abscissa < 0),
             "diverged_with_frozen_unstable": frac(div, lambda c: c.frozen_abscissa >= 0),
-            "agreement_frozen": agree(lambda c: c.frozen_abscissa < 0 and c.sample_time_ratio < 2.0),
-            "agreement_practical_reference": agree(lambda c: c.practical_reference and c.sample_time_ratio < 2.0),
-            "agreement_practical_domain": agree(lambda c: c.practical_domain and c.sample_time_ratio < 2.0),
+            "agreement_frozen": agree(lambda c: c.frozen_abscissa < 0 and c.sampled_ok),
+            "agreement_practical_reference": agree(lambda c: c.practical_reference and c.sampled_ok),
+            "agreement_practical_domain": agree(lambda c: c.practical_domain and c.sampled_ok),
             "agreement_theorem": agree(lambda c: c.theorem),
         }
 
@@ -338,6 +344,11 @@ class GainMap:
                 (h,) = ax.plot([kd_lim, kd_lim], [ye[0], ye[-1]], color="tab:purple", ls=style, lw=1.2,
                                label=f"T(k_d + lambda_max(Lambda)) = {ratio:g}")
                 handles.append(h)
+        kr_lim = _velocity_limit(rep)
+        if ye[0] < kr_lim < ye[-1]:
+            (h,) = ax.plot([xe[0], xe[-1]], [kr_lim, kr_lim], color="tab:brown", lw=1.2,
+                           label="T lambda_max(H^-1 (K_R + D)) = 2")
+            handles.append(h)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlim(xe[0], xe[-1])
@@ -351,6 +362,22 @@ class GainMap:
                      f"Theorem 3.1 region for a = {rep.region.a:.3g}", fontsize=9, loc="left")
         fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncols=2, frameon=False)
         return fig
+
+
+def _velocity_limit(rep: GainReport) -> float:
+    """The K_R (= K_R I) at which T λ_max(H⁻¹(K_R + D)) = 2 at the reference poses (bisection)."""
+    from .theory import velocity_step_ratio
+
+    Hs, D, T = [np.asarray(H) for H in rep.reference.H], np.diag(rep.reference.D), float(rep.gains["T"])
+    lo, hi = 0.0, 1.0
+    while velocity_step_ratio(T, Hs, hi, D) < 2.0:
+        lo, hi = hi, 2.0 * hi
+        if hi > 1e9:
+            return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if velocity_step_ratio(T, Hs, mid, D) < 2.0 else (lo, mid)
+    return hi
 
 
 def _edges(v: np.ndarray) -> np.ndarray:
@@ -414,7 +441,8 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
                              practical_domain=cond["practical_domain"].holds,
                              practical_reference=cond["practical_reference"].holds,
                              constrained_direction=cond["constrained_direction"].holds,
-                             frozen_abscissa=cond["frozen"].lhs, sample_time_ratio=cond["sample_time"].lhs))
+                             frozen_abscissa=cond["frozen"].lhs, sample_time_ratio=cond["sample_time"].lhs,
+                             sample_time_velocity_ratio=cond["sample_time_velocity"].lhs))
     curve: list[tuple[float, float]] = []
     if frozen_points > 0:
         lo, hi = min(K_vals), max(K_vals)

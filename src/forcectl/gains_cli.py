@@ -8,7 +8,8 @@
 ``check`` prints every quantity of :mod:`forcectl.theory` and every condition with both sides and
 the margin. Exit status: 0 when the required conditions hold, 1 when one fails (``--require
 theorem``, the default: (43) and (44) of Theorem 3.1; ``--require practical``: k_d·λ_min(H) >
-λ_max(K_R) at the reference poses, a stable frozen-pose linearisation and T(k_d + λ_max(Λ)) < 2),
+λ_max(K_R) at the reference poses, a stable frozen-pose linearisation, T(k_d + λ_max(Λ)) < 2 and
+T λ_max(H⁻¹(K_R + D)) < 2),
 2 on bad input. ``map`` simulates every (K_R, k_d) pair (short runs, in parallel) and writes
 ``gains_map.csv``, ``gains_map.png`` and ``gains_map_summary.json``; exit status 0 unless the
 input is bad.
@@ -23,7 +24,7 @@ __all__ = ["register"]
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from .theory import check_gains, format_report, format_suggestion, save_report, suggest_gains
+    from .theory import PRACTICAL_KEYS, check_gains, format_report, format_suggestion, save_report, suggest_gains
 
     rep = check_gains(args.scenario, radius=args.radius, overrides=args.set)
     print(format_report(rep))
@@ -38,7 +39,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
     ok = rep.theorem_holds if args.require == "theorem" else rep.practical_holds
     if not ok:
         failed = [c.key for c in rep.failed() if (c.required if args.require == "theorem" else
-                                                  c.key in ("practical_reference", "frozen", "sample_time"))]
+                                                  c.key in PRACTICAL_KEYS)]
         print(f"{args.require} conditions fail: {', '.join(failed)}", file=sys.stderr)
     return 0 if ok else 1
 
@@ -53,17 +54,17 @@ def _cmd_map(args: argparse.Namespace) -> int:
     paths = gm.save(out)
     print(f"gain map of {gm.scenario}: {len(gm.cells)} runs of {gm.meta['duration']:g} s in {gm.meta['wall_s']:.1f} s wall")
     print(f"{'K_R':>8s} {'k_d':>8s}  {'status':10s} {'||x|| final':>11s} {'max|z|':>10s} {'max|dlam|':>10s}  "
-          f"(43)-(44) practical frozen  T(k_d+Lam)")
+          f"(43)-(44) practical frozen  T(k_d+Lam) T KDR/h")
     for c in gm.cells:
         print(f"{c.K_R:8g} {c.k_d:8g}  {c.status:10s} {c.norm_x_final:11.3e} {c.max_z_final:10.3e} "
               f"{c.max_delta_lambda_final:10.3e}  {'yes' if c.theorem else 'no':9s} "
               f"{'yes' if c.practical_reference else 'no':9s} {'yes' if c.frozen_abscissa < 0 else 'no':6s} "
-              f"{c.sample_time_ratio:6.3f}")
+              f"{c.sample_time_ratio:10.3f} {c.sample_time_velocity_ratio:7.3f}")
     s = gm.summary()
     print(f"converged {s['converged']}, diverged {s['diverged']}, bounded {s['bounded']}, errors {s['errors']}; "
           f"(43)-(44) hold in {s['theorem_cells']} cells and certify {100 * s['converged_certified_by_43_44']:.0f} % "
           f"of the converged ones")
-    print(f"outcome predicted by: frozen linearisation + sample time {100 * s['agreement_frozen']:.0f} %, "
+    print(f"outcome predicted by: frozen linearisation + sample-time figures {100 * s['agreement_frozen']:.0f} %, "
           f"k_d min lambda_min(H(q_d)) > K_R {100 * s['agreement_practical_reference']:.0f} %, "
           f"(43)-(44) {100 * s['agreement_theorem']:.0f} % of the cells")
     print("written: " + ", ".join(str(p) for p in paths))

@@ -87,11 +87,15 @@ __all__ = [
     "initial_state",
     "normal_inertia",
     "frozen_kd_for",
+    "velocity_step_ratio",
     "ASSUMPTIONS",
+    "PRACTICAL_KEYS",
     "EULER_BOUND",
     "EULER_WARN",
 ]
 
+#: the conditions behind :attr:`GainReport.practical_holds`
+PRACTICAL_KEYS = ("practical_reference", "frozen", "sample_time", "sample_time_velocity")
 #: explicit-Euler stability bound of the observer's injection loop: T·(k_d + λ_max(Λ)) < 2
 EULER_BOUND = 2.0
 #: warning level, half the bound (the Euler pole 1 − T(k_d + λ_max(Λ)) becomes negative: oscillatory)
@@ -655,6 +659,19 @@ def observer_step_ratio(T: float, k_d: float, Lambda: np.ndarray | float) -> flo
     return float(T) * (float(k_d) + float(np.max(Lambda)))
 
 
+def velocity_step_ratio(T: float, Hs: Sequence[np.ndarray], K_R: np.ndarray | float, D: np.ndarray) -> float:
+    """T·max_q λ_max(H(q)⁻¹(K_R + D)) over the poses ``Hs``: the sample-time figure of the velocity loop.
+
+    The law (22) feeds back −K_R(q̇_o − q̇_r) and cancels D q̇ with D q̇_r, so the closed loop (24)
+    has H ṡ = −(K_R + D)s + …; with the torque held over T that is s ← (1 − T H⁻¹K_DR)s, stable
+    iff T λ_max(H⁻¹K_DR) < 2 (generalised eigenvalues of (K_DR, H)). On the A465 (k_d above the
+    frozen threshold, T = 7 ms) the loop converged at 1.82 and diverged at 2.09.
+    """
+    n = np.asarray(Hs[0]).shape[0]
+    KDR = np.diag(np.broadcast_to(np.asarray(K_R, float), (n,))) + np.asarray(D)
+    return float(T) * max(float(scipy.linalg.eigh(KDR, np.asarray(H), eigvals_only=True)[-1]) for H in Hs)
+
+
 # ---------------------------------------------------------------------------------- region bounds
 @dataclass(frozen=True)
 class RegionBounds:
@@ -723,7 +740,7 @@ class Condition:
     ----------
     key
         Short name: ``"43"``, ``"44"``, ``"proof"``, ``"practical_domain"``, ``"practical_reference"``,
-        ``"constrained_direction"``, ``"frozen"``, ``"sample_time"``.
+        ``"constrained_direction"``, ``"frozen"``, ``"sample_time"``, ``"sample_time_velocity"``.
     label
         The inequality (lhs > rhs, or lhs < rhs for ``frozen`` and ``sample_time``).
     lhs, rhs
@@ -779,6 +796,8 @@ ASSUMPTIONS: list[str] = [
     "||qdot_d|| are maxima over the sampled reference poses",
     "practical checks: (30) gives H r' = -(k_d H - K_R) r - K_DR s + ...; the frozen-pose linearisation keeps "
     "(24), (30) at zero velocity (C terms and the Q', J+' parts of e(r) vanish) on the rigid surface",
+    "sample time: explicit Euler of the observer, T(k_d + lambda_max(Lambda)) < 2 (warning above 1), and the held "
+    "torque of the velocity loop, T lambda_max(H^-1 (K_R + D)) < 2, at the reference poses",
 ]
 
 
@@ -829,8 +848,9 @@ class GainReport:
 
     @property
     def practical_holds(self) -> bool:
-        """k_d min_t λ_min(H(q_d)) > λ_max(K_R), the frozen linearisation is stable and T(k_d + λ_max(Λ)) < 2."""
-        keys = ("practical_reference", "frozen", "sample_time")
+        """k_d min_t λ_min(H(q_d)) > λ_max(K_R), the frozen linearisation is stable, T(k_d + λ_max(Λ)) < 2
+        and T λ_max(H⁻¹(K_R + D)) < 2."""
+        keys = PRACTICAL_KEYS
         return all(c.holds for c in self.conditions if c.key in keys)
 
     def condition(self, key: str) -> Condition:
@@ -941,6 +961,9 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
             "(24), (30) linearised at each reference pose, zero velocity, rigid surface"),
         _lt("sample_time", "T (k_d + lambda_max(Lambda)) < 2", observer_step_ratio(g["T"], k_d, Lam), EULER_BOUND,
             False, "explicit-Euler stability of the observer update (25); warning above 1"),
+        _lt("sample_time_velocity", "T max_t lambda_max(H(q_d)^-1 (K_R + D)) < 2",
+            velocity_step_ratio(g["T"], [np.asarray(H) for H in ref.H], K_R, np.diag(ref.D)), EULER_BOUND, False,
+            "zero-order hold of the velocity feedback, H s' = -(K_R + D) s + ... (24); warning above 1"),
     ]
     notes = list(ASSUMPTIONS) + list(extra_notes)
     return GainReport(scenario=name, gains=g, robot=rb, region=reg, limit=lim, reference=ref, conditions=conds,
@@ -1088,6 +1111,9 @@ class GainSuggestion:
         stable frozen linearisation at every reference pose, times (1 + margin).
     step_ratio, proof_step_ratio, practical_step_ratio
         T(k_d + λ_max(Λ)) of each suggestion (:func:`observer_step_ratio`).
+    velocity_step_ratios
+        T λ_max(H⁻¹(K_R + D)) at the reference poses of the three suggestions
+        (:func:`velocity_step_ratio`).
     T
         The scenario's sample time (s).
     T_max
@@ -1109,6 +1135,7 @@ class GainSuggestion:
     step_ratio: float
     proof_step_ratio: float
     practical_step_ratio: float
+    velocity_step_ratios: list[float]
     T: float
     T_max: float
     radius: float
@@ -1170,10 +1197,17 @@ def suggest_gains(scenario: Scenario | str, margin: float = 0.2, radius: float |
     warns = [w for w in (_step_warning("(43)-(44) suggestion", kd, ratios[0], T, Lmax),
                          _step_warning("proof-bound suggestion", pkd, ratios[1], T, Lmax),
                          _step_warning("practical suggestion", prkd, ratios[2], T, Lmax)) if w]
+    Hs, D = [np.asarray(H) for H in rep.reference.H], np.diag(rep.reference.D)
+    vratios = [velocity_step_ratio(T, Hs, x, D) for x in (k, pk, kr)]
+    for label, kk, vr in zip(("(43)-(44) suggestion", "proof-bound suggestion", "practical suggestion"), (k, pk, kr),
+                             vratios):
+        if vr >= EULER_BOUND:
+            warns.append(f"{label}: K_R = {kk:.4g} is too stiff for T = {T:g} s: T lambda_max(H^-1 (K_R + D)) = "
+                         f"{vr:.3g} >= 2 at the reference poses (zero-order hold of the velocity loop)")
     return GainSuggestion(margin=margin, K_R=k, k_d=kd, proof_K_R=pk, proof_k_d=pkd, practical_K_R=kr,
                           practical_k_d=prkd, step_ratio=ratios[0], proof_step_ratio=ratios[1],
-                          practical_step_ratio=ratios[2], T=T, T_max=EULER_WARN / (kd + Lmax), radius=reg.a,
-                          warnings=warns)
+                          practical_step_ratio=ratios[2], velocity_step_ratios=vratios, T=T,
+                          T_max=EULER_WARN / (kd + Lmax), radius=reg.a, warnings=warns)
 
 
 # ---------------------------------------------------------------------------------- printing
@@ -1241,7 +1275,7 @@ def format_report(rep: GainReport) -> str:
           + (_fmt(rep.certified_radius) if rep.certified_radius > 0 else "none"),
           f"frozen linearisation stable at every reference pose for k_d > {_fmt(rep.frozen_kd)} (this K_R)", "",
           f"Theorem 3.1, (43)-(44): {'hold' if rep.theorem_holds else 'FAIL'}; practical (reference poses, frozen "
-          f"linearisation, sample time): {'hold' if rep.practical_holds else 'FAIL'}"]
+          f"linearisation, both sample-time figures): {'hold' if rep.practical_holds else 'FAIL'}"]
     return "\n".join(L)
 
 
@@ -1254,7 +1288,9 @@ def format_suggestion(sug: GainSuggestion) -> str:
          f"   T(k_d + lambda_max(Lambda)) = {_fmt(sug.proof_step_ratio)}",
          f"  practical, scenario's K_R:  K_R = {_fmt(sug.practical_K_R)} I, k_d = {_fmt(sug.practical_k_d)}"
          f"   T(k_d + lambda_max(Lambda)) = {_fmt(sug.practical_step_ratio)}",
-         f"  sample-time bound used: explicit-Euler observer update, T(k_d + lambda_max(Lambda)) < 2; warning above 1"]
+         f"  T lambda_max(H^-1 (K_R + D)) of the three: {', '.join(_fmt(v) for v in sug.velocity_step_ratios)}",
+         "  sample-time bounds used: explicit-Euler observer update T(k_d + lambda_max(Lambda)) < 2 (warning above 1); "
+         "zero-order-hold velocity loop T lambda_max(H^-1 (K_R + D)) < 2"]
     L += [f"warning: {w}" for w in sug.warnings]
     return "\n".join(L)
 
