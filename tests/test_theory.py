@@ -13,7 +13,7 @@ import yaml
 from forcectl import cli
 from forcectl.errors import DivergenceError
 from forcectl.experiment import run
-from forcectl.gain_map import gain_map, map_executor, parse_grid
+from forcectl.gain_map import map_executor, parse_grid
 from forcectl.reference import JointReference, make_path
 from forcectl.robot import RobotModel, load_robot
 from forcectl.scenario import Scenario, load_scenario

@@ -18,22 +18,28 @@ x = (s, r, ΔF) (32), on the ball ‖x‖ ≤ x_max = √(λ₂/λ₁)·a (33), 
 which is negative definite iff A > 0, B > 0 and 4AB > c²; (43)–(44) are the split A > 1,
 B > c²/4 of that condition. :func:`check_gains` computes every quantity for a scenario and
 reports (43), (44), the proof's quadratic-form condition, and the conditions that decide in
-practice (the observer's r-dynamics H ṙ = −(k_d H − K_R) r − K_DR s + … of (30): k_d λ_min(H)
-against λ_max(K_R), over the joint domain, at the reference poses and in the constrained
-direction; a frozen-pose linearisation of (24), (30); and the sample-time bound of the
-explicit-Euler observer). :func:`suggest_gains` returns the smallest K_R = kI and k_d that
-satisfy them with a stated margin.
+practice: the observer's r-dynamics H ṙ = −(k_d H − K_R) r − K_DR s + … of (30) need k_d λ_min(H)
+> λ_max(K_R) (over the joint domain, at the reference poses, and — what decides on the A465 —
+in the constrained direction, where the plant cannot move: k_d h_n > λ_max(K_R), h_n the joint
+inertia along J_φᵀ); a frozen-pose linearisation of (24), (30) (:func:`frozen_abscissa`, which
+predicted every outcome of a 16-cell A465 map); and two sample-time figures, T(k_d + λ_max(Λ))
+for the explicit-Euler observer (:func:`observer_step_ratio`) and T λ_max(H⁻¹(K_R + D)) for the
+held velocity feedback (:func:`velocity_step_ratio`), both < 2. :func:`suggest_gains` returns
+the smallest K_R = kI and k_d that satisfy (43)–(44) with a stated margin, the least k_d of the
+proof's quadratic form, and the practical k_d for the scenario's K_R, each judged against T.
 
 How each quantity is obtained (also in :attr:`GainReport.assumptions`):
 
 * λ_h, λ_H (Property 2.1) and k_c (Property 2.4) are extrema over the joint box (joint limits).
   H and C do not depend on the root joint of a serial chain (kinetic energy is invariant to a
   rigid rotation of the whole arm), nor on any joint whose ∂H/∂q_k = C(q,e_k) + C(q,e_k)ᵀ vanishes
-  at 16 random configurations: those joints are fixed, the others are gridded, and the best grid
-  points are refined with L-BFGS-B inside the limits. Search error: |λ(q) − λ(q')| ≤ ‖H(q) − H(q')‖
-  ≤ 2 k_c ‖q − q'‖ (Weyl, Ḣ = C + Cᵀ, Property 2.4), so the grid misses the extremum by at most
-  2 k_c·½‖h‖ (h the grid spacing); for k_c the Lipschitz constant is the largest slope between grid
-  neighbours, times a safety factor 2. The refinement's gain over the grid is subtracted.
+  at 16 random configurations: those joints are fixed, the box of the others is tiled by cells,
+  the best cell centres are refined with L-BFGS-B inside the limits, and cells that could still
+  hold a better value are split (branch and bound, :func:`robot_bounds`). Search error:
+  |λ(q) − λ(q')| ≤ ‖H(q) − H(q')‖ ≤ 2 k_c ‖q − q'‖ (Weyl, Ḣ = C + Cᵀ, Property 2.4), with k_c
+  taken per cell; for k_c itself the Lipschitz constant is the largest slope between neighbouring
+  cell centres times a safety factor 2 (empirical). The error bound is the distance from the
+  value found to the certified bound.
 * ‖C(q, x)‖ over unit x is the spectral norm of the 3-tensor of Christoffel symbols: computed by
   the higher-order power method from several starts; ``k_c_frobenius`` = max √λ_max(G),
   G_kl = ⟨C(q,e_k), C(q,e_l)⟩_F, is a rigorous upper bound (Frobenius ≥ spectral).
@@ -45,14 +51,14 @@ How each quantity is obtained (also in :attr:`GainReport.assumptions`):
 * M_e from (21), e(r) = −Q̇[r]a − J̇⁺[r]b + βJ⁺J_φ r: M_e = ‖∂Q‖ a_max + ‖∂J⁺‖ b_max + β with
   ‖J⁺J_φ‖ = 1 (orthogonal projector), b_max = λ_max(ξ) x_max and ‖∂Q‖ = max over unit w of
   ‖Q̇[w]‖ (likewise ∂J⁺), evaluated at the reference poses.
-* The conditions use the conservative ends of the search intervals (λ_h − err, λ_H + err,
-  k_c + err).
+* (43)–(44) use the conservative ends of the search intervals (λ_h − err, λ_H + err,
+  k_c + err); the practical checks use the values found.
 """
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
