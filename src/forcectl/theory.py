@@ -1282,6 +1282,10 @@ def format_report(rep: GainReport) -> str:
           f"frozen linearisation stable at every reference pose for k_d > {_fmt(rep.frozen_kd)} (this K_R)", "",
           f"Theorem 3.1, (43)-(44): {'hold' if rep.theorem_holds else 'FAIL'}; practical (reference poses, frozen "
           f"linearisation, both sample-time figures): {'hold' if rep.practical_holds else 'FAIL'}"]
+    extra = [a for a in rep.assumptions if a not in ASSUMPTIONS]
+    if extra:
+        L += ["", "notes:"] + [f"  - {a}" for a in extra]
+    L += ["", "bounds used:"] + [f"  - {a}" for a in ASSUMPTIONS]
     return "\n".join(L)
 
 
