@@ -121,7 +121,8 @@ def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.n
         from .plants.mujoco import MujocoContactPlant  # imports MuJoCo lazily: DependencyError if missing
 
         try:
-            return MujocoContactPlant(robot, constraint, q0, h=p.h, coulomb=p.coulomb, friction=p.friction,
+            return MujocoContactPlant(robot, constraint, q0, h=p.h, coulomb=p.coulomb, coulomb_model=p.coulomb_model,
+                                      coulomb_velocity=p.coulomb_velocity, friction=p.friction,
                                       tip_radius=p.tip_radius, solref=(p.timeconst or 2.0 * p.h, p.dampratio),
                                       solimp=p.solimp, integrator=p.integrator, tau0=tau0, t0=sc.timing.t_start,
                                       friction_solref=(None if p.friction_timeconst is None

@@ -307,7 +307,10 @@ class MujocoPlantSpec(_Strict):
 
     type: Literal["mujoco"]
     h: float = Field(1e-3, gt=0, description="MuJoCo timestep (s); must divide T")
-    coulomb: bool = Field(False, description="apply the robot's Coulomb friction as MuJoCo frictionloss (unmodelled)")
+    coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
+    coulomb_model: Literal["tanh", "frictionloss"] = Field(
+        "tanh", description="tanh: -F_c tanh(qdot/v_eps) as the other plants; frictionloss: MuJoCo's dry friction")
+    coulomb_velocity: float = Field(1e-3, gt=0, description="v_eps of the tanh law (rad/s)")
     friction: float = Field(0.0, ge=0, description="contact Coulomb coefficient μ (0: frictionless, condim 1)")
     tip_radius: float = Field(0.005, gt=0, description="radius of the rounded tool tip, centred on the contact frame (m)")
     timeconst: float | None = Field(None, gt=0, description="contact solref time constant (s); default 2h, the stiffest "
@@ -656,8 +659,9 @@ def replace_plant(scenario: Scenario, plant_type: str) -> Scenario:
     """The same scenario on another plant (``forcectl run FILE --plant mujoco``).
 
     The new plant keeps the settings both plant types share: the step ``h``, the joints' Coulomb
-    friction switch ``coulomb`` and the contact friction coefficient ``friction`` (μ) where both
-    have them; everything else takes the new type's defaults. The name gets a ``-<type>`` suffix
+    friction ``coulomb`` and its regularisation ``coulomb_velocity``, and the contact friction
+    coefficient ``friction`` (μ) where both have them; everything else takes the new type's
+    defaults. The name gets a ``-<type>`` suffix
     (so the run folder does not overwrite the original's).
 
     Raises
@@ -671,7 +675,8 @@ def replace_plant(scenario: Scenario, plant_type: str) -> Scenario:
     if old.type == plant_type:
         return scenario
     shared = (set(type(old).model_fields) & set(PLANT_SPECS[plant_type].model_fields)) - {"type"}
-    plant = {"type": plant_type, **{k: getattr(old, k) for k in sorted(shared) if k in ("h", "coulomb", "friction")}}
+    keep = ("h", "coulomb", "coulomb_velocity", "friction")
+    plant = {"type": plant_type, **{k: getattr(old, k) for k in sorted(shared) if k in keep}}
     data = scenario.to_dict()
     data["plant"] = plant
     data["name"] = f"{scenario.name}-{plant_type}"

@@ -16,9 +16,13 @@ with the plant model's own parameters, not the URDF's:
   A model with scaled or perturbed inertias (model error) is simulated as it is.
 - **Armature, damping, friction.** ``dof_armature`` = the RobotModel's armature (reflected motor
   inertia, part of H), ``dof_damping`` = D (MuJoCo integrates it implicitly with the
-  ``implicitfast`` integrator), ``frictionloss`` = the Coulomb friction F_c when ``coulomb`` is
-  on (MuJoCo's dry friction is a true Coulomb constraint, regularised only by its ``solref``, not
-  the tanh of :mod:`~forcectl.plants.rigid`); zero otherwise.
+  ``implicitfast`` integrator). The joints' Coulomb friction F_c (when ``coulomb`` is on) is, by
+  default (``coulomb_model="tanh"``), the same smooth torque −F_c·tanh(q̇/v_ε) the rigid and
+  compliant plants apply, added to ``qfrc_applied`` before every MuJoCo step, so that a plant
+  swap changes the contact and the integrator, not the friction law; ``coulomb_model=
+  "frictionloss"`` uses MuJoCo's own dry friction instead (a Coulomb constraint regularised only by
+  its solref, i.e. practically hard stiction: on ``a465-testbed`` it makes joint 3 stick–slip at its
+  velocity reversal, t ≈ 35–38 s, and the tool bounce off the wall).
 - **Gravity** = the Pinocchio model's gravity; **timestep** = ``h`` (1 ms by default).
 - **Tool tip.** A sphere of radius r (default 5 mm) whose centre is the contact frame x(q)
   (attached to the body of the frame's parent joint at the frame's placement).
@@ -56,8 +60,13 @@ Contact parameters (MuJoCo's soft-constraint model, solref = (t_c, ζ), solimp =
   ``a465-paper`` with μ = 0.1 and no joint friction, RMS Δλ ≈ 60 N with contact losses;
   ``friction_solref = (0.1, 1)`` regularises the stiction (RMS Δλ ≈ 3.5 N, as the compliant
   plant's regularised friction), and with the joints' Coulomb friction on as well the
-  motion is damped enough that RMS Δλ ≈ 0.4 N even with stiff stiction. Frictionless is the
-  default, like the rigid plant and the controller's model.
+  motion is damped enough that RMS Δλ ≈ 0.4 N even with stiff stiction. On ``a465-testbed``
+  (approach from home, model error, sensors) μ = 0.1 on this stiff wall gives friction-induced
+  chatter (contact losses from the impact at t ≈ 8.7 s on; RMS Δλ ≈ 70 N over [17, 19] s with the
+  tanh joint friction, ≈ 7 N over [17, 55] s with ``friction_solref = (0.1, 1)``), while the
+  same test bed on a frictionless MuJoCo wall tracks (RMS Δλ 0.21 N, max 0.94 N over [17, 55] s).
+  The compliant plant's softer, damped wall (1e7 N/m, 5000 N·s/m) does not chatter with μ = 0.1.
+  Frictionless is the default, like the rigid plant and the controller's model.
 
 Integrator: ``implicitfast`` (default) — MuJoCo's recommended semi-implicit Euler, with the
 velocity-dependent passive forces (the viscous friction D) integrated implicitly and the
@@ -150,7 +159,7 @@ def build_mujoco_model(
     *,
     h: float = 1e-3,
     tip_radius: float = 0.005,
-    coulomb: bool = False,
+    frictionloss: bool = False,
     friction: float = 0.0,
     solref: Sequence[float] = DEFAULT_SOLREF,
     solimp: Sequence[float] = DEFAULT_SOLIMP,
@@ -169,8 +178,8 @@ def build_mujoco_model(
         MuJoCo timestep (s).
     tip_radius
         Radius r of the rounded tool tip (m), centred on the contact frame.
-    coulomb
-        Carry the robot's Coulomb friction over as MuJoCo ``frictionloss``.
+    frictionloss
+        Carry the robot's Coulomb friction over as MuJoCo ``frictionloss`` (MuJoCo's dry friction).
     friction
         Contact Coulomb coefficient μ (0: frictionless contact, ``condim`` 1).
     solref, solimp
@@ -252,7 +261,7 @@ def build_mujoco_model(
         iv = pm.joints[i].idx_v
         js.armature = float(pm.armature[iv])
         js.damping = [float(robot.damping[iv]), 0.0, 0.0]
-        js.frictionloss = float(robot.coulomb_friction[iv]) if coulomb else 0.0
+        js.frictionloss = float(robot.coulomb_friction[iv]) if frictionloss else 0.0
         js.solref_friction = [float(solref[0]), float(solref[1])]
     missing = sorted(set(pin_index) - seen)
     if missing:
@@ -330,7 +339,12 @@ class MujocoContactPlant:
     h
         MuJoCo timestep (s); ``dt`` of :meth:`step` must be a whole multiple of it.
     coulomb
-        Apply the robot's Coulomb friction (MuJoCo ``frictionloss``), unmodelled by the controller.
+        Apply the robot's Coulomb friction F_c, unmodelled by the controller.
+    coulomb_model
+        ``"tanh"`` (default): −F_c·tanh(q̇/v_ε) added to the applied torque at every MuJoCo step, as
+        in the rigid and compliant plants; ``"frictionloss"``: MuJoCo's dry-friction constraint.
+    coulomb_velocity
+        v_ε (rad/s) of the tanh law.
     tip_radius
         Radius of the rounded tool tip (m).
     friction
@@ -369,6 +383,8 @@ class MujocoContactPlant:
         *,
         h: float = 1e-3,
         coulomb: bool = False,
+        coulomb_model: str = "tanh",
+        coulomb_velocity: float = 1e-3,
         tip_radius: float = 0.005,
         friction: float = 0.0,
         solref: Sequence[float] = DEFAULT_SOLREF,
@@ -389,8 +405,16 @@ class MujocoContactPlant:
         self.m = constraint.m if constraint is not None else 0
         self.h = float(h)
         self.tip_radius = float(tip_radius)
+        if coulomb_model not in ("tanh", "frictionloss"):
+            raise ModelError(f"coulomb_model must be 'tanh' or 'frictionloss' (got {coulomb_model!r})")
+        if not coulomb_velocity > 0:
+            raise ModelError(f"coulomb_velocity must be positive (got {coulomb_velocity})")
+        #: F_c of the tanh law (None: no Coulomb friction, or MuJoCo's frictionloss)
+        self._Fc = robot.coulomb_friction.copy() if coulomb and coulomb_model == "tanh" else None
+        self._veps = float(coulomb_velocity)
         self.model, self._adr = build_mujoco_model(
-            robot, self.surface, h=h, tip_radius=tip_radius, coulomb=coulomb, friction=friction,
+            robot, self.surface, h=h, tip_radius=tip_radius,
+            frictionloss=coulomb and coulomb_model == "frictionloss", friction=friction,
             solref=solref, solimp=solimp, integrator=integrator, friction_solref=friction_solref)
         self.data = mujoco.MjData(self.model)
         self._tip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, _TIP)
@@ -404,7 +428,7 @@ class MujocoContactPlant:
         self.data.qpos[self._adr] = q0
         self.data.qvel[self._adr] = 0.0 if qdot0 is None else np.asarray(qdot0, dtype=float).reshape(self.n)
         self.tau = np.zeros(self.n) if tau0 is None else np.array(tau0, dtype=float).reshape(self.n)
-        self.data.qfrc_applied[self._adr] = self.tau
+        self._apply()
         self.events: list[PlantEvent] = []
         self.lam = np.zeros(self.m)
         self._force = np.zeros(3)
@@ -510,6 +534,15 @@ class MujocoContactPlant:
                                           f"{np.round(phi, 9).tolist()} m > {SEPARATION_EVENT:g} m, λ = 0"))
             self._touching = False
 
+    def _apply(self) -> None:
+        """``qfrc_applied`` = τ, minus F_c·tanh(q̇/v_ε) at the current velocity when the tanh
+        Coulomb law is on (held over one MuJoCo step)."""
+        d, adr = self.data, self._adr
+        if self._Fc is None:
+            d.qfrc_applied[adr] = self.tau
+        else:
+            d.qfrc_applied[adr] = self.tau - self._Fc * np.tanh(d.qvel[adr] / self._veps)
+
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of MuJoCo steps h."""
         k = dt / self.h
@@ -518,8 +551,8 @@ class MujocoContactPlant:
             raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
         mj, m, d = self._mj, self.model, self.data
         self.tau = np.array(tau, dtype=float).reshape(self.n)
-        d.qfrc_applied[self._adr] = self.tau
         for j in range(nsteps):
+            self._apply()
             mj.mj_step(m, d)
             if not np.all(np.isfinite(d.qvel)):
                 break
@@ -531,6 +564,7 @@ class MujocoContactPlant:
                 self._update_touching(self.t + j * self.h)
         self.t += nsteps * self.h
         d.time = self.t
+        self._apply()
         mj.mj_forward(m, d)  # contact force and λ at the current state with the held torque
         self._read()
         if self.surface is not None:
