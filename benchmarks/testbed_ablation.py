@@ -16,7 +16,8 @@ transient (t ≥ t_i + 2 s) for:
 * ``coulomb-3e-3``   — regularised at 3e-3 rad/s;
 * ``wall-1e6``       — a softer wall, k = 1e6 N/m, c = 4000 N·s/m (ζ ≈ 0.5);
 * ``wall-1e6-undamped`` — k = 1e6 N/m, c = 0: the contact mode (40 Hz) is below the loop's Nyquist frequency;
-* ``k_d-150``        — the observer gain k_d = 150 (T(Λ + k_d) = 1.19 < 2): what z < 1e-3 rad would take.
+* ``k_d-150``        — the observer gain k_d = 150 (T(Λ + k_d) = 1.19 < 2): what z < 1e-3 rad would take;
+* ``k_d-150-sharp-coulomb`` — both; ``reference-k_d-150`` — the exact-model reference with k_d = 150.
 """
 from __future__ import annotations
 
@@ -40,6 +41,8 @@ VARIANTS: dict[str, tuple[str, list[str]]] = {
     "wall-1e6": ("a465-testbed", ["plant.stiffness=1.0e6", "plant.damping=4000.0"]),
     "wall-1e6-undamped": ("a465-testbed", ["plant.stiffness=1.0e6", "plant.damping=0.0"]),
     "k_d-150": ("a465-testbed", ["controller.k_d=150.0"]),
+    "k_d-150-sharp-coulomb": ("a465-testbed", ["controller.k_d=150.0", "plant.coulomb_velocity=0.001"]),
+    "reference-k_d-150": ("a465-paper", ["controller.k_d=150.0"]),
 }
 
 ROWS = [("rms_q_tilde", "RMS q~ [rad]"), ("rms_z", "RMS z [rad]"), ("rms_cartesian_error", "RMS |x-x_d| [m]"),

@@ -155,3 +155,17 @@ def test_same_seed_same_run_other_seed_other_run():
     for name in ("q", "lambda", "lambda_meas", "tau", "qhat"):
         assert np.array_equal(a[name], b[name]), name
     assert not np.array_equal(a["lambda_meas"], c["lambda_meas"])
+
+
+def test_reproduce_testbed_writes_both_folders_and_prints_both_columns(tmp_path, capsys):
+    from forcectl.cli import main
+
+    code = main(["reproduce", "--testbed", "--quiet", "--out", str(tmp_path), "--set", "timing.t_end=15.3"])
+    out = capsys.readouterr().out
+    assert code == 0
+    for name in ("a465-paper", "a465-testbed"):
+        for f in ("timeseries.csv", "metrics.json", "scenario.yaml", "fig2.png", "fig3.png"):
+            assert (tmp_path / name / f).is_file(), (name, f)
+    header = [ln for ln in out.splitlines() if ln.startswith("metric")][0]
+    assert "a465-paper" in header and "a465-testbed" in header
+    assert "saturated time [s]" in out

@@ -36,6 +36,7 @@ _TABLE_ROWS = [
     ("max_abs_phi", "max |phi| [m]"),
     ("rms_velocity_error", "RMS qdot - qdot_o [rad/s]"),
     ("peak_torque", "peak |tau| [N m]"),
+    ("saturated_time", "saturated time [s]"),
 ]
 
 
@@ -115,12 +116,37 @@ def _cmd_run(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     sc = _load(args, "a465-paper")
+    if getattr(args, "testbed", False):
+        return _reproduce_testbed(args, sc)
     out = Path(args.out) if args.out else Path("runs") / sc.name
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics},
                                    title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
         print(f"results in {out}: timeseries.csv, metrics.json, scenario.yaml, fig2.png, fig3.png")
+    return code
+
+
+def _reproduce_testbed(args, paper) -> int:
+    """``reproduce --testbed``: the exact-model reference and the A465 test bed, metrics side by side.
+
+    Both runs go to ``<out>/<scenario name>`` (default ``runs/a465-paper`` and ``runs/a465-testbed``)
+    with the same files and figures; ``--set`` and ``--plant`` apply to both.
+    """
+    testbed = _load(args, "a465-testbed")
+    root = Path(args.out) if args.out else Path("runs")
+    columns: dict[str, dict[str, Any]] = {}
+    code = 0
+    for sc in (paper, testbed):
+        result, c = _run_one(args, sc, root / sc.name)
+        code = max(code, c)
+        if result is not None and result.metrics:
+            columns[sc.name] = result.metrics
+    if columns:
+        print(format_metrics_table(columns, title="Gudino-Lau & Arteaga, Section 4: exact-model reference vs the "
+                                                  "A465 test bed (sensors, model error, friction, compliant wall)"))
+        print(f"results in {root / paper.name} and {root / testbed.name}: timeseries.csv, metrics.json, "
+              f"scenario.yaml, fig2.png, fig3.png")
     return code
 
 
@@ -155,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("reproduce", help="run the paper's experiment (scenario a465-paper)")
     common(sp)
+    sp.add_argument("--testbed", action="store_true",
+                    help="also run the A465 test bed (scenario a465-testbed: sensors, model error, friction, "
+                         "compliant wall, approach from home) and print both metrics side by side; --out is "
+                         "then the folder holding both run folders")
     sp.set_defaults(func=_cmd_reproduce)
 
     sp = sub.add_parser("run", help="run a scenario file (or a built-in by name)")

@@ -19,8 +19,9 @@ controller: {type: hybrid_observer, Lambda: 20.0, K_R: 20.0, k_d: 60.0, k_f: 10.
 # Wall: k = 1e7 N/m (7.5 um at 75 N: steel plate + probe + wrist sensor in series; the robot's own
 # joint compliance is not modelled). With the A465's effective mass along the wall normal at the start
 # pose (m_n ~ 16 kg) the contact mode is at ~126 Hz, above the 71 Hz Nyquist frequency of the 7 ms loop;
-# c = 5000 N s/m is ~0.2 of critical. (At k = 1e6 N/m the mode is at 40 Hz, below Nyquist, and with no
-# contact damping the loop bounces on the wall.) Contact friction mu = 0.1 (lubricated metal probe),
+# c = 5000 N s/m is ~0.2 of critical. (At k = 1e6 N/m the mode is at 40 Hz, below Nyquist: on an exact,
+# frictionless model with c = 0 the loop bounces on the wall, RMS force error 60 N.) Contact friction
+# mu = 0.1 (lubricated metal probe),
 # regularised at 1 mm/s. Joint Coulomb friction 2 N m (robot file, unknown to the controller) regularised
 # as tanh(qdot / 0.01 rad/s): a sharper 1e-3 rad/s makes joint 3 stick-slip at its velocity reversal
 # (t ~ 34-37 s) with force spikes of ~30 N (see the issue-3 report).
