@@ -102,3 +102,11 @@ def test_a_diverged_run_is_a_row_not_a_crash(tmp_path, capsys):
     for stem in ("compare_force_error", "compare_tracking_error", "compare_velocity_error", "compare_torque"):
         assert (tmp_path / f"{stem}.png").stat().st_size > 1000
     assert (tmp_path / "hybrid_observer" / "metrics.json").is_file()
+
+
+def test_plant_option_runs_every_controller_on_that_plant(tmp_path):
+    code = main(["compare", "a465-paper", "--plant", "compliant", "--controllers", "backward_difference,parallel",
+                 "--set", "timing.t_end=15.3", "--out", str(tmp_path), "-q"])
+    assert code == 0
+    for name in ("backward_difference", "parallel"):
+        assert "type: compliant" in (tmp_path / name / "scenario.yaml").read_text()

@@ -1,6 +1,6 @@
 """Side by side: the paper's controller and the baselines on the same scenario.
 
-``forcectl compare SCENARIO [--controllers a,b,...] [--out DIR] [--set k=v]`` runs each controller
+``forcectl compare SCENARIO [--controllers a,b,...] [--out DIR] [--set k=v] [--plant TYPE]`` runs each controller
 on the same scenario — same plant, same sensors and seed, same reference, same timing — writes
 each run's folder (``DIR/<controller>/``: ``timeseries.csv``, ``metrics.json``, ``scenario.yaml``,
 figures), a table ``DIR/compare.csv`` with one row per controller, and four overlaid figures
@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import DivergenceError, ForcectlError
 from .results import Result, compute_metrics
-from .scenario import CONTROLLER_SPECS, CONTROLLER_TYPES, Scenario, load_scenario
+from .scenario import CONTROLLER_SPECS, CONTROLLER_TYPES, PLANT_SPECS, Scenario, load_scenario
 
 __all__ = ["COMPARE_METRICS", "ComparisonResult", "UnknownControllerError", "compare", "comparison_figures",
            "controller_spec", "register"]
@@ -374,9 +374,10 @@ def comparison_figures(cmp: ComparisonResult) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- CLI
 def _cmd_compare(args) -> int:
+    from .cli import _load  # --set, and --plant through scenario.replace_plant, exactly as for `run`
     from .loop import Progress
 
-    sc = load_scenario(args.scenario, args.set)
+    sc = _load(args, args.scenario)
     names = None
     if args.controllers:
         names = [s.strip() for s in args.controllers.split(",") if s.strip()]
@@ -412,5 +413,7 @@ def register(subparsers) -> None:
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-compare)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. --set compare.overrides.dirty_derivative.cutoff_hz=30")
+    sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,
+                    help="run every controller on this plant instead of the scenario's (as for `forcectl run`)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
     sp.set_defaults(func=_cmd_compare)
