@@ -6,18 +6,18 @@ A study, not a test (each variant is a full 55 s run, ~30 s wall). Prints the me
 transient (t ≥ t_i + 2 s) for:
 
 * ``reference``      — a465-paper: exact model, rigid wall, ideal sensors, starts on the circle;
-* ``testbed``        — a465-testbed as shipped;
+* ``testbed``        — a465-testbed as shipped (k_d = 150, joint Coulomb regularised at 1e-3 rad/s);
+* ``reference-gains`` — the test bed with the reference's k_d = 60; ``…-smooth-coulomb`` also with the joint
+  Coulomb friction regularised at 1e-2 rad/s;
+* ``smooth-coulomb``, ``coulomb-3e-3`` — the joint Coulomb friction regularised at 1e-2, 3e-3 rad/s;
 * ``no-model-error`` — the plant model equals the controller's;
 * ``no-joint-coulomb`` — no Coulomb friction in the joints;
 * ``no-contact-friction`` — μ = 0 on the wall;
-* ``ideal-sensors``  — exact q and λ, no torque limits;
+* ``ideal-sensors``  — exact q and λ, no torque limits; ``sensor-seed-2`` — another noise realisation;
 * ``exact``          — none of the above: only the approach and the compliant wall;
-* ``sharp-coulomb``  — joint Coulomb friction regularised at 1e-3 rad/s instead of 1e-2 (stick–slip);
-* ``coulomb-3e-3``   — regularised at 3e-3 rad/s;
 * ``wall-1e6``       — a softer wall, k = 1e6 N/m, c = 4000 N·s/m (ζ ≈ 0.5);
 * ``wall-1e6-undamped`` — k = 1e6 N/m, c = 0: the contact mode (40 Hz) is below the loop's Nyquist frequency;
-* ``k_d-150``        — the observer gain k_d = 150 (T(Λ + k_d) = 1.19 < 2): what z < 1e-3 rad would take;
-* ``k_d-150-sharp-coulomb`` — both; ``reference-k_d-150`` — the exact-model reference with k_d = 150.
+* ``reference-k_d-150`` — the exact-model reference with the test bed's k_d = 150.
 """
 from __future__ import annotations
 
@@ -30,18 +30,19 @@ from typing import Any
 VARIANTS: dict[str, tuple[str, list[str]]] = {
     "reference": ("a465-paper", []),
     "testbed": ("a465-testbed", []),
+    "reference-gains": ("a465-testbed", ["controller.k_d=60.0"]),
+    "reference-gains-smooth-coulomb": ("a465-testbed", ["controller.k_d=60.0", "plant.coulomb_velocity=0.01"]),
+    "smooth-coulomb": ("a465-testbed", ["plant.coulomb_velocity=0.01"]),
+    "coulomb-3e-3": ("a465-testbed", ["plant.coulomb_velocity=0.003"]),
     "no-model-error": ("a465-testbed", ["model_error=null"]),
     "no-joint-coulomb": ("a465-testbed", ["plant.coulomb=false"]),
     "no-contact-friction": ("a465-testbed", ["plant.friction=0.0"]),
     "ideal-sensors": ("a465-testbed", ["sensors=null", "actuators=null"]),
+    "sensor-seed-2": ("a465-testbed", ["sensors.seed=2"]),
     "exact": ("a465-testbed", ["model_error=null", "plant.coulomb=false", "plant.friction=0.0", "sensors=null",
                                "actuators=null"]),
-    "sharp-coulomb": ("a465-testbed", ["plant.coulomb_velocity=0.001"]),
-    "coulomb-3e-3": ("a465-testbed", ["plant.coulomb_velocity=0.003"]),
     "wall-1e6": ("a465-testbed", ["plant.stiffness=1.0e6", "plant.damping=4000.0"]),
     "wall-1e6-undamped": ("a465-testbed", ["plant.stiffness=1.0e6", "plant.damping=0.0"]),
-    "k_d-150": ("a465-testbed", ["controller.k_d=150.0"]),
-    "k_d-150-sharp-coulomb": ("a465-testbed", ["controller.k_d=150.0", "plant.coulomb_velocity=0.001"]),
     "reference-k_d-150": ("a465-paper", ["controller.k_d=150.0"]),
 }
 

@@ -195,3 +195,16 @@ def test_bad_sizes_found_at_build_name_the_key():
     with pytest.raises(ScenarioError) as exc:
         build(sc)
     assert exc.value.problems[0][0] == "actuators.torque_limits"
+
+
+def test_saturation_in_a_run_is_applied_and_reported():
+    """Limits of 8 N·m (below the ~13 N·m the push needs): τ is clipped and the saturated time is in the metrics."""
+    from forcectl.experiment import run
+
+    res = run(scenario=load_scenario("a465-paper", ["timing.t_end=15.7", "metrics.transient=0.2",
+                                                    "actuators={torque_limits: [8.0, 8.0, 8.0]}"]))
+    assert np.abs(res["tau"]).max() <= 8.0 + 1e-12  # the logged torque is the applied one
+    m = res.metrics
+    assert m["saturated_time"] > 0.0 and m["saturated_time"] <= 0.7 + T
+    assert 0.0 < m["saturated_fraction_after_transient"] <= 1.0
+    assert res.meta["sensors"]["actuator"]["torque_limits"] == [8.0, 8.0, 8.0]

@@ -120,12 +120,14 @@ def test_approach_switches_once_at_t_i_and_keeps_free_motion_before(short_testbe
 
 
 def test_short_testbed_run_tracks_the_force(short_testbed):
-    """4 s after t_i with sensors, model error, friction and the compliant wall: RMS Δλ over [17, 19] s below
-    1.5 N (measured 0.38 N); the tracking error at least 20× that of the same run on an exact model."""
+    """4 s after t_i with sensors, model error, friction and the compliant wall: over [17, 19] s RMS Δλ below
+    1.5 N (measured 0.09 N), RMS z below 1e-3 rad (measured 4.2e-4); the tracking error at least 20× that of
+    the same run on an exact model (measured 110×)."""
     m = short_testbed.metrics
     assert m["t_from"] == 17.0
     assert m["rms_delta_lambda"] < 1.5
     assert m["max_delta_lambda"] < 3.0
+    assert m["rms_z"] < 1e-3
     exact = run(scenario=load_scenario("a465-testbed", SHORT + EXACT)).metrics
     assert exact["rms_delta_lambda"] < 0.01
     assert m["rms_q_tilde"] > 20 * exact["rms_q_tilde"]
@@ -169,3 +171,15 @@ def test_reproduce_testbed_writes_both_folders_and_prints_both_columns(tmp_path,
     header = [ln for ln in out.splitlines() if ln.startswith("metric")][0]
     assert "a465-paper" in header and "a465-testbed" in header
     assert "saturated time [s]" in out
+
+
+def test_joint_space_approach_also_reaches_the_wall():
+    res = run(scenario=load_scenario("a465-testbed", ["timing.t_start=11.0", "approach.duration=2.5",
+                                                      "approach.path=joint", "timing.t_end=15.2",
+                                                      "metrics.transient=0.0"]))
+    made = [e["t"] for e in res.events if e["kind"] == "contact_made"]
+    assert made and made[0] < 15.0
+    assert res.meta["approach"]["path"] == "joint"
+    k = int(np.searchsorted(res.t, 15.0))
+    assert res["lambda"][k - 1, 0] > 1.0
+    assert res["qd"][k - 1] == pytest.approx(res.meta["approach"]["q_target"], abs=1e-12)
