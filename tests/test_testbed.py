@@ -95,6 +95,7 @@ def test_testbed_models_differ_as_specified_and_are_recorded():
     ("approach.home=[0.0, 0.7, 0.7]", "approach.home"),  # the tool would start inside the wall
     ("approach.home=[0.0, 2.0, 1.0]", "approach.home"),  # outside the joint limits (J2 ±90°)
     ("approach.duration=16.0", "approach.duration"),
+    ("plant={type: rigid}", "approach"),  # bilateral: it cannot start away from the wall
 ])
 def test_bad_approach_names_the_key(override, key):
     with pytest.raises(ScenarioError) as exc:

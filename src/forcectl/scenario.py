@@ -536,6 +536,9 @@ class Scenario(_Strict):
                 raise FieldProblem("sensors.force.delay", f"{self.sensors.force.delay:g} s is not a whole number of "
                                                           f"samples of timing.T = {T:g} s ({d:.4g} samples)")
         if self.approach is not None:
+            if self.plant.type == "rigid":
+                raise FieldProblem("approach", "an approach from free space needs a unilateral plant (plant.type "
+                                               "compliant or mujoco); the rigid plant holds the tool on the surface")
             t_i, t0 = self.reference.t_i, self.timing.t_start
             if t0 >= t_i:
                 raise FieldProblem("approach", f"an approach needs timing.t_start ({t0:g}) before reference.t_i ({t_i:g})")
