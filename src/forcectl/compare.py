@@ -331,12 +331,23 @@ def comparison_figures(cmp: ComparisonResult) -> dict[str, Any]:
         ax.grid(True, lw=0.3)
         return fig, ax
 
-    fig, ax = new("force error (true normal force)", "λ − λ_d [N]")
+    # force error: the whole window (the contact transient included) and, below, the metrics window
+    fig = Figure(figsize=(9, 6), layout="constrained")
+    ax_all, ax_after = fig.subplots(2, 1)
     for n, r in items:
+        if not r["lambda"].shape[1]:
+            continue
         sel = _window(r)
-        if r["lambda"].shape[1]:
-            ax.plot(r.t[sel], r.delta_lambda[sel, 0], lw=0.8, label=n)
-    ax.legend(fontsize=8, ncol=3)
+        ax_all.plot(r.t[sel], r.delta_lambda[sel, 0], lw=0.8, label=n)
+        after = sel & (r.t >= float(r.metrics.get("t_from", r.t[0])) - 1e-12)
+        ax_after.plot(r.t[after], r.delta_lambda[after, 0], lw=0.8, label=n)
+    ax_all.set_title(f"{cmp.scenario}: force error (true normal force)", fontsize=10)
+    ax_after.set_title("after the transient (the metrics window)", fontsize=9, loc="left")
+    for a in (ax_all, ax_after):
+        a.set_ylabel("λ − λ_d [N]")
+        a.grid(True, lw=0.3)
+    ax_after.set_xlabel("t [s]")
+    ax_all.legend(fontsize=8, ncol=3)
     out["compare_force_error"] = fig
 
     fig, ax = new("Cartesian tracking error", "‖x − x_d‖ [m]", log=True)
