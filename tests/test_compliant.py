@@ -135,3 +135,22 @@ def test_truth_reports_penetration_as_drift_not_distance():
     s = p.truth()
     assert s.phi[0] == pytest.approx(0.126, abs=1e-9)  # signed distance
     assert s.extra["drift"] == 0.0 and s.lam[0] == 0.0
+
+
+def test_plane_fast_path_is_the_general_law():
+    """The scalar path for a plane and the general m-constraint path give the same run (pull-away scenario:
+    contact, friction, loss, impacts): q within 1e-8 rad, λ within 1e-3 N, identical events."""
+    from forcectl.experiment import build
+
+    runs = []
+    for general in (False, True):
+        exp = build(_pull_away(t_end=17.7))
+        if general:
+            p = exp.plant
+            p._accel = CompliantContactPlant._accel.__get__(p)
+            p._plane = False
+        runs.append(exp.simulate())
+    a, b = runs
+    assert np.abs(a["q"] - b["q"]).max() < 1e-8
+    assert np.abs(a["lambda"] - b["lambda"]).max() < 1e-3
+    assert [(round(e["t"], 6), e["kind"]) for e in a.events] == [(round(e["t"], 6), e["kind"]) for e in b.events]

@@ -149,6 +149,7 @@ class CompliantContactPlant:
         self._D = robot.damping.copy()
         self._Fc = robot.coulomb_friction.copy() if coulomb else None
         self._vc = float(coulomb_velocity)
+        self._inv_vc = 1.0 / self._vc
         self._m, self._d, self._fid = robot.model, robot.data, robot.frame_id
         self._surf = constraint.surface
         self.events: list[PlantEvent] = []
@@ -156,7 +157,14 @@ class CompliantContactPlant:
         self._phi = np.zeros(self.m)
         self._x = np.zeros(3)
         self._F_s = np.zeros(3)
-        self._accel(self.q, self.qdot, self.tau)
+        # a plane (m = 1, flat) takes a scalar fast path of the same law: ψ(x) = nᵀx + ψ₀, ∇ψ = n
+        self._plane = self.m == 1 and bool(getattr(self._surf, "flat", False))
+        if self._plane:
+            self._n = np.array(self._surf.gradient(np.zeros(3)), dtype=float).reshape(3)
+            self._n2 = float(self._n @ self._n)
+            self._psi0 = float(np.asarray(self._surf.value(np.zeros(3))).reshape(-1)[0])
+            self._accel = self._accel_plane  # type: ignore[method-assign]
+        self._evaluate()
         self._contact = self._phi < 0.0
 
     # ------------------------------------------------------------------ contact law
@@ -203,6 +211,46 @@ class CompliantContactPlant:
         self.lam, self._phi, self._x, self._F_s = lam, phi, np.array(x), F
         return pin.aba(model, data, q, v, tnet)
 
+    def _accel_plane(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """:meth:`_accel` for a plane, in scalars: φ = nᵀx + ψ₀, λ = max(0, −kφ − c nᵀẋ) when φ < 0.
+
+        With ‖v_t‖² = ‖ẋ‖² − (nᵀẋ)²/‖n‖² and f_t = −γ v_t, γ = μλ/√(‖v_t‖² + v_ε²), the generalised
+        contact force J_xᵀF_s = J_xᵀ((λ + γ nᵀẋ/‖n‖²) n − γ ẋ). Only φ is kept (for contact events);
+        :meth:`_evaluate` recomputes λ, x and F_s at the end of a step with :meth:`contact_force`.
+        """
+        model, data, fid = self._m, self._d, self._fid
+        pin.computeJointJacobians(model, data, q)
+        x = pin.updateFramePlacement(model, data, fid).translation
+        n = self._n
+        phi = float(n @ x) + self._psi0
+        self._phi1 = phi
+        if self._Fc is not None:
+            tnet = tau - self._D * v - self._Fc * np.tanh(v * self._inv_vc)
+        else:
+            tnet = tau - self._D * v
+        if phi < 0.0:
+            Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+            xdot = Jx @ v
+            phidot = float(n @ xdot)
+            lam = -self.k * phi - self.c * phidot
+            if lam > 0.0:
+                if self.mu > 0.0:
+                    pn = phidot / self._n2
+                    gam = self.mu * lam / math.sqrt(max(0.0, float(xdot @ xdot) - phidot * pn) + self.v_eps2)
+                    tnet = tnet + Jx.T @ ((lam + gam * pn) * n - gam * xdot)
+                else:
+                    tnet = tnet + lam * (n @ Jx)
+        return pin.aba(model, data, q, v, tnet)
+
+    def _evaluate(self) -> None:
+        """λ, φ, x and F_s at the current state (after a step, for :meth:`truth` and :meth:`measure`)."""
+        model, data, fid = self._m, self._d, self._fid
+        pin.computeJointJacobians(model, data, self.q)
+        x = np.array(pin.updateFramePlacement(model, data, fid).translation)
+        Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
+        self.lam, self._phi, self._F_s = self.contact_force(x, Jx @ self.qdot)
+        self._x = x
+
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
         k = dt / self.h
@@ -214,12 +262,17 @@ class CompliantContactPlant:
         h2, h6 = 0.5 * h, h / 6.0
         q, v = self.q, self.qdot
         f = self._accel
+        plane = self._plane
         phi_prev = self._phi.copy()
         for i in range(nsteps):
             a1 = f(q, v, tau)
-            if i:
-                self._log_contact(phi_prev, self._phi, self.t + i * h)
-                phi_prev = self._phi.copy()
+            if i:  # φ at the start of step i (stage 1) against φ one step before: contact events
+                phi_now = np.array([self._phi1]) if plane else self._phi.copy()
+                if plane and (phi_now[0] < 0.0) == bool(self._contact[0]):
+                    phi_prev = phi_now  # no change of contact: skip the bookkeeping
+                else:
+                    self._log_contact(phi_prev, phi_now, self.t + i * h)
+                    phi_prev = phi_now
             v2 = v + h2 * a1
             a2 = f(q + h2 * v, v2, tau)
             v3 = v + h2 * a2
@@ -230,7 +283,7 @@ class CompliantContactPlant:
             v = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
         self.q, self.qdot = q, v
         self.t += nsteps * h
-        self._accel(q, v, tau)  # λ, φ, x at the new state
+        self._evaluate()  # λ, φ, x, F_s at the new state
         self._log_contact(phi_prev, self._phi, self.t)
 
     def _log_contact(self, phi_a: np.ndarray, phi_b: np.ndarray, t_b: float) -> None:
