@@ -6,8 +6,14 @@ Measured when these tests were written (MuJoCo 4.0.1, Pinocchio 4.1.0, 2 cores):
 - Holding g − J_φᵀλ_d at the start pose: λ = 45.01 N, penetration 1.07e-7 m (a ≈ 4e8 N/m wall).
 - a465-paper on MuJoCo, t ∈ [15, 18] s: RMS Δλ over [16, 18] s ≈ 2.7e-4 N (rigid plant 2.8e-4 N),
   RMS q̃ ≈ 7e-6 rad, max |φ| ≈ 1.4e-7 m.
-- a465-testbed on MuJoCo with a frictionless wall, t ∈ [0, 19] s: after 17 s RMS Δλ ≈ 0.05 N,
-  max 0.14 N, RMS z ≈ 2.3e-3 rad.
+- Kelvin–Voigt wall (stiffness 1e7 N/m, damping 5000 N·s/m): static stiffness 1.0000e7 N/m; open loop
+  against the compliant plant (h = 0.1 ms, push 45 N and 10 N along the wall, 0.1 s): final λ 53.47 vs
+  53.52 N, sliding speed 0.1188 vs 0.1203 m/s, max |Δλ| 2.1 N during the impact ringing.
+- Sliding with μ = 0.1 (push 45 N, 10 N along the wall, 0.3 s): the stiff wall loses contact 43 times,
+  the Kelvin–Voigt wall never.
+- a465-testbed on MuJoCo (its own wall: 1e7 N/m, 5000 N·s/m, μ = 0.1), t ∈ [0, 19] s: after 17 s
+  RMS Δλ ≈ 0.12 N, max 0.32 N, RMS z ≈ 2.8e-4 rad (stiff wall with μ = 0.1: RMS Δλ ≈ 5 N over
+  [17, 20] s, 47 N over [17, 55] s with 1245 contact losses).
 """
 from __future__ import annotations
 
@@ -28,7 +34,8 @@ from conftest import random_config
 
 mujoco = pytest.importorskip("mujoco")
 
-from forcectl.plants.mujoco import MujocoContactPlant, build_mujoco_model  # noqa: E402
+from forcectl.plants.compliant import CompliantContactPlant  # noqa: E402
+from forcectl.plants.mujoco import KV_IMPRATIO, MujocoContactPlant, build_mujoco_model  # noqa: E402
 
 START = np.array([0.626, 0.0, 0.585])  # the paper's start point on the wall x = 0.626 m
 
@@ -153,6 +160,89 @@ def test_plane_set_and_sphere_walls(a465):
         build_mujoco_model(a465, Sphere([0.8, 0.0, 0.585], 0.174, outside=False))
 
 
+# ---------------------------------------------------------------------------------------------- Kelvin–Voigt wall
+KV = {"stiffness": 1e7, "damping": 5000.0}  # the a465-testbed wall
+
+
+def _push_and_slide(robot, cons, plant, F_t, dt, T):
+    """Hold τ = g − J_φᵀ·45 N − J_zᵀF_t (push on the wall, drive down along it); per step (t, λ, penetration, ż)."""
+    out = []
+    for _ in range(int(round(T / dt))):
+        q = plant.q
+        plant.step(robot.gravity(q) - cons.jacobian(q).T @ np.array([45.0]) - F_t * robot.contact_jacobian(q)[2], dt)
+        s = plant.truth()
+        out.append([s.t, s.lam[0], -s.phi[0], (robot.contact_jacobian(s.q) @ s.qdot)[2]])
+    return np.array(out)
+
+
+def test_kelvin_voigt_wall_has_the_stiffness_and_damping_asked(a465):
+    """The direct solref makes MuJoCo's contact the spring k and damper c (K d/R, B/R) with a negligible
+    inertance 1/R; a static 45 N push penetrates λ/k (measured 4.499 µm + the 1 nm margin)."""
+    cons = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    q0 = a465.inverse_kinematics(START)
+    tau = a465.gravity(q0) - cons.jacobian(q0).T @ np.array([45.0])
+    plant = MujocoContactPlant(a465, cons, q0, h=5e-4, friction=0.1, tau0=tau, **KV)
+    w = plant.wall_parameters()
+    assert w["stiffness"] == pytest.approx(1e7, rel=1e-9) and w["damping"] == pytest.approx(5000.0, rel=1e-9)
+    assert w["friction_damping"] == pytest.approx(5000.0, rel=1e-9)  # default: the normal damping
+    assert w["inertance"] < 0.01 and w["friction_inertance"] < 0.25  # kg, vs m_n ≈ 16 kg, m_t ≈ 2–3 kg
+    for _ in range(60):
+        plant.step(tau, 0.007)
+    s = plant.truth()
+    assert s.lam[0] == pytest.approx(45.0, abs=0.05)
+    assert s.lam[0] / (-s.phi[0] + 1e-9) == pytest.approx(1e7, rel=2e-3)
+    stiff = MujocoContactPlant(a465, cons, q0, h=5e-4, solref=(1e-3, 1.0)).wall_parameters()
+    assert stiff["stiffness"] > 1e9 and stiff["inertance"] > 1e3  # the stiff wall: MuJoCo's hard regime
+
+
+def test_kelvin_voigt_wall_matches_the_compliant_plant_open_loop(a465):
+    """Same wall (1e7 N/m, 5000 N·s/m, μ = 0.1), same torque, same h = 0.1 ms, from rest on the wall: a
+    45 N push (126 Hz impact ringing) and a 10 N drive along the wall that makes the tip slide. Final λ
+    within 0.2 N (measured 0.05 N), sliding speed within 3 % (1.3 %), λ(t) within 3 N (2.1 N; MuJoCo's
+    first-order step against RK4, 9 N at h = 0.5 ms)."""
+    cons = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    q0 = a465.inverse_kinematics(START)
+    h = 1e-4
+    comp = CompliantContactPlant(a465, cons, q0, h=h, friction=0.1, friction_velocity=1e-3, **KV)
+    mj = MujocoContactPlant(a465, cons, q0, h=h, friction=0.1, **KV)
+    a = _push_and_slide(a465, cons, comp, 10.0, h, 0.1)
+    b = _push_and_slide(a465, cons, mj, 10.0, h, 0.1)
+    assert b[-1, 1] == pytest.approx(a[-1, 1], abs=0.2)
+    assert b[-1, 3] == pytest.approx(a[-1, 3], rel=0.03) and a[-1, 3] < -0.1  # sliding at > 0.1 m/s
+    assert np.abs(a[:, 1] - b[:, 1]).max() < 3.0
+
+
+def test_sliding_with_friction_separates_the_stiff_wall_not_the_kelvin_voigt_wall(a465):
+    """The cause of the test bed's chatter on the stiff wall: sliding with μ = 0.1 (45 N push, 10 N drive
+    along the wall, 0.3 s) MuJoCo's cone projection adds ≈ μ‖v_t‖ of separation speed per step, more
+    than the 0.03 µm static penetration: contact is lost again and again (measured 43 times). On the
+    Kelvin–Voigt wall it never is, and the excess normal force over the spring–damper,
+    ≈ (μ/impratio)·c_f‖v_t‖, stays below that bound + 0.2 N."""
+    cons = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    q0 = a465.inverse_kinematics(START)
+    stiff = MujocoContactPlant(a465, cons, q0, h=5e-4, solref=(1e-3, 1.0), friction=0.1)
+    _push_and_slide(a465, cons, stiff, 10.0, 0.007, 0.3)
+    assert len([e for e in stiff.events if e.kind == "contact_lost"]) >= 10
+    kv = MujocoContactPlant(a465, cons, q0, h=5e-4, friction=0.1, **KV)
+    out = _push_and_slide(a465, cons, kv, 10.0, 0.007, 0.3)
+    assert not kv.events and out[-1, 3] < -0.2  # sliding at > 0.2 m/s, in contact throughout
+    s = kv.truth()
+    phi_dot = float((cons.jacobian(s.q) @ s.qdot)[0])  # = −δ̇
+    excess = s.lam[0] - (KV["stiffness"] * (-s.phi[0] + 1e-9) - KV["damping"] * phi_dot)  # λ − (kδ + cδ̇)
+    assert 0.0 < excess < 0.1 * KV["damping"] * abs(out[-1, 3]) / KV_IMPRATIO + 0.2
+
+
+def test_kelvin_voigt_step_too_long_is_a_model_error(a465):
+    """MuJoCo integrates the wall explicitly: the test bed's wall with friction needs h < 0.85 ms at the
+    paper's start pose (friction step ratio 1.17 at h = 1 ms); the plant says so instead of chattering."""
+    cons = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    q0 = a465.inverse_kinematics(START)
+    with pytest.raises(ModelError, match=r"h = 0.001 s is too long.*friction 1\.1\d.*use h ≤"):
+        MujocoContactPlant(a465, cons, q0, h=1e-3, friction=0.1, **KV)
+    ok = MujocoContactPlant(a465, cons, q0, h=1e-3, **KV)  # frictionless: the normal mode alone is fine
+    assert ok.kelvin_voigt_step_ratios(q0)["normal"] < 0.5
+
+
 # ---------------------------------------------------------------------------------------------- closed loop
 def test_reference_scenario_on_mujoco_tracks_the_force():
     """a465-paper for 3 s on MuJoCo: after 1 s, RMS Δλ < 1e-3 N (measured 2.7e-4 N), max |Δλ| < 2e-3 N,
@@ -171,19 +261,17 @@ def test_reference_scenario_on_mujoco_tracks_the_force():
 
 @pytest.mark.skipif("a465-testbed" not in builtin_scenarios(), reason="the a465-testbed scenario is not built in yet")
 def test_testbed_on_mujoco_tracks_the_force():
-    """The test bed on MuJoCo (approach from home, quantised encoders, 0.2 N force noise, torque
-    limits, +15 % masses / −20 % armature / +50 % D, 2 N·m tanh joint Coulomb friction) up to
-    t_i + 4 s, with a frictionless wall: after t_i + 2 s, RMS Δλ (true force) < 0.5 N (measured
-    0.05 N), max |Δλ| < 1 N (0.14 N), RMS z < 5e-3 rad (2.3e-3), no contact loss after the switch.
-
-    With the scenario's contact friction μ = 0.1 the stiff MuJoCo wall (≈ 4e8 N/m) shows
-    friction-induced chatter instead (RMS Δλ ≈ 70 N over the same window; see plants/mujoco.py).
+    """The test bed on MuJoCo with its own wall (approach from home, quantised encoders, 0.2 N force noise,
+    torque limits, +15 % masses / −20 % armature / +50 % D, tanh joint Coulomb friction; the compliant
+    plant's 1e7 N/m, 5000 N·s/m wall with contact friction μ = 0.1 as MuJoCo's Kelvin–Voigt wall) up to
+    t_i + 4 s: after t_i + 2 s, RMS Δλ (true force) < 0.5 N (measured 0.12 N; the compliant plant 0.11 N
+    over [17, 20] s), max |Δλ| < 1 N (0.32 N), RMS z < 5e-3 rad (2.8e-4), no contact loss after the switch.
     """
     base = load_scenario("a465-testbed")
     t_i = base.reference.t_i
     sc = replace_plant(load_scenario("a465-testbed", [f"timing.t_end={t_i + 4.0}"]), "mujoco")
-    assert sc.plant.coulomb and sc.plant.friction == base.plant.friction  # carried over
-    sc = load_scenario_dict(sc, ["plant.friction=0.0"])
+    assert sc.plant.coulomb and sc.plant.friction == base.plant.friction > 0  # carried over
+    assert (sc.plant.stiffness, sc.plant.damping) == (base.plant.stiffness, base.plant.damping)
     res = run(scenario=sc)
     assert res.meta["plant"] == "mujoco" and res.meta["status"] == "ok"
     w = res.t >= t_i + 2.0
@@ -193,18 +281,14 @@ def test_testbed_on_mujoco_tracks_the_force():
     assert not [e for e in res.events if e["kind"] == "contact_lost" and e["t"] >= t_i]
 
 
-def load_scenario_dict(sc, overrides):
-    from forcectl.scenario import Scenario, apply_overrides
-
-    return Scenario.from_dict(apply_overrides(sc.to_dict(), overrides))
-
-
 # ---------------------------------------------------------------------------------------------- scenario, CLI, errors
 def test_replace_plant_keeps_h_and_friction_settings():
     sc = load_scenario("a465-paper", ["plant={type: compliant, h: 0.0005, friction: 0.2, coulomb: true}"])
     m = replace_plant(sc, "mujoco")
     assert m.plant.type == "mujoco" and m.plant.h == 0.0005 and m.plant.coulomb and m.plant.friction == 0.2
+    assert m.plant.stiffness == 1e7 and m.plant.damping == 5e3  # the compliant wall becomes MuJoCo's Kelvin–Voigt wall
     assert m.name == "a465-paper-mujoco"
+    assert replace_plant(load_scenario("a465-paper"), "mujoco").plant.stiffness is None  # rigid → the stiff wall
     with pytest.raises(ScenarioError, match="known: rigid, compliant, mujoco"):
         replace_plant(sc, "bullet")
 
@@ -229,6 +313,12 @@ def test_bad_mujoco_plant_settings_are_scenario_errors():
         load_scenario("a465-paper", ["plant={type: mujoco, solimp: [1.5, 0.9, 0.001, 0.5, 2]}"])
     with pytest.raises(ScenarioError, match=r"plant\.integrator"):
         load_scenario("a465-paper", ["plant={type: mujoco, integrator: euler}"])
+    with pytest.raises(ScenarioError, match=r"plant\.timeconst.*Kelvin–Voigt"):
+        load_scenario("a465-paper", ["plant={type: mujoco, h: 0.0005, stiffness: 1.0e7, timeconst: 0.002}"])
+    with pytest.raises(ScenarioError, match=r"plant\.friction_damping.*stiffness"):
+        load_scenario("a465-paper", ["plant={type: mujoco, friction_damping: 100.0}"])
+    with pytest.raises(ScenarioError, match=r"plant: Kelvin–Voigt wall.*too long"):  # h = 1 ms with friction
+        build(load_scenario("a465-paper", ["plant={type: mujoco, stiffness: 1.0e7, friction: 0.1}"]))
     sc = load_scenario("a465-paper", ["plant={type: mujoco}",
                                       "surface={type: sphere, center: [0.8, 0, 0.535], radius: 0.174, outside: false}",
                                       "reference.path={type: point, point: [0.626, 0.0, 0.535]}"])

@@ -126,7 +126,8 @@ def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.n
                                       tip_radius=p.tip_radius, solref=(p.timeconst or 2.0 * p.h, p.dampratio),
                                       solimp=p.solimp, integrator=p.integrator, tau0=tau0, t0=sc.timing.t_start,
                                       friction_solref=(None if p.friction_timeconst is None
-                                                       else (p.friction_timeconst, p.dampratio)))
+                                                       else (p.friction_timeconst, p.dampratio)),
+                                      stiffness=p.stiffness, damping=p.damping, friction_damping=p.friction_damping)
         except ModelError as exc:
             raise ScenarioError([("plant", str(exc))]) from None
     return RigidContactPlant(robot, constraint, q0, h=p.h, baumgarte=p.baumgarte, coulomb=p.coulomb,

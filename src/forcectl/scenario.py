@@ -315,13 +315,22 @@ class MujocoPlantSpec(_Strict):
     tip_radius: float = Field(0.005, gt=0, description="radius of the rounded tool tip, centred on the contact frame (m)")
     timeconst: float | None = Field(None, gt=0, description="contact solref time constant (s); default 2h, the stiffest "
                                                             "MuJoCo allows")
-    dampratio: float = Field(1.0, gt=0, description="contact solref damping ratio (1: critical)")
+    dampratio: float = Field(1.0, gt=0, description="contact solref damping ratio (1: critical; stiff wall only)")
     solimp: Annotated[list[float], Field(min_length=5, max_length=5)] = Field(
-        [0.99, 0.999, 0.001, 0.5, 2.0], description="contact solimp (d0, d_width, width, midpoint, power)")
+        [0.99, 0.999, 0.001, 0.5, 2.0], description="contact solimp (d0, d_width, width, midpoint, power; stiff "
+                                                    "wall only)")
     friction_timeconst: float | None = Field(None, gt=0, description="solref time constant of the friction "
                                                                      "directions (s); default: timeconst (stiff "
                                                                      "stiction); larger regularises stick–slip")
     integrator: Literal["implicitfast", "RK4"] = "implicitfast"
+    stiffness: float | None = Field(None, gt=0, description="normal stiffness k (N/m) of a Kelvin–Voigt wall like the "
+                                                            "compliant plant's (MuJoCo direct solref); default None: "
+                                                            "the stiff wall of timeconst/dampratio/solimp")
+    damping: float = Field(5e3, ge=0, description="normal damping c (N·s/m) of the Kelvin–Voigt wall (used with "
+                                                  "stiffness only)")
+    friction_damping: float | None = Field(None, gt=0, description="slope c_f (N·s/m) of the Kelvin–Voigt wall's "
+                                                                   "friction below the slip speed μλ/c_f; default: "
+                                                                   "damping")
 
     @field_validator("solimp")
     @classmethod
@@ -338,6 +347,16 @@ class MujocoPlantSpec(_Strict):
         if self.timeconst is not None and self.timeconst < 2 * self.h:
             raise FieldProblem("timeconst", f"timeconst = {self.timeconst} s is below 2h = {2 * self.h} s: MuJoCo "
                                             f"would clamp it (refsafe), the contact would not be what was asked")
+        # (dampratio and solimp apply to the stiff wall only, damping to the Kelvin–Voigt wall only: they
+        # have defaults, so a dumped scenario always carries them and they cannot be rejected here)
+        if self.stiffness is not None:
+            for key in ("timeconst", "friction_timeconst"):
+                if getattr(self, key) is not None:
+                    raise FieldProblem(key, f"{key} sets the stiff wall; with stiffness = {self.stiffness:g} N/m the "
+                                            f"wall is the Kelvin–Voigt element (stiffness, damping, friction_damping)")
+        elif self.friction_damping is not None:
+            raise FieldProblem("friction_damping", "friction_damping belongs to the Kelvin–Voigt wall: set "
+                                                   "plant.stiffness (N/m) too")
         return self
 
 
@@ -662,8 +681,9 @@ def replace_plant(scenario: Scenario, plant_type: str) -> Scenario:
     """The same scenario on another plant (``forcectl run FILE --plant mujoco``).
 
     The new plant keeps the settings both plant types share: the step ``h``, the joints' Coulomb
-    friction ``coulomb`` and its regularisation ``coulomb_velocity``, and the contact friction
-    coefficient ``friction`` (μ) where both have them; everything else takes the new type's
+    friction ``coulomb`` and its regularisation ``coulomb_velocity``, the contact friction
+    coefficient ``friction`` (μ) and the wall's ``stiffness`` and ``damping`` (compliant → MuJoCo:
+    the same Kelvin–Voigt wall) where both have them; everything else takes the new type's
     defaults. The name gets a ``-<type>`` suffix
     (so the run folder does not overwrite the original's).
 
@@ -678,7 +698,7 @@ def replace_plant(scenario: Scenario, plant_type: str) -> Scenario:
     if old.type == plant_type:
         return scenario
     shared = (set(type(old).model_fields) & set(PLANT_SPECS[plant_type].model_fields)) - {"type"}
-    keep = ("h", "coulomb", "coulomb_velocity", "friction")
+    keep = ("h", "coulomb", "coulomb_velocity", "friction", "stiffness", "damping")
     plant = {"type": plant_type, **{k: getattr(old, k) for k in sorted(shared) if k in keep}}
     data = scenario.to_dict()
     data["plant"] = plant

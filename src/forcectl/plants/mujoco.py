@@ -37,8 +37,20 @@ with the plant model's own parameters, not the URDF's:
   of geom properties), elliptic friction cone, ``condim`` 1 (frictionless, as the rigid plant and
   the controller's model) when ``friction`` = 0, else 3 with Coulomb coefficient μ = ``friction``.
 
-Contact parameters (MuJoCo's soft-constraint model, solref = (t_c, ζ), solimp =
-(d₀, d_w, width, mid, power)), chosen for a **stiff wall**:
+**What MuJoCo's contact is, in physical units.** Inside the friction cone MuJoCo's force on a
+constraint row is f = R⁻¹(a_ref − a), a_ref = −B v − K d r, R = (1 − d)/d · Â
+(``mj_makeImpedance``; Â the compiler's estimate of the contact-space inverse inertia, 0.059 kg⁻¹
+for the A465's tip; d the solimp impedance), that is
+
+    f = −(K d/R) r − (B/R) v − (1/R) a
+
+a spring K d/R (N/m), a damper B/R (N·s/m) and an *inertance* 1/R (kg) on the contact coordinate
+(:func:`kelvin_voigt_contact`, :meth:`MujocoContactPlant.wall_parameters`). Whether this is a wall
+on the robot's mass or MuJoCo's mass-independent reference dynamics depends on 1/R against the
+robot's effective mass along the normal, m_n = 1/(nᵀJ_xH⁻¹J_xᵀn) ≈ 16 kg on the A465's circle
+(≈ 2–3 kg along the wall). Two walls are offered:
+
+*Stiff wall* (default, ``stiffness=None``) — ``solref = (t_c, ζ)``, ``solimp``:
 
 - ``solref = (0.002, 1.0)`` (the scenario default is t_c = 2h): t_c = 2h is the smallest time
   constant MuJoCo accepts (below 2h its ``refsafe`` rule clamps it, because the step would
@@ -50,23 +62,64 @@ Contact parameters (MuJoCo's soft-constraint model, solref = (t_c, ζ), solimp =
   r = (1 − d)/d · d_w² t_c² · a₀, with a₀ = J_φH⁻¹J_φᵀ λ the normal acceleration the push would
   cause without the wall. On the A465 at the paper's start pose (J_φH⁻¹J_φᵀ ≈ 0.063 kg⁻¹) this
   predicts 1.1e-7 m at 45 N; measured (holding g − J_φᵀλ_d for 2 s): λ = 45.01 N, penetration
-  1.07e-7 m, i.e. a wall of ≈ 4e8 N/m — practically rigid, as the paper's wall and the rigid
-  plant. MuJoCo's defaults (solref 0.02, solimp 0.9/0.95) measured ≈ 2.6e6 N/m, 160× softer.
-- The pair's detection ``margin`` is :data:`CONTACT_MARGIN` = 1 nm, so a start point computed by
-  IK to 1e-13 m is seen in contact from the first sample (the wall is effectively 1 nm further
-  out, 1 % of the static penetration).
-- Friction (μ > 0): the friction directions use ``solref`` too unless ``friction_solref`` is
-  given, i.e. stiff stiction. With it the paper's controller meets genuine stick–slip: on
-  ``a465-paper`` with μ = 0.1 and no joint friction, RMS Δλ ≈ 60 N with contact losses;
-  ``friction_solref = (0.1, 1)`` regularises the stiction (RMS Δλ ≈ 3.5 N, as the compliant
-  plant's regularised friction), and with the joints' Coulomb friction on as well the
-  motion is damped enough that RMS Δλ ≈ 0.4 N even with stiff stiction. On ``a465-testbed``
-  (approach from home, model error, sensors) μ = 0.1 on this stiff wall gives friction-induced
-  chatter (contact losses from the impact at t ≈ 8.7 s on; RMS Δλ ≈ 70 N over [17, 19] s with the
-  tanh joint friction, ≈ 7 N over [17, 55] s with ``friction_solref = (0.1, 1)``), while the
-  same test bed on a frictionless MuJoCo wall tracks (RMS Δλ 0.21 N, max 0.94 N over [17, 55] s).
-  The compliant plant's softer, damped wall (1e7 N/m, 5000 N·s/m) does not chatter with μ = 0.1.
-  Frictionless is the default, like the rigid plant and the controller's model.
+  1.07e-7 m, i.e. a wall of ≈ 4.2e8 N/m at h = 1 ms (K d/R = 4.16e8 N/m; 1.7e9 N/m at h = 0.5 ms)
+  — practically rigid, as the paper's wall and the rigid plant. MuJoCo's defaults (solref 0.02,
+  solimp 0.9/0.95) measured ≈ 2.6e6 N/m, 160× softer. Its inertance is 1/R ≈ 1700 kg ≫ m_n:
+  the *hard* regime, where the contact follows a_ref (time constant t_c) whatever the robot's mass.
+- Friction (μ > 0) on the stiff wall chatters; see below. ``friction_solref`` (scenario
+  ``friction_timeconst``) sets the friction rows' time constant (``None``: ``solref``).
+
+*Kelvin–Voigt wall* (``stiffness`` = k, ``damping`` = c, ``friction_damping`` = c_f, default c) —
+the compliant plant's wall in MuJoCo. The pair gets the direct solref (−k(1 − d)Â, −c(1 − d)Â),
+a constant impedance d = :data:`KV_IMPEDANCE` = 1e-4 and ``impratio`` = :data:`KV_IMPRATIO` = 100,
+so that K d/R = k and B/R = c exactly and the inertance is 1/R ≈ 1.7 g (0.01 % of m_n); the friction
+rows get the viscous core c_f (solreffriction), capped by the cone at μλ: regularised Coulomb
+friction ‖f_t‖ = min(c_f‖v_t‖, μλ), sliding above μλ/c_f (0.9 mm/s at 45 N for c_f = 5000 N·s/m;
+the compliant plant's μλv/√(v² + v_ε²) with v_ε = 1 mm/s has the slope μλ/v_ε = 4500 N·s/m at
+45 N and the same cap), with an inertance 1/R_t ≈ 0.17 kg in the cone's interior. Measured at the
+paper's start pose: static stiffness 1.0000e7 N/m (45 N at 4.499 µm + the 1 nm margin);
+open loop from rest on the wall (push 45 N, then also 10 N along the wall: sliding), against the
+compliant plant (k = 1e7 N/m, c = 5000 N·s/m, μ = 0.1) at the same h: final λ 53.47 vs 53.52 N,
+sliding speed 0.1188 vs 0.1203 m/s, and the 126 Hz impact ringing agrees to 1.8 N at
+h = 0.1 ms (9 N at 0.5 ms: MuJoCo's step is first order, RK4 is not). MuJoCo integrates this
+wall explicitly (semi-implicit Euler), so the plant refuses an h at which the normal mode or the
+friction core would be unstable at q0 (:meth:`MujocoContactPlant.kelvin_voigt_step_ratios`; the
+test bed's wall, at its home pose, needs h < 0.9 ms with friction: step ratio 1.10 at 1 ms).
+``replace_plant`` carries ``stiffness`` and ``damping`` over from a compliant scenario, so
+``forcectl run a465-testbed --plant mujoco`` simulates the test bed's own wall.
+
+Both walls: the pair's detection ``margin`` is :data:`CONTACT_MARGIN` = 1 nm, so a start point
+computed by IK to 1e-13 m is seen in contact from the first sample (the wall is effectively 1 nm
+further out: 1 % of the stiff wall's static penetration, 0.01 N on the 1e7 N/m wall).
+
+**Why contact friction chatters on the stiff wall.** MuJoCo's contact forces solve a convex
+problem: f = argmin ½fᵀ(A + R)f + fᵀ(a_u − a_ref) over the friction cone. While the tip slides,
+the unconstrained minimiser has a tangential part beyond μf_n, and its projection onto the
+elliptic cone *raises the normal force*, by ≈ μ/(1 + μ²)·(‖f_t⁺‖ − μf_n) in the cone's metric —
+the convex relaxation of Coulomb friction (Anitescu's; in the hard limit it makes a sliding
+contact separate at v_n = μ‖v_t‖). On the stiff wall the friction rows demand that sliding stop
+within t_c: ‖f_t⁺‖ ≈ m_t B ‖v_t‖ with B = 2/t_c, ≈ 30 N at the circle's 8 mm/s against μλ = 4.5 N.
+Each MuJoCo step the sliding tip gets a normal velocity ≈ μ‖v_t‖ away from the wall (measured
+−v_n/‖v_t‖ ≈ 0.12 after contact steps), μ‖v_t‖h ≈ 0.4 µm per step against the wall's static
+penetration of 0.03–0.1 µm, so the contact opens every other step and the controller's push
+re-impacts at ≈ 85 N: on ``a465-testbed`` with μ = 0.1, RMS Δλ ≈ 47 N over [17, 55] s and 1245
+contact losses. The compliant plant has no such coupling (its friction is a force law). On the
+Kelvin–Voigt wall R ≫ A, the projection is in R's metric, and ``impratio`` = 100 divides the
+excess normal force: ≈ (μ/impratio)(c_f‖v_t‖ − μλ), 0.04 N at 8 mm/s (0.6 N at 0.12 m/s,
+measured 0.56 N).
+
+Measured on ``a465-testbed`` (``--plant mujoco``, h = 0.5 ms carried from the compliant wall, μ =
+0.1; RMS Δλ of the true force over [17, 20] s of 20 s runs, each candidate alone on the stiff
+wall): stiff wall 4.98 N (max 62 N); pyramidal cone 21.0 N; ``impratio`` 10: 8.5 N; ``noslip``
+10 iterations: 4.3 N; 1000 solver iterations at tolerance 1e-12: 6.5 N; ``diagexact``: 3.4 N;
+condim 4: unchanged; ``friction_timeconst`` 0.1 s (soft stiction, 2.9 N on the test bed before
+k_d = 150): 0.21 N; ``timeconst`` 0.013 s (static 1e7 N/m but still the hard regime: a 12 Hz
+contact mode, not 126 Hz): 0.22 N (0.57 N before k_d = 150); Kelvin–Voigt wall (1e7 N/m,
+5000 N·s/m): 0.10 N (0.45 N before k_d = 150); compliant plant 0.105 N (0.33 N); frictionless stiff
+wall 0.066 N. Full runs, [17, 55] s: Kelvin–Voigt wall RMS Δλ 0.71 N, max 6.2 N, no contact loss
+(compliant plant 0.69 N, max 6.8 N; frictionless stiff wall 0.63 N; stiff wall with μ = 0.1
+47 N); the Kelvin–Voigt wall at h = 1 ms (friction step ratio 1.10): 5.1 N, now refused. ``a465-paper``
+(stiff wall, frictionless) on MuJoCo is unchanged: RMS Δλ 8.8e-4 N over [17, 55] s.
 
 Integrator: ``implicitfast`` (default) — MuJoCo's recommended semi-implicit Euler, with the
 velocity-dependent passive forces (the viscous friction D) integrated implicitly and the
@@ -100,8 +153,8 @@ from .base import Measurement, PlantEvent, PlantState
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco as _mj
 
-__all__ = ["MujocoContactPlant", "build_mujoco_model", "import_mujoco", "DEFAULT_SOLREF", "DEFAULT_SOLIMP",
-           "INTEGRATORS"]
+__all__ = ["MujocoContactPlant", "build_mujoco_model", "import_mujoco", "kelvin_voigt_contact", "DEFAULT_SOLREF",
+           "DEFAULT_SOLIMP", "INTEGRATORS", "KV_IMPEDANCE", "KV_IMPRATIO"]
 
 #: (time constant t_c = 2h at h = 1 ms, damping ratio ζ = 1): see the module docstring
 DEFAULT_SOLREF: tuple[float, float] = (0.002, 1.0)
@@ -109,6 +162,15 @@ DEFAULT_SOLREF: tuple[float, float] = (0.002, 1.0)
 DEFAULT_SOLIMP: tuple[float, float, float, float, float] = (0.99, 0.999, 0.001, 0.5, 2.0)
 #: integrator names accepted by :class:`MujocoContactPlant`
 INTEGRATORS = ("implicitfast", "RK4")
+
+#: constant impedance d of the Kelvin–Voigt wall: MuJoCo's smallest (``mjMINIMP``), so that the
+#: regulariser R = (1 − d)/d·Â is ≫ the contact-space inverse inertia A and the contact's inertance
+#: 1/R (≈ 2 g on the A465) is negligible: MuJoCo's contact is then the spring–damper (module docstring)
+KV_IMPEDANCE = 1e-4
+#: ``impratio`` of the Kelvin–Voigt wall: the friction rows' R is R/impratio. It divides the normal
+#: force that MuJoCo's soft elliptic cone adds while sliding, ≈ (μ/impratio)(c_f‖v_t‖ − μλ), by 100
+#: and leaves the friction rows an inertance 1/R_t ≈ 0.17 kg (≈ 7 % of the A465's tangential mass)
+KV_IMPRATIO = 100.0
 
 #: contact detection margin (m): a start point computed by IK to 1e-13 m may lie a hair off the wall;
 #: 1 nm (vs ≈ 1e-7 m static penetration at 45 N) makes MuJoCo see that contact from the first sample
@@ -148,6 +210,53 @@ def _walls(surface: Surface | None) -> list[Plane | Sphere]:
                      f"{surface.describe()}")
 
 
+def kelvin_voigt_contact(stiffness: float, damping: float, friction_damping: float, diag_approx: float,
+                         impedance: float = KV_IMPEDANCE, impratio: float = KV_IMPRATIO
+                         ) -> tuple[list[float], list[float], list[float]]:
+    """MuJoCo contact parameters that make a tip–wall pair the spring–damper wall k, c of the compliant plant.
+
+    MuJoCo's contact force on a constraint row in the interior of the friction cone is
+    f = R⁻¹(a_ref − a) with a_ref = −B v − K d r (``efc_aref``), R = (1 − d)/d · Â (``efc_R``,
+    Â = ``efc_diagA``, the compiler's estimate of A at ``qpos0``), i.e.
+
+        f = −(K d/R) r − (B/R) v − (1/R) a                                       (MuJoCo's soft constraint)
+
+    a spring K d/R, a damper B/R and an inertance 1/R acting on the constraint coordinate (r the
+    signed distance minus the margin, v, a its rates). With the direct solref format
+    (−s₀, −s₁), K = s₀/d², B = s₁/d (``mj_makeImpedance``), and a constant impedance d
+    (solimp d₀ = d_width = d), so
+
+        s₀ = k (1 − d) Â,   s₁ = c (1 − d) Â   give   K d/R = k,   B/R = c   exactly,
+
+    whatever d; a small d makes the inertance 1/R = d/((1 − d)Â) negligible against the robot's
+    mass along the normal (the wall is then the compliant plant's Kelvin–Voigt element; at d → 1 the
+    inertance dominates and MuJoCo's contact is the mass-independent reference dynamics instead).
+    The friction rows (elliptic cone, no position term) get f_t = −c_f v_t − (1/R_t) a_t inside the
+    cone, R_t = R/impratio, so s₁ᶠ = c_f (1 − d) Â / impratio gives the viscous core c_f, and the
+    cone caps ‖f_t‖ ≤ μ f_n: regularised Coulomb friction sliding above ‖v_t‖ = μλ/c_f.
+
+    Parameters
+    ----------
+    stiffness, damping
+        k (N/m) and c (N·s/m) of the wall.
+    friction_damping
+        c_f (N·s/m), the slope of the friction force below the slip speed.
+    diag_approx
+        Â (1/kg), MuJoCo's ``efc_diagA`` of the pair (the tip body's translational
+        ``body_invweight0``).
+    impedance, impratio
+        d and MuJoCo's ``impratio``.
+
+    Returns
+    -------
+    solref, solreffriction, solimp
+        For the pair (direct format; MuJoCo's ``opt.impratio`` must be ``impratio``).
+    """
+    scale = (1.0 - impedance) * diag_approx
+    return ([-stiffness * scale, -damping * scale], [-1.0, -friction_damping * scale / impratio],
+            [impedance, impedance, 0.001, 0.5, 2.0])
+
+
 def _pin_joint_index(robot: RobotModel) -> dict[str, int]:
     m = robot.model
     return {m.names[i]: i for i in range(1, m.njoints)}
@@ -165,6 +274,9 @@ def build_mujoco_model(
     solimp: Sequence[float] = DEFAULT_SOLIMP,
     integrator: str = "implicitfast",
     friction_solref: Sequence[float] | None = None,
+    stiffness: float | None = None,
+    damping: float = 0.0,
+    friction_damping: float | None = None,
 ) -> tuple["_mj.MjModel", np.ndarray]:
     """Compile the MuJoCo model of ``robot`` (its URDF, its parameters) against ``surface``.
 
@@ -183,9 +295,19 @@ def build_mujoco_model(
     friction
         Contact Coulomb coefficient μ (0: frictionless contact, ``condim`` 1).
     solref, solimp
-        MuJoCo contact parameters of the tip–wall pair (module docstring).
+        MuJoCo contact parameters of the tip–wall pair for the stiff wall (module docstring); ``solref``
+        is also the joints' ``solref_friction`` (``frictionloss``).
     integrator
         ``"implicitfast"`` or ``"RK4"``.
+    friction_solref
+        solref of the stiff wall's friction directions (``None``: ``solref``).
+    stiffness
+        k (N/m): a Kelvin–Voigt wall of stiffness k instead of the stiff wall (:func:`kelvin_voigt_contact`;
+        ``solref``, ``solimp`` and ``friction_solref`` then do not apply to the pair).
+    damping
+        c (N·s/m) of the Kelvin–Voigt wall.
+    friction_damping
+        c_f (N·s/m) of the Kelvin–Voigt wall's friction (``None``: c).
 
     Returns
     -------
@@ -209,6 +331,14 @@ def build_mujoco_model(
         raise ModelError(f"tool-tip radius must be positive (got {tip_radius})")
     if friction < 0:
         raise ModelError(f"contact friction coefficient must be ≥ 0 (got {friction})")
+    if stiffness is not None:
+        c_f = damping if friction_damping is None else friction_damping
+        for name, value, ok in (("stiffness", stiffness, stiffness > 0), ("damping", damping, damping >= 0),
+                                ("friction_damping", c_f, c_f > 0 or friction == 0)):
+            if not (np.isfinite(value) and ok):
+                need = "> 0" if name == "stiffness" else "≥ 0"
+                raise ModelError(f"Kelvin–Voigt wall: {name} = {value} is out of range ({need}; "
+                                 f"friction_damping > 0 when friction > 0)")
     src = Path(robot.source) if robot.source else None
     if src is None or src.suffix.lower() != ".urdf" or not src.is_file():
         raise ModelError(f"{robot.name}: the MuJoCo plant loads the robot's URDF, but the model's source "
@@ -314,6 +444,18 @@ def build_mujoco_model(
         model = spec.compile()
     except Exception as exc:
         raise ModelError(f"MuJoCo cannot compile the model of {robot.name}: {exc}") from exc
+    if stiffness is not None and model.npair:
+        # Â of the pair (efc_diagA) is the tip body's translational invweight0, which the compiler computes
+        # from the masses: the direct solref is set on the compiled model (runtime parameters)
+        tip_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, _TIP)
+        A_hat = float(model.body_invweight0[model.geom_bodyid[tip_id], 0])
+        kv_ref, kv_fric, kv_imp = kelvin_voigt_contact(float(stiffness), float(damping),
+                                                       float(damping if friction_damping is None else friction_damping),
+                                                       A_hat)
+        model.pair_solref[:] = kv_ref
+        model.pair_solreffriction[:] = kv_fric
+        model.pair_solimp[:] = kv_imp
+        model.opt.impratio = KV_IMPRATIO
     adr = np.empty(robot.n, dtype=int)
     for name, i in pin_index.items():
         jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
@@ -356,6 +498,15 @@ class MujocoContactPlant:
     friction_solref
         solref of the friction directions (``None``: the contact's ``solref``, stiff stiction; a
         longer time constant regularises stick–slip, see the module docstring).
+    stiffness
+        k (N/m): simulate a Kelvin–Voigt wall (k, ``damping``, ``friction_damping``) like the compliant
+        plant's instead of the stiff wall (``None``, default); ``solref``, ``solimp`` and
+        ``friction_solref`` then do not apply to the contact (module docstring).
+    damping
+        c (N·s/m) of the Kelvin–Voigt wall.
+    friction_damping
+        c_f (N·s/m): slope of the Kelvin–Voigt wall's friction below the slip speed μλ/c_f
+        (``None``: ``damping``, MuJoCo's convention of friction rows sharing the contact's solref).
     tau0
         Torque held before the first :meth:`step` (what the measurement at t0 sees).
     t0
@@ -364,6 +515,12 @@ class MujocoContactPlant:
         Construction check: MuJoCo's contact point and mass matrix must agree with Pinocchio's at
         q0 within this tolerance (m, kg·m²), else :class:`ModelError` (a URDF the two parse
         differently).
+
+    Raises
+    ------
+    ModelError
+        A bad parameter, a URDF MuJoCo and Pinocchio read differently, or a Kelvin–Voigt wall whose
+        explicit step would be unstable at q0 (:meth:`kelvin_voigt_step_ratios` ≥ 1).
 
     Notes
     -----
@@ -391,6 +548,9 @@ class MujocoContactPlant:
         solimp: Sequence[float] = DEFAULT_SOLIMP,
         integrator: str = "implicitfast",
         friction_solref: Sequence[float] | None = None,
+        stiffness: float | None = None,
+        damping: float = 0.0,
+        friction_damping: float | None = None,
         tau0: np.ndarray | None = None,
         t0: float = 0.0,
         check_tolerance: float = 1e-9,
@@ -415,7 +575,13 @@ class MujocoContactPlant:
         self.model, self._adr = build_mujoco_model(
             robot, self.surface, h=h, tip_radius=tip_radius,
             frictionloss=coulomb and coulomb_model == "frictionloss", friction=friction,
-            solref=solref, solimp=solimp, integrator=integrator, friction_solref=friction_solref)
+            solref=solref, solimp=solimp, integrator=integrator, friction_solref=friction_solref,
+            stiffness=stiffness, damping=damping, friction_damping=friction_damping)
+        self.friction = float(friction)
+        #: Kelvin–Voigt wall (k, c, c_f) in N/m, N·s/m, N·s/m; None for the stiff wall
+        self.kelvin_voigt: tuple[float, float, float] | None = (
+            None if stiffness is None else
+            (float(stiffness), float(damping), float(damping if friction_damping is None else friction_damping)))
         self.data = mujoco.MjData(self.model)
         self._tip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, _TIP)
         #: MuJoCo geom id of the wall of constraint row i
@@ -435,6 +601,16 @@ class MujocoContactPlant:
         self._ncon = 0
         mujoco.mj_forward(self.model, self.data)
         self._check(q0, check_tolerance)
+        if self.kelvin_voigt is not None and self.surface is not None:
+            ratios = self.kelvin_voigt_step_ratios(q0)
+            worst = max(ratios.values())
+            if worst >= 1.0:
+                k, c, c_f = self.kelvin_voigt
+                listed = ", ".join(f"{name} {value:.2f}" for name, value in ratios.items())
+                raise ModelError(
+                    f"Kelvin–Voigt wall (k = {k:g} N/m, c = {c:g} N·s/m, c_f = {c_f:g} N·s/m): MuJoCo's step "
+                    f"h = {self.h:g} s is too long for it at q0 (MuJoCo integrates the contact force explicitly; "
+                    f"step ratios {listed} must be < 1): use h ≤ {0.9 * self.h / worst:.2g} s or a softer wall")
         self._read()
         self._touching = self._touching_now()
 
@@ -452,6 +628,74 @@ class MujocoContactPlant:
         if err > tol * max(1.0, float(np.abs(H_pin).max())):
             raise ModelError(f"{self.robot.name}: MuJoCo's mass matrix differs from Pinocchio's by {err:.3g} kg·m² "
                              f"at q0: the inertias were not carried over")
+
+    def kelvin_voigt_step_ratios(self, q: np.ndarray) -> dict[str, float]:
+        """How close MuJoCo's explicit step is to the stability limit of the Kelvin–Voigt wall at pose ``q``.
+
+        MuJoCo computes the contact force from (q, v) at the start of the step, then integrates by
+        semi-implicit Euler. For one mode of mass m, stiffness k and damping c this is stable iff
+        h c/m < 2 and h² k/m + 2 h c/m < 4. With A = J_x H⁻¹ J_xᵀ (contact-space inverse inertia, m⁻¹
+        along a direction) the ratios are
+
+            normal   = (h² k + 2 h c)·a_n / 4,    a_n = nᵀ A n            (n: the wall normal at x(q))
+            friction = h c_f · λ_max(P A P) / 2,  P = I − n nᵀ            (μ > 0 only)
+
+        each < 1 for stability, evaluated for every wall (the worst is returned). A check at one
+        pose (the plant checks q0), not a guarantee along the motion; the contact's inertance 1/R
+        (which only adds mass) is left out.
+
+        Returns
+        -------
+        dict
+            ``{"normal": ..., "friction": ...}`` (``friction`` only with μ > 0); empty without a
+            Kelvin–Voigt wall or a surface.
+        """
+        if self.kelvin_voigt is None or self.surface is None:
+            return {}
+        k, c, c_f = self.kelvin_voigt
+        q = np.asarray(q, dtype=float).reshape(self.n)
+        J = self.robot.contact_jacobian(q)
+        A = J @ self.robot.inertia_inverse(q) @ J.T
+        x = self.robot.contact_point(q)
+        out = {"normal": 0.0} | ({"friction": 0.0} if self.friction > 0 else {})
+        for g in np.atleast_2d(self.surface.gradient(x)):
+            n = g / np.linalg.norm(g)
+            out["normal"] = max(out["normal"], (self.h ** 2 * k + 2.0 * self.h * c) * float(n @ A @ n) / 4.0)
+            if self.friction > 0:
+                P = np.eye(3) - np.outer(n, n)
+                out["friction"] = max(out["friction"], self.h * c_f * float(np.linalg.eigvalsh(P @ A @ P)[-1]) / 2.0)
+        return out
+
+    def wall_parameters(self) -> dict[str, float]:
+        """The wall MuJoCo simulates, in physical units, from the compiled pair (first wall) at zero penetration.
+
+        From f = −(K d/R) r − (B/R) v − (1/R) a (:func:`kelvin_voigt_contact`): ``stiffness`` K d/R (N/m,
+        the static stiffness of either wall: the stiff wall's at its impedance d₀), ``damping`` B/R
+        (N·s/m; a damper only where the inertance is negligible), ``inertance`` 1/R (kg) of the normal
+        row and, with friction, ``friction_damping`` B_t/R_t and ``friction_inertance`` 1/R_t.
+        """
+        mj, m = self._mj, self.model
+        if not m.npair:
+            return {}
+        tip_id = mj.mj_name2id(m, mj.mjtObj.mjOBJ_GEOM, _TIP)
+        A_hat = float(m.body_invweight0[m.geom_bodyid[tip_id], 0])
+        ref, fref, imp = m.pair_solref[0], m.pair_solreffriction[0], m.pair_solimp[0]
+        d, dw = float(min(max(imp[0], 1e-4), 0.9999)), float(min(max(imp[1], 1e-4), 0.9999))
+
+        def kb(r: np.ndarray) -> tuple[float, float]:
+            if r[0] > 0:  # standard (timeconst, dampratio), refsafe as MuJoCo applies it
+                tc = max(float(r[0]), 2.0 * m.opt.timestep)
+                return 1.0 / (dw * dw * tc * tc * float(r[1]) ** 2), 2.0 / (dw * tc)
+            return -float(r[0]) / (dw * dw), -float(r[1]) / dw
+
+        R = (1.0 - d) / d * A_hat
+        K, B = kb(ref)
+        out = {"stiffness": K * d / R, "damping": B / R, "inertance": 1.0 / R}
+        if m.pair_dim[0] > 1:
+            R_t = R / m.opt.impratio
+            B_t = kb(fref if (fref[0] or fref[1]) else ref)[1]
+            out |= {"friction_damping": B_t / R_t, "friction_inertance": 1.0 / R_t}
+        return out
 
     def mass_matrix(self) -> np.ndarray:
         """MuJoCo's dense H(q) at the current state, in Pinocchio's joint order (armature included).
