@@ -104,3 +104,11 @@ def test_progress_bar_silent_when_not_a_terminal(capsys, tmp_path):
     assert main(["run", "a465-paper", "--set", "timing.t_end=15.2", "--out", str(tmp_path)]) == 0
     err = capsys.readouterr().err
     assert "simulating [" not in err
+
+
+def test_error_paths_keep_keys_named_like_union_tags():
+    """`point` is both a path type and a key of the plane: the key must stay in the message."""
+    with pytest.raises(ScenarioError, match=r"surface\.point: "):
+        load_scenario("a465-paper", ["surface.point=[1, 2]"])
+    with pytest.raises(ScenarioError, match=r"reference\.path\.radius: "):
+        load_scenario("a465-paper", ["reference.path.radius=-1"])

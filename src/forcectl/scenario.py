@@ -601,11 +601,27 @@ _TAGS = {"plane", "sphere", "planes", "circle", "point", "segment", "sine", "con
          "parallel"}
 
 
+#: keys whose value is a discriminated union: pydantic inserts the chosen tag right after them
+_UNION_KEYS = {"surface", "path", "force", "plant", "controller"}
+
+
+def _yaml_path(loc: tuple) -> list[str]:
+    """The YAML key path of a pydantic error location (union tags and validator names removed)."""
+    out: list[str] = []
+    for p in loc:
+        p = str(p)
+        if p.startswith("function-"):
+            continue
+        if p in _TAGS and out and out[-1] in _UNION_KEYS:
+            continue
+        out.append(p)
+    return out
+
+
 def _problems(exc: ValidationError) -> list[tuple[str, str]]:
     out = []
     for err in exc.errors():
-        loc = [str(p) for p in err["loc"] if not (isinstance(p, str) and p in _TAGS)]
-        loc = [p for p in loc if not p.startswith("function-")]
+        loc = _yaml_path(err["loc"])
         msg = err["msg"]
         cause = (err.get("ctx") or {}).get("error")
         if isinstance(cause, FieldProblem):
