@@ -608,12 +608,15 @@ _UNION_KEYS = {"surface", "path", "force", "plant", "controller"}
 def _yaml_path(loc: tuple) -> list[str]:
     """The YAML key path of a pydantic error location (union tags and validator names removed)."""
     out: list[str] = []
+    after_union = False
     for p in loc:
         p = str(p)
         if p.startswith("function-"):
             continue
-        if p in _TAGS and out and out[-1] in _UNION_KEYS:
+        if after_union and p in _TAGS:
+            after_union = False
             continue
+        after_union = p in _UNION_KEYS
         out.append(p)
     return out
 
