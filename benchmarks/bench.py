@@ -15,12 +15,16 @@ Prints, with the targets beside the numbers:
     loop, metrics, CSV, figures (matplotlib import included), metrics.json + scenario.yaml.
 
 Targets (issue 2, part 9, on the 2-core machine): update ≤ 50 µs; the 40 s reproduce ≤ 4 s.
-The machine may be shared: timings are noisy, so the minimum of the repeats is printed too.
+The machine may be shared with other work: wall times then include waiting for a core. Beside the
+wall times the script prints CPU times (the process's own user + system time, which waiting does not
+inflate), and the minimum of the repeats; per-call medians are robust to occasional preemption.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -33,17 +37,6 @@ UPDATE_TARGET_US = 50.0
 REPRODUCE_TARGET_S = 4.0
 
 # run in a child interpreter: the import cost of what `forcectl reproduce` imports before it simulates
-_IMPORT_PROBE = r"""
-import time
-t0 = time.perf_counter()
-import forcectl.cli
-t1 = time.perf_counter()
-from forcectl import experiment, scenario  # what `reproduce` imports lazily before the run
-t2 = time.perf_counter()
-print(t1 - t0, t2 - t0)
-"""
-
-
 def _median_min(xs: list[float]) -> tuple[float, float]:
     return statistics.median(xs), min(xs)
 
@@ -70,10 +63,15 @@ def bench_hot_paths(samples: int) -> dict[str, Any]:
         upd_ns.append(clock() - t0)
         return tau
 
+    tclock = time.thread_time_ns
+    step_cpu_ns: list[int] = []
+
     def timed_step(tau, dt):
+        c0 = tclock()
         t0 = clock()
         step(tau, dt)
         step_ns.append(clock() - t0)
+        step_cpu_ns.append(tclock() - c0)
 
     ctrl.update = timed_update  # instance attributes shadow the methods for this run only
     plant.step = timed_step
@@ -82,7 +80,10 @@ def bench_hot_paths(samples: int) -> dict[str, Any]:
     step_s = sum(step_ns) / 1e9
     sim_s = len(step_ns) * T
     n_sub = int(round(T / plant.h))
+    step_med_s = statistics.median(step_ns) / 1e9
     return {
+        "plant_rtf_median_step": T / step_med_s,
+        "plant_rtf_cpu": sim_s / (sum(step_cpu_ns) / 1e9),
         "samples": len(upd_ns),
         "update_median_us": statistics.median(upd_us),
         "update_p10_us": upd_us[len(upd_us) // 10],
@@ -94,83 +95,116 @@ def bench_hot_paths(samples: int) -> dict[str, Any]:
     }
 
 
+class _Clock:
+    """Wall and CPU time of consecutive segments."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self._t, self._c = time.perf_counter(), time.process_time()
+
+    def lap(self, name: str) -> None:
+        t, c = time.perf_counter(), time.process_time()
+        self.wall[name] = self.wall.get(name, 0.0) + t - self._t
+        self.cpu[name] = self.cpu.get(name, 0.0) + c - self._c
+        self._t, self._c = t, c
+
+
+_IMPORT_PROBE_CPU = r"""
+import time
+t0, c0 = time.perf_counter(), time.process_time()
+import forcectl.cli
+from forcectl import experiment, scenario
+print(time.perf_counter() - t0, time.process_time() - c0)
+"""
+
+
 def bench_breakdown() -> dict[str, Any]:
     """In-process breakdown of what `forcectl reproduce` does (imports measured in a child)."""
-    probe = subprocess.run([sys.executable, "-c", _IMPORT_PROBE], capture_output=True, text=True, check=True)
-    imp_cli, imp_all = (float(x) for x in probe.stdout.split())
-    t_bare = []
+    imports = []
     for _ in range(3):
+        probe = subprocess.run([sys.executable, "-c", _IMPORT_PROBE_CPU], capture_output=True, text=True, check=True)
+        imports.append(tuple(float(x) for x in probe.stdout.split()))
+    starts = []
+    for _ in range(3):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-c", "pass"], check=True)
-        t_bare.append(time.perf_counter() - t0)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        starts.append((time.perf_counter() - t0, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime))
 
     from forcectl import reference as reference_mod
     from forcectl.experiment import build
-    from forcectl.results import compute_metrics
+    from forcectl.results import _jsonable, compute_metrics
     from forcectl.scenario import load_scenario
 
-    out: dict[str, Any] = {"interpreter_start": min(t_bare), "import_cli": imp_cli, "import": imp_all}
-    ik: list[float] = []
+    ik: list[tuple[float, float]] = []
     orig = reference_mod.JointReference.precompute
 
     def timed_precompute(self, times):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         orig(self, times)
-        ik.append(time.perf_counter() - t0)
+        ik.append((time.perf_counter() - t0, time.process_time() - c0))
 
-    t0 = time.perf_counter()
+    clk = _Clock()
     sc = load_scenario("a465-paper")
-    out["load_scenario"] = time.perf_counter() - t0
+    clk.lap("load scenario")
     reference_mod.JointReference.precompute = timed_precompute
     try:
-        t0 = time.perf_counter()
         exp = build(sc)
-        build_s = time.perf_counter() - t0
     finally:
         reference_mod.JointReference.precompute = orig
-    out["reference_ik_precompute"] = sum(ik)
-    out["build_other"] = build_s - sum(ik)
-    t0 = time.perf_counter()
+    clk.lap("build")
     result = exp.simulate()
-    out["loop"] = time.perf_counter() - t0
-    sim = sc.timing.t_end - sc.timing.t_start
-    out["loop_rtf"] = sim / out["loop"]
-    t0 = time.perf_counter()
+    clk.lap("loop (simulate)")
     result.metrics = compute_metrics(result, v_tolerance=sc.metrics.v_tolerance)
-    out["metrics"] = time.perf_counter() - t0
+    clk.lap("metrics")
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
-        t0 = time.perf_counter()
+        clk.lap("-")
         result.to_csv(folder / "timeseries.csv")
-        out["csv"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        clk.lap("CSV (timeseries.csv)")
         from forcectl import figures
 
-        out["figures_import"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        clk.lap("figures: import matplotlib")
         figures.save_all(result, folder)
-        out["figures_draw"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        from forcectl.results import _jsonable
-
+        clk.lap("figures: draw and save PNGs")
         doc = {"meta": result.meta, "metrics": result.metrics, "events": result.events}
         (folder / "metrics.json").write_text(json.dumps(_jsonable(doc), indent=2))
         (folder / "scenario.yaml").write_text(sc.to_yaml())
-        out["json_yaml"] = time.perf_counter() - t0
-    out["simulated_s"] = sim
-    return out
+        clk.lap("metrics.json + scenario.yaml")
+    ikw, ikc = sum(w for w, _ in ik), sum(c for _, c in ik)
+    wall = {"interpreter start": min(w for w, _ in starts),
+            "import (cli + scenario + experiment)": min(w for w, _ in imports)}
+    cpu = {"interpreter start": min(c for _, c in starts),
+           "import (cli + scenario + experiment)": min(c for _, c in imports)}
+    for k in clk.wall:
+        if k == "-":
+            continue
+        if k == "build":
+            wall["reference IK precompute"], cpu["reference IK precompute"] = ikw, ikc
+            wall["rest of build (models, controller, plant)"] = clk.wall[k] - ikw
+            cpu["rest of build (models, controller, plant)"] = clk.cpu[k] - ikc
+            continue
+        wall[k], cpu[k] = clk.wall[k], clk.cpu[k]
+    sim = sc.timing.t_end - sc.timing.t_start
+    return {"wall": wall, "cpu": cpu, "simulated_s": sim, "loop": wall["loop (simulate)"],
+            "loop_rtf": sim / wall["loop (simulate)"], "loop_rtf_cpu": sim / cpu["loop (simulate)"]}
 
 
-def bench_reproduce(repeat: int) -> list[float]:
-    """(c): wall time of the whole `forcectl reproduce --quiet` command, as a user runs it."""
-    walls = []
+def bench_reproduce(repeat: int) -> tuple[list[float], list[float]]:
+    """(c): wall and CPU time of the whole `forcectl reproduce --quiet` command, as a user runs it."""
+    walls, cpus = [], []
     for _ in range(repeat):
         with tempfile.TemporaryDirectory() as d:
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "forcectl", "reproduce", "--quiet", "--out", d],
                            check=True, stdout=subprocess.DEVNULL)
             walls.append(time.perf_counter() - t0)
-    return walls
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
+    return walls, cpus
 
 
 def _mark(ok: bool) -> str:
@@ -193,36 +227,29 @@ def main(argv: list[str] | None = None) -> int:
           f"   target <= {UPDATE_TARGET_US:.0f} us: {_mark(hp['update_median_us'] <= UPDATE_TARGET_US)}")
     print("(b) rigid plant real-time factor (simulated s per wall s)")
     print(f"    plant stepping only  {hp['plant_rtf']:7.1f} x   ({hp['plant_us_per_rk4_step']:.1f} us per 1 ms RK4 step, "
-          f"{hp['plant_step_median_us']:.0f} us per {hp['plant_substeps_per_sample']}-step sample)")
+          f"{hp['plant_step_median_us']:.0f} us median per {hp['plant_substeps_per_sample']}-step sample; "
+          f"{hp['plant_rtf_median_step']:.1f} x from the median, {hp['plant_rtf_cpu']:.1f} x on CPU time)")
     if not args.skip_reproduce:
         bd = bench_breakdown()
         res["breakdown"] = bd
         print(f"    whole loop           {bd['loop_rtf']:7.1f} x   ({bd['simulated_s']:g} s simulated in {bd['loop']:.2f} s, "
-              f"controller + plant + logging + checks + Lyapunov)")
-        walls = bench_reproduce(args.repeat)
+              f"controller + plant + logging + checks + Lyapunov; {bd['loop_rtf_cpu']:.1f} x on CPU time)")
+        walls, cpus = bench_reproduce(args.repeat)
         res["reproduce_wall_s"] = walls
+        res["reproduce_cpu_s"] = cpus
         med, lo = _median_min(walls)
-        print(f"(c) `forcectl reproduce --quiet` ({bd['simulated_s']:g} s simulated), subprocess wall time")
-        print(f"    median {med:6.2f} s   (min {lo:.2f} s of {len(walls)})   target <= {REPRODUCE_TARGET_S:.0f} s: "
+        cmed, clo = _median_min(cpus)
+        print(f"(c) `forcectl reproduce --quiet` ({bd['simulated_s']:g} s simulated), subprocess")
+        print(f"    wall median {med:6.2f} s   (min {lo:.2f} s of {len(walls)})   target <= {REPRODUCE_TARGET_S:.0f} s: "
               f"{_mark(med <= REPRODUCE_TARGET_S)}")
-        rows = [
-            ("interpreter start", bd["interpreter_start"]),
-            ("import (cli + scenario + experiment)", bd["import"] - 0.0),
-            ("load scenario", bd["load_scenario"]),
-            ("reference IK precompute", bd["reference_ik_precompute"]),
-            ("rest of build (models, controller, plant)", bd["build_other"]),
-            ("loop (simulate)", bd["loop"]),
-            ("metrics", bd["metrics"]),
-            ("CSV (timeseries.csv)", bd["csv"]),
-            ("figures: import matplotlib", bd["figures_import"]),
-            ("figures: draw and save 3 PNG", bd["figures_draw"]),
-            ("metrics.json + scenario.yaml", bd["json_yaml"]),
-        ]
-        total = sum(v for _, v in rows)
-        print("    breakdown (in process; imports in a child interpreter):")
-        for name, v in rows:
-            print(f"      {name:44s} {v:6.3f} s  {100 * v / total:5.1f} %")
-        print(f"      {'sum':44s} {total:6.3f} s")
+        print(f"    CPU  median {cmed:6.2f} s   (min {clo:.2f} s)   load average now {os.getloadavg()[0]:.2f} on "
+              f"{os.cpu_count()} cores")
+        total_w, total_c = sum(bd["wall"].values()), sum(bd["cpu"].values())
+        print("    breakdown (in process; interpreter start and imports in child interpreters, best of 3):")
+        print(f"      {'':44s} {'wall':>8s} {'':>7s} {'CPU':>8s}")
+        for name, w in bd["wall"].items():
+            print(f"      {name:44s} {w:7.3f} s {100 * w / total_w:5.1f} % {bd['cpu'][name]:7.3f} s")
+        print(f"      {'sum':44s} {total_w:7.3f} s {'':7s} {total_c:7.3f} s")
     else:
         print("    whole loop: skipped (--skip-reproduce)")
     if args.json:
