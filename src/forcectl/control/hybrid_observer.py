@@ -187,6 +187,7 @@ class HybridObserverController:
                 self._G = G
                 self._G6 = np.hstack([G, np.zeros((self.m, 3))])
                 self._psi0 = np.asarray(surf.value(np.zeros(3)), dtype=float).reshape(self.m)
+                self._g6, self._g3, self._psi00 = self._G6[0], G[0], float(self._psi0[0])  # m = 1 rows
 
     def _cache_gains(self) -> None:
         """Constants of the law derived from the gains (recomputed when the gains change)."""
@@ -197,6 +198,9 @@ class HybridObserverController:
         self._kdLam = g.k_d * g.Lambda  # k_d Λ (26)
         self._KR = g.K_R
         self._DKR = self._D + g.K_R  # D q̇_r + K_R q̇_r of (22) in one product
+        # scalars as n-vectors: an array × array product is cheaper than a Python float × array one
+        self._kd_n = np.full(self.n, g.k_d)
+        self._T_n = np.full(self.n, self.T)
         self._xi0 = float(g.xi[0]) if self.m == 1 else 0.0
 
     def switch(
@@ -248,7 +252,7 @@ class HybridObserverController:
             self._vo = self._qdot_o0 - self._kd * z
         vo = self._vo
         qdot_hat = vo + self._Lkd * z  # (25)
-        qdot_o = vo + self._kd * z  # (16)
+        qdot_o = vo + self._kd_n * z  # (16)
         q_d, qdot_d, qddot_d = self.joint_reference(t)
         Lam = self._Lam
         a = qdot_d - Lam * (qh - q_d)
@@ -262,10 +266,10 @@ class HybridObserverController:
             dJ6 = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)  # J̇_x[q̇_o]
             x = pin.updateFramePlacement(model, data, fid).translation
             if self._flat:
-                g6 = self._G6[0]
+                g6 = self._g6
                 j = g6.dot(J6)  # J_φ (a row, as a vector)
                 jd = g6.dot(dJ6)  # J̇_φ[q̇_o]
-                phi = self._G[0].dot(x) + self._psi0[0]
+                phi = self._g3.dot(x) + self._psi00
             else:
                 surf = self._surface
                 Jx = J6[:3]
@@ -273,25 +277,23 @@ class HybridObserverController:
                 j = grad.dot(Jx)
                 jd = grad.dot(dJ6[:3]) + (surf.hessian(x)[0].dot(Jx.dot(qdot_o))).dot(Jx)
                 phi = surf.value(x)[0]
-            iA = 1.0 / j.dot(j)  # A⁻¹, A = J_φJ_φᵀ
-            jp = iA * j  # J⁺
+            iA = 1.0 / j.dot(j)  # A⁻¹, A = J_φJ_φᵀ; J⁺ = A⁻¹j (never formed: scalars multiply j)
             lam_d = self.force_reference(t)
             dF = self._dF
             dlam = force_measured - lam_d
             dF0, dl0, kf = dF[0], dlam[0], g.k_f
             beta, xi = g.beta, self._xi0
-            e = xi * dF0 - beta * phi - j.dot(a)  # e = b − J_φa, b = ṗ_d − βΔp + ξΔF
-            qdot_r = a + e * jp  # (9) = Qa + J⁺b
-            Ae = iA * e
+            Ae = iA * (xi * dF0 - beta * phi - j.dot(a))  # A⁻¹e, e = b − J_φa, b = ṗ_d − βΔp + ξΔF
+            qdot_r = a + Ae * j  # (9) = Qa + J⁺b
             # (19): u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa), c = −βJ_φq̇_o + ξΔλ, J̇⁺e = j̇ᵀA⁻¹e − J⁺ȦA⁻¹e
-            qddot_r = u + Ae * jd + (xi * dl0 - beta * j.dot(qdot_o) - j.dot(u) - jd.dot(a)
-                                     - 2.0 * jd.dot(j) * Ae) * jp
+            qddot_r = u + Ae * jd + (iA * (xi * dl0 - beta * j.dot(qdot_o) - j.dot(u) - jd.dot(a)
+                                           - 2.0 * jd.dot(j) * Ae)) * j
             tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + self._DKR * qdot_r - self._KR * qdot_o
                    - (lam_d[0] - kf * dF0) * j)  # (22)
             Minv = pin.computeMinverse(model, data, q)
             vo_dot = qddot_r + self._kdLam * z + (dl0 + kf * dF0) * Minv.dot(j)  # (26)
             self.delta_F = dF
-            self._dF = dF + self.T * dlam
+            self._dF = np.array((dF0 + self.T * dl0,))  # ΔF ← ΔF + TΔλ (11)
             self.lambda_d = lam_d
         elif self.m == 0:
             qdot_r = a
@@ -340,8 +342,9 @@ class HybridObserverController:
         self.q_hat, self.z, self.qdot_hat, self.qdot_o = qh, z, qdot_hat, qdot_o
         self.qdot_r, self.qddot_r_hat, self.delta_lambda, self.tau = qdot_r, qddot_r, dlam, tau
         # explicit Euler over T (25)-(26)
-        self._qhat = qh + self.T * qdot_hat
-        self._vo = vo + self.T * vo_dot
+        T_n = self._T_n
+        self._qhat = qh + T_n * qdot_hat
+        self._vo = vo + T_n * vo_dot
         return tau
 
     def signals(self) -> dict[str, np.ndarray]:

@@ -73,6 +73,11 @@ class RigidContactPlant:
         self.constraint = constraint
         self.n, self.m = robot.n, constraint.m
         self.h = float(h)
+        h = self.h
+        # RK4 weights of the stage accelerations a1..a4 for Δv (row 0) and for Δq − hv (row 1)
+        self._rk4_weights = np.array([[h / 6.0, h / 3.0, h / 3.0, h / 6.0],
+                                      [h * h / 6.0, h * h / 6.0, h * h / 6.0, 0.0]])
+        self._h_n, self._h2_n = np.full(self.n, h), np.full(self.n, 0.5 * h)
         self.alpha = float(baumgarte)
         self._2alpha, self._alpha2 = 2.0 * self.alpha, self.alpha * self.alpha
         self.q = np.array(q0, dtype=float)
@@ -91,6 +96,7 @@ class RigidContactPlant:
             self._G6 = np.hstack([G, np.zeros((self.m, 3))])
             self._a2G = self._alpha2 * G
             self._a2psi0 = self._alpha2 * np.asarray(surf.value(np.zeros(3)), dtype=float)
+            self._g6, self._a2g3, self._a2psi00 = self._G6[0], self._a2G[0], float(self._a2psi0[0])
         self.events: list[PlantEvent] = []
         self._separating = False
         self.lam = np.zeros(self.m)
@@ -119,7 +125,11 @@ class RigidContactPlant:
         G6 = self._G6
         if G6 is not None:  # flat surface: ∇ψ constant (zero-padded to 6 rows), ψ affine, ∇²ψ = 0
             J = G6.dot(J6)
-            gamma = (G6.dot(dJ6) + self._2alpha * J).dot(v) + self._a2G.dot(x) + self._a2psi0
+            if self.m == 1:  # the same γ_p on scalars (one constraint row)
+                gamma = np.array((self._g6.dot(dJ6).dot(v) + self._2alpha * J[0].dot(v)
+                                  + self._a2g3.dot(x) + self._a2psi00,))
+            else:
+                gamma = (G6.dot(dJ6) + self._2alpha * J).dot(v) + self._a2G.dot(x) + self._a2psi0
         else:
             surf = self._surf
             Jx = J6[:3]
@@ -142,7 +152,8 @@ class RigidContactPlant:
             raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
         self.tau = tau = np.array(tau, dtype=float)
         h = self.h
-        h2, h6 = 0.5 * h, h / 6.0
+        h2, hh = self._h2_n, self._h_n  # h/2 and h as n-vectors (cheaper products than floats)
+        W = self._rk4_weights
         q, v = self.q, self.qdot
         f = self._accel
         for _ in range(nsteps):
@@ -151,11 +162,13 @@ class RigidContactPlant:
             a2 = f(q + h2 * v, v2, tau)
             v3 = v + h2 * a2
             a3 = f(q + h2 * v2, v3, tau)
-            v4 = v + h * a3
-            a4 = f(q + h * v3, v4, tau)
-            # RK4: q' = v, v' = a; the velocity stages are v, v2, v3, v4
-            q = q + h6 * (v + v4 + 2.0 * (v2 + v3))
-            v = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
+            v4 = v + hh * a3
+            a4 = f(q + hh * v3, v4, tau)
+            # RK4 for q' = v, v' = a with the velocity stages v, v2, v3, v4:
+            #   v ← v + h/6 (a1 + 2a2 + 2a3 + a4),  q ← q + h/6 (v + 2v2 + 2v3 + v4) = q + hv + h²/6 (a1 + a2 + a3)
+            dv, dq = W.dot((a1, a2, a3, a4))
+            q = q + hh * v + dq
+            v = v + dv
         self.q, self.qdot = q, v
         self.t += nsteps * h
         self._evaluate()
