@@ -183,3 +183,25 @@ def test_divergence_screen_passes_exactly_when_check_finds_nothing(rng):
             passed += 1
             assert _check(0.0, truth, ctrl, vals["tau"], vals["vel"], limits) is None
     assert passed > 50  # the screen does pass ordinary samples (the test is not vacuous)
+
+
+def test_figures_drawn_in_parallel_are_the_same_files(tmp_path):
+    """save_all with forked children writes byte-identical PNGs to the one-process drawing."""
+    import os
+
+    from forcectl import figures
+    from forcectl.experiment import build
+    from forcectl.scenario import load_scenario
+
+    if not hasattr(os, "fork"):
+        pytest.skip("no os.fork on this platform")
+    result = build(load_scenario("a465-paper", ["timing.t_end=16"])).simulate()
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    serial.mkdir()
+    parallel.mkdir()
+    a = figures.save_all(result, serial, jobs=1)
+    b = figures.save_all(result, parallel, jobs=3)
+    assert [p.name for p in a] == [p.name for p in b] == ["fig2.png", "fig3.png", "lyapunov.png"]
+    for pa, pb in zip(a, b):
+        assert pa.read_bytes() == pb.read_bytes(), pa.name
+    assert figures.figure_jobs(1, 3) == 1 and figures.figure_jobs(8, 3) == 3

@@ -10,8 +10,11 @@ All plot over the window ``meta['plot_window']`` (t ∈ [t_i, t_f] for the paper
 """
 from __future__ import annotations
 
+import os
+import sys
+import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import matplotlib
 
@@ -29,7 +32,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from .results import Result
 
-__all__ = ["fig2", "fig3", "lyapunov", "save_all"]
+__all__ = ["fig2", "fig3", "lyapunov", "save_all", "figure_jobs"]
 
 
 def _window(r: "Result") -> np.ndarray:
@@ -110,15 +113,75 @@ def lyapunov(r: "Result") -> Figure:
     return fig
 
 
-def save_all(r: "Result", folder: str | Path, dpi: int = 110) -> list[Path]:
-    """Write fig2.png, fig3.png and (when V was logged) lyapunov.png into ``folder``."""
+def figure_jobs(jobs: int | None, count: int) -> int:
+    """How many processes :func:`save_all` draws ``count`` figures with.
+
+    ``jobs=None`` reads ``FORCECTL_FIGURE_JOBS`` and otherwise uses one process per figure, but
+    only where forking is safe and useful: Linux, more than one usable core, and a program with a
+    single Python thread (a forked child inherits no other thread and no lock another thread holds).
+    """
+    if jobs is None:
+        env = os.environ.get("FORCECTL_FIGURE_JOBS", "").strip()
+        if env:
+            try:
+                jobs = int(env)
+            except ValueError:
+                raise ValueError(f"FORCECTL_FIGURE_JOBS must be an integer, got {env!r}") from None
+        elif (sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
+              and len(os.sched_getaffinity(0)) > 1):
+            jobs = count
+        else:
+            jobs = 1
+    return max(1, min(int(jobs), count))
+
+
+def _draw(r: "Result", fn: Callable[["Result"], Figure], path: Path, dpi: int) -> None:
+    fn(r).savefig(path, dpi=dpi)
+
+
+def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None = None) -> list[Path]:
+    """Write fig2.png, fig3.png and (when V was logged) lyapunov.png into ``folder``.
+
+    The figures are independent, and drawing one costs about a CPU second of Matplotlib, so with
+    ``jobs`` > 1 (default: :func:`figure_jobs`) they are drawn at the same time by forked child
+    processes (this process draws the first); the files are the same byte for byte as when drawn
+    one after the other. A figure a child did not write is drawn here afterwards.
+    ``FORCECTL_FIGURE_JOBS=1`` (or ``jobs=1``) draws them one after the other in this process.
+    """
     folder = Path(folder)
-    out = []
     makers = [("fig2.png", fig2), ("fig3.png", fig3)]
     if "V" in r.signals and np.any(np.isfinite(r["V"])):
         makers.append(("lyapunov.png", lyapunov))
-    for name, fn in makers:
-        fig = fn(r)
-        fig.savefig(folder / name, dpi=dpi)
-        out.append(folder / name)
-    return out
+    tasks = [(fn, folder / name) for name, fn in makers]
+    jobs = figure_jobs(jobs, len(tasks))
+    if jobs <= 1:
+        for fn, path in tasks:
+            _draw(r, fn, path, dpi)
+        return [path for _, path in tasks]
+    shares = [tasks[i::jobs] for i in range(jobs)]  # share 0 is drawn here
+    children: list[tuple[int, list]] = []
+    try:
+        for share in shares[1:]:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            pid = os.fork()
+            if pid == 0:  # child: draw, then leave at once (no atexit handlers, no buffered output)
+                code = 1
+                try:
+                    for fn, path in share:
+                        _draw(r, fn, path, dpi)
+                    code = 0
+                finally:
+                    os._exit(code)
+            children.append((pid, share))
+        for fn, path in shares[0]:
+            _draw(r, fn, path, dpi)
+    finally:
+        failed = []
+        for pid, share in children:
+            _, status = os.waitpid(pid, 0)
+            if status != 0:
+                failed.extend(share)
+    for fn, path in failed:  # e.g. a child killed: draw its figures here
+        _draw(r, fn, path, dpi)
+    return [path for _, path in tasks]
