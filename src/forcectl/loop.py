@@ -227,7 +227,7 @@ class _Screen:
             with np.errstate(divide="ignore"):
                 self._inv = np.concatenate([np.full(k, 1.0 / np.float64(b)) for k, b in zip(sizes, bounds)])
         # NaN anywhere (also inf·0 for an infinite value under an infinite bound) fails the test
-        return bool((np.abs(vals) * self._inv).max() <= 1.0)
+        return bool(np.maximum.reduce(np.abs(vals) * self._inv) <= 1.0)  # the ufunc itself: no wrapper
 
 
 def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] | None:

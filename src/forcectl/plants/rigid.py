@@ -187,7 +187,7 @@ class RigidContactPlant:
         # contact force the robot exerts on the surface: it pushes against +∇ψ
         self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x,
                                  force=-(G.T @ self.lam))
-        neg = bool((self.lam < 0.0).any())
+        neg = bool(np.logical_or.reduce(self.lam < 0.0))  # the ufunc itself: no Python-level wrapper
         if neg and not self._separating:
             self.events.append(PlantEvent(self.t, "lambda_negative",
                                           f"λ = {np.round(self.lam, 4).tolist()} N < 0: a real contact would separate"))
