@@ -8,6 +8,12 @@ so λ = (J_φH⁻¹J_φᵀ)⁻¹(γ − J_φ a₀), q̈ = a₀ + H⁻¹J_φᵀλ
 τ_c is an optional smooth Coulomb friction F_c·tanh(q̇/v_ε), unknown to the paper's controller.
 λ ≥ 0 is the push of the robot on the surface; λ < 0 (a real contact would separate) is logged
 as an event and the plant keeps the contact (it is bilateral by construction).
+
+Cost (the hot path of every simulation): each RK4 stage is one ``computeAllTerms`` pass, the frame
+Jacobian and its time variation, and Pinocchio's KKT ``forwardDynamics`` (equivalent to the formula
+above, solved in compiled code); λ, φ, x and the truth are formed once per :meth:`step`, not per stage.
+Pinocchio's ``constraintDynamics`` was not used: its rigid constraints fix a point (3-D) or a frame
+(6-D), not the 1-D sliding contact φ(q) = 0 of a point on a surface.
 """
 from __future__ import annotations
 
