@@ -26,8 +26,9 @@ Implementation (hot path, as in ``hybrid_observer``): H q̈̂_r + C(q,q̇_r)q̇_
 Q and Q̇ are never formed: with e = b − J_φa, q̇_r = a + J⁺e and
 q̈̂_r = u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa), u = q̈_d − Λ(q̇̂ − q̇_d), c = −βJ_φq̇_o + ξΔλ.
 
-``hybrid_observer.update`` could call :meth:`HybridLaw.evaluate` too (its observer update
-needs only the returned J_φ besides τ, q̇_r and q̈̂_r); it is left untouched here.
+``hybrid_observer.update`` calls :meth:`HybridLaw.evaluate` for its general branch (any m; its
+observer update needs only the returned J_φ besides τ, q̇_r and q̈̂_r) and keeps a scalar m = 1
+fast branch of the same algebra beside it (tests/test_fast_paths.py checks they agree).
 """
 from __future__ import annotations
 

@@ -40,6 +40,7 @@ import pinocchio as pin
 from ..errors import ModelError
 from ..robot import RobotModel
 from ..surfaces import Constraint
+from .hybrid_law import HybridGains, HybridLaw
 
 __all__ = ["ObserverGains", "HybridObserverController"]
 
@@ -202,6 +203,10 @@ class HybridObserverController:
         self._kd_n = np.full(self.n, g.k_d)
         self._T_n = np.full(self.n, self.T)
         self._xi0 = float(g.xi[0]) if self.m == 1 else 0.0
+        # the law (9), (19), (22) itself, shared with the given-velocity baselines (general branch)
+        self._law = HybridLaw(self.robot, self.constraint,
+                              HybridGains(Lambda=g.Lambda, K_R=g.K_R, k_f=g.k_f,
+                                          xi=g.xi if g.xi.size else 0.001, beta=g.beta))
 
     def switch(
         self,
@@ -301,40 +306,14 @@ class HybridObserverController:
             tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - self._KR * (qdot_o - qdot_r)
             vo_dot = qddot_r + self._kdLam * z
             dlam = self.delta_lambda
-        else:
-            g = self.gains
-            fid = self._fid
-            surf = self._surface
-            pin.computeJointJacobiansTimeVariation(model, data, q, qdot_o)
-            x = pin.updateFramePlacement(model, data, fid).translation
-            Jx = pin.getFrameJacobian(model, data, fid, _LWA)[:3]
-            dJx = pin.getFrameJacobianTimeVariation(model, data, fid, _LWA)[:3]
-            G = surf.gradient(x)
-            phi = surf.value(x)
-            J = G @ Jx
-            Jd = G @ dJx
-            if not surf.flat:
-                Jd = Jd + (surf.hessian(x) @ (Jx @ qdot_o)) @ Jx
-            JT = J.T
-            A = J @ JT
-            Ainv = 1.0 / A if self.m == 1 else np.linalg.inv(A)
-            Jp = JT @ Ainv
+        else:  # any m > 1 (or the m = 1 general path): the shared law of hybrid_law.py
             lam_d = self.force_reference(t)
             dF = self._dF
             dlam = force_measured - lam_d
-            b = g.xi * dF - g.beta * phi
-            e = b - J @ a
-            qdot_r = a + Jp @ e
-            Ae = Ainv @ e
-            Adot = Jd @ JT
-            Adot = Adot + Adot.T
-            c = g.xi * dlam - g.beta * (J @ qdot_o)
-            qddot_r = u + (Jd.T @ Ae - Jp @ (Adot @ Ae)) + Jp @ (c - J @ u - Jd @ a)
-            kfdF = g.k_f * dF
-            tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r
-                   - self._KR * (qdot_o - qdot_r) - JT @ (lam_d - kfdF))
+            terms = self._law.evaluate(q, qh, qdot_o, qdot_hat, q_d, qdot_d, qddot_d, lam_d, dlam, dF)
+            qdot_r, qddot_r, tau = terms.qdot_r, terms.qddot_r_hat, terms.tau
             Minv = pin.computeMinverse(model, data, q)
-            vo_dot = qddot_r + self._kdLam * z + Minv @ (JT @ (dlam + kfdF))
+            vo_dot = qddot_r + self._kdLam * z + Minv @ (terms.J.T @ (dlam + self.gains.k_f * dF))  # (26)
             self.delta_F = dF
             self._dF = dF + self.T * dlam
             self.lambda_d = lam_d
