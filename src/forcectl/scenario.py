@@ -140,62 +140,50 @@ class ReferenceSpec(_Strict):
         return self
 
 
-class HybridObserverSpec(_Strict):
-    """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
+class _HybridLawSpec(_Strict):
+    """Gains of the hybrid law (9), (19), (22), shared by the paper's controller and the
+    given-velocity baselines (each subclass fixes ``type``)."""
 
-    type: Literal["hybrid_observer"] = "hybrid_observer"
+    type: str
     Lambda: Vec = 20.0
     K_R: Vec = 20.0
-    k_d: float = 60.0
     k_f: float = 10.0
     xi: Vec = 0.001
     beta: float = 10.0
 
-    _pos = field_validator("Lambda", "K_R", "xi", "k_d", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
+
+
+class HybridObserverSpec(_HybridLawSpec):
+    """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
+
+    type: Literal["hybrid_observer"] = "hybrid_observer"
+    k_d: float = 60.0
+
+    _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
 
 #: the name this spec had before ``controller`` became a union (kept for existing imports)
 ControllerSpec = HybridObserverSpec
 
 
-class FullStateSpec(_Strict):
+class FullStateSpec(_HybridLawSpec):
     """The law (22) with q̂ = q and the plant's true q̇ from a tachometer (control/full_state.py): the ideal."""
 
     type: Literal["full_state"]
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
-
-    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
 
-class BackwardDifferenceSpec(_Strict):
+class BackwardDifferenceSpec(_HybridLawSpec):
     """The law (22) with q̂ = q, q̇ ≈ (q_k − q_{k−1})/T (control/backward_difference.py)."""
 
     type: Literal["backward_difference"]
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
-
-    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
 
-class DirtyDerivativeSpec(_Strict):
+class DirtyDerivativeSpec(_HybridLawSpec):
     """The law (22) with q̂ = q and a first-order filtered derivative (control/dirty_derivative.py)."""
 
     type: Literal["dirty_derivative"]
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
     cutoff_hz: float = Field(10.0, gt=0, description="cut-off f_c of the filtered derivative (Hz)")
-
-    _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
 
 class ImpedanceSpec(_Strict):

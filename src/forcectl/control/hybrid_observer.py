@@ -40,7 +40,7 @@ import pinocchio as pin
 from ..errors import ModelError
 from ..robot import RobotModel
 from ..surfaces import Constraint
-from .hybrid_law import HybridGains, HybridLaw
+from .hybrid_law import HybridGains, HybridLaw, _diag
 
 __all__ = ["ObserverGains", "HybridObserverController"]
 
@@ -48,17 +48,6 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 JointRef = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 ForceRef = Callable[[float], np.ndarray]
-
-
-def _diag(v, size: int, name: str) -> np.ndarray:
-    a = np.asarray(v, dtype=float).reshape(-1)
-    if a.size == 1:
-        a = np.full(size, float(a[0]))
-    if a.size != size:
-        raise ModelError(f"gain {name} has {a.size} entries, expected {size}")
-    if np.any(a <= 0):
-        raise ModelError(f"gain {name} must be positive, got {a.tolist()}")
-    return a
 
 
 @dataclass
