@@ -6,7 +6,18 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Measurement", "PlantState", "PlantEvent", "Plant"]
+__all__ = ["Measurement", "PlantState", "PlantEvent", "Plant", "substeps"]
+
+
+def substeps(dt: float, h: float) -> int:
+    """The number of plant steps h in a hold interval dt (it must be a whole, positive number)."""
+    from ..errors import ModelError
+
+    k = dt / h
+    nsteps = int(round(k))
+    if nsteps < 1 or abs(k - nsteps) > 1e-9 * max(1.0, k):
+        raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {h} s")
+    return nsteps
 
 
 @dataclass

@@ -148,7 +148,7 @@ import numpy as np
 from ..errors import DependencyError, ModelError
 from ..robot import RobotModel
 from ..surfaces import Constraint, Plane, PlaneSet, Sphere, Surface
-from .base import Measurement, PlantEvent, PlantState
+from .base import Measurement, PlantEvent, PlantState, substeps
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco as _mj
@@ -789,10 +789,7 @@ class MujocoContactPlant:
 
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of MuJoCo steps h."""
-        k = dt / self.h
-        nsteps = int(round(k))
-        if nsteps < 1 or abs(k - nsteps) > 1e-9 * max(1.0, k):
-            raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
+        nsteps = substeps(dt, self.h)
         mj, m, d = self._mj, self.model, self.data
         self.tau = np.array(tau, dtype=float).reshape(self.n)
         for j in range(nsteps):

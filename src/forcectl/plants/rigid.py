@@ -23,7 +23,7 @@ import pinocchio as pin
 from ..errors import ModelError
 from ..robot import RobotModel
 from ..surfaces import Constraint
-from .base import Measurement, PlantEvent, PlantState
+from .base import Measurement, PlantEvent, PlantState, substeps
 
 __all__ = ["RigidContactPlant"]
 
@@ -152,10 +152,7 @@ class RigidContactPlant:
 
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
-        k = dt / self.h
-        nsteps = int(round(k))
-        if nsteps < 1 or abs(k - nsteps) > 1e-9 * max(1.0, k):
-            raise ModelError(f"plant step: dt = {dt} s is not a whole multiple of h = {self.h} s")
+        nsteps = substeps(dt, self.h)
         self.tau = tau = np.array(tau, dtype=float)
         h = self.h
         h2, hh = self._h2_n, self._h_n  # h/2 and h as n-vectors (cheaper products than floats)
