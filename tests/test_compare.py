@@ -31,8 +31,9 @@ def test_table_has_every_metric_for_every_controller(comparison):
     for r in rows:
         assert r["diverged"] == "false"
         assert r["diverged_at"] == ""
+        assert r["status"] == "ok"
         for key, _ in COMPARE_METRICS:
-            if key in ("diverged", "diverged_at"):
+            if key in ("diverged", "diverged_at", "status"):
                 continue
             assert r[key] != "", (r["controller"], key)
             assert math.isfinite(float(r[key])), (r["controller"], key)

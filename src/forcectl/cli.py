@@ -4,8 +4,10 @@
     forcectl run FILE|NAME [--out DIR] [--set k=v]    any scenario
     forcectl scenario list | show NAME                built-in scenarios as YAML
 
-Exit status: 0 on success, 1 when a simulation diverged (its partial results are still written),
-2 on bad input (malformed scenario, unreachable target, ...).
+Exit status (:data:`forcectl.errors.EXIT_STATUS_TABLE`): 0 ok, 1 a simulation diverged (its
+partial results are still written) or a checked condition failed, 2 bad input (malformed scenario,
+unreachable target, bad option, robot file), 3 an output folder or file that cannot be written,
+4 an internal error, 130/143 interrupted by SIGINT/SIGTERM (everything computed so far written).
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from .errors import DivergenceError, ForcectlError
+from .errors import EXIT_STATUS_TABLE, DivergenceError, ForcectlError, Interrupted, exit_status
 
 __all__ = ["main", "format_metrics_table"]
 
@@ -85,6 +87,10 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
         if out is not None:
             print(f"partial results up to t = {exc.time:.4f} s written to {out}", file=sys.stderr)
         return exc.result, 1
+    except Interrupted as exc:
+        prog.close()
+        _report_interrupt(exc, out)
+        return exc.result, exit_status(exc)
     prog.close()
     if not args.quiet:
         print(f"{scenario.name}: simulated {scenario.timing.t_end - scenario.timing.t_start:g} s "
@@ -92,21 +98,51 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
     return result, code
 
 
+def _report_interrupt(exc: Interrupted, out: Path | None) -> None:
+    res = exc.result
+    if res is not None and len(res.t):
+        where = f" written to {out}" if out is not None else ""
+        print(f"{exc}: stopped at t = {res.t[-1]:.4f} s; everything computed so far{where} "
+              f"(status: interrupted)", file=sys.stderr)
+    else:
+        print(f"{exc} before the simulation started" + (f" (scenario written to {out})" if out else ""),
+              file=sys.stderr)
+
+
+def _out_folder(args, name: str, command: str, *, root: str | Path = "runs") -> Path:
+    """The run folder of a command, checked, locked and emptied of an earlier run before anything is
+    simulated (:func:`forcectl.outdir.prepare`). Default ``runs/<name>`` (``runs/<name>-set-<hash>``
+    with ``--set`` overrides); an explicit ``--out`` holding other files needs ``--overwrite``."""
+    from . import outdir
+
+    explicit = bool(getattr(args, "out", None))
+    folder = Path(args.out) if explicit else outdir.default_folder(root, name, getattr(args, "set", []) or [])
+    key = outdir.command_key(command, getattr(args, "scenario", ""), *(getattr(args, "set", []) or []),
+                             getattr(args, "plant", None), getattr(args, "controllers", None))
+    return outdir.prepare(folder, key=key, command=f"forcectl {command}", explicit=explicit,
+                          overwrite=getattr(args, "overwrite", False))
+
+
 def _load(args, spec: str):
     """The scenario ``spec`` with the ``--set`` overrides; with ``--plant TYPE`` on that plant
     (:func:`~forcectl.scenario.replace_plant`), the overrides then applying to the new plant."""
     from .scenario import Scenario, apply_overrides, load_scenario, replace_plant
 
+    from .preflight import preflight
+
     kind = getattr(args, "plant", None)
     if not kind:
-        return load_scenario(spec, args.set)
-    sc = replace_plant(load_scenario(spec), kind)
-    return Scenario.from_dict(apply_overrides(sc.to_dict(), args.set), sc.name) if args.set else sc
+        sc = load_scenario(spec, args.set)
+    else:
+        sc = replace_plant(load_scenario(spec), kind)
+        sc = Scenario.from_dict(apply_overrides(sc.to_dict(), args.set), sc.name) if args.set else sc
+    preflight(sc, quiet=getattr(args, "quiet", False))
+    return sc
 
 
 def _cmd_run(args) -> int:
     sc = _load(args, args.scenario)
-    out = Path(args.out) if args.out else Path("runs") / sc.name
+    out = _out_folder(args, sc.name, "run")
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics}, title=f"scenario {sc.name}"))
@@ -118,7 +154,7 @@ def _cmd_reproduce(args) -> int:
     sc = _load(args, "a465-paper")
     if getattr(args, "testbed", False):
         return _reproduce_testbed(args, sc)
-    out = Path(args.out) if args.out else Path("runs") / sc.name
+    out = _out_folder(args, sc.name, "reproduce")
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics},
@@ -133,19 +169,29 @@ def _reproduce_testbed(args, paper) -> int:
     Both runs go to ``<out>/<scenario name>`` (default ``runs/a465-paper`` and ``runs/a465-testbed``)
     with the same files and figures; ``--set`` and ``--plant`` apply to both.
     """
+    from . import outdir
+
     testbed = _load(args, "a465-testbed")
-    root = Path(args.out) if args.out else Path("runs")
+    if args.out:
+        root = _out_folder(args, "reproduce-testbed", "reproduce --testbed")
+        folders = [outdir.prepare(root / sc.name, key="testbed-part", command="forcectl reproduce --testbed")
+                   for sc in (paper, testbed)]
+    else:
+        root = Path("runs")
+        folders = [_out_folder(args, sc.name, "reproduce --testbed") for sc in (paper, testbed)]
     columns: dict[str, dict[str, Any]] = {}
     code = 0
-    for sc in (paper, testbed):
-        result, c = _run_one(args, sc, root / sc.name)
+    for sc, folder in zip((paper, testbed), folders):
+        result, c = _run_one(args, sc, folder)
         code = max(code, c)
         if result is not None and result.metrics:
             columns[sc.name] = result.metrics
+        if c >= 128:  # interrupted: do not start the next run
+            break
     if columns:
         print(format_metrics_table(columns, title="Gudino-Lau & Arteaga, Section 4: exact-model reference vs the "
                                                   "A465 test bed (sensors, model error, friction, compliant wall)"))
-        print(f"results in {root / paper.name} and {root / testbed.name}: timeseries.csv, metrics.json, "
+        print(f"results in {folders[0]} and {folders[1]}: timeseries.csv, metrics.json, "
               f"scenario.yaml, fig2.png, fig3.png")
     return code
 
@@ -167,11 +213,15 @@ def _cmd_scenario(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="forcectl", description="Hybrid force/position control with a velocity observer.")
+    p = argparse.ArgumentParser(prog="forcectl", description="Hybrid force/position control with a velocity observer.",
+                                epilog=EXIT_STATUS_TABLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp):
-        sp.add_argument("--out", help="output folder (default runs/<scenario name>)")
+        sp.add_argument("--out", help="output folder (default runs/<scenario name>, or runs/<name>-set-<hash> with "
+                                      "--set; replaced as a whole by the next run of the same command)")
+        sp.add_argument("--overwrite", action="store_true",
+                        help="allow --out to be a folder holding other files or another run (they are removed first)")
         sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scenario key, e.g. --set controller.k_d=80 (repeatable)")
         sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
@@ -203,13 +253,60 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (see :data:`forcectl.errors.EXIT_STATUS_TABLE`)."""
+    from . import interrupt, outdir
+    from .errors import EXIT_OUTPUT
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    with interrupt.handlers():
+        try:
+            return int(args.func(args) or 0)
+        except Interrupted as exc:
+            if exc.result is None:
+                print(f"{exc}", file=sys.stderr)
+            return exit_status(exc)
+        except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
+            print("interrupted", file=sys.stderr)
+            return 130
+        except ForcectlError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return exit_status(exc)
+        except BrokenPipeError:  # stdout closed early (e.g. piped into head): nothing more to say
+            return EXIT_OUTPUT
+        except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
+            name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+            print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_OUTPUT
+        except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
+            return _internal_error(exc, argv)
+        finally:
+            outdir.release()
+
+
+def _internal_error(exc: BaseException, argv: Sequence[str] | None) -> int:
+    """Say that this is a bug, save the traceback to a file and say where to report it."""
+    import os
+    import tempfile
+    import traceback
+
+    from .errors import EXIT_INTERNAL
+
+    text = "".join(traceback.format_exception(exc))
+    cmd = " ".join(["forcectl", *(sys.argv[1:] if argv is None else list(argv))])
+    log = None
     try:
-        return int(args.func(args) or 0)
-    except ForcectlError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        fd, log = tempfile.mkstemp(prefix="forcectl-internal-error-", suffix=".txt")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"command: {cmd}\n\n{text}")
+    except OSError:
+        log = None
+    print(f"internal error (a bug in forcectl, not in your input): {type(exc).__name__}: {exc}", file=sys.stderr)
+    print("please report it on the forcectl project's issue tracker with the command line"
+          + (f" and the traceback saved in {log}" if log else f" and this traceback:\n{text}"), file=sys.stderr)
+    if os.environ.get("FORCECTL_DEBUG"):
+        print(text, file=sys.stderr)
+    return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -41,7 +41,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .errors import DivergenceError, ForcectlError
+from .atomic import savefig
+from .errors import DivergenceError, ForcectlError, Interrupted
 from .results import Result, compute_metrics
 from .scenario import CONTROLLER_SPECS, CONTROLLER_TYPES, PLANT_SPECS, Scenario, load_scenario
 
@@ -60,6 +61,7 @@ COMPARE_METRICS: list[tuple[str, str]] = [
     ("saturated_time", "saturated time [s]"),
     ("diverged", "diverged"),
     ("diverged_at", "diverged at t [s]"),
+    ("status", "status"),
 ]
 
 
@@ -158,8 +160,10 @@ class ComparisonResult:
 
     def to_csv(self, path: str | Path) -> Path:
         """Write ``compare.csv``: header ``controller, <metrics>``, one row per controller."""
+        from .atomic import atomic_path
+
         path = Path(path)
-        with open(path, "w", newline="") as f:
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(self.columns)
             for r in self.rows:
@@ -213,13 +217,14 @@ def _row(name: str, result: Result, diverged: DivergenceError | None) -> dict[st
     m = result.metrics
     row: dict[str, Any] = {"controller": name}
     for key, _ in COMPARE_METRICS:
-        if key in ("saturated_time", "diverged", "diverged_at"):
+        if key in ("saturated_time", "diverged", "diverged_at", "status"):
             continue
         v = m.get(key)
         row[key] = float(v) if isinstance(v, (int, float)) and v is not None else math.nan
     row["saturated_time"] = _saturated_time(result)
     row["diverged"] = diverged is not None
     row["diverged_at"] = float(diverged.time) if diverged is not None else math.nan
+    row["status"] = result.status
     return row
 
 
@@ -268,7 +273,14 @@ def compare(
         raise ForcectlError(f"controller listed twice in {names}")
     runs = {name: _scenario_for(sc, name) for name in names}  # validate every spec before running any
     folder = Path(out) if out is not None else None
+    if folder is not None:
+        from . import outdir
+
+        if not outdir.held(folder):
+            outdir.prepare(folder, key=outdir.command_key("api-compare", sc.to_yaml(), *names),
+                           command="forcectl.compare")
     rows, results, walls = [], {}, {}
+    stopped: Interrupted | None = None
     for name, sc_c in runs.items():
         prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
         t0 = time.perf_counter()
@@ -281,23 +293,35 @@ def compare(
             result = exc.result
             if result is None:  # pragma: no cover - the loop always attaches its partial result
                 raise
+        except Interrupted as exc:  # keep the finished runs and this partial one; run no more
+            stopped = exc
+            result = exc.result
         finally:
             if prog is not None and hasattr(prog, "close"):
                 prog.close()
+        if result is None:  # interrupted before this run's simulation started
+            break
         walls[name] = time.perf_counter() - t0
         if not result.metrics:
             result.metrics = compute_metrics(result, v_tolerance=sc_c.metrics.v_tolerance)
         results[name] = result
         rows.append(_row(name, result, failure))
+        if stopped is not None:
+            break
     cmp = ComparisonResult(scenario=sc.name, rows=rows, results=results,
                            specs={n: s.controller.model_dump(mode="json") for n, s in runs.items()},
                            out=folder, wall_time=walls)
-    if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
-        cmp.to_csv(folder / "compare.csv")
-        if figures:
-            for fname, fig in comparison_figures(cmp).items():
-                fig.savefig(folder / f"{fname}.png", dpi=110)
+    if folder is not None and rows:
+        from .interrupt import deferred
+
+        with deferred():  # a signal now: finish these files first (each written atomically)
+            cmp.to_csv(folder / "compare.csv")
+            if figures:
+                for fname, fig in comparison_figures(cmp).items():
+                    savefig(fig, folder / f"{fname}.png", dpi=110)
+    if stopped is not None:
+        stopped.result = cmp
+        raise stopped
     return cmp
 
 
@@ -388,18 +412,30 @@ def _cmd_compare(args) -> int:
     from .cli import _load  # --set, and --plant through scenario.replace_plant, exactly as for `run`
     from .loop import Progress
 
+    from .cli import _out_folder, _report_interrupt  # noqa: F401
+
     sc = _load(args, args.scenario)
     names = None
-    if args.controllers:
+    if args.controllers is not None:
         names = [s.strip() for s in args.controllers.split(",") if s.strip()]
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-compare"
+        if not names:
+            raise ForcectlError(f"--controllers {args.controllers!r} names no controller; known controllers: "
+                                f"{', '.join(CONTROLLER_TYPES)}")
+    out = _out_folder(args, f"{sc.name}-compare", "compare")
 
     def progress(name: str, total: float):
         if not args.quiet:
             print(f"  {name} ...", file=sys.stderr)
         return Progress(total, enabled=not args.quiet)
 
-    cmp = compare(scenario=sc, controllers=names, out=out, progress=progress)
+    try:
+        cmp = compare(scenario=sc, controllers=names, out=out, progress=progress)
+    except Interrupted as exc:
+        done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
+        print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
+              f"the last one marked interrupted)", file=sys.stderr)
+        exc.result = None
+        raise
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         print(f"wall time: {walls}", file=sys.stderr)
@@ -422,6 +458,8 @@ def register(subparsers) -> None:
                     help=f"comma-separated controller types (default: the scenario's compare.controllers, "
                          f"i.e. all of {', '.join(CONTROLLER_TYPES)})")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-compare)")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="allow --out to be a folder holding other files or another run (they are removed first)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. --set compare.overrides.dirty_derivative.cutoff_hz=30")
     sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,

@@ -17,6 +17,15 @@ __all__ = [
     "SimulationError",
     "DivergenceError",
     "DependencyError",
+    "OutputError",
+    "Interrupted",
+    "EXIT_OK",
+    "EXIT_FAILED",
+    "EXIT_INPUT",
+    "EXIT_OUTPUT",
+    "EXIT_INTERNAL",
+    "EXIT_STATUS_TABLE",
+    "exit_status",
 ]
 
 
@@ -108,3 +117,74 @@ class DivergenceError(SimulationError):
 
 class DependencyError(ForcectlError, ImportError):
     """An optional dependency (e.g. MuJoCo) is needed but not installed."""
+
+
+class OutputError(ForcectlError, OSError):
+    """An output folder or file that cannot be used: not creatable, not writable, a file in the way,
+    in use by another forcectl process, or holding other files (exit status 3).
+
+    Attributes
+    ----------
+    path
+        The folder or file concerned.
+    """
+
+    def __init__(self, message: str, path: Any = None) -> None:
+        self.path = path
+        super().__init__(message)
+
+    def __str__(self) -> str:  # OSError's own formatting would show the args tuple
+        return str(self.args[0]) if self.args else ""
+
+
+class Interrupted(SimulationError):
+    """The process was asked to stop (SIGINT / SIGTERM, see :mod:`forcectl.interrupt`).
+
+    Attributes
+    ----------
+    signum
+        The signal number.
+    result
+        The partial :class:`~forcectl.results.Result` when a simulation was stopped, else None.
+    """
+
+    def __init__(self, signum: int, result: Any = None) -> None:
+        import signal
+
+        self.signum = int(signum)
+        try:
+            name = signal.Signals(self.signum).name
+        except ValueError:  # pragma: no cover
+            name = f"signal {self.signum}"
+        self.signal_name = name
+        super().__init__(f"interrupted by {name}", result)
+
+
+# ---------------------------------------------------------------------- exit statuses
+EXIT_OK = 0  #: success
+EXIT_FAILED = 1  #: the simulation diverged (partial results written) or a checked condition failed
+EXIT_INPUT = 2  #: bad input: scenario, command line, robot file, URDF, missing optional dependency
+EXIT_OUTPUT = 3  #: an output folder or file cannot be written (checked before any simulation)
+EXIT_INTERNAL = 4  #: an internal error (a bug in forcectl): the message says where to report it
+
+#: the table printed by ``forcectl --help`` and in the README
+EXIT_STATUS_TABLE = """exit status:
+  0        ok
+  1        the simulation diverged (partial results written) or a checked condition failed
+  2        bad input: scenario, command-line option, robot file or URDF (the message names it)
+  3        output/I-O failure: the output folder or a file cannot be written, or is in use
+  4        internal error (a bug in forcectl; the message says where to report it)
+  130/143  interrupted by SIGINT (Ctrl-C) / SIGTERM: everything computed so far is written"""
+
+
+def exit_status(exc: BaseException) -> int:
+    """The command-line exit status for an exception (see :data:`EXIT_STATUS_TABLE`)."""
+    if isinstance(exc, Interrupted):
+        return 128 + exc.signum
+    if isinstance(exc, OutputError):
+        return EXIT_OUTPUT
+    if isinstance(exc, DivergenceError):
+        return EXIT_FAILED
+    if isinstance(exc, ForcectlError):
+        return EXIT_INPUT
+    return EXIT_INTERNAL

@@ -13,7 +13,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .control.hybrid_observer import HybridObserverController, ObserverGains
-from .errors import DivergenceError, ForcectlError, ModelError, ScenarioError, UnreachableError
+from .errors import DivergenceError, ForcectlError, Interrupted, ModelError, ScenarioError, UnreachableError
 from .loop import Limits, Switch, simulate
 from .plants.rigid import RigidContactPlant
 from .reference import JointReference, make_force, make_path
@@ -24,6 +24,16 @@ from .surfaces import Constraint, Surface, make_surface
 from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
 
 __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
+
+
+def per_joint(value: Any, n: int, key: str) -> np.ndarray:
+    """A number (the same for every joint) or exactly ``n`` values; else a ScenarioError naming ``key``."""
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.size == 1:
+        return np.full(n, float(a[0]))
+    if a.size != n:
+        raise ScenarioError([(key, f"{a.size} values given, the robot has {n} joints (give one number or {n})")])
+    return a.copy()
 
 
 def sample_times(t_start: float, t_end: float, T: float) -> np.ndarray:
@@ -174,8 +184,8 @@ def build(scenario: Scenario) -> Experiment:
             raise ScenarioError([("reference.path", f"the path starts {phi0:.3g} m off the surface at t_start")])
     else:
         q0 = approach.q0
-    z0 = np.broadcast_to(np.asarray(sc.initial.observation_error, dtype=float), (rc.n,)).astype(float)
-    qdo0 = np.broadcast_to(np.asarray(sc.initial.velocity_estimate, dtype=float), (rc.n,)).astype(float)
+    z0 = per_joint(sc.initial.observation_error, rc.n, "initial.observation_error")
+    qdo0 = per_joint(sc.initial.velocity_estimate, rc.n, "initial.velocity_estimate")
     plants: list[Any] = []  # the plant is built below; the tachometer reads it at run time
 
     def tachometer() -> np.ndarray:
@@ -227,29 +237,68 @@ def build(scenario: Scenario) -> Experiment:
 
 
 def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable[[float], None] | None = None,
-        figures: bool = True) -> Result:
-    """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges).
+        figures: bool = True, overwrite: bool = False) -> Result:
+    """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges or is interrupted).
+
+    The folder is checked and locked before anything is simulated (:func:`forcectl.outdir.prepare`;
+    a folder holding other files needs ``overwrite=True``).
 
     Raises
     ------
     DivergenceError
         After writing the partial result (when ``out`` is given); ``exc.result`` holds it.
+    Interrupted
+        SIGINT / SIGTERM (or Ctrl-C): after writing everything computed so far, ``status: interrupted``.
+    OutputError
+        Before any simulation, when ``out`` cannot be used.
     """
-    exp = build(scenario)
+    from . import interrupt, outdir
+
+    owned = False
+    if out is not None and not outdir.held(out):
+        outdir.prepare(out, key=outdir.command_key("api-run", scenario.to_yaml()), command="forcectl.run",
+                       overwrite=overwrite)
+        owned = True
     try:
-        result = exp.simulate(progress=progress)
-    except DivergenceError as exc:
-        if exc.result is not None:
-            exc.result.metrics = compute_metrics(exc.result, v_tolerance=scenario.metrics.v_tolerance)
-            _sensor_metrics(exp, exc.result)
-            if out is not None:
-                exc.result.save(out, scenario.to_yaml(), figures=figures)
-        raise
+        try:
+            exp = build(scenario)
+        except Interrupted:
+            if out is not None:  # stopped in the reference IK: the resolved scenario and the status
+                with interrupt.deferred():
+                    _stub(out, scenario, "interrupted before the simulation started (reference IK)")
+            raise
+        try:
+            result = exp.simulate(progress=progress)
+        except (DivergenceError, Interrupted) as exc:
+            if exc.result is not None:
+                with interrupt.deferred():
+                    _finish(exp, scenario, exc.result, out, figures)
+            raise
+        with interrupt.deferred():
+            _finish(exp, scenario, result, out, figures)
+        return result
+    finally:
+        if owned:
+            outdir.release(out)
+
+
+def _stub(out: str | Path, scenario: Scenario, note: str) -> None:
+    import json
+
+    from .atomic import write_text
+
+    write_text(Path(out) / "scenario.yaml", scenario.to_yaml())
+    doc = {"meta": {"scenario": scenario.name, "status": "interrupted", "note": note}, "metrics": {"status": "interrupted"},
+           "events": []}
+    write_text(Path(out) / "metrics.json", json.dumps(doc, indent=2))
+
+
+def _finish(exp: Experiment, scenario: Scenario, result: Result, out: str | Path | None, figures: bool) -> None:
+    """Metrics, sensor metrics and (with ``out``) the run folder of a finished or stopped run."""
     result.metrics = compute_metrics(result, v_tolerance=scenario.metrics.v_tolerance)
     _sensor_metrics(exp, result)
     if out is not None:
         result.save(out, scenario.to_yaml(), figures=figures)
-    return result
 
 
 def _sensor_metrics(exp: Experiment, result: Result) -> None:

@@ -136,7 +136,9 @@ def figure_jobs(jobs: int | None, count: int) -> int:
 
 
 def _draw(r: "Result", fn: Callable[["Result"], Figure], path: Path, dpi: int) -> None:
-    fn(r).savefig(path, dpi=dpi)
+    from .atomic import savefig
+
+    savefig(fn(r), path, dpi=dpi)  # a temporary name renamed into place: never a half-written PNG
 
 
 def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None = None) -> list[Path]:
@@ -168,6 +170,10 @@ def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None =
             if pid == 0:  # child: draw, then leave at once (no atexit handlers, no buffered output)
                 code = 1
                 try:
+                    import signal  # the parent finishes the folder on SIGINT/SIGTERM; so does its child
+
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)
+                    signal.signal(signal.SIGTERM, signal.SIG_IGN)
                     for fn, path in share:
                         _draw(r, fn, path, dpi)
                     code = 0

@@ -24,14 +24,14 @@ import csv
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from .errors import DivergenceError, ForcectlError, ScenarioError
+from .errors import DivergenceError, ForcectlError, Interrupted, ScenarioError
 from .scenario import Scenario, apply_overrides, load_scenario
 from .theory import GainReport, check_gains, frozen_kd_for
 
@@ -51,13 +51,36 @@ def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | Non
         Worker processes: ``None`` = the number of local cores, ``1`` = in this process
         (no pool). This is the single execution point a distributed engine may replace.
     """
+    from . import interrupt
+
     tasks = list(tasks)
     n = (os.cpu_count() or 1) if jobs is None else int(jobs)
     n = max(1, min(n, len(tasks) or 1))
     if n == 1:
-        return [fn(t) for t in tasks]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(fn, tasks))
+        out: list[Any] = []
+        for t in tasks:
+            if interrupt.received is not None:  # SIGINT / SIGTERM: the remaining tasks are not run (None)
+                out.append(None)
+                continue
+            out.append(fn(t))
+        return out
+    # interruption: the workers record a signal and their runs stop at the next sample (interrupt.worker_init);
+    # here pending tasks are cancelled (None) and the signal is passed on to the workers
+    with interrupt.deferred(), ProcessPoolExecutor(max_workers=n, initializer=interrupt.worker_init) as pool:
+        futures = [pool.submit(fn, t) for t in tasks]
+        pending, forwarded = set(futures), False
+        while pending:
+            _, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+            if interrupt.received is not None and not forwarded:
+                forwarded = True
+                for f in futures:
+                    f.cancel()
+                for p in list(getattr(pool, "_processes", {}).values()):
+                    try:
+                        os.kill(p.pid, interrupt.received)
+                    except OSError:
+                        pass
+        return [None if f.cancelled() else f.result() for f in futures]
 
 
 @dataclass
@@ -120,6 +143,9 @@ def simulate_cell(task: dict[str, Any]) -> dict[str, Any]:
         except DivergenceError as exc:
             res = exc.result
             out.update(status="diverged", divergence_time=float(exc.time), divergence_quantity=str(exc.quantity))
+        except Interrupted as exc:  # SIGINT / SIGTERM: the partial run, marked
+            res = exc.result
+            out.update(status="interrupted", message=str(exc))
     except ForcectlError as exc:
         out.update(status="error", message=str(exc), wall_s=time.perf_counter() - t0)
         return out
@@ -235,9 +261,11 @@ class GainMap:
     # ------------------------------------------------------------------ files
     def to_csv(self, path: str | Path) -> Path:
         """One row per cell: the gains, the outcome, the final errors and the theory's verdicts."""
+        from .atomic import atomic_path
+
         p = Path(path)
         names = [f.name for f in fields(MapCell)]
-        with open(p, "w", newline="") as fh:
+        with atomic_path(p) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(names + ["theorem_43_44"])
             for c in self.cells:
@@ -252,13 +280,14 @@ class GainMap:
         """Write ``gains_map.csv``, ``gains_map.png`` and ``gains_map_summary.json`` into ``folder``."""
         import json
 
+        from .atomic import savefig, write_text
         from .results import _jsonable
 
         d = Path(folder)
         d.mkdir(parents=True, exist_ok=True)
         out = [self.to_csv(d / "gains_map.csv")]
         fig = self.figure()
-        fig.savefig(d / "gains_map.png", dpi=dpi)
+        savefig(fig, d / "gains_map.png", dpi=dpi)
         out.append(d / "gains_map.png")
         rep = self.report
         doc = {"scenario": self.scenario, "meta": self.meta, "summary": self.summary(),
@@ -266,7 +295,7 @@ class GainMap:
                           "lambda_H": rep.robot.lambda_H.value, "k_c": rep.robot.k_c.value,
                           "mu1": rep.region.mu1, "alpha": rep.region.alpha, "radius": rep.region.a,
                           "alpha_limit": rep.limit.alpha, "frozen_curve": self.frozen_curve}}
-        (d / "gains_map_summary.json").write_text(json.dumps(_jsonable(doc), indent=2))
+        write_text(d / "gains_map_summary.json", json.dumps(_jsonable(doc), indent=2))
         out.append(d / "gains_map_summary.json")
         return out
 
@@ -434,7 +463,10 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
     results = map_executor(simulate_cell, tasks, jobs)
     wall = time.perf_counter() - t0
     cells = []
-    for r in results:
+    for task, r in zip(tasks, results):
+        if r is None:  # interrupted before this cell ran
+            r = {"K_R": task["K_R"], "k_d": task["k_d"], "t_end": task["t_end"], "status": "interrupted",
+                 "message": "not run: interrupted"}
         th = rep.evaluate(K_R=r["K_R"], k_d=r["k_d"], thresholds=False)
         cond = {c.key: c for c in th.conditions}
         cells.append(MapCell(**r, cond_43=cond["43"].holds, cond_44=cond["44"].holds, proof_bound=cond["proof"].holds,
@@ -444,11 +476,17 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
                              frozen_abscissa=cond["frozen"].lhs, sample_time_ratio=cond["sample_time"].lhs,
                              sample_time_velocity_ratio=cond["sample_time_velocity"].lhs))
     curve: list[tuple[float, float]] = []
-    if frozen_points > 0:
+    from . import interrupt
+
+    if frozen_points > 0 and interrupt.received is None:
         lo, hi = min(K_vals), max(K_vals)
         for kr in np.geomspace(lo / 1.5, hi * 1.5, frozen_points):
             curve.append((float(kr), float(frozen_kd_for(rep.reference, rep.gains, kr))))
     meta = {"t_start": sc.timing.t_start, "t_end": t_stop, "duration": t_stop - sc.timing.t_start,
             "converge_ratio": converge_ratio, "jobs": jobs, "wall_s": wall, "radius": rep.region.a}
-    return GainMap(scenario=sc.name, K_R_values=K_vals, k_d_values=kd_vals, cells=cells, report=rep,
-                   frozen_curve=curve, meta=meta)
+    gm = GainMap(scenario=sc.name, K_R_values=K_vals, k_d_values=kd_vals, cells=cells, report=rep,
+                 frozen_curve=curve, meta=meta)
+    if interrupt.received is not None:  # the finished cells are kept, the others marked interrupted
+        gm.meta["interrupted"] = interrupt.signal_name(interrupt.received)
+        raise Interrupted(interrupt.received, gm)
+    return gm

@@ -17,8 +17,8 @@ input is bad.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-from pathlib import Path
 
 __all__ = ["register"]
 
@@ -45,13 +45,29 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_map(args: argparse.Namespace) -> int:
+    from . import interrupt
+    from .cli import _out_folder
+    from .errors import Interrupted, exit_status
     from .gain_map import gain_map, parse_grid
+    from .scenario import load_scenario
 
     grid = parse_grid(args.grid)
-    gm = gain_map(args.scenario, grid["K_R"], grid["k_d"], t_end=args.t_end, jobs=args.jobs, radius=args.radius,
-                  overrides=args.set)
-    out = Path(args.out) if args.out else Path("runs") / f"{gm.scenario}-gains-map"
-    paths = gm.save(out)
+    sc = load_scenario(args.scenario, args.set)  # bad input first, then the output folder, then the runs
+    out = _out_folder(args, f"{sc.name}-gains-map", "gains map")
+    stopped = None
+    try:
+        gm = gain_map(sc, grid["K_R"], grid["k_d"], t_end=args.t_end, jobs=args.jobs, radius=args.radius)
+    except Interrupted as exc:
+        if exc.result is None:
+            raise
+        gm, stopped = exc.result, exc
+    with interrupt.deferred():
+        paths = gm.save(out)
+    if stopped is not None:
+        done = sum(c.status != "interrupted" for c in gm.cells)
+        print(f"{stopped}: {done} of {len(gm.cells)} cells finished; the map so far is in {out} (the others "
+              f"marked interrupted)", file=sys.stderr)
+        return exit_status(stopped)
     print(f"gain map of {gm.scenario}: {len(gm.cells)} runs of {gm.meta['duration']:g} s in {gm.meta['wall_s']:.1f} s wall")
     print(f"{'K_R':>8s} {'k_d':>8s}  {'status':10s} {'||x|| final':>11s} {'max|z|':>10s} {'max|dlam|':>10s}  "
           f"(43)-(44) practical frozen  T(k_d+Lam) T KDR/h")
@@ -71,6 +87,31 @@ def _cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _finite(minimum: float | None = None, strict: bool = True):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if minimum is not None and (v <= minimum if strict else v < minimum):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {minimum:g}, got {v:g}")
+        return v
+
+    return parse
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``forcectl gains check|map`` to the CLI (listed in ``cli._EXTENSIONS``)."""
     sp = subparsers.add_parser("gains", help="Theorem 3.1's conditions, gain suggestion, gain map",
@@ -81,10 +122,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     c = sub.add_parser("check", help="compute every quantity and condition of Theorem 3.1 for a scenario",
                        description="Exit status 0 when the required conditions hold, 1 when one fails.")
     c.add_argument("scenario", help="YAML file or built-in scenario name")
-    c.add_argument("--radius", type=float, default=None, metavar="a",
+    c.add_argument("--radius", type=_finite(0.0), default=None, metavar="a",
                    help="region radius a of (33) (default: ||x(0)|| of the scenario)")
     c.add_argument("--suggest", action="store_true", help="print the smallest K_R = kI and k_d satisfying the conditions")
-    c.add_argument("--margin", type=float, default=0.2, help="relative margin of --suggest (default 0.2)")
+    c.add_argument("--margin", type=_finite(0.0, strict=False), default=0.2, help="relative margin of --suggest (default 0.2)")
     c.add_argument("--require", choices=["theorem", "practical"], default="theorem",
                    help="which conditions decide the exit status (default: theorem, (43)-(44))")
     c.add_argument("--json", metavar="FILE", help="also write the report as JSON")
@@ -97,10 +138,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("scenario", help="YAML file or built-in scenario name")
     m.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="grid values of K_R or k_d (give both)")
-    m.add_argument("--t-end", type=float, default=None, dest="t_end",
+    m.add_argument("--t-end", type=_finite(), default=None, dest="t_end",
                    help="end time of each run, s (default: t_start + 3 s)")
     m.add_argument("--out", help="output folder (default runs/<scenario>-gains-map)")
-    m.add_argument("--jobs", type=int, default=None, help="worker processes (default: local cores)")
-    m.add_argument("--radius", type=float, default=None, metavar="a", help="region radius a for the theory overlay")
+    m.add_argument("--overwrite", action="store_true",
+                   help="allow --out to be a folder holding other files or another run (they are removed first)")
+    m.add_argument("--jobs", type=_positive_int, default=None, help="worker processes, >= 1 (default: local cores)")
+    m.add_argument("--radius", type=_finite(0.0), default=None, metavar="a",
+                   help="region radius a for the theory overlay")
     m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     m.set_defaults(func=_cmd_map)

@@ -16,7 +16,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from .errors import DivergenceError, ModelError
+from . import interrupt as _interrupt
+from .errors import DivergenceError, Interrupted, ModelError
 from .plants.base import Measurement, Plant
 from .results import Result
 
@@ -85,6 +86,10 @@ class Progress:
             self.stream.flush()
 
 
+#: rows of the time series kept in memory before they are written out (see _Log)
+CHUNK_ROWS = 4096
+
+
 def _n_samples(t_start: float, t_end: float, T: float) -> int:
     k = (t_end - t_start) / T
     return int(math.floor(k + 1e-9)) + 1
@@ -147,11 +152,16 @@ def simulate(
     has_sat = sensors is not None and hasattr(sensors, "actuate")
     no_vel = np.full(n, np.nan)
     screen = _Screen(limits)
-    k = 0
+    k = rows = 0
     failure: DivergenceError | None = None
+    stopped: int | None = None  # the signal that stopped the run (forcectl.interrupt)
     t = t_start
     try:
+        _interrupt.enter_deferred()
         for k in range(N):
+            if _interrupt.received is not None:  # SIGINT / SIGTERM: stop before this sample
+                stopped = _interrupt.received
+                break
             t = t_start + k * T
             while switches and switches[0].t <= t + 1e-12:
                 sw = switches.pop(0)
@@ -168,6 +178,7 @@ def simulate(
             V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
             log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
                       vel, tau_applied, V, nx)
+            rows = k + 1
             bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel, limits)
             if bad is not None:
                 quantity, value = bad
@@ -177,19 +188,25 @@ def simulate(
             plant.step(tau_applied, T)
             if progress is not None:
                 progress(t - t_start)
+    except (KeyboardInterrupt, Interrupted) as exc:  # Ctrl-C without forcectl's handlers, or a second signal
+        stopped = getattr(exc, "signum", 2)
     finally:
-        pass
-    rows = k + 1
+        _interrupt.leave_deferred()
+    if rows:
+        t = float(log.t[rows - 1])
     for ev in getattr(plant, "events", []):
         events.append({"t": ev.t, "kind": ev.kind, "detail": ev.detail})
     events.sort(key=lambda e: e["t"])
     md = dict(meta or {})
-    md.update({"t_start": t_start, "t_end": t if failure else t_end, "T": T, "n": n, "m": m,
-               "status": "diverged" if failure else "ok"})
+    md.update({"t_start": t_start, "t_end": t if failure or stopped else t_end, "T": T, "n": n, "m": m,
+               "status": "diverged" if failure else "interrupted" if stopped else "ok"})
     if failure is not None:
         md["divergence"] = {"time": failure.time, "quantity": failure.quantity, "value": failure.value,
                             "hint": failure.hint}
     result = log.result(rows, md, events)
+    if stopped is not None:
+        md["interrupted"] = {"time": t, "signal": _interrupt.signal_name(stopped)}
+        raise Interrupted(stopped, result)
     if failure is not None:
         failure.result = result
         raise failure

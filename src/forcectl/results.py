@@ -125,10 +125,14 @@ class Result:
         return pd.DataFrame(self.columns())
 
     def to_csv(self, path: str | Path) -> None:
+        """Write ``timeseries.csv`` (atomically: a temporary name renamed into place)."""
+        from .atomic import atomic_path
+
         cols = self.columns()
         names = list(cols)
         data = np.column_stack([cols[k] for k in names])
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        with atomic_path(path) as tmp:
+            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
 
     @classmethod
     def from_csv(cls, path: str | Path, meta: dict[str, Any] | None = None) -> "Result":
@@ -164,16 +168,25 @@ class Result:
         return cls(t=col["t"], signals=signals, meta=meta or {})
 
     def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True) -> Path:
-        """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures."""
+        """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures.
+
+        Every file is written under a temporary name and renamed into place (:mod:`forcectl.atomic`).
+        """
+        from .atomic import write_text
+        from .errors import OutputError
+
         folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"cannot create the output folder {folder}: {exc.strerror or exc}", path=folder) from None
         self.to_csv(folder / "timeseries.csv")
         if not self.metrics:
             self.metrics = compute_metrics(self)
         doc = {"meta": self.meta, "metrics": self.metrics, "events": self.events}
-        (folder / "metrics.json").write_text(json.dumps(_jsonable(doc), indent=2))
+        write_text(folder / "metrics.json", json.dumps(_jsonable(doc), indent=2))
         if scenario_yaml is not None:
-            (folder / "scenario.yaml").write_text(scenario_yaml)
+            write_text(folder / "scenario.yaml", scenario_yaml)
         if figures and len(self.t) > 1:
             from . import figures as figs
 

@@ -144,6 +144,8 @@ class RobotModel:
             coulomb_friction = np.array(model.friction, dtype=float)
         if armature is not None:
             a = np.asarray(armature, dtype=float).reshape(-1)
+            if a.size not in (1, model.nv):
+                raise ModelError(f"{name or path.stem}: armature has {a.size} entries, the robot has {model.nv} joints")
             model.armature[:] = a if a.size == model.nv else np.full(model.nv, float(a[0]))
         robot = cls(
             model=model,
@@ -370,9 +372,19 @@ def load_robot(spec: str | Path, **overrides: Any) -> RobotModel:
     if path.suffix.lower() == ".urdf":
         params: dict[str, Any] = {"urdf": str(path)}
     else:
-        params = yaml.safe_load(path.read_text()) or {}
-        if "urdf" not in params:
-            raise ModelError(f"{path}: robot parameter file needs a 'urdf' key")
+        from .yamlio import load, read_text
+
+        params = load(read_text(path, "robot parameter", ModelError), str(path), ModelError)
+        if not isinstance(params, dict):
+            raise ModelError(f"{path}: a robot parameter file must be a mapping, got {type(params).__name__}")
+        import inspect
+
+        known = {"urdf", "contact_frame"} | set(inspect.signature(RobotModel.from_urdf).parameters)
+        unknown = sorted(str(k) for k in set(params) - known)
+        if unknown:
+            raise ModelError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known - {'cls'}))}")
+        if not isinstance(params.get("urdf"), str):
+            raise ModelError(f"{path}: robot parameter file needs a 'urdf' key naming the URDF file")
         params["urdf"] = str((path.parent / params["urdf"]).resolve())
     params.update({k: v for k, v in overrides.items() if v is not None})
     if "contact_frame" not in params:
@@ -380,4 +392,10 @@ def load_robot(spec: str | Path, **overrides: Any) -> RobotModel:
     urdf = params.pop("urdf")
     frame = params.pop("contact_frame")
     name = params.pop("name", Path(path).stem)
-    return RobotModel.from_urdf(urdf, frame, name=name, **params)
+    try:
+        return RobotModel.from_urdf(urdf, frame, name=name, **params)
+    except ModelError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError) as exc:  # a malformed entry
+        raise ModelError(f"{path}: malformed robot parameter file: {type(exc).__name__}: {exc}") from None
+

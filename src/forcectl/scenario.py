@@ -41,7 +41,8 @@ class FieldProblem(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # strict: nothing is coerced (``k_d: true`` is not 1.0, ``"5"`` is not 5); every float finite
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
 
 
 def _positive(v: Vec, what: str = "value") -> Vec:
@@ -473,6 +474,10 @@ class ApproachSpec(_Strict):
     press: float = Field(0.002, ge=0, description="end point beyond the surface along its inward normal (m)")
 
 
+#: the longest run a scenario may ask for, in samples (about 8 days at T = 7 ms; see forcectl.preflight)
+MAX_SAMPLES = 100_000_000
+
+
 class TimingSpec(_Strict):
     T: float = Field(0.007, gt=0, description="controller sample time (s)")
     t_start: float
@@ -482,6 +487,10 @@ class TimingSpec(_Strict):
     def _order(self) -> "TimingSpec":
         if self.t_end <= self.t_start:
             raise FieldProblem("t_end", f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+        samples = (self.t_end - self.t_start) / self.T
+        if not samples <= MAX_SAMPLES:
+            raise FieldProblem("t_end", f"the run would have {samples:.3g} samples of T = {self.T:g} s; at most "
+                                        f"{MAX_SAMPLES:.0e} are allowed (t_end - t_start <= {MAX_SAMPLES * self.T:.4g} s)")
         return self
 
 
@@ -508,7 +517,7 @@ class LimitsSpec(_Strict):
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
-    name: str = "scenario"
+    name: str = Field("scenario", description="names the run folder runs/<name>: no path separators, no '..'")
     description: str = ""
     robot: RobotSpec = RobotSpec()
     surface: SurfaceSpec
@@ -525,6 +534,18 @@ class Scenario(_Strict):
     approach: ApproachSpec | None = Field(None, description="free-space approach from a home pose before t_i")
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must not be empty")
+        if "/" in v or "\\" in v or v in (".", "..") or v.startswith(".") or any(ord(c) < 32 for c in v):
+            raise ValueError(f"{v!r} is not a valid name: it names the folder runs/<name>, so no path separators, "
+                             f"no leading '.', no '..', no control characters")
+        if len(v) > 200:
+            raise ValueError(f"longer than 200 characters ({len(v)})")
+        return v
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
@@ -566,11 +587,7 @@ class Scenario(_Strict):
 
     @classmethod
     def from_yaml(cls, text: str, source: str = "scenario") -> "Scenario":
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
-        return cls.from_dict(data, source)
+        return cls.from_dict(_load_yaml(text, source), source)
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump(mode="json")
@@ -609,6 +626,15 @@ def _yaml_path(loc: tuple) -> list[str]:
     return out
 
 
+_TYPE_ERRORS = {"float_type", "int_type", "bool_type", "string_type", "list_type", "dict_type", "model_type",
+                "finite_number", "float_parsing", "int_from_float", "literal_error", "model_attributes_type"}
+
+
+def _yaml_type(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
+            dict: "a mapping", type(None): "null"}.get(type(v), type(v).__name__)
+
+
 def _problems(exc: ValidationError) -> list[tuple[str, str]]:
     out = []
     for err in exc.errors():
@@ -622,8 +648,24 @@ def _problems(exc: ValidationError) -> list[tuple[str, str]]:
             msg = "unknown key"
         elif msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
+        elif err["type"] in _TYPE_ERRORS:  # strict types: say what was given
+            given = err.get("input")
+            msg = f"{msg} (got {given!r}, {_yaml_type(given)})"
         out.append((".".join(loc), msg))
     return out
+
+
+def _load_yaml(text: str, source: str) -> Any:
+    """YAML with duplicated keys refused (naming both lines): :func:`forcectl.yamlio.load`."""
+    from .yamlio import load
+
+    return load(text, source, lambda m: ScenarioError([("", m)]))
+
+
+def _read_text(path: Path, what: str, error) -> str:
+    from .yamlio import read_text
+
+    return read_text(path, what, error)
 
 
 def builtin_scenarios() -> list[str]:
@@ -646,14 +688,11 @@ def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scena
         text, source = builtin_scenario_text(s), s
     else:
         p = Path(s)
-        if not p.is_file():
+        if not p.exists():
             raise ScenarioError([("", f"no scenario file {s!r} and no built-in of that name "
                                       f"(built-ins: {', '.join(builtin_scenarios())})")])
-        text, source = p.read_text(), str(p)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
+        text, source = _read_text(p, "scenario", lambda m: ScenarioError([("", m)])), str(p)
+    data = _load_yaml(text, source)
     if overrides:
         data = apply_overrides(data, overrides)
     return Scenario.from_dict(data, source)
@@ -666,16 +705,18 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if "=" not in item:
             raise ScenarioError([(item, "an override must look like key.path=value")])
         key, raw = item.split("=", 1)
-        parts = key.strip().split(".")
+        key = key.strip()
+        parts = key.split(".")
+        if not key or any(not p for p in parts):
+            raise ScenarioError([(item, "an override must look like key.path=value (no empty key)")])
         node = data
-        for p in parts[:-1]:
+        for i, p in enumerate(parts[:-1]):
             if not isinstance(node, dict):
-                raise ScenarioError([(key, "cannot set a key inside a non-mapping")])
+                raise ScenarioError([(".".join(parts[:i]), f"is not a mapping, cannot set {key}")])
             node = node.setdefault(p, {})
-        try:
-            node[parts[-1]] = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
-            raise ScenarioError([(key, f"value is not valid YAML: {exc}")]) from None
+        if not isinstance(node, dict):
+            raise ScenarioError([(".".join(parts[:-1]), f"is not a mapping ({node!r}), cannot set {key}")])
+        node[parts[-1]] = _load_yaml(raw, f"--set {key}")
     return data
 
 
