@@ -79,8 +79,10 @@ def test_timeseries_columns_exactly(tmp_path):
                 + [f"qdot_o{i}" for i in range(1, n + 1)]
                 + ["x", "y", "z", "xd", "yd", "zd", "lambda", "lambda_d", "phi"] + [f"tau{i}" for i in range(1, n + 1)])
     assert header[: len(expected)] == expected
-    # later issues' columns follow: the sensor's force, tangential forces, encoder readings, Lyapunov
-    assert header[len(expected):] == ["lambda_meas", "Fy", "Fz", "q_meas1", "q_meas2", "q_meas3", "V", "norm_x"]
+    # later issues' columns follow: the sensor's force, the contact force in world axes, its tangential
+    # magnitude, the desired force along the current normal, encoder readings, Lyapunov
+    assert header[len(expected):] == ["lambda_meas", "Fx", "Fy", "Fz", "F_t", "Fdx", "Fdy", "Fdz",
+                                      "q_meas1", "q_meas2", "q_meas3", "V", "norm_x"]
 
 
 def test_planar_arm_on_a_line_converges(planar_urdf):

@@ -201,7 +201,7 @@ def test_figures_drawn_in_parallel_are_the_same_files(tmp_path):
     parallel.mkdir()
     a = figures.save_all(result, serial, jobs=1)
     b = figures.save_all(result, parallel, jobs=3)
-    assert [p.name for p in a] == [p.name for p in b] == ["fig2.png", "fig3.png", "lyapunov.png"]
+    assert [p.name for p in a] == [p.name for p in b] == ["fig2.png", "fig3.png", "forces.png", "lyapunov.png"]
     for pa, pb in zip(a, b):
         assert pa.read_bytes() == pb.read_bytes(), pa.name
     assert figures.figure_jobs(1, 3) == 1 and figures.figure_jobs(8, 3) == 3

@@ -202,6 +202,7 @@ def build(scenario: Scenario) -> Experiment:
         "plot_window": [max(ref.t_i, sc.timing.t_start), min(ref.t_f, sc.timing.t_end)],
         "metrics_from": max(ref.t_i, sc.timing.t_start) + sc.metrics.transient,
         "push_direction": push.tolist(),
+        "surface": surface.describe(),
         "controller_model": rc.describe(),
         "plant_model": rp.describe(),
     }

@@ -2,8 +2,12 @@
 calls ``plt.show()``. The Agg backend is used unless the caller already chose one.
 
 * :func:`fig2` — Fig. 2 of the paper: tracking errors q̃ᵢ (left) and observation errors zᵢ (right).
-* :func:`fig3` — Fig. 3: Cartesian errors x̃, ỹ, z̃ (left) and forces F_x, F_y, F_z (right),
-  measured solid, desired dashed (F_y, F_z are the tangential components; desired 0).
+* :func:`fig3` — Fig. 3: Cartesian errors x̃, ỹ, z̃ (left) and the contact force F_x, F_y, F_z in
+  world axes (right), measured solid, desired dashed: the desired force is −Σᵢ λ_d,ᵢ∇ψᵢ(x(t)),
+  along each constraint's *current* normal (columns ``Fdx, Fdy, Fdz``; on the paper's wall F_x is
+  the normal force and F_y, F_z the tangential ones).
+* :func:`forces` — per constraint i the normal force λᵢ against λ_d,ᵢ, labelled by the surface,
+  and the tangential (friction) force magnitude F_t (desired 0), for any m.
 * :func:`lyapunov` — V(x) of (37) and ‖x‖ of (32) on a log scale.
 
 All plot over the window ``meta['plot_window']`` (t ∈ [t_i, t_f] for the paper's experiment).
@@ -32,7 +36,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from .results import Result
 
-__all__ = ["fig2", "fig3", "lyapunov", "save_all", "figure_jobs"]
+__all__ = ["fig2", "fig3", "forces", "lyapunov", "save_all", "figure_jobs", "constraint_labels"]
 
 
 def _window(r: "Result") -> np.ndarray:
@@ -71,10 +75,8 @@ def fig3(r: "Result") -> Figure:
     t = r.t[sel]
     xt = r.x_tilde[sel]
     F = r["F"][sel]
-    lam_d = r["lambda_d"][sel]
-    # desired force vector: λ_d along the pushing direction (−∇ψ), zero tangentially
-    normal = np.asarray(r.meta.get("push_direction", [1.0, 0.0, 0.0]), dtype=float)
-    Fd = lam_d[:, :1] * normal[None, :] if lam_d.shape[1] else np.zeros_like(F)
+    # desired force vector −Gᵀλ_d along the current normals, logged per sample (forces.py)
+    Fd = r["F_d"][sel] if "F_d" in r.signals else np.full_like(F, np.nan)
     fig = Figure(figsize=(9, 7.2), layout="constrained")
     axes = fig.subplots(3, 2, sharex=True)
     for i, lab in enumerate("xyz"):
@@ -93,6 +95,68 @@ def fig3(r: "Result") -> Figure:
     axes[-1, 0].set_xlabel("t [s]")
     axes[-1, 1].set_xlabel("t [s]")
     fig.suptitle(r.meta.get("title", "Tracking errors in Cartesian coordinates and contact forces"), fontsize=10)
+    return fig
+
+
+def _num(v: float) -> str:
+    return f"{v:.4g}"
+
+
+def _vec3(v) -> str:
+    return "(" + ", ".join(_num(float(x)) for x in v) + ")"
+
+
+def constraint_labels(surface: dict | None, m: int) -> list[str]:
+    """One label per constraint from the surface description (``meta['surface']``)."""
+    if not surface:
+        return [f"constraint {i + 1}" for i in range(m)]
+    kind = surface.get("type", "surface")
+    if kind == "plane":
+        return [f"plane, normal {_vec3(surface['normal'])} through {_vec3(surface['point'])}"]
+    if kind == "planes":
+        return [f"plane {i + 1}, normal {_vec3(nrm)} through {_vec3(pt)}"
+                for i, (nrm, pt) in enumerate(zip(surface["normals"], surface["points"]))]
+    if kind == "sphere":
+        side = "outside" if surface.get("outside", True) else "inside"
+        return [f"sphere ({side}), centre {_vec3(surface['center'])}, radius {_num(surface['radius'])}"]
+    detail = ", ".join(f"{k} {v}" for k, v in surface.items() if k != "type")
+    base = f"{kind}" + (f" ({detail})" if detail else "")
+    return [base] if m == 1 else [f"{base}, constraint {i + 1}" for i in range(m)]
+
+
+def forces(r: "Result") -> Figure:
+    """Normal force λᵢ vs λ_d,ᵢ of every constraint (labelled by the surface) and the tangential force F_t.
+
+    λᵢ is the plant's true normal force (the ``lambda`` columns), λ_d,ᵢ its desired value along
+    the constraint's current normal; F_t = ‖(I − P_G)F‖ the friction force magnitude (desired 0).
+    """
+    sel = _window(r)
+    t = r.t[sel]
+    lam, lam_d = r["lambda"][sel], r["lambda_d"][sel]
+    m = lam.shape[1]
+    labels = constraint_labels(r.meta.get("surface"), m)
+    rows = m + 1
+    fig = Figure(figsize=(9, 2.2 * rows + 0.6), layout="constrained")
+    axes = fig.subplots(rows, 1, squeeze=False, sharex=True)[:, 0]
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    for i in range(m):
+        ax = axes[i]
+        name = "λ" if m == 1 else f"λ{i + 1}"
+        ax.plot(t, lam[:, i], "k-", lw=0.8, label="measured")
+        ax.plot(t, lam_d[:, i], "k--", lw=0.8, label="desired")
+        ax.set_ylabel(f"{name} [N]")
+        ax.set_title(f"{letters[i]}) normal force {name}: {labels[i]}", fontsize=9, loc="left")
+    axes[0].legend(fontsize=8, loc="best")
+    Ft = r["F_t"][sel] if "F_t" in r.signals else np.full(len(t), np.nan)
+    ax = axes[m]
+    ax.plot(t, Ft, "k-", lw=0.8, label="measured")
+    ax.plot(t, np.zeros_like(t), "k--", lw=0.8, label="desired")
+    ax.set_ylabel("F_t [N]")
+    ax.set_title(f"{letters[m]}) tangential (friction) force |F_t|", fontsize=9, loc="left")
+    for a in axes:
+        a.grid(True, lw=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(r.meta.get("title", "Normal force per constraint and tangential force"), fontsize=10)
     return fig
 
 
@@ -140,7 +204,7 @@ def _draw(r: "Result", fn: Callable[["Result"], Figure], path: Path, dpi: int) -
 
 
 def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None = None) -> list[Path]:
-    """Write fig2.png, fig3.png and (when V was logged) lyapunov.png into ``folder``.
+    """Write fig2.png, fig3.png, forces.png (m > 0) and (when V was logged) lyapunov.png into ``folder``.
 
     The figures are independent, and drawing one costs about a CPU second of Matplotlib, so with
     ``jobs`` > 1 (default: :func:`figure_jobs`) they are drawn at the same time by forked child
@@ -150,6 +214,8 @@ def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None =
     """
     folder = Path(folder)
     makers = [("fig2.png", fig2), ("fig3.png", fig3)]
+    if r["lambda"].shape[1]:
+        makers.append(("forces.png", forces))
     if "V" in r.signals and np.any(np.isfinite(r["V"])):
         makers.append(("lyapunov.png", lyapunov))
     tasks = [(fn, folder / name) for name, fn in makers]

@@ -17,6 +17,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from .errors import DivergenceError, ModelError
+from .forces import ForceSplit
 from .plants.base import Measurement, Plant
 from .results import Result
 
@@ -139,7 +140,8 @@ def simulate(
     N = _n_samples(t_start, t_end, T)
     n = plant.truth().q.size
     m = plant.truth().lam.size
-    log = _Log(N, n, m)
+    constraint = getattr(plant, "constraint", None)
+    log = _Log(N, n, m, getattr(constraint, "surface", None))
     switches = sorted(switches or [], key=lambda s: s.t)
     events: list[dict[str, Any]] = []
     has_v = hasattr(controller, "velocity_estimate")
@@ -266,14 +268,16 @@ def _hint(controller, q, quantity: str) -> str:
 class _Log:
     """Preallocated per-sample storage; signal names are those of ``timeseries.csv``."""
 
-    def __init__(self, N: int, n: int, m: int) -> None:
+    def __init__(self, N: int, n: int, m: int, surface: Any = None) -> None:
         self.N, self.n, self.m = N, n, m
+        # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
+        self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
         z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
         self.t = np.full(N, np.nan)
         self.s = {
             "q": z(n), "qd": z(n), "qhat": z(n), "qdot": z(n), "qdot_o": z(n),
             "x": z(3), "xd": z(3), "lambda": z(m), "lambda_d": z(m), "phi": z(m), "tau": z(n),
-            "lambda_meas": z(m), "F": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
+            "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
         }
 
     def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
@@ -292,6 +296,8 @@ class _Log:
             s["phi"][k] = truth.phi
             s["lambda_meas"][k] = meas.force
         s["F"][k] = truth.force
+        if self._split is not None:
+            s["F_d"][k], s["F_t"][k] = self._split(truth.x, truth.force, lam_d)
         s["tau"][k] = tau
         s["q_meas"][k] = meas.q
         s["V"][k] = V

@@ -15,7 +15,9 @@ lambda         (N,m)  true normal contact force (N, ≥ 0 when pushing)
 lambda_d       (N,m)  desired normal force
 lambda_meas    (N,m)  what the force sensor gave the controller
 phi            (N,m)  constraint value φ(q) (m; drift on a rigid plant)
-F              (N,3)  contact force the robot exerts on the surface, world frame (N)
+F              (N,3)  contact force the robot exerts on the surface, world axes (N)
+F_d            (N,3)  desired contact force −Gᵀλ_d along the current normals, world axes (N)
+F_t            (N,)   tangential (friction) force magnitude ‖(I − P_G)F‖ (N), see :mod:`forcectl.forces`
 tau            (N,n)  applied joint torque (N·m)
 q_meas         (N,n)  encoder readings given to the controller
 V, norm_x      (N,)   Lyapunov function (37) and ‖x‖ (32), computed with the true q̇
@@ -30,17 +32,27 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Result", "compute_metrics", "CSV_LAYOUT"]
+__all__ = ["Result", "compute_metrics", "CSV_LAYOUT", "CSV_FLOAT_FORMAT", "SCALAR_SIGNALS", "PER_CONSTRAINT"]
 
-# (signal, column prefix or names); the CSV is written in this order
+# The column spec of ``timeseries.csv`` (the one place that defines its columns and their order):
+# (signal, column prefix or explicit names). A prefix expands to prefix1..prefixk for a k-wide
+# signal, except that a per-constraint signal with m = 1 keeps the bare name (``lambda``,
+# ``lambda_d``; m > 1: ``lambda1..lambdam``, ``lambda_d1..lambda_dm``) and a scalar signal is one column.
 CSV_LAYOUT: list[tuple[str, Any]] = [
     ("q", "q"), ("qd", "qd"), ("qhat", "qhat"), ("qdot", "qdot"), ("qdot_o", "qdot_o"),
     ("x", ["x", "y", "z"]), ("xd", ["xd", "yd", "zd"]),
     ("lambda", "lambda"), ("lambda_d", "lambda_d"), ("phi", "phi"), ("tau", "tau"),
-    ("lambda_meas", "lambda_meas"), ("F", [None, "Fy", "Fz"]), ("q_meas", "q_meas"),
-    ("V", "V"), ("norm_x", "norm_x"),
+    ("lambda_meas", "lambda_meas"), ("F", ["Fx", "Fy", "Fz"]), ("F_t", "F_t"), ("F_d", ["Fdx", "Fdy", "Fdz"]),
+    ("q_meas", "q_meas"), ("V", "V"), ("norm_x", "norm_x"),
 ]
-_PER_CONSTRAINT = {"lambda", "lambda_d", "phi", "lambda_meas"}
+#: signals of one value per sample (one column, no index)
+SCALAR_SIGNALS = frozenset({"V", "norm_x", "F_t"})
+#: signals with one value per constraint (m = 1: the bare column name)
+PER_CONSTRAINT = frozenset({"lambda", "lambda_d", "phi", "lambda_meas"})
+_PER_CONSTRAINT = PER_CONSTRAINT
+#: number format of the CSV: 17 significant digits round-trip every float64 exactly
+#: (a value read back is the value computed)
+CSV_FLOAT_FORMAT = "%.17g"
 
 
 def _names(signal: str, spec: Any, width: int) -> list[str | None]:
@@ -48,7 +60,7 @@ def _names(signal: str, spec: Any, width: int) -> list[str | None]:
         return spec
     if width == 0:
         return []
-    if signal in ("V", "norm_x"):
+    if signal in SCALAR_SIGNALS:
         return [spec]
     if signal in _PER_CONSTRAINT and width == 1:
         return [spec]
@@ -128,7 +140,7 @@ class Result:
         cols = self.columns()
         names = list(cols)
         data = np.column_stack([cols[k] for k in names])
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=CSV_FLOAT_FORMAT)
 
     @classmethod
     def from_csv(cls, path: str | Path, meta: dict[str, Any] | None = None) -> "Result":
@@ -142,14 +154,14 @@ class Result:
         for sig, spec in CSV_LAYOUT:
             if isinstance(spec, list):
                 names = [s for s in spec if s is not None]
-                if all(s in col for s in names):
+                if any(s in col for s in names):  # a missing column (an older file) reads as NaN
                     arr = np.full((len(data), len(spec)), np.nan)
                     for j, s in enumerate(spec):
-                        if s is not None:
+                        if s is not None and s in col:
                             arr[:, j] = col[s]
                     signals[sig] = arr
                 continue
-            if spec in col and sig in ("V", "norm_x"):
+            if spec in col and sig in SCALAR_SIGNALS:
                 signals[sig] = col[spec]
                 continue
             if spec in col:
@@ -181,10 +193,11 @@ class Result:
         return folder
 
     def plot(self, kind: str = "fig3"):
-        """Paper-style figure: ``"fig2"`` (q̃, z), ``"fig3"`` (x̃ and forces) or ``"lyapunov"``."""
+        """Paper-style figure: ``"fig2"`` (q̃, z), ``"fig3"`` (x̃ and forces in world axes), ``"forces"``
+        (normal force per constraint and tangential force) or ``"lyapunov"``."""
         from . import figures as figs
 
-        return {"fig2": figs.fig2, "fig3": figs.fig3, "lyapunov": figs.lyapunov}[kind](self)
+        return {"fig2": figs.fig2, "fig3": figs.fig3, "forces": figs.forces, "lyapunov": figs.lyapunov}[kind](self)
 
 
 def _jsonable(o: Any) -> Any:
