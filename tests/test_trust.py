@@ -117,17 +117,13 @@ def test_malformed_robot_file_names_the_file(robot_yaml, needle, tmp_path, capsy
     (["gains", "check", "a465-paper", "--radius", "-1"], "must be > 0"),
 ])
 def test_cli_options_validated(argv, needle, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse's own usage errors exit 2
-        code = exc.code
+    code = main(argv)
     err = capsys.readouterr().err
     assert code == 2 and needle in err
 
 
 def test_exit_status_table_in_help_and_readme(capsys):
-    with pytest.raises(SystemExit):
-        main(["--help"])
+    assert main(["--help"]) == 0
     out = capsys.readouterr().out
     for line in EXIT_STATUS_TABLE.splitlines()[1:]:
         assert line.strip() in " ".join(out.split()) or " ".join(line.split()) in " ".join(out.split())

@@ -258,7 +258,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .errors import EXIT_OUTPUT
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     with interrupt.handlers():
         try:
             return int(args.func(args) or 0)
