@@ -171,12 +171,12 @@ def test_same_command_twice_and_overwrite(tmp_path, capsys):
     out = tmp_path / "o"
     argv = ["run", "a465-paper", *SHORT, "--out", str(out), "-q"]
     assert main(argv) == 0
+    first = sorted(p.name for p in out.iterdir())
+    assert {".forcectl-run.json", "fig2.png", "fig3.png", "metrics.json", "scenario.yaml", "timeseries.csv"} <= set(first)
     (out / "stale.png").write_bytes(b"old")
+    (out / "sub").mkdir()
     assert main(argv) == 0  # the same command again: replaces its own earlier output as a whole
-    assert not (out / "stale.png").exists()
-    names = sorted(p.name for p in out.iterdir())
-    assert names == [".forcectl-run.json", "fig2.png", "fig3.png", "lyapunov.png", "metrics.json",
-                     "scenario.yaml", "timeseries.csv"]
+    assert sorted(p.name for p in out.iterdir()) == first  # no stale file or folder survives
     other = ["run", "a465-paper", "--set", "timing.t_end=15.1", "--out", str(out), "-q"]
     assert main(other) == 3  # another run into that folder needs --overwrite
     assert "holds another forcectl run" in capsys.readouterr().err

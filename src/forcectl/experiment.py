@@ -75,11 +75,12 @@ class Experiment:
     sensors: Any = None
     meta: dict[str, Any] = field(default_factory=dict)
 
-    def simulate(self, progress: Callable[[float], None] | None = None) -> Result:
+    def simulate(self, progress: Callable[[float], None] | None = None, sink: Any = None) -> Result:
         sc = self.scenario
         return simulate(controller=self.controller, plant=self.plant, reference=self.reference,
                         t_start=sc.timing.t_start, t_end=sc.timing.t_end, sensors=self.sensors,
-                        limits=self.limits, switches=self.switches, progress=progress, meta=self.meta)
+                        limits=self.limits, switches=self.switches, progress=progress, meta=self.meta,
+                        sink=sink)
 
 
 def _robot(sc: Scenario) -> RobotModel:
@@ -144,7 +145,7 @@ def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.n
                              coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
 
 
-def build(scenario: Scenario) -> Experiment:
+def build(scenario: Scenario, progress: Any = None) -> Experiment:
     """Assemble controller, plant and reference for ``scenario``.
 
     Raises
@@ -176,7 +177,8 @@ def build(scenario: Scenario) -> Experiment:
     if sc.approach is not None:  # free-space start at home, force control from t_i (testbed.py)
         approach = prepare_approach(sc, rc, cc, jref, force, times)
         times = times[times >= ref.t_i - 1e-12]
-    jref.precompute(times)  # raises UnreachableError naming the time and point
+    # raises UnreachableError naming the time and point; a progress line on a terminal for long paths
+    jref.precompute(times, progress=progress.sub("reference IK", len(times)) if hasattr(progress, "sub") else None)
     if approach is None:
         q0 = jref(sc.timing.t_start)[0]
         phi0 = float(np.abs(cp.phi(q0)).max())
@@ -262,21 +264,28 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
         owned = True
     try:
         try:
-            exp = build(scenario)
+            exp = build(scenario, progress=progress)
         except Interrupted:
             if out is not None:  # stopped in the reference IK: the resolved scenario and the status
                 with interrupt.deferred():
                     _stub(out, scenario, "interrupted before the simulation started (reference IK)")
             raise
+        sink = None
+        if out is not None:  # the time series streams into the folder while the run goes
+            from .stream import TimeSeriesWriter
+
+            tm = scenario.timing
+            sink = TimeSeriesWriter(Path(out) / "timeseries.csv", len(sample_times(tm.t_start, tm.t_end, tm.T)),
+                                    v_tolerance=scenario.metrics.v_tolerance)
         try:
-            result = exp.simulate(progress=progress)
+            result = exp.simulate(progress=progress, sink=sink)
         except (DivergenceError, Interrupted) as exc:
             if exc.result is not None:
                 with interrupt.deferred():
-                    _finish(exp, scenario, exc.result, out, figures)
+                    _finish(exp, scenario, exc.result, out, figures, progress)
             raise
         with interrupt.deferred():
-            _finish(exp, scenario, result, out, figures)
+            _finish(exp, scenario, result, out, figures, progress)
         return result
     finally:
         if owned:
@@ -294,11 +303,17 @@ def _stub(out: str | Path, scenario: Scenario, note: str) -> None:
     write_text(Path(out) / "metrics.json", json.dumps(doc, indent=2))
 
 
-def _finish(exp: Experiment, scenario: Scenario, result: Result, out: str | Path | None, figures: bool) -> None:
-    """Metrics, sensor metrics and (with ``out``) the run folder of a finished or stopped run."""
-    result.metrics = compute_metrics(result, v_tolerance=scenario.metrics.v_tolerance)
+def _finish(exp: Experiment, scenario: Scenario, result: Result, out: str | Path | None, figures: bool,
+            progress: Any = None) -> None:
+    """Metrics (computed from the streamed data: :func:`forcectl.stream.metrics_of`), sensor metrics
+    and (with ``out``) the run folder of a finished or stopped run."""
+    from .stream import metrics_of
+
+    result.metrics = metrics_of(result, v_tolerance=scenario.metrics.v_tolerance)
     _sensor_metrics(exp, result)
     if out is not None:
+        if figures and hasattr(progress, "announce"):
+            progress.announce("drawing figures")
         result.save(out, scenario.to_yaml(), figures=figures)
 
 

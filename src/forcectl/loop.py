@@ -67,6 +67,7 @@ class Progress:
         self.t0 = _time.perf_counter()
         self.shown = False
         self._last = 0.0
+        self.label = "simulating"
 
     def __call__(self, done: float) -> None:
         if not self.enabled:
@@ -77,9 +78,22 @@ class Progress:
         self._last = now
         frac = min(1.0, done / self.total) if self.total > 0 else 1.0
         bar = "#" * int(30 * frac)
-        self.stream.write(f"\r  simulating [{bar:<30}] {100 * frac:5.1f}%  {now - self.t0:5.1f} s")
+        self.stream.write(f"\r  {self.label} [{bar:<30}] {100 * frac:5.1f}%  {now - self.t0:5.1f} s")
         self.stream.flush()
         self.shown = True
+
+    def sub(self, label: str, total: float) -> "Progress":
+        """A progress line for another phase (e.g. the reference IK), shown on the same terms."""
+        p = Progress(total, enabled=self.enabled, after=self.after, stream=self.stream)
+        p.label = label
+        return p
+
+    def announce(self, label: str) -> None:
+        """A phase without steps (the figures): its name on the line while it runs."""
+        if self.enabled:
+            self.stream.write(f"\r  {label} ...".ljust(70))
+            self.stream.flush()
+            self.shown = True
 
     def close(self) -> None:
         if self.shown:
@@ -87,8 +101,17 @@ class Progress:
             self.stream.flush()
 
 
-#: rows of the time series kept in memory before they are written out (see _Log)
-CHUNK_ROWS = 4096
+def _chunk_rows(default: int = 4096) -> int:
+    import os
+
+    try:
+        return max(1, int(os.environ.get("FORCECTL_STREAM_CHUNK", default)))
+    except ValueError:
+        return default
+
+
+#: rows of the time series kept in memory before they are written out (see _Log); env FORCECTL_STREAM_CHUNK
+CHUNK_ROWS = _chunk_rows()
 
 
 def _n_samples(t_start: float, t_end: float, T: float) -> int:
@@ -109,6 +132,7 @@ def simulate(
     lyapunov: bool = True,
     progress: Callable[[float], None] | None = None,
     meta: dict[str, Any] | None = None,
+    sink: Any = None,
 ) -> Result:
     """Run ``controller`` against ``plant`` from ``t_start`` to ``t_end`` at the controller's T.
 
@@ -129,6 +153,9 @@ def simulate(
     switches
         Scheduled mode changes, executed before the controller update at the first sample with
         t ≥ switch.t.
+    sink
+        Optional :class:`forcectl.stream.TimeSeriesWriter`: the time series streams to it in chunks
+        (memory flat in the run length) and the result is what its ``finish`` returns.
 
     Returns
     -------
@@ -146,7 +173,7 @@ def simulate(
     n = plant.truth().q.size
     m = plant.truth().lam.size
     constraint = getattr(plant, "constraint", None)
-    log = _Log(N, n, m, getattr(constraint, "surface", None))
+    log = _Log(N, n, m, getattr(constraint, "surface", None), sink=sink, meta=meta)
     switches = sorted(switches or [], key=lambda s: s.t)
     events: list[dict[str, Any]] = []
     has_v = hasattr(controller, "velocity_estimate")
@@ -195,7 +222,7 @@ def simulate(
     finally:
         _interrupt.leave_deferred()
     if rows:
-        t = float(log.t[rows - 1])
+        t = log.time_of(rows - 1)
     for ev in getattr(plant, "events", []):
         events.append({"t": ev.t, "kind": ev.kind, "detail": ev.detail})
     events.sort(key=lambda e: e["t"])
@@ -283,9 +310,18 @@ def _hint(controller, q, quantity: str) -> str:
 
 
 class _Log:
-    """Preallocated per-sample storage; signal names are those of ``timeseries.csv``."""
+    """Per-sample storage; signal names are those of ``timeseries.csv``.
 
-    def __init__(self, N: int, n: int, m: int, surface: Any = None) -> None:
+    Without a ``sink`` all N rows are preallocated. With one (:class:`forcectl.stream.TimeSeriesWriter`)
+    only :data:`CHUNK_ROWS` rows are: each full chunk is handed to the sink (written to disk) and
+    the buffer reused, so memory does not grow with the run length.
+    """
+
+    def __init__(self, N: int, n: int, m: int, surface: Any = None, sink: Any = None, meta: Any = None) -> None:
+        self.sink, self.meta = sink, meta
+        self.offset = 0  # sample index of the buffer's first row
+        self.C = N if sink is None else max(1, min(N, CHUNK_ROWS))
+        N = self.C
         self.N, self.n, self.m = N, n, m
         # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
         self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
@@ -297,8 +333,19 @@ class _Log:
             "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
         }
 
+    def _flush(self, rows: int) -> None:
+        self.sink.append(self.t[:rows], {k: v[:rows] for k, v in self.s.items()}, self.meta)
+        self.offset += rows
+
+    def time_of(self, k: int) -> float:
+        return float(self.t[k - self.offset])
+
     def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
         s = self.s
+        k -= self.offset
+        if k == self.C:  # the buffer is full: stream it out (sink only; without one C = N)
+            self._flush(k)
+            k = 0
         self.t[k] = t
         s["q"][k] = truth.q
         s["qd"][k] = q_d
@@ -321,5 +368,9 @@ class _Log:
         s["norm_x"][k] = nx
 
     def result(self, rows: int, meta: dict, events: list) -> Result:
+        if self.sink is not None:
+            if rows > self.offset:
+                self._flush(rows - self.offset)
+            return self.sink.finish(meta, events, {k: v.shape[1:] for k, v in self.s.items()})
         return Result(t=self.t[:rows].copy(), signals={k: v[:rows].copy() for k, v in self.s.items()},
                       meta=meta, events=events)

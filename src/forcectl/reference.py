@@ -271,23 +271,39 @@ class JointReference:
             s = self._solve_general(t, x, xd, xdd)
         self._last = (t, *s)
         self._last_q = s[0]
-        if len(self._xcache) < 1_000_000:
+        if len(self._xcache) < self.cache_limit:
             self._xcache[t] = x
         return s[:3]
 
-    def precompute(self, times: np.ndarray) -> None:
-        """Solve the IK at every time in ``times`` now (raises on the first unreachable point)."""
-        for t in times:
+    #: samples kept in the caches (a longer run solves the rest again as the loop asks: memory stays flat)
+    cache_limit: int = 20_000
+
+    def precompute(self, times: np.ndarray, progress=None) -> None:
+        """Solve the IK at every time in ``times`` now (raises on the first unreachable point).
+
+        The first :attr:`cache_limit` solutions are kept; ``progress(i)`` is called every 512 samples.
+        """
+        cache, limit = self._cache, self.cache_limit
+        for i, t in enumerate(times):
             t = float(t)
-            if t not in self._cache:
-                self._cache[t] = self._solve(t)
+            if t not in cache:
+                s = self._solve(t)
+                if len(cache) < limit:
+                    cache[t] = s
+            if progress is not None and not i & 511:
+                progress(i)
+        if progress is not None and hasattr(progress, "close"):
+            progress.close()
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q_d, q̇_d, q̈_d) at time t."""
         s = self._cache.get(t)
         if s is None:
+            last = self._last
+            if last is not None and last[0] == t:  # asked twice at one sample (controller, then the log)
+                return last[1], last[2], last[3]
             s = self._solve(t)
-            if len(self._cache) < 1_000_000:
+            if len(self._cache) < self.cache_limit:
                 self._cache[t] = s
         return s
 

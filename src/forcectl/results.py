@@ -192,17 +192,21 @@ class Result:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(f"cannot create the output folder {folder}: {exc.strerror or exc}", path=folder) from None
-        self.to_csv(folder / "timeseries.csv")
+        ts = folder / "timeseries.csv"
+        streamed = getattr(self, "timeseries_path", None)  # already streamed there (forcectl.stream)
+        if streamed is None or Path(streamed).resolve() != ts.resolve():
+            self.to_csv(ts)
         if not self.metrics:
             self.metrics = compute_metrics(self)
         doc = {"meta": self.meta, "metrics": self.metrics, "events": self.events}
         write_text(folder / "metrics.json", json.dumps(_jsonable(doc), indent=2))
         if scenario_yaml is not None:
             write_text(folder / "scenario.yaml", scenario_yaml)
-        if figures and len(self.t) > 1:
+        source = getattr(self, "preview", self)  # a long streamed run: its preview (every s-th row)
+        if figures and len(source.t) > 1:
             from . import figures as figs
 
-            figs.save_all(self, folder)
+            figs.save_all(source, folder)
         return folder
 
     def plot(self, kind: str = "fig3"):

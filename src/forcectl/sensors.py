@@ -25,6 +25,8 @@ streams (``numpy.random.SeedSequence(seed).spawn``): the same seed gives the sam
 """
 from __future__ import annotations
 
+from array import array
+
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -257,21 +259,27 @@ class ActuatorModel:
             raise ModelError(f"torque limits must be > 0 (got {lim.tolist()})")
         self.limits = lim
         self.T = float(T)
-        self.times: list[float] = []
-        self.saturated: list[np.ndarray] = []
+        # compact per-sample record (8 bytes of time + one byte per joint): a long run stays small
+        self.times = array("d")
+        self._flags = bytearray()
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """(samples, n) booleans: which joints saturated at each sample."""
+        return np.frombuffer(bytes(self._flags), dtype=np.uint8).reshape(-1, self.limits.size).astype(bool)
 
     def apply(self, t: float, tau: np.ndarray) -> np.ndarray:
         tau = np.asarray(tau, dtype=float)
         sat = np.abs(tau) > self.limits
         self.times.append(float(t))
-        self.saturated.append(sat)
+        self._flags += sat.astype(np.uint8).tobytes()
         return np.clip(tau, -self.limits, self.limits) if sat.any() else tau
 
     def report(self, t_from: float | None = None) -> dict[str, Any]:
         """Saturated time over the run and after ``t_from`` (s), total and per joint."""
         n = self.limits.size
-        t = np.asarray(self.times)
-        S = np.asarray(self.saturated, dtype=bool).reshape(-1, n)
+        t = np.frombuffer(self.times, dtype=float) if len(self.times) else np.zeros(0)
+        S = self.saturated.reshape(-1, n)
         out: dict[str, Any] = {
             "saturated_time": float(S.any(axis=1).sum() * self.T),
             "saturated_time_per_joint": (S.sum(axis=0) * self.T).tolist(),

@@ -46,6 +46,7 @@ class StreamedResult(Result):
         self.path = Path(path)
         self.meta, self.events, self.metrics = meta, events, metrics
         self.preview = preview
+        self.timeseries_path = self.path
         self._full: Result | None = None
 
     def _load(self) -> Result:
@@ -252,7 +253,6 @@ class StreamingMetrics:
                 dV = np.diff(seq)
                 base = seq[:-1]
                 self._count("V_inc", int((dV > self.v_tol * np.maximum(base, 1e-12) + 1e-15).sum()), len(dV))
-                self._add("dV", absmax=None)
                 a = self.acc.setdefault("dVmax", {"m": -np.inf, "r": -np.inf})
                 a["m"] = max(a["m"], float(dV.max()))
                 a["r"] = max(a["r"], float(np.max(dV / np.maximum(base, 1e-300))))

@@ -1,0 +1,123 @@
+"""The time series streamed to disk (memory flat in the run length) and interruption by a real signal."""
+from __future__ import annotations
+
+import filecmp
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcectl import loop, stream
+from forcectl.errors import DivergenceError
+from forcectl.experiment import run
+from forcectl.results import Result, compute_metrics
+from forcectl.scenario import load_scenario
+
+
+def _close(a, b, rel=1e-12):
+    if isinstance(a, list):
+        return all(_close(x, y, rel) for x, y in zip(a, b)) and len(a) == len(b)
+    if isinstance(a, float):
+        return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= rel * max(abs(a), 1e-300)
+    return a == b
+
+
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Chunks of 50 rows and a preview of at most 120: a 5 s run takes the long-run path."""
+    monkeypatch.setattr(loop, "CHUNK_ROWS", 50)
+    monkeypatch.setattr(stream, "KEEP_ROWS", 120)
+
+
+def test_streamed_csv_and_metrics_equal_the_in_memory_run(tmp_path, small_chunks):
+    sc = load_scenario("a465-paper", ["timing.t_end=20"])
+    mem = run(scenario=sc)  # no folder: the whole run in memory, metrics by compute_metrics
+    mem.to_csv(tmp_path / "mem.csv")
+    st = run(scenario=sc, out=tmp_path / "s", figures=True)
+    assert isinstance(st, stream.StreamedResult) and st.meta["preview_stride"] == math.ceil(715 / 120)
+    # the file written in 50-row chunks is the file written at once, byte for byte
+    assert filecmp.cmp(tmp_path / "s" / "timeseries.csv", tmp_path / "mem.csv", shallow=False)
+    # metrics computed on the chunks as they streamed: every key, equal to rounding
+    assert set(st.metrics) == set(mem.metrics)
+    for k, v in mem.metrics.items():
+        assert _close(v, st.metrics[k]), (k, v, st.metrics[k])
+    assert json.loads((tmp_path / "s" / "metrics.json").read_text())["metrics"]["samples"] == mem.metrics["samples"]
+    # the arrays come back from the file on demand, exactly
+    np.testing.assert_array_equal(st.t, mem.t)
+    np.testing.assert_array_equal(st["tau"], mem["tau"])
+    assert len(st.preview.t) == len(range(0, 715, st.meta["preview_stride"]))
+    assert (tmp_path / "s" / "fig2.png").stat().st_size > 10_000
+
+
+def test_short_run_keeps_ordinary_result(tmp_path):
+    sc = load_scenario("a465-paper", ["timing.t_end=15.5"])
+    res = run(scenario=sc, out=tmp_path / "o", figures=False)
+    assert type(res) is Result
+    ref = compute_metrics(res, v_tolerance=sc.metrics.v_tolerance)
+    assert all(_close(ref[k], res.metrics[k]) for k in ref)
+    assert not list((tmp_path / "o").glob(".*tmp-*"))  # no temporary file left
+
+
+def test_diverged_streamed_run_keeps_a_complete_file(tmp_path, small_chunks):
+    sc = load_scenario("a465-paper-gains", ["timing.t_end=16"])
+    with pytest.raises(DivergenceError) as info:
+        run(scenario=sc, out=tmp_path / "d", figures=False)
+    res = info.value.result
+    back = Result.from_csv(tmp_path / "d" / "timeseries.csv")
+    assert len(back.t) == len(res.t) and back.t[-1] == pytest.approx(info.value.time)
+    assert json.loads((tmp_path / "d" / "metrics.json").read_text())["meta"]["status"] == "diverged"
+
+
+def test_actuator_record_is_compact():
+    from forcectl.sensors import ActuatorModel
+
+    act = ActuatorModel([1.0, 2.0], T=0.01)
+    for k in range(10):
+        act.apply(0.01 * k, np.array([1.5 if k % 2 else 0.5, 0.0]))
+    rep = act.report(t_from=0.045)
+    assert rep["saturated_time"] == pytest.approx(5 * 0.01)
+    assert rep["saturated_time_after_transient"] == pytest.approx(3 * 0.01)  # k = 5, 7, 9
+    assert rep["first_saturation"] == {"t": pytest.approx(0.01), "joints": [1]}
+
+
+# ---------------------------------------------------------------------- a real signal
+def _wait_for(pattern_dir: Path, glob: str, proc: subprocess.Popen, timeout: float = 240.0) -> None:
+    t0 = time.monotonic()
+    while not list(pattern_dir.glob(glob)):
+        if proc.poll() is not None:
+            raise AssertionError(f"the run ended before the signal: {proc.communicate()}")
+        if time.monotonic() - t0 > timeout:
+            proc.kill()
+            raise AssertionError("the simulation did not start in time")
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_the_run_and_keeps_everything(tmp_path, sig, code):
+    out = tmp_path / "run"
+    env = {**os.environ, "FORCECTL_STREAM_CHUNK": "200"}
+    proc = subprocess.Popen([sys.executable, "-m", "forcectl", "run", "a465-paper", "--out", str(out), "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    _wait_for(out, ".timeseries.tmp-*.csv", proc)  # the first chunk is on disk: the loop is running
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stderr and f"interrupted by {sig.name}" in stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["meta"]["status"] == "interrupted" and doc["metrics"]["status"] == "interrupted"
+    assert doc["meta"]["interrupted"]["signal"] == sig.name
+    back = Result.from_csv(out / "timeseries.csv")  # complete and readable
+    t_stop = doc["meta"]["interrupted"]["time"]
+    assert 15.0 + 200 * 0.007 <= back.t[-1] < 55.0 and back.t[-1] == pytest.approx(t_stop)
+    assert np.all(np.isfinite(back["q"]))
+    assert np.allclose(np.diff(back.t), 0.007)  # no row lost or repeated
+    assert (out / "scenario.yaml").is_file() and (out / "fig2.png").stat().st_size > 10_000
+    assert not list(out.glob(".*tmp-*"))
+    assert "status" in stdout and "interrupted" in stdout
