@@ -156,8 +156,35 @@ def test_plane_set_and_sphere_walls(a465):
     model, _ = build_mujoco_model(a465, sph, tip_radius=0.005)
     gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "forcectl_wall0")
     assert model.geom_size[gid][0] == pytest.approx(0.169)
-    with pytest.raises(ModelError, match="robot outside"):
+    with pytest.raises(ModelError, match=r"cannot represent a sphere with the robot inside \(a bowl\)"):
         build_mujoco_model(a465, Sphere([0.8, 0.0, 0.585], 0.174, outside=False))
+
+
+def test_cylinder_wall_and_refused_surfaces(a465):
+    """An outside cylinder is a capsule of radius ρ − r about the same axis (MuJoCo's distance = ψ along
+    its side); a bore and a custom surface are refused naming the surface and why."""
+    from forcectl.surfaces import Cylinder, CustomSurface
+
+    post = Cylinder([0.7, 0.0, 0.3], [0.0, 0.0, 2.0], 0.074)
+    cons = Constraint(a465, post)
+    q0 = a465.inverse_kinematics(np.array([0.626, 0.0, 0.55]))
+    assert abs(cons.phi(q0)[0]) < 1e-12
+    model, _ = build_mujoco_model(a465, post, tip_radius=0.005)
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "forcectl_wall0")
+    assert model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    assert model.geom_size[gid][0] == pytest.approx(0.069)
+    tau = a465.gravity(q0) - cons.jacobian(q0).T @ np.array([15.0])
+    plant = MujocoContactPlant(a465, cons, q0, tau0=tau)
+    for _ in range(60):
+        plant.step(tau, 0.007)
+    s = plant.truth()
+    assert s.lam[0] == pytest.approx(15.0, abs=0.05)  # the push J_φᵀλ held by the capsule's side
+    assert abs(s.phi[0]) < 1e-3
+    with pytest.raises(ModelError, match=r"cylinder with the robot inside \(a bore\)"):
+        build_mujoco_model(a465, Cylinder([0.7, 0.0, 0.3], [0, 0, 1], 0.3, outside=False))
+    with pytest.raises(ModelError, match=r"custom surface \(plugin_surfaces:TwoPlanesFull\)"):
+        build_mujoco_model(a465, CustomSurface("plugin_surfaces:TwoPlanesFull",
+                                               {"normals": [[-1, 0, 0], [0, 0, -1]], "offsets": [-0.6, -0.55]}))
 
 
 # ---------------------------------------------------------------------------------------------- Kelvin–Voigt wall
@@ -322,7 +349,8 @@ def test_bad_mujoco_plant_settings_are_scenario_errors():
     sc = load_scenario("a465-paper", ["plant={type: mujoco}",
                                       "surface={type: sphere, center: [0.8, 0, 0.535], radius: 0.174, outside: false}",
                                       "reference.path={type: point, point: [0.626, 0.0, 0.535]}"])
-    with pytest.raises(ScenarioError, match="robot outside"):
+    with pytest.raises(ScenarioError, match=r"plant: the MuJoCo plant cannot represent a sphere with the robot "
+                                            r"inside \(a bowl\)"):
         build(sc)
 
 

@@ -16,12 +16,13 @@ from .control.hybrid_observer import HybridObserverController, ObserverGains
 from .errors import DivergenceError, ForcectlError, ModelError, ScenarioError, UnreachableError
 from .loop import Limits, Switch, simulate
 from .plants.rigid import RigidContactPlant
-from .reference import JointReference, make_force, make_path
+from .reference import JointReference
 from .results import Result, compute_metrics
 from .robot import RobotModel, load_robot
 from .scenario import Scenario
-from .surfaces import Constraint, Surface, make_surface
+from .surfaces import Constraint, Surface
 from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
+from .workpiece import build_workpiece
 
 __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
 
@@ -151,17 +152,16 @@ def build(scenario: Scenario) -> Experiment:
     except ModelError as exc:
         raise ScenarioError([("robot.model", str(exc))]) from None
     rc, rp, model_error = apply_scenario_model_error(sc, rc, rp)  # separate, possibly different models
-    surface = make_surface(sc.surface.model_dump())
-    cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     ref = sc.reference
-    path = make_path(ref.path.model_dump(), ref.t_i, ref.t_f)
-    force = make_force(ref.force.model_dump(), ref.t_i)
+    T = sc.timing.T
+    times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
+    work = build_workpiece(sc, times)  # surface, path, force; the path checked at every sample (workpiece.py)
+    surface, path, force = work.surface, work.path, work.force
+    cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
     if branch is not None and branch not in rc.branches:
         raise ScenarioError([("robot.branch", f"unknown branch {branch!r}; the robot has {list(rc.branches)}")])
     jref = JointReference(rc, path, branch=branch)
-    T = sc.timing.T
-    times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
     approach = None
     if sc.approach is not None:  # free-space start at home, force control from t_i (testbed.py)
         approach = prepare_approach(sc, rc, cc, jref, force, times)
@@ -202,6 +202,8 @@ def build(scenario: Scenario) -> Experiment:
         "plot_window": [max(ref.t_i, sc.timing.t_start), min(ref.t_f, sc.timing.t_end)],
         "metrics_from": max(ref.t_i, sc.timing.t_start) + sc.metrics.transient,
         "push_direction": push.tolist(),
+        "path_on_surface": {"max_abs_phi": work.check.max_abs_phi, "t": work.check.time,
+                            "tolerance": ref.path_tolerance},
         "controller_model": rc.describe(),
         "plant_model": rp.describe(),
     }

@@ -16,6 +16,7 @@ import pinocchio as pin
 
 from .errors import ModelError, UnreachableError
 from .robot import RobotModel
+from .surfaces import PlaneSet, Surface
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -27,6 +28,12 @@ __all__ = [
     "ForceProfile",
     "ConstantForce",
     "SineForce",
+    "SegmentPath",
+    "PolylinePath",
+    "RasterPath",
+    "EdgePath",
+    "PathSurfaceCheck",
+    "check_path_on_surface",
     "JointReference",
     "JointQuintic",
     "make_path",
@@ -125,11 +132,24 @@ class ForceProfile(ABC):
         ...
 
 
-class ConstantForce(ForceProfile):
-    """λ_d constant (a scalar for m = 1, or one value per constraint)."""
+def _per_constraint(value: Any, m: int | None, key: str) -> np.ndarray:
+    """``value`` as one number per constraint: a scalar broadcasts to m, a list must have m entries."""
+    a = np.atleast_1d(np.asarray(value, dtype=float)).reshape(-1).copy()
+    if m is None:
+        return a
+    if a.size == 1:
+        return np.full(m, float(a[0]))
+    if a.size != m:
+        raise ModelError(f"{key}: {a.size} values given for m = {m} constraint{'s' if m != 1 else ''} "
+                         f"(give one number, or {m})")
+    return a
 
-    def __init__(self, value) -> None:
-        self.value = np.atleast_1d(np.asarray(value, dtype=float)).copy()
+
+class ConstantForce(ForceProfile):
+    """λ_d constant: one value per constraint (a scalar broadcasts to ``m`` when ``m`` is given)."""
+
+    def __init__(self, value, m: int | None = None) -> None:
+        self.value = _per_constraint(value, m, "value")
 
     def __call__(self, t: float) -> np.ndarray:
         return self.value.copy()
@@ -137,33 +157,39 @@ class ConstantForce(ForceProfile):
 
 @dataclass(frozen=True)
 class SineForce(ForceProfile):
-    """λ_d = mean + amplitude·sin(2π(t − t0)/period) (eq. 55: 45 + 30 sin(2π(t − t_i)/40) N)."""
+    """λ_d = mean + amplitude·sin(2π(t − t0)/period) (eq. 55: 45 + 30 sin(2π(t − t_i)/40) N).
 
-    mean: float
-    amplitude: float
-    period: float
+    ``mean``, ``amplitude`` and ``period`` are numbers (one constraint, or the same profile on
+    each of ``m``) or one per constraint; with ``m`` given, scalars broadcast to m rows.
+    """
+
+    mean: Any
+    amplitude: Any
+    period: Any
     t0: float
+    m: int | None = None
+
+    def __post_init__(self) -> None:
+        scalar = self.m in (None, 1) and all(np.ndim(v) == 0 or np.size(v) == 1
+                                             for v in (self.mean, self.amplitude, self.period))
+        object.__setattr__(self, "_scalar", scalar)
+        if scalar:  # eq. (55) exactly as before (math.sin on floats)
+            for k in ("mean", "amplitude", "period"):
+                object.__setattr__(self, k, float(np.asarray(getattr(self, k), dtype=float).reshape(-1)[0]))
+        else:
+            m = self.m
+            if m is None:
+                m = max(np.size(v) for v in (self.mean, self.amplitude, self.period))
+            for k in ("mean", "amplitude", "period"):
+                object.__setattr__(self, "_" + k, _per_constraint(getattr(self, k), m, k))
+        per = np.atleast_1d(np.asarray(self.period, dtype=float))
+        if np.any(~np.isfinite(per)) or np.any(per <= 0):
+            raise ModelError(f"period: must be > 0 (got {per.tolist()})")
 
     def __call__(self, t: float) -> np.ndarray:
-        return np.array([self.mean + self.amplitude * math.sin(2.0 * math.pi * (t - self.t0) / self.period)])
-
-
-def make_path(spec: dict[str, Any], t_i: float, t_f: float) -> CartesianPath:
-    kind = spec.get("type", "circle")
-    if kind == "circle":
-        return CirclePath(spec["center"], spec["radius"], spec["u"], spec["v"], t_i, t_f, spec.get("turns", 1.0))
-    if kind == "point":
-        return PointPath(spec["point"])
-    raise ModelError(f"unknown path type {kind!r}; known: circle, point")
-
-
-def make_force(spec: dict[str, Any], t_i: float) -> ForceProfile:
-    kind = spec.get("type", "sine")
-    if kind == "sine":
-        return SineForce(spec["mean"], spec["amplitude"], spec["period"], t_i)
-    if kind == "constant":
-        return ConstantForce(spec["value"])
-    raise ModelError(f"unknown force profile {kind!r}; known: sine, constant")
+        if self._scalar:
+            return np.array([self.mean + self.amplitude * math.sin(2.0 * math.pi * (t - self.t0) / self.period)])
+        return self._mean + self._amplitude * np.sin((2.0 * math.pi * (t - self.t0)) / self._period)
 
 
 class JointReference:
@@ -335,3 +361,212 @@ class SegmentPath(CartesianPath):
 
     def describe(self) -> dict[str, Any]:
         return {"type": "segment", "start": self.a.tolist(), "end": self.b.tolist(), "back": self.back}
+
+
+class PolylinePath(CartesianPath):
+    """Straight segments through waypoints p₀ → p₁ → … → p_k, stopping at each one.
+
+    Each segment is traversed with its own quintic time scaling (zero velocity and acceleration at
+    both of its ends, so x_d is C² and never turns a corner at speed); the segments share
+    [t_i, t_f] in proportion to their lengths (the same mean speed on each). ``closed=True``
+    adds the segment p_k → p₀.
+    """
+
+    def __init__(self, waypoints, t_i: float, t_f: float, closed: bool = False) -> None:
+        P = np.asarray(waypoints, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3 or P.shape[0] < 2:
+            raise ModelError(f"polyline: give at least two waypoints of three coordinates (got shape {P.shape})")
+        if t_f <= t_i:
+            raise ModelError(f"polyline: t_f ({t_f}) must be after t_i ({t_i})")
+        self.closed = bool(closed)
+        self.waypoints = P.copy()
+        if self.closed:
+            P = np.vstack([P, P[:1]])
+        L = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        short = np.flatnonzero(L < 1e-9)
+        if short.size:
+            i = int(short[0])
+            raise ModelError(f"polyline: waypoints {i} and {(i + 1) % len(self.waypoints)} coincide "
+                             f"({P[i].tolist()})")
+        self._P = P
+        self._D = np.diff(P, axis=0)
+        self.lengths = L
+        self.times = float(t_i) + (float(t_f) - float(t_i)) * np.concatenate([[0.0], np.cumsum(L) / L.sum()])
+        self.times[-1] = float(t_f)
+        self._scalings = [QuinticScaling(float(a), float(b)) for a, b in zip(self.times[:-1], self.times[1:])]
+
+    @property
+    def length(self) -> float:
+        """Total length (m)."""
+        return float(self.lengths.sum())
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        j = int(np.searchsorted(self.times, t, side="right")) - 1
+        j = min(max(j, 0), len(self._scalings) - 1)
+        s, ds, dds = self._scalings[j].value(t)
+        d = self._D[j]
+        return self._P[j] + s * d, ds * d, dds * d
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "polyline", "waypoints": self.waypoints.tolist(), "closed": self.closed}
+
+
+class RasterPath(PolylinePath):
+    """The back-and-forth pattern of polishing and grinding, on a plane.
+
+    ``passes`` strokes of ``length`` m along ``direction``, ``spacing`` m apart along ``across``,
+    starting at ``start``: start → start + L·d → start + L·d + s·a → start + s·a → start + 2s·a → …
+    (a :class:`PolylinePath`: it stops at each corner). ``direction`` and ``across`` are normalised
+    and must be perpendicular; both should lie in the plane (the experiment checks the whole path
+    against the surface).
+    """
+
+    def __init__(self, start, direction, across, length: float, spacing: float, passes: int,
+                 t_i: float, t_f: float) -> None:
+        d = np.asarray(direction, dtype=float).reshape(3)
+        a = np.asarray(across, dtype=float).reshape(3)
+        nd, na = float(np.linalg.norm(d)), float(np.linalg.norm(a))
+        if nd < 1e-12 or na < 1e-12:
+            raise ModelError("raster: direction and across must be non-zero")
+        d, a = d / nd, a / na
+        if abs(float(d @ a)) > 1e-9:
+            raise ModelError(f"raster: across must be perpendicular to direction (cos = {float(d @ a):.3g})")
+        if not (length > 0 and spacing > 0) or int(passes) != passes or passes < 1:
+            raise ModelError("raster: length and spacing must be > 0 and passes a whole number >= 1")
+        p0 = np.asarray(start, dtype=float).reshape(3)
+        pts = []
+        for k in range(int(passes)):
+            base = p0 + k * spacing * a
+            ends = (base, base + length * d) if k % 2 == 0 else (base + length * d, base)
+            pts.extend(ends)
+        self.start, self.direction, self.across = p0, d, a
+        self.stroke_length, self.spacing, self.passes = float(length), float(spacing), int(passes)
+        super().__init__(pts, t_i, t_f)
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "raster", "start": self.start.tolist(), "direction": self.direction.tolist(),
+                "across": self.across.tolist(), "length": self.stroke_length, "spacing": self.spacing,
+                "passes": self.passes}
+
+
+class EdgePath(SegmentPath):
+    """Motion along the intersection of two planes (a groove, an edge, a corner line): m = 2.
+
+    The line of ``planes`` (a :class:`~forcectl.surfaces.PlaneSet` of two non-parallel planes) has
+    direction e = n₁ × n₂/‖n₁ × n₂‖; the path starts at the point of the line closest to ``start``
+    and moves ``length`` m along e (negative: along −e), with a quintic time scaling on
+    [t_i, t_f] (``back=True``: there and back, :class:`SegmentPath`).
+    """
+
+    def __init__(self, planes: Surface, start, length: float, t_i: float, t_f: float, back: bool = False) -> None:
+        if not isinstance(planes, PlaneSet) or planes.m != 2:
+            raise ModelError("edge: the path moves along the intersection of two planes; it needs surface "
+                             "type 'planes' with two normals (m = 2)")
+        N = planes._G
+        e = np.cross(N[0], N[1])
+        ne = float(np.linalg.norm(e))
+        if ne < 1e-9:
+            raise ModelError("edge: the two planes are parallel, they have no line of intersection")
+        self.edge_direction = e / ne
+        x0 = np.asarray(start, dtype=float).reshape(3)
+        p = x0 - N.T @ np.linalg.solve(N @ N.T, N @ x0 - planes._off)  # closest point of the line
+        if length == 0:
+            raise ModelError("edge: length must be non-zero")
+        self.given_start = x0
+        self.length = float(length)
+        super().__init__(p, p + self.length * self.edge_direction, t_i, t_f, back=back)
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "edge", "start": self.a.tolist(), "end": self.b.tolist(),
+                "direction": self.edge_direction.tolist(), "length": self.length, "back": self.back}
+
+
+def make_path(spec: dict[str, Any], t_i: float, t_f: float, surface: Surface | None = None) -> CartesianPath:
+    """Build a path from its scenario entry (``reference.path``); ``surface`` is needed by ``edge``."""
+    kind = spec.get("type", "circle")
+    if kind == "circle":
+        return CirclePath(spec["center"], spec["radius"], spec["u"], spec["v"], t_i, t_f, spec.get("turns", 1.0))
+    if kind == "point":
+        return PointPath(spec["point"])
+    if kind == "segment":
+        return SegmentPath(spec["start"], spec["end"], t_i, t_f, back=spec.get("back", False))
+    if kind == "polyline":
+        return PolylinePath(spec["waypoints"], t_i, t_f, closed=spec.get("closed", False))
+    if kind == "raster":
+        return RasterPath(spec["start"], spec["direction"], spec["across"], spec["length"], spec["spacing"],
+                          spec["passes"], t_i, t_f)
+    if kind == "edge":
+        if surface is None:
+            raise ModelError("edge: the path needs the surface (two planes)")
+        return EdgePath(surface, spec["start"], spec["length"], t_i, t_f, back=spec.get("back", False))
+    raise ModelError(f"unknown path type {kind!r}; known: circle, point, segment, polyline, raster, edge")
+
+
+def make_force(spec: dict[str, Any], t_i: float, m: int | None = None) -> ForceProfile:
+    """Build λ_d(t) from its scenario entry (``reference.force``) for ``m`` constraints.
+
+    Raises
+    ------
+    ModelError
+        A per-constraint list whose length is not m; the message starts with the key
+        (``mean: 3 values given for m = 2 constraints``).
+    """
+    kind = spec.get("type", "sine")
+    if kind == "sine":
+        return SineForce(spec["mean"], spec["amplitude"], spec["period"], t_i, m=m)
+    if kind == "constant":
+        return ConstantForce(spec["value"], m=m)
+    raise ModelError(f"unknown force profile {kind!r}; known: sine, constant")
+
+
+@dataclass(frozen=True)
+class PathSurfaceCheck:
+    """How far a reference path x_d(t) is from the surface: max over the samples of |ψᵢ(x_d(t))|.
+
+    Attributes
+    ----------
+    max_abs_phi
+        The largest |ψᵢ(x_d(t))| (m).
+    time
+        The sample time where it is largest (s).
+    point
+        x_d at that time (m).
+    constraint
+        The row i of ψ where it is largest (0-based).
+    samples
+        How many instants were checked.
+    """
+
+    max_abs_phi: float
+    time: float
+    point: np.ndarray
+    constraint: int
+    samples: int
+
+    def message(self, tolerance: float) -> str:
+        row = f" (constraint {self.constraint + 1})" if self.constraint else ""
+        return (f"the path leaves the surface: |phi(x_d(t))| reaches {self.max_abs_phi:.3g} m{row} at "
+                f"t = {self.time:.4f} s, x_d = {np.round(self.point, 6).tolist()} m (tolerance {tolerance:g} m, "
+                f"checked at {self.samples} samples of the control period)")
+
+
+def check_path_on_surface(path: CartesianPath, surface: Surface, times: np.ndarray) -> PathSurfaceCheck:
+    """Evaluate ψ(x_d(t)) at every time in ``times`` (the controller's samples) and report the worst.
+
+    Every path is a reference *on* the surface: ψ(x_d(t)) = 0 at all t. A path that leaves the
+    surface asks the controller to push through it or pull off it (the rigid plant then holds the
+    tool on the surface and the error shows as tracking error only).
+    """
+    times = np.asarray(times, dtype=float).reshape(-1)
+    if times.size == 0:
+        raise ModelError("no sample times to check the path at")
+    worst, t_w, x_w, i_w = -1.0, float(times[0]), None, 0
+    for t in times.tolist():
+        x = path.sample(t)[0]
+        psi = np.abs(surface.value(x))
+        i = int(np.argmax(psi))
+        if psi[i] > worst or not np.isfinite(psi[i]):
+            worst, t_w, x_w, i_w = float(psi[i]), t, x, i
+            if not np.isfinite(worst):
+                break
+    return PathSurfaceCheck(max_abs_phi=worst, time=t_w, point=np.asarray(x_w), constraint=i_w, samples=int(times.size))

@@ -61,6 +61,8 @@ class RobotSpec(_Strict):
 
 
 class PlaneSpec(_Strict):
+    """The plane nᵀ(x − p) = 0 (ψ = nᵀ(x − p), n normalised)."""
+
     type: Literal["plane"] = "plane"
     normal: Vec3 = Field(description="unit normal pointing to the free side (toward the robot)")
     point: Vec3 = Field(description="any point of the plane (m)")
@@ -74,54 +76,157 @@ class PlaneSpec(_Strict):
 
 
 class SphereSpec(_Strict):
+    """A sphere: ``outside: true`` a ball (the robot outside), ``outside: false`` a bowl (inside)."""
+
     type: Literal["sphere"]
-    center: Vec3
-    radius: float = Field(gt=0)
-    outside: bool = True
+    center: Vec3 = Field(description="centre c (m)")
+    radius: float = Field(gt=0, description="radius ρ (m)")
+    outside: bool = Field(True, description="true: the robot is outside, ψ = ‖x − c‖ − ρ (a ball); false: "
+                                            "inside, ψ = ρ − ‖x − c‖ (a bowl)")
+
+
+class CylinderSpec(_Strict):
+    """An infinite circular cylinder about an axis (a post or pipe outside, a bore inside)."""
+
+    type: Literal["cylinder"]
+    point: Vec3 = Field(description="any point of the axis (m)")
+    axis: Vec3 = Field(description="direction of the axis (normalised; sign irrelevant)")
+    radius: float = Field(gt=0, description="radius ρ (m)")
+    outside: bool = Field(True, description="true: the robot is outside, ψ = ‖P(x − c)‖ − ρ; false: inside "
+                                            "(a bore), ψ = ρ − ‖P(x − c)‖ (P = I − aaᵀ)")
+
+    @field_validator("axis")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("axis must be non-zero")
+        return v
 
 
 class PlanesSpec(_Strict):
+    """m planes at once, each a constraint row (m = 2: a groove or an edge; m = 3: a corner)."""
+
     type: Literal["planes"]
-    normals: list[Vec3] = Field(min_length=1, description="one unit normal per constraint (m = len)")
-    points: list[Vec3] = Field(min_length=1)
+    normals: list[Vec3] = Field(min_length=1, description="one normal per constraint, pointing to the free side "
+                                                          "(m = number of normals)")
+    points: list[Vec3] = Field(min_length=1, description="one point of each plane (m)")
 
     @model_validator(mode="after")
     def _same_length(self) -> "PlanesSpec":
         if len(self.normals) != len(self.points):
             raise FieldProblem("points", f"{len(self.points)} points for {len(self.normals)} normals")
+        for i, n in enumerate(self.normals):
+            if float(np.linalg.norm(n)) < 1e-12:
+                raise FieldProblem(f"normals.{i}", "normal must be non-zero")
         return self
 
 
-SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, PlanesSpec], Field(discriminator="type")]
+class CustomSurfaceSpec(_Strict):
+    """A user's surface class (plug-in): ``class: "module:Class"`` built as ``Class(**params)``.
+
+    The class provides ``value(x)`` → ψ (m values), ``gradient(x)`` → ∇ψᵀ (m×3) and ``hessian(x)``
+    (m×3×3) or ``hessian_vector(x, v)`` (m×3, ∇²ψ·v), optionally ``m`` (default 1) and ``flat``
+    (see forcectl.surfaces.CustomSurface). Its derivatives are checked against finite differences
+    at the start of the path. The rigid and compliant plants accept it; MuJoCo does not.
+    """
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, serialize_by_alias=True,
+                              validate_by_name=True, validate_by_alias=True)
+
+    type: Literal["custom"]
+    class_: str = Field(alias="class", description="'package.module:Class' (importable) or 'file.py:Class' "
+                                                   "(relative to the scenario file's folder)")
+    params: dict[str, Any] = Field(default_factory=dict, description="keyword arguments of the class")
+
+
+SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, CylinderSpec, PlanesSpec, CustomSurfaceSpec],
+                        Field(discriminator="type")]
 
 
 class CircleSpec(_Strict):
+    """A circle x = c + r(sin θ u + cos θ v), θ = 2π·turns·s(t) with a quintic s on [t_i, t_f] (eq. 54)."""
+
     type: Literal["circle"] = "circle"
-    center: Vec3
-    radius: float = Field(gt=0)
+    center: Vec3 = Field(description="centre c (m)")
+    radius: float = Field(gt=0, description="radius r (m)")
     u: Vec3 = Field(description="in-plane unit vector: x = c + r(sin θ u + cos θ v)")
-    v: Vec3
-    turns: float = Field(1.0, gt=0)
+    v: Vec3 = Field(description="in-plane unit vector; the path starts at c + r v")
+    turns: float = Field(1.0, gt=0, description="number of turns")
 
 
 class PointSpec(_Strict):
+    """A fixed point (static pushing)."""
+
     type: Literal["point"]
-    point: Vec3
+    point: Vec3 = Field(description="the contact point (m), on the surface")
 
 
-PathSpec = Annotated[Union[CircleSpec, PointSpec], Field(discriminator="type")]
+class SegmentSpec(_Strict):
+    """A straight segment start → end with a quintic time scaling on [t_i, t_f]."""
+
+    type: Literal["segment"]
+    start: Vec3 = Field(description="first point (m), on the surface")
+    end: Vec3 = Field(description="last point (m), on the surface")
+    back: bool = Field(False, description="return to start (there in the first half, back in the second)")
+
+
+class PolylineSpec(_Strict):
+    """Straight segments through waypoints, stopping at each (a quintic per segment, time by length)."""
+
+    type: Literal["polyline"]
+    waypoints: list[Vec3] = Field(min_length=2, description="the points visited in order (m), on the surface")
+    closed: bool = Field(False, description="return to the first waypoint at the end")
+
+
+class RasterSpec(_Strict):
+    """The back-and-forth pattern of polishing and grinding on a plane (a polyline, stopping at corners)."""
+
+    type: Literal["raster"]
+    start: Vec3 = Field(description="first corner (m), on the surface")
+    direction: Vec3 = Field(description="direction of the strokes (normalised), in the plane")
+    across: Vec3 = Field(description="direction from one stroke to the next (normalised), in the plane, "
+                                     "perpendicular to direction")
+    length: float = Field(gt=0, description="length of a stroke (m)")
+    spacing: float = Field(gt=0, description="distance between strokes (m)")
+    passes: int = Field(ge=1, description="number of strokes")
+
+
+class EdgeSpec(_Strict):
+    """Motion along the intersection line of two planes (surface type planes, m = 2): a groove or an edge."""
+
+    type: Literal["edge"]
+    start: Vec3 = Field(description="start (m); the closest point of the intersection line is used")
+    length: float = Field(description="distance travelled along n₁ × n₂ (m; negative: the other way)")
+    back: bool = Field(False, description="return to the start")
+
+    @field_validator("length")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if not np.isfinite(v) or v == 0:
+            raise ValueError(f"must be finite and non-zero (got {v})")
+        return v
+
+
+PathSpec = Annotated[Union[CircleSpec, PointSpec, SegmentSpec, PolylineSpec, RasterSpec, EdgeSpec],
+                     Field(discriminator="type")]
 
 
 class SineForceSpec(_Strict):
+    """λ_d = mean + amplitude·sin(2π(t − t_i)/period) (eq. 55); each a number or one per constraint."""
+
     type: Literal["sine"] = "sine"
-    mean: float
-    amplitude: float
-    period: float = Field(gt=0)
+    mean: Vec = Field(description="mean normal force (N): a number (every constraint) or one per constraint")
+    amplitude: Vec = Field(description="amplitude (N): a number or one per constraint")
+    period: Vec = Field(description="period (s): a number or one per constraint")
+
+    _pos = field_validator("period")(classmethod(lambda cls, v: _positive(v)))
 
 
 class ConstantForceSpec(_Strict):
+    """λ_d constant."""
+
     type: Literal["constant"]
-    value: Vec = Field(description="λ_d (N): a number, or one per constraint")
+    value: Vec = Field(description="λ_d (N): a number (every constraint) or one per constraint")
 
 
 ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminator="type")]
@@ -132,6 +237,8 @@ class ReferenceSpec(_Strict):
     t_f: float = Field(description="end of the path (s)")
     path: PathSpec
     force: ForceSpec
+    path_tolerance: float = Field(1e-6, gt=0, description="largest |φ(x_d(t))| accepted over the whole reference, "
+                                                          "checked at every control sample (m)")
 
     @model_validator(mode="after")
     def _order(self) -> "ReferenceSpec":
@@ -535,6 +642,20 @@ class Scenario(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _workpiece_consistent(self) -> "Scenario":
+        from .workpiece import force_length_problem, surface_rows  # (m known without building: workpiece.py)
+
+        m = surface_rows(self.surface.model_dump())
+        if m is not None:
+            bad = force_length_problem(self.reference.force.model_dump(), m)
+            if bad is not None:
+                raise FieldProblem(f"reference.force.{bad[0]}", bad[1])
+            if self.reference.path.type == "edge" and (self.surface.type != "planes" or m != 2):
+                raise FieldProblem("reference.path", "an edge path moves along the intersection of two planes: it "
+                                                     "needs surface type planes with two normals (m = 2)")
+        return self
+
+    @model_validator(mode="after")
     def _testbed_consistent(self) -> "Scenario":
         T = self.timing.T
         if self.sensors is not None:
@@ -584,7 +705,8 @@ def scenario_to_yaml(d: dict[str, Any]) -> str:
 
 
 #: discriminator tags pydantic puts into error locations; they are not keys of the YAML
-_TAGS = {"plane", "sphere", "planes", "circle", "point", "segment", "sine", "constant", "rigid", "compliant",
+_TAGS = {"plane", "sphere", "planes", "cylinder", "custom", "circle", "point", "segment", "polyline", "raster",
+         "edge", "sine", "constant", "rigid", "compliant",
          "mujoco", "hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
          "parallel"}
 

@@ -1006,7 +1006,7 @@ def _setup(scenario: Scenario | str, overrides: Sequence[str] | None = None) -> 
         raise ScenarioError([("robot.model", str(exc))]) from None
     try:
         surface = make_surface(sc.surface.model_dump())
-        path = make_path(sc.reference.path.model_dump(), sc.reference.t_i, sc.reference.t_f)
+        path = make_path(sc.reference.path.model_dump(), sc.reference.t_i, sc.reference.t_f, surface=surface)
     except ModelError as exc:
         raise ScenarioError([("reference.path", str(exc))]) from None
     con = Constraint(robot, surface)

@@ -27,8 +27,12 @@ with the plant model's own parameters, not the URDF's:
 - **Tool tip.** A sphere of radius r (default 5 mm) whose centre is the contact frame x(q)
   (attached to the body of the frame's parent joint at the frame's placement).
 - **Wall.** A ``plane`` geom for a :class:`~forcectl.surfaces.Plane`, a ``sphere`` geom for a
-  :class:`~forcectl.surfaces.Sphere` with the robot outside. The wall geom is placed r behind
-  the scenario's surface (the plane moved by −r·n, the sphere's radius ρ − r), so MuJoCo's
+  :class:`~forcectl.surfaces.Sphere` with the robot outside, a ``capsule`` of half-length
+  ``CYLINDER_HALF_LENGTH`` (its caps out of reach) for a :class:`~forcectl.surfaces.Cylinder` with
+  the robot outside. Refused, with the reason: the inside of a sphere (a bowl) or of a cylinder (a
+  bore) — MuJoCo's geoms are solids and a mesh collides as its convex hull — and a
+  :class:`~forcectl.surfaces.CustomSurface`. The wall geom is placed r behind
+  the scenario's surface (the plane moved by −r·n, the radius ρ − r), so MuJoCo's
   contact distance equals ψ(x(q)) = φ(q) exactly for every tool orientation: the contact point
   x(q) the controller regulates is on the scenario's surface exactly when the sphere touches the
   wall geom.
@@ -147,7 +151,7 @@ import numpy as np
 
 from ..errors import DependencyError, ModelError
 from ..robot import RobotModel
-from ..surfaces import Constraint, Plane, PlaneSet, Sphere, Surface
+from ..surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, Surface
 from .base import Measurement, PlantEvent, PlantState, substeps
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -196,17 +200,38 @@ def import_mujoco() -> Any:
     return mujoco
 
 
-def _walls(surface: Surface | None) -> list[Plane | Sphere]:
-    """One MuJoCo wall per constraint row ψᵢ: a Plane, each plane of a PlaneSet, an outside Sphere."""
+#: the half-length (m) of the capsule that stands for an infinite cylinder (the tip never reaches its caps)
+CYLINDER_HALF_LENGTH = 50.0
+
+
+def _walls(surface: Surface | None) -> list[Plane | Sphere | Cylinder]:
+    """One MuJoCo wall per constraint row ψᵢ: a Plane, each plane of a PlaneSet, an outside Sphere or Cylinder.
+
+    Raises
+    ------
+    ModelError
+        For a surface MuJoCo cannot represent, naming it and why: the inside of a sphere (a bowl) or of a
+        cylinder (a bore), and a custom surface.
+    """
     if surface is None:
         return []
     if isinstance(surface, Plane):
         return [surface]
     if isinstance(surface, PlaneSet):
         return list(surface.planes)
-    if isinstance(surface, Sphere) and surface.sign > 0:
+    if isinstance(surface, (Sphere, Cylinder)) and surface.sign > 0:
         return [surface]
-    raise ModelError(f"the MuJoCo plant supports planes and spheres with the robot outside, not "
+    if isinstance(surface, (Sphere, Cylinder)):
+        what = "sphere with the robot inside (a bowl)" if isinstance(surface, Sphere) else \
+            "cylinder with the robot inside (a bore)"
+        raise ModelError(f"the MuJoCo plant cannot represent a {what}: MuJoCo's primitive geoms are solids that "
+                         f"collide from outside, and a mesh collides as its convex hull (a solid), so the tip "
+                         f"would be expelled from the hollow; use plant.type rigid or compliant for "
+                         f"{surface.describe()}")
+    if isinstance(surface, CustomSurface):
+        raise ModelError(f"the MuJoCo plant cannot represent a custom surface ({surface.target}): MuJoCo collides "
+                         f"geoms, not a function ψ(x); use plant.type rigid or compliant")
+    raise ModelError(f"the MuJoCo plant supports planes, and spheres and cylinders with the robot outside, not "
                      f"{surface.describe()}")
 
 
@@ -428,6 +453,16 @@ def build_mujoco_model(
             wall.pos = wall_surface.point - tip_radius * n
             quat = np.zeros(4)
             mujoco.mju_quatZ2Vec(quat, n)  # the plane's local +z is the free side
+            wall.quat = quat
+        elif isinstance(wall_surface, Cylinder):  # robot outside: a long capsule, the tip only meets its side
+            if wall_surface.radius <= tip_radius:
+                raise ModelError(f"cylinder surface radius {wall_surface.radius} m must exceed the tool-tip radius "
+                                 f"{tip_radius} m")
+            wall.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+            wall.size = [wall_surface.radius - tip_radius, CYLINDER_HALF_LENGTH, 0.0]
+            wall.pos = wall_surface.point
+            quat = np.zeros(4)
+            mujoco.mju_quatZ2Vec(quat, wall_surface.axis)  # the capsule's local z is its axis
             wall.quat = quat
         else:  # Sphere, robot outside
             if wall_surface.radius <= tip_radius:
