@@ -204,6 +204,7 @@ def build(scenario: Scenario) -> Experiment:
         "push_direction": push.tolist(),
         "path_on_surface": {"max_abs_phi": work.check.max_abs_phi, "t": work.check.time,
                             "tolerance": ref.path_tolerance},
+        "surface": surface.describe(),
         "controller_model": rc.describe(),
         "plant_model": rp.describe(),
     }
