@@ -79,7 +79,7 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
     prog = _progress(args, scenario.timing.t_end - scenario.timing.t_start)
     t0 = time.perf_counter()
     try:
-        result = run(scenario=scenario, out=out, progress=prog)
+        result = run(scenario=scenario, out=out, progress=prog, figures=not getattr(args, "no_figures", False))
         code = 0
     except DivergenceError as exc:
         prog.close()
@@ -225,6 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a scenario key, e.g. --set controller.k_d=80 (repeatable)")
         sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing line")
+        sp.add_argument("--no-figures", action="store_true", dest="no_figures",
+                        help="write the time series, metrics and scenario but no figures")
         sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
                         help="run on this plant instead of the scenario's, keeping its step h (mujoco needs "
                              "pip install 'forcectl[mujoco]'); the run is named <scenario>-<plant>")

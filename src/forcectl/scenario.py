@@ -581,6 +581,8 @@ class ApproachSpec(_Strict):
     press: float = Field(0.002, ge=0, description="end point beyond the surface along its inward normal (m)")
 
 
+#: the most plant integration steps per controller sample (T/h)
+MAX_SUBSTEPS = 100_000
 #: the longest run a scenario may ask for, in samples (about 8 days at T = 7 ms; see forcectl.preflight)
 MAX_SAMPLES = 100_000_000
 
@@ -660,6 +662,9 @@ class Scenario(_Strict):
         k = T / h
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
             raise FieldProblem("timing.T", f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
+        if k > MAX_SUBSTEPS:
+            raise FieldProblem("plant.h", f"plant.h = {h:g} s gives {k:.3g} integration steps per sample of "
+                                          f"timing.T = {T:g} s; at most {MAX_SUBSTEPS:,} are allowed")
         return self
 
     @model_validator(mode="after")
@@ -681,6 +686,9 @@ class Scenario(_Strict):
         T = self.timing.T
         if self.sensors is not None:
             d = self.sensors.force.delay / T
+            if d > 1e6:
+                raise FieldProblem("sensors.force.delay", f"{self.sensors.force.delay:g} s is {d:.3g} samples; at "
+                                                          f"most 1e6 samples of delay are allowed")
             if abs(d - round(d)) > 1e-9 * max(1.0, d):
                 raise FieldProblem("sensors.force.delay", f"{self.sensors.force.delay:g} s is not a whole number of "
                                                           f"samples of timing.T = {T:g} s ({d:.4g} samples)")
@@ -732,13 +740,17 @@ _TAGS = {"plane", "sphere", "planes", "cylinder", "custom", "circle", "point", "
 _UNION_KEYS = {"surface", "path", "force", "plant", "controller"}
 
 
+_UNION_MEMBER = __import__("re").compile(r"^(float|int|str|bool|none|list\[.*\]|dict\[.*\]|constrained-.*|"
+                                         r"tagged-union\[.*\]|lax-or-strict\[.*\])$")
+
+
 def _yaml_path(loc: tuple) -> list[str]:
     """The YAML key path of a pydantic error location (union tags and validator names removed)."""
     out: list[str] = []
     after_union = False
     for p in loc:
         p = str(p)
-        if p.startswith("function-"):
+        if p.startswith("function-") or _UNION_MEMBER.match(p):  # a union member (float | list[float]), not a key
             continue
         if after_union and p in _TAGS:
             after_union = False
@@ -773,8 +785,13 @@ def _problems(exc: ValidationError) -> list[tuple[str, str]]:
         elif err["type"] in _TYPE_ERRORS:  # strict types: say what was given
             given = err.get("input")
             msg = f"{msg} (got {given!r}, {_yaml_type(given)})"
-        out.append((".".join(loc), msg))
-    return out
+        key = ".".join(loc)
+        if any(k == key for k, _ in out):  # the other member of a union failed too: the first message is enough
+            continue
+        out.append((key, msg))
+    # a union whose list member failed at an index: that deeper message, not "should be a number"
+    return [(k, m) for k, m in out if not (m.startswith("Input should be") and
+                                           any(o.startswith(k + ".") for o, _ in out if k))]
 
 
 def _load_yaml(text: str, source: str) -> Any:
