@@ -173,7 +173,7 @@ def simulate(
             bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel, limits)
             if bad is not None:
                 quantity, value = bad
-                hint = _hint(controller, truth.q, quantity)
+                hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
                 failure = DivergenceError(t, quantity, value, hint)
                 break
             plant.step(tau_applied, T)
@@ -254,9 +254,26 @@ def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] 
     return None
 
 
-def _hint(controller, q, quantity: str) -> str:
-    fn = getattr(controller, "stability_hint", None)
-    hint = fn(q) if fn is not None else ""
+def _reference_poses(reference, t_start: float, t_end: float, T: float, count: int = 9) -> list[np.ndarray]:
+    """q_d at ``count`` sample instants spread over the run (for the divergence message)."""
+    N = _n_samples(t_start, t_end, T)
+    out = []
+    for k in sorted({int(round(i * (N - 1) / max(1, count - 1))) for i in range(count)}):
+        try:
+            out.append(np.asarray(reference.joint(t_start + k * T)[0], dtype=float))
+        except Exception:  # a reference that cannot be evaluated there: use the others
+            continue
+    return out
+
+
+def _hint(controller, q, quantity: str, poses: list[np.ndarray] | None = None) -> str:
+    from .gain_advice import divergence_hint
+
+    # the paper's controller: every practical check at the current and the reference poses (gain_advice.py)
+    hint = divergence_hint(controller, [q] + list(poses or []))
+    if not hint:
+        fn = getattr(controller, "stability_hint", None)
+        hint = fn(q) if fn is not None else ""
     if not hint:
         if "drift" in quantity:
             hint = "the plant left the surface: contact force or Baumgarte settings"

@@ -56,6 +56,7 @@ How each quantity is obtained (also in :attr:`GainReport.assumptions`):
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -64,7 +65,6 @@ from typing import Any, Sequence
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from .errors import ForcectlError, ModelError, ScenarioError
 from .reference import JointReference, make_path
@@ -260,6 +260,21 @@ class RobotBounds:
     lambda_d: float
     search: DomainSearch
 
+    @property
+    def certified(self) -> bool:
+        """True when the search certifies λ_h > 0 (its error bound is smaller than the value found).
+
+        On 6–7 joint arms a joint-box grid is coarse and its bound can exceed λ_h itself; then the
+        sufficient conditions cannot be certified from this search and only the practical checks stand.
+        """
+        return bool(self.lambda_h.conservative > 0 and math.isfinite(self.lambda_H.conservative)
+                    and math.isfinite(self.k_c.conservative))
+
+    @property
+    def lambda_h_bound(self) -> float:
+        """λ_h as used in (39), (44): the certified lower end, or the value found when not certified."""
+        return self.lambda_h.conservative if self.lambda_h.conservative > 0 else self.lambda_h.value
+
 
 def _box(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     lo = np.where(np.isfinite(robot.lower), robot.lower, -math.pi)
@@ -384,6 +399,8 @@ def robot_bounds(robot: RobotModel, *, budget: int = 2500, points_per_axis: int 
         Values, maximisers and search-error bounds (see the module docstring). Results are cached
         per model and settings.
     """
+    import scipy.optimize  # here, not at import: the divergence message imports this module for the frozen checks
+
     key = json.dumps([robot.describe(), robot.lower.tolist(), robot.upper.tolist(), budget,
                       points_per_axis, refine, levels, max_points, max_points_kc], default=str)
     if key in _BOUNDS_CACHE:
@@ -713,7 +730,7 @@ class RegionBounds:
 def _region(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, a: float, x0: float, z0: float) -> RegionBounds:
     """μ₁..μ₄, M_e, α (45)–(48), (35)–(36) for the region radius a (the bounds of :data:`ASSUMPTIONS`)."""
     Lam, xi, beta = np.asarray(g["Lambda"]), np.asarray(g["xi"]), float(g["beta"])
-    lam_h, lam_H = rb.lambda_h.conservative, rb.lambda_H.conservative
+    lam_h, lam_H = rb.lambda_h_bound, rb.lambda_H.conservative  # estimates where not certified (rb.certified)
     k_c = rb.k_c.conservative
     lam1 = 0.5 * min(lam_h, float(np.min(xi)))
     lam2 = 0.5 * max(lam_H, float(np.max(xi)))
@@ -909,7 +926,7 @@ def frozen_kd_for(ref: ReferenceStats, g: dict[str, Any], K_R: float | Sequence[
 
 
 def _theorem_holds(rb: RobotBounds, reg: RegionBounds, K_R: np.ndarray, k_d: float) -> bool:
-    return bool(np.min(K_R) > reg.mu1 + 1.0 and k_d > (np.max(K_R) + reg.alpha) / rb.lambda_h.conservative)
+    return bool(rb.certified and np.min(K_R) > reg.mu1 + 1.0 and k_d > (np.max(K_R) + reg.alpha) / rb.lambda_h_bound)
 
 
 def _certified_radius(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, K_R: np.ndarray, k_d: float) -> float:
@@ -944,7 +961,7 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
     k_d = float(g["k_d"])
     Lam = np.asarray(g["Lambda"], dtype=float)
     kmin, kmax = float(np.min(K_R)), float(np.max(K_R))
-    lam_h_c = rb.lambda_h.conservative
+    lam_h_c = rb.lambda_h_bound
     c = rb.lambda_d + reg.mu3 + reg.mu4
     A = kmin - reg.mu1
     proof_rhs = (kmax + reg.mu2 + c * c / (4.0 * A)) / lam_h_c if A > 0 else math.inf
@@ -971,6 +988,10 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
             velocity_step_ratio(g["T"], [np.asarray(H) for H in ref.H], K_R, np.diag(ref.D)), EULER_BOUND, False,
             "zero-order hold of the velocity feedback, H s' = -(K_R + D) s + ... (24); warning above 1"),
     ]
+    if not rb.certified:  # estimates only: the sufficient conditions cannot be certified from this search
+        conds = [dataclasses.replace(c, holds=False, margin=math.nan,
+                                     label=c.label + " [not certified: lambda_h search error >= lambda_h]")
+                 if c.key in ("43", "44", "proof") else c for c in conds]
     notes = list(ASSUMPTIONS) + list(extra_notes)
     return GainReport(scenario=name, gains=g, robot=rb, region=reg, limit=lim, reference=ref, conditions=conds,
                       certified_radius=_certified_radius(g, rb, ref, K_R, k_d) if thresholds else math.nan,
@@ -1113,8 +1134,14 @@ class GainSuggestion:
         The proof's quadratic-form condition (A > 0, 4AB > c²) with the split that needs the least
         k_d: k = μ₁ + c/2 gives k_d > (μ₁ + μ₂ + c)/λ_h, times (1 + margin).
     practical_K_R, practical_k_d
-        The scenario's own K_R and the smallest k_d with k_d min_t λ_min(H(q_d)) > λ_max(K_R) and a
-        stable frozen linearisation at every reference pose, times (1 + margin).
+        Gains that pass every practical check at the reference poses with margin
+        (:func:`forcectl.gain_advice.suggest_practical`): the stiffest K_R = kI up to the scenario's
+        with T λ_max(H⁻¹(K_R + D)) ≤ 1, and k_d ≥ (1 + margin)·max(K_R/min λ_min(H(q_d)), frozen
+        threshold) with T(k_d + λ_max(Λ)) ≤ 1 (nan when no such pair exists: see ``practical_note``).
+    practical_checks
+        The practical checks of that pair (:class:`forcectl.gain_advice.PracticalCheck`).
+    practical_note
+        Why no practical pair exists (empty when one does).
     step_ratio, proof_step_ratio, practical_step_ratio
         T(k_d + λ_max(Λ)) of each suggestion (:func:`observer_step_ratio`).
     velocity_step_ratios
@@ -1146,6 +1173,8 @@ class GainSuggestion:
     T_max: float
     radius: float
     warnings: list[str] = field(default_factory=list)
+    practical_checks: list[Any] = field(default_factory=list)
+    practical_note: str = ""
 
 
 def _step_warning(label: str, k_d: float, ratio: float, T: float, Lmax: float) -> str | None:
@@ -1188,23 +1217,32 @@ def suggest_gains(scenario: Scenario | str, margin: float = 0.2, radius: float |
         raise ForcectlError(f"margin must be positive (got {margin})")
     rep = report if report is not None else check_gains(scenario, radius=radius, overrides=overrides)
     rb, reg, g = rep.robot, rep.region, rep.gains
-    lam_h = rb.lambda_h.conservative
+    lam_h = rb.lambda_h_bound
     f = 1.0 + margin
     k = f * (reg.mu1 + 1.0)
     kd = f * (k + reg.alpha) / lam_h
     c = rb.lambda_d + reg.mu3 + reg.mu4
     pk = reg.mu1 + 0.5 * c
     pkd = f * (reg.mu1 + reg.mu2 + c) / lam_h
-    kr = float(np.max(g["K_R"]))
-    prkd = f * max(kr / float(np.min(rep.reference.lambda_min_H)), rep.frozen_kd)
+    from .gain_advice import suggest_practical
+
     T = float(g["T"])
+    Hs, D = [np.asarray(H) for H in rep.reference.H], np.diag(rep.reference.D)
+    ps = suggest_practical(Hs, [np.asarray(J) for J in rep.reference.J], D, Lambda=g["Lambda"], K_R=g["K_R"],
+                           k_d=g["k_d"], k_f=g["k_f"], xi=np.asarray(g["xi"]), beta=g["beta"], T=T, margin=margin)
+    kr, prkd = ps.K_R, ps.k_d
     Lmax = float(np.max(g["Lambda"]))
     ratios = [observer_step_ratio(T, x, g["Lambda"]) for x in (kd, pkd, prkd)]
     warns = [w for w in (_step_warning("(43)-(44) suggestion", kd, ratios[0], T, Lmax),
                          _step_warning("proof-bound suggestion", pkd, ratios[1], T, Lmax),
-                         _step_warning("practical suggestion", prkd, ratios[2], T, Lmax)) if w]
-    Hs, D = [np.asarray(H) for H in rep.reference.H], np.diag(rep.reference.D)
-    vratios = [velocity_step_ratio(T, Hs, x, D) for x in (k, pk, kr)]
+                         _step_warning("practical suggestion", prkd, ratios[2], T, Lmax) if ps.feasible else None)
+             if w]
+    if not rb.certified:
+        warns.insert(0, "the (43)-(44) and proof-bound suggestions use the value of lambda_h found, not a certified "
+                        "bound (the search error exceeds lambda_h): they are estimates")
+    if not ps.feasible:
+        warns.append(f"practical suggestion: {ps.reason}")
+    vratios = [velocity_step_ratio(T, Hs, x, D) if math.isfinite(x) else math.nan for x in (k, pk, kr)]
     for label, kk, vr in zip(("(43)-(44) suggestion", "proof-bound suggestion", "practical suggestion"), (k, pk, kr),
                              vratios):
         if vr >= EULER_BOUND:
@@ -1213,7 +1251,8 @@ def suggest_gains(scenario: Scenario | str, margin: float = 0.2, radius: float |
     return GainSuggestion(margin=margin, K_R=k, k_d=kd, proof_K_R=pk, proof_k_d=pkd, practical_K_R=kr,
                           practical_k_d=prkd, step_ratio=ratios[0], proof_step_ratio=ratios[1],
                           practical_step_ratio=ratios[2], velocity_step_ratios=vratios, T=T,
-                          T_max=EULER_WARN / (kd + Lmax), radius=reg.a, warnings=warns)
+                          T_max=EULER_WARN / (kd + Lmax), radius=reg.a, warnings=warns, practical_checks=ps.checks,
+                          practical_note=ps.reason)
 
 
 # ---------------------------------------------------------------------------------- printing
@@ -1275,7 +1314,7 @@ def format_report(rep: GainReport) -> str:
     c = rb.lambda_d + lim.mu3 + lim.mu4
     kmax = float(np.max(g["K_R"]))
     L += ["", f"even as a -> 0, (43) needs lambda_min(K_R) > {_fmt(lim.mu1 + 1)} and (44) needs k_d > "
-              f"{_fmt((kmax + lim.alpha) / rb.lambda_h.conservative)} for this K_R (alpha -> {_fmt(lim.alpha)}, "
+              f"{_fmt((kmax + lim.alpha) / rb.lambda_h_bound)} for this K_R (alpha -> {_fmt(lim.alpha)}, "
               f"c = lambda_d + mu3 + mu4 -> {_fmt(c)}, of which beta lambda_H = {_fmt(g['beta'] * rb.lambda_H.conservative)})",
           f"largest radius a for which (43)-(44) hold with these gains: "
           + (_fmt(rep.certified_radius) if rep.certified_radius > 0 else "none"),
@@ -1296,8 +1335,9 @@ def format_suggestion(sug: GainSuggestion) -> str:
          f"   T(k_d + lambda_max(Lambda)) = {_fmt(sug.step_ratio)}",
          f"  proof bound, best split:    K_R = {_fmt(sug.proof_K_R)} I, k_d = {_fmt(sug.proof_k_d)}"
          f"   T(k_d + lambda_max(Lambda)) = {_fmt(sug.proof_step_ratio)}",
-         f"  practical, scenario's K_R:  K_R = {_fmt(sug.practical_K_R)} I, k_d = {_fmt(sug.practical_k_d)}"
+         f"  practical (all checks):     K_R = {_fmt(sug.practical_K_R)} I, k_d = {_fmt(sug.practical_k_d)}"
          f"   T(k_d + lambda_max(Lambda)) = {_fmt(sug.practical_step_ratio)}",
+         *(f"    {c.describe()}" for c in sug.practical_checks),
          f"  T lambda_max(H^-1 (K_R + D)) of the three: {', '.join(_fmt(v) for v in sug.velocity_step_ratios)}",
          "  sample-time bounds used: explicit-Euler observer update T(k_d + lambda_max(Lambda)) < 2 (warning above 1); "
          "zero-order-hold velocity loop T lambda_max(H^-1 (K_R + D)) < 2"]
