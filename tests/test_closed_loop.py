@@ -132,7 +132,8 @@ def test_paper_gains_stop_with_a_clear_message(tmp_path):
         run(scenario=sc, out=tmp_path, figures=False)
     e = exc.value
     assert 15.0 < e.time < 15.5  # "within about 0.2 s"
-    assert "k_d*lambda_h" in e.hint and "lambda_max(K_R) = 70" in e.hint
+    # the message names the checks that failed, with numbers, and gains that pass them all
+    assert "failed r_dynamics, frozen" in e.hint and "needs > 70" in e.hint and "try K_R = " in e.hint
     assert e.result is not None and e.result.t[-1] == pytest.approx(e.time)
     assert (tmp_path / "timeseries.csv").is_file() and (tmp_path / "metrics.json").is_file()
     doc = json.loads((tmp_path / "metrics.json").read_text())
