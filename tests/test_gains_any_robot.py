@@ -108,3 +108,27 @@ def test_gain_tools_on_a_6_joint_arm_do_not_crash_and_say_what_is_certified(arms
     assert gm.cells[0].status == "converged"
     paths = gm.save(tmp_path)
     assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_visited_region_bounds_contain_what_the_run_visits():
+    """A465, a = 1e-4: the bounds over the cubes about the reference poses are certified and used by
+    (43)-(44); random joint vectors inside those cubes never beat them (independent sampling)."""
+    rep = check_gains("a465-paper", radius=1e-4, overrides=["timing.t_end=20"], poses=21)
+    assert rep.visited_used and rep.bounds is rep.visited and rep.bounds_used == "visited region"
+    vb, rho = rep.visited, rep.visited_radius
+    assert rho >= rep.region.q_tilde_max  # the cubes hold the region's q~ bound
+    assert vb.lambda_h.conservative > rep.robot.lambda_h.conservative  # tighter than the joint box
+    from forcectl.robot import load_robot
+
+    robot = load_robot("a465_3dof")
+    rng = np.random.default_rng(0)
+    poses = np.asarray(rep.reference.poses)
+    lo = np.inf
+    hi = 0.0
+    for _ in range(400):
+        q = poses[rng.integers(len(poses))] + rng.uniform(-rho, rho, 3)
+        w = np.linalg.eigvalsh(robot.inertia(q))
+        lo, hi = min(lo, w[0]), max(hi, w[-1])
+    assert vb.lambda_h.conservative <= lo and hi <= vb.lambda_H.conservative
+    assert vb.lambda_h.value - lo < 0.01 * lo  # and the value found is the sampled minimum to 1 %
+    assert rep.condition("44").rhs == pytest.approx((20.0 + rep.region.alpha) / vb.lambda_h.conservative)

@@ -263,7 +263,8 @@ class GainMap:
         rep = self.report
         doc = {"scenario": self.scenario, "meta": self.meta, "summary": self.summary(),
                "theory": {"lambda_h": rep.robot.lambda_h.value, "lambda_h_conservative": rep.robot.lambda_h.conservative,
-                          "certified": rep.robot.certified,
+                          "certified": rep.bounds.certified, "bounds_used": rep.bounds_used,
+                          "lambda_h_used": rep.bounds.lambda_h_bound,
                           "lambda_H": rep.robot.lambda_H.value, "k_c": rep.robot.k_c.value,
                           "mu1": rep.region.mu1, "alpha": rep.region.alpha, "radius": rep.region.a,
                           "alpha_limit": rep.limit.alpha, "frozen_curve": self.frozen_curve}}
@@ -311,17 +312,17 @@ class GainMap:
         # overlays
         rep = self.report
         kr = np.geomspace(ye[0], ye[-1], 200)
-        lam_h_c = rep.robot.lambda_h_bound
+        lam_h_c = rep.bounds.lambda_h_bound
         handles = []
         thr43 = rep.region.mu1 + 1.0
         kd44 = (kr + rep.region.alpha) / lam_h_c
-        ok = (kr > thr43) & rep.robot.certified  # an uncertified search certifies no region
+        ok = (kr > thr43) & rep.bounds.certified  # an uncertified search certifies no region
         inside = ok & (kd44 < xe[-1])
         if np.any(inside):
             ax.fill_betweenx(kr[inside], kd44[inside], xe[-1], facecolor="none", edgecolor="tab:red", hatch="//", lw=0)
             ax.plot(kd44[inside], kr[inside], color="tab:red", lw=1.5)
             handles.append(Patch(facecolor="none", edgecolor="tab:red", hatch="//", label="(43)-(44) hold"))
-        elif not rep.robot.certified:
+        elif not rep.bounds.certified:
             handles.append(Patch(facecolor="none", edgecolor="tab:red", hatch="//",
                                  label="(43)-(44) not certified: the lambda_h search error exceeds lambda_h"))
         else:

@@ -82,6 +82,7 @@ __all__ = [
     "GainSuggestion",
     "tensor_norm",
     "robot_bounds",
+    "visited_bounds",
     "frozen_abscissa",
     "frozen_kd_threshold",
     "observer_step_ratio",
@@ -220,8 +221,11 @@ class DomainSearch:
     refinement: str
     lipschitz_lambda: float
     lipschitz_kc: list[float]
+    kind: str = "joint box"
 
     def describe(self) -> str:
+        if self.kind != "joint box":
+            return self.refinement
         fixed = ", ".join(f"{k} = {v:g}" for k, v in self.fixed.items()) or "none"
         box = ", ".join(f"{n} in [{lo:.4g}, {hi:.4g}]" for n, lo, hi in zip(self.gridded, self.lower, self.upper))
         return (f"grid {'x'.join([str(self.points_per_axis)] * len(self.gridded))} = {self.n_points} points over "
@@ -516,6 +520,88 @@ def robot_bounds(robot: RobotModel, *, budget: int = 2500, points_per_axis: int 
                       lambda_d=float(np.max(robot.damping)), search=search)
     _BOUNDS_CACHE[key] = out
     return out
+
+
+# ---------------------------------------------------------------------------------- the visited region
+def visited_bounds(robot: RobotModel, poses: Sequence[np.ndarray], radius: float, box: RobotBounds, *,
+                   levels: int = 4, max_points: int = 20000, max_points_kc: int = 3000) -> RobotBounds:
+    """λ_h, λ_H and k_c over the joints a run visits: the cubes of half-width ``radius`` about the poses.
+
+    The region of Theorem 3.1 keeps ‖q − q_d(t)‖ ≤ q̃_max (:data:`ASSUMPTIONS`), so with ``radius`` ≥
+    q̃_max plus half the largest step between consecutive sampled poses, every visited q lies in
+    one of the cubes |q_i − q_d,i(t_k)| ≤ radius (over the joints H depends on; clipped to the joint
+    box). Each cube is a cell of the branch and bound of :func:`robot_bounds`, with the same
+    per-cell bounds: |λ(q) − λ(c)| ≤ 2(k_c(c) + ε)‖q − c‖ for the eigenvalues and, for k_c, the
+    largest slope of k_c from each cube centre to the centres of its faces, ×2 (empirical, the
+    joint-box search's rule on a local grid).
+
+    Returns
+    -------
+    RobotBounds
+        Over the visited region; ``search`` describes it (gridded = the joints H depends on,
+        ``points_per_axis`` = 1 cell per pose, ``spacing`` = 2·radius).
+    """
+    n = robot.n
+    names = robot.joint_names
+    free = [names.index(j) for j in box.search.gridded]
+    lo, hi = _box(robot)
+    P = np.array([np.asarray(q, float) for q in poses])
+    d = len(free)
+    if d == 0:
+        return box
+    # cube centres clipped so that every cube stays inside the joint box where it can
+    lo_f, hi_f = lo[free], hi[free]
+    hw_full = np.minimum(float(radius), 0.5 * (hi_f - lo_f))
+    C = np.clip(P[:, free], lo_f + hw_full, hi_f - hw_full)
+    base = P[0].copy()
+
+    def to_q(xf: np.ndarray) -> np.ndarray:
+        q = base.copy()
+        q[free] = xf
+        return q
+
+    def eigs_at(X: np.ndarray) -> np.ndarray:
+        return np.linalg.eigvalsh(np.stack([robot.inertia(to_q(x)) for x in X]))
+
+    def kc_many(X: np.ndarray) -> np.ndarray:
+        return tensor_norm(np.stack([_coriolis_tensor(robot, to_q(x)) for x in X]))[0]
+
+    kc_c = kc_many(C)
+    # k_c's slope constant, the joint-box rule on a local grid: twice the largest slope between each
+    # cube centre and the points ±radius along each joint (empirical, like the joint box's)
+    E = np.eye(d) * hw_full[None, :]
+    pts = np.concatenate([C[:, None, :] - E[None], C[:, None, :] + E[None]], axis=1).reshape(-1, d)
+    kc_pts = kc_many(pts).reshape(len(C), 2, d)
+    L_kc = 2.0 * (np.abs(kc_pts - kc_c[:, None, None]) / np.where(hw_full > 0, hw_full, 1.0)[None, None, :]).max(axis=(0, 1))
+    L_kc_norm = float(np.linalg.norm(L_kc))
+    kc_frob = float(_frobenius_bound(np.stack([_coriolis_tensor(robot, to_q(x)) for x in C])).max())
+    i0 = int(np.argmax(kc_c))
+    kc_best, arg, kc_upper, spent = _branch_and_bound(C, kc_c, np.full(len(C), L_kc_norm), hw_full, float(kc_c[i0]),
+                                                      kc_many, True, levels, 3, max_points_kc)
+    evals = len(C) + spent
+    k_c = Extremum(kc_best, to_q(arg if arg is not None else C[i0]).tolist(), float(kc_c[i0]),
+                   max(0.0, kc_upper - kc_best), "max")
+    eig = eigs_at(C)
+    L_cell = 2.0 * (kc_c + L_kc_norm * float(np.linalg.norm(hw_full)))
+    ext = []
+    for which, largest in ((0, False), (-1, True)):
+        vals = eig[:, which]
+        i0 = int(np.argmax(vals) if largest else np.argmin(vals))
+        best, arg, bound, spent = _branch_and_bound(C, vals, L_cell, hw_full, float(vals[i0]),
+                                                    lambda X, w=which: eigs_at(X)[:, w], largest, levels, 3, max_points)
+        evals += spent
+        ext.append(Extremum(best, to_q(arg if arg is not None else C[i0]).tolist(), float(vals[i0]), abs(bound - best),
+                            "max" if largest else "min"))
+    search = DomainSearch(
+        gridded=list(box.search.gridded), fixed={}, lower=(C.min(axis=0) - hw_full).tolist(),
+        upper=(C.max(axis=0) + hw_full).tolist(), points_per_axis=1, spacing=(2.0 * hw_full).tolist(),
+        n_points=int(len(C)),
+        refinement=f"visited region: {len(C)} cubes of half-width {float(radius):.3g} rad about the reference poses "
+                   f"(joints {', '.join(box.search.gridded)}), branch and bound splitting 3^{d}-fold up to {levels} "
+                   f"times ({evals} evaluations); k_c slope constant: twice the largest slope to the cube faces' centres",
+        lipschitz_lambda=float(L_cell.max()), lipschitz_kc=L_kc.tolist(), kind="visited region")
+    return RobotBounds(lambda_h=ext[0], lambda_H=ext[1], k_c=k_c, k_c_frobenius=kc_frob, lambda_d=box.lambda_d,
+                       search=search)
 
 
 # ---------------------------------------------------------------------------------- reference
@@ -835,7 +921,12 @@ class GainReport:
     gains
         Λ, K_R, ξ (lists), k_d, k_f, β and T.
     robot
-        Domain bounds (λ_h, λ_H, k_c, λ_d and how the domain was searched).
+        Joint-box bounds (λ_h, λ_H, k_c, λ_d and how the domain was searched).
+    visited, visited_radius, visited_used
+        The same over the region the run visits (cubes of half-width ``visited_radius`` about the
+        reference poses, :func:`visited_bounds`; None if not searched) and whether (43)–(44) use
+        them: only when that search is certified and contains the region's own q̃ bound
+        (else the joint box). :attr:`bounds` is the set in use.
     region
         Region bounds for the radius a (x_max, μ₁..μ₄, M_e, α and the intermediate bounds).
     limit
@@ -863,6 +954,19 @@ class GainReport:
     certified_radius: float
     frozen_kd: float
     assumptions: list[str]
+    visited: RobotBounds | None = None
+    visited_radius: float = math.nan
+    visited_used: bool = False
+
+    @property
+    def bounds(self) -> RobotBounds:
+        """The robot bounds (43)–(44) use: over the visited region when that search was self-consistent
+        and certified (:func:`visited_bounds`), else over the joint box (:attr:`robot`)."""
+        return self.visited if self.visited_used and self.visited is not None else self.robot
+
+    @property
+    def bounds_used(self) -> str:
+        return "visited region" if self.visited_used else "joint box"
 
     @property
     def theorem_holds(self) -> bool:
@@ -901,7 +1005,8 @@ class GainReport:
         if k_d is not None:
             g["k_d"] = float(k_d)
         return _assemble(self.scenario, g, self.robot, self.reference, self.region, self.limit,
-                         [a for a in self.assumptions if a not in ASSUMPTIONS], thresholds=thresholds)
+                         [a for a in self.assumptions if a not in ASSUMPTIONS], thresholds=thresholds,
+                         visited=self.visited, visited_radius=self.visited_radius, visited_used=self.visited_used)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (for JSON)."""
@@ -955,8 +1060,10 @@ def _certified_radius(g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, K
     return lo
 
 
-def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats, reg: RegionBounds,
-              lim: RegionBounds, extra_notes: list[str], thresholds: bool = True) -> GainReport:
+def _assemble(name: str, g: dict[str, Any], box: RobotBounds, ref: ReferenceStats, reg: RegionBounds,
+              lim: RegionBounds, extra_notes: list[str], thresholds: bool = True, visited: RobotBounds | None = None,
+              visited_radius: float = math.nan, visited_used: bool = False) -> GainReport:
+    rb = visited if visited_used and visited is not None else box  # the bounds (43)-(44) use
     K_R = np.asarray(g["K_R"], dtype=float)
     k_d = float(g["k_d"])
     Lam = np.asarray(g["Lambda"], dtype=float)
@@ -974,7 +1081,7 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
             "Theorem 3.1 (44) with lambda_h (DESIGN §2 erratum)"),
         _gt("proof", "k_d > (lambda_max(K_R) + mu2 + c^2/(4(lambda_min(K_R) - mu1)))/lambda_h, c = lambda_d + mu3 + mu4",
             k_d, proof_rhs, False, "the proof's bound after (51) negative definite (A > 0, 4AB > c^2); (43)-(44) imply it"),
-        _gt("practical_domain", "k_d lambda_h > lambda_max(K_R)", k_d * rb.lambda_h.value, kmax, False,
+        _gt("practical_domain", "k_d lambda_h > lambda_max(K_R)", k_d * box.lambda_h.value, kmax, False,
             "(30) H r' = -(k_d H - K_R) r + ... at the worst pose of the joint domain"),
         _gt("practical_reference", "k_d min_t lambda_min(H(q_d)) > lambda_max(K_R)", k_d * lref, kmax, False,
             "(30) at the reference poses"),
@@ -993,9 +1100,13 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
                                      label=c.label + " [not certified: lambda_h search error >= lambda_h]")
                  if c.key in ("43", "44", "proof") else c for c in conds]
     notes = list(ASSUMPTIONS) + list(extra_notes)
-    return GainReport(scenario=name, gains=g, robot=rb, region=reg, limit=lim, reference=ref, conditions=conds,
-                      certified_radius=_certified_radius(g, rb, ref, K_R, k_d) if thresholds else math.nan,
-                      frozen_kd=frozen_kd_for(ref, g, K_R) if thresholds else math.nan, assumptions=notes)
+    radius = _certified_radius(g, rb, ref, K_R, k_d) if thresholds else math.nan
+    if visited_used and math.isfinite(radius):
+        radius = min(radius, reg.a)  # the visited-region bounds hold for regions up to this a
+    return GainReport(scenario=name, gains=g, robot=box, region=reg, limit=lim, reference=ref, conditions=conds,
+                      certified_radius=radius,
+                      frozen_kd=frozen_kd_for(ref, g, K_R) if thresholds else math.nan, assumptions=notes,
+                      visited=visited, visited_radius=visited_radius, visited_used=visited_used)
 
 
 # ---------------------------------------------------------------------------------- the check
@@ -1062,7 +1173,7 @@ def initial_state(st: _Setup) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
 
 def check_gains(scenario: Scenario | str, radius: float | None = None, *, overrides: Sequence[str] | None = None,
                 K_R: float | Sequence[float] | None = None, k_d: float | None = None, poses: int = 41,
-                budget: int = 2500, refine: int = 3) -> GainReport:
+                budget: int = 2500, refine: int = 3, visited: bool = True) -> GainReport:
     """Theorem 3.1's conditions (43)–(49) and the practical conditions for a scenario.
 
     Parameters
@@ -1081,6 +1192,9 @@ def check_gains(scenario: Scenario | str, radius: float | None = None, *, overri
         Number of reference poses sampled over [t_start, t_end] (end points included).
     budget, refine
         Domain grid size and refinement starts (see :func:`robot_bounds`).
+    visited
+        Also search the region the run visits (:func:`visited_bounds`; :func:`_visited_region`
+        for how its radius is found) and use it for (43)–(44) when it is certified.
 
     Returns
     -------
@@ -1107,15 +1221,58 @@ def check_gains(scenario: Scenario | str, radius: float | None = None, *, overri
     if not (a > 0 and math.isfinite(a)):
         raise ScenarioError([("radius", f"the region radius a must be positive and finite (got {radius})")])
     z0n = float(np.linalg.norm(z0))
-    reg = _region(g, rb, ref, a, x0, z0n)
-    lim = _region(g, rb, ref, 0.0, x0, 0.0)
+    vb, rho, accepted = _visited_region(st.robot, rb, g, ref, a, x0, z0n) if visited else (None, math.nan, False)
+    used = vb if accepted else rb
+    reg = _region(g, used, ref, a, x0, z0n)
+    lim = _region(g, used, ref, 0.0, x0, 0.0)
     notes = []
+    if accepted:
+        notes.append(f"(43)-(44) use the bounds over the visited region: cubes of half-width {rho:.3g} rad about the "
+                     f"{len(ref.times)} reference poses (>= q~_max + half the largest step between poses)")
+    elif visited:
+        notes.append(f"the visited region (q~_max + half the largest pose step = {rho:.3g} rad about the reference) "
+                     f"could not be certified smaller than the joint box: (43)-(44) use the joint box"
+                     + ("" if rb.certified else ", whose search cannot certify lambda_h either: (43)-(44) are "
+                                                "estimates only; the practical checks stand"))
     ptype = getattr(st.sc.plant, "type", "rigid")
     if ptype != "rigid":
         notes.append(f"plant.type = {ptype!r}: the theorem assumes a rigid surface; the numbers are for that idealisation")
     if x0 > a:
         notes.append(f"||x(0)|| = {x0:.4g} > a = {a:.4g}: the scenario starts outside S_a (33)")
-    return _assemble(st.sc.name, g, rb, ref, reg, lim, notes)
+    return _assemble(st.sc.name, g, rb, ref, reg, lim, notes, visited=vb, visited_radius=rho, visited_used=accepted)
+
+
+def _visited_region(robot: RobotModel, box: RobotBounds, g: dict[str, Any], ref: ReferenceStats, a: float,
+                    x0: float, z0: float, iterations: int = 3) -> tuple[RobotBounds | None, float, bool]:
+    """Bounds over the region the run visits, found self-consistently, or (None, radius) when none is.
+
+    The region's q̃ bound q̃_max (:func:`_region`) depends on λ_h and λ_H, which depend on the
+    region: starting from the joint-box values, the cube half-width ρ = 1.05 (q̃_max + ½ max step
+    between reference poses) is searched (:func:`visited_bounds`) and q̃_max recomputed with its
+    bounds; it is accepted when those bounds are certified and give q̃_max + ½ step ≤ ρ, else ρ is
+    enlarged (at most ``iterations`` times, and never to half the joint box or more: then the
+    visited region is the joint box). Returns the last bounds searched (None if none), the radius
+    and whether they were accepted.
+    """
+    poses = np.asarray(ref.poses, dtype=float)
+    step = 0.5 * float(np.linalg.norm(np.diff(poses, axis=0), axis=1).max()) if len(poses) > 1 else 0.0
+    names = robot.joint_names
+    lo, hi = _box(robot)
+    free = [names.index(j) for j in box.search.gridded]
+    if not free:
+        return None, math.nan, False
+    half = 0.5 * float(np.min(hi[free] - lo[free]))
+    trial, rho, last = box, math.nan, None
+    for _ in range(iterations):
+        need = _region(g, trial, ref, a, x0, z0).q_tilde_max + step
+        if last is not None and last.certified and need <= rho:
+            return last, rho, True
+        rho = 1.05 * need if not math.isfinite(rho) else max(1.05 * need, rho)
+        if not rho < half:
+            return last, rho, False
+        last = visited_bounds(robot, poses, rho, box)
+        trial = last if last.certified else trial
+    return last, rho, False
 
 
 # ---------------------------------------------------------------------------------- suggestion
@@ -1216,7 +1373,7 @@ def suggest_gains(scenario: Scenario | str, margin: float = 0.2, radius: float |
     if not margin > 0:
         raise ForcectlError(f"margin must be positive (got {margin})")
     rep = report if report is not None else check_gains(scenario, radius=radius, overrides=overrides)
-    rb, reg, g = rep.robot, rep.region, rep.gains
+    rb, reg, g = rep.bounds, rep.region, rep.gains
     lam_h = rb.lambda_h_bound
     f = 1.0 + margin
     k = f * (reg.mu1 + 1.0)
@@ -1274,6 +1431,7 @@ def _vec(v: Sequence[float]) -> str:
 def format_report(rep: GainReport) -> str:
     """The plain-text table of ``forcectl gains check``: every quantity and every condition."""
     rb, reg, lim, ref, g = rep.robot, rep.region, rep.limit, rep.reference, rep.gains
+    used = rep.bounds
     L: list[str] = [f"Theorem 3.1 check: scenario {rep.scenario}",
                     f"gains: Lambda = {_vec(g['Lambda'])}, K_R = {_vec(g['K_R'])}, k_d = {g['k_d']:g}, "
                     f"k_f = {g['k_f']:g}, xi = {_vec(g['xi'])}, beta = {g['beta']:g}, T = {g['T']:g} s", "",
@@ -1286,6 +1444,22 @@ def format_report(rep: GainReport) -> str:
                  f"(grid {_fmt(e.grid_value)}, at q = {_vec(e.q)})")
     L.append(f"  {'k_c upper bound (Frobenius)':36s} {_fmt(rb.k_c_frobenius):>10s} kg m^2")
     L.append(f"  {'lambda_d = lambda_max(D) (49)':36s} {_fmt(rb.lambda_d):>10s} N m s/rad")
+    if not rb.certified:
+        L.append("  NOT CERTIFIED: the search error of lambda_h exceeds lambda_h (a coarse grid over many joints)")
+    vb = rep.visited
+    if vb is not None:
+        state = ("used by (43)-(44)" if rep.visited_used else
+                 "NOT CERTIFIED (search error >= lambda_h, or its q~ bound leaves the cubes): not used")
+        L += ["", f"visited region ({state}): {vb.search.describe()}"]
+        for name, e, unit in (("lambda_h", vb.lambda_h, "kg m^2"), ("lambda_H", vb.lambda_H, "kg m^2"),
+                              ("k_c", vb.k_c, "kg m^2")):
+            side = "-" if e.kind == "min" else "+"
+            L.append(f"  {name:36s} {_fmt(e.value):>10s} {unit:7s} search error {side}{_fmt(e.error_bound)}")
+    elif math.isfinite(rep.visited_radius):
+        L.append(f"  visited region: q~_max + half a pose step = {_fmt(rep.visited_radius)} rad, as large as the "
+                 f"joint box: the joint box is the visited region")
+    if not rep.visited_used:
+        L.append("  (43)-(44) use the joint-box bounds" + ("" if rb.certified else " as estimates (not certified)"))
     L += ["", f"reference: {len(ref.times)} poses over t in [{ref.times[0]:g}, {ref.times[-1]:g}] s"]
     for name, vals, unit in (("lambda_min(H(q_d))", ref.lambda_min_H, "kg m^2"),
                              ("h_n, inertia along J_phi^T", ref.h_normal, "kg m^2"),
@@ -1311,11 +1485,11 @@ def format_report(rep: GainReport) -> str:
         tag = ("holds" if c.holds else "FAILS") + (" *" if c.required else "")
         L.append(f"  {c.key:22s} {_fmt(c.lhs):>11s} {_fmt(c.rhs):>11s} {_fmt(c.margin):>11s}  {tag:11s}  {c.label}")
     L.append("  (* = required by Theorem 3.1; margin > 0 holds, < 0 fails)")
-    c = rb.lambda_d + lim.mu3 + lim.mu4
+    c = used.lambda_d + lim.mu3 + lim.mu4
     kmax = float(np.max(g["K_R"]))
     L += ["", f"even as a -> 0, (43) needs lambda_min(K_R) > {_fmt(lim.mu1 + 1)} and (44) needs k_d > "
-              f"{_fmt((kmax + lim.alpha) / rb.lambda_h_bound)} for this K_R (alpha -> {_fmt(lim.alpha)}, "
-              f"c = lambda_d + mu3 + mu4 -> {_fmt(c)}, of which beta lambda_H = {_fmt(g['beta'] * rb.lambda_H.conservative)})",
+              f"{_fmt((kmax + lim.alpha) / used.lambda_h_bound)} for this K_R (alpha -> {_fmt(lim.alpha)}, "
+              f"c = lambda_d + mu3 + mu4 -> {_fmt(c)}, of which beta lambda_H = {_fmt(g['beta'] * used.lambda_H.conservative)})",
           f"largest radius a for which (43)-(44) hold with these gains: "
           + (_fmt(rep.certified_radius) if rep.certified_radius > 0 else "none"),
           f"frozen linearisation stable at every reference pose for k_d > {_fmt(rep.frozen_kd)} (this K_R)", "",
