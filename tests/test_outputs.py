@@ -128,3 +128,12 @@ def test_compliant_friction_is_logged_as_tangential_force(tmp_path):
     sliding = res.t > 15.5
     assert np.all(Ft[sliding] <= 0.1 * lam[sliding] * (1 + 1e-9))
     assert np.median(Ft[sliding]) > 1.0  # N: friction is logged, not zero
+
+
+def test_constraint_labels_name_each_surface():
+    labels = figures.constraint_labels
+    assert labels({"type": "cylinder", "point": [0, 0, 0.5], "axis": [0, 0, 1], "radius": 0.1, "outside": False},
+                  1) == ["cylinder (inside), axis (0, 0, 1) through (0, 0, 0.5), radius 0.1"]
+    assert labels({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0]], "points": [[0, 0, 0], [0, 0.2, 0]]}, 2)[1] \
+        == "plane 2, normal (0, 1, 0) through (0, 0.2, 0)"
+    assert labels(None, 2) == ["constraint 1", "constraint 2"]

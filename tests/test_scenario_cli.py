@@ -96,7 +96,7 @@ def test_cli_bad_input_exit_code(capsys, tmp_path):
 def test_cli_paper_gains_exit_nonzero_and_keeps_results(capsys, tmp_path):
     assert main(["run", "a465-paper-gains", "--out", str(tmp_path), "--quiet"]) == 1
     err = capsys.readouterr().err
-    assert "diverged at t = 15." in err and "k_d*lambda_h" in err and "partial results" in err
+    assert "diverged at t = 15." in err and "failed r_dynamics" in err and "partial results" in err
     assert (tmp_path / "timeseries.csv").is_file() and (tmp_path / "fig2.png").is_file()
 
 

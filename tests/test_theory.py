@@ -175,7 +175,7 @@ def test_suggested_gains_converge_from_inside_the_region(planar_files):
     sug = suggest_gains(base, margin=0.2, report=rep)
     assert sug.warnings == []  # T (k_d + λ_max(Λ)) is well below 1 here
     assert sug.K_R == pytest.approx(1.2 * (rep.region.mu1 + 1.0))
-    assert sug.k_d == pytest.approx(1.2 * (sug.K_R + rep.region.alpha) / rep.robot.lambda_h.conservative)
+    assert sug.k_d == pytest.approx(1.2 * (sug.K_R + rep.region.alpha) / rep.bounds.lambda_h.conservative)
     tuned = planar_scenario(planar_files, K_R=sug.K_R, k_d=sug.k_d)
     rep2 = check_gains(tuned)
     assert rep2.theorem_holds and rep2.practical_holds

@@ -119,6 +119,13 @@ def constraint_labels(surface: dict | None, m: int) -> list[str]:
     if kind == "sphere":
         side = "outside" if surface.get("outside", True) else "inside"
         return [f"sphere ({side}), centre {_vec3(surface['center'])}, radius {_num(surface['radius'])}"]
+    if kind == "cylinder":
+        side = "outside" if surface.get("outside", True) else "inside"
+        return [f"cylinder ({side}), axis {_vec3(surface['axis'])} through {_vec3(surface['point'])}, "
+                f"radius {_num(surface['radius'])}"]
+    if kind == "custom":
+        base = f"user surface {surface.get('class', '')}"
+        return [base] if m == 1 else [f"{base}, constraint {i + 1}" for i in range(m)]
     detail = ", ".join(f"{k} {v}" for k, v in surface.items() if k != "type")
     base = f"{kind}" + (f" ({detail})" if detail else "")
     return [base] if m == 1 else [f"{base}, constraint {i + 1}" for i in range(m)]
