@@ -13,7 +13,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .control.hybrid_observer import HybridObserverController, ObserverGains
-from .errors import DivergenceError, ForcectlError, ModelError, ScenarioError, UnreachableError
+from .errors import DependencyError, DivergenceError, ForcectlError, ModelError, ScenarioError, UnreachableError
 from .loop import Limits, Switch, simulate
 from .plants.rigid import RigidContactPlant
 from .reference import JointReference, make_force, make_path
@@ -73,7 +73,8 @@ class Experiment:
 
 
 def _robot(sc: Scenario) -> RobotModel:
-    return load_robot(sc.robot.model, contact_frame=sc.robot.contact_frame)
+    r = sc.robot
+    return load_robot(r.model, contact_frame=r.contact_frame, tool=None if r.tool is None else r.tool.model_dump())
 
 
 def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | None, jref, force,
@@ -148,8 +149,13 @@ def build(scenario: Scenario) -> Experiment:
     try:
         rc = _robot(sc)
         rp = _robot(sc)
-    except ModelError as exc:
+    except (ModelError, DependencyError) as exc:
         raise ScenarioError([("robot.model", str(exc))]) from None
+    for key in ("seed", "posture"):
+        v = getattr(sc.robot, key)
+        if v is not None and len(v) != rc.n:
+            raise ScenarioError([(f"robot.{key}", f"{len(v)} joint values given, the robot has {rc.n} joints "
+                                                  f"({', '.join(rc.joint_names)})")])
     rc, rp, model_error = apply_scenario_model_error(sc, rc, rp)  # separate, possibly different models
     surface = make_surface(sc.surface.model_dump())
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
@@ -159,7 +165,11 @@ def build(scenario: Scenario) -> Experiment:
     branch = sc.robot.branch
     if branch is not None and branch not in rc.branches:
         raise ScenarioError([("robot.branch", f"unknown branch {branch!r}; the robot has {list(rc.branches)}")])
-    jref = JointReference(rc, path, branch=branch)
+    try:
+        jref = JointReference(rc, path, branch=branch, orientation=ref.orientation.model_dump(), surface=surface,
+                              posture=sc.robot.posture, seed=sc.robot.seed, t_anchor=ref.t_i)
+    except ModelError as exc:
+        raise ScenarioError([("reference.orientation", str(exc))]) from None
     T = sc.timing.T
     times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
     approach = None

@@ -188,6 +188,11 @@ class JointReference:
     converge in a few steps or lands off the branch or outside the joint limits, and every robot
     with n ≠ 3 take the general path (damped Gauss–Newton of :meth:`RobotModel.inverse_kinematics`
     and the pseudo-inverse), which also raises the errors.
+
+    For n > 3 the samples come from :class:`~forcectl.redundancy.PoseReference`: the contact point,
+    the tool orientation (``orientation``: ``{mode: auto|constant|normal|none, axis, direction}``,
+    ``normal`` along ``surface``'s normal) and the posture ``posture`` in the null space, started
+    from ``seed`` at the path point of ``t_anchor``; the exact rates of that square system.
     """
 
     #: largest |Δt| (s) from the previous sample for the predicted Newton start
@@ -195,7 +200,9 @@ class JointReference:
     #: Newton (chord) steps tried before falling back to the general IK
     newton_steps: int = 8
 
-    def __init__(self, robot: RobotModel, path: CartesianPath, branch: str | None = None) -> None:
+    def __init__(self, robot: RobotModel, path: CartesianPath, branch: str | None = None, *,
+                 orientation: dict[str, Any] | None = None, surface: Any = None, posture=None, seed=None,
+                 t_anchor: float | None = None) -> None:
         self.robot = robot
         self.path = path
         self.branch = branch
@@ -209,6 +216,15 @@ class JointReference:
         self._branch_obj = robot.branches.get(branch or robot.default_branch or "", None)
         self._zeros = np.zeros(n)
         self._lower, self._upper = robot.lower.tolist(), robot.upper.tolist()
+        # n > 3: tool position + orientation + null-space posture (redundancy.py)
+        self.pose = None
+        if n > 3:
+            from .redundancy import PoseReference
+
+            o = dict(orientation or {})
+            self.pose = PoseReference(robot, path, mode=o.get("mode", "auto"), axis=o.get("axis", (0.0, 0.0, 1.0)),
+                                      direction=o.get("direction"), surface=surface, posture=posture, seed=seed,
+                                      branch=branch, t_anchor=t_anchor)
 
     def _rates(self, q: np.ndarray, Jinv: np.ndarray, xd: np.ndarray, xdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q̇_d = J_x⁻¹ẋ_d and q̈_d = J_x⁻¹(ẍ_d − J̇_xq̇_d) for a square, invertible J_x."""
@@ -265,7 +281,9 @@ class JointReference:
     def _solve(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x, xd, xdd = self.path.sample(t)
         s = None
-        if self._square and self._last is not None:
+        if self.pose is not None:
+            s = (*self.pose.solve(t), None)
+        elif self._square and self._last is not None:
             s = self._solve_newton(t, x, xd, xdd)
         if s is None:
             s = self._solve_general(t, x, xd, xdd)

@@ -9,12 +9,22 @@ H includes the reflected motor inertia (Pinocchio's ``armature``); C is the Chri
 Coriolis matrix (Pinocchio's ``computeCoriolisMatrix``), so C(q,x)y = C(q,y)x (Property 2.3) and
 Ḣ − 2C is skew (Property 2.2). D is the diagonal viscous friction, kept out of Pinocchio's own
 ``damping`` so it is never counted twice.
+
+Joints: revolute joints as they are; *continuous* joints (URDF ``type="continuous"``, which
+Pinocchio models as a unit complex number, nq = 2, nv = 1) are read as revolute joints without
+position limits (q ∈ R in rad, limits ±inf), so nq = nv = n holds for the controllers; *prismatic*
+and every other joint type are refused, naming the joint, unless the joint is locked
+(``locked_joints``: kept at a given value by Pinocchio's ``buildReducedModel``, its link's inertia
+lumped into the parent). A *tool* is an operational frame added to the Pinocchio model at an offset
+(translation, rotation) from ``contact_frame``; its origin becomes the contact point.
 """
 from __future__ import annotations
 
 import copy
+import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from importlib import resources
+from importlib import metadata, resources
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -22,9 +32,10 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from .errors import JointLimitError, ModelError, UnreachableError
+from .errors import DependencyError, JointLimitError, ModelError, UnreachableError
 
-__all__ = ["IKBranch", "RobotModel", "load_robot", "builtin_robots"]
+__all__ = ["IKBranch", "RobotModel", "load_robot", "builtin_robots", "resolve_urdf", "robot_parameters",
+           "PARAMETER_KEYS"]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -63,6 +74,18 @@ class RobotModel:
         Named inverse-kinematics branches; ``default_branch`` is used when none is asked for.
     name
         A label for reports.
+    posture
+        Reference posture (rad) of a redundant arm: the joint reference holds it in the null space of
+        the task (:mod:`forcectl.redundancy`). ``None``: the seed of the default branch.
+    locked_joints
+        Joints removed from the model and kept at the given value (rad, or m for a prismatic joint).
+    continuous_joints
+        Names of the URDF's continuous joints, modelled as revolute joints without limits.
+    tool
+        The tool offset from the URDF frame, ``{"parent": frame, "translation": [..], "rpy": [..]}``
+        (``None``: the contact point is the origin of ``contact_frame`` itself).
+    default_gains
+        The controller gains the robot's parameter file suggests (used where a scenario sets none).
     """
 
     model: pin.Model
@@ -75,9 +98,15 @@ class RobotModel:
     default_branch: str | None = None
     name: str = "robot"
     source: str = ""
+    posture: np.ndarray | None = None
+    locked_joints: dict[str, float] = field(default_factory=dict)
+    continuous_joints: list[str] = field(default_factory=list)
+    tool: dict[str, Any] | None = None
+    default_gains: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = self.model
+        _check_joint_types(m, self.name)
         if m.nq != m.nv:
             raise ModelError(f"{self.name}: only revolute one-DOF joints are supported (nq={m.nq}, nv={m.nv})")
         if not m.existFrame(self.contact_frame):
@@ -100,6 +129,8 @@ class RobotModel:
         self.joint_names = [m.names[i] for i in range(1, m.njoints)]
         self.data = m.createData()
         self._iu = np.triu_indices(self.n, 1)
+        if self.posture is not None:
+            self.posture = self._vec(self.posture, 0.0, "posture")
 
     def _vec(self, v: Any, default: float, what: str) -> np.ndarray:
         if v is None:
@@ -126,38 +157,108 @@ class RobotModel:
         branches: Mapping[str, Mapping[str, Any]] | None = None,
         default_branch: str | None = None,
         name: str | None = None,
+        tool: Mapping[str, Any] | None = None,
+        locked_joints: Mapping[str, float] | None = None,
+        posture: Sequence[float] | None = None,
+        gains: Mapping[str, Any] | None = None,
     ) -> "RobotModel":
         """Build a model from a URDF file.
 
-        Viscous and Coulomb friction default to the URDF's ``<dynamics damping friction>``.
+        Parameters
+        ----------
+        urdf
+            Path of the URDF file.
+        contact_frame
+            Name of a frame of the URDF (a link or joint name); with ``tool``, the frame the tool
+            is mounted on.
+        armature, damping, coulomb_friction, torque_limits, encoder_resolution
+            Per-joint parameters (one number for all joints, or one per joint after locking):
+            reflected motor inertia (kg·m²; default 0), viscous friction D (N·m·s/rad; default
+            the URDF's ``<dynamics damping>``), Coulomb friction (N·m; default the URDF's
+            ``<dynamics friction>``), actuator limits (N·m; default the URDF's ``effort``, 0 or
+            missing = none), encoder step (rad; default 0, ideal).
+        branches, default_branch
+            Inverse-kinematics branches ``{name: {seed: [...], joint: name, sign: ±1}}`` and the
+            one used when none is asked for (default: the first).
+        name
+            Label for reports (default: the file's stem).
+        tool
+            ``{translation: [x, y, z] (m), rpy: [roll, pitch, yaw] (rad, default 0), name: str
+            (default "tool")}``: an operational frame added at this offset, expressed in
+            ``contact_frame``; it becomes the contact frame.
+        locked_joints
+            ``{joint: value}``: joints kept at ``value`` (rad; m for a prismatic joint) and removed
+            from the model (Pinocchio ``buildReducedModel``).
+        posture
+            Null-space reference posture of a redundant arm (rad, one per unlocked joint).
+        gains
+            Suggested controller gains (stored as :attr:`default_gains`).
+
+        Raises
+        ------
+        ModelError
+            A missing or unparsable file, an unknown frame or joint name, a prismatic (or other
+            unsupported) joint that is not locked, a parameter of the wrong length.
         """
         path = Path(urdf)
         if not path.is_file():
             raise ModelError(f"URDF file not found: {path}")
+        label = name or path.stem
         try:
-            model = pin.buildModelFromUrdf(str(path))
+            text = path.read_text()
+            model = pin.buildModelFromXML(text)
         except Exception as exc:  # pinocchio raises ValueError/RuntimeError
             raise ModelError(f"cannot parse URDF {path}: {exc}") from exc
+        continuous = _continuous_joints(model)
+        if continuous:
+            model = _rebuild_continuous_as_revolute(text, continuous, path)
+        locked = {str(k): float(v) for k, v in (locked_joints or {}).items()}
+        if locked:
+            model = _lock_joints(model, locked, label, path)
+        continuous = [j for j in continuous if j not in locked]
+        frame = contact_frame
+        tool_desc = None
+        if tool is not None:
+            frame, tool_desc = _add_tool_frame(model, contact_frame, tool, label)
         if damping is None:
             damping = np.array(model.damping, dtype=float)
         if coulomb_friction is None:
             coulomb_friction = np.array(model.friction, dtype=float)
+        _check_joint_types(model, label)
         if armature is not None:
             a = np.asarray(armature, dtype=float).reshape(-1)
+            if a.size not in (1, model.nv):
+                raise ModelError(f"{label}: armature has {a.size} entries, the robot has {model.nv} joints")
             model.armature[:] = a if a.size == model.nv else np.full(model.nv, float(a[0]))
         robot = cls(
             model=model,
-            contact_frame=contact_frame,
+            contact_frame=frame,
             damping=damping,
             coulomb_friction=coulomb_friction,
             torque_limits=None if torque_limits is None else np.asarray(torque_limits, dtype=float),
             encoder_resolution=float(encoder_resolution),
-            name=name or path.stem,
+            name=label,
             source=str(path),
+            locked_joints=locked,
+            continuous_joints=continuous,
+            tool=tool_desc,
+            default_gains=dict(gains or {}),
         )
         robot.branches = {k: robot._branch(v) for k, v in (branches or {}).items()}
         robot.default_branch = default_branch or (next(iter(robot.branches)) if robot.branches else None)
+        if robot.default_branch is not None and robot.default_branch not in robot.branches:
+            raise ModelError(f"{label}: default_branch {robot.default_branch!r} is not one of {list(robot.branches)}")
+        if posture is not None:
+            robot.posture = robot._vec(posture, 0.0, "posture")
         return robot
+
+    def reference_posture(self, branch: str | None = None) -> np.ndarray:
+        """The null-space posture: :attr:`posture`, else the seed of ``branch`` (or the default
+        branch), else the model's neutral configuration (rad)."""
+        if self.posture is not None:
+            return self.posture.copy()
+        br = self.branches.get(branch or self.default_branch or "")
+        return br.seed.copy() if br is not None else np.array(pin.neutral(self.model), dtype=float)
 
     def _branch(self, spec: Mapping[str, Any]) -> IKBranch:
         seed = np.asarray(spec["seed"], dtype=float)
@@ -177,6 +278,12 @@ class RobotModel:
         new.data = new.model.createData()
         for name in ("damping", "coulomb_friction", "torque_limits", "D", "lower", "upper"):
             setattr(new, name, np.array(getattr(self, name), copy=True))
+        if self.posture is not None:
+            new.posture = self.posture.copy()
+        new.locked_joints = dict(self.locked_joints)
+        new.continuous_joints = list(self.continuous_joints)
+        new.default_gains = copy.deepcopy(self.default_gains)
+        new.tool = copy.deepcopy(self.tool)
         return new
 
     @property
@@ -205,6 +312,11 @@ class RobotModel:
             "damping": self.damping.tolist(),
             "coulomb_friction": self.coulomb_friction.tolist(),
             "torque_limits": [float(x) for x in self.torque_limits],
+            "joints": list(self.joint_names),
+            "locked_joints": dict(self.locked_joints),
+            "continuous_joints": list(self.continuous_joints),
+            "tool": self.tool,
+            "posture": None if self.posture is None else self.posture.tolist(),
             "links": links,
         }
 
@@ -345,36 +457,267 @@ class RobotModel:
         return q
 
 
+# ---------------------------------------------------------------------- joints, tools, locking
+#: Pinocchio joint models forcectl takes as they are (one-DOF revolute, any axis)
+_REVOLUTE = {"JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned"}
+#: Pinocchio's continuous (unbounded revolute) joints: nq = 2 (cos, sin), nv = 1
+_CONTINUOUS = {"JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned"}
+_PRISMATIC = {"JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned"}
+
+
+def _check_joint_types(model: pin.Model, label: str) -> None:
+    """Refuse every joint that is not a one-DOF revolute joint, naming it."""
+    for i in range(1, model.njoints):
+        kind = model.joints[i].shortname()
+        if kind in _REVOLUTE:
+            continue
+        jname = model.names[i]
+        if kind in _PRISMATIC:
+            raise ModelError(f"{label}: joint {jname!r} is prismatic; forcectl models revolute joints only (q in "
+                             f"rad, the gain conditions and encoders in rad). Lock it at a value (m) with "
+                             f"locked_joints: {{{jname}: VALUE}} in the robot parameter file")
+        raise ModelError(f"{label}: joint {jname!r} is of type {kind}; forcectl models one-DOF revolute joints "
+                         f"only (lock it with locked_joints, or make it fixed in the URDF)")
+
+
+def _continuous_joints(model: pin.Model) -> list[str]:
+    return [model.names[i] for i in range(1, model.njoints) if model.joints[i].shortname() in _CONTINUOUS]
+
+
+def _rebuild_continuous_as_revolute(text: str, names: list[str], path: Path) -> pin.Model:
+    """The URDF's continuous joints as revolute joints with position limits ±inf.
+
+    Pinocchio models a continuous joint by (cos q, sin q) (nq = 2, nv = 1); the controllers need
+    nq = nv. A revolute joint with unbounded limits is the same mechanism with the angle q ∈ R as its
+    coordinate (the angle is not wrapped: after a full turn q is 2π, not 0).
+    """
+    root = ET.fromstring(text)
+    for j in root.iter("joint"):
+        if j.get("name") in names and j.get("type") == "continuous":
+            j.set("type", "revolute")
+            lim = j.find("limit")
+            if lim is None:
+                lim = ET.SubElement(j, "limit", {"effort": "0", "velocity": "0"})
+            lim.set("lower", "-1e300")
+            lim.set("upper", "1e300")
+    try:
+        model = pin.buildModelFromXML(ET.tostring(root, encoding="unicode"))
+    except Exception as exc:  # pragma: no cover - the same file parsed a moment ago
+        raise ModelError(f"cannot parse URDF {path} with its continuous joints as revolute: {exc}") from exc
+    for jn in names:
+        iq = model.joints[model.getJointId(jn)].idx_q
+        model.lowerPositionLimit[iq] = -np.inf
+        model.upperPositionLimit[iq] = np.inf
+    return model
+
+
+def _lock_joints(model: pin.Model, locked: Mapping[str, float], label: str, path: Path) -> pin.Model:
+    """Pinocchio's ``buildReducedModel``: ``locked`` joints kept at their value, inertias lumped."""
+    q_ref = np.array(pin.neutral(model), dtype=float)
+    ids = []
+    for jn, value in locked.items():
+        if not model.existJointName(jn):
+            names = [model.names[i] for i in range(1, model.njoints)]
+            raise ModelError(f"{label}: locked_joints names {jn!r}, which is not a joint of {path.name} ({names})")
+        jid = model.getJointId(jn)
+        jm = model.joints[jid]
+        if jm.nv != 1:
+            raise ModelError(f"{label}: locked joint {jn!r} has {jm.nv} DOF; only one-DOF joints can be locked here")
+        if not math.isfinite(value):
+            raise ModelError(f"{label}: locked_joints.{jn} must be a finite number (got {value})")
+        if jm.shortname() in _CONTINUOUS:
+            q_ref[jm.idx_q:jm.idx_q + 2] = [math.cos(value), math.sin(value)]
+        else:
+            lo, hi = float(model.lowerPositionLimit[jm.idx_q]), float(model.upperPositionLimit[jm.idx_q])
+            if lo < hi and not (lo - 1e-12 <= value <= hi + 1e-12):
+                raise ModelError(f"{label}: locked_joints.{jn} = {value} is outside the joint's limits [{lo}, {hi}]")
+            q_ref[jm.idx_q] = value
+        ids.append(jid)
+    return pin.buildReducedModel(model, sorted(ids), q_ref)
+
+
+def _add_tool_frame(model: pin.Model, parent: str, tool: Mapping[str, Any], label: str) -> tuple[str, dict[str, Any]]:
+    """Add the tool as an operational frame at ``translation``/``rpy`` from frame ``parent``."""
+    unknown = set(tool) - {"translation", "rpy", "name"}
+    if unknown:
+        raise ModelError(f"{label}: tool has unknown keys {sorted(unknown)}; known: translation, rpy, name")
+    if not model.existFrame(parent):
+        names = [f.name for f in model.frames]
+        raise ModelError(f"{label}: no frame named {parent!r} to mount the tool on; frames are {names}")
+    t = np.asarray(tool.get("translation", [0.0, 0.0, 0.0]), dtype=float).reshape(-1)
+    rpy = np.asarray(tool.get("rpy", [0.0, 0.0, 0.0]), dtype=float).reshape(-1)
+    if t.size != 3 or rpy.size != 3 or not (np.all(np.isfinite(t)) and np.all(np.isfinite(rpy))):
+        raise ModelError(f"{label}: tool.translation (m) and tool.rpy (rad) need three finite numbers each")
+    fname = str(tool.get("name", "tool"))
+    if model.existFrame(fname):
+        raise ModelError(f"{label}: tool.name {fname!r} is already a frame of the model; choose another name")
+    pid = model.getFrameId(parent)
+    pf = model.frames[pid]
+    offset = pin.SE3(pin.rpy.rpyToMatrix(rpy), t)
+    model.addFrame(pin.Frame(fname, pf.parentJoint, pid, pf.placement * offset, pin.FrameType.OP_FRAME))
+    return fname, {"parent": parent, "name": fname, "translation": t.tolist(), "rpy": rpy.tolist()}
+
+
+# ---------------------------------------------------------------------- parameter files
+#: every key of a robot parameter file, with its meaning (the loader rejects any other)
+PARAMETER_KEYS: dict[str, str] = {
+    "urdf": "the robot's URDF: a path relative to the parameter file, or DIST://PATH, a file shipped by the "
+            "installed Python distribution DIST (e.g. example-robot-data://ur_description/urdf/ur5_robot.urdf)",
+    "contact_frame": "frame (link or joint name) whose origin is the contact point; with `tool`, the frame the "
+                     "tool is mounted on",
+    "tool": "{translation: [x, y, z] m, rpy: [r, p, y] rad (default 0), name (default tool)}: an operational "
+            "frame at this offset from contact_frame, in contact_frame's axes; it becomes the contact point",
+    "locked_joints": "{joint: value}: joints kept at value (rad, or m for prismatic) and removed from the model",
+    "armature": "reflected motor inertia per joint, kg m^2 (one number or one per joint); default 0",
+    "damping": "viscous friction D per joint, N m s/rad; default the URDF's <dynamics damping>",
+    "coulomb_friction": "Coulomb friction per joint, N m (plants only); default the URDF's <dynamics friction>",
+    "torque_limits": "actuator limits per joint, N m; default the URDF's effort limits (0 = none)",
+    "encoder_resolution": "encoder step, rad (informational; sensors.encoder.resolution sets the simulated one)",
+    "branches": "{name: {seed: [q...] rad, joint: name, sign: +1|-1}}: IK branches (seed, and the sign a joint "
+                "must keep)",
+    "default_branch": "the branch used when robot.branch is not given; default the first",
+    "posture": "null-space reference posture of a redundant arm, rad; default the default branch's seed",
+    "gains": "controller gains used where the scenario's controller section does not set them "
+             "(Lambda, K_R, k_d, k_f, xi, beta)",
+    "name": "label for reports; default the file's stem",
+    "notes": "free text (ignored): assumptions and provenance",
+}
+
+
+def resolve_urdf(value: str, base: Path) -> Path:
+    """The URDF file named by a parameter file's ``urdf`` entry.
+
+    ``DIST://PATH`` names the file ``PATH`` shipped by the installed Python distribution ``DIST``
+    (the first of its files whose path ends with ``PATH``); anything else is a path, relative to
+    ``base`` (the parameter file's folder) unless absolute.
+
+    Raises
+    ------
+    DependencyError
+        ``DIST`` is not installed (the message says how to install it).
+    ModelError
+        No such file.
+    """
+    if "://" in value:
+        dist, rel = value.split("://", 1)
+        try:
+            d = metadata.distribution(dist)
+        except metadata.PackageNotFoundError:
+            raise DependencyError(f"the robot's URDF {value!r} is shipped by the Python package {dist!r}, which is "
+                                  f"not installed: pip install 'forcectl[robots]' (or pip install {dist})") from None
+        rel = rel.strip("/")
+        for f in d.files or []:
+            fs = str(f).replace("\\", "/")
+            if fs == rel or fs.endswith("/" + rel):
+                return Path(str(d.locate_file(f))).resolve()
+        raise ModelError(f"the package {dist!r} ({d.version}) ships no file {rel!r}")
+    p = Path(value).expanduser()
+    return (p if p.is_absolute() else base / p).resolve()
+
+
+def robot_parameters(spec: str | Path) -> tuple[dict[str, Any], Path]:
+    """The parameter mapping of a robot (built-in name, parameter YAML or bare URDF) and its file.
+
+    The ``urdf`` entry comes back resolved (an absolute path); no model is built. Used by
+    :func:`load_robot` and by the scenario loader (for the robot's default gains).
+
+    Raises
+    ------
+    ModelError
+        Unknown robot, unreadable file, an unknown key, or a missing ``urdf``.
+    DependencyError
+        The URDF is shipped by a package that is not installed.
+    """
+    spec_s = str(spec)
+    root = resources.files("forcectl") / "robots"
+    builtin = root / f"{spec_s}.yaml"
+    if "/" not in spec_s and "\\" not in spec_s and builtin.is_file():
+        path = Path(str(builtin))
+    else:
+        path = Path(spec_s).expanduser()
+        if not path.is_file():
+            raise ModelError(f"unknown robot {spec_s!r}: not a built-in ({', '.join(builtin_robots())}) and no such "
+                             f"file")
+    if path.suffix.lower() == ".urdf":
+        return {"urdf": str(path.resolve())}, path
+    try:
+        params = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ModelError(f"{path}: cannot read the robot parameter file: {exc}") from None
+    if not isinstance(params, dict):
+        raise ModelError(f"{path}: a robot parameter file must be a mapping of keys ({', '.join(PARAMETER_KEYS)})")
+    unknown = sorted(set(params) - set(PARAMETER_KEYS))
+    if unknown:
+        raise ModelError(f"{path}: unknown keys {unknown}; known: {', '.join(PARAMETER_KEYS)}")
+    if "urdf" not in params:
+        raise ModelError(f"{path}: robot parameter file needs a 'urdf' key")
+    params["urdf"] = str(resolve_urdf(str(params["urdf"]), path.parent))
+    return params, path
+
+
 def builtin_robots() -> list[str]:
-    """Names of the robots shipped inside the package."""
+    """Names of the robots shipped inside the package (``robot.model: NAME``)."""
     root = resources.files("forcectl") / "robots"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
 
 
 def load_robot(spec: str | Path, **overrides: Any) -> RobotModel:
-    """Load a robot by built-in name (``"a465_3dof"``) or from a parameter YAML / URDF path.
+    """Load a robot by built-in name (``"a465_3dof"``, ``"ur5"``, ``"panda"``) or from a robot
+    parameter YAML / URDF path.
 
-    A parameter YAML holds ``urdf`` (relative to the YAML), ``contact_frame`` and optionally
-    ``armature``, ``damping``, ``coulomb_friction``, ``torque_limits``, ``encoder_resolution``,
-    ``branches`` and ``default_branch``. Keyword ``overrides`` replace those entries.
+    A robot parameter file is a YAML mapping with these keys (:data:`PARAMETER_KEYS`; any other is
+    an error). Units are SI, angles in rad; per-joint entries take one number for all joints or one
+    per joint, in the order of the model after locking:
+
+    ``urdf`` (required)
+        The URDF: a path relative to the parameter file (or absolute), or ``DIST://PATH``, a file
+        shipped by the installed Python distribution ``DIST`` (the built-in ``ur5`` and ``panda``
+        use ``example-robot-data://...``, from the ``robots`` extra).
+    ``contact_frame`` (required, unless given as an override)
+        The frame whose origin is the contact point; with ``tool``, the frame the tool is on.
+    ``tool``
+        ``{translation: [x, y, z], rpy: [r, p, y], name: tool}``: an operational frame at this
+        offset (m, rad; expressed in ``contact_frame``) becomes the contact point. Default: none.
+    ``locked_joints``
+        ``{joint: value}``: joints held at ``value`` (rad; m for prismatic) and removed from the
+        model by Pinocchio's ``buildReducedModel`` (their links' inertia lumped into the parent).
+    ``armature``
+        Reflected motor inertia (kg·m²), added to the diagonal of H. Default 0.
+    ``damping``
+        Viscous friction D (N·m·s/rad). Default: the URDF's ``<dynamics damping>``.
+    ``coulomb_friction``
+        Coulomb friction (N·m), applied by plants only. Default: the URDF's ``<dynamics friction>``.
+    ``torque_limits``
+        Actuator limits (N·m). Default: the URDF's ``effort`` (0 or missing: unlimited).
+    ``encoder_resolution``
+        Encoder step (rad). Default 0 (ideal).
+    ``branches``
+        ``{name: {seed: [...], joint: NAME, sign: ±1}}``: IK branches; the seed starts the IK and,
+        with ``joint``/``sign``, a solution must keep that joint's sign.
+    ``default_branch``
+        The branch used when the scenario's ``robot.branch`` is not given. Default: the first.
+    ``posture``
+        A redundant arm's null-space reference posture (rad). Default: the default branch's seed.
+    ``gains``
+        Controller gains (``Lambda, K_R, k_d, k_f, xi, beta``) used where the scenario's
+        ``controller`` section does not set them.
+    ``name``, ``notes``
+        A label for reports (default: the file's stem); free text (ignored).
+
+    A bare ``.urdf`` path is also accepted (then ``contact_frame`` must come as an override).
+    Keyword ``overrides`` (``contact_frame``, ``tool``, ...; ``None`` values ignored) replace the
+    file's entries.
+
+    Raises
+    ------
+    ModelError
+        An unknown robot, a bad key or value (the message names the file and the key).
+    DependencyError
+        The URDF comes from a package that is not installed.
     """
-    spec_s = str(spec)
-    root = resources.files("forcectl") / "robots"
-    builtin = root / f"{spec_s}.yaml"
-    if builtin.is_file():
-        path = Path(str(builtin))
-    else:
-        path = Path(spec_s)
-        if not path.is_file():
-            raise ModelError(f"unknown robot {spec_s!r}: not a built-in ({builtin_robots()}) and no such file")
-    if path.suffix.lower() == ".urdf":
-        params: dict[str, Any] = {"urdf": str(path)}
-    else:
-        params = yaml.safe_load(path.read_text()) or {}
-        if "urdf" not in params:
-            raise ModelError(f"{path}: robot parameter file needs a 'urdf' key")
-        params["urdf"] = str((path.parent / params["urdf"]).resolve())
+    params, path = robot_parameters(spec)
     params.update({k: v for k, v in overrides.items() if v is not None})
+    params.pop("notes", None)
     if "contact_frame" not in params:
         raise ModelError(f"{path}: no contact_frame given")
     urdf = params.pop("urdf")

@@ -26,6 +26,7 @@ __all__ = [
     "apply_overrides",
     "scenario_to_yaml",
     "replace_plant",
+    "resolve_relative_paths",
 ]
 
 Vec = Union[float, list[float]]
@@ -54,10 +55,76 @@ def _positive(v: Vec, what: str = "value") -> Vec:
     return v
 
 
+class ToolSpec(_Strict):
+    """A tool on the robot: an operational frame at an offset from ``robot.contact_frame`` (robot.py)."""
+
+    translation: Vec3 = Field(description="offset of the tool's contact point from the contact frame's origin, in "
+                                          "the contact frame's axes (m)")
+    rpy: Vec3 = Field([0.0, 0.0, 0.0], description="rotation of the tool frame relative to the contact frame, "
+                                                   "roll-pitch-yaw (rad); the tool axis is the tool frame's z")
+    name: str = Field("tool", description="name of the added frame (must not exist in the URDF)")
+
+
 class RobotSpec(_Strict):
-    model: str = Field("a465_3dof", description="built-in robot name, or a robot parameter YAML / URDF path")
-    contact_frame: str | None = None
+    """The robot: a built-in or a robot parameter file (``load_robot`` in robot.py documents the file).
+
+    A relative ``model`` path is resolved against the folder of the scenario file that names it (or
+    the working directory for ``--set`` and in-memory scenarios) and stored absolute, so a saved
+    ``scenario.yaml`` runs from anywhere.
+    """
+
+    model: str = Field("a465_3dof", description="built-in robot (a465_3dof, ur5, panda; ur5 and panda need the "
+                                                "robots extra), or the path of a robot parameter YAML or of a "
+                                                "URDF (relative to the scenario file)")
+    contact_frame: str | None = Field(None, description="frame whose origin is the contact point (with tool: the "
+                                                        "frame the tool is on); default: the parameter file's")
+    tool: ToolSpec | None = Field(None, description="tool offset from contact_frame; default: the parameter "
+                                                    "file's tool (null there: none)")
     branch: str | None = Field(None, description="IK branch (e.g. elbow_up); default of the robot if omitted")
+    seed: list[float] | None = Field(None, description="joint configuration (rad) where the IK of the start pose "
+                                                       "begins; default: the branch's seed")
+    posture: list[float] | None = Field(None, description="n > 3: reference posture (rad) held in the null space "
+                                                          "of the tool task; default: the parameter file's posture, "
+                                                          "else the branch seed")
+
+    @field_validator("model")
+    @classmethod
+    def _resolve_model(cls, v: str) -> str:
+        return _resolve_robot_path(v, Path.cwd())
+
+
+def _builtin_robot_names() -> list[str]:
+    root = resources.files("forcectl") / "robots"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def _resolve_robot_path(value: str, base: Path) -> str:
+    """A built-in robot name as it is; a path made absolute against ``base`` (the scenario's folder)."""
+    if not value or value in _builtin_robot_names():
+        return value
+    p = Path(value).expanduser()
+    return str(p if p.is_absolute() else (base / p).resolve())
+
+
+class OrientationSpec(_Strict):
+    """What the joint reference of an arm with n > 3 joints holds besides the contact point
+    (redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
+
+    mode: Literal["auto", "constant", "normal", "none"] = Field(
+        "auto", description="constant: the tool orientation of the start pose held; normal: the tool axis held along "
+                            "the surface normal, into the surface (no spin about it); none: contact point and posture "
+                            "only; auto: constant for n >= 6, none for n < 6. n = 3 (the A465): the contact point only")
+    axis: Vec3 = Field([0.0, 0.0, 1.0], description="the tool axis in the contact frame's axes")
+    direction: Vec3 | None = Field(None, description="mode constant: world direction of the tool axis at the start "
+                                                     "pose (e.g. [0, 0, -1]: pointing down); default as the posture "
+                                                     "puts it")
+
+    @field_validator("axis", "direction")
+    @classmethod
+    def _nonzero(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("must be a non-zero vector")
+        return v
 
 
 class PlaneSpec(_Strict):
@@ -132,6 +199,8 @@ class ReferenceSpec(_Strict):
     t_f: float = Field(description="end of the path (s)")
     path: PathSpec
     force: ForceSpec
+    orientation: OrientationSpec = Field(default_factory=OrientationSpec,
+                                         description="tool orientation and posture of an arm with n > 3 joints")
 
     @model_validator(mode="after")
     def _order(self) -> "ReferenceSpec":
@@ -526,6 +595,12 @@ class Scenario(_Strict):
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _robot_default_gains(cls, data: Any) -> Any:
+        """Controller gains the scenario does not set come from the robot parameter file's ``gains``."""
+        return _with_robot_gains(data)
+
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
         T, h = self.timing.T, self.plant.h
@@ -577,6 +652,49 @@ class Scenario(_Strict):
 
     def to_yaml(self) -> str:
         return scenario_to_yaml(self.to_dict())
+
+
+#: the controller keys a robot parameter file's ``gains`` may fill, per controller type
+_GAIN_KEYS = {"hybrid_observer": ("Lambda", "K_R", "k_d", "k_f", "xi", "beta")}
+for _t in ("full_state", "backward_difference", "dirty_derivative"):
+    _GAIN_KEYS[_t] = ("Lambda", "K_R", "k_f", "xi", "beta")
+
+
+def _with_robot_gains(data: Any) -> Any:
+    """``data`` with the robot's suggested gains in the controller keys it leaves unset.
+
+    The gains come from the ``gains`` entry of the robot parameter file (``robot.model``); a
+    robot that cannot be read is left for :func:`forcectl.experiment.build` to report.
+    """
+    if not isinstance(data, dict):
+        return data
+    robot = data.get("robot", {})
+    model = robot.get("model", "a465_3dof") if isinstance(robot, dict) else getattr(robot, "model", "a465_3dof")
+    ctrl = data.get("controller", {})
+    if not isinstance(ctrl, dict) or not isinstance(model, str):
+        return data
+    keys = _GAIN_KEYS.get(str(ctrl.get("type", "hybrid_observer")), ())
+    if not keys or all(k in ctrl for k in keys):
+        return data
+    gains = _robot_gains(_resolve_robot_path(model, Path.cwd()))
+    fill = {k: gains[k] for k in keys if k in gains and k not in ctrl}
+    if not fill:
+        return data
+    return {**data, "controller": {**ctrl, **fill}}
+
+
+def _robot_gains(model: str) -> dict[str, Any]:
+    try:
+        if model in _builtin_robot_names():
+            text = (resources.files("forcectl") / "robots" / f"{model}.yaml").read_text()
+        elif model.lower().endswith((".yaml", ".yml")) and Path(model).is_file():
+            text = Path(model).read_text()
+        else:
+            return {}
+        gains = (yaml.safe_load(text) or {}).get("gains") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return {}
+    return gains if isinstance(gains, dict) else {}
 
 
 def scenario_to_yaml(d: dict[str, Any]) -> str:
@@ -654,9 +772,19 @@ def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scena
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
+    if s not in builtin_scenarios():
+        data = resolve_relative_paths(data, Path(s).resolve().parent)
     if overrides:
         data = apply_overrides(data, overrides)
     return Scenario.from_dict(data, source)
+
+
+def resolve_relative_paths(data: Any, base: Path) -> Any:
+    """``data`` with its file paths (``robot.model``) made absolute against ``base``, the folder of the
+    scenario file they appear in (a built-in robot name stays a name)."""
+    if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
+        data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    return data
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

@@ -262,6 +262,47 @@ def _pin_joint_index(robot: RobotModel) -> dict[str, int]:
     return {m.names[i]: i for i in range(1, m.njoints)}
 
 
+def _lock_joints(mujoco: Any, spec: Any, robot: RobotModel) -> None:
+    """The robot's locked joints (robot.py, ``locked_joints``) removed from MuJoCo's model too.
+
+    Each locked joint's body is moved to where the joint's value puts it (a slide: along the axis; a
+    hinge: about the axis through the joint's anchor) and the joint deleted, with the equality
+    constraints (URDF ``mimic``) that name a locked joint; the body then is static, so its mass is
+    Pinocchio's (lumped into the parent by ``buildReducedModel``), as for fixed URDF joints.
+    """
+    locked = robot.locked_joints
+    if not locked:
+        return
+    for eq in list(spec.equalities):
+        if eq.name1 in locked or eq.name2 in locked:
+            spec.delete(eq)
+    for js in list(spec.joints):
+        if js.name not in locked:
+            continue
+        v = float(locked[js.name])
+        body = js.parent
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, np.asarray(body.quat, dtype=float))
+        R = R.reshape(3, 3)
+        axis = np.asarray(js.axis, dtype=float)
+        axis = axis / np.linalg.norm(axis)
+        if js.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            body.pos = np.asarray(body.pos, dtype=float) + R @ axis * v
+        elif js.type == mujoco.mjtJoint.mjJNT_HINGE:
+            qj = np.zeros(4)
+            mujoco.mju_axisAngle2Quat(qj, axis, v)
+            Rj = np.zeros(9)
+            mujoco.mju_quat2Mat(Rj, qj)
+            anchor = np.asarray(js.pos, dtype=float)
+            body.pos = np.asarray(body.pos, dtype=float) + R @ (anchor - Rj.reshape(3, 3) @ anchor)
+            qb = np.zeros(4)
+            mujoco.mju_mulQuat(qb, np.asarray(body.quat, dtype=float), qj)
+            body.quat = qb
+        else:
+            raise ModelError(f"{robot.name}: locked joint {js.name!r} is neither a hinge nor a slide in MuJoCo")
+        spec.delete(js)
+
+
 def build_mujoco_model(
     robot: RobotModel,
     surface: Surface | None,
@@ -355,6 +396,7 @@ def build_mujoco_model(
         spec.delete(g)
     for mesh in list(spec.meshes):
         spec.delete(mesh)
+    _lock_joints(mujoco, spec, robot)
 
     pm = robot.model
     pin_index = _pin_joint_index(robot)
