@@ -22,7 +22,7 @@ from .errors import DivergenceError, ForcectlError
 __all__ = ["main", "format_metrics_table"]
 
 #: modules adding sub-commands: each has ``register(subparsers)`` and sets ``func`` on its parsers
-_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli"]
+_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.report"]
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),
@@ -111,7 +111,17 @@ def _cmd_run(args) -> int:
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics}, title=f"scenario {sc.name}"))
         print(f"results in {out}")
+    _report(args, out)
     return code
+
+
+def _report(args, *folders: Path) -> None:
+    """``--report``: the HTML report of each written run folder (:func:`forcectl.report.report_after`)."""
+    if getattr(args, "report", False):
+        from .report import report_after
+
+        for folder in folders:
+            report_after(folder, quiet=False)
 
 
 def _cmd_reproduce(args) -> int:
@@ -124,6 +134,7 @@ def _cmd_reproduce(args) -> int:
         print(format_metrics_table({sc.name: result.metrics},
                                    title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
         print(f"results in {out}: timeseries.csv, metrics.json, scenario.yaml, fig2.png, fig3.png")
+    _report(args, out)
     return code
 
 
@@ -147,6 +158,7 @@ def _reproduce_testbed(args, paper) -> int:
                                                   "A465 test bed (sensors, model error, friction, compliant wall)"))
         print(f"results in {root / paper.name} and {root / testbed.name}: timeseries.csv, metrics.json, "
               f"scenario.yaml, fig2.png, fig3.png")
+    _report(args, root / paper.name, root / testbed.name)
     return code
 
 
@@ -178,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
                         help="run on this plant instead of the scenario's, keeping its step h (mujoco needs "
                              "pip install 'forcectl[mujoco]'); the run is named <scenario>-<plant>")
+        sp.add_argument("--report", action="store_true",
+                        help="also write <out>/report.html, the self-contained HTML report (forcectl report)")
 
     sp = sub.add_parser("reproduce", help="run the paper's experiment (scenario a465-paper)")
     common(sp)

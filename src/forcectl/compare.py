@@ -405,6 +405,10 @@ def _cmd_compare(args) -> int:
         print(f"wall time: {walls}", file=sys.stderr)
     print(cmp.table())
     print(f"results in {out}: compare.csv, compare_*.png, and one folder per controller")
+    if getattr(args, "report", False):
+        from .report import report_after
+
+        report_after(out)
     diverged = [r["controller"] for r in cmp.rows if r["diverged"]]
     if diverged:  # a diverged controller is a result of the comparison, not a failure of the command
         print(f"note: diverged: {', '.join(diverged)} (partial results in their folders)", file=sys.stderr)
@@ -427,4 +431,6 @@ def register(subparsers) -> None:
     sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,
                     help="run every controller on this plant instead of the scenario's (as for `forcectl run`)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
+    sp.add_argument("--report", action="store_true",
+                    help="also write <out>/report.html: the controllers overlaid (forcectl report)")
     sp.set_defaults(func=_cmd_compare)
