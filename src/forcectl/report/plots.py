@@ -156,6 +156,10 @@ def _window(r: Result) -> tuple[np.ndarray, float, float]:
 
 
 def _desired_force(r: Result) -> np.ndarray:
+    """The desired contact force: the logged ``F_d`` (−Gᵀλ_d along the current normals); for a run
+    folder written before it was logged, λ_d along ``meta['push_direction']``."""
+    if "F_d" in r.signals and np.any(np.isfinite(r["F_d"])):
+        return np.asarray(r["F_d"], float)
     normal = np.asarray(r.meta.get("push_direction", [1.0, 0.0, 0.0]), float)
     lam_d = r["lambda_d"]
     return lam_d[:, :1] * normal[None, :] if lam_d.shape[1] else np.zeros((len(r.t), 3))
@@ -164,8 +168,8 @@ def _desired_force(r: Result) -> np.ndarray:
 def contact_force(r: Result) -> np.ndarray:
     """The contact force F the robot exerts on the surface (world frame), shape (N, 3).
 
-    ``timeseries.csv`` stores F_y and F_z but not F_x (its column ``x`` is the contact point), so a
-    run read back from disk has F_x = NaN; it follows from the normal force, λ = F·n_push (the push
+    Run folders written before ``timeseries.csv`` had an ``Fx`` column (its ``x`` is the contact
+    point) read back with F_x = NaN; it follows from the normal force, λ = F·n_push (the push
     direction n_push = −∇ψ of ``meta['push_direction']``): F_x = (λ − n_y F_y − n_z F_z)/n_x. Where
     n_x = 0, F_x is tangential and was not logged: it is drawn as 0.
     """
