@@ -130,7 +130,7 @@ def ddt(f, q, w, h=2e-3):
 
 
 def oracle_law(o: Oracle, gains, q, q_hat, qdot_o, qdot_hat, q_d, qdot_d, qddot_d, lam_d, dlam, dF):
-    """(9), (19), (22) term by term (DESIGN §2), p_d = ṗ_d = p̈_d = 0."""
+    """(9), (19), (22) term by term (docs/method.md §2), p_d = ṗ_d = p̈_d = 0."""
     Lam, K_R = np.asarray(gains["Lambda"], float), np.asarray(gains["K_R"], float)
     a = qdot_d - Lam * (q_hat - q_d)
     u = qddot_d - Lam * (qdot_hat - qdot_d)

@@ -29,7 +29,7 @@ def test_inertia_symmetric_positive_definite_with_armature(robot, rng):
 
 
 def test_a465_inertia_matches_the_finding(a465):
-    """a465.md: λ_min(H) ≈ 0.38 kg·m² at the paper's start pose (0.626, 0, 0.585) m."""
+    """docs/robot.md: λ_min(H) ≈ 0.38 kg·m² at the paper's start pose (0.626, 0, 0.585) m."""
     q = a465.inverse_kinematics(np.array([0.626, 0.0, 0.585]))
     assert np.linalg.eigvalsh(a465.inertia(q))[0] == pytest.approx(0.38, abs=0.01)
 

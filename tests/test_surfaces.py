@@ -1,4 +1,4 @@
-"""Constraint quantities of DESIGN §1 and Property 2.5 against finite differences and identities."""
+"""Constraint quantities of docs/method.md §1 and Property 2.5 against finite differences and identities."""
 from __future__ import annotations
 
 import numpy as np

@@ -2,7 +2,7 @@
 
 The force the robot exerts on the surface, in world axes, is F = −Gᵀλ − f_t with G = ∇ψ(x)ᵀ ∈ Rᵐˣ³
 the constraint gradients at the contact point (rows; unit rows for a signed-distance surface),
-λ ≥ 0 the normal forces (the plant's J_φᵀλ = J_xᵀGᵀλ, DESIGN §1) and f_t the friction force,
+λ ≥ 0 the normal forces (the plant's J_φᵀλ = J_xᵀGᵀλ, docs/method.md §1) and f_t the friction force,
 orthogonal to every row of G. Hence
 
     F_d = −Gᵀλ_d                          the desired force along the *current* normals

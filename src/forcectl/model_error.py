@@ -1,7 +1,7 @@
 """Model error: the controller's and the plant's robot models made to differ on purpose.
 
 The paper blames its large position errors on a model "not very accurate". In forcectl model
-error is nothing but a plant/controller mismatch (DESIGN §4): :func:`forcectl.experiment.build`
+error is nothing but a plant/controller mismatch (docs/method.md §2): :func:`forcectl.experiment.build`
 builds the two :class:`~forcectl.robot.RobotModel` instances separately and each may be passed
 through :func:`apply_model_error`, which returns a modified copy:
 

@@ -159,7 +159,7 @@ class ForceSensorModel:
 
     Reading at sample k: F_meas,k = quantise(y_{k−d} + b + n_F), y = low-pass of the true force F on
     the surface, n_F ~ N(0, σ²I); λ_meas = −(GGᵀ)⁻¹G F_meas with G = ∇ψ(x)ᵀ (m×3) at the contact
-    point (the normal component(s), ≥ 0 when pushing, DESIGN §1).
+    point (the normal component(s), ≥ 0 when pushing, docs/method.md §1).
 
     Parameters
     ----------

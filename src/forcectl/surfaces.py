@@ -1,6 +1,6 @@
 """Contact surfaces ψ(x) and the joint-space constraint φ(q) = ψ(x(q)).
 
-Signed-distance convention (DESIGN §1): ψ > 0 on the free side, ψ = 0 on the surface, ∇ψ points
+Signed-distance convention (docs/method.md §1): ψ > 0 on the free side, ψ = 0 on the surface, ∇ψ points
 out of the obstacle toward the robot. With it, λ ≥ 0 is the magnitude of the normal force with
 which the robot pushes on the surface.
 

@@ -6,7 +6,7 @@ with the Lyapunov function (37) V = ½sᵀHs + ½rᵀHr + ½ΔFᵀξΔF, s = q̇
 x = (s, r, ΔF) (32), on the ball ‖x‖ ≤ x_max = √(λ₂/λ₁)·a (33), (38)–(41), if
 
     λ_min(K_R) > μ₁ + 1                                                      (43)
-    k_d > (λ_max(K_R) + α)/λ_h,   α = μ₂ + ¼(λ_d + μ₃ + μ₄)²                  (44) (λ_h: erratum, DESIGN §2)
+    k_d > (λ_max(K_R) + α)/λ_h,   α = μ₂ + ¼(λ_d + μ₃ + μ₄)²                  (44) (λ_h: erratum, docs/method.md §6)
     μ₁ = max ‖C(q, q̇_r)‖,  μ₂ = max ‖C(q, s + q̇_r)‖,  μ₃ = max ‖C(q, s + 2q̇_r)‖   (45)–(47)
     μ₄ = M_e λ_H,  ‖e(r)‖ ≤ M_e ‖r‖,  λ_d = λ_max(D)                           (48), (35)–(36), (49)
 
@@ -954,7 +954,7 @@ def _assemble(name: str, g: dict[str, Any], rb: RobotBounds, ref: ReferenceStats
     conds = [
         _gt("43", "lambda_min(K_R) > mu1 + 1", kmin, reg.mu1 + 1.0, True, "Theorem 3.1 (43)"),
         _gt("44", "k_d > (lambda_max(K_R) + alpha)/lambda_h", k_d, (kmax + reg.alpha) / lam_h_c, True,
-            "Theorem 3.1 (44) with lambda_h (DESIGN §2 erratum)"),
+            "Theorem 3.1 (44) with lambda_h (erratum: docs/method.md §6)"),
         _gt("proof", "k_d > (lambda_max(K_R) + mu2 + c^2/(4(lambda_min(K_R) - mu1)))/lambda_h, c = lambda_d + mu3 + mu4",
             k_d, proof_rhs, False, "the proof's bound after (51) negative definite (A > 0, 4AB > c^2); (43)-(44) imply it"),
         _gt("practical_domain", "k_d lambda_h > lambda_max(K_R)", k_d * rb.lambda_h.value, kmax, False,

@@ -1,7 +1,7 @@
 """The paper's controller: hybrid force/position control with a nonlinear velocity observer.
 
 Gudiño-Lau & Arteaga, "Force control with a velocity observer", eqs. (6)–(26), as corrected in
-DESIGN §2. Measured at each sample: q (encoders) and λ (normal force). Not measured: q̇.
+docs/method.md (§6 lists the corrections). Measured at each sample: q (encoders) and λ (normal force). Not measured: q̇.
 State carried between samples: q̂, v_o, ΔF.
 
     z      = q − q̂                                                        (6)

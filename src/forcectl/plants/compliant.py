@@ -10,7 +10,7 @@ The manipulator is free; the surface pushes back only while the contact point pe
     f_t = −μ (Σλᵢ) v_t / √(‖v_t‖² + v_ε²)                 regularised Coulomb friction on the robot
     F_s = Gᵀλ + f_t                                      force of the surface on the robot
 
-With the signed-distance convention of DESIGN §1, λ ≥ 0 is the push of the robot on the surface
+With the signed-distance convention of docs/method.md §1, λ ≥ 0 is the push of the robot on the surface
 (the same λ as in the rigid plant's J_φᵀλ = J_xᵀGᵀλ), and the force the robot exerts on the
 surface is F = −F_s: its normal part is −Gᵀλ, its tangential part drags the surface along the
 sliding direction, so F_y, F_z are the friction forces of the paper's Fig. 3.

@@ -1,6 +1,6 @@
 """MuJoCo as an independent plant: the same URDF, a wall geom and a rounded tool tip.
 
-The controller's equations (DESIGN §2) are checked here against a physics engine nobody in this
+The controller's equations (docs/method.md §2) are checked here against a physics engine nobody in this
 project wrote. :class:`MujocoContactPlant` loads the URDF its :class:`~forcectl.robot.RobotModel`
 came from into MuJoCo (``mujoco.MjSpec.from_file``) and edits the spec so that MuJoCo integrates
 

@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   CRS Robotics A465, joints 1-3 active, joints 4-6 braked straight (an elbow arm whose
-  forearm runs from the elbow to the tool tip).  Built for forcectl from ../shared/a465.md.
+  forearm runs from the elbow to the tool tip).  Built for forcectl; see docs/robot.md.
 
   PROVENANCE of every number (F = found in public documentation, agreeing sources;
   C = CAD-derived from a public SolidWorks-exported URDF, unverified; E = estimate):

@@ -42,7 +42,7 @@ limits: {max_observation_error: 0.5, max_velocity: 20.0, max_drift: 0.01, max_fo
 approach: {home: [0.0, 0.0, 1.5708], path: cartesian, duration: 10.0, press: 0.002}
 sensors:
   seed: 1
-  encoder: {resolution: 1.571e-5, noise: 0.0}      # 400 000 counts per joint revolution (a465.md)
+  encoder: {resolution: 1.571e-5, noise: 0.0}      # 400 000 counts per joint revolution (docs/robot.md)
   force: {noise: 0.2, resolution: 0.025, bias: 0.0, cutoff: null, delay: 0.0}
 actuators: {saturate: true}                          # the robot's limits 39.5, 66.08, 39.5 N m
 model_error:

@@ -1,0 +1,60 @@
+# The project's documentation: `mkdocs build --strict` (tests/test_docs.py runs it in CI).
+site_name: forcectl
+site_description: Hybrid force/position control with a nonlinear velocity observer, simulated on real robot models
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: readthedocs
+  navigation_depth: 3
+# generated pages: docs/hooks.py replaces <!-- forcectl:NAME --> markers with text built from the code
+hooks:
+  - docs/hooks.py
+exclude_docs: |
+  hooks.py
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
+markdown_extensions:
+  - toc:
+      permalink: true
+  - tables
+  - admonition
+  - attr_list
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            docstring_options:
+              warnings: false
+            show_source: false
+            show_root_heading: true
+            heading_level: 2
+            members_order: source
+            show_signature_annotations: true
+            separate_signature: true
+            filters: ["!^_"]
+nav:
+  - Home: index.md
+  - The method: method.md
+  - Scenario reference: scenario.md
+  - The robot parameter file: robot.md
+  - CLI reference: cli.md
+  - Python API: api.md
+  - How-tos:
+      - My robot: howto/my-robot.md
+      - My surface: howto/my-surface.md
+      - Tune the gains: howto/tune-gains.md
+      - Compare controllers: howto/compare.md
+      - Read a report: howto/read-a-report.md
