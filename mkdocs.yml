@@ -10,6 +10,8 @@ theme:
 # generated pages: docs/hooks.py replaces <!-- forcectl:NAME --> markers with text built from the code
 hooks:
   - docs/hooks.py
+extra_css:
+  - css/extra.css
 exclude_docs: |
   hooks.py
 validation:
