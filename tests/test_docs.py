@@ -131,3 +131,11 @@ def test_links_stay_inside_the_repository(doc):
         file = (path.parent / target.split("#")[0]).resolve()
         assert file.is_relative_to(ROOT), f"{doc}: {target} points outside the repository"
         assert file.exists(), f"{doc}: {target} does not exist"
+
+
+def test_every_scenario_key_has_a_description():
+    """The generated reference shows each key's description: a key added without one would be a blank row."""
+    from forcectl.docgen import scenario_keys
+
+    blank = sorted({k for k, _tag, info in scenario_keys() if not info.description and not k.endswith(".type")})
+    assert not blank, f"scenario keys without Field(description=...) in forcectl/scenario.py: {blank}"

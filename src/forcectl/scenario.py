@@ -56,7 +56,8 @@ def _positive(v: Vec, what: str = "value") -> Vec:
 
 class RobotSpec(_Strict):
     model: str = Field("a465_3dof", description="built-in robot name, or a robot parameter YAML / URDF path")
-    contact_frame: str | None = None
+    contact_frame: str | None = Field(None, description="frame whose origin is the contact point; default: the "
+                                                        "robot file's contact_frame")
     branch: str | None = Field(None, description="IK branch (e.g. elbow_up); default of the robot if omitted")
 
 
@@ -235,8 +236,8 @@ ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminat
 class ReferenceSpec(_Strict):
     t_i: float = Field(description="start of the path and of force control (s)")
     t_f: float = Field(description="end of the path (s)")
-    path: PathSpec
-    force: ForceSpec
+    path: PathSpec = Field(description="the desired contact-point path x_d(t) on the surface")
+    force: ForceSpec = Field(description="the desired normal force λ_d(t) (N)")
     path_tolerance: float = Field(1e-6, gt=0, description="largest |φ(x_d(t))| accepted over the whole reference, "
                                                           "checked at every control sample (m)")
 
@@ -252,11 +253,12 @@ class _HybridLawSpec(_Strict):
     given-velocity baselines (each subclass fixes ``type``)."""
 
     type: str
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
+    Lambda: Vec = Field(20.0, description="Λ: gain of the sliding surface (9) and of the observer (25) (1/s); a number "
+                                          "or one per joint")
+    K_R: Vec = Field(20.0, description="K_R: velocity-error feedback of (22) (N·m·s/rad); a number or one per joint")
+    k_f: float = Field(10.0, description="k_f: force-error integral feedback of (22) and (26)")
+    xi: Vec = Field(0.001, description="ξ: weight of ΔF in the reference velocity (9); a number or one per constraint")
+    beta: float = Field(10.0, description="β: constrained-position error gain of (9) (1/s); not given in the paper")
 
     _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
@@ -265,7 +267,7 @@ class HybridObserverSpec(_HybridLawSpec):
     """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
 
     type: Literal["hybrid_observer"] = "hybrid_observer"
-    k_d: float = 60.0
+    k_d: float = Field(60.0, description="k_d: observer gain of (25)–(26) (1/s); needs k_d·λ_min(H) > λ_max(K_R)")
 
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
@@ -356,8 +358,10 @@ class CompareSpec(_Strict):
     e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
     """
 
-    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1)
-    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict)
+    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1,
+                                              description="controller types to run, in order")
+    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict, description="controller type → "
+                                                            "parameters to use for it instead of the derived ones")
 
     @model_validator(mode="after")
     def _valid_overrides(self) -> "CompareSpec":
@@ -379,7 +383,8 @@ class RigidPlantSpec(_Strict):
     h: float = Field(1e-3, gt=0, description="integration step (s); must divide T")
     baumgarte: float = Field(50.0, gt=0, description="Baumgarte α (1/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class CompliantPlantSpec(_Strict):
@@ -394,7 +399,8 @@ class CompliantPlantSpec(_Strict):
     friction: float = Field(0.1, ge=0, description="tangential Coulomb friction coefficient μ")
     friction_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of μλ·v/√(v²+v_ε²) (m/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class MujocoPlantSpec(_Strict):
@@ -417,7 +423,7 @@ class MujocoPlantSpec(_Strict):
     friction_timeconst: float | None = Field(None, gt=0, description="solref time constant of the friction "
                                                                      "directions (s); default: timeconst (stiff "
                                                                      "stiction); larger regularises stick–slip")
-    integrator: Literal["implicitfast", "RK4"] = "implicitfast"
+    integrator: Literal["implicitfast", "RK4"] = Field("implicitfast", description="MuJoCo's integrator")
     stiffness: float | None = Field(None, gt=0, description="normal stiffness k (N/m) of a Kelvin–Voigt wall like the "
                                                             "compliant plant's (MuJoCo direct solref); default None: "
                                                             "the stiff wall of timeconst/dampratio/solimp")
@@ -513,8 +519,8 @@ class SensorsSpec(_Strict):
     """What the controller's measurements go through; absent = ideal sensors."""
 
     seed: int = Field(0, ge=0, description="seed of all sensor noise (same seed, same run)")
-    encoder: EncoderSpec = EncoderSpec()
-    force: ForceSensorSpec = ForceSensorSpec()
+    encoder: EncoderSpec = Field(EncoderSpec(), description="joint encoders")
+    force: ForceSensorSpec = Field(ForceSensorSpec(), description="the wrist force sensor")
 
 
 class ActuatorsSpec(_Strict):
@@ -534,13 +540,13 @@ class ActuatorsSpec(_Strict):
 class PerturbSpec(_Strict):
     """Random model error: each factor is multiplied by 1 + r·u, u ~ U(−1, 1) from ``seed``."""
 
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, description="seed of the random factors")
     mass: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link masses")
-    inertia: float = Field(0.0, ge=0, lt=1)
-    com: float = Field(0.0, ge=0, lt=1)
-    armature: float = Field(0.0, ge=0, lt=1)
-    damping: float = Field(0.0, ge=0, lt=1)
-    coulomb: float = Field(0.0, ge=0, lt=1)
+    inertia: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link inertias")
+    com: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the centre-of-mass levers")
+    armature: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the reflected motor inertias")
+    damping: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the viscous friction")
+    coulomb: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the Coulomb friction")
 
 
 class ModelScaleSpec(_Strict):
@@ -552,7 +558,7 @@ class ModelScaleSpec(_Strict):
     armature: Vec = Field(1.0, description="reflected motor inertias")
     damping: Vec = Field(1.0, description="viscous friction D")
     coulomb: Vec = Field(1.0, description="Coulomb friction")
-    perturb: PerturbSpec | None = None
+    perturb: PerturbSpec | None = Field(None, description="random factors on top of the scale factors; null = none")
 
     _pos = field_validator("mass", "inertia")(classmethod(lambda cls, v: _positive(v)))
     _nonneg = field_validator("com", "armature", "damping", "coulomb")(classmethod(lambda cls, v: _nonnegative(v)))
@@ -561,8 +567,8 @@ class ModelScaleSpec(_Strict):
 class ModelErrorSpec(_Strict):
     """The plant's and the controller's robot models, each scaled from the nominal one."""
 
-    plant: ModelScaleSpec = ModelScaleSpec()
-    controller: ModelScaleSpec = ModelScaleSpec()
+    plant: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the plant's (the true) model")
+    controller: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the controller's model")
 
 
 class ApproachSpec(_Strict):
@@ -582,8 +588,8 @@ class ApproachSpec(_Strict):
 
 class TimingSpec(_Strict):
     T: float = Field(0.007, gt=0, description="controller sample time (s)")
-    t_start: float
-    t_end: float
+    t_start: float = Field(description="start of the run (s)")
+    t_end: float = Field(description="end of the run (s)")
 
     @model_validator(mode="after")
     def _order(self) -> "TimingSpec":
@@ -605,27 +611,29 @@ class MetricsSpec(_Strict):
 
 
 class LimitsSpec(_Strict):
-    max_observation_error: float = Field(0.5, gt=0)
-    max_velocity: float = Field(20.0, gt=0)
-    max_drift: float = Field(0.01, gt=0)
-    max_force: float = Field(1e4, gt=0)
-    max_torque: float = Field(1e5, gt=0)
+    max_observation_error: float = Field(0.5, gt=0, description="the run stops as diverged when |z| exceeds this (rad)")
+    max_velocity: float = Field(20.0, gt=0, description="... when |q̇| or |q̇_o| exceeds this (rad/s)")
+    max_drift: float = Field(0.01, gt=0, description="... when |φ| exceeds this (m): drift on a rigid "
+                                                             "plant, penetration or separation on a compliant one")
+    max_force: float = Field(1e4, gt=0, description="... when |λ| exceeds this (N)")
+    max_torque: float = Field(1e5, gt=0, description="... when the commanded |τ| exceeds this (N·m)")
 
 
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
-    name: str = "scenario"
-    description: str = ""
-    robot: RobotSpec = RobotSpec()
-    surface: SurfaceSpec
-    reference: ReferenceSpec
-    controller: AnyControllerSpec = HybridObserverSpec()
-    plant: PlantSpec = RigidPlantSpec()
-    timing: TimingSpec
-    initial: InitialSpec = InitialSpec()
-    metrics: MetricsSpec = MetricsSpec()
-    limits: LimitsSpec = LimitsSpec()
+    name: str = Field("scenario", description="name of the scenario (default output folder runs/<name>)")
+    description: str = Field("", description="what the scenario is, in words")
+    robot: RobotSpec = Field(RobotSpec(), description="the robot model and its inverse-kinematics branch")
+    surface: SurfaceSpec = Field(description="the contact surface ψ(x), a signed distance")
+    reference: ReferenceSpec = Field(description="the desired path x_d(t) on the surface and force λ_d(t)")
+    controller: AnyControllerSpec = Field(HybridObserverSpec(), description="the controller and its gains "
+                                                                           "(hybrid_observer: the paper's)")
+    plant: PlantSpec = Field(RigidPlantSpec(), description="the simulated robot and contact")
+    timing: TimingSpec = Field(description="sample time and run interval")
+    initial: InitialSpec = Field(InitialSpec(), description="the controller's initial state")
+    metrics: MetricsSpec = Field(MetricsSpec(), description="how the run's metrics are computed")
+    limits: LimitsSpec = Field(LimitsSpec(), description="bounds past which a run is declared diverged")
     sensors: SensorsSpec | None = Field(None, description="encoder and force-sensor models; null = ideal")
     actuators: ActuatorsSpec | None = Field(None, description="torque saturation; null = none")
     model_error: ModelErrorSpec | None = Field(None, description="scale / perturb the plant's and controller's models")

@@ -187,7 +187,15 @@ def _surface_objects(mg, surface: dict[str, Any], centre: np.ndarray, extent: fl
         T = np.eye(4)
         T[:3, 3] = np.asarray(surface["center"], float)
         out.append(("surface_0", mg.Sphere(float(surface["radius"])), mat, T))
-    return out
+    elif kind == "cylinder":  # a finite piece of the infinite cylinder, centred on the path's projection
+        a = np.asarray(surface["axis"], float) / np.linalg.norm(surface["axis"])
+        p = np.asarray(surface["point"], float)
+        c = p + a * float(a @ (centre - p))
+        T = np.eye(4)
+        T[:3, :3] = pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), a).toRotationMatrix()  # meshcat: y
+        T[:3, 3] = c
+        out.append(("surface_0", mg.Cylinder(extent, float(surface["radius"])), mat, T))
+    return out  # a custom (plug-in) surface has no shape to draw: its path is still shown
 
 
 def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.ndarray, *,
