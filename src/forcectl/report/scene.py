@@ -292,7 +292,7 @@ def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.
         push = np.asarray(surface["normal"], float) / np.linalg.norm(surface["normal"])
     target = 0.5 * centre + 0.5 * np.array([0.0, 0.0, 0.5 * max(centre[2], 0.3)])
     side = np.cross(push, [0.0, 0.0, 1.0]) if np.linalg.norm(np.cross(push, [0, 0, 1])) > 0.1 else np.array([0, 1.0, 0])
-    eye = target + 0.45 * push + 1.0 * side / np.linalg.norm(side) + np.array([0.0, 0.0, 0.3])
+    eye = target + 0.4 * push + 0.85 * side / np.linalg.norm(side) + np.array([0.0, 0.0, 0.25])
     if not np.linalg.norm(push):
         eye = target + np.array([1.0, 0.8, 0.4])
     return SceneSpec(commands=commands, frames_t=[float(v) for v in times], objects=objects, arrows=arrows,
