@@ -116,9 +116,14 @@ def test_events_mark_saturation_spans_and_divergence():
 
 
 def test_diverged_run_gets_a_report_with_the_divergence(tmp_path):
+    from forcectl.errors import DivergenceError
+    from forcectl.experiment import run
+    from forcectl.scenario import load_scenario
+
     out = tmp_path / "gains"
-    assert main(["run", "a465-paper-gains", "--set", "timing.t_end=15.5", "--out", str(out), "-q", "--report"]) == 1
-    page = (out / REPORT_NAME).read_text(encoding="utf-8")
+    with pytest.raises(DivergenceError):  # the paper's literal gains on the A465 model (docs/method.md §6)
+        run(scenario=load_scenario("a465-paper-gains", ["timing.t_end=15.5"]), out=out, figures=False)
+    page = write_report(out).read_text(encoding="utf-8")
     assert "diverged at t = 15.1" in page
     kinds = [e["kind"] for e in run_events(load_run(out).result)]
     assert kinds[-1] == "diverged"
