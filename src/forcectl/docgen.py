@@ -148,7 +148,8 @@ def scenario_keys(model: type[BaseModel] | None = None, prefix: str = "") -> Ite
         from .scenario import Scenario
 
         model = Scenario
-    for name, info in model.model_fields.items():
+    for field, info in model.model_fields.items():
+        name = info.alias or field  # the key as written in YAML (e.g. ``class`` for ``class_``)
         key = f"{prefix}{name}"
         yield key, None, info
         models = _models_in(info.annotation)
@@ -164,7 +165,8 @@ def _cell(text: str) -> str:
 
 def _section_table(model: type[BaseModel], prefix: str) -> list[str]:
     rows = ["| key | type | default | unit | description |", "| --- | --- | --- | --- | --- |"]
-    for name, info in model.model_fields.items():
+    for field, info in model.model_fields.items():
+        name = info.alias or field
         cons = _constraints(info)
         tp = _type_name(info.annotation) + (f" ({cons})" if cons else "")
         rows.append(f"| `{prefix}{name}` | {_cell(tp)} | {_cell(_default(info))} | {_cell(unit_of(info))} | "
@@ -183,7 +185,8 @@ def scenario_reference() -> str:
     out.append("")
 
     def walk(model: type[BaseModel], prefix: str, depth: int) -> None:
-        for name, info in model.model_fields.items():
+        for field, info in model.model_fields.items():
+            name = info.alias or field
             models = _models_in(info.annotation)
             for sub in models:
                 tag = _tag(sub)
