@@ -160,7 +160,8 @@ def scenario_keys(model: type[BaseModel] | None = None, prefix: str = "") -> Ite
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
+    """Text for a Markdown table cell: no raw HTML (``runs/<name>`` stays text), no column breaks."""
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace("|", "\\|").replace("\n", " ")
 
 
 def _section_table(model: type[BaseModel], prefix: str) -> list[str]:
