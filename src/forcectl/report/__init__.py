@@ -243,12 +243,12 @@ def _status_badge(status: str, meta: dict[str, Any]) -> str:
 
 
 def _track(run: RunFolder, label: str, colour: Sequence[float] | None = None):
-    from ..robot import load_robot
+    from ..experiment import _robot
     from .plots import _desired_force, contact_force
     from .scene import RobotTrack
 
     sc = run.scenario
-    robot = load_robot(sc.robot.model, contact_frame=sc.robot.contact_frame)
+    robot = _robot(sc)  # as the run built it (contact frame, tool)
     r = run.result
     return RobotTrack(robot=robot, t=r.t, q=r["q"], x=r["x"], F=contact_force(r), Fd=_desired_force(r), label=label,
                       colour=colour)
