@@ -26,6 +26,7 @@ __all__ = [
     "apply_overrides",
     "scenario_to_yaml",
     "replace_plant",
+    "resolve_relative_paths",
 ]
 
 Vec = Union[float, list[float]]
@@ -55,10 +56,76 @@ def _positive(v: Vec, what: str = "value") -> Vec:
     return v
 
 
+class ToolSpec(_Strict):
+    """A tool on the robot: an operational frame at an offset from ``robot.contact_frame`` (robot.py)."""
+
+    translation: Vec3 = Field(description="offset of the tool's contact point from the contact frame's origin, in "
+                                          "the contact frame's axes (m)")
+    rpy: Vec3 = Field([0.0, 0.0, 0.0], description="rotation of the tool frame relative to the contact frame, "
+                                                   "roll-pitch-yaw (rad); the tool axis is the tool frame's z")
+    name: str = Field("tool", description="name of the added frame (must not exist in the URDF)")
+
+
 class RobotSpec(_Strict):
-    model: str = Field("a465_3dof", description="built-in robot name, or a robot parameter YAML / URDF path")
-    contact_frame: str | None = None
+    """The robot: a built-in or a robot parameter file (``load_robot`` in robot.py documents the file).
+
+    A relative ``model`` path is resolved against the folder of the scenario file that names it (or
+    the working directory for ``--set`` and in-memory scenarios) and stored absolute, so a saved
+    ``scenario.yaml`` runs from anywhere.
+    """
+
+    model: str = Field("a465_3dof", description="built-in robot (a465_3dof, ur5, panda; ur5 and panda need the "
+                                                "robots extra), or the path of a robot parameter YAML or of a "
+                                                "URDF (relative to the scenario file)")
+    contact_frame: str | None = Field(None, description="frame whose origin is the contact point (with tool: the "
+                                                        "frame the tool is on); default: the parameter file's")
+    tool: ToolSpec | None = Field(None, description="tool offset from contact_frame; default: the parameter "
+                                                    "file's tool (null there: none)")
     branch: str | None = Field(None, description="IK branch (e.g. elbow_up); default of the robot if omitted")
+    seed: list[float] | None = Field(None, description="joint configuration (rad) where the IK of the start pose "
+                                                       "begins; default: the branch's seed")
+    posture: list[float] | None = Field(None, description="n > 3: reference posture (rad) held in the null space "
+                                                          "of the tool task; default: the parameter file's posture, "
+                                                          "else the branch seed")
+
+    @field_validator("model")
+    @classmethod
+    def _resolve_model(cls, v: str) -> str:
+        return _resolve_robot_path(v, Path.cwd())
+
+
+def _builtin_robot_names() -> list[str]:
+    root = resources.files("forcectl") / "robots"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def _resolve_robot_path(value: str, base: Path) -> str:
+    """A built-in robot name as it is; a path made absolute against ``base`` (the scenario's folder)."""
+    if not value or value in _builtin_robot_names():
+        return value
+    p = Path(value).expanduser()
+    return str(p if p.is_absolute() else (base / p).resolve())
+
+
+class OrientationSpec(_Strict):
+    """What the joint reference of an arm with n > 3 joints holds besides the contact point
+    (redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
+
+    mode: Literal["auto", "constant", "normal", "none"] = Field(
+        "auto", description="constant: the tool orientation of the start pose held; normal: the tool axis held along "
+                            "the surface normal, into the surface (no spin about it); none: contact point and posture "
+                            "only; auto: constant for n >= 6, none for n < 6. n = 3 (the A465): the contact point only")
+    axis: Vec3 = Field([0.0, 0.0, 1.0], description="the tool axis in the contact frame's axes")
+    direction: Vec3 | None = Field(None, description="mode constant: world direction of the tool axis at the start "
+                                                     "pose (e.g. [0, 0, -1]: pointing down); default as the posture "
+                                                     "puts it")
+
+    @field_validator("axis", "direction")
+    @classmethod
+    def _nonzero(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("must be a non-zero vector")
+        return v
 
 
 class PlaneSpec(_Strict):
@@ -236,10 +303,12 @@ ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminat
 class ReferenceSpec(_Strict):
     t_i: float = Field(description="start of the path and of force control (s)")
     t_f: float = Field(description="end of the path (s)")
-    path: PathSpec
-    force: ForceSpec
+    path: PathSpec = Field(description="the desired contact-point path x_d(t) on the surface")
+    force: ForceSpec = Field(description="the desired normal force λ_d(t) (N)")
     path_tolerance: float = Field(1e-6, gt=0, description="largest |φ(x_d(t))| accepted over the whole reference, "
                                                           "checked at every control sample (m)")
+    orientation: OrientationSpec = Field(default_factory=OrientationSpec,
+                                         description="tool orientation and posture of an arm with n > 3 joints")
 
     @model_validator(mode="after")
     def _order(self) -> "ReferenceSpec":
@@ -253,11 +322,12 @@ class _HybridLawSpec(_Strict):
     given-velocity baselines (each subclass fixes ``type``)."""
 
     type: str
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
+    Lambda: Vec = Field(20.0, description="Λ: gain of the sliding surface (9) and of the observer (25) (1/s); a number "
+                                          "or one per joint")
+    K_R: Vec = Field(20.0, description="K_R: velocity-error feedback of (22) (N·m·s/rad); a number or one per joint")
+    k_f: float = Field(10.0, description="k_f: force-error integral feedback of (22) and (26)")
+    xi: Vec = Field(0.001, description="ξ: weight of ΔF in the reference velocity (9); a number or one per constraint")
+    beta: float = Field(10.0, description="β: constrained-position error gain of (9) (1/s); not given in the paper")
 
     _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
@@ -266,7 +336,7 @@ class HybridObserverSpec(_HybridLawSpec):
     """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
 
     type: Literal["hybrid_observer"] = "hybrid_observer"
-    k_d: float = 60.0
+    k_d: float = Field(60.0, description="k_d: observer gain of (25)–(26) (1/s); needs k_d·λ_min(H) > λ_max(K_R)")
 
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
@@ -357,8 +427,10 @@ class CompareSpec(_Strict):
     e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
     """
 
-    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1)
-    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict)
+    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1,
+                                              description="controller types to run, in order")
+    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict, description="controller type → "
+                                                            "parameters to use for it instead of the derived ones")
 
     @model_validator(mode="after")
     def _valid_overrides(self) -> "CompareSpec":
@@ -380,7 +452,8 @@ class RigidPlantSpec(_Strict):
     h: float = Field(1e-3, gt=0, description="integration step (s); must divide T")
     baumgarte: float = Field(50.0, gt=0, description="Baumgarte α (1/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class CompliantPlantSpec(_Strict):
@@ -395,7 +468,8 @@ class CompliantPlantSpec(_Strict):
     friction: float = Field(0.1, ge=0, description="tangential Coulomb friction coefficient μ")
     friction_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of μλ·v/√(v²+v_ε²) (m/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class MujocoPlantSpec(_Strict):
@@ -418,7 +492,7 @@ class MujocoPlantSpec(_Strict):
     friction_timeconst: float | None = Field(None, gt=0, description="solref time constant of the friction "
                                                                      "directions (s); default: timeconst (stiff "
                                                                      "stiction); larger regularises stick–slip")
-    integrator: Literal["implicitfast", "RK4"] = "implicitfast"
+    integrator: Literal["implicitfast", "RK4"] = Field("implicitfast", description="MuJoCo's integrator")
     stiffness: float | None = Field(None, gt=0, description="normal stiffness k (N/m) of a Kelvin–Voigt wall like the "
                                                             "compliant plant's (MuJoCo direct solref); default None: "
                                                             "the stiff wall of timeconst/dampratio/solimp")
@@ -514,8 +588,8 @@ class SensorsSpec(_Strict):
     """What the controller's measurements go through; absent = ideal sensors."""
 
     seed: int = Field(0, ge=0, description="seed of all sensor noise (same seed, same run)")
-    encoder: EncoderSpec = EncoderSpec()
-    force: ForceSensorSpec = ForceSensorSpec()
+    encoder: EncoderSpec = Field(EncoderSpec(), description="joint encoders")
+    force: ForceSensorSpec = Field(ForceSensorSpec(), description="the wrist force sensor")
 
 
 class ActuatorsSpec(_Strict):
@@ -535,13 +609,13 @@ class ActuatorsSpec(_Strict):
 class PerturbSpec(_Strict):
     """Random model error: each factor is multiplied by 1 + r·u, u ~ U(−1, 1) from ``seed``."""
 
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, description="seed of the random factors")
     mass: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link masses")
-    inertia: float = Field(0.0, ge=0, lt=1)
-    com: float = Field(0.0, ge=0, lt=1)
-    armature: float = Field(0.0, ge=0, lt=1)
-    damping: float = Field(0.0, ge=0, lt=1)
-    coulomb: float = Field(0.0, ge=0, lt=1)
+    inertia: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link inertias")
+    com: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the centre-of-mass levers")
+    armature: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the reflected motor inertias")
+    damping: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the viscous friction")
+    coulomb: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the Coulomb friction")
 
 
 class ModelScaleSpec(_Strict):
@@ -553,7 +627,7 @@ class ModelScaleSpec(_Strict):
     armature: Vec = Field(1.0, description="reflected motor inertias")
     damping: Vec = Field(1.0, description="viscous friction D")
     coulomb: Vec = Field(1.0, description="Coulomb friction")
-    perturb: PerturbSpec | None = None
+    perturb: PerturbSpec | None = Field(None, description="random factors on top of the scale factors; null = none")
 
     _pos = field_validator("mass", "inertia")(classmethod(lambda cls, v: _positive(v)))
     _nonneg = field_validator("com", "armature", "damping", "coulomb")(classmethod(lambda cls, v: _nonnegative(v)))
@@ -562,8 +636,8 @@ class ModelScaleSpec(_Strict):
 class ModelErrorSpec(_Strict):
     """The plant's and the controller's robot models, each scaled from the nominal one."""
 
-    plant: ModelScaleSpec = ModelScaleSpec()
-    controller: ModelScaleSpec = ModelScaleSpec()
+    plant: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the plant's (the true) model")
+    controller: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the controller's model")
 
 
 class ApproachSpec(_Strict):
@@ -589,8 +663,8 @@ MAX_SAMPLES = 100_000_000
 
 class TimingSpec(_Strict):
     T: float = Field(0.007, gt=0, description="controller sample time (s)")
-    t_start: float
-    t_end: float
+    t_start: float = Field(description="start of the run (s)")
+    t_end: float = Field(description="end of the run (s)")
 
     @model_validator(mode="after")
     def _order(self) -> "TimingSpec":
@@ -616,27 +690,29 @@ class MetricsSpec(_Strict):
 
 
 class LimitsSpec(_Strict):
-    max_observation_error: float = Field(0.5, gt=0)
-    max_velocity: float = Field(20.0, gt=0)
-    max_drift: float = Field(0.01, gt=0)
-    max_force: float = Field(1e4, gt=0)
-    max_torque: float = Field(1e5, gt=0)
+    max_observation_error: float = Field(0.5, gt=0, description="the run stops as diverged when |z| exceeds this (rad)")
+    max_velocity: float = Field(20.0, gt=0, description="... when |q̇| or |q̇_o| exceeds this (rad/s)")
+    max_drift: float = Field(0.01, gt=0, description="... when |φ| exceeds this (m): drift on a rigid "
+                                                             "plant, penetration or separation on a compliant one")
+    max_force: float = Field(1e4, gt=0, description="... when |λ| exceeds this (N)")
+    max_torque: float = Field(1e5, gt=0, description="... when the commanded |τ| exceeds this (N·m)")
 
 
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
-    name: str = Field("scenario", description="names the run folder runs/<name>: no path separators, no '..'")
-    description: str = ""
-    robot: RobotSpec = RobotSpec()
-    surface: SurfaceSpec
-    reference: ReferenceSpec
-    controller: AnyControllerSpec = HybridObserverSpec()
-    plant: PlantSpec = RigidPlantSpec()
-    timing: TimingSpec
-    initial: InitialSpec = InitialSpec()
-    metrics: MetricsSpec = MetricsSpec()
-    limits: LimitsSpec = LimitsSpec()
+    name: str = Field("scenario", description="name of the scenario (default output folder runs/<name>): no path separators, no '..'")
+    description: str = Field("", description="what the scenario is, in words")
+    robot: RobotSpec = Field(RobotSpec(), description="the robot model and its inverse-kinematics branch")
+    surface: SurfaceSpec = Field(description="the contact surface ψ(x), a signed distance")
+    reference: ReferenceSpec = Field(description="the desired path x_d(t) on the surface and force λ_d(t)")
+    controller: AnyControllerSpec = Field(HybridObserverSpec(), description="the controller and its gains "
+                                                                           "(hybrid_observer: the paper's)")
+    plant: PlantSpec = Field(RigidPlantSpec(), description="the simulated robot and contact")
+    timing: TimingSpec = Field(description="sample time and run interval")
+    initial: InitialSpec = Field(InitialSpec(), description="the controller's initial state")
+    metrics: MetricsSpec = Field(MetricsSpec(), description="how the run's metrics are computed")
+    limits: LimitsSpec = Field(LimitsSpec(), description="bounds past which a run is declared diverged")
     sensors: SensorsSpec | None = Field(None, description="encoder and force-sensor models; null = ideal")
     actuators: ActuatorsSpec | None = Field(None, description="torque saturation; null = none")
     model_error: ModelErrorSpec | None = Field(None, description="scale / perturb the plant's and controller's models")
@@ -655,6 +731,12 @@ class Scenario(_Strict):
         if len(v) > 200:
             raise ValueError(f"longer than 200 characters ({len(v)})")
         return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _robot_default_gains(cls, data: Any) -> Any:
+        """Controller gains the scenario does not set come from the robot parameter file's ``gains``."""
+        return _with_robot_gains(data)
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
@@ -723,6 +805,49 @@ class Scenario(_Strict):
 
     def to_yaml(self) -> str:
         return scenario_to_yaml(self.to_dict())
+
+
+#: the controller keys a robot parameter file's ``gains`` may fill, per controller type
+_GAIN_KEYS = {"hybrid_observer": ("Lambda", "K_R", "k_d", "k_f", "xi", "beta")}
+for _t in ("full_state", "backward_difference", "dirty_derivative"):
+    _GAIN_KEYS[_t] = ("Lambda", "K_R", "k_f", "xi", "beta")
+
+
+def _with_robot_gains(data: Any) -> Any:
+    """``data`` with the robot's suggested gains in the controller keys it leaves unset.
+
+    The gains come from the ``gains`` entry of the robot parameter file (``robot.model``); a
+    robot that cannot be read is left for :func:`forcectl.experiment.build` to report.
+    """
+    if not isinstance(data, dict):
+        return data
+    robot = data.get("robot", {})
+    model = robot.get("model", "a465_3dof") if isinstance(robot, dict) else getattr(robot, "model", "a465_3dof")
+    ctrl = data.get("controller", {})
+    if not isinstance(ctrl, dict) or not isinstance(model, str):
+        return data
+    keys = _GAIN_KEYS.get(str(ctrl.get("type", "hybrid_observer")), ())
+    if not keys or all(k in ctrl for k in keys):
+        return data
+    gains = _robot_gains(_resolve_robot_path(model, Path.cwd()))
+    fill = {k: gains[k] for k in keys if k in gains and k not in ctrl}
+    if not fill:
+        return data
+    return {**data, "controller": {**ctrl, **fill}}
+
+
+def _robot_gains(model: str) -> dict[str, Any]:
+    try:
+        if model in _builtin_robot_names():
+            text = (resources.files("forcectl") / "robots" / f"{model}.yaml").read_text()
+        elif model.lower().endswith((".yaml", ".yml")) and Path(model).is_file():
+            text = Path(model).read_text()
+        else:
+            return {}
+        gains = (yaml.safe_load(text) or {}).get("gains") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return {}
+    return gains if isinstance(gains, dict) else {}
 
 
 def scenario_to_yaml(d: dict[str, Any]) -> str:
@@ -832,9 +957,19 @@ def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scena
                                       f"(built-ins: {', '.join(builtin_scenarios())})")])
         text, source = _read_text(p, "scenario", lambda m: ScenarioError([("", m)])), str(p)
     data = _load_yaml(text, source)
+    if s not in builtin_scenarios():
+        data = resolve_relative_paths(data, Path(s).resolve().parent)
     if overrides:
         data = apply_overrides(data, overrides)
     return Scenario.from_dict(data, source)
+
+
+def resolve_relative_paths(data: Any, base: Path) -> Any:
+    """``data`` with its file paths (``robot.model``) made absolute against ``base``, the folder of the
+    scenario file they appear in (a built-in robot name stays a name)."""
+    if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
+        data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    return data
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
