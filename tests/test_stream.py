@@ -121,3 +121,73 @@ def test_signal_stops_the_run_and_keeps_everything(tmp_path, sig, code):
     assert (out / "scenario.yaml").is_file() and (out / "fig2.png").stat().st_size > 10_000
     assert not list(out.glob(".*tmp-*"))
     assert "status" in stdout and "interrupted" in stdout
+
+
+def _signal_when(path_glob_dir: Path, glob: str, sig=signal.SIGINT, timeout: float = 300.0):
+    """A thread that sends ``sig`` to this process once a file matching ``glob`` appears."""
+    import threading
+
+    def watch():
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if path_glob_dir.exists() and list(path_glob_dir.glob(glob)):
+                os.kill(os.getpid(), sig)
+                return
+            time.sleep(0.02)
+
+    th = threading.Thread(target=watch, daemon=True)
+    th.start()
+    return th
+
+
+def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, monkeypatch, capsys):
+    from forcectl.cli import main
+
+    monkeypatch.setattr(loop, "CHUNK_ROWS", 200)
+    out = tmp_path / "cmp"
+    # the first controller runs to the end (2 s); the second is stopped once its first chunk is on disk
+    th = _signal_when(out / "backward_difference", ".timeseries.tmp-*.csv")
+    code = main(["compare", "a465-paper", "--controllers", "full_state,backward_difference", "--set",
+                 "timing.t_end=25", "--out", str(out), "-q"])
+    th.join(1)
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert "Traceback" not in err and "interrupted by SIGINT" in err
+    import csv
+
+    with open(out / "compare.csv") as f:
+        rows = {r["controller"]: r for r in csv.DictReader(f)}
+    assert rows["full_state"]["status"] == "ok"
+    assert rows["backward_difference"]["status"] == "interrupted"
+    doc = json.loads((out / "backward_difference" / "metrics.json").read_text())
+    assert doc["meta"]["status"] == "interrupted"
+    assert len(Result.from_csv(out / "backward_difference" / "timeseries.csv").t) >= 200
+    assert (out / "compare_force_error.png").stat().st_size > 10_000
+
+
+def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsys):
+    from forcectl import gain_map as gm_mod
+    from forcectl.cli import main
+
+    real = gm_mod.simulate_cell
+    calls = []
+
+    def cell_then_signal(task):  # the signal arrives while the second cell runs
+        calls.append(task)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(task)
+
+    monkeypatch.setattr(gm_mod, "simulate_cell", cell_then_signal)
+    out = tmp_path / "map"
+    code = main(["gains", "map", "a465-paper", "--grid", "K_R=20", "--grid", "k_d=60,80,100", "--t-end", "15.5",
+                 "--jobs", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 143, err
+    import csv
+
+    with open(out / "gains_map.csv") as f:
+        status = [r["status"] for r in csv.DictReader(f)]
+    assert status[0] in ("converged", "bounded") and status[1:] == ["interrupted", "interrupted"]
+    assert len(calls) == 2  # the third cell was never started
+    assert "1 of 3 cells finished" in err

@@ -58,11 +58,12 @@ def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | Non
     n = max(1, min(n, len(tasks) or 1))
     if n == 1:
         out: list[Any] = []
-        for t in tasks:
-            if interrupt.received is not None:  # SIGINT / SIGTERM: the remaining tasks are not run (None)
-                out.append(None)
-                continue
-            out.append(fn(t))
+        with interrupt.deferred():  # a signal stops the running cell at its next sample (partial, marked)
+            for t in tasks:
+                if interrupt.received is not None:  # SIGINT / SIGTERM: the remaining tasks are not run (None)
+                    out.append(None)
+                    continue
+                out.append(fn(t))
         return out
     # interruption: the workers record a signal and their runs stop at the next sample (interrupt.worker_init);
     # here pending tasks are cancelled (None) and the signal is passed on to the workers
