@@ -505,6 +505,42 @@ class LimitsSpec(_Strict):
     max_torque: float = Field(1e5, gt=0)
 
 
+class ContactLossSpec(_Strict):
+    """Loss of contact in force control: λ_meas below ``threshold`` for ``duration``."""
+
+    threshold: float = Field(gt=0, description="normal force (N) below which the tool counts as off the surface")
+    duration: float = Field(ge=0, description="how long (s) λ_meas may stay below the threshold in force control")
+
+
+class WorkspaceSpec(_Strict):
+    """An axis-aligned box (world frame, m) the contact point x(q_meas) must stay in."""
+
+    min: Vec3 = Field(description="lower corner [x, y, z] (m)")
+    max: Vec3 = Field(description="upper corner [x, y, z] (m)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "WorkspaceSpec":
+        if any(not (a < b) for a, b in zip(self.min, self.max)):
+            raise FieldProblem("max", f"every entry of max {self.max} must exceed min {self.min}")
+        return self
+
+
+class SafetySpec(_Strict):
+    """Safety supervisor of ``forcectl deploy`` (hardware/safety.py); null limits are off."""
+
+    action: Literal["brake"] = Field("brake", description="on a trip: do not send the command, brake the robot "
+                                                          "(its safe mode: zero-velocity hold) and end the run")
+    torque_limit: Vec | None = Field(None, description="|tau_i| allowed (N m), one for all joints or per joint")
+    torque_rate_limit: Vec | None = Field(None, description="|tau_k - tau_k-1|/T allowed (N m/s)")
+    max_normal_force: float | None = Field(None, gt=0, description="largest measured normal force lambda_meas (N)")
+    contact_loss: ContactLossSpec | None = Field(None, description="trip on loss of contact while in force control")
+    workspace: WorkspaceSpec | None = Field(None, description="box the contact point must stay in")
+    watchdog: float | None = Field(None, gt=0, description="longest compute time of one controller update (s)")
+
+    _pos = field_validator("torque_limit", "torque_rate_limit")(
+        classmethod(lambda cls, v: v if v is None else _positive(v)))
+
+
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
@@ -525,6 +561,7 @@ class Scenario(_Strict):
     approach: ApproachSpec | None = Field(None, description="free-space approach from a home pose before t_i")
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
+    safety: SafetySpec | None = Field(None, description="safety supervisor of `forcectl deploy` (hardware/safety.py)")
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":

@@ -1,0 +1,177 @@
+"""The forcectl robot wire protocol, version 1: struct-packed binary datagrams over UDP.
+
+Every datagram is one message: a 28-byte header and a payload, all little-endian::
+
+    header  <4s B B H I d d>   magic b"FCTL" | version (1) | type | flags | seq (uint32) |
+                               t (float64, the robot's time of the sample, s) |
+                               stamp (float64, the sender's time.monotonic() when sent, s)
+
+=====  ==========  =========  ==============================================================
+type   name        direction  payload
+=====  ==========  =========  ==============================================================
+1      HELLO       C → S      empty: start a session (the robot restarts from the scenario's
+                              initial state)
+2      WELCOME     S → C      <H H d d d B H 16s 64s> n, m, T, t_start, deadline, lockstep,
+                              max_misses, scenario digest (ASCII), robot name (UTF-8, NUL-padded)
+3      MEAS        S → C      seq = k, t = t_k; <I I> status bits, late commands so far; then
+                              float64 arrays q[n], λ_meas[m], F_meas[3], τ_applied_prev[n],
+                              τ_cmd_prev[n]; with flag HAS_TRUTH the simulator's truth:
+                              q[n], q̇[n], λ[m], φ[m], x[3], F[3], drift
+4      CMD         C → S      seq = the measurement answered, t = its t_k; float64 τ[n] (N·m)
+5      BRAKE       C → S      UTF-8 reason: enter the safe mode now
+6      BYE         C ↔ S      UTF-8 reason: the session ends (the robot brakes)
+7      SAFE        S → C      UTF-8 reason: the robot entered its safe mode
+8      PING        C → S      empty; answered at once by PONG with the same seq and stamp
+9      PONG        S → C      echo of PING (round-trip latency)
+=====  ==========  =========  ==============================================================
+
+A receiver drops datagrams with another magic or version, or a size that does not match n and m
+(counted as malformed). Sequence numbers wrap at 2³²; a session is far shorter.
+"""
+from __future__ import annotations
+
+import enum
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..plants.base import PlantState
+from .interface import RobotInfo, RobotMeasurement, Status
+
+__all__ = ["VERSION", "MAGIC", "MsgType", "HEADER", "ProtocolError", "Header", "pack_header", "unpack_header",
+           "pack_welcome", "unpack_welcome", "pack_measurement", "unpack_measurement", "pack_command",
+           "unpack_command", "pack_text", "unpack_text", "HAS_TRUTH"]
+
+VERSION = 1
+MAGIC = b"FCTL"
+HEADER = struct.Struct("<4sBBHIdd")
+_WELCOME = struct.Struct("<HHdddBH16s64s")
+_MEAS_HEAD = struct.Struct("<II")
+#: header flag of MEAS: the simulator's truth follows the measurement
+HAS_TRUTH = 1
+
+
+class MsgType(enum.IntEnum):
+    HELLO = 1
+    WELCOME = 2
+    MEAS = 3
+    CMD = 4
+    BRAKE = 5
+    BYE = 6
+    SAFE = 7
+    PING = 8
+    PONG = 9
+
+
+class ProtocolError(ValueError):
+    """A datagram that is not a valid message of this protocol version."""
+
+
+@dataclass(frozen=True)
+class Header:
+    type: MsgType
+    flags: int
+    seq: int
+    t: float
+    stamp: float
+
+
+def pack_header(kind: MsgType, seq: int = 0, t: float = 0.0, stamp: float = 0.0, flags: int = 0) -> bytes:
+    return HEADER.pack(MAGIC, VERSION, int(kind), flags, seq & 0xFFFFFFFF, t, stamp)
+
+
+def unpack_header(data: bytes) -> tuple[Header, memoryview]:
+    """The header and the payload of a datagram.
+
+    Raises
+    ------
+    ProtocolError
+        Too short, wrong magic, another version or an unknown type.
+    """
+    if len(data) < HEADER.size:
+        raise ProtocolError(f"datagram of {len(data)} bytes is shorter than the {HEADER.size}-byte header")
+    magic, version, kind, flags, seq, t, stamp = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise ProtocolError(f"bad magic {magic!r}")
+    if version != VERSION:
+        raise ProtocolError(f"protocol version {version}, this end speaks {VERSION}")
+    try:
+        mt = MsgType(kind)
+    except ValueError:
+        raise ProtocolError(f"unknown message type {kind}") from None
+    return Header(mt, flags, seq, t, stamp), memoryview(data)[HEADER.size:]
+
+
+def pack_welcome(info: RobotInfo, stamp: float) -> bytes:
+    body = _WELCOME.pack(info.n, info.m, info.T, info.t_start, info.deadline, int(info.lockstep), info.max_misses,
+                         info.scenario_digest.encode("ascii")[:16], info.name.encode("utf-8")[:64])
+    return pack_header(MsgType.WELCOME, stamp=stamp) + body
+
+
+def unpack_welcome(payload: memoryview) -> RobotInfo:
+    if len(payload) != _WELCOME.size:
+        raise ProtocolError(f"WELCOME payload of {len(payload)} bytes, expected {_WELCOME.size}")
+    n, m, T, t0, dl, ls, mm, dg, name = _WELCOME.unpack(payload)
+    return RobotInfo(n=n, m=m, T=T, t_start=t0, deadline=dl, lockstep=bool(ls), max_misses=mm,
+                     scenario_digest=dg.rstrip(b"\0").decode("ascii", "replace"),
+                     name=name.rstrip(b"\0").decode("utf-8", "replace"))
+
+
+def _meas_size(n: int, m: int, truth: bool) -> int:
+    base = _MEAS_HEAD.size + 8 * (n + m + 3 + 2 * n)
+    return base + (8 * (2 * n + 2 * m + 7) if truth else 0)
+
+
+def pack_measurement(meas: RobotMeasurement, stamp: float, truth: bool = True) -> bytes:
+    tr = meas.truth if truth else None
+    parts = [meas.q, meas.force, meas.force_vector, meas.tau_applied_prev, meas.tau_cmd_prev]
+    if tr is not None:
+        drift = tr.extra.get("drift", np.nan)
+        parts += [tr.q, tr.qdot, tr.lam, tr.phi, tr.x, tr.force, np.array([drift], float)]
+    arr = np.concatenate([np.asarray(p, dtype="<f8").reshape(-1) for p in parts])
+    head = pack_header(MsgType.MEAS, meas.seq, meas.t, stamp, HAS_TRUTH if tr is not None else 0)
+    return head + _MEAS_HEAD.pack(int(meas.status), meas.late_total) + arr.tobytes()
+
+
+def unpack_measurement(h: Header, payload: memoryview, n: int, m: int) -> RobotMeasurement:
+    truth = bool(h.flags & HAS_TRUTH)
+    size = _meas_size(n, m, truth)
+    if len(payload) != size:
+        raise ProtocolError(f"MEAS payload of {len(payload)} bytes, expected {size} for n = {n}, m = {m}")
+    status, late = _MEAS_HEAD.unpack_from(payload)
+    a = np.frombuffer(payload, dtype="<f8", offset=_MEAS_HEAD.size).astype(float)
+    i = 0
+
+    def take(k: int) -> np.ndarray:
+        nonlocal i
+        out = a[i:i + k]
+        i += k
+        return out
+
+    q, lam, fv, ta, tc = take(n), take(m), take(3), take(n), take(n)
+    st = None
+    if truth:
+        tq, tqd, tl, tp, tx, tf, drift = take(n), take(n), take(m), take(m), take(3), take(3), take(1)
+        extra = {} if np.isnan(drift[0]) else {"drift": float(drift[0])}
+        st = PlantState(t=h.t, q=tq, qdot=tqd, lam=tl, phi=tp, x=tx, force=tf, extra=extra)
+    return RobotMeasurement(seq=h.seq, t=h.t, q=q, force=lam, force_vector=fv, status=Status(status),
+                            tau_applied_prev=ta, tau_cmd_prev=tc, late_total=late, truth=st)
+
+
+def pack_command(seq: int, t: float, tau: np.ndarray, stamp: float) -> bytes:
+    return pack_header(MsgType.CMD, seq, t, stamp) + np.asarray(tau, dtype="<f8").tobytes()
+
+
+def unpack_command(payload: memoryview, n: int) -> np.ndarray:
+    if len(payload) != 8 * n:
+        raise ProtocolError(f"CMD payload of {len(payload)} bytes, expected {8 * n} for n = {n}")
+    return np.frombuffer(payload, dtype="<f8").astype(float)
+
+
+def pack_text(kind: MsgType, text: str, stamp: float, seq: int = 0, t: float = 0.0) -> bytes:
+    return pack_header(kind, seq, t, stamp) + text.encode("utf-8")[:1024]
+
+
+def unpack_text(payload: memoryview) -> str:
+    return bytes(payload).decode("utf-8", "replace")

@@ -1,0 +1,369 @@
+"""The controller against a robot: wire protocol, safety rules, lockstep and real-time equivalence, faults.
+
+Real processes: every robot here is a ``forcectl serve`` subprocess on loopback (started together
+by one fixture, so that their start-up overlaps). No assertion depends on how fast the machine is:
+real-time runs are compared with the offline run only up to the first sample the robot reports it
+did not apply a command for (or whose measurement was lost), and fault runs assert how they ended
+and what was written, not timings (those are in benchmarks/realtime.py).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcectl.experiment import run
+from forcectl.hardware import protocol as P
+from forcectl.hardware.deploy import Stall, deploy
+from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
+from forcectl.hardware.safety import SafetySupervisor
+from forcectl.plants.base import PlantState
+from forcectl.robot import load_robot
+from forcectl.scenario import SafetySpec, load_scenario
+
+#: the paper's scenario, shortened (lockstep runs at the paper's T)
+LOCK = ["timing.t_end=15.5"]
+#: a real-time test scenario: T = 14 ms (h = 2 ms) leaves room on a loaded machine; 0.5 s
+RT = ["timing.T=0.014", "plant.h=0.002", "timing.t_end=15.5"]
+FORCECTL = [sys.executable, "-m", "forcectl"]
+
+SERVERS = {
+    "lockstep": (LOCK, ["--lockstep"]),
+    "realtime": (RT, ["--deadline-ms", "12", "--max-misses", "50"]),
+    "drop1": (RT, ["--deadline-ms", "12", "--max-misses", "50", "--drop", "0.01", "--impair-seed", "3"]),
+    "drop10": (RT, ["--deadline-ms", "12", "--max-misses", "50", "--drop", "0.10", "--impair-seed", "1"]),
+    "delay": (RT, ["--deadline-ms", "12", "--max-misses", "50", "--delay-ms", "30", "--delay-fraction", "0.2"]),
+    "killed": (RT, ["--deadline-ms", "12", "--max-misses", "50"]),
+    "client": (["timing.T=0.014", "plant.h=0.002", "timing.t_end=25"], ["--deadline-ms", "12", "--max-misses", "5",
+                                                                         "--once"]),
+    "stall": (RT, ["--deadline-ms", "12", "--max-misses", "5"]),
+}
+
+
+def _sets(items):
+    return [a for s in items for a in ("--set", s)]
+
+
+class Server:
+    def __init__(self, name: str, tmp: Path) -> None:
+        sets, extra = SERVERS[name]
+        self.name = name
+        self.log = tmp / f"{name}-robot.csv"
+        self.err = open(tmp / f"{name}-serve.err", "w+")
+        self.proc = subprocess.Popen(FORCECTL + ["serve", "a465-paper", "--port", "0", "--log", str(self.log)]
+                                     + _sets(sets) + extra, stdout=subprocess.PIPE, stderr=self.err, text=True)
+        self.port: int | None = None
+
+    @property
+    def url(self) -> str:
+        if self.port is None:
+            line = self.proc.stdout.readline()  # "listening on udp://127.0.0.1:PORT"
+            assert "listening on udp://" in line, line
+            self.port = int(line.rsplit(":", 1)[1])
+        return f"udp://127.0.0.1:{self.port}"
+
+    def stderr(self) -> str:
+        self.err.flush()
+        self.err.seek(0)
+        return self.err.read()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def servers(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("servers")
+    started = {name: Server(name, tmp) for name in SERVERS}
+    yield started
+    for s in started.values():
+        s.stop()
+
+
+def _offline(sets):
+    return run(scenario=load_scenario("a465-paper", sets), figures=False)
+
+
+# ---------------------------------------------------------------------- wire protocol
+def test_protocol_round_trip_is_exact():
+    rng = np.random.default_rng(0)
+    n, m = 3, 1
+    tr = PlantState(t=15.007, q=rng.normal(size=n), qdot=rng.normal(size=n), lam=rng.normal(size=m),
+                    phi=rng.normal(size=m), x=rng.normal(size=3), force=rng.normal(size=3), extra={"drift": 1e-9})
+    meas = RobotMeasurement(seq=7, t=15.049, q=rng.normal(size=n), force=rng.normal(size=m),
+                            force_vector=rng.normal(size=3), status=Status.CMD_APPLIED | Status.SATURATED,
+                            tau_applied_prev=rng.normal(size=n), tau_cmd_prev=rng.normal(size=n), late_total=4,
+                            truth=tr)
+    data = P.pack_measurement(meas, stamp=123.5)
+    assert len(data) == P.HEADER.size + 8 + 8 * (n + m + 3 + 2 * n) + 8 * (2 * n + 2 * m + 7)
+    h, payload = P.unpack_header(data)
+    assert (h.type, h.seq, h.t, h.stamp, h.flags) == (P.MsgType.MEAS, 7, 15.049, 123.5, P.HAS_TRUTH)
+    back = P.unpack_measurement(h, payload, n, m)
+    for name in ("q", "force", "force_vector", "tau_applied_prev", "tau_cmd_prev"):
+        assert np.array_equal(getattr(back, name), getattr(meas, name)), name  # bit for bit
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(back.truth, name), getattr(tr, name)), name
+    assert back.truth.extra == {"drift": 1e-9}
+    assert back.status == Status.CMD_APPLIED | Status.SATURATED and back.late_total == 4
+    tau = rng.normal(size=n)
+    h, payload = P.unpack_header(P.pack_command(9, 15.063, tau, 1.0))
+    assert h.type == P.MsgType.CMD and h.seq == 9 and np.array_equal(P.unpack_command(payload, n), tau)
+    info = RobotInfo(n=3, m=1, T=0.007, t_start=15.0, deadline=0.0035, lockstep=True, name="r", max_misses=5,
+                     scenario_digest="0123456789abcdef")
+    h, payload = P.unpack_header(P.pack_welcome(info, 0.0))
+    assert P.unpack_welcome(payload) == info
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: b"XXXX" + d[4:], "bad magic"),
+    (lambda d: d[:4] + bytes([2]) + d[5:], "protocol version 2"),
+    (lambda d: d[:5] + bytes([99]) + d[6:], "unknown message type"),
+    (lambda d: d[:10], "shorter than"),
+])
+def test_protocol_rejects_foreign_datagrams(mutate, message):
+    data = P.pack_command(1, 0.0, np.zeros(3), 0.0)
+    with pytest.raises(P.ProtocolError, match=message):
+        P.unpack_header(mutate(data))
+    h, payload = P.unpack_header(data)
+    with pytest.raises(P.ProtocolError, match="expected 32"):
+        P.unpack_command(payload[:-8], 4)
+
+
+# ---------------------------------------------------------------------- safety rules, one by one
+@pytest.fixture(scope="module")
+def robot_model():
+    return load_robot("a465_3dof")
+
+
+def _sup(robot_model, **spec):
+    return SafetySupervisor(SafetySpec(**spec), n=3, T=0.01, robot=robot_model, t_force=15.0)
+
+
+def test_each_safety_rule_trips_when_provoked_and_not_before(robot_model):
+    q = np.array([0.1, 0.4, 0.8])
+    q2 = q + [0.0, 0.0, 0.05]
+    x0, x2 = robot_model.contact_point(q), robot_model.contact_point(q2)
+    hi, lo = (q, q2) if x0[2] > x2[2] else (q2, q)
+    z_cut = 0.5 * (x0[2] + x2[2])
+    ok = np.array([1.0, -2.0, 3.0])
+    lam = np.array([40.0])
+    box = {"min": (np.minimum(x0, x2) - 0.1).tolist(),
+           "max": (np.maximum(x0, x2) + 0.1).tolist()[:2] + [z_cut]}  # one pose above the box, one in it
+    cases = {  # rule: (spec, inputs that pass, inputs that trip)
+        "non_finite": ({}, {}, dict(tau=np.array([1.0, np.nan, 0.0]))),
+        "watchdog": ({"watchdog": 0.002}, dict(compute=0.0019), dict(compute=0.0021)),
+        "torque": ({"torque_limit": [5.0, 5.0, 2.5]}, dict(tau=np.array([1.0, -2.0, 2.5])),
+                   dict(tau=np.array([1.0, -2.0, 2.51]))),
+        "max_normal_force": ({"max_normal_force": 50.0}, dict(lam=np.array([50.0])), dict(lam=np.array([50.5]))),
+        "workspace": ({"workspace": box}, dict(q=lo), dict(q=hi)),
+    }
+    for rule, (spec, good, bad) in cases.items():
+        for inputs, trips in ((good, False), (bad, True)):
+            sup = _sup(robot_model, **spec)
+            trip = sup.check(15.0, inputs.get("tau", ok), inputs.get("q", q), inputs.get("lam", lam),
+                             inputs.get("compute", 0.001), True)
+            if not trips:
+                assert trip is None, (rule, trip)
+                continue
+            assert trip is not None and trip.rule == rule, (rule, trip)
+            assert trip.t == 15.0 and trip.action == "brake" and rule in trip.message()
+    # the workspace box that holds the point does not trip
+    assert abs(robot_model.contact_point(hi)[2] - z_cut) > 1e-4
+    # torque rate: |Δτ|/T against the previous command; the first command has none
+    sup = _sup(robot_model, torque_rate_limit=100.0)
+    assert sup.check(15.0, ok, q, lam, 0.0, True) is None
+    assert sup.check(15.01, ok + [0.0, 0.0, 0.99], q, lam, 0.0, True) is None  # 99 N m/s
+    trip = sup.check(15.02, ok + [0.0, 0.0, 0.99 + 1.02], q, lam, 0.0, True)  # 102 N m/s
+    assert trip.rule == "torque_rate" and trip.value == pytest.approx(102.0) and trip.limit == 100.0
+    # contact loss: below the threshold for the duration, only in force control
+    sup = _sup(robot_model, contact_loss={"threshold": 1.0, "duration": 0.03})
+    low = np.array([0.5])
+    assert sup.check(15.00, ok, q, low, 0.0, False) is None  # free motion: not a loss
+    for t in (15.01, 15.02, 15.03):
+        assert sup.check(t, ok, q, low, 0.0, True) is None, t
+    assert sup.check(15.035, ok, q, lam, 0.0, True) is None  # contact back: the timer restarts
+    for t in (15.04, 15.05, 15.06):
+        assert sup.check(t, ok, q, low, 0.0, True) is None
+    trip = sup.check(15.07, ok, q, low, 0.0, True)
+    assert trip.rule == "contact_loss" and "since t = 15.0400" in trip.detail
+
+
+def test_safety_section_is_validated():
+    from forcectl.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="safety.max_normal_force"):
+        load_scenario("a465-paper", ["safety.max_normal_force=-1"])
+    with pytest.raises(ScenarioError, match="safety.workspace.max"):
+        load_scenario("a465-paper", ["safety.workspace={min: [0, 0, 0], max: [1, -1, 1]}"])
+    with pytest.raises(ScenarioError, match="safety.bogus: unknown key"):
+        load_scenario("a465-paper", ["safety.bogus=1"])
+
+
+# ---------------------------------------------------------------------- in-process robot (--robot sim)
+def test_sim_lockstep_reproduces_run_bit_for_bit():
+    # the test bed compressed to 0.5 s: sensor noise, model error, compliant wall, saturation, the approach,
+    # contact and the switch to force control at t_i = 0.3 s
+    sc = load_scenario("a465-testbed", ["reference.t_i=0.3", "reference.t_f=40.3", "approach.duration=0.25",
+                                        "timing.t_end=0.5"])
+    off = run(scenario=sc, figures=False)
+    dep = deploy(scenario=sc, robot="sim", lockstep=True, figures=False)
+    assert dep.meta["status"] == "ok" and len(dep.t) == len(off.t) == 72
+    assert off.metrics["saturated_time"] > 0 and [e["kind"] for e in dep.events] == ["force_control"]
+    for name, a in off.signals.items():
+        assert np.array_equal(a, dep.signals[name], equal_nan=True), name
+    assert dep.metrics["saturated_time"] == off.metrics["saturated_time"]
+
+
+def test_force_limit_breach_trips_brakes_and_exits_4(tmp_path):
+    out = tmp_path / "breach"
+    p = subprocess.run(FORCECTL + ["deploy", "a465-paper", "--robot", "sim", "--lockstep", "--no-figures", "--out",
+                                   str(out)] + _sets(LOCK + ["safety.max_normal_force=46"]),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 4, p.stderr
+    assert "safety trip at t = " in p.stderr and "max_normal_force" in p.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    trip = doc["meta"]["safety_trip"]
+    assert trip["rule"] == "max_normal_force" and trip["value"] > 46.0 and trip["limit"] == 46.0
+    assert doc["meta"]["status"] == "safety_trip" and doc["meta"]["exit_status"] == 4
+    rows = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
+    assert rows[-1, 0] == pytest.approx(trip["t"])  # the log up to the trip
+    lam_meas = rows[:, list(open(out / "timeseries.csv").readline().strip().split(",")).index("lambda_meas")]
+    assert lam_meas[-1] > 46.0 and np.all(lam_meas[:-1] <= 46.0)
+    timing = np.loadtxt(out / "timing.csv", delimiter=",", skiprows=1)
+    assert len(timing) == len(rows)
+
+
+def test_stalled_controller_trips_the_watchdog():
+    sc = load_scenario("a465-paper", RT + ["safety.watchdog=0.02"])
+    res = deploy(scenario=sc, robot="sim", stall=Stall(15.07, 0.05), figures=False)
+    trip = res.meta["safety_trip"]
+    assert res.meta["status"] == "safety_trip" and trip["rule"] == "watchdog"
+    assert trip["t"] == pytest.approx(15.07) and trip["value"] >= 0.05
+    assert res.t[-1] == pytest.approx(15.07)
+
+
+# ---------------------------------------------------------------------- real processes
+def test_lockstep_server_reproduces_run_exactly(servers, tmp_path):
+    srv = servers["lockstep"]
+    sc = load_scenario("a465-paper", LOCK)
+    off = run(scenario=sc, out=tmp_path / "run", figures=False)
+    dep = deploy(scenario=sc, robot=srv.url, figures=False)
+    assert dep.meta["status"] == "ok" and dep.meta["deploy"]["same_scenario"]
+    assert len(dep.t) == len(off.t)
+    for name, a in off.signals.items():  # every signal, to the last bit (struct-packed float64 on the wire)
+        assert np.array_equal(a, dep.signals[name], equal_nan=True), name
+    # the command line, second session of the same server: the same files as `forcectl run`
+    out = tmp_path / "deploy"
+    p = subprocess.run(FORCECTL + ["deploy", "a465-paper", "--robot", srv.url, "--no-figures", "-q", "--out",
+                                   str(out)] + _sets(LOCK), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (out / "timeseries.csv").read_bytes() == (tmp_path / "run" / "timeseries.csv").read_bytes()
+    assert {"timing.csv", "metrics.json", "scenario.yaml"} <= {f.name for f in out.iterdir()}
+
+
+def _first_robot_miss(res) -> int:
+    tm = res.timing
+    bad = np.flatnonzero((tm["received"] == 0) | (tm["robot_applied"] == 0))
+    return int(bad[0]) if bad.size else len(tm["k"])
+
+
+def test_realtime_server_matches_run_up_to_the_first_miss(servers):
+    sc = load_scenario("a465-paper", RT)
+    off = _offline(RT)
+    dep = deploy(scenario=sc, robot=servers["realtime"].url, figures=False)
+    assert dep.meta["status"] == "ok"
+    k = _first_robot_miss(dep)
+    assert k >= 1  # sample 0 has no deadline: its command is always applied
+    rows = np.searchsorted(dep.t, off.t[k]) if k < len(off.t) else len(dep.t)
+    for name, a in off.signals.items():
+        b = dep.signals[name]
+        last = rows if name != "tau" else min(rows, k)  # τ of the missed sample is the held one
+        assert np.array_equal(a[:last], b[:last], equal_nan=True), name
+    tsum = dep.metrics["timing"]
+    assert tsum["samples"] == len(off.t) and np.isfinite(tsum["compute_p99"])
+
+
+@pytest.mark.parametrize("name, p", [("drop1", 0.01), ("drop10", 0.10)])
+def test_dropped_packets_end_safely(servers, name, p, tmp_path):
+    srv = servers[name]
+    sc = load_scenario("a465-paper", RT)
+    res = deploy(scenario=sc, robot=srv.url, out=tmp_path / name, figures=False)
+    assert res.meta["status"] == "ok", res.meta["deploy"]["stop"]
+    ts = res.metrics["timing"]
+    assert ts["lost_measurements"] + ts["robot_held"] >= 1
+    assert ts["lost_measurements"] == ts["samples"] - len(res.t)  # a lost sample has no row
+    assert np.all(np.isfinite(res["tau"])) and res.metrics["rms_delta_lambda"] < 5.0
+    time.sleep(0.3)
+    err = srv.stderr()
+    dropped = int(err.rsplit("injected: ", 1)[1].split(" packets dropped")[0])
+    assert dropped >= 1
+
+
+def test_delayed_commands_are_held_and_counted(servers):
+    srv = servers["delay"]
+    res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, figures=False)
+    assert res.meta["status"] == "ok"
+    assert res.metrics["timing"]["robot_held"] >= 1
+    time.sleep(0.3)
+    err = srv.stderr()
+    assert int(err.rsplit("injected: ", 1)[1].split(" packets dropped, ")[1].split(" commands delayed")[0]) >= 1
+    assert int(err.rsplit(" late arrivals", 1)[0].rsplit(" ", 1)[1]) >= 1
+
+
+def test_server_killed_mid_run(servers, tmp_path):
+    srv = servers["killed"]
+    sc = load_scenario("a465-paper", RT)
+
+    def kill(k):
+        if k == 10:
+            srv.proc.kill()
+
+    res = deploy(scenario=sc, robot=srv.url, out=tmp_path / "k", figures=False, on_cycle=kill)
+    assert res.meta["status"] == "robot_lost" and res.meta["exit_status"] == 4
+    rows = np.loadtxt(tmp_path / "k" / "timeseries.csv", delimiter=",", skiprows=1)
+    assert 10 <= len(rows) <= 12 and rows[-1, 0] <= 15.0 + 11 * 0.014 + 1e-9
+    assert json.loads((tmp_path / "k" / "metrics.json").read_text())["meta"]["status"] == "robot_lost"
+
+
+def test_client_killed_mid_run_server_brakes(servers, tmp_path):
+    srv = servers["client"]
+    sets, _ = SERVERS["client"]
+    client = subprocess.Popen(FORCECTL + ["deploy", "a465-paper", "--robot", srv.url, "--no-figures", "-q",
+                                          "--out", str(tmp_path / "c")] + _sets(sets),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 60
+        while "session with" not in srv.stderr() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.5)
+    finally:
+        client.kill()
+        client.wait()
+    assert srv.proc.wait(30) == 0  # --once: the session ended, the server exits
+    err = srv.stderr()
+    assert "SAFE MODE" in err and "5 consecutive commands late or missing" in err
+    log = np.genfromtxt(srv.log, delimiter=",", names=True)
+    safe = log["safe_mode"] == 1
+    assert safe.any() and safe[-1] and np.all(safe[np.argmax(safe):])  # it stays braked
+    assert log["max_abs_qdot"][-1] < 1e-3  # at rest
+
+
+def test_stalled_controller_without_watchdog_the_robot_brakes(servers):
+    res = deploy(scenario=load_scenario("a465-paper", RT), robot=servers["stall"].url, figures=False,
+                 stall=Stall(15.07, 0.3))
+    assert res.meta["status"] == "robot_safe_mode" and res.meta["exit_status"] == 4
+    assert "consecutive commands late or missing" in res.meta["deploy"]["stop"]
+    assert res.t[-1] <= 15.07 + 1e-9 + 0.014 * 1  # nothing logged after the stall but the braked sample
