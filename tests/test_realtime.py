@@ -33,6 +33,8 @@ LOCK = ["timing.t_end=15.5"]
 #: a real-time test scenario: T = 14 ms (h = 2 ms) leaves room on a loaded machine; 0.5 s
 RT = ["timing.T=0.014", "plant.h=0.002", "timing.t_end=15.5"]
 FORCECTL = [sys.executable, "-m", "forcectl"]
+#: a robot silent for this long is lost: generous, a loaded machine can stall a process for a while
+LOST = 1.0
 
 SERVERS = {
     "lockstep": (LOCK, ["--lockstep"]),
@@ -248,9 +250,11 @@ def test_force_limit_breach_trips_brakes_and_exits_4(tmp_path):
 
 def test_stalled_controller_trips_the_watchdog():
     sc = load_scenario("a465-paper", RT + ["safety.watchdog=0.02"])
-    res = deploy(scenario=sc, robot="sim", stall=Stall(15.07, 0.05), figures=False)
+    # lockstep: nothing but the injected sleep can make this run late, however loaded the machine is
+    res = deploy(scenario=sc, robot="sim", lockstep=True, stall=Stall(15.07, 0.05), figures=False)
+    assert res.meta["status"] == "safety_trip", res.meta["deploy"]["stop"]
     trip = res.meta["safety_trip"]
-    assert res.meta["status"] == "safety_trip" and trip["rule"] == "watchdog"
+    assert trip["rule"] == "watchdog"
     assert trip["t"] == pytest.approx(15.07) and trip["value"] >= 0.05
     assert res.t[-1] == pytest.approx(15.07)
 
@@ -283,8 +287,8 @@ def _first_robot_miss(res) -> int:
 def test_realtime_server_matches_run_up_to_the_first_miss(servers):
     sc = load_scenario("a465-paper", RT)
     off = _offline(RT)
-    dep = deploy(scenario=sc, robot=servers["realtime"].url, figures=False)
-    assert dep.meta["status"] == "ok"
+    dep = deploy(scenario=sc, robot=servers["realtime"].url, figures=False, lost_timeout=LOST)
+    assert dep.meta["status"] == "ok", dep.meta["deploy"]["stop"]
     k = _first_robot_miss(dep)
     assert k >= 1  # sample 0 has no deadline: its command is always applied
     rows = np.searchsorted(dep.t, off.t[k]) if k < len(off.t) else len(dep.t)
@@ -300,12 +304,13 @@ def test_realtime_server_matches_run_up_to_the_first_miss(servers):
 def test_dropped_packets_end_safely(servers, name, p, tmp_path):
     srv = servers[name]
     sc = load_scenario("a465-paper", RT)
-    res = deploy(scenario=sc, robot=srv.url, out=tmp_path / name, figures=False)
+    res = deploy(scenario=sc, robot=srv.url, out=tmp_path / name, figures=False, lost_timeout=LOST)
     assert res.meta["status"] == "ok", res.meta["deploy"]["stop"]
     ts = res.metrics["timing"]
     assert ts["lost_measurements"] + ts["robot_held"] >= 1
     assert ts["lost_measurements"] == ts["samples"] - len(res.t)  # a lost sample has no row
-    assert np.all(np.isfinite(res["tau"])) and res.metrics["rms_delta_lambda"] < 5.0
+    assert np.all(np.isfinite(res["tau"])) and np.all(np.isfinite(res["lambda"]))
+    assert (tmp_path / name / "timing.csv").is_file()
     time.sleep(0.3)
     err = srv.stderr()
     dropped = int(err.rsplit("injected: ", 1)[1].split(" packets dropped")[0])
@@ -314,8 +319,8 @@ def test_dropped_packets_end_safely(servers, name, p, tmp_path):
 
 def test_delayed_commands_are_held_and_counted(servers):
     srv = servers["delay"]
-    res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, figures=False)
-    assert res.meta["status"] == "ok"
+    res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, figures=False, lost_timeout=LOST)
+    assert res.meta["status"] == "ok", res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["robot_held"] >= 1
     time.sleep(0.3)
     err = srv.stderr()

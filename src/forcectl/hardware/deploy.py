@@ -157,7 +157,7 @@ def _make_robot(robot: RobotInterface | str, scenario, *, lockstep: bool, deadli
 
 def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Path | None = None,
            figures: bool = True, lockstep: bool = False, deadline: float | None = None, max_misses: int = 5,
-           stall: Stall | None = None, stream: TextIO | None = None,
+           stall: Stall | None = None, lost_timeout: float | None = None, stream: TextIO | None = None,
            on_cycle: Callable[[int], None] | None = None) -> Result:
     """Run the scenario's controller against ``robot``; with ``out``, write the run folder.
 
@@ -174,6 +174,8 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
         ``max_misses`` is also the number of consecutive lost measurements after which the robot is lost.
     stall
         Inject a sleep into one controller update (fault test).
+    lost_timeout
+        No measurement for this long (s) and the robot is lost (default max(max_misses·T, 0.25 s)).
     on_cycle
         Called with k after every cycle (tests inject faults with it).
 
@@ -216,7 +218,7 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
     if not same:
         stream.write(f"warning: the robot simulates another scenario (digest {info.scenario_digest}, "
                      f"this one {digest}): the run is not comparable with `forcectl run`\n")
-    log = _Log(N, n, m)
+    log = _Log(N, n, m, getattr(getattr(exp.plant, "constraint", None), "surface", None))  # as loop.simulate
     tim = {c: np.full(N, np.nan) for c in TIMING_COLUMNS}
     tim["k"] = np.arange(N, dtype=float)
     tim["t"] = t_start + T * np.arange(N)
@@ -240,7 +242,7 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
     held: Any = None
     offsets: deque[float] = deque(maxlen=8)  # r_j − jT of the last arrivals: their min anchors the schedule
     #: no measurement for this long: the robot is lost (the robot itself brakes after max_misses samples)
-    lost_timeout = max(info.max_misses * T, 0.25)
+    lost_timeout = max(info.max_misses * T, 0.25) if lost_timeout is None else float(lost_timeout)
     last_row = -1
     first_meas_wait = 10.0
     wait_lockstep = 5.0
