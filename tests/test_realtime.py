@@ -46,6 +46,8 @@ SERVERS = {
     "client": (["timing.T=0.014", "plant.h=0.002", "timing.t_end=25"], ["--deadline-ms", "12", "--max-misses", "5",
                                                                          "--once"]),
     "stall": (RT, ["--deadline-ms", "12", "--max-misses", "5"]),
+    "sigint": (["timing.T=0.014", "plant.h=0.002", "timing.t_end=25"], ["--deadline-ms", "12", "--max-misses", "50",
+                                                                         "--once"]),
 }
 
 
@@ -368,7 +370,35 @@ def test_client_killed_mid_run_server_brakes(servers, tmp_path):
 
 def test_stalled_controller_without_watchdog_the_robot_brakes(servers):
     res = deploy(scenario=load_scenario("a465-paper", RT), robot=servers["stall"].url, figures=False,
-                 stall=Stall(15.07, 0.3))
-    assert res.meta["status"] == "robot_safe_mode" and res.meta["exit_status"] == 4
+                 stall=Stall(15.07, 1.0), lost_timeout=LOST)
+    assert res.meta["status"] == "robot_safe_mode" and res.meta["exit_status"] == 4, res.meta["deploy"]["stop"]
     assert "consecutive commands late or missing" in res.meta["deploy"]["stop"]
     assert res.t[-1] <= 15.07 + 1e-9 + 0.014 * 1  # nothing logged after the stall but the braked sample
+
+
+def test_ctrl_c_brakes_the_robot_first_then_writes_everything(servers, tmp_path):
+    srv = servers["sigint"]
+    sets, _ = SERVERS["sigint"]
+    out = tmp_path / "i"
+    client = subprocess.Popen(FORCECTL + ["deploy", "a465-paper", "--robot", srv.url, "--no-figures", "-q",
+                                          "--out", str(out)] + _sets(sets),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 60
+        while "session with" not in srv.stderr() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        client.send_signal(signal.SIGINT)
+        _, err = client.communicate(timeout=60)
+    finally:
+        if client.poll() is None:
+            client.kill()
+    assert client.returncode == 130, err
+    assert "Traceback" not in err and "stopped: signal SIGINT" in err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["meta"]["status"] == "interrupted"
+    rows = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1, ndmin=2)
+    timing = np.loadtxt(out / "timing.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert 1 <= len(rows) <= len(timing) and rows[-1, 0] < 25.0
+    assert srv.proc.wait(30) == 0
+    assert "brake requested by the client: signal SIGINT" in srv.stderr()
