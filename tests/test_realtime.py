@@ -341,7 +341,10 @@ def test_server_killed_mid_run(servers, tmp_path):
     res = deploy(scenario=sc, robot=srv.url, out=tmp_path / "k", figures=False, on_cycle=kill)
     assert res.meta["status"] == "robot_lost" and res.meta["exit_status"] == 4
     rows = np.loadtxt(tmp_path / "k" / "timeseries.csv", delimiter=",", skiprows=1)
-    assert 10 <= len(rows) <= 12 and rows[-1, 0] <= 15.0 + 11 * 0.014 + 1e-9
+    timing = np.genfromtxt(tmp_path / "k" / "timing.csv", delimiter=",", names=True)
+    # every cycle up to the kill and the one that found the robot gone; a row for each measurement received
+    assert 11 <= len(timing) <= 12 and timing["received"][-1] == 0
+    assert len(rows) == int(timing["received"].sum()) and rows[-1, 0] <= 15.0 + 11 * 0.014 + 1e-9
     assert json.loads((tmp_path / "k" / "metrics.json").read_text())["meta"]["status"] == "robot_lost"
 
 
