@@ -22,7 +22,7 @@ from .errors import DivergenceError, ForcectlError
 __all__ = ["main", "format_metrics_table"]
 
 #: modules adding sub-commands: each has ``register(subparsers)`` and sets ``func`` on its parsers
-_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli"]
+_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.sweep_cli"]
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),

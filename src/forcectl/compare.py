@@ -230,6 +230,8 @@ def compare(
     out: str | Path | None = None,
     figures: bool = True,
     progress: Callable[[str, float], Callable[[float], None] | None] | None = None,
+    scheduler: str | None = None,
+    workers: int | None = 1,
 ) -> ComparisonResult:
     """Run ``controllers`` on ``scenario`` and tabulate them (see the module docstring).
 
@@ -244,7 +246,13 @@ def compare(
     figures
         Also write each run's figures and the overlaid ones (when ``out`` is given).
     progress
-        Optional factory ``(controller, duration) -> callable(done)`` for a progress display.
+        Optional factory ``(controller, duration) -> callable(done)`` for a progress display (runs in
+        this process); on the engine, any non-None value turns on its runs-done line instead.
+    scheduler, workers
+        The engine (:class:`forcectl.engine.Engine`): the controllers' runs are its tasks. Default
+        ``workers=1``: one after another in this process; ``workers=None``: a local Dask cluster on
+        every core; ``scheduler``: an existing Dask cluster (the run folders are then written by the
+        workers, so ``out`` must be on a file system they share).
 
     Returns
     -------
@@ -255,8 +263,6 @@ def compare(
     UnknownControllerError
         Before anything runs, when a name is not a known controller type.
     """
-    from .experiment import run
-
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     names = list(sc.compare.controllers if controllers is None else controllers)
     if not names:
@@ -269,22 +275,36 @@ def compare(
     runs = {name: _scenario_for(sc, name) for name in names}  # validate every spec before running any
     folder = Path(out) if out is not None else None
     rows, results, walls = [], {}, {}
+    from .engine import Engine, Progress, scheduler_address
+
+    tasks = [{"name": name, "scenario": sc_c.to_dict(), "out": None if folder is None else str(folder / name),
+              "figures": figures} for name, sc_c in runs.items()]
+    done: dict[str, dict[str, Any]] = {}
+    if workers == 1 and scheduler_address(scheduler) is None:  # in this process, with per-run progress
+        for task in tasks:
+            name = task["name"]
+            sc_c = runs[name]
+            prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
+            try:
+                done[name] = _compare_task(task, sc_c, prog)
+            finally:
+                if prog is not None and hasattr(prog, "close"):
+                    prog.close()
+    else:
+        bar = Progress(len(tasks), label=f"compare {sc.name}", enabled=progress is not None)
+        n = workers if workers is not None else min(len(tasks), __import__("os").cpu_count() or 1)
+        with Engine(scheduler, n) as eng:
+            for i, res, err in eng.as_completed(_compare_task, tasks):
+                if err is not None:
+                    raise err
+                done[tasks[i]["name"]] = res
+                bar.update("diverged" if res["divergence"] else "ok")
+        bar.close()
     for name, sc_c in runs.items():
-        prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
-        t0 = time.perf_counter()
-        failure: DivergenceError | None = None
-        try:
-            result = run(scenario=sc_c, out=None if folder is None else folder / name, progress=prog,
-                         figures=figures)
-        except DivergenceError as exc:
-            failure = exc
-            result = exc.result
-            if result is None:  # pragma: no cover - the loop always attaches its partial result
-                raise
-        finally:
-            if prog is not None and hasattr(prog, "close"):
-                prog.close()
-        walls[name] = time.perf_counter() - t0
+        r = done[name]
+        result = r["result"]
+        failure = DivergenceError(*r["divergence"]) if r["divergence"] else None
+        walls[name] = r["wall_s"]
         if not result.metrics:
             result.metrics = compute_metrics(result, v_tolerance=sc_c.metrics.v_tolerance)
         results[name] = result
@@ -299,6 +319,23 @@ def compare(
             for fname, fig in comparison_figures(cmp).items():
                 fig.savefig(folder / f"{fname}.png", dpi=110)
     return cmp
+
+
+def _compare_task(task: dict[str, Any], scenario: Scenario | None = None, progress: Any = None) -> dict[str, Any]:
+    """One controller's run (an engine task: module-level, picklable in and out)."""
+    from .experiment import run
+
+    sc_c = scenario if scenario is not None else Scenario.from_dict(task["scenario"], task["name"])
+    t0 = time.perf_counter()
+    divergence = None
+    try:
+        result = run(scenario=sc_c, out=task["out"], progress=progress, figures=task["figures"])
+    except DivergenceError as exc:
+        result = exc.result
+        if result is None:  # pragma: no cover - the loop always attaches its partial result
+            raise
+        divergence = (exc.time, exc.quantity, exc.value, exc.hint)
+    return {"result": result, "divergence": divergence, "wall_s": time.perf_counter() - t0}
 
 
 # ---------------------------------------------------------------------- figures
@@ -399,7 +436,8 @@ def _cmd_compare(args) -> int:
             print(f"  {name} ...", file=sys.stderr)
         return Progress(total, enabled=not args.quiet)
 
-    cmp = compare(scenario=sc, controllers=names, out=out, progress=progress)
+    cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
+                  workers=args.workers)
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         print(f"wall time: {walls}", file=sys.stderr)
@@ -427,4 +465,11 @@ def register(subparsers) -> None:
     sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,
                     help="run every controller on this plant instead of the scenario's (as for `forcectl run`)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
+    sp.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
+                         "file; the output folder must be shared with its workers); default: Dask's "
+                         "scheduler-address configuration, else a local cluster")
+    sp.add_argument("--workers", type=int, default=None,
+                    help="local Dask worker processes (default: one per core, at most one per controller; "
+                         "1: one after another in this process, with a progress bar per run)")
     sp.set_defaults(func=_cmd_compare)

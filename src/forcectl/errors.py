@@ -108,3 +108,21 @@ class DivergenceError(SimulationError):
 
 class DependencyError(ForcectlError, ImportError):
     """An optional dependency (e.g. MuJoCo) is needed but not installed."""
+
+
+class StudyError(ScenarioError):
+    """A malformed study file (study.py): names the key path (``axes.controller.kd``) and the problem."""
+
+    def __init__(self, problems: list[tuple[str, str]] | str) -> None:
+        super().__init__(problems)
+        lines = [f"{path}: {msg}" if path else msg for path, msg in self.problems]
+        self.args = ("invalid study:\n  " + "\n  ".join(lines),)
+
+
+class StudyInterrupted(ForcectlError):
+    """A study stopped before every run finished (Ctrl-C); what finished is kept and the same command resumes it."""
+
+    def __init__(self, done: int, total: int, folder: Any = None) -> None:
+        self.done, self.total, self.folder = done, total, folder
+        super().__init__(f"interrupted: {done} of {total} runs finished and kept in {folder}; "
+                         f"run the same command again to continue")

@@ -15,8 +15,8 @@ the sample-time figure). :meth:`GainMap.figure` draws the heat map with the regi
 (43)–(44) hold and the practical boundaries overlaid; :meth:`GainMap.to_csv` writes the table.
 
 The runs go through :func:`map_executor` — the one place that decides how tasks are executed
-(local processes with :class:`concurrent.futures.ProcessPoolExecutor` now; a Dask sweep engine
-can replace it without touching the rest).
+(the Dask engine of :mod:`forcectl.engine`: a local cluster by default, ``--scheduler`` for an
+existing one).
 """
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ import csv
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -38,8 +37,9 @@ from .theory import GainReport, check_gains, frozen_kd_for
 __all__ = ["MapCell", "GainMap", "map_executor", "simulate_cell", "gain_map", "parse_grid"]
 
 
-def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | None = None) -> list[Any]:
-    """Run ``fn`` on every task and return the results in task order.
+def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | None = None,
+                 scheduler: str | None = None) -> list[Any]:
+    """Run ``fn`` on every task and return the results in task order, on the engine (Dask).
 
     Parameters
     ----------
@@ -48,16 +48,13 @@ def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | Non
     tasks
         Picklable task descriptions.
     jobs
-        Worker processes: ``None`` = the number of local cores, ``1`` = in this process
-        (no pool). This is the single execution point a distributed engine may replace.
+        Local worker processes: ``None`` = the number of local cores, ``1`` = in this process.
+    scheduler
+        Address of an existing Dask scheduler (see :class:`forcectl.engine.Engine`).
     """
-    tasks = list(tasks)
-    n = (os.cpu_count() or 1) if jobs is None else int(jobs)
-    n = max(1, min(n, len(tasks) or 1))
-    if n == 1:
-        return [fn(t) for t in tasks]
-    with ProcessPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(fn, tasks))
+    from .engine import run_tasks
+
+    return run_tasks(fn, list(tasks), scheduler=scheduler, workers=jobs)
 
 
 @dataclass
@@ -391,7 +388,8 @@ def _edges(v: np.ndarray) -> np.ndarray:
 
 def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float], *, t_end: float | None = None,
              jobs: int | None = None, radius: float | None = None, overrides: Sequence[str] | None = None,
-             converge_ratio: float = 0.1, frozen_points: int = 8, report: GainReport | None = None) -> GainMap:
+             converge_ratio: float = 0.1, frozen_points: int = 8, report: GainReport | None = None,
+             scheduler: str | None = None) -> GainMap:
     """Simulate every (K_R, k_d) pair of the grid and attach the theory's verdicts.
 
     Parameters
@@ -403,7 +401,9 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
     t_end
         End time of each run (default t_start + 3 s).
     jobs
-        Worker processes for :func:`map_executor` (default: local cores).
+        Local worker processes for :func:`map_executor` (default: local cores).
+    scheduler
+        Address of an existing Dask scheduler (default: Dask's configuration, else a local cluster).
     radius
         Region radius a for the theory overlay (default as in :func:`~forcectl.theory.check_gains`).
     overrides
@@ -431,7 +431,7 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
     tasks = [{"scenario": base, "K_R": kr, "k_d": kd, "t_end": t_stop, "converge_ratio": converge_ratio}
              for kr in K_vals for kd in kd_vals]
     t0 = time.perf_counter()
-    results = map_executor(simulate_cell, tasks, jobs)
+    results = map_executor(simulate_cell, tasks, jobs, scheduler)
     wall = time.perf_counter() - t0
     cells = []
     for r in results:

@@ -3,7 +3,8 @@
     forcectl gains check SCENARIO [--radius a] [--suggest] [--margin m] [--require theorem|practical]
                                   [--json FILE] [--set k=v]
     forcectl gains map SCENARIO --grid K_R=10,20,40,70 --grid k_d=8,30,60,120
-                                [--t-end T] [--out DIR] [--jobs N] [--radius a] [--set k=v]
+                                [--t-end T] [--out DIR] [--jobs N] [--scheduler ADDRESS] [--radius a]
+                                [--set k=v]
 
 ``check`` prints every quantity of :mod:`forcectl.theory` and every condition with both sides and
 the margin. Exit status: 0 when the required conditions hold, 1 when one fails (``--require
@@ -49,7 +50,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
 
     grid = parse_grid(args.grid)
     gm = gain_map(args.scenario, grid["K_R"], grid["k_d"], t_end=args.t_end, jobs=args.jobs, radius=args.radius,
-                  overrides=args.set)
+                  overrides=args.set, scheduler=args.scheduler)
     out = Path(args.out) if args.out else Path("runs") / f"{gm.scenario}-gains-map"
     paths = gm.save(out)
     print(f"gain map of {gm.scenario}: {len(gm.cells)} runs of {gm.meta['duration']:g} s in {gm.meta['wall_s']:.1f} s wall")
@@ -100,7 +101,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--t-end", type=float, default=None, dest="t_end",
                    help="end time of each run, s (default: t_start + 3 s)")
     m.add_argument("--out", help="output folder (default runs/<scenario>-gains-map)")
-    m.add_argument("--jobs", type=int, default=None, help="worker processes (default: local cores)")
+    m.add_argument("--jobs", type=int, default=None, help="local Dask worker processes (default: local cores; 1: "
+                                                          "in this process)")
+    m.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="an existing Dask scheduler (tcp://host:8786 or a scheduler file); default: Dask's "
+                        "scheduler-address configuration, else a local cluster")
     m.add_argument("--radius", type=float, default=None, metavar="a", help="region radius a for the theory overlay")
     m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     m.set_defaults(func=_cmd_map)

@@ -1,0 +1,224 @@
+"""The one execution engine of every multi-run command: Dask (``dask.distributed``).
+
+``forcectl sweep``, ``forcectl gains map`` and ``forcectl compare`` hand their runs to
+:class:`Engine`. By default it starts a :class:`distributed.LocalCluster` of one single-threaded
+worker process per local core; with ``scheduler`` (``--scheduler ADDRESS``, or Dask's own
+configuration key ``scheduler-address``, e.g. the environment variable ``DASK_SCHEDULER_ADDRESS``)
+it connects to an existing cluster instead. ``workers=1`` without a scheduler runs the tasks in
+this process, one after another (no cluster: debugging, tiny jobs, tests of the pipeline itself).
+
+Fault tolerance is Dask's: a task whose worker dies is rescheduled on another worker (up to
+``distributed.scheduler.allowed-failures`` times, then reported here as failed). Results are
+delivered as they complete (:meth:`Engine.as_completed`); callers that need task order sort by the
+task index they get back, so the outcome does not depend on the number of workers.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import sys
+import time
+from typing import Any, Callable, Iterator, Sequence
+
+from .errors import DependencyError
+
+__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address"]
+
+
+def scheduler_address(scheduler: str | None) -> str | None:
+    """The scheduler to use: the argument, else Dask's ``scheduler-address`` configuration, else None."""
+    if scheduler:
+        return scheduler
+    try:
+        import dask
+    except ImportError:
+        return None
+    return dask.config.get("scheduler-address", None) or None
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError as exc:  # pragma: no cover - dask is a dependency
+        raise DependencyError("multi-run commands need Dask: pip install 'dask[distributed]'") from exc
+    return distributed
+
+
+class Engine:
+    """A context manager over a Dask client (or the in-process path).
+
+    Parameters
+    ----------
+    scheduler
+        Address of an existing scheduler (``tcp://host:8786``) or a scheduler file (``*.json``);
+        None: Dask's configured ``scheduler-address``, else a local cluster.
+    workers
+        Local worker processes (default: the number of cores); 1 without a scheduler: in-process.
+    """
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+        self.address = scheduler_address(scheduler)
+        self.workers = workers
+        self.client: Any = None
+        self.cluster: Any = None
+        self.inprocess = self.address is None and workers == 1
+
+    def __enter__(self) -> "Engine":
+        if self.inprocess:
+            return self
+        distributed = _import_distributed()
+        if self.address is not None:
+            if self.address.endswith(".json") and os.path.isfile(self.address):
+                self.client = distributed.Client(scheduler_file=self.address, timeout="30s")
+            else:
+                self.client = distributed.Client(self.address, timeout="30s")
+        else:
+            n = self.workers or os.cpu_count() or 1
+            self.cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                    dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = distributed.Client(self.cluster)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for obj in (self.client, self.cluster):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:  # pragma: no cover - shutting down
+                    pass
+        self.client = self.cluster = None
+
+    def describe(self) -> str:
+        if self.inprocess:
+            return "in this process"
+        if self.cluster is not None:
+            return f"local Dask cluster, {len(self.cluster.workers)} worker processes"
+        return f"Dask scheduler {self.address}"
+
+    def as_completed(self, fn: Callable[[Any], Any], tasks: Sequence[Any],
+                     keys: Sequence[str] | None = None) -> Iterator[tuple[int, Any, BaseException | None]]:
+        """Run ``fn`` on every task; yield ``(index, result, error)`` as each one finishes.
+
+        ``error`` is the exception a task raised (or Dask's ``KilledWorker`` when its workers kept
+        dying); ``result`` is then None. ``keys`` name the Dask tasks (unique per task).
+        Closing the iterator early (Ctrl-C) cancels what has not finished.
+        """
+        if self.inprocess:
+            for i, t in enumerate(tasks):
+                try:
+                    yield i, fn(t), None
+                except Exception as exc:  # reported, as a cluster would
+                    yield i, None, exc
+            return
+        distributed = _import_distributed()
+        if keys is None:
+            futures = self.client.map(fn, list(tasks), pure=False)
+        else:
+            futures = [self.client.submit(fn, t, key=k, pure=False) for t, k in zip(tasks, keys)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for fut in distributed.as_completed(futures):
+                i = index[fut.key]
+                try:
+                    res = fut.result()
+                    err = None
+                except Exception as exc:
+                    res, err = None, exc
+                fut.release()
+                yield i, res, err
+        finally:
+            pending = [f for f in futures if not f.done()]
+            if pending:
+                self.client.cancel(pending)
+
+
+def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], *, scheduler: str | None = None,
+              workers: int | None = None, progress: "Progress | None" = None) -> list[Any]:
+    """Results of ``fn`` on every task, in task order (a task that raised re-raises here)."""
+    tasks = list(tasks)
+    out: list[Any] = [None] * len(tasks)
+    if not tasks:
+        return out
+    if workers is None and scheduler_address(scheduler) is None:
+        workers = max(1, min(os.cpu_count() or 1, len(tasks)))
+    with Engine(scheduler, workers) as eng:
+        for i, res, err in eng.as_completed(fn, tasks):
+            if err is not None:
+                raise err
+            out[i] = res
+            if progress is not None:
+                progress.update("ok")
+    if progress is not None:
+        progress.close()
+    return out
+
+
+def _fmt_s(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(round(s))
+    if s >= 3600:
+        return f"{s // 3600}h{(s % 3600) // 60:02d}m"
+    if s >= 60:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s}s"
+
+
+class Progress:
+    """Live progress of a multi-run command on stderr: done, ok/diverged/failed, rate, ETA.
+
+    On a terminal one line is rewritten at most every 0.2 s; otherwise a line is printed at every
+    10 % of the runs (and at the end). ``skipped`` runs (resumed) count as done but not in the rate.
+    """
+
+    def __init__(self, total: int, label: str = "runs", skipped: int = 0, stream: Any = None,
+                 enabled: bool = True) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total, self.label, self.skipped = total, label, skipped
+        self.counts = {"ok": 0, "diverged": 0, "failed": 0}
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+        self._next_pct = 10
+        self._shown = False
+
+    @property
+    def done(self) -> int:
+        return self.skipped + sum(self.counts.values())
+
+    def line(self) -> str:
+        new = sum(self.counts.values())
+        el = time.perf_counter() - self.t0
+        rate = new / el if el > 0 else 0.0
+        left = self.total - self.done
+        eta = left / rate if rate > 0 else math.inf
+        c = self.counts
+        skip = f", {self.skipped} kept from before" if self.skipped else ""
+        return (f"{self.label}: {self.done}/{self.total} done (ok {c['ok']}, diverged {c['diverged']}, "
+                f"failed {c['failed']}{skip}), {rate:.2f} runs/s, elapsed {_fmt_s(el)}, ETA {_fmt_s(eta if left else 0)}")
+
+    def update(self, status: str) -> None:
+        self.counts[status if status in self.counts else "failed"] += 1
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.tty:
+            if now - self._last >= 0.2 or self.done == self.total:
+                self._last = now
+                self.stream.write("\r" + self.line()[:150].ljust(150))
+                self.stream.flush()
+                self._shown = True
+        else:
+            pct = 100 * self.done / max(self.total, 1)
+            if pct >= self._next_pct or self.done == self.total:
+                while self._next_pct <= pct:
+                    self._next_pct += 10
+                self.stream.write(self.line() + "\n")
+                self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self._shown:
+            self.stream.write("\n")
+            self.stream.flush()

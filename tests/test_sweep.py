@@ -1,0 +1,285 @@
+"""Studies (issue 10): design, strict validation, the Parquet table, resuming, a real Dask cluster.
+
+Every run here is tiny (20 samples of the A465 reference, t_end = 15.14 s) so that the whole file
+stays within a few tens of seconds on 2 loaded cores.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcectl.errors import StudyError, StudyInterrupted
+from forcectl.study import StudySpec, build_study, load_study, scenario_key
+from forcectl.sweep import _read_parts, read_table, run_study
+
+TINY = ["timing.t_end=15.14"]
+_VOLATILE = ["wall_s", "computed_in"]  # the only columns allowed to differ between executions
+
+
+def _study(tmp_path: Path, samples: int = 4, name: str = "tiny", extra_axes: str = "") -> Path:
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(f"""
+name: {name}
+base: a465-paper
+set: {json.dumps(TINY)}
+design: lhs
+samples: {samples}
+seed: 7
+axes:
+  controller.k_d: {{values: [40.0, 60.0]}}
+  model_error.plant.mass: {{uniform: [0.8, 1.2], size: 3}}
+  sensors.seed: {{integers: [0, 1000]}}
+{extra_axes}""")
+    return p
+
+
+def _same_table(a, b) -> None:
+    """Equal tables apart from the volatile columns: same rows, same order, same numbers (exactly)."""
+    a, b = a.drop(columns=_VOLATILE), b.drop(columns=_VOLATILE)
+    assert list(a.columns) == list(b.columns)
+    assert len(a) == len(b)
+    for c in a.columns:
+        x, y = a[c].to_numpy(), b[c].to_numpy()
+        if x.dtype.kind == "f":
+            assert np.array_equal(x, y, equal_nan=True), c
+        else:
+            assert list(x) == list(y), c
+
+
+# ---------------------------------------------------------------------------------- design
+def test_design_grid_times_lhs_samples(tmp_path):
+    """2 grid values × 4 LHS samples = 8 runs; per grid point every stratum of every drawn
+    dimension holds exactly one draw; integers fall in [lo, hi); the same seed gives the same runs."""
+    st = load_study(_study(tmp_path, samples=4))
+    assert len(st.runs) == 8
+    assert [r.values["controller.k_d"] for r in st.runs] == [40.0] * 4 + [60.0] * 4
+    for g in range(2):
+        runs = st.runs[4 * g: 4 * g + 4]
+        masses = np.array([r.values["model_error.plant.mass"] for r in runs])  # (4 samples, 3 links)
+        strata = np.floor((masses - 0.8) / 0.4 * 4).astype(int)
+        for j in range(3):
+            assert sorted(strata[:, j]) == [0, 1, 2, 3]
+        seeds = [r.values["sensors.seed"] for r in runs]
+        assert all(isinstance(s, int) and 0 <= s < 1000 for s in seeds)
+        assert sorted(np.floor(np.array(seeds) / 250).astype(int)) == [0, 1, 2, 3]
+    again = load_study(_study(tmp_path, samples=4))
+    assert [r.key for r in again.runs] == [r.key for r in st.runs]
+    # each run is the base scenario with exactly its axis values set
+    r = st.runs[5]
+    assert r.scenario["controller"]["k_d"] == 60.0
+    assert r.scenario["model_error"]["plant"]["mass"] == r.values["model_error.plant.mass"]
+    assert r.scenario["sensors"]["seed"] == r.values["sensors.seed"]
+    assert r.scenario["timing"]["t_end"] == 15.14
+    assert r.key == scenario_key(r.scenario)
+
+
+def test_random_draws_follow_their_distributions():
+    """600 independent draws: uniform mean and variance, normal mean and std, the log of a log-uniform
+    draw uniform (each tolerance at least 5 standard errors)."""
+    spec = StudySpec.model_validate({
+        "base": "a465-paper", "samples": 600, "seed": 3,
+        "axes": {"controller.k_d": {"uniform": [40.0, 80.0]}, "controller.K_R": {"normal": [20.0, 2.0]},
+                 "controller.beta": {"log_uniform": [1.0, 100.0]}}})
+    st = build_study(spec)
+    kd = np.array([r.values["controller.k_d"] for r in st.runs])
+    kr = np.array([r.values["controller.K_R"] for r in st.runs])
+    be = np.array([r.values["controller.beta"] for r in st.runs])
+    n = len(kd)
+    assert abs(kd.mean() - 60.0) < 5 * (40 / np.sqrt(12)) / np.sqrt(n)
+    assert kd.var() == pytest.approx(40.0 ** 2 / 12, rel=0.2)  # rel. std error of the variance 0.036
+    assert abs(kr.mean() - 20.0) < 5 * 2.0 / np.sqrt(n)
+    assert kr.std() == pytest.approx(2.0, rel=0.15)  # rel. std error 0.029
+    lb = np.log(be)  # U(0, ln 100): mean ln 10, std ln(100)/sqrt(12)
+    assert abs(lb.mean() - np.log(10.0)) < 5 * np.log(100.0) / np.sqrt(12 * n)
+    assert be.min() >= 1.0 and be.max() <= 100.0
+
+
+def test_unknown_key_path_is_an_error_naming_it(tmp_path):
+    with pytest.raises(StudyError, match=r"axes\.controller\.kd: unknown key path.*'controller\.kd'"):
+        load_study(_study(tmp_path, extra_axes="  controller.kd: {values: [1.0]}\n"))
+    with pytest.raises(StudyError, match=r"axes\.sensors\.force\.nosie: unknown key path"):
+        load_study(_study(tmp_path, extra_axes="  sensors.force.nosie: {values: [1.0]}\n"))
+    with pytest.raises(StudyError, match=r"axes\.controller\.K_R.*exactly one of"):
+        load_study(_study(tmp_path, extra_axes="  controller.K_R: {uniform: [1, 2], normal: [1, 1]}\n"))
+    with pytest.raises(StudyError, match=r"samples.*greater than or equal to 1"):
+        load_study(_study(tmp_path, samples=0))
+    # a value drawn for a run that the scenario rejects names the run and the key
+    with pytest.raises(StudyError, match=r"run 0 .*controller\.K_R: must be > 0"):
+        load_study(_study(tmp_path, extra_axes="  controller.K_R: {values: [-1.0]}\n"))
+    with pytest.raises(StudyError, match=r"unknown key"):
+        load_study(_study(tmp_path), ["axez={}"])
+
+
+# ---------------------------------------------------------------------------------- table, re-run, resume
+def test_table_rows_and_a_row_rerun_alone(tmp_path):
+    """One row per run with axes, status, wall time and metrics; a row's saved scenario re-run alone
+    (as ``forcectl run FILE`` loads and runs it) gives the row's metrics exactly; a second invocation
+    computes nothing."""
+    from forcectl.experiment import run
+    from forcectl.scenario import load_scenario
+
+    st = load_study(_study(tmp_path, samples=2))
+    res = run_study(st, out=tmp_path / "s", workers=1, progress=False)
+    df = read_table(tmp_path / "s")
+    assert list(df["run"]) == list(range(4)) and set(df["status"]) == {"ok"}
+    assert {"controller.k_d", "model_error.plant.mass[2]", "sensors.seed", "rms_delta_lambda", "wall_s",
+            "divergence_time", "error", "scenario"} <= set(df.columns)
+    assert (df["wall_s"] > 0).all()
+    _same_table(df, res.table)
+    row = df.iloc[3]
+    m = run(scenario=load_scenario(tmp_path / "s" / row["scenario_file"]), figures=False).metrics
+    assert m["rms_delta_lambda"] == row["rms_delta_lambda"]
+    assert m["rms_cartesian_error"] == row["rms_cartesian_error"]
+    again = run_study(st, out=tmp_path / "s", workers=1, progress=False)
+    assert again.computed == 0 and again.kept == 4
+    _same_table(again.table, df)
+
+
+def test_diverged_and_failed_runs_are_rows(tmp_path):
+    """k_d = 8 with K_R = 70 (the paper's pair) diverges: status, time and cause in its row."""
+    p = tmp_path / "div.yaml"
+    p.write_text("base: a465-paper\nname: div\nset: [timing.t_end=15.3]\n"
+                 "axes:\n  controller.k_d: {values: [8.0, 60.0]}\n  controller.K_R: {values: [70.0]}\n")
+    res = run_study(load_study(p), out=tmp_path / "d", workers=1, progress=False)
+    df = res.table
+    bad, good = df.iloc[0], df.iloc[1]
+    assert bad["status"] == "diverged" and good["status"] == "ok"
+    assert 15.0 < bad["divergence_time"] < 15.3 and "qdot_o" in bad["divergence_quantity"]
+    assert bad["divergence_hint"]
+    assert np.isnan(good["divergence_time"])
+
+
+def test_ctrl_c_marks_the_study_interrupted_and_resumes(tmp_path):
+    st = load_study(_study(tmp_path, samples=2))
+    calls = []
+
+    def stop_after_two(row):
+        calls.append(row["key"])
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(StudyInterrupted, match="2 of 4 runs finished"):
+        run_study(st, out=tmp_path / "i", workers=1, progress=False, on_result=stop_after_two)
+    doc = json.loads((tmp_path / "i" / "study.json").read_text())
+    assert doc["status"] == "interrupted" and doc["counts"]["pending"] == 2
+    assert list(read_table(tmp_path / "i")["status"]) == ["ok", "ok", "pending", "pending"]
+    rest = []
+    res = run_study(st, out=tmp_path / "i", workers=1, progress=False, on_result=lambda r: rest.append(r["key"]))
+    assert sorted(rest) == sorted(r.key for r in st.runs[2:]) and res.kept == 2
+    assert set(res.table["status"]) == {"ok"}
+
+
+def test_killed_study_resumes_without_recomputing(tmp_path):
+    """SIGKILL a running ``forcectl sweep`` once 3 runs are finished, run the same command again:
+    the finished runs are not recomputed (their part files untouched, their session id kept),
+    every other run is computed once, and no row is missing."""
+    study = _study(tmp_path, samples=4)  # 8 runs
+    out = tmp_path / "k"
+    cmd = [sys.executable, "-m", "forcectl", "sweep", str(study), "--out", str(out), "--workers", "1", "-q",
+           "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    try:
+        while len(list((out / "parts").glob("*.parquet"))) < 3:
+            assert proc.poll() is None, "the study ended before it could be killed"
+            assert time.time() < deadline
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    before = _read_parts(out)
+    mtimes = {k: (out / "parts" / f"{k}.parquet").stat().st_mtime_ns for k in before}
+    assert 3 <= len(before) < 8
+    assert not (out / "runs.parquet").exists()  # killed: no table was written
+    st = load_study(study)
+    computed = []
+    res = run_study(st, out=out, workers=1, progress=False, on_result=lambda r: computed.append(r["key"]))
+    assert set(computed).isdisjoint(before)
+    assert sorted(set(computed) | set(before)) == sorted(r.key for r in st.runs)
+    assert len(computed) == len(set(computed)) == 8 - len(before)
+    assert {k: (out / "parts" / f"{k}.parquet").stat().st_mtime_ns for k in before} == mtimes
+    df = read_table(out)
+    assert len(df) == 8 and set(df["status"]) == {"ok"}
+    sessions = dict(zip(df["key"], df["computed_in"]))
+    assert {sessions[k] for k in before} == {before[k]["computed_in"] for k in before}
+    assert len({sessions[k] for k in computed}) == 1 and not set(sessions[k] for k in computed) & {
+        before[k]["computed_in"] for k in before}
+
+
+# ---------------------------------------------------------------------------------- a real cluster
+def _dask_cli() -> str:
+    exe = Path(sys.executable).parent / "dask"
+    if not exe.exists():
+        pytest.skip("the dask command line is not installed beside this interpreter")
+    return str(exe)
+
+
+def test_real_cluster_survives_a_killed_worker(tmp_path):
+    """A real scheduler and two worker processes on localhost (``dask scheduler``, ``dask worker``);
+    the study goes through ``--scheduler``; one worker is killed (SIGKILL) after the first result;
+    the study completes, and its table equals the in-process one (run order, every number)."""
+    import distributed
+
+    dask = _dask_cli()
+    sched_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, PYTHONUNBUFFERED="1", DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = []
+    log = open(tmp_path / "cluster.log", "w")
+
+    def start(args):
+        p = subprocess.Popen([dask, *args], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                             cwd=tmp_path)
+        procs.append(p)
+        return p
+
+    try:
+        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)])
+        deadline = time.time() + 60
+        while not sched_file.exists():
+            assert time.time() < deadline, "the scheduler did not start"
+            time.sleep(0.1)
+        workers = [start(["worker", "--scheduler-file", str(sched_file), "--nthreads", "1", "--no-nanny",
+                          "--no-dashboard", "--name", f"w{i}"]) for i in range(2)]
+        with distributed.Client(scheduler_file=str(sched_file), timeout="60s") as c:
+            c.wait_for_workers(2, timeout=90)
+            address = c.scheduler.address
+        study = _study(tmp_path, samples=5)  # 10 runs
+        killed = []
+
+        def kill_one(row):
+            if not killed:
+                os.killpg(workers[0].pid, signal.SIGKILL)
+                killed.append(row["key"])
+
+        from forcectl.cli import main  # the CLI path: --scheduler ADDRESS
+        st = load_study(study)
+        res = run_study(st, out=tmp_path / "cluster", scheduler=address, progress=False, on_result=kill_one)
+        assert killed and workers[0].wait(10) is not None
+        assert res.computed == 10 and set(res.table["status"]) == {"ok"}
+        assert "Dask scheduler" in res.engine
+        # the same command through the CLI on the same cluster: nothing left to compute
+        assert main(["sweep", str(study), "--out", str(tmp_path / "cluster"), "--scheduler", address, "-q",
+                     "--no-figures"]) == 0
+        assert json.loads((tmp_path / "cluster" / "study.json").read_text())["computed_this_session"] == 0
+    finally:
+        for p in procs[::-1]:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        log.close()
+    local = run_study(load_study(study), out=tmp_path / "local", workers=1, progress=False)
+    _same_table(read_table(tmp_path / "cluster"), local.table)
