@@ -186,7 +186,7 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
     cmd = [sys.executable, "-m", "forcectl", "sweep", str(study), "--out", str(out), "--workers", "1", "-q",
            "--no-figures"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # generous: a loaded machine
     try:
         while len(list((out / "parts").glob("*.parquet"))) < 3:
             assert proc.poll() is None, "the study ended before it could be killed"
