@@ -148,6 +148,14 @@ class HybridObserverController:
         self._model, self._data, self._fid = robot.model, robot.data, robot.frame_id
         #: take the scalar-A branch of :meth:`update` when m = 1 (False: the general branch, for tests)
         self._fast_m1 = True
+        from .. import compiled as _compiled
+
+        #: the compiled m = 1 update of :mod:`forcectl.compiled` (None: the Pinocchio path); set
+        #: ``compiled = False`` to force the Pinocchio path
+        chain = _compiled.chain_params(robot)
+        self._kchain = chain.args() if chain is not None else ()
+        self._kstep = _compiled.observer_step_m1
+        self.compiled = chain is not None
         # logged quantities of the last update
         self.q_hat = self._qhat.copy()
         self.z = np.zeros(self.n)
@@ -165,6 +173,7 @@ class HybridObserverController:
         self.constraint = constraint
         self.m = 0 if constraint is None else constraint.m
         self._flat = False
+        self._ksp = None
         if constraint is not None:
             if constraint.robot is not self.robot:
                 raise ModelError("the controller's constraint must be built on the controller's own robot model")
@@ -172,6 +181,9 @@ class HybridObserverController:
             # flat surface: ∇ψ is constant and ψ affine, ψ(x) = ∇ψᵀx + ψ(0); the gradient rows are
             # padded to the 6 rows of a frame Jacobian so that J_φ = ∇ψ₆ᵀJ₆ needs no slicing
             self._flat = bool(surf.flat)
+            from .. import compiled as _compiled
+
+            self._ksp = _compiled.surface_params(surf) if self.m == 1 else None
             if self._flat:
                 G = np.array(surf.gradient(np.zeros(3)), dtype=float).reshape(self.m, 3)
                 self._G = G
@@ -239,6 +251,8 @@ class HybridObserverController:
         m = 1 takes a fast branch in which J_φ is a row j and A = jjᵀ a scalar (the same algebra
         as the general branch, with J⁺ = jᵀ/A and Ȧ = 2 j̇·j); any m > 1 takes the general branch.
         """
+        if self._vo is not None and self.m == 1 and self._fast_m1 and self.compiled and self._ksp is not None:
+            return self._update_compiled(t, q_measured, force_measured)
         q = q_measured
         qh = self._qhat
         z = q - qh
@@ -313,6 +327,27 @@ class HybridObserverController:
         T_n = self._T_n
         self._qhat = qh + T_n * qdot_hat
         self._vo = vo + T_n * vo_dot
+        return tau
+
+    def _update_compiled(self, t: float, q: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
+        """The m = 1 sample of :meth:`update` in compiled code (:func:`forcectl.compiled.observer_step_m1`):
+        the same operations as the fast branch, in the same order, and the same explicit Euler step."""
+        g = self.gains
+        q_d, qdot_d, qddot_d = self.joint_reference(t)
+        lam_d = self.force_reference(t)
+        dF = self._dF
+        dF0 = float(dF[0])
+        qh = self._qhat
+        z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0 = self._kstep(
+            q, qh, self._vo, q_d, qdot_d, qddot_d, float(force_measured[0]), float(lam_d[0]), dF0, self.T,
+            self._Lam, self._Lkd, self._kd, self._kdLam, self._KR, self._DKR, g.k_f, g.beta, self._xi0, self._ksp,
+            *self._kchain)
+        self.delta_F = dF
+        self._dF = np.array((dF0 + self.T * dl0,))  # ΔF ← ΔF + TΔλ (11)
+        self.lambda_d = lam_d
+        self.q_hat, self.z, self.qdot_hat, self.qdot_o = qh, z, qdot_hat, qdot_o
+        self.qdot_r, self.qddot_r_hat, self.delta_lambda, self.tau = qdot_r, qddot_r, np.array((dl0,)), tau
+        self._qhat, self._vo = qh_next, vo_next
         return tau
 
     def signals(self) -> dict[str, np.ndarray]:

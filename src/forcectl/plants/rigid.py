@@ -53,6 +53,10 @@ class RigidContactPlant:
         Torque held before the first :meth:`step` (what the measurement at t0 sees).
     t0
         Initial time (s).
+    compiled
+        Step with the compiled kernels of :mod:`forcectl.compiled` (same equations, one call per
+        :meth:`step`): ``None`` (default) when available for this robot and surface (m = 1, plane or
+        sphere, serial revolute chain), ``False`` for the Pinocchio path.
     """
 
     name = "rigid"
@@ -70,6 +74,7 @@ class RigidContactPlant:
         coulomb_velocity: float = 1e-3,
         tau0: np.ndarray | None = None,
         t0: float = 0.0,
+        compiled: bool | None = None,
     ) -> None:
         if constraint.robot is not robot:
             raise ModelError("the plant's constraint must be built on the plant's own robot model")
@@ -108,6 +113,16 @@ class RigidContactPlant:
         self.lam = np.zeros(self.m)
         self._phi = np.zeros(self.m)
         self._x = np.zeros(3)
+        self._last_dt, self._last_n = -1.0, 0  # substeps of the last hold interval
+        self._kargs: tuple | None = None  # the compiled kernels' arguments (None: the Pinocchio path)
+        if compiled is not False and self.m == 1:
+            from .. import compiled as _c
+
+            chain, sp = _c.chain_params(robot), _c.surface_params(surf)
+            if chain is not None and sp is not None:
+                Fc = self._Fc if self._Fc is not None else np.zeros(0)
+                self._kargs = (self._D, Fc, self._veps, self.alpha, sp, *chain.args())
+                self._rk4, self._kaccel = _c.plant_rk4, _c.plant_accel
         self._evaluate()
 
     # ------------------------------------------------------------------ dynamics
@@ -152,8 +167,17 @@ class RigidContactPlant:
 
     def step(self, tau: np.ndarray, dt: float) -> None:
         """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
-        nsteps = substeps(dt, self.h)
+        if dt == self._last_dt:
+            nsteps = self._last_n
+        else:
+            nsteps = substeps(dt, self.h)
+            self._last_dt, self._last_n = dt, nsteps
         self.tau = tau = np.array(tau, dtype=float)
+        if self._kargs is not None:  # the same RK4 in compiled code (forcectl.compiled.plant_rk4)
+            self.q, self.qdot = self._rk4(self.q, self.qdot, tau, nsteps, self.h, *self._kargs)
+            self.t += nsteps * self.h
+            self._evaluate()
+            return
         h = self.h
         h2, hh = self._h2_n, self._h_n  # h/2 and h as n-vectors (cheaper products than floats)
         W = self._rk4_weights
@@ -181,10 +205,15 @@ class RigidContactPlant:
 
         Only here (once per :meth:`step`, not at every RK4 stage) are λ, φ, x and the truth stored.
         """
-        self._accel(self.q, self.qdot, self.tau)
-        data = self._d
-        self.lam = np.array(data.lambda_c, dtype=float)  # a copy: data.lambda_c is Pinocchio's buffer
-        self._x = x = pin.updateFramePlacement(self._m, data, self._fid).translation.copy()
+        if self._kargs is not None:
+            _, lam, x = self._kaccel(self.q, self.qdot, self.tau, *self._kargs)
+            self.lam = np.array((lam,))
+            self._x = x
+        else:
+            self._accel(self.q, self.qdot, self.tau)
+            data = self._d
+            self.lam = np.array(data.lambda_c, dtype=float)  # a copy: data.lambda_c is Pinocchio's buffer
+            self._x = x = pin.updateFramePlacement(self._m, data, self._fid).translation.copy()
         self._phi = self._surf.value(x)
         G = self._surf.gradient(x)
         # contact force the robot exerts on the surface: it pushes against +∇ψ
