@@ -23,7 +23,10 @@ from .scenario import Scenario
 from .surfaces import Constraint, Surface, make_surface
 from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
 
-__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
+__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "OBSERVER_TYPES"]
+
+#: controller types built on the paper's controller (its observer and gains): the paper's and its extensions
+OBSERVER_TYPES = ("hybrid_observer", "hybrid_observer_adaptive")
 
 
 def sample_times(t_start: float, t_end: float, T: float) -> np.ndarray:
@@ -86,7 +89,7 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
     :func:`forcectl.control.factory.make_baseline`.
     """
     c = sc.controller
-    if c.type != "hybrid_observer":
+    if c.type not in OBSERVER_TYPES:
         from .control.factory import make_baseline
 
         try:
@@ -97,10 +100,26 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
     gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
                           k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
     try:
-        return HybridObserverController(robot, constraint, jref, force, gains, sc.timing.T,
-                                        q_hat0=q_hat0, qdot_o0=qdot_o0)
+        controller: Any = HybridObserverController(robot, constraint, jref, force, gains, sc.timing.T,
+                                                   q_hat0=q_hat0, qdot_o0=qdot_o0)
     except ModelError as exc:
         raise ScenarioError([("controller", str(exc))]) from None
+    # extensions beyond the paper: the paper's controller runs unchanged inside them
+    if c.type == "hybrid_observer_adaptive":
+        from .control.adaptive import AdaptiveHybridObserverController, adaptation_gains
+
+        try:
+            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation))
+        except ModelError as exc:
+            raise ScenarioError([("controller.adaptation", str(exc))]) from None
+    if c.force_source == "estimated":
+        from .control.force_estimation import EstimatedForceController
+
+        try:
+            controller = EstimatedForceController(controller, c.force_estimator.bandwidth)
+        except ModelError as exc:
+            raise ScenarioError([("controller.force_estimator.bandwidth", str(exc))]) from None
+    return controller
 
 
 def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.ndarray,
@@ -214,7 +233,7 @@ def build(scenario: Scenario) -> Experiment:
         meta["sensors"] = sensors.describe()
     if approach is not None:
         gains = None
-        if sc.controller.type == "hybrid_observer":
+        if sc.controller.type in OBSERVER_TYPES:
             c = sc.controller
             gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
                                   k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)

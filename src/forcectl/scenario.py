@@ -163,6 +163,63 @@ class HybridObserverSpec(_HybridLawSpec):
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
 
+    force_source: Literal["sensor", "estimated"] = Field(
+        "sensor", description="where λ comes from: the force sensor (the paper), or `estimated` — an extension "
+                              "beyond the paper: a generalised-momentum observer on joint torques and encoders "
+                              "(control/force_estimation.py); the sensor is then ignored")
+    force_estimator: "ForceEstimatorSpec" = Field(
+        default_factory=lambda: ForceEstimatorSpec(), description="the estimator used when force_source is estimated")
+
+
+class ForceEstimatorSpec(_Strict):
+    """The generalised-momentum force observer (extension beyond the paper; control/force_estimation.py)."""
+
+    bandwidth: float = Field(50.0, gt=0, allow_inf_nan=False,
+                             description="K_O (rad/s): first-order bandwidth of the momentum residual; T*K_O must "
+                                         "be < 2")
+
+
+class AdaptationSpec(_Strict):
+    """Online estimation of the model terms (extension beyond the paper; control/adaptive.py).
+
+    θ̂ ← Π(θ̂ − T Γ Yᵀ Q(q̇_o − q̇_r)): each γ is a gain of Γ; 0 freezes that group.
+    """
+
+    gamma_inertial: float = Field(5.0, ge=0, allow_inf_nan=False,
+                                  description="γ of each body's ten inertial parameters (Γ_i = γ (PᵀP)⁻¹)")
+    gamma_armature: float = Field(0.5, ge=0, allow_inf_nan=False, description="Γ of the armature (kg·m²)")
+    gamma_viscous: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of viscous friction (N·m·s/rad)")
+    gamma_coulomb: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
+    coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
+                                    description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
+    inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        default_factory=lambda: [0.1, 4.0],
+        description="[r_lo, r_hi]: pseudo-inertia eigenvalues kept in [r_lo λ_min(J₀), r_hi λ_max(J₀)] (0<r_lo<1<r_hi)")
+    armature_max: float = Field(5.0, ge=0, allow_inf_nan=False, description="upper bound of the armature (kg·m²)")
+    viscous_max: float = Field(50.0, ge=0, allow_inf_nan=False, description="upper bound of viscous friction")
+    coulomb_max: float = Field(20.0, ge=0, allow_inf_nan=False, description="upper bound of Coulomb friction (N·m)")
+    subspace: Literal["tangential", "full"] = Field(
+        "tangential", description="adapt on Qŝ (directions along the surface) or on ŝ = q̇_o − q̇_r itself")
+    in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
+
+    @field_validator("inertial_bounds")
+    @classmethod
+    def _bounds(cls, v: list[float]) -> list[float]:
+        if not (np.all(np.isfinite(v)) and 0 < v[0] < 1 < v[1]):
+            raise ValueError(f"must satisfy 0 < r_lo < 1 < r_hi (got {v})")
+        return v
+
+
+class HybridObserverAdaptiveSpec(HybridObserverSpec):
+    """Extension beyond the paper: the paper's controller with its model learnt online (control/adaptive.py)."""
+
+    type: Literal["hybrid_observer_adaptive"]
+    adaptation: AdaptationSpec = Field(default_factory=AdaptationSpec)
+
+
+HybridObserverSpec.model_rebuild()
+HybridObserverAdaptiveSpec.model_rebuild()
+
 #: the name this spec had before ``controller`` became a union (kept for existing imports)
 ControllerSpec = HybridObserverSpec
 
@@ -210,14 +267,14 @@ class ParallelSpec(_Strict):
 
 #: every controller type, the paper's first
 CONTROLLER_TYPES: tuple[str, ...] = ("hybrid_observer", "full_state", "backward_difference", "dirty_derivative",
-                                     "impedance", "parallel")
+                                     "impedance", "parallel", "hybrid_observer_adaptive")
 CONTROLLER_SPECS: dict[str, type[_Strict]] = {
     "hybrid_observer": HybridObserverSpec, "full_state": FullStateSpec,
     "backward_difference": BackwardDifferenceSpec, "dirty_derivative": DirtyDerivativeSpec,
-    "impedance": ImpedanceSpec, "parallel": ParallelSpec,
+    "impedance": ImpedanceSpec, "parallel": ParallelSpec, "hybrid_observer_adaptive": HybridObserverAdaptiveSpec,
 }
 ControllerType = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
-                         "parallel"]
+                         "parallel", "hybrid_observer_adaptive"]
 
 
 def _controller_tag(v: Any) -> str:
@@ -235,6 +292,7 @@ AnyControllerSpec = Annotated[
         Annotated[DirtyDerivativeSpec, Tag("dirty_derivative")],
         Annotated[ImpedanceSpec, Tag("impedance")],
         Annotated[ParallelSpec, Tag("parallel")],
+        Annotated[HybridObserverAdaptiveSpec, Tag("hybrid_observer_adaptive")],
     ],
     Discriminator(_controller_tag, custom_error_type="controller_type",
                   custom_error_message="unknown controller type; known: " + ", ".join(CONTROLLER_TYPES)),

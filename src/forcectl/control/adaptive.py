@@ -1,0 +1,378 @@
+"""Extension beyond the paper: the paper's controller with its robot model learned online.
+
+**Not part of the paper.** Gudiño-Lau & Arteaga close by saying the approach "should be modified
+to take into account inaccuracies in the robot model"; this module is one such modification. The
+paper's controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`) runs
+unchanged inside it: the observer (25)–(26), q̇_r (9), q̈̂_r (19) and the law (22) are the same
+code. What changes is where the model terms of (22) come from.
+
+Linear parametrisation
+----------------------
+The model terms of (22) are linear in a parameter vector θ::
+
+    H(q) q̈̂_r + C(q, q̇_r) q̇_r + g(q) + D q̇_r + F_c tanh(q̇_r / v_c) = Y(q, q̇_r, q̈̂_r) θ
+
+with, per joint i, the ten inertial parameters of body i in its joint frame (Pinocchio's order
+m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz, inertia about the joint origin) from
+Pinocchio's joint-torque regressor (``computeJointTorqueRegressor``), then the armature J_m,i
+(column q̈̂_r,i), the viscous coefficient D_i (column q̇_r,i) and the Coulomb level F_c,i (column
+tanh(q̇_r,i / v_c), smooth so that the law stays continuous). θ̂(0) is the controller's own model
+(its inertias, armature and viscous friction) with no Coulomb friction — the paper's model — so
+with adaptation off this controller *is* the paper's.
+
+Update law (certainty equivalence with the observer's signals)
+--------------------------------------------------------------
+The sliding variable of the paper is s = q̇ − q̇_r; q̇ is not measured, so its estimate
+ŝ = q̇_o − q̇_r (q̇_o of (16)) is used, and the gradient law of Slotine & Li becomes::
+
+    θ̂_{k+1} = Π( θ̂_k − T Γ Yᵀ(q_k, q̇_r,k, q̈̂_r,k) ŝ_k )
+
+Π projects onto a convex, physically consistent set: for each body its pseudo-inertia matrix
+J(θ_i) = [[½tr(I)1 − I, h], [hᵀ, m]] has its eigenvalues clipped into [e_lo, e_hi] (J ≻ 0 is
+exactly physical consistency: positive mass, positive-definite inertia obeying the triangle
+inequalities — Wensing, Kim & Slotine 2018), so masses and inertias stay positive and bounded;
+armature, viscous and Coulomb coefficients are clipped into boxes. Γ is block-diagonal: for the
+inertial parameters Γ_i = γ_inertial (PᵀP)⁻¹ where J = Pθ_i, so the eigenvalue clip — the
+Frobenius projection in J — is the projection in the Γ⁻¹-weighted norm, the one the Lyapunov
+argument needs (a projection in that norm never increases θ̃ᵀΓ⁻¹θ̃); the friction boxes are
+projected coordinate-wise, which for a diagonal block is the same property.
+
+Stability argument relied on
+----------------------------
+With the true velocity (ŝ = s) this is the adaptive orthogonalisation-principle controller:
+V = ½sᵀHs + ½θ̃ᵀΓ⁻¹θ̃ + ½ΔFᵀξΔF gives V̇ ≤ −sᵀ(K_R + D)s in free directions (Slotine & Li,
+"On the adaptive control of robot manipulators", IJRR 1987; for the constrained case
+Parra-Vega & Arimoto, "A passivity-based adaptive sliding mode position-force control for robot
+manipulators", Int. J. Adapt. Control Signal Process. 1996). Here ŝ = s − r with r = q̇ − q̇_o the
+observer's error (18), so the cross term −θ̃ᵀYᵀr enters V̇; with projection θ̃ is bounded and
+this term is a bounded perturbation of the paper's Theorem 3.1 analysis, which then gives only
+*practical* (bounded-error) stability in a region. No proof of convergence of the combination is
+claimed: the benefit is measured (see ``benchmarks/adaptive_study.py`` and the README).
+
+Excitation
+----------
+Parameters converge to the true ones only in directions the motion excites (persistent
+excitation of Y). A circle on a wall excites gravity (m c) and the joints' viscous and Coulomb
+terms well, the inertias weakly; the tracking error falls either way, because what matters for
+it is Yθ̃ along the path, not θ̃ itself.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ModelError
+from ..robot import RobotModel
+from .hybrid_observer import HybridObserverController
+
+__all__ = ["adaptation_gains", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
+           "from_pseudo_inertia"]
+
+N_INERTIAL = 10  # per body: m, h (3), I about the joint origin (6)
+N_JOINT = 3  # per joint: armature, viscous, Coulomb
+_IDX = {(0, 0): 4, (0, 1): 5, (1, 1): 6, (0, 2): 7, (1, 2): 8, (2, 2): 9}  # Pinocchio's order of I entries
+
+
+def pseudo_inertia(theta: np.ndarray) -> np.ndarray:
+    """J = [[Σ, h], [hᵀ, m]], Σ = ½tr(I)·1 − I, of inertial parameters (…, 10) in Pinocchio's order.
+
+    Linear in θ; J ≻ 0 ⇔ the parameters are physically consistent (a positive mass distribution).
+    Works on stacks (…, 10) → (…, 4, 4).
+    """
+    th = np.asarray(theta, dtype=float)
+    I = np.empty(th.shape[:-1] + (3, 3))
+    for (a, b), k in _IDX.items():
+        I[..., a, b] = th[..., k]
+        I[..., b, a] = th[..., k]
+    tr = I[..., 0, 0] + I[..., 1, 1] + I[..., 2, 2]
+    J = np.zeros(th.shape[:-1] + (4, 4))
+    J[..., :3, :3] = 0.5 * tr[..., None, None] * np.eye(3) - I
+    J[..., :3, 3] = th[..., 1:4]
+    J[..., 3, :3] = th[..., 1:4]
+    J[..., 3, 3] = th[..., 0]
+    return J
+
+
+def from_pseudo_inertia(J: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pseudo_inertia`: I = tr(Σ)·1 − Σ."""
+    J = np.asarray(J, dtype=float)
+    S = J[..., :3, :3]
+    trS = S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2]
+    I = trS[..., None, None] * np.eye(3) - S
+    th = np.empty(J.shape[:-2] + (10,))
+    th[..., 0] = J[..., 3, 3]
+    th[..., 1:4] = J[..., :3, 3]
+    for (a, b), k in _IDX.items():
+        th[..., k] = I[..., a, b]
+    return th
+
+
+def _pseudo_inertia_map() -> np.ndarray:
+    """P (16 × 10) with vec(J(θ)) = Pθ."""
+    return np.stack([pseudo_inertia(e).reshape(16) for e in np.eye(N_INERTIAL)], axis=1)
+
+
+@dataclass
+class AdaptationGains:
+    """Adaptation gains and projection bounds of :class:`AdaptiveHybridObserverController`.
+
+    Parameters
+    ----------
+    gamma_inertial
+        γ of Γ_i = γ (PᵀP)⁻¹ for each body's ten inertial parameters (units of J per N·m·s·…;
+        0 freezes the inertial parameters).
+    gamma_armature, gamma_viscous, gamma_coulomb
+        Diagonal Γ entries of the armature (kg·m²), viscous (N·m·s/rad) and Coulomb (N·m)
+        coefficients (0 freezes them).
+    coulomb_velocity
+        v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c).
+    inertial_bounds
+        (r_lo, r_hi): each body's pseudo-inertia eigenvalues are kept in
+        [r_lo·λ_min(J₀), r_hi·λ_max(J₀)] of its initial J₀.
+    armature_max, viscous_max, coulomb_max
+        Upper bounds of the boxes [0, max] (per joint, scalar broadcasts).
+    """
+
+    gamma_inertial: float = 0.0
+    gamma_armature: float = 0.0
+    gamma_viscous: float = 0.0
+    gamma_coulomb: float = 0.0
+    coulomb_velocity: float = 0.01
+    inertial_bounds: tuple[float, float] = (0.1, 4.0)
+    armature_max: float | np.ndarray = 5.0
+    viscous_max: float | np.ndarray = 50.0
+    coulomb_max: float | np.ndarray = 20.0
+    subspace: str = "tangential"
+    in_free_motion: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb))
+
+
+def adaptation_gains(spec: Any) -> AdaptationGains:
+    """:class:`AdaptationGains` of a scenario's ``controller.adaptation`` section."""
+    return AdaptationGains(gamma_inertial=spec.gamma_inertial, gamma_armature=spec.gamma_armature,
+                           gamma_viscous=spec.gamma_viscous, gamma_coulomb=spec.gamma_coulomb,
+                           coulomb_velocity=spec.coulomb_velocity, inertial_bounds=tuple(spec.inertial_bounds),
+                           armature_max=spec.armature_max, viscous_max=spec.viscous_max,
+                           coulomb_max=spec.coulomb_max, subspace=spec.subspace, in_free_motion=spec.in_free_motion)
+
+
+class ParameterModel:
+    """θ of a robot model, its regressor Y, its gain Γ and its projection Π (one job: the parameters).
+
+    Parameters
+    ----------
+    robot
+        The model whose parameters are estimated; its inertias and armature are *written* by
+        :meth:`write` (it must be the controller's own model, never the plant's).
+    gains
+        :class:`AdaptationGains`.
+    """
+
+    def __init__(self, robot: RobotModel, gains: AdaptationGains) -> None:
+        m = robot.model
+        self.robot = robot
+        self.n = n = robot.n
+        if m.njoints - 1 != n or m.nq != n:
+            raise ModelError("the adaptive controller needs one 1-DOF joint per body (nq = nv = n)")
+        self._model = m
+        self._data = m.createData()
+        self.gains = gains
+        inertial = np.stack([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
+        self.theta0 = self._pack(inertial, np.array(m.armature, dtype=float), np.array(robot.damping, dtype=float),
+                                 np.zeros(n))
+        self.theta = self.theta0.copy()
+        # Γ: block (PᵀP)⁻¹ for the inertial part, diagonal for the joint part
+        P = _pseudo_inertia_map()
+        G_i = gains.gamma_inertial * np.linalg.inv(P.T @ P)
+        self._G_inertial = np.broadcast_to(G_i, (n, N_INERTIAL, N_INERTIAL)).copy()
+        self._G_joint = np.array([gains.gamma_armature, gains.gamma_viscous, gains.gamma_coulomb])
+        J0 = pseudo_inertia(inertial)
+        ev = np.linalg.eigvalsh(J0)
+        if np.any(ev <= 0):
+            bad = int(np.argmax(ev[:, 0] <= 0))
+            raise ModelError(f"body {m.names[bad + 1]!r} of the controller's model is not physically consistent "
+                             f"(pseudo-inertia eigenvalue {ev[bad, 0]:.3g} <= 0)")
+        lo, hi = gains.inertial_bounds
+        if not (0 < lo < 1 < hi):
+            raise ModelError(f"inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got {gains.inertial_bounds}")
+        self.eig_lo = lo * ev[:, 0]
+        self.eig_hi = hi * ev[:, -1]
+        self.joint_max = np.stack([np.broadcast_to(np.asarray(v, float), (n,)) for v in
+                                   (gains.armature_max, gains.viscous_max, gains.coulomb_max)], axis=1)
+        if np.any(self.joint_max < 0):
+            raise ModelError("armature_max, viscous_max and coulomb_max must be >= 0")
+        self.v_c = float(gains.coulomb_velocity)
+        if not self.v_c > 0:
+            raise ModelError(f"coulomb_velocity must be > 0, got {self.v_c}")
+        self.names = self._names()
+
+    # ------------------------------------------------------------------ layout
+    def _pack(self, inertial: np.ndarray, armature: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray) -> np.ndarray:
+        return np.concatenate([inertial.reshape(-1), armature, viscous, coulomb])
+
+    def split(self, theta: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """θ as ``inertial`` (n × 10), ``armature``, ``viscous``, ``coulomb`` (n each)."""
+        th = self.theta if theta is None else theta
+        n = self.n
+        k = N_INERTIAL * n
+        return {"inertial": th[:k].reshape(n, N_INERTIAL), "armature": th[k:k + n], "viscous": th[k + n:k + 2 * n],
+                "coulomb": th[k + 2 * n:k + 3 * n]}
+
+    def _names(self) -> list[str]:
+        kinds = ["m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz"]
+        names = [f"{k}_{i + 1}" for i in range(self.n) for k in kinds]
+        for kind in ("armature", "viscous", "coulomb"):
+            names += [f"{kind}_{i + 1}" for i in range(self.n)]
+        return names
+
+    @staticmethod
+    def true_parameters(robot: RobotModel) -> np.ndarray:
+        """θ of a model with its own Coulomb friction (the plant's ``coulomb_friction``), for comparison."""
+        m = robot.model
+        inertial = np.stack([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
+        return np.concatenate([inertial.reshape(-1), np.array(m.armature, float), np.array(robot.damping, float),
+                               np.array(robot.coulomb_friction, float)])
+
+    # ------------------------------------------------------------------ Y θ
+    def regressor(self, q: np.ndarray, qdot_r: np.ndarray, qddot_r: np.ndarray) -> np.ndarray:
+        """Y(q, q̇_r, q̈̂_r) (n × 13n): Yθ = H q̈̂_r + C(q, q̇_r) q̇_r + g + D q̇_r + F_c tanh(q̇_r/v_c)."""
+        Yi = pin.computeJointTorqueRegressor(self._model, self._data, q, qdot_r, qddot_r)
+        return np.hstack([Yi, np.diag(qddot_r), np.diag(qdot_r), np.diag(np.tanh(qdot_r / self.v_c))])
+
+    def friction_torque(self, qdot_r: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
+        """The joint part of Yθ beyond what the model's RNEA gives: D q̇_r + F_c tanh(q̇_r / v_c)."""
+        p = self.split(theta)
+        return p["viscous"] * qdot_r + p["coulomb"] * np.tanh(qdot_r / self.v_c)
+
+    # ------------------------------------------------------------------ update
+    def step(self, Y: np.ndarray, s_hat: np.ndarray, T: float) -> bool:
+        """θ ← Π(θ − TΓYᵀŝ); returns True when θ changed (then call :meth:`write`)."""
+        if not self.gains.enabled:
+            return False
+        grad = Y.T @ s_hat  # Yᵀŝ
+        n = self.n
+        k = N_INERTIAL * n
+        th = self.theta.copy()
+        gi = grad[:k].reshape(n, N_INERTIAL)
+        th[:k] -= T * np.einsum("nij,nj->ni", self._G_inertial, gi).reshape(-1)
+        gj = grad[k:].reshape(N_JOINT, n).T  # n × (armature, viscous, Coulomb)
+        th[k:] -= T * (self._G_joint * gj).T.reshape(-1)
+        self.theta = self.project(th)
+        return True
+
+    def project(self, theta: np.ndarray) -> np.ndarray:
+        """Π: pseudo-inertia eigenvalues into [e_lo, e_hi] per body, friction coefficients into their boxes."""
+        th = np.array(theta, dtype=float)
+        n = self.n
+        k = N_INERTIAL * n
+        inertial = th[:k].reshape(n, N_INERTIAL)
+        J = pseudo_inertia(inertial)
+        w, V = np.linalg.eigh(J)
+        wc = np.clip(w, self.eig_lo[:, None], self.eig_hi[:, None])
+        out = np.nonzero(np.any(wc != w, axis=1))[0]
+        if out.size:
+            Jc = np.einsum("nij,nj,nkj->nik", V[out], wc[out], V[out])
+            inertial[out] = from_pseudo_inertia(Jc)
+            th[:k] = inertial.reshape(-1)
+        jp = th[k:].reshape(N_JOINT, n)
+        th[k:] = np.clip(jp, 0.0, self.joint_max.T).reshape(-1)
+        return th
+
+    def within_bounds(self, theta: np.ndarray | None = None, tol: float = 1e-9) -> bool:
+        """Whether θ is in the projection's set (eigenvalues and boxes, with a relative tolerance)."""
+        p = self.split(theta)
+        w = np.linalg.eigvalsh(pseudo_inertia(p["inertial"]))
+        ok = np.all(w >= self.eig_lo[:, None] * (1 - tol)) and np.all(w <= self.eig_hi[:, None] * (1 + tol))
+        jp = np.stack([p["armature"], p["viscous"], p["coulomb"]], axis=1)
+        return bool(ok and np.all(jp >= -tol) and np.all(jp <= self.joint_max * (1 + tol)))
+
+    def write(self) -> None:
+        """Write the inertial parameters and the armature of θ into the robot model (H, C, g follow)."""
+        m = self._model
+        p = self.split()
+        for i in range(self.n):
+            m.inertias[i + 1] = pin.Inertia.FromDynamicParameters(p["inertial"][i])
+        m.armature[:] = p["armature"]
+
+
+class AdaptiveHybridObserverController:
+    """The paper's controller with the model terms of (22) and (26) from an online estimate θ̂.
+
+    τ_k = τ_paper(θ̂_k) + (D̂ − D₀) q̇_r + F̂_c tanh(q̇_r / v_c), where τ_paper(θ̂) is the paper's
+    controller evaluated on a model whose inertias and armature are θ̂'s (so its H, C, g in (22)
+    and its H⁻¹ in (26) are the estimate's) and D₀ is the viscous friction it was built with.
+    Then θ̂ is updated by the projected gradient law of the module docstring.
+
+    Parameters
+    ----------
+    inner
+        The paper's controller on the controller's own model (which this object owns from now on:
+        its inertias and armature are overwritten with θ̂).
+    gains
+        :class:`AdaptationGains`.
+
+    Notes
+    -----
+    Everything :class:`HybridObserverController` exposes (``q_hat``, ``z``, ``qdot_o``, ``qdot_r``,
+    ``qddot_r_hat``, ``delta_F``, ``tau``, ``state``, ``switch``, ``lyapunov``, ``stability_hint``)
+    is available here; ``theta`` is the current estimate and ``parameter_names`` its names.
+    """
+
+    name = "hybrid_observer_adaptive"
+
+    def __init__(self, inner: HybridObserverController, gains: AdaptationGains) -> None:
+        self.inner = inner
+        self.robot = inner.robot
+        self.T = inner.T
+        self.params = ParameterModel(inner.robot, gains)
+        self._D0 = np.array(inner.robot.damping, dtype=float)
+        self.tau = np.zeros(inner.n)
+
+    # the paper's controller's state and logged quantities, read through
+    def __getattr__(self, item: str) -> Any:
+        if item in ("inner", "params"):
+            raise AttributeError(item)
+        return getattr(self.inner, item)
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.params.theta
+
+    @property
+    def parameter_names(self) -> list[str]:
+        return self.params.names
+
+    def update(self, t: float, q_measured: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
+        """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀ(q̇_o − q̇_r))."""
+        inner = self.inner
+        tau = inner.update(t, q_measured, force_measured)
+        qdot_r = inner.qdot_r
+        p = self.params
+        friction = p.friction_torque(qdot_r) - self._D0 * qdot_r
+        if np.any(friction):  # exactly the paper's τ while D̂ = D₀ and F̂_c = 0
+            tau = tau + friction
+        self.tau = tau
+        if p.gains.enabled and (inner.m > 0 or p.gains.in_free_motion):
+            s_hat = inner.qdot_o - qdot_r
+            constraint = inner.constraint
+            if constraint is not None and p.gains.subspace == "tangential":
+                J = constraint.jacobian(q_measured)
+                s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
+            Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat)
+            if p.step(Y, s_hat, self.T):
+                p.write()
+        return tau
+
+    def signals(self) -> dict[str, np.ndarray]:
+        out = dict(self.inner.signals())
+        out["tau"] = self.tau
+        return out
+
+    def velocity_estimate(self) -> np.ndarray:
+        return self.inner.qdot_o

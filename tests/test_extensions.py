@@ -1,0 +1,198 @@
+"""Extensions beyond the paper: the adaptive variant (control/adaptive.py) and the estimated force
+(control/force_estimation.py). Each formula is checked against something independent of it."""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController, ParameterModel,
+                                       from_pseudo_inertia, pseudo_inertia)
+from forcectl.control.force_estimation import MomentumForceObserver
+from forcectl.experiment import build
+from forcectl.results import compute_metrics
+from forcectl.scenario import load_scenario
+
+from conftest import random_config
+
+
+def _random_consistent_inertia(rng: np.random.Generator) -> pin.Inertia:
+    """A random physically consistent body: positive mass, a box's inertia (triangle inequalities hold)."""
+    dims = rng.uniform(0.05, 0.5, 3)
+    Y = pin.Inertia.FromBox(float(rng.uniform(0.5, 8.0)), *map(float, dims))
+    R = pin.exp3(rng.normal(size=3))
+    return pin.Inertia(Y.mass, rng.normal(scale=0.2, size=3), R @ np.asarray(Y.inertia) @ R.T)
+
+
+# ---------------------------------------------------------------- regressor and parametrisation
+def test_regressor_reproduces_pinocchio_inverse_dynamics(a465, rng):
+    """Y(q, v, a)θ = RNEA(q, v, a) + D v + F_c tanh(v / v_c) on random bodies, to machine precision."""
+    robot = a465.copy()
+    m = robot.model
+    for i in range(1, m.njoints):
+        m.inertias[i] = _random_consistent_inertia(rng)
+    m.armature[:] = rng.uniform(0.05, 0.5, robot.n)
+    robot.damping = rng.uniform(0.5, 5.0, robot.n)
+    robot.coulomb_friction = rng.uniform(0.5, 3.0, robot.n)
+    pm = ParameterModel(robot, AdaptationGains(coulomb_velocity=0.02))
+    theta = ParameterModel.true_parameters(robot)
+    for _ in range(10):
+        q = random_config(robot, rng)
+        v, a = rng.normal(size=robot.n), rng.normal(size=robot.n) * 3
+        tau_ref = (pin.rnea(m, m.createData(), q, v, a) + robot.damping * v
+                   + robot.coulomb_friction * np.tanh(v / 0.02))
+        tau = pm.regressor(q, v, a) @ theta
+        assert np.allclose(tau, tau_ref, rtol=0, atol=1e-10 * (1 + np.abs(tau_ref).max()))
+
+
+def test_pseudo_inertia_is_pinocchios_and_inverts(rng):
+    """J(θ) equals Pinocchio's own pseudo-inertia matrix; from_pseudo_inertia inverts it."""
+    for _ in range(5):
+        Y = _random_consistent_inertia(rng)
+        th = Y.toDynamicParameters()
+        J = pseudo_inertia(th)
+        assert np.allclose(J, Y.toPseudoInertia().toMatrix(), atol=1e-12)
+        assert np.allclose(from_pseudo_inertia(J), th, atol=1e-12)
+        assert np.linalg.eigvalsh(J).min() > 0  # a physical body
+
+
+def test_write_sets_the_model_so_rnea_equals_Y_theta(a465, rng):
+    """After θ is written into the model, the model's RNEA + D v is the regressor's Yθ (H, C, g follow θ)."""
+    robot = a465.copy()
+    pm = ParameterModel(robot, AdaptationGains(gamma_inertial=1.0))
+    p = pm.split()
+    p["inertial"][:] = np.stack([_random_consistent_inertia(rng).toDynamicParameters() for _ in range(robot.n)])
+    p["armature"][:] = [0.2, 0.4, 0.1]
+    pm.write()
+    q, v, a = random_config(robot, rng), rng.normal(size=3), rng.normal(size=3)
+    lhs = pin.rnea(robot.model, robot.model.createData(), q, v, a) + pm.friction_torque(v)
+    assert np.allclose(lhs, pm.regressor(q, v, a) @ pm.theta, atol=1e-10)
+
+
+# ---------------------------------------------------------------- projection
+def test_projection_keeps_estimates_in_bounds_under_noise(a465, rng):
+    """Large noisy gradient steps: every estimate stays physically consistent and inside its bounds."""
+    robot = a465.copy()
+    gains = AdaptationGains(gamma_inertial=50.0, gamma_armature=5.0, gamma_viscous=50.0, gamma_coulomb=50.0,
+                            inertial_bounds=(0.2, 3.0), coulomb_max=5.0)
+    pm = ParameterModel(robot, gains)
+    for _ in range(300):
+        q = random_config(robot, rng)
+        Y = pm.regressor(q, rng.normal(size=3) * 2, rng.normal(size=3) * 20)
+        pm.step(Y, rng.normal(size=3) * 5.0, 0.007)
+        assert pm.within_bounds()
+        p = pm.split()
+        assert np.all(p["inertial"][:, 0] > 0)  # masses
+        for th in p["inertial"]:  # rotational inertia about the centre of mass positive definite
+            Y_i = pin.Inertia.FromDynamicParameters(th)
+            assert np.linalg.eigvalsh(np.asarray(Y_i.inertia)).min() > 0
+        assert np.all(p["coulomb"] <= 5.0 + 1e-12) and np.all(p["viscous"] >= 0)
+
+
+def test_projection_is_the_nearest_point_in_the_gamma_metric(a465, rng):
+    """Π(θ) is no farther from θ, in the Γ⁻¹ norm, than any feasible point (the property the Lyapunov
+    argument needs), and projecting twice changes nothing."""
+    robot = a465.copy()
+    gains = AdaptationGains(gamma_inertial=1.0, inertial_bounds=(0.5, 2.0))
+    pm = ParameterModel(robot, gains)
+    Ginv = np.linalg.inv(pm._G_inertial[0])
+    th0 = pm.split(pm.theta0)["inertial"][1]
+
+    def dist(a, b):
+        d = a - b
+        return float(d @ Ginv @ d)
+
+    for _ in range(20):
+        outside = th0 + rng.normal(scale=2.0, size=10)
+        theta = pm.theta0.copy()
+        theta[10:20] = outside
+        proj = pm.project(theta)
+        p1 = proj[10:20]
+        assert np.allclose(pm.project(proj), proj, atol=1e-12)
+        for _ in range(50):  # random feasible points: scaled nominal bodies mixed convexly
+            w = rng.uniform(0.55, 1.9)
+            feasible = w * th0
+            assert dist(outside, p1) <= dist(outside, feasible) + 1e-9
+
+
+# ---------------------------------------------------------------- closed loop
+def _short(name: str, overrides: list[str]):
+    sc = load_scenario(name, overrides)
+    exp = build(sc)
+    res = exp.simulate()
+    res.metrics = compute_metrics(res, v_tolerance=sc.metrics.v_tolerance)
+    return exp, res
+
+
+def test_adaptation_off_with_true_parameters_is_the_papers_controller():
+    """Γ = 0 and θ̂(0) = the controller's model: τ equal to the paper's at every sample, bit for bit."""
+    base = ["timing.t_end=17"]
+    _, paper = _short("a465-paper", base)
+    off = ["controller.type=hybrid_observer_adaptive", "controller.adaptation.gamma_inertial=0",
+           "controller.adaptation.gamma_armature=0", "controller.adaptation.gamma_viscous=0",
+           "controller.adaptation.gamma_coulomb=0"]
+    exp, adaptive = _short("a465-paper", base + off)
+    assert isinstance(exp.controller, AdaptiveHybridObserverController)
+    assert np.array_equal(paper["tau"], adaptive["tau"])
+    assert np.array_equal(paper["q"], adaptive["q"])
+
+
+MODEL_ERROR = ["timing.t_end=27", "model_error.plant.mass=1.15", "model_error.plant.inertia=1.15",
+               "model_error.plant.armature=0.8", "model_error.plant.damping=1.5", "metrics.transient=4.0"]
+
+
+def test_adaptation_reduces_the_position_error_under_model_error():
+    """+15 % masses/inertias, −20 % armature, +50 % viscous unknown to the controller: the adaptive
+    variant's RMS q̃ is at least 3× smaller than the paper's, with the force error not worse than 1.2×."""
+    _, paper = _short("a465-paper", MODEL_ERROR)
+    exp, adaptive = _short("a465-paper", MODEL_ERROR + ["controller.type=hybrid_observer_adaptive"])
+    mp, ma = paper.metrics, adaptive.metrics
+    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 3.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
+    assert ma["rms_delta_lambda"] < 1.2 * mp["rms_delta_lambda"] + 1e-3
+    assert exp.controller.params.within_bounds()
+
+
+def test_force_estimate_converges_on_the_exact_model():
+    """force_source: estimated on the exact model (rigid wall, no friction): the controller never reads
+    the sensor, its λ̂ tracks the true λ within 0.5 N RMS after the transient, and λ → λ_d."""
+    sc = load_scenario("a465-paper", ["timing.t_end=25", "controller.force_source=estimated"])
+    exp = build(sc)
+    ctrl = exp.controller
+    seen: list[tuple[float, float]] = []
+    update = ctrl.update
+
+    def spy(t, q, f):
+        tau = update(t, q, f + 1e6)  # a sensor reading that would wreck the run if it were used
+        seen.append((t, float(ctrl.lambda_hat[0])))
+        return tau
+
+    ctrl.update = spy
+    res = exp.simulate()
+    t = res.t
+    lam = res["lambda"][:, 0]
+    est = np.array([s[1] for s in seen])
+    sel = t >= 17.0
+    assert np.sqrt(np.mean((est[sel] - lam[sel]) ** 2)) < 0.5
+    assert np.sqrt(np.mean((lam[sel] - res["lambda_d"][sel, 0]) ** 2)) < 1.0
+
+
+def test_momentum_observer_recovers_a_known_external_torque(a465, rng):
+    """Free plant H q̈ + C q̇ + D q̇ + g = τ + τ_ext integrated finely, the observer fed the true q̇:
+    its residual converges to τ_ext (the estimator's equation, independent of the controller)."""
+    robot = a465
+    m, d = robot.model, robot.model.createData()
+    T, K_O = 0.007, 40.0
+    obs = MomentumForceObserver(robot, K_O, T)
+    tau_ext = np.array([1.5, -4.0, 2.5])
+    q, v = np.array([0.2, 0.4, 1.3]), np.zeros(3)
+    for k in range(400):
+        t = k * T
+        tau = pin.computeGeneralizedGravity(m, d, q) + robot.damping * v + 3.0 * np.sin(2 * t) - 20 * v
+        r = obs.residual(q, v)
+        obs.commanded(tau)
+        for _ in range(70):  # RK-free fine semi-implicit Euler over the hold
+            h = T / 70
+            a = pin.aba(m, d, q, v, tau + tau_ext - robot.damping * v)
+            v = v + h * a
+            q = q + h * v
+    assert np.allclose(r, tau_ext, atol=0.05), r
