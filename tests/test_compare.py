@@ -8,7 +8,7 @@ import pytest
 
 from forcectl.cli import main
 from forcectl.compare import COMPARE_METRICS, UnknownControllerError, compare, controller_spec
-from forcectl.scenario import CONTROLLER_TYPES, load_scenario
+from forcectl.scenario import COMPARE_ENTRIES, CONTROLLER_TYPES, load_scenario
 
 SHORT = ["timing.t_end=16.5", "metrics.transient=0.5"]
 
@@ -23,10 +23,10 @@ def comparison(tmp_path_factory):
 
 def test_table_has_every_metric_for_every_controller(comparison):
     cmp, out = comparison
-    assert cmp.controllers == list(CONTROLLER_TYPES)  # default: the paper's and all baselines
+    assert cmp.controllers == list(COMPARE_ENTRIES)  # default: the paper's, all baselines and the extensions
     with open(out / "compare.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [r["controller"] for r in rows] == list(CONTROLLER_TYPES)
+    assert [r["controller"] for r in rows] == list(COMPARE_ENTRIES)
     assert list(rows[0]) == ["controller"] + [k for k, _ in COMPARE_METRICS]
     for r in rows:
         assert r["diverged"] == "false"
@@ -38,9 +38,11 @@ def test_table_has_every_metric_for_every_controller(comparison):
             assert math.isfinite(float(r[key])), (r["controller"], key)
         assert float(r["saturated_time"]) == 0.0  # no actuator model in a465-paper
     # each run has its folder, with the controller it ran recorded in its scenario.yaml
-    for name in CONTROLLER_TYPES:
+    for name in COMPARE_ENTRIES:
         assert (out / name / "timeseries.csv").is_file()
-        assert f"type: {name}" in (out / name / "scenario.yaml").read_text()
+        text = (out / name / "scenario.yaml").read_text()
+        assert f"type: {name.split('+')[0]}" in text
+        assert ("force_source: estimated" in text) == name.endswith("+estimated_force")
     text = cmp.table()
     for _, label in COMPARE_METRICS:
         assert label in text

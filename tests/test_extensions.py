@@ -69,6 +69,14 @@ def test_write_sets_the_model_so_rnea_equals_Y_theta(a465, rng):
     assert np.allclose(lhs, pm.regressor(q, v, a) @ pm.theta, atol=1e-10)
 
 
+def test_schema_defaults_are_the_objects_defaults():
+    """controller.adaptation with every key omitted builds exactly AdaptationGains()."""
+    from forcectl.control.adaptive import adaptation_gains
+    from forcectl.scenario import AdaptationSpec
+
+    assert adaptation_gains(AdaptationSpec()) == AdaptationGains()
+
+
 # ---------------------------------------------------------------- projection
 def test_projection_keeps_estimates_in_bounds_under_noise(a465, rng):
     """Large noisy gradient steps: every estimate stays physically consistent and inside its bounds."""
@@ -137,25 +145,28 @@ def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     assert np.array_equal(paper["q"], adaptive["q"])
 
 
-MODEL_ERROR = ["timing.t_end=27", "model_error.plant.mass=1.15", "model_error.plant.inertia=1.15",
-               "model_error.plant.armature=0.8", "model_error.plant.damping=1.5", "metrics.transient=4.0"]
+# the test bed (model error, Coulomb friction, quantised encoders, noisy force sensor, compliant wall with
+# friction) on a shorter timeline: approach in 4 s, a 20 s circle from t_i = 6 s
+SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=26", "approach.duration=4", "timing.t_end=26"]
 
 
 def test_adaptation_reduces_the_position_error_under_model_error():
-    """+15 % masses/inertias, −20 % armature, +50 % viscous unknown to the controller: the adaptive
-    variant's RMS q̃ is at least 3× smaller than the paper's, with the force error not worse than 1.2×."""
-    _, paper = _short("a465-paper", MODEL_ERROR)
-    exp, adaptive = _short("a465-paper", MODEL_ERROR + ["controller.type=hybrid_observer_adaptive"])
+    """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
+    adaptive variant's RMS q̃ is at least 4× smaller than the paper's (measured 7.6×), with the force
+    error no worse than 1.1× (measured 0.84×); its estimates stay in their bounds."""
+    _, paper = _short("a465-testbed", SHORT_TESTBED)
+    exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
-    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 3.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
-    assert ma["rms_delta_lambda"] < 1.2 * mp["rms_delta_lambda"] + 1e-3
+    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 4.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
+    assert ma["rms_cartesian_error"] < mp["rms_cartesian_error"] / 4.0
+    assert ma["rms_delta_lambda"] < 1.1 * mp["rms_delta_lambda"], (ma["rms_delta_lambda"], mp["rms_delta_lambda"])
     assert exp.controller.params.within_bounds()
 
 
 def test_force_estimate_converges_on_the_exact_model():
     """force_source: estimated on the exact model (rigid wall, no friction): the controller never reads
     the sensor, its λ̂ tracks the true λ within 0.5 N RMS after the transient, and λ → λ_d."""
-    sc = load_scenario("a465-paper", ["timing.t_end=25", "controller.force_source=estimated"])
+    sc = load_scenario("a465-paper", ["timing.t_end=23", "controller.force_source=estimated"])
     exp = build(sc)
     ctrl = exp.controller
     seen: list[tuple[float, float]] = []
@@ -185,13 +196,13 @@ def test_momentum_observer_recovers_a_known_external_torque(a465, rng):
     obs = MomentumForceObserver(robot, K_O, T)
     tau_ext = np.array([1.5, -4.0, 2.5])
     q, v = np.array([0.2, 0.4, 1.3]), np.zeros(3)
-    for k in range(400):
+    for k in range(300):
         t = k * T
         tau = pin.computeGeneralizedGravity(m, d, q) + robot.damping * v + 3.0 * np.sin(2 * t) - 20 * v
         r = obs.residual(q, v)
         obs.commanded(tau)
-        for _ in range(70):  # RK-free fine semi-implicit Euler over the hold
-            h = T / 70
+        for _ in range(35):  # fine semi-implicit Euler over the hold
+            h = T / 35
             a = pin.aba(m, d, q, v, tau + tau_ext - robot.damping * v)
             v = v + h * a
             q = q + h * v

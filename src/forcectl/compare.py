@@ -43,7 +43,8 @@ import numpy as np
 
 from .errors import DivergenceError, ForcectlError
 from .results import Result, compute_metrics
-from .scenario import CONTROLLER_SPECS, CONTROLLER_TYPES, PLANT_SPECS, Scenario, load_scenario
+from .scenario import (COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE, PLANT_SPECS, Scenario,
+                       load_scenario)
 
 __all__ = ["COMPARE_METRICS", "ComparisonResult", "UnknownControllerError", "compare", "comparison_figures",
            "controller_spec", "register"]
@@ -64,11 +65,11 @@ COMPARE_METRICS: list[tuple[str, str]] = [
 
 
 class UnknownControllerError(ForcectlError, ValueError):
-    """A controller name that is not one of :data:`forcectl.scenario.CONTROLLER_TYPES`."""
+    """A controller name that is not one of :data:`forcectl.scenario.COMPARE_ENTRIES`."""
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.known = list(CONTROLLER_TYPES)
+        self.known = list(COMPARE_ENTRIES)
         super().__init__(f"unknown controller {name!r}; known controllers: {', '.join(self.known)}")
 
 
@@ -80,8 +81,9 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
     UnknownControllerError
         When ``name`` is not a known controller type.
     """
-    if name not in CONTROLLER_SPECS:
+    if name not in COMPARE_ENTRIES:
         raise UnknownControllerError(name)
+    name, estimated = name.removesuffix(ESTIMATED_FORCE), name.endswith(ESTIMATED_FORCE)
     cls = CONTROLLER_SPECS[name]
     base = scenario.controller
     if base.type == name:
@@ -91,6 +93,8 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
         data = {k: getattr(base, k) for k in cls.model_fields if k in shared}
     data.update(scenario.compare.overrides.get(name, {}))
     data["type"] = name
+    if estimated:  # the extension: the same controller without its force sensor
+        data["force_source"] = "estimated"
     return cls.model_validate(data)
 
 
@@ -260,9 +264,9 @@ def compare(
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     names = list(sc.compare.controllers if controllers is None else controllers)
     if not names:
-        raise ForcectlError(f"no controllers to compare; known controllers: {', '.join(CONTROLLER_TYPES)}")
+        raise ForcectlError(f"no controllers to compare; known controllers: {', '.join(COMPARE_ENTRIES)}")
     for name in names:
-        if name not in CONTROLLER_SPECS:
+        if name not in COMPARE_ENTRIES:
             raise UnknownControllerError(name)
     if len(set(names)) != len(names):
         raise ForcectlError(f"controller listed twice in {names}")
@@ -420,7 +424,7 @@ def register(subparsers) -> None:
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--controllers", metavar="A,B,...",
                     help=f"comma-separated controller types (default: the scenario's compare.controllers, "
-                         f"i.e. all of {', '.join(CONTROLLER_TYPES)})")
+                         f"i.e. all of {', '.join(COMPARE_ENTRIES)})")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-compare)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario key, e.g. --set compare.overrides.dirty_derivative.cutoff_hz=30")

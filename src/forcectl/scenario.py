@@ -189,7 +189,7 @@ class AdaptationSpec(_Strict):
                                   description="γ of each body's ten inertial parameters (Γ_i = γ (PᵀP)⁻¹)")
     gamma_armature: float = Field(0.5, ge=0, allow_inf_nan=False, description="Γ of the armature (kg·m²)")
     gamma_viscous: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of viscous friction (N·m·s/rad)")
-    gamma_coulomb: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
+    gamma_coulomb: float = Field(40.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
     coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
                                     description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
     inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
@@ -201,6 +201,8 @@ class AdaptationSpec(_Strict):
     subspace: Literal["tangential", "full"] = Field(
         "tangential", description="adapt on Qŝ (directions along the surface) or on ŝ = q̇_o − q̇_r itself")
     in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
+    coulomb_on: Literal["reference", "desired"] = Field(
+        "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
 
     @field_validator("inertial_bounds")
     @classmethod
@@ -277,6 +279,15 @@ ControllerType = Literal["hybrid_observer", "full_state", "backward_difference",
                          "parallel", "hybrid_observer_adaptive"]
 
 
+#: controller variants ``compare`` also runs: ``TYPE+estimated_force`` is TYPE with ``force_source: estimated``
+ESTIMATED_FORCE = "+estimated_force"
+COMPARE_ENTRIES: tuple[str, ...] = CONTROLLER_TYPES + ("hybrid_observer" + ESTIMATED_FORCE,
+                                                       "hybrid_observer_adaptive" + ESTIMATED_FORCE)
+CompareEntry = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
+                       "parallel", "hybrid_observer_adaptive", "hybrid_observer+estimated_force",
+                       "hybrid_observer_adaptive+estimated_force"]
+
+
 def _controller_tag(v: Any) -> str:
     """The controller type of a mapping or spec; ``hybrid_observer`` when omitted."""
     if isinstance(v, dict):
@@ -307,7 +318,7 @@ class CompareSpec(_Strict):
     e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
     """
 
-    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1)
+    controllers: list[CompareEntry] = Field(default_factory=lambda: list(COMPARE_ENTRIES), min_length=1)
     overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict)
 
     @model_validator(mode="after")

@@ -16,7 +16,8 @@ with, per joint i, the ten inertial parameters of body i in its joint frame (Pin
 m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz, inertia about the joint origin) from
 Pinocchio's joint-torque regressor (``computeJointTorqueRegressor``), then the armature J_m,i
 (column q̈̂_r,i), the viscous coefficient D_i (column q̇_r,i) and the Coulomb level F_c,i (column
-tanh(q̇_r,i / v_c), smooth so that the law stays continuous). θ̂(0) is the controller's own model
+tanh(q̇_r,i / v_c), smooth so that the law stays continuous; ``AdaptationGains.coulomb_on`` can
+put q̇_d there instead). θ̂(0) is the controller's own model
 (its inertias, armature and viscous friction) with no Coulomb friction — the paper's model — so
 with adaptation off this controller *is* the paper's.
 
@@ -128,25 +129,42 @@ class AdaptationGains:
         Diagonal Γ entries of the armature (kg·m²), viscous (N·m·s/rad) and Coulomb (N·m)
         coefficients (0 freezes them).
     coulomb_velocity
-        v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c).
+        v_c (rad/s) of the Coulomb column tanh(q̇_c / v_c).
     inertial_bounds
         (r_lo, r_hi): each body's pseudo-inertia eigenvalues are kept in
         [r_lo·λ_min(J₀), r_hi·λ_max(J₀)] of its initial J₀.
     armature_max, viscous_max, coulomb_max
         Upper bounds of the boxes [0, max] (per joint, scalar broadcasts).
+    subspace
+        ``"tangential"`` (default): adapt on Qŝ, the part of ŝ in the directions of motion along
+        the surface; ``"full"``: on ŝ itself. In contact the normal part of ŝ is
+        J⁺(J_φq̇_o − ξΔF + βΔp): the observer's noise in the direction the plant cannot move and
+        the force integral, which under model error holds a steady value by design; adapting on
+        it makes the parameters explain a force-loop state instead of a motion error.
+    in_free_motion
+        Adapt also in free motion (m = 0). Off by default: in the test bed's approach the tool
+        is pressed onto the wall *before* the switch to force control, and the free-motion law's
+        position error held there by the wall would be learnt as friction (measured: Coulomb
+        estimates 3–9× their true value, force error 20× the paper's).
+    coulomb_on
+        The velocity q̇_c of the Coulomb column: ``"reference"`` (default) q̇_r, the velocity the
+        law tracks; ``"desired"`` q̇_d, a friction feed-forward on the desired velocity (as in
+        Sadegh & Horowitz's desired compensation), smooth but blind to the tracking error —
+        measured on ``a465-testbed``: RMS q̃ 2.1e-3 rad with q̇_d against 5.7e-4 with q̇_r.
     """
 
-    gamma_inertial: float = 0.0
-    gamma_armature: float = 0.0
-    gamma_viscous: float = 0.0
-    gamma_coulomb: float = 0.0
-    coulomb_velocity: float = 0.01
+    gamma_inertial: float = 5.0
+    gamma_armature: float = 0.5
+    gamma_viscous: float = 20.0
+    gamma_coulomb: float = 40.0
+    coulomb_velocity: float = 0.05
     inertial_bounds: tuple[float, float] = (0.1, 4.0)
     armature_max: float | np.ndarray = 5.0
     viscous_max: float | np.ndarray = 50.0
     coulomb_max: float | np.ndarray = 20.0
     subspace: str = "tangential"
     in_free_motion: bool = False
+    coulomb_on: str = "reference"
 
     @property
     def enabled(self) -> bool:
@@ -159,7 +177,8 @@ def adaptation_gains(spec: Any) -> AdaptationGains:
                            gamma_viscous=spec.gamma_viscous, gamma_coulomb=spec.gamma_coulomb,
                            coulomb_velocity=spec.coulomb_velocity, inertial_bounds=tuple(spec.inertial_bounds),
                            armature_max=spec.armature_max, viscous_max=spec.viscous_max,
-                           coulomb_max=spec.coulomb_max, subspace=spec.subspace, in_free_motion=spec.in_free_motion)
+                           coulomb_max=spec.coulomb_max, subspace=spec.subspace, in_free_motion=spec.in_free_motion,
+                           coulomb_on=spec.coulomb_on)
 
 
 class ParameterModel:
@@ -240,15 +259,22 @@ class ParameterModel:
                                np.array(robot.coulomb_friction, float)])
 
     # ------------------------------------------------------------------ Y θ
-    def regressor(self, q: np.ndarray, qdot_r: np.ndarray, qddot_r: np.ndarray) -> np.ndarray:
-        """Y(q, q̇_r, q̈̂_r) (n × 13n): Yθ = H q̈̂_r + C(q, q̇_r) q̇_r + g + D q̇_r + F_c tanh(q̇_r/v_c)."""
-        Yi = pin.computeJointTorqueRegressor(self._model, self._data, q, qdot_r, qddot_r)
-        return np.hstack([Yi, np.diag(qddot_r), np.diag(qdot_r), np.diag(np.tanh(qdot_r / self.v_c))])
+    def regressor(self, q: np.ndarray, qdot_r: np.ndarray, qddot_r: np.ndarray,
+                  qdot_c: np.ndarray | None = None) -> np.ndarray:
+        """Y(q, q̇_r, q̈̂_r) (n × 13n): Yθ = H q̈̂_r + C(q, q̇_r) q̇_r + g + D q̇_r + F_c tanh(q̇_c / v_c).
 
-    def friction_torque(self, qdot_r: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
-        """The joint part of Yθ beyond what the model's RNEA gives: D q̇_r + F_c tanh(q̇_r / v_c)."""
+        ``qdot_c`` is the velocity of the Coulomb column (default q̇_r; the controller passes q̇_d).
+        """
+        Yi = pin.computeJointTorqueRegressor(self._model, self._data, q, qdot_r, qddot_r)
+        qc = qdot_r if qdot_c is None else qdot_c
+        return np.hstack([Yi, np.diag(qddot_r), np.diag(qdot_r), np.diag(np.tanh(qc / self.v_c))])
+
+    def friction_torque(self, qdot_r: np.ndarray, qdot_c: np.ndarray | None = None,
+                        theta: np.ndarray | None = None) -> np.ndarray:
+        """The joint part of Yθ beyond what the model's RNEA gives: D q̇_r + F_c tanh(q̇_c / v_c)."""
         p = self.split(theta)
-        return p["viscous"] * qdot_r + p["coulomb"] * np.tanh(qdot_r / self.v_c)
+        qc = qdot_r if qdot_c is None else qdot_c
+        return p["viscous"] * qdot_r + p["coulomb"] * np.tanh(qc / self.v_c)
 
     # ------------------------------------------------------------------ update
     def step(self, Y: np.ndarray, s_hat: np.ndarray, T: float) -> bool:
@@ -354,7 +380,8 @@ class AdaptiveHybridObserverController:
         tau = inner.update(t, q_measured, force_measured)
         qdot_r = inner.qdot_r
         p = self.params
-        friction = p.friction_torque(qdot_r) - self._D0 * qdot_r
+        qdot_c = inner.joint_reference(t)[1] if p.gains.coulomb_on == "desired" else qdot_r
+        friction = p.friction_torque(qdot_r, qdot_c) - self._D0 * qdot_r
         if np.any(friction):  # exactly the paper's τ while D̂ = D₀ and F̂_c = 0
             tau = tau + friction
         self.tau = tau
@@ -364,7 +391,7 @@ class AdaptiveHybridObserverController:
             if constraint is not None and p.gains.subspace == "tangential":
                 J = constraint.jacobian(q_measured)
                 s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
-            Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat)
+            Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat, qdot_c)
             if p.step(Y, s_hat, self.T):
                 p.write()
         return tau

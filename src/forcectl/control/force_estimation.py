@@ -144,7 +144,7 @@ class EstimatedForceController:
             D0 = np.array(paper.robot.damping, dtype=float)
 
             def friction(v: np.ndarray) -> np.ndarray:
-                return params.friction_torque(v) - D0 * v
+                return params.friction_torque(v, v) - D0 * v
 
         self.observer = MomentumForceObserver(paper.robot, bandwidth, inner.T, friction=friction)
         self.name = f"{inner.name}+estimated_force"
