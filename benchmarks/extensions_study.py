@@ -27,7 +27,7 @@ VARIANTS = {
     "adaptive": ["controller.type=hybrid_observer_adaptive"],
     "paper+estimated_force": ["controller.force_source=estimated"],
     "adaptive+estimated_force": ["controller.type=hybrid_observer_adaptive", "controller.force_source=estimated"],
-    "adaptive, ideal sensors": ["controller.type=hybrid_observer_adaptive", "sensors.encoder.resolution=0",
+    "adaptive (ideal sensors)": ["controller.type=hybrid_observer_adaptive", "sensors.encoder.resolution=0",
                                 "sensors.force.noise=0", "sensors.force.resolution=0"],
 }
 

@@ -163,28 +163,25 @@ def test_adaptation_reduces_the_position_error_under_model_error():
     assert exp.controller.params.within_bounds()
 
 
-def test_force_estimate_converges_on_the_exact_model():
+def test_force_estimate_converges_on_the_exact_model(tmp_path):
     """force_source: estimated on the exact model (rigid wall, no friction): the controller never reads
-    the sensor, its λ̂ tracks the true λ within 0.5 N RMS after the transient, and λ → λ_d."""
+    the sensor, its λ̂ tracks the true λ within 0.5 N RMS after the transient, λ → λ_d, and λ̂ − λ is a
+    column of timeseries.csv."""
     sc = load_scenario("a465-paper", ["timing.t_end=23", "controller.force_source=estimated"])
     exp = build(sc)
     ctrl = exp.controller
-    seen: list[tuple[float, float]] = []
     update = ctrl.update
-
-    def spy(t, q, f):
-        tau = update(t, q, f + 1e6)  # a sensor reading that would wreck the run if it were used
-        seen.append((t, float(ctrl.lambda_hat[0])))
-        return tau
-
-    ctrl.update = spy
+    ctrl.update = lambda t, q, f: update(t, q, f + 1e6)  # a sensor reading that would wreck the run if used
     res = exp.simulate()
-    t = res.t
+    sel = res.t >= 17.0
     lam = res["lambda"][:, 0]
-    est = np.array([s[1] for s in seen])
-    sel = t >= 17.0
-    assert np.sqrt(np.mean((est[sel] - lam[sel]) ** 2)) < 0.5
+    err = res["lambda_hat_error"][:, 0]
+    assert np.allclose(err, res["lambda_hat"][:, 0] - lam, rtol=0, atol=1e-12)
+    assert np.sqrt(np.mean(err[sel] ** 2)) < 0.5
     assert np.sqrt(np.mean((lam[sel] - res["lambda_d"][sel, 0]) ** 2)) < 1.0
+    res.save(tmp_path, figures=False)
+    header = (tmp_path / "timeseries.csv").read_text().split("\n", 1)[0].split(",")
+    assert "lambda_hat" in header and "lambda_hat_error" in header
 
 
 def test_momentum_observer_recovers_a_known_external_torque(a465, rng):

@@ -142,6 +142,8 @@ def simulate(
     m = plant.truth().lam.size
     constraint = getattr(plant, "constraint", None)
     log = _Log(N, n, m, getattr(constraint, "surface", None))
+    if hasattr(controller, "lambda_hat"):  # a controller that estimates λ (force_source: estimated)
+        log.add_force_estimate()
     switches = sorted(switches or [], key=lambda s: s.t)
     events: list[dict[str, Any]] = []
     has_v = hasattr(controller, "velocity_estimate")
@@ -270,6 +272,7 @@ class _Log:
 
     def __init__(self, N: int, n: int, m: int, surface: Any = None) -> None:
         self.N, self.n, self.m = N, n, m
+        self._lhat = False
         # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
         self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
         z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
@@ -280,8 +283,17 @@ class _Log:
             "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
         }
 
+    def add_force_estimate(self) -> None:
+        """Also log λ̂ and λ̂ − λ (columns ``lambda_hat``, ``lambda_hat_error``) of an estimating controller."""
+        self._lhat = True
+        self.s["lambda_hat"] = np.full((self.N, self.m), np.nan)
+        self.s["lambda_hat_error"] = np.full((self.N, self.m), np.nan)
+
     def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
         s = self.s
+        if self._lhat and controller.lambda_hat.size == self.m:  # in force control (not during an approach)
+            s["lambda_hat"][k] = controller.lambda_hat
+            s["lambda_hat_error"][k] = controller.lambda_hat - truth.lam
         self.t[k] = t
         s["q"][k] = truth.q
         s["qd"][k] = q_d

@@ -44,11 +44,13 @@ CSV_LAYOUT: list[tuple[str, Any]] = [
     ("lambda", "lambda"), ("lambda_d", "lambda_d"), ("phi", "phi"), ("tau", "tau"),
     ("lambda_meas", "lambda_meas"), ("F", ["Fx", "Fy", "Fz"]), ("F_t", "F_t"), ("F_d", ["Fdx", "Fdy", "Fdz"]),
     ("q_meas", "q_meas"), ("V", "V"), ("norm_x", "norm_x"),
+    # only with controller.force_source: estimated (an extension beyond the paper)
+    ("lambda_hat", "lambda_hat"), ("lambda_hat_error", "lambda_hat_error"),
 ]
 #: signals of one value per sample (one column, no index)
 SCALAR_SIGNALS = frozenset({"V", "norm_x", "F_t"})
 #: signals with one value per constraint (m = 1: the bare column name)
-PER_CONSTRAINT = frozenset({"lambda", "lambda_d", "phi", "lambda_meas"})
+PER_CONSTRAINT = frozenset({"lambda", "lambda_d", "phi", "lambda_meas", "lambda_hat", "lambda_hat_error"})
 _PER_CONSTRAINT = PER_CONSTRAINT
 #: number format of the CSV: 17 significant digits round-trip every float64 exactly
 #: (a value read back is the value computed)
