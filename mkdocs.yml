@@ -50,6 +50,7 @@ plugins:
 nav:
   - Home: index.md
   - The method: method.md
+  - "Beyond the paper: extensions": extensions.md
   - Scenario reference: scenario.md
   - The robot parameter file: robot.md
   - CLI reference: cli.md

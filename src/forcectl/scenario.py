@@ -393,7 +393,8 @@ class HybridObserverAdaptiveSpec(HybridObserverSpec):
     """Extension beyond the paper: the paper's controller with its model learnt online (control/adaptive.py)."""
 
     type: Literal["hybrid_observer_adaptive"]
-    adaptation: AdaptationSpec = Field(default_factory=AdaptationSpec)
+    adaptation: AdaptationSpec = Field(default_factory=AdaptationSpec,
+                                       description="gains and bounds of the online parameter estimate")
 
 
 HybridObserverSpec.model_rebuild()
