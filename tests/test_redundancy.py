@@ -51,7 +51,7 @@ def test_closed_circle_gives_closed_q_d_and_the_tool_does_not_tilt(name):
         assert abs(cons.phi(q)[0]) < 1e-10 and abs(cons.jacobian(q) @ qd) < 1e-10
     dev = tool_axis_deviation(robot, qs)
     assert dev.max() < 1e-9  # rad
-    assert np.linalg.norm(qs[-1] - qs[0]) < 1e-8
+    assert np.linalg.norm(qs[-1] - qs[0]) < 1e-10
     # the minimum-norm position-only IK this replaces: the tool tilts and q_d does not close
     before, last = [], None
     for t in TIMES:
@@ -97,7 +97,7 @@ def test_normal_mode_on_a_ball_and_direction_option():
         axis = M.rotation[:, 2]
         assert np.arctan2(np.linalg.norm(np.cross(axis, inward)), axis @ inward) < 1e-9
         assert abs(Constraint(robot, ball).phi(q)[0]) < 1e-10
-    assert np.linalg.norm(qs[-1] - qs[0]) < 1e-8
+    assert np.linalg.norm(qs[-1] - qs[0]) < 1e-10
     _fd_check(lambda: JointReference(robot, path, orientation={"mode": "normal"}, surface=ball, t_anchor=0.0),
               [3.7], atol_v=1e-7, atol_a=2e-6)
     # constant mode with a world direction of the tool axis at the start

@@ -88,3 +88,26 @@ def test_seed_posture_and_their_errors():
     d["robot"]["tool"] = {"translation": [0, 0, 0.15]}
     exp = build(Scenario.from_dict(d))
     assert exp.controller_robot.tool["translation"] == [0, 0, 0.15]
+
+
+def test_panda_with_locked_fingers_and_the_ur5_tool_on_mujoco(rng):
+    """MuJoCo's model of the locked Panda (fingers removed from MuJoCo too) and of the UR5 with its tool
+    agrees with Pinocchio's: contact point and mass matrix at poses other than the start."""
+    mujoco = pytest.importorskip("mujoco")
+    from conftest import random_config
+
+    for name, z in (("panda", 0.487), ("ur5", 0.309)):
+        d = _ur5_data()
+        d["robot"] = {"model": name}
+        d["surface"]["point"] = [0, 0, z]
+        d["reference"]["path"]["center"] = [0.40, 0.0 if name == "panda" else 0.11, z]
+        d["plant"] = {"type": "mujoco"}
+        exp = build(Scenario.from_dict(d))
+        plant, robot = exp.plant, exp.plant_robot
+        assert plant.model.nq == robot.n
+        for _ in range(3):
+            q = random_config(robot, rng)
+            plant.data.qpos[plant._adr] = q
+            mujoco.mj_forward(plant.model, plant.data)
+            assert np.allclose(plant.data.geom_xpos[plant._tip], robot.contact_point(q), atol=1e-12)
+            assert np.allclose(plant.mass_matrix(), robot.inertia(q), atol=1e-10)

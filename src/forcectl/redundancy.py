@@ -197,11 +197,12 @@ class PoseReference:
         G = np.atleast_2d(self.surface.gradient(x))
         return _unit((G / np.linalg.norm(G, axis=1, keepdims=True)).sum(axis=0))
 
-    def desired_rotation(self, t: float) -> np.ndarray:
-        """R_d(t) (after the start pose is known)."""
+    def desired_rotation(self, t: float, x: np.ndarray | None = None) -> np.ndarray:
+        """R_d(t) (after the start pose is known; ``x``: x_d(t) if already known)."""
         if self.mode == "constant":
             return self.R0
-        x = self.path.sample(t)[0]
+        if x is None:
+            x = self.path.sample(t)[0]
         return _min_rotation(self.a0, -self._normal(x)) @ self.R0
 
     def _angular(self, t: float, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -299,8 +300,9 @@ class PoseReference:
         e[k:] = self._Z0T @ (self.posture - q)
         return e, A
 
-    def solve(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q_d, q̇_d, q̈_d) at t.
+    def solve(self, t: float, sample: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_d, q̇_d, q̈_d) at t (``sample``: the path's (x_d, ẋ_d, ẍ_d) at t, if already computed).
 
         Raises
         ------
@@ -317,8 +319,8 @@ class PoseReference:
             self._e = np.zeros(n)
             self._rhs = np.zeros(n)
         r = self.robot
-        x, xd, xdd = self.path.sample(t)
-        Rd = None if self.mode == "none" else self.desired_rotation(t)
+        x, xd, xdd = self.path.sample(t) if sample is None else sample
+        Rd = None if self.mode == "none" else self.desired_rotation(t, x)
         last = self._last
         if last is not None and abs(t - last[0]) <= self.warm_start_horizon:
             dt = t - last[0]

@@ -308,7 +308,7 @@ class JointReference:
         x, xd, xdd = self.path.sample(t)
         s = None
         if self.pose is not None:
-            s = (*self.pose.solve(t), None)
+            s = (*self.pose.solve(t, (x, xd, xdd)), None)
         elif self._square and self._last is not None:
             s = self._solve_newton(t, x, xd, xdd)
         if s is None:

@@ -17,14 +17,14 @@ damping: [2.0, 2.0, 2.0, 0.5, 0.5, 0.5]
 # Coulomb friction, N m: plants only (plant.coulomb: true), the controller does not model it     (E)
 coulomb_friction: [3.0, 3.0, 3.0, 1.0, 1.0, 1.0]
 # torque limits: the URDF's effort limits (150, 150, 150, 28, 28, 28 N m)
-# IK: the seed puts the probe vertical (pointing down, -z) 0.31 m above the base plane, in front of the
-# robot at (0.35, 0.11, 0.31) m; elbow up (elbow_joint > 0) with shoulder_lift < 0
+# IK: both seeds put the probe vertical (pointing down, -z) at (0.35, 0.11, 0.31) m, in front of the robot;
+# elbow_up: elbow_joint > 0 (the forearm below the upper arm), elbow_down: elbow_joint < 0
 branches:
   elbow_up:   {seed: [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0], joint: elbow_joint, sign: 1}
-  elbow_down: {seed: [0.0, -0.3, -1.9, -2.5, -1.5708, 0.0], joint: elbow_joint, sign: -1}
+  elbow_down: {seed: [0.0024, -0.1111, -1.8989, 0.4391, -1.5708, 0.0], joint: elbow_joint, sign: -1}
 default_branch: elbow_up
-# null-space posture (6 joints and a 6-DOF pose task: no redundancy left; used for a 3-DOF task only)
-posture: [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]
+# null-space posture: none given, so the seed of the branch in use (with 6 joints and the 6-DOF pose task
+# no redundancy is left; the posture picks the start pose and serves reference.orientation.mode: none)
 # controller defaults for this robot at T = 7 ms (used where the scenario's controller section sets none):
 # lambda_min(H) ~ 0.12 kg m^2 (the wrist), so k_d lambda_min(H) = 18 > K_R = 10; T (k_d + Lambda) = 1.1 < 2;
 # T lambda_max(H^-1 (K_R + D)) ~ 1 < 2
