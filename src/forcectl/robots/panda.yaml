@@ -23,5 +23,5 @@ default_branch: ready
 # null-space posture of the one redundant DOF (7 joints, 6-DOF pose task): the ready pose
 posture: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
 # controller defaults at T = 7 ms: lambda_min(H) ~ 0.11 kg m^2, so k_d lambda_min(H) = 16 > K_R = 10;
-# T (k_d + Lambda) = 1.1 < 2; T lambda_max(H^-1 (K_R + D)) ~ 0.7 < 2
+# T (k_d + Lambda) = 1.19 < 2; T lambda_max(H^-1 (K_R + D)) ~ 0.7 < 2
 gains: {Lambda: 20.0, K_R: 10.0, k_d: 150.0, k_f: 10.0, xi: 0.001, beta: 10.0}

@@ -26,6 +26,6 @@ default_branch: elbow_up
 # null-space posture: none given, so the seed of the branch in use (with 6 joints and the 6-DOF pose task
 # no redundancy is left; the posture picks the start pose and serves reference.orientation.mode: none)
 # controller defaults for this robot at T = 7 ms (used where the scenario's controller section sets none):
-# lambda_min(H) ~ 0.12 kg m^2 (the wrist), so k_d lambda_min(H) = 18 > K_R = 10; T (k_d + Lambda) = 1.1 < 2;
-# T lambda_max(H^-1 (K_R + D)) ~ 1 < 2
+# lambda_min(H) ~ 0.12 kg m^2 (the wrist), so k_d lambda_min(H) = 18 > K_R = 10; T (k_d + Lambda) = 1.19 < 2;
+# T lambda_max(H^-1 (K_R + D)) ~ 0.63 < 2 (at the seed)
 gains: {Lambda: 20.0, K_R: 10.0, k_d: 150.0, k_f: 10.0, xi: 0.001, beta: 10.0}
