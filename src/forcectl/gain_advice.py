@@ -3,7 +3,7 @@ divergence message built from them.
 
 Theorem 3.1's sufficient conditions (43)–(44) (:mod:`forcectl.theory`) are far from what decides a
 run. What predicts the outcome, at given poses q (the reference's, and the pose where a run
-stopped), are four checks (DESIGN §2 for the equations):
+stopped), are four checks (the equations: docs/method.md §2–§4):
 
 * ``r_dynamics`` — k_d·λ_min(H(q)) > λ_max(K_R): the observer's r-dynamics (30)
   H ṙ = −(k_d H − K_R) r − K_DR s + … are damped in every direction;
