@@ -142,6 +142,8 @@ def simulate(
     m = plant.truth().lam.size
     constraint = getattr(plant, "constraint", None)
     log = _Log(N, n, m, getattr(constraint, "surface", None))
+    if hasattr(controller, "lambda_hat"):  # a controller that estimates λ (force_source: estimated)
+        log.add_force_estimate()
     switches = sorted(switches or [], key=lambda s: s.t)
     events: list[dict[str, Any]] = []
     has_v = hasattr(controller, "velocity_estimate")
@@ -173,7 +175,7 @@ def simulate(
             bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel, limits)
             if bad is not None:
                 quantity, value = bad
-                hint = _hint(controller, truth.q, quantity)
+                hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
                 failure = DivergenceError(t, quantity, value, hint)
                 break
             plant.step(tau_applied, T)
@@ -254,9 +256,26 @@ def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] 
     return None
 
 
-def _hint(controller, q, quantity: str) -> str:
-    fn = getattr(controller, "stability_hint", None)
-    hint = fn(q) if fn is not None else ""
+def _reference_poses(reference, t_start: float, t_end: float, T: float, count: int = 9) -> list[np.ndarray]:
+    """q_d at ``count`` sample instants spread over the run (for the divergence message)."""
+    N = _n_samples(t_start, t_end, T)
+    out = []
+    for k in sorted({int(round(i * (N - 1) / max(1, count - 1))) for i in range(count)}):
+        try:
+            out.append(np.asarray(reference.joint(t_start + k * T)[0], dtype=float))
+        except Exception:  # a reference that cannot be evaluated there: use the others
+            continue
+    return out
+
+
+def _hint(controller, q, quantity: str, poses: list[np.ndarray] | None = None) -> str:
+    from .gain_advice import divergence_hint
+
+    # the paper's controller: every practical check at the current and the reference poses (gain_advice.py)
+    hint = divergence_hint(controller, [q] + list(poses or []))
+    if not hint:
+        fn = getattr(controller, "stability_hint", None)
+        hint = fn(q) if fn is not None else ""
     if not hint:
         if "drift" in quantity:
             hint = "the plant left the surface: contact force or Baumgarte settings"
@@ -270,6 +289,7 @@ class _Log:
 
     def __init__(self, N: int, n: int, m: int, surface: Any = None) -> None:
         self.N, self.n, self.m = N, n, m
+        self._lhat = False
         # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
         self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
         z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
@@ -280,8 +300,17 @@ class _Log:
             "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
         }
 
+    def add_force_estimate(self) -> None:
+        """Also log λ̂ and λ̂ − λ (columns ``lambda_hat``, ``lambda_hat_error``) of an estimating controller."""
+        self._lhat = True
+        self.s["lambda_hat"] = np.full((self.N, self.m), np.nan)
+        self.s["lambda_hat_error"] = np.full((self.N, self.m), np.nan)
+
     def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
         s = self.s
+        if self._lhat and controller.lambda_hat.size == self.m:  # in force control (not during an approach)
+            s["lambda_hat"][k] = controller.lambda_hat
+            s["lambda_hat_error"][k] = controller.lambda_hat - truth.lam
         self.t[k] = t
         s["q"][k] = truth.q
         s["qd"][k] = q_d

@@ -302,8 +302,8 @@ ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminat
 class ReferenceSpec(_Strict):
     t_i: float = Field(description="start of the path and of force control (s)")
     t_f: float = Field(description="end of the path (s)")
-    path: PathSpec
-    force: ForceSpec
+    path: PathSpec = Field(description="the desired contact-point path x_d(t) on the surface")
+    force: ForceSpec = Field(description="the desired normal force λ_d(t) (N)")
     path_tolerance: float = Field(1e-6, gt=0, description="largest |φ(x_d(t))| accepted over the whole reference, "
                                                           "checked at every control sample (m)")
     orientation: OrientationSpec = Field(default_factory=OrientationSpec,
@@ -321,11 +321,12 @@ class _HybridLawSpec(_Strict):
     given-velocity baselines (each subclass fixes ``type``)."""
 
     type: str
-    Lambda: Vec = 20.0
-    K_R: Vec = 20.0
-    k_f: float = 10.0
-    xi: Vec = 0.001
-    beta: float = 10.0
+    Lambda: Vec = Field(20.0, description="Λ: gain of the sliding surface (9) and of the observer (25) (1/s); a number "
+                                          "or one per joint")
+    K_R: Vec = Field(20.0, description="K_R: velocity-error feedback of (22) (N·m·s/rad); a number or one per joint")
+    k_f: float = Field(10.0, description="k_f: force-error integral feedback of (22) and (26)")
+    xi: Vec = Field(0.001, description="ξ: weight of ΔF in the reference velocity (9); a number or one per constraint")
+    beta: float = Field(10.0, description="β: constrained-position error gain of (9) (1/s); not given in the paper")
 
     _pos = field_validator("Lambda", "K_R", "xi", "k_f", "beta")(classmethod(lambda cls, v: _positive(v)))
 
@@ -334,10 +335,70 @@ class HybridObserverSpec(_HybridLawSpec):
     """The paper's controller (control/hybrid_observer.py): gains of (9), (22), (25)–(26)."""
 
     type: Literal["hybrid_observer"] = "hybrid_observer"
-    k_d: float = 60.0
+    k_d: float = Field(60.0, description="k_d: observer gain of (25)–(26) (1/s); needs k_d·λ_min(H) > λ_max(K_R)")
 
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
+
+    force_source: Literal["sensor", "estimated"] = Field(
+        "sensor", description="where λ comes from: the force sensor (the paper), or `estimated` — an extension "
+                              "beyond the paper: a generalised-momentum observer on joint torques and encoders "
+                              "(control/force_estimation.py); the sensor is then ignored")
+    force_estimator: "ForceEstimatorSpec" = Field(
+        default_factory=lambda: ForceEstimatorSpec(), description="the estimator used when force_source is estimated")
+
+
+class ForceEstimatorSpec(_Strict):
+    """The generalised-momentum force observer (extension beyond the paper; control/force_estimation.py)."""
+
+    bandwidth: float = Field(50.0, gt=0, allow_inf_nan=False,
+                             description="K_O (rad/s): first-order bandwidth of the momentum residual; T*K_O must "
+                                         "be < 2")
+
+
+class AdaptationSpec(_Strict):
+    """Online estimation of the model terms (extension beyond the paper; control/adaptive.py).
+
+    θ̂ ← Π(θ̂ − T Γ Yᵀ Q(q̇_o − q̇_r)): each γ is a gain of Γ; 0 freezes that group.
+    """
+
+    gamma_inertial: float = Field(5.0, ge=0, allow_inf_nan=False,
+                                  description="γ of each body's ten inertial parameters (Γ_i = γ (PᵀP)⁻¹)")
+    gamma_armature: float = Field(0.5, ge=0, allow_inf_nan=False, description="Γ of the armature (kg·m²)")
+    gamma_viscous: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of viscous friction (N·m·s/rad)")
+    gamma_coulomb: float = Field(40.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
+    coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
+                                    description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
+    inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        default_factory=lambda: [0.1, 4.0],
+        description="[r_lo, r_hi]: pseudo-inertia eigenvalues kept in [r_lo λ_min(J₀), r_hi λ_max(J₀)] (0<r_lo<1<r_hi)")
+    armature_max: float = Field(5.0, ge=0, allow_inf_nan=False, description="upper bound of the armature (kg·m²)")
+    viscous_max: float = Field(50.0, ge=0, allow_inf_nan=False, description="upper bound of viscous friction")
+    coulomb_max: float = Field(20.0, ge=0, allow_inf_nan=False, description="upper bound of Coulomb friction (N·m)")
+    subspace: Literal["tangential", "full"] = Field(
+        "tangential", description="adapt on Qŝ (directions along the surface) or on ŝ = q̇_o − q̇_r itself")
+    in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
+    coulomb_on: Literal["reference", "desired"] = Field(
+        "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
+
+    @field_validator("inertial_bounds")
+    @classmethod
+    def _bounds(cls, v: list[float]) -> list[float]:
+        if not (np.all(np.isfinite(v)) and 0 < v[0] < 1 < v[1]):
+            raise ValueError(f"must satisfy 0 < r_lo < 1 < r_hi (got {v})")
+        return v
+
+
+class HybridObserverAdaptiveSpec(HybridObserverSpec):
+    """Extension beyond the paper: the paper's controller with its model learnt online (control/adaptive.py)."""
+
+    type: Literal["hybrid_observer_adaptive"]
+    adaptation: AdaptationSpec = Field(default_factory=AdaptationSpec,
+                                       description="gains and bounds of the online parameter estimate")
+
+
+HybridObserverSpec.model_rebuild()
+HybridObserverAdaptiveSpec.model_rebuild()
 
 #: the name this spec had before ``controller`` became a union (kept for existing imports)
 ControllerSpec = HybridObserverSpec
@@ -386,14 +447,23 @@ class ParallelSpec(_Strict):
 
 #: every controller type, the paper's first
 CONTROLLER_TYPES: tuple[str, ...] = ("hybrid_observer", "full_state", "backward_difference", "dirty_derivative",
-                                     "impedance", "parallel")
+                                     "impedance", "parallel", "hybrid_observer_adaptive")
 CONTROLLER_SPECS: dict[str, type[_Strict]] = {
     "hybrid_observer": HybridObserverSpec, "full_state": FullStateSpec,
     "backward_difference": BackwardDifferenceSpec, "dirty_derivative": DirtyDerivativeSpec,
-    "impedance": ImpedanceSpec, "parallel": ParallelSpec,
+    "impedance": ImpedanceSpec, "parallel": ParallelSpec, "hybrid_observer_adaptive": HybridObserverAdaptiveSpec,
 }
 ControllerType = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
-                         "parallel"]
+                         "parallel", "hybrid_observer_adaptive"]
+
+
+#: controller variants ``compare`` also runs: ``TYPE+estimated_force`` is TYPE with ``force_source: estimated``
+ESTIMATED_FORCE = "+estimated_force"
+COMPARE_ENTRIES: tuple[str, ...] = CONTROLLER_TYPES + ("hybrid_observer" + ESTIMATED_FORCE,
+                                                       "hybrid_observer_adaptive" + ESTIMATED_FORCE)
+CompareEntry = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
+                       "parallel", "hybrid_observer_adaptive", "hybrid_observer+estimated_force",
+                       "hybrid_observer_adaptive+estimated_force"]
 
 
 def _controller_tag(v: Any) -> str:
@@ -411,6 +481,7 @@ AnyControllerSpec = Annotated[
         Annotated[DirtyDerivativeSpec, Tag("dirty_derivative")],
         Annotated[ImpedanceSpec, Tag("impedance")],
         Annotated[ParallelSpec, Tag("parallel")],
+        Annotated[HybridObserverAdaptiveSpec, Tag("hybrid_observer_adaptive")],
     ],
     Discriminator(_controller_tag, custom_error_type="controller_type",
                   custom_error_message="unknown controller type; known: " + ", ".join(CONTROLLER_TYPES)),
@@ -425,8 +496,10 @@ class CompareSpec(_Strict):
     e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
     """
 
-    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1)
-    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict)
+    controllers: list[CompareEntry] = Field(default_factory=lambda: list(COMPARE_ENTRIES), min_length=1,
+                                            description="controller types (or TYPE+estimated_force) to run, in order")
+    overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict, description="controller type → "
+                                                            "parameters to use for it instead of the derived ones")
 
     @model_validator(mode="after")
     def _valid_overrides(self) -> "CompareSpec":
@@ -448,7 +521,8 @@ class RigidPlantSpec(_Strict):
     h: float = Field(1e-3, gt=0, description="integration step (s); must divide T")
     baumgarte: float = Field(50.0, gt=0, description="Baumgarte α (1/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class CompliantPlantSpec(_Strict):
@@ -463,7 +537,8 @@ class CompliantPlantSpec(_Strict):
     friction: float = Field(0.1, ge=0, description="tangential Coulomb friction coefficient μ")
     friction_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of μλ·v/√(v²+v_ε²) (m/s)")
     coulomb: bool = Field(False, description="apply the robot's Coulomb friction in the joints (unmodelled)")
-    coulomb_velocity: float = Field(1e-3, gt=0)
+    coulomb_velocity: float = Field(1e-3, gt=0, description="regularisation speed v_ε of the joint Coulomb "
+                                                           "friction −F_c tanh(q̇/v_ε) (rad/s)")
 
 
 class MujocoPlantSpec(_Strict):
@@ -486,7 +561,7 @@ class MujocoPlantSpec(_Strict):
     friction_timeconst: float | None = Field(None, gt=0, description="solref time constant of the friction "
                                                                      "directions (s); default: timeconst (stiff "
                                                                      "stiction); larger regularises stick–slip")
-    integrator: Literal["implicitfast", "RK4"] = "implicitfast"
+    integrator: Literal["implicitfast", "RK4"] = Field("implicitfast", description="MuJoCo's integrator")
     stiffness: float | None = Field(None, gt=0, description="normal stiffness k (N/m) of a Kelvin–Voigt wall like the "
                                                             "compliant plant's (MuJoCo direct solref); default None: "
                                                             "the stiff wall of timeconst/dampratio/solimp")
@@ -582,8 +657,8 @@ class SensorsSpec(_Strict):
     """What the controller's measurements go through; absent = ideal sensors."""
 
     seed: int = Field(0, ge=0, description="seed of all sensor noise (same seed, same run)")
-    encoder: EncoderSpec = EncoderSpec()
-    force: ForceSensorSpec = ForceSensorSpec()
+    encoder: EncoderSpec = Field(EncoderSpec(), description="joint encoders")
+    force: ForceSensorSpec = Field(ForceSensorSpec(), description="the wrist force sensor")
 
 
 class ActuatorsSpec(_Strict):
@@ -603,13 +678,13 @@ class ActuatorsSpec(_Strict):
 class PerturbSpec(_Strict):
     """Random model error: each factor is multiplied by 1 + r·u, u ~ U(−1, 1) from ``seed``."""
 
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, description="seed of the random factors")
     mass: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link masses")
-    inertia: float = Field(0.0, ge=0, lt=1)
-    com: float = Field(0.0, ge=0, lt=1)
-    armature: float = Field(0.0, ge=0, lt=1)
-    damping: float = Field(0.0, ge=0, lt=1)
-    coulomb: float = Field(0.0, ge=0, lt=1)
+    inertia: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the link inertias")
+    com: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the centre-of-mass levers")
+    armature: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the reflected motor inertias")
+    damping: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the viscous friction")
+    coulomb: float = Field(0.0, ge=0, lt=1, description="relative half-width r of the Coulomb friction")
 
 
 class ModelScaleSpec(_Strict):
@@ -621,7 +696,7 @@ class ModelScaleSpec(_Strict):
     armature: Vec = Field(1.0, description="reflected motor inertias")
     damping: Vec = Field(1.0, description="viscous friction D")
     coulomb: Vec = Field(1.0, description="Coulomb friction")
-    perturb: PerturbSpec | None = None
+    perturb: PerturbSpec | None = Field(None, description="random factors on top of the scale factors; null = none")
 
     _pos = field_validator("mass", "inertia")(classmethod(lambda cls, v: _positive(v)))
     _nonneg = field_validator("com", "armature", "damping", "coulomb")(classmethod(lambda cls, v: _nonnegative(v)))
@@ -630,8 +705,8 @@ class ModelScaleSpec(_Strict):
 class ModelErrorSpec(_Strict):
     """The plant's and the controller's robot models, each scaled from the nominal one."""
 
-    plant: ModelScaleSpec = ModelScaleSpec()
-    controller: ModelScaleSpec = ModelScaleSpec()
+    plant: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the plant's (the true) model")
+    controller: ModelScaleSpec = Field(ModelScaleSpec(), description="scale factors of the controller's model")
 
 
 class ApproachSpec(_Strict):
@@ -651,8 +726,8 @@ class ApproachSpec(_Strict):
 
 class TimingSpec(_Strict):
     T: float = Field(0.007, gt=0, description="controller sample time (s)")
-    t_start: float
-    t_end: float
+    t_start: float = Field(description="start of the run (s)")
+    t_end: float = Field(description="end of the run (s)")
 
     @model_validator(mode="after")
     def _order(self) -> "TimingSpec":
@@ -674,27 +749,29 @@ class MetricsSpec(_Strict):
 
 
 class LimitsSpec(_Strict):
-    max_observation_error: float = Field(0.5, gt=0)
-    max_velocity: float = Field(20.0, gt=0)
-    max_drift: float = Field(0.01, gt=0)
-    max_force: float = Field(1e4, gt=0)
-    max_torque: float = Field(1e5, gt=0)
+    max_observation_error: float = Field(0.5, gt=0, description="the run stops as diverged when |z| exceeds this (rad)")
+    max_velocity: float = Field(20.0, gt=0, description="... when |q̇| or |q̇_o| exceeds this (rad/s)")
+    max_drift: float = Field(0.01, gt=0, description="... when |φ| exceeds this (m): drift on a rigid "
+                                                             "plant, penetration or separation on a compliant one")
+    max_force: float = Field(1e4, gt=0, description="... when |λ| exceeds this (N)")
+    max_torque: float = Field(1e5, gt=0, description="... when the commanded |τ| exceeds this (N·m)")
 
 
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
-    name: str = "scenario"
-    description: str = ""
-    robot: RobotSpec = RobotSpec()
-    surface: SurfaceSpec
-    reference: ReferenceSpec
-    controller: AnyControllerSpec = HybridObserverSpec()
-    plant: PlantSpec = RigidPlantSpec()
-    timing: TimingSpec
-    initial: InitialSpec = InitialSpec()
-    metrics: MetricsSpec = MetricsSpec()
-    limits: LimitsSpec = LimitsSpec()
+    name: str = Field("scenario", description="name of the scenario (default output folder runs/<name>)")
+    description: str = Field("", description="what the scenario is, in words")
+    robot: RobotSpec = Field(RobotSpec(), description="the robot model and its inverse-kinematics branch")
+    surface: SurfaceSpec = Field(description="the contact surface ψ(x), a signed distance")
+    reference: ReferenceSpec = Field(description="the desired path x_d(t) on the surface and force λ_d(t)")
+    controller: AnyControllerSpec = Field(HybridObserverSpec(), description="the controller and its gains "
+                                                                           "(hybrid_observer: the paper's)")
+    plant: PlantSpec = Field(RigidPlantSpec(), description="the simulated robot and contact")
+    timing: TimingSpec = Field(description="sample time and run interval")
+    initial: InitialSpec = Field(InitialSpec(), description="the controller's initial state")
+    metrics: MetricsSpec = Field(MetricsSpec(), description="how the run's metrics are computed")
+    limits: LimitsSpec = Field(LimitsSpec(), description="bounds past which a run is declared diverged")
     sensors: SensorsSpec | None = Field(None, description="encoder and force-sensor models; null = ideal")
     actuators: ActuatorsSpec | None = Field(None, description="torque saturation; null = none")
     model_error: ModelErrorSpec | None = Field(None, description="scale / perturb the plant's and controller's models")
