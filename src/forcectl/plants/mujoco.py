@@ -275,7 +275,7 @@ def build_mujoco_model(
     integrator: str = "implicitfast",
     friction_solref: Sequence[float] | None = None,
     stiffness: float | None = None,
-    damping: float = 0.0,
+    damping: float = 5e3,
     friction_damping: float | None = None,
 ) -> tuple["_mj.MjModel", np.ndarray]:
     """Compile the MuJoCo model of ``robot`` (its URDF, its parameters) against ``surface``.
@@ -305,7 +305,7 @@ def build_mujoco_model(
         k (N/m): a Kelvin–Voigt wall of stiffness k instead of the stiff wall (:func:`kelvin_voigt_contact`;
         ``solref``, ``solimp`` and ``friction_solref`` then do not apply to the pair).
     damping
-        c (N·s/m) of the Kelvin–Voigt wall.
+        c (N·s/m) of the Kelvin–Voigt wall (default 5000: the scenario's and the compliant plant's).
     friction_damping
         c_f (N·s/m) of the Kelvin–Voigt wall's friction (``None``: c).
 
@@ -503,7 +503,7 @@ class MujocoContactPlant:
         plant's instead of the stiff wall (``None``, default); ``solref``, ``solimp`` and
         ``friction_solref`` then do not apply to the contact (module docstring).
     damping
-        c (N·s/m) of the Kelvin–Voigt wall.
+        c (N·s/m) of the Kelvin–Voigt wall (default 5000: the scenario's and the compliant plant's).
     friction_damping
         c_f (N·s/m): slope of the Kelvin–Voigt wall's friction below the slip speed μλ/c_f
         (``None``: ``damping``, MuJoCo's convention of friction rows sharing the contact's solref).
@@ -549,7 +549,7 @@ class MujocoContactPlant:
         integrator: str = "implicitfast",
         friction_solref: Sequence[float] | None = None,
         stiffness: float | None = None,
-        damping: float = 0.0,
+        damping: float = 5e3,
         friction_damping: float | None = None,
         tau0: np.ndarray | None = None,
         t0: float = 0.0,
