@@ -35,9 +35,17 @@ WORK = ROOT / ".mutation"
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
-                ["tests/test_oracle_hybrid_law.py", "tests/test_fast_paths.py", "tests/test_baselines.py"]),
+                ["tests/test_oracle_hybrid_law.py",
+                 "tests/test_fast_paths.py::test_controller_m1_fast_branch_equals_general_branch",
+                 "tests/test_fast_paths.py::test_lyapunov_by_kinetic_energy_equals_quadratic_form",
+                 "tests/test_baselines.py::test_backward_difference_reproduces_the_difference_quotient_exactly_on_a_ramp",
+                 "tests/test_baselines.py::test_dirty_derivative_filter",
+                 "tests/test_baselines.py::test_full_state_uses_the_tachometer_only",
+                 "tests/test_baselines.py::test_hybrid_law_reproduces_the_paper_controllers_torque",
+                 "tests/test_baselines.py::test_switch_free_motion_to_contact",
+                 "tests/test_mutation_kills.py"]),
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
-                                   "tests/test_properties.py"]),
+                                   "tests/test_mutation_kills.py"]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py"]),
     "reference": (["reference.py"], ["tests/test_reference.py", "tests/test_properties.py"]),
     "rigid": (["plants/rigid.py", "plants/base.py"], ["tests/test_properties.py", "tests/test_fast_paths.py"]),
@@ -62,7 +70,7 @@ def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
     """Replace the [tool.mutmut] table of the copy's pyproject with this group's selection."""
     py = (dest / "pyproject.toml").read_text()
     py = re.sub(r"\n\[tool\.mutmut\][^\[]*", "\n", py)
-    tests = [t for t in tests if (ROOT / t).is_file()]
+    tests = [t for t in tests if (ROOT / t.split("::")[0]).is_file()]
     py += ("\n[tool.mutmut]\nsource_paths = [\"src\"]\n"
            f"only_mutate = {json.dumps(['*forcectl/' + f for f in files])}\n"
            f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n")

@@ -1,0 +1,267 @@
+"""Tests written against the mutants that survived the first mutation runs (issue 14, §3).
+
+Each test names the behaviour a surviving mutant changed without any test noticing; see
+docs/mutation-report.md for the list, and for the mutants judged equivalent.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from forcectl.control.backward_difference import BackwardDifferenceController
+from forcectl.control.dirty_derivative import DirtyDerivativeController
+from forcectl.control.full_state import FullStateController
+from forcectl.control.hybrid_law import HybridGains, HybridLaw
+from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
+from forcectl.errors import ModelError
+from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere, make_surface
+
+START = np.array([0.626, 0.0, 0.585])
+Q0 = np.array([0.1, 0.55, 1.0])
+
+
+# ------------------------------------------------------------------------------------ surfaces
+def test_plane_normalises_its_normal_and_keeps_its_point():
+    p = Plane([-2.0, 0.0, 0.0], [0.626, 0.1, -0.2])
+    assert np.allclose(p.normal, [-1, 0, 0], rtol=0, atol=1e-15)
+    assert p.value(np.array([0.5, 3.0, 4.0]))[0] == pytest.approx(0.126, rel=1e-14)
+    assert np.array_equal(p.point, [0.626, 0.1, -0.2]) and p.offset == pytest.approx(-0.626)
+    assert p.gradient(np.zeros(3)).shape == (1, 3) and p.hessian(np.zeros(3)).shape == (1, 3, 3)
+    assert not p.hessian(np.zeros(3)).any()
+    with pytest.raises(ModelError, match="plane normal must be non-zero"):
+        Plane([1e-13, 0, 0], [0, 0, 0])
+    Plane([1e-11, 0, 0], [0, 0, 0])  # small but not degenerate: normalised
+    with pytest.raises(Exception):
+        Plane([1.0, 0.0], [0, 0, 0])  # not a 3-vector
+
+
+@pytest.mark.parametrize("normal", [[-1, 0, 0], [0, 0, 1], [0.1, 0.2, -0.97], [0.3, -0.5, 0.4], [0, 1, 0]])
+def test_plane_tangent_basis_is_orthonormal_and_right_handed(normal):
+    p = Plane(normal, [0, 0, 0])
+    t = p.tangent_basis()
+    assert t.shape == (2, 3)
+    assert np.allclose(t @ t.T, np.eye(2), atol=1e-14)
+    assert np.allclose(t @ p.normal, 0, atol=1e-14)
+    assert np.allclose(np.cross(t[0], t[1]), p.normal, atol=1e-14)  # (t1, t2, n) right-handed
+
+
+def test_sphere_sign_value_gradient_hessian():
+    c = np.array([0.8, 0.1, 0.6])
+    out, inn = Sphere(c, 0.2), Sphere(c, 0.2, outside=False)
+    x = c + np.array([0.3, 0.0, 0.4])  # distance 0.5
+    assert out.value(x)[0] == pytest.approx(0.3) and inn.value(x)[0] == pytest.approx(-0.3)
+    assert np.allclose(out.gradient(x), [[0.6, 0, 0.8]]) and np.allclose(inn.gradient(x), [[-0.6, 0, -0.8]])
+    Hs = out.hessian(x)[0]
+    assert np.allclose(Hs, (np.eye(3) - np.outer([0.6, 0, 0.8], [0.6, 0, 0.8])) / 0.5)
+    assert np.allclose(inn.hessian(x)[0], -Hs)
+    assert out.radius == 0.2 and np.array_equal(out.center, c) and not out.flat
+    with pytest.raises(ModelError, match="radius must be positive"):
+        Sphere(c, 0.0)
+    with pytest.raises(ModelError, match="radius must be positive"):
+        Sphere(c, -0.1)
+
+
+def test_plane_set_rows_and_errors():
+    s = PlaneSet([[-2, 0, 0], [0, 0, -1]], [[0.6, 0, 0], [0, 0, 0.55]])
+    assert s.m == 2 and s.flat
+    x = np.array([0.5, 0.2, 0.5])
+    assert np.allclose(s.value(x), [0.1, 0.05])
+    assert np.allclose(s.gradient(x), [[-1, 0, 0], [0, 0, -1]])
+    assert s.hessian(x).shape == (2, 3, 3) and not s.hessian(x).any()
+    with pytest.raises(ModelError, match="as many points as normals"):
+        PlaneSet([[-1, 0, 0]], [[0.6, 0, 0], [0, 0, 0.5]])
+    with pytest.raises(ModelError, match="as many points as normals"):
+        PlaneSet([], [])
+
+
+@pytest.mark.parametrize("surface", [Plane([-0.9, 0.2, 0.1], [0.6, 0.0, 0.0]),
+                                     Sphere([0.8, 0.1, 0.6], 0.2), Sphere([0.8, 0.1, 0.6], 0.2, outside=False),
+                                     PlaneSet([[-1, 0, 0], [0, 0, -1]], [[0.6, 0, 0], [0, 0, 0.55]])],
+                         ids=["plane", "sphere", "sphere-inside", "planes"])
+def test_describe_round_trips_through_make_surface(surface):
+    d = surface.describe()
+    s2 = make_surface(d)
+    assert type(s2) is type(surface) and s2.describe() == d and s2.m == surface.m
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = rng.uniform(-1, 1, 3)
+        assert np.allclose(s2.value(x), surface.value(x), rtol=0, atol=1e-15)
+        assert np.allclose(s2.gradient(x), surface.gradient(x), rtol=0, atol=1e-15)
+    expected_keys = {"plane": {"type", "normal", "point"}, "sphere": {"type", "center", "radius", "outside"},
+                     "planes": {"type", "normals", "points"}}[d["type"]]
+    assert set(d) == expected_keys
+
+
+def test_make_surface_literal_specs_and_unknown_type():
+    p = make_surface({"normal": [-1, 0, 0], "point": [0.626, 0, 0]})  # type defaults to plane
+    assert isinstance(p, Plane) and p.value(np.zeros(3))[0] == pytest.approx(0.626)
+    s = make_surface({"type": "sphere", "center": [0, 0, 0], "radius": 1.0})
+    assert isinstance(s, Sphere) and s.sign == 1.0
+    s = make_surface({"type": "sphere", "center": [0, 0, 0], "radius": 1.0, "outside": False})
+    assert s.sign == -1.0
+    ps = make_surface({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0]], "points": [[0, 0, 0], [0, 1, 0]]})
+    assert isinstance(ps, PlaneSet) and ps.m == 2
+    with pytest.raises(ModelError, match="unknown surface type 'cube'"):
+        make_surface({"type": "cube"})
+
+
+def test_constraint_terms_agree_with_single_quantities(a465):
+    for surf in (Sphere([0.85, 0.05, 0.58], 0.22), PlaneSet([[-1, 0.1, 0], [0.15, -0.05, -1]],
+                                                           [[0.62, 0, 0], [0, 0, 0.6]])):
+        con = Constraint(a465, surf)
+        w = np.array([0.3, -0.7, 0.2])
+        t = con.terms(Q0, w)
+        assert np.allclose(t.x, a465.contact_point(Q0)) and np.allclose(t.Jx, a465.contact_jacobian(Q0))
+        assert np.allclose(t.phi, con.phi(Q0)) and np.allclose(t.J, con.jacobian(Q0))
+        assert np.allclose(t.Jdot, con.jacobian_dot(Q0, w))
+        assert np.allclose(t.Ainv, np.linalg.inv(t.J @ t.J.T)) and np.allclose(t.Jpinv, con.pinv(Q0))
+        assert np.allclose(con.projector(Q0) @ con.pinv(Q0), 0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------ control
+def _ref(t):
+    return Q0.copy(), np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.4, -0.3])
+
+
+def _fref(t):
+    return np.array([40.0])
+
+
+@pytest.fixture
+def wall(a465):
+    return Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+
+
+def test_gain_errors_name_the_gain():
+    with pytest.raises(ModelError, match=r"gain K_R has 2 entries, expected 3"):
+        HybridGains(K_R=[1.0, 2.0]).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"gain Lambda must be positive, got \[1.0, -1.0, 1.0\]"):
+        HybridGains(Lambda=[1.0, -1.0, 1.0]).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"gain xi must be positive"):
+        HybridGains(xi=math.nan).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"k_f and beta must be positive, got k_f=0.0, beta=10.0"):
+        HybridGains(k_f=0.0).resolved(3, 1)
+    r = HybridGains(Lambda=[1, 2, 3], K_R=4.0, xi=0.5).resolved(3, 2)
+    assert np.array_equal(r.Lambda, [1, 2, 3]) and np.array_equal(r.K_R, [4, 4, 4]) and np.array_equal(r.xi, [.5, .5])
+    assert HybridGains().resolved(3, 0).xi.size == 0
+    for kw in ({"k_d": 0.0}, {"k_f": 0.0}, {"beta": 0.0}):
+        with pytest.raises(ModelError, match="k_d, k_f and beta must be positive"):
+            ObserverGains(**kw).resolved(3, 1)
+    og = ObserverGains(Lambda=[1, 2, 3], xi=0.2).resolved(3, 1)
+    assert np.array_equal(og.Lambda, [1, 2, 3]) and og.xi.tolist() == [0.2] and og.k_d == 60.0
+
+
+def test_constraint_must_be_built_on_the_controllers_robot(a465, wall):
+    other = a465.copy()
+    with pytest.raises(ModelError, match="controller's own robot model"):
+        HybridLaw(other, wall, HybridGains())
+    with pytest.raises(ModelError, match="controller's own robot model"):
+        HybridObserverController(other, wall, _ref, _fref, ObserverGains(), 0.007, q_hat0=Q0)
+
+
+def test_sample_time_must_be_positive(a465, wall):
+    for T in (0.0, -0.007, math.inf):
+        with pytest.raises(ModelError, match="sample time T must be positive"):
+            BackwardDifferenceController(a465, wall, _ref, _fref, HybridGains(), T)
+
+
+def test_given_velocity_signals_lyapunov_and_estimate(a465, wall):
+    v = np.array([0.2, -0.1, 0.3])
+    c = FullStateController(a465, wall, _ref, _fref, HybridGains(xi=0.3), 0.007, tachometer=lambda: v.copy())
+    c.update(0.0, Q0, np.array([42.0]))
+    c.update(0.007, Q0 + 1e-3, np.array([43.0]))
+    sig = c.signals()
+    assert set(sig) == {"q_hat", "qdot_o", "qdot_r", "qddot_r_hat", "delta_F", "delta_lambda", "tau"}
+    for k, val in sig.items():
+        assert np.array_equal(val, getattr(c, k)), k
+    assert np.array_equal(c.velocity_estimate(), v) and np.array_equal(c.q_hat, Q0 + 1e-3)
+    assert c.delta_F == pytest.approx([0.007 * 2.0]) and c.delta_lambda == pytest.approx([3.0])
+    assert np.array_equal(c.lambda_d, [40.0])
+    qt, qd = Q0 + 0.01, np.array([0.5, 0.1, -0.2])
+    V, nx = c.lyapunov(qt, qd)
+    s = qd - c.qdot_r
+    H = a465.inertia(qt)
+    assert V == pytest.approx(0.5 * (s @ H @ s + 0.3 * c.delta_F[0] ** 2), rel=1e-13)
+    assert nx == pytest.approx(math.sqrt(s @ s + c.delta_F[0] ** 2), rel=1e-13)
+    assert c.gains.xi.tolist() == [0.3] and c.constraint is wall
+    with pytest.raises(ModelError, match="tachometer returned 2 velocities"):
+        FullStateController(a465, wall, _ref, _fref, HybridGains(), 0.007, tachometer=lambda: np.zeros(2)).update(
+            0.0, Q0, np.array([40.0]))
+    with pytest.raises(ModelError, match="needs a tachometer"):
+        FullStateController(a465, wall, _ref, _fref, HybridGains(), 0.007, tachometer=None)
+
+
+@pytest.mark.parametrize("cls", [BackwardDifferenceController, DirtyDerivativeController])
+def test_given_velocity_switch_resets_the_force_integral_keeps_the_estimator(a465, wall, cls):
+    c = cls(a465, None, _ref, None, HybridGains(), 0.007, qdot0=np.array([0.1, 0.2, 0.3]))
+    c.update(0.0, Q0, np.zeros(0))
+    assert c.m == 0 and c.delta_F.size == 0
+    c.switch(wall, force_reference=_fref, gains=HybridGains(xi=[0.2]))
+    assert c.m == 1 and c.delta_F.tolist() == [0.0] and c.lambda_d.tolist() == [0.0]
+    assert c.gains.xi.tolist() == [0.2] and c.force_reference is _fref
+    v_before = c.estimator(Q0 + 0.007 * np.array([1.0, 1.0, 1.0]))  # the estimator still remembers q_{k-1}
+    assert np.all(np.abs(v_before) > 0.05)
+    c.switch(None)
+    assert c.m == 0 and c.delta_F.size == 0 and c.delta_lambda.size == 0
+
+
+def test_observer_switch_keeps_q_hat_and_v_o_resets_delta_F(a465, wall):
+    c = HybridObserverController(a465, None, _ref, None, ObserverGains(), 0.007, q_hat0=Q0 - 0.01,
+                                 qdot_o0=np.array([0.1, 0.0, -0.1]))
+    c.update(0.0, Q0, np.zeros(0))
+    c.update(0.007, Q0 + 1e-3, np.zeros(0))
+    st = c.state
+    c.switch(wall, force_reference=_fref)
+    st2 = c.state
+    assert np.array_equal(st["q_hat"], st2["q_hat"]) and np.array_equal(st["v_o"], st2["v_o"])
+    assert st2["delta_F"].tolist() == [0.0] and c.m == 1 and c.gains.xi.tolist() == [0.001]
+    c.update(0.014, Q0 + 2e-3, np.array([50.0]))
+    assert c.state["delta_F"] == pytest.approx([0.007 * 10.0])
+    sig = c.signals()
+    assert set(sig) == {"q_hat", "z", "qdot_hat", "qdot_o", "qdot_r", "qddot_r_hat", "delta_F", "delta_lambda", "tau"}
+    for k, val in sig.items():
+        assert np.array_equal(val, getattr(c, k)), k
+    assert np.array_equal(c.velocity_estimate(), c.qdot_o)
+    c.switch(None)
+    assert c.m == 0 and c.state["delta_F"].size == 0
+
+
+def test_observer_initial_state_and_first_v_o(a465, wall):
+    q_hat0, qdo0 = Q0 - 0.02, np.array([0.3, -0.2, 0.1])
+    c = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(k_d=50.0), 0.007, q_hat0=q_hat0,
+                                 qdot_o0=qdo0)
+    st = c.state
+    assert np.array_equal(st["q_hat"], q_hat0) and np.array_equal(st["v_o"], qdo0)
+    assert st["delta_F"].tolist() == [0.0]
+    c.update(0.0, Q0, np.array([40.0]))
+    assert np.allclose(c.qdot_o, qdo0, rtol=0, atol=1e-14)  # v_o(0) = q̇_o(0) − k_d z(0)
+    c0 = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(), 0.007, q_hat0=Q0)
+    c0.update(0.0, Q0, np.array([40.0]))
+    assert np.array_equal(c0.qdot_o, np.zeros(3))
+
+
+def test_stability_hint_states_condition_44(a465, wall):
+    H = a465.inertia(Q0)
+    lam_h = float(np.linalg.eigvalsh(H)[0])
+    kr = 20.0
+    good = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(K_R=kr, k_d=1.01 * kr / lam_h), 0.007,
+                                    q_hat0=Q0)
+    assert good.stability_hint(Q0) == ""
+    bad = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(K_R=kr, k_d=0.99 * kr / lam_h), 0.007,
+                                   q_hat0=Q0)
+    hint = bad.stability_hint(Q0)
+    assert "condition (44) fails" in hint and f"{kr / lam_h:.4g}" in hint and "lambda_max(K_R) = 20" in hint
+
+
+def test_observer_lyapunov_is_equation_37(a465, wall):
+    c = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(xi=0.4), 0.007, q_hat0=Q0 - 0.01)
+    c.update(0.0, Q0, np.array([45.0]))
+    c.update(0.007, Q0, np.array([47.0]))
+    qd = np.array([0.2, 0.1, -0.3])
+    V, nx = c.lyapunov(Q0, qd)
+    s, r, dF = qd - c.qdot_r, qd - c.qdot_o, c.delta_F
+    H = a465.inertia(Q0)
+    assert V == pytest.approx(0.5 * (s @ H @ s + r @ H @ r + 0.4 * dF[0] ** 2), rel=1e-12)
+    assert nx == pytest.approx(math.sqrt(s @ s + r @ r + dF[0] ** 2), rel=1e-13)
