@@ -26,6 +26,7 @@ __all__ = [
     "apply_overrides",
     "scenario_to_yaml",
     "replace_plant",
+    "resolve_relative_paths",
 ]
 
 Vec = Union[float, list[float]]
@@ -54,13 +55,81 @@ def _positive(v: Vec, what: str = "value") -> Vec:
     return v
 
 
+class ToolSpec(_Strict):
+    """A tool on the robot: an operational frame at an offset from ``robot.contact_frame`` (robot.py)."""
+
+    translation: Vec3 = Field(description="offset of the tool's contact point from the contact frame's origin, in "
+                                          "the contact frame's axes (m)")
+    rpy: Vec3 = Field([0.0, 0.0, 0.0], description="rotation of the tool frame relative to the contact frame, "
+                                                   "roll-pitch-yaw (rad); the tool axis is the tool frame's z")
+    name: str = Field("tool", description="name of the added frame (must not exist in the URDF)")
+
+
 class RobotSpec(_Strict):
-    model: str = Field("a465_3dof", description="built-in robot name, or a robot parameter YAML / URDF path")
-    contact_frame: str | None = None
+    """The robot: a built-in or a robot parameter file (``load_robot`` in robot.py documents the file).
+
+    A relative ``model`` path is resolved against the folder of the scenario file that names it (or
+    the working directory for ``--set`` and in-memory scenarios) and stored absolute, so a saved
+    ``scenario.yaml`` runs from anywhere.
+    """
+
+    model: str = Field("a465_3dof", description="built-in robot (a465_3dof, ur5, panda; ur5 and panda need the "
+                                                "robots extra), or the path of a robot parameter YAML or of a "
+                                                "URDF (relative to the scenario file)")
+    contact_frame: str | None = Field(None, description="frame whose origin is the contact point (with tool: the "
+                                                        "frame the tool is on); default: the parameter file's")
+    tool: ToolSpec | None = Field(None, description="tool offset from contact_frame; default: the parameter "
+                                                    "file's tool (null there: none)")
     branch: str | None = Field(None, description="IK branch (e.g. elbow_up); default of the robot if omitted")
+    seed: list[float] | None = Field(None, description="joint configuration (rad) where the IK of the start pose "
+                                                       "begins; default: the branch's seed")
+    posture: list[float] | None = Field(None, description="n > 3: reference posture (rad) held in the null space "
+                                                          "of the tool task; default: the parameter file's posture, "
+                                                          "else the branch seed")
+
+    @field_validator("model")
+    @classmethod
+    def _resolve_model(cls, v: str) -> str:
+        return _resolve_robot_path(v, Path.cwd())
+
+
+def _builtin_robot_names() -> list[str]:
+    root = resources.files("forcectl") / "robots"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def _resolve_robot_path(value: str, base: Path) -> str:
+    """A built-in robot name as it is; a path made absolute against ``base`` (the scenario's folder)."""
+    if not value or value in _builtin_robot_names():
+        return value
+    p = Path(value).expanduser()
+    return str(p if p.is_absolute() else (base / p).resolve())
+
+
+class OrientationSpec(_Strict):
+    """What the joint reference of an arm with n > 3 joints holds besides the contact point
+    (redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
+
+    mode: Literal["auto", "constant", "normal", "none"] = Field(
+        "auto", description="constant: the tool orientation of the start pose held; normal: the tool axis held along "
+                            "the surface normal, into the surface (no spin about it); none: contact point and posture "
+                            "only; auto: constant for n >= 6, none for n < 6. n = 3 (the A465): the contact point only")
+    axis: Vec3 = Field([0.0, 0.0, 1.0], description="the tool axis in the contact frame's axes")
+    direction: Vec3 | None = Field(None, description="mode constant: world direction of the tool axis at the start "
+                                                     "pose (e.g. [0, 0, -1]: pointing down); default as the posture "
+                                                     "puts it")
+
+    @field_validator("axis", "direction")
+    @classmethod
+    def _nonzero(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("must be a non-zero vector")
+        return v
 
 
 class PlaneSpec(_Strict):
+    """The plane nᵀ(x − p) = 0 (ψ = nᵀ(x − p), n normalised)."""
+
     type: Literal["plane"] = "plane"
     normal: Vec3 = Field(description="unit normal pointing to the free side (toward the robot)")
     point: Vec3 = Field(description="any point of the plane (m)")
@@ -74,54 +143,157 @@ class PlaneSpec(_Strict):
 
 
 class SphereSpec(_Strict):
+    """A sphere: ``outside: true`` a ball (the robot outside), ``outside: false`` a bowl (inside)."""
+
     type: Literal["sphere"]
-    center: Vec3
-    radius: float = Field(gt=0)
-    outside: bool = True
+    center: Vec3 = Field(description="centre c (m)")
+    radius: float = Field(gt=0, description="radius ρ (m)")
+    outside: bool = Field(True, description="true: the robot is outside, ψ = ‖x − c‖ − ρ (a ball); false: "
+                                            "inside, ψ = ρ − ‖x − c‖ (a bowl)")
+
+
+class CylinderSpec(_Strict):
+    """An infinite circular cylinder about an axis (a post or pipe outside, a bore inside)."""
+
+    type: Literal["cylinder"]
+    point: Vec3 = Field(description="any point of the axis (m)")
+    axis: Vec3 = Field(description="direction of the axis (normalised; sign irrelevant)")
+    radius: float = Field(gt=0, description="radius ρ (m)")
+    outside: bool = Field(True, description="true: the robot is outside, ψ = ‖P(x − c)‖ − ρ; false: inside "
+                                            "(a bore), ψ = ρ − ‖P(x − c)‖ (P = I − aaᵀ)")
+
+    @field_validator("axis")
+    @classmethod
+    def _nonzero(cls, v: list[float]) -> list[float]:
+        if float(np.linalg.norm(v)) < 1e-12:
+            raise ValueError("axis must be non-zero")
+        return v
 
 
 class PlanesSpec(_Strict):
+    """m planes at once, each a constraint row (m = 2: a groove or an edge; m = 3: a corner)."""
+
     type: Literal["planes"]
-    normals: list[Vec3] = Field(min_length=1, description="one unit normal per constraint (m = len)")
-    points: list[Vec3] = Field(min_length=1)
+    normals: list[Vec3] = Field(min_length=1, description="one normal per constraint, pointing to the free side "
+                                                          "(m = number of normals)")
+    points: list[Vec3] = Field(min_length=1, description="one point of each plane (m)")
 
     @model_validator(mode="after")
     def _same_length(self) -> "PlanesSpec":
         if len(self.normals) != len(self.points):
             raise FieldProblem("points", f"{len(self.points)} points for {len(self.normals)} normals")
+        for i, n in enumerate(self.normals):
+            if float(np.linalg.norm(n)) < 1e-12:
+                raise FieldProblem(f"normals.{i}", "normal must be non-zero")
         return self
 
 
-SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, PlanesSpec], Field(discriminator="type")]
+class CustomSurfaceSpec(_Strict):
+    """A user's surface class (plug-in): ``class: "module:Class"`` built as ``Class(**params)``.
+
+    The class provides ``value(x)`` → ψ (m values), ``gradient(x)`` → ∇ψᵀ (m×3) and ``hessian(x)``
+    (m×3×3) or ``hessian_vector(x, v)`` (m×3, ∇²ψ·v), optionally ``m`` (default 1) and ``flat``
+    (see forcectl.surfaces.CustomSurface). Its derivatives are checked against finite differences
+    at the start of the path. The rigid and compliant plants accept it; MuJoCo does not.
+    """
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, serialize_by_alias=True,
+                              validate_by_name=True, validate_by_alias=True)
+
+    type: Literal["custom"]
+    class_: str = Field(alias="class", description="'package.module:Class' (importable) or 'file.py:Class' "
+                                                   "(relative to the scenario file's folder)")
+    params: dict[str, Any] = Field(default_factory=dict, description="keyword arguments of the class")
+
+
+SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, CylinderSpec, PlanesSpec, CustomSurfaceSpec],
+                        Field(discriminator="type")]
 
 
 class CircleSpec(_Strict):
+    """A circle x = c + r(sin θ u + cos θ v), θ = 2π·turns·s(t) with a quintic s on [t_i, t_f] (eq. 54)."""
+
     type: Literal["circle"] = "circle"
-    center: Vec3
-    radius: float = Field(gt=0)
+    center: Vec3 = Field(description="centre c (m)")
+    radius: float = Field(gt=0, description="radius r (m)")
     u: Vec3 = Field(description="in-plane unit vector: x = c + r(sin θ u + cos θ v)")
-    v: Vec3
-    turns: float = Field(1.0, gt=0)
+    v: Vec3 = Field(description="in-plane unit vector; the path starts at c + r v")
+    turns: float = Field(1.0, gt=0, description="number of turns")
 
 
 class PointSpec(_Strict):
+    """A fixed point (static pushing)."""
+
     type: Literal["point"]
-    point: Vec3
+    point: Vec3 = Field(description="the contact point (m), on the surface")
 
 
-PathSpec = Annotated[Union[CircleSpec, PointSpec], Field(discriminator="type")]
+class SegmentSpec(_Strict):
+    """A straight segment start → end with a quintic time scaling on [t_i, t_f]."""
+
+    type: Literal["segment"]
+    start: Vec3 = Field(description="first point (m), on the surface")
+    end: Vec3 = Field(description="last point (m), on the surface")
+    back: bool = Field(False, description="return to start (there in the first half, back in the second)")
+
+
+class PolylineSpec(_Strict):
+    """Straight segments through waypoints, stopping at each (a quintic per segment, time by length)."""
+
+    type: Literal["polyline"]
+    waypoints: list[Vec3] = Field(min_length=2, description="the points visited in order (m), on the surface")
+    closed: bool = Field(False, description="return to the first waypoint at the end")
+
+
+class RasterSpec(_Strict):
+    """The back-and-forth pattern of polishing and grinding on a plane (a polyline, stopping at corners)."""
+
+    type: Literal["raster"]
+    start: Vec3 = Field(description="first corner (m), on the surface")
+    direction: Vec3 = Field(description="direction of the strokes (normalised), in the plane")
+    across: Vec3 = Field(description="direction from one stroke to the next (normalised), in the plane, "
+                                     "perpendicular to direction")
+    length: float = Field(gt=0, description="length of a stroke (m)")
+    spacing: float = Field(gt=0, description="distance between strokes (m)")
+    passes: int = Field(ge=1, description="number of strokes")
+
+
+class EdgeSpec(_Strict):
+    """Motion along the intersection line of two planes (surface type planes, m = 2): a groove or an edge."""
+
+    type: Literal["edge"]
+    start: Vec3 = Field(description="start (m); the closest point of the intersection line is used")
+    length: float = Field(description="distance travelled along n₁ × n₂ (m; negative: the other way)")
+    back: bool = Field(False, description="return to the start")
+
+    @field_validator("length")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if not np.isfinite(v) or v == 0:
+            raise ValueError(f"must be finite and non-zero (got {v})")
+        return v
+
+
+PathSpec = Annotated[Union[CircleSpec, PointSpec, SegmentSpec, PolylineSpec, RasterSpec, EdgeSpec],
+                     Field(discriminator="type")]
 
 
 class SineForceSpec(_Strict):
+    """λ_d = mean + amplitude·sin(2π(t − t_i)/period) (eq. 55); each a number or one per constraint."""
+
     type: Literal["sine"] = "sine"
-    mean: float
-    amplitude: float
-    period: float = Field(gt=0)
+    mean: Vec = Field(description="mean normal force (N): a number (every constraint) or one per constraint")
+    amplitude: Vec = Field(description="amplitude (N): a number or one per constraint")
+    period: Vec = Field(description="period (s): a number or one per constraint")
+
+    _pos = field_validator("period")(classmethod(lambda cls, v: _positive(v)))
 
 
 class ConstantForceSpec(_Strict):
+    """λ_d constant."""
+
     type: Literal["constant"]
-    value: Vec = Field(description="λ_d (N): a number, or one per constraint")
+    value: Vec = Field(description="λ_d (N): a number (every constraint) or one per constraint")
 
 
 ForceSpec = Annotated[Union[SineForceSpec, ConstantForceSpec], Field(discriminator="type")]
@@ -132,6 +304,10 @@ class ReferenceSpec(_Strict):
     t_f: float = Field(description="end of the path (s)")
     path: PathSpec
     force: ForceSpec
+    path_tolerance: float = Field(1e-6, gt=0, description="largest |φ(x_d(t))| accepted over the whole reference, "
+                                                          "checked at every control sample (m)")
+    orientation: OrientationSpec = Field(default_factory=OrientationSpec,
+                                         description="tool orientation and posture of an arm with n > 3 joints")
 
     @model_validator(mode="after")
     def _order(self) -> "ReferenceSpec":
@@ -526,12 +702,32 @@ class Scenario(_Strict):
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _robot_default_gains(cls, data: Any) -> Any:
+        """Controller gains the scenario does not set come from the robot parameter file's ``gains``."""
+        return _with_robot_gains(data)
+
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
         T, h = self.timing.T, self.plant.h
         k = T / h
         if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
             raise FieldProblem("timing.T", f"timing.T = {T} s is not a whole multiple of plant.h = {h} s")
+        return self
+
+    @model_validator(mode="after")
+    def _workpiece_consistent(self) -> "Scenario":
+        from .workpiece import force_length_problem, surface_rows  # (m known without building: workpiece.py)
+
+        m = surface_rows(self.surface.model_dump())
+        if m is not None:
+            bad = force_length_problem(self.reference.force.model_dump(), m)
+            if bad is not None:
+                raise FieldProblem(f"reference.force.{bad[0]}", bad[1])
+            if self.reference.path.type == "edge" and (self.surface.type != "planes" or m != 2):
+                raise FieldProblem("reference.path", "an edge path moves along the intersection of two planes: it "
+                                                     "needs surface type planes with two normals (m = 2)")
         return self
 
     @model_validator(mode="after")
@@ -579,12 +775,56 @@ class Scenario(_Strict):
         return scenario_to_yaml(self.to_dict())
 
 
+#: the controller keys a robot parameter file's ``gains`` may fill, per controller type
+_GAIN_KEYS = {"hybrid_observer": ("Lambda", "K_R", "k_d", "k_f", "xi", "beta")}
+for _t in ("full_state", "backward_difference", "dirty_derivative"):
+    _GAIN_KEYS[_t] = ("Lambda", "K_R", "k_f", "xi", "beta")
+
+
+def _with_robot_gains(data: Any) -> Any:
+    """``data`` with the robot's suggested gains in the controller keys it leaves unset.
+
+    The gains come from the ``gains`` entry of the robot parameter file (``robot.model``); a
+    robot that cannot be read is left for :func:`forcectl.experiment.build` to report.
+    """
+    if not isinstance(data, dict):
+        return data
+    robot = data.get("robot", {})
+    model = robot.get("model", "a465_3dof") if isinstance(robot, dict) else getattr(robot, "model", "a465_3dof")
+    ctrl = data.get("controller", {})
+    if not isinstance(ctrl, dict) or not isinstance(model, str):
+        return data
+    keys = _GAIN_KEYS.get(str(ctrl.get("type", "hybrid_observer")), ())
+    if not keys or all(k in ctrl for k in keys):
+        return data
+    gains = _robot_gains(_resolve_robot_path(model, Path.cwd()))
+    fill = {k: gains[k] for k in keys if k in gains and k not in ctrl}
+    if not fill:
+        return data
+    return {**data, "controller": {**ctrl, **fill}}
+
+
+def _robot_gains(model: str) -> dict[str, Any]:
+    try:
+        if model in _builtin_robot_names():
+            text = (resources.files("forcectl") / "robots" / f"{model}.yaml").read_text()
+        elif model.lower().endswith((".yaml", ".yml")) and Path(model).is_file():
+            text = Path(model).read_text()
+        else:
+            return {}
+        gains = (yaml.safe_load(text) or {}).get("gains") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return {}
+    return gains if isinstance(gains, dict) else {}
+
+
 def scenario_to_yaml(d: dict[str, Any]) -> str:
     return yaml.safe_dump(d, sort_keys=False, default_flow_style=None, width=100)
 
 
 #: discriminator tags pydantic puts into error locations; they are not keys of the YAML
-_TAGS = {"plane", "sphere", "planes", "circle", "point", "segment", "sine", "constant", "rigid", "compliant",
+_TAGS = {"plane", "sphere", "planes", "cylinder", "custom", "circle", "point", "segment", "polyline", "raster",
+         "edge", "sine", "constant", "rigid", "compliant",
          "mujoco", "hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
          "parallel"}
 
@@ -654,9 +894,19 @@ def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scena
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ScenarioError([("", f"{source}: not valid YAML: {exc}")]) from None
+    if s not in builtin_scenarios():
+        data = resolve_relative_paths(data, Path(s).resolve().parent)
     if overrides:
         data = apply_overrides(data, overrides)
     return Scenario.from_dict(data, source)
+
+
+def resolve_relative_paths(data: Any, base: Path) -> Any:
+    """``data`` with its file paths (``robot.model``) made absolute against ``base``, the folder of the
+    scenario file they appear in (a built-in robot name stays a name)."""
+    if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
+        data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    return data
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

@@ -27,8 +27,12 @@ with the plant model's own parameters, not the URDF's:
 - **Tool tip.** A sphere of radius r (default 5 mm) whose centre is the contact frame x(q)
   (attached to the body of the frame's parent joint at the frame's placement).
 - **Wall.** A ``plane`` geom for a :class:`~forcectl.surfaces.Plane`, a ``sphere`` geom for a
-  :class:`~forcectl.surfaces.Sphere` with the robot outside. The wall geom is placed r behind
-  the scenario's surface (the plane moved by −r·n, the sphere's radius ρ − r), so MuJoCo's
+  :class:`~forcectl.surfaces.Sphere` with the robot outside, a ``capsule`` of half-length
+  ``CYLINDER_HALF_LENGTH`` (its caps out of reach) for a :class:`~forcectl.surfaces.Cylinder` with
+  the robot outside. Refused, with the reason: the inside of a sphere (a bowl) or of a cylinder (a
+  bore) — MuJoCo's geoms are solids and a mesh collides as its convex hull — and a
+  :class:`~forcectl.surfaces.CustomSurface`. The wall geom is placed r behind
+  the scenario's surface (the plane moved by −r·n, the radius ρ − r), so MuJoCo's
   contact distance equals ψ(x(q)) = φ(q) exactly for every tool orientation: the contact point
   x(q) the controller regulates is on the scenario's surface exactly when the sphere touches the
   wall geom.
@@ -147,7 +151,7 @@ import numpy as np
 
 from ..errors import DependencyError, ModelError
 from ..robot import RobotModel
-from ..surfaces import Constraint, Plane, PlaneSet, Sphere, Surface
+from ..surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, Surface
 from .base import Measurement, PlantEvent, PlantState, substeps
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -196,17 +200,38 @@ def import_mujoco() -> Any:
     return mujoco
 
 
-def _walls(surface: Surface | None) -> list[Plane | Sphere]:
-    """One MuJoCo wall per constraint row ψᵢ: a Plane, each plane of a PlaneSet, an outside Sphere."""
+#: the half-length (m) of the capsule that stands for an infinite cylinder (the tip never reaches its caps)
+CYLINDER_HALF_LENGTH = 50.0
+
+
+def _walls(surface: Surface | None) -> list[Plane | Sphere | Cylinder]:
+    """One MuJoCo wall per constraint row ψᵢ: a Plane, each plane of a PlaneSet, an outside Sphere or Cylinder.
+
+    Raises
+    ------
+    ModelError
+        For a surface MuJoCo cannot represent, naming it and why: the inside of a sphere (a bowl) or of a
+        cylinder (a bore), and a custom surface.
+    """
     if surface is None:
         return []
     if isinstance(surface, Plane):
         return [surface]
     if isinstance(surface, PlaneSet):
         return list(surface.planes)
-    if isinstance(surface, Sphere) and surface.sign > 0:
+    if isinstance(surface, (Sphere, Cylinder)) and surface.sign > 0:
         return [surface]
-    raise ModelError(f"the MuJoCo plant supports planes and spheres with the robot outside, not "
+    if isinstance(surface, (Sphere, Cylinder)):
+        what = "sphere with the robot inside (a bowl)" if isinstance(surface, Sphere) else \
+            "cylinder with the robot inside (a bore)"
+        raise ModelError(f"the MuJoCo plant cannot represent a {what}: MuJoCo's primitive geoms are solids that "
+                         f"collide from outside, and a mesh collides as its convex hull (a solid), so the tip "
+                         f"would be expelled from the hollow; use plant.type rigid or compliant for "
+                         f"{surface.describe()}")
+    if isinstance(surface, CustomSurface):
+        raise ModelError(f"the MuJoCo plant cannot represent a custom surface ({surface.target}): MuJoCo collides "
+                         f"geoms, not a function ψ(x); use plant.type rigid or compliant")
+    raise ModelError(f"the MuJoCo plant supports planes, and spheres and cylinders with the robot outside, not "
                      f"{surface.describe()}")
 
 
@@ -260,6 +285,47 @@ def kelvin_voigt_contact(stiffness: float, damping: float, friction_damping: flo
 def _pin_joint_index(robot: RobotModel) -> dict[str, int]:
     m = robot.model
     return {m.names[i]: i for i in range(1, m.njoints)}
+
+
+def _lock_joints(mujoco: Any, spec: Any, robot: RobotModel) -> None:
+    """The robot's locked joints (robot.py, ``locked_joints``) removed from MuJoCo's model too.
+
+    Each locked joint's body is moved to where the joint's value puts it (a slide: along the axis; a
+    hinge: about the axis through the joint's anchor) and the joint deleted, with the equality
+    constraints (URDF ``mimic``) that name a locked joint; the body then is static, so its mass is
+    Pinocchio's (lumped into the parent by ``buildReducedModel``), as for fixed URDF joints.
+    """
+    locked = robot.locked_joints
+    if not locked:
+        return
+    for eq in list(spec.equalities):
+        if eq.name1 in locked or eq.name2 in locked:
+            spec.delete(eq)
+    for js in list(spec.joints):
+        if js.name not in locked:
+            continue
+        v = float(locked[js.name])
+        body = js.parent
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, np.asarray(body.quat, dtype=float))
+        R = R.reshape(3, 3)
+        axis = np.asarray(js.axis, dtype=float)
+        axis = axis / np.linalg.norm(axis)
+        if js.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            body.pos = np.asarray(body.pos, dtype=float) + R @ axis * v
+        elif js.type == mujoco.mjtJoint.mjJNT_HINGE:
+            qj = np.zeros(4)
+            mujoco.mju_axisAngle2Quat(qj, axis, v)
+            Rj = np.zeros(9)
+            mujoco.mju_quat2Mat(Rj, qj)
+            anchor = np.asarray(js.pos, dtype=float)
+            body.pos = np.asarray(body.pos, dtype=float) + R @ (anchor - Rj.reshape(3, 3) @ anchor)
+            qb = np.zeros(4)
+            mujoco.mju_mulQuat(qb, np.asarray(body.quat, dtype=float), qj)
+            body.quat = qb
+        else:
+            raise ModelError(f"{robot.name}: locked joint {js.name!r} is neither a hinge nor a slide in MuJoCo")
+        spec.delete(js)
 
 
 def build_mujoco_model(
@@ -355,6 +421,7 @@ def build_mujoco_model(
         spec.delete(g)
     for mesh in list(spec.meshes):
         spec.delete(mesh)
+    _lock_joints(mujoco, spec, robot)
 
     pm = robot.model
     pin_index = _pin_joint_index(robot)
@@ -428,6 +495,16 @@ def build_mujoco_model(
             wall.pos = wall_surface.point - tip_radius * n
             quat = np.zeros(4)
             mujoco.mju_quatZ2Vec(quat, n)  # the plane's local +z is the free side
+            wall.quat = quat
+        elif isinstance(wall_surface, Cylinder):  # robot outside: a long capsule, the tip only meets its side
+            if wall_surface.radius <= tip_radius:
+                raise ModelError(f"cylinder surface radius {wall_surface.radius} m must exceed the tool-tip radius "
+                                 f"{tip_radius} m")
+            wall.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+            wall.size = [wall_surface.radius - tip_radius, CYLINDER_HALF_LENGTH, 0.0]
+            wall.pos = wall_surface.point
+            quat = np.zeros(4)
+            mujoco.mju_quatZ2Vec(quat, wall_surface.axis)  # the capsule's local z is its axis
             wall.quat = quat
         else:  # Sphere, robot outside
             if wall_surface.radius <= tip_radius:
