@@ -30,7 +30,7 @@ def test_plane_normalises_its_normal_and_keeps_its_point():
     assert np.array_equal(p.point, [0.626, 0.1, -0.2]) and p.offset == pytest.approx(-0.626)
     assert p.gradient(np.zeros(3)).shape == (1, 3) and p.hessian(np.zeros(3)).shape == (1, 3, 3)
     assert not p.hessian(np.zeros(3)).any()
-    with pytest.raises(ModelError, match="plane normal must be non-zero"):
+    with pytest.raises(ModelError, match=r"^plane normal must be non-zero$"):
         Plane([1e-13, 0, 0], [0, 0, 0])
     Plane([1e-11, 0, 0], [0, 0, 0])  # small but not degenerate: normalised
     with pytest.raises(Exception):
@@ -57,9 +57,9 @@ def test_sphere_sign_value_gradient_hessian():
     assert np.allclose(Hs, (np.eye(3) - np.outer([0.6, 0, 0.8], [0.6, 0, 0.8])) / 0.5)
     assert np.allclose(inn.hessian(x)[0], -Hs)
     assert out.radius == 0.2 and np.array_equal(out.center, c) and not out.flat
-    with pytest.raises(ModelError, match="radius must be positive"):
+    with pytest.raises(ModelError, match=r"^sphere radius must be positive$"):
         Sphere(c, 0.0)
-    with pytest.raises(ModelError, match="radius must be positive"):
+    with pytest.raises(ModelError, match=r"^sphere radius must be positive$"):
         Sphere(c, -0.1)
 
 
@@ -70,9 +70,9 @@ def test_plane_set_rows_and_errors():
     assert np.allclose(s.value(x), [0.1, 0.05])
     assert np.allclose(s.gradient(x), [[-1, 0, 0], [0, 0, -1]])
     assert s.hessian(x).shape == (2, 3, 3) and not s.hessian(x).any()
-    with pytest.raises(ModelError, match="as many points as normals"):
+    with pytest.raises(ModelError, match=r"^plane set: give as many points as normals \(at least one\)$"):
         PlaneSet([[-1, 0, 0]], [[0.6, 0, 0], [0, 0, 0.5]])
-    with pytest.raises(ModelError, match="as many points as normals"):
+    with pytest.raises(ModelError, match=r"^plane set: give as many points as normals \(at least one\)$"):
         PlaneSet([], [])
 
 
@@ -103,7 +103,7 @@ def test_make_surface_literal_specs_and_unknown_type():
     assert s.sign == -1.0
     ps = make_surface({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0]], "points": [[0, 0, 0], [0, 1, 0]]})
     assert isinstance(ps, PlaneSet) and ps.m == 2
-    with pytest.raises(ModelError, match="unknown surface type 'cube'"):
+    with pytest.raises(ModelError, match=r"^unknown surface type 'cube'; known: "):
         make_surface({"type": "cube"})
 
 
@@ -135,19 +135,19 @@ def wall(a465):
 
 
 def test_gain_errors_name_the_gain():
-    with pytest.raises(ModelError, match=r"gain K_R has 2 entries, expected 3"):
+    with pytest.raises(ModelError, match=r"^gain K_R has 2 entries, expected 3$"):
         HybridGains(K_R=[1.0, 2.0]).resolved(3, 1)
-    with pytest.raises(ModelError, match=r"gain Lambda must be positive, got \[1.0, -1.0, 1.0\]"):
+    with pytest.raises(ModelError, match=r"^gain Lambda must be positive, got \[1.0, -1.0, 1.0\]$"):
         HybridGains(Lambda=[1.0, -1.0, 1.0]).resolved(3, 1)
     with pytest.raises(ModelError, match=r"gain xi must be positive"):
         HybridGains(xi=math.nan).resolved(3, 1)
-    with pytest.raises(ModelError, match=r"k_f and beta must be positive, got k_f=0.0, beta=10.0"):
+    with pytest.raises(ModelError, match=r"^gains k_f and beta must be positive, got k_f=0.0, beta=10.0$"):
         HybridGains(k_f=0.0).resolved(3, 1)
     r = HybridGains(Lambda=[1, 2, 3], K_R=4.0, xi=0.5).resolved(3, 2)
     assert np.array_equal(r.Lambda, [1, 2, 3]) and np.array_equal(r.K_R, [4, 4, 4]) and np.array_equal(r.xi, [.5, .5])
     assert HybridGains().resolved(3, 0).xi.size == 0
     for kw in ({"k_d": 0.0}, {"k_f": 0.0}, {"beta": 0.0}):
-        with pytest.raises(ModelError, match="k_d, k_f and beta must be positive"):
+        with pytest.raises(ModelError, match=r"^gains k_d, k_f and beta must be positive$"):
             ObserverGains(**kw).resolved(3, 1)
     og = ObserverGains(Lambda=[1, 2, 3], xi=0.2).resolved(3, 1)
     assert np.array_equal(og.Lambda, [1, 2, 3]) and og.xi.tolist() == [0.2] and og.k_d == 60.0
@@ -155,15 +155,15 @@ def test_gain_errors_name_the_gain():
 
 def test_constraint_must_be_built_on_the_controllers_robot(a465, wall):
     other = a465.copy()
-    with pytest.raises(ModelError, match="controller's own robot model"):
+    with pytest.raises(ModelError, match=r"^the controller's constraint must be built on the controller's own robot model$"):
         HybridLaw(other, wall, HybridGains())
-    with pytest.raises(ModelError, match="controller's own robot model"):
+    with pytest.raises(ModelError, match=r"^the controller's constraint must be built on the controller's own robot model$"):
         HybridObserverController(other, wall, _ref, _fref, ObserverGains(), 0.007, q_hat0=Q0)
 
 
 def test_sample_time_must_be_positive(a465, wall):
     for T in (0.0, -0.007, math.inf):
-        with pytest.raises(ModelError, match="sample time T must be positive"):
+        with pytest.raises(ModelError, match=r"^sample time T must be positive, got "):
             BackwardDifferenceController(a465, wall, _ref, _fref, HybridGains(), T)
 
 
@@ -186,10 +186,10 @@ def test_given_velocity_signals_lyapunov_and_estimate(a465, wall):
     assert V == pytest.approx(0.5 * (s @ H @ s + 0.3 * c.delta_F[0] ** 2), rel=1e-13)
     assert nx == pytest.approx(math.sqrt(s @ s + c.delta_F[0] ** 2), rel=1e-13)
     assert c.gains.xi.tolist() == [0.3] and c.constraint is wall
-    with pytest.raises(ModelError, match="tachometer returned 2 velocities"):
+    with pytest.raises(ModelError, match=r"^the tachometer returned 2 velocities, the robot has 3 joints$"):
         FullStateController(a465, wall, _ref, _fref, HybridGains(), 0.007, tachometer=lambda: np.zeros(2)).update(
             0.0, Q0, np.array([40.0]))
-    with pytest.raises(ModelError, match="needs a tachometer"):
+    with pytest.raises(ModelError, match=r"^full_state needs a tachometer: a callable returning the joint velocity$"):
         FullStateController(a465, wall, _ref, _fref, HybridGains(), 0.007, tachometer=None)
 
 
@@ -237,6 +237,7 @@ def test_observer_initial_state_and_first_v_o(a465, wall):
     assert st["delta_F"].tolist() == [0.0]
     c.update(0.0, Q0, np.array([40.0]))
     assert np.allclose(c.qdot_o, qdo0, rtol=0, atol=1e-14)  # v_o(0) = q̇_o(0) − k_d z(0)
+    assert np.array_equal(c.lambda_d, [40.0]) and c.delta_lambda.tolist() == [0.0]
     c0 = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(), 0.007, q_hat0=Q0)
     c0.update(0.0, Q0, np.array([40.0]))
     assert np.array_equal(c0.qdot_o, np.zeros(3))
@@ -265,3 +266,12 @@ def test_observer_lyapunov_is_equation_37(a465, wall):
     H = a465.inertia(Q0)
     assert V == pytest.approx(0.5 * (s @ H @ s + r @ H @ r + 0.4 * dF[0] ** 2), rel=1e-12)
     assert nx == pytest.approx(math.sqrt(s @ s + r @ r + dF[0] ** 2), rel=1e-13)
+
+
+def test_free_motion_update_has_empty_force_quantities(a465):
+    """m = 0: λ_d and Δλ are empty vectors (not None, not a 1-vector) and the law is the tracking law."""
+    c = BackwardDifferenceController(a465, None, _ref, None, HybridGains(), 0.007)
+    tau = c.update(0.0, [0.1, 0.55, 1.0], np.zeros(0))  # a list of floats is accepted as q
+    assert c.delta_lambda.shape == (0,) and c.lambda_d.shape == (0,) and c.delta_F.shape == (0,)
+    assert tau.shape == (3,) and np.all(np.isfinite(tau))
+    assert c.q_hat.dtype == float and np.array_equal(c.q_hat, Q0)

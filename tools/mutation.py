@@ -84,13 +84,48 @@ def _mutmut(dest: Path, *args: str, capture: bool = False) -> subprocess.Complet
 
 
 def _results(dest: Path) -> dict[str, str]:
-    out = _mutmut(dest, "results", "--all", "true", capture=True).stdout
+    """Mutant name → status, read from mutmut's ``.meta`` files (what ``mutmut results --all`` prints)."""
+    from mutmut.stats import status_by_exit_code
+
     res = {}
-    for line in out.splitlines():
-        name, _, status = line.strip().partition(": ")
-        if name.startswith("forcectl."):
-            res[name] = status.strip()
+    for meta in sorted((dest / "mutants").rglob("*.py.meta")):
+        try:
+            codes = json.loads(meta.read_text()).get("exit_code_by_key", {})
+        except ValueError:  # being rewritten by a run in progress
+            continue
+        for name, code in codes.items():
+            res[name] = status_by_exit_code[code]
     return res
+
+
+_FUNCS: dict[Path, dict[str, list[str]]] = {}
+
+
+def _functions(src: Path) -> dict[str, list[str]]:
+    """name → source lines of every function in a mutated file (parsed once per file)."""
+    import ast
+
+    if src not in _FUNCS:
+        text = src.read_text()
+        lines = text.splitlines()
+        _FUNCS[src] = {node.name: lines[node.lineno - 1:node.end_lineno] for node in ast.walk(ast.parse(text))
+                       if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and "__mutmut_" in node.name}
+    return _FUNCS[src]
+
+
+def _diff(dest: Path, name: str) -> str:
+    """The mutant as a unified diff against the original function (from the mutated source mutmut wrote)."""
+    import difflib
+
+    module, _, func = name.rpartition(".")
+    src = dest / "mutants" / "src" / Path(*module.split(".")).with_suffix(".py")
+    funcs = _functions(src)
+    base = func.rsplit("__mutmut_", 1)[0]
+    orig, mut = funcs.get(base + "__mutmut_orig"), funcs.get(func)
+    if orig is None or mut is None:
+        return f"(source of {name} not found)"
+    d = difflib.unified_diff(orig[1:], mut[1:], lineterm="", n=0)
+    return "\n".join(line for line in list(d)[2:] if not line.startswith("@@"))
 
 
 def run(group: str, children: int) -> None:
@@ -124,21 +159,20 @@ def summary_line(group: str, res: dict[str, str]) -> str:
 
 
 def survivors(group: str) -> None:
+    """The surviving and untested mutants of a finished run, each with its diff (Markdown)."""
     dest = WORK / group
-    res = json.loads((dest / "results.json").read_text())
+    res = _results(dest)
     for name, status in res.items():
         if status in ("survived", "no tests"):
-            print(_mutmut(dest, "show", name, capture=True).stdout.rstrip())
-            print()
+            print(f"- `{name}` ({status})\n\n```diff\n{_diff(dest, name)}\n```\n")
 
 
 def score() -> None:
     print("| group | mutants | killed | survived | no tests | killed/all |")
     print("|---|---|---|---|---|---|")
     for group in GROUPS:
-        f = WORK / group / "results.json"
-        if f.is_file():
-            print(summary_line(group, json.loads(f.read_text())))
+        if (WORK / group / "mutants").is_dir():
+            print(summary_line(group, _results(WORK / group)))
 
 
 def main() -> None:
