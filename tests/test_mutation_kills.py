@@ -1,7 +1,7 @@
 """Tests written against the mutants that survived the first mutation runs (issue 14, §3).
 
 Each test names the behaviour a surviving mutant changed without any test noticing; see
-docs/mutation-report.md for the list, and for the mutants judged equivalent.
+tests/MUTATION.md for the list, and for the mutants judged equivalent.
 """
 from __future__ import annotations
 

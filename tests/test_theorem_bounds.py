@@ -96,9 +96,9 @@ def test_reference_statistics_at_the_reference_poses(report, setup):
 
 def _region_from_definitions(report, a, z0):
     """(39)–(48) written out: the bounds of the theorem over ‖x‖ ≤ x_max for the region radius a."""
-    g, rb, ref = report.gains, report.robot, report.reference
+    g, rb, ref = report.gains, report.bounds, report.reference  # the bounds (43)–(44) use
     Lam, xi, beta = np.asarray(g["Lambda"], float), np.asarray(g["xi"], float), float(g["beta"])
-    lam_h, lam_H, k_c = rb.lambda_h.conservative, rb.lambda_H.conservative, rb.k_c.conservative
+    lam_h, lam_H, k_c = rb.lambda_h_bound, rb.lambda_H.conservative, rb.k_c.conservative
     lam_1 = min(lam_h, xi.min()) / 2                                         # (39)
     lam_2 = max(lam_H, xi.max()) / 2
     x_max = math.sqrt(lam_2 / lam_1) * a                                     # (41)
@@ -137,8 +137,8 @@ def _flip(report, key, **gains):
 
 def test_each_condition_flips_at_its_bound(report):
     """(43), (44), the proof's form, practical, sample-time conditions: holds just inside, fails just outside."""
-    reg, rb, ref, g = report.region, report.robot, report.reference, report.gains
-    lam_h_c = rb.lambda_h.conservative
+    reg, rb, ref, g = report.region, report.bounds, report.reference, report.gains
+    lam_h_c = rb.lambda_h_bound
     # (43) λ_min(K_R) > μ₁ + 1 (uniform K_R = k I, k_d huge so (44) is not what decides)
     k43 = reg.mu1 + 1.0
     assert _flip(report, "43", K_R=k43 * (1 + EPS)).holds
@@ -162,7 +162,7 @@ def test_each_condition_flips_at_its_bound(report):
     assert kd_proof < kd44  # (43)–(44) are a sufficient split of the proof's condition
     assert not _flip(report, "proof", K_R=reg.mu1 * (1 - EPS), k_d=1e12).holds  # A ≤ 0: never
     # practical conditions of (30): k_d λ > λ_max(K_R), λ = λ_h (found), min_t λ_min(H(q_d)), min_t h_n(q_d)
-    for key, lam in (("practical_domain", rb.lambda_h.value), ("practical_reference", min(ref.lambda_min_H)),
+    for key, lam in (("practical_domain", report.robot.lambda_h.value), ("practical_reference", min(ref.lambda_min_H)),
                      ("constrained_direction", min(ref.h_normal))):
         kd = 30.0 / lam
         assert _flip(report, key, K_R=30.0, k_d=kd * (1 + EPS)).holds, key
@@ -197,11 +197,11 @@ def test_certified_radius_is_where_43_44_stop_holding(report):
     """(43)–(44) hold for a just below the certified radius and fail just above (bounds grow with a)."""
     # gains that certify some radius: K_R above μ₁(0) + 1, k_d above (44) at a → 0
     K2 = 2.0 * (report.limit.mu1 + 1.0)
-    kd2 = 2.0 * (K2 + report.limit.alpha) / report.robot.lambda_h.conservative
+    kd2 = 2.0 * (K2 + report.limit.alpha) / report.bounds.lambda_h_bound
     rep = report.evaluate(K_R=K2, k_d=kd2)
     a_c = rep.certified_radius
     assert 0 < a_c < math.inf
     for a, expect in ((a_c * (1 - 1e-4), True), (a_c * (1 + 1e-4), False)):
         mine = _region_from_definitions(rep, a, 0.0)
-        holds = bool(K2 > mine["mu1"] + 1 and kd2 > (K2 + mine["alpha"]) / rep.robot.lambda_h.conservative)
+        holds = bool(K2 > mine["mu1"] + 1 and kd2 > (K2 + mine["alpha"]) / rep.bounds.lambda_h_bound)
         assert holds is expect, (a, a_c)

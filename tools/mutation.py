@@ -15,7 +15,7 @@ Usage::
 ``pip install -e '.[test,mutation]'`` installs mutmut. The score counts a mutant as killed when a
 selected test failed (or timed out) on it; "no tests" (no selected test calls the mutated
 function) and "survived" both count against the score. Equivalent mutants are listed with the
-reason in ``docs/mutation-report.md`` and removed from the denominator there.
+reason in ``tests/MUTATION.md`` and removed from the denominator there.
 """
 from __future__ import annotations
 
