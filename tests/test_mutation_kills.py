@@ -275,3 +275,22 @@ def test_free_motion_update_has_empty_force_quantities(a465):
     assert c.delta_lambda.shape == (0,) and c.lambda_d.shape == (0,) and c.delta_F.shape == (0,)
     assert tau.shape == (3,) and np.all(np.isfinite(tau))
     assert c.q_hat.dtype == float and np.array_equal(c.q_hat, Q0)
+
+
+def test_observer_logs_lambda_d_and_delta_lambda_in_every_branch(a465):
+    """Free motion: Δλ is an empty vector; m = 1 general branch and m = 2: λ_d of the sample is logged."""
+    from forcectl.surfaces import PlaneSet
+
+    c = HybridObserverController(a465, None, _ref, None, ObserverGains(), 0.007, q_hat0=Q0)
+    c.update(0.0, Q0, np.zeros(0))
+    assert c.delta_lambda.shape == (0,) and c.lambda_d.shape == (0,)
+    wall = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    g = HybridObserverController(a465, wall, _ref, _fref, ObserverGains(), 0.007, q_hat0=Q0)
+    g._fast_m1 = False
+    g.update(0.0, Q0, np.array([41.0]))
+    assert np.array_equal(g.lambda_d, [40.0]) and g.delta_lambda.tolist() == [1.0]
+    corner = Constraint(a465, PlaneSet([[-1, 0, 0], [0, 0, -1]], [[0.626, 0, 0], [0, 0, 0.6]]))
+    c2 = HybridObserverController(a465, corner, _ref, lambda t: np.array([30.0, 20.0]), ObserverGains(), 0.007,
+                                  q_hat0=Q0)
+    c2.update(0.0, Q0, np.array([31.0, 18.0]))
+    assert np.array_equal(c2.lambda_d, [30.0, 20.0]) and c2.delta_lambda.tolist() == [1.0, -2.0]
