@@ -294,3 +294,12 @@ def test_observer_logs_lambda_d_and_delta_lambda_in_every_branch(a465):
                                   q_hat0=Q0)
     c2.update(0.0, Q0, np.array([31.0, 18.0]))
     assert np.array_equal(c2.lambda_d, [30.0, 20.0]) and c2.delta_lambda.tolist() == [1.0, -2.0]
+
+
+def test_surface_parameters_are_float_3_vectors_whatever_the_input():
+    """Integer or nested (1×3) input gives float 3-vectors (the reshape(3) and dtype=float of the constructors)."""
+    p = Plane([[-1, 0, 0]], [[1, 2, 3]])
+    assert p.normal.shape == (3,) and p.point.shape == (3,) and p.point.dtype == float
+    assert p.value(np.zeros(3)).shape == (1,)
+    s = Sphere([[1, 2, 3]], 1)
+    assert s.center.shape == (3,) and s.center.dtype == float and s.value(np.zeros(3)).shape == (1,)
