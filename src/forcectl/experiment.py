@@ -22,7 +22,7 @@ from .robot import RobotModel, load_robot
 from .scenario import Scenario
 from .surfaces import Constraint, Surface
 from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
-from .workpiece import build_workpiece
+from .workpiece import build_workpiece, verify_path
 
 __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
 
@@ -155,7 +155,7 @@ def build(scenario: Scenario) -> Experiment:
     ref = sc.reference
     T = sc.timing.T
     times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
-    work = build_workpiece(sc, times)  # surface, path, force; the path checked at every sample (workpiece.py)
+    work = build_workpiece(sc, times, check=False)  # surface, path, force (workpiece.py)
     surface, path, force = work.surface, work.path, work.force
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
@@ -167,6 +167,7 @@ def build(scenario: Scenario) -> Experiment:
         approach = prepare_approach(sc, rc, cc, jref, force, times)
         times = times[times >= ref.t_i - 1e-12]
     jref.precompute(times)  # raises UnreachableError naming the time and point
+    verify_path(work, sc, times, [jref.cartesian(float(t)) for t in times])  # on the surface at every sample
     if approach is None:
         q0 = jref(sc.timing.t_start)[0]
         phi0 = float(np.abs(cp.phi(q0)).max())

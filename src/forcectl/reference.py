@@ -550,23 +550,35 @@ class PathSurfaceCheck:
                 f"checked at {self.samples} samples of the control period)")
 
 
-def check_path_on_surface(path: CartesianPath, surface: Surface, times: np.ndarray) -> PathSurfaceCheck:
+def check_path_on_surface(path: CartesianPath, surface: Surface, times: np.ndarray,
+                          positions: np.ndarray | None = None) -> PathSurfaceCheck:
     """Evaluate ψ(x_d(t)) at every time in ``times`` (the controller's samples) and report the worst.
 
     Every path is a reference *on* the surface: ψ(x_d(t)) = 0 at all t. A path that leaves the
     surface asks the controller to push through it or pull off it (the rigid plant then holds the
     tool on the surface and the error shows as tracking error only).
+
+    ``positions`` (len(times)×3), when given, are the x_d(t) already sampled (e.g. by the joint
+    reference's cache), so the path is not sampled twice. A flat surface is evaluated in one
+    product, ψ(X) = X∇ψᵀ + ψ(0).
     """
     times = np.asarray(times, dtype=float).reshape(-1)
     if times.size == 0:
         raise ModelError("no sample times to check the path at")
-    worst, t_w, x_w, i_w = -1.0, float(times[0]), None, 0
-    for t in times.tolist():
-        x = path.sample(t)[0]
-        psi = np.abs(surface.value(x))
-        i = int(np.argmax(psi))
-        if psi[i] > worst or not np.isfinite(psi[i]):
-            worst, t_w, x_w, i_w = float(psi[i]), t, x, i
-            if not np.isfinite(worst):
-                break
-    return PathSurfaceCheck(max_abs_phi=worst, time=t_w, point=np.asarray(x_w), constraint=i_w, samples=int(times.size))
+    if positions is None:
+        X = np.array([path.sample(t)[0] for t in times.tolist()], dtype=float)
+    else:
+        X = np.asarray(positions, dtype=float).reshape(times.size, 3)
+    if surface.flat:
+        z = np.zeros(3)
+        psi = np.abs(X @ np.asarray(surface.gradient(z), dtype=float).T + np.asarray(surface.value(z), dtype=float))
+    else:
+        psi = np.abs(np.array([surface.value(x) for x in X], dtype=float).reshape(times.size, surface.m))
+    bad = ~np.isfinite(psi)
+    if bad.any():
+        k, i = (int(v[0]) for v in np.nonzero(bad))
+        return PathSurfaceCheck(max_abs_phi=float("inf"), time=float(times[k]), point=X[k].copy(), constraint=i,
+                                samples=int(times.size))
+    k, i = np.unravel_index(int(np.argmax(psi)), psi.shape)
+    return PathSurfaceCheck(max_abs_phi=float(psi[k, i]), time=float(times[k]), point=X[k].copy(), constraint=int(i),
+                            samples=int(times.size))

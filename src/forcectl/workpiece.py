@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ModelError, ScenarioError
+from .errors import ForcectlError, ModelError, ScenarioError
 from .reference import CartesianPath, ForceProfile, PathSurfaceCheck, check_path_on_surface, make_force, make_path
 from .surfaces import CustomSurface, Surface, make_surface
 
-__all__ = ["Workpiece", "build_workpiece", "force_length_problem", "surface_rows"]
+__all__ = ["Workpiece", "build_workpiece", "verify_path", "force_length_problem", "surface_rows"]
 
 
 @dataclass
@@ -32,7 +32,7 @@ class Workpiece:
     surface: Surface
     path: CartesianPath
     force: ForceProfile
-    check: PathSurfaceCheck
+    check: PathSurfaceCheck | None = None
 
 
 def surface_rows(surface_spec: dict[str, Any]) -> int | None:
@@ -56,7 +56,8 @@ def force_length_problem(force_spec: dict[str, Any], m: int) -> tuple[str, str] 
     return None
 
 
-def build_workpiece(sc: Any, times: np.ndarray, base_dir: str | Path | None = None) -> Workpiece:
+def build_workpiece(sc: Any, times: np.ndarray, base_dir: str | Path | None = None, *,
+                    check: bool = True) -> Workpiece:
     """Surface, path and force of scenario ``sc``, the path checked at the sample instants ``times``.
 
     Parameters
@@ -67,6 +68,9 @@ def build_workpiece(sc: Any, times: np.ndarray, base_dir: str | Path | None = No
         The controller's sample instants (the path is checked at each).
     base_dir
         Folder against which a custom surface's relative ``file.py:Class`` is resolved.
+    check
+        Check the path now (False: the caller calls :func:`verify_path`, e.g. with the positions
+        the joint reference has already sampled).
 
     Raises
     ------
@@ -97,10 +101,31 @@ def build_workpiece(sc: Any, times: np.ndarray, base_dir: str | Path | None = No
             surface.check(x0)
         except ModelError as exc:
             raise ScenarioError([("surface.class", str(exc))]) from None
+        except Exception as exc:  # the user's code failed
+            raise ScenarioError([("surface.class", f"{surface.target!r} failed at x = {x0.tolist()}: "
+                                                   f"{type(exc).__name__}: {exc}")]) from None
+    work = Workpiece(surface=surface, path=path, force=force, check=None)
+    if check:
+        verify_path(work, sc, times)
+    return work
+
+
+def verify_path(work: Workpiece, sc: Any, times: np.ndarray, positions: np.ndarray | None = None) -> PathSurfaceCheck:
+    """Check the path against the surface at ``times`` (``positions``: x_d there, if already sampled).
+
+    Stores the result in ``work.check`` and raises a :class:`~forcectl.errors.ScenarioError` naming
+    ``reference.path``, the time, the point and the value when max |ψᵢ(x_d(t))| exceeds
+    ``reference.path_tolerance``.
+    """
+    tol = sc.reference.path_tolerance
     try:
-        check = check_path_on_surface(path, surface, times)
-    except (ModelError, FloatingPointError, ValueError, ZeroDivisionError) as exc:
-        raise ScenarioError([("reference.path", f"cannot evaluate the surface along the path: {exc}")]) from None
-    if not check.max_abs_phi <= ref.path_tolerance:
-        raise ScenarioError([("reference.path", check.message(ref.path_tolerance))])
-    return Workpiece(surface=surface, path=path, force=force, check=check)
+        check = check_path_on_surface(work.path, work.surface, times, positions)
+    except ForcectlError:
+        raise
+    except Exception as exc:  # a custom surface failing somewhere along the path
+        raise ScenarioError([("reference.path", f"cannot evaluate the surface along the path: "
+                                                f"{type(exc).__name__}: {exc}")]) from None
+    work.check = check
+    if not check.max_abs_phi <= tol:
+        raise ScenarioError([("reference.path", check.message(tol))])
+    return check
