@@ -19,9 +19,12 @@ GALLERY = {
     "a465-groove": (3.0, 2e-5, 1e-2),   # 5.4e-6 m, 1.9e-3 N
     "a465-pipe": (3.0, 2e-6, 2e-3),     # 1.1e-7 m, 3.6e-4 N (the arc has barely started)
     "a465-bowl": (3.0, 3e-5, 2e-3),     # 7.8e-6 m, 4.4e-4 N
+    "ur5-table-raster": (3.0, 4e-5, 2e-3),  # 1.0e-5 m, 4.1e-4 N
+    "panda-ball": (3.0, 5e-4, 1e-3),    # 1.4e-4 m (the z(0) transient at K_R = 10), 2.6e-4 N
 }
 #: what runs on MuJoCo, 2 s (its stiff wall; measured within 20 % of the rigid plant's errors)
-MUJOCO = {"a465-raster": (2e-5, 2e-3), "a465-groove": (2e-5, 1e-2), "a465-pipe": (2e-6, 2e-3)}
+MUJOCO = {"a465-raster": (2e-5, 2e-3), "a465-groove": (2e-5, 1e-2), "a465-pipe": (2e-6, 2e-3),
+          "ur5-table-raster": (4e-5, 2e-3)}
 
 
 def _short(name: str, seconds: float, *extra: str):

@@ -269,3 +269,24 @@ def test_custom_surface_round_trips_through_yaml():
     assert again.to_dict()["surface"]["class"] == "plugin_surfaces:Ellipsoid"
     s = make_surface(again.surface.model_dump())
     assert s.value(np.array([0.626, 0, 0.535]))[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_custom_surface_file_is_relative_to_the_scenario_file(tmp_path, monkeypatch):
+    """``file.py:Class`` resolves against the scenario file's folder and is saved absolute."""
+    import yaml
+
+    from forcectl.experiment import build
+
+    (tmp_path / "shapes.py").write_text("class Wall:\n    flat = True\n    def value(self, x):\n"
+                                        "        return [0.626 - x[0]]\n    def gradient(self, x):\n"
+                                        "        return [[-1.0, 0.0, 0.0]]\n")
+    d = _groove(type="segment", start=[0.626, -0.02, 0.535], end=[0.626, 0.02, 0.535])
+    d["surface"] = {"type": "custom", "class": "shapes.py:Wall"}
+    (tmp_path / "sc.yaml").write_text(yaml.safe_dump(d))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    sc = load_scenario(str(tmp_path / "sc.yaml"))
+    assert sc.surface.class_ == f"{tmp_path / 'shapes.py'}:Wall"
+    exp = build(sc)
+    assert exp.surface.m == 1 and exp.meta["path_on_surface"]["max_abs_phi"] < 1e-15

@@ -205,6 +205,11 @@ class CustomSurfaceSpec(_Strict):
                                                    "(relative to the scenario file's folder)")
     params: dict[str, Any] = Field(default_factory=dict, description="keyword arguments of the class")
 
+    @field_validator("class_")
+    @classmethod
+    def _resolve_class_file(cls, v: str) -> str:
+        return _resolve_plugin_path(v, Path.cwd())  # a scenario file's own folder was applied on loading
+
 
 SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, CylinderSpec, PlanesSpec, CustomSurfaceSpec],
                         Field(discriminator="type")]
@@ -906,7 +911,19 @@ def resolve_relative_paths(data: Any, base: Path) -> Any:
     scenario file they appear in (a built-in robot name stays a name)."""
     if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
         data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    surf = data.get("surface") if isinstance(data, dict) else None
+    if isinstance(surf, dict) and surf.get("type") == "custom" and isinstance(surf.get("class"), str):
+        data = {**data, "surface": {**surf, "class": _resolve_plugin_path(surf["class"], base)}}
     return data
+
+
+def _resolve_plugin_path(target: str, base: Path) -> str:
+    """``file.py:Class`` with a relative file made absolute against ``base``; ``module:Class`` as it is."""
+    mod, sep, cls = target.rpartition(":")
+    if not sep or not mod.endswith(".py"):
+        return target
+    p = Path(mod).expanduser()
+    return f"{p if p.is_absolute() else (base / p).resolve()}:{cls}"
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:

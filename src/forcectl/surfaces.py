@@ -227,9 +227,9 @@ def load_plugin(target: str, base_dir: str | Path | None = None) -> type:
     ModelError
         Malformed target, module not importable, no such class (each message names the target).
     """
-    if not isinstance(target, str) or target.count(":") != 1:
+    if not isinstance(target, str) or ":" not in target:
         raise ModelError(f"{target!r}: give the class as 'module:Class' or 'file.py:Class'")
-    mod_name, cls_name = (p.strip() for p in target.split(":"))
+    mod_name, _, cls_name = (p.strip() for p in target.rpartition(":"))
     if not mod_name or not cls_name:
         raise ModelError(f"{target!r}: give the class as 'module:Class' or 'file.py:Class'")
     if mod_name.endswith(".py"):
