@@ -22,7 +22,8 @@ from .errors import DivergenceError, ForcectlError
 __all__ = ["main", "format_metrics_table"]
 
 #: modules adding sub-commands: each has ``register(subparsers)`` and sets ``func`` on its parsers
-_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.report", "forcectl.hardware.cli"]
+_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.report", "forcectl.sweep_cli",
+                         "forcectl.hardware.cli"]
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),

@@ -1,0 +1,178 @@
+"""Speed of the simulation core and of a study (issue 10, part 5). A script, not a test.
+
+    python benchmarks/speed.py [--seconds 5] [--repeat 3] [--study-runs 8] [--json FILE]
+
+Everything is measured in this one run, as ratios, because the machine may be shared (wall times
+then include waiting for a core; CPU times of this thread are printed beside them):
+
+(a) the single-run loop (``loop.simulate`` of the A465 reference, ``--seconds`` simulated) on the
+    plane and on a sphere through the same circle, on the compiled path (``forcectl.compiled``) and
+    on the pure-Python path (Pinocchio from Python: the code as it was before, still the fallback),
+    interleaved, median of ``--repeat`` runs each; the ratio is the speed-up;
+(b) the controller update (``HybridObserverController.update``): median per call on both paths;
+(c) unchanged results: the whole 40 s reference run both ways, the largest difference of every
+    logged signal relative to its column's scale;
+(d) a 1000-run study of 40 s A465 runs (``a465-robustness``: rigid wall, sensors, random model
+    error) on the local cores: ``--study-runs`` runs of it through the Dask engine on a local
+    cluster of 2 workers; the time per run (the cluster's start excluded, stated) extrapolated to 1000.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SPHERE = "surface={type: sphere, center: [0.826, 0.0, 0.535], radius: 0.206155281280883, outside: true}"
+
+
+def _exp(surface: str, t_end: float, compiled: bool):
+    from forcectl.experiment import build
+    from forcectl.scenario import load_scenario
+
+    ov = [f"timing.t_end={t_end!r}"] + ([SPHERE] if surface == "sphere" else [])
+    e = build(load_scenario("a465-paper", ov))
+    if not compiled:
+        e.plant._kargs = None
+        e.controller.compiled = False
+    return e
+
+
+def bench_loop(seconds: float, repeat: int) -> dict:
+    out: dict = {}
+    t_end = 15.0 + seconds
+    for surface in ("plane", "sphere"):
+        _exp(surface, 15.1, True).simulate()  # compile / load the kernels once
+        walls = {True: [], False: []}
+        cpus = {True: [], False: []}
+        for _ in range(repeat):
+            for compiled in (False, True):
+                e = _exp(surface, t_end, compiled)
+                c0, t0 = time.thread_time(), time.perf_counter()
+                r = e.simulate()
+                walls[compiled].append(time.perf_counter() - t0)
+                cpus[compiled].append(time.thread_time() - c0)
+        n = len(r.t)
+        res = {k: {"wall_s": statistics.median(walls[c]), "cpu_s": statistics.median(cpus[c]),
+                   "us_per_sample_cpu": 1e6 * statistics.median(cpus[c]) / n}
+               for k, c in (("python", False), ("compiled", True))}
+        res["speedup_wall"] = res["python"]["wall_s"] / res["compiled"]["wall_s"]
+        res["speedup_cpu"] = res["python"]["cpu_s"] / res["compiled"]["cpu_s"]
+        res["samples"] = n
+        out[surface] = res
+    return out
+
+
+def bench_update(samples: int = 2000) -> dict:
+    out = {}
+    for compiled in (False, True):
+        e = _exp("plane", 15.0 + samples * 0.007, compiled)
+        ctrl = e.controller
+        upd = ctrl.update
+        ns: list[int] = []
+        clock = time.perf_counter_ns
+
+        def timed(t, q, f):
+            t0 = clock()
+            tau = upd(t, q, f)
+            ns.append(clock() - t0)
+            return tau
+
+        ctrl.update = timed
+        e.simulate()
+        out["compiled" if compiled else "python"] = statistics.median(ns[1:]) / 1e3
+    out["speedup"] = out["python"] / out["compiled"]
+    return out
+
+
+def bench_unchanged() -> dict:
+    a = _exp("plane", 55.0, True).simulate()
+    b = _exp("plane", 55.0, False).simulate()
+    rel = {}
+    for k, y in b.signals.items():
+        if np.all(np.isnan(y)):
+            continue
+        y2, x2 = y.reshape(len(y), -1), a.signals[k].reshape(len(y), -1)
+        scale = np.nanmax(np.abs(y2), axis=0)
+        scale[scale == 0] = 1.0
+        rel[k] = float(np.nanmax(np.abs(x2 - y2) / scale))
+    return {"samples": len(a.t), "max_rel": rel, "phi_abs": float(np.max(np.abs(a["phi"] - b["phi"])))}
+
+
+def bench_study(runs: int) -> dict:
+    import tempfile
+
+    from forcectl.engine import Engine
+    from forcectl.study import load_study
+    from forcectl.sweep import run_one
+
+    st = load_study("a465-robustness")
+    tasks = [{"key": r.key, "scenario": r.scenario, "timeseries": False} for r in st.runs[:runs]]
+    t0 = time.perf_counter()
+    with Engine(None, 2) as eng:
+        started = time.perf_counter()
+        list(eng.as_completed(run_one, tasks[:2]))  # warm the workers (kernels loaded from the cache)
+        t1 = time.perf_counter()
+        res = list(eng.as_completed(run_one, tasks[2:]))
+        t2 = time.perf_counter()
+    n = len(tasks) - 2
+    per_run = (t2 - t1) / n
+    statuses = [r[1]["status"] for r in res]
+    return {"cluster_start_s": started - t0, "warm_s": t1 - started, "runs_timed": n, "wall_s": t2 - t1,
+            "wall_per_run_s": per_run, "run_wall_s_median": statistics.median(r[1]["wall_s"] for r in res),
+            "extrapolated_1000_runs_min": 1000 * per_run / 60.0, "statuses": statuses}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per loop run (default 5)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--study-runs", type=int, default=8, dest="study_runs",
+                    help="a465-robustness runs timed for (d) (default 8; 2 more warm the workers)")
+    ap.add_argument("--json")
+    args = ap.parse_args(argv)
+    from forcectl import compiled
+
+    if not compiled.available():
+        print("the compiled path is not available (numba missing or FORCECTL_COMPILED=0)")
+        return 1
+    load = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the start (shared: ratios, not absolutes)")
+    out: dict = {"load_average_start": load}
+    lp = bench_loop(args.seconds, args.repeat)
+    out["loop"] = lp
+    print(f"(a) the loop, {args.seconds:g} s of the A465 reference ({lp['plane']['samples']} samples), median of "
+          f"{args.repeat}:")
+    for s, target in (("plane", 2.0), ("sphere", 3.0)):
+        r = lp[s]
+        print(f"    {s:6s} pure Python {r['python']['wall_s']:6.2f} s wall ({r['python']['us_per_sample_cpu']:6.0f} us CPU"
+              f"/sample)   compiled {r['compiled']['wall_s']:6.2f} s ({r['compiled']['us_per_sample_cpu']:6.0f} us)   "
+              f"speed-up {r['speedup_wall']:.2f}x wall, {r['speedup_cpu']:.2f}x CPU   (target >= {target:g}x)")
+    up = bench_update()
+    out["update_us"] = up
+    print(f"(b) controller update, median: pure Python {up['python']:.1f} us, compiled {up['compiled']:.1f} us "
+          f"({up['speedup']:.2f}x; target <= 20 us)")
+    un = bench_unchanged()
+    out["unchanged"] = un
+    worst = max(v for k, v in un["max_rel"].items() if k not in ("phi", "F_t"))
+    print(f"(c) unchanged results, 40 s reference ({un['samples']} samples): max |compiled - python| / column scale "
+          f"{worst:.2e} (target <= 1e-9); drift phi {un['phi_abs']:.1e} m absolute")
+    st = bench_study(args.study_runs)
+    out["study"] = st
+    print(f"(d) a465-robustness (40 s runs) on a local Dask cluster of 2 workers: {st['runs_timed']} runs in "
+          f"{st['wall_s']:.1f} s wall = {st['wall_per_run_s']:.2f} s per run (median run {st['run_wall_s_median']:.2f} s "
+          f"on its worker); 1000 runs extrapolated: {st['extrapolated_1000_runs_min']:.1f} min (target <= 10 min), "
+          f"plus {st['cluster_start_s']:.1f} s to start the cluster; statuses {sorted(set(st['statuses']))}")
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
