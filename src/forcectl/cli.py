@@ -24,7 +24,8 @@ from .errors import EXIT_STATUS_TABLE, DivergenceError, ForcectlError, Interrupt
 __all__ = ["main", "format_metrics_table"]
 
 #: modules adding sub-commands: each has ``register(subparsers)`` and sets ``func`` on its parsers
-_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.report"]
+_EXTENSIONS: list[str] = ["forcectl.compare", "forcectl.gains_cli", "forcectl.report", "forcectl.sweep_cli",
+                         "forcectl.hardware.cli"]
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),

@@ -44,7 +44,8 @@ import numpy as np
 from .atomic import savefig
 from .errors import DivergenceError, ForcectlError, Interrupted
 from .results import Result, compute_metrics
-from .scenario import CONTROLLER_SPECS, CONTROLLER_TYPES, PLANT_SPECS, Scenario, load_scenario
+from .scenario import (COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE, PLANT_SPECS, Scenario,
+                       load_scenario)
 
 __all__ = ["COMPARE_METRICS", "ComparisonResult", "UnknownControllerError", "compare", "comparison_figures",
            "controller_spec", "register"]
@@ -66,11 +67,11 @@ COMPARE_METRICS: list[tuple[str, str]] = [
 
 
 class UnknownControllerError(ForcectlError, ValueError):
-    """A controller name that is not one of :data:`forcectl.scenario.CONTROLLER_TYPES`."""
+    """A controller name that is not one of :data:`forcectl.scenario.COMPARE_ENTRIES`."""
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.known = list(CONTROLLER_TYPES)
+        self.known = list(COMPARE_ENTRIES)
         super().__init__(f"unknown controller {name!r}; known controllers: {', '.join(self.known)}")
 
 
@@ -82,8 +83,9 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
     UnknownControllerError
         When ``name`` is not a known controller type.
     """
-    if name not in CONTROLLER_SPECS:
+    if name not in COMPARE_ENTRIES:
         raise UnknownControllerError(name)
+    name, estimated = name.removesuffix(ESTIMATED_FORCE), name.endswith(ESTIMATED_FORCE)
     cls = CONTROLLER_SPECS[name]
     base = scenario.controller
     if base.type == name:
@@ -93,6 +95,8 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
         data = {k: getattr(base, k) for k in cls.model_fields if k in shared}
     data.update(scenario.compare.overrides.get(name, {}))
     data["type"] = name
+    if estimated:  # the extension: the same controller without its force sensor
+        data["force_source"] = "estimated"
     return cls.model_validate(data)
 
 
@@ -235,6 +239,8 @@ def compare(
     out: str | Path | None = None,
     figures: bool = True,
     progress: Callable[[str, float], Callable[[float], None] | None] | None = None,
+    scheduler: str | None = None,
+    workers: int | None = 1,
 ) -> ComparisonResult:
     """Run ``controllers`` on ``scenario`` and tabulate them (see the module docstring).
 
@@ -249,7 +255,13 @@ def compare(
     figures
         Also write each run's figures and the overlaid ones (when ``out`` is given).
     progress
-        Optional factory ``(controller, duration) -> callable(done)`` for a progress display.
+        Optional factory ``(controller, duration) -> callable(done)`` for a progress display (runs in
+        this process); on the engine, any non-None value turns on its runs-done line instead.
+    scheduler, workers
+        The engine (:class:`forcectl.engine.Engine`): the controllers' runs are its tasks. Default
+        ``workers=1``: one after another in this process; ``workers=None``: a local Dask cluster on
+        every core; ``scheduler``: an existing Dask cluster (the run folders are then written by the
+        workers, so ``out`` must be on a file system they share).
 
     Returns
     -------
@@ -260,14 +272,12 @@ def compare(
     UnknownControllerError
         Before anything runs, when a name is not a known controller type.
     """
-    from .experiment import run
-
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     names = list(sc.compare.controllers if controllers is None else controllers)
     if not names:
-        raise ForcectlError(f"no controllers to compare; known controllers: {', '.join(CONTROLLER_TYPES)}")
+        raise ForcectlError(f"no controllers to compare; known controllers: {', '.join(COMPARE_ENTRIES)}")
     for name in names:
-        if name not in CONTROLLER_SPECS:
+        if name not in COMPARE_ENTRIES:
             raise UnknownControllerError(name)
     if len(set(names)) != len(names):
         raise ForcectlError(f"controller listed twice in {names}")
@@ -280,28 +290,36 @@ def compare(
             outdir.prepare(folder, key=outdir.command_key("api-compare", sc.to_yaml(), *names),
                            command="forcectl.compare")
     rows, results, walls = [], {}, {}
-    stopped: Interrupted | None = None
+    from .engine import Engine, Progress, scheduler_address
+
+    tasks = [{"name": name, "scenario": sc_c.to_dict(), "out": None if folder is None else str(folder / name),
+              "figures": figures} for name, sc_c in runs.items()]
+    done: dict[str, dict[str, Any]] = {}
+    if workers == 1 and scheduler_address(scheduler) is None:  # in this process, with per-run progress
+        for task in tasks:
+            name = task["name"]
+            sc_c = runs[name]
+            prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
+            try:
+                done[name] = _compare_task(task, sc_c, prog)
+            finally:
+                if prog is not None and hasattr(prog, "close"):
+                    prog.close()
+    else:
+        bar = Progress(len(tasks), label=f"compare {sc.name}", enabled=progress is not None)
+        n = workers if workers is not None else min(len(tasks), __import__("os").cpu_count() or 1)
+        with Engine(scheduler, n) as eng:
+            for i, res, err in eng.as_completed(_compare_task, tasks):
+                if err is not None:
+                    raise err
+                done[tasks[i]["name"]] = res
+                bar.update("diverged" if res["divergence"] else "ok")
+        bar.close()
     for name, sc_c in runs.items():
-        prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
-        t0 = time.perf_counter()
-        failure: DivergenceError | None = None
-        try:
-            result = run(scenario=sc_c, out=None if folder is None else folder / name, progress=prog,
-                         figures=figures)
-        except DivergenceError as exc:
-            failure = exc
-            result = exc.result
-            if result is None:  # pragma: no cover - the loop always attaches its partial result
-                raise
-        except Interrupted as exc:  # keep the finished runs and this partial one; run no more
-            stopped = exc
-            result = exc.result
-        finally:
-            if prog is not None and hasattr(prog, "close"):
-                prog.close()
-        if result is None:  # interrupted before this run's simulation started
-            break
-        walls[name] = time.perf_counter() - t0
+        r = done[name]
+        result = r["result"]
+        failure = DivergenceError(*r["divergence"]) if r["divergence"] else None
+        walls[name] = r["wall_s"]
         if not result.metrics:
             result.metrics = compute_metrics(result, v_tolerance=sc_c.metrics.v_tolerance)
         results[name] = result
@@ -323,6 +341,23 @@ def compare(
         stopped.result = cmp
         raise stopped
     return cmp
+
+
+def _compare_task(task: dict[str, Any], scenario: Scenario | None = None, progress: Any = None) -> dict[str, Any]:
+    """One controller's run (an engine task: module-level, picklable in and out)."""
+    from .experiment import run
+
+    sc_c = scenario if scenario is not None else Scenario.from_dict(task["scenario"], task["name"])
+    t0 = time.perf_counter()
+    divergence = None
+    try:
+        result = run(scenario=sc_c, out=task["out"], progress=progress, figures=task["figures"])
+    except DivergenceError as exc:
+        result = exc.result
+        if result is None:  # pragma: no cover - the loop always attaches its partial result
+            raise
+        divergence = (exc.time, exc.quantity, exc.value, exc.hint)
+    return {"result": result, "divergence": divergence, "wall_s": time.perf_counter() - t0}
 
 
 # ---------------------------------------------------------------------- figures
@@ -428,14 +463,8 @@ def _cmd_compare(args) -> int:
             print(f"  {name} ...", file=sys.stderr)
         return Progress(total, enabled=not args.quiet)
 
-    try:
-        cmp = compare(scenario=sc, controllers=names, out=out, progress=progress)
-    except Interrupted as exc:
-        done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
-        print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
-              f"the last one marked interrupted)", file=sys.stderr)
-        exc.result = None
-        raise
+    cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
+                  workers=args.workers)
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         print(f"wall time: {walls}", file=sys.stderr)
@@ -460,7 +489,7 @@ def register(subparsers) -> None:
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--controllers", metavar="A,B,...",
                     help=f"comma-separated controller types (default: the scenario's compare.controllers, "
-                         f"i.e. all of {', '.join(CONTROLLER_TYPES)})")
+                         f"i.e. all of {', '.join(COMPARE_ENTRIES)})")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-compare)")
     sp.add_argument("--overwrite", action="store_true",
                     help="allow --out to be a folder holding other files or another run (they are removed first)")
@@ -469,6 +498,13 @@ def register(subparsers) -> None:
     sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,
                     help="run every controller on this plant instead of the scenario's (as for `forcectl run`)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
+    sp.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
+                         "file; the output folder must be shared with its workers); default: Dask's "
+                         "scheduler-address configuration, else a local cluster")
+    sp.add_argument("--workers", type=int, default=None,
+                    help="local Dask worker processes (default: one per core, at most one per controller; "
+                         "1: one after another in this process, with a progress bar per run)")
     sp.add_argument("--report", action="store_true",
                     help="also write <out>/report.html: the controllers overlaid (forcectl report)")
     sp.set_defaults(func=_cmd_compare)

@@ -165,7 +165,8 @@ EXIT_OK = 0  #: success
 EXIT_FAILED = 1  #: the simulation diverged (partial results written) or a checked condition failed
 EXIT_INPUT = 2  #: bad input: scenario, command line, robot file, URDF, missing optional dependency
 EXIT_OUTPUT = 3  #: an output folder or file cannot be written (checked before any simulation)
-EXIT_INTERNAL = 4  #: an internal error (a bug in forcectl): the message says where to report it
+EXIT_SAFETY = 4  #: ``forcectl deploy`` stopped for safety (a supervisor trip, the robot in its safe mode, the robot lost)
+EXIT_INTERNAL = 5  #: an internal error (a bug in forcectl): the message says where to report it
 
 #: the table printed by ``forcectl --help`` and in the README
 EXIT_STATUS_TABLE = """exit status:
@@ -173,7 +174,8 @@ EXIT_STATUS_TABLE = """exit status:
   1        the simulation diverged (partial results written) or a checked condition failed
   2        bad input: scenario, command-line option, robot file or URDF (the message names it)
   3        output/I-O failure: the output folder or a file cannot be written, or is in use
-  4        internal error (a bug in forcectl; the message says where to report it)
+  4        forcectl deploy stopped for safety (supervisor trip, robot in its safe mode, robot lost)
+  5        internal error (a bug in forcectl; the message says where to report it)
   130/143  interrupted by SIGINT (Ctrl-C) / SIGTERM: everything computed so far is written"""
 
 
@@ -188,3 +190,19 @@ def exit_status(exc: BaseException) -> int:
     if isinstance(exc, ForcectlError):
         return EXIT_INPUT
     return EXIT_INTERNAL
+class StudyError(ScenarioError):
+    """A malformed study file (study.py): names the key path (``axes.controller.kd``) and the problem."""
+
+    def __init__(self, problems: list[tuple[str, str]] | str) -> None:
+        super().__init__(problems)
+        lines = [f"{path}: {msg}" if path else msg for path, msg in self.problems]
+        self.args = ("invalid study:\n  " + "\n  ".join(lines),)
+
+
+class StudyInterrupted(ForcectlError):
+    """A study stopped before every run finished (Ctrl-C); what finished is kept and the same command resumes it."""
+
+    def __init__(self, done: int, total: int, folder: Any = None) -> None:
+        self.done, self.total, self.folder = done, total, folder
+        super().__init__(f"interrupted: {done} of {total} runs finished and kept in {folder}; "
+                         f"run the same command again to continue")

@@ -23,9 +23,12 @@ from .robot import RobotModel, load_robot
 from .scenario import Scenario
 from .surfaces import Constraint, Surface
 from .testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
-from .workpiece import build_workpiece
+from .workpiece import build_workpiece, verify_path
 
-__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times"]
+__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "OBSERVER_TYPES"]
+
+#: controller types built on the paper's controller (its observer and gains): the paper's and its extensions
+OBSERVER_TYPES = ("hybrid_observer", "hybrid_observer_adaptive")
 
 
 def per_joint(value: Any, n: int, key: str) -> np.ndarray:
@@ -100,7 +103,7 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
     :func:`forcectl.control.factory.make_baseline`.
     """
     c = sc.controller
-    if c.type != "hybrid_observer":
+    if c.type not in OBSERVER_TYPES:
         from .control.factory import make_baseline
 
         try:
@@ -111,10 +114,26 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
     gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
                           k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)
     try:
-        return HybridObserverController(robot, constraint, jref, force, gains, sc.timing.T,
-                                        q_hat0=q_hat0, qdot_o0=qdot_o0)
+        controller: Any = HybridObserverController(robot, constraint, jref, force, gains, sc.timing.T,
+                                                   q_hat0=q_hat0, qdot_o0=qdot_o0)
     except ModelError as exc:
         raise ScenarioError([("controller", str(exc))]) from None
+    # extensions beyond the paper: the paper's controller runs unchanged inside them
+    if c.type == "hybrid_observer_adaptive":
+        from .control.adaptive import AdaptiveHybridObserverController, adaptation_gains
+
+        try:
+            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation))
+        except ModelError as exc:
+            raise ScenarioError([("controller.adaptation", str(exc))]) from None
+    if c.force_source == "estimated":
+        from .control.force_estimation import EstimatedForceController
+
+        try:
+            controller = EstimatedForceController(controller, c.force_estimator.bandwidth)
+        except ModelError as exc:
+            raise ScenarioError([("controller.force_estimator.bandwidth", str(exc))]) from None
+    return controller
 
 
 def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.ndarray,
@@ -173,7 +192,7 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     ref = sc.reference
     T = sc.timing.T
     times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
-    work = build_workpiece(sc, times)  # surface, path, force; the path checked at every sample (workpiece.py)
+    work = build_workpiece(sc, times, check=False)  # surface, path, force (workpiece.py)
     surface, path, force = work.surface, work.path, work.force
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
@@ -190,6 +209,7 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
         times = times[times >= ref.t_i - 1e-12]
     # raises UnreachableError naming the time and point; a progress line on a terminal for long paths
     jref.precompute(times, progress=progress.sub("reference IK", len(times)) if hasattr(progress, "sub") else None)
+    verify_path(work, sc, times, [jref.cartesian(float(t)) for t in times])  # on the surface at every sample
     if approach is None:
         q0 = jref(sc.timing.t_start)[0]
         phi0 = float(np.abs(cp.phi(q0)).max())
@@ -240,7 +260,7 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
         meta["sensors"] = sensors.describe()
     if approach is not None:
         gains = None
-        if sc.controller.type == "hybrid_observer":
+        if sc.controller.type in OBSERVER_TYPES:
             c = sc.controller
             gains = ObserverGains(Lambda=np.asarray(c.Lambda, float), K_R=np.asarray(c.K_R, float), k_d=c.k_d,
                                   k_f=c.k_f, xi=np.asarray(c.xi, float), beta=c.beta)

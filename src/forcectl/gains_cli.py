@@ -3,7 +3,8 @@
     forcectl gains check SCENARIO [--radius a] [--suggest] [--margin m] [--require theorem|practical]
                                   [--json FILE] [--set k=v]
     forcectl gains map SCENARIO --grid K_R=10,20,40,70 --grid k_d=8,30,60,120
-                                [--t-end T] [--out DIR] [--jobs N] [--radius a] [--set k=v]
+                                [--t-end T] [--out DIR] [--jobs N] [--scheduler ADDRESS] [--radius a]
+                                [--set k=v]
 
 ``check`` prints every quantity of :mod:`forcectl.theory` and every condition with both sides and
 the margin. Exit status: 0 when the required conditions hold, 1 when one fails (``--require
@@ -56,7 +57,8 @@ def _cmd_map(args: argparse.Namespace) -> int:
     out = _out_folder(args, f"{sc.name}-gains-map", "gains map")
     stopped = None
     try:
-        gm = gain_map(sc, grid["K_R"], grid["k_d"], t_end=args.t_end, jobs=args.jobs, radius=args.radius)
+        gm = gain_map(sc, grid["K_R"], grid["k_d"], t_end=args.t_end, jobs=args.jobs, radius=args.radius,
+                      scheduler=args.scheduler)
     except Interrupted as exc:
         if exc.result is None:
             raise
@@ -146,5 +148,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--jobs", type=_positive_int, default=None, help="worker processes, >= 1 (default: local cores)")
     m.add_argument("--radius", type=_finite(0.0), default=None, metavar="a",
                    help="region radius a for the theory overlay")
+    m.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="an existing Dask scheduler (tcp://host:8786 or a scheduler file); default: Dask's "
+                        "scheduler-address configuration, else a local cluster")
     m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     m.set_defaults(func=_cmd_map)

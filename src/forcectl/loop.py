@@ -174,6 +174,8 @@ def simulate(
     m = plant.truth().lam.size
     constraint = getattr(plant, "constraint", None)
     log = _Log(N, n, m, getattr(constraint, "surface", None), sink=sink, meta=meta)
+    if hasattr(controller, "lambda_hat"):  # a controller that estimates λ (force_source: estimated)
+        log.add_force_estimate()
     switches = sorted(switches or [], key=lambda s: s.t)
     events: list[dict[str, Any]] = []
     has_v = hasattr(controller, "velocity_estimate")
@@ -340,6 +342,7 @@ class _Log:
         self.C = N if sink is None else max(1, min(N, CHUNK_ROWS))
         N = self.C
         self.N, self.n, self.m = N, n, m
+        self._lhat = False
         # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
         self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
         z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
@@ -349,6 +352,12 @@ class _Log:
             "x": z(3), "xd": z(3), "lambda": z(m), "lambda_d": z(m), "phi": z(m), "tau": z(n),
             "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
         }
+
+    def add_force_estimate(self) -> None:
+        """Also log λ̂ and λ̂ − λ (columns ``lambda_hat``, ``lambda_hat_error``) of an estimating controller."""
+        self._lhat = True
+        self.s["lambda_hat"] = np.full((self.N, self.m), np.nan)
+        self.s["lambda_hat_error"] = np.full((self.N, self.m), np.nan)
 
     def _flush(self, rows: int) -> None:
         self.sink.append(self.t[:rows], {k: v[:rows] for k, v in self.s.items()}, self.meta)
@@ -363,6 +372,9 @@ class _Log:
         if k == self.C:  # the buffer is full: stream it out (sink only; without one C = N)
             self._flush(k)
             k = 0
+        if self._lhat and controller.lambda_hat.size == self.m:  # in force control (not during an approach)
+            s["lambda_hat"][k] = controller.lambda_hat
+            s["lambda_hat_error"][k] = controller.lambda_hat - truth.lam
         self.t[k] = t
         s["q"][k] = truth.q
         s["qd"][k] = q_d

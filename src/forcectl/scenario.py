@@ -206,6 +206,11 @@ class CustomSurfaceSpec(_Strict):
                                                    "(relative to the scenario file's folder)")
     params: dict[str, Any] = Field(default_factory=dict, description="keyword arguments of the class")
 
+    @field_validator("class_")
+    @classmethod
+    def _resolve_class_file(cls, v: str) -> str:
+        return _resolve_plugin_path(v, Path.cwd())  # a scenario file's own folder was applied on loading
+
 
 SurfaceSpec = Annotated[Union[PlaneSpec, SphereSpec, CylinderSpec, PlanesSpec, CustomSurfaceSpec],
                         Field(discriminator="type")]
@@ -341,6 +346,66 @@ class HybridObserverSpec(_HybridLawSpec):
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
 
+    force_source: Literal["sensor", "estimated"] = Field(
+        "sensor", description="where λ comes from: the force sensor (the paper), or `estimated` — an extension "
+                              "beyond the paper: a generalised-momentum observer on joint torques and encoders "
+                              "(control/force_estimation.py); the sensor is then ignored")
+    force_estimator: "ForceEstimatorSpec" = Field(
+        default_factory=lambda: ForceEstimatorSpec(), description="the estimator used when force_source is estimated")
+
+
+class ForceEstimatorSpec(_Strict):
+    """The generalised-momentum force observer (extension beyond the paper; control/force_estimation.py)."""
+
+    bandwidth: float = Field(50.0, gt=0, allow_inf_nan=False,
+                             description="K_O (rad/s): first-order bandwidth of the momentum residual; T*K_O must "
+                                         "be < 2")
+
+
+class AdaptationSpec(_Strict):
+    """Online estimation of the model terms (extension beyond the paper; control/adaptive.py).
+
+    θ̂ ← Π(θ̂ − T Γ Yᵀ Q(q̇_o − q̇_r)): each γ is a gain of Γ; 0 freezes that group.
+    """
+
+    gamma_inertial: float = Field(5.0, ge=0, allow_inf_nan=False,
+                                  description="γ of each body's ten inertial parameters (Γ_i = γ (PᵀP)⁻¹)")
+    gamma_armature: float = Field(0.5, ge=0, allow_inf_nan=False, description="Γ of the armature (kg·m²)")
+    gamma_viscous: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of viscous friction (N·m·s/rad)")
+    gamma_coulomb: float = Field(40.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
+    coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
+                                    description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
+    inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        default_factory=lambda: [0.1, 4.0],
+        description="[r_lo, r_hi]: pseudo-inertia eigenvalues kept in [r_lo λ_min(J₀), r_hi λ_max(J₀)] (0<r_lo<1<r_hi)")
+    armature_max: float = Field(5.0, ge=0, allow_inf_nan=False, description="upper bound of the armature (kg·m²)")
+    viscous_max: float = Field(50.0, ge=0, allow_inf_nan=False, description="upper bound of viscous friction")
+    coulomb_max: float = Field(20.0, ge=0, allow_inf_nan=False, description="upper bound of Coulomb friction (N·m)")
+    subspace: Literal["tangential", "full"] = Field(
+        "tangential", description="adapt on Qŝ (directions along the surface) or on ŝ = q̇_o − q̇_r itself")
+    in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
+    coulomb_on: Literal["reference", "desired"] = Field(
+        "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
+
+    @field_validator("inertial_bounds")
+    @classmethod
+    def _bounds(cls, v: list[float]) -> list[float]:
+        if not (np.all(np.isfinite(v)) and 0 < v[0] < 1 < v[1]):
+            raise ValueError(f"must satisfy 0 < r_lo < 1 < r_hi (got {v})")
+        return v
+
+
+class HybridObserverAdaptiveSpec(HybridObserverSpec):
+    """Extension beyond the paper: the paper's controller with its model learnt online (control/adaptive.py)."""
+
+    type: Literal["hybrid_observer_adaptive"]
+    adaptation: AdaptationSpec = Field(default_factory=AdaptationSpec,
+                                       description="gains and bounds of the online parameter estimate")
+
+
+HybridObserverSpec.model_rebuild()
+HybridObserverAdaptiveSpec.model_rebuild()
+
 #: the name this spec had before ``controller`` became a union (kept for existing imports)
 ControllerSpec = HybridObserverSpec
 
@@ -388,14 +453,23 @@ class ParallelSpec(_Strict):
 
 #: every controller type, the paper's first
 CONTROLLER_TYPES: tuple[str, ...] = ("hybrid_observer", "full_state", "backward_difference", "dirty_derivative",
-                                     "impedance", "parallel")
+                                     "impedance", "parallel", "hybrid_observer_adaptive")
 CONTROLLER_SPECS: dict[str, type[_Strict]] = {
     "hybrid_observer": HybridObserverSpec, "full_state": FullStateSpec,
     "backward_difference": BackwardDifferenceSpec, "dirty_derivative": DirtyDerivativeSpec,
-    "impedance": ImpedanceSpec, "parallel": ParallelSpec,
+    "impedance": ImpedanceSpec, "parallel": ParallelSpec, "hybrid_observer_adaptive": HybridObserverAdaptiveSpec,
 }
 ControllerType = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
-                         "parallel"]
+                         "parallel", "hybrid_observer_adaptive"]
+
+
+#: controller variants ``compare`` also runs: ``TYPE+estimated_force`` is TYPE with ``force_source: estimated``
+ESTIMATED_FORCE = "+estimated_force"
+COMPARE_ENTRIES: tuple[str, ...] = CONTROLLER_TYPES + ("hybrid_observer" + ESTIMATED_FORCE,
+                                                       "hybrid_observer_adaptive" + ESTIMATED_FORCE)
+CompareEntry = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
+                       "parallel", "hybrid_observer_adaptive", "hybrid_observer+estimated_force",
+                       "hybrid_observer_adaptive+estimated_force"]
 
 
 def _controller_tag(v: Any) -> str:
@@ -413,6 +487,7 @@ AnyControllerSpec = Annotated[
         Annotated[DirtyDerivativeSpec, Tag("dirty_derivative")],
         Annotated[ImpedanceSpec, Tag("impedance")],
         Annotated[ParallelSpec, Tag("parallel")],
+        Annotated[HybridObserverAdaptiveSpec, Tag("hybrid_observer_adaptive")],
     ],
     Discriminator(_controller_tag, custom_error_type="controller_type",
                   custom_error_message="unknown controller type; known: " + ", ".join(CONTROLLER_TYPES)),
@@ -427,8 +502,8 @@ class CompareSpec(_Strict):
     e.g. ``{dirty_derivative: {cutoff_hz: 30}}``.
     """
 
-    controllers: list[ControllerType] = Field(default_factory=lambda: list(CONTROLLER_TYPES), min_length=1,
-                                              description="controller types to run, in order")
+    controllers: list[CompareEntry] = Field(default_factory=lambda: list(COMPARE_ENTRIES), min_length=1,
+                                            description="controller types (or TYPE+estimated_force) to run, in order")
     overrides: dict[ControllerType, dict[str, Any]] = Field(default_factory=dict, description="controller type → "
                                                             "parameters to use for it instead of the derived ones")
 
@@ -698,6 +773,42 @@ class LimitsSpec(_Strict):
     max_torque: float = Field(1e5, gt=0, description="... when the commanded |τ| exceeds this (N·m)")
 
 
+class ContactLossSpec(_Strict):
+    """Loss of contact in force control: λ_meas below ``threshold`` for ``duration``."""
+
+    threshold: float = Field(gt=0, description="normal force (N) below which the tool counts as off the surface")
+    duration: float = Field(ge=0, description="how long (s) λ_meas may stay below the threshold in force control")
+
+
+class WorkspaceSpec(_Strict):
+    """An axis-aligned box (world frame, m) the contact point x(q_meas) must stay in."""
+
+    min: Vec3 = Field(description="lower corner [x, y, z] (m)")
+    max: Vec3 = Field(description="upper corner [x, y, z] (m)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "WorkspaceSpec":
+        if any(not (a < b) for a, b in zip(self.min, self.max)):
+            raise FieldProblem("max", f"every entry of max {self.max} must exceed min {self.min}")
+        return self
+
+
+class SafetySpec(_Strict):
+    """Safety supervisor of ``forcectl deploy`` (hardware/safety.py); null limits are off."""
+
+    action: Literal["brake"] = Field("brake", description="on a trip: do not send the command, brake the robot "
+                                                          "(its safe mode: zero-velocity hold) and end the run")
+    torque_limit: Vec | None = Field(None, description="|tau_i| allowed (N m), one for all joints or per joint")
+    torque_rate_limit: Vec | None = Field(None, description="|tau_k - tau_k-1|/T allowed (N m/s)")
+    max_normal_force: float | None = Field(None, gt=0, description="largest measured normal force lambda_meas (N)")
+    contact_loss: ContactLossSpec | None = Field(None, description="trip on loss of contact while in force control")
+    workspace: WorkspaceSpec | None = Field(None, description="box the contact point must stay in")
+    watchdog: float | None = Field(None, gt=0, description="longest compute time of one controller update (s)")
+
+    _pos = field_validator("torque_limit", "torque_rate_limit")(
+        classmethod(lambda cls, v: v if v is None else _positive(v)))
+
+
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
@@ -719,6 +830,7 @@ class Scenario(_Strict):
     approach: ApproachSpec | None = Field(None, description="free-space approach from a home pose before t_i")
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
+    safety: SafetySpec | None = Field(None, description="safety supervisor of `forcectl deploy` (hardware/safety.py)")
 
     @field_validator("name")
     @classmethod
@@ -969,7 +1081,19 @@ def resolve_relative_paths(data: Any, base: Path) -> Any:
     scenario file they appear in (a built-in robot name stays a name)."""
     if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
         data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    surf = data.get("surface") if isinstance(data, dict) else None
+    if isinstance(surf, dict) and surf.get("type") == "custom" and isinstance(surf.get("class"), str):
+        data = {**data, "surface": {**surf, "class": _resolve_plugin_path(surf["class"], base)}}
     return data
+
+
+def _resolve_plugin_path(target: str, base: Path) -> str:
+    """``file.py:Class`` with a relative file made absolute against ``base``; ``module:Class`` as it is."""
+    mod, sep, cls = target.rpartition(":")
+    if not sep or not mod.endswith(".py"):
+        return target
+    p = Path(mod).expanduser()
+    return f"{p if p.is_absolute() else (base / p).resolve()}:{cls}"
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
