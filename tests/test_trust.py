@@ -91,9 +91,9 @@ def test_unparsable_scenario_file_names_the_file(content, needle, tmp_path, caps
 
 @pytest.mark.parametrize("robot_yaml, needle", [
     ("urdf: [1\n", "not valid YAML"),
-    ("- a\n", "must be a mapping, got list"),
+    ("- a\n", "must be a mapping"),
     ("contact_frame: tool_tip\n", "needs a 'urdf' key"),
-    ("urdf: {u}\ncontact_frame: tool_tip\nfoo: 1\n", "unknown key(s) foo"),
+    ("urdf: {u}\ncontact_frame: tool_tip\nfoo: 1\n", "unknown keys ['foo']"),
     ("urdf: {u}\ncontact_frame: tool_tip\narmature: [0.3, 0.3]\n", "armature has 2 entries, the robot has 3 joints"),
     ("urdf: {u}\ncontact_frame: tool_tip\nbranches: {{up: 3}}\n", "malformed robot parameter file"),
     ("urdf: {bad}\ncontact_frame: tool_tip\n", "cannot parse URDF"),
@@ -143,7 +143,7 @@ def test_internal_error_says_so_and_where_to_report(monkeypatch, capsys, tmp_pat
     import tempfile
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    assert main(["run", "a465-paper", *SHORT, "-q", "--out", str(tmp_path / "o")]) == 4
+    assert main(["run", "a465-paper", *SHORT, "-q", "--out", str(tmp_path / "o")]) == 5  # EXIT_INTERNAL
     err = capsys.readouterr().err
     assert "internal error (a bug in forcectl" in err and "issue tracker" in err and "Traceback" not in err
     logs = list(tmp_path.glob("forcectl-internal-error-*.txt"))

@@ -295,13 +295,20 @@ def compare(
     tasks = [{"name": name, "scenario": sc_c.to_dict(), "out": None if folder is None else str(folder / name),
               "figures": figures} for name, sc_c in runs.items()]
     done: dict[str, dict[str, Any]] = {}
+    stopped: Interrupted | None = None
     if workers == 1 and scheduler_address(scheduler) is None:  # in this process, with per-run progress
         for task in tasks:
             name = task["name"]
             sc_c = runs[name]
             prog = progress(name, sc_c.timing.t_end - sc_c.timing.t_start) if progress is not None else None
+            t0 = time.perf_counter()
             try:
                 done[name] = _compare_task(task, sc_c, prog)
+            except Interrupted as exc:  # keep the finished runs and this partial one; run no more
+                stopped = exc
+                if exc.result is not None:
+                    done[name] = {"result": exc.result, "divergence": None, "wall_s": time.perf_counter() - t0}
+                break
             finally:
                 if prog is not None and hasattr(prog, "close"):
                     prog.close()
@@ -316,6 +323,8 @@ def compare(
                 bar.update("diverged" if res["divergence"] else "ok")
         bar.close()
     for name, sc_c in runs.items():
+        if name not in done:  # interrupted before this run's simulation started
+            break
         r = done[name]
         result = r["result"]
         failure = DivergenceError(*r["divergence"]) if r["divergence"] else None
@@ -463,8 +472,15 @@ def _cmd_compare(args) -> int:
             print(f"  {name} ...", file=sys.stderr)
         return Progress(total, enabled=not args.quiet)
 
-    cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
-                  workers=args.workers)
+    try:
+        cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
+                      workers=args.workers)
+    except Interrupted as exc:
+        done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
+        print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
+              f"the last one marked interrupted)", file=sys.stderr)
+        exc.result = None
+        raise
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         print(f"wall time: {walls}", file=sys.stderr)
