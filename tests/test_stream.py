@@ -191,3 +191,17 @@ def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsy
     assert status[0] in ("converged", "bounded") and status[1:] == ["interrupted", "interrupted"]
     assert len(calls) == 2  # the third cell was never started
     assert "1 of 3 cells finished" in err
+
+
+def test_a_signal_does_not_outlive_its_command(tmp_path):
+    """After a command was interrupted, the next run in the same process is not."""
+    from forcectl import interrupt
+
+    from forcectl.errors import Interrupted
+
+    with pytest.raises(Interrupted), interrupt.handlers():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1.0)  # the handler raises here (outside a deferred region)
+    assert interrupt.received is None
+    res = run(scenario=load_scenario("a465-paper", ["timing.t_end=15.1"]))
+    assert res.status == "ok" and len(res.t) == 15

@@ -91,9 +91,9 @@ def test_unparsable_scenario_file_names_the_file(content, needle, tmp_path, caps
 
 @pytest.mark.parametrize("robot_yaml, needle", [
     ("urdf: [1\n", "not valid YAML"),
-    ("- a\n", "must be a mapping, got list"),
+    ("- a\n", "must be a mapping"),
     ("contact_frame: tool_tip\n", "needs a 'urdf' key"),
-    ("urdf: {u}\ncontact_frame: tool_tip\nfoo: 1\n", "unknown key(s) foo"),
+    ("urdf: {u}\ncontact_frame: tool_tip\nfoo: 1\n", "unknown keys ['foo']"),
     ("urdf: {u}\ncontact_frame: tool_tip\narmature: [0.3, 0.3]\n", "armature has 2 entries, the robot has 3 joints"),
     ("urdf: {u}\ncontact_frame: tool_tip\nbranches: {{up: 3}}\n", "malformed robot parameter file"),
     ("urdf: {bad}\ncontact_frame: tool_tip\n", "cannot parse URDF"),

@@ -106,3 +106,4 @@ def handlers() -> Iterator[None]:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        reset()  # a signal that ended this command must not stop the next run of the process
