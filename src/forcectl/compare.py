@@ -464,7 +464,7 @@ def _cmd_compare(args) -> int:
         names = [s.strip() for s in args.controllers.split(",") if s.strip()]
         if not names:
             raise ForcectlError(f"--controllers {args.controllers!r} names no controller; known controllers: "
-                                f"{', '.join(CONTROLLER_TYPES)}")
+                                f"{', '.join(COMPARE_ENTRIES)}")
     out = _out_folder(args, f"{sc.name}-compare", "compare")
 
     def progress(name: str, total: float):
