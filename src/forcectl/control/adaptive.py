@@ -356,6 +356,9 @@ class AdaptiveHybridObserverController:
         self.inner = inner
         self.robot = inner.robot
         self.T = inner.T
+        # the compiled m = 1 kernel (forcectl.compiled) holds a copy of the model's inertias taken at
+        # construction; θ̂ is written into the Pinocchio model, so the inner law must run on Pinocchio
+        inner.compiled = False
         self.params = ParameterModel(inner.robot, gains)
         self._D0 = np.array(inner.robot.damping, dtype=float)
         self.tau = np.zeros(inner.n)
