@@ -54,7 +54,7 @@ def one(T: float, duration: float, ping_period: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         err = open(Path(tmp) / "serve.err", "w+")
         cmd = [sys.executable, "-m", "forcectl", "serve", "a465-paper", "--port", "0", "--once", "--max-misses",
-               "1000000"] + [a for s in sets for a in ("--set", s)]
+               "60000"] + [a for s in sets for a in ("--set", s)]
         srv = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
         port = int(srv.stdout.readline().rsplit(":", 1)[1])
         rtts: list[float] = []
