@@ -8,6 +8,19 @@ from pathlib import Path
 __all__ = ["register"]
 
 
+def _max_misses(text: str) -> int:
+    """--max-misses: an integer 1..65535 (the WELCOME message carries it in 16 bits)."""
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be in 1..65535 (a 16-bit field of the protocol), got {v}")
+    return v
+
+
 def _positive_ms(text: str) -> float:
     import argparse
 
@@ -91,7 +104,8 @@ def register(sub) -> None:
     sp.add_argument("--lockstep", action="store_true", help="wait for each command instead of keeping the clock")
     sp.add_argument("--deadline-ms", type=_positive_ms, default=None,
                     help="a command must arrive this long after its measurement (default T/2)")
-    sp.add_argument("--max-misses", type=int, default=5, help="consecutive late/missing commands before braking")
+    sp.add_argument("--max-misses", type=_max_misses, default=5,
+                    help="consecutive late/missing commands before braking (1..65535: a 16-bit field of WELCOME)")
     sp.add_argument("--once", action="store_true", help="exit after the first session")
     sp.add_argument("--log", default=None, help="write the robot's per-sample log (CSV) here after each session")
     sp.add_argument("--no-truth", action="store_true", help="do not send the simulator's truth (as a real robot)")
@@ -115,7 +129,7 @@ def register(sub) -> None:
                     help="for --robot sim: this plant instead of the scenario's")
     sp.add_argument("--lockstep", action="store_true", help="--robot sim: lockstep instead of real time")
     sp.add_argument("--deadline-ms", type=_positive_ms, default=None, help="--robot sim: the robot's deadline")
-    sp.add_argument("--max-misses", type=int, default=5,
+    sp.add_argument("--max-misses", type=_max_misses, default=5,
                     help="--robot sim: consecutive misses before the robot brakes; any robot: consecutive lost "
                          "measurements before the robot counts as lost")
     sp.add_argument("--stall", default=None, metavar="T_AT:SECONDS",
