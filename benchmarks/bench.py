@@ -1,6 +1,6 @@
 """Performance benchmark of forcectl (issue 2, part 9). A script, not a test.
 
-    /work/venv/bin/python benchmarks/bench.py [--samples 3000] [--repeat 3] [--skip-reproduce]
+    python benchmarks/bench.py [--samples 3000] [--repeat 3] [--skip-reproduce]
 
 Prints, with the targets beside the numbers:
 

@@ -1,8 +1,8 @@
 """Compare two ``timeseries.csv`` files column by column (used to prove an optimisation changed nothing).
 
-    /work/venv/bin/python benchmarks/compare_timeseries.py BEFORE.csv AFTER.csv [--tol 1e-9]
-    /work/venv/bin/python benchmarks/compare_timeseries.py --dump OUT.npz [--set timing.t_end=20]
-    /work/venv/bin/python benchmarks/compare_timeseries.py BEFORE.npz AFTER.npz
+    python benchmarks/compare_timeseries.py BEFORE.csv AFTER.csv [--tol 1e-9]
+    python benchmarks/compare_timeseries.py --dump OUT.npz [--set timing.t_end=20]
+    python benchmarks/compare_timeseries.py BEFORE.npz AFTER.npz
 
 ``timeseries.csv`` holds 10 significant digits, so a CSV comparison cannot see below ~1e-9 of a
 column's scale (a flipped last digit); ``--dump`` runs ``a465-paper`` in process and saves the same

@@ -1,6 +1,6 @@
 """Which part of the A465 test bed costs what: the a465-testbed scenario with one effect removed at a time.
 
-    /work/venv/bin/python benchmarks/testbed_ablation.py [--jobs 2] [--t-end 55] [--only NAME ...]
+    python benchmarks/testbed_ablation.py [--jobs 2] [--t-end 55] [--only NAME ...]
 
 A study, not a test (each variant is a full 55 s run, ~30 s wall). Prints the metrics after the
 transient (t ≥ t_i + 2 s) for:
