@@ -135,7 +135,10 @@ def _short(name: str, overrides: list[str]):
 def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     """Γ = 0 and θ̂(0) = the controller's model: τ equal to the paper's at every sample, bit for bit."""
     base = ["timing.t_end=17"]
-    _, paper = _short("a465-paper", base)
+    sc = load_scenario("a465-paper", base)
+    exp_p = build(sc)
+    exp_p.controller.compiled = False  # the same (Pinocchio) path the adaptive variant's inner law runs on
+    paper = exp_p.simulate()
     off = ["controller.type=hybrid_observer_adaptive", "controller.adaptation.gamma_inertial=0",
            "controller.adaptation.gamma_armature=0", "controller.adaptation.gamma_viscous=0",
            "controller.adaptation.gamma_coulomb=0"]
