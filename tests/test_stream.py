@@ -141,6 +141,7 @@ def _signal_when(path_glob_dir: Path, glob: str, sig=signal.SIGINT, timeout: flo
 
 
 def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, monkeypatch, capsys):
+    """One controller after another in this process (--workers 1)."""
     from forcectl.cli import main
 
     monkeypatch.setattr(loop, "CHUNK_ROWS", 200)
@@ -148,7 +149,7 @@ def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, mo
     # the first controller runs to the end (2 s); the second is stopped once its first chunk is on disk
     th = _signal_when(out / "backward_difference", ".timeseries.tmp-*.csv")
     code = main(["compare", "a465-paper", "--controllers", "full_state,backward_difference", "--set",
-                 "timing.t_end=25", "--out", str(out), "-q"])
+                 "timing.t_end=25", "--out", str(out), "-q", "--workers", "1"])
     th.join(1)
     err = capsys.readouterr().err
     assert code == 130, err
@@ -163,6 +164,83 @@ def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, mo
     assert doc["meta"]["status"] == "interrupted"
     assert len(Result.from_csv(out / "backward_difference" / "timeseries.csv").t) >= 200
     assert (out / "compare_force_error.png").stat().st_size > 10_000
+
+
+def _check_partial_runs(out: Path, names: list[str]) -> dict[str, str]:
+    """compare.csv's status of every run; each run folder complete and agreeing with it."""
+    import csv
+
+    with open(out / "compare.csv") as f:
+        rows = {r["controller"]: r["status"] for r in csv.DictReader(f)}
+    assert sorted(rows) == sorted(names)
+    for name, status in rows.items():
+        assert status in ("ok", "interrupted")
+        doc = json.loads((out / name / "metrics.json").read_text())
+        assert doc["meta"]["status"] == status
+        back = Result.from_csv(out / name / "timeseries.csv")
+        assert np.allclose(np.diff(back.t), 0.007)  # complete, no row lost (none at all: stopped at once)
+        if status == "interrupted" and len(back.t):
+            assert back.t[-1] == pytest.approx(doc["meta"]["interrupted"]["time"])
+    assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
+    return rows
+
+
+def test_ctrl_c_of_the_terminal_reaches_the_workers_too(tmp_path):
+    """compare on its default engine (a local Dask cluster). Ctrl-C sends SIGINT to the whole process
+    group, the Dask workers included: they record it instead of dying, the parent tells them to stop,
+    and the partial runs come back and are tabulated, marked interrupted; exit 130."""
+    out = tmp_path / "cmp"
+    env = {**os.environ, "FORCECTL_STREAM_CHUNK": "200"}
+    names = ["full_state", "backward_difference"]
+    proc = subprocess.Popen([sys.executable, "-m", "forcectl", "compare", "a465-paper", "--controllers",
+                             ",".join(names), "--set", "timing.t_end=100", "--workers", "2", "--no-figures",
+                             "-q", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, start_new_session=True)
+    for name in names:
+        _wait_for(out / name, ".timeseries.tmp-*.csv", proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        stdout, stderr = proc.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted by SIGINT" in stderr
+    assert _check_partial_runs(out, names) == {n: "interrupted" for n in names}
+    for name in names:  # each was stopped once its first chunk was on disk
+        assert len(Result.from_csv(out / name / "timeseries.csv").t) >= 200
+
+
+def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_path):
+    """A SIGTERM to this process only (``kill PID``): the engine tells the Dask workers to stop; the runs
+    that finished are kept, the stopped ones are not (the same command computes them again)."""
+    from forcectl import interrupt
+    from forcectl.errors import StudyInterrupted, exit_status
+    from forcectl.study import load_study
+    from forcectl.sweep import read_table, run_study
+
+    p = tmp_path / "s.yaml"
+    p.write_text("name: s\nbase: a465-paper\nset: ['timing.t_end=20']\n"
+                 "axes:\n  controller.k_d: {values: [40.0, 50.0, 60.0, 70.0, 80.0, 90.0]}\n")
+    st = load_study(p)
+    first = []
+
+    def stop(row):  # SIGTERM as the first run arrives
+        first.append(row["key"])
+        if len(first) == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(StudyInterrupted) as info, interrupt.handlers():
+        run_study(st, out=tmp_path / "s", workers=2, progress=False, on_result=stop)
+    assert exit_status(info.value) == 143
+    doc = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert doc["status"] == "interrupted" and doc["signal"] == "SIGTERM"
+    status = list(read_table(tmp_path / "s")["status"])
+    done = status.count("ok")
+    assert 1 <= done < 6 and set(status) <= {"ok", "interrupted", "pending"}
+    assert len(list((tmp_path / "s" / "parts").glob("*.parquet"))) == done  # only finished runs are kept
+    res = run_study(st, out=tmp_path / "s", workers=1, progress=False)
+    assert res.kept == done and res.computed == 6 - done and set(res.table["status"]) == {"ok"}
 
 
 def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsys):
@@ -191,6 +269,19 @@ def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsy
     assert status[0] in ("converged", "bounded") and status[1:] == ["interrupted", "interrupted"]
     assert len(calls) == 2  # the third cell was never started
     assert "1 of 3 cells finished" in err
+
+
+def test_a_run_stopped_before_its_first_sample_writes_a_readable_folder(tmp_path, monkeypatch):
+    from forcectl import interrupt
+    from forcectl.errors import Interrupted
+
+    monkeypatch.setattr(interrupt, "received", int(signal.SIGTERM))  # as if it arrived in the reference IK
+    with pytest.raises(Interrupted) as info:
+        run(scenario=load_scenario("a465-paper", ["timing.t_end=15.5"]), out=tmp_path / "r", figures=False)
+    assert len(info.value.result.t) == 0 and info.value.result.status == "interrupted"
+    back = Result.from_csv(tmp_path / "r" / "timeseries.csv")  # the header only
+    assert len(back.t) == 0 and back["q"].shape == (0, 3)
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["meta"]["status"] == "interrupted"
 
 
 def test_a_signal_does_not_outlive_its_command(tmp_path):

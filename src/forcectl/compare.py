@@ -315,16 +315,20 @@ def compare(
     else:
         bar = Progress(len(tasks), label=f"compare {sc.name}", enabled=progress is not None)
         n = workers if workers is not None else min(len(tasks), __import__("os").cpu_count() or 1)
-        with Engine(scheduler, n) as eng:
+        with Engine(scheduler, n) as eng:  # a signal: the running ones stop (partial, marked), no others start
             for i, res, err in eng.as_completed(_compare_task, tasks):
                 if err is not None:
                     raise err
-                done[tasks[i]["name"]] = res
-                bar.update("diverged" if res["divergence"] else "ok")
+                if res["result"] is not None:
+                    done[tasks[i]["name"]] = res
+                if eng.interrupted is None:
+                    bar.update("diverged" if res["divergence"] else "ok")
         bar.close()
+        if eng.interrupted is not None:
+            stopped = Interrupted(eng.interrupted)
     for name, sc_c in runs.items():
         if name not in done:  # interrupted before this run's simulation started
-            break
+            continue
         r = done[name]
         result = r["result"]
         failure = DivergenceError(*r["divergence"]) if r["divergence"] else None
@@ -333,19 +337,19 @@ def compare(
             result.metrics = compute_metrics(result, v_tolerance=sc_c.metrics.v_tolerance)
         results[name] = result
         rows.append(_row(name, result, failure))
-        if stopped is not None:
-            break
     cmp = ComparisonResult(scenario=sc.name, rows=rows, results=results,
                            specs={n: s.controller.model_dump(mode="json") for n, s in runs.items()},
                            out=folder, wall_time=walls)
     if folder is not None and rows:
-        from .interrupt import deferred
+        from . import interrupt
 
-        with deferred():  # a signal now: finish these files first (each written atomically)
+        with interrupt.deferred():  # a signal now: finish these files first (each written atomically)
             cmp.to_csv(folder / "compare.csv")
             if figures:
                 for fname, fig in comparison_figures(cmp).items():
                     savefig(fig, folder / f"{fname}.png", dpi=110)
+        if stopped is None and interrupt.received is not None:  # it arrived while they were written
+            stopped = Interrupted(interrupt.received)
     if stopped is not None:
         stopped.result = cmp
         raise stopped
@@ -366,6 +370,11 @@ def _compare_task(task: dict[str, Any], scenario: Scenario | None = None, progre
         if result is None:  # pragma: no cover - the loop always attaches its partial result
             raise
         divergence = (exc.time, exc.quantity, exc.value, exc.hint)
+    except Interrupted as exc:
+        if scenario is not None:  # in this process: the caller keeps the finished runs and this one
+            raise
+        # on an engine worker: the partial run (written, status interrupted; None: stopped in the IK)
+        result = exc.result
     return {"result": result, "divergence": divergence, "wall_s": time.perf_counter() - t0}
 
 
@@ -474,12 +483,11 @@ def _cmd_compare(args) -> int:
 
     try:
         cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
-                      workers=args.workers)
+                      workers=args.workers, figures=not args.no_figures)
     except Interrupted as exc:
         done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
         print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
-              f"the last one marked interrupted)", file=sys.stderr)
-        exc.result = None
+              f"the stopped ones marked interrupted)", file=sys.stderr)
         raise
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
@@ -514,6 +522,8 @@ def register(subparsers) -> None:
     sp.add_argument("--plant", choices=sorted(PLANT_SPECS), default=None,
                     help="run every controller on this plant instead of the scenario's (as for `forcectl run`)")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
+    sp.add_argument("--no-figures", action="store_true", dest="no_figures",
+                    help="write compare.csv and the run folders without figures")
     sp.add_argument("--scheduler", metavar="ADDRESS", default=None,
                     help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
                          "file; the output folder must be shared with its workers); default: Dask's "

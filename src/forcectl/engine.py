@@ -11,19 +11,91 @@ Fault tolerance is Dask's: a task whose worker dies is rescheduled on another wo
 ``distributed.scheduler.allowed-failures`` times, then reported here as failed). Results are
 delivered as they complete (:meth:`Engine.as_completed`); callers that need task order sort by the
 task index they get back, so the outcome does not depend on the number of workers.
+
+Interruption (:mod:`forcectl.interrupt`): while :meth:`Engine.as_completed` waits, a SIGINT /
+SIGTERM of this process is only recorded. The engine then tells the workers to stop this command's
+tasks: a running simulation stops at its next sample and returns its partial result (marked
+``interrupted`` by the task function), a task that has not started is not run (it is not yielded),
+and the iteration ends once every task has answered. Worker processes of the local cluster record
+a Ctrl-C of the terminal (SIGINT to the whole process group) the same way instead of dying. The
+caller finds the signal in ``interrupt.received`` (and :attr:`Engine.interrupted`).
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
+import uuid
 from typing import Any, Callable, Iterator, Sequence
 
 from .errors import DependencyError
 
 __all__ = ["Engine", "run_tasks", "Progress", "scheduler_address"]
+
+# --------------------------------------------------------------- interruption, on the worker side
+#: commands (tokens) whose tasks must stop, in this (worker) process: token -> signal number
+_stopped: dict[str, int] = {}
+#: tasks running in this process, per command token
+_running: dict[str, int] = {}
+_lock = threading.Lock()
+_NOT_RUN = "forcectl-engine: not run (interrupted)"
+
+
+class _Task:
+    """``fn`` as one task of one command (``token``): not started once that command was interrupted."""
+
+    def __init__(self, fn: Callable[[Any], Any], token: str) -> None:
+        self.fn, self.token = fn, token
+
+    def __call__(self, task: Any) -> tuple[str, Any]:
+        from . import interrupt
+
+        with _lock:
+            if self.token in _stopped:
+                return _NOT_RUN, None
+            if interrupt.received is not None and not any(t in _stopped for t in _running):
+                interrupt.reset()  # left over from an earlier command on this worker
+            _running[self.token] = _running.get(self.token, 0) + 1
+        try:
+            return "ran", self.fn(task)
+        finally:
+            with _lock:
+                _running[self.token] -= 1
+                if not _running[self.token]:
+                    del _running[self.token]
+
+
+def _stop_tasks(token: str, signum: int) -> bool:
+    """On a worker (``Client.run``): stop the tasks of command ``token``: the running ones at their
+    next sample (``interrupt.received``), the others before they start. True if one was running."""
+    from . import interrupt
+
+    with _lock:
+        _stopped[token] = signum
+        running = token in _running
+        if running:
+            interrupt.received = signum
+    return running
+
+
+def _record_sigint(signum, frame) -> None:  # noqa: ARG001
+    from . import interrupt
+
+    with _lock:
+        if _running and interrupt.received is None:
+            interrupt.received = signum
+
+
+def dask_setup(worker: Any = None) -> None:  # noqa: ARG001
+    """Worker preload of the local cluster: a Ctrl-C of the terminal (SIGINT to the process group)
+    stops the running simulation at its next sample instead of killing the worker (the parent then
+    collects the partial result). SIGTERM keeps Dask's meaning (the nanny stops workers with it)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _record_sigint)
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -63,6 +135,8 @@ class Engine:
         self.client: Any = None
         self.cluster: Any = None
         self.inprocess = self.address is None and workers == 1
+        #: the signal that stopped the last :meth:`as_completed` (None: it ran to the end)
+        self.interrupted: int | None = None
 
     def __enter__(self) -> "Engine":
         if self.inprocess:
@@ -76,7 +150,8 @@ class Engine:
         else:
             n = self.workers or os.cpu_count() or 1
             self.cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                    dashboard_address=":0", silence_logs=logging.ERROR)
+                                                    dashboard_address=":0", silence_logs=logging.ERROR,
+                                                    preload=["forcectl.engine"])
             self.client = distributed.Client(self.cluster)
         return self
 
@@ -102,47 +177,87 @@ class Engine:
 
         ``error`` is the exception a task raised (or Dask's ``KilledWorker`` when its workers kept
         dying); ``result`` is then None. ``keys`` name the Dask tasks (unique per task).
-        Closing the iterator early (Ctrl-C) cancels what has not finished.
+        A SIGINT / SIGTERM while this runs (see the module docstring) stops the running tasks at
+        their next sample and skips the others; the iteration then ends and :attr:`interrupted`
+        holds the signal. Closing the iterator early (Ctrl-C through the Python API) stops and
+        cancels what has not finished.
         """
+        from . import interrupt
+
+        self.interrupted = None
         if self.inprocess:
-            for i, t in enumerate(tasks):
-                try:
-                    yield i, fn(t), None
-                except Exception as exc:  # reported, as a cluster would
-                    yield i, None, exc
+            with interrupt.deferred():  # a signal stops the running task at its next sample
+                for i, t in enumerate(tasks):
+                    if interrupt.received is not None:  # the remaining tasks are not run
+                        self.interrupted = interrupt.received
+                        return
+                    try:
+                        res, err = fn(t), None
+                    except Exception as exc:  # reported, as a cluster would
+                        res, err = None, exc
+                    yield i, res, err
+            self.interrupted = interrupt.received
             return
         distributed = _import_distributed()
+        token = uuid.uuid4().hex
+        job = _Task(fn, token)
         if keys is None:
-            futures = self.client.map(fn, list(tasks), pure=False)
+            futures = self.client.map(job, list(tasks), pure=False,
+                                      key=[f"forcectl-{token}-{i}" for i in range(len(tasks))])
         else:
-            futures = [self.client.submit(fn, t, key=k, pure=False) for t, k in zip(tasks, keys)]
+            futures = [self.client.submit(job, t, key=k, pure=False) for t, k in zip(tasks, keys)]
         index = {f.key: i for i, f in enumerate(futures)}
+        ac = distributed.as_completed(futures)
+        told = False
         try:
-            for fut in distributed.as_completed(futures):
-                i = index[fut.key]
-                try:
-                    res = fut.result()
-                    err = None
-                except Exception as exc:
-                    res, err = None, exc
-                fut.release()
-                yield i, res, err
+            with interrupt.deferred():  # a signal is recorded here, then passed on to the workers
+                while not ac.is_empty():
+                    if interrupt.received is not None and not told:
+                        told = True
+                        self.interrupted = interrupt.received
+                        self._stop(token, interrupt.received)
+                    if not ac.has_ready():
+                        time.sleep(0.05)
+                        continue
+                    for fut in ac.next_batch(block=False):
+                        i = index[fut.key]
+                        try:
+                            tag, res = fut.result()
+                            err = None
+                        except Exception as exc:
+                            tag, res, err = "ran", None, exc
+                        fut.release()
+                        if tag != _NOT_RUN:
+                            yield i, res, err
+            if interrupt.received is not None:  # arrived with the last result
+                self.interrupted = interrupt.received
         finally:
             pending = [f for f in futures if not f.done()]
             if pending:
+                if not told:
+                    self._stop(token, int(signal.SIGINT))
                 self.client.cancel(pending)
+
+    def _stop(self, token: str, signum: int) -> None:
+        """Tell every worker to stop the tasks of ``token`` (see :func:`_stop_tasks`)."""
+        try:
+            self.client.run(_stop_tasks, token, signum, on_error="ignore")
+        except Exception:  # pragma: no cover - a worker gone: its tasks are cancelled anyway
+            pass
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], *, scheduler: str | None = None,
               workers: int | None = None, progress: "Progress | None" = None) -> list[Any]:
-    """Results of ``fn`` on every task, in task order (a task that raised re-raises here)."""
+    """Results of ``fn`` on every task, in task order (a task that raised re-raises here).
+
+    After a SIGINT / SIGTERM (``interrupt.received`` set) the tasks that were not run are None."""
     tasks = list(tasks)
     out: list[Any] = [None] * len(tasks)
     if not tasks:
         return out
     if workers is None and scheduler_address(scheduler) is None:
         workers = max(1, min(os.cpu_count() or 1, len(tasks)))
-    with Engine(scheduler, workers) as eng:
+    with Engine(scheduler, workers) as eng:  # interrupted: the tasks that did not run stay None
         for i, res, err in eng.as_completed(fn, tasks):
             if err is not None:
                 raise err

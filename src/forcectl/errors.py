@@ -181,7 +181,7 @@ EXIT_STATUS_TABLE = """exit status:
 
 def exit_status(exc: BaseException) -> int:
     """The command-line exit status for an exception (see :data:`EXIT_STATUS_TABLE`)."""
-    if isinstance(exc, Interrupted):
+    if isinstance(exc, (Interrupted, StudyInterrupted)):
         return 128 + exc.signum
     if isinstance(exc, OutputError):
         return EXIT_OUTPUT
@@ -202,7 +202,7 @@ class StudyError(ScenarioError):
 class StudyInterrupted(ForcectlError):
     """A study stopped before every run finished (Ctrl-C); what finished is kept and the same command resumes it."""
 
-    def __init__(self, done: int, total: int, folder: Any = None) -> None:
-        self.done, self.total, self.folder = done, total, folder
+    def __init__(self, done: int, total: int, folder: Any = None, signum: int = 2) -> None:
+        self.done, self.total, self.folder, self.signum = done, total, folder, int(signum)
         super().__init__(f"interrupted: {done} of {total} runs finished and kept in {folder}; "
                          f"run the same command again to continue")

@@ -126,7 +126,7 @@ class Result:
             a = self.signals.get(sig)
             if a is None:
                 continue
-            a2 = a.reshape(len(self.t), -1)
+            a2 = a.reshape(len(self.t), int(np.prod(a.shape[1:], dtype=int)))  # also for 0 rows
             for j, name in enumerate(_names(sig, spec, a2.shape[1])):
                 if name is not None:
                     cols[name] = a2[:, j]
@@ -154,7 +154,13 @@ class Result:
         path = Path(path)
         with open(path) as f:
             header = f.readline().strip().split(",")
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        import warnings
+
+        with warnings.catch_warnings():  # a run stopped before its first sample: a header-only file
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        if not data.size:
+            data = np.zeros((0, len(header)))
         col = {name: data[:, i] for i, name in enumerate(header)}
         signals: dict[str, np.ndarray] = {}
         for sig, spec in CSV_LAYOUT:

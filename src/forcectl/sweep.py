@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 import traceback
 import uuid
@@ -37,7 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import DivergenceError, StudyInterrupted
+from .errors import DivergenceError, Interrupted, StudyInterrupted
 from .study import Study
 
 __all__ = ["run_study", "run_one", "StudyResult", "read_table", "RESULT_COLUMNS"]
@@ -79,6 +80,9 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
             res = exc.result
             out.update(status="diverged", divergence_time=float(exc.time), divergence_quantity=str(exc.quantity),
                        divergence_value=float(exc.value), divergence_hint=str(exc.hint))
+    except Interrupted as exc:  # SIGINT / SIGTERM: not finished, so not kept (the next session runs it again)
+        out.update(status="interrupted", error=str(exc), wall_s=time.perf_counter() - t0)
+        return out
     except Exception as exc:  # a run that cannot be built or crashes is a row, not a dead study
         out.update(status="failed", error=f"{type(exc).__name__}: {exc}".strip())
         tb = traceback.extract_tb(exc.__traceback__)
@@ -157,7 +161,7 @@ def _read_parts(folder: Path) -> dict[str, dict[str, Any]]:
     return done
 
 
-def _table(study: Study, parts: dict[str, dict[str, Any]], folder: Path):
+def _table(study: Study, parts: dict[str, dict[str, Any]], folder: Path, stopped: frozenset[str] = frozenset()):
     import pandas as pd
 
     rows = []
@@ -178,7 +182,7 @@ def _table(study: Study, parts: dict[str, dict[str, Any]], folder: Path):
         part = parts.get(run.key)
         if part is None:
             row.update({c: None for c in RESULT_COLUMNS})
-            row["status"] = "pending"
+            row["status"] = "interrupted" if run.key in stopped else "pending"
         else:
             row.update({c: part.get(c) for c in RESULT_COLUMNS})
         m = decoded.get(run.key, {})
@@ -254,7 +258,8 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     session = time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
     prog = Progress(n_keys, label=f"sweep {study.name}", skipped=kept, enabled=progress)
     t0 = time.perf_counter()
-    interrupted = False
+    interrupted: int | None = None  # the signal (SIGINT: Ctrl-C through the API) that stopped the study
+    stopped: set[str] = set()  # runs stopped part-way (not kept: the next session computes them)
     engine_desc = "nothing to run"
     computed = 0
     if todo:
@@ -273,6 +278,9 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
                 it = eng.as_completed(run_one, tasks, keys=[f"forcectl-run-{t['key']}" for t in tasks])
                 try:
                     for i, res, err in it:
+                        if err is None and res["status"] == "interrupted":
+                            stopped.add(res["key"])
+                            continue
                         if err is not None:  # the engine could not run it (its workers kept dying)
                             res = {"key": tasks[i]["key"], "status": "failed", "error": f"{type(err).__name__}: {err}",
                                    "divergence_time": math.nan, "divergence_value": math.nan, "wall_s": math.nan,
@@ -285,21 +293,32 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
                             on_result(row)
                 finally:
                     it.close()
+                interrupted = eng.interrupted
         except KeyboardInterrupt:
-            interrupted = True
+            interrupted = int(signal.SIGINT)
+        except Interrupted as exc:  # a second signal, or one while the cluster started
+            interrupted = exc.signum
     prog.close()
     wall = time.perf_counter() - t0
-    parts = _read_parts(folder)
-    table = _table(study, parts, folder)
-    import pyarrow as pa
+    from . import interrupt
 
-    _atomic_write_table(pa.Table.from_pandas(table, preserve_index=False), folder / "runs.parquet")
-    counts = {s: int((table["status"] == s).sum()) for s in ("ok", "diverged", "failed", "pending")}
-    doc = {"study": study.name, "status": "interrupted" if interrupted else "complete", "runs": len(study.runs),
-           "counts": counts, "computed_this_session": computed, "kept_from_before": kept, "session": session,
-           "wall_s": wall, "engine": engine_desc}
-    (folder / "study.json").write_text(json.dumps(doc, indent=2))
+    with interrupt.deferred():  # the table and study.json are written whatever arrives now
+        parts = _read_parts(folder)
+        table = _table(study, parts, folder, frozenset(stopped))
+        import pyarrow as pa
+
+        _atomic_write_table(pa.Table.from_pandas(table, preserve_index=False), folder / "runs.parquet")
+        counts = {s: int((table["status"] == s).sum()) for s in ("ok", "diverged", "failed", "interrupted", "pending")}
+        doc = {"study": study.name, "status": "interrupted" if interrupted else "complete", "runs": len(study.runs),
+               "counts": counts, "computed_this_session": computed, "kept_from_before": kept, "session": session,
+               "wall_s": wall, "engine": engine_desc}
+        if interrupted:
+            doc["signal"] = interrupt.signal_name(interrupted)
+        from .atomic import write_text
+
+        write_text(folder / "study.json", json.dumps(doc, indent=2))
     if interrupted:
-        raise StudyInterrupted(len(study.runs) - counts["pending"], len(study.runs), folder)
+        raise StudyInterrupted(len(study.runs) - counts["pending"] - counts["interrupted"], len(study.runs), folder,
+                               signum=interrupted)
     return StudyResult(study=study, folder=folder, table=table, computed=computed, kept=kept, wall_s=wall,
                        engine=engine_desc, counts=counts)

@@ -5,7 +5,7 @@
     forcectl sweep --list
 
 Exit status: 0 when every run finished (diverged and failed runs are results, counted in the
-summary), 2 on bad input, 130 when interrupted (what finished is kept; the same command resumes).
+summary), 2 on bad input, 130 / 143 when interrupted by SIGINT / SIGTERM (what finished is kept; the same command resumes).
 """
 from __future__ import annotations
 
@@ -60,8 +60,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         res = run_study(study, out=out, scheduler=args.scheduler, workers=args.workers,
                         timeseries=True if args.timeseries else None, progress=not args.quiet)
     except StudyInterrupted as exc:
+        from .errors import exit_status
+
         print(f"\n{exc}", file=sys.stderr)
-        return 130
+        return exit_status(exc)
     print(_summary(res))
     written = [out / "runs.parquet"]
     if not args.no_figures and len(res.table):
