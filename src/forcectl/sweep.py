@@ -11,7 +11,8 @@ Folder layout of a study (``runs/<study name>/`` by default)::
 
 Columns of ``runs.parquet``: ``run`` (index), ``key`` (content hash of the resolved scenario),
 one column per axis (``path[i]`` for a vector axis), ``status`` (ok | diverged | failed |
-pending), ``divergence_time``, ``divergence_quantity``, ``divergence_value``, ``divergence_hint``
+interrupted | pending; interrupted: stopped by a signal part-way, computed again by the next
+session), ``divergence_time``, ``divergence_quantity``, ``divergence_value``, ``divergence_hint``
 (diverged runs: when, what and the likely cause), ``error`` (failed runs: the exception), ``wall_s``
 (the run's own wall time on its worker), ``computed_in`` (the session id of the invocation that
 computed it), every scalar metric of :func:`~forcectl.results.compute_metrics`, ``scenario_file``
@@ -228,7 +229,8 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     Raises
     ------
     StudyInterrupted
-        On Ctrl-C, after writing the table (unfinished runs ``pending``) and ``study.json``.
+        On SIGINT / SIGTERM (or Ctrl-C through the API), after writing the table (the stopped runs
+        ``interrupted``, the ones not started ``pending``) and ``study.json``; ``signum`` holds the signal.
     """
     from .engine import Engine, Progress
 
