@@ -27,27 +27,22 @@ _SPHERE = "surface={type: sphere, center: [0.826, 0.0, 0.535], radius: 0.2061552
 
 def test_kernels_equal_pinocchio(a465, rng):
     """RNEA (armature included), H, x, J_x and J̇_x[w] at random states: 1e-13 of their scale."""
-    P = C.chain_params(a465)
+    P = C.chain_params(a465).packed()
     m, d = a465.model, a465.model.createData()
-    ws = C._workspace(3)
     for _ in range(20):
         q, v, a = rng.uniform(-2, 2, 3), rng.standard_normal(3), rng.standard_normal(3)
-        C._kinematics(q, P.R0, P.p0, P.axis, P.com, P.Ic, P.pf, P.fjoint, ws)
-        assert np.allclose(ws[5], a465.contact_point(q), rtol=0, atol=1e-14)
-        tau = np.zeros(3)
-        C._rnea(v, a, P.mass, P.armature, P.gravity, ws, tau)
+        x, tau, H_c, J_c, dJ_c = C.chain_terms(q, v, a, P)
+        assert np.allclose(x, a465.contact_point(q), rtol=0, atol=1e-14)
         ref = pin.rnea(m, d, q, v, a)
         assert np.allclose(tau, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
-        C._mass_matrix(P.mass, P.armature, ws)
         H = pin.crba(m, d, q)
-        assert np.allclose(ws[13], 0.5 * (H + H.T), rtol=0, atol=1e-14 * np.abs(H).max())
+        assert np.allclose(H_c, 0.5 * (H + H.T), rtol=0, atol=1e-14 * np.abs(H).max())
         pin.computeJointJacobiansTimeVariation(m, d, q, v)
         pin.updateFramePlacements(m, d)
         J = pin.getFrameJacobian(m, d, a465.frame_id, _LWA)[:3]
         dJ = pin.getFrameJacobianTimeVariation(m, d, a465.frame_id, _LWA)[:3]
-        C._jacobians(v, P.fjoint, ws)
-        assert np.allclose(ws[17], J, rtol=0, atol=1e-14)
-        assert np.allclose(ws[18], dJ, rtol=0, atol=1e-13 * max(1.0, np.abs(dJ).max()))
+        assert np.allclose(J_c, J, rtol=0, atol=1e-14)
+        assert np.allclose(dJ_c, dJ, rtol=0, atol=1e-13 * max(1.0, np.abs(dJ).max()))
 
 
 @pytest.mark.parametrize("surface_kind", ["plane", "sphere"])

@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "ChainParams", "chain_params", "surface_params"]
+__all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
+           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     if os.environ.get("FORCECTL_COMPILED", "1").strip().lower() in ("0", "false", "no", "off"):
@@ -73,6 +74,11 @@ class ChainParams:
     def args(self) -> tuple:
         return (self.R0, self.p0, self.axis, self.mass, self.com, self.Ic, self.armature, self.gravity,
                 self.Rf, self.pf, self.fjoint)
+
+    def packed(self) -> np.ndarray:
+        """All of it in one flat float array, the layout of :func:`_clay` (one argument per kernel call)."""
+        return np.concatenate([self.R0.ravel(), self.p0.ravel(), self.axis.ravel(), self.mass, self.com.ravel(),
+                               self.Ic.ravel(), self.armature, self.gravity, self.pf, [float(self.fjoint)]])
 
 
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
@@ -129,417 +135,537 @@ def surface_params(surface: Any) -> np.ndarray | None:
 
 
 # ----------------------------------------------------------------------------- kernels
-# Written allocation-free and without BLAS calls (explicit loops over 3-vectors and the n joints):
-# for these sizes a heap allocation or a BLAS dispatch costs more than the arithmetic around it.
-# One workspace (:func:`_workspace`) is allocated per kernel call and reused by every stage.
+# Written allocation-free, without BLAS calls and without array views: the robot, the gains and
+# every intermediate live in three flat float arrays (the packed chain ``C``, the packed
+# parameters ``P`` and a preallocated workspace ``W``) indexed by offsets, 3-vectors are scalars.
+# For these sizes a heap allocation, a BLAS dispatch, a view (a new array struct and its
+# reference count) or one more argument to unbox at the Python boundary costs more than the
+# arithmetic around it: the first version (a tuple of 28 workspace arrays allocated per call,
+# 3-vector views, 31 arguments) spent ≈ 8 µs per constrained-dynamics evaluation of the 3-joint
+# A465, this one ≈ 1 µs.
 
-@njit
-def _workspace(n):
-    return (np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3)),
-            np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3)), np.eye(3), np.zeros(3),  # Rw o z c Iw x Rj Rq eye 0
-            np.zeros((8, 3)), np.zeros((n, 3)), np.zeros((n, 3)),  # RNEA scratch, f, nn
-            np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n),  # H, L, e_k, zeros(n)
-            np.zeros((3, n)), np.zeros((3, n)), np.zeros((4, 3)),  # J_x, dJ_x, Jacobian scratch
-            np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),  # b, a0, H^-1 j, j, column
-            np.zeros(3), np.zeros((3, 3)), np.zeros(3))  # ∇ψ, ∇²ψ, gravity off
+#: n-vector slots of the workspace (see :func:`_lay`)
+_NVEC = 24
 
 
 @njit
-def _cross_to(a, b, out):
-    o0 = a[1] * b[2] - a[2] * b[1]
-    o1 = a[2] * b[0] - a[0] * b[2]
-    o2 = a[0] * b[1] - a[1] * b[0]
-    out[0] = o0
-    out[1] = o1
-    out[2] = o2
+def _clay(n):
+    """Offsets in the packed chain: R0 (n×3×3), p0, axis (n×3), mass (n), com (n×3), Ic (n×3×3),
+    armature (n), gravity (3), p_f (3, the contact point in its joint's frame), its joint index."""
+    return 0, 9 * n, 12 * n, 15 * n, 16 * n, 19 * n, 28 * n, 29 * n, 29 * n + 3, 29 * n + 6
 
 
 @njit
-def _rot_to(axis, angle, R):
-    """Rotation about a unit axis (Rodrigues) into R."""
-    x, y, z = axis[0], axis[1], axis[2]
-    c, s = math.cos(angle), math.sin(angle)
-    C = 1.0 - c
-    R[0, 0] = c + x * x * C
-    R[0, 1] = x * y * C - z * s
-    R[0, 2] = x * z * C + y * s
-    R[1, 0] = y * x * C + z * s
-    R[1, 1] = c + y * y * C
-    R[1, 2] = y * z * C - x * s
-    R[2, 0] = z * x * C - y * s
-    R[2, 1] = z * y * C + x * s
-    R[2, 2] = c + z * z * C
+def _lay(n):
+    """Offsets in the workspace: world rotations Rw (n×3×3), joint origins o, axes z, centres of
+    mass c (n×3), world inertias Iw (n×3×3), the contact point x (3), RNEA forces f, moments nn
+    (n×3), H, its Cholesky factor L (n×n), J_x, J̇_x (3×n), a 40-float scratch, then the n-vectors."""
+    ox = 27 * n
+    of = ox + 3
+    onn = of + 3 * n
+    oH = onn + 3 * n
+    oL = oH + n * n
+    oJ = oL + n * n
+    odJ = oJ + 3 * n
+    osc = odJ + 3 * n
+    ov = osc + 40
+    return 9 * n, 12 * n, 15 * n, 18 * n, ox, of, onn, oH, oL, oJ, odJ, osc, ov
+
+
+def workspace(n: int) -> np.ndarray:
+    """A workspace for the kernels of an n-joint chain (allocated once per plant or controller)."""
+    return np.zeros(33 * n + 3 + 2 * n * n + 6 * n + 40 + _NVEC * n)
 
 
 @njit
-def _kinematics(q, R0, p0, axis, com, Ic, pf, fjoint, ws):
-    """World rotations, joint origins o, axes z, centres of mass c, world inertias Iw, contact point x."""
-    Rw, o, z, c, Iw, x, Rj, Rq, eye, zero3 = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8], ws[9]
-    n = q.shape[0]
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit
+def _kinematics(C, n, W, iq):
+    """World rotations, joint origins o, axes z, centres of mass c, world inertias Iw, contact point
+    x of the joint angles W[iq:iq+n] (Rodrigues per joint, parent to child)."""
+    cR0, cp0, cax, _, ccom, cIc, _, _, cpf, cfj = _clay(n)
+    oo, oz, oc, oIw, ox, _, _, _, _, _, _, osc, _ = _lay(n)
+    Rj, Rq = osc, osc + 9
     for i in range(n):
-        Rp = eye if i == 0 else Rw[i - 1]
-        op = zero3 if i == 0 else o[i - 1]
+        b = cR0 + 9 * i
+        pb = 9 * (i - 1)  # the parent's rotation in W[0:9n] (identity for i = 0)
         for r in range(3):
             for k in range(3):
-                Rj[r, k] = Rp[r, 0] * R0[i, 0, k] + Rp[r, 1] * R0[i, 1, k] + Rp[r, 2] * R0[i, 2, k]
+                if i == 0:
+                    W[Rj + 3 * r + k] = C[b + 3 * r + k]
+                else:
+                    W[Rj + 3 * r + k] = (W[pb + 3 * r] * C[b + k] + W[pb + 3 * r + 1] * C[b + 3 + k]
+                                         + W[pb + 3 * r + 2] * C[b + 6 + k])
+        p = cp0 + 3 * i
+        a = cax + 3 * i
         for r in range(3):
-            o[i, r] = op[r] + Rp[r, 0] * p0[i, 0] + Rp[r, 1] * p0[i, 1] + Rp[r, 2] * p0[i, 2]
-            z[i, r] = Rj[r, 0] * axis[i, 0] + Rj[r, 1] * axis[i, 1] + Rj[r, 2] * axis[i, 2]
-        _rot_to(axis[i], q[i], Rq)
+            if i == 0:
+                W[oo + r] = C[p + r]
+            else:
+                W[oo + 3 * i + r] = (W[oo + 3 * (i - 1) + r] + W[pb + 3 * r] * C[p] + W[pb + 3 * r + 1] * C[p + 1]
+                                     + W[pb + 3 * r + 2] * C[p + 2])
+            W[oz + 3 * i + r] = W[Rj + 3 * r] * C[a] + W[Rj + 3 * r + 1] * C[a + 1] + W[Rj + 3 * r + 2] * C[a + 2]
+        x, y, z = C[a], C[a + 1], C[a + 2]  # Rq: rotation about the unit axis by q_i (Rodrigues)
+        c, s = math.cos(W[iq + i]), math.sin(W[iq + i])
+        D = 1.0 - c
+        W[Rq], W[Rq + 1], W[Rq + 2] = c + x * x * D, x * y * D - z * s, x * z * D + y * s
+        W[Rq + 3], W[Rq + 4], W[Rq + 5] = y * x * D + z * s, c + y * y * D, y * z * D - x * s
+        W[Rq + 6], W[Rq + 7], W[Rq + 8] = z * x * D - y * s, z * y * D + x * s, c + z * z * D
+        w = 9 * i
         for r in range(3):
             for k in range(3):
-                Rw[i, r, k] = Rj[r, 0] * Rq[0, k] + Rj[r, 1] * Rq[1, k] + Rj[r, 2] * Rq[2, k]
+                W[w + 3 * r + k] = (W[Rj + 3 * r] * W[Rq + k] + W[Rj + 3 * r + 1] * W[Rq + 3 + k]
+                                    + W[Rj + 3 * r + 2] * W[Rq + 6 + k])
+        m = ccom + 3 * i
         for r in range(3):
-            c[i, r] = Rw[i, r, 0] * com[i, 0] + Rw[i, r, 1] * com[i, 1] + Rw[i, r, 2] * com[i, 2]
+            W[oc + 3 * i + r] = W[w + 3 * r] * C[m] + W[w + 3 * r + 1] * C[m + 1] + W[w + 3 * r + 2] * C[m + 2]
+        I = cIc + 9 * i
         for r in range(3):  # Rq ← Rw Ic, then Iw = Rq Rwᵀ
             for k in range(3):
-                Rq[r, k] = Rw[i, r, 0] * Ic[i, 0, k] + Rw[i, r, 1] * Ic[i, 1, k] + Rw[i, r, 2] * Ic[i, 2, k]
+                W[Rq + 3 * r + k] = (W[w + 3 * r] * C[I + k] + W[w + 3 * r + 1] * C[I + 3 + k]
+                                     + W[w + 3 * r + 2] * C[I + 6 + k])
         for r in range(3):
             for k in range(3):
-                Iw[i, r, k] = Rq[r, 0] * Rw[i, k, 0] + Rq[r, 1] * Rw[i, k, 1] + Rq[r, 2] * Rw[i, k, 2]
+                W[oIw + 9 * i + 3 * r + k] = (W[Rq + 3 * r] * W[w + 3 * k] + W[Rq + 3 * r + 1] * W[w + 3 * k + 1]
+                                              + W[Rq + 3 * r + 2] * W[w + 3 * k + 2])
+    fj = int(C[cfj])
+    w = 9 * fj
     for r in range(3):
-        x[r] = o[fjoint, r] + Rw[fjoint, r, 0] * pf[0] + Rw[fjoint, r, 1] * pf[1] + Rw[fjoint, r, 2] * pf[2]
+        W[ox + r] = (W[oo + 3 * fj + r] + W[w + 3 * r] * C[cpf] + W[w + 3 * r + 1] * C[cpf + 1]
+                     + W[w + 3 * r + 2] * C[cpf + 2])
 
 
 @njit
-def _rnea(v, a, mass, armature, g, ws, tau):
-    """τ = H(q)a + C(q, v)v + g(q) into ``tau`` (g: the gravity vector; zero for H columns), armature
-    included; world-frame Newton–Euler with the base acceleration −g."""
-    o, z, c, Iw = ws[1], ws[2], ws[3], ws[4]
-    s3, f, nn = ws[10], ws[11], ws[12]
-    w, dw, acc, r, t1, t2, F, N = s3[0], s3[1], s3[2], s3[3], s3[4], s3[5], s3[6], s3[7]
-    n = v.shape[0]
-    for k in range(3):
-        w[k] = 0.0
-        dw[k] = 0.0
-        acc[k] = -g[k]
+def _rnea(C, n, W, iv, ia, itau, grav):
+    """W[itau:itau+n] = H(q)a + C(q, v)v + g(q) with v = W[iv:], a = W[ia:] (``grav`` 0: without g),
+    armature included; world-frame Newton–Euler with the base acceleration −g."""
+    _, _, _, cm, _, _, carm, cg, _, _ = _clay(n)
+    oo, oz, oc, oIw, _, of, onn, _, _, _, _, _, _ = _lay(n)
+    w0 = w1 = w2 = 0.0
+    d0 = d1 = d2 = 0.0
+    a0, a1, a2 = -grav * C[cg], -grav * C[cg + 1], -grav * C[cg + 2]
     for i in range(n):
         if i > 0:  # origin acceleration of body i from its parent's motion
-            for k in range(3):
-                r[k] = o[i, k] - o[i - 1, k]
-            _cross_to(dw, r, t1)
-            _cross_to(w, r, t2)
-            _cross_to(w, t2, r)
-            for k in range(3):
-                acc[k] += t1[k] + r[k]
-        for k in range(3):
-            t1[k] = z[i, k] * v[i]
-        _cross_to(w, t1, t2)
-        for k in range(3):
-            dw[k] += z[i, k] * a[i] + t2[k]
-            w[k] += t1[k]
-        ci = c[i]
-        _cross_to(dw, ci, t1)
-        _cross_to(w, ci, t2)
-        _cross_to(w, t2, r)
-        for k in range(3):
-            f[i, k] = mass[i] * (acc[k] + t1[k] + r[k])
-        for k in range(3):
-            t1[k] = Iw[i, k, 0] * w[0] + Iw[i, k, 1] * w[1] + Iw[i, k, 2] * w[2]
-        _cross_to(w, t1, t2)
-        for k in range(3):
-            nn[i, k] = Iw[i, k, 0] * dw[0] + Iw[i, k, 1] * dw[1] + Iw[i, k, 2] * dw[2] + t2[k]
-    for k in range(3):
-        F[k] = 0.0
-        N[k] = 0.0
+            r0 = W[oo + 3 * i] - W[oo + 3 * i - 3]
+            r1 = W[oo + 3 * i + 1] - W[oo + 3 * i - 2]
+            r2 = W[oo + 3 * i + 2] - W[oo + 3 * i - 1]
+            t0, t1, t2 = _cross(d0, d1, d2, r0, r1, r2)
+            u0, u1, u2 = _cross(w0, w1, w2, r0, r1, r2)
+            u0, u1, u2 = _cross(w0, w1, w2, u0, u1, u2)
+            a0 += t0 + u0
+            a1 += t1 + u1
+            a2 += t2 + u2
+        zi = oz + 3 * i
+        vi, ai = W[iv + i], W[ia + i]
+        t0, t1, t2 = W[zi] * vi, W[zi + 1] * vi, W[zi + 2] * vi
+        u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
+        d0 += W[zi] * ai + u0
+        d1 += W[zi + 1] * ai + u1
+        d2 += W[zi + 2] * ai + u2
+        w0 += t0
+        w1 += t1
+        w2 += t2
+        ci = oc + 3 * i
+        c0, c1, c2 = W[ci], W[ci + 1], W[ci + 2]
+        t0, t1, t2 = _cross(d0, d1, d2, c0, c1, c2)
+        u0, u1, u2 = _cross(w0, w1, w2, c0, c1, c2)
+        u0, u1, u2 = _cross(w0, w1, w2, u0, u1, u2)
+        m = C[cm + i]
+        W[of + 3 * i] = m * (a0 + t0 + u0)
+        W[of + 3 * i + 1] = m * (a1 + t1 + u1)
+        W[of + 3 * i + 2] = m * (a2 + t2 + u2)
+        I = oIw + 9 * i
+        t0 = W[I] * w0 + W[I + 1] * w1 + W[I + 2] * w2
+        t1 = W[I + 3] * w0 + W[I + 4] * w1 + W[I + 5] * w2
+        t2 = W[I + 6] * w0 + W[I + 7] * w1 + W[I + 8] * w2
+        u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
+        W[onn + 3 * i] = W[I] * d0 + W[I + 1] * d1 + W[I + 2] * d2 + u0
+        W[onn + 3 * i + 1] = W[I + 3] * d0 + W[I + 4] * d1 + W[I + 5] * d2 + u1
+        W[onn + 3 * i + 2] = W[I + 6] * d0 + W[I + 7] * d1 + W[I + 8] * d2 + u2
+    F0 = F1 = F2 = 0.0
+    N0 = N1 = N2 = 0.0
     for i in range(n - 1, -1, -1):
         if i < n - 1:
-            for k in range(3):
-                r[k] = o[i + 1, k] - o[i, k]
-            _cross_to(r, F, t1)
-            for k in range(3):
-                N[k] += t1[k]
-        _cross_to(c[i], f[i], t1)
-        for k in range(3):
-            N[k] += nn[i, k] + t1[k]
-            F[k] += f[i, k]
-        tau[i] = z[i, 0] * N[0] + z[i, 1] * N[1] + z[i, 2] * N[2] + armature[i] * a[i]
+            r0 = W[oo + 3 * i + 3] - W[oo + 3 * i]
+            r1 = W[oo + 3 * i + 4] - W[oo + 3 * i + 1]
+            r2 = W[oo + 3 * i + 5] - W[oo + 3 * i + 2]
+            t0, t1, t2 = _cross(r0, r1, r2, F0, F1, F2)
+            N0 += t0
+            N1 += t1
+            N2 += t2
+        ci, fi = oc + 3 * i, of + 3 * i
+        f0, f1, f2 = W[fi], W[fi + 1], W[fi + 2]
+        t0, t1, t2 = _cross(W[ci], W[ci + 1], W[ci + 2], f0, f1, f2)
+        N0 += W[onn + 3 * i] + t0
+        N1 += W[onn + 3 * i + 1] + t1
+        N2 += W[onn + 3 * i + 2] + t2
+        F0 += f0
+        F1 += f1
+        F2 += f2
+        zi = oz + 3 * i
+        W[itau + i] = W[zi] * N0 + W[zi + 1] * N1 + W[zi + 2] * N2 + C[carm + i] * W[ia + i]
 
 
 @njit
-def _mass_matrix(mass, armature, ws):
+def _mass_matrix(C, n, W):
     """H(q) (armature included) column by column: RNEA with v = 0, g = 0, a = e_k; symmetrised."""
-    H, e, zn, col, g0 = ws[13], ws[15], ws[16], ws[24], ws[27]
-    n = H.shape[0]
+    _, _, _, _, _, _, _, oH, _, _, _, _, ov = _lay(n)
+    ie, iz, icol = ov, ov + n, ov + 2 * n
+    for i in range(n):
+        W[iz + i] = 0.0
     for k in range(n):
         for i in range(n):
-            e[i] = 0.0
-        e[k] = 1.0
-        _rnea(zn, e, mass, armature, g0, ws, col)
+            W[ie + i] = 0.0
+        W[ie + k] = 1.0
+        _rnea(C, n, W, iz, ie, icol, 0.0)
         for i in range(n):
-            H[i, k] = col[i]
+            W[oH + n * i + k] = W[icol + i]
     for i in range(n):
         for k in range(i):
-            s = 0.5 * (H[i, k] + H[k, i])
-            H[i, k] = s
-            H[k, i] = s
+            s = 0.5 * (W[oH + n * i + k] + W[oH + n * k + i])
+            W[oH + n * i + k] = s
+            W[oH + n * k + i] = s
 
 
 @njit
-def _jacobians(w, fjoint, ws):
-    """J_x and J̇_x[w] (3×n, world-aligned) of the contact point into ws[17], ws[18]."""
-    o, z, x = ws[1], ws[2], ws[5]
-    J, dJ, s = ws[17], ws[18], ws[19]
-    xdot, om, odot, t = s[0], s[1], s[2], s[3]
-    n = z.shape[0]
+def _jacobians(C, n, W, iw):
+    """J_x and J̇_x[w] (3×n, world-aligned, row-major) of the contact point, w = W[iw:iw+n];
+    returns ẋ = J_x w. Column j of J̇_x: (ω_j × z_j) × (x − o_j) + z_j × (ẋ − ȯ_j)."""
+    cfj = _clay(n)[9]
+    oo, oz, _, _, ox, _, _, _, _, oJ, odJ, _, _ = _lay(n)
+    fj = int(C[cfj])
+    x0, x1, x2 = W[ox], W[ox + 1], W[ox + 2]
+    for k in range(3 * n):
+        W[oJ + k] = 0.0
+        W[odJ + k] = 0.0
+    v0 = v1 = v2 = 0.0
+    for j in range(fj + 1):
+        zj, oj = oz + 3 * j, oo + 3 * j
+        c0, c1, c2 = _cross(W[zj], W[zj + 1], W[zj + 2], x0 - W[oj], x1 - W[oj + 1], x2 - W[oj + 2])
+        W[oJ + j], W[oJ + n + j], W[oJ + 2 * n + j] = c0, c1, c2
     for j in range(n):
-        for k in range(3):
-            J[k, j] = 0.0
-            dJ[k, j] = 0.0
-    for j in range(fjoint + 1):
-        for k in range(3):
-            t[k] = x[k] - o[j, k]
-        _cross_to(z[j], t, xdot)
-        for k in range(3):
-            J[k, j] = xdot[k]
-    for k in range(3):
-        xdot[k] = 0.0
-        om[k] = 0.0
-        odot[k] = 0.0
-        for j in range(n):
-            xdot[k] += J[k, j] * w[j]
-    for j in range(fjoint + 1):
+        wj = W[iw + j]
+        v0 += W[oJ + j] * wj
+        v1 += W[oJ + n + j] * wj
+        v2 += W[oJ + 2 * n + j] * wj
+    om0 = om1 = om2 = 0.0
+    od0 = od1 = od2 = 0.0
+    for j in range(fj + 1):
+        zj, oj = oz + 3 * j, oo + 3 * j
         if j > 0:
-            for k in range(3):
-                t[k] = o[j, k] - o[j - 1, k]
-            _cross_to(om, t, t)
-            for k in range(3):
-                odot[k] += t[k]
-        for k in range(3):
-            om[k] += z[j, k] * w[j]
-        # column j: (ω_j × z_j) × (x − o_j) + z_j × (ẋ − ȯ_j)
-        _cross_to(om, z[j], t)
-        a0 = t[1] * (x[2] - o[j, 2]) - t[2] * (x[1] - o[j, 1])
-        a1 = t[2] * (x[0] - o[j, 0]) - t[0] * (x[2] - o[j, 2])
-        a2 = t[0] * (x[1] - o[j, 1]) - t[1] * (x[0] - o[j, 0])
-        for k in range(3):
-            t[k] = xdot[k] - odot[k]
-        _cross_to(z[j], t, t)
-        dJ[0, j] = a0 + t[0]
-        dJ[1, j] = a1 + t[1]
-        dJ[2, j] = a2 + t[2]
-    return xdot
+            t0, t1, t2 = _cross(om0, om1, om2, W[oj] - W[oj - 3], W[oj + 1] - W[oj - 2], W[oj + 2] - W[oj - 1])
+            od0 += t0
+            od1 += t1
+            od2 += t2
+        wj = W[iw + j]
+        om0 += W[zj] * wj
+        om1 += W[zj + 1] * wj
+        om2 += W[zj + 2] * wj
+        t0, t1, t2 = _cross(om0, om1, om2, W[zj], W[zj + 1], W[zj + 2])
+        a0, a1, a2 = _cross(t0, t1, t2, x0 - W[oj], x1 - W[oj + 1], x2 - W[oj + 2])
+        b0, b1, b2 = _cross(W[zj], W[zj + 1], W[zj + 2], v0 - od0, v1 - od1, v2 - od2)
+        W[odJ + j], W[odJ + n + j], W[odJ + 2 * n + j] = a0 + b0, a1 + b1, a2 + b2
+    return v0, v1, v2
 
 
 @njit
-def _surface(sp, x, ws):
-    """ψ(x); ∇ψ into ws[25], ∇²ψ into ws[26] (a plane: sp[0] = 0; a sphere: sp[0] = 1)."""
-    G, Hs = ws[25], ws[26]
-    if sp[0] == 0.0:
+def _psi(S, s0, x0, x1, x2, W, ig):
+    """ψ(x) of the surface S[s0:s0+6] (a plane: S[s0] = 0, ∇ψ, ψ(0); a sphere: 1, c, ρ, sign);
+    ∇ψ into W[ig:ig+3], ∇²ψ into W[ig+3:ig+12] (row-major)."""
+    if S[s0] == 0.0:
         for k in range(3):
-            G[k] = sp[1 + k]
-            for i in range(3):
-                Hs[k, i] = 0.0
-        return G[0] * x[0] + G[1] * x[1] + G[2] * x[2] + sp[4]
-    d0, d1, d2 = x[0] - sp[1], x[1] - sp[2], x[2] - sp[3]
+            W[ig + k] = S[s0 + 1 + k]
+        for k in range(9):
+            W[ig + 3 + k] = 0.0
+        return S[s0 + 1] * x0 + S[s0 + 2] * x1 + S[s0 + 3] * x2 + S[s0 + 4]
+    d0, d1, d2 = x0 - S[s0 + 1], x1 - S[s0 + 2], x2 - S[s0 + 3]
     r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    s = sp[5]
-    u = (d0 / r, d1 / r, d2 / r)
+    s = S[s0 + 5]
+    u0, u1, u2 = d0 / r, d1 / r, d2 / r
+    W[ig], W[ig + 1], W[ig + 2] = s * u0, s * u1, s * u2
     for i in range(3):
-        G[i] = s * u[i]
+        ui = u0 if i == 0 else (u1 if i == 1 else u2)
         for k in range(3):
-            Hs[i, k] = s * ((1.0 if i == k else 0.0) - u[i] * u[k]) / r
-    return s * (r - sp[4])
+            uk = u0 if k == 0 else (u1 if k == 1 else u2)
+            W[ig + 3 + 3 * i + k] = s * ((1.0 if i == k else 0.0) - ui * uk) / r
+    return s * (r - S[s0 + 4])
 
 
 @njit
-def _cholesky(H, L):
-    n = H.shape[0]
+def _cholesky(W, oH, oL, n):
     for i in range(n):
         for k in range(i + 1):
-            s = H[i, k]
+            s = W[oH + n * i + k]
             for p in range(k):
-                s -= L[i, p] * L[k, p]
-            L[i, k] = math.sqrt(s) if i == k else s / L[k, k]
+                s -= W[oL + n * i + p] * W[oL + n * k + p]
+            W[oL + n * i + k] = math.sqrt(s) if i == k else s / W[oL + n * k + k]
         for k in range(i + 1, n):
-            L[i, k] = 0.0
+            W[oL + n * i + k] = 0.0
 
 
 @njit
-def _chol_solve(L, b, out):
-    """out = H⁻¹b with H = LLᵀ (out may be b)."""
-    n = L.shape[0]
+def _chol_solve(W, oL, n, ib, iout):
+    """W[iout:] = H⁻¹ W[ib:] with H = LLᵀ (iout may be ib)."""
     for i in range(n):
-        s = b[i]
+        s = W[ib + i]
         for p in range(i):
-            s -= L[i, p] * out[p]
-        out[i] = s / L[i, i]
+            s -= W[oL + n * i + p] * W[iout + p]
+        W[iout + i] = s / W[oL + n * i + i]
     for i in range(n - 1, -1, -1):
-        s = out[i]
+        s = W[iout + i]
         for p in range(i + 1, n):
-            s -= L[p, i] * out[p]
-        out[i] = s / L[i, i]
+            s -= W[oL + n * p + i] * W[iout + p]
+        W[iout + i] = s / W[oL + n * i + i]
+
+
+# plant parameters P: h, v_ε, α, has Coulomb (0/1), the surface (6), D (n), F_c (n)
+_P_SURF = 4
+
+
+def plant_params(h: float, veps: float, alpha: float, sp: np.ndarray, D: np.ndarray, Fc: np.ndarray | None) -> np.ndarray:
+    """The packed parameters of :func:`plant_rk4` (``Fc`` None: no Coulomb friction)."""
+    n = D.size
+    return np.concatenate([[h, veps, alpha, 0.0 if Fc is None else 1.0], sp, D, np.zeros(n) if Fc is None else Fc])
 
 
 @njit
-def _plant_accel(q, v, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws, qdd):
-    """q̈ (into ``qdd``) and λ of the rigid plant's constrained dynamics (m = 1), as ``RigidContactPlant._accel``."""
-    n = q.shape[0]
-    _kinematics(q, R0, p0, axis, com, Ic, pf, fjoint, ws)
-    H, L, b, a0, Hij, j = ws[13], ws[14], ws[20], ws[21], ws[22], ws[23]
-    _mass_matrix(mass, armature, ws)
-    _rnea(v, ws[16], mass, armature, g, ws, b)  # C q̇ + g (ws[16] = zeros(n))
-    xdot = _jacobians(v, fjoint, ws)
-    J, dJ = ws[17], ws[18]
-    psi = _surface(sp, ws[5], ws)
-    G, Hs = ws[25], ws[26]
+def _plant_accel(C, n, P, W, iq, iv, itau, iqdd):
+    """W[iqdd:] = q̈ of the rigid plant's constrained dynamics (m = 1) at (q, q̇) = (W[iq:], W[iv:])
+    with torque W[itau:]; returns λ. As ``RigidContactPlant._accel``: λ = −(γ_p + j·a₀)/(j H⁻¹ jᵀ),
+    q̈ = a₀ + H⁻¹jᵀλ, a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g), γ_p = ∇ψᵀ(J̇_x q̇ + 2αẋ) + ẋᵀ∇²ψẋ + α²ψ."""
+    _, _, _, _, ox, _, _, oH, oL, oJ, odJ, osc, ov = _lay(n)
+    ib, ia0, iHj, ij, izero = ov + 3 * n, ov + 4 * n, ov + 5 * n, ov + 6 * n, ov + 7 * n
+    ig = osc + 18
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    for i in range(n):
+        W[izero + i] = 0.0
+    _rnea(C, n, W, iv, izero, ib, 1.0)  # C q̇ + g
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    alpha = P[2]
+    psi = _psi(P, _P_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
     gamma = alpha * alpha * psi
     for k in range(3):
         dJv = 0.0
         for i in range(n):
-            dJv += dJ[k, i] * v[i]
-        gamma += G[k] * (dJv + 2.0 * alpha * xdot[k]) + xdot[k] * (Hs[k, 0] * xdot[0] + Hs[k, 1] * xdot[1]
-                                                                   + Hs[k, 2] * xdot[2])
+            dJv += W[odJ + n * k + i] * W[iv + i]
+        xk = xd0 if k == 0 else (xd1 if k == 1 else xd2)
+        h = ig + 3 + 3 * k
+        gamma += W[ig + k] * (dJv + 2.0 * alpha * xk) + xk * (W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2)
+    coul = P[3] != 0.0
+    veps = P[1]
+    oD, oF = _P_SURF + 6, _P_SURF + 6 + n
     for i in range(n):
-        j[i] = G[0] * J[0, i] + G[1] * J[1, i] + G[2] * J[2, i]
-        t = tau[i] - D[i] * v[i]
-        if Fc.shape[0]:
-            t -= Fc[i] * math.tanh(v[i] / veps)
-        a0[i] = t - b[i]
-        Hij[i] = j[i]
-    _cholesky(H, L)
-    _chol_solve(L, a0, a0)
-    _chol_solve(L, Hij, Hij)
+        ji = W[ig] * W[oJ + i] + W[ig + 1] * W[oJ + n + i] + W[ig + 2] * W[oJ + 2 * n + i]
+        W[ij + i] = ji
+        vi = W[iv + i]
+        t = W[itau + i] - P[oD + i] * vi
+        if coul:
+            t -= P[oF + i] * math.tanh(vi / veps)
+        W[ia0 + i] = t - W[ib + i]
+        W[iHj + i] = ji
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, ia0, ia0)
+    _chol_solve(W, oL, n, iHj, iHj)
     ja0 = 0.0
     jHj = 0.0
     for i in range(n):
-        ja0 += j[i] * a0[i]
-        jHj += j[i] * Hij[i]
+        ja0 += W[ij + i] * W[ia0 + i]
+        jHj += W[ij + i] * W[iHj + i]
     lam = -(gamma + ja0) / jHj
     for i in range(n):
-        qdd[i] = a0[i] + Hij[i] * lam
+        W[iqdd + i] = W[ia0 + i] + W[iHj + i] * lam
     return lam
 
 
 @njit
-def plant_accel(q, v, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, Rf, pf, fjoint):
-    """(q̈, λ, x) of the rigid plant's constrained dynamics (m = 1) at (q, q̇) with torque τ."""
-    ws = _workspace(q.shape[0])
-    qdd = np.zeros(q.shape[0])
-    lam = _plant_accel(q, v, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws,
-                       qdd)
-    return qdd, lam, ws[5].copy()
-
-
-@njit
-def plant_rk4(q, v, tau, nsteps, h, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, Rf, pf,
-              fjoint):
-    """``nsteps`` RK4 steps of h with τ held, as ``RigidContactPlant.step`` (the same stage algebra)."""
+def plant_rk4(q, v, tau, nsteps, P, C, W, O):
+    """``nsteps`` RK4 steps of h = P[0] with τ held, as ``RigidContactPlant.step`` (the same stage
+    algebra), then λ, x, ψ, ∇ψ at the new state. O (2n + 8): q, q̇, λ, x (3), ψ, ∇ψ (3)."""
     n = q.shape[0]
-    ws = _workspace(n)
-    q = q.copy()
-    v = v.copy()
-    a1, a2, a3, a4 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-    qs, vs = np.zeros(n), np.zeros(n)
+    _, _, _, _, ox, _, _, _, _, _, _, osc, ov = _lay(n)
+    iq, iv, it, iqs, ivs = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n
+    i1, i2, i3, i4 = ov + 13 * n, ov + 14 * n, ov + 15 * n, ov + 16 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[it + i] = tau[i]
+    h = P[0]
     h2 = 0.5 * h
     w1, w2, wq = h / 6.0, h / 3.0, h * h / 6.0
     for _ in range(nsteps):
-        _plant_accel(q, v, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws, a1)
+        _plant_accel(C, n, P, W, iq, iv, it, i1)
         for i in range(n):
-            vs[i] = v[i] + h2 * a1[i]
-            qs[i] = q[i] + h2 * v[i]
-        _plant_accel(qs, vs, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws,
-                     a2)  # stage 2 at (q + h/2 v, v2)
+            W[ivs + i] = W[iv + i] + h2 * W[i1 + i]
+            W[iqs + i] = W[iq + i] + h2 * W[iv + i]
+        _plant_accel(C, n, P, W, iqs, ivs, it, i2)  # stage 2 at (q + h/2 v, v2)
         for i in range(n):
-            qs[i] = q[i] + h2 * vs[i]  # q + h/2 v2
-            vs[i] = v[i] + h2 * a2[i]  # v3
-        _plant_accel(qs, vs, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws, a3)
+            W[iqs + i] = W[iq + i] + h2 * W[ivs + i]  # q + h/2 v2
+            W[ivs + i] = W[iv + i] + h2 * W[i2 + i]  # v3
+        _plant_accel(C, n, P, W, iqs, ivs, it, i3)
         for i in range(n):
-            qs[i] = q[i] + h * vs[i]  # q + h v3
-            vs[i] = v[i] + h * a3[i]  # v4
-        _plant_accel(qs, vs, tau, D, Fc, veps, alpha, sp, R0, p0, axis, mass, com, Ic, armature, g, pf, fjoint, ws, a4)
+            W[iqs + i] = W[iq + i] + h * W[ivs + i]  # q + h v3
+            W[ivs + i] = W[iv + i] + h * W[i3 + i]  # v4
+        _plant_accel(C, n, P, W, iqs, ivs, it, i4)
         for i in range(n):
-            dv = w1 * a1[i] + w2 * a2[i] + w2 * a3[i] + w1 * a4[i]
-            dq = wq * a1[i] + wq * a2[i] + wq * a3[i]
-            q[i] = q[i] + h * v[i] + dq
-            v[i] = v[i] + dv
-    return q, v
+            a1, a2, a3 = W[i1 + i], W[i2 + i], W[i3 + i]
+            dv = w1 * a1 + w2 * a2 + w2 * a3 + w1 * W[i4 + i]
+            dq = wq * a1 + wq * a2 + wq * a3
+            W[iq + i] = W[iq + i] + h * W[iv + i] + dq
+            W[iv + i] = W[iv + i] + dv
+    lam = _plant_accel(C, n, P, W, iq, iv, it, i1)
+    for i in range(n):
+        O[i] = W[iq + i]
+        O[n + i] = W[iv + i]
+    O[2 * n] = lam
+    ig = osc + 18
+    for k in range(3):
+        O[2 * n + 1 + k] = W[ox + k]
+        O[2 * n + 5 + k] = W[ig + k]
+    O[2 * n + 4] = _psi(P, _P_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
 
 
 @njit
-def observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR, kf, beta, xi, sp, R0, p0, axis,
-                       mass, com, Ic, armature, g, Rf, pf, fjoint):
-    """The m = 1 branch of the paper's update: (τ (22), q̇_r (9), q̈̂_r (19), v̇_o (26), Δλ).
+def plant_accel(q, v, tau, P, C, W):
+    """(q̈, λ, x) of the rigid plant's constrained dynamics (m = 1) at (q, q̇) with torque τ."""
+    n = q.shape[0]
+    ov = _lay(n)[12]
+    for i in range(n):
+        W[ov + 8 * n + i] = q[i]
+        W[ov + 9 * n + i] = v[i]
+        W[ov + 10 * n + i] = tau[i]
+    lam = _plant_accel(C, n, P, W, ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 13 * n)
+    ox = _lay(n)[4]
+    return W[ov + 13 * n:ov + 14 * n].copy(), lam, W[ox:ox + 3].copy()
 
-    Term by term as ``HybridObserverController.update`` (fast branch); ``a``, ``u`` are
-    q̇_d − Λ(q̂ − q_d) and q̈_d − Λ(q̇̂ − q̇_d).
+
+@njit
+def chain_terms(q, v, a, C):
+    """(x, RNEA τ = H a + C v + g, H, J_x, J̇_x[v]) of the chain at q: the kernels' building blocks,
+    for the tests against Pinocchio."""
+    n = q.shape[0]
+    W = np.zeros(33 * n + 3 + 2 * n * n + 6 * n + 40 + _NVEC * n)
+    _, _, _, _, ox, _, _, oH, _, oJ, odJ, _, ov = _lay(n)
+    iq, iv, ia, it = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[ia + i] = a[i]
+    _kinematics(C, n, W, iq)
+    _rnea(C, n, W, iv, ia, it, 1.0)
+    tau = W[it:it + n].copy()
+    _mass_matrix(C, n, W)
+    _jacobians(C, n, W, iv)
+    return (W[ox:ox + 3].copy(), tau, W[oH:oH + n * n].copy().reshape(n, n),
+            W[oJ:oJ + 3 * n].copy().reshape(3, n), W[odJ:odJ + 3 * n].copy().reshape(3, n))
+
+
+# controller parameters P: T, k_d, k_f, β, ξ, the surface (6), Λ, Λ + k_d, k_dΛ, K_R, D + K_R (n each)
+_Q_SURF = 5
+
+
+def observer_params(T: float, k_d: float, k_f: float, beta: float, xi: float, sp: np.ndarray, Lam: np.ndarray,
+                    Lkd: np.ndarray, kdLam: np.ndarray, KR: np.ndarray, DKR: np.ndarray) -> np.ndarray:
+    """The packed parameters of :func:`observer_step_m1`."""
+    return np.concatenate([[T, k_d, k_f, beta, xi], sp, Lam, Lkd, kdLam, KR, DKR]).astype(float)
+
+
+@njit
+def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, P, C, W, O):
+    """One whole m = 1 sample of the paper's controller, (6)–(26), as the m = 1 branch of
+    ``HybridObserverController.update``, term by term; returns Δλ = λ_meas − λ_d.
+
+    Rows of O (8×n): z = q − q̂ (6), q̇̂ = v_o + (Λ + k_d)z (25), q̇_o = v_o + k_d z (16), q̇_r (9),
+    q̈̂_r (19), τ (22), q̂ and v_o of the next sample (explicit Euler over T of (25)–(26)). With
+    a = q̇_d − Λ(q̂ − q_d), u = q̈_d − Λ(q̇̂ − q̇_d), e = b − J_φa and A = j·j (J_φ = j, one row):
+    q̇_r = a + (e/A) j, q̈̂_r = u + (e/A) j̇ + A⁻¹(ξΔλ − βj·q̇_o − j·u − j̇·a − 2(j̇·j)(e/A)) j.
     """
     n = q.shape[0]
-    ws = _workspace(n)
-    _kinematics(q, R0, p0, axis, com, Ic, pf, fjoint, ws)
-    xdot = _jacobians(qdot_o, fjoint, ws)  # ẋ = J_x q̇_o
-    J, dJ = ws[17], ws[18]
-    psi = _surface(sp, ws[5], ws)
-    G, Hs = ws[25], ws[26]
-    Hx0 = Hs[0, 0] * xdot[0] + Hs[0, 1] * xdot[1] + Hs[0, 2] * xdot[2]
-    Hx1 = Hs[1, 0] * xdot[0] + Hs[1, 1] * xdot[1] + Hs[1, 2] * xdot[2]
-    Hx2 = Hs[2, 0] * xdot[0] + Hs[2, 1] * xdot[1] + Hs[2, 2] * xdot[2]
-    j = np.zeros(n)
-    jd = np.zeros(n)
+    T, kd, kf, beta, xi = P[0], P[1], P[2], P[3], P[4]
+    oL_, oLkd, okdL, oKR, oDKR = _Q_SURF + 6, _Q_SURF + 6 + n, _Q_SURF + 6 + 2 * n, _Q_SURF + 6 + 3 * n, _Q_SURF + 6 + 4 * n
+    _, _, _, _, ox, _, _, oH, oL, oJ, odJ, osc, ov = _lay(n)
+    iq, iqo, ia, iu, ij, ijd = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n, ov + 13 * n
+    iqr, iqdr, itau, iHj = ov + 14 * n, ov + 15 * n, ov + 16 * n, ov + 17 * n
     for i in range(n):
-        j[i] = G[0] * J[0, i] + G[1] * J[1, i] + G[2] * J[2, i]
-        jd[i] = (G[0] * dJ[0, i] + G[1] * dJ[1, i] + G[2] * dJ[2, i]) + (Hx0 * J[0, i] + Hx1 * J[1, i]
-                                                                        + Hx2 * J[2, i])
+        z = q[i] - qh[i]
+        qdh = vo[i] + P[oLkd + i] * z
+        qdo = vo[i] + kd * z
+        O[0, i] = z
+        O[1, i] = qdh
+        O[2, i] = qdo
+        W[iq + i] = q[i]
+        W[iqo + i] = qdo
+        W[ia + i] = qdot_d[i] - P[oL_ + i] * (qh[i] - q_d[i])
+        W[iu + i] = qddot_d[i] - P[oL_ + i] * (qdh - qdot_d[i])
+    _kinematics(C, n, W, iq)
+    xd0, xd1, xd2 = _jacobians(C, n, W, iqo)  # ẋ = J_x q̇_o
+    ig = osc + 18
+    psi = _psi(P, _Q_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
+    h = ig + 3
+    Hx0 = W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2
+    Hx1 = W[h + 3] * xd0 + W[h + 4] * xd1 + W[h + 5] * xd2
+    Hx2 = W[h + 6] * xd0 + W[h + 7] * xd1 + W[h + 8] * xd2
+    G0, G1, G2 = W[ig], W[ig + 1], W[ig + 2]
+    for i in range(n):
+        J0, J1, J2 = W[oJ + i], W[oJ + n + i], W[oJ + 2 * n + i]
+        W[ij + i] = G0 * J0 + G1 * J1 + G2 * J2
+        W[ijd + i] = (G0 * W[odJ + i] + G1 * W[odJ + n + i] + G2 * W[odJ + 2 * n + i]) + (Hx0 * J0 + Hx1 * J1
+                                                                                          + Hx2 * J2)
     jj = ja = jqo = ju = jda = jdj = 0.0
     for i in range(n):
-        jj += j[i] * j[i]
-        ja += j[i] * a[i]
-        jqo += j[i] * qdot_o[i]
-        ju += j[i] * u[i]
-        jda += jd[i] * a[i]
-        jdj += jd[i] * j[i]
+        j, jd = W[ij + i], W[ijd + i]
+        jj += j * j
+        ja += j * W[ia + i]
+        jqo += j * W[iqo + i]
+        ju += j * W[iu + i]
+        jda += jd * W[ia + i]
+        jdj += jd * j
     iA = 1.0 / jj
     dl0 = f_meas - lam_d
     Ae = iA * (xi * dF0 - beta * psi - ja)
     c2 = iA * (xi * dl0 - beta * jqo - ju - jda - 2.0 * jdj * Ae)
-    qdot_r = np.zeros(n)
-    qddot_r = np.zeros(n)
     for i in range(n):
-        qdot_r[i] = a[i] + Ae * j[i]
-        qddot_r[i] = u[i] + Ae * jd[i] + c2 * j[i]
-    tau = np.zeros(n)
-    _rnea(qdot_r, qddot_r, mass, armature, g, ws, tau)
+        W[iqr + i] = W[ia + i] + Ae * W[ij + i]
+        W[iqdr + i] = W[iu + i] + Ae * W[ijd + i] + c2 * W[ij + i]
+    _rnea(C, n, W, iqr, iqdr, itau, 1.0)
     fj = lam_d - kf * dF0
     for i in range(n):
-        tau[i] = tau[i] + DKR[i] * qdot_r[i] - KR[i] * qdot_o[i] - fj * j[i]
-    _mass_matrix(mass, armature, ws)
-    H, L, Hij = ws[13], ws[14], ws[22]
-    _cholesky(H, L)
-    _chol_solve(L, j, Hij)
-    vo_dot = np.zeros(n)
+        qr = W[iqr + i]
+        O[3, i] = qr
+        O[4, i] = W[iqdr + i]
+        O[5, i] = W[itau + i] + P[oDKR + i] * qr - P[oKR + i] * W[iqo + i] - fj * W[ij + i]
+    _mass_matrix(C, n, W)
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, ij, iHj)
     kk = dl0 + kf * dF0
     for i in range(n):
-        vo_dot[i] = qddot_r[i] + kdLam[i] * z[i] + kk * Hij[i]
-    return tau, qdot_r, qddot_r, vo_dot, dl0
+        vo_dot = W[iqdr + i] + P[okdL + i] * O[0, i] + kk * W[iHj + i]
+        O[6, i] = qh[i] + T * O[1, i]
+        O[7, i] = vo[i] + T * vo_dot
+    return dl0
 
 
 @njit
-def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, T, Lam, Lkd, kd, kdLam, KR, DKR, kf, beta,
-                     xi, sp, R0, p0, axis, mass, com, Ic, armature, g, Rf, pf, fjoint):
-    """One whole m = 1 sample of the paper's controller, (6)–(26), as ``HybridObserverController.update``.
-
-    Returns (z, q̇̂, q̇_o, q̇_r, q̈̂_r, τ, q̂ next, v_o next, Δλ): z = q − q̂ (6), q̇̂ = v_o + (Λ + k_d)z (25),
-    q̇_o = v_o + k_d z (16), a = q̇_d − Λ(q̂ − q_d), u = q̈_d − Λ(q̇̂ − q̇_d), then
-    :func:`observer_update_m1`, and explicit Euler over T of (25)–(26).
-    """
+def kinetic_energies(q, s, r, C, W):
+    """(½sᵀH(q)s, ½rᵀH(q)r), H with the armature: the two kinetic energies of the Lyapunov function (37)
+    of ``HybridObserverController.lyapunov`` in one call (Pinocchio's ``computeKineticEnergy`` twice)."""
     n = q.shape[0]
-    z = np.empty(n)
-    qdot_hat = np.empty(n)
-    qdot_o = np.empty(n)
-    a = np.empty(n)
-    u = np.empty(n)
+    oH, ov = _lay(n)[7], _lay(n)[12]
+    iq = ov + 8 * n
     for i in range(n):
-        z[i] = q[i] - qh[i]
-        qdot_hat[i] = vo[i] + Lkd[i] * z[i]
-        qdot_o[i] = vo[i] + kd * z[i]
-        a[i] = qdot_d[i] - Lam[i] * (qh[i] - q_d[i])
-        u[i] = qddot_d[i] - Lam[i] * (qdot_hat[i] - qdot_d[i])
-    tau, qdot_r, qddot_r, vo_dot, dl0 = observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR,
-                                                           kf, beta, xi, sp, R0, p0, axis, mass, com, Ic, armature,
-                                                           g, Rf, pf, fjoint)
-    qh_next = np.empty(n)
-    vo_next = np.empty(n)
+        W[iq + i] = q[i]
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    es = er = 0.0
     for i in range(n):
-        qh_next[i] = qh[i] + T * qdot_hat[i]
-        vo_next[i] = vo[i] + T * vo_dot[i]
-    return z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0
+        hs = hr = 0.0
+        for k in range(n):
+            h = W[oH + n * i + k]
+            hs += h * s[k]
+            hr += h * r[k]
+        es += s[i] * hs
+        er += r[i] * hr
+    return 0.5 * es, 0.5 * er

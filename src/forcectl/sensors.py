@@ -78,8 +78,11 @@ def delay_samples(delay: float, T: float) -> int:
     return d
 
 
-def _quantise(x: np.ndarray, resolution: np.ndarray) -> np.ndarray:
-    """ρ·round(x/ρ) where ρ > 0; x unchanged where ρ = 0."""
+def _quantise(x: np.ndarray, resolution: np.ndarray, every: bool = False) -> np.ndarray:
+    """ρ·round(x/ρ) where ρ > 0; x unchanged where ρ = 0 (``every``: the caller knows ρ > 0 everywhere,
+    the same operations without the mask)."""
+    if every:
+        return resolution * (np.asarray(x, dtype=float) / resolution).round()
     out = np.array(x, dtype=float)
     nz = resolution > 0
     if nz.any():
@@ -110,13 +113,14 @@ class EncoderModel:
         self.noise = _vector(noise, self.n, "encoder noise")
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._noisy = bool(np.any(self.noise > 0))
+        self._every = bool(np.all(self.resolution > 0))  # every joint quantised: no mask per sample
 
     def read(self, q: np.ndarray) -> np.ndarray:
         """The encoder reading of the true joint angles q (rad)."""
         x = np.asarray(q, dtype=float)
         if self._noisy:
             x = x + self.noise * self.rng.standard_normal(self.n)
-        return _quantise(x, self.resolution)
+        return _quantise(x, self.resolution, self._every)
 
     def describe(self) -> dict[str, Any]:
         return {"resolution": self.resolution.tolist(), "noise": self.noise.tolist()}
@@ -201,20 +205,28 @@ class ForceSensorModel:
         self._buffer: deque[np.ndarray] = deque(maxlen=self.delay + 1)
         self.last_force = np.zeros(3)
         self.last_tangential = np.zeros(3)
+        self._every = bool(self.resolution[0] > 0)
+        # a flat surface: ∇ψ is one constant row (m = 1): λ = −g·F/(g·g) with g·g computed once
+        G = surface.gradient(np.zeros(3)) if getattr(surface, "flat", False) else None
+        self._g = np.array(G[0], dtype=float) if G is not None and np.shape(G)[0] == 1 else None
+        self._gg = float(self._g @ self._g) if self._g is not None else 0.0
 
     def read_vector(self, force: np.ndarray) -> np.ndarray:
         """F_meas at this sample from the true force vector (N, world frame); advances the filter and delay."""
         y = np.asarray(force, dtype=float).reshape(3)
         if self.filter is not None:
             y = self.filter(y)
-        if not self._buffer:
-            self._buffer.extend([y.copy()] * (self.delay + 1))
+        if self.delay == 0:  # the buffer would hand back this sample's y
+            out = y + self.bias
         else:
-            self._buffer.append(y.copy())
-        out = self._buffer[0] + self.bias
+            if not self._buffer:
+                self._buffer.extend([y.copy()] * (self.delay + 1))
+            else:
+                self._buffer.append(y.copy())
+            out = self._buffer[0] + self.bias
         if self.noise > 0:
             out = out + self.noise * self.rng.standard_normal(3)
-        return _quantise(out, self.resolution)
+        return _quantise(out, self.resolution, self._every)
 
     def normal_components(self, F: np.ndarray, x: np.ndarray) -> np.ndarray:
         """λ = −(GGᵀ)⁻¹G F with G = ∇ψ(x)ᵀ: the push along the surface normal(s)."""
@@ -227,6 +239,12 @@ class ForceSensorModel:
     def read(self, force: np.ndarray, x: np.ndarray) -> np.ndarray:
         """λ_meas (m) for the controller; keeps F_meas and its tangential part as attributes."""
         F = self.read_vector(force)
+        g = self._g
+        if g is not None:  # flat, m = 1: the same operations with ∇ψ and g·g computed once
+            lam = np.array([-(g @ F) / self._gg])
+            self.last_force = F
+            self.last_tangential = F + g * lam[0]
+            return lam
         lam = self.normal_components(F, x)
         G = self.surface.gradient(x)
         self.last_force = F

@@ -153,8 +153,10 @@ class HybridObserverController:
         #: the compiled m = 1 update of :mod:`forcectl.compiled` (None: the Pinocchio path); set
         #: ``compiled = False`` to force the Pinocchio path
         chain = _compiled.chain_params(robot)
-        self._kchain = chain.args() if chain is not None else ()
-        self._kstep = _compiled.observer_step_m1
+        self._kC = chain.packed() if chain is not None else None  # the chain, one flat array
+        self._kW = _compiled.workspace(self.n) if chain is not None else None  # preallocated, reused
+        self._kstep, self._kinetic = _compiled.observer_step_m1, _compiled.kinetic_energies
+        self._kP: np.ndarray | None = None  # the gains and the surface packed (built at the first update)
         self.compiled = chain is not None
         # logged quantities of the last update
         self.q_hat = self._qhat.copy()
@@ -173,6 +175,7 @@ class HybridObserverController:
         self.constraint = constraint
         self.m = 0 if constraint is None else constraint.m
         self._flat = False
+        self._kP = None  # repacked for the compiled update
         self._ksp = None
         if constraint is not None:
             if constraint.robot is not self.robot:
@@ -194,6 +197,7 @@ class HybridObserverController:
     def _cache_gains(self) -> None:
         """Constants of the law derived from the gains (recomputed when the gains change)."""
         g = self.gains
+        self._kP = None  # repacked for the compiled update
         self._Lam = g.Lambda
         self._kd = g.k_d
         self._Lkd = g.Lambda + g.k_d  # Λ + k_d I (25)
@@ -331,24 +335,30 @@ class HybridObserverController:
 
     def _update_compiled(self, t: float, q: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
         """The m = 1 sample of :meth:`update` in compiled code (:func:`forcectl.compiled.observer_step_m1`):
-        the same operations as the fast branch, in the same order, and the same explicit Euler step."""
-        g = self.gains
+        the same operations as the fast branch, in the same order, and the same explicit Euler step.
+        One kernel call with 13 arguments (the robot, the gains and the workspace are one array each);
+        its 8 result rows land in one fresh array (rows are this sample's logged vectors)."""
+        P = self._kP
+        if P is None:
+            from .. import compiled as _compiled
+
+            g = self.gains
+            P = self._kP = _compiled.observer_params(self.T, self._kd, g.k_f, g.beta, self._xi0, self._ksp, self._Lam,
+                                                     self._Lkd, self._kdLam, self._KR, self._DKR)
         q_d, qdot_d, qddot_d = self.joint_reference(t)
         lam_d = self.force_reference(t)
         dF = self._dF
-        dF0 = float(dF[0])
-        qh = self._qhat
-        z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0 = self._kstep(
-            q, qh, self._vo, q_d, qdot_d, qddot_d, float(force_measured[0]), float(lam_d[0]), dF0, self.T,
-            self._Lam, self._Lkd, self._kd, self._kdLam, self._KR, self._DKR, g.k_f, g.beta, self._xi0, self._ksp,
-            *self._kchain)
+        dF0 = dF[0]
+        O = np.empty((8, self.n))
+        dl0 = self._kstep(q, self._qhat, self._vo, q_d, qdot_d, qddot_d, force_measured[0], lam_d[0], dF0, P,
+                          self._kC, self._kW, O)
         self.delta_F = dF
         self._dF = np.array((dF0 + self.T * dl0,))  # ΔF ← ΔF + TΔλ (11)
         self.lambda_d = lam_d
-        self.q_hat, self.z, self.qdot_hat, self.qdot_o = qh, z, qdot_hat, qdot_o
-        self.qdot_r, self.qddot_r_hat, self.delta_lambda, self.tau = qdot_r, qddot_r, np.array((dl0,)), tau
-        self._qhat, self._vo = qh_next, vo_next
-        return tau
+        self.q_hat = self._qhat
+        self.z, self.qdot_hat, self.qdot_o, self.qdot_r, self.qddot_r_hat, self.tau, self._qhat, self._vo = O
+        self.delta_lambda = np.array((dl0,))
+        return self.tau
 
     def signals(self) -> dict[str, np.ndarray]:
         """Quantities of the last update, in the paper's names."""
@@ -383,13 +393,18 @@ class HybridObserverController:
         """V(x) of (37) and ‖x‖ of (32) at the last sample, with the plant's true q̇ (analysis only).
 
         s = q̇ − q̇_r, r = q̇ − q̇_o (= ż + Λz, eq. 18), x = (s, r, ΔF).
-        ½sᵀH(q)s and ½rᵀH(q)r are kinetic energies (armature included), one Pinocchio call each.
+        ½sᵀH(q)s and ½rᵀH(q)r are kinetic energies (armature included), one Pinocchio call each (on
+        the compiled path one kernel call for both).
         """
         s = qdot_true - self.qdot_r
         r = qdot_true - self.qdot_o
-        model, data = self._model, self._data
         dF = self.delta_F
-        V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
-             + 0.5 * dF.dot(self.gains.xi * dF))
+        if self.compiled:  # both energies in one compiled call (forcectl.compiled.kinetic_energies)
+            Es, Er = self._kinetic(q, s, r, self._kC, self._kW)
+            V = Es + Er + 0.5 * dF.dot(self.gains.xi * dF)
+        else:
+            model, data = self._model, self._data
+            V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
+                 + 0.5 * dF.dot(self.gains.xi * dF))
         nx = math.sqrt(s.dot(s) + r.dot(r) + dF.dot(dF))
         return float(V), nx

@@ -114,15 +114,17 @@ class RigidContactPlant:
         self._phi = np.zeros(self.m)
         self._x = np.zeros(3)
         self._last_dt, self._last_n = -1.0, 0  # substeps of the last hold interval
-        self._kargs: tuple | None = None  # the compiled kernels' arguments (None: the Pinocchio path)
+        # the compiled kernels' arguments (None: the Pinocchio path): the packed parameters, the packed
+        # chain and a preallocated workspace, one flat array each
+        self._kargs: tuple | None = None
         if compiled is not False and self.m == 1:
             from .. import compiled as _c
 
             chain, sp = _c.chain_params(robot), _c.surface_params(surf)
             if chain is not None and sp is not None:
-                Fc = self._Fc if self._Fc is not None else np.zeros(0)
-                self._kargs = (self._D, Fc, self._veps, self.alpha, sp, *chain.args())
-                self._rk4, self._kaccel = _c.plant_rk4, _c.plant_accel
+                self._kargs = (_c.plant_params(self.h, self._veps, self.alpha, sp, self._D, self._Fc),
+                               chain.packed(), _c.workspace(self.n))
+                self._rk4 = _c.plant_rk4
         self._evaluate()
 
     # ------------------------------------------------------------------ dynamics
@@ -174,9 +176,12 @@ class RigidContactPlant:
             self._last_dt, self._last_n = dt, nsteps
         self.tau = tau = np.array(tau, dtype=float)
         if self._kargs is not None:  # the same RK4 in compiled code (forcectl.compiled.plant_rk4)
-            self.q, self.qdot = self._rk4(self.q, self.qdot, tau, nsteps, self.h, *self._kargs)
+            n = self.n
+            O = np.empty(2 * n + 8)  # q, q̇, λ, x, ψ, ∇ψ after the steps
+            self._rk4(self.q, self.qdot, tau, nsteps, *self._kargs, O)
+            self.q, self.qdot = O[:n], O[n:2 * n]
             self.t += nsteps * self.h
-            self._evaluate()
+            self._evaluate(O)
             return
         h = self.h
         h2, hh = self._h2_n, self._h_n  # h/2 and h as n-vectors (cheaper products than floats)
@@ -200,26 +205,32 @@ class RigidContactPlant:
         self.t += nsteps * h
         self._evaluate()
 
-    def _evaluate(self) -> None:
+    def _evaluate(self, O: np.ndarray | None = None) -> None:
         """λ, φ, x at the current state with the held torque; logs separation events.
 
         Only here (once per :meth:`step`, not at every RK4 stage) are λ, φ, x and the truth stored.
+        ``O``: what :func:`forcectl.compiled.plant_rk4` computed at the new state (compiled path).
         """
         if self._kargs is not None:
-            _, lam, x = self._kaccel(self.q, self.qdot, self.tau, *self._kargs)
-            self.lam = np.array((lam,))
-            self._x = x
+            n = self.n
+            if O is None:  # zero steps: the evaluation alone
+                O = np.empty(2 * n + 8)
+                self._rk4(self.q, self.qdot, self.tau, 0, *self._kargs, O)
+            self.lam = lam = O[2 * n:2 * n + 1]
+            self._x = x = O[2 * n + 1:2 * n + 4]
+            self._phi = O[2 * n + 4:2 * n + 5]
+            # contact force the robot exerts on the surface: it pushes against +∇ψ (m = 1: −∇ψ λ)
+            force = -(O[2 * n + 5:] * lam[0])
+            neg = bool(lam[0] < 0.0)
         else:
             self._accel(self.q, self.qdot, self.tau)
             data = self._d
             self.lam = np.array(data.lambda_c, dtype=float)  # a copy: data.lambda_c is Pinocchio's buffer
             self._x = x = pin.updateFramePlacement(self._m, data, self._fid).translation.copy()
-        self._phi = self._surf.value(x)
-        G = self._surf.gradient(x)
-        # contact force the robot exerts on the surface: it pushes against +∇ψ
-        self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x,
-                                 force=-(G.T @ self.lam))
-        neg = bool(np.logical_or.reduce(self.lam < 0.0))  # the ufunc itself: no Python-level wrapper
+            self._phi = self._surf.value(x)
+            force = -(self._surf.gradient(x).T @ self.lam)
+            neg = bool(np.logical_or.reduce(self.lam < 0.0))  # the ufunc itself: no Python-level wrapper
+        self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x, force=force)
         if neg and not self._separating:
             self.events.append(PlantEvent(self.t, "lambda_negative",
                                           f"λ = {np.round(self.lam, 4).tolist()} N < 0: a real contact would separate"))
