@@ -33,6 +33,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import record_calls  # noqa: E402
+
 UPDATE_TARGET_US = 50.0
 REPRODUCE_TARGET_S = 4.0
 
@@ -52,29 +55,8 @@ def bench_hot_paths(samples: int) -> dict[str, Any]:
     sc = load_scenario("a465-paper", [f"timing.t_end={t_end!r}"])
     exp = build(sc)  # precomputes (and caches) the joint reference at every sample
     ctrl, plant = exp.controller, exp.plant
-    update, step = ctrl.update, plant.step
-    upd_ns: list[int] = []
-    step_ns: list[int] = []
-    clock = time.perf_counter_ns
-
-    def timed_update(t, q, f):
-        t0 = clock()
-        tau = update(t, q, f)
-        upd_ns.append(clock() - t0)
-        return tau
-
-    tclock = time.thread_time_ns
-    step_cpu_ns: list[int] = []
-
-    def timed_step(tau, dt):
-        c0 = tclock()
-        t0 = clock()
-        step(tau, dt)
-        step_ns.append(clock() - t0)
-        step_cpu_ns.append(tclock() - c0)
-
-    ctrl.update = timed_update  # instance attributes shadow the methods for this run only
-    plant.step = timed_step
+    (upd_ns,) = record_calls(ctrl, "update")  # instance attributes shadow the methods for this run only
+    step_ns, step_cpu_ns = record_calls(plant, "step", time.perf_counter_ns, time.thread_time_ns)
     exp.simulate()
     upd_us = sorted(x / 1e3 for x in upd_ns)
     step_s = sum(step_ns) / 1e9

@@ -28,6 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import record_calls  # noqa: E402
+
 SPHERE = "surface={type: sphere, center: [0.826, 0.0, 0.535], radius: 0.206155281280883, outside: true}"
 
 
@@ -72,18 +75,7 @@ def bench_update(samples: int = 2000) -> dict:
     out = {}
     for compiled in (False, True):
         e = _exp("plane", 15.0 + samples * 0.007, compiled)
-        ctrl = e.controller
-        upd = ctrl.update
-        ns: list[int] = []
-        clock = time.perf_counter_ns
-
-        def timed(t, q, f):
-            t0 = clock()
-            tau = upd(t, q, f)
-            ns.append(clock() - t0)
-            return tau
-
-        ctrl.update = timed
+        (ns,) = record_calls(e.controller, "update")  # wall time per call: the median skips preempted calls
         e.simulate()
         out["compiled" if compiled else "python"] = statistics.median(ns[1:]) / 1e3
     out["speedup"] = out["python"] / out["compiled"]

@@ -320,11 +320,20 @@ class JointReference:
         return s[:3]
 
     def precompute(self, times: np.ndarray) -> None:
-        """Solve the IK at every time in ``times`` now (raises on the first unreachable point)."""
+        """Solve the IK at every time in ``times`` now (raises on the first unreachable point).
+
+        A reference of the same content solved before in this process is reused (:mod:`forcectl.refcache`).
+        """
+        from . import refcache
+
+        key = refcache.fingerprint(self, times)
+        if refcache.restore(self, key):
+            return
         for t in times:
             t = float(t)
             if t not in self._cache:
                 self._cache[t] = self._solve(t)
+        refcache.store(self, key)
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q_d, q̇_d, q̈_d) at time t."""

@@ -68,6 +68,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         from .study_figures import save_study_figures
 
         written += save_study_figures(res, out, scheduler=None)
+    if args.report:
+        from .report import report_after
+
+        written.append(report_after(out, quiet=True))
     print("written: " + ", ".join(str(p) for p in written) + f", {out / 'scenarios'}/<key>.yaml")
     return 0
 
@@ -92,4 +96,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sp.add_argument("--timeseries", action="store_true", help="keep every run's time series (timeseries/<key>.parquet)")
     sp.add_argument("--no-figures", action="store_true", dest="no_figures", help="do not draw the study figures")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    sp.add_argument("--report", action="store_true",
+                    help="also write <out>/report.html, the study's HTML report (forcectl report)")
     sp.set_defaults(func=_cmd_sweep)

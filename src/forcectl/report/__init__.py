@@ -12,7 +12,9 @@ plots, the data and the page's own script. It holds
   (contact, switch to force control, actuator saturation, divergence or interruption);
 * the metrics table, the status and the resolved scenario;
 * for a comparison folder (``forcectl compare``): one robot per controller on the same time line
-  (colours as in the plots), the controllers' signals overlaid and the compare table.
+  (colours as in the plots), the controllers' signals overlaid and the compare table;
+* for a study folder (``forcectl sweep``): the study's figures, counts, metrics over the runs and
+  the worst runs (:mod:`forcectl.report.study`).
 
 Display data are decimated (at most ``max_frames`` 3D frames, ~1500 points per plotted trace,
 keeping every bucket's min and max); the metrics shown are those of ``metrics.json``, computed from
@@ -446,12 +448,17 @@ def _num(s: Any) -> Any:
 
 
 def report(path: str | Path, out: str | Path | None = None) -> Path:
-    """The report of a run folder or of a compare folder (``compare.csv`` present)."""
+    """The report of a run folder, a compare folder (``compare.csv`` present) or a study folder
+    (``runs.parquet`` present: :func:`forcectl.report.study.write_study_report`)."""
+    from .study import is_study_folder, write_study_report
+
     p = Path(path)
     if not p.is_dir():
         raise ReportError(f"{p}: no such folder")
     if (p / "compare.csv").is_file():
         return write_compare_report(p, out)
+    if is_study_folder(p):
+        return write_study_report(p, out)
     return write_report(p, out)
 
 
@@ -463,8 +470,9 @@ def register(subparsers) -> None:
                     "interactive plots of the paper's figures and the Lyapunov function with a time cursor, events, "
                     "the metrics and the resolved scenario. A compare folder (compare.csv) gets the controllers "
                     "overlaid. Opens from disk; needs no network or server.")
-    sp.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (timeseries.csv, metrics.json, scenario.yaml) "
-                                                        "or a compare folder (compare.csv)")
+    sp.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (timeseries.csv, metrics.json, scenario.yaml), "
+                                                        "a compare folder (compare.csv) or a study folder of "
+                                                        "`forcectl sweep` (runs.parquet: the study's figures)")
     sp.add_argument("--out", help="output file (default RUN_DIR/report.html)")
     sp.set_defaults(func=_cmd_report)
 
