@@ -224,47 +224,80 @@ def _dask_cli() -> str:
     return str(exe)
 
 
+class _Cluster:
+    """A real Dask scheduler and worker processes on localhost (``dask scheduler``, ``dask worker``),
+    each in its own process group; :meth:`stop` ends them all."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.dask = _dask_cli()
+        self.tmp = tmp_path
+        self.sched_file = tmp_path / "scheduler.json"
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1", DASK_DISTRIBUTED__WORKER__DAEMON="False")
+        self.procs: list[subprocess.Popen] = []
+        self.log = open(tmp_path / "cluster.log", "a")
+        self.scheduler: subprocess.Popen | None = None
+        self.workers: list[subprocess.Popen] = []
+
+    def _start(self, args: list[str]) -> subprocess.Popen:
+        p = subprocess.Popen([self.dask, *args], stdout=self.log, stderr=subprocess.STDOUT, env=self.env,
+                             start_new_session=True, cwd=self.tmp)
+        self.procs.append(p)
+        return p
+
+    def start(self, n_workers: int = 2) -> str:
+        """Start a scheduler (writing the scheduler file) and ``n_workers`` workers; its address."""
+        import distributed
+
+        self.sched_file.unlink(missing_ok=True)
+        self.scheduler = self._start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                                      "--scheduler-file", str(self.sched_file)])
+        deadline = time.time() + 60
+        while not self.sched_file.exists():
+            assert time.time() < deadline, "the scheduler did not start"
+            time.sleep(0.1)
+        self.workers = [self._start(["worker", "--scheduler-file", str(self.sched_file), "--nthreads", "1",
+                                     "--no-nanny", "--no-dashboard", "--name", f"w{len(self.procs)}-{i}"])
+                        for i in range(n_workers)]
+        with distributed.Client(scheduler_file=str(self.sched_file), timeout="60s") as c:
+            c.wait_for_workers(n_workers, timeout=90)
+            return c.scheduler.address
+
+    def kill(self, p: subprocess.Popen) -> None:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(10)
+
+    def stop(self) -> None:
+        for p in self.procs[::-1]:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+        self.log.close()
+
+
 def test_real_cluster_survives_a_killed_worker(tmp_path):
     """A real scheduler and two worker processes on localhost (``dask scheduler``, ``dask worker``);
     the study goes through ``--scheduler``; one worker is killed (SIGKILL) after the first result;
     the study completes, and its table equals the in-process one (run order, every number)."""
-    import distributed
-
-    dask = _dask_cli()
-    sched_file = tmp_path / "scheduler.json"
-    env = dict(os.environ, PYTHONUNBUFFERED="1", DASK_DISTRIBUTED__WORKER__DAEMON="False")
-    procs = []
-    log = open(tmp_path / "cluster.log", "w")
-
-    def start(args):
-        p = subprocess.Popen([dask, *args], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                             cwd=tmp_path)
-        procs.append(p)
-        return p
-
+    cluster = _Cluster(tmp_path)
     try:
-        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)])
-        deadline = time.time() + 60
-        while not sched_file.exists():
-            assert time.time() < deadline, "the scheduler did not start"
-            time.sleep(0.1)
-        workers = [start(["worker", "--scheduler-file", str(sched_file), "--nthreads", "1", "--no-nanny",
-                          "--no-dashboard", "--name", f"w{i}"]) for i in range(2)]
-        with distributed.Client(scheduler_file=str(sched_file), timeout="60s") as c:
-            c.wait_for_workers(2, timeout=90)
-            address = c.scheduler.address
+        address = cluster.start(2)
         study = _study(tmp_path, samples=5)  # 10 runs
         killed = []
 
         def kill_one(row):
             if not killed:
-                os.killpg(workers[0].pid, signal.SIGKILL)
+                os.killpg(cluster.workers[0].pid, signal.SIGKILL)
                 killed.append(row["key"])
 
         from forcectl.cli import main  # the CLI path: --scheduler ADDRESS
         st = load_study(study)
         res = run_study(st, out=tmp_path / "cluster", scheduler=address, progress=False, on_result=kill_one)
-        assert killed and workers[0].wait(10) is not None
+        assert killed and cluster.workers[0].wait(10) is not None
         assert res.computed == 10 and set(res.table["status"]) == {"ok"}
         assert "Dask scheduler" in res.engine
         # the same command through the CLI on the same cluster: nothing left to compute
@@ -272,14 +305,57 @@ def test_real_cluster_survives_a_killed_worker(tmp_path):
                      "--no-figures"]) == 0
         assert json.loads((tmp_path / "cluster" / "study.json").read_text())["computed_this_session"] == 0
     finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-        log.close()
+        cluster.stop()
     local = run_study(load_study(study), out=tmp_path / "local", workers=1, progress=False)
     _same_table(read_table(tmp_path / "cluster"), local.table)
+
+
+def test_a_killed_scheduler_then_the_same_command_again(tmp_path):
+    """``forcectl sweep STUDY --scheduler FILE`` on a real cluster; the scheduler itself is killed
+    (SIGKILL) after the second finished run: the command stops with exit status 1 and a message,
+    writes no failed row for the runs it lost (they are pending in the table, study.json says
+    interrupted and why). The same command again, once a scheduler is up under the same scheduler
+    file, computes exactly the pending runs (the finished ones untouched: same file, same session)
+    and the table equals an in-process run of the study."""
+    cluster = _Cluster(tmp_path)
+    study = _study(tmp_path, samples=6, name="sk")  # 12 runs
+    study.write_text(study.read_text().replace("15.14", "15.5"))  # 72 samples each: a study still running
+    out = tmp_path / "sk"
+    cmd = [sys.executable, "-m", "forcectl", "sweep", str(study), "--out", str(out), "--scheduler",
+           str(cluster.sched_file), "-q", "--no-figures"]
+    try:
+        cluster.start(2)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 600
+        while len(list((out / "parts").glob("*.parquet"))) < 2:
+            assert proc.poll() is None, "the study ended before the scheduler could be killed"
+            assert time.time() < deadline
+            time.sleep(0.02)
+        cluster.kill(cluster.scheduler)
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 1, err
+        assert "lost the Dask scheduler" in err and "run the same command again" in err
+        before = _read_parts(out)
+        assert 2 <= len(before) < 12
+        assert {r["status"] for r in before.values()} == {"ok"}  # nothing lost was written as failed
+        df = read_table(out)
+        assert len(df) == 12 and (df["status"] == "pending").sum() == 12 - len(before)
+        doc = json.loads((out / "study.json").read_text())
+        assert doc["status"] == "interrupted" and "lost the Dask scheduler" in doc["reason"]
+        mtimes = {k: (out / "parts" / f"{k}.parquet").stat().st_mtime_ns for k in before}
+        for w in cluster.workers:
+            cluster.kill(w)
+        cluster.start(2)  # a new scheduler (another port) under the same scheduler file
+        again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert again.returncode == 0, again.stderr
+    finally:
+        cluster.stop()
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["status"] == "complete" and doc["computed_this_session"] == 12 - len(before)
+    assert doc["kept_from_before"] == len(before)
+    assert {k: (out / "parts" / f"{k}.parquet").stat().st_mtime_ns for k in before} == mtimes
+    df = read_table(out)
+    sessions = dict(zip(df["key"], df["computed_in"]))
+    assert all(sessions[k] == before[k]["computed_in"] for k in before)
+    local = run_study(load_study(study), out=tmp_path / "local", workers=1, progress=False)
+    _same_table(df, local.table)

@@ -8,7 +8,9 @@ it connects to an existing cluster instead. ``workers=1`` without a scheduler ru
 this process, one after another (no cluster: debugging, tiny jobs, tests of the pipeline itself).
 
 Fault tolerance is Dask's: a task whose worker dies is rescheduled on another worker (up to
-``distributed.scheduler.allowed-failures`` times, then reported here as failed). Results are
+``distributed.scheduler.allowed-failures`` times, then reported here as failed). A lost scheduler
+is not a task failure: :meth:`Engine.as_completed` raises :class:`SchedulerLost` (what finished
+has been delivered; the caller keeps it and can run the rest again). Results are
 delivered as they complete (:meth:`Engine.as_completed`); callers that need task order sort by the
 task index they get back, so the outcome does not depend on the number of workers.
 """
@@ -21,9 +23,31 @@ import sys
 import time
 from typing import Any, Callable, Iterator, Sequence
 
-from .errors import DependencyError
+from .errors import DependencyError, ForcectlError
 
-__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address"]
+__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address", "SchedulerLost"]
+
+
+class SchedulerLost(ForcectlError):
+    """The client lost its Dask scheduler (killed, crashed, unreachable) before every task finished.
+
+    The tasks that had not finished are not failures of their own: a study keeps what finished and
+    runs the rest when the same command is given again.
+    """
+
+
+def _lost(exc: BaseException, client: Any) -> bool:
+    """True when a task's error means the scheduler went away, not that the task failed."""
+    import asyncio
+    import concurrent.futures
+
+    try:
+        from distributed.comm.core import CommClosedError
+    except ImportError:  # pragma: no cover
+        CommClosedError = OSError  # noqa: N806
+    if isinstance(exc, (concurrent.futures.CancelledError, asyncio.CancelledError, CommClosedError)):
+        return True
+    return getattr(client, "status", "running") not in ("running", "connecting", "newly-created")
 
 
 def scheduler_address(scheduler: str | None) -> str | None:
@@ -124,13 +148,19 @@ class Engine:
                     res = fut.result()
                     err = None
                 except Exception as exc:
+                    if _lost(exc, self.client):
+                        raise SchedulerLost(f"lost the Dask scheduler {self.address or '(local cluster)'} "
+                                            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
                     res, err = None, exc
                 fut.release()
                 yield i, res, err
         finally:
             pending = [f for f in futures if not f.done()]
             if pending:
-                self.client.cancel(pending)
+                try:
+                    self.client.cancel(pending)
+                except Exception:  # the scheduler is gone: nothing to cancel there
+                    pass
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], *, scheduler: str | None = None,

@@ -226,7 +226,7 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     StudyInterrupted
         On Ctrl-C, after writing the table (unfinished runs ``pending``) and ``study.json``.
     """
-    from .engine import Engine, Progress
+    from .engine import Engine, Progress, SchedulerLost
 
     folder = Path(out) if out is not None else Path("runs") / study.name
     (folder / "parts").mkdir(parents=True, exist_ok=True)
@@ -255,6 +255,7 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     prog = Progress(n_keys, label=f"sweep {study.name}", skipped=kept, enabled=progress)
     t0 = time.perf_counter()
     interrupted = False
+    lost: Exception | None = None
     engine_desc = "nothing to run"
     computed = 0
     if todo:
@@ -287,6 +288,9 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
                     it.close()
         except KeyboardInterrupt:
             interrupted = True
+        except SchedulerLost as exc:  # not the runs' fault: they stay pending and the same command runs them
+            interrupted = True
+            lost = exc
     prog.close()
     wall = time.perf_counter() - t0
     parts = _read_parts(folder)
@@ -298,7 +302,13 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     doc = {"study": study.name, "status": "interrupted" if interrupted else "complete", "runs": len(study.runs),
            "counts": counts, "computed_this_session": computed, "kept_from_before": kept, "session": session,
            "wall_s": wall, "engine": engine_desc}
+    if lost is not None:
+        doc["reason"] = str(lost)
     (folder / "study.json").write_text(json.dumps(doc, indent=2))
+    if lost is not None:
+        done = len(study.runs) - counts["pending"]
+        raise SchedulerLost(f"{lost}: {done} of {len(study.runs)} runs finished and kept in {folder}; "
+                            f"run the same command again (with a scheduler that is up) to continue")
     if interrupted:
         raise StudyInterrupted(len(study.runs) - counts["pending"], len(study.runs), folder)
     return StudyResult(study=study, folder=folder, table=table, computed=computed, kept=kept, wall_s=wall,

@@ -5,7 +5,8 @@
     forcectl sweep --list
 
 Exit status: 0 when every run finished (diverged and failed runs are results, counted in the
-summary), 2 on bad input, 130 when interrupted (what finished is kept; the same command resumes).
+summary), 2 on bad input, 130 when interrupted, 1 when the Dask scheduler was lost (in both cases
+what finished is kept, the rest is pending, and the same command resumes).
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ def _summary(res) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .engine import SchedulerLost
     from .errors import StudyInterrupted
     from .study import builtin_studies, load_study
     from .sweep import run_study
@@ -62,6 +64,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except StudyInterrupted as exc:
         print(f"\n{exc}", file=sys.stderr)
         return 130
+    except SchedulerLost as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 1
     print(_summary(res))
     written = [out / "runs.parquet"]
     if not args.no_figures and len(res.table):
