@@ -1,6 +1,6 @@
 """Speed of the simulation core and of a study (issue 10, part 5). A script, not a test.
 
-    python benchmarks/speed.py [--seconds 5] [--repeat 3] [--study-runs 8] [--json FILE]
+    python benchmarks/speed.py [--seconds 5] [--repeat 3] [--study-runs 40] [--json FILE]
 
 Everything is measured in this one run, as ratios, because the machine may be shared (wall times
 then include waiting for a core; CPU times of this thread are printed beside them):
@@ -12,9 +12,10 @@ then include waiting for a core; CPU times of this thread are printed beside the
 (b) the controller update (``HybridObserverController.update``): median per call on both paths;
 (c) unchanged results: the whole 40 s reference run both ways, the largest difference of every
     logged signal relative to its column's scale;
-(d) a 1000-run study of 40 s A465 runs (``a465-robustness``: rigid wall, sensors, random model
-    error) on the local cores: ``--study-runs`` runs of it through the Dask engine on a local
-    cluster of 2 workers; the time per run (the cluster's start excluded, stated) extrapolated to 1000.
+(d) the 1000-run study of 40 s A465 runs (``a465-robustness``: rigid wall, sensors, random model
+    error) on 2 local cores: ``forcectl sweep`` itself on a local Dask cluster of 2 workers, the
+    whole command timed (cluster start, table and all), with ``--study-runs 1000`` the shipped study,
+    fewer runs (``--set samples=N``) extrapolated.
 """
 from __future__ import annotations
 
@@ -72,13 +73,19 @@ def bench_loop(seconds: float, repeat: int) -> dict:
 
 
 def bench_update(samples: int = 2000) -> dict:
-    out = {}
+    """Median per call of ``HybridObserverController.update`` in a running loop, both paths: wall
+    time (``perf_counter_ns``) and, in a second run, this thread's CPU time (``thread_time_ns``: not
+    inflated by waiting for a core on a shared machine)."""
+    out: dict = {}
     for compiled in (False, True):
-        e = _exp("plane", 15.0 + samples * 0.007, compiled)
-        (ns,) = record_calls(e.controller, "update")  # wall time per call: the median skips preempted calls
-        e.simulate()
-        out["compiled" if compiled else "python"] = statistics.median(ns[1:]) / 1e3
+        name = "compiled" if compiled else "python"
+        for clock, label in ((time.perf_counter_ns, ""), (time.thread_time_ns, "_cpu")):
+            e = _exp("plane", 15.0 + samples * 0.007, compiled)
+            (ns,) = record_calls(e.controller, "update", clock)
+            e.simulate()
+            out[name + label] = statistics.median(ns[1:]) / 1e3
     out["speedup"] = out["python"] / out["compiled"]
+    out["speedup_cpu"] = out["python_cpu"] / out["compiled_cpu"]
     return out
 
 
@@ -96,36 +103,39 @@ def bench_unchanged() -> dict:
     return {"samples": len(a.t), "max_rel": rel, "phi_abs": float(np.max(np.abs(a["phi"] - b["phi"])))}
 
 
-def bench_study(runs: int) -> dict:
+def bench_study(runs: int, workers: int = 2) -> dict:
+    """``forcectl sweep a465-robustness`` (``--set samples=RUNS`` below 1000) on a local cluster of
+    ``workers`` processes, as a user runs it: wall time of the whole command (cluster start and the
+    table included) and the CPU time of it and all its worker processes."""
+    import resource
+    import subprocess
     import tempfile
 
-    from forcectl.engine import Engine
-    from forcectl.study import load_study
-    from forcectl.sweep import run_one
+    import pandas as pd
 
-    st = load_study("a465-robustness")
-    tasks = [{"key": r.key, "scenario": r.scenario, "timeseries": False} for r in st.runs[:runs]]
-    t0 = time.perf_counter()
-    with Engine(None, 2) as eng:
-        started = time.perf_counter()
-        list(eng.as_completed(run_one, tasks[:2]))  # warm the workers (kernels loaded from the cache)
-        t1 = time.perf_counter()
-        res = list(eng.as_completed(run_one, tasks[2:]))
-        t2 = time.perf_counter()
-    n = len(tasks) - 2
-    per_run = (t2 - t1) / n
-    statuses = [r[1]["status"] for r in res]
-    return {"cluster_start_s": started - t0, "warm_s": t1 - started, "runs_timed": n, "wall_s": t2 - t1,
-            "wall_per_run_s": per_run, "run_wall_s_median": statistics.median(r[1]["wall_s"] for r in res),
-            "extrapolated_1000_runs_min": 1000 * per_run / 60.0, "statuses": statuses}
+    with tempfile.TemporaryDirectory() as d:
+        cmd = [sys.executable, "-m", "forcectl", "sweep", "a465-robustness", "--out", d, "--workers", str(workers),
+               "-q", "--no-figures"] + ([] if runs >= 1000 else ["--set", f"samples={runs}"])
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        doc = json.loads((Path(d) / "study.json").read_text())
+        df = pd.read_parquet(Path(d) / "runs.parquet")
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    n = len(df)
+    return {"runs": n, "workers": workers, "wall_s": wall, "cpu_s": cpu, "cpu_per_run_s": cpu / n,
+            "study_wall_s": doc["wall_s"], "run_wall_s_median": float(df["wall_s"].median()),
+            "extrapolated_1000_runs_min": 1000 * wall / n / 60.0, "counts": doc["counts"]}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per loop run (default 5)")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--study-runs", type=int, default=8, dest="study_runs",
-                    help="a465-robustness runs timed for (d) (default 8; 2 more warm the workers)")
+    ap.add_argument("--study-runs", type=int, default=40, dest="study_runs",
+                    help="a465-robustness runs for (d) (default 40; 1000: the whole study as shipped)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     from forcectl import compiled
@@ -147,8 +157,9 @@ def main(argv: list[str] | None = None) -> int:
               f"speed-up {r['speedup_wall']:.2f}x wall, {r['speedup_cpu']:.2f}x CPU   (target >= {target:g}x)")
     up = bench_update()
     out["update_us"] = up
-    print(f"(b) controller update, median: pure Python {up['python']:.1f} us, compiled {up['compiled']:.1f} us "
-          f"({up['speedup']:.2f}x; target <= 20 us)")
+    print(f"(b) controller update, median per call: pure Python {up['python']:.1f} us wall ({up['python_cpu']:.1f} us CPU), "
+          f"compiled {up['compiled']:.1f} us wall ({up['compiled_cpu']:.1f} us CPU); {up['speedup']:.2f}x wall, "
+          f"{up['speedup_cpu']:.2f}x CPU (target <= 20 us)")
     un = bench_unchanged()
     out["unchanged"] = un
     worst = max(v for k, v in un["max_rel"].items() if k not in ("phi", "F_t"))
@@ -156,10 +167,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{worst:.2e} (target <= 1e-9); drift phi {un['phi_abs']:.1e} m absolute")
     st = bench_study(args.study_runs)
     out["study"] = st
-    print(f"(d) a465-robustness (40 s runs) on a local Dask cluster of 2 workers: {st['runs_timed']} runs in "
-          f"{st['wall_s']:.1f} s wall = {st['wall_per_run_s']:.2f} s per run (median run {st['run_wall_s_median']:.2f} s "
-          f"on its worker); 1000 runs extrapolated: {st['extrapolated_1000_runs_min']:.1f} min (target <= 10 min), "
-          f"plus {st['cluster_start_s']:.1f} s to start the cluster; statuses {sorted(set(st['statuses']))}")
+    print(f"(d) forcectl sweep a465-robustness, {st['runs']} runs of 40 s on a local Dask cluster of {st['workers']} "
+          f"workers: {st['wall_s']:.1f} s wall for the whole command ({st['wall_s'] / 60:.1f} min; the study itself "
+          f"{st['study_wall_s']:.1f} s), {st['cpu_s']:.1f} s CPU of it and its workers ({st['cpu_per_run_s']:.2f} s "
+          f"per run, median run {st['run_wall_s_median']:.2f} s wall on its worker); "
+          + ("" if st["runs"] >= 1000 else f"1000 runs extrapolated: {st['extrapolated_1000_runs_min']:.1f} min; ")
+          + f"(target <= 10 min for 1000); outcomes {st['counts']}")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
