@@ -649,14 +649,21 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, P, C, 
 
 
 @njit
-def kinetic_energies(q, s, r, C, W):
-    """(½sᵀH(q)s, ½rᵀH(q)r), H with the armature: the two kinetic energies of the Lyapunov function (37)
-    of ``HybridObserverController.lyapunov`` in one call (Pinocchio's ``computeKineticEnergy`` twice)."""
+def kinetic_energies(q, qdot, qdot_r, qdot_o, C, W):
+    """(½sᵀH(q)s, ½rᵀH(q)r, sᵀs + rᵀr) with s = q̇ − q̇_r, r = q̇ − q̇_o, H with the armature: the
+    terms of the Lyapunov function (37) and of ‖x‖ (32) of ``HybridObserverController.lyapunov`` in one
+    call (on the Pinocchio path: ``computeKineticEnergy`` twice)."""
     n = q.shape[0]
     oH, ov = _lay(n)[7], _lay(n)[12]
-    iq = ov + 8 * n
+    iq, i_s, i_r = ov + 8 * n, ov + 9 * n, ov + 10 * n
+    ss = 0.0
     for i in range(n):
         W[iq + i] = q[i]
+        si = qdot[i] - qdot_r[i]
+        ri = qdot[i] - qdot_o[i]
+        W[i_s + i] = si
+        W[i_r + i] = ri
+        ss += si * si + ri * ri
     _kinematics(C, n, W, iq)
     _mass_matrix(C, n, W)
     es = er = 0.0
@@ -664,8 +671,8 @@ def kinetic_energies(q, s, r, C, W):
         hs = hr = 0.0
         for k in range(n):
             h = W[oH + n * i + k]
-            hs += h * s[k]
-            hr += h * r[k]
-        es += s[i] * hs
-        er += r[i] * hr
-    return 0.5 * es, 0.5 * er
+            hs += h * W[i_s + k]
+            hr += h * W[i_r + k]
+        es += W[i_s + i] * hs
+        er += W[i_r + i] * hr
+    return 0.5 * es, 0.5 * er, ss

@@ -396,15 +396,15 @@ class HybridObserverController:
         ½sᵀH(q)s and ½rᵀH(q)r are kinetic energies (armature included), one Pinocchio call each (on
         the compiled path one kernel call for both).
         """
+        dF = self.delta_F
+        if self.compiled:  # s, r, both energies and sᵀs + rᵀr in one call (forcectl.compiled.kinetic_energies)
+            Es, Er, ss_rr = self._kinetic(q, qdot_true, self.qdot_r, self.qdot_o, self._kC, self._kW)
+            V = Es + Er + 0.5 * dF.dot(self.gains.xi * dF)
+            return float(V), math.sqrt(ss_rr + dF.dot(dF))
         s = qdot_true - self.qdot_r
         r = qdot_true - self.qdot_o
-        dF = self.delta_F
-        if self.compiled:  # both energies in one compiled call (forcectl.compiled.kinetic_energies)
-            Es, Er = self._kinetic(q, s, r, self._kC, self._kW)
-            V = Es + Er + 0.5 * dF.dot(self.gains.xi * dF)
-        else:
-            model, data = self._model, self._data
-            V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
-                 + 0.5 * dF.dot(self.gains.xi * dF))
+        model, data = self._model, self._data
+        V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
+             + 0.5 * dF.dot(self.gains.xi * dF))
         nx = math.sqrt(s.dot(s) + r.dot(r) + dF.dot(dF))
         return float(V), nx
