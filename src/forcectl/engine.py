@@ -8,7 +8,9 @@ it connects to an existing cluster instead. ``workers=1`` without a scheduler ru
 this process, one after another (no cluster: debugging, tiny jobs, tests of the pipeline itself).
 
 Fault tolerance is Dask's: a task whose worker dies is rescheduled on another worker (up to
-``distributed.scheduler.allowed-failures`` times, then reported here as failed). Results are
+``distributed.scheduler.allowed-failures`` times, then reported here as failed). A lost scheduler
+is not a task failure: :meth:`Engine.as_completed` raises :class:`SchedulerLost` (what finished
+has been delivered; the caller keeps it and can run the rest again). Results are
 delivered as they complete (:meth:`Engine.as_completed`); callers that need task order sort by the
 task index they get back, so the outcome does not depend on the number of workers.
 
@@ -32,9 +34,31 @@ import time
 import uuid
 from typing import Any, Callable, Iterator, Sequence
 
-from .errors import DependencyError
+from .errors import DependencyError, ForcectlError
 
-__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address"]
+__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address", "SchedulerLost"]
+
+
+class SchedulerLost(ForcectlError):
+    """The client lost its Dask scheduler (killed, crashed, unreachable) before every task finished.
+
+    The tasks that had not finished are not failures of their own: a study keeps what finished and
+    runs the rest when the same command is given again.
+    """
+
+
+def _lost(exc: BaseException, client: Any) -> bool:
+    """True when a task's error means the scheduler went away, not that the task failed."""
+    import asyncio
+    import concurrent.futures
+
+    try:
+        from distributed.comm.core import CommClosedError
+    except ImportError:  # pragma: no cover
+        CommClosedError = OSError  # noqa: N806
+    if isinstance(exc, (concurrent.futures.CancelledError, asyncio.CancelledError, CommClosedError)):
+        return True
+    return getattr(client, "status", "running") not in ("running", "connecting", "newly-created")
 
 # --------------------------------------------------------------- interruption, on the worker side
 #: commands (tokens) whose tasks must stop, in this (worker) process: token -> signal number
@@ -208,7 +232,7 @@ class Engine:
             futures = [self.client.submit(job, t, key=k, pure=False) for t, k in zip(tasks, keys)]
         index = {f.key: i for i, f in enumerate(futures)}
         ac = distributed.as_completed(futures)
-        told = False
+        told = gone = False
         try:
             with interrupt.deferred():  # a signal is recorded here, then passed on to the workers
                 while not ac.is_empty():
@@ -225,6 +249,10 @@ class Engine:
                             tag, res = fut.result()
                             err = None
                         except Exception as exc:
+                            if _lost(exc, self.client):
+                                gone = True
+                                raise SchedulerLost(f"lost the Dask scheduler {self.address or '(local cluster)'} "
+                                                    f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
                             tag, res, err = "ran", None, exc
                         fut.release()
                         if tag != _NOT_RUN:
@@ -234,9 +262,12 @@ class Engine:
         finally:
             pending = [f for f in futures if not f.done()]
             if pending:
-                if not told:
+                if not told and not gone:  # closed early (Ctrl-C through the API): stop the running ones too
                     self._stop(token, int(signal.SIGINT))
-                self.client.cancel(pending)
+                try:
+                    self.client.cancel(pending)
+                except Exception:  # the scheduler is gone: nothing to cancel there
+                    pass
 
     def _stop(self, token: str, signum: int) -> None:
         """Tell every worker to stop the tasks of ``token`` (see :func:`_stop_tasks`)."""

@@ -326,16 +326,22 @@ class JointReference:
         """Solve the IK at every time in ``times`` now (raises on the first unreachable point).
 
         The first :attr:`cache_limit` solutions are kept; ``progress(i)`` is called every 512 samples.
+        A reference of the same content solved before in this process is reused (:mod:`forcectl.refcache`).
         """
-        cache, limit = self._cache, self.cache_limit
-        for i, t in enumerate(times):
-            t = float(t)
-            if t not in cache:
-                s = self._solve(t)
-                if len(cache) < limit:
-                    cache[t] = s
-            if progress is not None and not i & 511:
-                progress(i)
+        from . import refcache
+
+        key = refcache.fingerprint(self, times)
+        if not refcache.restore(self, key):
+            cache, limit = self._cache, self.cache_limit
+            for i, t in enumerate(times):
+                t = float(t)
+                if t not in cache:
+                    s = self._solve(t)
+                    if len(cache) < limit:
+                        cache[t] = s
+                if progress is not None and not i & 511:
+                    progress(i)
+            refcache.store(self, key)
         if progress is not None and hasattr(progress, "close"):
             progress.close()
 

@@ -232,7 +232,7 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
         On SIGINT / SIGTERM (or Ctrl-C through the API), after writing the table (the stopped runs
         ``interrupted``, the ones not started ``pending``) and ``study.json``; ``signum`` holds the signal.
     """
-    from .engine import Engine, Progress
+    from .engine import Engine, Progress, SchedulerLost
 
     folder = Path(out) if out is not None else Path("runs") / study.name
     (folder / "parts").mkdir(parents=True, exist_ok=True)
@@ -262,6 +262,7 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     t0 = time.perf_counter()
     interrupted: int | None = None  # the signal (SIGINT: Ctrl-C through the API) that stopped the study
     stopped: set[str] = set()  # runs stopped part-way (not kept: the next session computes them)
+    lost: Exception | None = None
     engine_desc = "nothing to run"
     computed = 0
     if todo:
@@ -300,6 +301,8 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
             interrupted = int(signal.SIGINT)
         except Interrupted as exc:  # a second signal, or one while the cluster started
             interrupted = exc.signum
+        except SchedulerLost as exc:  # not the runs' fault: they stay pending and the same command runs them
+            lost = exc
     prog.close()
     wall = time.perf_counter() - t0
     from . import interrupt
@@ -311,14 +314,20 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
 
         _atomic_write_table(pa.Table.from_pandas(table, preserve_index=False), folder / "runs.parquet")
         counts = {s: int((table["status"] == s).sum()) for s in ("ok", "diverged", "failed", "interrupted", "pending")}
-        doc = {"study": study.name, "status": "interrupted" if interrupted else "complete", "runs": len(study.runs),
-               "counts": counts, "computed_this_session": computed, "kept_from_before": kept, "session": session,
-               "wall_s": wall, "engine": engine_desc}
+        doc = {"study": study.name, "status": "interrupted" if interrupted or lost else "complete",
+               "runs": len(study.runs), "counts": counts, "computed_this_session": computed, "kept_from_before": kept,
+               "session": session, "wall_s": wall, "engine": engine_desc}
         if interrupted:
             doc["signal"] = interrupt.signal_name(interrupted)
+        if lost is not None:
+            doc["reason"] = str(lost)
         from .atomic import write_text
 
         write_text(folder / "study.json", json.dumps(doc, indent=2))
+    if lost is not None:
+        done = len(study.runs) - counts["pending"] - counts["interrupted"]
+        raise SchedulerLost(f"{lost}: {done} of {len(study.runs)} runs finished and kept in {folder}; "
+                            f"run the same command again (with a scheduler that is up) to continue")
     if interrupted:
         raise StudyInterrupted(len(study.runs) - counts["pending"] - counts["interrupted"], len(study.runs), folder,
                                signum=interrupted)
