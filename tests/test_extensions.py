@@ -8,6 +8,7 @@ import pytest
 
 from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController, ParameterModel,
                                        from_pseudo_inertia, pseudo_inertia)
+from forcectl import compiled
 from forcectl.control.force_estimation import MomentumForceObserver
 from forcectl.experiment import build
 from forcectl.results import compute_metrics
@@ -135,10 +136,7 @@ def _short(name: str, overrides: list[str]):
 def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     """Γ = 0 and θ̂(0) = the controller's model: τ equal to the paper's at every sample, bit for bit."""
     base = ["timing.t_end=17"]
-    sc = load_scenario("a465-paper", base)
-    exp_p = build(sc)
-    exp_p.controller.compiled = False  # the same (Pinocchio) path the adaptive variant's inner law runs on
-    paper = exp_p.simulate()
+    paper = build(load_scenario("a465-paper", base)).simulate()
     off = ["controller.type=hybrid_observer_adaptive", "controller.adaptation.gamma_inertial=0",
            "controller.adaptation.gamma_armature=0", "controller.adaptation.gamma_viscous=0",
            "controller.adaptation.gamma_coulomb=0"]
@@ -146,6 +144,39 @@ def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     assert isinstance(exp.controller, AdaptiveHybridObserverController)
     assert np.array_equal(paper["tau"], adaptive["tau"])
     assert np.array_equal(paper["q"], adaptive["q"])
+
+
+@pytest.mark.skipif(not compiled.available(), reason="numba not installed (only the Pinocchio path runs)")
+def test_compiled_adaptive_equals_the_pinocchio_path():
+    """Adaptation on, θ̂ written into the model at every sample: with the compiled inner law (its copy of
+    the inertias refreshed by ``model_changed``) τ, q and θ̂ equal the Pinocchio path's within 1e-9 of
+    their scale over a closed-loop run on the test bed's model error. Without the refresh the compiled
+    law would keep the initial inertias and τ would differ by the whole adaptation."""
+    over = ["timing.t_end=18", "controller.type=hybrid_observer_adaptive", "plant.coulomb=true",
+            "model_error.plant.mass=1.15", "model_error.plant.inertia=1.15", "model_error.plant.armature=0.8",
+            "model_error.plant.damping=1.5"]
+    runs = {}
+    for flag in (True, False):
+        exp = build(load_scenario("a465-paper", over))
+        exp.controller.inner.compiled = flag
+        thetas = []
+        update = exp.controller.update
+
+        def record(t, q, f, update=update, ctrl=exp.controller, thetas=thetas):
+            tau = update(t, q, f)
+            thetas.append(ctrl.theta.copy())
+            return tau
+
+        exp.controller.update = record
+        runs[flag] = (exp.simulate(), np.array(thetas), exp.controller)
+    (rc, thc, cc), (rp, thp, cp) = runs[True], runs[False]
+    assert cc.inner.compiled and not cp.inner.compiled
+    moved = np.abs(thc[-1] - thc[0]).max()
+    assert moved > 1e-3  # the estimate did move: the refresh is exercised
+    for key in ("tau", "q", "lambda"):
+        a, b = rc[key], rp[key]
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max(), (key, np.abs(a - b).max())
+    assert np.abs(thc - thp).max() <= 1e-9 * np.abs(thp).max()
 
 
 # the test bed (model error, Coulomb friction, quantised encoders, noisy force sensor, compliant wall with

@@ -74,6 +74,22 @@ class ChainParams:
         return (self.R0, self.p0, self.axis, self.mass, self.com, self.Ic, self.armature, self.gravity,
                 self.Rf, self.pf, self.fjoint)
 
+    def refresh_inertias(self, robot: Any) -> None:
+        """Re-read the mass, centre of mass, rotational inertia and armature of ``robot``'s bodies into
+        these arrays, *in place* (so every tuple of :meth:`args` already handed out sees them).
+
+        For a model whose inertial parameters were rewritten after this object was built (the
+        adaptive variant writes its estimate θ̂ into the controller's model at every sample); the
+        kinematics (placements, axes, frame) are not re-read.
+        """
+        m = robot.model
+        for i in range(self.mass.shape[0]):
+            Y = m.inertias[i + 1]
+            self.mass[i] = Y.mass
+            self.com[i] = Y.lever
+            self.Ic[i] = Y.inertia
+        self.armature[:] = m.armature
+
 
 _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
 
@@ -459,7 +475,7 @@ def plant_rk4(q, v, tau, nsteps, h, D, Fc, veps, alpha, sp, R0, p0, axis, mass, 
 @njit
 def observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR, kf, beta, xi, sp, R0, p0, axis,
                        mass, com, Ic, armature, g, Rf, pf, fjoint):
-    """The m = 1 branch of the paper's update: (τ (22), q̇_r (9), q̈̂_r (19), v̇_o (26), Δλ).
+    """The m = 1 branch of the paper's update: (τ (22), q̇_r (9), q̈̂_r (19), v̇_o (26), Δλ, J_φ (a row)).
 
     Term by term as ``HybridObserverController.update`` (fast branch); ``a``, ``u`` are
     q̇_d − Λ(q̂ − q_d) and q̈_d − Λ(q̇̂ − q̇_d).
@@ -510,7 +526,7 @@ def observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR, k
     kk = dl0 + kf * dF0
     for i in range(n):
         vo_dot[i] = qddot_r[i] + kdLam[i] * z[i] + kk * Hij[i]
-    return tau, qdot_r, qddot_r, vo_dot, dl0
+    return tau, qdot_r, qddot_r, vo_dot, dl0, j
 
 
 @njit
@@ -518,7 +534,7 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, T, Lam
                      xi, sp, R0, p0, axis, mass, com, Ic, armature, g, Rf, pf, fjoint):
     """One whole m = 1 sample of the paper's controller, (6)–(26), as ``HybridObserverController.update``.
 
-    Returns (z, q̇̂, q̇_o, q̇_r, q̈̂_r, τ, q̂ next, v_o next, Δλ): z = q − q̂ (6), q̇̂ = v_o + (Λ + k_d)z (25),
+    Returns (z, q̇̂, q̇_o, q̇_r, q̈̂_r, τ, q̂ next, v_o next, Δλ, J_φ): z = q − q̂ (6), q̇̂ = v_o + (Λ + k_d)z (25),
     q̇_o = v_o + k_d z (16), a = q̇_d − Λ(q̂ − q_d), u = q̈_d − Λ(q̇̂ − q̇_d), then
     :func:`observer_update_m1`, and explicit Euler over T of (25)–(26).
     """
@@ -534,7 +550,7 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, T, Lam
         qdot_o[i] = vo[i] + kd * z[i]
         a[i] = qdot_d[i] - Lam[i] * (qh[i] - q_d[i])
         u[i] = qddot_d[i] - Lam[i] * (qdot_hat[i] - qdot_d[i])
-    tau, qdot_r, qddot_r, vo_dot, dl0 = observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR,
+    tau, qdot_r, qddot_r, vo_dot, dl0, j = observer_update_m1(q, z, qdot_o, a, u, f_meas, lam_d, dF0, kdLam, KR, DKR,
                                                            kf, beta, xi, sp, R0, p0, axis, mass, com, Ic, armature,
                                                            g, Rf, pf, fjoint)
     qh_next = np.empty(n)
@@ -542,4 +558,4 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, T, Lam
     for i in range(n):
         qh_next[i] = qh[i] + T * qdot_hat[i]
         vo_next[i] = vo[i] + T * vo_dot[i]
-    return z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0
+    return z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0, j

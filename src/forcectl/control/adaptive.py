@@ -68,6 +68,7 @@ import pinocchio as pin
 from ..errors import ModelError
 from ..robot import RobotModel
 from .hybrid_observer import HybridObserverController
+from .wrapper import ControllerWrapper
 
 __all__ = ["adaptation_gains", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
            "from_pseudo_inertia"]
@@ -327,7 +328,7 @@ class ParameterModel:
         m.armature[:] = p["armature"]
 
 
-class AdaptiveHybridObserverController:
+class AdaptiveHybridObserverController(ControllerWrapper):
     """The paper's controller with the model terms of (22) and (26) from an online estimate θ̂.
 
     τ_k = τ_paper(θ̂_k) + (D̂ − D₀) q̇_r + F̂_c tanh(q̇_r / v_c), where τ_paper(θ̂) is the paper's
@@ -339,7 +340,9 @@ class AdaptiveHybridObserverController:
     ----------
     inner
         The paper's controller on the controller's own model (which this object owns from now on:
-        its inertias and armature are overwritten with θ̂).
+        its inertias and armature are overwritten with θ̂, and
+        :meth:`~forcectl.control.hybrid_observer.HybridObserverController.model_changed` tells
+        its compiled kernel, when it has one).
     gains
         :class:`AdaptationGains`.
 
@@ -351,23 +354,13 @@ class AdaptiveHybridObserverController:
     """
 
     name = "hybrid_observer_adaptive"
+    _own = ("params", "_D0", "tau")
 
     def __init__(self, inner: HybridObserverController, gains: AdaptationGains) -> None:
-        self.inner = inner
-        self.robot = inner.robot
-        self.T = inner.T
-        # the compiled m = 1 kernel (forcectl.compiled) holds a copy of the model's inertias taken at
-        # construction; θ̂ is written into the Pinocchio model, so the inner law must run on Pinocchio
-        inner.compiled = False
+        super().__init__(inner)
         self.params = ParameterModel(inner.robot, gains)
         self._D0 = np.array(inner.robot.damping, dtype=float)
         self.tau = np.zeros(inner.n)
-
-    # the paper's controller's state and logged quantities, read through
-    def __getattr__(self, item: str) -> Any:
-        if item in ("inner", "params"):
-            raise AttributeError(item)
-        return getattr(self.inner, item)
 
     @property
     def theta(self) -> np.ndarray:
@@ -378,7 +371,7 @@ class AdaptiveHybridObserverController:
         return self.params.names
 
     def update(self, t: float, q_measured: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
-        """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀ(q̇_o − q̇_r))."""
+        """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀQ(q̇_o − q̇_r))."""
         inner = self.inner
         tau = inner.update(t, q_measured, force_measured)
         qdot_r = inner.qdot_r
@@ -390,19 +383,16 @@ class AdaptiveHybridObserverController:
         self.tau = tau
         if p.gains.enabled and (inner.m > 0 or p.gains.in_free_motion):
             s_hat = inner.qdot_o - qdot_r
-            constraint = inner.constraint
-            if constraint is not None and p.gains.subspace == "tangential":
-                J = constraint.jacobian(q_measured)
+            if inner.m > 0 and p.gains.subspace == "tangential":
+                J = inner.J_phi  # the J_φ(q_k) the inner law used at this sample
                 s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
             Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat, qdot_c)
             if p.step(Y, s_hat, self.T):
                 p.write()
+                inner.model_changed()
         return tau
 
     def signals(self) -> dict[str, np.ndarray]:
-        out = dict(self.inner.signals())
-        out["tau"] = self.tau
+        out = super().signals()
+        out["tau"] = self.tau  # with the friction estimate added
         return out
-
-    def velocity_estimate(self) -> np.ndarray:
-        return self.inner.qdot_o

@@ -44,6 +44,7 @@ import pinocchio as pin
 from ..errors import ModelError
 from ..robot import RobotModel
 from ..surfaces import Constraint
+from .wrapper import ControllerWrapper
 
 __all__ = ["MomentumForceObserver", "EstimatedForceController"]
 
@@ -119,7 +120,7 @@ class MomentumForceObserver:
         return np.linalg.solve(J @ J.T, J @ r)
 
 
-class EstimatedForceController:
+class EstimatedForceController(ControllerWrapper):
     """A controller fed with λ̂ of :class:`MomentumForceObserver` instead of the force sensor.
 
     Wraps the paper's controller or its adaptive variant: at each sample it computes the inner
@@ -133,9 +134,10 @@ class EstimatedForceController:
         λ̂ used at the last sample (m).
     """
 
+    _own = ("_paper", "observer", "lambda_hat", "lambda_sensor")
+
     def __init__(self, inner: Any, bandwidth: float) -> None:
-        self.inner = inner
-        self.T = inner.T
+        super().__init__(inner)
         paper = getattr(inner, "inner", inner)  # the HybridObserverController (inside the adaptive variant)
         self._paper = paper
         params = getattr(inner, "params", None)
@@ -150,11 +152,6 @@ class EstimatedForceController:
         self.name = f"{inner.name}+estimated_force"
         self.lambda_hat = np.zeros(paper.m)
         self.lambda_sensor = np.zeros(paper.m)
-
-    def __getattr__(self, item: str) -> Any:
-        if item in ("inner", "_paper", "observer"):
-            raise AttributeError(item)
-        return getattr(self.inner, item)
 
     def _qdot_o(self, q: np.ndarray) -> np.ndarray:
         """q̇_o at this sample, before the inner update (16): v_o + k_d(q − q̂)."""
@@ -174,9 +171,6 @@ class EstimatedForceController:
         return tau
 
     def signals(self) -> dict[str, np.ndarray]:
-        out = dict(self.inner.signals())
+        out = super().signals()
         out["lambda_hat"] = self.lambda_hat
         return out
-
-    def velocity_estimate(self) -> np.ndarray:
-        return self.inner.velocity_estimate()

@@ -115,8 +115,8 @@ class HybridObserverController:
     -----
     After each :meth:`update` the quantities used at that sample are readable as attributes
     ``q_hat``, ``z``, ``qdot_hat``, ``qdot_o``, ``qdot_r``, ``qddot_r_hat``, ``delta_F``,
-    ``delta_lambda``, ``tau`` (and through :meth:`signals`); the state for the next sample is
-    ``state``.
+    ``delta_lambda``, ``tau`` (and through :meth:`signals`), and ``J_phi``; the state for the next
+    sample is ``state``.
     """
 
     name = "hybrid_observer"
@@ -153,6 +153,7 @@ class HybridObserverController:
         #: the compiled m = 1 update of :mod:`forcectl.compiled` (None: the Pinocchio path); set
         #: ``compiled = False`` to force the Pinocchio path
         chain = _compiled.chain_params(robot)
+        self._chain = chain
         self._kchain = chain.args() if chain is not None else ()
         self._kstep = _compiled.observer_step_m1
         self.compiled = chain is not None
@@ -167,6 +168,8 @@ class HybridObserverController:
         self.delta_lambda = np.zeros(self.m)
         self.lambda_d = np.zeros(self.m)
         self.tau = np.zeros(self.n)
+        self._J0 = np.zeros((0, self.n))
+        self.J_phi = self._J0  # J_φ(q) of the last update (m × n; empty in free motion)
 
     # ------------------------------------------------------------------ modes
     def _set_constraint(self, constraint: Constraint | None) -> None:
@@ -303,18 +306,21 @@ class HybridObserverController:
             self.delta_F = dF
             self._dF = np.array((dF0 + self.T * dl0,))  # ΔF ← ΔF + TΔλ (11)
             self.lambda_d = lam_d
+            self.J_phi = j.reshape(1, -1)
         elif self.m == 0:
             qdot_r = a
             qddot_r = u
             tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - self._KR * (qdot_o - qdot_r)
             vo_dot = qddot_r + self._kdLam * z
             dlam = self.delta_lambda
+            self.J_phi = self._J0
         else:  # any m > 1 (or the m = 1 general path): the shared law of hybrid_law.py
             lam_d = self.force_reference(t)
             dF = self._dF
             dlam = force_measured - lam_d
             terms = self._law.evaluate(q, qh, qdot_o, qdot_hat, q_d, qdot_d, qddot_d, lam_d, dlam, dF)
             qdot_r, qddot_r, tau = terms.qdot_r, terms.qddot_r_hat, terms.tau
+            self.J_phi = terms.J
             Minv = pin.computeMinverse(model, data, q)
             vo_dot = qddot_r + self._kdLam * z + Minv @ (terms.J.T @ (dlam + self.gains.k_f * dF))  # (26)
             self.delta_F = dF
@@ -338,7 +344,7 @@ class HybridObserverController:
         dF = self._dF
         dF0 = float(dF[0])
         qh = self._qhat
-        z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0 = self._kstep(
+        z, qdot_hat, qdot_o, qdot_r, qddot_r, tau, qh_next, vo_next, dl0, j = self._kstep(
             q, qh, self._vo, q_d, qdot_d, qddot_d, float(force_measured[0]), float(lam_d[0]), dF0, self.T,
             self._Lam, self._Lkd, self._kd, self._kdLam, self._KR, self._DKR, g.k_f, g.beta, self._xi0, self._ksp,
             *self._kchain)
@@ -347,8 +353,19 @@ class HybridObserverController:
         self.lambda_d = lam_d
         self.q_hat, self.z, self.qdot_hat, self.qdot_o = qh, z, qdot_hat, qdot_o
         self.qdot_r, self.qddot_r_hat, self.delta_lambda, self.tau = qdot_r, qddot_r, np.array((dl0,)), tau
+        self.J_phi = j.reshape(1, -1)
         self._qhat, self._vo = qh_next, vo_next
         return tau
+
+    def model_changed(self) -> None:
+        """Re-read the model's inertias and armature into the compiled kernel's copy of them.
+
+        The Pinocchio path reads the model at every sample; the compiled one copies the inertias
+        at construction. Call this after writing new inertial parameters into ``robot.model``
+        (what :mod:`forcectl.control.adaptive` does); the paper's controller never calls it.
+        """
+        if self._chain is not None:
+            self._chain.refresh_inertias(self.robot)
 
     def signals(self) -> dict[str, np.ndarray]:
         """Quantities of the last update, in the paper's names."""
