@@ -4,8 +4,10 @@
 
 Runs on one scenario (default ``a465-testbed``: model error, encoder quantisation, force-sensor noise,
 compliant wall with friction) the paper's controller, ``hybrid_observer_adaptive``, and both with
-``force_source: estimated``; then the adaptive variant with ideal sensors (no quantisation, no noise)
-to show what the sensors cost it. Prints a table (RMS q̃, RMS ‖x − x_d‖, RMS Δλ, RMS(λ̂ − λ) and its
+``force_source: estimated``; both with ideal sensors (no quantisation, no noise) and with coarse ones
+(10x the encoder step, 5x the force noise) to show what the sensors cost; and the adaptive variant with its
+learnt correction applied in full (``force_component: kept``, the ablation of docs/extensions.md).
+Prints a table (RMS q̃, RMS ‖x − x_d‖, RMS Δλ and its parts below/above 0.5 Hz, RMS(λ̂ − λ) and its
 mean, the bias) and writes ``extensions_compare.png`` (position error and force error over time)
 and ``extensions_parameters.png`` (θ̂ over time against the plant's true values).
 
@@ -22,13 +24,25 @@ from pathlib import Path
 
 import numpy as np
 
+#: no quantisation, no noise
+IDEAL = ["sensors.encoder.resolution=0", "sensors.force.noise=0", "sensors.force.resolution=0"]
+#: 10x coarser encoders (40 000 counts per revolution), 5x the force noise (1 N), 0.1 N resolution
+COARSE = ["sensors.encoder.resolution=1.571e-4", "sensors.force.noise=1.0", "sensors.force.resolution=0.1"]
+#: split of the force error: below / above this frequency (Hz)
+SPLIT_HZ = 0.5
+
 VARIANTS = {
     "paper": [],
     "adaptive": ["controller.type=hybrid_observer_adaptive"],
     "paper+estimated_force": ["controller.force_source=estimated"],
     "adaptive+estimated_force": ["controller.type=hybrid_observer_adaptive", "controller.force_source=estimated"],
-    "adaptive (ideal sensors)": ["controller.type=hybrid_observer_adaptive", "sensors.encoder.resolution=0",
-                                "sensors.force.noise=0", "sensors.force.resolution=0"],
+    "adaptive (ideal sensors)": ["controller.type=hybrid_observer_adaptive", *IDEAL],
+    "paper (ideal sensors)": IDEAL,
+    "adaptive (coarse sensors)": ["controller.type=hybrid_observer_adaptive", *COARSE],
+    "paper (coarse sensors)": COARSE,
+    # the learnt correction applied in full, also in the direction of the force (docs/extensions.md)
+    "adaptive (correction kept)": ["controller.type=hybrid_observer_adaptive",
+                                   "controller.adaptation.force_component=kept"],
 }
 
 
@@ -72,6 +86,14 @@ def one(scenario: str, label: str, overrides: list[str], every: int = 20) -> dic
     row = {"variant": label, "status": status, "wall_s": wall,
            "rms_q_tilde": m["rms_q_tilde"], "rms_cartesian_error": m["rms_cartesian_error"],
            "rms_delta_lambda": m["rms_delta_lambda"]}
+    d_lam = lam[sel] - res["lambda_d"][sel, 0]
+    if d_lam.size > 30:  # the force error below and above SPLIT_HZ (zero-phase 2nd-order Butterworth)
+        from scipy.signal import butter, filtfilt
+
+        b, a = butter(2, SPLIT_HZ, fs=1.0 / sc.timing.T)
+        low = filtfilt(b, a, d_lam)
+        row["rms_d_lambda_low"] = float(np.sqrt(np.mean(low ** 2)))
+        row["rms_d_lambda_high"] = float(np.sqrt(np.mean((d_lam - low) ** 2)))
     if np.isfinite(est).any():
         err = est[sel] - lam[sel]
         row["rms_lambda_hat_error"] = float(np.sqrt(np.nanmean(err ** 2)))
@@ -95,6 +117,8 @@ def figures(out: Path, runs: dict[str, dict]) -> None:
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for label, r in runs.items():
+        if "(" in label:  # the sensor and ablation variants: in the table only
+            continue
         tr = r["trace"]
         t = np.asarray(tr["t"])
         a1.semilogy(t, np.maximum(np.asarray(tr["e_x"]), 1e-7), lw=0.8, label=label)
@@ -148,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as ex:
         futs = {lab: ex.submit(one, args.scenario, lab, VARIANTS[lab] + args.set) for lab in labels}
         runs = {lab: f.result() for lab, f in futs.items()}
-    cols = ["variant", "rms_q_tilde", "rms_cartesian_error", "rms_delta_lambda", "rms_lambda_hat_error",
+    cols = ["variant", "rms_q_tilde", "rms_cartesian_error", "rms_delta_lambda", "rms_d_lambda_low",
+            "rms_d_lambda_high", "rms_lambda_hat_error",
             "mean_lambda_hat_error", "status", "wall_s"]
     print(f"scenario {args.scenario}" + (f" with {args.set}" if args.set else ""))
     print("| " + " | ".join(cols) + " |")

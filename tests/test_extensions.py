@@ -70,6 +70,34 @@ def test_write_sets_the_model_so_rnea_equals_Y_theta(a465, rng):
     assert np.allclose(lhs, pm.regressor(q, v, a) @ pm.theta, atol=1e-10)
 
 
+def test_force_free_correction_leaves_the_motion_and_removes_its_force(a465, rng):
+    """On the rigid plant's constrained dynamics (its own KKT solve, independent of the projector): a
+    torque Δτ projected by ParameterModel.force_free gives the same q̈ as Δτ itself and the λ of no
+    Δτ at all — the learnt correction acts on the motion only — on a plane and on a sphere."""
+    from forcectl.plants.rigid import RigidContactPlant
+    from forcectl.surfaces import Constraint, Plane, Sphere
+
+    robot = a465.copy()
+    pm = ParameterModel(robot, AdaptationGains())
+    q0 = np.array([0.1, 0.6, 0.9])
+    x0 = robot.contact_point(q0)
+    for surf in (Plane([-1.0, 0.0, 0.0], x0), Sphere(x0 + [0.1, 0.0, 0.0], 0.1)):
+        con = Constraint(robot, surf)
+        plant = RigidContactPlant(robot, con, q0, compiled=False)
+        for _ in range(5):
+            q, v = q0 + 0.05 * rng.standard_normal(3), rng.standard_normal(3)
+            tau, dtau = 5 * rng.standard_normal(3), 3 * rng.standard_normal(3)
+            P_dtau = pm.force_free(q, con.jacobian(q), dtau)
+            a_full = plant._accel(q, v, tau + dtau).copy()
+            a_proj = plant._accel(q, v, tau + P_dtau).copy()
+            lam_proj = float(plant._d.lambda_c[0])
+            plant._accel(q, v, tau)
+            lam_none = float(plant._d.lambda_c[0])
+            assert np.allclose(a_proj, a_full, rtol=0, atol=1e-11 * np.abs(a_full).max())
+            assert lam_proj == pytest.approx(lam_none, rel=1e-11, abs=1e-11)
+            assert np.abs(P_dtau - dtau).max() > 1e-3  # something was removed
+
+
 def test_schema_defaults_are_the_objects_defaults():
     """controller.adaptation with every key omitted builds exactly AdaptationGains()."""
     from forcectl.control.adaptive import adaptation_gains
@@ -180,20 +208,20 @@ def test_compiled_adaptive_equals_the_pinocchio_path():
 
 
 # the test bed (model error, Coulomb friction, quantised encoders, noisy force sensor, compliant wall with
-# friction) on a shorter timeline: approach in 4 s, a 20 s circle from t_i = 6 s
-SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=26", "approach.duration=4", "timing.t_end=26"]
+# friction) on a shorter timeline: approach in 4 s, a 14 s circle from t_i = 6 s
+SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=20", "approach.duration=4", "timing.t_end=20"]
 
 
 def test_adaptation_reduces_the_position_error_under_model_error():
     """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
-    adaptive variant's RMS q̃ is at least 4× smaller than the paper's (measured 7.6×), with the force
-    error no worse than 1.1× (measured 0.84×); its estimates stay in their bounds."""
+    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 9.1× and
+    9.4×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
     _, paper = _short("a465-testbed", SHORT_TESTBED)
     exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
-    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 4.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
-    assert ma["rms_cartesian_error"] < mp["rms_cartesian_error"] / 4.0
-    assert ma["rms_delta_lambda"] < 1.1 * mp["rms_delta_lambda"], (ma["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 5.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
+    assert ma["rms_cartesian_error"] < mp["rms_cartesian_error"] / 5.0
+    assert ma["rms_delta_lambda"] < mp["rms_delta_lambda"], (ma["rms_delta_lambda"], mp["rms_delta_lambda"])
     assert exp.controller.params.within_bounds()
 
 

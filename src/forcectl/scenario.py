@@ -385,6 +385,9 @@ class AdaptationSpec(_Strict):
     in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
     coulomb_on: Literal["reference", "desired"] = Field(
         "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
+    force_component: Literal["removed", "friction_removed", "kept"] = Field(
+        "removed", description="in contact, the part of the learnt correction Y(θ̂ − θ₀) that would change λ: removed "
+                               "(default), removed from its friction part only, or kept")
 
     @field_validator("inertial_bounds")
     @classmethod

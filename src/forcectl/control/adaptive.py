@@ -48,7 +48,26 @@ manipulators", Int. J. Adapt. Control Signal Process. 1996). Here ŝ = s − r w
 observer's error (18), so the cross term −θ̃ᵀYᵀr enters V̇; with projection θ̃ is bounded and
 this term is a bounded perturbation of the paper's Theorem 3.1 analysis, which then gives only
 *practical* (bounded-error) stability in a region. No proof of convergence of the combination is
-claimed: the benefit is measured (see ``benchmarks/adaptive_study.py`` and the README).
+claimed: the benefit is measured (see ``benchmarks/extensions_study.py`` and the README).
+
+The correction in contact
+-------------------------
+The learnt model adds Δτ = Y(θ̂ − θ₀) to the paper's torque. In contact (J_φq̇ = 0) a torque
+acts on the motion only through wᵀΔτ for tangent w (J_φw = 0), and on the force through
+J_φH⁻¹Δτ (λ = (J_φH⁻¹J_φᵀ)⁻¹(J_φH⁻¹(…) + …) of the constrained dynamics). θ̂ is identified
+from Qŝ, the motion along the surface, only: nothing checks what its λ-component does, and
+it is where the estimate is worst — the joint Coulomb levels absorb the wall's friction, which
+scales with λ and switches with the tangential velocity, so their λ-component is a force
+disturbance switching at every reversal, faster than the force integral follows. So by default
+(``force_component: removed``) the applied correction is
+
+    P Δτ,   P = I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹
+
+(H of θ̂): J_φH⁻¹PΔτ = 0, so on a rigid contact the correction does not change λ (the torque's
+λ-component is the paper's τ(θ₀)'s), and wᵀPΔτ = wᵀΔτ for every tangent w, so the motion gets
+all of it — in particular (Qŝ)ᵀPYθ̃ = (Qŝ)ᵀYθ̃, the term the update law cancels. It adds one
+cross term to V̇, −(J_φs)ᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹Yθ̃ with J_φs = βΔp − ξΔF the force loop's state,
+bounded like the others. In free motion all of Δτ is applied.
 
 Excitation
 ----------
@@ -152,6 +171,12 @@ class AdaptationGains:
         law tracks; ``"desired"`` q̇_d, a friction feed-forward on the desired velocity (as in
         Sadegh & Horowitz's desired compensation), smooth but blind to the tracking error —
         measured on ``a465-testbed``: RMS q̃ 2.1e-3 rad with q̇_d against 5.7e-4 with q̇_r.
+    force_component
+        What of the correction Δτ = Y(θ̂ − θ₀) — the torque the learnt model adds to the paper's —
+        is applied in contact: ``"removed"`` (default) its component that would change λ is
+        removed, Δτ ← (I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹)Δτ, which leaves the motion along the
+        surface unchanged (module docstring, "The correction in contact"); ``"friction_removed"``
+        only the friction part of Δτ is so projected; ``"kept"`` all of Δτ is applied.
     """
 
     gamma_inertial: float = 5.0
@@ -166,6 +191,7 @@ class AdaptationGains:
     subspace: str = "tangential"
     in_free_motion: bool = False
     coulomb_on: str = "reference"
+    force_component: str = "removed"
 
     @property
     def enabled(self) -> bool:
@@ -179,7 +205,7 @@ def adaptation_gains(spec: Any) -> AdaptationGains:
                            coulomb_velocity=spec.coulomb_velocity, inertial_bounds=tuple(spec.inertial_bounds),
                            armature_max=spec.armature_max, viscous_max=spec.viscous_max,
                            coulomb_max=spec.coulomb_max, subspace=spec.subspace, in_free_motion=spec.in_free_motion,
-                           coulomb_on=spec.coulomb_on)
+                           coulomb_on=spec.coulomb_on, force_component=spec.force_component)
 
 
 class ParameterModel:
@@ -319,6 +345,13 @@ class ParameterModel:
         jp = np.stack([p["armature"], p["viscous"], p["coulomb"]], axis=1)
         return bool(ok and np.all(jp >= -tol) and np.all(jp <= self.joint_max * (1 + tol)))
 
+    def force_free(self, q: np.ndarray, J: np.ndarray, dtau: np.ndarray) -> np.ndarray:
+        """(I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹) Δτ with the current model's H(q): the part of Δτ that leaves
+        λ of the rigidly constrained dynamics unchanged; its effect on the motion is Δτ's."""
+        Minv = pin.computeMinverse(self._model, self._data, q)
+        HJ = Minv @ J.T  # H⁻¹J_φᵀ (n × m)
+        return dtau - J.T @ np.linalg.solve(J @ HJ, HJ.T @ dtau)
+
     def write(self) -> None:
         """Write the inertial parameters and the armature of θ into the robot model (H, C, g follow)."""
         m = self._model
@@ -376,17 +409,26 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         tau = inner.update(t, q_measured, force_measured)
         qdot_r = inner.qdot_r
         p = self.params
-        qdot_c = inner.joint_reference(t)[1] if p.gains.coulomb_on == "desired" else qdot_r
+        g = p.gains
+        qdot_c = inner.joint_reference(t)[1] if g.coulomb_on == "desired" else qdot_r
         friction = p.friction_torque(qdot_r, qdot_c) - self._D0 * qdot_r
-        if np.any(friction):  # exactly the paper's τ while D̂ = D₀ and F̂_c = 0
+        adapting = g.enabled and (inner.m > 0 or g.in_free_motion)
+        Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat, qdot_c) if adapting or inner.m > 0 else None
+        if inner.m > 0 and g.force_component != "kept":
+            J = inner.J_phi  # the J_φ(q_k) the inner law used at this sample
+            if g.force_component == "removed":  # Δτ = Y(θ̂ − θ₀): the inner τ holds its inertial part
+                dtau = Y @ (p.theta - p.theta0)
+                friction = friction - (dtau - p.force_free(q_measured, J, dtau))
+            else:
+                friction = p.force_free(q_measured, J, friction)
+        if np.any(friction):  # exactly the paper's τ while θ̂ = θ₀ (then Δτ = 0)
             tau = tau + friction
         self.tau = tau
-        if p.gains.enabled and (inner.m > 0 or p.gains.in_free_motion):
+        if adapting:
             s_hat = inner.qdot_o - qdot_r
-            if inner.m > 0 and p.gains.subspace == "tangential":
-                J = inner.J_phi  # the J_φ(q_k) the inner law used at this sample
+            if inner.m > 0 and g.subspace == "tangential":
+                J = inner.J_phi
                 s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
-            Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat, qdot_c)
             if p.step(Y, s_hat, self.T):
                 p.write()
                 inner.model_changed()
