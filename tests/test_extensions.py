@@ -199,6 +199,8 @@ def test_compiled_adaptive_equals_the_pinocchio_path():
         runs[flag] = (exp.simulate(), np.array(thetas), exp.controller)
     (rc, thc, cc), (rp, thp, cp) = runs[True], runs[False]
     assert cc.inner.compiled and not cp.inner.compiled
+    q_last = rc["q_meas"][-1]  # the compiled law's J_φ (read back from its workspace) at the last sample
+    assert np.allclose(cc.inner.J_phi, cc.inner.constraint.jacobian(q_last), rtol=0, atol=1e-12)
     moved = np.abs(thc[-1] - thc[0]).max()
     assert moved > 1e-3  # the estimate did move: the refresh is exercised
     for key in ("tau", "q", "lambda"):
