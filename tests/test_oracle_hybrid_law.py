@@ -265,7 +265,7 @@ def test_oracle_blocks_against_independent_checks(robot, name):
 
 
 # ----------------------------------------------------------------------------- the controllers
-def _observer_run(robot, case, fast):
+def _observer_run(robot, case, branch):
     name, kind, p, surface, m, rng = case
     gains = random_gains(rng, m)
     s = Script(rng, m)
@@ -277,9 +277,14 @@ def _observer_run(robot, case, fast):
                        xi=gains["xi"], beta=gains["beta"])
     c = HybridObserverController(robot, con, s.joint_reference, s.force_reference if m else None, og, T,
                                  q_hat0=q_hat0, qdot_o0=qdot_o0)
-    if not fast:
-        assert hasattr(c, "_fast_m1"), "the m = 1 general-branch switch of hybrid_observer has moved"
+    assert hasattr(c, "_fast_m1") and hasattr(c, "compiled"), "the branch switches of hybrid_observer have moved"
+    if branch == "general":
         c._fast_m1 = False
+    if branch == "compiled":
+        if not (c.compiled and m == 1 and c._ksp is not None):
+            pytest.skip("the compiled m = 1 kernel is not available (Numba not installed, or FORCECTL_COMPILED=0)")
+    else:  # the Pinocchio path, whether or not Numba is installed
+        c.compiled = False
     Lam, kd = gains["Lambda"], gains["k_d"]
     # the observer's state, rebuilt here by (25)–(26) and (11) (explicit Euler over T)
     q_hat, v_o, dF = q_hat0.copy(), None, np.zeros(m)
@@ -329,13 +334,17 @@ def _observer_run(robot, case, fast):
     assert seen_offnominal, "the random states never left the nominal trajectory"
 
 
-@pytest.mark.parametrize("branch", ["fast", "general"])
+@pytest.mark.parametrize("branch", ["fast", "general", "compiled"])
 def test_hybrid_observer_matches_oracle(robot, case, branch):
-    """The paper's controller: τ, q̇_r, q̈̂_r, q̇_o, q̇̂ at each sample and q̂, v_o, ΔF after it, to 1e-9."""
+    """The paper's controller: τ, q̇_r, q̈̂_r, q̇_o, q̇̂ at each sample and q̂, v_o, ΔF after it, to 1e-9.
+
+    ``fast``: the m = 1 scalar branch on the Pinocchio path; ``general``: the shared law of
+    hybrid_law.py; ``compiled``: the Numba kernel of forcectl.compiled (from the second sample on;
+    skipped where Numba is not installed)."""
     name, kind, p, surface, m, rng = case
-    if branch == "general" and m != 1:
-        pytest.skip("the fast/general switch exists for m = 1 only (m ≠ 1 always takes the general branch)")
-    _observer_run(robot, case, fast=branch == "fast")
+    if branch != "fast" and m != 1:
+        pytest.skip("the fast/general/compiled switch exists for m = 1 only (m ≠ 1 always takes the general branch)")
+    _observer_run(robot, case, branch)
 
 
 BASELINES = ["full_state", "backward_difference", "dirty_derivative"]

@@ -9,6 +9,8 @@ Usage::
 
     python tools/mutation.py list                 # the groups, their files and tests
     python tools/mutation.py run GROUP [GROUP…]   # mutate and test (slow: minutes to an hour per group)
+    python tools/mutation.py run GROUP --again --only 'forcectl.loop.x_simulate__mutmut_1*'
+                                                  # re-check chosen mutants after adding tests
     python tools/mutation.py survivors GROUP      # the surviving mutants of a finished run, as diffs
     python tools/mutation.py score                # killed / total per finished group, as a table
 
@@ -32,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WORK = ROOT / ".mutation"
 
 #: group → (files to mutate, relative to src/forcectl; the tests that check them)
+P = "tests/test_properties.py::"
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
@@ -43,16 +46,63 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_full_state_uses_the_tachometer_only",
                  "tests/test_baselines.py::test_hybrid_law_reproduces_the_paper_controllers_torque",
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
+                 P + "test_object_validators_at_their_bound",
                  "tests/test_mutation_kills.py"]),
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
                                    "tests/test_mutation_kills.py"]),
-    "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py"]),
-    "reference": (["reference.py"], ["tests/test_reference.py", "tests/test_properties.py"]),
-    "rigid": (["plants/rigid.py", "plants/base.py"], ["tests/test_properties.py", "tests/test_fast_paths.py"]),
-    "loop": (["loop.py"], ["tests/test_properties.py", "tests/test_fast_paths.py", "tests/test_closed_loop.py"]),
-    "theory": (["theory.py"], ["tests/test_theory.py", "tests/test_theorem_bounds.py"]),
-    "sensors": (["sensors.py"], ["tests/test_sensors.py", "tests/test_properties.py"]),
-    "metrics": (["results.py"], ["tests/test_properties.py", "tests/test_closed_loop.py"]),
+    "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
+                             "tests/test_mutation_kills.py"]),
+    "reference": (["reference.py"], ["tests/test_reference.py",
+                                     "tests/test_fast_paths.py::test_joint_reference_square_newton_equals_least_squares_path",
+                                     "tests/test_fast_paths.py::test_joint_reference_far_sample_and_unreachable_point_take_the_general_path",
+                                     P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
+                                     "tests/test_workpiece.py::test_polyline_visits_the_waypoints_at_rest_and_is_smooth",
+                                     "tests/test_workpiece.py::test_raster_pattern_on_a_plane",
+                                     "tests/test_workpiece.py::test_edge_path_stays_on_both_planes",
+                                     "tests/test_workpiece.py::test_whole_path_check_finds_the_worst_time",
+                                     "tests/test_workpiece.py::test_force_references_for_any_m",
+                                     "tests/test_workpiece.py::test_scenario_errors_name_the_key",
+                                     "tests/test_workpiece.py::test_tilted_circle_is_refused_naming_time_point_value",
+                                     "tests/test_mutation_kills.py"]),
+    "rigid": (["plants/rigid.py", "plants/base.py"],
+              [P + "test_rigid_plant_rk4_is_fourth_order", P + "test_contact_event_is_timed_inside_its_step",
+               P + "test_object_validators_at_their_bound",
+               "tests/test_fast_paths.py::test_plant_flat_fast_path_equals_general_path",
+               "tests/test_fast_paths.py::test_plant_kkt_matches_the_multiplier_formula",
+               "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
+               "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
+               "tests/test_mutation_kills.py"]),
+    "compliant": (["plants/compliant.py"],
+                  [P + "test_compliant_plant_rk4_is_fourth_order_in_free_space", P + "test_object_validators_at_their_bound",
+                   "tests/test_compliant.py::test_contact_law_pushes_never_pulls_and_friction_opposes_sliding",
+                   "tests/test_compliant.py::test_bad_compliant_input_names_the_key",
+                   "tests/test_compliant.py::test_truth_reports_penetration_as_drift_not_distance",
+                   "tests/test_compliant.py::test_plane_fast_path_is_the_general_law",
+                   "tests/test_mutation_kills.py"]),
+    "loop": (["loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
+                           P + "test_contact_event_is_timed_inside_its_step",
+                           "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
+                           "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
+                           "tests/test_closed_loop.py::test_timeseries_columns_exactly",
+                           "tests/test_closed_loop.py::test_paper_gains_stop_with_a_clear_message",
+                           "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
+                           "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
+                           "tests/test_mutation_kills.py"]),
+    "theory": (["theory.py"], ["tests/test_theorem_bounds.py",
+                               "tests/test_theory.py::test_planar_model_is_the_closed_form",
+                               "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",
+                               "tests/test_theory.py::test_coarse_grid_bound_is_honest",
+                               "tests/test_theory.py::test_tensor_norm_against_brute_force",
+                               "tests/test_theory.py::test_gain_pair_failing_43_is_reported",
+                               "tests/test_theory.py::test_sample_time_bound_numerically",
+                               "tests/test_theory.py::test_frozen_linearisation_predicts_divergence",
+                               "tests/test_mutation_kills.py"]),
+    "sensors": (["sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
+                                 P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
+                                 "tests/test_mutation_kills.py"]),
+    "metrics": (["results.py"], ["tests/test_closed_loop.py::test_timeseries_columns_exactly",
+                                 "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
+                                 "tests/test_outputs.py", "tests/test_mutation_kills.py"]),
 }
 
 
@@ -77,10 +127,15 @@ def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
     (dest / "pyproject.toml").write_text(py)
 
 
+#: the tests run the pure-Python (Pinocchio) path, the one mutated here and the one CI runs without
+#: Numba; the compiled kernels (forcectl.compiled) are checked against it by tests/test_compiled.py
+_ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "FORCECTL_COMPILED": "0"}
+
+
 def _mutmut(dest: Path, *args: str, capture: bool = False) -> subprocess.CompletedProcess:
     exe = Path(sys.executable).with_name("mutmut")
     return subprocess.run([str(exe), *args], cwd=dest, text=True,
-                          capture_output=capture, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+                          capture_output=capture, env=_ENV)
 
 
 def _results(dest: Path) -> dict[str, str]:
@@ -128,16 +183,37 @@ def _diff(dest: Path, name: str) -> str:
     return "\n".join(line for line in list(d)[2:] if not line.startswith("@@"))
 
 
-def run(group: str, children: int) -> None:
+def run(group: str, children: int, only: list[str] | None = None, again: bool = False,
+        redo: bool = False) -> None:
+    """Mutate ``group`` in its scratch copy and run its tests against every mutant.
+
+    ``only``: mutmut name patterns (``forcectl.loop.x_simulate__mutmut_*``); only those mutants are
+    (re-)run. ``again``: keep the scratch copy and its results, refresh the source and tests from the
+    working tree (mutmut re-collects the stats of new or changed tests), e.g. to re-check the
+    survivors of a finished run after adding tests that kill them. ``redo``: with ``again``, re-run
+    the mutants that survived or had no tests in the last run.
+    """
     files, tests = GROUPS[group]
     dest = WORK / group
-    _copy_tree(dest)
+    if redo and (dest / "mutants").is_dir():
+        again = True
+        only = [*(only or []), *(n for n, st in _results(dest).items() if st in ("survived", "no tests"))]
+        if not only:
+            print(f"{group}: nothing survived")
+            return
+    if again and (dest / "mutants").is_dir():
+        for name in ("src", "tests"):
+            shutil.rmtree(dest / name)
+            shutil.copytree(ROOT / name, dest / name,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info"))
+        shutil.copy2(ROOT / "pyproject.toml", dest / "pyproject.toml")
+    else:
+        _copy_tree(dest)
+        subprocess.run(["git", "init", "-q", "."], cwd=dest, check=False)
     _configure(dest, files, tests)
-    subprocess.run(["git", "init", "-q", "."], cwd=dest, check=False)
-    with open(dest / "run.log", "w") as log:
-        subprocess.run([str(Path(sys.executable).with_name("mutmut")), "run", "--max-children", str(children)],
-                       cwd=dest, stdout=log, stderr=subprocess.STDOUT, text=True,
-                       env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    with open(dest / "run.log", "a" if again else "w") as log:
+        subprocess.run([str(Path(sys.executable).with_name("mutmut")), "run", "--max-children", str(children),
+                        *(only or [])], cwd=dest, stdout=log, stderr=subprocess.STDOUT, text=True, env=_ENV)
     res = _results(dest)
     (dest / "results.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
     print(summary_line(group, res))
@@ -182,6 +258,11 @@ def main() -> None:
     r = sub.add_parser("run")
     r.add_argument("groups", nargs="+", choices=list(GROUPS))
     r.add_argument("--children", type=int, default=os.cpu_count() or 2)
+    r.add_argument("--only", nargs="+", metavar="PATTERN", help="mutmut mutant-name patterns to (re-)run")
+    r.add_argument("--redo", action="store_true",
+                   help="re-run the survivors and the untested mutants of the last run (implies --again)")
+    r.add_argument("--again", action="store_true",
+                   help="keep the scratch copy and its results; refresh source and tests from the working tree")
     s = sub.add_parser("survivors")
     s.add_argument("group", choices=list(GROUPS))
     sub.add_parser("score")
@@ -191,7 +272,7 @@ def main() -> None:
             print(f"{g}: {' '.join(files)}  <-  {' '.join(tests)}")
     elif a.cmd == "run":
         for g in a.groups:
-            run(g, a.children)
+            run(g, a.children, a.only, a.again, a.redo)
     elif a.cmd == "survivors":
         survivors(a.group)
     else:

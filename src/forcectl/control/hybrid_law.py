@@ -110,8 +110,6 @@ class HybridTerms:
     qddot_r_hat: np.ndarray
     #: J_φ(q) (m×n; empty when m = 0)
     J: np.ndarray
-    #: φ(q) (m)
-    phi: np.ndarray
 
 
 class HybridLaw:
@@ -188,8 +186,7 @@ class HybridLaw:
         if self.m == 0:
             qdot_r, qddot_r = a, u
             tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - g.K_R * (qdot_o - qdot_r)
-            return HybridTerms(tau=tau, qdot_r=qdot_r, qddot_r_hat=qddot_r, J=np.zeros((0, self.n)),
-                               phi=np.zeros(0))
+            return HybridTerms(tau=tau, qdot_r=qdot_r, qddot_r_hat=qddot_r, J=np.zeros((0, self.n)))
         fid, surf = self._fid, self._surface
         pin.computeJointJacobiansTimeVariation(model, data, q, qdot_o)
         x = pin.updateFramePlacement(model, data, fid).translation
@@ -215,7 +212,7 @@ class HybridLaw:
         qddot_r = u + (Jd.T @ Ae - Jp @ (Adot @ Ae)) + Jp @ (c - J @ u - Jd @ a)
         tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r
                - g.K_R * (qdot_o - qdot_r) - JT @ (lambda_d - g.k_f * delta_F))
-        return HybridTerms(tau=tau, qdot_r=qdot_r, qddot_r_hat=qddot_r, J=J, phi=phi)
+        return HybridTerms(tau=tau, qdot_r=qdot_r, qddot_r_hat=qddot_r, J=J)
 
 
 class GivenVelocityHybridController:

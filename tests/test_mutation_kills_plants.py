@@ -1,0 +1,179 @@
+"""Tests written against the surviving mutants of the plants (issue 14, §3; tests/MUTATION.md).
+
+The rigid plant's q̈ and λ are checked by the two equations they must satisfy, each written here
+from Pinocchio's RNEA and the constraint's J_φ, J̇_φ (themselves checked against finite differences
+in tests/test_oracle_hybrid_law.py), not by the plant's KKT algebra:
+
+    RNEA(q, q̇, q̈) + D q̇ + τ_c(q̇) − τ = J_φᵀ λ          (the dynamics of (1))
+    J_φ q̈ + J̇_φ q̇ + 2α J_φ q̇ + α² φ = 0                (Baumgarte)
+
+and one step is compared with a classical RK4 on the state (q, q̇) written here.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forcectl.errors import ModelError
+from forcectl.plants.base import Measurement, PlantEvent, PlantState, substeps
+from forcectl.plants.rigid import RigidContactPlant
+from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere
+
+Q0 = np.array([0.1, 0.6, 0.9])
+
+
+def _surfaces(robot):
+    x0 = robot.contact_point(Q0)
+    return {
+        "plane": Plane([-0.9, 0.3, -0.2], x0),
+        "sphere": Sphere(x0 + [0.15, -0.05, 0.02], 0.16),
+        "planes": PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0]),
+    }
+
+
+def _residuals(robot, cons, alpha, q, v, tau, qdd, lam, Fc=None, veps=1e-3):
+    data = robot.model.createData()
+    tc = np.zeros(robot.n) if Fc is None else Fc * np.tanh(v / veps)
+    dyn = pin.rnea(robot.model, data, q, v, qdd) + robot.damping * v + tc - tau - cons.jacobian(q).T @ lam
+    J = cons.jacobian(q)
+    bg = J @ qdd + cons.jacobian_dot(q, v) @ v + 2 * alpha * (J @ v) + alpha ** 2 * cons.phi(q)
+    return dyn, bg
+
+
+@pytest.mark.parametrize("kind", ["plane", "sphere", "planes"])
+@pytest.mark.parametrize("coulomb", [False, True])
+def test_rigid_accel_satisfies_dynamics_and_baumgarte(a465, rng, kind, coulomb):
+    """At random states off the constraint (φ ≠ 0, φ̇ ≠ 0), both residuals < 1e-9 of the torque scale."""
+    robot = a465.copy()
+    robot.coulomb_friction = np.array([0.7, 1.3, 0.4])
+    cons = Constraint(robot, _surfaces(robot)[kind])
+    alpha = 37.0
+    plant = RigidContactPlant(robot, cons, Q0, baumgarte=alpha, coulomb=coulomb, coulomb_velocity=0.05,
+                              compiled=False)
+    for _ in range(6):
+        q = Q0 + 0.05 * rng.standard_normal(3)
+        v, tau = 0.3 * rng.standard_normal(3), 10.0 * rng.standard_normal(3)
+        qdd = plant._accel(q, v, tau)
+        lam = np.array(plant._d.lambda_c)
+        assert lam.shape == (cons.m,)
+        dyn, bg = _residuals(robot, cons, alpha, q, v, tau, qdd, lam, robot.coulomb_friction if coulomb else None, 0.05)
+        scale = 1.0 + np.abs(tau).max() + np.abs(lam).max()
+        assert np.abs(dyn).max() < 1e-9 * scale
+        assert np.abs(bg).max() < 1e-9 * (1.0 + np.abs(qdd).max() + alpha ** 2 * np.abs(cons.phi(q)).max())
+
+
+def _rk4_reference(f, q, v, tau, h, n):
+    for _ in range(n):
+        k1q, k1v = v, f(q, v, tau)
+        k2q, k2v = v + h / 2 * k1v, f(q + h / 2 * k1q, v + h / 2 * k1v, tau)
+        k3q, k3v = v + h / 2 * k2v, f(q + h / 2 * k2q, v + h / 2 * k2v, tau)
+        k4q, k4v = v + h * k3v, f(q + h * k3q, v + h * k3v, tau)
+        q = q + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        v = v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return q, v
+
+
+@pytest.mark.parametrize("kind", ["plane", "sphere", "planes"])
+def test_rigid_step_is_classical_rk4_and_truth_is_consistent(a465, kind):
+    """One hold of 3 steps equals the textbook RK4 (1e-13), t advances by dt, and the truth/measurement
+    are λ, φ(q), x(q), force = −∇ψᵀλ at the new state."""
+    robot = a465.copy()
+    surf = _surfaces(robot)[kind]
+    cons = Constraint(robot, surf)
+    v0 = np.array([0.2, -0.1, 0.3])
+    tau = np.array([3.0, -20.0, 8.0])
+    plant = RigidContactPlant(robot, cons, Q0, v0, h=2e-3, baumgarte=20.0, t0=1.5, compiled=False)
+    r2 = robot.copy()
+    ref = RigidContactPlant(r2, Constraint(r2, surf), Q0, v0, h=2e-3, baumgarte=20.0, compiled=False)
+    q, v = _rk4_reference(ref._accel, Q0.copy(), v0.copy(), tau, 2e-3, 3)
+    plant.step(tau, 6e-3)
+    assert np.allclose(plant.q, q, rtol=0, atol=1e-13) and np.allclose(plant.qdot, v, rtol=0, atol=1e-12)
+    assert plant.t == pytest.approx(1.506, abs=1e-15) and np.array_equal(plant.tau, tau)
+    plant.step(tau, 6e-3)  # the cached number of substeps of the same dt
+    q, v = _rk4_reference(ref._accel, q, v, tau, 2e-3, 3)
+    assert np.allclose(plant.q, q, rtol=0, atol=1e-12) and plant.t == pytest.approx(1.512, abs=1e-15)
+    plant.step(tau, 2e-3)  # another dt: one substep
+    q, v = _rk4_reference(ref._accel, q, v, tau, 2e-3, 1)
+    assert np.allclose(plant.q, q, rtol=0, atol=1e-12) and plant.t == pytest.approx(1.514, abs=1e-15)
+    tr = plant.truth()
+    ref._accel(plant.q, plant.qdot, tau)
+    lam = np.array(ref._d.lambda_c)
+    x = robot.contact_point(plant.q)
+    assert tr.t == plant.t and np.array_equal(tr.q, plant.q) and np.array_equal(tr.qdot, plant.qdot)
+    assert np.allclose(tr.lam, lam, rtol=1e-12, atol=1e-9) and np.allclose(tr.x, x, rtol=0, atol=1e-15)
+    assert np.allclose(tr.phi, cons.phi(plant.q), rtol=0, atol=1e-15)
+    assert np.allclose(tr.force, -(surf.gradient(x).T @ lam), rtol=1e-12, atol=1e-9)
+    meas = plant.measure()
+    assert isinstance(meas, Measurement) and np.array_equal(meas.q, plant.q) and np.array_equal(meas.force, tr.lam)
+    meas.q[0] += 1.0
+    meas.force[0] += 1.0
+    assert plant.q[0] != meas.q[0] and plant.lam[0] != meas.force[0]  # copies
+
+
+def test_rigid_initial_state_defaults_and_held_torque(a465):
+    surf = _surfaces(a465)["plane"]
+    cons = Constraint(a465, surf)
+    p = RigidContactPlant(a465, cons, [0.1, 0.6, 0.9], compiled=False)
+    assert p.h == 1e-3 and p.alpha == 50.0 and p.t == 0.0 and p._veps == 1e-3 and p._Fc is None
+    assert np.array_equal(p.qdot, np.zeros(3)) and np.array_equal(p.tau, np.zeros(3)) and p.q.dtype == float
+    assert p.n == 3 and p.m == 1 and p.robot is a465 and p.constraint is cons and p.events == []
+    tau0 = np.array([1.0, -30.0, 5.0])
+    p2 = RigidContactPlant(a465, cons, Q0, tau0=tau0, compiled=False)
+    p2._accel(Q0, np.zeros(3), tau0)
+    assert np.allclose(p2.truth().lam, np.array(p2._d.lambda_c), rtol=1e-13)  # λ at t0 sees τ0
+    assert p2.truth().t == 0.0 and not np.allclose(p2.truth().lam, p.truth().lam)
+    q0 = np.array([0.1, 0.6, 0.9])
+    p3 = RigidContactPlant(a465, cons, q0, compiled=False)
+    q0[0] = 5.0
+    assert p3.q[0] == 0.1  # the plant keeps its own copy
+    pc = RigidContactPlant(a465, cons, Q0, coulomb=True, compiled=False)
+    assert np.array_equal(pc._Fc, a465.coulomb_friction) and pc._Fc is not a465.coulomb_friction
+    assert np.array_equal(p._D, a465.damping) and p._D is not a465.damping
+    with pytest.raises(ModelError, match=r"^plant step h must be positive$"):
+        RigidContactPlant(a465, cons, Q0, h=0.0)
+    RigidContactPlant(a465, cons, Q0, h=1e-9, compiled=False)  # just above 0: accepted
+    with pytest.raises(ModelError, match=r"^the plant's constraint must be built on the plant's own robot model$"):
+        RigidContactPlant(a465.copy(), cons, Q0)
+
+
+def test_rigid_separation_events_are_logged_once_per_change(a465):
+    """At rest on the wall τ = g + cJ_φᵀ gives λ = −c exactly (γ = 0, φ = 0): a pull (c = 40) logs
+    lambda_negative with λ rounded to 4 digits, the push back (c = −40) logs lambda_positive, and
+    holding either logs nothing more."""
+    cons = Constraint(a465, Plane([-1.0, 0.0, 0.0], a465.contact_point(Q0)))
+    g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
+    J = cons.jacobian(Q0)[0]
+    pull, push = g + 40.0 * J, g - 40.0 * J
+    p = RigidContactPlant(a465, cons, Q0, tau0=push, compiled=False)
+    assert p.truth().lam[0] == pytest.approx(40.0, rel=1e-9) and p.events == []
+    p.step(pull, 1e-3)
+    lam_pull = p.lam.copy()
+    assert lam_pull[0] == pytest.approx(-40.0, rel=1e-2)
+    p.step(pull, 1e-3)
+    p.step(push, 1e-3)
+    p.step(push, 1e-3)
+    assert [e.kind for e in p.events] == ["lambda_negative", "lambda_positive"]
+    e0, e1 = p.events
+    assert isinstance(e0, PlantEvent) and e0.t == pytest.approx(1e-3, abs=1e-15) and e1.t == pytest.approx(3e-3)
+    assert e0.detail == f"λ = {np.round(lam_pull, 4).tolist()} N < 0: a real contact would separate"
+    assert e1.detail == "λ ≥ 0 again"
+
+
+def test_substeps_and_plant_records():
+    assert substeps(7e-3, 1e-3) == 7 and substeps(1e-3, 1e-3) == 1 and substeps(0.021, 0.007) == 3
+    assert substeps(7e-3 * (1 + 5e-10), 1e-3) == 7  # within 1e-9 relative: accepted
+    for dt, h in ((7.5e-3, 1e-3), (0.4e-3, 1e-3), (0.0, 1e-3), (7e-3 * (1 + 3e-9), 1e-3)):
+        with pytest.raises(ModelError, match=rf"^plant step: dt = {dt} s is not a whole multiple of h = {h} s$"):
+            substeps(dt, h)
+    assert substeps(2.0, 1e-3) == 2000 and substeps(2000.0, 1.0) == 2000
+    assert substeps(2000.0 * (1 + 5e-10), 1.0) == 2000  # |k − n| = 1e-6 < 1e-9·k: the bound scales with k
+    with pytest.raises(ModelError):
+        substeps(2000.5, 1.0)  # k = 2000.5: the tolerance scales with k, 0.5 is far outside
+    s = PlantState(t=0.0, q=np.zeros(2), qdot=np.zeros(2), lam=np.zeros(0), phi=np.zeros(0), x=np.zeros(3),
+                   force=np.zeros(3))
+    s2 = PlantState(t=0.0, q=np.zeros(2), qdot=np.zeros(2), lam=np.zeros(0), phi=np.zeros(0), x=np.zeros(3),
+                    force=np.zeros(3))
+    assert s.extra == {} and s.extra is not s2.extra
