@@ -1,0 +1,241 @@
+"""Tests written against the surviving mutants of ``sensors.py`` (issue 14, §3; tests/MUTATION.md).
+
+Each reading is recomputed here from the model's definition in the module docstring (quantisation
+ρ·round(x/ρ), the sampled low-pass y_k = y_{k−1} + α(u_k − y_{k−1}) with α = 1 − exp(−2πf_cT), a
+delay of d samples, bias, noise drawn from a copy of the sensor's generator, λ = −(GGᵀ)⁻¹GF);
+messages are matched whole.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from forcectl.errors import ModelError, ScenarioError
+from forcectl.plants.base import Measurement, PlantState
+from forcectl.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
+                              delay_samples, make_sensor_suite)
+from forcectl.surfaces import Plane, PlaneSet, Sphere
+
+WALL = Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0])
+
+
+def test_encoder_reading_is_quantised_noisy_angle():
+    rho = np.array([1e-3, 0.0, 2.5e-4])
+    sig = np.array([1e-3, 2e-4, 0.0])
+    rng = np.random.default_rng(7)
+    enc = EncoderModel(3, rho, sig, rng)
+    twin = copy.deepcopy(rng)
+    q = np.array([0.12345, -0.54321, 1.00049])
+    for _ in range(4):
+        x = q + sig * twin.standard_normal(3)
+        want = x.copy()
+        want[0] = 1e-3 * np.round(x[0] / 1e-3)
+        want[2] = 2.5e-4 * np.round(x[2] / 2.5e-4)
+        assert np.allclose(enc.read(q), want, rtol=0, atol=1e-15)
+    ideal = EncoderModel(2)
+    assert np.array_equal(ideal.read([0.1, 0.2]), [0.1, 0.2]) and ideal.read([1, 2]).dtype == float
+    assert not ideal._noisy and enc._noisy and ideal.n == 2
+    assert EncoderModel(2, 0.5).read([0.74, -0.76]).tolist() == [0.5, -1.0]
+    assert enc.describe() == {"resolution": rho.tolist(), "noise": sig.tolist()}
+    assert EncoderModel(2, 1e-3, 0.0).describe() == {"resolution": [1e-3, 1e-3], "noise": [0.0, 0.0]}
+    with pytest.raises(ModelError, match=r"^encoder resolution: 2 values given, 3 expected$"):
+        EncoderModel(3, [1e-3, 1e-3])
+    with pytest.raises(ModelError, match=r"^encoder noise: must be ≥ 0 \(got \[0\.0, -1e-06\]\)$"):
+        EncoderModel(2, 0.0, [0.0, -1e-6])
+    with pytest.raises(ModelError, match=r"^encoder resolution: must be ≥ 0 \(got \[nan, nan\]\)$"):
+        EncoderModel(2, float("nan"))
+    r0, r1 = EncoderModel(1, 0, 1e-3).rng, EncoderModel(1, 0, 1e-3).rng  # default: seeded 0
+    assert r0.standard_normal() == r1.standard_normal() == np.random.default_rng(0).standard_normal()
+
+
+def test_lowpass_is_the_sampled_first_order_lag():
+    T, fc = 0.007, 5.0
+    f = FirstOrderLowPass(fc, T)
+    a = 1.0 - math.exp(-2 * math.pi * fc * T)
+    assert f.alpha == pytest.approx(a, rel=1e-15) and f.cutoff == 5.0 and f.y is None
+    assert np.array_equal(f(np.array([2.0, 0.0])), [2.0, 0.0])  # starts at the first input
+    y = np.array([2.0, 0.0])
+    for _ in range(5):
+        u = np.array([-1.0, 3.0])
+        y = y + a * (u - y)
+        out = f(u)
+        assert np.allclose(out, y, rtol=1e-15, atol=1e-15)
+    out[0] = 99.0
+    assert f.y[0] != 99.0  # a copy
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ModelError, match=rf"^cutoff = {bad} Hz must be > 0$"):
+            FirstOrderLowPass(bad, T)
+    FirstOrderLowPass(1e-9, T)
+
+
+def test_force_sensor_reading_filter_delay_bias_noise_resolution():
+    """F_meas,k = quantise(y_{k−d} + b + n), recomputed step by step."""
+    T = 0.007
+    rng = np.random.default_rng(3)
+    twin = copy.deepcopy(rng)
+    fs = ForceSensorModel(WALL, T, noise=0.2, resolution=0.05, bias=[1.0, -0.5, 0.25], cutoff=8.0, delay=2, rng=rng)
+    a = 1.0 - math.exp(-2 * math.pi * 8.0 * T)
+    forces = [np.array([-40.0 - k, 2.0 * k, 0.5]) for k in range(7)]
+    y, hist = None, []
+    for F in forces:
+        y = F.copy() if y is None else y + a * (F - y)
+        hist.append(y.copy())
+        delayed = hist[max(len(hist) - 1 - 2, 0)]
+        want = delayed + [1.0, -0.5, 0.25] + 0.2 * twin.standard_normal(3)
+        want = 0.05 * np.round(want / 0.05)
+        assert np.allclose(fs.read_vector(F), want, rtol=0, atol=1e-12)
+    plain = ForceSensorModel(WALL, T)
+    assert np.array_equal(plain.read_vector([-3.0, 1.0, 2.0]), [-3.0, 1.0, 2.0])
+    assert plain.filter is None and plain.delay == 0 and plain._buffer.maxlen == 1
+    assert np.array_equal(plain.last_force, np.zeros(3)) and np.array_equal(plain.last_tangential, np.zeros(3))
+    d1 = ForceSensorModel(WALL, T, delay=1)
+    assert d1.read_vector([1.0, 0, 0])[0] == 1.0 and d1.read_vector([2.0, 0, 0])[0] == 1.0
+    assert d1.read_vector([3.0, 0, 0])[0] == 2.0
+    assert ForceSensorModel(WALL, T, bias=2.0).bias.tolist() == [2.0, 2.0, 2.0]
+    assert ForceSensorModel(WALL, T, bias=-1e9).bias.tolist() == [-1e9] * 3  # any sign
+    assert ForceSensorModel(WALL, T).rng.standard_normal() == np.random.default_rng(0).standard_normal()
+
+
+def test_force_sensor_errors_and_describe():
+    T = 0.007
+    for kw, msg in ((dict(noise=-0.1), r"^force sensor noise = -0\.1 N must be ≥ 0$"),
+                    (dict(noise=float("inf")), r"^force sensor noise = inf N must be ≥ 0$"),
+                    (dict(resolution=-1.0), r"^force sensor resolution = -1\.0 N must be ≥ 0$"),
+                    (dict(resolution=float("nan")), r"^force sensor resolution = nan N must be ≥ 0$"),
+                    (dict(delay=1.5), r"^force sensor delay = 1\.5 must be a whole number of samples ≥ 0$"),
+                    (dict(delay=-1), r"^force sensor delay = -1 must be a whole number of samples ≥ 0$"),
+                    (dict(bias=[1.0, 2.0]), r"^force sensor bias: 2 values given, 3 expected$")):
+        with pytest.raises(ModelError, match=msg):
+            ForceSensorModel(WALL, T, **kw)
+    ForceSensorModel(WALL, T, noise=0.0, resolution=0.0, delay=0)
+    fs = ForceSensorModel(WALL, T, noise=0.3, resolution=0.01, bias=[1, 2, 3], cutoff=12.0, delay=3)
+    assert fs.describe() == {"noise": 0.3, "resolution": 0.01, "bias": [1.0, 2.0, 3.0], "cutoff": 12.0,
+                             "delay_samples": 3, "delay": pytest.approx(0.021, rel=1e-15)}
+    assert ForceSensorModel(WALL, T).describe()["cutoff"] is None
+
+
+@pytest.mark.parametrize("surface", [Plane([-0.8, 0.36, -0.48], [0.6, 0, 0.5]), Sphere([0.6, 0.1, 0.4], 0.2),
+                                     PlaneSet([[-1, 0.1, 0], [0.1, 0.2, -1]], [[0.6, 0, 0], [0, 0, 0.5]])],
+                         ids=["plane", "sphere", "planes"])
+def test_normal_and_tangential_components(surface):
+    """λ = −(GGᵀ)⁻¹GF solves min ‖F + Gᵀλ‖ (least squares written with lstsq); the tangential rest is
+    orthogonal to every normal."""
+    fs = ForceSensorModel(surface, 0.007)
+    x = np.array([0.61, 0.02, 0.52])
+    G = np.atleast_2d(surface.gradient(x))
+    F = np.array([-30.0, 4.0, -7.0])
+    lam = fs.read(F, x)
+    want = np.linalg.lstsq(G.T, -F, rcond=None)[0]
+    assert np.allclose(lam, want, rtol=1e-12, atol=1e-12) and lam.shape == (surface.m,)
+    assert np.array_equal(fs.last_force, F)
+    assert np.allclose(fs.last_tangential, F + G.T @ want, rtol=0, atol=1e-12)
+    assert np.allclose(G @ fs.last_tangential, 0, atol=1e-11)
+    assert np.allclose(fs.normal_components(F, x), want, rtol=1e-12, atol=1e-12)
+
+
+def test_actuator_saturation_record_and_report():
+    act = ActuatorModel([10.0, 20.0, np.inf], 0.01)
+    assert np.array_equal(act.apply(0.0, [5.0, -5.0, 1e6]), [5.0, -5.0, 1e6])
+    assert np.array_equal(act.apply(0.01, [15.0, -25.0, 0.0]), [10.0, -20.0, 0.0])
+    assert np.array_equal(act.apply(0.02, [10.0, 20.0, 0.0]), [10.0, 20.0, 0.0])  # at the limit: not saturated
+    assert np.array_equal(act.apply(0.03, [-11.0, 0.0, 0.0]), [-10.0, 0.0, 0.0])
+    assert act.times == [0.0, 0.01, 0.02, 0.03]
+    r = act.report()
+    assert r == {"saturated_time": pytest.approx(0.02, rel=1e-15), "saturated_time_per_joint": [0.02, 0.01, 0.0],
+                 "first_saturation": {"t": 0.01, "joints": [1, 2]}}
+    r2 = act.report(t_from=0.02)
+    assert r2["saturated_time_after_transient"] == pytest.approx(0.01, rel=1e-15)
+    assert r2["saturated_fraction_after_transient"] == pytest.approx(0.5, rel=1e-15)
+    assert act.report(t_from=0.02 + 1e-13)["saturated_time_after_transient"] == pytest.approx(0.01)  # 1e-12 slack
+    assert act.report(t_from=0.021)["saturated_fraction_after_transient"] == 1.0
+    assert act.report(t_from=1.0)["saturated_fraction_after_transient"] == 0.0
+    assert act.describe() == {"torque_limits": [10.0, 20.0, math.inf]}
+    quiet = ActuatorModel([1.0], 0.1)
+    quiet.apply(0.0, [0.5])
+    assert "first_saturation" not in quiet.report() and quiet.report()["saturated_time"] == 0.0
+    for bad, shown in (([1.0, 0.0], "[1.0, 0.0]"), ([-1.0], "[-1.0]"), ([float("nan")], "[nan]")):
+        with pytest.raises(ModelError, match=rf"^torque limits must be > 0 \(got {__import__('re').escape(shown)}\)$"):
+            ActuatorModel(bad, 0.1)
+
+
+def test_delay_samples_at_and_off_the_grid():
+    assert delay_samples(0.0, 0.007) == 0 and delay_samples(0.021, 0.007) == 3 and delay_samples(7.0, 0.007) == 1000
+    assert delay_samples(0.007 * (1 + 5e-10), 0.007) == 1
+    assert delay_samples(7.0 * (1 + 5e-10), 0.007) == 1000  # the 1e-9 tolerance scales with k
+    with pytest.raises(ModelError, match=r"^delay = 0\.01 s is not a whole number of samples of T = 0\.007 s "
+                                         r"\(1\.429 samples; use 0\.007 or 0\.014 s\)$"):
+        delay_samples(0.01, 0.007)
+    for bad in (-0.007, float("nan"), float("inf")):
+        with pytest.raises(ModelError, match=rf"^delay = {bad} s must be ≥ 0$"):
+            delay_samples(bad, 0.007)
+
+
+def _truth(force, x):
+    return PlantState(t=0.0, q=np.zeros(3), qdot=np.zeros(3), lam=np.array([1.0]), phi=np.zeros(1), x=np.asarray(x),
+                      force=np.asarray(force, dtype=float))
+
+
+def test_suite_measure_actuate_metrics_describe():
+    enc = EncoderModel(3, 0.01)
+    fs = ForceSensorModel(WALL, 0.007, bias=[0.5, 0, 0])
+    act = ActuatorModel([5.0, 5.0, 5.0], 0.007)
+    s = SensorSuite(encoder=enc, force=fs, actuator=act, seed=4)
+    meas = Measurement(q=np.array([0.123, 0.456, 0.789]), force=np.array([99.0]))
+    out = s.measure(0.0, meas, _truth([40.0, 1.0, 0.0], [0.626, 0, 0.5]))  # pushing on the wall x = 0.626
+    assert np.allclose(out.q, [0.12, 0.46, 0.79], rtol=0, atol=1e-15)
+    assert np.allclose(out.force, [40.5], rtol=1e-15)  # the sensor's (with its bias), not the plant's ideal 99 N
+    assert np.array_equal(s.actuate(0.0, [6.0, -1.0, 0.0]), [5.0, -1.0, 0.0])
+    assert s.metrics()["saturated_time"] == pytest.approx(0.007) and "saturated_time_after_transient" in s.metrics(0.0)
+    assert s.describe() == {"seed": 4, "encoder": enc.describe(), "force": fs.describe(), "actuator": act.describe()}
+    ideal = SensorSuite()
+    o2 = ideal.measure(0.0, meas, _truth([-40.0, 1.0, 0.0], [0.626, 0, 0.5]))
+    assert np.array_equal(o2.q, meas.q) and np.array_equal(o2.force, [99.0])
+    tau = np.array([60.0, 0.0, 0.0])
+    assert ideal.actuate(0.0, tau) is tau and ideal.metrics() == {} and ideal.metrics(1.0) == {}
+    assert ideal.describe() == {"seed": None, "encoder": None, "force": None, "actuator": None}
+
+
+def _specs(**force):
+    f = dict(noise=0.0, resolution=0.0, bias=0.0, cutoff=None, delay=0.0) | force
+    return SimpleNamespace(seed=11, encoder=SimpleNamespace(resolution=1e-4, noise=1e-5), force=SimpleNamespace(**f))
+
+
+def test_make_sensor_suite_streams_limits_and_keys():
+    s = make_sensor_suite(_specs(noise=0.5, delay=0.014), SimpleNamespace(saturate=True, torque_limits=None),
+                          n=3, T=0.007, surface=WALL, torque_limits=np.array([50.0, 60.0, 70.0]))
+    e_seq, f_seq = np.random.SeedSequence(11).spawn(2)
+    assert s.seed == 11 and s.force.delay == 2 and s.force.noise == 0.5 and s.force.surface is WALL
+    assert s.encoder.rng.standard_normal() == np.random.default_rng(e_seq).standard_normal()
+    assert s.force.rng.standard_normal() == np.random.default_rng(f_seq).standard_normal()
+    assert np.array_equal(s.encoder.resolution, [1e-4] * 3) and np.array_equal(s.encoder.noise, [1e-5] * 3)
+    assert s.actuator.limits.tolist() == [50.0, 60.0, 70.0] and s.actuator.T == 0.007
+    s2 = make_sensor_suite(None, SimpleNamespace(saturate=True, torque_limits=[1.0, 2.0, 3.0]), n=3, T=0.007,
+                           surface=WALL, torque_limits=np.array([50.0, 60.0, 70.0]))
+    assert s2.encoder is None and s2.force is None and s2.seed is None and s2.actuator.limits.tolist() == [1, 2, 3]
+    s3 = make_sensor_suite(None, SimpleNamespace(saturate=True, torque_limits=4.0), n=3, T=0.007, surface=WALL,
+                           torque_limits=np.ones(3))
+    assert s3.actuator.limits.tolist() == [4.0, 4.0, 4.0]
+    assert make_sensor_suite(None, SimpleNamespace(saturate=False, torque_limits=[1, 2, 3]), n=3, T=0.007,
+                             surface=WALL, torque_limits=np.ones(3)).actuator is None
+    assert make_sensor_suite(None, None, n=3, T=0.007, surface=WALL, torque_limits=np.ones(3)) == SensorSuite()
+    cases = [(_specs(delay=0.01), "sensors.force.delay", "delay = 0.01 s is not a whole number"),
+             (_specs(noise=-1.0), "sensors.force", "force sensor noise = -1.0 N must be ≥ 0"),
+             (SimpleNamespace(seed=1, encoder=SimpleNamespace(resolution=[1, 2], noise=0.0), force=_specs().force),
+              "sensors.encoder", "encoder resolution: 2 values given, 3 expected")]
+    for spec, key, msg in cases:
+        with pytest.raises(ScenarioError) as ei:
+            make_sensor_suite(spec, None, n=3, T=0.007, surface=WALL, torque_limits=np.ones(3))
+        (path, text), = ei.value.problems
+        assert path == key and text.startswith(msg)
+    for lim in ([1.0, 0.0, 1.0], [1.0, 1.0]):
+        with pytest.raises(ScenarioError) as ei:
+            make_sensor_suite(None, SimpleNamespace(saturate=True, torque_limits=lim), n=3, T=0.007, surface=WALL,
+                              torque_limits=np.ones(3))
+        (path, text), = ei.value.problems
+        assert path == "actuators.torque_limits"
+        assert text == ("torque limits: must be > 0 (got [1.0, 0.0, 1.0])" if len(lim) == 3
+                        else "torque limits: 2 values given, 3 expected")
