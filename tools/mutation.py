@@ -87,7 +87,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                            "tests/test_closed_loop.py::test_paper_gains_stop_with_a_clear_message",
                            "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
                            "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
-                           "tests/test_mutation_kills.py"]),
+                           "tests/test_mutation_kills_loop.py"]),
     "theory": (["theory.py"], ["tests/test_theorem_bounds.py",
                                "tests/test_theory.py::test_planar_model_is_the_closed_form",
                                "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",

@@ -1,0 +1,281 @@
+"""Tests written against the surviving mutants of ``loop.py`` (issue 14, §3; tests/MUTATION.md).
+
+The loop is driven by a scripted plant, controller and reference written here, whose every value is
+a known function of the sample index, so each logged signal, the order of measure → update → log →
+step, the zero-order hold, the switches, the divergence stop and the metadata are checked exactly.
+"""
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+
+from forcectl.errors import DivergenceError
+from forcectl.loop import Limits, Progress, Switch, _check, _hint, _n_samples, _reference_poses, simulate
+from forcectl.plants.base import Measurement, PlantEvent, PlantState
+from forcectl.surfaces import Plane
+
+T = 0.01
+
+
+class ScriptPlant:
+    """1 joint, 1 constraint; the state after j steps is q = j/10, q̇ = j/100, λ = 5 + j."""
+
+    def __init__(self, constraint=None, extra=None):
+        self.t, self.j = 0.0, 0
+        self.events: list[PlantEvent] = [PlantEvent(0.025, "contact", "late event")]
+        self.steps: list[tuple[np.ndarray, float]] = []
+        self.constraint = constraint
+        self.extra = extra or {}
+
+    def step(self, tau, dt):
+        self.steps.append((np.array(tau, float), dt))
+        self.j += 1
+        self.t += dt
+
+    def truth(self):
+        j = self.j
+        return PlantState(t=self.t, q=np.array([j / 10]), qdot=np.array([j / 100]), lam=np.array([5.0 + j]),
+                          phi=np.array([1e-4 * j]), x=np.array([0.6, 0.0, 0.1 * j]), force=np.array([5.0 + j, 0, 0]),
+                          extra=dict(self.extra))
+
+    def measure(self):
+        j = self.j
+        return Measurement(q=np.array([j / 10 + 0.5]), force=np.array([5.0 + j + 0.25]))
+
+
+class ScriptController:
+    """τ = 100q_meas + f_meas; logs what it was given; z, q_hat, q̇_o from the sample count."""
+
+    def __init__(self, T=T, blow_up_at=None, blow_what="tau"):
+        self.T = T
+        self.calls: list[tuple[float, float, float]] = []
+        self.z = np.zeros(1)
+        self.q_hat = np.zeros(1)
+        self.blow_up_at, self.blow_what = blow_up_at, blow_what
+        self.mode = "free"
+
+    def update(self, t, q, f):
+        self.calls.append((t, float(q[0]), float(f[0])))
+        k = len(self.calls) - 1
+        self.z = np.array([1e-3 * k])
+        self.q_hat = np.array([q[0] - 1e-3 * k])
+        tau = np.array([100 * q[0] + f[0]])
+        if self.blow_up_at is not None and k >= self.blow_up_at:
+            if self.blow_what == "tau":
+                tau = np.array([2e5])
+            elif self.blow_what == "z":
+                self.z = np.array([0.7])
+            elif self.blow_what == "nan":
+                tau = np.array([np.nan])
+        return tau
+
+    def velocity_estimate(self):
+        return np.array([0.5 * len(self.calls)])
+
+    def lyapunov(self, q, qdot):
+        return float(q[0] ** 2 + qdot[0] ** 2), float(abs(q[0]))
+
+
+class ScriptReference:
+    def joint(self, t):
+        return np.array([2 * t]), np.zeros(1), np.zeros(1)
+
+    def cartesian(self, t):
+        return np.array([t, 2 * t, 3 * t])
+
+    def force(self, t):
+        return np.array([40.0 + t])
+
+
+def test_every_signal_is_logged_at_its_sample_and_tau_is_held():
+    plant, ctrl = ScriptPlant(), ScriptController()
+    res = simulate(controller=ctrl, plant=plant, reference=ScriptReference(), t_start=0.5, t_end=0.55,
+                   meta={"name": "x"})
+    N = 6
+    k = np.arange(N)
+    t = 0.5 + k * T
+    assert np.array_equal(res.t, t) and len(ctrl.calls) == N and len(plant.steps) == N
+    assert [c[0] for c in ctrl.calls] == t.tolist()
+    assert np.allclose([c[1] for c in ctrl.calls], k / 10 + 0.5, rtol=0, atol=1e-15)  # measured before the step
+    assert np.allclose(res["q"][:, 0], k / 10) and np.allclose(res["qdot"][:, 0], k / 100)
+    assert np.allclose(res["q_meas"][:, 0], k / 10 + 0.5) and np.allclose(res["lambda_meas"][:, 0], 5.25 + k)
+    assert np.allclose(res["lambda"][:, 0], 5.0 + k) and np.allclose(res["phi"][:, 0], 1e-4 * k)
+    assert np.allclose(res["x"][:, 2], 0.1 * k) and np.allclose(res["F"][:, 0], 5.0 + k)
+    assert np.allclose(res["qd"][:, 0], 2 * t) and np.allclose(res["xd"], np.c_[t, 2 * t, 3 * t])
+    assert np.allclose(res["lambda_d"][:, 0], 40.0 + t)
+    tau = 100 * (k / 10 + 0.5) + 5.25 + k
+    assert np.allclose(res["tau"][:, 0], tau) and np.allclose([s[0][0] for s in plant.steps], tau)
+    assert all(s[1] == T for s in plant.steps)
+    assert np.allclose(res["qdot_o"][:, 0], 0.5 * (k + 1)) and np.allclose(res["qhat"][:, 0], k / 10 + 0.5 - 1e-3 * k)
+    assert np.allclose(res["V"], (k / 10) ** 2 + (k / 100) ** 2) and np.allclose(res["norm_x"], k / 10)
+    assert np.isnan(res["F_t"]).all() and np.isnan(res["F_d"]).all()  # no surface: no split
+    assert res.meta == {"name": "x", "t_start": 0.5, "t_end": 0.55, "T": T, "n": 1, "m": 1, "status": "ok"}
+    assert res.events == [{"t": 0.025, "kind": "contact", "detail": "late event"}]
+
+
+def test_force_split_sensors_and_lyapunov_off():
+    wall = Plane([-1.0, 0.0, 0.0], [0.6, 0, 0])
+    plant = ScriptPlant(constraint=type("C", (), {"surface": wall})())
+
+    class Sensors:
+        def __init__(self):
+            self.seen = []
+
+        def measure(self, t, meas, truth):
+            self.seen.append((t, truth.lam[0]))
+            return Measurement(q=meas.q * 0 + 7.0, force=meas.force + 1.0)
+
+        def actuate(self, t, tau):
+            return np.clip(tau, -600.0, 600.0)
+
+    sens = Sensors()
+    ctrl = ScriptController()
+    res = simulate(controller=ctrl, plant=plant, reference=ScriptReference(), t_start=0.0, t_end=0.03, sensors=sens,
+                   lyapunov=False)
+    k = np.arange(4)
+    assert [c[1] for c in ctrl.calls] == [7.0] * 4 and np.allclose([c[2] for c in ctrl.calls], 6.25 + k)
+    assert np.allclose(res["lambda_meas"][:, 0], 6.25 + k) and np.allclose(res["q_meas"][:, 0], 7.0)
+    assert [s[0] for s in sens.seen] == pytest.approx([0.0, 0.01, 0.02, 0.03])
+    assert np.allclose(res["tau"][:, 0], 600.0) and all(s[0][0] == 600.0 for s in plant.steps)  # the applied τ
+    assert np.isnan(res["V"]).all() and np.isnan(res["norm_x"]).all()
+    assert np.allclose(res["F_d"], np.c_[40.0 + res.t, 0 * k, 0 * k]) and np.allclose(res["F_t"], 0.0)
+
+
+def test_switches_act_before_the_update_at_their_first_sample():
+    plant, ctrl = ScriptPlant(), ScriptController()
+    seen = []
+
+    def act(label):
+        return lambda: seen.append((label, len(ctrl.calls)))
+
+    sw = [Switch(0.0349, "b", act("b"), "second"), Switch(0.02 - 1e-13, "a", act("a"), "first"),
+          Switch(0.02, "a2", act("a2"))]
+    res = simulate(controller=ctrl, plant=plant, reference=ScriptReference(), t_start=0.0, t_end=0.05, switches=sw)
+    assert seen == [("a", 2), ("a2", 2), ("b", 4)]  # before the update of samples 2 and 4
+    kinds = [(e["kind"], e["t"], e["detail"]) for e in res.events]
+    assert kinds == [("a", 0.02, "first"), ("a2", 0.02, ""), ("contact", 0.025, "late event"), ("b", 0.04, "second")]
+    assert len(sw) == 3  # the caller's list is not consumed
+
+
+@pytest.mark.parametrize("what, at, quantity, value", [("tau", 3, "torque command |tau|", 2e5),
+                                                       ("z", 2, "observation error |z|", 0.7),
+                                                       ("nan", 4, "torque command |tau|", None)])
+def test_divergence_stops_keeps_the_rows_and_names_the_quantity(what, at, quantity, value):
+    plant, ctrl = ScriptPlant(), ScriptController(blow_up_at=at, blow_what=what)
+    with pytest.raises(DivergenceError) as ei:
+        simulate(controller=ctrl, plant=plant, reference=ScriptReference(), t_start=1.0, t_end=2.0, meta={"a": 1})
+    e = ei.value
+    t_stop = 1.0 + at * T
+    assert e.time == pytest.approx(t_stop, abs=1e-15) and e.quantity == quantity
+    assert (math.isnan(e.value) if value is None else e.value == pytest.approx(value))
+    assert e.hint == "gains too aggressive for the sample time, or a model mismatch"
+    r = e.result
+    assert r.t.size == at + 1 and len(plant.steps) == at  # the diverged sample is logged, not integrated
+    assert r.meta["status"] == "diverged" and r.meta["t_end"] == pytest.approx(t_stop) and r.meta["a"] == 1
+    assert r.meta["divergence"] == {"time": e.time, "quantity": quantity, "value": e.value, "hint": e.hint}
+    assert r.meta["t_start"] == 1.0 and r.meta["T"] == T
+
+
+def test_drift_limit_and_plant_defined_drift():
+    plant, ctrl = ScriptPlant(), ScriptController()
+    with pytest.raises(DivergenceError) as ei:
+        simulate(controller=ctrl, plant=plant, reference=ScriptReference(), t_start=0.0, t_end=1.0,
+                 limits=Limits(max_drift=2.5e-4))
+    assert ei.value.quantity == "constraint drift |phi|" and ei.value.time == pytest.approx(0.03)
+    assert ei.value.value == pytest.approx(3e-4) and ei.value.hint.startswith("the plant left the surface")
+    # a plant's own drift (a compliant plant's penetration) replaces |φ|
+    res = simulate(controller=ScriptController(), plant=ScriptPlant(extra={"drift": 1e-5}), reference=ScriptReference(),
+                   t_start=0.0, t_end=0.05, limits=Limits(max_drift=2.5e-4))
+    assert res.meta["status"] == "ok"
+
+
+def test_check_order_bounds_and_non_finite():
+    lim = Limits()
+    assert (lim.max_observation_error, lim.max_velocity, lim.max_drift, lim.max_force, lim.max_torque) == (
+        0.5, 20.0, 0.01, 1e4, 1e5)
+    tr = PlantState(t=0.0, q=np.zeros(2), qdot=np.array([1.0, -2.0]), lam=np.array([10.0]), phi=np.array([1e-3]),
+                    x=np.zeros(3), force=np.zeros(3))
+    c = type("C", (), {"z": np.array([0.1, -0.2])})()
+    tau, vel = np.array([5.0, -7.0]), np.array([3.0, 4.0])
+    assert _check(0.0, tr, c, tau, vel, lim) is None
+    assert _check(0.0, tr, c, tau, vel, Limits(max_observation_error=0.2)) is None  # at the bound: inside
+    assert _check(0.0, tr, c, tau, vel, Limits(max_observation_error=0.19)) == ("observation error |z|", 0.2)
+    assert _check(0.0, tr, c, tau, vel, Limits(max_torque=6.9)) == ("torque command |tau|", 7.0)
+    assert _check(0.0, tr, c, tau, vel, Limits(max_velocity=1.9)) == ("velocity |qdot|", 2.0)
+    assert _check(0.0, tr, c, tau, vel, Limits(max_force=9.0)) == ("contact force |lambda|", 10.0)
+    assert _check(0.0, tr, c, tau, vel, Limits(max_drift=5e-4)) == ("constraint drift |phi|", 1e-3)
+    assert _check(0.0, tr, c, tau, np.array([3.0, 25.0]), lim) == ("velocity estimate |qdot_o|", 25.0)
+    assert _check(0.0, tr, c, tau, np.array([np.nan, 25.0]), lim) is None  # no estimate: not checked
+    assert _check(0.0, tr, object(), tau, vel, Limits(max_observation_error=0.0)) is None  # no z
+    free = PlantState(t=0.0, q=np.zeros(2), qdot=np.zeros(2), lam=np.zeros(0), phi=np.zeros(0), x=np.zeros(3),
+                      force=np.zeros(3))
+    assert _check(0.0, free, c, tau, vel, Limits(max_force=0.0, max_drift=0.0)) is None  # m = 0: 0 ≤ 0
+    assert _check(0.0, tr, c, np.array([np.inf, 0.0]), vel, lim)[0] == "torque command |tau|"
+    tr_nan = PlantState(t=0.0, q=np.zeros(2), qdot=np.array([np.nan, 0.0]), lam=np.array([1.0]), phi=np.zeros(1),
+                        x=np.zeros(3), force=np.zeros(3))
+    assert _check(0.0, tr_nan, c, tau, vel, lim)[0] == "velocity |qdot|"
+    drift = PlantState(t=0.0, q=np.zeros(2), qdot=np.zeros(2), lam=np.ones(1), phi=np.array([1.0]), x=np.zeros(3),
+                       force=np.zeros(3), extra={"drift": 0.02})
+    assert _check(0.0, drift, c, tau, vel, lim) == ("constraint drift |phi|", 0.02)
+
+
+def test_sample_count_reference_poses_and_hints():
+    assert _n_samples(0.0, 1.0, 0.1) == 11 and _n_samples(0.0, 0.0, 0.1) == 1 and _n_samples(0.0, 0.0999, 0.1) == 1
+    assert _n_samples(15.0, 55.0, 0.007) == 5715 and _n_samples(0.0, 0.3, 0.1) == 4  # 0.3/0.1 = 2.9999999999999996
+    ref = ScriptReference()
+    poses = _reference_poses(ref, 1.0, 2.0, 0.1)  # N = 11: k = 0, 1, 2, 4, 5, 6, 8, 9, 10 (rounded, deduplicated)
+    assert [float(p[0]) for p in poses] == pytest.approx([2 * (1.0 + 0.1 * k) for k in (0, 1, 2, 4, 5, 6, 8, 9, 10)])
+    assert len(_reference_poses(ref, 0.0, 0.0, 0.1)) == 1 and len(_reference_poses(ref, 0.0, 1.0, 0.1, count=3)) == 3
+
+    class Partial(ScriptReference):
+        def joint(self, t):
+            if t > 1.5:
+                raise ValueError("outside")
+            return super().joint(t)
+
+    assert len(_reference_poses(Partial(), 1.0, 2.0, 0.1)) == 5  # the ones it can evaluate
+    q = np.zeros(1)
+    assert _hint(object(), q, "velocity |qdot|") == "gains too aggressive for the sample time, or a model mismatch"
+    assert _hint(object(), q, "constraint drift |phi|") == "the plant left the surface: contact force or Baumgarte settings"
+    own = type("C", (), {"stability_hint": lambda self, q: f"own hint at {q.tolist()}"})()
+    assert _hint(own, q, "velocity |qdot|") == "own hint at [0.0]"
+    empty = type("C", (), {"stability_hint": lambda self, q: ""})()
+    assert _hint(empty, q, "velocity |qdot|").startswith("gains too aggressive")
+
+
+def test_progress_bar_only_on_a_terminal_after_its_delay():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    p = Progress(10.0, stream=s, after=0.0)
+    p._last = -1.0
+    p(5.0)
+    assert s.getvalue().startswith("\r  simulating [" + "#" * 15 + " " * 15 + "]  50.0%") and p.shown
+    p._last = -1.0
+    p(20.0)
+    assert "[" + "#" * 30 + "] 100.0%" in s.getvalue()
+    p.close()
+    assert s.getvalue().endswith("\r" + " " * 70 + "\r")
+    quiet = io.StringIO()
+    p2 = Progress(10.0, stream=quiet, after=0.0)
+    p2._last = -1.0
+    p2(5.0)
+    p2.close()
+    assert quiet.getvalue() == "" and not p2.enabled  # not a terminal
+    s3 = Tty()
+    p3 = Progress(10.0, stream=s3, after=3600.0)
+    p3(5.0)
+    p3.close()
+    assert s3.getvalue() == ""  # a short run shows nothing
+    s4 = Tty()
+    p4 = Progress(0.0, stream=s4, after=0.0)
+    p4._last = -1.0
+    p4(1.0)
+    assert "100.0%" in s4.getvalue()
+    off = Progress(10.0, enabled=False, stream=Tty(), after=0.0)
+    assert not off.enabled and off.total == 10.0 and off.after == 0.0
