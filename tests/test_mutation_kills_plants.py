@@ -140,25 +140,28 @@ def test_rigid_initial_state_defaults_and_held_torque(a465):
 
 
 def test_rigid_separation_events_are_logged_once_per_change(a465):
-    """At rest on the wall τ = g + cJ_φᵀ gives λ = −c exactly (γ = 0, φ = 0): a pull (c = 40) logs
-    lambda_negative with λ rounded to 4 digits, the push back (c = −40) logs lambda_positive, and
-    holding either logs nothing more."""
+    """At rest on the wall τ = g + cJ_φᵀ gives λ = −c exactly (γ = 0, φ = 0): a light push (c = −0.5)
+    logs nothing, a pull (c = 37.1234567) logs lambda_negative with λ rounded to 4 digits, the push
+    back (c = −40) logs lambda_positive, and holding either logs nothing more."""
     cons = Constraint(a465, Plane([-1.0, 0.0, 0.0], a465.contact_point(Q0)))
     g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
     J = cons.jacobian(Q0)[0]
-    pull, push = g + 40.0 * J, g - 40.0 * J
-    p = RigidContactPlant(a465, cons, Q0, tau0=push, compiled=False)
-    assert p.truth().lam[0] == pytest.approx(40.0, rel=1e-9) and p.events == []
+    light, pull, push = g - 0.5 * J, g + 37.1234567 * J, g - 40.0 * J
+    p = RigidContactPlant(a465, cons, Q0, tau0=light, compiled=False)
+    assert p.truth().lam[0] == pytest.approx(0.5, rel=1e-9) and p.events == []
+    p.step(light, 1e-3)
+    assert p.events == [] and 0.0 < p.lam[0] < 1.0
     p.step(pull, 1e-3)
     lam_pull = p.lam.copy()
-    assert lam_pull[0] == pytest.approx(-40.0, rel=1e-2)
+    assert lam_pull[0] == pytest.approx(-37.1234567, rel=1e-3)
     p.step(pull, 1e-3)
     p.step(push, 1e-3)
     p.step(push, 1e-3)
     assert [e.kind for e in p.events] == ["lambda_negative", "lambda_positive"]
     e0, e1 = p.events
-    assert isinstance(e0, PlantEvent) and e0.t == pytest.approx(1e-3, abs=1e-15) and e1.t == pytest.approx(3e-3)
-    assert e0.detail == f"λ = {np.round(lam_pull, 4).tolist()} N < 0: a real contact would separate"
+    assert isinstance(e0, PlantEvent) and e0.t == pytest.approx(2e-3, abs=1e-15) and e1.t == pytest.approx(4e-3)
+    assert e0.detail == f"λ = {[round(float(lam_pull[0]), 4)]} N < 0: a real contact would separate"
+    assert len(str(round(float(lam_pull[0]), 4)).split(".")[1]) == 4  # the digits shown are 4
     assert e1.detail == "λ ≥ 0 again"
 
 

@@ -47,7 +47,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_hybrid_law_reproduces_the_paper_controllers_torque",
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
                  P + "test_object_validators_at_their_bound",
-                 "tests/test_mutation_kills.py"]),
+                 "tests/test_compiled.py", "tests/test_mutation_kills.py"]),
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
                                    "tests/test_mutation_kills.py"]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
@@ -71,7 +71,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                "tests/test_fast_paths.py::test_plant_kkt_matches_the_multiplier_formula",
                "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
                "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
-               "tests/test_mutation_kills_plants.py"]),
+               "tests/test_compiled.py", "tests/test_mutation_kills_plants.py"]),
     "compliant": (["plants/compliant.py"],
                   [P + "test_compliant_plant_rk4_is_fourth_order_in_free_space", P + "test_object_validators_at_their_bound",
                    "tests/test_compliant.py::test_contact_law_pushes_never_pulls_and_friction_opposes_sliding",
@@ -127,8 +127,10 @@ def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
     (dest / "pyproject.toml").write_text(py)
 
 
-#: the tests run the pure-Python (Pinocchio) path, the one mutated here and the one CI runs without
-#: Numba; the compiled kernels (forcectl.compiled) are checked against it by tests/test_compiled.py
+#: by default the tests run the pure-Python (Pinocchio) path, the one mutated here and the one CI runs
+#: without Numba; ``run --compiled`` keeps the compiled kernels (forcectl.compiled) on, so that the glue
+#: code around them (the ``compiled`` branches of plants/rigid.py and control/hybrid_observer.py) is
+#: exercised, and tests/test_compiled.py checks it against the Python path
 _ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "FORCECTL_COMPILED": "0"}
 
 
@@ -184,7 +186,7 @@ def _diff(dest: Path, name: str) -> str:
 
 
 def run(group: str, children: int, only: list[str] | None = None, again: bool = False,
-        redo: bool = False) -> None:
+        redo: bool = False, compiled: bool = False) -> None:
     """Mutate ``group`` in its scratch copy and run its tests against every mutant.
 
     ``only``: mutmut name patterns (``forcectl.loop.x_simulate__mutmut_*``); only those mutants are
@@ -211,9 +213,10 @@ def run(group: str, children: int, only: list[str] | None = None, again: bool = 
         _copy_tree(dest)
         subprocess.run(["git", "init", "-q", "."], cwd=dest, check=False)
     _configure(dest, files, tests)
+    env = {k: v for k, v in _ENV.items() if not (compiled and k == "FORCECTL_COMPILED")}
     with open(dest / "run.log", "a" if again else "w") as log:
         subprocess.run([str(Path(sys.executable).with_name("mutmut")), "run", "--max-children", str(children),
-                        *(only or [])], cwd=dest, stdout=log, stderr=subprocess.STDOUT, text=True, env=_ENV)
+                        *(only or [])], cwd=dest, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
     res = _results(dest)
     (dest / "results.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
     print(summary_line(group, res))
@@ -261,6 +264,8 @@ def main() -> None:
     r.add_argument("--only", nargs="+", metavar="PATTERN", help="mutmut mutant-name patterns to (re-)run")
     r.add_argument("--redo", action="store_true",
                    help="re-run the survivors and the untested mutants of the last run (implies --again)")
+    r.add_argument("--compiled", action="store_true",
+                   help="keep the Numba kernels on (FORCECTL_COMPILED unset): checks the compiled branches' glue")
     r.add_argument("--again", action="store_true",
                    help="keep the scratch copy and its results; refresh source and tests from the working tree")
     s = sub.add_parser("survivors")
@@ -272,7 +277,7 @@ def main() -> None:
             print(f"{g}: {' '.join(files)}  <-  {' '.join(tests)}")
     elif a.cmd == "run":
         for g in a.groups:
-            run(g, a.children, a.only, a.again, a.redo)
+            run(g, a.children, a.only, a.again, a.redo, a.compiled)
     elif a.cmd == "survivors":
         survivors(a.group)
     else:
