@@ -78,7 +78,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                    "tests/test_compliant.py::test_bad_compliant_input_names_the_key",
                    "tests/test_compliant.py::test_truth_reports_penetration_as_drift_not_distance",
                    "tests/test_compliant.py::test_plane_fast_path_is_the_general_law",
-                   "tests/test_mutation_kills.py"]),
+                   "tests/test_mutation_kills_plants.py"]),
     "loop": (["loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
                            P + "test_contact_event_is_timed_inside_its_step",
                            "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
