@@ -5,7 +5,8 @@
     forcectl sweep --list
 
 Exit status: 0 when every run finished (diverged and failed runs are results, counted in the
-summary), 2 on bad input, 130 when interrupted (what finished is kept; the same command resumes).
+summary), 2 on bad input, 130 when interrupted, 1 when the Dask scheduler was lost (in both cases
+what finished is kept, the rest is pending, and the same command resumes).
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ def _summary(res) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .engine import SchedulerLost
     from .errors import StudyInterrupted
     from .study import builtin_studies, load_study
     from .sweep import run_study
@@ -62,12 +64,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except StudyInterrupted as exc:
         print(f"\n{exc}", file=sys.stderr)
         return 130
+    except SchedulerLost as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 1
     print(_summary(res))
     written = [out / "runs.parquet"]
     if not args.no_figures and len(res.table):
         from .study_figures import save_study_figures
 
         written += save_study_figures(res, out, scheduler=None)
+    if args.report:
+        from .report import report_after
+
+        written.append(report_after(out, quiet=True))
     print("written: " + ", ".join(str(p) for p in written) + f", {out / 'scenarios'}/<key>.yaml")
     return 0
 
@@ -92,4 +101,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sp.add_argument("--timeseries", action="store_true", help="keep every run's time series (timeseries/<key>.parquet)")
     sp.add_argument("--no-figures", action="store_true", dest="no_figures", help="do not draw the study figures")
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
+    sp.add_argument("--report", action="store_true",
+                    help="also write <out>/report.html, the study's HTML report (forcectl report)")
     sp.set_defaults(func=_cmd_sweep)
