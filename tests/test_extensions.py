@@ -8,6 +8,7 @@ import pytest
 
 from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController, ParameterModel,
                                        from_pseudo_inertia, pseudo_inertia)
+from forcectl import compiled
 from forcectl.control.force_estimation import MomentumForceObserver
 from forcectl.experiment import build
 from forcectl.results import compute_metrics
@@ -67,6 +68,34 @@ def test_write_sets_the_model_so_rnea_equals_Y_theta(a465, rng):
     q, v, a = random_config(robot, rng), rng.normal(size=3), rng.normal(size=3)
     lhs = pin.rnea(robot.model, robot.model.createData(), q, v, a) + pm.friction_torque(v)
     assert np.allclose(lhs, pm.regressor(q, v, a) @ pm.theta, atol=1e-10)
+
+
+def test_force_free_correction_leaves_the_motion_and_removes_its_force(a465, rng):
+    """On the rigid plant's constrained dynamics (its own KKT solve, independent of the projector): a
+    torque Δτ projected by ParameterModel.force_free gives the same q̈ as Δτ itself and the λ of no
+    Δτ at all — the learnt correction acts on the motion only — on a plane and on a sphere."""
+    from forcectl.plants.rigid import RigidContactPlant
+    from forcectl.surfaces import Constraint, Plane, Sphere
+
+    robot = a465.copy()
+    pm = ParameterModel(robot, AdaptationGains())
+    q0 = np.array([0.1, 0.6, 0.9])
+    x0 = robot.contact_point(q0)
+    for surf in (Plane([-1.0, 0.0, 0.0], x0), Sphere(x0 + [0.1, 0.0, 0.0], 0.1)):
+        con = Constraint(robot, surf)
+        plant = RigidContactPlant(robot, con, q0, compiled=False)
+        for _ in range(5):
+            q, v = q0 + 0.05 * rng.standard_normal(3), rng.standard_normal(3)
+            tau, dtau = 5 * rng.standard_normal(3), 3 * rng.standard_normal(3)
+            P_dtau = pm.force_free(q, con.jacobian(q), dtau)
+            a_full = plant._accel(q, v, tau + dtau).copy()
+            a_proj = plant._accel(q, v, tau + P_dtau).copy()
+            lam_proj = float(plant._d.lambda_c[0])
+            plant._accel(q, v, tau)
+            lam_none = float(plant._d.lambda_c[0])
+            assert np.allclose(a_proj, a_full, rtol=0, atol=1e-11 * np.abs(a_full).max())
+            assert lam_proj == pytest.approx(lam_none, rel=1e-11, abs=1e-11)
+            assert np.abs(P_dtau - dtau).max() > 1e-3  # something was removed
 
 
 def test_schema_defaults_are_the_objects_defaults():
@@ -135,10 +164,7 @@ def _short(name: str, overrides: list[str]):
 def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     """Γ = 0 and θ̂(0) = the controller's model: τ equal to the paper's at every sample, bit for bit."""
     base = ["timing.t_end=17"]
-    sc = load_scenario("a465-paper", base)
-    exp_p = build(sc)
-    exp_p.controller.compiled = False  # the same (Pinocchio) path the adaptive variant's inner law runs on
-    paper = exp_p.simulate()
+    paper = build(load_scenario("a465-paper", base)).simulate()
     off = ["controller.type=hybrid_observer_adaptive", "controller.adaptation.gamma_inertial=0",
            "controller.adaptation.gamma_armature=0", "controller.adaptation.gamma_viscous=0",
            "controller.adaptation.gamma_coulomb=0"]
@@ -148,21 +174,56 @@ def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     assert np.array_equal(paper["q"], adaptive["q"])
 
 
+@pytest.mark.skipif(not compiled.available(), reason="numba not installed (only the Pinocchio path runs)")
+def test_compiled_adaptive_equals_the_pinocchio_path():
+    """Adaptation on, θ̂ written into the model at every sample: with the compiled inner law (its copy of
+    the inertias refreshed by ``model_changed``) τ, q and θ̂ equal the Pinocchio path's within 1e-9 of
+    their scale over a closed-loop run on the test bed's model error. Without the refresh the compiled
+    law would keep the initial inertias and τ would differ by the whole adaptation."""
+    over = ["timing.t_end=18", "controller.type=hybrid_observer_adaptive", "plant.coulomb=true",
+            "model_error.plant.mass=1.15", "model_error.plant.inertia=1.15", "model_error.plant.armature=0.8",
+            "model_error.plant.damping=1.5"]
+    runs = {}
+    for flag in (True, False):
+        exp = build(load_scenario("a465-paper", over))
+        exp.controller.inner.compiled = flag
+        thetas = []
+        update = exp.controller.update
+
+        def record(t, q, f, update=update, ctrl=exp.controller, thetas=thetas):
+            tau = update(t, q, f)
+            thetas.append(ctrl.theta.copy())
+            return tau
+
+        exp.controller.update = record
+        runs[flag] = (exp.simulate(), np.array(thetas), exp.controller)
+    (rc, thc, cc), (rp, thp, cp) = runs[True], runs[False]
+    assert cc.inner.compiled and not cp.inner.compiled
+    q_last = rc["q_meas"][-1]  # the compiled law's J_φ (read back from its workspace) at the last sample
+    assert np.allclose(cc.inner.J_phi, cc.inner.constraint.jacobian(q_last), rtol=0, atol=1e-12)
+    moved = np.abs(thc[-1] - thc[0]).max()
+    assert moved > 1e-3  # the estimate did move: the refresh is exercised
+    for key in ("tau", "q", "lambda"):
+        a, b = rc[key], rp[key]
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max(), (key, np.abs(a - b).max())
+    assert np.abs(thc - thp).max() <= 1e-9 * np.abs(thp).max()
+
+
 # the test bed (model error, Coulomb friction, quantised encoders, noisy force sensor, compliant wall with
-# friction) on a shorter timeline: approach in 4 s, a 20 s circle from t_i = 6 s
-SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=26", "approach.duration=4", "timing.t_end=26"]
+# friction) on a shorter timeline: approach in 4 s, a 14 s circle from t_i = 6 s
+SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=20", "approach.duration=4", "timing.t_end=20"]
 
 
 def test_adaptation_reduces_the_position_error_under_model_error():
     """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
-    adaptive variant's RMS q̃ is at least 4× smaller than the paper's (measured 7.6×), with the force
-    error no worse than 1.1× (measured 0.84×); its estimates stay in their bounds."""
+    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 9.1× and
+    9.4×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
     _, paper = _short("a465-testbed", SHORT_TESTBED)
     exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
-    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 4.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
-    assert ma["rms_cartesian_error"] < mp["rms_cartesian_error"] / 4.0
-    assert ma["rms_delta_lambda"] < 1.1 * mp["rms_delta_lambda"], (ma["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert ma["rms_q_tilde"] < mp["rms_q_tilde"] / 5.0, (ma["rms_q_tilde"], mp["rms_q_tilde"])
+    assert ma["rms_cartesian_error"] < mp["rms_cartesian_error"] / 5.0
+    assert ma["rms_delta_lambda"] < mp["rms_delta_lambda"], (ma["rms_delta_lambda"], mp["rms_delta_lambda"])
     assert exp.controller.params.within_bounds()
 
 

@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
-           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies"]
+           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies",
+           "refresh_inertias", "row_j_slot"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     if os.environ.get("FORCECTL_COMPILED", "1").strip().lower() in ("0", "false", "no", "off"):
@@ -170,6 +171,30 @@ def _lay(n):
     osc = odJ + 3 * n
     ov = osc + 40
     return 9 * n, 12 * n, 15 * n, 18 * n, ox, of, onn, oH, oL, oJ, odJ, osc, ov
+
+
+def row_j_slot(n: int) -> int:
+    """Where :func:`observer_step_m1` leaves J_φ (the row j, n floats) in its workspace."""
+    return int(_lay(n)[12]) + 12 * n
+
+
+def refresh_inertias(C: np.ndarray, robot: Any) -> None:
+    """Re-read the mass, centre of mass, rotational inertia and armature of ``robot``'s bodies into
+    the packed chain ``C`` (of :meth:`ChainParams.packed`), *in place*.
+
+    For a model whose inertial parameters were rewritten after ``C`` was packed (the adaptive
+    variant writes its estimate θ̂ into the controller's model at every sample); the kinematics
+    (placements, axes, contact frame) are not re-read.
+    """
+    m = robot.model
+    n = m.nv
+    _, _, _, cm, ccom, cIc, carm, _, _, _ = _clay(n)
+    for i in range(n):
+        Y = m.inertias[i + 1]
+        C[cm + i] = Y.mass
+        C[ccom + 3 * i:ccom + 3 * i + 3] = Y.lever
+        C[cIc + 9 * i:cIc + 9 * i + 9] = np.asarray(Y.inertia).reshape(9)
+    C[carm:carm + n] = m.armature
 
 
 def workspace(n: int) -> np.ndarray:

@@ -115,8 +115,8 @@ class HybridObserverController:
     -----
     After each :meth:`update` the quantities used at that sample are readable as attributes
     ``q_hat``, ``z``, ``qdot_hat``, ``qdot_o``, ``qdot_r``, ``qddot_r_hat``, ``delta_F``,
-    ``delta_lambda``, ``tau`` (and through :meth:`signals`); the state for the next sample is
-    ``state``.
+    ``delta_lambda``, ``tau`` (and through :meth:`signals`), and ``J_phi``; the state for the next
+    sample is ``state``.
     """
 
     name = "hybrid_observer"
@@ -157,6 +157,7 @@ class HybridObserverController:
         self._kW = _compiled.workspace(self.n) if chain is not None else None  # preallocated, reused
         self._kstep, self._kinetic = _compiled.observer_step_m1, _compiled.kinetic_energies
         self._kP: np.ndarray | None = None  # the gains and the surface packed (built at the first update)
+        self._kj = _compiled.row_j_slot(self.n) if chain is not None else 0  # where the kernel leaves J_φ
         self.compiled = chain is not None
         # logged quantities of the last update
         self.q_hat = self._qhat.copy()
@@ -169,6 +170,8 @@ class HybridObserverController:
         self.delta_lambda = np.zeros(self.m)
         self.lambda_d = np.zeros(self.m)
         self.tau = np.zeros(self.n)
+        self._J0 = np.zeros((0, self.n))
+        self.J_phi = self._J0  # J_φ(q) of the last update (m × n; empty in free motion)
 
     # ------------------------------------------------------------------ modes
     def _set_constraint(self, constraint: Constraint | None) -> None:
@@ -307,18 +310,21 @@ class HybridObserverController:
             self.delta_F = dF
             self._dF = np.array((dF0 + self.T * dl0,))  # ΔF ← ΔF + TΔλ (11)
             self.lambda_d = lam_d
+            self.J_phi = j.reshape(1, -1)
         elif self.m == 0:
             qdot_r = a
             qddot_r = u
             tau = pin.rnea(model, data, q, qdot_r, qddot_r) + self._D * qdot_r - self._KR * (qdot_o - qdot_r)
             vo_dot = qddot_r + self._kdLam * z
             dlam = self.delta_lambda
+            self.J_phi = self._J0
         else:  # any m > 1 (or the m = 1 general path): the shared law of hybrid_law.py
             lam_d = self.force_reference(t)
             dF = self._dF
             dlam = force_measured - lam_d
             terms = self._law.evaluate(q, qh, qdot_o, qdot_hat, q_d, qdot_d, qddot_d, lam_d, dlam, dF)
             qdot_r, qddot_r, tau = terms.qdot_r, terms.qddot_r_hat, terms.tau
+            self.J_phi = terms.J
             Minv = pin.computeMinverse(model, data, q)
             vo_dot = qddot_r + self._kdLam * z + Minv @ (terms.J.T @ (dlam + self.gains.k_f * dF))  # (26)
             self.delta_F = dF
@@ -358,7 +364,21 @@ class HybridObserverController:
         self.q_hat = self._qhat
         self.z, self.qdot_hat, self.qdot_o, self.qdot_r, self.qddot_r_hat, self.tau, self._qhat, self._vo = O
         self.delta_lambda = np.array((dl0,))
+        ij = self._kj
+        self.J_phi = self._kW[ij:ij + self.n].reshape(1, -1).copy()  # the row j the kernel left in its workspace
         return self.tau
+
+    def model_changed(self) -> None:
+        """Re-read the model's inertias and armature into the compiled kernel's copy of them.
+
+        The Pinocchio path reads the model at every sample; the compiled one packs the inertias
+        at construction. Call this after writing new inertial parameters into ``robot.model``
+        (what :mod:`forcectl.control.adaptive` does); the paper's controller never calls it.
+        """
+        if self._kC is not None:
+            from .. import compiled as _compiled
+
+            _compiled.refresh_inertias(self._kC, self.robot)
 
     def signals(self) -> dict[str, np.ndarray]:
         """Quantities of the last update, in the paper's names."""
