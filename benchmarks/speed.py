@@ -165,14 +165,17 @@ def main(argv: list[str] | None = None) -> int:
     worst = max(v for k, v in un["max_rel"].items() if k not in ("phi", "F_t"))
     print(f"(c) unchanged results, 40 s reference ({un['samples']} samples): max |compiled - python| / column scale "
           f"{worst:.2e} (target <= 1e-9); drift phi {un['phi_abs']:.1e} m absolute")
-    st = bench_study(args.study_runs)
+    st = bench_study(args.study_runs) if args.study_runs > 0 else None
     out["study"] = st
-    print(f"(d) forcectl sweep a465-robustness, {st['runs']} runs of 40 s on a local Dask cluster of {st['workers']} "
-          f"workers: {st['wall_s']:.1f} s wall for the whole command ({st['wall_s'] / 60:.1f} min; the study itself "
-          f"{st['study_wall_s']:.1f} s), {st['cpu_s']:.1f} s CPU of it and its workers ({st['cpu_per_run_s']:.2f} s "
-          f"per run, median run {st['run_wall_s_median']:.2f} s wall on its worker); "
-          + ("" if st["runs"] >= 1000 else f"1000 runs extrapolated: {st['extrapolated_1000_runs_min']:.1f} min; ")
-          + f"(target <= 10 min for 1000); outcomes {st['counts']}")
+    if st is None:
+        print("(d) skipped (--study-runs 0)")
+    else:
+        print(f"(d) forcectl sweep a465-robustness, {st['runs']} runs of 40 s on a local Dask cluster of "
+              f"{st['workers']} workers: {st['wall_s']:.1f} s wall for the whole command ({st['wall_s'] / 60:.1f} min; "
+              f"the study itself {st['study_wall_s']:.1f} s), {st['cpu_s']:.1f} s CPU of it and its workers "
+              f"({st['cpu_per_run_s']:.2f} s per run, median run {st['run_wall_s_median']:.2f} s wall on its worker); "
+              + ("" if st["runs"] >= 1000 else f"1000 runs extrapolated: {st['extrapolated_1000_runs_min']:.1f} min; ")
+              + f"(target <= 10 min for 1000); outcomes {st['counts']}")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))

@@ -161,6 +161,13 @@ class StudySpec(_Strict):
     timeseries: bool = Field(False, description="keep every run's time series (timeseries/<key>.parquet)")
     figures: FiguresSpec = FiguresSpec()
 
+    def axis_columns(self) -> list[str]:
+        """Table column names of the axes (a vector axis gives ``path[i]`` columns)."""
+        cols: list[str] = []
+        for path, ax in self.axes.items():
+            cols += [f"{path}[{i}]" for i in range(ax.size)] if ax.size else [path]
+        return cols
+
     @model_validator(mode="after")
     def _fig_axes(self) -> "StudySpec":
         for a in self.figures.axes or []:
@@ -217,13 +224,7 @@ class Study:
 
     def axis_columns(self) -> list[str]:
         """Table column names of the axes (a vector axis gives ``path[i]`` columns)."""
-        cols: list[str] = []
-        for path, ax in self.spec.axes.items():
-            if ax.size:
-                cols += [f"{path}[{i}]" for i in range(ax.size)]
-            else:
-                cols.append(path)
-        return cols
+        return self.spec.axis_columns()
 
     def axis_row(self, run: RunSpec) -> dict[str, Any]:
         row: dict[str, Any] = {}

@@ -164,11 +164,12 @@ def worst_runs(res: Any, k: int = 3):
         t = c["t"]
         lam = [n for n in c if n.startswith("lambda") and not n.startswith(("lambda_d", "lambda_meas"))]
         lam_d = [n for n in c if n.startswith("lambda_d")]
-        label = f"run {run} ({status})"
+        label = f"run {run} ({status}, {len(t)} samples)"
+        mk = "o" if len(t) < 50 else None  # a run that diverged within a few samples: its points visible
         if lam and lam_d:
-            ax1.plot(t, c[lam[0]] - c[lam_d[0]], lw=0.8, label=label)
+            ax1.plot(t, c[lam[0]] - c[lam_d[0]], lw=0.8, marker=mk, label=label)
         ex = np.sqrt((c["x"] - c["xd"]) ** 2 + (c["y"] - c["yd"]) ** 2 + (c["z"] - c["zd"]) ** 2)
-        ax2.semilogy(t, np.maximum(ex, 1e-12), lw=0.8, label=label)
+        ax2.semilogy(t, np.maximum(ex, 1e-12), lw=0.8, marker=mk, label=label)
     ax1.set_ylabel("d_lambda [N]")
     ax2.set_ylabel("|x - x_d| [m]")
     ax2.set_xlabel("t [s]")

@@ -42,10 +42,7 @@ class _StudyView:
         return self.spec.name
 
     def axis_columns(self) -> list[str]:
-        cols: list[str] = []
-        for path, ax in self.spec.axes.items():
-            cols += [f"{path}[{i}]" for i in range(ax.size)] if ax.size else [path]
-        return cols
+        return self.spec.axis_columns()
 
 
 @dataclass
