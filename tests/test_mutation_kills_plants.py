@@ -132,6 +132,13 @@ def test_rigid_initial_state_defaults_and_held_torque(a465):
     pc = RigidContactPlant(a465, cons, Q0, coulomb=True, compiled=False)
     assert np.array_equal(pc._Fc, a465.coulomb_friction) and pc._Fc is not a465.coulomb_friction
     assert np.array_equal(p._D, a465.damping) and p._D is not a465.damping
+    pi = RigidContactPlant(a465, cons, [0, 1, 1], [0, 0, 0], tau0=[0, 0, 0], compiled=False)  # integers in
+    assert pi.q.dtype == float and pi.qdot.dtype == float and pi.tau.dtype == float
+    pi.step([0, 0, 0], 1e-3)
+    assert pi.tau.dtype == float
+    pb = RigidContactPlant(a465, cons, Q0, h=0.5, compiled=False)  # a first hold of exactly 1 s: two steps
+    pb.step(np.zeros(3), 1.0)
+    assert pb.t == 1.0 and not np.array_equal(pb.q, Q0) and pb._last_n == 2
     with pytest.raises(ModelError, match=r"^plant step h must be positive$"):
         RigidContactPlant(a465, cons, Q0, h=0.0)
     RigidContactPlant(a465, cons, Q0, h=1e-9, compiled=False)  # just above 0: accepted
@@ -168,6 +175,9 @@ def test_rigid_separation_events_are_logged_once_per_change(a465):
 def test_substeps_and_plant_records():
     assert substeps(7e-3, 1e-3) == 7 and substeps(1e-3, 1e-3) == 1 and substeps(0.021, 0.007) == 3
     assert substeps(7e-3 * (1 + 5e-10), 1e-3) == 7  # within 1e-9 relative: accepted
+    assert substeps(1e-3 * (1 + 0.9e-9), 1e-3) == 1  # k ≈ 1: the bound is 1e-9 absolute
+    with pytest.raises(ModelError, match=r"is not a whole multiple"):
+        substeps(1e-3 * (1 + 1.5e-9), 1e-3)
     for dt, h in ((7.5e-3, 1e-3), (0.4e-3, 1e-3), (0.0, 1e-3), (7e-3 * (1 + 3e-9), 1e-3)):
         with pytest.raises(ModelError, match=rf"^plant step: dt = {dt} s is not a whole multiple of h = {h} s$"):
             substeps(dt, h)
