@@ -322,6 +322,24 @@ def _coriolis_tensor(robot: RobotModel, q: np.ndarray) -> np.ndarray:
 _BOUNDS_CACHE: dict[str, RobotBounds] = {}
 
 
+class _JointSlice:
+    """Evaluate H's eigenvalues and k_c on a slice of joint space: ``base`` with the ``free`` joints set."""
+
+    def __init__(self, robot: RobotModel, base: np.ndarray, free: Sequence[int]):
+        self.robot, self.base, self.free = robot, np.asarray(base, float), list(free)
+
+    def to_q(self, xf: np.ndarray) -> np.ndarray:
+        q = self.base.copy()
+        q[self.free] = xf
+        return q
+
+    def eigs_at(self, X: np.ndarray) -> np.ndarray:
+        return np.linalg.eigvalsh(np.stack([self.robot.inertia(self.to_q(x)) for x in X]))
+
+    def kc_many(self, X: np.ndarray) -> np.ndarray:
+        return tensor_norm(np.stack([_coriolis_tensor(self.robot, self.to_q(x)) for x in X]))[0]
+
+
 def _offsets(d: int, m: int) -> np.ndarray:
     """Centres of the m^d sub-cells of the unit cell [-1, 1]^d, in units of the parent half-width."""
     g = (2.0 * np.arange(m) - (m - 1)) / m
@@ -420,16 +438,8 @@ def robot_bounds(robot: RobotModel, *, budget: int = 2500, points_per_axis: int 
     axes = [lo[k] + h[i] * (np.arange(P) + 0.5) for i, k in enumerate(free)]
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d) if d else np.zeros((1, 0))
 
-    def to_q(xf: np.ndarray) -> np.ndarray:
-        q = q_fixed.copy()
-        q[free] = xf
-        return q
-
-    def eigs_at(X: np.ndarray) -> np.ndarray:
-        return np.linalg.eigvalsh(np.stack([robot.inertia(to_q(x)) for x in X]))
-
-    def kc_many(X: np.ndarray) -> np.ndarray:
-        return tensor_norm(np.stack([_coriolis_tensor(robot, to_q(x)) for x in X]))[0]
+    sl = _JointSlice(robot, q_fixed, free)
+    to_q, eigs_at, kc_many = sl.to_q, sl.eigs_at, sl.kc_many
 
     Ts = np.stack([_coriolis_tensor(robot, to_q(x)) for x in mesh])
     eig = eigs_at(mesh)
@@ -555,16 +565,8 @@ def visited_bounds(robot: RobotModel, poses: Sequence[np.ndarray], radius: float
     C = np.clip(P[:, free], lo_f + hw_full, hi_f - hw_full)
     base = P[0].copy()
 
-    def to_q(xf: np.ndarray) -> np.ndarray:
-        q = base.copy()
-        q[free] = xf
-        return q
-
-    def eigs_at(X: np.ndarray) -> np.ndarray:
-        return np.linalg.eigvalsh(np.stack([robot.inertia(to_q(x)) for x in X]))
-
-    def kc_many(X: np.ndarray) -> np.ndarray:
-        return tensor_norm(np.stack([_coriolis_tensor(robot, to_q(x)) for x in X]))[0]
+    sl = _JointSlice(robot, base, free)
+    to_q, eigs_at, kc_many = sl.to_q, sl.eigs_at, sl.kc_many
 
     kc_c = kc_many(C)
     # k_c's slope constant, the joint-box rule on a local grid: twice the largest slope between each
