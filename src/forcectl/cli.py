@@ -96,13 +96,13 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
 def _load(args, spec: str):
     """The scenario ``spec`` with the ``--set`` overrides; with ``--plant TYPE`` on that plant
     (:func:`~forcectl.scenario.replace_plant`), the overrides then applying to the new plant."""
-    from .scenario import Scenario, apply_overrides, load_scenario, replace_plant
+    from .scenario import as_scenario, load_scenario, replace_plant
 
     kind = getattr(args, "plant", None)
     if not kind:
         return load_scenario(spec, args.set)
     sc = replace_plant(load_scenario(spec), kind)
-    return Scenario.from_dict(apply_overrides(sc.to_dict(), args.set), sc.name) if args.set else sc
+    return as_scenario(sc, args.set)
 
 
 def _cmd_run(args) -> int:

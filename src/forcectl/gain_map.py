@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from .errors import DivergenceError, ForcectlError, ScenarioError
-from .scenario import Scenario, apply_overrides, load_scenario
+from .scenario import Scenario, apply_overrides, as_scenario
 from .theory import GainReport, check_gains, frozen_kd_for
 
 __all__ = ["MapCell", "GainMap", "map_executor", "simulate_cell", "gain_map", "parse_grid"]
@@ -420,12 +420,7 @@ def gain_map(scenario: Scenario | str, K_R: Sequence[float], k_d: Sequence[float
     report
         A :class:`~forcectl.theory.GainReport` of the scenario to reuse.
     """
-    if isinstance(scenario, Scenario):
-        sc = scenario
-        if overrides:
-            sc = Scenario.from_dict(apply_overrides(sc.to_dict(), list(overrides)), sc.name)
-    else:
-        sc = load_scenario(scenario, list(overrides or []))
+    sc = as_scenario(scenario, overrides)
     t_stop = float(t_end) if t_end is not None else sc.timing.t_start + 3.0
     if t_stop <= sc.timing.t_start:
         raise ScenarioError([("--t-end", f"t_end ({t_stop}) must be after timing.t_start ({sc.timing.t_start})")])

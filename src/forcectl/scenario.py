@@ -1020,6 +1020,19 @@ def load_scenario(spec: str | Path, overrides: list[str] | None = None) -> Scena
     return Scenario.from_dict(data, source)
 
 
+def as_scenario(scenario: "Scenario | str | Path", overrides: list[str] | tuple[str, ...] | None = None) -> Scenario:
+    """A :class:`Scenario` from a scenario object, a built-in name or a YAML path, with overrides applied.
+
+    The overrides (``key.path=value``) are applied to an object through its dictionary, so that they are
+    validated exactly as they are for a file.
+    """
+    if isinstance(scenario, Scenario):
+        if not overrides:
+            return scenario
+        return Scenario.from_dict(apply_overrides(scenario.to_dict(), list(overrides)), scenario.name)
+    return load_scenario(scenario, list(overrides or []))
+
+
 def resolve_relative_paths(data: Any, base: Path) -> Any:
     """``data`` with its file paths (``robot.model``) made absolute against ``base``, the folder of the
     scenario file they appear in (a built-in robot name stays a name)."""

@@ -69,7 +69,7 @@ import scipy.linalg
 from .errors import ForcectlError, ModelError, ScenarioError
 from .reference import JointReference, make_path
 from .robot import RobotModel, load_robot
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, as_scenario
 from .surfaces import Constraint, make_surface
 
 __all__ = [
@@ -1122,14 +1122,7 @@ class _Setup:
 
 
 def _setup(scenario: Scenario | str, overrides: Sequence[str] | None = None) -> _Setup:
-    if isinstance(scenario, Scenario):
-        sc = scenario
-        if overrides:
-            from .scenario import apply_overrides
-
-            sc = Scenario.from_dict(apply_overrides(sc.to_dict(), list(overrides)), sc.name)
-    else:
-        sc = load_scenario(scenario, list(overrides or []))
+    sc = as_scenario(scenario, overrides)
     c = sc.controller
     if getattr(c, "type", "hybrid_observer") != "hybrid_observer":
         raise ScenarioError([("controller.type", f"Theorem 3.1 is about the paper's controller (hybrid_observer); "
