@@ -127,7 +127,7 @@ def _out_folder(args, name: str, command: str, *, root: str | Path = "runs") -> 
 def _load(args, spec: str):
     """The scenario ``spec`` with the ``--set`` overrides; with ``--plant TYPE`` on that plant
     (:func:`~forcectl.scenario.replace_plant`), the overrides then applying to the new plant."""
-    from .scenario import Scenario, apply_overrides, load_scenario, replace_plant
+    from .scenario import as_scenario, load_scenario, replace_plant
 
     from .preflight import preflight
 
@@ -135,8 +135,7 @@ def _load(args, spec: str):
     if not kind:
         sc = load_scenario(spec, args.set)
     else:
-        sc = replace_plant(load_scenario(spec), kind)
-        sc = Scenario.from_dict(apply_overrides(sc.to_dict(), args.set), sc.name) if args.set else sc
+        sc = as_scenario(replace_plant(load_scenario(spec), kind), args.set)
     preflight(sc, quiet=getattr(args, "quiet", False))
     return sc
 
