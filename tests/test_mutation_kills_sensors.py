@@ -143,7 +143,7 @@ def test_actuator_saturation_record_and_report():
     assert np.array_equal(act.apply(0.01, [15.0, -25.0, 0.0]), [10.0, -20.0, 0.0])
     assert np.array_equal(act.apply(0.02, [10.0, 20.0, 0.0]), [10.0, 20.0, 0.0])  # at the limit: not saturated
     assert np.array_equal(act.apply(0.03, [-11.0, 0.0, 0.0]), [-10.0, 0.0, 0.0])
-    assert act.times == [0.0, 0.01, 0.02, 0.03]
+    assert list(act.times) == [0.0, 0.01, 0.02, 0.03]
     r = act.report()
     assert r == {"saturated_time": pytest.approx(0.02, rel=1e-15), "saturated_time_per_joint": [0.02, 0.01, 0.0],
                  "first_saturation": {"t": 0.01, "joints": [1, 2]}}
