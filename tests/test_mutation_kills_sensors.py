@@ -18,7 +18,7 @@ from forcectl.errors import ModelError, ScenarioError
 from forcectl.plants.base import Measurement, PlantState
 from forcectl.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
                               delay_samples, make_sensor_suite)
-from forcectl.surfaces import Plane, PlaneSet, Sphere
+from forcectl.surfaces import Plane, PlaneSet, Sphere, Surface
 
 WALL = Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0])
 
@@ -239,3 +239,110 @@ def test_make_sensor_suite_streams_limits_and_keys():
         assert path == "actuators.torque_limits"
         assert text == ("torque limits: must be > 0 (got [1.0, 0.0, 1.0])" if len(lim) == 3
                         else "torque limits: 2 values given, 3 expected")
+
+
+class _ScaledWall(Surface):
+    """ψ(x) = 2 nᵀ(x − p): flat, with a gradient of length 2 (not a signed distance)."""
+
+    flat = True
+
+    def __init__(self, normal, point):
+        self.n, self.p = np.asarray(normal, dtype=float), np.asarray(point, dtype=float)
+
+    def value(self, x):
+        return np.array([2.0 * self.n @ (np.asarray(x) - self.p)])
+
+    def gradient(self, x):
+        return 2.0 * self.n.reshape(1, 3) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)  # a point is needed
+
+    def hessian(self, x):
+        return np.zeros((1, 3, 3))
+
+    def describe(self):
+        return {"type": "scaled"}
+
+
+class _Ball(_ScaledWall):
+    """ψ(x) = |x − c|² − r²: curved, gradient 2(x − c)."""
+
+    flat = False
+
+    def value(self, x):
+        return np.array([(np.asarray(x) - self.p) @ (np.asarray(x) - self.p) - 0.25])
+
+    def gradient(self, x):
+        return 2.0 * (np.asarray(x, dtype=float) - self.p).reshape(1, 3)
+
+    def hessian(self, x):
+        return 2.0 * np.eye(3).reshape(1, 3, 3)
+
+
+def test_normal_component_of_a_gradient_that_is_not_unit_length():
+    F = np.array([-30.0, 4.0, 2.0])
+    flat = ForceSensorModel(_ScaledWall([-1.0, 0.0, 0.0], [0.6, 0.0, 0.0]), 0.007)
+    # λ = −(GGᵀ)⁻¹GF with G = (−2, 0, 0): G·F = 60, G·G = 4, λ = −15
+    lam = flat.read(F, np.zeros(3))
+    assert lam.tolist() == [-(2.0 * 30.0) / 4.0] and lam[0] == -15.0
+    assert np.allclose(flat.last_tangential, F + np.array([-2.0, 0, 0]) * -15.0, rtol=0, atol=1e-15)
+    ball = ForceSensorModel(_Ball([0, 0, 0], [0.1, 0.0, 0.0]), 0.007)
+    x = np.array([0.4, 0.3, 0.0])  # G = 2(x − c) = (0.6, 0.6, 0): G·F = −15.6, G·G = 0.72, λ = 15.6/0.72
+    want = 15.6 / 0.72
+    assert ball.normal_components(F, x) == pytest.approx([want], rel=1e-14)
+    suite = SensorSuite(force=ball)
+    out = suite.measure(0.0, Measurement(q=np.zeros(3), force=np.array([0.0])), _truth(F, x))
+    assert out.force == pytest.approx([want], rel=1e-14)
+
+
+def test_integer_inputs_give_float_readings():
+    assert EncoderModel(2, [1, 2]).resolution.dtype == float and EncoderModel(2, 0, [1, 2]).noise.dtype == float
+    f = FirstOrderLowPass(5.0, 0.007)
+    y0 = f(np.array([2, 0]))
+    assert y0.dtype == float and y0.tolist() == [2.0, 0.0]
+    act = ActuatorModel([1, 2], 0.007)
+    assert act.limits.dtype == float
+    out = act.apply(0.0, [1, 1])
+    assert out.dtype == float and out.tolist() == [1.0, 1.0]
+    nested = ActuatorModel([[1.0, 2.0]], 0.007)
+    assert nested.limits.shape == (2,) and nested.apply(0.0, [3.0, -3.0]).tolist() == [1.0, -2.0]
+    fs = ForceSensorModel(WALL, 0.007)
+    r = fs.read_vector(np.array([[1.0, 2.0, 3.0]]))
+    assert r.shape == (3,) and r.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_noiseless_force_sensor_draws_nothing():
+    fs = ForceSensorModel(WALL, 0.007, rng=np.random.default_rng(3))
+    fs.read([1.0, 2.0, 3.0], np.zeros(3))
+    assert fs.rng.standard_normal() == np.random.default_rng(3).standard_normal()
+    fs = ForceSensorModel(WALL, 0.007, rng=np.random.default_rng(3), delay=2)
+    fs.read_vector([1.0, 2.0, 3.0])
+    assert fs.rng.standard_normal() == np.random.default_rng(3).standard_normal()
+
+
+def test_actuator_report_empty_and_after_transient_edges():
+    act = ActuatorModel([1.0, 1.0], 0.5)
+    assert act.report() == {"saturated_time": 0.0, "saturated_time_per_joint": [0.0, 0.0]}
+    assert act.report(0.25) == {"saturated_time": 0.0, "saturated_time_per_joint": [0.0, 0.0],
+                                "saturated_time_after_transient": 0.0, "saturated_fraction_after_transient": 0.0}
+    for t, tau in ((0.0, [2.0, 0.0]), (0.5, [0.0, 0.0]), (1.0, [2.0, 2.0]), (1.5, [0.0, -2.0])):
+        act.apply(t, tau)
+    # from t_from = 0.5 + 1e-12: the sample at 0.5 is within 1e-12 of it and counts
+    assert (0.5 + 1e-12) - 1e-12 == 0.5
+    rep = act.report(0.5 + 1e-12)
+    assert rep["saturated_time_after_transient"] == 1.0 and rep["saturated_fraction_after_transient"] == 2 / 3
+    assert rep["saturated_time"] == 1.5 and rep["saturated_time_per_joint"] == [1.0, 1.0]
+    assert rep["first_saturation"] == {"t": 0.0, "joints": [1]}
+
+
+def test_delay_tolerance_is_relative_to_one_sample_at_least():
+    T = 0.01
+    assert delay_samples(T * (1 + 0.5e-9), T) == 1
+    with pytest.raises(ModelError, match=r"^delay = 0\.01 s is not a whole number of samples of T = 0\.01 s "):
+        delay_samples(T * (1 + 1.5e-9), T)
+
+
+def test_make_sensor_suite_passes_every_force_setting():
+    s = make_sensor_suite(_specs(noise=0.25, resolution=0.5, bias=[1.0, -2.0, 0.5], cutoff=30.0, delay=0.007), None,
+                          n=3, T=0.007, surface=WALL, torque_limits=np.ones(3))
+    assert s.force.describe() == {"noise": 0.25, "resolution": 0.5, "bias": [1.0, -2.0, 0.5], "cutoff": 30.0,
+                                  "delay_samples": 1, "delay": 0.007}
+    assert s.force.filter.alpha == pytest.approx(1.0 - math.exp(-2 * math.pi * 30.0 * 0.007), rel=1e-15)

@@ -11,13 +11,14 @@ Usage::
     python tools/mutation.py run GROUP [GROUP…]   # mutate and test (slow: minutes to an hour per group)
     python tools/mutation.py run GROUP --again --only 'forcectl.loop.x_simulate__mutmut_1*'
                                                   # re-check chosen mutants after adding tests
-    python tools/mutation.py survivors GROUP      # the surviving mutants of a finished run, as diffs
-    python tools/mutation.py score                # killed / total per finished group, as a table
+    python tools/mutation.py survivors GROUP      # the surviving mutants not listed as equivalent, as diffs
+    python tools/mutation.py score                # the report's table: killed / (checked − equivalent)
 
 ``pip install -e '.[test,mutation]'`` installs mutmut. The score counts a mutant as killed when a
 selected test failed (or timed out) on it; "no tests" (no selected test calls the mutated
 function) and "survived" both count against the score. Equivalent mutants are listed with the
-reason in ``tests/MUTATION.md`` and removed from the denominator there.
+reason in ``tests/mutation_equivalent.txt`` (and in prose in ``tests/MUTATION.md``) and removed
+from the denominator.
 """
 from __future__ import annotations
 
@@ -51,7 +52,8 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
                                    "tests/test_mutation_kills.py"]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
-                             "tests/test_mutation_kills.py"]),
+                             "tests/test_robot_setup.py", "tests/test_scenario_robot.py",
+                             "tests/test_mutation_kills.py", "tests/test_mutation_kills_robot.py"]),
     "reference": (["reference.py"], ["tests/test_reference.py",
                                      "tests/test_fast_paths.py::test_joint_reference_square_newton_equals_least_squares_path",
                                      "tests/test_fast_paths.py::test_joint_reference_far_sample_and_unreachable_point_take_the_general_path",
@@ -63,6 +65,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                      "tests/test_workpiece.py::test_force_references_for_any_m",
                                      "tests/test_workpiece.py::test_scenario_errors_name_the_key",
                                      "tests/test_workpiece.py::test_tilted_circle_is_refused_naming_time_point_value",
+                                     "tests/test_refcache.py", "tests/test_redundancy.py",
                                      "tests/test_mutation_kills_reference.py"]),
     "rigid": (["plants/rigid.py", "plants/base.py"],
               [P + "test_rigid_plant_rk4_is_fourth_order", P + "test_contact_event_is_timed_inside_its_step",
@@ -116,6 +119,12 @@ def _copy_tree(dest: Path) -> None:
     shutil.copy2(ROOT / "pyproject.toml", dest / "pyproject.toml")
 
 
+#: mutmut stops a mutant's tests after (t_tests + 1 s) × multiplier × 2 CPU seconds (its default
+#: multiplier, 15, lets a mutant that makes a loop endless burn half a minute per second of tests);
+#: CPU time does not grow with the machine's load, so a small multiplier is safe
+TIMEOUT_MULTIPLIER = 4.0
+
+
 def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
     """Replace the [tool.mutmut] table of the copy's pyproject with this group's selection."""
     py = (dest / "pyproject.toml").read_text()
@@ -123,7 +132,8 @@ def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
     tests = [t for t in tests if (ROOT / t.split("::")[0]).is_file()]
     py += ("\n[tool.mutmut]\nsource_paths = [\"src\"]\n"
            f"only_mutate = {json.dumps(['*forcectl/' + f for f in files])}\n"
-           f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n")
+           f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
+           f"timeout_multiplier = {TIMEOUT_MULTIPLIER}\n")
     (dest / "pyproject.toml").write_text(py)
 
 
@@ -199,7 +209,7 @@ def run(group: str, children: int, only: list[str] | None = None, again: bool = 
     dest = WORK / group
     if redo and (dest / "mutants").is_dir():
         again = True
-        only = [*(only or []), *(n for n, st in _results(dest).items() if st in ("survived", "no tests"))]
+        only = [*(only or []), *(n for n, st in _merged(dest).items() if st in ("survived", "no tests"))]
         if not only:
             print(f"{group}: nothing survived")
             return
@@ -217,9 +227,24 @@ def run(group: str, children: int, only: list[str] | None = None, again: bool = 
     with open(dest / "run.log", "a" if again else "w") as log:
         subprocess.run([str(Path(sys.executable).with_name("mutmut")), "run", "--max-children", str(children),
                         *(only or [])], cwd=dest, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
-    res = _results(dest)
+    res = _merged(dest)
     (dest / "results.json").write_text(json.dumps(res, indent=1, ensure_ascii=False))
     print(summary_line(group, res))
+
+
+def _merged(dest: Path) -> dict[str, str]:
+    """The latest verdict of every mutant over all runs of a scratch copy.
+
+    mutmut drops its cached verdicts when the test selection changes (``run --again`` after adding
+    tests), and re-runs only the mutants named; the others come back "not checked". A verdict of an
+    earlier run stands until a later run checks that mutant again (tests are only ever added, so a
+    killed mutant stays killed); the union is kept in ``results.json``.
+    """
+    old = {}
+    if (dest / "results.json").is_file():
+        old = json.loads((dest / "results.json").read_text())
+    new = _results(dest)
+    return {name: (st if st != "not checked" or name not in old else old[name]) for name, st in new.items()}
 
 
 def counts(res: dict[str, str]) -> dict[str, int]:
@@ -237,21 +262,60 @@ def summary_line(group: str, res: dict[str, str]) -> str:
             f"{100.0 * killed / max(total, 1):.1f} % |")
 
 
-def survivors(group: str) -> None:
-    """The surviving and untested mutants of a finished run, each with its diff (Markdown)."""
+def survivors(group: str, all_: bool = False) -> None:
+    """The surviving and untested mutants of a finished run, each with its diff (Markdown); those
+    listed as equivalent only with ``all_``."""
     dest = WORK / group
-    res = _results(dest)
+    res = _merged(dest)
+    eq = {} if all_ else equivalent()
     for name, status in res.items():
-        if status in ("survived", "no tests"):
+        if status in ("survived", "no tests") and name not in eq:
             print(f"- `{name}` ({status})\n\n```diff\n{_diff(dest, name)}\n```\n")
 
 
+#: the mutants judged equivalent (they change nothing a caller can observe), one per line:
+#: ``forcectl.module.function__mutmut_N  reason``; tests/MUTATION.md gives the reasons in prose
+EQUIVALENT = ROOT / "tests" / "mutation_equivalent.txt"
+
+
+def equivalent() -> dict[str, str]:
+    """Mutant name → the reason it is equivalent (from :data:`EQUIVALENT`)."""
+    out = {}
+    if EQUIVALENT.is_file():
+        for line in EQUIVALENT.read_text().splitlines():
+            line = line.strip()
+            if line and not line.startswith("#"):
+                name, _, why = line.partition(" ")
+                out[name] = why.strip()
+    return out
+
+
+def score_row(group: str, res: dict[str, str], eq: dict[str, str]) -> str:
+    """One row of the report's table: mutants, checked, killed, survived, no tests, equivalent, score.
+
+    The score is killed / (checked − equivalent); a mutant listed as equivalent that a test kills
+    counts as killed (and is not subtracted).
+    """
+    c = counts(res)
+    killed = c.get("killed", 0) + c.get("timeout", 0)
+    surv = [n for n, st in res.items() if st == "survived"]
+    untested = [n for n, st in res.items() if st == "no tests"]
+    n_eq = sum(1 for n in surv + untested if n in eq)
+    checked = killed + len(surv) + len(untested)
+    denom = checked - n_eq
+    files = ", ".join(f"`{f}`" for f in GROUPS[group][0])
+    return (f"| {group} | {files} | {len(res)} | {checked} | {killed} | {len(surv)} | {len(untested)} | {n_eq} | "
+            f"{killed}/{denom} = {100.0 * killed / max(denom, 1):.1f} % |")
+
+
 def score() -> None:
-    print("| group | mutants | killed | survived | no tests | killed/all |")
-    print("|---|---|---|---|---|---|")
+    eq = equivalent()
+    print("| group | files | mutants | checked | killed | survived | no tests | equivalent | "
+          "killed / (checked − equivalent) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for group in GROUPS:
         if (WORK / group / "mutants").is_dir():
-            print(summary_line(group, _results(WORK / group)))
+            print(score_row(group, _merged(WORK / group), eq))
 
 
 def main() -> None:
@@ -270,6 +334,7 @@ def main() -> None:
                    help="keep the scratch copy and its results; refresh source and tests from the working tree")
     s = sub.add_parser("survivors")
     s.add_argument("group", choices=list(GROUPS))
+    s.add_argument("--all", action="store_true", help="also the mutants listed as equivalent")
     sub.add_parser("score")
     a = ap.parse_args()
     if a.cmd == "list":
@@ -279,7 +344,7 @@ def main() -> None:
         for g in a.groups:
             run(g, a.children, a.only, a.again, a.redo, a.compiled)
     elif a.cmd == "survivors":
-        survivors(a.group)
+        survivors(a.group, a.all)
     else:
         score()
 
