@@ -361,3 +361,194 @@ def test_joint_reference_far_sample_and_branch_fall_back_to_the_general_ik(a465)
     ref.newton_steps = 1  # one chord step cannot reach 1e-12 m from a 7 ms prediction: the general path
     assert ref._solve_newton(0.507, *c.sample(0.507)) is None
 
+
+
+# ------------------------------------------------------------------------------ second round (issue 14)
+def _flat_floats(v):
+    return isinstance(v, list) and all(isinstance(x, float) for x in v)
+
+
+def test_paths_take_integer_and_nested_coordinates():
+    """Integer or nested ([[x, y, z]]) coordinates give float 3-vectors, in the samples and the descriptions."""
+    paths = [CirclePath([[1, 0, 0]], 1, [[0, 1, 0]], [[0, 0, 1]], 0, 1),
+             PointPath([[1, 2, 3]]),
+             SegmentPath([[0, 0, 0]], [[1, 0, 0]], 0, 1),
+             PolylinePath([[0, 0, 0], [1, 0, 0]], 0, 1),
+             RasterPath([[0, 0, 0]], [[1, 0, 0]], [[0, 1, 0]], 1, 1, 2, 0, 1),
+             EdgePath(PlaneSet([[1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 0]]), [[1, 1, 1]], 1, 0, 1)]
+    for p in paths:
+        for t in (0.0, 0.3):
+            x, xd, xdd = p.sample(t)
+            assert x.shape == (3,) and x.dtype == float and xd.shape == (3,) and xdd.shape == (3,), type(p).__name__
+        d = p.describe()
+        for k in ("center", "u", "v", "point", "start", "end", "direction", "across"):
+            if k in d:
+                assert _flat_floats(d[k]), (type(p).__name__, k, d[k])
+        if "waypoints" in d:
+            assert all(_flat_floats(w) for w in d["waypoints"])
+    assert PointPath([1, 2, 3]).sample(0.0)[0].tolist() == [1.0, 2.0, 3.0]
+    assert EdgePath(PlaneSet([[1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 0]]), [[1, 1, 1]], 1, 0, 1).given_start.shape == (3,)
+
+
+def test_path_bounds_exactly_at_their_tolerance():
+    with pytest.raises(ModelError, match=r"^segment: t_f \(1\.0\) must be after t_i \(1\.0\)$"):
+        SegmentPath([0, 0, 0], [1, 0, 0], 1.0, 1.0)
+    PolylinePath([[0, 0, 0], [1e-9, 0, 0]], 0, 1)  # exactly 1e-9 m apart: distinct
+    with pytest.raises(ModelError, match=r"^polyline: waypoints 0 and 1 coincide"):
+        PolylinePath([[0, 0, 0], [0.9e-9, 0, 0]], 0, 1)
+    RasterPath([0, 0, 0], [1e-12, 0, 0], [0, 1e-12, 0], 1, 1, 1, 0, 1)  # norms exactly 1e-12: accepted
+    with pytest.raises(ModelError, match=r"^raster: direction and across must be non-zero$"):
+        RasterPath([0, 0, 0], [0.9e-12, 0, 0], [0, 1, 0], 1, 1, 1, 0, 1)
+    with pytest.raises(ModelError, match=r"^raster: direction and across must be non-zero$"):
+        RasterPath([0, 0, 0], [1, 0, 0], [0, 0.9e-12, 0], 1, 1, 1, 0, 1)
+    assert float(np.array([1.0, 0, 0]) @ np.array([1e-9, 1.0, 0])) == 1e-9
+    RasterPath([0, 0, 0], [1, 0, 0], [1e-9, 1, 0], 1, 1, 1, 0, 1)  # cos exactly 1e-9: perpendicular enough
+    with pytest.raises(ModelError, match=r"^raster: across must be perpendicular to direction \(cos = 2e-09\)$"):
+        RasterPath([0, 0, 0], [1, 0, 0], [2e-9, 1, 0], 1, 1, 1, 0, 1)
+
+
+def test_polyline_at_a_waypoint_time_is_the_waypoint_exactly():
+    P = [[0.2, 0.0, 0.0], [0.9, 0.0, 0.0], [0.9, 0.7, 0.0]]
+    p = PolylinePath(P, 0.0, 1.0)
+    assert 0.2 + (0.9 - 0.2) != 0.9  # the segment before would give p₀ + d₀, off by one rounding
+    x, xd, xdd = p.sample(float(p.times[1]))
+    assert x.tolist() == [0.9, 0.0, 0.0] and xd.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_force_profiles_flatten_and_broadcast_to_m():
+    assert ConstantForce([[1.0, 2.0]]).value.tolist() == [1.0, 2.0]
+    f = SineForce(10.0, 2.0, 4.0, 0.0, m=3)
+    assert f(1.0).tolist() == [12.0, 12.0, 12.0]  # 10 + 2 sin(π/2)
+    assert ConstantForce(5, m=2).value.tolist() == [5.0, 5.0]
+    with pytest.raises(ModelError, match=r"^period: must be > 0 \(got \[0\.0, 1\.0\]\)$"):
+        SineForce(1, 1, [0, 1], 0)
+
+
+def _planar_urdf(tmp_path):
+    import test_mutation_kills_robot as kr
+
+    p = tmp_path / "arm2.urdf"
+    p.write_text(kr._urdf())
+    return p, kr
+
+
+def test_planar_joint_reference_general_path_branch_seed_and_rates(tmp_path):
+    """n = 2 (not square): every sample by the damped IK and the pseudo-inverse; q̇_d, q̈_d as differences."""
+    from forcectl.robot import RobotModel
+
+    p, kr = _planar_urdf(tmp_path)
+    br = {"up": {"seed": [0.3, 1.2], "joint": "j2", "sign": 1}, "down": {"seed": [0.9, -1.2], "joint": "j2", "sign": -1}}
+    r = RobotModel.from_urdf(p, "tip", branches=br, default_branch="down")
+    path = CirclePath(kr._x([0.5, 0.8]), 0.05, [1, 0, 0], [0, 0, 1], 0.0, 2.0)
+    up, down = JointReference(r, path, branch="up"), JointReference(r, path)
+    for t in (0.0, 0.6, 1.1):
+        x = path.sample(t)[0]
+        assert np.allclose(up(t)[0], kr._ik(x[0], x[2], True), rtol=0, atol=1e-9)
+        assert np.allclose(down(t)[0], kr._ik(x[0], x[2], False), rtol=0, atol=1e-9)
+    ref = JointReference(r, path, branch="up")
+    for t in (0.4, 0.9):
+        q, qd, qdd = ref(t)
+        assert np.allclose(qd, _fd(lambda s: JointReference(r, path, branch="up")(s)[0], t), rtol=0, atol=1e-8)
+        assert np.allclose(qdd, _fd(lambda s: JointReference(r, path, branch="up")(s)[1], t), rtol=0, atol=1e-6)
+    # no branches: the previous sample seeds the next; from the straight arm (0, 0) the point
+    # straight above is out of reach of the damped Gauss–Newton (Jᵀe = 0 there)
+    free = RobotModel.from_urdf(p, "tip")
+    seg = SegmentPath(kr._x([0.2, 0.3]), [0.0, 0.0, 0.69], 0.0, 1.0)
+    jr = JointReference(free, seg)
+    for t in np.linspace(0.0, 1.0, 11):
+        assert np.allclose(kr._x(jr(float(t))[0]), seg.sample(float(t))[0], rtol=0, atol=1e-9)
+    far = JointReference(free, PointPath([1.0, 0.0, 0.0]))
+    with pytest.raises(Exception, match=r"^arm2: target point \[1\.0, 0\.0, 0\.0\] m at t = 1\.2340 s is unreachable"):
+        far(1.234)
+
+
+def test_square_reference_takes_the_warm_start_and_keeps_its_caches(a465, monkeypatch):
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 0.0, 4.0)
+    ref = JointReference(a465, path)
+    calls = []
+    orig = JointReference._solve_general
+
+    def spy(self, t, *a):
+        calls.append(t)
+        return orig(self, t, *a)
+
+    monkeypatch.setattr(JointReference, "_solve_general", spy)
+    for k in range(20):
+        ref(0.007 * k)
+    assert calls == [0.0]  # only the first sample by the general IK; the rest warm-started
+    ref(2.0)  # 2 s from the previous sample, beyond warm_start_horizon: the general IK
+    assert calls == [0.0, 2.0]
+    # cache limits are exact; with a full cache the same instant twice is solved once
+    lim = JointReference(a465, path)
+    lim.cache_limit = 2
+    for t in (0.0, 0.007, 0.014):
+        lim(t)
+    assert list(lim._cache) == [0.0, 0.007] and list(lim._xcache) == [0.0, 0.007]
+    assert np.array_equal(lim.cartesian(0.007), path.sample(0.007)[0])
+    solves = []
+    orig_solve = JointReference._solve
+    monkeypatch.setattr(JointReference, "_solve", lambda self, t: solves.append(t) or orig_solve(self, t))
+    a, b = lim(0.021), lim(0.021)
+    assert solves == [0.021] and all(np.array_equal(u, v) for u, v in zip(a, b))
+    assert all(np.allclose(u, v, rtol=0, atol=1e-9) for u, v in zip(a, JointReference(a465, path)(0.021)))
+    pre = JointReference(a465, CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 0.0, 4.5))
+    pre.cache_limit = 3
+    pre.precompute(np.array([0.0, 0.007, 0.014, 0.021]))
+    assert list(pre._cache) == [0.0, 0.007, 0.014]
+
+
+def test_precompute_progress_every_512_samples_and_close(a465):
+    times = 0.0005 * np.arange(1100)
+    seen, closed = [], []
+
+    class Bar:
+        def __call__(self, i):
+            seen.append(i)
+
+        def close(self):
+            closed.append(True)
+
+    ref = JointReference(a465, SegmentPath([0.6, -0.05, 0.5], [0.6, 0.05, 0.55], 0.0, 0.55))
+    ref.precompute(times, Bar())
+    assert seen == [0, 512, 1024] and closed == [True] and len(ref._cache) == 1100
+    calls = []
+    JointReference(a465, SegmentPath([0.6, -0.05, 0.5], [0.6, 0.05, 0.56], 0.0, 0.55)).precompute(times[:3], calls.append)
+    assert calls == [0]  # a plain function: called, nothing to close
+    # the same content, other times: its own samples, not the first one's
+    other = JointReference(a465, SegmentPath([0.6, -0.05, 0.5], [0.6, 0.05, 0.55], 0.0, 0.55))
+    other.precompute(times[:5] + 0.1)
+    assert sorted(other._cache) == sorted((times[:5] + 0.1).tolist())
+
+
+def test_joint_reference_hands_the_orientation_to_the_pose_reference():
+    from forcectl.robot import RobotModel, load_robot
+
+    ur5 = load_robot("ur5")
+    plane = Plane([0, 0, 1], [0, 0, 0.1])
+    path = PointPath([0.4, 0.1, 0.1])
+    jr = JointReference(ur5, path, "elbow_up", orientation={"mode": "constant", "axis": [0, 2, 0], "direction": [0, 0, -3]},
+                        surface=plane, posture=[0.1] * 6, seed=[0.2] * 6, t_anchor=1.5)
+    pr = jr.pose
+    assert pr.mode == "constant" and pr.axis_local.tolist() == [0.0, 1.0, 0.0] and pr.direction.tolist() == [0.0, 0.0, -1.0]
+    assert pr.surface is plane and pr.posture.tolist() == [0.1] * 6 and pr.seed.tolist() == [0.2] * 6
+    assert pr.branch == "elbow_up" and pr.t_anchor == 1.5 and pr.path is path and pr.robot is ur5
+    d = JointReference(ur5, path).pose
+    assert d.mode == "constant" and d.axis_local.tolist() == [0.0, 0.0, 1.0] and d.direction is None and d.t_anchor is None
+    four = RobotModel.from_urdf(load_robot("panda").source, "panda_link8", locked_joints={
+        "panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0, "panda_joint5": 0.0, "panda_joint6": 1.5,
+        "panda_joint7": 0.0})
+    assert four.n == 4 and JointReference(four, path).pose.mode == "none"
+
+
+class _FlatNeedsPoint(Plane):
+    """A plane whose gradient needs a point (as a user's flat surface may)."""
+
+    def gradient(self, x):
+        return super().gradient(x) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)
+
+
+def test_path_check_on_given_integer_positions_and_flat_surface_of_a_point():
+    s = _FlatNeedsPoint([0, 0, 1], [0, 0, 0])
+    chk = check_path_on_surface(PointPath([0, 0, 0]), s, [[0.0, 0.5, 1.0]], positions=[[0, 0, 1], [0, 0, 3], [0, 0, 2]])
+    assert chk.max_abs_phi == 3.0 and chk.time == 0.5 and chk.point.dtype == float and chk.point.tolist() == [0, 0, 3]
+    assert chk.samples == 3 and chk.constraint == 0
