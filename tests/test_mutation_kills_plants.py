@@ -346,3 +346,61 @@ def test_compliant_arguments_defaults_and_critical_damping(a465):
     m_n = 1.0 / (j @ np.linalg.solve(H, j))
     assert critical_damping(a465, cons, Q0, 1e6) == pytest.approx(2 * math.sqrt(1e6 * m_n), rel=1e-12)
     assert critical_damping(a465, cons, Q0, 1e6, ratio=0.3) == pytest.approx(0.6 * math.sqrt(1e6 * m_n), rel=1e-12)
+
+
+class _FlatNeedsPoint(Plane):
+    """A plane whose gradient and value need a point of R³ (as a user's flat surface may)."""
+
+    def gradient(self, x):
+        return super().gradient(x) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)
+
+    def value(self, x):
+        return super().value(np.asarray(x, dtype=float).reshape(3))
+
+
+def test_rigid_flat_surface_read_at_the_origin(a465):
+    """The flat fast path evaluates ∇ψ and ψ(0) at the point 0 of R³: a surface that needs the point works,
+    and gives the plain plane's numbers."""
+    x0 = a465.contact_point(Q0)
+    plain = RigidContactPlant(a465, Constraint(a465, Plane([-0.9, 0.3, -0.2], x0)), Q0, compiled=False)
+    odd = RigidContactPlant(a465, Constraint(a465, _FlatNeedsPoint([-0.9, 0.3, -0.2], x0)), Q0, compiled=False)
+    tau = np.array([1.0, -2.0, 3.0])
+    for p in (plain, odd):
+        p.step(tau, 0.004)
+    assert np.allclose(odd.q, plain.q, rtol=0, atol=1e-15) and np.allclose(odd.lam, plain.lam, rtol=0, atol=1e-12)
+
+
+def test_rigid_compiled_glue_state_time_force_and_events(a465):
+    """With the kernels on: which plants take them, and the state, time, λ, x, force and events they
+    hand back equal the Pinocchio path's (to 1e-10), with coulomb friction too."""
+    from forcectl import compiled as C
+
+    if not C.available():
+        pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")
+    x0 = a465.contact_point(Q0)
+    plane = Constraint(a465, Plane([-0.9, 0.3, -0.2], x0))
+    assert RigidContactPlant(a465, plane, Q0)._kargs is not None  # the default: compiled
+    assert RigidContactPlant(a465, plane, Q0, compiled=True)._kargs is not None
+    assert RigidContactPlant(a465, plane, Q0, compiled=False)._kargs is None
+    two = Constraint(a465, PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0]))
+    assert RigidContactPlant(a465, two, Q0)._kargs is None  # m = 2: the Pinocchio path
+    v0 = [0.1, -0.2, 0.3]
+    for coulomb in (False, True):
+        # λ(τ) is affine at a state: pick τ with λ = 0.4 N (0 < λ < 1: no separation event)
+        base = RigidContactPlant(a465, plane, Q0, v0, coulomb=coulomb, compiled=False).lam[0]
+        d = RigidContactPlant(a465, plane, Q0, v0, tau0=[1.0, 0.0, 0.0], coulomb=coulomb, compiled=False).lam[0] - base
+        tau0 = np.array([(0.4 - base) / d, 0.0, 0.0])
+        fast = RigidContactPlant(a465, plane, Q0, v0, tau0=tau0, coulomb=coulomb, t0=0.5)
+        slow = RigidContactPlant(a465, plane, Q0, v0, tau0=tau0, coulomb=coulomb, t0=0.5, compiled=False)
+        assert fast._kargs is not None and fast.lam.shape == (1,)
+        assert abs(fast.lam[0] - 0.4) < 1e-9 and fast.events == [] and slow.events == []
+        for tau in (tau0, tau0 + [0.0, 3.0, -1.0]):
+            for p in (fast, slow):
+                p.step(tau, 0.004)
+            a, b = fast.truth(), slow.truth()
+            assert fast.t == slow.t == pytest.approx(0.5 + 0.004 * (1 + (tau is not tau0)), abs=1e-15)
+            assert a.lam.shape == (1,) and np.allclose(a.lam, b.lam, rtol=0, atol=1e-9)
+            for k in ("q", "qdot", "x", "phi", "force"):
+                assert np.allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-10), k
+            assert np.allclose(a.x, a465.contact_point(fast.q), rtol=0, atol=1e-12)
+        assert [e.kind for e in fast.events] == [e.kind for e in slow.events]

@@ -387,7 +387,8 @@ def test_paths_take_integer_and_nested_coordinates():
         if "waypoints" in d:
             assert all(_flat_floats(w) for w in d["waypoints"])
     assert PointPath([1, 2, 3]).sample(0.0)[0].tolist() == [1.0, 2.0, 3.0]
-    assert EdgePath(PlaneSet([[1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 0]]), [[1, 1, 1]], 1, 0, 1).given_start.shape == (3,)
+    e = EdgePath(PlaneSet([[1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 0]]), [1, 1, 1], 1, 0, 1)
+    assert e.given_start.dtype == float and e.given_start.tolist() == [1.0, 1.0, 1.0]
 
 
 def test_path_bounds_exactly_at_their_tolerance():
@@ -422,6 +423,9 @@ def test_force_profiles_flatten_and_broadcast_to_m():
     assert ConstantForce(5, m=2).value.tolist() == [5.0, 5.0]
     with pytest.raises(ModelError, match=r"^period: must be > 0 \(got \[0\.0, 1\.0\]\)$"):
         SineForce(1, 1, [0, 1], 0)
+    # m from the longest entry: the others must have one value or that many
+    with pytest.raises(ModelError, match=r"^mean: 2 values given for m = 3 constraints \(give one number, or 3\)$"):
+        SineForce([10, 20], 2, [4, 4, 4], 0)
 
 
 def _planar_urdf(tmp_path):
@@ -490,6 +494,10 @@ def test_square_reference_takes_the_warm_start_and_keeps_its_caches(a465, monkey
     monkeypatch.setattr(JointReference, "_solve", lambda self, t: solves.append(t) or orig_solve(self, t))
     a, b = lim(0.021), lim(0.021)
     assert solves == [0.021] and all(np.array_equal(u, v) for u, v in zip(a, b))
+    solves.clear()
+    c = JointReference(a465, path)
+    c(0.0), c(0.007), c(0.0)  # the first instant again: from the cache, not solved twice
+    assert solves == [0.0, 0.007]
     assert all(np.allclose(u, v, rtol=0, atol=1e-9) for u, v in zip(a, JointReference(a465, path)(0.021)))
     pre = JointReference(a465, CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 0.0, 4.5))
     pre.cache_limit = 3
