@@ -404,3 +404,83 @@ def test_rigid_compiled_glue_state_time_force_and_events(a465):
                 assert np.allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-10), k
             assert np.allclose(a.x, a465.contact_point(fast.q), rtol=0, atol=1e-12)
         assert [e.kind for e in fast.events] == [e.kind for e in slow.events]
+
+
+class _ScaledPlane(Plane):
+    """ψ(x) = 2nᵀ(x − p): flat, with a gradient of length 2 (not a signed distance), reading its point."""
+
+    def value(self, x):
+        return 2.0 * super().value(np.asarray(x, dtype=float).reshape(3))
+
+    def gradient(self, x):
+        return 2.0 * super().gradient(x) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_compliant_plane_path_with_a_gradient_that_is_not_unit_length(a465, mu):
+    """The plane fast path (and the general law at the end of a step) for ∇ψ = 2n: q̈ from Pinocchio's ABA
+    with the reference wall force, λ and F_s from the module's equations written in the test."""
+    k, c, veps = 2e5, 300.0, 1e-3
+    x0 = a465.contact_point(Q0)
+    n = np.array([-0.9, 0.3, -0.2]) / np.linalg.norm([-0.9, 0.3, -0.2])
+    surf = _ScaledPlane(n, x0 + 1e-4 * n)  # Q0 is 0.1 mm inside
+    plant = CompliantContactPlant(a465, Constraint(a465, surf), Q0, h=1e-4, stiffness=k, damping=c, friction=mu)
+    assert plant._plane and plant.robot is a465 and plant.constraint.surface is surf
+    data = a465.model.createData()
+    for v in (np.array([0.05, -0.02, 0.03]), np.array([-0.3, 0.1, 0.2])):
+        tau = np.array([3.0, -20.0, 8.0])
+        x, Jx = a465.contact_point(Q0), a465.contact_jacobian(Q0)
+        lam, phi, F = _contact_force_reference(surf, k, c, mu, veps, x, Jx @ v)
+        assert phi[0] < 0 and lam[0] > 0
+        want = pin.aba(a465.model, data, Q0, v, tau - a465.damping * v + Jx.T @ F)
+        assert np.allclose(plant._accel(Q0, v, tau), want, rtol=1e-12, atol=1e-9)
+        got = plant.contact_force(x, Jx @ v)
+        assert np.allclose(got[0], lam, rtol=1e-12) and np.allclose(got[2], F, rtol=1e-12, atol=1e-12)
+
+
+def test_compliant_state_types_flags_and_zero_penetration(a465):
+    x0 = a465.contact_point(Q0)
+    n = np.array([-1.0, 0.0, 0.0])
+    wall = Plane(n, x0 + [0.05, 0.0, 0.0])  # Q0 is 5 cm away, on the free side
+    p = CompliantContactPlant(a465, Constraint(a465, wall), [0, 1, 1], [0, 0, 1], tau0=[1, 2, 3], stiffness=0.5)
+    assert p.q.dtype == p.qdot.dtype == p.tau.dtype == float and p.tau.tolist() == [1.0, 2.0, 3.0]
+    assert p.measure().q.dtype == float and p.k == 0.5
+    p.step([1, 2, 3], 1e-3)
+    assert p.tau.dtype == float and p.tau.tolist() == [1.0, 2.0, 3.0]
+    free = CompliantContactPlant(a465, Constraint(a465, wall), Q0)
+    assert not free.in_contact[0]
+    free.step(np.zeros(3), 1e-3)
+    assert free.events == []  # in free space 5 cm off the wall: no contact change to log
+    # exactly on the surface (φ = 0): not penetrating, no force whatever the speed into it
+    on = np.array(wall.point, dtype=float)
+    assert wall.value(on)[0] == 0.0
+    lam, phi, F = free.contact_force(on, np.array([0.5, 0.0, 0.0]))
+    assert lam.tolist() == [0.0] and F.tolist() == [0.0, 0.0, 0.0]
+    odd = CompliantContactPlant(a465, Constraint(a465, _FlatNeedsPoint(n, x0 + [0.05, 0.0, 0.0])), Q0)
+    assert odd._plane and np.allclose(odd._n, n, rtol=0, atol=1e-16) and odd._psi0 == pytest.approx(wall.value(np.zeros(3))[0])
+
+
+def test_compliant_contact_events_do_not_depend_on_the_hold_interval(a465):
+    """The same approach to a wall integrated with holds of 1, N and M steps h: the contact event is
+    found at the same time, whichever substep of a hold it falls in (the last one included)."""
+    x0 = a465.contact_point(Q0)
+    wall = Plane([-1.0, 0.0, 0.0], x0 + [0.002, 0.0, 0.0])  # 2 mm ahead along +x
+    J = a465.contact_jacobian(Q0)
+    v0 = np.linalg.lstsq(J, [0.2, 0.0, 0.0], rcond=None)[0]  # 0.2 m/s towards the wall
+    h = 1e-4
+
+    def events(k, steps):
+        p = CompliantContactPlant(a465, Constraint(a465, wall), Q0, v0, h=h, stiffness=1e5, damping=50.0)
+        tau = a465.gravity(Q0)
+        for _ in range(steps):
+            p.step(tau, k * h)
+        return [(e.kind, e.t) for e in p.events]
+
+    ref = events(1, 160)
+    assert ref and ref[0][0] == "contact_made"
+    K = int(round((ref[0][1] - 0.0) / h - 0.5))  # the h-step in which φ changes sign
+    last = next(N for N in range(2, 15) if K % N == N - 1)  # the crossing in the last substep of a hold
+    mid = next(N for N in range(2, 15) if K % N not in (0, N - 1))  # in the middle of a hold
+    for N in (last, mid):
+        got = events(N, 160 // N + 1)
+        assert got[0][0] == "contact_made" and got[0][1] == pytest.approx(ref[0][1], abs=1e-12), N

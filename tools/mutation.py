@@ -36,6 +36,10 @@ WORK = ROOT / ".mutation"
 
 #: group → (files to mutate, relative to src/forcectl; the tests that check them)
 P = "tests/test_properties.py::"
+M = "tests/test_mujoco.py::test_"
+_MUJOCO_TESTS = """mass_matrix_and_bias_forces_match_pinocchio parameters_come_from_the_plant_model_not_the_urdf contact_point_and_tip_geometry static_push_is_stiff_and_along_the_normal contact_loss_and_recontact_are_events plane_set_and_sphere_walls
+cylinder_wall_and_refused_surfaces kelvin_voigt_wall_has_the_stiffness_and_damping_asked kelvin_voigt_wall_matches_the_compliant_plant_open_loop sliding_with_friction_separates_the_stiff_wall_not_the_kelvin_voigt_wall kelvin_voigt_step_too_long_is_a_model_error
+reference_scenario_on_mujoco_tracks_the_force replace_plant_keeps_h_and_friction_settings bad_mujoco_plant_settings_are_scenario_errors robot_without_urdf_is_a_model_error missing_mujoco_is_a_dependency_error""".split()
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
@@ -82,6 +86,11 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                    "tests/test_compliant.py::test_truth_reports_penetration_as_drift_not_distance",
                    "tests/test_compliant.py::test_plane_fast_path_is_the_general_law",
                    "tests/test_mutation_kills_plants.py"]),
+    #: the MuJoCo plant: tests/test_mujoco.py without its two closed-loop runs of 8 s and 18 s (the CLI
+    #: run and the testbed), whose plant code the other tests reach
+    "mujoco": (["plants/mujoco.py"],
+               [*(M + t for t in _MUJOCO_TESTS), P + "test_mujoco_contact_force_on_a_tilted_wall",
+                "tests/test_mutation_kills_plants.py"]),
     "loop": (["loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
                            P + "test_contact_event_is_timed_inside_its_step",
                            "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
