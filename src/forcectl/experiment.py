@@ -120,10 +120,12 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
         raise ScenarioError([("controller", str(exc))]) from None
     # extensions beyond the paper: the paper's controller runs unchanged inside them
     if c.type == "hybrid_observer_adaptive":
-        from .control.adaptive import AdaptiveHybridObserverController, adaptation_gains
+        from .control.adaptive import AdaptiveHybridObserverController, adaptation_gains, quantisation_dead_zone
 
+        rho = sc.sensors.encoder.resolution if sc.sensors is not None else 0.0
         try:
-            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation))
+            dz = quantisation_dead_zone(c.k_d, rho, robot.n)
+            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation, default_dead_zone=dz))
         except ModelError as exc:
             raise ScenarioError([("controller.adaptation", str(exc))]) from None
     if c.force_source == "estimated":

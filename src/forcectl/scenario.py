@@ -386,9 +386,14 @@ class AdaptationSpec(_Strict):
     in_free_motion: bool = Field(False, description="adapt also in free motion (m = 0), e.g. during the approach")
     coulomb_on: Literal["reference", "desired"] = Field(
         "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
-    force_component: Literal["removed", "friction_removed", "kept"] = Field(
+    force_component: Literal["removed", "friction_removed", "inertial_removed", "kept"] = Field(
         "removed", description="in contact, the part of the learnt correction Y(θ̂ − θ₀) that would change λ: removed "
-                               "(default), removed from its friction part only, or kept")
+                               "(default), removed from its friction part only, removed from its rigid-body part only "
+                               "(the friction applied in full), or kept")
+    dead_zone: float | None = Field(
+        None, ge=0, allow_inf_nan=False,
+        description="δ (rad/s): no adaptation while ‖Q(q̇_o − q̇_r)‖ ≤ δ; null = k_d‖ρ/2‖ of the encoder steps ρ "
+                    "(sensors.encoder.resolution; 0 with ideal encoders); 0 = none")
 
     @field_validator("inertial_bounds")
     @classmethod

@@ -89,7 +89,7 @@ from ..robot import RobotModel
 from .hybrid_observer import HybridObserverController
 from .wrapper import ControllerWrapper
 
-__all__ = ["adaptation_gains", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
+__all__ = ["adaptation_gains", "dead_zone", "quantisation_dead_zone", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
            "from_pseudo_inertia"]
 
 N_INERTIAL = 10  # per body: m, h (3), I about the joint origin (6)
@@ -176,7 +176,15 @@ class AdaptationGains:
         is applied in contact: ``"removed"`` (default) its component that would change λ is
         removed, Δτ ← (I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹)Δτ, which leaves the motion along the
         surface unchanged (module docstring, "The correction in contact"); ``"friction_removed"``
-        only the friction part of Δτ is so projected; ``"kept"`` all of Δτ is applied.
+        only the friction part of Δτ is so projected; ``"inertial_removed"`` only the rigid-body
+        part (inertial parameters and armature), the friction part (D̂ − D₀)q̇_r + F̂_c tanh(q̇_r/v_c)
+        applied in full, λ-component included (docs/extensions.md, "The corners of the UR5");
+        ``"kept"`` all of Δτ is applied.
+    dead_zone
+        δ (rad/s) of the continuous dead zone on the adaptation signal: Qŝ ← Qŝ·max(‖Qŝ‖ − δ, 0)/‖Qŝ‖,
+        so θ̂ stops moving while ‖Qŝ‖ ≤ δ (0: none). :func:`adaptation_gains` resolves the
+        scenario's ``dead_zone: null`` to the bound of the velocity-estimate error that the
+        encoder quantisation alone produces, δ = k_d‖ρ/2‖ (:func:`quantisation_dead_zone`).
     """
 
     gamma_inertial: float = 5.0
@@ -192,15 +200,35 @@ class AdaptationGains:
     in_free_motion: bool = False
     coulomb_on: str = "reference"
     force_component: str = "removed"
+    dead_zone: float = 0.0
 
     @property
     def enabled(self) -> bool:
         return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb))
 
 
-def adaptation_gains(spec: Any) -> AdaptationGains:
-    """:class:`AdaptationGains` of a scenario's ``controller.adaptation`` section."""
-    return AdaptationGains(gamma_inertial=spec.gamma_inertial, gamma_armature=spec.gamma_armature,
+def quantisation_dead_zone(k_d: float, resolution: Any, n: int) -> float:
+    """δ = k_d ‖ρ/2‖₂: the largest ‖q̇_o error‖ that encoder quantisation (steps ρ per joint) causes through
+    the observer's k_d z term of (16), q̇_o = v_o + k_d z, when |z_i| is off by at most ρ_i/2."""
+    rho = np.broadcast_to(np.asarray(resolution, dtype=float), (n,))
+    return float(k_d * np.linalg.norm(0.5 * rho))
+
+
+def dead_zone(s: np.ndarray, delta: float) -> np.ndarray:
+    """The continuous dead zone D_δ(s) = s·max(‖s‖ − δ, 0)/‖s‖: zero inside the ball ‖s‖ ≤ δ, outside it
+    s shortened by δ along its own direction (continuous in s, so θ̂ does not chatter at the boundary)."""
+    ns = float(np.sqrt(s.dot(s)))
+    return s * (max(ns - delta, 0.0) / ns) if ns > delta else np.zeros_like(s)
+
+
+def adaptation_gains(spec: Any, default_dead_zone: float = 0.0) -> AdaptationGains:
+    """:class:`AdaptationGains` of a scenario's ``controller.adaptation`` section.
+
+    ``default_dead_zone`` is used when the section's ``dead_zone`` is null (the scenario's encoder-quantisation
+    bound, :func:`quantisation_dead_zone`, supplied by the caller that knows the sensors)."""
+    dz = spec.dead_zone
+    return AdaptationGains(dead_zone=float(default_dead_zone if dz is None else dz),
+                           gamma_inertial=spec.gamma_inertial, gamma_armature=spec.gamma_armature,
                            gamma_viscous=spec.gamma_viscous, gamma_coulomb=spec.gamma_coulomb,
                            coulomb_velocity=spec.coulomb_velocity, inertial_bounds=tuple(spec.inertial_bounds),
                            armature_max=spec.armature_max, viscous_max=spec.viscous_max,
@@ -257,6 +285,14 @@ class ParameterModel:
         if not self.v_c > 0:
             raise ModelError(f"coulomb_velocity must be > 0, got {self.v_c}")
         self.names = self._names()
+        #: the leading entries of θ that are rigid-body ones (inertial parameters, armature): the part
+        #: of Yθ that the inner law evaluates through H, C, g
+        self.n_rigid = (N_INERTIAL + 1) * n
+        if not (np.isfinite(gains.dead_zone) and gains.dead_zone >= 0):
+            raise ModelError(f"dead_zone must be >= 0, got {gains.dead_zone}")
+        if gains.force_component not in ("removed", "friction_removed", "inertial_removed", "kept"):
+            raise ModelError(f"force_component must be removed, friction_removed, inertial_removed or kept, "
+                             f"got {gains.force_component!r}")
 
     # ------------------------------------------------------------------ layout
     def _pack(self, inertial: np.ndarray, armature: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray) -> np.ndarray:
@@ -404,7 +440,7 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         return self.params.names
 
     def update(self, t: float, q_measured: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
-        """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀQ(q̇_o − q̇_r))."""
+        """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀ D_δ(Q(q̇_o − q̇_r)))."""
         inner = self.inner
         tau = inner.update(t, q_measured, force_measured)
         qdot_r = inner.qdot_r
@@ -419,6 +455,10 @@ class AdaptiveHybridObserverController(ControllerWrapper):
             if g.force_component == "removed":  # Δτ = Y(θ̂ − θ₀): the inner τ holds its inertial part
                 dtau = Y @ (p.theta - p.theta0)
                 friction = friction - (dtau - p.force_free(q_measured, J, dtau))
+            elif g.force_component == "inertial_removed":  # the rigid-body part only (it is in the inner τ)
+                k = p.n_rigid
+                dtau = Y[:, :k] @ (p.theta[:k] - p.theta0[:k])
+                friction = friction - (dtau - p.force_free(q_measured, J, dtau))
             else:
                 friction = p.force_free(q_measured, J, friction)
         if np.any(friction):  # exactly the paper's τ while θ̂ = θ₀ (then Δτ = 0)
@@ -429,6 +469,8 @@ class AdaptiveHybridObserverController(ControllerWrapper):
             if inner.m > 0 and g.subspace == "tangential":
                 J = inner.J_phi
                 s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
+            if g.dead_zone > 0:  # no adaptation on what the encoder quantisation alone can explain
+                s_hat = dead_zone(s_hat, g.dead_zone)
             if p.step(Y, s_hat, self.T):
                 p.write()
                 inner.model_changed()
