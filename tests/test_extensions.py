@@ -268,3 +268,114 @@ def test_momentum_observer_recovers_a_known_external_torque(a465, rng):
             v = v + h * a
             q = q + h * v
     assert np.allclose(r, tau_ext, atol=0.05), r
+
+
+# ---------------------------------------------------------------- dead zone and the corners of the UR5
+def test_dead_zone_is_zero_inside_and_shortens_by_delta_outside(rng):
+    """D_δ(s) = 0 for ‖s‖ ≤ δ; outside, the same direction and a norm exactly ‖s‖ − δ (so continuous)."""
+    from forcectl.control.adaptive import dead_zone
+
+    for _ in range(20):
+        s = rng.normal(size=6)
+        ns = np.linalg.norm(s)
+        out = dead_zone(s, 0.7 * ns)
+        assert np.linalg.norm(out) == pytest.approx(0.3 * ns, rel=1e-12)
+        assert np.allclose(out / np.linalg.norm(out), s / ns, rtol=0, atol=1e-12)
+        assert np.array_equal(dead_zone(s, 1.01 * ns), np.zeros(6))
+        assert np.array_equal(dead_zone(s, 0.0), s)
+    assert np.linalg.norm(dead_zone(np.array([3.0, 4.0]), 5.0 - 1e-9)) == pytest.approx(1e-9, rel=1e-6)
+
+
+def test_dead_zone_default_is_the_encoder_quantisation_bound():
+    """δ = k_d‖ρ/2‖ by hand (a465-testbed: k_d = 150, ρ = 1.571e-5 rad on 3 joints), resolved by build()
+    from the scenario's encoders when controller.adaptation.dead_zone is null; an explicit value wins; ideal
+    encoders give none (the variant as before the dead zone existed)."""
+    from forcectl.control.adaptive import quantisation_dead_zone
+
+    assert quantisation_dead_zone(60.0, 1e-4, 3) == pytest.approx(60.0 * 0.5e-4 * np.sqrt(3.0), rel=1e-12)
+    assert quantisation_dead_zone(10.0, [1e-4, 2e-4], 2) == pytest.approx(10.0 * np.hypot(0.5e-4, 1e-4), rel=1e-12)
+    base = ["controller.type=hybrid_observer_adaptive"]
+    sc = load_scenario("a465-testbed", base)
+    assert sc.controller.k_d == 150.0 and sc.sensors.encoder.resolution == 1.571e-5
+    gains = build(sc).controller.params.gains
+    assert gains.dead_zone == pytest.approx(150.0 * 0.5 * 1.571e-5 * np.sqrt(3.0), rel=1e-12)
+    gains = build(load_scenario("a465-testbed", base + ["controller.adaptation.dead_zone=0.01"])).controller.params.gains
+    assert gains.dead_zone == 0.01
+    gains = build(load_scenario("a465-testbed", base + ["sensors.encoder.resolution=0"])).controller.params.gains
+    assert gains.dead_zone == 0.0
+
+
+def _first_sample_torques(theta_of, modes):
+    """τ of the first sample in contact on ur5-table-testbed for each force_component mode, θ̂ = theta_of(pm)."""
+    out = {}
+    for mode in modes:
+        exp = build(load_scenario("ur5-table-testbed", ["controller.type=hybrid_observer_adaptive",
+                                                         f"controller.adaptation.force_component={mode}"]))
+        ctrl = exp.controller
+        ctrl.params.theta = theta_of(ctrl.params)
+        ctrl.params.write()
+        ctrl.inner.model_changed()
+        q0 = exp.plant.q.copy()
+        out[mode] = ctrl.update(0.0, q0, np.array([20.0]))
+        assert ctrl.inner.m == 1
+        out["J"] = ctrl.inner.J_phi[0].copy()
+    return out
+
+
+def test_inertial_removed_projects_the_rigid_body_part_and_applies_the_friction():
+    """force_component: inertial_removed is ``removed`` on the rigid-body part of the correction and ``kept``
+    on its friction part: with only the friction parameters moved it gives exactly ``kept``'s τ, and
+    ``removed`` differs from it by a torque along J_φᵀ only (no effect on the motion); with only the inertial
+    parameters moved it gives exactly ``removed``'s τ."""
+    def friction_only(pm):
+        th = pm.theta0.copy()
+        p = pm.split(th)
+        p["viscous"][:] *= 1.5
+        p["coulomb"][:] = [3.0, 3.0, 3.0, 1.0, 1.0, 1.0]
+        return th
+
+    def inertial_only(pm):
+        th = pm.theta0.copy()
+        p = pm.split(th)
+        p["inertial"][:] *= 1.15
+        p["armature"][:] *= 0.8
+        return th
+
+    modes = ("inertial_removed", "kept", "removed")
+    t = _first_sample_torques(friction_only, modes)
+    assert np.array_equal(t["inertial_removed"], t["kept"])
+    d = t["removed"] - t["kept"]
+    J = t["J"]
+    assert np.linalg.norm(d) > 1e-2  # the friction's λ-component is not small on the UR5
+    assert np.linalg.norm(d - J * (J @ d) / (J @ J)) <= 1e-10 * np.linalg.norm(d)  # along J_φᵀ
+    t = _first_sample_torques(inertial_only, modes)
+    assert np.array_equal(t["inertial_removed"], t["removed"])
+    assert not np.array_equal(t["inertial_removed"], t["kept"])
+
+
+def test_ur5_corner_force_error_comes_from_projecting_the_friction():
+    """The cause of the UR5's corner force excursions (docs/extensions.md, "The corners of the UR5"), on its
+    first 8 s (one stop-and-turn corner): with the plant's own joint friction as θ̂ and adaptation off, applying
+    that friction in full keeps the force error near the paper's (measured 0.219 against 0.184 N) while
+    cutting the position error (RMS q̃ 5.2×, ‖x − x_d‖ 7.1×); removing its λ-component with P triples the force
+    error (measured 0.627 N). So P is what costs the force at the corners, not the friction compensation."""
+    base = ["timing.t_end=8"]
+    _, paper = _short("ur5-table-testbed", base)
+    off = ["controller.type=hybrid_observer_adaptive"] + [f"controller.adaptation.gamma_{g}=0" for g in
+                                                          ("inertial", "armature", "viscous", "coulomb")]
+    runs = {}
+    for mode in ("inertial_removed", "removed"):
+        sc = load_scenario("ur5-table-testbed", base + off + [f"controller.adaptation.force_component={mode}"])
+        exp = build(sc)
+        pm = exp.controller.params
+        true = ParameterModel.true_parameters(exp.plant_robot)
+        th = pm.theta0.copy()
+        th[pm.n_rigid:] = true[pm.n_rigid:]  # the plant's viscous and Coulomb friction, the nominal rigid body
+        pm.theta = th
+        res = exp.simulate()
+        runs[mode] = compute_metrics(res, v_tolerance=sc.metrics.v_tolerance)
+    mp, mi, mr = paper.metrics, runs["inertial_removed"], runs["removed"]
+    assert mi["rms_delta_lambda"] < 1.4 * mp["rms_delta_lambda"], (mi["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert mr["rms_delta_lambda"] > 2.5 * mp["rms_delta_lambda"], (mr["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert mi["rms_q_tilde"] < mp["rms_q_tilde"] / 4.0
+    assert mi["rms_cartesian_error"] < mp["rms_cartesian_error"] / 5.0
