@@ -6,7 +6,9 @@ Runs on one scenario (default ``a465-testbed``: model error, encoder quantisatio
 compliant wall with friction) the paper's controller, ``hybrid_observer_adaptive``, and both with
 ``force_source: estimated``; both with ideal sensors (no quantisation, no noise) and with coarse ones
 (10x the encoder step, 5x the force noise) to show what the sensors cost; and the adaptive variant with its
-learnt correction applied in full (``force_component: kept``, the ablation of docs/extensions.md).
+learnt correction applied in full (``force_component: kept``, the ablation of docs/extensions.md), with
+only its friction part applied in full (``force_component: inertial_removed``), and with the coarse sensors
+without the dead zone (``dead_zone: 0``).
 Prints a table (RMS q̃, RMS ‖x − x_d‖, RMS Δλ and its parts below/above 0.5 Hz, RMS(λ̂ − λ) and its
 mean, the bias) and writes ``extensions_compare.png`` (position error and force error over time)
 and ``extensions_parameters.png`` (θ̂ over time against the plant's true values).
@@ -43,6 +45,14 @@ VARIANTS = {
     # the learnt correction applied in full, also in the direction of the force (docs/extensions.md)
     "adaptive (correction kept)": ["controller.type=hybrid_observer_adaptive",
                                    "controller.adaptation.force_component=kept"],
+    # P on the rigid-body part only, the learnt friction applied in full (docs/extensions.md, the UR5's corners)
+    "adaptive (friction in full)": ["controller.type=hybrid_observer_adaptive",
+                                    "controller.adaptation.force_component=inertial_removed"],
+    "adaptive (friction in full, coarse sensors)": ["controller.type=hybrid_observer_adaptive",
+                                                    "controller.adaptation.force_component=inertial_removed", *COARSE],
+    # without the dead zone (the variant before it existed)
+    "adaptive (coarse sensors, no dead zone)": ["controller.type=hybrid_observer_adaptive",
+                                                "controller.adaptation.dead_zone=0", *COARSE],
 }
 
 

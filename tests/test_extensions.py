@@ -356,9 +356,9 @@ def test_inertial_removed_projects_the_rigid_body_part_and_applies_the_friction(
 def test_ur5_corner_force_error_comes_from_projecting_the_friction():
     """The cause of the UR5's corner force excursions (docs/extensions.md, "The corners of the UR5"), on its
     first 8 s (one stop-and-turn corner): with the plant's own joint friction as θ̂ and adaptation off, applying
-    that friction in full keeps the force error near the paper's (measured 0.219 against 0.184 N) while
-    cutting the position error (RMS q̃ 5.2×, ‖x − x_d‖ 7.1×); removing its λ-component with P triples the force
-    error (measured 0.627 N). So P is what costs the force at the corners, not the friction compensation."""
+    that friction in full keeps the force error at the paper's (measured 0.181 against 0.184 N) while cutting
+    the position error (RMS q̃ 4.9×, ‖x − x_d‖ 4.6×); removing its λ-component with P gives 2.6× the paper's
+    force error (measured 0.469 N). So P is what costs the force at the corners, not the friction compensation."""
     base = ["timing.t_end=8"]
     _, paper = _short("ur5-table-testbed", base)
     off = ["controller.type=hybrid_observer_adaptive"] + [f"controller.adaptation.gamma_{g}=0" for g in
@@ -375,7 +375,15 @@ def test_ur5_corner_force_error_comes_from_projecting_the_friction():
         res = exp.simulate()
         runs[mode] = compute_metrics(res, v_tolerance=sc.metrics.v_tolerance)
     mp, mi, mr = paper.metrics, runs["inertial_removed"], runs["removed"]
-    assert mi["rms_delta_lambda"] < 1.4 * mp["rms_delta_lambda"], (mi["rms_delta_lambda"], mp["rms_delta_lambda"])
-    assert mr["rms_delta_lambda"] > 2.5 * mp["rms_delta_lambda"], (mr["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert mi["rms_delta_lambda"] < 1.15 * mp["rms_delta_lambda"], (mi["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert mr["rms_delta_lambda"] > 2.0 * mp["rms_delta_lambda"], (mr["rms_delta_lambda"], mp["rms_delta_lambda"])
     assert mi["rms_q_tilde"] < mp["rms_q_tilde"] / 4.0
-    assert mi["rms_cartesian_error"] < mp["rms_cartesian_error"] / 5.0
+    assert mi["rms_cartesian_error"] < mp["rms_cartesian_error"] / 4.0
+
+
+def test_adaptive_variant_takes_the_robot_files_gains():
+    """Gains a scenario leaves unset come from the robot file for the adaptive variant as for the paper's
+    controller (ur5.yaml: K_R = 10, k_d = 150), so the two are compared at the same gains."""
+    for over in ([], ["controller.type=hybrid_observer_adaptive"]):
+        c = load_scenario("ur5-table-testbed", over).controller
+        assert (c.K_R, c.k_d, c.Lambda, c.k_f) == (10.0, 150.0, 20.0, 10.0), over

@@ -929,6 +929,7 @@ class Scenario(_Strict):
 
 #: the controller keys a robot parameter file's ``gains`` may fill, per controller type
 _GAIN_KEYS = {"hybrid_observer": ("Lambda", "K_R", "k_d", "k_f", "xi", "beta")}
+_GAIN_KEYS["hybrid_observer_adaptive"] = _GAIN_KEYS["hybrid_observer"]  # the paper's law inside: the same gains
 for _t in ("full_state", "backward_difference", "dirty_derivative"):
     _GAIN_KEYS[_t] = ("Lambda", "K_R", "k_f", "xi", "beta")
 
