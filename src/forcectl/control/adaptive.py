@@ -26,8 +26,11 @@ Update law (certainty equivalence with the observer's signals)
 The sliding variable of the paper is s = q̇ − q̇_r; q̇ is not measured, so its estimate
 ŝ = q̇_o − q̇_r (q̇_o of (16)) is used, and the gradient law of Slotine & Li becomes::
 
-    θ̂_{k+1} = Π( θ̂_k − T Γ Yᵀ(q_k, q̇_r,k, q̈̂_r,k) ŝ_k )
+    θ̂_{k+1} = Π( θ̂_k − T Γ Yᵀ(q_k, q̇_r,k, q̈̂_r,k) D_δ(Q ŝ_k) )
 
+with Q ŝ the part of ŝ along the surface (in contact) and D_δ(e) = e·max(‖e‖ − δ, 0)/‖e‖ a
+continuous dead zone (:func:`dead_zone`; δ by default the encoder-quantisation bound k_d‖ρ/2‖,
+:func:`quantisation_dead_zone`, so noise of no systematic sign is not integrated into θ̂).
 Π projects onto a convex, physically consistent set: for each body its pseudo-inertia matrix
 J(θ_i) = [[½tr(I)1 − I, h], [hᵀ, m]] has its eigenvalues clipped into [e_lo, e_hi] (J ≻ 0 is
 exactly physical consistency: positive mass, positive-definite inertia obeying the triangle
@@ -68,6 +71,14 @@ disturbance switching at every reversal, faster than the force integral follows.
 all of it — in particular (Qŝ)ᵀPYθ̃ = (Qŝ)ᵀYθ̃, the term the update law cancels. It adds one
 cross term to V̇, −(J_φs)ᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹Yθ̃ with J_φs = βΔp − ξΔF the force loop's state,
 bounded like the others. In free motion all of Δτ is applied.
+
+What this costs on a robot whose joint friction acts strongly on λ (the UR5 on a table): the
+plant's friction has a λ-component too, and P keeps the compensation's out of τ. So when the
+compensated joints reverse cleanly at a corner, that friction's λ-component switches faster than
+the force integral follows (docs/extensions.md, "The corners of the UR5").
+``force_component: inertial_removed`` projects the rigid-body part only and applies the friction
+in full, which is right when the friction estimate is right. It is not the default because the
+learnt levels of the joints that act on λ are poor (they are identified from the tangential motion).
 
 Excitation
 ----------
