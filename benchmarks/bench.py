@@ -123,9 +123,9 @@ def bench_breakdown() -> dict[str, Any]:
     ik: list[tuple[float, float]] = []
     orig = reference_mod.JointReference.precompute
 
-    def timed_precompute(self, times):
+    def timed_precompute(self, times, *args, **kwargs):
         t0, c0 = time.perf_counter(), time.process_time()
-        orig(self, times)
+        orig(self, times, *args, **kwargs)
         ik.append((time.perf_counter() - t0, time.process_time() - c0))
 
     clk = _Clock()

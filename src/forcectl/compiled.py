@@ -23,7 +23,11 @@ other model keeps the Pinocchio path):
   a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g) (one Cholesky factorisation), and RK4 exactly as
   :meth:`forcectl.plants.rigid.RigidContactPlant.step`;
 * the m = 1 branch of :meth:`forcectl.control.hybrid_observer.HybridObserverController.update`
-  term by term ((9), (19), (22), (26)).
+  term by term ((9), (19), (22), (26));
+* whole samples of the loop (:func:`loop_samples`, used by :func:`forcectl.loop.simulate` in blocks
+  for the standard case): the sensors' reading, the update, the Lyapunov terms, the log row, the
+  divergence screen and the plant's hold interval, the same operations in the same order as the
+  Python objects they replace (the same numbers, bit for bit: ``tests/test_fast_loop.py``).
 
 The pure-Python path (Pinocchio) stays, and is what runs when Numba is not installed or
 ``FORCECTL_COMPILED=0``; ``tests/test_compiled.py`` checks both give the same numbers (1e-12 per
@@ -40,7 +44,7 @@ import numpy as np
 
 __all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
            "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies",
-           "refresh_inertias", "row_j_slot"]
+           "refresh_inertias", "row_j_slot", "loop_samples", "sample_state_size"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     if os.environ.get("FORCECTL_COMPILED", "1").strip().lower() in ("0", "false", "no", "off"):
@@ -701,3 +705,154 @@ def kinetic_energies(q, qdot, qdot_r, qdot_o, C, W):
         es += W[i_s + i] * hs
         er += W[i_r + i] * hr
     return 0.5 * es, 0.5 * er, ss
+
+
+# ----------------------------------------------------------------------------- whole samples of the loop
+#: layout of the sample state S of :func:`loop_samples` (n joints): q̂, v_o (n each), then ΔF, the plant's
+#: time, its separation flag (0/1), Δλ, the ΔF and λ_d used at the last sample, the events recorded, the
+#: row J_φ, the applied τ (n each), F_meas, its tangential part (3 each), λ_meas of the last sample
+def sample_state_size(n: int) -> int:
+    return 4 * n + 14
+
+
+@njit
+def _slay(n):
+    idF = 2 * n
+    return idF, idF + 1, idF + 2, idF + 3, idF + 4, idF + 5, idF + 6, idF + 7, idF + 7 + n, idF + 7 + 2 * n, \
+        idF + 10 + 2 * n, idF + 13 + 2 * n
+
+
+@njit
+def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
+                 Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
+                 Lqm, LV, Lnx):
+    """Samples k0 … k0 + count − 1 of :func:`forcectl.loop.simulate` for the standard case: the paper's
+    controller with m = 1 on the compiled path (:func:`observer_step_m1`), the rigid plant on the
+    compiled path (:func:`plant_rk4`), the encoders and the force sensor without filter or delay on a
+    flat surface (or ideal measurements), no actuator model. Per sample, in the loop's order: the
+    measurement of the plant's state PS (the encoders' and the force sensor's operations of
+    ``forcectl.sensors``, with the noise rows EN, FN drawn by their generators), the controller update,
+    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i), the
+    divergence screen (``loop._Screen``: |value|·inv ≤ 1 for τ, q̇, λ, φ, q̇_o, z) and the plant's
+    hold interval (``RigidContactPlant.step``, its λ sign changes recorded in EV).
+
+    R rows: q_d, q̇_d, q̈_d (the controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
+    Returns (samples done, failed): failed means the screen failed at sample k0 + done, whose log row
+    is written and whose plant step is not taken (the caller names the quantity, or continues).
+    """
+    n = Oc.shape[1]
+    idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt, ifm = _slay(n)
+    ij = _lay(n)[12] + 12 * n
+    enc_mode, enc_noisy, f_mode, f_noisy, f_every = SP[0], SP[1] != 0.0, SP[2], SP[3] != 0.0, SP[4] != 0.0
+    f_sig, gg = SP[5], SP[6]
+    ob, og, ofr, oer, oes = 7, 10, 13, 16, 16 + n
+    qm = np.empty(n)
+    qh0 = np.empty(n)
+    Fm = np.empty(3)
+    cap = EV.shape[0]
+    for i in range(count):
+        k = k0 + i
+        b = row0 + i
+        t = t_start + k * T
+        lam = PS[2 * n]
+        # the measurement (SensorSuite.measure, or the plant's own)
+        for a in range(n):
+            x = PS[a]
+            if enc_mode == 0.0:
+                qm[a] = x
+            else:
+                if enc_noisy:
+                    x = x + SP[oes + a] * EN[i, a]
+                r = SP[oer + a]
+                if enc_mode == 1.0 or r > 0.0:
+                    qm[a] = r * np.rint(x / r)
+                else:
+                    qm[a] = x
+        if f_mode == 0.0:
+            fm = lam
+        else:
+            for c in range(3):
+                o = -(PS[2 * n + 5 + c] * lam) + SP[ob + c]  # truth.force + bias
+                if f_noisy:
+                    o = o + f_sig * FN[i, c]
+                if f_every:
+                    r = SP[ofr + c]
+                    o = r * np.rint(o / r)
+                Fm[c] = o
+            gF = 0.0
+            for c in range(3):
+                gF += SP[og + c] * Fm[c]
+            fm = -gF / gg
+            for c in range(3):
+                S[iFm + c] = Fm[c]
+                S[iFt + c] = Fm[c] + SP[og + c] * fm
+        # the controller update (HybridObserverController._update_compiled)
+        for a in range(n):
+            qh0[a] = S[a]
+        dF0 = S[idF]
+        lam_d = R[i, 3 * n]
+        dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d, dF0,
+                               Pc, Cc, Wc, Oc)
+        for a in range(n):
+            S[iJ + a] = Wc[ij + a]
+        S[idF] = dF0 + T * dl0
+        S[idl], S[idFu], S[ilamd], S[ifm] = dl0, dF0, lam_d, fm
+        for a in range(n):
+            S[a] = Oc[6, a]
+            S[n + a] = Oc[7, a]
+        # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
+        if lyap:
+            Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
+            V = Es + Er + 0.5 * (dF0 * (xi * dF0))
+            nx = math.sqrt(ss + dF0 * dF0)
+        else:
+            V = nx = math.nan
+        # the log row (loop._Log.write)
+        Lt[b] = t
+        for a in range(n):
+            Lq[b, a] = PS[a]
+            Lqd[b, a] = R[i, 3 * n + 1 + a]
+            Lqhat[b, a] = qh0[a]
+            Lqdot[b, a] = PS[n + a]
+            Lqdoto[b, a] = Oc[2, a]
+            Ltau[b, a] = Oc[5, a]
+            Lqm[b, a] = qm[a]
+        for c in range(3):
+            Lx[b, c] = PS[2 * n + 1 + c]
+            Lxd[b, c] = R[i, 4 * n + 1 + c]
+            LF[b, c] = -(PS[2 * n + 5 + c] * lam)
+        Llam[b, 0] = lam
+        Llamd[b, 0] = R[i, 4 * n + 4]
+        Lphi[b, 0] = PS[2 * n + 4]
+        Llamm[b, 0] = fm
+        LV[b] = V
+        Lnx[b] = nx
+        # the divergence screen (loop._Screen.passes): τ, q̇, λ, φ, q̇_o, z
+        ok = True
+        for a in range(n):
+            if not (abs(Oc[5, a]) * inv[a] <= 1.0 and abs(PS[n + a]) * inv[n + a] <= 1.0
+                    and abs(Oc[2, a]) * inv[2 * n + 2 + a] <= 1.0 and abs(Oc[0, a]) * inv[3 * n + 2 + a] <= 1.0):
+                ok = False
+        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(PS[2 * n + 4]) * inv[2 * n + 1] <= 1.0):
+            ok = False
+        if not ok:
+            return i, True
+        # the plant's hold interval (RigidContactPlant.step and _evaluate)
+        for a in range(n):
+            S[itau + a] = Oc[5, a]
+        plant_rk4(PS[0:n], PS[n:2 * n], Oc[5], nsteps, Pp, Cp, Wp, Op)
+        for a in range(2 * n + 8):
+            PS[a] = Op[a]
+        S[itp] = S[itp] + nsteps * h
+        neg = PS[2 * n] < 0.0
+        sep = S[isep] != 0.0
+        if neg != sep:
+            e = int(S[inev])
+            EV[e, 0] = S[itp]
+            EV[e, 1] = PS[2 * n]
+            EV[e, 2] = 1.0 if neg else 0.0
+            S[inev] = e + 1
+            S[isep] = 1.0 if neg else 0.0
+            if e + 1 == cap:  # the event buffer is full: hand back
+                return i + 1, False
+    return count, False

@@ -15,6 +15,8 @@ whole arrays (analysis, figures).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .surfaces import Surface
@@ -48,7 +50,8 @@ class ForceSplit:
             G = np.asarray(self.surface.gradient(x), dtype=float).reshape(self.m, 3)
             N = np.eye(3) - _projector(G)
         F_d = -(G.T @ lam_d)
-        return F_d, float(np.linalg.norm(N @ F))
+        v = N @ F
+        return F_d, math.sqrt(v.dot(v))  # np.linalg.norm(v) of a vector: the same sqrt(v·v), without its wrapper
 
 
 def _projector(G: np.ndarray) -> np.ndarray:

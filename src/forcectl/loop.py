@@ -187,12 +187,38 @@ def simulate(
     failure: DivergenceError | None = None
     stopped: int | None = None  # the signal that stopped the run (forcectl.interrupt)
     t = t_start
+    # the standard case in compiled code, block by block, once the controller's first update is done
+    fast = _Fast.make(controller, plant, sensors, reference, switches, log, has_V) if has_v else None
     try:
         _interrupt.enter_deferred()
-        for k in range(N):
+        k = 0
+        while k < N:
             if _interrupt.received is not None:  # SIGINT / SIGTERM: stop before this sample
                 stopped = _interrupt.received
                 break
+            if fast is not None and fast.ready(screen):
+                done, failed = fast.run(k, min(FAST_BLOCK, N - k), t_start, T, screen)
+                k += done
+                rows = k
+                if done and progress is not None:
+                    progress((t_start + (k - 1) * T) - t_start)
+                if not failed:
+                    continue
+                # the screen failed at sample k (its row is logged): name the quantity, as below
+                rows = k + 1
+                t = t_start + k * T
+                truth, tau, vel = plant.truth(), controller.tau, controller.qdot_o
+                bad = _check(t, truth, controller, tau, vel, limits)
+                if bad is not None:
+                    quantity, value = bad
+                    hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
+                    failure = DivergenceError(t, quantity, value, hint)
+                    break
+                plant.step(tau, T)
+                if progress is not None:
+                    progress(t - t_start)
+                k += 1
+                continue
             t = t_start + k * T
             while switches and switches[0].t <= t + 1e-12:
                 sw = switches.pop(0)
@@ -219,6 +245,7 @@ def simulate(
             plant.step(tau_applied, T)
             if progress is not None:
                 progress(t - t_start)
+            k += 1
     except (KeyboardInterrupt, Interrupted) as exc:  # Ctrl-C without forcectl's handlers, or a second signal
         stopped = getattr(exc, "signum", 2)
     finally:
@@ -363,6 +390,15 @@ class _Log:
         self.sink.append(self.t[:rows], {k: v[:rows] for k, v in self.s.items()}, self.meta)
         self.offset += rows
 
+    def reserve(self, k: int) -> int:
+        """The buffer row of sample ``k`` for a writer other than :meth:`write` (the compiled loop),
+        streaming the buffer out first when it is full; rows up to ``C`` are free from there."""
+        b = k - self.offset
+        if b == self.C:
+            self._flush(b)
+            b = 0
+        return b
+
     def time_of(self, k: int) -> float:
         return float(self.t[k - self.offset])
 
@@ -403,3 +439,187 @@ class _Log:
             return self.sink.finish(meta, events, {k: v.shape[1:] for k, v in self.s.items()})
         return Result(t=self.t[:rows].copy(), signals={k: v[:rows].copy() for k, v in self.s.items()},
                       meta=meta, events=events)
+
+
+#: samples per call of the compiled loop (:class:`_Fast`): a signal stops the run at the end of the
+#: block being computed (a few ms), the log and the plant and controller objects complete to there
+FAST_BLOCK = 64
+
+
+class _Fast:
+    """The standard case of :func:`simulate` in compiled code (:func:`forcectl.compiled.loop_samples`).
+
+    Taken when every part is one the kernel reproduces operation for operation: the paper's
+    controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`, m = 1, on its
+    compiled path), the rigid plant on its compiled path, no scheduled switches, ideal measurements or
+    a :class:`~forcectl.sensors.SensorSuite` of encoders and a force sensor without filter or delay
+    on a flat surface, no actuator model, no λ̂ logging. Anything else runs the sample loop of
+    :func:`simulate`, as do the first two samples (the controller's first update is its Pinocchio
+    branch). Between blocks the plant, the controller and the sensors are left exactly as the
+    sample loop leaves them (state, logged attributes, events, noise draws), so the general loop
+    can take over at any sample. ``FORCECTL_FAST_LOOP=0`` turns it off (tests compare both).
+    """
+
+    @staticmethod
+    def make(controller, plant, sensors, reference, switches, log, lyapunov) -> "_Fast | None":
+        import os
+
+        if os.environ.get("FORCECTL_FAST_LOOP", "1").strip().lower() in ("0", "false", "no", "off"):
+            return None
+        from . import compiled
+        from .control.hybrid_observer import HybridObserverController
+        from .plants.rigid import RigidContactPlant
+        from .sensors import EncoderModel, ForceSensorModel, SensorSuite
+
+        if not compiled.available() or switches or log._lhat:
+            return None
+        if type(controller) is not HybridObserverController or type(plant) is not RigidContactPlant:
+            return None
+        if not (controller.m == 1 and controller._fast_m1 and controller.compiled and controller._ksp is not None
+                and plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
+            return None
+        enc = frc = None
+        if sensors is not None:
+            if type(sensors) is not SensorSuite or sensors.actuator is not None:
+                return None
+            enc, frc = sensors.encoder, sensors.force
+            if enc is not None and (type(enc) is not EncoderModel or (enc._noisy and not enc._draws._block)):
+                return None
+            if frc is not None and (type(frc) is not ForceSensorModel or not frc._direct or frc._g is None
+                                    or (frc.noise > 0 and not frc._draws._block)):
+                return None
+        return _Fast(controller, plant, enc, frc, reference, log, lyapunov)
+
+    def __init__(self, controller, plant, enc, frc, reference, log, lyapunov) -> None:
+        from . import compiled
+
+        self.c, self.p, self.enc, self.frc, self.ref, self.log = controller, plant, enc, frc, reference, log
+        self.lyap = bool(lyapunov)
+        self.kernel = compiled.loop_samples
+        n = self.n = controller.n
+        self.xi = float(controller.gains.xi[0])
+        self.nsteps = None
+        sp = np.zeros(16 + 2 * n)
+        if enc is not None:
+            sp[0] = 1.0 if enc._every else 2.0
+            sp[1] = float(enc._noisy)
+            sp[16:16 + n], sp[16 + n:] = enc.resolution, enc.noise
+        if frc is not None:
+            sp[2], sp[3], sp[4], sp[5], sp[6] = 1.0, float(frc.noise > 0), float(frc._every), frc.noise, frc._gg
+            sp[7:10], sp[10:13], sp[13:16] = frc.bias, frc._g, frc.resolution
+        self.SP = sp
+        self.S = np.zeros(compiled.sample_state_size(n))
+        self.Oc = np.empty((8, n))
+        self.PS = np.empty(2 * n + 8)
+        self.Op = np.empty(2 * n + 8)
+        self.EV = np.zeros((16, 3))
+        self._none = np.zeros((0, 0))
+        # the controller's and the log's references are evaluated once each when they are the same objects
+        j, f = getattr(reference, "_joint", None), getattr(reference, "_force", None)
+        self._shared_joint = j is not None and j is controller.joint_reference
+        self._shared_force = f is not None and f is controller.force_reference
+
+    def ready(self, screen: "_Screen") -> bool:
+        """The controller has done its first update (compiled from now on) and the screen knows its layout."""
+        c = self.c
+        return c._vo is not None and c._kP is not None and screen._inv is not None and screen._key == (4 * self.n + 2, 1)
+
+    def run(self, k: int, count: int, t_start: float, T: float, screen: "_Screen") -> tuple[int, bool]:
+        """Samples k … k + count − 1 (fewer if the screen fails or the event buffer fills): their log
+        rows, the controller's and the plant's steps. Returns (samples done, screen failed at k + done)."""
+        c, p, log, n = self.c, self.p, self.log, self.n
+        row0 = log.reserve(k)
+        count = min(count, log.C - row0)
+        if self.nsteps is None:
+            from .plants.base import substeps
+
+            self.nsteps = substeps(T, p.h)
+        # references, row by row as the loop would ask for them
+        R = np.empty((count, 4 * n + 5))
+        jr, fr, ref = c.joint_reference, c.force_reference, self.ref
+        for i in range(count):
+            t = t_start + (k + i) * T
+            q_d, qdot_d, qddot_d = jr(t)
+            lam_d = fr(t)
+            row = R[i]
+            row[:n], row[n:2 * n], row[2 * n:3 * n], row[3 * n] = q_d, qdot_d, qddot_d, lam_d[0]
+            row[3 * n + 1:4 * n + 1] = q_d if self._shared_joint else ref.joint(t)[0]
+            row[4 * n + 1:4 * n + 4] = ref.cartesian(t)
+            row[4 * n + 4] = lam_d[0] if self._shared_force else ref.force(t)[0]
+        enc, frc = self.enc, self.frc
+        EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
+        FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none
+        # the state as the sample loop left it
+        S, PS = self.S, self.PS
+        S[:n], S[n:2 * n] = c._qhat, c._vo
+        S[2 * n] = c._dF[0]
+        S[2 * n + 1] = p.t
+        S[2 * n + 2] = 1.0 if p._separating else 0.0
+        S[2 * n + 6] = 0.0
+        tr = p.truth()
+        PS[:n], PS[n:2 * n], PS[2 * n] = tr.q, tr.qdot, tr.lam[0]
+        PS[2 * n + 1:2 * n + 4], PS[2 * n + 4] = tr.x, tr.phi[0]
+        PS[2 * n + 5:] = p._grad if p._grad is not None else 0.0
+        Pp, Cp, Wp = p._kargs
+        s = log.s
+        done, failed = self.kernel(
+            k, count, row0, t_start, T, self.nsteps, p.h, self.xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc,
+            c._kP, c._kC, c._kW, Pp, Cp, Wp, self.Op, screen._inv, self.EV, log.t, s["q"], s["qd"], s["qhat"],
+            s["qdot"], s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"],
+            s["lambda_meas"], s["F"], s["q_meas"], s["V"], s["norm_x"])
+        ran = done + 1 if failed else done  # samples whose measurement and update were computed
+        if EN.size and ran < count:
+            enc._draws.unread(count - ran)
+        if FN.size and ran < count:
+            frc._draws.unread(count - ran)
+        split = log._split
+        if split is not None:  # F_d and F_t of the rows written, by the logger's own function
+            Fd, Ft, F, x, ld = s["F_d"], s["F_t"], s["F"], s["x"], s["lambda_d"]
+            for b in range(row0, row0 + ran):
+                Fd[b], Ft[b] = split(x[b], F[b], ld[b])
+        if ran:
+            self._sync(row0 + ran - 1, done)
+        return done, failed
+
+    def _sync(self, row: int, done: int) -> None:
+        """Leave the controller, the plant and the sensors as the sample loop leaves them after the
+        last sample run (log row ``row``; ``done`` plant steps taken)."""
+        from .plants.base import PlantEvent, PlantState
+
+        c, p, n, S, O = self.c, self.p, self.n, self.S, self.Oc.copy()
+        idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt = (2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3,
+                                                                     2 * n + 4, 2 * n + 5, 2 * n + 6, 2 * n + 7,
+                                                                     3 * n + 7, 4 * n + 7, 4 * n + 10)
+        # the controller after its last update (HybridObserverController._update_compiled)
+        c.delta_F = np.array((S[idFu],))
+        c._dF = np.array((S[idF],))
+        c.lambda_d = np.array((S[ilamd],))
+        c.q_hat = self.log.s["qhat"][row].copy()
+        c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
+        c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
+        c.delta_lambda = np.array((S[idl],))
+        c.J_phi = S[iJ:iJ + n].reshape(1, -1).copy()
+        if self.frc is not None:
+            self.frc.last_force = S[iFm:iFm + 3].copy()
+            self.frc.last_tangential = S[iFt:iFt + 3].copy()
+        if done == 0:
+            return
+        # the plant after its last hold interval (RigidContactPlant.step and _evaluate)
+        PS = self.PS
+        p.q, p.qdot = PS[:n].copy(), PS[n:2 * n].copy()
+        p.t = float(S[itp])
+        p.tau = S[itau:itau + n].copy()
+        p.lam = PS[2 * n:2 * n + 1].copy()
+        p._x = PS[2 * n + 1:2 * n + 4].copy()
+        p._phi = PS[2 * n + 4:2 * n + 5].copy()
+        p._grad = PS[2 * n + 5:].copy()
+        force = -(p._grad * p.lam[0])
+        p._truth = PlantState(t=p.t, q=p.q, qdot=p.qdot, lam=p.lam, phi=p._phi, x=p._x, force=force)
+        for e in range(int(S[inev])):
+            t_e, lam_e, neg = self.EV[e]
+            if neg:
+                p.events.append(PlantEvent(float(t_e), "lambda_negative", f"λ = {np.round(np.array([lam_e]), 4).tolist()} "
+                                                                          "N < 0: a real contact would separate"))
+            else:
+                p.events.append(PlantEvent(float(t_e), "lambda_positive", "λ ≥ 0 again"))
+        p._separating = S[isep] != 0.0

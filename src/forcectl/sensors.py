@@ -92,6 +92,53 @@ def _quantise(x: np.ndarray, resolution: np.ndarray, every: bool = False) -> np.
     return out
 
 
+class _NoiseBlocks:
+    """Standard normal draws of ``size`` values per sample, taken from ``rng`` a block of samples at a time.
+
+    ``next()`` returns the same numbers, in the same order, as ``rng.standard_normal(size)`` called
+    once per sample (a :class:`numpy.random.Generator` fills a (B, size) request value after value
+    from its stream, exactly as B requests of ``size``); one request per :data:`BLOCK` samples costs
+    far less than one per sample. Any other generator is asked once per sample.
+    """
+
+    #: samples drawn per request
+    BLOCK = 512
+
+    def __init__(self, rng: Any, size: int) -> None:
+        self.rng, self.size = rng, int(size)
+        self._block = isinstance(rng, np.random.Generator)
+        self._rows: np.ndarray = np.zeros((0, self.size))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        if not self._block:
+            return self.rng.standard_normal(self.size)
+        i = self._i
+        if i == len(self._rows):
+            self._rows = self.rng.standard_normal((self.BLOCK, self.size))
+            i = 0
+        self._i = i + 1
+        return self._rows[i]
+
+    def take(self, count: int) -> np.ndarray:
+        """The draws of the next ``count`` samples, (count, size): the rows ``next()`` would return."""
+        if not self._block:
+            return np.array([self.rng.standard_normal(self.size) for _ in range(count)]).reshape(count, self.size)
+        rows, i = self._rows, self._i
+        if len(rows) - i < count:  # the rest of this block, then whole new blocks
+            more = -(-(count - (len(rows) - i)) // self.BLOCK) * self.BLOCK
+            rows = self._rows = np.concatenate([rows[i:], self.rng.standard_normal((more, self.size))])
+            i = 0
+        self._i = i + count
+        return rows[i:i + count]
+
+    def unread(self, count: int) -> None:
+        """Give back the last ``count`` rows of :meth:`take` (samples that were not run): ``next`` returns them again."""
+        if count and not self._block:
+            raise ValueError("draws of this generator cannot be given back")
+        self._i -= count
+
+
 # ---------------------------------------------------------------------- encoders
 class EncoderModel:
     """Joint encoders: q_meas = ρ·round((q + n_q)/ρ), n_q ~ N(0, σ_q²) per joint.
@@ -116,13 +163,17 @@ class EncoderModel:
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self._noisy = bool(np.any(self.noise > 0))
         self._every = bool(np.all(self.resolution > 0))  # every joint quantised: no mask per sample
+        self._draws = _NoiseBlocks(self.rng, self.n)
 
     def read(self, q: np.ndarray) -> np.ndarray:
         """The encoder reading of the true joint angles q (rad)."""
         x = np.asarray(q, dtype=float)
         if self._noisy:
-            x = x + self.noise * self.rng.standard_normal(self.n)
-        return _quantise(x, self.resolution, self._every)
+            x = x + self.noise * self._draws.next()
+        if self._every:  # _quantise(x, ρ, every=True), inline
+            res = self.resolution
+            return res * (x / res).round()
+        return _quantise(x, self.resolution, False)
 
     def describe(self) -> dict[str, Any]:
         return {"resolution": self.resolution.tolist(), "noise": self.noise.tolist()}
@@ -208,10 +259,13 @@ class ForceSensorModel:
         self.last_force = np.zeros(3)
         self.last_tangential = np.zeros(3)
         self._every = bool(self.resolution[0] > 0)
+        self._draws = _NoiseBlocks(self.rng, 3)
         # a flat surface: ∇ψ is one constant row (m = 1): λ = −g·F/(g·g) with g·g computed once
         G = surface.gradient(np.zeros(3)) if getattr(surface, "flat", False) else None
         self._g = np.array(G[0], dtype=float) if G is not None and np.shape(G)[0] == 1 else None
         self._gg = float(self._g @ self._g) if self._g is not None else 0.0
+        #: no filter and no delay: F_meas = quantise(F + b + n_F) (read takes a shorter path to the same numbers)
+        self._direct = self.filter is None and self.delay == 0
 
     def read_vector(self, force: np.ndarray) -> np.ndarray:
         """F_meas at this sample from the true force vector (N, world frame); advances the filter and delay."""
@@ -227,7 +281,7 @@ class ForceSensorModel:
                 self._buffer.append(y.copy())
             out = self._buffer[0] + self.bias
         if self.noise > 0:
-            out = out + self.noise * self.rng.standard_normal(3)
+            out = out + self.noise * self._draws.next()
         return _quantise(out, self.resolution, self._every)
 
     def normal_components(self, F: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -240,8 +294,19 @@ class ForceSensorModel:
 
     def read(self, force: np.ndarray, x: np.ndarray) -> np.ndarray:
         """λ_meas (m) for the controller; keeps F_meas and its tangential part as attributes."""
-        F = self.read_vector(force)
         g = self._g
+        if g is not None and self._direct and self._every:
+            # flat, m = 1, no filter, no delay, quantised: read_vector's operations and the ones below, inline
+            out = np.asarray(force, dtype=float).reshape(3) + self.bias
+            if self.noise > 0:
+                out = out + self.noise * self._draws.next()
+            res = self.resolution
+            F = res * (out / res).round()
+            lam = np.array([-(g @ F) / self._gg])
+            self.last_force = F
+            self.last_tangential = F + g * lam[0]
+            return lam
+        F = self.read_vector(force)
         if g is not None:  # flat, m = 1: the same operations with ∇ψ and g·g computed once
             lam = np.array([-(g @ F) / self._gg])
             self.last_force = F

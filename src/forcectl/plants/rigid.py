@@ -113,6 +113,7 @@ class RigidContactPlant:
         self.lam = np.zeros(self.m)
         self._phi = np.zeros(self.m)
         self._x = np.zeros(3)
+        self._grad: np.ndarray | None = None
         self._last_dt, self._last_n = -1.0, 0  # substeps of the last hold interval
         # the compiled kernels' arguments (None: the Pinocchio path): the packed parameters, the packed
         # chain and a preallocated workspace, one flat array each
@@ -220,7 +221,8 @@ class RigidContactPlant:
             self._x = x = O[2 * n + 1:2 * n + 4]
             self._phi = O[2 * n + 4:2 * n + 5]
             # contact force the robot exerts on the surface: it pushes against +∇ψ (m = 1: −∇ψ λ)
-            force = -(O[2 * n + 5:] * lam[0])
+            self._grad = grad = O[2 * n + 5:]  # ∇ψ at x (the compiled loop of forcectl.loop starts from it)
+            force = -(grad * lam[0])
             neg = bool(lam[0] < 0.0)
         else:
             self._accel(self.q, self.qdot, self.tau)
