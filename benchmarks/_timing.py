@@ -6,8 +6,10 @@ every call, on one clock or on several (``time.perf_counter_ns`` for wall time,
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 
 def record_calls(obj: Any, name: str, *clocks: Callable[[], int]) -> list[list[int]]:
@@ -39,3 +41,19 @@ def record_calls(obj: Any, name: str, *clocks: Callable[[], int]) -> list[list[i
 
     setattr(obj, name, timed)
     return logs
+
+
+@contextlib.contextmanager
+def sample_loop() -> Iterator[None]:
+    """Runs inside take the loop's sample-by-sample path (``FORCECTL_FAST_LOOP=0``): the compiled
+    blocks of the standard case do not call ``controller.update`` or ``plant.step`` as methods, so
+    their per-call times can only be taken there."""
+    old = os.environ.get("FORCECTL_FAST_LOOP")
+    os.environ["FORCECTL_FAST_LOOP"] = "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["FORCECTL_FAST_LOOP"]
+        else:
+            os.environ["FORCECTL_FAST_LOOP"] = old

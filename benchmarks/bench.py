@@ -6,9 +6,12 @@ Prints, with the targets beside the numbers:
 
 (a) the median wall time (µs) of ``HybridObserverController.update`` on the ``a465-paper``
     scenario, measured on every sample of a running closed loop (a few thousand samples, the joint
-    reference already precomputed and cached, as in a real run);
+    reference already precomputed and cached, as in a real run) — the loop's sample-by-sample path
+    (``FORCECTL_FAST_LOOP=0``), where the update is a method call; the standard case otherwise runs
+    in compiled blocks (``forcectl.compiled.loop_samples``) that make no such call;
 (b) the rigid plant's real-time factor (simulated seconds per wall second), counting plant stepping
-    only (``RigidContactPlant.step``) and counting the whole loop (``loop.simulate``);
+    only (``RigidContactPlant.step``, on the same sample-by-sample run) and counting the whole loop
+    (``loop.simulate`` as it runs by default);
 (c) the wall time of ``forcectl reproduce --quiet`` run as a subprocess (the whole command: interpreter
     start, imports, reference, loop, metrics, CSV, figures), median of ``--repeat`` runs, and an
     in-process breakdown of the same work: import, reference IK precompute, the rest of the build,
@@ -34,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import record_calls  # noqa: E402
+from _timing import record_calls, sample_loop  # noqa: E402
 
 UPDATE_TARGET_US = 50.0
 REPRODUCE_TARGET_S = 4.0
@@ -57,7 +60,8 @@ def bench_hot_paths(samples: int) -> dict[str, Any]:
     ctrl, plant = exp.controller, exp.plant
     (upd_ns,) = record_calls(ctrl, "update")  # instance attributes shadow the methods for this run only
     step_ns, step_cpu_ns = record_calls(plant, "step", time.perf_counter_ns, time.thread_time_ns)
-    exp.simulate()
+    with sample_loop():  # the methods are called once per sample there (not inside compiled blocks)
+        exp.simulate()
     upd_us = sorted(x / 1e3 for x in upd_ns)
     step_s = sum(step_ns) / 1e9
     sim_s = len(step_ns) * T

@@ -8,8 +8,11 @@ then include waiting for a core; CPU times of this thread are printed beside the
 (a) the single-run loop (``loop.simulate`` of the A465 reference, ``--seconds`` simulated) on the
     plane and on a sphere through the same circle, on the compiled path (``forcectl.compiled``) and
     on the pure-Python path (Pinocchio from Python: the code as it was before, still the fallback),
-    interleaved, median of ``--repeat`` runs each; the ratio is the speed-up;
-(b) the controller update (``HybridObserverController.update``): median per call on both paths;
+    interleaved, median of ``--repeat`` runs each; the ratio is the speed-up; beside them the
+    compiled kernels called sample by sample (``FORCECTL_FAST_LOOP=0``), the loop before its
+    standard case ran in compiled blocks;
+(b) the controller update (``HybridObserverController.update``): median per call on both paths, in
+    the sample-by-sample loop (the compiled blocks make no method call to time);
 (c) unchanged results: the whole 40 s reference run both ways, the largest difference of every
     logged signal relative to its column's scale;
 (d) the 1000-run study of 40 s A465 runs (``a465-robustness``: rigid wall, sensors, random model
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import record_calls  # noqa: E402
+from _timing import record_calls, sample_loop  # noqa: E402
 
 SPHERE = "surface={type: sphere, center: [0.826, 0.0, 0.535], radius: 0.206155281280883, outside: true}"
 
@@ -48,25 +51,32 @@ def _exp(surface: str, t_end: float, compiled: bool):
 
 
 def bench_loop(seconds: float, repeat: int) -> dict:
+    """The loop three ways, interleaved: pure Python; the compiled kernels called sample by sample
+    (``FORCECTL_FAST_LOOP=0``: the controller update and the plant step as methods, sensors, log and
+    screen in Python); and as it runs by default (the standard case in compiled blocks of samples)."""
+    import contextlib
+
     out: dict = {}
     t_end = 15.0 + seconds
+    variants = (("python", False, False), ("kernels_per_sample", True, False), ("compiled", True, True))
     for surface in ("plane", "sphere"):
         _exp(surface, 15.1, True).simulate()  # compile / load the kernels once
-        walls = {True: [], False: []}
-        cpus = {True: [], False: []}
+        walls: dict = {v[0]: [] for v in variants}
+        cpus: dict = {v[0]: [] for v in variants}
         for _ in range(repeat):
-            for compiled in (False, True):
+            for name, compiled, blocks in variants:
                 e = _exp(surface, t_end, compiled)
-                c0, t0 = time.thread_time(), time.perf_counter()
-                r = e.simulate()
-                walls[compiled].append(time.perf_counter() - t0)
-                cpus[compiled].append(time.thread_time() - c0)
+                with contextlib.nullcontext() if blocks else sample_loop():
+                    c0, t0 = time.thread_time(), time.perf_counter()
+                    r = e.simulate()
+                    walls[name].append(time.perf_counter() - t0)
+                    cpus[name].append(time.thread_time() - c0)
         n = len(r.t)
-        res = {k: {"wall_s": statistics.median(walls[c]), "cpu_s": statistics.median(cpus[c]),
-                   "us_per_sample_cpu": 1e6 * statistics.median(cpus[c]) / n}
-               for k, c in (("python", False), ("compiled", True))}
+        res = {k: {"wall_s": statistics.median(walls[k]), "cpu_s": statistics.median(cpus[k]),
+                   "us_per_sample_cpu": 1e6 * statistics.median(cpus[k]) / n} for k, _, _ in variants}
         res["speedup_wall"] = res["python"]["wall_s"] / res["compiled"]["wall_s"]
         res["speedup_cpu"] = res["python"]["cpu_s"] / res["compiled"]["cpu_s"]
+        res["blocks_vs_per_sample_cpu"] = res["kernels_per_sample"]["cpu_s"] / res["compiled"]["cpu_s"]
         res["samples"] = n
         out[surface] = res
     return out
@@ -82,7 +92,8 @@ def bench_update(samples: int = 2000) -> dict:
         for clock, label in ((time.perf_counter_ns, ""), (time.thread_time_ns, "_cpu")):
             e = _exp("plane", 15.0 + samples * 0.007, compiled)
             (ns,) = record_calls(e.controller, "update", clock)
-            e.simulate()
+            with sample_loop():  # the update as a method call at every sample
+                e.simulate()
             out[name + label] = statistics.median(ns[1:]) / 1e3
     out["speedup"] = out["python"] / out["compiled"]
     out["speedup_cpu"] = out["python_cpu"] / out["compiled_cpu"]
@@ -155,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"    {s:6s} pure Python {r['python']['wall_s']:6.2f} s wall ({r['python']['us_per_sample_cpu']:6.0f} us CPU"
               f"/sample)   compiled {r['compiled']['wall_s']:6.2f} s ({r['compiled']['us_per_sample_cpu']:6.0f} us)   "
               f"speed-up {r['speedup_wall']:.2f}x wall, {r['speedup_cpu']:.2f}x CPU   (target >= {target:g}x)")
+        print(f"           the kernels called sample by sample (FORCECTL_FAST_LOOP=0): "
+              f"{r['kernels_per_sample']['us_per_sample_cpu']:6.0f} us CPU/sample; the compiled blocks "
+              f"{r['blocks_vs_per_sample_cpu']:.2f}x faster on CPU")
     up = bench_update()
     out["update_us"] = up
     print(f"(b) controller update, median per call: pure Python {up['python']:.1f} us wall ({up['python_cpu']:.1f} us CPU), "

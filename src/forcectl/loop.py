@@ -537,15 +537,15 @@ class _Fast:
         # references, row by row as the loop would ask for them
         R = np.empty((count, 4 * n + 5))
         jr, fr, ref = c.joint_reference, c.force_reference, self.ref
-        for i in range(count):
-            t = t_start + (k + i) * T
-            q_d, qdot_d, qddot_d = jr(t)
-            lam_d = fr(t)
-            row = R[i]
-            row[:n], row[n:2 * n], row[2 * n:3 * n], row[3 * n] = q_d, qdot_d, qddot_d, lam_d[0]
-            row[3 * n + 1:4 * n + 1] = q_d if self._shared_joint else ref.joint(t)[0]
-            row[4 * n + 1:4 * n + 4] = ref.cartesian(t)
-            row[4 * n + 4] = lam_d[0] if self._shared_force else ref.force(t)[0]
+        ts = [t_start + (k + i) * T for i in range(count)]  # the sample instants, as the loop computes them
+        J = [jr(t) for t in ts]
+        R[:, :n] = [j[0] for j in J]
+        R[:, n:2 * n] = [j[1] for j in J]
+        R[:, 2 * n:3 * n] = [j[2] for j in J]
+        R[:, 3 * n] = [fr(t)[0] for t in ts]
+        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if self._shared_joint else [ref.joint(t)[0] for t in ts]
+        R[:, 4 * n + 1:4 * n + 4] = [ref.cartesian(t) for t in ts]
+        R[:, 4 * n + 4] = R[:, 3 * n] if self._shared_force else [ref.force(t)[0] for t in ts]
         enc, frc = self.enc, self.frc
         EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
         FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none

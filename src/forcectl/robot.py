@@ -640,6 +640,28 @@ def robot_parameters(spec: str | Path) -> tuple[dict[str, Any], Path]:
                              f"file")
     if path.suffix.lower() == ".urdf":
         return {"urdf": str(path.resolve())}, path
+    # a study builds the same robot for every run: the file is parsed once per content (path, size, mtime)
+    try:
+        st = path.stat()
+        key: tuple | None = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    except OSError:
+        key = None
+    hit = _PARAMS_CACHE.get(key) if key is not None else None
+    if hit is not None:
+        return copy.deepcopy(hit), path
+    params, path = _read_parameters(path)
+    if key is not None:
+        if len(_PARAMS_CACHE) >= 64:
+            _PARAMS_CACHE.clear()
+        _PARAMS_CACHE[key] = copy.deepcopy(params)
+    return params, path
+
+
+#: parsed robot parameter files of this process (robot_parameters), by (path, size, mtime)
+_PARAMS_CACHE: dict[tuple, dict[str, Any]] = {}
+
+
+def _read_parameters(path: Path) -> tuple[dict[str, Any], Path]:
     from .yamlio import load, read_text  # duplicated keys, binary or non-UTF-8 files: errors naming the file
 
     params = load(read_text(path, "robot parameter", ModelError), str(path), ModelError) or {}
