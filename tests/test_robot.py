@@ -1,6 +1,8 @@
 """Properties 2.1–2.4 of H and C, and the contact kinematics against finite differences."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -118,3 +120,30 @@ def test_builtin_model_parameters():
     assert r.contact_point(np.zeros(3)) == pytest.approx([0.0, 0.0, 1.0914], abs=1e-12)
     with pytest.raises(ModelError, match="unknown robot"):
         load_robot("no_such_robot")
+
+
+def test_robot_parameter_files_are_parsed_once_and_re_read_when_changed(tmp_path):
+    """robot_parameters keeps a parsed file per process (a study builds the same robot per run): the
+    same mapping again, a caller's changes to it do not leak into the next call, and an edited file
+    is read again."""
+    import os
+    import shutil
+
+    from forcectl import robot as robot_mod
+
+    src = Path(robot_mod.__file__).parent / "robots"
+    shutil.copy(src / "a465_3dof.urdf", tmp_path / "a465_3dof.urdf")
+    text = (src / "a465_3dof.yaml").read_text()
+    p = tmp_path / "arm.yaml"
+    p.write_text(text)
+    a, _ = robot_mod.robot_parameters(p)
+    assert a["damping"] == [5.0, 5.0, 5.0] and a["urdf"] == str((tmp_path / "a465_3dof.urdf").resolve())
+    a["damping"][0] = 99.0
+    b, _ = robot_mod.robot_parameters(p)
+    assert b["damping"] == [5.0, 5.0, 5.0]
+    p.write_text(text.replace("damping: [5.0, 5.0, 5.0]", "damping: [6.0, 6.0, 6.0]"))
+    st = p.stat()
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a distinct mtime even on a coarse clock
+    c, _ = robot_mod.robot_parameters(p)
+    assert c["damping"] == [6.0, 6.0, 6.0]
+    assert load_robot(str(p)).damping.tolist() == [6.0, 6.0, 6.0]

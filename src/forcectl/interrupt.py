@@ -4,8 +4,9 @@ The command line installs :func:`handlers` for its whole lifetime. A signal then
 two things:
 
 * inside a :func:`deferred` region (the simulation loop, writing a run folder) it is only
-  recorded in :data:`received`; the loop looks at it once per sample (one global read) and stops,
-  the run folder is written with ``status: interrupted``;
+  recorded in :data:`received`; the loop looks at it once per sample (one global read; once per
+  compiled block of ``loop.FAST_BLOCK`` samples in the standard case) and stops, the run folder is
+  written with ``status: interrupted``;
 * anywhere else (imports, the reference IK, between runs) it raises :class:`Interrupted` at once.
 
 A second signal during a deferred region raises at once too (the user insists); the files are
