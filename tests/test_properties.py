@@ -243,6 +243,14 @@ BOUNDS = [
     ("sensors={force: {cutoff: 0}}", "sensors.force.cutoff", "sensors={force: {cutoff: 1.0e-9}}"),
     ("sensors={force: {delay: -1.0e-12}}", "sensors.force.delay", "sensors={force: {delay: 0}}"),
     ("sensors={seed: -1}", "sensors.seed", "sensors={seed: 0}"),
+    # the non-zero vectors: norm < 1e-12 rejected, 1e-11 accepted (normalised later)
+    ("surface.normal=[0, 0, 0]", "surface.normal", "surface.normal=[1.0e-11, 0, 0]"),
+    ("surface={type: cylinder, point: [0.7, 0, 0], axis: [0, 0, 1.0e-13], radius: 0.1}", "surface.axis",
+     "surface={type: cylinder, point: [0.7, 0, 0], axis: [0, 0, 1.0e-11], radius: 0.1}"),
+    ("reference.orientation={axis: [0, 0, 0]}", "reference.orientation.axis",
+     "reference.orientation={axis: [0, 0, 1.0e-11]}"),
+    ("reference.orientation={direction: [0, 0, 0]}", "reference.orientation.direction",
+     "reference.orientation={direction: [0, 0, -1.0e-11]}"),
 ]
 
 

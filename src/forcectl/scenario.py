@@ -107,6 +107,13 @@ def _resolve_robot_path(value: str, base: Path) -> str:
     return str(p if p.is_absolute() else (base / p).resolve())
 
 
+def _nonzero_vector(v: list[float] | None, message: str) -> list[float] | None:
+    """``v`` unchanged when it is None or has a norm of at least 1e-12; else ``ValueError(message)``."""
+    if v is not None and float(np.linalg.norm(v)) < 1e-12:
+        raise ValueError(message)
+    return v
+
+
 class OrientationSpec(_Strict):
     """What the joint reference of an arm with n > 3 joints holds besides the contact point
     (redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
@@ -123,9 +130,7 @@ class OrientationSpec(_Strict):
     @field_validator("axis", "direction")
     @classmethod
     def _nonzero(cls, v: list[float] | None) -> list[float] | None:
-        if v is not None and float(np.linalg.norm(v)) < 1e-12:
-            raise ValueError("must be a non-zero vector")
-        return v
+        return _nonzero_vector(v, "must be a non-zero vector")
 
 
 class PlaneSpec(_Strict):
@@ -138,9 +143,7 @@ class PlaneSpec(_Strict):
     @field_validator("normal")
     @classmethod
     def _nonzero(cls, v: list[float]) -> list[float]:
-        if float(np.linalg.norm(v)) < 1e-12:
-            raise ValueError("normal must be non-zero")
-        return v
+        return _nonzero_vector(v, "normal must be non-zero")
 
 
 class SphereSpec(_Strict):
@@ -166,9 +169,7 @@ class CylinderSpec(_Strict):
     @field_validator("axis")
     @classmethod
     def _nonzero(cls, v: list[float]) -> list[float]:
-        if float(np.linalg.norm(v)) < 1e-12:
-            raise ValueError("axis must be non-zero")
-        return v
+        return _nonzero_vector(v, "axis must be non-zero")
 
 
 class PlanesSpec(_Strict):
