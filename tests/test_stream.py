@@ -220,7 +220,9 @@ def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_pat
     from forcectl.sweep import read_table, run_study
 
     p = tmp_path / "s.yaml"
-    p.write_text("name: s\nbase: a465-paper\nset: ['timing.t_end=20']\n"
+    # runs long enough (45 s simulated, a few tenths of a second each on the compiled loop) that the
+    # others are still running or waiting when the first one arrives
+    p.write_text("name: s\nbase: a465-paper\nset: ['timing.t_end=60']\n"
                  "axes:\n  controller.k_d: {values: [40.0, 50.0, 60.0, 70.0, 80.0, 90.0]}\n")
     st = load_study(p)
     first = []
