@@ -484,3 +484,12 @@ def test_compliant_contact_events_do_not_depend_on_the_hold_interval(a465):
     for N in (last, mid):
         got = events(N, 160 // N + 1)
         assert got[0][0] == "contact_made" and got[0][1] == pytest.approx(ref[0][1], abs=1e-12), N
+
+
+def test_compliant_event_speed_in_mm_per_s_to_three_digits():
+    p = CompliantContactPlant.__new__(CompliantContactPlant)
+    p.h, p.m, p.events, p._contact = 1e-3, 1, [], np.array([False])
+    p._log_contact(np.array([1e-9]), np.array([1e-9 - 1.2345e-4]), 0.01)  # 123.45 mm/s in
+    p._log_contact(np.array([-1e-9]), np.array([-1e-9 + 2.3445e-4]), 0.02)  # 234.45 mm/s out
+    assert [e.detail for e in p.events] == ["contact made at 123 mm/s into the surface",
+                                            "contact lost: separating at 234 mm/s"]
