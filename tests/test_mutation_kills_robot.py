@@ -387,3 +387,31 @@ def test_resolve_urdf_and_parameter_files(tmp_path, monkeypatch):
     y = _write(tmp_path, "urdf: planar.urdf\ncontact_frame: tip\nbranches: {a: {joint: j2}}\n", "mal.yaml")
     with pytest.raises(ModelError, match=rf"^{re.escape(str(y))}: malformed robot parameter file: KeyError: 'seed'$"):
         load_robot(y)
+
+
+def test_parameter_file_cache_parses_once_per_content_and_stays_small(tmp_path, monkeypatch):
+    import os
+
+    from forcectl import robot as robot_mod
+
+    _write(tmp_path, _urdf(), "planar.urdf")
+    parsed = []
+    orig = robot_mod._read_parameters
+    monkeypatch.setattr(robot_mod, "_read_parameters", lambda p: parsed.append(p.name) or orig(p))
+    monkeypatch.setattr(robot_mod, "_PARAMS_CACHE", {})
+    a = _write(tmp_path, "urdf: planar.urdf\ncontact_frame: tip\ndamping: [1.0, 2.0]\n", "a.yaml")
+    b = _write(tmp_path, "urdf: planar.urdf\ncontact_frame: tip\ndamping: [3.0, 4.0]\n", "b.yaml")
+    st = a.stat()
+    os.utime(b, ns=(st.st_atime_ns, st.st_mtime_ns))  # same size and mtime: only the path tells them apart
+    pa, _ = robot_parameters(a)
+    pb, _ = robot_parameters(b)
+    assert pa["damping"] == [1.0, 2.0] and pb["damping"] == [3.0, 4.0] and parsed == ["a.yaml", "b.yaml"]
+    again, _ = robot_parameters(a)
+    assert again == pa and parsed == ["a.yaml", "b.yaml"]  # from the cache
+    again["damping"][0] = 99.0  # a caller's change does not reach the cache
+    assert robot_parameters(a)[0]["damping"] == [1.0, 2.0] and parsed == ["a.yaml", "b.yaml"]
+    # at most 64 files are kept: the 65th empties the cache first
+    monkeypatch.setattr(robot_mod, "_PARAMS_CACHE", {})
+    for i in range(65):
+        robot_parameters(_write(tmp_path, f"urdf: planar.urdf\ncontact_frame: tip\nname: r{i}\n", f"r{i}.yaml"))
+        assert len(robot_mod._PARAMS_CACHE) == (i + 1 if i < 64 else 1)

@@ -346,3 +346,51 @@ def test_make_sensor_suite_passes_every_force_setting():
     assert s.force.describe() == {"noise": 0.25, "resolution": 0.5, "bias": [1.0, -2.0, 0.5], "cutoff": 30.0,
                                   "delay_samples": 1, "delay": 0.007}
     assert s.force.filter.alpha == pytest.approx(1.0 - math.exp(-2 * math.pi * 30.0 * 0.007), rel=1e-15)
+
+
+def test_noise_blocks_are_the_per_sample_draws():
+    from forcectl.sensors import _NoiseBlocks
+
+    twin = np.random.default_rng(5)
+    nb = _NoiseBlocks(np.random.default_rng(5), 3)
+    got = [nb.next() for _ in range(3)]
+    rows = nb.take(600)  # across a block boundary (512 per request)
+    nb.unread(4)
+    again = [nb.next() for _ in range(4)]
+    want = [twin.standard_normal(3) for _ in range(603)]
+    assert all(np.array_equal(g, w) for g, w in zip(got, want[:3]))
+    assert rows.shape == (600, 3) and np.array_equal(rows, np.array(want[3:]))
+    assert all(np.array_equal(a, w) for a, w in zip(again, want[599:603]))
+    legacy = _NoiseBlocks(np.random.RandomState(2), 2)  # not a Generator: one request per sample
+    ref = np.random.RandomState(2)
+    assert np.array_equal(legacy.next(), ref.standard_normal(2))
+    t = legacy.take(3)
+    assert t.shape == (3, 2) and np.array_equal(t, np.array([ref.standard_normal(2) for _ in range(3)]))
+    legacy.unread(0)
+    with pytest.raises(ValueError, match=r"^draws of this generator cannot be given back$"):
+        legacy.unread(1)
+
+
+@pytest.mark.parametrize("cutoff, delay", [(None, 0), (5.0, 0), (None, 2), (5.0, 1)])
+def test_quantised_force_sensor_on_a_plane_every_path(cutoff, delay):
+    """F_meas = ρ·round((y_{k−d} + b + σn)/ρ), y the low-pass of F (or F), λ = −n·F_meas: on a plane with
+    ρ > 0 (the inline path when there is no filter and no delay), from a twin of the generator."""
+    T, rho, sig, b = 0.007, 0.01, 0.3, np.array([0.5, -0.25, 0.125])
+    fs = ForceSensorModel(WALL, T, noise=sig, resolution=rho, bias=b, cutoff=cutoff, delay=delay,
+                          rng=np.random.default_rng(9))
+    twin = np.random.default_rng(9)
+    alpha = 1.0 - math.exp(-2 * math.pi * cutoff * T) if cutoff else 1.0
+    forces = [np.array([-40.0 - k, 1.0 + 0.5 * k, -2.0]) for k in range(6)]
+    y, hist = None, []
+    for F in forces:
+        y = F.copy() if y is None else y + alpha * (F - y)
+        hist.append(y.copy())
+        yd = hist[max(0, len(hist) - 1 - delay)]
+        want = rho * np.round((yd + b + sig * twin.standard_normal(3)) / rho)
+        lam = fs.read(F, np.zeros(3))
+        assert np.allclose(fs.last_force, want, rtol=0, atol=1e-12)
+        assert lam == pytest.approx([want[0]], abs=1e-12)  # n = (−1, 0, 0): λ = −n·F = F_x
+        assert np.allclose(fs.last_tangential, want * [0, 1, 1], rtol=0, atol=1e-12)
+    quiet = ForceSensorModel(WALL, T, resolution=rho, rng=np.random.default_rng(3))
+    assert quiet.read(np.array([-12.3456, 0.0, 0.0]), np.zeros(3)).tolist() == [-12.35]
+    assert quiet.rng.standard_normal() == np.random.default_rng(3).standard_normal()  # noiseless: nothing drawn

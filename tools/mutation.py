@@ -99,7 +99,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                            "tests/test_closed_loop.py::test_paper_gains_stop_with_a_clear_message",
                            "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
                            "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
-                           "tests/test_mutation_kills_loop.py"]),
+                           "tests/test_fast_loop.py", "tests/test_mutation_kills_loop.py"]),
     "theory": (["theory.py"], ["tests/test_theorem_bounds.py",
                                "tests/test_theory.py::test_planar_model_is_the_closed_form",
                                "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",
@@ -223,6 +223,9 @@ def run(group: str, children: int, only: list[str] | None = None, again: bool = 
             print(f"{group}: nothing survived")
             return
     if again and (dest / "mutants").is_dir():
+        # mutmut re-collects which tests call which function only for the test files that changed;
+        # a changed source can add functions that unchanged tests call: collect them all again
+        (dest / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)
         for name in ("src", "tests"):
             shutil.rmtree(dest / name)
             shutil.copytree(ROOT / name, dest / name,
