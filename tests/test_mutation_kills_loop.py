@@ -279,3 +279,69 @@ def test_progress_bar_only_on_a_terminal_after_its_delay():
     assert "100.0%" in s4.getvalue()
     off = Progress(10.0, enabled=False, stream=Tty(), after=0.0)
     assert not off.enabled and off.total == 10.0 and off.after == 0.0
+
+
+def test_progress_phases_chunk_size_and_force_estimate_columns(monkeypatch):
+    from forcectl.loop import _chunk_rows
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    p = Progress(10.0, stream=s, after=0.0)
+    q = p.sub("reference IK", 4.0)
+    assert (q.label, q.total, q.enabled, q.after, q.stream) == ("reference IK", 4.0, True, 0.0, s)
+    q._last = -1.0
+    q(2.0)
+    assert s.getvalue().startswith("\r  reference IK [" + "#" * 15 + " " * 15 + "]  50.0%") and q.shown
+    p.announce("figures")
+    assert s.getvalue().endswith("\r  figures ...".ljust(70)) and p.shown
+    assert not Progress(1.0, enabled=False, stream=Tty()).sub("x", 1.0).enabled
+    quiet = Tty()
+    off = Progress(1.0, enabled=False, stream=quiet)
+    off.announce("figures")
+    assert quiet.getvalue() == "" and not off.shown
+    for value, want in (("100", 100), ("0", 1), ("-5", 1), ("lots", 7)):
+        monkeypatch.setenv("FORCECTL_STREAM_CHUNK", value)
+        assert _chunk_rows(7) == want
+    monkeypatch.delenv("FORCECTL_STREAM_CHUNK")
+    assert _chunk_rows() == 4096
+
+    class Estimating(ScriptController):
+        def update(self, t, q, f):
+            tau = super().update(t, q, f)
+            k = len(self.calls) - 1
+            self.lambda_hat = np.array([7.0 + 2 * k]) if k >= 2 else np.zeros(0)  # force control from sample 2
+            return tau
+
+    ctrl = Estimating()
+    ctrl.lambda_hat = np.zeros(0)
+    res = simulate(controller=ctrl, plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0, t_end=0.05)
+    k = np.arange(6)
+    assert np.isnan(res["lambda_hat"][:2]).all() and np.isnan(res["lambda_hat_error"][:2]).all()
+    assert np.array_equal(res["lambda_hat"][2:, 0], 7.0 + 2 * k[2:])
+    assert np.array_equal(res["lambda_hat_error"][2:, 0], 7.0 + 2 * k[2:] - (5.0 + k[2:]))
+
+
+def test_streamed_log_hands_each_full_chunk_to_the_sink(monkeypatch):
+    import forcectl.loop as loop_mod
+
+    class Sink:
+        def __init__(self):
+            self.chunks = []
+
+        def append(self, t, signals, meta):
+            self.chunks.append((t.copy(), signals["q"][:, 0].copy(), meta))
+
+        def finish(self, meta, events, shapes):
+            return ("done", meta["status"], shapes["q"], shapes["F"])
+
+    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 2)
+    sink = Sink()
+    out = simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
+                   t_end=0.04, sink=sink, meta={"name": "s"})
+    assert out == ("done", "ok", (1,), (3,))
+    assert [c[0].tolist() for c in sink.chunks] == [[0.0, 0.01], [0.02, 0.03], [0.04]]
+    assert np.allclose(np.concatenate([c[1] for c in sink.chunks]), [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
+    assert all(c[2]["name"] == "s" for c in sink.chunks)
