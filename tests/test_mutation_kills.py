@@ -303,3 +303,93 @@ def test_surface_parameters_are_float_3_vectors_whatever_the_input():
     assert p.value(np.zeros(3)).shape == (1,)
     s = Sphere([[1, 2, 3]], 1)
     assert s.center.shape == (3,) and s.center.dtype == float and s.value(np.zeros(3)).shape == (1,)
+
+
+# ------------------------------------------------------------------------------ results.compute_metrics
+def _metrics_result(N=8, n=2, m=1, T=0.5, meta=None, V=None):
+    """A hand-made run: every signal a known function of the sample index k."""
+    from forcectl.results import Result
+
+    k = np.arange(N, dtype=float)
+    t = 1.0 + T * k
+    col = lambda f: np.stack([f(k, j) for j in range(n)], axis=1)  # noqa: E731
+    sig = {
+        "q": col(lambda k, j: 0.1 * k + j), "qd": col(lambda k, j: 0.1 * k + j - 0.01 * (j + 1) * (k % 3 - 1)),
+        "qhat": col(lambda k, j: 0.1 * k + j + 0.002 * (k - 3)), "qdot": col(lambda k, j: 0.05 * k * (j + 1)),
+        "qdot_o": col(lambda k, j: 0.05 * k * (j + 1) + 0.001 * (-1) ** k),
+        "x": np.stack([k, 2 * k, -k], axis=1) * 0.01, "xd": np.stack([k + 1, 2 * k, -k - 2], axis=1) * 0.01,
+        "lambda": (40.0 + k)[:, None] * np.ones((1, m)), "lambda_d": np.full((N, m), 42.0),
+        "phi": (1e-5 * (k - 2))[:, None] * np.ones((1, m)),
+        "tau": col(lambda k, j: (-1) ** k * (3.0 + k + j)),
+        "V": np.array([1.0, 0.5, 0.6, 0.3, 0.31, 0.2, 0.25, 0.1][:N]) if V is None else V,
+    }
+    return Result(t=t, signals=sig, meta=dict(meta or {}))
+
+
+def _rms_ref(a):
+    a = np.asarray(a, float).ravel()
+    return math.sqrt(sum(v * v for v in a) / len(a))
+
+
+def test_compute_metrics_after_the_transient_from_the_definitions():
+    from forcectl.results import compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [1.5, 4.5], "status": "ok"})
+    out = compute_metrics(r)
+    sel = r.t >= 2.0  # samples k = 2..7
+    qt, z, xt = (r["q"] - r["qd"])[sel], (r["q"] - r["qhat"])[sel], (r["x"] - r["xd"])[sel]
+    assert out["t_from"] == 2.0 and out["samples"] == 6 and out["status"] == "ok" and "note" not in out
+    assert out["rms_q_tilde"] == pytest.approx(_rms_ref(qt), rel=1e-13)
+    assert out["max_q_tilde"] == pytest.approx(np.abs(qt).max(), rel=1e-15)
+    assert out["rms_q_tilde_per_joint"] == pytest.approx([_rms_ref(qt[:, 0]), _rms_ref(qt[:, 1])], rel=1e-13)
+    assert out["rms_z"] == pytest.approx(_rms_ref(z), rel=1e-13) and out["max_z"] == pytest.approx(0.008, rel=1e-12)
+    assert out["rms_z_per_joint"] == pytest.approx([_rms_ref(z[:, 0]), _rms_ref(z[:, 1])], rel=1e-13)
+    nx = [math.sqrt(sum(v * v for v in row)) for row in xt]
+    assert out["rms_cartesian_error"] == pytest.approx(_rms_ref(nx), rel=1e-13)
+    assert out["max_cartesian_error"] == pytest.approx(max(nx), rel=1e-15)
+    assert out["rms_cartesian_error_xyz"] == pytest.approx([0.01, 0.0, 0.02], rel=1e-13, abs=1e-16)
+    assert out["rms_velocity_error"] == pytest.approx(0.001, rel=1e-12)
+    dl = (40.0 + np.arange(8))[sel] - 42.0  # 0 .. 5
+    assert out["rms_delta_lambda"] == pytest.approx(_rms_ref(dl), rel=1e-13) and out["max_delta_lambda"] == 5.0
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # from t = 1.5 (k = 1) on: |1e-5 (k − 2)|, k = 7
+    tau = r["tau"][sel]
+    assert out["peak_torque"] == 11.0  # k = 7, joint 2: 3 + 7 + 1
+    assert out["torque_variation_per_s"] == pytest.approx(np.abs(np.diff(tau, axis=0)).sum() / 2.5, rel=1e-13)
+    V = r["V"][sel]  # 0.6, 0.3, 0.31, 0.2, 0.25, 0.1: increases 0.01 (> 1 % of 0.3) and 0.05
+    assert out["V_increase_fraction"] == pytest.approx(2 / 5, rel=1e-15)
+    assert out["V_max_increase"] == pytest.approx(0.05, rel=1e-12)
+    assert out["V_max_relative_increase"] == pytest.approx(0.05 / 0.2, rel=1e-12)
+    assert out["V_final"] == 0.1 and out["V_decay"] == pytest.approx(0.6, rel=1e-15)
+    assert out["V_transient_increase_fraction"] == 0.0  # 1.0 → 0.5 only
+    assert out["V_increase_tolerance"] == "dV > 0.01*max(V,1e-12) + 1e-15"
+    # a looser tolerance does not count the 0.01 rise (3.3 % of 0.3)
+    assert compute_metrics(r, v_tolerance=0.05)["V_increase_fraction"] == pytest.approx(1 / 5, rel=1e-15)
+    # the window edge within 1e-12 counts, and an explicit t_from wins over the metadata
+    assert compute_metrics(r, t_from=2.0 + 1e-13)["samples"] == 6
+    assert compute_metrics(r, t_from=1.0)["samples"] == 8
+
+
+def test_compute_metrics_edge_cases():
+    from forcectl.results import Result, compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 10.0, "status": "diverged"})
+    out = compute_metrics(r)
+    assert out["note"] == "the run ended before t = 10 s; metrics cover the whole run"
+    assert out["t_from"] == 1.0 and out["samples"] == 8 and out["status"] == "diverged"
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # no plot window: from the first sample
+    assert out["V_transient_increase_fraction"] == pytest.approx(3 / 7, rel=1e-15)  # all 8 are before t_from
+    empty = Result(t=np.zeros(0), signals={}, meta={})
+    assert compute_metrics(empty) == {"t_from": 0.0, "samples": 0, "note": "no samples"}
+    one = _metrics_result(N=1, V=np.array([2.0]))
+    o1 = compute_metrics(one)
+    assert "torque_variation_per_s" not in o1 and "V_increase_fraction" not in o1 and o1["peak_torque"] == 4.0
+    nanv = _metrics_result(V=np.full(8, np.nan))
+    nanv.signals["qdot_o"][3, 0] = np.nan
+    o2 = compute_metrics(nanv)
+    assert "V_final" not in o2 and "rms_velocity_error" not in o2
+    zero = _metrics_result(V=np.array([0.0, 0.5, 0.6, 0.3, 0.31, 0.2, 0.25, 0.1]))
+    assert "V_decay" not in compute_metrics(zero)
+    free = _metrics_result(m=0)
+    free.signals["lambda"] = np.zeros((8, 0))
+    free.signals["lambda_d"] = np.zeros((8, 0))
+    assert "rms_delta_lambda" not in compute_metrics(free) and "max_abs_phi" not in compute_metrics(free)
