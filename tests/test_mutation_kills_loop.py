@@ -345,3 +345,58 @@ def test_streamed_log_hands_each_full_chunk_to_the_sink(monkeypatch):
     assert [c[0].tolist() for c in sink.chunks] == [[0.0, 0.01], [0.02, 0.03], [0.04]]
     assert np.allclose(np.concatenate([c[1] for c in sink.chunks]), [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
     assert all(c[2]["name"] == "s" for c in sink.chunks)
+
+
+def test_progress_rate_limit_fraction_and_elapsed_time():
+    import re
+    import time as _time
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    p = Progress(0.5, stream=s, after=0.0)  # a total below 1 (s): its own fraction
+    p(0.25)  # the first call writes (nothing was written yet)
+    first = s.getvalue()
+    assert re.fullmatch(r"\r  simulating \[#{15} {15}\]  50\.0%  +\d+\.\d s", first), first
+    assert float(first.split("%")[1].split()[0]) < 60.0  # seconds since the bar was made, not a clock reading
+    p(0.3)  # within 0.1 s of the last write: nothing
+    assert s.getvalue() == first
+    p._last = _time.perf_counter() - 0.5  # half a second later: written again
+    p(0.5)
+    assert s.getvalue() != first and s.getvalue().endswith("s") and "100.0%" in s.getvalue()
+
+
+def test_plant_without_constraint_switch_at_its_tolerance_actuator_time_and_progress_values():
+    class Bare(ScriptPlant):
+        def __init__(self):
+            super().__init__()
+            del self.constraint
+
+    res = simulate(controller=ScriptController(), plant=Bare(), reference=ScriptReference(), t_start=0.0, t_end=0.02)
+    assert res.meta["status"] == "ok" and len(res.t) == 3
+    t2 = 0.5 + 2 * T
+    acted = []
+    ctrl = ScriptController()
+    sw = Switch(t=t2 + 1e-12, action=lambda: acted.append(len(ctrl.calls)), kind="switch", detail="")
+    simulate(controller=ctrl, plant=ScriptPlant(), reference=ScriptReference(), t_start=0.5, t_end=0.54,
+             switches=[sw])
+    assert acted == [2]  # 1e-12 after sample 2 still acts at sample 2, before its update
+
+    class Sensors:
+        def __init__(self):
+            self.times = []
+
+        def measure(self, t, meas, truth):
+            return meas
+
+        def actuate(self, t, tau):
+            self.times.append(t)
+            return tau
+
+    sens, seen = Sensors(), []
+    simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.5,
+             t_end=0.53, sensors=sens, progress=seen.append)
+    assert sens.times == [0.5 + k * T for k in range(4)]
+    assert np.allclose(seen, [k * T for k in range(4)], rtol=0, atol=1e-15)
