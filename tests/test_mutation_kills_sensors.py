@@ -394,3 +394,28 @@ def test_quantised_force_sensor_on_a_plane_every_path(cutoff, delay):
     quiet = ForceSensorModel(WALL, T, resolution=rho, rng=np.random.default_rng(3))
     assert quiet.read(np.array([-12.3456, 0.0, 0.0]), np.zeros(3)).tolist() == [-12.35]
     assert quiet.rng.standard_normal() == np.random.default_rng(3).standard_normal()  # noiseless: nothing drawn
+
+
+@pytest.mark.parametrize("first, count", [(3, 510), (3, 1025), (3, 509)])
+def test_noise_blocks_take_across_a_block_edge(first, count):
+    from forcectl.sensors import _NoiseBlocks
+
+    twin = np.random.default_rng(8)
+    nb = _NoiseBlocks(np.random.default_rng(8), 2)
+    for _ in range(first):
+        nb.next()
+    rows = nb.take(count)
+    want = np.array([twin.standard_normal(2) for _ in range(first + count + 1)])
+    assert rows.shape == (count, 2) and np.array_equal(rows, want[first:first + count])
+    assert np.array_equal(nb.next(), want[first + count])
+
+
+def test_inline_force_path_with_a_scaled_normal_and_a_nested_force():
+    fs = ForceSensorModel(_ScaledWall([-1.0, 0.0, 0.0], [0.6, 0.0, 0.0]), 0.007, resolution=0.5, bias=[0.3, 0, 0])
+    lam = fs.read(np.array([[-30.0, 4.0, 2.0]]), np.zeros(3))  # nested (1, 3): read as a 3-vector
+    F = np.array([-29.5, 4.0, 2.0])  # 0.5·round((F + b)/0.5)
+    assert fs.last_force.tolist() == F.tolist() and lam.tolist() == [-(2.0 * 29.5) / 4.0]
+    one = ForceSensorModel(WALL, 0.007, resolution=0.01, delay=1)  # a delay without a filter: not inline
+    assert one.read([-10.0, 0, 0], np.zeros(3)).tolist() == [-10.0]
+    assert one.read([-20.0, 0, 0], np.zeros(3)).tolist() == [-10.0]  # one sample late
+    assert one.read([-30.0, 0, 0], np.zeros(3)).tolist() == [-20.0]
