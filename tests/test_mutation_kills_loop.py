@@ -400,3 +400,38 @@ def test_plant_without_constraint_switch_at_its_tolerance_actuator_time_and_prog
              t_end=0.53, sensors=sens, progress=seen.append)
     assert sens.times == [0.5 + k * T for k in range(4)]
     assert np.allclose(seen, [k * T for k in range(4)], rtol=0, atol=1e-15)
+
+
+def test_check_order_with_z_and_non_finite_velocity_and_poses_skip_a_failing_sample():
+    from types import SimpleNamespace
+
+    truth = PlantState(t=0.0, q=np.zeros(1), qdot=np.array([0.2]), lam=np.array([1.0]), phi=np.zeros(1),
+                       x=np.zeros(3), force=np.zeros(3))
+    lim = Limits(max_torque=10.0, max_velocity=0.5, max_force=100.0, max_drift=1.0, max_observation_error=0.1)
+    ctrl = SimpleNamespace(z=np.array([0.3]))
+    # z and τ both out of bounds: the observation error is named first
+    assert _check(0.0, truth, ctrl, np.array([50.0]), np.array([0.1]), lim) == ("observation error |z|", 0.3)
+    # a velocity estimate that is not finite is not a velocity out of bounds (0 is checked)
+    assert _check(0.0, truth, SimpleNamespace(), np.array([1.0]), np.array([np.nan]), lim) is None
+
+    class Partial:
+        def joint(self, t):
+            if 0.2 < t < 0.5:
+                raise ValueError("not here")
+            return np.array([t]), np.zeros(1), np.zeros(1)
+
+    poses = _reference_poses(Partial(), 0.0, 0.8, 0.1)  # 9 poses at 0.0, 0.1, ..., 0.8; 0.3 and 0.4 fail
+    assert [float(p[0]) for p in poses] == pytest.approx([0.0, 0.1, 0.2, 0.5, 0.6, 0.7, 0.8], abs=1e-12)
+
+
+def test_progress_default_delay_is_one_second():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    s = Tty()
+    p = Progress(10.0, stream=s)
+    assert p.after == 1.0
+    p.t0 -= 1.5  # a run going for 1.5 s: past the default delay
+    p(5.0)
+    assert "50.0%" in s.getvalue()
