@@ -435,3 +435,45 @@ def test_progress_default_delay_is_one_second():
     p.t0 -= 1.5  # a run going for 1.5 s: past the default delay
     p(5.0)
     assert "50.0%" in s.getvalue()
+
+
+def test_which_runs_take_the_compiled_loop(monkeypatch):
+    """The standard case (the paper's controller, m = 1, the rigid plant, the test bed's sensors) takes
+    the compiled loop; FORCECTL_FAST_LOOP=0/false/no/off (any case), switches, an estimated force, another
+    controller or plant, a sensor suite with actuators or a filtered force sensor take the sample loop."""
+    from types import SimpleNamespace
+
+    from forcectl import compiled, loop as L
+    from forcectl.experiment import build
+    from forcectl.scenario import load_scenario
+
+    if not compiled.available():
+        pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")
+    bed = "sensors={seed: 7, encoder: {resolution: 1.571e-5}, force: {noise: 0.2, resolution: 0.025}}"
+
+    def make(e, switches=(), lhat=False, sensors="same", plant=None):
+        log = L._Log(4, e.plant.n, 1, e.plant.constraint.surface)
+        if lhat:
+            log.add_force_estimate()
+        s = e.sensors if sensors == "same" else sensors
+        return L._Fast.make(e.controller, plant or e.plant, s, e.reference, list(switches), log, True)
+
+    monkeypatch.delenv("FORCECTL_FAST_LOOP", raising=False)
+    e = build(load_scenario("a465-paper", [bed]))
+    assert make(e) is not None and make(e, sensors=None) is not None
+    for off in ("0", "false", "No", " OFF "):
+        monkeypatch.setenv("FORCECTL_FAST_LOOP", off)
+        assert make(e) is None, off
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+    assert make(e) is not None
+    assert make(e, switches=[L.Switch(1.0, "switch", lambda: None)]) is None
+    assert make(e, lhat=True) is None
+    assert make(e, sensors=SimpleNamespace(encoder=None, force=None, actuator=None)) is None  # not a SensorSuite
+    filt = build(load_scenario("a465-paper", ["sensors={seed: 7, force: {cutoff: 30.0}}"]))
+    assert make(filt) is None
+    sat = build(load_scenario("a465-paper", ["actuators={saturate: true}"]))
+    assert sat.sensors is not None and sat.sensors.actuator is not None and make(sat) is None
+    comp = build(load_scenario("a465-paper", ["plant={type: compliant}"]))
+    assert make(comp) is None
+    fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
+    assert make(fs) is None
