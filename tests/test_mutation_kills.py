@@ -393,3 +393,39 @@ def test_compute_metrics_edge_cases():
     free.signals["lambda"] = np.zeros((8, 0))
     free.signals["lambda_d"] = np.zeros((8, 0))
     assert "rms_delta_lambda" not in compute_metrics(free) and "max_abs_phi" not in compute_metrics(free)
+
+
+def test_result_csv_round_trip_save_and_its_errors(tmp_path):
+    import json
+
+    from forcectl.errors import OutputError
+    from forcectl.results import Result, compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 2.0, "status": "ok"})
+    r.events = [{"t": 1.5, "kind": "switch", "detail": "to force control"}]
+    p = tmp_path / "ts.csv"
+    r.to_csv(p)
+    header = p.read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and "q1" in header and "q2" in header and not p.read_text().startswith("#")
+    back = Result.from_csv(p, meta={"name": "back"})
+    assert back.meta == {"name": "back"} and np.array_equal(back.t, r.t)
+    for k in ("q", "qd", "qhat", "x", "xd", "lambda", "lambda_d", "tau", "V"):
+        assert np.array_equal(back[k].reshape(r[k].shape), r[k]), k  # %.17g: every value exactly
+    assert Result.from_csv(p).meta == {}
+    head = tmp_path / "head.csv"
+    head.write_text(",".join(header) + "\n")  # stopped before its first sample
+    h = Result.from_csv(head)
+    assert len(h.t) == 0 and h["q"].shape == (0, 2)
+    out = r.save(tmp_path / "a" / "b", scenario_yaml="name: x\n", figures=False)
+    assert out == tmp_path / "a" / "b" and sorted(f.name for f in out.iterdir()) == [
+        "metrics.json", "scenario.yaml", "timeseries.csv"]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["meta"] == {"metrics_from": 2.0, "status": "ok"} and doc["events"] == r.events
+    assert doc["metrics"]["samples"] == compute_metrics(r)["samples"] == 6
+    assert (out / "scenario.yaml").read_text() == "name: x\n"
+    assert np.array_equal(Result.from_csv(out / "timeseries.csv").t, r.t)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OutputError, match=rf"^cannot create the output folder {tmp_path / 'file' / 'sub'}: "
+                                          r"Not a directory$") as ei:
+        r.save(tmp_path / "file" / "sub", figures=False)
+    assert ei.value.path == tmp_path / "file" / "sub"
