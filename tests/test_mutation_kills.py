@@ -416,6 +416,10 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
     head.write_text(",".join(header) + "\n")  # stopped before its first sample
     h = Result.from_csv(head)
     assert len(h.t) == 0 and h["q"].shape == (0, 2)
+    single = _metrics_result(N=1, V=np.array([2.0]))
+    single.to_csv(tmp_path / "one.csv")  # one row: still a table of one row
+    s1 = Result.from_csv(tmp_path / "one.csv")
+    assert s1.t.tolist() == [1.0] and np.array_equal(s1["q"], single["q"])
     out = r.save(tmp_path / "a" / "b", scenario_yaml="name: x\n", figures=False)
     assert out == tmp_path / "a" / "b" and sorted(f.name for f in out.iterdir()) == [
         "metrics.json", "scenario.yaml", "timeseries.csv"]
@@ -429,3 +433,24 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
                                           r"Not a directory$") as ei:
         r.save(tmp_path / "file" / "sub", figures=False)
     assert ei.value.path == tmp_path / "file" / "sub"
+
+
+def test_compute_metrics_windows_and_counts_at_their_edges():
+    from forcectl.results import compute_metrics
+
+    V = np.array([2.0, 0.5, 0.6, 0.3, 0.304, 0.2, 0.25, 0.1])
+    r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [4.5, 5.0]}, V=V)
+    r.signals["phi"][6, 0] = -9e-5  # at t = 4.0, before the force window
+    out = compute_metrics(r)
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # only t = 4.5 is in the window
+    # 0.304 − 0.3 is above 1 % of 0.3 (the previous V), below 1 % of 0.6: counted
+    assert out["V_increase_fraction"] == pytest.approx(2 / 5, rel=1e-15)
+    assert out["V_decay"] == pytest.approx(0.6 / 2.0, rel=1e-15)
+    late = _metrics_result(meta={"plot_window": [9.0, 9.5]})  # a window after the run: no φ there
+    assert math.isnan(compute_metrics(late)["max_abs_phi"])
+    assert compute_metrics(late)["t_from"] == 1.0  # no metrics_from: from the first sample
+    one_before = compute_metrics(_metrics_result(meta={"metrics_from": 1.5}))
+    assert "V_transient_increase_fraction" not in one_before  # one sample before t_from: no difference
+    two = compute_metrics(_metrics_result(N=2, T=0.5, V=np.array([1.0, 1.5])))
+    assert two["torque_variation_per_s"] == pytest.approx((abs(-4.0 - 3.0) + abs(-5.0 - 4.0)) / 0.5, rel=1e-14)
+    assert two["V_increase_fraction"] == 1.0 and two["V_max_increase"] == 0.5
