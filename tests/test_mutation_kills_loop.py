@@ -345,6 +345,15 @@ def test_streamed_log_hands_each_full_chunk_to_the_sink(monkeypatch):
     assert [c[0].tolist() for c in sink.chunks] == [[0.0, 0.01], [0.02, 0.03], [0.04]]
     assert np.allclose(np.concatenate([c[1] for c in sink.chunks]), [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
     assert all(c[2]["name"] == "s" for c in sink.chunks)
+    # one row per chunk; and without a sink every row stays in memory whatever the chunk size
+    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 1)
+    one = Sink()
+    simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
+             t_end=0.02, sink=one)
+    assert [c[0].tolist() for c in one.chunks] == [[0.0], [0.01], [0.02]]
+    res = simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
+                   t_end=0.04)
+    assert len(res.t) == 5 and np.allclose(res["q"][:, 0], [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
 
 
 def test_progress_rate_limit_fraction_and_elapsed_time():
@@ -477,13 +486,3 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     assert make(comp) is None
     fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
     assert make(fs) is None
-
-    # one row per chunk; and without a sink every row stays in memory whatever the chunk size
-    monkeypatch.setattr(loop_mod, "CHUNK_ROWS", 1)
-    one = Sink()
-    simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
-             t_end=0.02, sink=one)
-    assert [c[0].tolist() for c in one.chunks] == [[0.0], [0.01], [0.02]]
-    res = simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
-                   t_end=0.04)
-    assert len(res.t) == 5 and np.allclose(res["q"][:, 0], [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
