@@ -420,11 +420,17 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
     single.to_csv(tmp_path / "one.csv")  # one row: still a table of one row
     s1 = Result.from_csv(tmp_path / "one.csv")
     assert s1.t.tolist() == [1.0] and np.array_equal(s1["q"], single["q"])
+    r.meta["numpy"] = {"array": np.array([1.5, 2.0]), "int": np.int64(3), "bool": np.bool_(True), "nan": np.nan,
+                       "tuple": (1, np.float64(np.inf)), 7: "key"}
     out = r.save(tmp_path / "a" / "b", scenario_yaml="name: x\n", figures=False)
     assert out == tmp_path / "a" / "b" and sorted(f.name for f in out.iterdir()) == [
         "metrics.json", "scenario.yaml", "timeseries.csv"]
     doc = json.loads((out / "metrics.json").read_text())
+    assert doc["meta"]["numpy"] == {"array": [1.5, 2.0], "int": 3, "bool": True, "nan": None, "tuple": [1, None],
+                                    "7": "key"}
+    del r.meta["numpy"], doc["meta"]["numpy"]
     assert doc["meta"] == {"metrics_from": 2.0, "status": "ok"} and doc["events"] == r.events
+    assert (out / "metrics.json").read_text().startswith('{\n  "meta": {')  # indented by 2
     assert doc["metrics"]["samples"] == compute_metrics(r)["samples"] == 6
     assert (out / "scenario.yaml").read_text() == "name: x\n"
     assert np.array_equal(Result.from_csv(out / "timeseries.csv").t, r.t)
@@ -454,3 +460,18 @@ def test_compute_metrics_windows_and_counts_at_their_edges():
     two = compute_metrics(_metrics_result(N=2, T=0.5, V=np.array([1.0, 1.5])))
     assert two["torque_variation_per_s"] == pytest.approx((abs(-4.0 - 3.0) + abs(-5.0 - 4.0)) / 0.5, rel=1e-14)
     assert two["V_increase_fraction"] == 1.0 and two["V_max_increase"] == 0.5
+
+
+def test_save_keeps_a_time_series_streamed_to_the_same_file(tmp_path):
+    from forcectl.results import Result
+
+    r = _metrics_result()
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "timeseries.csv").write_text("streamed\n")
+    r.timeseries_path = str(folder / "timeseries.csv")
+    r.save(folder, figures=False)
+    assert (folder / "timeseries.csv").read_text() == "streamed\n"  # already there: not written again
+    r.timeseries_path = str(tmp_path / "elsewhere.csv")
+    r.save(folder, figures=False)
+    assert np.array_equal(Result.from_csv(folder / "timeseries.csv").t, r.t)
