@@ -37,9 +37,17 @@ WORK = ROOT / ".mutation"
 #: group → (files to mutate, relative to src/forcectl; the tests that check them)
 P = "tests/test_properties.py::"
 M = "tests/test_mujoco.py::test_"
-_MUJOCO_TESTS = """mass_matrix_and_bias_forces_match_pinocchio parameters_come_from_the_plant_model_not_the_urdf contact_point_and_tip_geometry static_push_is_stiff_and_along_the_normal contact_loss_and_recontact_are_events plane_set_and_sphere_walls
-cylinder_wall_and_refused_surfaces kelvin_voigt_wall_has_the_stiffness_and_damping_asked kelvin_voigt_wall_matches_the_compliant_plant_open_loop sliding_with_friction_separates_the_stiff_wall_not_the_kelvin_voigt_wall kelvin_voigt_step_too_long_is_a_model_error
-reference_scenario_on_mujoco_tracks_the_force replace_plant_keeps_h_and_friction_settings bad_mujoco_plant_settings_are_scenario_errors robot_without_urdf_is_a_model_error missing_mujoco_is_a_dependency_error""".split()
+_MUJOCO_TESTS = """
+    mass_matrix_and_bias_forces_match_pinocchio parameters_come_from_the_plant_model_not_the_urdf
+    contact_point_and_tip_geometry static_push_is_stiff_and_along_the_normal
+    contact_loss_and_recontact_are_events plane_set_and_sphere_walls
+    cylinder_wall_and_refused_surfaces kelvin_voigt_wall_has_the_stiffness_and_damping_asked
+    kelvin_voigt_wall_matches_the_compliant_plant_open_loop
+    sliding_with_friction_separates_the_stiff_wall_not_the_kelvin_voigt_wall
+    kelvin_voigt_step_too_long_is_a_model_error reference_scenario_on_mujoco_tracks_the_force
+    replace_plant_keeps_h_and_friction_settings bad_mujoco_plant_settings_are_scenario_errors
+    robot_without_urdf_is_a_model_error missing_mujoco_is_a_dependency_error
+""".split()
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
