@@ -100,9 +100,11 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "sensors": (["sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
                                  P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
                                  "tests/test_mutation_kills_sensors.py"]),
-    "metrics": (["results.py"], ["tests/test_closed_loop.py::test_timeseries_columns_exactly",
-                                 "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
-                                 "tests/test_outputs.py", "tests/test_mutation_kills.py"]),
+    #: results.py: its kill tests (hand-written series, every metric from its definition) and two
+    #: tests of a real run's columns and CSV (≈ 1 s together)
+    "metrics": (["results.py"], ["tests/test_mutation_kills_metrics.py",
+                                 "tests/test_closed_loop.py::test_timeseries_columns_exactly",
+                                 "tests/test_outputs.py::test_csv_round_trips_every_value_exactly"]),
 }
 
 
