@@ -346,3 +346,150 @@ def test_compliant_arguments_defaults_and_critical_damping(a465):
     m_n = 1.0 / (j @ np.linalg.solve(H, j))
     assert critical_damping(a465, cons, Q0, 1e6) == pytest.approx(2 * math.sqrt(1e6 * m_n), rel=1e-12)
     assert critical_damping(a465, cons, Q0, 1e6, ratio=0.3) == pytest.approx(0.6 * math.sqrt(1e6 * m_n), rel=1e-12)
+
+
+class _FlatNeedsPoint(Plane):
+    """A plane whose gradient and value need a point of R³ (as a user's flat surface may)."""
+
+    def gradient(self, x):
+        return super().gradient(x) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)
+
+    def value(self, x):
+        return super().value(np.asarray(x, dtype=float).reshape(3))
+
+
+def test_rigid_flat_surface_read_at_the_origin(a465):
+    """The flat fast path evaluates ∇ψ and ψ(0) at the point 0 of R³: a surface that needs the point works,
+    and gives the plain plane's numbers."""
+    x0 = a465.contact_point(Q0)
+    plain = RigidContactPlant(a465, Constraint(a465, Plane([-0.9, 0.3, -0.2], x0)), Q0, compiled=False)
+    odd = RigidContactPlant(a465, Constraint(a465, _FlatNeedsPoint([-0.9, 0.3, -0.2], x0)), Q0, compiled=False)
+    tau = np.array([1.0, -2.0, 3.0])
+    for p in (plain, odd):
+        p.step(tau, 0.004)
+    assert np.allclose(odd.q, plain.q, rtol=0, atol=1e-15) and np.allclose(odd.lam, plain.lam, rtol=0, atol=1e-12)
+
+
+def test_rigid_compiled_glue_state_time_force_and_events(a465):
+    """With the kernels on: which plants take them, and the state, time, λ, x, force and events they
+    hand back equal the Pinocchio path's (to 1e-10), with coulomb friction too."""
+    from forcectl import compiled as C
+
+    if not C.available():
+        pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")
+    x0 = a465.contact_point(Q0)
+    plane = Constraint(a465, Plane([-0.9, 0.3, -0.2], x0))
+    assert RigidContactPlant(a465, plane, Q0)._kargs is not None  # the default: compiled
+    assert RigidContactPlant(a465, plane, Q0, compiled=True)._kargs is not None
+    assert RigidContactPlant(a465, plane, Q0, compiled=False)._kargs is None
+    two = Constraint(a465, PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0]))
+    assert RigidContactPlant(a465, two, Q0)._kargs is None  # m = 2: the Pinocchio path
+    v0 = [0.1, -0.2, 0.3]
+    for coulomb in (False, True):
+        # λ(τ) is affine at a state: pick τ with λ = 0.4 N (0 < λ < 1: no separation event)
+        base = RigidContactPlant(a465, plane, Q0, v0, coulomb=coulomb, compiled=False).lam[0]
+        d = RigidContactPlant(a465, plane, Q0, v0, tau0=[1.0, 0.0, 0.0], coulomb=coulomb, compiled=False).lam[0] - base
+        tau0 = np.array([(0.4 - base) / d, 0.0, 0.0])
+        fast = RigidContactPlant(a465, plane, Q0, v0, tau0=tau0, coulomb=coulomb, t0=0.5)
+        slow = RigidContactPlant(a465, plane, Q0, v0, tau0=tau0, coulomb=coulomb, t0=0.5, compiled=False)
+        assert fast._kargs is not None and fast.lam.shape == (1,)
+        assert abs(fast.lam[0] - 0.4) < 1e-9 and fast.events == [] and slow.events == []
+        for tau in (tau0, tau0 + [0.0, 3.0, -1.0]):
+            for p in (fast, slow):
+                p.step(tau, 0.004)
+            a, b = fast.truth(), slow.truth()
+            assert fast.t == slow.t == pytest.approx(0.5 + 0.004 * (1 + (tau is not tau0)), abs=1e-15)
+            assert a.lam.shape == (1,) and np.allclose(a.lam, b.lam, rtol=0, atol=1e-9)
+            for k in ("q", "qdot", "x", "phi", "force"):
+                assert np.allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-10), k
+            assert np.allclose(a.x, a465.contact_point(fast.q), rtol=0, atol=1e-12)
+        assert [e.kind for e in fast.events] == [e.kind for e in slow.events]
+
+
+class _ScaledPlane(Plane):
+    """ψ(x) = 2nᵀ(x − p): flat, with a gradient of length 2 (not a signed distance), reading its point."""
+
+    def value(self, x):
+        return 2.0 * super().value(np.asarray(x, dtype=float).reshape(3))
+
+    def gradient(self, x):
+        return 2.0 * super().gradient(x) + 0.0 * np.asarray(x, dtype=float).reshape(1, 3)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.3])
+def test_compliant_plane_path_with_a_gradient_that_is_not_unit_length(a465, mu):
+    """The plane fast path (and the general law at the end of a step) for ∇ψ = 2n: q̈ from Pinocchio's ABA
+    with the reference wall force, λ and F_s from the module's equations written in the test."""
+    k, c, veps = 2e5, 300.0, 1e-3
+    x0 = a465.contact_point(Q0)
+    n = np.array([-0.9, 0.3, -0.2]) / np.linalg.norm([-0.9, 0.3, -0.2])
+    surf = _ScaledPlane(n, x0 + 1e-4 * n)  # Q0 is 0.1 mm inside
+    plant = CompliantContactPlant(a465, Constraint(a465, surf), Q0, h=1e-4, stiffness=k, damping=c, friction=mu)
+    assert plant._plane and plant.robot is a465 and plant.constraint.surface is surf
+    data = a465.model.createData()
+    for v in (np.array([0.05, -0.02, 0.03]), np.array([-0.3, 0.1, 0.2])):
+        tau = np.array([3.0, -20.0, 8.0])
+        x, Jx = a465.contact_point(Q0), a465.contact_jacobian(Q0)
+        lam, phi, F = _contact_force_reference(surf, k, c, mu, veps, x, Jx @ v)
+        assert phi[0] < 0 and lam[0] > 0
+        want = pin.aba(a465.model, data, Q0, v, tau - a465.damping * v + Jx.T @ F)
+        assert np.allclose(plant._accel(Q0, v, tau), want, rtol=1e-12, atol=1e-9)
+        got = plant.contact_force(x, Jx @ v)
+        assert np.allclose(got[0], lam, rtol=1e-12) and np.allclose(got[2], F, rtol=1e-12, atol=1e-12)
+
+
+def test_compliant_state_types_flags_and_zero_penetration(a465):
+    x0 = a465.contact_point(Q0)
+    n = np.array([-1.0, 0.0, 0.0])
+    wall = Plane(n, x0 + [0.05, 0.0, 0.0])  # Q0 is 5 cm away, on the free side
+    p = CompliantContactPlant(a465, Constraint(a465, wall), [0, 1, 1], [0, 0, 1], tau0=[1, 2, 3], stiffness=0.5)
+    assert p.q.dtype == p.qdot.dtype == p.tau.dtype == float and p.tau.tolist() == [1.0, 2.0, 3.0]
+    assert p.measure().q.dtype == float and p.k == 0.5
+    p.step([1, 2, 3], 1e-3)
+    assert p.tau.dtype == float and p.tau.tolist() == [1.0, 2.0, 3.0]
+    free = CompliantContactPlant(a465, Constraint(a465, wall), Q0)
+    assert not free.in_contact[0]
+    free.step(np.zeros(3), 1e-3)
+    assert free.events == []  # in free space 5 cm off the wall: no contact change to log
+    # exactly on the surface (φ = 0): not penetrating, no force whatever the speed into it
+    on = np.array(wall.point, dtype=float)
+    assert wall.value(on)[0] == 0.0
+    lam, phi, F = free.contact_force(on, np.array([0.5, 0.0, 0.0]))
+    assert lam.tolist() == [0.0] and F.tolist() == [0.0, 0.0, 0.0]
+    odd = CompliantContactPlant(a465, Constraint(a465, _FlatNeedsPoint(n, x0 + [0.05, 0.0, 0.0])), Q0)
+    assert odd._plane and np.allclose(odd._n, n, rtol=0, atol=1e-16) and odd._psi0 == pytest.approx(wall.value(np.zeros(3))[0])
+
+
+def test_compliant_contact_events_do_not_depend_on_the_hold_interval(a465):
+    """The same approach to a wall integrated with holds of 1, N and M steps h: the contact event is
+    found at the same time, whichever substep of a hold it falls in (the last one included)."""
+    x0 = a465.contact_point(Q0)
+    wall = Plane([-1.0, 0.0, 0.0], x0 + [0.002, 0.0, 0.0])  # 2 mm ahead along +x
+    J = a465.contact_jacobian(Q0)
+    v0 = np.linalg.lstsq(J, [0.2, 0.0, 0.0], rcond=None)[0]  # 0.2 m/s towards the wall
+    h = 1e-4
+
+    def events(k, steps):
+        p = CompliantContactPlant(a465, Constraint(a465, wall), Q0, v0, h=h, stiffness=1e5, damping=50.0)
+        tau = a465.gravity(Q0)
+        for _ in range(steps):
+            p.step(tau, k * h)
+        return [(e.kind, e.t) for e in p.events]
+
+    ref = events(1, 160)
+    assert ref and ref[0][0] == "contact_made"
+    K = int(round((ref[0][1] - 0.0) / h - 0.5))  # the h-step in which φ changes sign
+    last = next(N for N in range(2, 15) if K % N == N - 1)  # the crossing in the last substep of a hold
+    mid = next(N for N in range(2, 15) if K % N not in (0, N - 1))  # in the middle of a hold
+    for N in (last, mid):
+        got = events(N, 160 // N + 1)
+        assert got[0][0] == "contact_made" and got[0][1] == pytest.approx(ref[0][1], abs=1e-12), N
+
+
+def test_compliant_event_speed_in_mm_per_s_to_three_digits():
+    p = CompliantContactPlant.__new__(CompliantContactPlant)
+    p.h, p.m, p.events, p._contact = 1e-3, 1, [], np.array([False])
+    p._log_contact(np.array([1e-9]), np.array([1e-9 - 1.2345e-4]), 0.01)  # 123.45 mm/s in
+    p._log_contact(np.array([-1e-9]), np.array([-1e-9 + 2.3445e-4]), 0.02)  # 234.45 mm/s out
+    assert [e.detail for e in p.events] == ["contact made at 123 mm/s into the surface",
+                                            "contact lost: separating at 234 mm/s"]
