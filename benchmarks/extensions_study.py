@@ -48,10 +48,10 @@ VARIANTS = {
     # P on the rigid-body part only, the learnt friction applied in full (docs/extensions.md, the UR5's corners)
     "adaptive (friction in full)": ["controller.type=hybrid_observer_adaptive",
                                     "controller.adaptation.force_component=inertial_removed"],
-    "adaptive (friction in full, coarse sensors)": ["controller.type=hybrid_observer_adaptive",
+    "adaptive (friction in full; coarse sensors)": ["controller.type=hybrid_observer_adaptive",
                                                     "controller.adaptation.force_component=inertial_removed", *COARSE],
     # without the dead zone (the variant before it existed)
-    "adaptive (coarse sensors, no dead zone)": ["controller.type=hybrid_observer_adaptive",
+    "adaptive (coarse sensors; no dead zone)": ["controller.type=hybrid_observer_adaptive",
                                                 "controller.adaptation.dead_zone=0", *COARSE],
 }
 

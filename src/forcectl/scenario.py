@@ -377,7 +377,7 @@ class AdaptationSpec(_Strict):
     coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
                                     description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
     inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
-        default_factory=lambda: [0.1, 4.0],
+        default_factory=lambda: [0.5, 2.0],
         description="[r_lo, r_hi]: pseudo-inertia eigenvalues kept in [r_lo λ_min(J₀), r_hi λ_max(J₀)] (0<r_lo<1<r_hi)")
     armature_max: float = Field(5.0, ge=0, allow_inf_nan=False, description="upper bound of the armature (kg·m²)")
     viscous_max: float = Field(50.0, ge=0, allow_inf_nan=False, description="upper bound of viscous friction")

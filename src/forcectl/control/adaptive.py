@@ -163,7 +163,11 @@ class AdaptationGains:
         v_c (rad/s) of the Coulomb column tanh(q̇_c / v_c).
     inertial_bounds
         (r_lo, r_hi): each body's pseudo-inertia eigenvalues are kept in
-        [r_lo·λ_min(J₀), r_hi·λ_max(J₀)] of its initial J₀.
+        [r_lo·λ_min(J₀), r_hi·λ_max(J₀)] of its initial J₀. Default (½, 2): a factor-2 trust region
+        around the nominal model. The observer (26) runs on Ĥ⁻¹ and condition (44),
+        k_d λ_min(H) > λ_max(K_R), holds for the nominal model with a margin of about 2 on the UR5,
+        so an estimate far lighter than the nominal can break it (measured: (0.1, 4) lets the
+        UR5 with coarse sensors diverge).
     armature_max, viscous_max, coulomb_max
         Upper bounds of the boxes [0, max] (per joint, scalar broadcasts).
     subspace
@@ -203,7 +207,7 @@ class AdaptationGains:
     gamma_viscous: float = 20.0
     gamma_coulomb: float = 40.0
     coulomb_velocity: float = 0.05
-    inertial_bounds: tuple[float, float] = (0.1, 4.0)
+    inertial_bounds: tuple[float, float] = (0.5, 2.0)
     armature_max: float | np.ndarray = 5.0
     viscous_max: float | np.ndarray = 50.0
     coulomb_max: float | np.ndarray = 20.0
