@@ -216,8 +216,8 @@ SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=20", "approach.duration=4", "
 
 def test_adaptation_reduces_the_position_error_under_model_error():
     """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
-    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 9.1× and
-    9.4×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
+    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 8.8× and
+    9.1×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
     _, paper = _short("a465-testbed", SHORT_TESTBED)
     exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
