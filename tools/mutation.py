@@ -52,7 +52,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_hybrid_law_reproduces_the_paper_controllers_torque",
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
                  P + "test_object_validators_at_their_bound",
-                 "tests/test_compiled.py", "tests/test_mutation_kills.py"]),
+                 "tests/test_compiled.py", "tests/test_mutation_kills.py", "tests/test_mutation_kills_control.py"]),
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
                                    "tests/test_mutation_kills.py"]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
