@@ -78,6 +78,17 @@ class Server:
         self.err.seek(0)
         return self.err.read()
 
+    def session_summary(self, timeout: float = 20.0) -> str:
+        """The server's stderr once it has printed the end-of-session line ("... injected: ..."): after the
+        client's BYE the robot brakes to rest first, which a loaded machine can stretch well past 0.3 s."""
+        end = time.monotonic() + timeout
+        while True:
+            err = self.stderr()
+            if "injected: " in err and " commands delayed" in err.rsplit("injected: ", 1)[1]:
+                return err
+            assert time.monotonic() < end, f"no end-of-session line from the {self.name} server within {timeout} s: {err!r}"
+            time.sleep(0.05)
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -313,8 +324,7 @@ def test_dropped_packets_end_safely(servers, name, p, tmp_path):
     assert ts["lost_measurements"] == ts["samples"] - len(res.t)  # a lost sample has no row
     assert np.all(np.isfinite(res["tau"])) and np.all(np.isfinite(res["lambda"]))
     assert (tmp_path / name / "timing.csv").is_file()
-    time.sleep(0.3)
-    err = srv.stderr()
+    err = srv.session_summary()
     dropped = int(err.rsplit("injected: ", 1)[1].split(" packets dropped")[0])
     assert dropped >= 1
 
@@ -324,8 +334,7 @@ def test_delayed_commands_are_held_and_counted(servers):
     res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, figures=False, lost_timeout=LOST)
     assert res.meta["status"] == "ok", res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["robot_held"] >= 1
-    time.sleep(0.3)
-    err = srv.stderr()
+    err = srv.session_summary()
     assert int(err.rsplit("injected: ", 1)[1].split(" packets dropped, ")[1].split(" commands delayed")[0]) >= 1
     assert int(err.rsplit(" late arrivals", 1)[0].rsplit(" ", 1)[1]) >= 1
 
