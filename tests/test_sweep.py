@@ -24,12 +24,13 @@ TINY = ["timing.t_end=15.14"]
 _VOLATILE = ["wall_s", "computed_in"]  # the only columns allowed to differ between executions
 
 
-def _study(tmp_path: Path, samples: int = 4, name: str = "tiny", extra_axes: str = "") -> Path:
+def _study(tmp_path: Path, samples: int = 4, name: str = "tiny", extra_axes: str = "",
+           set_: list[str] = TINY) -> Path:
     p = tmp_path / f"{name}.yaml"
     p.write_text(f"""
 name: {name}
 base: a465-paper
-set: {json.dumps(TINY)}
+set: {json.dumps(set_)}
 design: lhs
 samples: {samples}
 seed: 7
@@ -181,7 +182,9 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
     """SIGKILL a running ``forcectl sweep`` once 3 runs are finished, run the same command again:
     the finished runs are not recomputed (their part files untouched, their session id kept),
     every other run is computed once, and no row is missing."""
-    study = _study(tmp_path, samples=4)  # 8 runs
+    # 8 runs of 60 s simulated (≈ 0.3–0.5 s each on the compiled loop): long enough that the kill lands
+    # while runs are still pending, however fast the machine (TINY's 20-sample runs all finished first)
+    study = _study(tmp_path, samples=4, set_=["timing.t_end=75.0"])
     out = tmp_path / "k"
     cmd = [sys.executable, "-m", "forcectl", "sweep", str(study), "--out", str(out), "--workers", "1", "-q",
            "--no-figures"]
@@ -191,7 +194,7 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
         while len(list((out / "parts").glob("*.parquet"))) < 3:
             assert proc.poll() is None, "the study ended before it could be killed"
             assert time.time() < deadline
-            time.sleep(0.05)
+            time.sleep(0.01)
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
     finally:
@@ -209,7 +212,8 @@ def test_killed_study_resumes_without_recomputing(tmp_path):
     assert len(computed) == len(set(computed)) == 8 - len(before)
     assert {k: (out / "parts" / f"{k}.parquet").stat().st_mtime_ns for k in before} == mtimes
     df = read_table(out)
-    assert len(df) == 8 and set(df["status"]) == {"ok"}
+    # over 60 s some draws of this design diverge (k_d = 40 with the mass error): a finished result too
+    assert len(df) == 8 and set(df["status"]) <= {"ok", "diverged"} and "ok" in set(df["status"])
     sessions = dict(zip(df["key"], df["computed_in"]))
     assert {sessions[k] for k in before} == {before[k]["computed_in"] for k in before}
     assert len({sessions[k] for k in computed}) == 1 and not set(sessions[k] for k in computed) & {
@@ -319,7 +323,7 @@ def test_a_killed_scheduler_then_the_same_command_again(tmp_path):
     and the table equals an in-process run of the study."""
     cluster = _Cluster(tmp_path)
     study = _study(tmp_path, samples=6, name="sk")  # 12 runs
-    study.write_text(study.read_text().replace("15.14", "15.5"))  # 72 samples each: a study still running
+    study.write_text(study.read_text().replace("15.14", "20.0"))  # 715 samples each: a study still running
     out = tmp_path / "sk"
     cmd = [sys.executable, "-m", "forcectl", "sweep", str(study), "--out", str(out), "--scheduler",
            str(cluster.sched_file), "-q", "--no-figures"]
