@@ -216,8 +216,8 @@ SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=20", "approach.duration=4", "
 
 def test_adaptation_reduces_the_position_error_under_model_error():
     """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
-    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 9.1× and
-    9.4×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
+    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 8.8× and
+    9.1×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
     _, paper = _short("a465-testbed", SHORT_TESTBED)
     exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
@@ -387,3 +387,16 @@ def test_adaptive_variant_takes_the_robot_files_gains():
     for over in ([], ["controller.type=hybrid_observer_adaptive"]):
         c = load_scenario("ur5-table-testbed", over).controller
         assert (c.K_R, c.k_d, c.Lambda, c.k_f) == (10.0, 150.0, 20.0, 10.0), over
+
+
+def test_default_bounds_keep_the_ur5_with_coarse_sensors_running():
+    """ur5-table-testbed with 10x coarser encoders, 5x the force noise and 0.1 N force steps: with the default
+    inertial bounds (a factor 2 around the nominal model) the adaptive variant runs through 20 s with a
+    bounded force error. With the earlier (0.1, 4) it diverged at t = 17.9 s on the compiled path (the loop,
+    then the estimates); when exactly depends on round-off, so that half is not asserted here."""
+    over = ["timing.t_end=20", "controller.type=hybrid_observer_adaptive", "sensors.encoder.resolution=1.571e-4",
+            "sensors.force.noise=1.0", "sensors.force.resolution=0.1"]
+    exp, res = _short("ur5-table-testbed", over)
+    assert res.meta["status"] == "ok"
+    assert res.metrics["rms_delta_lambda"] < 3.0, res.metrics["rms_delta_lambda"]
+    assert exp.controller.params.within_bounds()
