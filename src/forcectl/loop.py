@@ -204,39 +204,32 @@ def simulate(
                     progress((t_start + (k - 1) * T) - t_start)
                 if not failed:
                     continue
-                # the screen failed at sample k (its row is logged): name the quantity, as below
+                # the screen failed at sample k (its row is logged): name the quantity, as a sample below would
                 rows = k + 1
                 t = t_start + k * T
                 truth, tau, vel = plant.truth(), controller.tau, controller.qdot_o
+                tau_applied = tau
                 bad = _check(t, truth, controller, tau, vel, limits)
-                if bad is not None:
-                    quantity, value = bad
-                    hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
-                    failure = DivergenceError(t, quantity, value, hint)
-                    break
-                plant.step(tau, T)
-                if progress is not None:
-                    progress(t - t_start)
-                k += 1
-                continue
-            t = t_start + k * T
-            while switches and switches[0].t <= t + 1e-12:
-                sw = switches.pop(0)
-                sw.action()
-                events.append({"t": t, "kind": sw.kind, "detail": sw.detail})
-            truth = plant.truth()
-            meas = plant.measure()
-            if sensors is not None:
-                meas = sensors.measure(t, meas, truth)
-            tau = controller.update(t, meas.q, meas.force)
-            tau_applied = sensors.actuate(t, tau) if has_sat else tau
-            q_d = reference.joint(t)[0]
-            vel = controller.velocity_estimate() if has_v else no_vel
-            V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
-            log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
-                      vel, tau_applied, V, nx)
-            rows = k + 1
-            bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel, limits)
+            else:
+                t = t_start + k * T
+                while switches and switches[0].t <= t + 1e-12:
+                    sw = switches.pop(0)
+                    sw.action()
+                    events.append({"t": t, "kind": sw.kind, "detail": sw.detail})
+                truth = plant.truth()
+                meas = plant.measure()
+                if sensors is not None:
+                    meas = sensors.measure(t, meas, truth)
+                tau = controller.update(t, meas.q, meas.force)
+                tau_applied = sensors.actuate(t, tau) if has_sat else tau
+                q_d = reference.joint(t)[0]
+                vel = controller.velocity_estimate() if has_v else no_vel
+                V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
+                log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
+                          vel, tau_applied, V, nx)
+                rows = k + 1
+                bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel,
+                                                                                     limits)
             if bad is not None:
                 quantity, value = bad
                 hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
