@@ -577,7 +577,7 @@ class _Fast:
     def _sync(self, row: int, done: int) -> None:
         """Leave the controller, the plant and the sensors as the sample loop leaves them after the
         last sample run (log row ``row``; ``done`` plant steps taken)."""
-        from .plants.base import PlantEvent, PlantState
+        from .plants.base import PlantState
 
         c, p, n, S, O = self.c, self.p, self.n, self.S, self.Oc.copy()
         idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt = (2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3,
@@ -610,9 +610,5 @@ class _Fast:
         p._truth = PlantState(t=p.t, q=p.q, qdot=p.qdot, lam=p.lam, phi=p._phi, x=p._x, force=force)
         for e in range(int(S[inev])):
             t_e, lam_e, neg = self.EV[e]
-            if neg:
-                p.events.append(PlantEvent(float(t_e), "lambda_negative", f"λ = {np.round(np.array([lam_e]), 4).tolist()} "
-                                                                          "N < 0: a real contact would separate"))
-            else:
-                p.events.append(PlantEvent(float(t_e), "lambda_positive", "λ ≥ 0 again"))
+            p.record_sign_change(float(t_e), np.array([lam_e]), bool(neg))
         p._separating = S[isep] != 0.0

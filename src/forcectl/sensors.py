@@ -296,17 +296,14 @@ class ForceSensorModel:
         """λ_meas (m) for the controller; keeps F_meas and its tangential part as attributes."""
         g = self._g
         if g is not None and self._direct and self._every:
-            # flat, m = 1, no filter, no delay, quantised: read_vector's operations and the ones below, inline
+            # flat, m = 1, no filter, no delay, quantised: read_vector's operations, inline
             out = np.asarray(force, dtype=float).reshape(3) + self.bias
             if self.noise > 0:
                 out = out + self.noise * self._draws.next()
             res = self.resolution
             F = res * (out / res).round()
-            lam = np.array([-(g @ F) / self._gg])
-            self.last_force = F
-            self.last_tangential = F + g * lam[0]
-            return lam
-        F = self.read_vector(force)
+        else:
+            F = self.read_vector(force)
         if g is not None:  # flat, m = 1: the same operations with ∇ψ and g·g computed once
             lam = np.array([-(g @ F) / self._gg])
             self.last_force = F

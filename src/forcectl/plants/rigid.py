@@ -233,12 +233,18 @@ class RigidContactPlant:
             force = -(self._surf.gradient(x).T @ self.lam)
             neg = bool(np.logical_or.reduce(self.lam < 0.0))  # the ufunc itself: no Python-level wrapper
         self._truth = PlantState(t=self.t, q=self.q, qdot=self.qdot, lam=self.lam, phi=self._phi, x=x, force=force)
-        if neg and not self._separating:
-            self.events.append(PlantEvent(self.t, "lambda_negative",
-                                          f"λ = {np.round(self.lam, 4).tolist()} N < 0: a real contact would separate"))
-        elif not neg and self._separating:
-            self.events.append(PlantEvent(self.t, "lambda_positive", "λ ≥ 0 again"))
+        if neg != self._separating:
+            self.record_sign_change(self.t, self.lam, neg)
         self._separating = neg
+
+    def record_sign_change(self, t: float, lam: np.ndarray, negative: bool) -> None:
+        """The event of λ turning negative at ``t`` (a real contact would separate; the plant keeps it)
+        or non-negative again. Also called by the compiled loop for the changes inside a block."""
+        if negative:
+            self.events.append(PlantEvent(t, "lambda_negative",
+                                          f"λ = {np.round(lam, 4).tolist()} N < 0: a real contact would separate"))
+        else:
+            self.events.append(PlantEvent(t, "lambda_positive", "λ ≥ 0 again"))
 
     def measure(self) -> Measurement:
         """Exact joint positions and normal force (sensors are modelled elsewhere)."""
