@@ -5,10 +5,12 @@
 Runs on one scenario (default ``a465-testbed``: model error, encoder quantisation, force-sensor noise,
 compliant wall with friction) the paper's controller, ``hybrid_observer_adaptive``, and both with
 ``force_source: estimated``; both with ideal sensors (no quantisation, no noise) and with coarse ones
-(10x the encoder step, 5x the force noise) to show what the sensors cost; and the adaptive variant with its
-learnt correction applied in full (``force_component: kept``, the ablation of docs/extensions.md), with
-only its friction part applied in full (``force_component: inertial_removed``), and with the coarse sensors
-without the dead zone (``dead_zone: 0``).
+(10x the encoder step, 5x the force noise) to show what the sensors cost; and the adaptive variant's
+ablations (docs/extensions.md): its learnt correction applied in full (``force_component: kept``), P on
+all of it (``force_component: removed``), without the contact-friction term (``gamma_contact: 0``), with
+a uniform inertial gain (``inertial_gain: uniform``), the previous release's default (all four at once,
+with its gains γ_inertial = 5, γ_coulomb = 40), and with the coarse sensors without the dead zone
+(``dead_zone: 0``).
 Prints a table (RMS q̃, RMS ‖x − x_d‖, RMS Δλ and its parts below/above 0.5 Hz, RMS(λ̂ − λ) and its
 mean, the bias) and writes ``extensions_compare.png`` (position error and force error over time)
 and ``extensions_parameters.png`` (θ̂ over time against the plant's true values).
@@ -30,6 +32,10 @@ import numpy as np
 IDEAL = ["sensors.encoder.resolution=0", "sensors.force.noise=0", "sensors.force.resolution=0"]
 #: 10x coarser encoders (40 000 counts per revolution), 5x the force noise (1 N), 0.1 N resolution
 COARSE = ["sensors.encoder.resolution=1.571e-4", "sensors.force.noise=1.0", "sensors.force.resolution=0.1"]
+#: the adaptive variant's defaults before the contact-friction term and the relative inertial gain
+PREVIOUS = ["controller.adaptation.force_component=removed", "controller.adaptation.gamma_contact=0",
+            "controller.adaptation.inertial_gain=uniform", "controller.adaptation.gamma_inertial=5",
+            "controller.adaptation.gamma_coulomb=40"]
 #: split of the force error: below / above this frequency (Hz)
 SPLIT_HZ = 0.5
 
@@ -45,11 +51,18 @@ VARIANTS = {
     # the learnt correction applied in full, also in the direction of the force (docs/extensions.md)
     "adaptive (correction kept)": ["controller.type=hybrid_observer_adaptive",
                                    "controller.adaptation.force_component=kept"],
-    # P on the rigid-body part only, the learnt friction applied in full (docs/extensions.md, the UR5's corners)
-    "adaptive (friction in full)": ["controller.type=hybrid_observer_adaptive",
-                                    "controller.adaptation.force_component=inertial_removed"],
-    "adaptive (friction in full; coarse sensors)": ["controller.type=hybrid_observer_adaptive",
-                                                    "controller.adaptation.force_component=inertial_removed", *COARSE],
+    # P on all of the correction, friction included (docs/extensions.md, the UR5's corners)
+    "adaptive (P on all of it)": ["controller.type=hybrid_observer_adaptive",
+                                  "controller.adaptation.force_component=removed"],
+    # without the contact-friction coefficient (the joints' Coulomb levels absorb the surface's friction)
+    "adaptive (no contact friction)": ["controller.type=hybrid_observer_adaptive",
+                                       "controller.adaptation.gamma_contact=0"],
+    # every body at the same inertial gain
+    "adaptive (uniform inertial gain)": ["controller.type=hybrid_observer_adaptive",
+                                         "controller.adaptation.inertial_gain=uniform"],
+    # the previous release's default
+    "adaptive (previous default)": ["controller.type=hybrid_observer_adaptive", *PREVIOUS],
+    "adaptive (previous default; coarse sensors)": ["controller.type=hybrid_observer_adaptive", *PREVIOUS, *COARSE],
     # without the dead zone (the variant before it existed)
     "adaptive (coarse sensors; no dead zone)": ["controller.type=hybrid_observer_adaptive",
                                                 "controller.adaptation.dead_zone=0", *COARSE],
@@ -77,7 +90,7 @@ def one(scenario: str, label: str, overrides: list[str], every: int = 20) -> dic
         lam_hat.append(float(lh[0]) if lh is not None and lh.size else np.nan)
         th = getattr(ctrl, "theta", None)
         if th is not None and k[0] % every == 0:
-            thetas.append((t, np.array(th)))
+            thetas.append((t, np.r_[th, ctrl.mu_hat]))
         k[0] += 1
         return tau
 
@@ -114,8 +127,9 @@ def one(scenario: str, label: str, overrides: list[str], every: int = 20) -> dic
         pm = ctrl.params
         trace["theta_t"] = [t for t, _ in thetas]
         trace["theta"] = np.stack([th for _, th in thetas]).tolist()
-        trace["theta_true"] = ParameterModel.true_parameters(exp.plant_robot).tolist()
-        trace["theta_names"] = pm.names
+        mu = float(sc.plant.friction) if getattr(sc.plant, "friction", None) is not None else np.nan
+        trace["theta_true"] = np.r_[ParameterModel.true_parameters(exp.plant_robot), mu].tolist()
+        trace["theta_names"] = pm.names + ["mu_contact"]
     return {"row": row, "trace": trace}
 
 
@@ -149,7 +163,7 @@ def figures(out: Path, runs: dict[str, dict]) -> None:
         th = np.asarray(tr["theta"])
         true = np.asarray(tr["theta_true"])
         keep = [i for i, nme in enumerate(names) if nme.split("_")[0] in ("m", "mcx", "mcz", "viscous", "coulomb",
-                                                                           "armature")
+                                                                           "armature", "mu")
                 and (np.ptp(th[:, i]) > 1e-9 or abs(true[i] - th[0, i]) > 1e-9)]
         cols = 4
         rows = int(np.ceil(len(keep) / cols))

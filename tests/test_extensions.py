@@ -167,7 +167,7 @@ def test_adaptation_off_with_true_parameters_is_the_papers_controller():
     paper = build(load_scenario("a465-paper", base)).simulate()
     off = ["controller.type=hybrid_observer_adaptive", "controller.adaptation.gamma_inertial=0",
            "controller.adaptation.gamma_armature=0", "controller.adaptation.gamma_viscous=0",
-           "controller.adaptation.gamma_coulomb=0"]
+           "controller.adaptation.gamma_coulomb=0", "controller.adaptation.gamma_contact=0"]
     exp, adaptive = _short("a465-paper", base + off)
     assert isinstance(exp.controller, AdaptiveHybridObserverController)
     assert np.array_equal(paper["tau"], adaptive["tau"])
@@ -183,6 +183,12 @@ def test_compiled_adaptive_equals_the_pinocchio_path():
     over = ["timing.t_end=18", "controller.type=hybrid_observer_adaptive", "plant.coulomb=true",
             "model_error.plant.mass=1.15", "model_error.plant.inertia=1.15", "model_error.plant.armature=0.8",
             "model_error.plant.damping=1.5"]
+    # at the previous defaults (P on all of Δτ, no μ̂): the defaults' friction applied in full with the faster
+    # Coulomb gain makes the loop amplify round-off faster (λ 1.3e-9 of its scale apart after 18 s, measured),
+    # which is a property of the loop, not of the refresh this test checks
+    over += ["controller.adaptation.force_component=removed", "controller.adaptation.gamma_contact=0",
+             "controller.adaptation.inertial_gain=uniform", "controller.adaptation.gamma_inertial=5",
+             "controller.adaptation.gamma_coulomb=40"]
     runs = {}
     for flag in (True, False):
         exp = build(load_scenario("a465-paper", over))
@@ -216,8 +222,9 @@ SHORT_TESTBED = ["reference.t_i=6", "reference.t_f=20", "approach.duration=4", "
 
 def test_adaptation_reduces_the_position_error_under_model_error():
     """Unknown +15 % masses/inertias, −20 % armature, +50 % viscous and 2 N·m Coulomb friction: the
-    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 8.8× and
-    9.1×) and its force error is no worse (measured 0.73×); its estimates stay in their bounds."""
+    adaptive variant's RMS q̃ and ‖x − x_d‖ are at least 5× smaller than the paper's (measured 15× and
+    17×; 8.8× and 9.1× before μ̂ and the relative gain) and its force error is no worse (measured 0.75×); its
+    estimates stay in their bounds."""
     _, paper = _short("a465-testbed", SHORT_TESTBED)
     exp, adaptive = _short("a465-testbed", SHORT_TESTBED + ["controller.type=hybrid_observer_adaptive"])
     mp, ma = paper.metrics, adaptive.metrics
@@ -362,7 +369,7 @@ def test_ur5_corner_force_error_comes_from_projecting_the_friction():
     base = ["timing.t_end=8"]
     _, paper = _short("ur5-table-testbed", base)
     off = ["controller.type=hybrid_observer_adaptive"] + [f"controller.adaptation.gamma_{g}=0" for g in
-                                                          ("inertial", "armature", "viscous", "coulomb")]
+                                                          ("inertial", "armature", "viscous", "coulomb", "contact")]
     runs = {}
     for mode in ("inertial_removed", "removed"):
         sc = load_scenario("ur5-table-testbed", base + off + [f"controller.adaptation.force_component={mode}"])
@@ -400,3 +407,70 @@ def test_default_bounds_keep_the_ur5_with_coarse_sensors_running():
     assert res.meta["status"] == "ok"
     assert res.metrics["rms_delta_lambda"] < 3.0, res.metrics["rms_delta_lambda"]
     assert exp.controller.params.within_bounds()
+
+
+def test_ur5_contact_friction_and_relative_gain_halve_the_force_error():
+    """The default since the contact-friction term μ̂ and the relative inertial gain (docs/extensions.md,
+    "The corners of the UR5"), on the UR5's first 12 s: its force error is at most 0.65x the previous default's
+    (P on all of Δτ, no μ̂, uniform gain, γ_inertial = 5, γ_coulomb = 40; measured 0.372 against 0.750 N, 0.50x)
+    and at most 1.1x the paper's (measured 0.372 against 0.392 N, 0.95x; over the whole 32 s 0.302 against
+    0.310 N), at a position error at least 5x smaller than the paper's (measured 12x joint, 14x Cartesian)."""
+    base = ["timing.t_end=12"]
+    adaptive = ["controller.type=hybrid_observer_adaptive"]
+    previous = ["controller.adaptation.force_component=removed", "controller.adaptation.gamma_contact=0",
+                "controller.adaptation.inertial_gain=uniform", "controller.adaptation.gamma_inertial=5",
+                "controller.adaptation.gamma_coulomb=40"]
+    _, paper = _short("ur5-table-testbed", base)
+    exp, new = _short("ur5-table-testbed", base + adaptive)
+    _, prev = _short("ur5-table-testbed", base + adaptive + previous)
+    mp, mn, mo = paper.metrics, new.metrics, prev.metrics
+    assert mn["rms_delta_lambda"] < 0.65 * mo["rms_delta_lambda"], (mn["rms_delta_lambda"], mo["rms_delta_lambda"])
+    assert mn["rms_delta_lambda"] < 1.1 * mp["rms_delta_lambda"], (mn["rms_delta_lambda"], mp["rms_delta_lambda"])
+    assert mn["rms_q_tilde"] < mp["rms_q_tilde"] / 5.0
+    assert mn["rms_cartesian_error"] < mp["rms_cartesian_error"] / 5.0
+    assert 0.0 < exp.controller.mu_hat <= exp.controller.params.gains.contact_max  # μ̂ moved, inside its box
+    assert exp.controller.params.within_bounds()
+
+
+def test_relative_inertial_gain_scales_each_body_by_its_size():
+    """inertial_gain: relative multiplies body i's Γ_i by λ_max(J₀,i)/max_j λ_max(J₀,j), computed here from the
+    model's own inertias; uniform leaves every body at γ(PᵀP)⁻¹. A bad value is refused."""
+    from forcectl.control.adaptive import _pseudo_inertia_map
+    from forcectl.errors import ModelError
+
+    robot = build(load_scenario("ur5-table-testbed", ["controller.type=hybrid_observer_adaptive"])).controller.inner.robot
+    m = robot.model
+    lam_max = np.array([np.linalg.eigvalsh(pseudo_inertia(m.inertias[i].toDynamicParameters()))[-1]
+                        for i in range(1, m.njoints)])
+    P = _pseudo_inertia_map()
+    base = 3.0 * np.linalg.inv(P.T @ P)
+    rel = ParameterModel(robot.copy(), AdaptationGains(gamma_inertial=3.0, inertial_gain="relative"))
+    uni = ParameterModel(robot.copy(), AdaptationGains(gamma_inertial=3.0, inertial_gain="uniform"))
+    for i in range(robot.n):
+        assert np.allclose(uni._G_inertial[i], base, rtol=1e-12, atol=0)
+        assert np.allclose(rel._G_inertial[i], base * lam_max[i] / lam_max.max(), rtol=1e-12, atol=0)
+    assert lam_max.min() / lam_max.max() < 0.1  # the UR5's wrist links are far lighter than its upper arm
+    with pytest.raises(ModelError, match="inertial_gain"):
+        ParameterModel(robot.copy(), AdaptationGains(inertial_gain="per-body"))
+
+
+def test_contact_friction_column_cancels_the_surfaces_friction(rng):
+    """μ λ J_xᵀt̂ (ParameterModel.contact_column) is the joint torque that cancels the compliant table's own
+    Coulomb friction J_xᵀf_t (the plant's contact_force, F_s − Gᵀλ) when the sliding velocity is J_x q̇_r, μ̂ is
+    the table's μ and v_ε its regularisation: at random velocities on ur5-table-testbed, to round-off."""
+    exp = build(load_scenario("ur5-table-testbed", ["controller.type=hybrid_observer_adaptive"]))
+    plant, pm, robot = exp.plant, exp.controller.params, exp.controller.inner.robot
+    surface = exp.controller.inner.constraint.surface
+    q = plant.q.copy()
+    x = robot.contact_point(q) - np.array([0.0, 0.0, 2e-6])  # 2 µm into the table: λ ≈ 20 N
+    Jx = robot.contact_jacobian(q)
+    mu = plant.mu
+    assert mu > 0 and pm.gains.contact_velocity == pytest.approx(np.sqrt(plant.v_eps2), rel=1e-12)
+    for scale in (1e-4, 1e-2, 0.5):  # sliding slower than, near and far above v_ε
+        v = rng.normal(size=robot.n) * scale
+        lam, _, F = plant.contact_force(x, Jx @ v)
+        assert lam[0] > 1.0
+        f_t = F - surface.gradient(x).T @ lam  # the tangential part of the surface's force on the robot
+        col = pm.contact_column(q, v, surface, robot.frame_id, float(lam.sum()))
+        ref = Jx.T @ f_t
+        assert np.allclose(mu * col, -ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max())), (scale, mu * col, -ref)

@@ -369,11 +369,11 @@ class AdaptationSpec(_Strict):
     θ̂ ← Π(θ̂ − T Γ Yᵀ Q(q̇_o − q̇_r)): each γ is a gain of Γ; 0 freezes that group.
     """
 
-    gamma_inertial: float = Field(5.0, ge=0, allow_inf_nan=False,
-                                  description="γ of each body's ten inertial parameters (Γ_i = γ (PᵀP)⁻¹)")
+    gamma_inertial: float = Field(4.0, ge=0, allow_inf_nan=False,
+                                  description="γ of each body's ten inertial parameters (Γ_i = γ s_i (PᵀP)⁻¹)")
     gamma_armature: float = Field(0.5, ge=0, allow_inf_nan=False, description="Γ of the armature (kg·m²)")
     gamma_viscous: float = Field(20.0, ge=0, allow_inf_nan=False, description="Γ of viscous friction (N·m·s/rad)")
-    gamma_coulomb: float = Field(40.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
+    gamma_coulomb: float = Field(100.0, ge=0, allow_inf_nan=False, description="Γ of Coulomb friction (N·m)")
     coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
                                     description="v_c (rad/s) of the Coulomb column tanh(q̇_r / v_c)")
     inertial_bounds: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
@@ -388,13 +388,22 @@ class AdaptationSpec(_Strict):
     coulomb_on: Literal["reference", "desired"] = Field(
         "reference", description="velocity of the Coulomb column tanh(·/v_c): q̇_r (default) or q̇_d (feed-forward)")
     force_component: Literal["removed", "friction_removed", "inertial_removed", "kept"] = Field(
-        "removed", description="in contact, the part of the learnt correction Y(θ̂ − θ₀) that would change λ: removed "
-                               "(default), removed from its friction part only, removed from its rigid-body part only "
-                               "(the friction applied in full), or kept")
+        "inertial_removed", description="in contact, the part of the learnt correction Y(θ̂ − θ₀) that would change "
+                                        "λ: removed, removed from its friction part only, removed from its rigid-body "
+                                        "part only (the default: the friction applied in full), or kept")
     dead_zone: float | None = Field(
         None, ge=0, allow_inf_nan=False,
         description="δ (rad/s): no adaptation while ‖Q(q̇_o − q̇_r)‖ ≤ δ; null = k_d‖ρ/2‖ of the encoder steps ρ "
                     "(sensors.encoder.resolution; 0 with ideal encoders); 0 = none")
+    inertial_gain: Literal["relative", "uniform"] = Field(
+        "relative", description="s_i of Γ_i: relative = λ_max(J₀,i)/max_j λ_max(J₀,j) (each body's gain in proportion "
+                                "to its nominal size), uniform = 1")
+    gamma_contact: float = Field(0.2, ge=0, allow_inf_nan=False,
+                                 description="Γ of the contact-friction coefficient μ̂ (column λ_d J_xᵀ t̂; 0 = no "
+                                             "contact-friction term)")
+    contact_velocity: float = Field(1e-3, gt=0, allow_inf_nan=False,
+                                    description="v_ε (m/s) of t̂ = v_t / sqrt(|v_t|² + v_ε²)")
+    contact_max: float = Field(1.0, ge=0, allow_inf_nan=False, description="upper bound of μ̂")
 
     @field_validator("inertial_bounds")
     @classmethod

@@ -61,8 +61,8 @@ J_φH⁻¹Δτ (λ = (J_φH⁻¹J_φᵀ)⁻¹(J_φH⁻¹(…) + …) of the cons
 from Qŝ, the motion along the surface, only: nothing checks what its λ-component does, and
 it is where the estimate is worst — the joint Coulomb levels absorb the wall's friction, which
 scales with λ and switches with the tangential velocity, so their λ-component is a force
-disturbance switching at every reversal, faster than the force integral follows. So by default
-(``force_component: removed``) the applied correction is
+disturbance switching at every reversal, faster than the force integral follows. So with
+``force_component: removed`` the applied correction is
 
     P Δτ,   P = I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹
 
@@ -76,9 +76,16 @@ What this costs on a robot whose joint friction acts strongly on λ (the UR5 on 
 plant's friction has a λ-component too, and P keeps the compensation's out of τ. So when the
 compensated joints reverse cleanly at a corner, that friction's λ-component switches faster than
 the force integral follows (docs/extensions.md, "The corners of the UR5").
-``force_component: inertial_removed`` projects the rigid-body part only and applies the friction
-in full, which is right when the friction estimate is right. It is not the default because the
-learnt levels of the joints that act on λ are poor (they are identified from the tangential motion).
+``force_component: inertial_removed`` (the default) projects the rigid-body part only and
+applies the joint friction in full, which is right when the friction estimate is right. Two more
+defaults make it right enough: a contact-friction coefficient μ̂ (``gamma_contact``, column
+λ_d J_xᵀt̂, its torque projected with P), so that the surface's friction does not land in the
+joints' Coulomb levels and give them a wrong λ-component; and inertial gains relative to each
+body's size (``inertial_gain: relative``), so that the light wrist links are not adapted many
+times faster than the upper arm (an adapted wrist link made a stuck wrist joint slide against its
+friction). Measured: the UR5's force error 0.302 N against the paper's 0.310 N, the A465's 0.668
+against 0.693 N, with 12–17× smaller position errors (docs/extensions.md, "Closing the gap on the
+UR5"; the margins are thin).
 
 Excitation
 ----------
@@ -154,8 +161,14 @@ class AdaptationGains:
     Parameters
     ----------
     gamma_inertial
-        γ of Γ_i = γ (PᵀP)⁻¹ for each body's ten inertial parameters (units of J per N·m·s·…;
-        0 freezes the inertial parameters).
+        γ of Γ_i = γ s_i (PᵀP)⁻¹ for each body's ten inertial parameters (units of J per N·m·s·…;
+        0 freezes the inertial parameters); s_i is set by ``inertial_gain``.
+    inertial_gain
+        ``"relative"`` (default): s_i = λ_max(J₀,i) / max_j λ_max(J₀,j), each body's gain in proportion
+        to the size of its nominal pseudo-inertia, so that a light body (a wrist link) is not adapted
+        many times faster, relative to its own size, than the heaviest one; ``"uniform"``: s_i = 1
+        (the gain before this option existed). Either way Γ_i is a positive multiple of (PᵀP)⁻¹, so
+        the eigenvalue clip stays the projection in the Γ⁻¹-weighted norm.
     gamma_armature, gamma_viscous, gamma_coulomb
         Diagonal Γ entries of the armature (kg·m²), viscous (N·m·s/rad) and Coulomb (N·m)
         coefficients (0 freezes them).
@@ -188,24 +201,36 @@ class AdaptationGains:
         measured on ``a465-testbed``: RMS q̃ 2.1e-3 rad with q̇_d against 5.7e-4 with q̇_r.
     force_component
         What of the correction Δτ = Y(θ̂ − θ₀) — the torque the learnt model adds to the paper's —
-        is applied in contact: ``"removed"`` (default) its component that would change λ is
+        is applied in contact: ``"removed"``: its component that would change λ is
         removed, Δτ ← (I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹)Δτ, which leaves the motion along the
         surface unchanged (module docstring, "The correction in contact"); ``"friction_removed"``
         only the friction part of Δτ is so projected; ``"inertial_removed"`` only the rigid-body
         part (inertial parameters and armature), the friction part (D̂ − D₀)q̇_r + F̂_c tanh(q̇_r/v_c)
-        applied in full, λ-component included (docs/extensions.md, "The corners of the UR5");
-        ``"kept"`` all of Δτ is applied.
+        applied in full, λ-component included (the default; docs/extensions.md, "The corners of the UR5");
+        ``"kept"`` all of Δτ is applied. The contact-friction term (``gamma_contact``) is projected in
+        every mode but ``"kept"``.
     dead_zone
         δ (rad/s) of the continuous dead zone on the adaptation signal: Qŝ ← Qŝ·max(‖Qŝ‖ − δ, 0)/‖Qŝ‖,
         so θ̂ stops moving while ‖Qŝ‖ ≤ δ (0: none). :func:`adaptation_gains` resolves the
         scenario's ``dead_zone: null`` to the bound of the velocity-estimate error that the
         encoder quantisation alone produces, δ = k_d‖ρ/2‖ (:func:`quantisation_dead_zone`).
+    gamma_contact
+        Γ of the contact-friction coefficient μ̂ (0: no contact-friction term). In contact the law adds
+        μ̂ λ_d J_xᵀ t̂, t̂ = v_t / √(‖v_t‖² + v_ε²) with v_t the tangential part of J_x q̇_r (the
+        column of the surface's Coulomb friction −μλ v_t/‖v_t‖ on the robot, with λ_d for λ), with its
+        λ-component removed by P, and adapts μ̂ by the same law as θ̂. Without it the joints'
+        Coulomb levels absorb the surface's friction (a joint term that cannot scale with λ nor
+        follow the sliding direction) and their λ-component is wrong (docs/extensions.md).
+    contact_velocity
+        v_ε (m/s) of t̂.
+    contact_max
+        Upper bound of μ̂ (the box [0, contact_max]).
     """
 
-    gamma_inertial: float = 5.0
+    gamma_inertial: float = 4.0
     gamma_armature: float = 0.5
     gamma_viscous: float = 20.0
-    gamma_coulomb: float = 40.0
+    gamma_coulomb: float = 100.0
     coulomb_velocity: float = 0.05
     inertial_bounds: tuple[float, float] = (0.5, 2.0)
     armature_max: float | np.ndarray = 5.0
@@ -214,12 +239,17 @@ class AdaptationGains:
     subspace: str = "tangential"
     in_free_motion: bool = False
     coulomb_on: str = "reference"
-    force_component: str = "removed"
+    force_component: str = "inertial_removed"
     dead_zone: float = 0.0
+    inertial_gain: str = "relative"
+    gamma_contact: float = 0.2
+    contact_velocity: float = 1e-3
+    contact_max: float = 1.0
 
     @property
     def enabled(self) -> bool:
-        return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb))
+        return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb,
+                                   self.gamma_contact))
 
 
 def quantisation_dead_zone(k_d: float, resolution: Any, n: int) -> float:
@@ -248,7 +278,9 @@ def adaptation_gains(spec: Any, default_dead_zone: float = 0.0) -> AdaptationGai
                            coulomb_velocity=spec.coulomb_velocity, inertial_bounds=tuple(spec.inertial_bounds),
                            armature_max=spec.armature_max, viscous_max=spec.viscous_max,
                            coulomb_max=spec.coulomb_max, subspace=spec.subspace, in_free_motion=spec.in_free_motion,
-                           coulomb_on=spec.coulomb_on, force_component=spec.force_component)
+                           coulomb_on=spec.coulomb_on, force_component=spec.force_component,
+                           inertial_gain=spec.inertial_gain, gamma_contact=spec.gamma_contact,
+                           contact_velocity=spec.contact_velocity, contact_max=spec.contact_max)
 
 
 class ParameterModel:
@@ -277,16 +309,23 @@ class ParameterModel:
                                  np.zeros(n))
         self.theta = self.theta0.copy()
         # Γ: block (PᵀP)⁻¹ for the inertial part, diagonal for the joint part
-        P = _pseudo_inertia_map()
-        G_i = gains.gamma_inertial * np.linalg.inv(P.T @ P)
-        self._G_inertial = np.broadcast_to(G_i, (n, N_INERTIAL, N_INERTIAL)).copy()
-        self._G_joint = np.array([gains.gamma_armature, gains.gamma_viscous, gains.gamma_coulomb])
         J0 = pseudo_inertia(inertial)
         ev = np.linalg.eigvalsh(J0)
         if np.any(ev <= 0):
             bad = int(np.argmax(ev[:, 0] <= 0))
             raise ModelError(f"body {m.names[bad + 1]!r} of the controller's model is not physically consistent "
                              f"(pseudo-inertia eigenvalue {ev[bad, 0]:.3g} <= 0)")
+        if gains.inertial_gain == "relative":
+            #: s_i = λ_max(J₀,i) / max_j λ_max(J₀,j): each body's inertial gain relative to its nominal size
+            self.body_scale = ev[:, -1] / ev[:, -1].max()
+        elif gains.inertial_gain == "uniform":
+            self.body_scale = np.ones(n)
+        else:
+            raise ModelError(f"inertial_gain must be relative or uniform, got {gains.inertial_gain!r}")
+        P = _pseudo_inertia_map()
+        G_i = gains.gamma_inertial * np.linalg.inv(P.T @ P)
+        self._G_inertial = self.body_scale[:, None, None] * G_i
+        self._G_joint = np.array([gains.gamma_armature, gains.gamma_viscous, gains.gamma_coulomb])
         lo, hi = gains.inertial_bounds
         if not (0 < lo < 1 < hi):
             raise ModelError(f"inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got {gains.inertial_bounds}")
@@ -308,6 +347,12 @@ class ParameterModel:
         if gains.force_component not in ("removed", "friction_removed", "inertial_removed", "kept"):
             raise ModelError(f"force_component must be removed, friction_removed, inertial_removed or kept, "
                              f"got {gains.force_component!r}")
+        for name in ("gamma_contact", "contact_max"):
+            v = getattr(gains, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ModelError(f"{name} must be >= 0, got {v}")
+        if not (np.isfinite(gains.contact_velocity) and gains.contact_velocity > 0):
+            raise ModelError(f"contact_velocity must be > 0, got {gains.contact_velocity}")
 
     # ------------------------------------------------------------------ layout
     def _pack(self, inertial: np.ndarray, armature: np.ndarray, viscous: np.ndarray, coulomb: np.ndarray) -> np.ndarray:
@@ -354,10 +399,26 @@ class ParameterModel:
         qc = qdot_r if qdot_c is None else qdot_c
         return p["viscous"] * qdot_r + p["coulomb"] * np.tanh(qc / self.v_c)
 
+    def contact_column(self, q: np.ndarray, qdot_r: np.ndarray, surface: Any, frame_id: int,
+                       normal_force: float) -> np.ndarray:
+        """The joint-torque column of μ̂: λ J_xᵀ t̂, t̂ = v_t / √(‖v_t‖² + v_ε²), v_t = (I − Gᵀ(GGᵀ)⁻¹G) J_x q̇_r.
+
+        μ̂ times it cancels the surface's Coulomb friction J_xᵀf_t, f_t = −μλ v_t/‖v_t‖, when μ̂ = μ and
+        the sliding follows q̇_r (the regularisation v_ε keeps it continuous at a stop)."""
+        m, d = self._model, self._data
+        Jx = pin.computeFrameJacobian(m, d, q, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        x = pin.updateFramePlacement(m, d, frame_id).translation
+        G = np.atleast_2d(surface.gradient(x))
+        v = Jx @ qdot_r
+        vt = v - G.T @ np.linalg.solve(G @ G.T, G @ v)
+        t_hat = vt / np.sqrt(vt.dot(vt) + self.gains.contact_velocity ** 2)
+        return normal_force * (Jx.T @ t_hat)
+
     # ------------------------------------------------------------------ update
     def step(self, Y: np.ndarray, s_hat: np.ndarray, T: float) -> bool:
         """θ ← Π(θ − TΓYᵀŝ); returns True when θ changed (then call :meth:`write`)."""
-        if not self.gains.enabled:
+        g = self.gains
+        if not any(v > 0 for v in (g.gamma_inertial, g.gamma_armature, g.gamma_viscous, g.gamma_coulomb)):
             return False
         grad = Y.T @ s_hat  # Yᵀŝ
         n = self.n
@@ -438,13 +499,15 @@ class AdaptiveHybridObserverController(ControllerWrapper):
     """
 
     name = "hybrid_observer_adaptive"
-    _own = ("params", "_D0", "tau")
+    _own = ("params", "_D0", "tau", "mu_hat")
 
     def __init__(self, inner: HybridObserverController, gains: AdaptationGains) -> None:
         super().__init__(inner)
         self.params = ParameterModel(inner.robot, gains)
         self._D0 = np.array(inner.robot.damping, dtype=float)
         self.tau = np.zeros(inner.n)
+        #: the contact-friction coefficient μ̂ (``gamma_contact``); 0 until adapted
+        self.mu_hat = 0.0
 
     @property
     def theta(self) -> np.ndarray:
@@ -476,7 +539,15 @@ class AdaptiveHybridObserverController(ControllerWrapper):
                 friction = friction - (dtau - p.force_free(q_measured, J, dtau))
             else:
                 friction = p.force_free(q_measured, J, friction)
-        if np.any(friction):  # exactly the paper's τ while θ̂ = θ₀ (then Δτ = 0)
+        y_mu = None
+        if inner.m > 0 and (g.gamma_contact > 0 or self.mu_hat != 0.0):
+            y_mu = p.contact_column(q_measured, qdot_r, inner.constraint.surface, inner.robot.frame_id,
+                                    float(np.sum(inner.lambda_d)))
+            c_mu = self.mu_hat * y_mu
+            if g.force_component != "kept" and self.mu_hat != 0.0:
+                c_mu = p.force_free(q_measured, inner.J_phi, c_mu)
+            friction = friction + c_mu
+        if np.any(friction):  # exactly the paper's τ while θ̂ = θ₀ and μ̂ = 0 (then Δτ = 0)
             tau = tau + friction
         self.tau = tau
         if adapting:
@@ -486,6 +557,9 @@ class AdaptiveHybridObserverController(ControllerWrapper):
                 s_hat = s_hat - J.T @ np.linalg.solve(J @ J.T, J @ s_hat)  # Q ŝ
             if g.dead_zone > 0:  # no adaptation on what the encoder quantisation alone can explain
                 s_hat = dead_zone(s_hat, g.dead_zone)
+            if y_mu is not None and g.gamma_contact > 0:  # μ̂ ← Π(μ̂ − T γ_μ (λ J_xᵀt̂)ᵀ D_δ(Qŝ))
+                self.mu_hat = float(np.clip(self.mu_hat - self.T * g.gamma_contact * y_mu.dot(s_hat), 0.0,
+                                            g.contact_max))
             if p.step(Y, s_hat, self.T):
                 p.write()
                 inner.model_changed()
