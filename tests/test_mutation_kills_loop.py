@@ -486,3 +486,488 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     assert make(comp) is None
     fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
     assert make(fs) is None
+
+
+# ------------------------------------------------------------------ interruption, optional parts (session 3)
+class _Sink:
+    """A streamed log's sink that keeps every chunk it is handed."""
+
+    def __init__(self):
+        self.chunks = []
+
+    def append(self, t, signals, meta):
+        self.chunks.append(t.copy())
+
+    def finish(self, meta, events, shapes):
+        from forcectl.results import Result
+
+        return Result(t=np.zeros(0), signals={}, meta=meta, events=events)
+
+
+def test_an_interrupted_run_keeps_its_rows_and_names_the_signal():
+    """Ctrl-C without forcectl's handlers (KeyboardInterrupt), a second signal (Interrupted) and a
+    signal received before the first sample: the rows computed so far, status and time, the signal."""
+    from forcectl import interrupt
+    from forcectl.errors import Interrupted
+
+    class Stops(ScriptController):
+        def __init__(self, exc):
+            super().__init__()
+            self.exc = exc
+
+        def update(self, t, q, f):
+            if len(self.calls) == 3:  # the update of sample 3 is interrupted
+                raise self.exc
+            return super().update(t, q, f)
+
+    for exc, signum, name in ((KeyboardInterrupt(), 2, "SIGINT"), (Interrupted(15), 15, "SIGTERM")):
+        with pytest.raises(Interrupted) as ei:
+            simulate(controller=Stops(exc), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.5,
+                     t_end=0.6, meta={"name": "i"})
+        r = ei.value.result
+        t2 = 0.5 + 2 * T  # the last sample logged
+        assert ei.value.signum == signum and len(r.t) == 3 and np.allclose(r["q"][:, 0], [0.0, 0.1, 0.2])
+        assert r.meta["status"] == "interrupted" and r.meta["t_end"] == pytest.approx(t2, abs=1e-15)
+        assert r.meta["interrupted"] == {"time": pytest.approx(t2, abs=1e-15), "signal": name}
+        assert r.meta["name"] == "i" and "divergence" not in r.meta
+        assert [e["kind"] for e in r.events] == ["contact"]
+    # a signal already received: stopped before sample 0, nothing logged, nothing streamed
+    sink, plant = _Sink(), ScriptPlant()
+    interrupt.received = 15
+    try:
+        with pytest.raises(Interrupted) as ei:
+            simulate(controller=ScriptController(), plant=plant, reference=ScriptReference(), t_start=0.5,
+                     t_end=0.6, sink=sink)
+    finally:
+        interrupt.reset()
+    md = ei.value.result.meta
+    assert sink.chunks == [] and plant.steps == []
+    assert md["status"] == "interrupted" and md["t_end"] == 0.5 and md["interrupted"] == {"time": 0.5, "signal": "SIGTERM"}
+    with pytest.raises(Interrupted) as ei:
+        interrupt.received = 2
+        try:
+            simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.5,
+                     t_end=0.6)
+        finally:
+            interrupt.reset()
+    assert len(ei.value.result.t) == 0 and ei.value.result["q"].shape == (0, 1)
+
+
+def test_optional_parts_absent_sensors_without_actuators_plant_without_events_controller_without_q_hat():
+    class Measures:  # a sensor model without an actuator model
+        def measure(self, t, meas, truth):
+            return Measurement(q=meas.q + 1.0, force=meas.force)
+
+    class NoEvents(ScriptPlant):
+        def __init__(self):
+            super().__init__()
+            del self.events
+
+    class NoHat(ScriptController):
+        def __init__(self):
+            super().__init__()
+            del self.q_hat
+
+        def update(self, t, q, f):
+            tau = super().update(t, q, f)
+            del self.q_hat
+            return tau
+
+    res = simulate(controller=NoHat(), plant=NoEvents(), reference=ScriptReference(), t_start=0.0, t_end=0.03,
+                   sensors=Measures())
+    k = np.arange(4)
+    assert res.events == [] and res.meta["status"] == "ok"
+    assert np.allclose(res["q_meas"][:, 0], k / 10 + 1.5) and np.allclose(res["qhat"][:, 0], k / 10 + 1.5)  # q_meas
+    assert np.allclose(res["tau"][:, 0], 100 * (k / 10 + 1.5) + 5.25 + k)  # no actuator model: τ as commanded
+
+
+def test_screen_uses_the_plants_own_drift_and_a_zero_bound_raises_no_warning():
+    """A drift the plant defines (0.02 m) beyond max_drift while |φ| is small: the run stops at sample 0
+    (the screen must test the plant's drift, not |φ|); a bound of 0 makes the screen divide by zero silently."""
+    import warnings
+
+    plant = ScriptPlant(extra={"drift": 0.02})
+    with pytest.raises(DivergenceError) as ei:
+        simulate(controller=ScriptController(), plant=plant, reference=ScriptReference(), t_start=0.0, t_end=0.1)
+    assert (ei.value.quantity, ei.value.value, ei.value.time) == ("constraint drift |phi|", 0.02, 0.0)
+    assert plant.steps == []
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="divide by zero")  # 1/0 = inf is the screen's bound
+        warnings.filterwarnings("ignore", message="invalid value")  # 0·inf = NaN at sample 0: _check decides
+        with pytest.raises(DivergenceError) as ei:  # z = 0 at sample 0 (inside the bound 0), 1e-3 at sample 1
+            simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
+                     t_end=0.1, limits=Limits(max_observation_error=0.0))
+    assert (ei.value.quantity, ei.value.time) == ("observation error |z|", 0.01)
+    assert ei.value.value == pytest.approx(1e-3, abs=1e-15)
+
+
+def test_progress_bar_delay_and_rate_limit_at_their_bounds_on_a_clock_of_the_test(monkeypatch):
+    """On a clock the test sets: shown exactly ``after`` s after the start (not before), again exactly
+    0.1 s after the last write (not before), and the first write needs no earlier one."""
+    from types import SimpleNamespace
+
+    import forcectl.loop as loop_mod
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    now = [0.0]
+    monkeypatch.setattr(loop_mod, "_time", SimpleNamespace(perf_counter=lambda: now[0]))
+    s = Tty()
+    p = Progress(4.0, stream=s, after=0.5)
+    assert p.shown is False and p._last == 0.0
+    now[0] = 0.25
+    p(1.0)
+    assert s.getvalue() == ""  # 0.25 s < after
+    now[0] = 0.5
+    p(1.0)
+    assert s.getvalue() == "\r  simulating [" + "#" * 7 + " " * 23 + "]  25.0%    0.5 s" and p.shown is True
+    now[0] = 0.5 + 0.0625  # 1/16 s after the last write: too soon
+    p(2.0)
+    assert "50.0%" not in s.getvalue()
+    now[0] = 0.625
+    p(2.0)  # 0.125 s after it
+    assert s.getvalue().endswith("]  50.0%    0.6 s")
+    now[0] = -5.0
+    q = Progress(4.0, stream=Tty(), after=0.0)  # _last starts at 0.0 on this clock
+    now[0] = 0.1
+    q(4.0)  # now − _last = 0.1 exactly: not too soon
+    assert q.stream.getvalue() == "\r  simulating [" + "#" * 30 + "] 100.0%    5.1 s"
+
+
+def test_a_run_ending_between_samples_keeps_its_t_end():
+    """t_end = 0.035 s with T = 0.01 s: samples 0 … 0.03 s; a finished run's t_end is the one asked."""
+    res = simulate(controller=ScriptController(), plant=ScriptPlant(), reference=ScriptReference(), t_start=0.0,
+                   t_end=0.035)
+    assert len(res.t) == 4 and res.t[-1] == pytest.approx(0.03, abs=1e-15)
+    assert res.meta["t_end"] == 0.035 and res.meta["status"] == "ok"
+
+# ------------------------------------------------------------------ the compiled loop (loop._Fast, session 3)
+# Each run is the sample loop's (FORCECTL_FAST_LOOP=0) or the compiled blocks'; the two must agree on every
+# logged column, the events, the metadata and the objects after the run. The force reference is made to
+# cross zero (λ_d a fast sine around 0 or 2 N), so that the rigid plant's λ changes sign inside the
+# compiled blocks (the lambda_negative / lambda_positive events the block rebuilds).
+_NOISY = ("sensors={seed: 3, encoder: {resolution: [1.571e-5, 0.0, 2e-5], noise: 1e-5}, "
+          "force: {noise: 0.3, resolution: 0.0, bias: [0.5, -0.2, 0.1]}}")
+_QUIET = "sensors={seed: 5, encoder: {resolution: 1.571e-5}, force: {resolution: 0.025}}"  # no noise
+_FAST_SINE = "reference.force={type: sine, mean: 0.0, amplitude: 20.0, period: 0.04}"
+_SLOW_SINE = "reference.force={type: sine, mean: 2.0, amplitude: 20.0, period: 0.3}"
+
+
+def _compiled():
+    from forcectl import compiled
+
+    if not compiled.available():
+        pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")
+    return compiled
+
+
+def _experiment(overrides):
+    from forcectl.experiment import build
+    from forcectl.scenario import load_scenario
+
+    return build(load_scenario("a465-paper", ["timing.t_end=15.6", *overrides]))
+
+
+def _simulate(e, fast, monkeypatch, kernel=None, **kw):
+    """Run ``e`` on the compiled blocks (``fast``) or the sample loop; ``kernel`` wraps the compiled kernel."""
+    compiled = _compiled()
+    real = compiled.loop_samples
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
+    if kernel is not None:
+        monkeypatch.setattr(compiled, "loop_samples", kernel(real))
+    try:
+        return e.simulate(**kw), None
+    except DivergenceError as exc:
+        return exc.result, exc
+    finally:
+        monkeypatch.setattr(compiled, "loop_samples", real)
+
+
+def _calls(log):
+    """A kernel wrapper that records (first sample, count asked, samples done, failed) of every call."""
+    def wrap(real):
+        def kernel(*a):
+            done, failed = real(*a)
+            log.append((a[0], a[1], done, failed))
+            return done, failed
+        return kernel
+    return wrap
+
+
+def _same_run(a, b):
+    assert np.array_equal(a.t, b.t) and set(a.signals) == set(b.signals)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    assert a.events == b.events and a.meta == b.meta
+
+
+def _same_state(e1, e2):
+    """The controller, the plant and the sensors as the sample loop leaves them (and their next noise draws)."""
+    c1, c2, p1, p2 = e1.controller, e2.controller, e1.plant, e2.plant
+    for name in ("q_hat", "z", "qdot_hat", "qdot_o", "qdot_r", "qddot_r_hat", "tau", "delta_F", "delta_lambda",
+                 "lambda_d", "J_phi", "_qhat", "_vo", "_dF"):
+        a, b = getattr(c1, name), getattr(c2, name)
+        assert np.shape(a) == np.shape(b) and np.array_equal(a, b), name
+    assert p1.t == p2.t and p1._separating == p2._separating
+    for name in ("q", "qdot", "lam", "tau", "_x", "_phi", "_grad"):
+        assert np.array_equal(getattr(p1, name), getattr(p2, name)), name
+    t1, t2 = p1.truth(), p2.truth()
+    assert t1.t == t2.t
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(t1, name), getattr(t2, name)), name
+    assert [(e.t, e.kind, e.detail) for e in p1.events] == [(e.t, e.kind, e.detail) for e in p2.events]
+    s1, s2 = e1.sensors, e2.sensors
+    if s1 is not None:
+        assert np.array_equal(s1.force.last_force, s2.force.last_force)
+        assert np.array_equal(s1.force.last_tangential, s2.force.last_tangential)
+        for a, b in ((s1.force, s2.force), (s1.encoder, s2.encoder)):
+            assert np.array_equal(a._draws.take(3), b._draws.take(3))
+
+
+def _sign_events(res):
+    """The λ sign events the log implies: at each sample whose λ has the other sign than the last event's."""
+    out, negative = [], False
+    for t, lam in zip(res.t, res["lambda"][:, 0]):
+        if (lam < 0.0) != negative:
+            negative = lam < 0.0
+            out.append((float(t), "lambda_negative" if negative else "lambda_positive"))
+    return out
+
+
+def test_lambda_sign_changes_inside_compiled_blocks_are_the_plants_events(monkeypatch):
+    """λ_d = 20 sin(2πt/0.04) N with noisy sensors: 31 sign changes in 86 samples. The compiled blocks
+    record them (each at the sample whose logged λ has the new sign) and hand back when their buffer of
+    16 events is full, so the first block ends at the sample of its 16th event; the noise draws it
+    did not use are given back."""
+    calls = []
+    e1, e2 = _experiment([_FAST_SINE, _NOISY]), _experiment([_FAST_SINE, _NOISY])
+    a, _ = _simulate(e1, True, monkeypatch, _calls(calls))
+    b, _ = _simulate(e2, False, monkeypatch)
+    _same_run(a, b)
+    _same_state(e1, e2)
+    want = _sign_events(a)
+    got = [(e["t"], e["kind"]) for e in a.events]
+    assert len(got) == len(want) == 31
+    assert all(k1 == k2 and t1 == pytest.approx(t2, abs=1e-9) for (t1, k1), (t2, k2) in zip(got, want))
+    k0, count, done, failed = calls[0]
+    assert (k0, count, failed) == (2, 64, False) and done < count
+    t_first, t_last = 15.0 + (k0 + 1) * 0.007, 15.0 + (k0 + done) * 0.007
+    inside = [t for t, _ in got if t_first - 1e-9 <= t <= t_last + 1e-9]
+    assert len(inside) == 16 and inside[-1] == pytest.approx(t_last, abs=1e-9)
+    assert sum(c[2] for c in calls) == 84 and calls[1][0] == k0 + done
+
+
+def test_compiled_blocks_handing_back_early_give_the_sample_loops_run(monkeypatch):
+    """The kernel asked for 1, then 2, 1, 3 samples (as when its event buffer fills), then a block whose
+    screen fails at its first sample although no bound is exceeded (the screen made 1e6 times tighter
+    for that call: _check finds nothing and the run goes on), then whole blocks; λ < 0 when the
+    first block starts. Every column, event and object as the sample loop's, and the progress reported
+    after each block is the time of its last sample."""
+    calls, seen_fast, seen_slow = [], [], []
+    plan = iter([1, 2, 1, 3, "tight", 1])
+
+    def wrap(real):
+        def kernel(*a):
+            a = list(a)
+            what = next(plan, None)
+            if what == "tight":
+                a[23] = a[23] * 1e6  # the screen's 1/bound
+            elif what is not None:
+                a[1] = what
+            done, failed = real(*a)
+            calls.append((a[0], a[1], done, failed))
+            return done, failed
+        return kernel
+
+    e1, e2 = _experiment([_SLOW_SINE, _NOISY]), _experiment([_SLOW_SINE, _NOISY])
+    a, _ = _simulate(e1, True, monkeypatch, wrap, progress=seen_fast.append)
+    b, _ = _simulate(e2, False, monkeypatch, progress=seen_slow.append)
+    assert a.t[1] < 15.008 and a["lambda"][1, 0] < 0.0  # separating when the first block starts (sample 2)
+    _same_run(a, b)
+    _same_state(e1, e2)
+    assert [c[1:] for c in calls[:6]] == [(1, 1, False), (2, 2, False), (1, 1, False), (3, 3, False),
+                                          (64, 0, True), (1, 1, False)]
+    assert calls[5][0] == calls[4][0] + 1  # the sample of the failed screen was finished by the sample loop
+    N = len(b.t)
+    assert N == 86 and seen_slow == pytest.approx([k * 0.007 for k in range(N)], abs=1e-12)
+    ends = [0, 1] + [c[0] + c[2] - 1 for c in calls if c[2]] + [calls[4][0]]
+    assert sorted(seen_fast) == pytest.approx(sorted(k * 0.007 for k in ends), abs=1e-12)
+    assert seen_fast[-1] == pytest.approx((N - 1) * 0.007, abs=1e-12)
+
+
+def test_a_noisy_run_diverging_inside_a_block_and_at_a_blocks_first_sample(monkeypatch):
+    """k_d = 2 (condition (44) violated) with noisy sensors stops inside a compiled block; a bound of
+    0.05 rad/s on q̇ stops the run at sample 2, the first sample of the first block (|q̇| = 0.070 rad/s
+    there, 0.035 at sample 1). The same stop, message and partial run both ways, the objects after it."""
+    from forcectl.loop import Limits as L
+
+    for ov, limits, when, quantity in (
+            (["timing.t_end=40.0", "controller.k_d=2.0", _NOISY], None, None, "velocity estimate |qdot_o|"),
+            ([_NOISY], L(max_velocity=0.05), 15.014, "velocity |qdot|")):
+        e1, e2 = _experiment(ov), _experiment(ov)
+        if limits is not None:
+            e1.limits = e2.limits = limits
+        calls = []
+        a, ea = _simulate(e1, True, monkeypatch, _calls(calls))
+        b, eb = _simulate(e2, False, monkeypatch)
+        assert ea is not None and (ea.time, ea.quantity, ea.value, ea.hint) == (eb.time, eb.quantity, eb.value, eb.hint)
+        assert ea.quantity == quantity and calls[-1][3] is True
+        # the divergence message checks the stop pose and the 9 reference poses
+        assert ea.hint.startswith("practical checks at 10 poses (the current one and the reference's)")
+        _same_run(a, b)
+        _same_state(e1, e2)
+        if when is not None:
+            assert ea.time == pytest.approx(when, abs=1e-12) and calls == [(2, 64, 0, True)]
+            assert ea.value == pytest.approx(0.0702, abs=1e-4) and len(a.t) == 3
+            assert np.abs(a["qdot"][1]).max() < 0.05 < np.abs(a["qdot"][2]).max()
+        else:
+            assert calls[-1][2] > 0 and a.meta["status"] == "diverged"
+
+
+class _Counted:
+    """A joint or force reference that counts its evaluations (and passes cartesian on)."""
+
+    def __init__(self, fn, offset=0.0):
+        self.fn, self.offset, self.count = fn, offset, 0
+
+    def __call__(self, t):
+        self.count += 1
+        out = self.fn(t)
+        return (out[0] + self.offset, *out[1:]) if isinstance(out, tuple) else out + self.offset
+
+    def cartesian(self, t):
+        return self.fn.cartesian(t) + self.offset
+
+
+def test_the_logs_reference_when_it_is_not_the_controllers(monkeypatch):
+    """The log's q_d, x_d, λ_d come from the reference bundle, the controller's from its own references:
+    a bundle without the attributes of PaperReference, and a PaperReference of other functions, both
+    offset from the controller's (q_d + 1e-3 rad, x_d + 1e-3 m, λ_d + 1.5 N), are logged as they are;
+    the other columns and the objects are the sample loop's. When the bundle holds the controller's own
+    references, the compiled blocks evaluate each once per sample."""
+    from forcectl.experiment import PaperReference
+
+    class Bundle:  # the ReferenceBundle protocol only
+        def __init__(self, jr, fr):
+            self.j, self.f = _Counted(jr, 1e-3), _Counted(fr, 1.5)
+
+        def joint(self, t):
+            return self.j(t)
+
+        def cartesian(self, t):
+            return self.j.cartesian(t)
+
+        def force(self, t):
+            return self.f(t)
+
+    runs = []
+    for kind, fast in (("bundle", True), ("bundle", False), ("paper", True)):
+        e = _experiment([_QUIET])
+        jr, fr = e.controller.joint_reference, e.controller.force_reference
+        e.reference = (Bundle(jr, fr) if kind == "bundle" else
+                       PaperReference(_Counted(jr, 1e-3), _Counted(fr, 1.5)))
+        res, err = _simulate(e, fast, monkeypatch)
+        assert err is None
+        qd = np.array([jr(t)[0] for t in res.t]) + 1e-3
+        xd = np.array([jr.cartesian(t) for t in res.t]) + 1e-3
+        ld = np.array([fr(t) for t in res.t]) + 1.5
+        assert np.allclose(res["qd"], qd, rtol=0, atol=1e-15) and np.allclose(res["xd"], xd, rtol=0, atol=1e-15)
+        assert np.allclose(res["lambda_d"], ld, rtol=0, atol=1e-13)
+        assert np.abs(res["lambda_d"] - res["lambda_meas"]).max() > 1.0  # not the controller's λ_d (≈ λ)
+        runs.append((e, res))
+    _same_run(runs[0][1], runs[1][1])
+    _same_state(runs[0][0], runs[1][0])
+    for name in ("q", "tau", "lambda", "qhat", "V"):  # the controller's run does not depend on the log's reference
+        assert np.array_equal(runs[2][1][name], runs[1][1][name], equal_nan=True)
+    # shared: one evaluation per sample in the compiled blocks, two (controller, log) in the sample loop
+    for fast in (True, False):
+        e = _experiment([_QUIET])
+        jr, fr = _Counted(e.controller.joint_reference), _Counted(e.controller.force_reference)
+        e.controller.joint_reference, e.controller.force_reference = jr, fr
+        e.reference = PaperReference(jr, fr)
+        res, _ = _simulate(e, fast, monkeypatch)
+        N = len(res.t)
+        assert (jr.count, fr.count) == ((N + 2, N + 2) if fast else (2 * N, 2 * N)), (fast, jr.count, fr.count)
+
+
+def test_which_runs_take_the_compiled_loop_one_condition_at_a_time(monkeypatch):
+    """Each condition of _Fast.make alone: the controller's compiled path off, its kernel arguments
+    missing, the plant's kernel arguments missing, an encoder of another class, a noise generator that
+    cannot draw in blocks (numpy's RandomState) for noisy encoders or force sensors — sample loop;
+    a noise-free force sensor with such a generator, and one without noise — compiled loop."""
+    from forcectl import loop as L
+    from forcectl.sensors import EncoderModel, _NoiseBlocks
+
+    _compiled()
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+    e = _experiment([_NOISY])
+
+    def make():
+        log = L._Log(4, e.plant.n, 1, e.plant.constraint.surface)
+        return L._Fast.make(e.controller, e.plant, e.sensors, e.reference, [], log, True)
+
+    assert make() is not None
+    for obj, name, value in ((e.controller, "compiled", False), (e.controller, "_ksp", None),
+                             (e.plant, "_kargs", None)):
+        keep = getattr(obj, name)
+        setattr(obj, name, value)
+        assert make() is None, name
+        setattr(obj, name, keep)
+    assert make() is not None
+    enc, frc = e.sensors.encoder, e.sensors.force
+
+    class Encoder(EncoderModel):
+        pass
+
+    other = Encoder.__new__(Encoder)
+    other.__dict__.update(enc.__dict__)
+    e.sensors.encoder = other
+    assert make() is None
+    e.sensors.encoder = enc
+    old = (enc._draws, frc._draws)
+    enc._draws = _NoiseBlocks(np.random.RandomState(1), enc.n)
+    assert enc._noisy and make() is None
+    enc._draws = old[0]
+    frc._draws = _NoiseBlocks(np.random.RandomState(1), 3)
+    assert frc.noise == 0.3 and make() is None
+    frc.noise = 0.0
+    assert make() is not None  # no noise: the generator is never asked
+    frc._draws = old[1]
+    assert make() is not None
+
+
+def test_a_streamed_compiled_run_to_its_end_and_a_run_with_a_switch(monkeypatch, tmp_path):
+    """Streamed in chunks of 50 rows (the last chunk of 36 rows has room for more than the run has
+    left): 286 rows, the sample loop's. A scheduled switch sends a run of the standard case to the
+    sample loop, which acts on it at its sample."""
+    from forcectl import loop as L
+    from forcectl.results import Result
+    from forcectl.stream import TimeSeriesWriter
+
+    monkeypatch.setattr(L, "CHUNK_ROWS", 50)
+    e1, e2 = _experiment(["timing.t_end=17.0", _QUIET]), _experiment(["timing.t_end=17.0", _QUIET])
+    calls = []
+    _simulate(e1, True, monkeypatch, _calls(calls), sink=TimeSeriesWriter(tmp_path / "ts.csv", 286))
+    b, _ = _simulate(e2, False, monkeypatch)
+    a = Result.from_csv(tmp_path / "ts.csv")
+    assert len(a.t) == len(b.t) == 286 and sum(c[2] for c in calls) == 284
+    for k in b.signals:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+    _same_state(e1, e2)
+    # a switch at 15.1 s: acted on once, before the update of sample 15 (t = 15.105 s), no compiled block
+    e = _experiment([_QUIET])
+    acted = []
+    sw = L.Switch(15.1, "mark", lambda: acted.append(e.plant.t), "a mark")
+    calls = []
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+    compiled = _compiled()
+    real = compiled.loop_samples
+    monkeypatch.setattr(compiled, "loop_samples", _calls(calls)(real))
+    res = L.simulate(controller=e.controller, plant=e.plant, reference=e.reference, t_start=15.0, t_end=15.2,
+                     sensors=e.sensors, switches=[sw])
+    monkeypatch.setattr(compiled, "loop_samples", real)
+    assert calls == [] and acted == [pytest.approx(15.105, abs=1e-9)]
+    assert [(ev["kind"], ev["detail"]) for ev in res.events] == [("mark", "a mark")]
+    assert res.events[0]["t"] == pytest.approx(15.105, abs=1e-12)
