@@ -60,7 +60,10 @@ class Server:
         sets, extra = SERVERS[name]
         self.name = name
         self.log = tmp / f"{name}-robot.csv"
-        self.err = open(tmp / f"{name}-serve.err", "w+")
+        # the server appends to its own description of the file (O_APPEND), the test reads it by name: a read
+        # here never moves the offset the server writes at (a shared "w+" file let a line land at offset 0)
+        self.err_path = tmp / f"{name}-serve.err"
+        self.err = open(self.err_path, "a")
         self.proc = subprocess.Popen(FORCECTL + ["serve", "a465-paper", "--port", "0", "--log", str(self.log)]
                                      + _sets(sets) + extra, stdout=subprocess.PIPE, stderr=self.err, text=True)
         self.port: int | None = None
@@ -74,9 +77,16 @@ class Server:
         return f"udp://127.0.0.1:{self.port}"
 
     def stderr(self) -> str:
-        self.err.flush()
-        self.err.seek(0)
-        return self.err.read()
+        return self.err_path.read_text()
+
+    def wait_for(self, text: str, timeout: float = 60.0) -> str:
+        """The server's stderr once it holds ``text``."""
+        end = time.monotonic() + timeout
+        while text not in (err := self.stderr()):
+            assert time.monotonic() < end, f"no {text!r} from the {self.name} server within {timeout} s: {err!r}"
+            assert self.proc.poll() is None, f"the {self.name} server ended: {err!r}"
+            time.sleep(0.02)
+        return err
 
     def session_summary(self, timeout: float = 20.0) -> str:
         """The server's stderr once it has printed the end-of-session line ("... injected: ..."): after the
@@ -89,14 +99,18 @@ class Server:
             assert time.monotonic() < end, f"no end-of-session line from the {self.name} server within {timeout} s: {err!r}"
             time.sleep(0.05)
 
-    def stop(self) -> None:
+    def terminate(self) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+
+    def stop(self) -> None:
+        self.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.err.close()
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +118,8 @@ def servers(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("servers")
     started = {name: Server(name, tmp) for name in SERVERS}
     yield started
+    for s in started.values():  # all at once: each takes a while to exit on a loaded machine
+        s.terminate()
     for s in started.values():
         s.stop()
 
@@ -364,10 +380,7 @@ def test_client_killed_mid_run_server_brakes(servers, tmp_path):
                                           "--out", str(tmp_path / "c")] + _sets(sets),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        end = time.monotonic() + 60
-        while "session with" not in srv.stderr() and time.monotonic() < end:
-            time.sleep(0.05)
-        time.sleep(0.5)
+        srv.wait_for("command 0 received")  # the robot's clock runs: the client is in its loop
     finally:
         client.kill()
         client.wait()
@@ -396,10 +409,7 @@ def test_ctrl_c_brakes_the_robot_first_then_writes_everything(servers, tmp_path)
                                           "--out", str(out)] + _sets(sets),
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        end = time.monotonic() + 60
-        while "session with" not in srv.stderr() and time.monotonic() < end:
-            time.sleep(0.05)
-        time.sleep(0.5)
+        srv.wait_for("command 0 received")  # the client is in its loop (it logged sample 0)
         client.send_signal(signal.SIGINT)
         _, err = client.communicate(timeout=60)
     finally:

@@ -207,7 +207,9 @@ def test_report_in_headless_chromium(run_dir, tmp_path):
             def at(k: int) -> tuple[np.ndarray, dict]:
                 page.evaluate(f"() => {{ const s = document.getElementById('slider'); s.value = {k};"
                               f" s.dispatchEvent(new Event('input')); }}")
-                page.wait_for_timeout(300)
+                # drawn: the viewer's render loop cleared its dirty flag for this frame, then one more frame
+                page.wait_for_function("() => !forcectlReport.viewer.needs_render", timeout=60_000)
+                page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
                 # the robot's screen region: its geometry's projected centres (three.js, from the viewer)
                 region = page.evaluate("""() => {
                     const v = forcectlReport.viewer, cam = v.camera, el = v.renderer.domElement;

@@ -99,6 +99,39 @@ def _wait_for(pattern_dir: Path, glob: str, proc: subprocess.Popen, timeout: flo
         time.sleep(0.05)
 
 
+def _proc_state(pid: int) -> tuple[str, int]:
+    """(state letter, process group) of ``pid`` from /proc (the command name may hold spaces)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return fields[0], int(fields[2])
+
+
+def _pause_writer(folder: Path, glob: str, proc: subprocess.Popen, timeout: float = 60.0) -> int | None:
+    """SIGSTOP the process of ``proc``'s group that holds the file matching ``glob`` open and wait until it
+    is stopped; its pid. None without /proc (the run then goes on: the test relies on its length)."""
+    if not os.path.isdir("/proc/self/fd"):
+        return None
+    end = time.monotonic() + timeout
+    while True:
+        files = {os.path.realpath(p) for p in folder.glob(glob)}
+        for pid in (int(d) for d in os.listdir("/proc") if d.isdigit()):
+            try:
+                if _proc_state(pid)[1] != proc.pid:
+                    continue
+                fds = os.listdir(f"/proc/{pid}/fd")
+                if any(os.readlink(f"/proc/{pid}/fd/{fd}") in files for fd in fds):
+                    os.kill(pid, signal.SIGSTOP)
+                    while _proc_state(pid)[0] not in "Tt":
+                        assert time.monotonic() < end, f"process {pid} did not stop"
+                        time.sleep(0.005)
+                    return pid
+            except (OSError, IndexError, ValueError):  # gone, or not ours to look at
+                continue
+        assert files, f"the run in {folder} ended before it could be paused"
+        assert time.monotonic() < end, f"no process of the group holds {sorted(files)} open"
+        time.sleep(0.02)
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_the_run_and_keeps_everything(tmp_path, sig, code):
     out = tmp_path / "run"
@@ -123,34 +156,28 @@ def test_signal_stops_the_run_and_keeps_everything(tmp_path, sig, code):
     assert "status" in stdout and "interrupted" in stdout
 
 
-def _signal_when(path_glob_dir: Path, glob: str, sig=signal.SIGINT, timeout: float = 300.0):
-    """A thread that sends ``sig`` to this process once a file matching ``glob`` appears."""
-    import threading
-
-    def watch():
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if path_glob_dir.exists() and list(path_glob_dir.glob(glob)):
-                os.kill(os.getpid(), sig)
-                return
-            time.sleep(0.02)
-
-    th = threading.Thread(target=watch, daemon=True)
-    th.start()
-    return th
-
-
 def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, monkeypatch, capsys):
     """One controller after another in this process (--workers 1)."""
     from forcectl.cli import main
 
     monkeypatch.setattr(loop, "CHUNK_ROWS", 200)
     out = tmp_path / "cmp"
-    # the first controller runs to the end (2 s); the second is stopped once its first chunk is on disk
-    th = _signal_when(out / "backward_difference", ".timeseries.tmp-*.csv")
+    # the first controller runs to the end (10 s simulated); the second gets a real SIGINT from this process
+    # as its first chunk reaches the disk (from within that write, not a watcher thread that a loaded machine
+    # can leave asleep until the short run has ended)
+    real_append = stream.TimeSeriesWriter.append
+    sent = []
+
+    def append_then_signal(self, *args, **kwargs):
+        real_append(self, *args, **kwargs)
+        if not sent and self.tmp.parent.name == "backward_difference":
+            sent.append(self.tmp)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(stream.TimeSeriesWriter, "append", append_then_signal)
     code = main(["compare", "a465-paper", "--controllers", "full_state,backward_difference", "--set",
                  "timing.t_end=25", "--out", str(out), "-q", "--workers", "1"])
-    th.join(1)
+    assert len(sent) == 1 and sent[0].name.startswith(".timeseries.tmp-")
     err = capsys.readouterr().err
     assert code == 130, err
     assert "Traceback" not in err and "interrupted by SIGINT" in err
@@ -196,9 +223,27 @@ def test_ctrl_c_of_the_terminal_reaches_the_workers_too(tmp_path):
                              ",".join(names), "--set", "timing.t_end=100", "--workers", "2", "--no-figures",
                              "-q", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env, start_new_session=True)
-    for name in names:
-        _wait_for(out / name, ".timeseries.tmp-*.csv", proc)
-    os.killpg(proc.pid, signal.SIGINT)
+    # each run is paused (SIGSTOP) once its first chunk is on disk, so that the one that started first cannot
+    # finish while the other is still starting (a 100 s run takes about 2 s; a loaded machine can start the
+    # two workers further apart than that); Ctrl-C then reaches both in their loops, whatever the load
+    paused: dict[str, int | None] = {}
+    try:
+        end = time.monotonic() + 240
+        while len(paused) < len(names):  # in the order the runs start
+            for name in names:
+                if name not in paused and list((out / name).glob(".timeseries.tmp-*.csv")):
+                    paused[name] = _pause_writer(out / name, ".timeseries.tmp-*.csv", proc)
+                elif name not in paused:
+                    assert not (out / name / "metrics.json").exists(), f"{name} ended before it could be paused"
+            if proc.poll() is not None:
+                raise AssertionError(f"the command ended before the signal: {proc.communicate()}")
+            assert time.monotonic() < end, f"the runs did not start in time (paused: {sorted(paused)})"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)  # pending in the paused workers until they go on
+    finally:
+        for pid in paused.values():
+            if pid is not None:
+                os.kill(pid, signal.SIGCONT)
     try:
         stdout, stderr = proc.communicate(timeout=180)
     except subprocess.TimeoutExpired:
@@ -209,6 +254,34 @@ def test_ctrl_c_of_the_terminal_reaches_the_workers_too(tmp_path):
     assert _check_partial_runs(out, names) == {n: "interrupted" for n in names}
     for name in names:  # each was stopped once its first chunk was on disk
         assert len(Result.from_csv(out / name / "timeseries.csv").t) >= 200
+
+
+def test_a_ctrl_c_while_a_worker_handles_a_stop_request_does_not_hang_it():
+    """A Dask worker runs a stop request (``Client.run``) in its main thread, where its SIGINT handler runs
+    too: a Ctrl-C (a second one, say) arriving while the request holds the engine's lock re-enters it
+    from the same thread. The handler must record the signal and return, not wait for itself."""
+    import threading
+
+    from forcectl import engine, interrupt
+
+    interrupt.reset()
+    done = threading.Event()
+
+    def stop_request_interrupted():
+        with engine._lock:  # inside _stop_tasks: the signal arrives here
+            engine._running["a-command"] = 1
+            engine._record_sigint(int(signal.SIGINT), None)
+        done.set()
+
+    th = threading.Thread(target=stop_request_interrupted, daemon=True)
+    try:
+        th.start()
+        assert done.wait(5), "the SIGINT handler deadlocked on the lock its own thread holds"
+        assert interrupt.received == signal.SIGINT  # recorded: the running simulation stops at its next sample
+    finally:
+        engine._running.pop("a-command", None)
+        engine._stopped.pop("a-command", None)
+        interrupt.reset()
 
 
 def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_path):

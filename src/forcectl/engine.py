@@ -65,7 +65,9 @@ def _lost(exc: BaseException, client: Any) -> bool:
 _stopped: dict[str, int] = {}
 #: tasks running in this process, per command token
 _running: dict[str, int] = {}
-_lock = threading.Lock()
+#: reentrant: the SIGINT handler (:func:`_record_sigint`) runs in the worker's main thread, which is also the
+#: thread that runs :func:`_stop_tasks` (``Client.run``); a Ctrl-C while it holds the lock must not deadlock
+_lock = threading.RLock()
 _NOT_RUN = "forcectl-engine: not run (interrupted)"
 
 

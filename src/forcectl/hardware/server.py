@@ -307,7 +307,9 @@ class RobotServer:
         # sample 0: wait for its command without a deadline (the clock starts with it)
         cmd, bye = self._wait_command(addr, 0, time.monotonic() + self.start_timeout)
         a0 = time.monotonic()
-        if cmd is None and bye is None:
+        if cmd is not None:
+            self.say("command 0 received: the clock runs")
+        elif bye is None:
             self._engage(addr, f"no command within {self.start_timeout:g} s of the first measurement")
         self._step(addr, cmd, a0)
         w1 = a0 + (r.T - r.deadline)
