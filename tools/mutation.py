@@ -98,7 +98,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: run and the testbed), whose plant code the other tests reach
     "mujoco": (["plants/mujoco.py"],
                [*(M + t for t in _MUJOCO_TESTS), P + "test_mujoco_contact_force_on_a_tilted_wall",
-                "tests/test_mutation_kills_plants.py"]),
+                "tests/test_mutation_kills_plants.py", "tests/test_mutation_kills_mujoco.py"]),
     "loop": (["loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
                            P + "test_contact_event_is_timed_inside_its_step",
                            "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
