@@ -116,7 +116,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                "tests/test_theory.py::test_gain_pair_failing_43_is_reported",
                                "tests/test_theory.py::test_sample_time_bound_numerically",
                                "tests/test_theory.py::test_frozen_linearisation_predicts_divergence",
-                               "tests/test_mutation_kills.py"]),
+                               "tests/test_mutation_kills.py", "tests/test_mutation_kills_theory.py"]),
     "sensors": (["sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
                                  P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
                                  "tests/test_mutation_kills_sensors.py"]),
