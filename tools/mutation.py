@@ -48,6 +48,11 @@ _MUJOCO_TESTS = """
     replace_plant_keeps_h_and_friction_settings bad_mujoco_plant_settings_are_scenario_errors
     robot_without_urdf_is_a_model_error missing_mujoco_is_a_dependency_error
 """.split()
+_WORKPIECE_TESTS = """
+    gradient_hessian_and_hessian_vector_against_finite_differences signed_distance_surfaces
+    bowl_and_bore_keep_the_robot_inside constraint_jacobian_and_jacobian_dot_against_finite_differences
+    custom_surface_errors_name_the_class custom_surface_round_trips_through_yaml
+""".split()
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
@@ -61,8 +66,10 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
                  P + "test_object_validators_at_their_bound",
                  "tests/test_compiled.py", "tests/test_mutation_kills.py", "tests/test_mutation_kills_control.py"]),
+    #: with the cylinder, bowl and plug-in tests of tests/test_workpiece.py (≈ 1 s)
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
-                                   "tests/test_mutation_kills.py"]),
+                                   "tests/test_mutation_kills.py", "tests/test_mutation_kills_surfaces.py",
+                                   *("tests/test_workpiece.py::test_" + t for t in _WORKPIECE_TESTS)]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
                              "tests/test_robot_setup.py", "tests/test_scenario_robot.py",
                              "tests/test_mutation_kills.py", "tests/test_mutation_kills_robot.py"]),
