@@ -616,10 +616,10 @@ def test_visited_bounds_coarse_every_number_from_the_closed_form(arms, monkeypat
     robot = arms["planar2"]
     box = robot_bounds(robot, points_per_axis=5, refine=0, levels=0)
     spy = _Spy(monkeypatch)
-    poses = [np.array([1.0, 0.3]), np.array([1.5, -1.2]), np.array([2.0, 2.85])]
+    poses = [np.array([1.5, -1.2]), np.array([2.0, 2.85]), np.array([1.0, 0.3])]  # no extremum first
     vb = visited_bounds(robot, poses, 0.2, box, levels=0)
     hw = 0.2
-    C = np.array([0.3, -1.2, Q2_HI - hw])
+    C = np.array([-1.2, Q2_HI - hw, 0.3])
     kc = np.array([planar_kc(x) for x in C])
     faces = np.array([[planar_kc(x - hw), planar_kc(x + hw)] for x in C])
     L_kc = 2.0 * float(np.abs(faces - kc[:, None]).max()) / hw
@@ -641,7 +641,7 @@ def test_visited_bounds_coarse_every_number_from_the_closed_form(arms, monkeypat
                              (vb.k_c, kc[k], C[k], "max")):
         assert e.kind == kind
         assert e.value == pytest.approx(val, rel=1e-12) and e.grid_value == pytest.approx(val, rel=1e-12)
-        assert e.q == pytest.approx([1.0, at], rel=1e-15)  # the joints H does not depend on are the first pose's
+        assert e.q == pytest.approx([1.5, at], rel=1e-15)  # the joints H does not depend on are the first pose's
     assert vb.lambda_h.error_bound == pytest.approx(lmin[i] - float(np.min(lmin - L_cell * hw)), rel=1e-9)
     assert vb.lambda_H.error_bound == pytest.approx(float(np.max(lmax + L_cell * hw)) - lmax[j], rel=1e-9)
     assert vb.k_c.error_bound == pytest.approx(float(np.max(kc + L_kc * hw)) - kc[k], rel=1e-9)
@@ -699,6 +699,7 @@ def test_visited_bounds_two_joints_clipped_to_the_box(arms):
                 L[a] = max(L[a], 2.0 * abs(kc_at(y) - k0) / hw[a])
     s = vb.search
     assert s.gridded == ["j2", "j3"] and s.n_points == 3
+    assert s.refinement.startswith("visited region: 3 cubes of half-width 1 rad about the reference poses (joints j2, j3), branch and bound splitting 3^2-fold up to 0 times (3 evaluations)")
     assert s.lower == pytest.approx([-0.5, -1.0], rel=1e-15) and s.upper == pytest.approx([2.5, 0.6], rel=1e-15)
     assert s.spacing == pytest.approx([2.0, 1.6], rel=1e-15)
     assert s.lipschitz_kc == pytest.approx(L.tolist(), rel=1e-9)
@@ -806,6 +807,10 @@ def test_check_gains_on_a_scenario_every_quantity_from_its_definition(planar_par
     H0, D = robot.inertia(np.asarray(ref.poses[0])), np.diag([0.5, 0.7])
     assert np.abs(np.asarray(ref.H[0]) - H0).max() < 1e-12 and ref.D == [0.5, 0.7]
     assert ref.lambda_min_H[0] == pytest.approx(planar_eigs(ref.poses[0][1])[0], rel=1e-12)
+    for k, (Hl, Jl) in enumerate(zip(ref.H, ref.J)):
+        Hl, Jl = np.asarray(Hl), np.asarray(Jl)
+        assert ref.m_eff[k] == pytest.approx(1.0 / float((Jl @ np.linalg.solve(Hl, Jl.T))[0, 0]), rel=1e-12)
+        assert ref.jpinv_norm[k] == pytest.approx(1.0 / float(np.linalg.norm(Jl)), rel=1e-12)  # 1/σ_min, m = 1
     # x(0) = (s(0), r(0), ΔF(0)) from (9), (18): q̂(0) = q(0) − z(0), q̇_o(0) given, the reference at rest
     q0 = np.asarray(ref.poses[0])
     Jn = np.asarray(ref.J[0])
@@ -857,8 +862,9 @@ def test_check_gains_on_a_scenario_every_quantity_from_its_definition(planar_par
         assert type(cd.lhs) is float and type(cd.rhs) is float and type(cd.margin) is float and type(cd.holds) is bool
     assert rep.theorem_holds is (rep.condition("43").holds and rep.condition("44").holds)
     assert rep.failed() == [cd for cd in rep.conditions if not cd.holds]
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError) as ei:
         rep.condition("45")
+    assert ei.value.args == ("45",)
 
 
 def _x0(rep: GainReport) -> float:
@@ -1090,3 +1096,109 @@ def test_suggest_gains_from_the_definitions(planar_params, monkeypatch):
     over = ["initial.observation_error=0.002"]
     assert suggest_gains(sc, overrides=over).radius == pytest.approx(check_gains(sc, overrides=over).region.a, rel=1e-12)
     assert suggest_gains(sc, overrides=over).radius != pytest.approx(reg.a, rel=1e-3)
+
+
+def test_an_edge_path_is_built_on_the_scenarios_two_planes():
+    """make_path gets the surface: an edge path moves along the groove of the two planes (m = 2)."""
+    d = {"robot": {"model": "a465_3dof", "branch": "elbow_up"},
+         "surface": {"type": "planes", "normals": [[-1, 0, -1], [-1, 0, 1]],
+                     "points": [[0.626, 0, 0.535], [0.626, 0, 0.535]]},
+         "reference": {"t_i": 0.0, "t_f": 2.0, "path": {"type": "edge", "start": [0.626, -0.02, 0.535], "length": 0.04},
+                       "force": {"type": "constant", "value": 20.0}},
+         "timing": {"t_start": 0.0, "t_end": 2.0}}
+    rep = check_gains(Scenario.from_dict(d), poses=3, budget=25, refine=0, visited=False)
+    assert len(rep.reference.J[0]) == 2 and rep.gains["xi"] == [rep.gains["xi"][0]] * 2
+    q = np.asarray(rep.reference.poses)
+    assert q[0, 0] < -0.01 and abs(q[1, 0]) < 1e-9 and q[2, 0] == pytest.approx(-q[0, 0], rel=1e-9)  # y from −0.02 to 0.02
+
+
+def test_a_moving_start_x0_and_the_visited_radius(planar_params):
+    """A segment along the wall entered at t = 0.4 s: q̇_d(0) ≠ 0, so x(0) has the reference's velocity in it;
+    the visited cubes' half-width has half the largest step between the poses in it."""
+    sc = _scenario(planar_params, path={"type": "segment", "start": [0.55, 0.0, 0.42], "end": [0.55, 0.0, 0.58]})
+    sc.timing.t_start = 0.4
+    rep = check_gains(sc, poses=5)
+    ref = rep.reference
+    assert ref.times == pytest.approx([0.4, 0.55, 0.7, 0.85, 1.0], abs=1e-15)
+    q0 = np.asarray(ref.poses[0])
+    # q̇_d(0.4) by a central difference of the reference's own poses (the IK), independent of the reference's q̇_d
+    st = theory._setup(sc)
+    h = 1e-6
+    qd0 = (st.jref(0.4 + h)[0] - st.jref(0.4 - h)[0]) / (2 * h)
+    assert np.linalg.norm(qd0) > 0.1
+    assert ref.qdot_d_norm[0] == pytest.approx(float(np.linalg.norm(qd0)), rel=1e-6)
+    Jn = np.asarray(ref.J[0])
+    Jp = Jn.T / float((Jn @ Jn.T)[0, 0])
+    qdot_r = (np.eye(2) - Jp @ Jn) @ (qd0 + 20.0 * np.full(2, 1e-3))  # (9): a = q̇_d − Λ(q̂ − q_d), q̂ = q − z(0)
+    x0 = math.sqrt(qdot_r @ qdot_r + 0.02 ** 2 + 0.01 ** 2)
+    assert rep.region.x0_norm == pytest.approx(x0, rel=1e-6)
+    step = 0.5 * float(np.max(np.linalg.norm(np.diff(np.asarray(ref.poses), axis=0), axis=1)))
+    assert step > 0.01
+    z0 = math.sqrt(2) * 1e-3
+    for radius in (3.0, None):
+        r = check_gains(sc, poses=5, radius=radius)
+        a = r.region.a
+        if radius is None:  # accepted: its own q̃ bound + half a step inside the cubes, searched once from the box's
+            assert r.visited_used
+            box_need = _region_from_definitions(r, r.robot, a, x0, z0)["q_tilde_max"] + step
+            assert r.visited_radius == pytest.approx(1.05 * box_need, rel=1e-9)
+            assert _region_from_definitions(r, r.visited, a, x0, z0)["q_tilde_max"] + step <= r.visited_radius
+        else:
+            need = _region_from_definitions(r, r.robot, a, x0, z0)["q_tilde_max"] + step
+            assert not r.visited_used and r.visited_radius == pytest.approx(1.05 * need, rel=1e-9)
+    # a half-width of about 0.6 rad: accepted (half the joint box is 2.6 rad)
+    mid = check_gains(sc, poses=5, radius=0.5)
+    assert mid.visited_used and 0.3 < mid.visited_radius < 2.6
+
+
+def test_certified_radius_below_the_first_bracket(planar_params):
+    """Gains a hair above the a → 0 thresholds certify a radius far below 1e-6 (the bisection's first bracket)."""
+    rep = check_gains(_scenario(planar_params), poses=3, visited=False)
+    rb = rep.bounds
+    K = (1 + 1e-9) * (rep.limit.mu1 + 1.0)
+    kd = (1 + 1e-9) * (K + rep.limit.alpha) / rb.lambda_h_bound
+    a_c = rep.evaluate(K_R=K, k_d=kd).certified_radius
+    assert 1e-12 < a_c < 1e-7
+    assert _holds_43_44(rep, rb, K, kd, a_c * (1 - 1e-5)) and not _holds_43_44(rep, rb, K, kd, a_c * (1 + 1e-5))
+
+
+def test_suggestion_warnings_order_stiffness_and_no_practical_pair(planar_params):
+    sc = _scenario(planar_params)
+    rep = check_gains(sc, poses=5)
+    g = rep.gains
+    probe = suggest_gains(sc, margin=0.25, report=rep)
+    T = 2.5 * 0.002 / _velocity_figure(rep, probe.K_R, 0.002)  # the (43)-(44) K_R past the velocity loop's bound
+    slow = dataclasses.replace(rep, gains={**g, "T": T})
+    sug = suggest_gains(sc, margin=0.25, report=slow)
+    ps = suggest_practical([np.asarray(H) for H in rep.reference.H], [np.asarray(J) for J in rep.reference.J],
+                           np.diag(rep.reference.D), Lambda=g["Lambda"], K_R=g["K_R"], k_d=g["k_d"], k_f=g["k_f"],
+                           xi=np.asarray(g["xi"]), beta=g["beta"], T=T, margin=0.25)
+    assert not ps.feasible and ps.reason
+    assert math.isnan(sug.practical_K_R) and math.isnan(sug.practical_k_d) and sug.practical_note == ps.reason
+    assert math.isnan(sug.velocity_step_ratios[2]) and math.isnan(sug.practical_step_ratio)
+    too_fast = [w for w in sug.warnings if "is too fast for" in w]
+    assert [w.split(":")[0] for w in too_fast] == ["(43)-(44) suggestion", "proof-bound suggestion"]
+    assert f"practical suggestion: {ps.reason}" in sug.warnings
+    stiff = [w for w in sug.warnings if "is too stiff" in w]
+    vr = [_velocity_figure(rep, x, T) for x in (probe.K_R, probe.proof_K_R)]
+    assert stiff[0] == (f"(43)-(44) suggestion: K_R = {probe.K_R:.4g} is too stiff for T = {T:g} s: T lambda_max(H^-1 "
+                        f"(K_R + D)) = {vr[0]:.3g} >= 2 at the reference poses (zero-order hold of the velocity loop)")
+    if vr[1] >= 2:
+        assert stiff[1].startswith(f"proof-bound suggestion: K_R = {probe.proof_K_R:.4g} is too stiff")
+    assert sug.warnings.index(too_fast[-1]) < sug.warnings.index(f"practical suggestion: {ps.reason}") < \
+        sug.warnings.index(stiff[0])
+    # not certified, with other warnings present: the estimate warning comes first
+    unc = dataclasses.replace(slow, visited_used=False,
+                              robot=dataclasses.replace(rep.robot, lambda_h=dataclasses.replace(
+                                  rep.robot.lambda_h, error_bound=2 * rep.robot.lambda_h.value)))
+    w = suggest_gains(sc, margin=0.25, report=unc).warnings
+    assert len(w) > 3 and w[0].startswith("the (43)-(44) and proof-bound suggestions use the value of lambda_h found")
+
+
+def test_report_text_when_a_practical_condition_fails():
+    rep = _hand_report()
+    bad = dataclasses.replace(rep, conditions=HAND_CONDS[:3] + [
+        Condition("sample_time", "T (k_d + lambda_max(Lambda)) < 2", 2.5, 2.0, False, -0.5, False, "x")])
+    last = [line for line in format_report(bad).split("\n") if line.startswith("Theorem 3.1, (43)-(44):")]
+    assert last == ["Theorem 3.1, (43)-(44): FAIL; practical (reference poses, frozen linearisation, both sample-time "
+                    "figures): FAIL"]
