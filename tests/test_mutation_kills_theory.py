@@ -1202,3 +1202,58 @@ def test_report_text_when_a_practical_condition_fails():
     last = [line for line in format_report(bad).split("\n") if line.startswith("Theorem 3.1, (43)-(44):")]
     assert last == ["Theorem 3.1, (43)-(44): FAIL; practical (reference poses, frozen linearisation, both sample-time "
                     "figures): FAIL"]
+
+
+def _frozen_by_solving(H, J, D, K_R, k_d, k_f, xi, beta) -> float:
+    """The frozen-pose linearisation written as the equations of ``theory._frozen_matrix``'s docstring and solved
+    as one linear system per state (no elimination by hand):
+
+        H ṡ − J_φᵀΔλ = −K_DR s + K_R r + βHJ⁺J_φ r + k_f J_φᵀΔF,   H ṙ = −(k_d H − K_R) r − K_DR s,
+        ΔḞ = Δλ,   J_φ ṡ + ξΔλ = 0,
+
+    on the invariant subspace J_φ s + ξΔF = 0; the largest real part of the map's eigenvalues there."""
+    n, m = H.shape[0], J.shape[0]
+    KR, KDR, Xi = np.diag(K_R), np.diag(K_R) + D, np.diag(xi)
+    Jp = np.linalg.pinv(J)
+    Z = np.zeros
+    lhs = np.block([[H, Z((n, n)), Z((n, m)), -J.T], [Z((n, n)), H, Z((n, m)), Z((n, m))],
+                    [Z((m, n)), Z((m, n)), np.eye(m), -np.eye(m)], [J, Z((m, n)), Z((m, m)), Xi]])
+    rhs = np.block([[-KDR, KR + beta * H @ Jp @ J, k_f * J.T], [-KDR, -(k_d * H - KR), Z((n, m))],
+                    [Z((2 * m, 2 * n + m))]])
+    A = np.linalg.solve(lhs, rhs)[:2 * n + m]  # (ṡ, ṙ, ΔḞ) per unit state
+    N = scipy.linalg.null_space(np.hstack([J, Z((m, n)), Xi]))
+    assert np.abs((np.eye(2 * n + m) - N @ N.T) @ A @ N).max() < 1e-8 * max(1.0, np.abs(A).max())  # invariant
+    return float(np.max(np.linalg.eigvals(N.T @ A @ N).real))
+
+
+def test_frozen_linearisation_by_solving_its_equations():
+    rng = np.random.default_rng(11)
+    for n, m in ((2, 1), (3, 1), (3, 2)):
+        for _ in range(3):
+            R = rng.standard_normal((n, n))
+            H = R @ R.T + 0.3 * np.eye(n)
+            J = rng.standard_normal((m, n))
+            D = np.diag(rng.uniform(0.1, 1.0, n))
+            K_R, xi = rng.uniform(5.0, 30.0, n), rng.uniform(0.005, 0.05, m)
+            k_d, k_f, beta = rng.uniform(5.0, 80.0), rng.uniform(1.0, 20.0), rng.uniform(0.5, 3.0)
+            mine = _frozen_by_solving(H, J, D, K_R, k_d, k_f, xi, beta)
+            assert theory.frozen_abscissa(H, J, D, K_R, k_d, k_f, xi, beta) == pytest.approx(mine, rel=1e-8, abs=1e-9)
+    # scalar gains broadcast to every joint and constraint row
+    H, J = np.array([[2.0, 0.3], [0.3, 0.5]]), np.array([[0.6, -0.8]])
+    D = np.diag([0.5, 0.7])
+    assert theory.frozen_abscissa(H, J, D, 5.0, 40.0, 10.0, 0.01, 1.0) == pytest.approx(
+        _frozen_by_solving(H, J, D, np.full(2, 5.0), 40.0, 10.0, np.full(1, 0.01), 1.0), rel=1e-9, abs=1e-12)
+
+
+def test_frozen_threshold_below_and_above_one():
+    """The bisection brackets the threshold from [0, 1] (doubling while unstable): a threshold below 1 and one above,
+    each stable at the value returned and unstable 2e-4 below it (the bisection's width is 1e-4 relative)."""
+    H, J = np.array([[2.0, 0.3], [0.3, 0.5]]), np.array([[0.6, -0.8]])
+    D = np.diag([0.5, 0.7])
+    for K_R, lo, hi in ((0.05, 0.5, 1.0), (5.0, 8.0, 16.0)):
+        kd = theory.frozen_kd_threshold([H, 1.5 * H], [J, J], D, K_R, 10.0, 0.01, 1.0)
+        assert lo < kd < hi
+        K = np.full(2, K_R)
+        assert max(_frozen_by_solving(G, J, D, K, kd, 10.0, np.full(1, 0.01), 1.0) for G in (H, 1.5 * H)) < 0
+        assert max(_frozen_by_solving(G, J, D, K, kd * (1 - 2e-4), 10.0, np.full(1, 0.01), 1.0) for G in (H, 1.5 * H)) > 0
+    assert theory.frozen_kd_threshold([H], [J], D, 5.0, 10.0, 0.01, 1.0, k_max=4.0) == math.inf

@@ -222,16 +222,19 @@ def _diff(dest: Path, name: str) -> str:
 
 
 def run(group: str, children: int, only: list[str] | None = None, again: bool = False,
-        redo: bool = False, compiled: bool = False) -> None:
+        redo: bool = False, compiled: bool = False, tests: list[str] | None = None) -> None:
     """Mutate ``group`` in its scratch copy and run its tests against every mutant.
 
     ``only``: mutmut name patterns (``forcectl.loop.x_simulate__mutmut_*``); only those mutants are
     (re-)run. ``again``: keep the scratch copy and its results, refresh the source and tests from the
     working tree (mutmut re-collects the stats of new or changed tests), e.g. to re-check the
     survivors of a finished run after adding tests that kill them. ``redo``: with ``again``, re-run
-    the mutants that survived or had no tests in the last run.
+    the mutants that survived or had no tests in the last run. ``tests``: a test selection for this
+    run instead of the group's (a subset, to re-check survivors faster: a mutant it leaves alive may
+    still be killed by the rest, and counts as survived).
     """
-    files, tests = GROUPS[group]
+    files, group_tests = GROUPS[group]
+    tests = tests or group_tests
     dest = WORK / group
     if redo and (dest / "mutants").is_dir():
         again = True
@@ -361,6 +364,8 @@ def main() -> None:
                    help="keep the Numba kernels on (FORCECTL_COMPILED unset): checks the compiled branches' glue")
     r.add_argument("--again", action="store_true",
                    help="keep the scratch copy and its results; refresh source and tests from the working tree")
+    r.add_argument("--tests", nargs="+", metavar="TEST",
+                   help="test selection for this run instead of the group's (a faster subset for re-checks)")
     s = sub.add_parser("survivors")
     s.add_argument("group", choices=list(GROUPS))
     s.add_argument("--all", action="store_true", help="also the mutants listed as equivalent")
@@ -371,7 +376,7 @@ def main() -> None:
             print(f"{g}: {' '.join(files)}  <-  {' '.join(tests)}")
     elif a.cmd == "run":
         for g in a.groups:
-            run(g, a.children, a.only, a.again, a.redo, a.compiled)
+            run(g, a.children, a.only, a.again, a.redo, a.compiled, a.tests)
     elif a.cmd == "survivors":
         survivors(a.group, a.all)
     else:
