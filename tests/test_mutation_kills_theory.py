@@ -486,6 +486,7 @@ def test_robot_bounds_coarse_grid_every_number_from_the_closed_form(arms, monkey
                             "gradient 2vᵀC(q,e_k)v for the eigenvalues), then branch and bound: cells that could "
                             "still hold a better value split 3^1-fold up to 0 times (7 evaluations in all)")
     assert spy.count == 7  # the grid's eigenvalues, once
+    assert spy.points[0].shape == (7, 1) and np.abs(spy.points[0][:, 0] - c).max() < 1e-15  # the cell centres
     i, j, k = int(np.argmin(lmin)), int(np.argmax(lmax)), int(np.argmax(kc))
     for e, val, at, kind in ((rb.lambda_h, lmin[i], c[i], "min"), (rb.lambda_H, lmax[j], c[j], "max"),
                              (rb.k_c, kc[k], c[k], "max")):
@@ -861,6 +862,10 @@ def test_check_gains_on_a_scenario_every_quantity_from_its_definition(planar_par
         assert cd.margin == pytest.approx(lhs - rhs if gt else rhs - lhs, rel=1e-9, abs=1e-12), cd.key
         assert type(cd.lhs) is float and type(cd.rhs) is float and type(cd.margin) is float and type(cd.holds) is bool
     assert rep.theorem_holds is (rep.condition("43").holds and rep.condition("44").holds)
+    # the proof's condition for 0 < A = λ_min(K_R) − μ₁ ≤ 1, and A ≤ 0 (never)
+    half = rep.evaluate(K_R=reg.mu1 + 0.5, thresholds=False).condition("proof")
+    assert half.rhs == pytest.approx((reg.mu1 + 0.5 + reg.mu2 + c * c / 2.0) / used.lambda_h_bound, rel=1e-12)
+    assert rep.evaluate(K_R=reg.mu1 * 0.5, thresholds=False).condition("proof").rhs == math.inf
     assert rep.failed() == [cd for cd in rep.conditions if not cd.holds]
     with pytest.raises(KeyError) as ei:
         rep.condition("45")
@@ -932,10 +937,17 @@ def test_check_gains_notes_radius_and_settings(planar_params, monkeypatch):
         "the practical checks stand")
     for cd in unc.conditions:
         if cd.key in ("43", "44", "proof"):
-            assert not cd.holds and math.isnan(cd.margin) and cd.required is LABELS[cd.key][1]
+            assert cd.holds is False and math.isnan(cd.margin) and cd.required is LABELS[cd.key][1]
             assert cd.label == LABELS[cd.key][0] + " [not certified: lambda_h search error >= lambda_h]"
         else:
             assert cd.label == LABELS[cd.key][0] and cd.margin == pytest.approx(big.condition(cd.key).margin, rel=1e-9)
+    # gains that meet (43)-(44) by their numbers still do not hold when λ_h is not certified
+    K = 10.0 * (unc.region.mu1 + 1.0)
+    e = unc.evaluate(K_R=K, k_d=10.0 * (K + unc.region.alpha) / unc.robot.lambda_h_bound, thresholds=False)
+    for key in ("43", "44", "proof"):
+        cd = e.condition(key)
+        assert cd.lhs > cd.rhs and cd.holds is False and math.isnan(cd.margin), key
+    assert not e.theorem_holds
 
 
 def test_scenario_errors_name_the_key(planar_params):
