@@ -271,3 +271,122 @@ def test_custom_surface_shapes_flatness_and_check(tmp_path):
     s = make_surface({"type": "custom", "class": "plugin_surfaces:Ellipsoid",
                       "params": {"center": [0, 0, 0], "axes": [1, 1, 1]}})
     assert s.value(np.array([2.0, 0.0, 0.0]))[0] == pytest.approx(1.0)
+
+
+def test_cylinder_takes_nested_vectors():
+    c = Cylinder([[1, 2, 0]], [[0, 0, 2]], 2)
+    assert c.point.shape == (3,) and c.axis.shape == (3,)
+    assert c.describe() == {"type": "cylinder", "point": [1.0, 2.0, 0.0], "axis": [0.0, 0.0, 1.0], "radius": 2.0,
+                            "outside": True}
+
+
+def test_load_plugin_file_in_a_folder_with_a_colon(tmp_path):
+    d = tmp_path / "a:b"
+    d.mkdir()
+    (d / "wall_c.py").write_text("class Wall:\n    k = 3\n")
+    assert load_plugin(f"{d / 'wall_c.py'}:Wall").k == 3  # the class is after the last colon
+
+
+_USER = """import numpy as np
+class IntFlat:
+    flat = True
+    def value(self, x):
+        return [1]
+    def gradient(self, x):
+        return [[0, 0, 1]]
+class FlatH:
+    m = 2
+    def value(self, x):
+        return [x[0] ** 2, x[1] ** 2 * x[2]]
+    def gradient(self, x):
+        return [[2 * x[0], 0, 0], [0, 2 * x[1] * x[2], x[1] ** 2]]
+    def hessian(self, x):  # given flat, 18 numbers, and depending on x
+        return [2, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2 * x[2], 2 * x[1], 0, 2 * x[1], 0]
+class FlatHv:
+    def value(self, x):
+        return [x[0] ** 3]
+    def gradient(self, x):
+        return [[3 * x[0] ** 2, 0, 0]]
+    def hessian_vector(self, x, v):  # flat and depending on x
+        return [6 * x[0] * v[0], 0, 0]
+class BadH(FlatH):
+    def hessian(self, x):
+        return [[1, 2], [3, 4]]
+class BadHv(FlatHv):
+    def hessian_vector(self, x, v):
+        return [1, 2]
+class Lean:
+    d = 0.0
+    def value(self, x):
+        return [x @ x]
+    def gradient(self, x):
+        return [2 * x]
+    def hessian_vector(self, x, v):  # an error d (v_x + v_y) in the first component
+        return [2 * np.asarray(v) + [self.d * (v[0] + v[1]), 0.0, 0.0]]
+class Half:
+    flat = True
+    def value(self, x):
+        return [0.5 * x[2]]
+    def gradient(self, x):
+        return [[0.0, 0.0, 1.0]]
+class Near:
+    flat = True
+    g = 1.0
+    def value(self, x):
+        return [x[2]]
+    def gradient(self, x):
+        return [[0.0, 0.0, self.g]]
+"""
+
+
+def test_custom_surface_flat_returns_shapes_and_messages(tmp_path):
+    f = _plugin(tmp_path, _USER, "user_more_k")
+    x = np.array([0.1, 0.2, 0.3])
+    s = CustomSurface(f + ":IntFlat", base_dir=tmp_path)
+    assert s.value(x).dtype == float and s.gradient(x).dtype == float  # integers from the user become floats
+    h = CustomSurface(f + ":FlatH", base_dir=tmp_path)
+    H = h.hessian(x)
+    assert H.shape == (2, 3, 3) and H.dtype == float
+    assert H[0].tolist() == [[2.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    assert H[1].tolist() == [[0.0, 0.0, 0.0], [0.0, 0.6, 0.4], [0.0, 0.4, 0.0]]
+    assert np.abs(h.hessian_vector(x, [1, 2, 3])[1] - [0.0, 2.4, 0.8]).max() < 1e-15  # H v with H at this x
+    h.check(x)
+    hv = CustomSurface(f + ":FlatHv", base_dir=tmp_path)
+    assert hv.hessian_vector(x, [2, 0, 0]).shape == (1, 3)
+    assert np.abs(hv.hessian_vector(x, [2, 0, 0])[0] - [1.2, 0.0, 0.0]).max() < 1e-15
+    assert np.abs(hv.hessian(x)[0] - np.diag([0.6, 0.0, 0.0])).max() < 1e-15
+    hv.check(x)  # ψ = x₀³: central differences with a step of 1e-6 are within the tolerance …
+    with pytest.raises(ModelError, match="gradient\\(x\\) disagrees"):
+        hv.check(np.array([0.1, 0.2, 0.3]), step=1.0)  # … with a step of 1 they are off by step²ψ'''/6 = 1
+    _err(lambda: CustomSurface(f + ":BadH", base_dir=tmp_path).hessian(x),
+         f"'{f}:BadH': hessian(x) returned (2, 2), expected shape (2, 3, 3)")
+    _err(lambda: CustomSurface(f + ":BadHv", base_dir=tmp_path).hessian_vector(x, [1, 0, 0]),
+         f"'{f}:BadHv': hessian_vector(x, v) returned (2,), expected shape (1, 3)")
+
+
+def test_custom_surface_check_messages_and_bounds(tmp_path):
+    f = _plugin(tmp_path, _USER, "user_check_k")
+    # the direction of the Hessian check is v = (0.6, −0.48, 0.64): an error d (v_x + v_y) = 0.12 d shows in it
+    lean = CustomSurface(f + ":Lean", base_dir=tmp_path)
+    lean.obj.d = 0.5
+    x = np.array([0.1234567, 0.2, 0.3])
+    _err(lambda: lean.check(x), f"'{f}:Lean': the Hessian term: ∇²ψ[v] disagrees with central differences of "
+                                f"gradient(x) at x = [0.123457, 0.2, 0.3] by 0.06")
+    _err(lambda: lean.check([[0, 1, 2]]), f"'{f}:Lean': the Hessian term: ∇²ψ[v] disagrees with central differences "
+                                          f"of gradient(x) at x = [0.0, 1.0, 2.0] by 0.06")
+    # at the tolerance 1e2·rtol relative to max(1, |∇²ψ[v]|) = 1.28: d·0.12/1.28 just above and below 1e-3
+    for ratio, fails in ((1.005e-3, True), (0.995e-3, False)):
+        lean.obj.d = ratio * 1.28 / 0.12  # |∇²ψ[v]| stays 2·0.64 (the first component is 1.2 + 0.12 d < 1.28)
+        if fails:
+            with pytest.raises(ModelError, match="the Hessian term"):
+                lean.check(x)
+        else:
+            lean.check(x)
+    half = CustomSurface(f + ":Half", base_dir=tmp_path)
+    _err(lambda: half.check(x), f"'{f}:Half': gradient(x) disagrees with central differences of value(x) at "
+                                f"x = [0.123457, 0.2, 0.3] by 0.5 (gradient [[0.0, 0.0, 1.0]], differences "
+                                f"[[0.0, 0.0, 0.5]])")
+    near = CustomSurface(f + ":Near", base_dir=tmp_path)
+    near.obj.g = 1.0 + 1.5e-5  # off by 1.5e-5 > rtol·max(1, |G|) ≈ 1e-5 (and < 2e-5)
+    with pytest.raises(ModelError, match="gradient\\(x\\) disagrees"):
+        near.check(x)
