@@ -329,6 +329,12 @@ class Half:
         return [0.5 * x[2]]
     def gradient(self, x):
         return [[0.0, 0.0, 1.0]]
+class Seventh:
+    flat = True
+    def value(self, x):
+        return [0.1234567 * x[2]]
+    def gradient(self, x):
+        return [[0.0, 0.0, 1.0]]
 class Near:
     flat = True
     g = 1.0
@@ -386,6 +392,8 @@ def test_custom_surface_check_messages_and_bounds(tmp_path):
     _err(lambda: half.check(x), f"'{f}:Half': gradient(x) disagrees with central differences of value(x) at "
                                 f"x = [0.123457, 0.2, 0.3] by 0.5 (gradient [[0.0, 0.0, 1.0]], differences "
                                 f"[[0.0, 0.0, 0.5]])")
+    with pytest.raises(ModelError, match=re.escape("differences [[0.0, 0.0, 0.123457]])") + "$"):  # to 6 digits
+        CustomSurface(f + ":Seventh", base_dir=tmp_path).check(x)
     near = CustomSurface(f + ":Near", base_dir=tmp_path)
     near.obj.g = 1.0 + 1.5e-5  # off by 1.5e-5 > rtol·max(1, |G|) ≈ 1e-5 (and < 2e-5)
     with pytest.raises(ModelError, match="gradient\\(x\\) disagrees"):
