@@ -48,6 +48,11 @@ _MUJOCO_TESTS = """
     replace_plant_keeps_h_and_friction_settings bad_mujoco_plant_settings_are_scenario_errors
     robot_without_urdf_is_a_model_error missing_mujoco_is_a_dependency_error
 """.split()
+_WORKPIECE_TESTS = """
+    gradient_hessian_and_hessian_vector_against_finite_differences signed_distance_surfaces
+    bowl_and_bore_keep_the_robot_inside constraint_jacobian_and_jacobian_dot_against_finite_differences
+    custom_surface_errors_name_the_class custom_surface_round_trips_through_yaml
+""".split()
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
@@ -61,8 +66,10 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
                  P + "test_object_validators_at_their_bound",
                  "tests/test_compiled.py", "tests/test_mutation_kills.py", "tests/test_mutation_kills_control.py"]),
+    #: with the cylinder, bowl and plug-in tests of tests/test_workpiece.py (≈ 1 s)
     "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
-                                   "tests/test_mutation_kills.py"]),
+                                   "tests/test_mutation_kills.py", "tests/test_mutation_kills_surfaces.py",
+                                   *("tests/test_workpiece.py::test_" + t for t in _WORKPIECE_TESTS)]),
     "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
                              "tests/test_robot_setup.py", "tests/test_scenario_robot.py",
                              "tests/test_mutation_kills.py", "tests/test_mutation_kills_robot.py"]),
@@ -116,7 +123,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                "tests/test_theory.py::test_gain_pair_failing_43_is_reported",
                                "tests/test_theory.py::test_sample_time_bound_numerically",
                                "tests/test_theory.py::test_frozen_linearisation_predicts_divergence",
-                               "tests/test_mutation_kills.py"]),
+                               "tests/test_mutation_kills.py", "tests/test_mutation_kills_theory.py"]),
     "sensors": (["sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
                                  P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
                                  "tests/test_mutation_kills_sensors.py"]),
@@ -215,16 +222,19 @@ def _diff(dest: Path, name: str) -> str:
 
 
 def run(group: str, children: int, only: list[str] | None = None, again: bool = False,
-        redo: bool = False, compiled: bool = False) -> None:
+        redo: bool = False, compiled: bool = False, tests: list[str] | None = None) -> None:
     """Mutate ``group`` in its scratch copy and run its tests against every mutant.
 
     ``only``: mutmut name patterns (``forcectl.loop.x_simulate__mutmut_*``); only those mutants are
     (re-)run. ``again``: keep the scratch copy and its results, refresh the source and tests from the
     working tree (mutmut re-collects the stats of new or changed tests), e.g. to re-check the
     survivors of a finished run after adding tests that kill them. ``redo``: with ``again``, re-run
-    the mutants that survived or had no tests in the last run.
+    the mutants that survived or had no tests in the last run. ``tests``: a test selection for this
+    run instead of the group's (a subset, to re-check survivors faster: a mutant it leaves alive may
+    still be killed by the rest, and counts as survived).
     """
-    files, tests = GROUPS[group]
+    files, group_tests = GROUPS[group]
+    tests = tests or group_tests
     dest = WORK / group
     if redo and (dest / "mutants").is_dir():
         again = True
@@ -354,6 +364,8 @@ def main() -> None:
                    help="keep the Numba kernels on (FORCECTL_COMPILED unset): checks the compiled branches' glue")
     r.add_argument("--again", action="store_true",
                    help="keep the scratch copy and its results; refresh source and tests from the working tree")
+    r.add_argument("--tests", nargs="+", metavar="TEST",
+                   help="test selection for this run instead of the group's (a faster subset for re-checks)")
     s = sub.add_parser("survivors")
     s.add_argument("group", choices=list(GROUPS))
     s.add_argument("--all", action="store_true", help="also the mutants listed as equivalent")
@@ -364,7 +376,7 @@ def main() -> None:
             print(f"{g}: {' '.join(files)}  <-  {' '.join(tests)}")
     elif a.cmd == "run":
         for g in a.groups:
-            run(g, a.children, a.only, a.again, a.redo, a.compiled)
+            run(g, a.children, a.only, a.again, a.redo, a.compiled, a.tests)
     elif a.cmd == "survivors":
         survivors(a.group, a.all)
     else:
