@@ -284,6 +284,33 @@ def test_a_ctrl_c_while_a_worker_handles_a_stop_request_does_not_hang_it():
         interrupt.reset()
 
 
+def test_a_stop_request_after_a_workers_own_ctrl_c_keeps_the_first_signal():
+    """A Ctrl-C reaches a worker first, then the parent (sent SIGTERM) asks it to stop: the partial run
+    was stopped by the SIGINT and must say so (``interrupt.received`` holds the first signal); a stop
+    request on a worker that received nothing names the parent's signal; a command not running on
+    this worker is only marked stopped."""
+    from forcectl import engine, interrupt
+
+    interrupt.reset()
+    try:
+        engine._running["a-command"] = 1
+        engine._record_sigint(int(signal.SIGINT), None)
+        assert engine._stop_tasks("a-command", int(signal.SIGTERM)) is True
+        assert interrupt.received == signal.SIGINT
+        assert engine._stopped["a-command"] == signal.SIGTERM
+        interrupt.reset()
+        assert engine._stop_tasks("a-command", int(signal.SIGTERM)) is True
+        assert interrupt.received == signal.SIGTERM
+        interrupt.reset()
+        assert engine._stop_tasks("another-command", int(signal.SIGINT)) is False
+        assert interrupt.received is None and engine._stopped["another-command"] == signal.SIGINT
+    finally:
+        engine._running.pop("a-command", None)
+        for token in ("a-command", "another-command"):
+            engine._stopped.pop(token, None)
+        interrupt.reset()
+
+
 def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_path):
     """A SIGTERM to this process only (``kill PID``): the engine tells the Dask workers to stop; the runs
     that finished are kept, the stopped ones are not (the same command computes them again)."""

@@ -103,7 +103,7 @@ def _stop_tasks(token: str, signum: int) -> bool:
     with _lock:
         _stopped[token] = signum
         running = token in _running
-        if running:
+        if running and interrupt.received is None:  # the first signal names the stop (interrupt.received)
             interrupt.received = signum
     return running
 
