@@ -96,6 +96,7 @@ it is Yθ̃ along the path, not θ̃ itself.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -247,9 +248,14 @@ class AdaptationGains:
     contact_max: float = 1.0
 
     @property
+    def learns_model(self) -> bool:
+        """Some part of θ̂ (inertial parameters, armature, viscous or Coulomb friction) adapts."""
+        return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb))
+
+    @property
     def enabled(self) -> bool:
-        return any(g > 0 for g in (self.gamma_inertial, self.gamma_armature, self.gamma_viscous, self.gamma_coulomb,
-                                   self.gamma_contact))
+        """θ̂ or the contact-friction coefficient μ̂ adapts."""
+        return self.learns_model or self.gamma_contact > 0
 
 
 def quantisation_dead_zone(k_d: float, resolution: Any, n: int) -> float:
@@ -417,8 +423,7 @@ class ParameterModel:
     # ------------------------------------------------------------------ update
     def step(self, Y: np.ndarray, s_hat: np.ndarray, T: float) -> bool:
         """θ ← Π(θ − TΓYᵀŝ); returns True when θ changed (then call :meth:`write`)."""
-        g = self.gains
-        if not any(v > 0 for v in (g.gamma_inertial, g.gamma_armature, g.gamma_viscous, g.gamma_coulomb)):
+        if not self.gains.learns_model:
             return False
         grad = Y.T @ s_hat  # Yᵀŝ
         n = self.n
@@ -460,9 +465,18 @@ class ParameterModel:
     def force_free(self, q: np.ndarray, J: np.ndarray, dtau: np.ndarray) -> np.ndarray:
         """(I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹) Δτ with the current model's H(q): the part of Δτ that leaves
         λ of the rigidly constrained dynamics unchanged; its effect on the motion is Δτ's."""
+        return self.force_free_map(q, J)(dtau)
+
+    def force_free_map(self, q: np.ndarray, J: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """The map Δτ ↦ :meth:`force_free` (q, J, Δτ), with H⁻¹(q) computed once for every Δτ it is applied to."""
         Minv = pin.computeMinverse(self._model, self._data, q)
         HJ = Minv @ J.T  # H⁻¹J_φᵀ (n × m)
-        return dtau - J.T @ np.linalg.solve(J @ HJ, HJ.T @ dtau)
+        A = J @ HJ
+
+        def project(dtau: np.ndarray) -> np.ndarray:
+            return dtau - J.T @ np.linalg.solve(A, HJ.T @ dtau)
+
+        return project
 
     def write(self) -> None:
         """Write the inertial parameters and the armature of θ into the robot model (H, C, g follow)."""
@@ -528,24 +542,23 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         friction = p.friction_torque(qdot_r, qdot_c) - self._D0 * qdot_r
         adapting = g.enabled and (inner.m > 0 or g.in_free_motion)
         Y = p.regressor(q_measured, qdot_r, inner.qddot_r_hat, qdot_c) if adapting or inner.m > 0 else None
-        if inner.m > 0 and g.force_component != "kept":
-            J = inner.J_phi  # the J_φ(q_k) the inner law used at this sample
-            if g.force_component == "removed":  # Δτ = Y(θ̂ − θ₀): the inner τ holds its inertial part
-                dtau = Y @ (p.theta - p.theta0)
-                friction = friction - (dtau - p.force_free(q_measured, J, dtau))
-            elif g.force_component == "inertial_removed":  # the rigid-body part only (it is in the inner τ)
-                k = p.n_rigid
+        # P of this sample (the J_φ(q_k) the inner law used), built once for every torque it projects
+        force_free = p.force_free_map(q_measured, inner.J_phi) if inner.m > 0 and g.force_component != "kept" else None
+        if force_free is not None:
+            if g.force_component in ("removed", "inertial_removed"):
+                # Δτ = Y(θ̂ − θ₀) of all of θ, or of its rigid-body part only: the inner τ holds that part
+                k = p.n_rigid if g.force_component == "inertial_removed" else len(p.theta)
                 dtau = Y[:, :k] @ (p.theta[:k] - p.theta0[:k])
-                friction = friction - (dtau - p.force_free(q_measured, J, dtau))
+                friction = friction - (dtau - force_free(dtau))
             else:
-                friction = p.force_free(q_measured, J, friction)
+                friction = force_free(friction)
         y_mu = None
         if inner.m > 0 and (g.gamma_contact > 0 or self.mu_hat != 0.0):
             y_mu = p.contact_column(q_measured, qdot_r, inner.constraint.surface, inner.robot.frame_id,
                                     float(np.sum(inner.lambda_d)))
             c_mu = self.mu_hat * y_mu
-            if g.force_component != "kept" and self.mu_hat != 0.0:
-                c_mu = p.force_free(q_measured, inner.J_phi, c_mu)
+            if force_free is not None and self.mu_hat != 0.0:
+                c_mu = force_free(c_mu)
             friction = friction + c_mu
         if np.any(friction):  # exactly the paper's τ while θ̂ = θ₀ and μ̂ = 0 (then Δτ = 0)
             tau = tau + friction
