@@ -169,9 +169,16 @@ def _cmd_reproduce(args) -> int:
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics},
                                    title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
-        print(f"results in {out}: timeseries.csv, metrics.json, scenario.yaml, fig2.png, fig3.png")
+        print(f"results in {out}: {_written(out)}")
     _report(args, out)
     return code
+
+
+def _written(folder: Path) -> str:
+    """The files of a run folder as written (figures only when drawn), data first: for the closing line."""
+    first = ("timeseries.csv", "metrics.json", "scenario.yaml")
+    names = sorted(p.name for p in Path(folder).iterdir() if p.is_file() and not p.name.startswith("."))
+    return ", ".join([n for n in first if n in names] + [n for n in names if n not in first])
 
 
 def _reproduce_testbed(args, paper) -> int:
@@ -202,8 +209,7 @@ def _reproduce_testbed(args, paper) -> int:
     if columns:
         print(format_metrics_table(columns, title="Gudino-Lau & Arteaga, Section 4: exact-model reference vs the "
                                                   "A465 test bed (sensors, model error, friction, compliant wall)"))
-        print(f"results in {folders[0]} and {folders[1]}: timeseries.csv, metrics.json, "
-              f"scenario.yaml, fig2.png, fig3.png")
+        print(f"results in {folders[0]} and {folders[1]}: {_written(folders[0])}")
     _report(args, root / paper.name, root / testbed.name)
     return code
 
