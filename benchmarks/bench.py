@@ -8,7 +8,7 @@ Prints, with the targets beside the numbers:
     scenario, measured on every sample of a running closed loop (a few thousand samples, the joint
     reference already precomputed and cached, as in a real run) — the loop's sample-by-sample path
     (``FORCECTL_FAST_LOOP=0``), where the update is a method call; the standard case otherwise runs
-    in compiled blocks (``forcectl.compiled.loop_samples``) that make no such call;
+    in compiled blocks (``forcectl.kernels.loop_samples``) that make no such call;
 (b) the rigid plant's real-time factor (simulated seconds per wall second), counting plant stepping
     only (``RigidContactPlant.step``, on the same sample-by-sample run) and counting the whole loop
     (``loop.simulate`` as it runs by default);
@@ -49,7 +49,7 @@ def _median_min(xs: list[float]) -> tuple[float, float]:
 
 def bench_hot_paths(samples: int) -> dict[str, Any]:
     """(a) and (b, plant only): time every update and every plant step of a running loop."""
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
     from forcectl.scenario import load_scenario
 
     sc = load_scenario("a465-paper")
@@ -99,8 +99,9 @@ class _Clock:
 _IMPORT_PROBE_CPU = r"""
 import time
 t0, c0 = time.perf_counter(), time.process_time()
-import forcectl.cli
-from forcectl import experiment, scenario
+import forcectl.cli.main
+from forcectl import scenario
+from forcectl.sim import experiment
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
@@ -119,9 +120,9 @@ def bench_breakdown() -> dict[str, Any]:
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         starts.append((time.perf_counter() - t0, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime))
 
-    from forcectl import reference as reference_mod
-    from forcectl.experiment import build
-    from forcectl.results import _jsonable, compute_metrics
+    from forcectl.task import reference as reference_mod
+    from forcectl.sim.experiment import build
+    from forcectl.results.result import _jsonable, compute_metrics
     from forcectl.scenario import load_scenario
 
     ik: list[tuple[float, float]] = []
@@ -150,7 +151,7 @@ def bench_breakdown() -> dict[str, Any]:
         clk.lap("-")
         result.to_csv(folder / "timeseries.csv")
         clk.lap("CSV (timeseries.csv)")
-        from forcectl import figures
+        from forcectl.results import figures
 
         clk.lap("figures: import matplotlib")
         figures.save_all(result, folder)

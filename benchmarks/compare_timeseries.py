@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override for --dump")
     args = ap.parse_args(argv)
     if args.dump:
-        from forcectl.experiment import build
+        from forcectl.sim.experiment import build
         from forcectl.scenario import load_scenario
 
         result = build(load_scenario("a465-paper", args.set)).simulate()

@@ -72,8 +72,8 @@ VARIANTS = {
 def one(scenario: str, label: str, overrides: list[str], every: int = 20) -> dict:
     from forcectl.control.adaptive import ParameterModel
     from forcectl.errors import DivergenceError
-    from forcectl.experiment import build
-    from forcectl.results import compute_metrics
+    from forcectl.sim.experiment import build
+    from forcectl.results.result import compute_metrics
     from forcectl.scenario import load_scenario
 
     sc = load_scenario(scenario, overrides)

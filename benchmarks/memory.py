@@ -19,7 +19,7 @@ import tempfile
 
 CHILD = r"""
 import json, resource, sys, time
-from forcectl.cli import main
+from forcectl.cli.main import main
 t0 = time.perf_counter()
 code = main(sys.argv[1:])
 print(json.dumps({"code": code, "wall_s": time.perf_counter() - t0,

@@ -6,7 +6,7 @@ For the built-in UR5 and Panda, a circle on a table z = const in front of the ro
 
 * before: the joint reference forcectl had for n > 3 (damped Gauss–Newton on the contact point
   only, warm-started from the previous sample, i.e. the minimum-norm IK);
-* after: :class:`forcectl.redundancy.PoseReference` in each orientation mode.
+* after: :class:`forcectl.task.redundancy.PoseReference` in each orientation mode.
 
 Prints the largest tool-axis deviation from the start (deg), ‖q_d(end) − q_d(start)‖ (rad) and the
 precompute time per sample (µs; the A465's square IK on the same number of samples for scale).
@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 
-from forcectl.redundancy import tool_axis_deviation
-from forcectl.reference import CirclePath, JointReference
-from forcectl.robot import load_robot
-from forcectl.surfaces import Plane
+from forcectl.task.redundancy import tool_axis_deviation
+from forcectl.task.reference import CirclePath, JointReference
+from forcectl.model.robot import load_robot
+from forcectl.task.surfaces import Plane
 
 TABLES = {"ur5": (0.309, [0.40, 0.11]), "panda": (0.487, [0.40, 0.0])}
 

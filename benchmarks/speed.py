@@ -6,7 +6,7 @@ Everything is measured in this one run, as ratios, because the machine may be sh
 then include waiting for a core; CPU times of this thread are printed beside them):
 
 (a) the single-run loop (``loop.simulate`` of the A465 reference, ``--seconds`` simulated) on the
-    plane and on a sphere through the same circle, on the compiled path (``forcectl.compiled``) and
+    plane and on a sphere through the same circle, on the compiled path (``forcectl.kernels``) and
     on the pure-Python path (Pinocchio from Python: the code as it was before, still the fallback),
     interleaved, median of ``--repeat`` runs each; the ratio is the speed-up; beside them the
     compiled kernels called sample by sample (``FORCECTL_FAST_LOOP=0``), the loop before its
@@ -39,7 +39,7 @@ SPHERE = "surface={type: sphere, center: [0.826, 0.0, 0.535], radius: 0.20615528
 
 
 def _exp(surface: str, t_end: float, compiled: bool):
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
     from forcectl.scenario import load_scenario
 
     ov = [f"timing.t_end={t_end!r}"] + ([SPHERE] if surface == "sphere" else [])
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="a465-robustness runs for (d) (default 40; 1000: the whole study as shipped)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
-    from forcectl import compiled
+    from forcectl import kernels as compiled
 
     if not compiled.available():
         print("the compiled path is not available (numba missing or FORCECTL_COMPILED=0)")

@@ -53,7 +53,7 @@ ROWS = [("rms_q_tilde", "RMS q~ [rad]"), ("rms_z", "RMS z [rad]"), ("rms_cartesi
 
 def _one(item: tuple[str, str, list[str], float | None]) -> tuple[str, dict[str, Any], float]:
     from forcectl.errors import DivergenceError
-    from forcectl.experiment import run
+    from forcectl.sim.experiment import run
     from forcectl.scenario import load_scenario
 
     name, scenario, overrides, t_end = item

@@ -1,4 +1,4 @@
-"""MkDocs hook: generated reference text (forcectl.docgen) in place of ``<!-- forcectl:NAME ARG -->`` markers.
+"""MkDocs hook: generated reference text (forcectl.cli.docgen) in place of ``<!-- forcectl:NAME ARG -->`` markers.
 
 An unknown marker raises, so the build fails instead of publishing a page with a hole in it.
 """
@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import re
 
-from forcectl import docgen
+from forcectl.cli import docgen
 
 _MARK = re.compile(r"<!--\s*forcectl:([a-z-]+)(?:\s+([^>]*?))?\s*-->")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forcectl.robot import RobotModel, load_robot
-from forcectl.surfaces import Constraint, Plane
+from forcectl.model.robot import RobotModel, load_robot
+from forcectl.task.surfaces import Constraint, Plane
 
 PLANAR_URDF = """<?xml version="1.0"?>
 <robot name="planar2">

@@ -16,8 +16,8 @@ from forcectl.control.hybrid_law import HybridGains, HybridLaw
 from forcectl.control.impedance import ImpedanceController
 from forcectl.control.parallel import ParallelController
 from forcectl.errors import ModelError, ScenarioError
-from forcectl.experiment import build, run
-from forcectl.reference import JointQuintic
+from forcectl.sim.experiment import build, run
+from forcectl.task.reference import JointQuintic
 from forcectl.scenario import CONTROLLER_SPECS, load_scenario
 
 T = 0.007
@@ -232,12 +232,12 @@ def test_baselines_are_generic_planar_arm_on_a_line(name, planar_urdf):
     """n = 2, m = 1 (a 3×2 J_x: the Cartesian laws take the pseudo-inverse path): every baseline
     pushes with 10 N on the line x = 0.5 m while sliding along it."""
     from conftest import make_planar
-    from forcectl.experiment import PaperReference
-    from forcectl.loop import simulate
+    from forcectl.sim.experiment import PaperReference
+    from forcectl.sim.loop import simulate
     from forcectl.plants.rigid import RigidContactPlant
-    from forcectl.reference import ConstantForce, JointReference, SegmentPath
-    from forcectl.results import compute_metrics
-    from forcectl.surfaces import Constraint, Plane
+    from forcectl.task.reference import ConstantForce, JointReference, SegmentPath
+    from forcectl.results.result import compute_metrics
+    from forcectl.task.surfaces import Constraint, Plane
 
     rc, rp = make_planar(planar_urdf), make_planar(planar_urdf)
     line = Plane([-1, 0, 0], [0.5, 0, 0])

@@ -8,13 +8,13 @@ import pytest
 
 from forcectl.control import HybridObserverController, ObserverGains
 from forcectl.errors import DivergenceError
-from forcectl.experiment import PaperReference, run
-from forcectl.loop import simulate
+from forcectl.sim.experiment import PaperReference, run
+from forcectl.sim.loop import simulate
 from forcectl.plants.rigid import RigidContactPlant
-from forcectl.reference import ConstantForce, JointReference, SegmentPath
-from forcectl.results import compute_metrics
+from forcectl.task.reference import ConstantForce, JointReference, SegmentPath
+from forcectl.results.result import compute_metrics
 from forcectl.scenario import load_scenario
-from forcectl.surfaces import Constraint, Plane
+from forcectl.task.surfaces import Constraint, Plane
 
 from conftest import make_planar
 
@@ -38,7 +38,7 @@ def test_static_equilibrium_gives_lambda_d(lam_d):
     assert abs(lam[-1] - lam_d) < 1e-3
     tail = res.t > 18.0
     assert np.abs(lam[tail] - lam_d).max() < 2e-3
-    from forcectl.robot import load_robot
+    from forcectl.model.robot import load_robot
 
     r = load_robot("a465_3dof")
     q = res["q"][-1]
@@ -108,7 +108,7 @@ def test_planar_arm_on_a_line_converges(planar_urdf):
 
 def test_free_motion_controller_m0_tracks(a465):
     """m = 0: the same law with Q = I is the observer-based tracking controller in free space."""
-    from forcectl.reference import JointQuintic
+    from forcectl.task.reference import JointQuintic
 
     rc, rp = a465, a465.copy()
     q_a, q_b = np.array([0.0, 0.2, 0.8]), np.array([0.3, 0.5, 1.0])
@@ -143,8 +143,8 @@ def test_paper_gains_stop_with_a_clear_message(tmp_path):
 def test_two_constraints_corner_m2(a465):
     """Generic m = 2: the A465 slides along the corner of the wall x = 0.626 and the floor z = 0.55,
     pushing on both (λ_d = (20, 10) N); n − m = 1 free direction."""
-    from forcectl.reference import ConstantForce
-    from forcectl.surfaces import PlaneSet
+    from forcectl.task.reference import ConstantForce
+    from forcectl.task.surfaces import PlaneSet
 
     corner = PlaneSet([[-1, 0, 0], [0, 0, 1]], [[0.626, 0, 0], [0, 0, 0.55]])
     rc, rp = a465, a465.copy()

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from forcectl.cli import main
-from forcectl.compare import COMPARE_METRICS, UnknownControllerError, compare, controller_spec
+from forcectl.cli.main import main
+from forcectl.studies.compare import COMPARE_METRICS, UnknownControllerError, compare, controller_spec
 from forcectl.scenario import COMPARE_ENTRIES, CONTROLLER_TYPES, load_scenario
 
 SHORT = ["timing.t_end=16.5", "metrics.transient=0.5"]

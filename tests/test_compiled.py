@@ -1,4 +1,4 @@
-"""The compiled kernels (forcectl.compiled, issue 10 part 5) give the numbers of the Pinocchio path.
+"""The compiled kernels (forcectl.kernels, issue 10 part 5) give the numbers of the Pinocchio path.
 
 Per evaluation against Pinocchio itself (RNEA, H, x, J_x, J̇_x, the constrained dynamics and λ), the
 controller's compiled sample against its pure-Python branch, and a closed-loop run of the A465
@@ -14,11 +14,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcectl import compiled as C
-from forcectl.experiment import build
+from forcectl import kernels as C
+from forcectl.sim.experiment import build
 from forcectl.plants.rigid import RigidContactPlant
 from forcectl.scenario import load_scenario
-from forcectl.surfaces import Constraint, Plane, Sphere
+from forcectl.task.surfaces import Constraint, Plane, Sphere
 
 pytestmark = pytest.mark.skipif(not C.available(), reason="numba not installed (the pure-Python path runs)")
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -116,7 +116,7 @@ def test_closed_loop_compiled_equals_pure_python(surface):
 
 def test_the_pure_python_fallback_when_disabled():
     """FORCECTL_COMPILED=0: no kernel is used, and the run gives the compiled run's numbers (1e-9)."""
-    code = ("import json; from forcectl import compiled; from forcectl.experiment import build, run;"
+    code = ("import json; from forcectl import compiled; from forcectl.sim.experiment import build, run;"
             "from forcectl.scenario import load_scenario;"
             "sc = load_scenario('a465-paper', ['timing.t_end=15.7']); e = build(sc);"
             "r = run(scenario=sc, figures=False);"
@@ -128,7 +128,7 @@ def test_the_pure_python_fallback_when_disabled():
 
     avail, no_plant_kernel, ctrl_compiled, dl, z = json.loads(out.stdout.strip().splitlines()[-1])
     assert (avail, no_plant_kernel, ctrl_compiled) == (False, True, False)
-    from forcectl.experiment import run
+    from forcectl.sim.experiment import run
 
     r = run(scenario=load_scenario("a465-paper", ["timing.t_end=15.7"]), figures=False)
     assert r.metrics["rms_delta_lambda"] == pytest.approx(dl, rel=1e-9)

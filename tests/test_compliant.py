@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ModelError, ScenarioError
-from forcectl.experiment import run
+from forcectl.sim.experiment import run
 from forcectl.plants.compliant import CompliantContactPlant, critical_damping
 from forcectl.plants.rigid import RigidContactPlant
-from forcectl.robot import load_robot
+from forcectl.model.robot import load_robot
 from forcectl.scenario import load_scenario
-from forcectl.surfaces import Constraint, Plane
+from forcectl.task.surfaces import Constraint, Plane
 
 WALL = Plane(normal=[-1.0, 0.0, 0.0], point=[0.626, 0.0, 0.0])
 T = 0.007
@@ -140,7 +140,7 @@ def test_truth_reports_penetration_as_drift_not_distance():
 def test_plane_fast_path_is_the_general_law():
     """The scalar path for a plane and the general m-constraint path give the same run (pull-away scenario:
     contact, friction, loss, impacts): q within 1e-8 rad, λ within 1e-3 N, identical events."""
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     runs = []
     for general in (False, True):

@@ -67,7 +67,7 @@ def test_scenario_reference_lists_every_schema_key(site):
 def test_cli_reference_lists_every_command_and_option(site):
     import argparse
 
-    from forcectl.cli import build_parser
+    from forcectl.cli.main import build_parser
 
     page = html.unescape((site / "cli" / "index.html").read_text(encoding="utf-8"))
 
@@ -135,7 +135,7 @@ def test_links_stay_inside_the_repository(doc):
 
 def test_every_scenario_key_has_a_description():
     """The generated reference shows each key's description: a key added without one would be a blank row."""
-    from forcectl.docgen import scenario_keys
+    from forcectl.cli.docgen import scenario_keys
 
     blank = sorted({k for k, _tag, info in scenario_keys() if not info.description and not k.endswith(".type")})
     assert not blank, f"scenario keys without Field(description=...) in forcectl/scenario.py: {blank}"

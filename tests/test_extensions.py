@@ -8,10 +8,10 @@ import pytest
 
 from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController, ParameterModel,
                                        from_pseudo_inertia, pseudo_inertia)
-from forcectl import compiled
+from forcectl import kernels as compiled
 from forcectl.control.force_estimation import MomentumForceObserver
-from forcectl.experiment import build
-from forcectl.results import compute_metrics
+from forcectl.sim.experiment import build
+from forcectl.results.result import compute_metrics
 from forcectl.scenario import load_scenario
 
 from conftest import random_config
@@ -75,7 +75,7 @@ def test_force_free_correction_leaves_the_motion_and_removes_its_force(a465, rng
     torque Δτ projected by ParameterModel.force_free gives the same q̈ as Δτ itself and the λ of no
     Δτ at all — the learnt correction acts on the motion only — on a plane and on a sphere."""
     from forcectl.plants.rigid import RigidContactPlant
-    from forcectl.surfaces import Constraint, Plane, Sphere
+    from forcectl.task.surfaces import Constraint, Plane, Sphere
 
     robot = a465.copy()
     pm = ParameterModel(robot, AdaptationGains())

@@ -1,4 +1,4 @@
-"""The compiled loop (forcectl.loop._Fast, forcectl.compiled.loop_samples) against the sample loop.
+"""The compiled loop (forcectl.sim.loop._Fast, forcectl.kernels.loop_samples) against the sample loop.
 
 The standard case of a run (the paper's controller with m = 1, the rigid plant, the test bed's
 sensors) is computed in compiled code block by block. It must give the sample loop's numbers
@@ -11,11 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forcectl import compiled, interrupt, loop
+from forcectl import kernels as compiled
+
+from forcectl.util import interrupt
+
+from forcectl.sim import loop
 from forcectl.errors import DivergenceError, Interrupted
-from forcectl.experiment import build
+from forcectl.sim.experiment import build
 from forcectl.scenario import load_scenario
-from forcectl.sensors import _NoiseBlocks
+from forcectl.plants.sensors import _NoiseBlocks
 
 pytestmark = pytest.mark.skipif(not compiled.available(), reason="numba not installed (the pure-Python path runs)")
 
@@ -88,8 +92,8 @@ def test_the_compiled_loop_gives_the_sample_loops_numbers(case, monkeypatch):
 def test_streamed_in_small_chunks_and_interrupted(monkeypatch, tmp_path):
     """A streamed run (chunks of 50 rows, not a multiple of the block) stopped by a signal: the same
     rows both ways up to where each stopped, the fast one at most one block later, every row complete."""
-    from forcectl.stream import TimeSeriesWriter
-    from forcectl.results import Result
+    from forcectl.results.stream import TimeSeriesWriter
+    from forcectl.results.result import Result
 
     monkeypatch.setattr(loop, "CHUNK_ROWS", 50)
     seen = []

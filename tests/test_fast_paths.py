@@ -13,12 +13,12 @@ import pinocchio as pin
 import pytest
 
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
-from forcectl.experiment import sample_times
-from forcectl.loop import Limits, _check, _Screen
+from forcectl.sim.experiment import sample_times
+from forcectl.sim.loop import Limits, _check, _Screen
 from forcectl.plants.base import PlantState
 from forcectl.plants.rigid import RigidContactPlant
-from forcectl.reference import CirclePath, ConstantForce, JointReference, SineForce
-from forcectl.surfaces import Constraint, Plane, Sphere
+from forcectl.task.reference import CirclePath, ConstantForce, JointReference, SineForce
+from forcectl.task.surfaces import Constraint, Plane, Sphere
 
 from conftest import random_config
 
@@ -189,8 +189,8 @@ def test_figures_drawn_in_parallel_are_the_same_files(tmp_path):
     """save_all with forked children writes byte-identical PNGs to the one-process drawing."""
     import os
 
-    from forcectl import figures
-    from forcectl.experiment import build
+    from forcectl.results import figures
+    from forcectl.sim.experiment import build
     from forcectl.scenario import load_scenario
 
     if not hasattr(os, "fork"):

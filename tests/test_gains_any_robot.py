@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from forcectl.errors import DivergenceError
-from forcectl.experiment import build, run
-from forcectl.gain_map import gain_map
+from forcectl.sim.experiment import build, run
+from forcectl.studies.gain_map import gain_map
 from forcectl.scenario import load_scenario
 from forcectl.theory import check_gains, suggest_gains
 
@@ -118,7 +118,7 @@ def test_visited_region_bounds_contain_what_the_run_visits():
     vb, rho = rep.visited, rep.visited_radius
     assert rho >= rep.region.q_tilde_max  # the cubes hold the region's q~ bound
     assert vb.lambda_h.conservative > rep.robot.lambda_h.conservative  # tighter than the joint box
-    from forcectl.robot import load_robot
+    from forcectl.model.robot import load_robot
 
     robot = load_robot("a465_3dof")
     rng = np.random.default_rng(0)

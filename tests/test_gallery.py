@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from forcectl.errors import ScenarioError
-from forcectl.experiment import build, run
+from forcectl.sim.experiment import build, run
 from forcectl.scenario import builtin_scenarios, load_scenario
 
 #: scenario → (seconds simulated, bound on RMS ‖x − x_d‖ (m), bound on RMS Δλ (N)) after a 1 s transient;

@@ -23,12 +23,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcectl.cli import main
+from forcectl.cli.main import main
 from forcectl.errors import DependencyError, ModelError, ScenarioError
-from forcectl.experiment import build, run
-from forcectl.robot import load_robot
+from forcectl.sim.experiment import build, run
+from forcectl.model.robot import load_robot
 from forcectl.scenario import builtin_scenarios, load_scenario, replace_plant
-from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
 
 from conftest import random_config
 
@@ -163,7 +163,7 @@ def test_plane_set_and_sphere_walls(a465):
 def test_cylinder_wall_and_refused_surfaces(a465):
     """An outside cylinder is a capsule of radius ρ − r about the same axis (MuJoCo's distance = ψ along
     its side); a bore and a custom surface are refused naming the surface and why."""
-    from forcectl.surfaces import Cylinder, CustomSurface
+    from forcectl.task.surfaces import Cylinder, CustomSurface
 
     post = Cylinder([0.7, 0.0, 0.3], [0.0, 0.0, 2.0], 0.074)
     cons = Constraint(a465, post)

@@ -16,7 +16,7 @@ from forcectl.control.full_state import FullStateController
 from forcectl.control.hybrid_law import HybridGains, HybridLaw
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
 from forcectl.errors import ModelError
-from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere, make_surface
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere, make_surface
 
 START = np.array([0.626, 0.0, 0.585])
 Q0 = np.array([0.1, 0.55, 1.0])
@@ -279,7 +279,7 @@ def test_free_motion_update_has_empty_force_quantities(a465):
 
 def test_observer_logs_lambda_d_and_delta_lambda_in_every_branch(a465):
     """Free motion: Δλ is an empty vector; m = 1 general branch and m = 2: λ_d of the sample is logged."""
-    from forcectl.surfaces import PlaneSet
+    from forcectl.task.surfaces import PlaneSet
 
     c = HybridObserverController(a465, None, _ref, None, ObserverGains(), 0.007, q_hat0=Q0)
     c.update(0.0, Q0, np.zeros(0))
@@ -308,7 +308,7 @@ def test_surface_parameters_are_float_3_vectors_whatever_the_input():
 # ------------------------------------------------------------------------------ results.compute_metrics
 def _metrics_result(N=8, n=2, m=1, T=0.5, meta=None, V=None):
     """A hand-made run: every signal a known function of the sample index k."""
-    from forcectl.results import Result
+    from forcectl.results.result import Result
 
     k = np.arange(N, dtype=float)
     t = 1.0 + T * k
@@ -332,7 +332,7 @@ def _rms_ref(a):
 
 
 def test_compute_metrics_after_the_transient_from_the_definitions():
-    from forcectl.results import compute_metrics
+    from forcectl.results.result import compute_metrics
 
     r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [1.5, 4.5], "status": "ok"})
     out = compute_metrics(r)
@@ -370,7 +370,7 @@ def test_compute_metrics_after_the_transient_from_the_definitions():
 
 
 def test_compute_metrics_edge_cases():
-    from forcectl.results import Result, compute_metrics
+    from forcectl.results.result import Result, compute_metrics
 
     r = _metrics_result(meta={"metrics_from": 10.0, "status": "diverged"})
     out = compute_metrics(r)
@@ -399,7 +399,7 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
     import json
 
     from forcectl.errors import OutputError
-    from forcectl.results import Result, compute_metrics
+    from forcectl.results.result import Result, compute_metrics
 
     r = _metrics_result(meta={"metrics_from": 2.0, "status": "ok"})
     r.events = [{"t": 1.5, "kind": "switch", "detail": "to force control"}]
@@ -442,7 +442,7 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
 
 
 def test_compute_metrics_windows_and_counts_at_their_edges():
-    from forcectl.results import compute_metrics
+    from forcectl.results.result import compute_metrics
 
     V = np.array([2.0, 0.5, 0.6, 0.3, 0.304, 0.2, 0.25, 0.1])
     r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [4.5, 5.0]}, V=V)
@@ -463,7 +463,7 @@ def test_compute_metrics_windows_and_counts_at_their_edges():
 
 
 def test_save_keeps_a_time_series_streamed_to_the_same_file(tmp_path):
-    from forcectl.results import Result
+    from forcectl.results.result import Result
 
     r = _metrics_result()
     folder = tmp_path / "run"

@@ -13,14 +13,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcectl import compiled as C
+from forcectl import kernels as C
 from forcectl.control.backward_difference import BackwardDifference, BackwardDifferenceController
 from forcectl.control.dirty_derivative import DirtyDerivative, DirtyDerivativeController
 from forcectl.control.full_state import FullStateController
 from forcectl.control.hybrid_law import HybridGains, HybridLaw
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
 from forcectl.errors import ModelError
-from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
 
 Q0 = np.array([0.1, 0.55, 1.0])
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

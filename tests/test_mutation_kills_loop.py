@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from forcectl.errors import DivergenceError
-from forcectl.loop import Limits, Progress, Switch, _check, _hint, _n_samples, _reference_poses, simulate
+from forcectl.sim.loop import Limits, Progress, Switch, _check, _hint, _n_samples, _reference_poses, simulate
 from forcectl.plants.base import Measurement, PlantEvent, PlantState
-from forcectl.surfaces import Plane
+from forcectl.task.surfaces import Plane
 
 T = 0.01
 
@@ -282,7 +282,7 @@ def test_progress_bar_only_on_a_terminal_after_its_delay():
 
 
 def test_progress_phases_chunk_size_and_force_estimate_columns(monkeypatch):
-    from forcectl.loop import _chunk_rows
+    from forcectl.sim.loop import _chunk_rows
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -325,7 +325,7 @@ def test_progress_phases_chunk_size_and_force_estimate_columns(monkeypatch):
 
 
 def test_streamed_log_hands_each_full_chunk_to_the_sink(monkeypatch):
-    import forcectl.loop as loop_mod
+    import forcectl.sim.loop as loop_mod
 
     class Sink:
         def __init__(self):
@@ -452,8 +452,10 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     controller or plant, a sensor suite with actuators or a filtered force sensor take the sample loop."""
     from types import SimpleNamespace
 
-    from forcectl import compiled, loop as L
-    from forcectl.experiment import build
+    from forcectl import kernels as compiled
+
+    from forcectl.sim import loop as L
+    from forcectl.sim.experiment import build
     from forcectl.scenario import load_scenario
 
     if not compiled.available():
@@ -499,7 +501,7 @@ class _Sink:
         self.chunks.append(t.copy())
 
     def finish(self, meta, events, shapes):
-        from forcectl.results import Result
+        from forcectl.results.result import Result
 
         return Result(t=np.zeros(0), signals={}, meta=meta, events=events)
 
@@ -507,7 +509,7 @@ class _Sink:
 def test_an_interrupted_run_keeps_its_rows_and_names_the_signal():
     """Ctrl-C without forcectl's handlers (KeyboardInterrupt), a second signal (Interrupted) and a
     signal received before the first sample: the rows computed so far, status and time, the signal."""
-    from forcectl import interrupt
+    from forcectl.util import interrupt
     from forcectl.errors import Interrupted
 
     class Stops(ScriptController):
@@ -606,7 +608,7 @@ def test_progress_bar_delay_and_rate_limit_at_their_bounds_on_a_clock_of_the_tes
     0.1 s after the last write (not before), and the first write needs no earlier one."""
     from types import SimpleNamespace
 
-    import forcectl.loop as loop_mod
+    import forcectl.sim.loop as loop_mod
 
     class Tty(io.StringIO):
         def isatty(self):
@@ -656,7 +658,7 @@ _SLOW_SINE = "reference.force={type: sine, mean: 2.0, amplitude: 20.0, period: 0
 
 
 def _compiled():
-    from forcectl import compiled
+    from forcectl import kernels as compiled
 
     if not compiled.available():
         pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")
@@ -664,7 +666,7 @@ def _compiled():
 
 
 def _experiment(overrides):
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
     from forcectl.scenario import load_scenario
 
     return build(load_scenario("a465-paper", ["timing.t_end=15.6", *overrides]))
@@ -801,7 +803,7 @@ def test_a_noisy_run_diverging_inside_a_block_and_at_a_blocks_first_sample(monke
     """k_d = 2 (condition (44) violated) with noisy sensors stops inside a compiled block; a bound of
     0.05 rad/s on q̇ stops the run at sample 2, the first sample of the first block (|q̇| = 0.070 rad/s
     there, 0.035 at sample 1). The same stop, message and partial run both ways, the objects after it."""
-    from forcectl.loop import Limits as L
+    from forcectl.sim.loop import Limits as L
 
     for ov, limits, when, quantity in (
             (["timing.t_end=40.0", "controller.k_d=2.0", _NOISY], None, None, "velocity estimate |qdot_o|"),
@@ -847,7 +849,7 @@ def test_the_logs_reference_when_it_is_not_the_controllers(monkeypatch):
     offset from the controller's (q_d + 1e-3 rad, x_d + 1e-3 m, λ_d + 1.5 N), are logged as they are;
     the other columns and the objects are the sample loop's. When the bundle holds the controller's own
     references, the compiled blocks evaluate each once per sample."""
-    from forcectl.experiment import PaperReference
+    from forcectl.sim.experiment import PaperReference
 
     class Bundle:  # the ReferenceBundle protocol only
         def __init__(self, jr, fr):
@@ -897,8 +899,8 @@ def test_which_runs_take_the_compiled_loop_one_condition_at_a_time(monkeypatch):
     missing, the plant's kernel arguments missing, an encoder of another class, a noise generator that
     cannot draw in blocks (numpy's RandomState) for noisy encoders or force sensors — sample loop;
     a noise-free force sensor with such a generator, and one without noise — compiled loop."""
-    from forcectl import loop as L
-    from forcectl.sensors import EncoderModel, _NoiseBlocks
+    from forcectl.sim import loop as L
+    from forcectl.plants.sensors import EncoderModel, _NoiseBlocks
 
     _compiled()
     monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
@@ -942,9 +944,9 @@ def test_a_streamed_compiled_run_to_its_end_and_a_run_with_a_switch(monkeypatch,
     """Streamed in chunks of 50 rows (the last chunk of 36 rows has room for more than the run has
     left): 286 rows, the sample loop's. A scheduled switch sends a run of the standard case to the
     sample loop, which acts on it at its sample."""
-    from forcectl import loop as L
-    from forcectl.results import Result
-    from forcectl.stream import TimeSeriesWriter
+    from forcectl.sim import loop as L
+    from forcectl.results.result import Result
+    from forcectl.results.stream import TimeSeriesWriter
 
     monkeypatch.setattr(L, "CHUNK_ROWS", 50)
     e1, e2 = _experiment(["timing.t_end=17.0", _QUIET]), _experiment(["timing.t_end=17.0", _QUIET])

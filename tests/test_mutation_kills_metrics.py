@@ -1,4 +1,4 @@
-"""Kill tests for ``forcectl.results`` (mutation group ``metrics``, tests/MUTATION.md).
+"""Kill tests for ``forcectl.results.result`` (mutation group ``metrics``, tests/MUTATION.md).
 
 Every expected value is computed here from its definition with plain Python loops over small
 hand-written series (never with the functions under test), and compared to what
@@ -13,10 +13,10 @@ import re
 import numpy as np
 import pytest
 
-from forcectl import figures
-from forcectl import results as R
+from forcectl.results import figures
+from forcectl.results import result as R
 from forcectl.errors import OutputError
-from forcectl.results import Result, compute_metrics
+from forcectl.results.result import Result, compute_metrics
 
 T = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
 

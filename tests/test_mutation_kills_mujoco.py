@@ -18,8 +18,8 @@ import pinocchio as pin
 import pytest
 
 from forcectl.errors import DependencyError, ModelError
-from forcectl.robot import load_robot
-from forcectl.surfaces import Constraint, Cylinder, Plane, PlaneSet, Sphere, Surface
+from forcectl.model.robot import load_robot
+from forcectl.task.surfaces import Constraint, Cylinder, Plane, PlaneSet, Sphere, Surface
 
 from conftest import random_config
 

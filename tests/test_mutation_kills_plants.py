@@ -20,7 +20,7 @@ import pytest
 from forcectl.errors import ModelError
 from forcectl.plants.base import Measurement, PlantEvent, PlantState, substeps
 from forcectl.plants.rigid import RigidContactPlant
-from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
 
 Q0 = np.array([0.1, 0.6, 0.9])
 
@@ -373,7 +373,7 @@ def test_rigid_flat_surface_read_at_the_origin(a465):
 def test_rigid_compiled_glue_state_time_force_and_events(a465):
     """With the kernels on: which plants take them, and the state, time, λ, x, force and events they
     hand back equal the Pinocchio path's (to 1e-10), with coulomb friction too."""
-    from forcectl import compiled as C
+    from forcectl import kernels as C
 
     if not C.available():
         pytest.skip("numba not installed or FORCECTL_COMPILED=0: the pure-Python path runs")

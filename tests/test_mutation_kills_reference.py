@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ModelError
-from forcectl.reference import (CirclePath, ConstantForce, EdgePath, JointQuintic, JointReference, PathSurfaceCheck,
+from forcectl.task.reference import (CirclePath, ConstantForce, EdgePath, JointQuintic, JointReference, PathSurfaceCheck,
                                 PointPath, PolylinePath, RasterPath, SegmentPath, SineForce, QuinticScaling,
                                 check_path_on_surface, make_force, make_path)
-from forcectl.surfaces import Plane, PlaneSet, Sphere
+from forcectl.task.surfaces import Plane, PlaneSet, Sphere
 
 
 def _fd(f, t, h=1e-5):
@@ -438,7 +438,7 @@ def _planar_urdf(tmp_path):
 
 def test_planar_joint_reference_general_path_branch_seed_and_rates(tmp_path):
     """n = 2 (not square): every sample by the damped IK and the pseudo-inverse; q̇_d, q̈_d as differences."""
-    from forcectl.robot import RobotModel
+    from forcectl.model.robot import RobotModel
 
     p, kr = _planar_urdf(tmp_path)
     br = {"up": {"seed": [0.3, 1.2], "joint": "j2", "sign": 1}, "down": {"seed": [0.9, -1.2], "joint": "j2", "sign": -1}}
@@ -529,7 +529,7 @@ def test_precompute_progress_every_512_samples_and_close(a465):
 
 
 def test_joint_reference_hands_the_orientation_to_the_pose_reference():
-    from forcectl.robot import RobotModel, load_robot
+    from forcectl.model.robot import RobotModel, load_robot
 
     ur5 = load_robot("ur5")
     plane = Plane([0, 0, 1], [0, 0, 0.1])

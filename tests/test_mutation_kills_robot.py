@@ -17,7 +17,7 @@ import pinocchio as pin
 import pytest
 
 from forcectl.errors import DependencyError, JointLimitError, ModelError, UnreachableError
-from forcectl.robot import IKBranch, RobotModel, builtin_robots, load_robot, resolve_urdf, robot_parameters
+from forcectl.model.robot import IKBranch, RobotModel, builtin_robots, load_robot, resolve_urdf, robot_parameters
 
 L1, L2 = 0.4, 0.3
 IXX = 0.0312345678901234  # more digits than describe() keeps (12)
@@ -392,7 +392,7 @@ def test_resolve_urdf_and_parameter_files(tmp_path, monkeypatch):
 def test_parameter_file_cache_parses_once_per_content_and_stays_small(tmp_path, monkeypatch):
     import os
 
-    from forcectl import robot as robot_mod
+    from forcectl.model import robot as robot_mod
 
     _write(tmp_path, _urdf(), "planar.urdf")
     parsed = []

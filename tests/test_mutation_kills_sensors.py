@@ -16,9 +16,9 @@ import pytest
 
 from forcectl.errors import ModelError, ScenarioError
 from forcectl.plants.base import Measurement, PlantState
-from forcectl.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
+from forcectl.plants.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
                               delay_samples, make_sensor_suite)
-from forcectl.surfaces import Plane, PlaneSet, Sphere, Surface
+from forcectl.task.surfaces import Plane, PlaneSet, Sphere, Surface
 
 WALL = Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0])
 
@@ -349,7 +349,7 @@ def test_make_sensor_suite_passes_every_force_setting():
 
 
 def test_noise_blocks_are_the_per_sample_draws():
-    from forcectl.sensors import _NoiseBlocks
+    from forcectl.plants.sensors import _NoiseBlocks
 
     twin = np.random.default_rng(5)
     nb = _NoiseBlocks(np.random.default_rng(5), 3)
@@ -398,7 +398,7 @@ def test_quantised_force_sensor_on_a_plane_every_path(cutoff, delay):
 
 @pytest.mark.parametrize("first, count", [(3, 510), (3, 1025), (3, 509)])
 def test_noise_blocks_take_across_a_block_edge(first, count):
-    from forcectl.sensors import _NoiseBlocks
+    from forcectl.plants.sensors import _NoiseBlocks
 
     twin = np.random.default_rng(8)
     nb = _NoiseBlocks(np.random.default_rng(8), 2)

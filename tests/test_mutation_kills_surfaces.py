@@ -17,7 +17,7 @@ import pytest
 
 import plugin_surfaces
 from forcectl.errors import ModelError
-from forcectl.surfaces import Cylinder, CustomSurface, Plane, PlaneSet, Sphere, load_plugin, make_surface
+from forcectl.task.surfaces import Cylinder, CustomSurface, Plane, PlaneSet, Sphere, load_plugin, make_surface
 
 
 def _err(fn, message: str):

@@ -27,8 +27,8 @@ import scipy.linalg
 
 from forcectl import theory
 from forcectl.errors import ForcectlError, ScenarioError
-from forcectl.gain_advice import PracticalCheck, suggest_practical
-from forcectl.robot import RobotModel
+from forcectl.theory.advice import PracticalCheck, suggest_practical
+from forcectl.model.robot import RobotModel
 from forcectl.scenario import Scenario
 from forcectl.theory import (ASSUMPTIONS, Condition, DomainSearch, Extremum, GainReport, GainSuggestion,
                              ReferenceStats, RegionBounds, RobotBounds, check_gains, format_report,
@@ -227,7 +227,7 @@ def test_suggestion_text_line_by_line():
 
 
 def test_vec_fmt_and_domain_description():
-    vec, fmt = theory._vec, theory._fmt
+    vec, fmt = theory.text._vec, theory.text._fmt
     assert vec([3.0, 3.0]) == "3 I" and vec([5.0]) == "5" and vec([2.5, 2.5, 2.5]) == "2.5 I"
     assert vec([0.0, 1e-15]) == "[0, 1e-15]"  # a difference of exactly 1e-15 is not "equal"
     assert vec([1.0, 1.0 + 2.0 ** -52]) == "1 I"
@@ -322,9 +322,9 @@ def arms(tmp_path_factory):
 
 @pytest.fixture(autouse=True)
 def _fresh_bounds_cache():
-    theory._BOUNDS_CACHE.clear()
+    theory.bounds._BOUNDS_CACHE.clear()
     yield
-    theory._BOUNDS_CACHE.clear()
+    theory.bounds._BOUNDS_CACHE.clear()
 
 
 def planar_eigs(q2: float) -> tuple[float, float]:
@@ -385,11 +385,11 @@ def test_planar_closed_form_is_the_arm(arms):
 
 
 class _Spy:
-    """Counts (and keeps) the points :class:`theory._JointSlice` is asked to evaluate."""
+    """Counts (and keeps) the points :class:`theory.bounds._JointSlice` is asked to evaluate."""
 
     def __init__(self, monkeypatch):
         self.points: list[np.ndarray] = []
-        eigs, kc = theory._JointSlice.eigs_at, theory._JointSlice.kc_many
+        eigs, kc = theory.bounds._JointSlice.eigs_at, theory.bounds._JointSlice.kc_many
         spy = self
 
         def eigs_at(self, X):
@@ -400,8 +400,8 @@ class _Spy:
             spy.points.append(np.array(X, dtype=float))
             return kc(self, X)
 
-        monkeypatch.setattr(theory._JointSlice, "eigs_at", eigs_at)
-        monkeypatch.setattr(theory._JointSlice, "kc_many", kc_many)
+        monkeypatch.setattr(theory.bounds._JointSlice, "eigs_at", eigs_at)
+        monkeypatch.setattr(theory.bounds._JointSlice, "kc_many", kc_many)
 
     @property
     def count(self) -> int:
@@ -522,8 +522,8 @@ def test_robot_bounds_grid_size_from_the_budget(arms):
 
 
 def test_inertia_joints_drops_the_root_and_the_axisymmetric_wrist(arms):
-    assert theory._inertia_joints(arms["planar3"]) == [1, 2]
-    assert theory._inertia_joints(arms["wrist"]) == [1]
+    assert theory.bounds._inertia_joints(arms["planar3"]) == [1, 2]
+    assert theory.bounds._inertia_joints(arms["wrist"]) == [1]
     rb = robot_bounds(arms["wrist"], points_per_axis=5, refine=0, levels=0)
     assert rb.search.gridded == ["j2"] and rb.search.fixed == {"j1": 0.0, "j3": 0.0}
     # the wrist joint really does not enter H, and C(q, e₃) is not zero
@@ -552,7 +552,7 @@ def test_robot_bounds_with_no_joint_in_h(tmp_path):
     assert visited_bounds(robot, [np.array([0.5])], 0.1, rb) is rb  # nothing to search
     g = {"Lambda": [20.0], "xi": [0.01], "beta": 1.0}
     ref = dataclasses.replace(HAND_REF, poses=[[0.5], [0.6], [0.7]])
-    assert theory._visited_region(robot, rb, g, ref, 0.01, 0.01, 0.0) == (None, pytest.approx(math.nan, nan_ok=True),
+    assert theory.check._visited_region(robot, rb, g, ref, 0.01, 0.01, 0.0) == (None, pytest.approx(math.nan, nan_ok=True),
                                                                            False)
 
 
@@ -873,7 +873,7 @@ def test_check_gains_notes_radius_and_settings(planar_params, monkeypatch):
         rb = real(robot, **kw)
         return dataclasses.replace(rb, lambda_h=dataclasses.replace(rb.lambda_h, error_bound=2.0 * rb.lambda_h.value))
 
-    monkeypatch.setattr(theory, "robot_bounds", uncertified)
+    monkeypatch.setattr(theory.check, "robot_bounds", uncertified)
     unc = check_gains(sc, poses=5, radius=3.0)
     assert not unc.robot.certified and not unc.visited_used
     assert unc.assumptions[-1].endswith(
@@ -1078,7 +1078,7 @@ def test_a_moving_start_x0_and_the_visited_radius(planar_params):
     assert ref.times == pytest.approx([0.4, 0.55, 0.7, 0.85, 1.0], abs=1e-15)
     q0 = np.asarray(ref.poses[0])
     # q̇_d(0.4) by a central difference of the reference's own poses (the IK), independent of the reference's q̇_d
-    st = theory._setup(sc)
+    st = theory.check._setup(sc)
     h = 1e-6
     qd0 = (st.jref(0.4 + h)[0] - st.jref(0.4 - h)[0]) / (2 * h)
     assert np.linalg.norm(qd0) > 0.1
@@ -1161,7 +1161,7 @@ def test_report_text_when_a_practical_condition_fails():
 
 
 def _frozen_by_solving(H, J, D, K_R, k_d, k_f, xi, beta) -> float:
-    """The frozen-pose linearisation written as the equations of ``theory._frozen_matrix``'s docstring and solved
+    """The frozen-pose linearisation written as the equations of ``theory.linearisation._frozen_matrix``'s docstring and solved
     as one linear system per state (no elimination by hand):
 
         H ṡ − J_φᵀΔλ = −K_DR s + K_R r + βHJ⁺J_φ r + k_f J_φᵀΔF,   H ṙ = −(k_d H − K_R) r − K_DR s,

@@ -27,7 +27,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from forcectl.cli import main  # noqa: E402
+from forcectl.cli.main import main  # noqa: E402
 from forcectl.errors import ForcectlError  # noqa: E402
 from forcectl.scenario import Scenario, builtin_scenario_text, load_scenario  # noqa: E402
 
@@ -134,8 +134,8 @@ def test_every_mutation_exits_0_1_or_2_with_a_message(tmp_path, m):
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         if _long(doc):  # valid but long: the path the CLI takes up to the simulation
-            from forcectl import outdir
-            from forcectl.preflight import preflight
+            from forcectl.util import outdir
+            from forcectl.sim.preflight import preflight
 
             MUTATIONS_TRIED["validated_only"] += 1
             try:

@@ -34,8 +34,8 @@ from forcectl.control.dirty_derivative import DirtyDerivativeController
 from forcectl.control.full_state import FullStateController
 from forcectl.control.hybrid_law import HybridGains
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
-from forcectl.robot import load_robot
-from forcectl.surfaces import Constraint, Plane, PlaneSet, Sphere
+from forcectl.model.robot import load_robot
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
 
 RTOL = 1e-9
 T = 0.01
@@ -339,7 +339,7 @@ def test_hybrid_observer_matches_oracle(robot, case, branch):
     """The paper's controller: τ, q̇_r, q̈̂_r, q̇_o, q̇̂ at each sample and q̂, v_o, ΔF after it, to 1e-9.
 
     ``fast``: the m = 1 scalar branch on the Pinocchio path; ``general``: the shared law of
-    hybrid_law.py; ``compiled``: the Numba kernel of forcectl.compiled (from the second sample on;
+    hybrid_law.py; ``compiled``: the Numba kernel of forcectl.kernels (from the second sample on;
     skipped where Numba is not installed)."""
     name, kind, p, surface, m, rng = case
     if branch != "fast" and m != 1:

@@ -1,19 +1,19 @@
 """Outputs that follow the surface: the CSV's force columns, its precision, and the force figures.
 
 The normals are computed here from the surface's geometry (sphere: (x − c)/‖x − c‖; corner: the
-plane normals as given), independently of :mod:`forcectl.forces`.
+plane normals as given), independently of :mod:`forcectl.task.forces`.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from forcectl import figures
-from forcectl.experiment import run
-from forcectl.forces import split_forces
-from forcectl.results import CSV_LAYOUT, Result
+from forcectl.results import figures
+from forcectl.sim.experiment import run
+from forcectl.task.forces import split_forces
+from forcectl.results.result import CSV_LAYOUT, Result
 from forcectl.scenario import load_scenario
-from forcectl.surfaces import Sphere
+from forcectl.task.surfaces import Sphere
 
 C, RHO = np.array([0.8, 0.0, 0.535]), 0.174
 D_AXIS = float(np.sqrt(RHO ** 2 - 0.05 ** 2))  # a circle of radius 5 cm on the sphere, about its x axis

@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ModelError, ScenarioError
-from forcectl.loop import Limits, Switch, simulate
+from forcectl.sim.loop import Limits, Switch, simulate
 from forcectl.plants.base import substeps
 from forcectl.plants.compliant import CompliantContactPlant
 from forcectl.plants.rigid import RigidContactPlant
 from forcectl.scenario import load_scenario
-from forcectl.sensors import make_sensor_suite
-from forcectl.surfaces import Constraint, Plane, Sphere
+from forcectl.plants.sensors import make_sensor_suite
+from forcectl.task.surfaces import Constraint, Plane, Sphere
 
 START = np.array([0.626, 0.0, 0.585])
 WALL = Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0])
@@ -274,7 +274,7 @@ def test_object_validators_at_their_bound(a465):
     from forcectl.control.backward_difference import BackwardDifference
     from forcectl.control.dirty_derivative import DirtyDerivative
     from forcectl.control.hybrid_law import HybridGains
-    from forcectl.sensors import FirstOrderLowPass, delay_samples
+    from forcectl.plants.sensors import FirstOrderLowPass, delay_samples
 
     with pytest.raises(ModelError):
         Sphere([0, 0, 0], 0.0)
@@ -339,7 +339,7 @@ def _pairs():
     from forcectl.control.hybrid_observer import ObserverGains
     from forcectl.control.impedance import ImpedanceController
     from forcectl.control.parallel import ParallelController
-    from forcectl.sensors import EncoderModel, ForceSensorModel
+    from forcectl.plants.sensors import EncoderModel, ForceSensorModel
 
     def dc(cls):
         return {f.name: f.default for f in fields(cls)}
@@ -383,7 +383,7 @@ def test_schema_defaults_equal_object_defaults(label, spec, obj_defaults, skip):
 
 def test_default_scenario_defaults_reach_the_built_objects():
     """A scenario that omits optional keys builds objects with the schema defaults (solref = (2h, ζ))."""
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     sc = load_scenario("a465-paper", ["timing.t_end=15.1"])
     parts = build(sc)

@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from forcectl.experiment import run
+from forcectl.sim.experiment import run
 from forcectl.hardware import protocol as P
 from forcectl.hardware.deploy import Stall, deploy
 from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 from forcectl.hardware.safety import SafetySupervisor
 from forcectl.plants.base import PlantState
-from forcectl.robot import load_robot
+from forcectl.model.robot import load_robot
 from forcectl.scenario import SafetySpec, load_scenario
 
 #: the paper's scenario, shortened (lockstep runs at the paper's T)

@@ -10,10 +10,10 @@ import pinocchio as pin
 import pytest
 
 from forcectl.errors import ModelError
-from forcectl.redundancy import PoseReference, tool_axis_deviation
-from forcectl.reference import CirclePath, JointReference
-from forcectl.robot import load_robot
-from forcectl.surfaces import Constraint, Plane, Sphere
+from forcectl.task.redundancy import PoseReference, tool_axis_deviation
+from forcectl.task.reference import CirclePath, JointReference
+from forcectl.model.robot import load_robot
+from forcectl.task.surfaces import Constraint, Plane, Sphere
 
 #: robot → (table height z, circle centre): a 0.1 m circle on the table z = const in front of it
 TABLES = {"ur5": (0.309, [0.40, 0.11]), "panda": (0.487, [0.40, 0.0])}
@@ -109,7 +109,7 @@ def test_normal_mode_on_a_ball_and_direction_option():
 
 
 def test_orientation_needs_six_joints():
-    from forcectl.robot import RobotModel
+    from forcectl.model.robot import RobotModel
 
     r5 = RobotModel.from_urdf(load_robot("ur5").source, "tool0", locked_joints={"wrist_3_joint": 0.0},
                               armature=0.1, posture=[0.0, -1.9, 1.9, -1.5708, -1.5708])

@@ -1,13 +1,13 @@
-"""The per-process cache of solved joint references (forcectl.refcache): same content, same numbers;
+"""The per-process cache of solved joint references (forcectl.task.refcache): same content, same numbers;
 different content, a different key."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from forcectl import refcache
-from forcectl.experiment import build
-from forcectl.reference import CirclePath, JointReference
+from forcectl.task import refcache
+from forcectl.sim.experiment import build
+from forcectl.task.reference import CirclePath, JointReference
 from forcectl.scenario import load_scenario
 
 _SC = ["timing.t_end=15.5"]

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forcectl.reference import CirclePath, JointReference, QuinticScaling, SegmentPath, SineForce
-from forcectl.surfaces import Constraint, Plane
+from forcectl.task.reference import CirclePath, JointReference, QuinticScaling, SegmentPath, SineForce
+from forcectl.task.surfaces import Constraint, Plane
 
 
 def test_quintic_boundary_conditions_and_derivatives():

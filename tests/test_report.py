@@ -14,10 +14,10 @@ import pytest
 pytest.importorskip("meshcat")
 pytest.importorskip("plotly")
 
-from forcectl.cli import main  # noqa: E402
+from forcectl.cli.main import main  # noqa: E402
 from forcectl.report import REPORT_NAME, ReportError, load_run, report, run_events, write_report  # noqa: E402
 from forcectl.report.plots import decimate_minmax  # noqa: E402
-from forcectl.results import Result  # noqa: E402
+from forcectl.results.result import Result  # noqa: E402
 
 # a short run whose arm visibly moves: the paper's circle (r = 5 cm) in 4 s instead of 40 s, 3 s of it
 SHORT = ["--set", "timing.t_end=18", "--set", "reference.t_f=19", "-q"]
@@ -117,7 +117,7 @@ def test_events_mark_saturation_spans_and_divergence():
 
 def test_diverged_run_gets_a_report_with_the_divergence(tmp_path):
     from forcectl.errors import DivergenceError
-    from forcectl.experiment import run
+    from forcectl.sim.experiment import run
     from forcectl.scenario import load_scenario
 
     out = tmp_path / "gains"
@@ -138,7 +138,7 @@ def test_cli_report_errors_name_the_folder(tmp_path, capsys):
 
 
 def test_compare_report_overlays_the_controllers(tmp_path, capsys):
-    from forcectl.compare import compare
+    from forcectl.studies.compare import compare
     from forcectl.scenario import load_scenario
 
     out = tmp_path / "cmp"

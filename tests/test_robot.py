@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from forcectl.errors import JointLimitError, ModelError, UnreachableError
-from forcectl.robot import load_robot
+from forcectl.model.robot import load_robot
 
 from conftest import random_config
 
@@ -129,7 +129,7 @@ def test_robot_parameter_files_are_parsed_once_and_re_read_when_changed(tmp_path
     import os
     import shutil
 
-    from forcectl import robot as robot_mod
+    from forcectl.model import robot as robot_mod
 
     src = Path(robot_mod.__file__).parent / "robots"
     shutil.copy(src / "a465_3dof.urdf", tmp_path / "a465_3dof.urdf")

@@ -6,7 +6,7 @@ import pinocchio as pin
 import pytest
 
 from forcectl.errors import DependencyError, ModelError
-from forcectl.robot import PARAMETER_KEYS, RobotModel, load_robot, resolve_urdf
+from forcectl.model.robot import PARAMETER_KEYS, RobotModel, load_robot, resolve_urdf
 
 from conftest import PLANAR_URDF, random_config
 

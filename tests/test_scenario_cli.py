@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import yaml
 
-from forcectl.cli import main
+from forcectl.cli.main import main
 from forcectl.errors import ScenarioError, UnreachableError
-from forcectl.experiment import build
+from forcectl.sim.experiment import build
 from forcectl.scenario import Scenario, builtin_scenario_text, builtin_scenarios, load_scenario
 
 

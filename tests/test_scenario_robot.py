@@ -12,7 +12,7 @@ import yaml
 
 from forcectl import load_scenario, run
 from forcectl.errors import ScenarioError
-from forcectl.experiment import build
+from forcectl.sim.experiment import build
 from forcectl.scenario import Scenario, builtin_scenario_text
 
 

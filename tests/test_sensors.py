@@ -9,9 +9,9 @@ import pytest
 from forcectl.errors import ModelError, ScenarioError
 from forcectl.plants.base import Measurement, PlantState
 from forcectl.scenario import load_scenario
-from forcectl.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
+from forcectl.plants.sensors import (ActuatorModel, EncoderModel, FirstOrderLowPass, ForceSensorModel, SensorSuite,
                               delay_samples)
-from forcectl.surfaces import Plane
+from forcectl.task.surfaces import Plane
 
 T = 0.007
 WALL = Plane(normal=[-1.0, 0.0, 0.0], point=[0.626, 0.0, 0.0])  # ψ = 0.626 − x: λ = F_x
@@ -185,7 +185,7 @@ def test_bad_sensor_input_names_the_key(override, key):
 
 
 def test_bad_sizes_found_at_build_name_the_key():
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     sc = load_scenario("a465-paper", ["sensors={encoder: {resolution: [1.0e-5, 1.0e-5]}}"])
     with pytest.raises(ScenarioError) as exc:
@@ -199,7 +199,7 @@ def test_bad_sizes_found_at_build_name_the_key():
 
 def test_saturation_in_a_run_is_applied_and_reported():
     """Limits of 8 N·m (below the ~13 N·m the push needs): τ is clipped and the saturated time is in the metrics."""
-    from forcectl.experiment import run
+    from forcectl.sim.experiment import run
 
     res = run(scenario=load_scenario("a465-paper", ["timing.t_end=15.7", "metrics.transient=0.2",
                                                     "actuators={torque_limits: [8.0, 8.0, 8.0]}"]))

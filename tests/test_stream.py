@@ -14,10 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from forcectl import loop, stream
+from forcectl.sim import loop
+
+from forcectl.results import stream
 from forcectl.errors import DivergenceError
-from forcectl.experiment import run
-from forcectl.results import Result, compute_metrics
+from forcectl.sim.experiment import run
+from forcectl.results.result import Result, compute_metrics
 from forcectl.scenario import load_scenario
 
 
@@ -76,7 +78,7 @@ def test_diverged_streamed_run_keeps_a_complete_file(tmp_path, small_chunks):
 
 
 def test_actuator_record_is_compact():
-    from forcectl.sensors import ActuatorModel
+    from forcectl.plants.sensors import ActuatorModel
 
     act = ActuatorModel([1.0, 2.0], T=0.01)
     for k in range(10):
@@ -158,7 +160,7 @@ def test_signal_stops_the_run_and_keeps_everything(tmp_path, sig, code):
 
 def test_interrupted_compare_keeps_finished_runs_and_marks_the_last(tmp_path, monkeypatch, capsys):
     """One controller after another in this process (--workers 1)."""
-    from forcectl.cli import main
+    from forcectl.cli.main import main
 
     monkeypatch.setattr(loop, "CHUNK_ROWS", 200)
     out = tmp_path / "cmp"
@@ -262,7 +264,9 @@ def test_a_ctrl_c_while_a_worker_handles_a_stop_request_does_not_hang_it():
     from the same thread. The handler must record the signal and return, not wait for itself."""
     import threading
 
-    from forcectl import engine, interrupt
+    from forcectl.studies import engine
+
+    from forcectl.util import interrupt
 
     interrupt.reset()
     done = threading.Event()
@@ -289,7 +293,8 @@ def test_a_stop_request_after_a_workers_own_ctrl_c_keeps_the_first_signal():
     was stopped by the SIGINT and must say so (``interrupt.received`` holds the first signal); a stop
     request on a worker that received nothing names the parent's signal; a command not running on
     this worker is only marked stopped."""
-    from forcectl import engine, interrupt
+    from forcectl.studies import engine
+    from forcectl.util import interrupt
 
     interrupt.reset()
     try:
@@ -314,10 +319,10 @@ def test_a_stop_request_after_a_workers_own_ctrl_c_keeps_the_first_signal():
 def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_path):
     """A SIGTERM to this process only (``kill PID``): the engine tells the Dask workers to stop; the runs
     that finished are kept, the stopped ones are not (the same command computes them again)."""
-    from forcectl import interrupt
+    from forcectl.util import interrupt
     from forcectl.errors import StudyInterrupted, exit_status
-    from forcectl.study import load_study
-    from forcectl.sweep import read_table, run_study
+    from forcectl.studies.study import load_study
+    from forcectl.studies.sweep import read_table, run_study
 
     p = tmp_path / "s.yaml"
     # runs long enough (45 s simulated, a few tenths of a second each on the compiled loop) that the
@@ -346,8 +351,8 @@ def test_interrupted_sweep_on_the_engine_keeps_finished_runs_and_resumes(tmp_pat
 
 
 def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsys):
-    from forcectl import gain_map as gm_mod
-    from forcectl.cli import main
+    from forcectl.studies import gain_map as gm_mod
+    from forcectl.cli.main import main
 
     real = gm_mod.simulate_cell
     calls = []
@@ -374,7 +379,7 @@ def test_interrupted_gains_map_keeps_finished_cells(tmp_path, monkeypatch, capsy
 
 
 def test_a_run_stopped_before_its_first_sample_writes_a_readable_folder(tmp_path, monkeypatch):
-    from forcectl import interrupt
+    from forcectl.util import interrupt
     from forcectl.errors import Interrupted
 
     monkeypatch.setattr(interrupt, "received", int(signal.SIGTERM))  # as if it arrived in the reference IK
@@ -388,7 +393,7 @@ def test_a_run_stopped_before_its_first_sample_writes_a_readable_folder(tmp_path
 
 def test_a_signal_does_not_outlive_its_command(tmp_path):
     """After a command was interrupted, the next run in the same process is not."""
-    from forcectl import interrupt
+    from forcectl.util import interrupt
 
     from forcectl.errors import Interrupted
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from forcectl.report import ReportError, report
-from forcectl.study import load_study
-from forcectl.study_figures import worst_run_keys
-from forcectl.sweep import run_study
+from forcectl.studies.study import load_study
+from forcectl.report.study_figures import worst_run_keys
+from forcectl.studies.sweep import run_study
 
 
 def _tiny(tmp_path):

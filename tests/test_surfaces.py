@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from forcectl.surfaces import Constraint, Plane, Sphere
+from forcectl.task.surfaces import Constraint, Plane, Sphere
 
 from conftest import random_config
 

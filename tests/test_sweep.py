@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from forcectl.errors import StudyError, StudyInterrupted
-from forcectl.study import StudySpec, build_study, load_study, scenario_key
-from forcectl.sweep import _read_parts, read_table, run_study
+from forcectl.studies.study import StudySpec, build_study, load_study, scenario_key
+from forcectl.studies.sweep import _read_parts, read_table, run_study
 
 TINY = ["timing.t_end=15.14"]
 _VOLATILE = ["wall_s", "computed_in"]  # the only columns allowed to differ between executions
@@ -124,7 +124,7 @@ def test_table_rows_and_a_row_rerun_alone(tmp_path):
     """One row per run with axes, status, wall time and metrics; a row's saved scenario re-run alone
     (as ``forcectl run FILE`` loads and runs it) gives the row's metrics exactly; a second invocation
     computes nothing."""
-    from forcectl.experiment import run
+    from forcectl.sim.experiment import run
     from forcectl.scenario import load_scenario
 
     st = load_study(_study(tmp_path, samples=2))
@@ -298,7 +298,7 @@ def test_real_cluster_survives_a_killed_worker(tmp_path):
                 os.killpg(cluster.workers[0].pid, signal.SIGKILL)
                 killed.append(row["key"])
 
-        from forcectl.cli import main  # the CLI path: --scheduler ADDRESS
+        from forcectl.cli.main import main  # the CLI path: --scheduler ADDRESS
         st = load_study(study)
         res = run_study(st, out=tmp_path / "cluster", scheduler=address, progress=False, on_result=kill_one)
         assert killed and cluster.workers[0].wait(10) is not None

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ScenarioError
-from forcectl.experiment import build, run
-from forcectl.model_error import apply_model_error
-from forcectl.results import Result
-from forcectl.robot import load_robot
+from forcectl.sim.experiment import build, run
+from forcectl.model.model_error import apply_model_error
+from forcectl.results.result import Result
+from forcectl.model.robot import load_robot
 from forcectl.scenario import ModelScaleSpec, PerturbSpec, load_scenario
 
 T = 0.007
@@ -161,7 +161,7 @@ def test_same_seed_same_run_other_seed_other_run():
 
 
 def test_reproduce_testbed_writes_both_folders_and_prints_both_columns(tmp_path, capsys):
-    from forcectl.cli import main
+    from forcectl.cli.main import main
 
     code = main(["reproduce", "--testbed", "--quiet", "--out", str(tmp_path), "--set", "timing.t_end=15.3"])
     out = capsys.readouterr().out

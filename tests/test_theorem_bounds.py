@@ -19,10 +19,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcectl.reference import JointReference, make_path
-from forcectl.robot import load_robot
+from forcectl.task.reference import JointReference, make_path
+from forcectl.model.robot import load_robot
 from forcectl.scenario import load_scenario
-from forcectl.surfaces import Constraint, make_surface
+from forcectl.task.surfaces import Constraint, make_surface
 from forcectl.theory import EULER_BOUND, check_gains
 
 OVERRIDES = ["timing.t_end=19"]

@@ -10,14 +10,14 @@ import pytest
 import scipy.optimize
 import yaml
 
-from forcectl import cli
+from forcectl.cli.main import main as cli
 from forcectl.errors import DivergenceError
-from forcectl.experiment import run
-from forcectl.gain_map import map_executor, parse_grid
-from forcectl.reference import JointReference, make_path
-from forcectl.robot import RobotModel, load_robot
+from forcectl.sim.experiment import run
+from forcectl.studies.gain_map import map_executor, parse_grid
+from forcectl.task.reference import JointReference, make_path
+from forcectl.model.robot import RobotModel, load_robot
 from forcectl.scenario import Scenario, load_scenario
-from forcectl.surfaces import Constraint, make_surface
+from forcectl.task.surfaces import Constraint, make_surface
 from forcectl.theory import (EULER_BOUND, check_gains, observer_step_ratio, robot_bounds, suggest_gains,
                              tensor_norm)
 

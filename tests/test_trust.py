@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from forcectl import outdir
-from forcectl.cli import main
+from forcectl.util import outdir
+from forcectl.cli.main import main
 from forcectl.errors import EXIT_STATUS_TABLE, OutputError
 from forcectl.scenario import builtin_scenario_text
 
@@ -133,7 +133,7 @@ def test_exit_status_table_in_help_and_readme(capsys):
 
 
 def test_internal_error_says_so_and_where_to_report(monkeypatch, capsys, tmp_path):
-    import forcectl.experiment as experiment
+    import forcectl.sim.experiment as experiment
 
     def boom(*a, **k):
         raise ZeroDivisionError("synthetic")

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from forcectl.errors import ModelError, ScenarioError
-from forcectl.reference import (EdgePath, PolylinePath, RasterPath, SegmentPath, SineForce, ConstantForce,
+from forcectl.task.reference import (EdgePath, PolylinePath, RasterPath, SegmentPath, SineForce, ConstantForce,
                                 check_path_on_surface, make_force)
 from forcectl.scenario import Scenario, load_scenario
-from forcectl.surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, make_surface
+from forcectl.task.surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, make_surface
 
 from conftest import random_config
 
@@ -175,7 +175,7 @@ def test_edge_path_stays_on_both_planes():
 
 def test_whole_path_check_finds_the_worst_time():
     """A circle starting on the wall, tilted 10° into it: max |φ| = 2r sin 10° at the bottom, t = 35 s."""
-    from forcectl.reference import CirclePath
+    from forcectl.task.reference import CirclePath
 
     wall = Plane([-1, 0, 0], [0.626, 0, 0])
     a = np.radians(10)
@@ -221,7 +221,7 @@ def _groove(**path):
 
 
 def test_scenario_errors_name_the_key():
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     d = _groove()
     d["reference"]["force"] = {"type": "sine", "mean": [1, 2, 3], "amplitude": 1.0, "period": 2.0}
@@ -249,7 +249,7 @@ def test_scenario_errors_name_the_key():
 
 def test_tilted_circle_is_refused_naming_time_point_value():
     """The issue's case: a circle tilted into the wall used to run "ok" (only t_start was checked)."""
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     sa, ca = np.sin(np.radians(10)), np.cos(np.radians(10))
     sc = load_scenario("a465-paper", [f"reference.path.v=[{-sa}, 0, {ca}]",
@@ -275,7 +275,7 @@ def test_custom_surface_file_is_relative_to_the_scenario_file(tmp_path, monkeypa
     """``file.py:Class`` resolves against the scenario file's folder and is saved absolute."""
     import yaml
 
-    from forcectl.experiment import build
+    from forcectl.sim.experiment import build
 
     (tmp_path / "shapes.py").write_text("class Wall:\n    flat = True\n    def value(self, x):\n"
                                         "        return [0.626 - x[0]]\n    def gradient(self, x):\n"

@@ -9,7 +9,7 @@ Usage::
 
     python tools/mutation.py list                 # the groups, their files and tests
     python tools/mutation.py run GROUP [GROUP…]   # mutate and test (slow: minutes to an hour per group)
-    python tools/mutation.py run GROUP --again --only 'forcectl.loop.x_simulate__mutmut_1*'
+    python tools/mutation.py run GROUP --again --only 'forcectl.sim.loop.x_simulate__mutmut_1*'
                                                   # re-check chosen mutants after adding tests
     python tools/mutation.py survivors GROUP      # the surviving mutants not listed as equivalent, as diffs
     python tools/mutation.py score                # the report's table: killed / (checked − equivalent)
@@ -67,13 +67,13 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  P + "test_object_validators_at_their_bound",
                  "tests/test_compiled.py", "tests/test_mutation_kills.py", "tests/test_mutation_kills_control.py"]),
     #: with the cylinder, bowl and plug-in tests of tests/test_workpiece.py (≈ 1 s)
-    "surfaces": (["surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
+    "surfaces": (["task/surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
                                    "tests/test_mutation_kills.py", "tests/test_mutation_kills_surfaces.py",
                                    *("tests/test_workpiece.py::test_" + t for t in _WORKPIECE_TESTS)]),
-    "robot": (["robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
+    "robot": (["model/robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
                              "tests/test_robot_setup.py", "tests/test_scenario_robot.py",
                              "tests/test_mutation_kills.py", "tests/test_mutation_kills_robot.py"]),
-    "reference": (["reference.py"], ["tests/test_reference.py",
+    "reference": (["task/reference.py"], ["tests/test_reference.py",
                                      "tests/test_fast_paths.py::test_joint_reference_square_newton_equals_least_squares_path",
                                      "tests/test_fast_paths.py::test_joint_reference_far_sample_and_unreachable_point_take_the_general_path",
                                      P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
@@ -106,7 +106,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "mujoco": (["plants/mujoco.py"],
                [*(M + t for t in _MUJOCO_TESTS), P + "test_mujoco_contact_force_on_a_tilted_wall",
                 "tests/test_mutation_kills_plants.py", "tests/test_mutation_kills_mujoco.py"]),
-    "loop": (["loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
+    "loop": (["sim/loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
                            P + "test_contact_event_is_timed_inside_its_step",
                            "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
                            "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
@@ -115,7 +115,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                            "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
                            "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
                            "tests/test_fast_loop.py", "tests/test_mutation_kills_loop.py"]),
-    "theory": (["theory.py"], ["tests/test_theorem_bounds.py",
+    "theory": (["theory/bounds.py", "theory/trajectory.py", "theory/linearisation.py", "theory/conditions.py", "theory/check.py", "theory/text.py"], ["tests/test_theorem_bounds.py",
                                "tests/test_theory.py::test_planar_model_is_the_closed_form",
                                "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",
                                "tests/test_theory.py::test_coarse_grid_bound_is_honest",
@@ -124,12 +124,12 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                "tests/test_theory.py::test_sample_time_bound_numerically",
                                "tests/test_theory.py::test_frozen_linearisation_predicts_divergence",
                                "tests/test_mutation_kills.py", "tests/test_mutation_kills_theory.py"]),
-    "sensors": (["sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
+    "sensors": (["plants/sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
                                  P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
                                  "tests/test_mutation_kills_sensors.py"]),
     #: results.py: its kill tests (hand-written series, every metric from its definition) and two
     #: tests of a real run's columns and CSV (≈ 1 s together)
-    "metrics": (["results.py"], ["tests/test_mutation_kills_metrics.py",
+    "metrics": (["results/result.py"], ["tests/test_mutation_kills_metrics.py",
                                  "tests/test_closed_loop.py::test_timeseries_columns_exactly",
                                  "tests/test_outputs.py::test_csv_round_trips_every_value_exactly"]),
 }
@@ -164,7 +164,7 @@ def _configure(dest: Path, files: list[str], tests: list[str]) -> None:
 
 
 #: by default the tests run the pure-Python (Pinocchio) path, the one mutated here and the one CI runs
-#: without Numba; ``run --compiled`` keeps the compiled kernels (forcectl.compiled) on, so that the glue
+#: without Numba; ``run --compiled`` keeps the compiled kernels (forcectl.kernels) on, so that the glue
 #: code around them (the ``compiled`` branches of plants/rigid.py and control/hybrid_observer.py) is
 #: exercised, and tests/test_compiled.py checks it against the Python path
 _ENV = {**os.environ, "PYTHONWARNINGS": "ignore", "FORCECTL_COMPILED": "0"}
@@ -225,7 +225,7 @@ def run(group: str, children: int, only: list[str] | None = None, again: bool = 
         redo: bool = False, compiled: bool = False, tests: list[str] | None = None) -> None:
     """Mutate ``group`` in its scratch copy and run its tests against every mutant.
 
-    ``only``: mutmut name patterns (``forcectl.loop.x_simulate__mutmut_*``); only those mutants are
+    ``only``: mutmut name patterns (``forcectl.sim.loop.x_simulate__mutmut_*``); only those mutants are
     (re-)run. ``again``: keep the scratch copy and its results, refresh the source and tests from the
     working tree (mutmut re-collects the stats of new or changed tests), e.g. to re-check the
     survivors of a finished run after adding tests that kill them. ``redo``: with ``again``, re-run

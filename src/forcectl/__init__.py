@@ -7,7 +7,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .errors import (  # noqa: F401
+from forcectl.errors import (  # noqa: F401
     DivergenceError,
     ForcectlError,
     JointLimitError,
@@ -16,8 +16,12 @@ from .errors import (  # noqa: F401
     SimulationError,
     UnreachableError,
 )
-from .robot import RobotModel, load_robot  # noqa: F401
-from .surfaces import Constraint, Plane, Sphere  # noqa: F401
-from .scenario import Scenario, load_scenario  # noqa: F401
-from .experiment import build, run  # noqa: F401
-from .results import Result  # noqa: F401
+from forcectl.model.robot import RobotModel, load_robot  # noqa: F401
+from forcectl.task.surfaces import Constraint, Plane, Sphere  # noqa: F401
+from forcectl.scenario import Scenario, load_scenario  # noqa: F401
+from forcectl.sim.experiment import build, run  # noqa: F401
+from forcectl.results.result import Result  # noqa: F401
+
+from forcectl.util import moved as _moved
+
+_moved.install()  # forcectl 0.1's module paths (forcectl.surfaces, ...) import with a DeprecationWarning

@@ -101,7 +101,7 @@ class DivergenceError(SimulationError):
     hint
         The likely cause, in words.
     result
-        The partial :class:`~forcectl.results.Result` up to that time.
+        The partial :class:`~forcectl.results.result.Result` up to that time.
     """
 
     def __init__(self, time: float, quantity: str, value: float, hint: str, result: Any = None) -> None:
@@ -138,14 +138,14 @@ class OutputError(ForcectlError, OSError):
 
 
 class Interrupted(SimulationError):
-    """The process was asked to stop (SIGINT / SIGTERM, see :mod:`forcectl.interrupt`).
+    """The process was asked to stop (SIGINT / SIGTERM, see :mod:`forcectl.util.interrupt`).
 
     Attributes
     ----------
     signum
         The signal number.
     result
-        The partial :class:`~forcectl.results.Result` when a simulation was stopped, else None.
+        The partial :class:`~forcectl.results.result.Result` when a simulation was stopped, else None.
     """
 
     def __init__(self, signum: int, result: Any = None) -> None:

@@ -16,7 +16,7 @@ import yaml
 from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
                       model_validator)
 
-from .errors import ScenarioError
+from forcectl.errors import ScenarioError
 
 __all__ = [
     "Scenario",
@@ -195,7 +195,7 @@ class CustomSurfaceSpec(_Strict):
 
     The class provides ``value(x)`` → ψ (m values), ``gradient(x)`` → ∇ψᵀ (m×3) and ``hessian(x)``
     (m×3×3) or ``hessian_vector(x, v)`` (m×3, ∇²ψ·v), optionally ``m`` (default 1) and ``flat``
-    (see forcectl.surfaces.CustomSurface). Its derivatives are checked against finite differences
+    (see forcectl.task.surfaces.CustomSurface). Its derivatives are checked against finite differences
     at the start of the path. The rigid and compliant plants accept it; MuJoCo does not.
     """
 
@@ -513,7 +513,7 @@ AnyControllerSpec = Annotated[
 
 
 class CompareSpec(_Strict):
-    """What ``forcectl compare`` runs (see :mod:`forcectl.compare` for how each spec is derived).
+    """What ``forcectl compare`` runs (see :mod:`forcectl.studies.compare` for how each spec is derived).
 
     ``controllers`` lists the controller types to run (default: all, the paper's first);
     ``overrides`` maps a controller type to the parameters to use for it instead of the derived ones,
@@ -750,7 +750,7 @@ class ApproachSpec(_Strict):
 
 #: the most plant integration steps per controller sample (T/h)
 MAX_SUBSTEPS = 100_000
-#: the longest run a scenario may ask for, in samples (about 8 days at T = 7 ms; see forcectl.preflight)
+#: the longest run a scenario may ask for, in samples (about 8 days at T = 7 ms; see forcectl.sim.preflight)
 MAX_SAMPLES = 100_000_000
 
 
@@ -881,7 +881,7 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _workpiece_consistent(self) -> "Scenario":
-        from .workpiece import force_length_problem, surface_rows  # (m known without building: workpiece.py)
+        from forcectl.task.workpiece import force_length_problem, surface_rows  # (m known without building: workpiece.py)
 
         m = surface_rows(self.surface.model_dump())
         if m is not None:
@@ -948,7 +948,7 @@ def _with_robot_gains(data: Any) -> Any:
     """``data`` with the robot's suggested gains in the controller keys it leaves unset.
 
     The gains come from the ``gains`` entry of the robot parameter file (``robot.model``); a
-    robot that cannot be read is left for :func:`forcectl.experiment.build` to report.
+    robot that cannot be read is left for :func:`forcectl.sim.experiment.build` to report.
     """
     if not isinstance(data, dict):
         return data
@@ -1051,14 +1051,14 @@ def _problems(exc: ValidationError) -> list[tuple[str, str]]:
 
 
 def _load_yaml(text: str, source: str) -> Any:
-    """YAML with duplicated keys refused (naming both lines): :func:`forcectl.yamlio.load`."""
-    from .yamlio import load
+    """YAML with duplicated keys refused (naming both lines): :func:`forcectl.util.yamlio.load`."""
+    from forcectl.util.yamlio import load
 
     return load(text, source, lambda m: ScenarioError([("", m)]))
 
 
 def _read_text(path: Path, what: str, error) -> str:
-    from .yamlio import read_text
+    from forcectl.util.yamlio import read_text
 
     return read_text(path, what, error)
 

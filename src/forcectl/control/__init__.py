@@ -1,5 +1,5 @@
 """Controllers. Each module is one controller with ``update(t, q_measured, force_measured) -> tau``."""
-from .base import Controller
-from .hybrid_observer import HybridObserverController, ObserverGains
+from forcectl.control.base import Controller
+from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
 
 __all__ = ["Controller", "HybridObserverController", "ObserverGains"]

@@ -103,10 +103,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from .hybrid_observer import HybridObserverController
-from .wrapper import ControllerWrapper
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.control.hybrid_observer import HybridObserverController
+from forcectl.control.wrapper import ControllerWrapper
 
 __all__ = ["adaptation_gains", "dead_zone", "quantisation_dead_zone", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
            "from_pseudo_inertia"]

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
 
 __all__ = ["BackwardDifference", "BackwardDifferenceController"]
 

@@ -28,10 +28,10 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .dirty_derivative import DEFAULT_CUTOFF_HZ, DirtyDerivative
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.dirty_derivative import DEFAULT_CUTOFF_HZ, DirtyDerivative
 
 __all__ = ["CartesianBaseline"]
 

@@ -28,10 +28,10 @@ import math
 
 import numpy as np
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
 
 __all__ = ["DEFAULT_CUTOFF_HZ", "DirtyDerivative", "DirtyDerivativeController"]
 

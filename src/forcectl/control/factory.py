@@ -1,6 +1,6 @@
 """Build a baseline controller from its scenario spec (``controller.type`` ≠ ``hybrid_observer``).
 
-:func:`forcectl.experiment.make_controller` dispatches here; the paper's controller is built
+:func:`forcectl.sim.experiment.make_controller` dispatches here; the paper's controller is built
 there directly. Each spec is the pydantic model of :mod:`forcectl.scenario` with the same name.
 """
 from __future__ import annotations
@@ -9,15 +9,15 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .backward_difference import BackwardDifferenceController
-from .dirty_derivative import DirtyDerivativeController
-from .full_state import FullStateController
-from .hybrid_law import ForceRef, HybridGains, JointRef
-from .impedance import ImpedanceController
-from .parallel import ParallelController
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.backward_difference import BackwardDifferenceController
+from forcectl.control.dirty_derivative import DirtyDerivativeController
+from forcectl.control.full_state import FullStateController
+from forcectl.control.hybrid_law import ForceRef, HybridGains, JointRef
+from forcectl.control.impedance import ImpedanceController
+from forcectl.control.parallel import ParallelController
 
 __all__ = ["BASELINES", "make_baseline", "hybrid_gains"]
 

@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .wrapper import ControllerWrapper
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.wrapper import ControllerWrapper
 
 __all__ = ["MomentumForceObserver", "EstimatedForceController"]
 

@@ -8,7 +8,7 @@ velocity sensor (a tachometer) in (9), (19) and (22) — see :mod:`forcectl.cont
     τ   = H q̈̂_r + C(q, q̇_r)q̇_r + D q̇_r + g − K_R(q̇ − q̇_r) − J_φᵀ(λ_d − k_f ΔF)       (22)
 
 **The ideal, not realisable on the A465**: the test bed has no velocity sensor. In simulation
-:func:`forcectl.experiment.build` binds ``tachometer`` to the plant's true joint velocity, so
+:func:`forcectl.sim.experiment.build` binds ``tachometer`` to the plant's true joint velocity, so
 this row of a comparison is the best the law can do with perfect velocity information. The
 controller reads nothing else of the plant: position and force come through ``update`` like
 every other controller's.
@@ -23,10 +23,10 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.hybrid_law import ForceRef, GivenVelocityHybridController, HybridGains, JointRef
 
 __all__ = ["FullStateController"]
 

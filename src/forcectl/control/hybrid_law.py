@@ -38,9 +38,9 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
 
 __all__ = ["HybridGains", "HybridTerms", "HybridLaw", "GivenVelocityHybridController"]
 

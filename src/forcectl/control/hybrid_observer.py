@@ -37,10 +37,10 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .hybrid_law import HybridGains, HybridLaw, _diag
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.hybrid_law import HybridGains, HybridLaw, _diag
 
 __all__ = ["ObserverGains", "HybridObserverController"]
 
@@ -148,9 +148,9 @@ class HybridObserverController:
         self._model, self._data, self._fid = robot.model, robot.data, robot.frame_id
         #: take the scalar-A branch of :meth:`update` when m = 1 (False: the general branch, for tests)
         self._fast_m1 = True
-        from .. import compiled as _compiled
+        from forcectl import kernels as _compiled
 
-        #: the compiled m = 1 update of :mod:`forcectl.compiled` (None: the Pinocchio path); set
+        #: the compiled m = 1 update of :mod:`forcectl.kernels` (None: the Pinocchio path); set
         #: ``compiled = False`` to force the Pinocchio path
         chain = _compiled.chain_params(robot)
         self._kC = chain.packed() if chain is not None else None  # the chain, one flat array
@@ -187,7 +187,7 @@ class HybridObserverController:
             # flat surface: ∇ψ is constant and ψ affine, ψ(x) = ∇ψᵀx + ψ(0); the gradient rows are
             # padded to the 6 rows of a frame Jacobian so that J_φ = ∇ψ₆ᵀJ₆ needs no slicing
             self._flat = bool(surf.flat)
-            from .. import compiled as _compiled
+            from forcectl import kernels as _compiled
 
             self._ksp = _compiled.surface_params(surf) if self.m == 1 else None
             if self._flat:
@@ -340,13 +340,13 @@ class HybridObserverController:
         return tau
 
     def _update_compiled(self, t: float, q: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
-        """The m = 1 sample of :meth:`update` in compiled code (:func:`forcectl.compiled.observer_step_m1`):
+        """The m = 1 sample of :meth:`update` in compiled code (:func:`forcectl.kernels.observer_step_m1`):
         the same operations as the fast branch, in the same order, and the same explicit Euler step.
         One kernel call with 13 arguments (the robot, the gains and the workspace are one array each);
         its 8 result rows land in one fresh array (rows are this sample's logged vectors)."""
         P = self._kP
         if P is None:
-            from .. import compiled as _compiled
+            from forcectl import kernels as _compiled
 
             g = self.gains
             P = self._kP = _compiled.observer_params(self.T, self._kd, g.k_f, g.beta, self._xi0, self._ksp, self._Lam,
@@ -376,7 +376,7 @@ class HybridObserverController:
         (what :mod:`forcectl.control.adaptive` does); the paper's controller never calls it.
         """
         if self._kC is not None:
-            from .. import compiled as _compiled
+            from forcectl import kernels as _compiled
 
             _compiled.refresh_inertias(self._kC, self.robot)
 
@@ -417,7 +417,7 @@ class HybridObserverController:
         the compiled path one kernel call for both).
         """
         dF = self.delta_F
-        if self.compiled:  # s, r, both energies and sᵀs + rᵀr in one call (forcectl.compiled.kinetic_energies)
+        if self.compiled:  # s, r, both energies and sᵀs + rᵀr in one call (forcectl.kernels.kinetic_energies)
             Es, Er, ss_rr = self._kinetic(q, qdot_true, self.qdot_r, self.qdot_o, self._kC, self._kW)
             V = Es + Er + 0.5 * dF.dot(self.gains.xi * dF)
             return float(V), math.sqrt(ss_rr + dF.dot(dF))

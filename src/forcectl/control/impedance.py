@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .cartesian import CartesianBaseline, ForceRef, JointRef, _positive
-from .dirty_derivative import DEFAULT_CUTOFF_HZ
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.control.cartesian import CartesianBaseline, ForceRef, JointRef, _positive
+from forcectl.control.dirty_derivative import DEFAULT_CUTOFF_HZ
 
 __all__ = ["ImpedanceController", "IMPEDANCE_DEFAULTS"]
 

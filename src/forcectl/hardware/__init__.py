@@ -13,6 +13,6 @@
 """
 from __future__ import annotations
 
-from .interface import RobotInfo, RobotInterface, RobotMeasurement, Status
+from forcectl.hardware.interface import RobotInfo, RobotInterface, RobotMeasurement, Status
 
 __all__ = ["RobotInfo", "RobotInterface", "RobotMeasurement", "Status"]

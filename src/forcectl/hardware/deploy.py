@@ -1,6 +1,6 @@
 """``forcectl deploy``: the scenario's controller against a robot, at the robot's rate.
 
-:func:`deploy` builds the scenario with :func:`forcectl.experiment.build` — the very controller
+:func:`deploy` builds the scenario with :func:`forcectl.sim.experiment.build` — the very controller
 object ``forcectl run`` simulates with, its reference and its scheduled switches — and runs it
 against a :class:`~forcectl.hardware.interface.RobotInterface` instead of a plant. Per sample k:
 
@@ -38,13 +38,13 @@ from typing import Any, Callable, TextIO
 
 import numpy as np
 
-from ..errors import ScenarioError
-from ..loop import _Log, _Screen, _check, _hint, _n_samples
-from ..plants.base import Measurement, PlantState
-from ..results import Result, compute_metrics
-from .interface import RobotInterface, Status
-from .safety import SafetySupervisor, Trip
-from .simrobot import SimRobotInterface, scenario_digest
+from forcectl.errors import ScenarioError
+from forcectl.sim.loop import _Log, _Screen, _check, _hint, _n_samples
+from forcectl.plants.base import Measurement, PlantState
+from forcectl.results.result import Result, compute_metrics
+from forcectl.hardware.interface import RobotInterface, Status
+from forcectl.hardware.safety import SafetySupervisor, Trip
+from forcectl.hardware.simrobot import SimRobotInterface, scenario_digest
 
 __all__ = ["deploy", "Stall", "EXIT_STATUS", "TIMING_COLUMNS", "timing_summary"]
 
@@ -150,7 +150,7 @@ def _make_robot(robot: RobotInterface | str, scenario, *, lockstep: bool, deadli
         return robot
     if robot == "sim":
         return SimRobotInterface(scenario, realtime=not lockstep, deadline=deadline, max_misses=max_misses)
-    from .udp_client import UdpRobotClient
+    from forcectl.hardware.udp_client import UdpRobotClient
 
     return UdpRobotClient.from_url(robot)
 
@@ -185,7 +185,7 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
         ``meta["status"]`` is one of :data:`EXIT_STATUS`; ``meta["exit_status"]`` the process status;
         ``metrics["timing"]`` the timing summary; ``timing`` (attribute) the per-sample timing columns.
     """
-    from ..experiment import build, _sensor_metrics
+    from forcectl.sim.experiment import build, _sensor_metrics
 
     stream = stream or sys.stderr
     sc = scenario

@@ -49,7 +49,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..plants.base import PlantState
+from forcectl.plants.base import PlantState
 
 __all__ = ["Status", "RobotInfo", "RobotMeasurement", "RobotInterface"]
 

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..plants.base import PlantState
-from .interface import RobotInfo, RobotMeasurement, Status
+from forcectl.plants.base import PlantState
+from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 
 __all__ = ["VERSION", "MAGIC", "MsgType", "HEADER", "ProtocolError", "Header", "pack_header", "unpack_header",
            "pack_welcome", "unpack_welcome", "pack_measurement", "unpack_measurement", "pack_command",

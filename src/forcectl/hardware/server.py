@@ -40,9 +40,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .protocol import (MsgType, ProtocolError, pack_header, pack_measurement, pack_text, pack_welcome,
+from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_header, pack_measurement, pack_text, pack_welcome,
                        unpack_command, unpack_header, unpack_text)
-from .simrobot import SimulatedRobot
+from forcectl.hardware.simrobot import SimulatedRobot
 
 __all__ = ["Impairment", "RobotServer"]
 

@@ -1,9 +1,9 @@
 """A scenario's plant as a robot: sensors, actuators, a sample clock, missed-command counting and a brake.
 
 :class:`SimulatedRobot` is the robot side of every test without hardware. It is built by the same
-:func:`forcectl.experiment.build` as ``forcectl run`` (so plant, sensor and actuator models, seeds and
+:func:`forcectl.sim.experiment.build` as ``forcectl run`` (so plant, sensor and actuator models, seeds and
 initial state are those of the simulation) and does, per sample k, exactly what the offline loop
-(:func:`forcectl.loop.simulate`) does around the controller:
+(:func:`forcectl.sim.loop.simulate`) does around the controller:
 
 1. :meth:`measure` — ``truth()``, ``measure()`` and the sensor models at t_k (once per sample: the
    noise streams and filters advance once per sample, as offline);
@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from ..plants.base import PlantState
-from .interface import RobotInfo, RobotMeasurement, Status
+from forcectl.plants.base import PlantState
+from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 
 __all__ = ["SimulatedRobot", "SimRobotInterface", "BRAKE_OMEGA", "scenario_digest"]
 
@@ -62,7 +62,7 @@ class SimulatedRobot:
 
     def __init__(self, scenario: Any, *, deadline: float | None = None, max_misses: int = 5,
                  lockstep: bool = False) -> None:
-        from ..experiment import build
+        from forcectl.sim.experiment import build
 
         if max_misses < 1:
             raise ValueError("max_misses must be >= 1")

@@ -12,9 +12,9 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from ..errors import ForcectlError
-from .interface import RobotInfo, RobotMeasurement
-from .protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_text, unpack_header,
+from forcectl.errors import ForcectlError
+from forcectl.hardware.interface import RobotInfo, RobotMeasurement
+from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_text, unpack_header,
                        unpack_measurement, unpack_text, unpack_welcome)
 
 __all__ = ["RobotConnectionError", "UdpRobotClient", "parse_robot_url"]

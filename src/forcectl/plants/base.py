@@ -11,7 +11,7 @@ __all__ = ["Measurement", "PlantState", "PlantEvent", "Plant", "substeps"]
 
 def substeps(dt: float, h: float) -> int:
     """The number of plant steps h in a hold interval dt (it must be a whole, positive number)."""
-    from ..errors import ModelError
+    from forcectl.errors import ModelError
 
     k = dt / h
     nsteps = int(round(k))

@@ -32,10 +32,10 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .base import Measurement, PlantEvent, PlantState, substeps
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.plants.base import Measurement, PlantEvent, PlantState, substeps
 
 __all__ = ["CompliantContactPlant", "critical_damping"]
 

@@ -1,7 +1,7 @@
 """MuJoCo as an independent plant: the same URDF, a wall geom and a rounded tool tip.
 
 The controller's equations (docs/method.md §2) are checked here against a physics engine nobody in this
-project wrote. :class:`MujocoContactPlant` loads the URDF its :class:`~forcectl.robot.RobotModel`
+project wrote. :class:`MujocoContactPlant` loads the URDF its :class:`~forcectl.model.robot.RobotModel`
 came from into MuJoCo (``mujoco.MjSpec.from_file``) and edits the spec so that MuJoCo integrates
 
     H(q)q̈ + C(q,q̇)q̇ + D q̇ + g(q) + τ_c = τ + J_cᵀ(q) f_c                  (paper eq. 1)
@@ -26,18 +26,18 @@ with the plant model's own parameters, not the URDF's:
 - **Gravity** = the Pinocchio model's gravity; **timestep** = ``h`` (1 ms by default).
 - **Tool tip.** A sphere of radius r (default 5 mm) whose centre is the contact frame x(q)
   (attached to the body of the frame's parent joint at the frame's placement).
-- **Wall.** A ``plane`` geom for a :class:`~forcectl.surfaces.Plane`, a ``sphere`` geom for a
-  :class:`~forcectl.surfaces.Sphere` with the robot outside, a ``capsule`` of half-length
-  ``CYLINDER_HALF_LENGTH`` (its caps out of reach) for a :class:`~forcectl.surfaces.Cylinder` with
+- **Wall.** A ``plane`` geom for a :class:`~forcectl.task.surfaces.Plane`, a ``sphere`` geom for a
+  :class:`~forcectl.task.surfaces.Sphere` with the robot outside, a ``capsule`` of half-length
+  ``CYLINDER_HALF_LENGTH`` (its caps out of reach) for a :class:`~forcectl.task.surfaces.Cylinder` with
   the robot outside. Refused, with the reason: the inside of a sphere (a bowl) or of a cylinder (a
   bore) — MuJoCo's geoms are solids and a mesh collides as its convex hull — and a
-  :class:`~forcectl.surfaces.CustomSurface`. The wall geom is placed r behind
+  :class:`~forcectl.task.surfaces.CustomSurface`. The wall geom is placed r behind
   the scenario's surface (the plane moved by −r·n, the radius ρ − r), so MuJoCo's
   contact distance equals ψ(x(q)) = φ(q) exactly for every tool orientation: the contact point
   x(q) the controller regulates is on the scenario's surface exactly when the sphere touches the
   wall geom.
 - **Contact.** One explicit contact pair (tip, wall) per constraint row (a
-  :class:`~forcectl.surfaces.PlaneSet` gives one wall per plane) with its own parameters (no mixing
+  :class:`~forcectl.task.surfaces.PlaneSet` gives one wall per plane) with its own parameters (no mixing
   of geom properties), elliptic friction cone, ``condim`` 1 (frictionless, as the rigid plant and
   the controller's model) when ``friction`` = 0, else 3 with Coulomb coefficient μ = ``friction``.
 
@@ -149,10 +149,10 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from ..errors import DependencyError, ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, Surface
-from .base import Measurement, PlantEvent, PlantState, substeps
+from forcectl.errors import DependencyError, ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint, Cylinder, CustomSurface, Plane, PlaneSet, Sphere, Surface
+from forcectl.plants.base import Measurement, PlantEvent, PlantState, substeps
 
 if TYPE_CHECKING:  # pragma: no cover
     import mujoco as _mj

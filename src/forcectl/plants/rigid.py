@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ModelError
-from ..robot import RobotModel
-from ..surfaces import Constraint
-from .base import Measurement, PlantEvent, PlantState, substeps
+from forcectl.errors import ModelError
+from forcectl.model.robot import RobotModel
+from forcectl.task.surfaces import Constraint
+from forcectl.plants.base import Measurement, PlantEvent, PlantState, substeps
 
 __all__ = ["RigidContactPlant"]
 
@@ -54,7 +54,7 @@ class RigidContactPlant:
     t0
         Initial time (s).
     compiled
-        Step with the compiled kernels of :mod:`forcectl.compiled` (same equations, one call per
+        Step with the compiled kernels of :mod:`forcectl.kernels` (same equations, one call per
         :meth:`step`): ``None`` (default) when available for this robot and surface (m = 1, plane or
         sphere, serial revolute chain), ``False`` for the Pinocchio path.
     """
@@ -119,7 +119,7 @@ class RigidContactPlant:
         # chain and a preallocated workspace, one flat array each
         self._kargs: tuple | None = None
         if compiled is not False and self.m == 1:
-            from .. import compiled as _c
+            from forcectl import kernels as _c
 
             chain, sp = _c.chain_params(robot), _c.surface_params(surf)
             if chain is not None and sp is not None:
@@ -176,7 +176,7 @@ class RigidContactPlant:
             nsteps = substeps(dt, self.h)
             self._last_dt, self._last_n = dt, nsteps
         self.tau = tau = np.array(tau, dtype=float)
-        if self._kargs is not None:  # the same RK4 in compiled code (forcectl.compiled.plant_rk4)
+        if self._kargs is not None:  # the same RK4 in compiled code (forcectl.kernels.plant_rk4)
             n = self.n
             O = np.empty(2 * n + 8)  # q, q̇, λ, x, ψ, ∇ψ after the steps
             self._rk4(self.q, self.qdot, tau, nsteps, *self._kargs, O)
@@ -210,7 +210,7 @@ class RigidContactPlant:
         """λ, φ, x at the current state with the held torque; logs separation events.
 
         Only here (once per :meth:`step`, not at every RK4 stage) are λ, φ, x and the truth stored.
-        ``O``: what :func:`forcectl.compiled.plant_rk4` computed at the new state (compiled path).
+        ``O``: what :func:`forcectl.kernels.plant_rk4` computed at the new state (compiled path).
         """
         if self._kargs is not None:
             n = self.n
@@ -221,7 +221,7 @@ class RigidContactPlant:
             self._x = x = O[2 * n + 1:2 * n + 4]
             self._phi = O[2 * n + 4:2 * n + 5]
             # contact force the robot exerts on the surface: it pushes against +∇ψ (m = 1: −∇ψ λ)
-            self._grad = grad = O[2 * n + 5:]  # ∇ψ at x (the compiled loop of forcectl.loop starts from it)
+            self._grad = grad = O[2 * n + 5:]  # ∇ψ at x (the compiled loop of forcectl.sim.loop starts from it)
             force = -(grad * lam[0])
             neg = bool(lam[0] < 0.0)
         else:

@@ -37,10 +37,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import DependencyError, ForcectlError
-from ..results import Result
+from forcectl.errors import DependencyError, ForcectlError
+from forcectl.results.result import Result
 
-__all__ = ["RunFolder", "load_run", "run_events", "write_report", "write_compare_report", "report", "register",
+__all__ = ["RunFolder", "load_run", "run_events", "write_report", "write_compare_report", "report",
            "REPORT_NAME"]
 
 #: file name of the report inside the folder it describes
@@ -84,7 +84,7 @@ def load_run(folder: str | Path) -> RunFolder:
     ReportError
         Naming the missing or unreadable file.
     """
-    from ..scenario import Scenario
+    from forcectl.scenario import Scenario
 
     folder = Path(folder)
     need = ["timeseries.csv", "metrics.json", "scenario.yaml"]
@@ -219,7 +219,7 @@ def _all_metrics(metrics: dict[str, Any]) -> str:
 
 
 def _events_list(events: Sequence[dict[str, Any]]) -> str:
-    from .plots import EVENT_STYLE
+    from forcectl.report.plots import EVENT_STYLE
 
     if not events:
         return "<p class='muted'>no events logged</p>"
@@ -245,12 +245,12 @@ def _status_badge(status: str, meta: dict[str, Any]) -> str:
 
 
 def _track(run: RunFolder, label: str, colour: Sequence[float] | None = None):
-    from ..experiment import _robot
-    from .plots import _desired_force, contact_force
-    from .scene import RobotTrack
+    from forcectl.model.robot import load_robot_spec
+    from forcectl.report.plots import _desired_force, contact_force
+    from forcectl.report.scene import RobotTrack
 
     sc = run.scenario
-    robot = _robot(sc)  # as the run built it (contact frame, tool)
+    robot = load_robot_spec(sc.robot)  # as the run built it (contact frame, tool)
     r = run.result
     return RobotTrack(robot=robot, t=r.t, q=r["q"], x=r["x"], F=contact_force(r), Fd=_desired_force(r), label=label,
                       colour=colour)
@@ -258,7 +258,7 @@ def _track(run: RunFolder, label: str, colour: Sequence[float] | None = None):
 
 def _values(results: dict[str, Result], times: Sequence[float]) -> dict[str, Any]:
     """Per display frame and run: λ, λ_d, ‖x − x_d‖ (the readout beside the 3D view)."""
-    from .scene import _frame_indices
+    from forcectl.report.scene import _frame_indices
 
     out = {}
     tt = np.asarray(times, float)
@@ -326,8 +326,8 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, *, max_fram
     max_frames
         Most 3D display frames (the plots keep ~1500 points per trace, min/max preserving).
     """
-    from .plots import run_figures
-    from .scene import build_scene
+    from forcectl.report.plots import run_figures
+    from forcectl.report.scene import build_scene
 
     run = load_run(run_dir)
     r = run.result
@@ -378,9 +378,9 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
 
     The folder holds ``compare.csv`` and one run folder per controller (its rows, in order).
     """
-    from ..compare import COMPARE_METRICS
-    from .plots import CONTROLLER_COLOURS, compare_figures
-    from .scene import build_scene
+    from forcectl.results.result import COMPARE_METRICS
+    from forcectl.report.plots import CONTROLLER_COLOURS, compare_figures
+    from forcectl.report.scene import build_scene
 
     folder = Path(compare_dir)
     if not (folder / "compare.csv").is_file():
@@ -447,10 +447,11 @@ def _num(s: Any) -> Any:
         return s
 
 
-def report(path: str | Path, out: str | Path | None = None) -> Path:
+def report(path: str | Path, out: str | Path | None = None, *, rerun=None) -> Path:
     """The report of a run folder, a compare folder (``compare.csv`` present) or a study folder
-    (``runs.parquet`` present: :func:`forcectl.report.study.write_study_report`)."""
-    from .study import is_study_folder, write_study_report
+    (``runs.parquet`` present: :func:`forcectl.report.study.write_study_report`, which draws a worst
+    run whose time series was not kept with ``rerun``, e.g. :func:`forcectl.studies.sweep.rerun_series`)."""
+    from forcectl.report.study import is_study_folder, write_study_report
 
     p = Path(path)
     if not p.is_dir():
@@ -458,37 +459,5 @@ def report(path: str | Path, out: str | Path | None = None) -> Path:
     if (p / "compare.csv").is_file():
         return write_compare_report(p, out)
     if is_study_folder(p):
-        return write_study_report(p, out)
+        return write_study_report(p, out, rerun=rerun)
     return write_report(p, out)
-
-
-def register(subparsers) -> None:
-    """Add ``forcectl report`` to the CLI (listed in ``cli._EXTENSIONS``)."""
-    sp = subparsers.add_parser(
-        "report", help="write one self-contained HTML report (3D view, plots, metrics) of a run or compare folder",
-        description="Write RUN_DIR/report.html: the robot, surface, path and force vectors animated over the run, "
-                    "interactive plots of the paper's figures and the Lyapunov function with a time cursor, events, "
-                    "the metrics and the resolved scenario. A compare folder (compare.csv) gets the controllers "
-                    "overlaid. Opens from disk; needs no network or server.")
-    sp.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (timeseries.csv, metrics.json, scenario.yaml), "
-                                                        "a compare folder (compare.csv) or a study folder of "
-                                                        "`forcectl sweep` (runs.parquet: the study's figures)")
-    sp.add_argument("--out", help="output file (default RUN_DIR/report.html)")
-    sp.set_defaults(func=_cmd_report)
-
-
-def _cmd_report(args) -> int:
-    path = report(args.run_dir, args.out)
-    print(f"report written to {path} ({path.stat().st_size / 1e6:.1f} MB)")
-    return 0
-
-
-def report_after(folder: str | Path | None, quiet: bool = False) -> Path | None:
-    """Hook for ``--report`` on ``run``/``reproduce``/``compare``/``sweep``: the report of ``folder``, or
-    ``None`` when the folder was not written. Prints the path on stderr unless ``quiet``."""
-    if folder is None or not Path(folder).is_dir():
-        return None
-    path = report(folder)
-    if not quiet:
-        print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
-    return path

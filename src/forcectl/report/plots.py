@@ -17,7 +17,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..results import Result
+from forcectl.results.result import Result
 
 __all__ = ["contact_force", "decimate_minmax", "run_figures", "compare_figures", "EVENT_STYLE", "CONTROLLER_COLOURS"]
 

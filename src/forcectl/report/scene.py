@@ -21,8 +21,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import DependencyError
-from ..robot import RobotModel
+from forcectl.errors import DependencyError
+from forcectl.model.robot import RobotModel
 
 __all__ = ["RobotTrack", "SceneSpec", "build_scene", "primitive_geometry"]
 

@@ -2,7 +2,7 @@
 
 A study folder is what ``forcectl sweep`` writes (``runs.parquet``, ``study.yaml``,
 ``study.json``, ``scenarios/``). Its report is one self-contained page with the study's figures
-(:mod:`forcectl.study_figures`: the outcome over the two chosen axes, the distributions of the
+(:mod:`forcectl.report.study_figures`: the outcome over the two chosen axes, the distributions of the
 force, tracking and observation errors, the worst runs' time series) embedded as PNG images, the
 counts and status, a table of the metrics over the ok runs (median, 95th percentile, worst), the
 worst runs with their divergence time, quantity and likely cause and the scenario file that re-runs
@@ -67,9 +67,9 @@ def load_study_folder(folder: str | Path) -> StudyFolder:
     import yaml
     from pydantic import ValidationError
 
-    from . import ReportError
-    from ..study import StudySpec
-    from ..sweep import read_table
+    from forcectl.report import ReportError
+    from forcectl.studies.study import StudySpec
+    from forcectl.studies.study import read_table
 
     d = Path(folder)
     try:
@@ -107,14 +107,14 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def _figures(sf: StudyFolder, worst: int) -> list[tuple[str, str]]:
-    from .. import study_figures as F
+def _figures(sf: StudyFolder, worst: int, rerun=None) -> list[tuple[str, str]]:
+    from forcectl.report import study_figures as F
 
     df = sf.table
     out = [("outcome over " + " × ".join(F.figure_axes(sf.study)), _png(F.success_map(sf))),
            ("error distributions of the ok runs", _png(F.error_distributions(sf)))]
     if worst > 0 and df["status"].isin(["ok", "diverged"]).any():
-        out.append((f"the {worst} worst runs", _png(F.worst_runs(sf, worst))))
+        out.append((f"the {worst} worst runs", _png(F.worst_runs(sf, worst, rerun))))
     return out
 
 
@@ -138,7 +138,7 @@ def _summary_table(df) -> str:
 
 
 def _worst_table(sf: StudyFolder, worst: int) -> str:
-    from ..study_figures import worst_run_keys
+    from forcectl.report.study_figures import worst_run_keys
 
     df = sf.table.set_index("key", drop=False)
     cells = []
@@ -155,7 +155,8 @@ def _worst_table(sf: StudyFolder, worst: int) -> str:
             f"<th>divergence</th><th>re-run alone</th></tr></thead><tbody>{''.join(cells)}</tbody></table>")
 
 
-def write_study_report(folder: str | Path, out: str | Path | None = None, *, worst: int | None = None) -> Path:
+def write_study_report(folder: str | Path, out: str | Path | None = None, *, worst: int | None = None,
+                       rerun=None) -> Path:
     """Write the HTML report of a study folder (default ``STUDY_DIR/report.html``); return its path.
 
     Parameters
@@ -166,9 +167,13 @@ def write_study_report(folder: str | Path, out: str | Path | None = None, *, wor
         Output file (default ``folder/report.html``).
     worst
         How many worst runs to draw and list (default: the study's ``figures.worst``). Their time
-        series come from ``timeseries/`` or are computed again from the saved scenarios.
+        series come from ``timeseries/``, else from ``rerun(scenario_file)`` (the command line passes
+        :func:`forcectl.studies.sweep.rerun_series`, which runs the saved scenario again).
+    rerun
+        See ``worst``; ``None``: a worst run without kept time series is listed, not drawn.
     """
-    from . import REPORT_NAME, _asset
+    from forcectl.report import REPORT_NAME
+    from forcectl.report import _asset
 
     sf = load_study_folder(folder)
     df, doc = sf.table, sf.doc
@@ -183,7 +188,7 @@ def write_study_report(folder: str | Path, out: str | Path | None = None, *, wor
     kv = "<table class='kv'>" + "".join(f"<tr><th>{html.escape(a)}</th><td>{_fmt(b)}</td></tr>" for a, b in info)
     kv += "</table>"
     figs = "".join(f"<section><h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' style='max-width:100%' "
-                   f"src='data:image/png;base64,{data}'></section>" for title, data in _figures(sf, k))
+                   f"src='data:image/png;base64,{data}'></section>" for title, data in _figures(sf, k, rerun))
     fails = df[df["status"] == "failed"]
     fail_html = "".join(f"<li>run {int(r.run)}: {html.escape(str(r.error))}</li>" for r in fails.head(20).itertuples())
     spec = sf.study.spec

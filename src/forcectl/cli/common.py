@@ -1,0 +1,152 @@
+"""What the command modules share: loading a scenario with ``--set``/``--plant``, the checked run
+folder, one run with its progress bar and closing lines, the metrics table."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from forcectl.errors import DivergenceError, Interrupted, exit_status
+
+__all__ = ["format_metrics_table", "report_after"]
+
+_TABLE_ROWS = [
+    ("rms_q_tilde", "RMS q~ [rad]"),
+    ("max_q_tilde", "max |q~| [rad]"),
+    ("rms_z", "RMS z [rad]"),
+    ("max_z", "max |z| [rad]"),
+    ("rms_cartesian_error", "RMS |x - x_d| [m]"),
+    ("max_cartesian_error", "max |x - x_d| [m]"),
+    ("rms_delta_lambda", "RMS d_lambda [N]"),
+    ("max_delta_lambda", "max |d_lambda| [N]"),
+    ("max_abs_phi", "max |phi| [m]"),
+    ("rms_velocity_error", "RMS qdot - qdot_o [rad/s]"),
+    ("peak_torque", "peak |tau| [N m]"),
+    ("saturated_time", "saturated time [s]"),
+]
+
+
+def format_metrics_table(columns: dict[str, dict[str, Any]], title: str = "") -> str:
+    """A plain-text table: one row per metric, one column per run."""
+    names = list(columns)
+    w0 = max(len(lbl) for _, lbl in _TABLE_ROWS) + 2
+    w = max(14, *(len(n) + 2 for n in names))
+    lines = []
+    if title:
+        lines.append(title)
+    first = next(iter(columns.values()), {})
+    if "t_from" in first:
+        lines.append(f"(after the transient: t >= {first['t_from']:g} s)")
+    lines.append("metric".ljust(w0) + "".join(n.rjust(w) for n in names))
+    lines.append("-" * (w0 + w * len(names)))
+    for key, label in _TABLE_ROWS:
+        if not any(key in c for c in columns.values()):
+            continue
+        cells = []
+        for n in names:
+            v = columns[n].get(key)
+            cells.append(("-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3e}").rjust(w))
+        lines.append(label.ljust(w0) + "".join(cells))
+    lines.append("status".ljust(w0) + "".join(str(columns[n].get("status", "?")).rjust(w) for n in names))
+    return "\n".join(lines)
+
+
+def _progress(args, total: float):
+    from forcectl.sim.loop import Progress
+
+    return Progress(total, enabled=not getattr(args, "quiet", False))
+
+
+def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
+    from forcectl.sim.experiment import run
+
+    prog = _progress(args, scenario.timing.t_end - scenario.timing.t_start)
+    t0 = time.perf_counter()
+    try:
+        result = run(scenario=scenario, out=out, progress=prog, figures=not getattr(args, "no_figures", False))
+        code = 0
+    except DivergenceError as exc:
+        prog.close()
+        print(f"error: {exc}", file=sys.stderr)
+        if out is not None:
+            print(f"partial results up to t = {exc.time:.4f} s written to {out}", file=sys.stderr)
+        return exc.result, 1
+    except Interrupted as exc:
+        prog.close()
+        _report_interrupt(exc, out)
+        return exc.result, exit_status(exc)
+    prog.close()
+    if not args.quiet:
+        print(f"{scenario.name}: simulated {scenario.timing.t_end - scenario.timing.t_start:g} s "
+              f"in {time.perf_counter() - t0:.2f} s wall", file=sys.stderr)
+    return result, code
+
+
+def _report_interrupt(exc: Interrupted, out: Path | None) -> None:
+    res = exc.result
+    if res is not None and len(res.t):
+        where = f" written to {out}" if out is not None else ""
+        print(f"{exc}: stopped at t = {res.t[-1]:.4f} s; everything computed so far{where} "
+              f"(status: interrupted)", file=sys.stderr)
+    else:
+        print(f"{exc} before the simulation started" + (f" (scenario written to {out})" if out else ""),
+              file=sys.stderr)
+
+
+def _out_folder(args, name: str, command: str, *, root: str | Path = "runs") -> Path:
+    """The run folder of a command, checked, locked and emptied of an earlier run before anything is
+    simulated (:func:`forcectl.util.outdir.prepare`). Default ``runs/<name>`` (``runs/<name>-set-<hash>``
+    with ``--set`` overrides); an explicit ``--out`` holding other files needs ``--overwrite``."""
+    from forcectl.util import outdir
+
+    explicit = bool(getattr(args, "out", None))
+    folder = Path(args.out) if explicit else outdir.default_folder(root, name, getattr(args, "set", []) or [])
+    key = outdir.command_key(command, getattr(args, "scenario", ""), *(getattr(args, "set", []) or []),
+                             getattr(args, "plant", None), getattr(args, "controllers", None))
+    return outdir.prepare(folder, key=key, command=f"forcectl {command}", explicit=explicit,
+                          overwrite=getattr(args, "overwrite", False))
+
+
+def _load(args, spec: str):
+    """The scenario ``spec`` with the ``--set`` overrides; with ``--plant TYPE`` on that plant
+    (:func:`~forcectl.scenario.replace_plant`), the overrides then applying to the new plant."""
+    from forcectl.scenario import as_scenario, load_scenario, replace_plant
+
+    from forcectl.sim.preflight import preflight
+
+    kind = getattr(args, "plant", None)
+    if not kind:
+        sc = load_scenario(spec, args.set)
+    else:
+        sc = as_scenario(replace_plant(load_scenario(spec), kind), args.set)
+    preflight(sc, quiet=getattr(args, "quiet", False))
+    return sc
+
+
+def _report(args, *folders: Path) -> None:
+    """``--report``: the HTML report of each written run folder (:func:`report_after`)."""
+    if getattr(args, "report", False):
+        for folder in folders:
+            report_after(folder, quiet=False)
+
+
+def _written(folder: Path) -> str:
+    """The files of a run folder as written (figures only when drawn), data first: for the closing line."""
+    first = ("timeseries.csv", "metrics.json", "scenario.yaml")
+    names = sorted(p.name for p in Path(folder).iterdir() if p.is_file() and not p.name.startswith("."))
+    return ", ".join([n for n in first if n in names] + [n for n in names if n not in first])
+
+
+def report_after(folder: str | Path | None, quiet: bool = False, *, rerun=None) -> Path | None:
+    """Hook for ``--report`` on ``run``/``reproduce``/``compare``/``sweep``: the report of ``folder``, or
+    ``None`` when the folder was not written. Prints the path on stderr unless ``quiet``."""
+    if folder is None or not Path(folder).is_dir():
+        return None
+    from forcectl.report import report
+
+    path = report(folder, rerun=rerun)
+    if not quiet:
+        print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+    return path

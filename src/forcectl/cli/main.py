@@ -1,0 +1,101 @@
+"""The ``forcectl`` command line.
+
+    forcectl reproduce [--out DIR] [--quiet]          the paper's experiment (a465-paper)
+    forcectl run FILE|NAME [--out DIR] [--set k=v]    any scenario
+    forcectl scenario list | show NAME                built-in scenarios as YAML
+
+Exit status (:data:`forcectl.errors.EXIT_STATUS_TABLE`): 0 ok, 1 a simulation diverged (its
+partial results are still written) or a checked condition failed, 2 bad input (malformed scenario,
+unreachable target, bad option, robot file), 3 an output folder or file that cannot be written,
+4 `deploy` stopped for safety, 5 an internal error, 130/143 interrupted by SIGINT/SIGTERM (everything computed so far written).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from forcectl.errors import EXIT_STATUS_TABLE, ForcectlError, Interrupted, exit_status
+
+from forcectl.cli.common import format_metrics_table  # noqa: F401  (re-exported)
+
+__all__ = ["main", "build_parser", "format_metrics_table"]
+
+#: the command modules, in the order of ``forcectl --help``: each has ``register(subparsers)`` and sets ``func``
+COMMANDS: list[str] = ["forcectl.cli.run", "forcectl.cli.compare", "forcectl.cli.gains", "forcectl.cli.report",
+                       "forcectl.cli.sweep", "forcectl.cli.hardware", "forcectl.cli.scenario"]
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``forcectl`` parser: one sub-command per module of :data:`COMMANDS`."""
+    p = argparse.ArgumentParser(prog="forcectl", description="Hybrid force/position control with a velocity observer.",
+                                epilog=EXIT_STATUS_TABLE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    for module in COMMANDS:
+        importlib.import_module(module).register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (see :data:`forcectl.errors.EXIT_STATUS_TABLE`)."""
+    from forcectl.util import interrupt
+    from forcectl.util import outdir
+    from forcectl.errors import EXIT_OUTPUT
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    with interrupt.handlers():
+        try:
+            return int(args.func(args) or 0)
+        except Interrupted as exc:
+            if exc.result is None:
+                print(f"{exc}", file=sys.stderr)
+            return exit_status(exc)
+        except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
+            print("interrupted", file=sys.stderr)
+            return 130
+        except ForcectlError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return exit_status(exc)
+        except BrokenPipeError:  # stdout closed early (e.g. piped into head): nothing more to say
+            return EXIT_OUTPUT
+        except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
+            name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+            print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_OUTPUT
+        except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
+            return _internal_error(exc, argv)
+        finally:
+            outdir.release()
+
+
+def _internal_error(exc: BaseException, argv: Sequence[str] | None) -> int:
+    """Say that this is a bug, save the traceback to a file and say where to report it."""
+    import os
+    import tempfile
+    import traceback
+
+    from forcectl.errors import EXIT_INTERNAL
+
+    text = "".join(traceback.format_exception(exc))
+    cmd = " ".join(["forcectl", *(sys.argv[1:] if argv is None else list(argv))])
+    log = None
+    try:
+        fd, log = tempfile.mkstemp(prefix="forcectl-internal-error-", suffix=".txt")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"command: {cmd}\n\n{text}")
+    except OSError:
+        log = None
+    print(f"internal error (a bug in forcectl, not in your input): {type(exc).__name__}: {exc}", file=sys.stderr)
+    print("please report it on the forcectl project's issue tracker with the command line"
+          + (f" and the traceback saved in {log}" if log else f" and this traceback:\n{text}"), file=sys.stderr)
+    if os.environ.get("FORCECTL_DEBUG"):
+        print(text, file=sys.stderr)
+    return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,858 @@
+"""A compiled (Numba) path for the two hot loops: the rigid plant's RK4 step and the m = 1 update
+of the paper's controller. Same equations as the Pinocchio path beside them, to round-off.
+
+Why: a 7 ms sample of the A465 reference costs 28 constrained-dynamics evaluations (7 RK4 steps of
+1 ms, 4 stages each) and one controller update. Each Pinocchio call is 1–4 µs of compiled work, but
+from Python every one of them, and every small NumPy operation around them (~170 ``dot`` calls
+per sample), costs its interpreter overhead; profiling (cProfile, per-call timings in
+``benchmarks/speed.py``) puts ≈ 80 % of a sample in ``RigidContactPlant._accel``/``step`` and most of
+that in overhead, not arithmetic. Here a whole ``step`` (all RK4 stages) and a whole controller
+update are one call each into machine code.
+
+What is compiled, for a serial chain of revolute joints (``RX``/``RY``/``RZ``/unaligned; every
+other model keeps the Pinocchio path):
+
+* Newton–Euler (RNEA) in the world frame, with the base acceleration −g for gravity and the
+  reflected motor inertia (armature) on the joint accelerations — τ = H q̈ + C(q, q̇)q̇ + g;
+  H column by column from RNEA with q̇ = 0, g = 0 (so H includes the armature, as Pinocchio's);
+* the contact point x(q), its Jacobian J_x (LOCAL_WORLD_ALIGNED, linear rows) and J̇_x[w]
+  (the time derivative of J_x along the joint velocity w, column j:
+  (ω_j × z_j) × (x − o_j) + z_j × (ẋ − ȯ_j));
+* the surface ψ, ∇ψ, ∇²ψ of a plane or a sphere (the m = 1 surfaces); the constrained dynamics
+  as the rigid plant's KKT system, λ = −(γ_p + j·a₀)/(j H⁻¹ jᵀ), q̈ = a₀ + H⁻¹jᵀλ with
+  a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g) (one Cholesky factorisation), and RK4 exactly as
+  :meth:`forcectl.plants.rigid.RigidContactPlant.step`;
+* the m = 1 branch of :meth:`forcectl.control.hybrid_observer.HybridObserverController.update`
+  term by term ((9), (19), (22), (26));
+* whole samples of the loop (:func:`loop_samples`, used by :func:`forcectl.sim.loop.simulate` in blocks
+  for the standard case): the sensors' reading, the update, the Lyapunov terms, the log row, the
+  divergence screen and the plant's hold interval, the same operations in the same order as the
+  Python objects they replace (the same numbers, bit for bit: ``tests/test_fast_loop.py``).
+
+The pure-Python path (Pinocchio) stays, and is what runs when Numba is not installed or
+``FORCECTL_COMPILED=0``; ``tests/test_compiled.py`` checks both give the same numbers (1e-12 per
+evaluation, 1e-9 relative over a closed-loop run). Numba compiles once per machine (``cache=True``,
+a few seconds) and loads from its cache afterwards.
+"""
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+__all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
+           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies",
+           "refresh_inertias", "row_j_slot", "loop_samples", "sample_state_size"]
+
+try:  # pragma: no cover - exercised by whichever environment runs the tests
+    if os.environ.get("FORCECTL_COMPILED", "1").strip().lower() in ("0", "false", "no", "off"):
+        raise ImportError("disabled by FORCECTL_COMPILED")
+    import numba as _nb
+
+    njit = _nb.njit(cache=True, fastmath=False, nogil=True)
+    _AVAILABLE = True
+except ImportError:  # the pure-Python path only
+    _nb = None
+    _AVAILABLE = False
+
+    def njit(f):  # type: ignore[no-redef]
+        return f
+
+
+def available() -> bool:
+    """True when the compiled path can be used (Numba installed, not disabled)."""
+    return _AVAILABLE
+
+
+# ----------------------------------------------------------------------------- model extraction
+class ChainParams:
+    """The arrays the kernels need of a :class:`~forcectl.model.robot.RobotModel` (a serial revolute chain)."""
+
+    def __init__(self, R0, p0, axis, mass, com, Ic, armature, gravity, Rf, pf, fjoint) -> None:
+        self.R0, self.p0, self.axis = R0, p0, axis
+        self.mass, self.com, self.Ic = mass, com, Ic
+        self.armature, self.gravity = armature, gravity
+        self.Rf, self.pf, self.fjoint = Rf, pf, fjoint
+
+    def args(self) -> tuple:
+        return (self.R0, self.p0, self.axis, self.mass, self.com, self.Ic, self.armature, self.gravity,
+                self.Rf, self.pf, self.fjoint)
+
+    def packed(self) -> np.ndarray:
+        """All of it in one flat float array, the layout of :func:`_clay` (one argument per kernel call)."""
+        return np.concatenate([self.R0.ravel(), self.p0.ravel(), self.axis.ravel(), self.mass, self.com.ravel(),
+                               self.Ic.ravel(), self.armature, self.gravity, self.pf, [float(self.fjoint)]])
+
+
+_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+def chain_params(robot: Any) -> ChainParams | None:
+    """The kernels' arrays of ``robot``, or None when it is not a serial chain of revolute joints."""
+    if not _AVAILABLE:
+        return None
+    m = robot.model
+    n = m.nv
+    if m.nq != n or m.njoints != n + 1:
+        return None
+    R0 = np.zeros((n, 3, 3))
+    p0 = np.zeros((n, 3))
+    axis = np.zeros((n, 3))
+    mass = np.zeros(n)
+    com = np.zeros((n, 3))
+    Ic = np.zeros((n, 3, 3))
+    for i in range(1, n + 1):
+        if m.parents[i] != i - 1:
+            return None
+        j = m.joints[i]
+        name = j.shortname()
+        if name in _AXES:
+            ax = np.array(_AXES[name])
+        elif name == "JointModelRevoluteUnaligned":
+            ax = np.array(j.extract().axis, dtype=float).reshape(3)
+        else:
+            return None
+        R0[i - 1] = m.jointPlacements[i].rotation
+        p0[i - 1] = m.jointPlacements[i].translation
+        axis[i - 1] = ax / np.linalg.norm(ax)
+        Y = m.inertias[i]
+        mass[i - 1] = Y.mass
+        com[i - 1] = Y.lever
+        Ic[i - 1] = Y.inertia
+    f = m.frames[robot.frame_id]
+    return ChainParams(R0, p0, axis, mass, com, Ic, np.array(m.armature, dtype=float).copy(),
+                       np.array(m.gravity.linear, dtype=float).copy(), np.array(f.placement.rotation, dtype=float),
+                       np.array(f.placement.translation, dtype=float), int(f.parentJoint) - 1)
+
+
+def surface_params(surface: Any) -> np.ndarray | None:
+    """[kind, ...] of a plane (kind 0: ∇ψ, ψ(0)) or a sphere (kind 1: c, ρ, sign); None otherwise."""
+    from forcectl.task.surfaces import Plane, Sphere
+
+    if isinstance(surface, Plane):
+        g = np.asarray(surface.gradient(np.zeros(3)), dtype=float).reshape(3)
+        return np.array([0.0, *g, float(np.asarray(surface.value(np.zeros(3))).reshape(-1)[0]), 0.0])
+    if isinstance(surface, Sphere):
+        return np.array([1.0, *surface.center, surface.radius, surface.sign])
+    return None
+
+
+# ----------------------------------------------------------------------------- kernels
+# Written allocation-free, without BLAS calls and without array views: the robot, the gains and
+# every intermediate live in three flat float arrays (the packed chain ``C``, the packed
+# parameters ``P`` and a preallocated workspace ``W``) indexed by offsets, 3-vectors are scalars.
+# For these sizes a heap allocation, a BLAS dispatch, a view (a new array struct and its
+# reference count) or one more argument to unbox at the Python boundary costs more than the
+# arithmetic around it: the first version (a tuple of 28 workspace arrays allocated per call,
+# 3-vector views, 31 arguments) spent ≈ 8 µs per constrained-dynamics evaluation of the 3-joint
+# A465, this one ≈ 1 µs.
+
+#: n-vector slots of the workspace (see :func:`_lay`)
+_NVEC = 24
+
+
+@njit
+def _clay(n):
+    """Offsets in the packed chain: R0 (n×3×3), p0, axis (n×3), mass (n), com (n×3), Ic (n×3×3),
+    armature (n), gravity (3), p_f (3, the contact point in its joint's frame), its joint index."""
+    return 0, 9 * n, 12 * n, 15 * n, 16 * n, 19 * n, 28 * n, 29 * n, 29 * n + 3, 29 * n + 6
+
+
+@njit
+def _lay(n):
+    """Offsets in the workspace: world rotations Rw (n×3×3), joint origins o, axes z, centres of
+    mass c (n×3), world inertias Iw (n×3×3), the contact point x (3), RNEA forces f, moments nn
+    (n×3), H, its Cholesky factor L (n×n), J_x, J̇_x (3×n), a 40-float scratch, then the n-vectors."""
+    ox = 27 * n
+    of = ox + 3
+    onn = of + 3 * n
+    oH = onn + 3 * n
+    oL = oH + n * n
+    oJ = oL + n * n
+    odJ = oJ + 3 * n
+    osc = odJ + 3 * n
+    ov = osc + 40
+    return 9 * n, 12 * n, 15 * n, 18 * n, ox, of, onn, oH, oL, oJ, odJ, osc, ov
+
+
+def row_j_slot(n: int) -> int:
+    """Where :func:`observer_step_m1` leaves J_φ (the row j, n floats) in its workspace."""
+    return int(_lay(n)[12]) + 12 * n
+
+
+def refresh_inertias(C: np.ndarray, robot: Any) -> None:
+    """Re-read the mass, centre of mass, rotational inertia and armature of ``robot``'s bodies into
+    the packed chain ``C`` (of :meth:`ChainParams.packed`), *in place*.
+
+    For a model whose inertial parameters were rewritten after ``C`` was packed (the adaptive
+    variant writes its estimate θ̂ into the controller's model at every sample); the kinematics
+    (placements, axes, contact frame) are not re-read.
+    """
+    m = robot.model
+    n = m.nv
+    _, _, _, cm, ccom, cIc, carm, _, _, _ = _clay(n)
+    for i in range(n):
+        Y = m.inertias[i + 1]
+        C[cm + i] = Y.mass
+        C[ccom + 3 * i:ccom + 3 * i + 3] = Y.lever
+        C[cIc + 9 * i:cIc + 9 * i + 9] = np.asarray(Y.inertia).reshape(9)
+    C[carm:carm + n] = m.armature
+
+
+def workspace(n: int) -> np.ndarray:
+    """A workspace for the kernels of an n-joint chain (allocated once per plant or controller)."""
+    return np.zeros(33 * n + 3 + 2 * n * n + 6 * n + 40 + _NVEC * n)
+
+
+@njit
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit
+def _kinematics(C, n, W, iq):
+    """World rotations, joint origins o, axes z, centres of mass c, world inertias Iw, contact point
+    x of the joint angles W[iq:iq+n] (Rodrigues per joint, parent to child)."""
+    cR0, cp0, cax, _, ccom, cIc, _, _, cpf, cfj = _clay(n)
+    oo, oz, oc, oIw, ox, _, _, _, _, _, _, osc, _ = _lay(n)
+    Rj, Rq = osc, osc + 9
+    for i in range(n):
+        b = cR0 + 9 * i
+        pb = 9 * (i - 1)  # the parent's rotation in W[0:9n] (identity for i = 0)
+        for r in range(3):
+            for k in range(3):
+                if i == 0:
+                    W[Rj + 3 * r + k] = C[b + 3 * r + k]
+                else:
+                    W[Rj + 3 * r + k] = (W[pb + 3 * r] * C[b + k] + W[pb + 3 * r + 1] * C[b + 3 + k]
+                                         + W[pb + 3 * r + 2] * C[b + 6 + k])
+        p = cp0 + 3 * i
+        a = cax + 3 * i
+        for r in range(3):
+            if i == 0:
+                W[oo + r] = C[p + r]
+            else:
+                W[oo + 3 * i + r] = (W[oo + 3 * (i - 1) + r] + W[pb + 3 * r] * C[p] + W[pb + 3 * r + 1] * C[p + 1]
+                                     + W[pb + 3 * r + 2] * C[p + 2])
+            W[oz + 3 * i + r] = W[Rj + 3 * r] * C[a] + W[Rj + 3 * r + 1] * C[a + 1] + W[Rj + 3 * r + 2] * C[a + 2]
+        x, y, z = C[a], C[a + 1], C[a + 2]  # Rq: rotation about the unit axis by q_i (Rodrigues)
+        c, s = math.cos(W[iq + i]), math.sin(W[iq + i])
+        D = 1.0 - c
+        W[Rq], W[Rq + 1], W[Rq + 2] = c + x * x * D, x * y * D - z * s, x * z * D + y * s
+        W[Rq + 3], W[Rq + 4], W[Rq + 5] = y * x * D + z * s, c + y * y * D, y * z * D - x * s
+        W[Rq + 6], W[Rq + 7], W[Rq + 8] = z * x * D - y * s, z * y * D + x * s, c + z * z * D
+        w = 9 * i
+        for r in range(3):
+            for k in range(3):
+                W[w + 3 * r + k] = (W[Rj + 3 * r] * W[Rq + k] + W[Rj + 3 * r + 1] * W[Rq + 3 + k]
+                                    + W[Rj + 3 * r + 2] * W[Rq + 6 + k])
+        m = ccom + 3 * i
+        for r in range(3):
+            W[oc + 3 * i + r] = W[w + 3 * r] * C[m] + W[w + 3 * r + 1] * C[m + 1] + W[w + 3 * r + 2] * C[m + 2]
+        I = cIc + 9 * i
+        for r in range(3):  # Rq ← Rw Ic, then Iw = Rq Rwᵀ
+            for k in range(3):
+                W[Rq + 3 * r + k] = (W[w + 3 * r] * C[I + k] + W[w + 3 * r + 1] * C[I + 3 + k]
+                                     + W[w + 3 * r + 2] * C[I + 6 + k])
+        for r in range(3):
+            for k in range(3):
+                W[oIw + 9 * i + 3 * r + k] = (W[Rq + 3 * r] * W[w + 3 * k] + W[Rq + 3 * r + 1] * W[w + 3 * k + 1]
+                                              + W[Rq + 3 * r + 2] * W[w + 3 * k + 2])
+    fj = int(C[cfj])
+    w = 9 * fj
+    for r in range(3):
+        W[ox + r] = (W[oo + 3 * fj + r] + W[w + 3 * r] * C[cpf] + W[w + 3 * r + 1] * C[cpf + 1]
+                     + W[w + 3 * r + 2] * C[cpf + 2])
+
+
+@njit
+def _rnea(C, n, W, iv, ia, itau, grav):
+    """W[itau:itau+n] = H(q)a + C(q, v)v + g(q) with v = W[iv:], a = W[ia:] (``grav`` 0: without g),
+    armature included; world-frame Newton–Euler with the base acceleration −g."""
+    _, _, _, cm, _, _, carm, cg, _, _ = _clay(n)
+    oo, oz, oc, oIw, _, of, onn, _, _, _, _, _, _ = _lay(n)
+    w0 = w1 = w2 = 0.0
+    d0 = d1 = d2 = 0.0
+    a0, a1, a2 = -grav * C[cg], -grav * C[cg + 1], -grav * C[cg + 2]
+    for i in range(n):
+        if i > 0:  # origin acceleration of body i from its parent's motion
+            r0 = W[oo + 3 * i] - W[oo + 3 * i - 3]
+            r1 = W[oo + 3 * i + 1] - W[oo + 3 * i - 2]
+            r2 = W[oo + 3 * i + 2] - W[oo + 3 * i - 1]
+            t0, t1, t2 = _cross(d0, d1, d2, r0, r1, r2)
+            u0, u1, u2 = _cross(w0, w1, w2, r0, r1, r2)
+            u0, u1, u2 = _cross(w0, w1, w2, u0, u1, u2)
+            a0 += t0 + u0
+            a1 += t1 + u1
+            a2 += t2 + u2
+        zi = oz + 3 * i
+        vi, ai = W[iv + i], W[ia + i]
+        t0, t1, t2 = W[zi] * vi, W[zi + 1] * vi, W[zi + 2] * vi
+        u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
+        d0 += W[zi] * ai + u0
+        d1 += W[zi + 1] * ai + u1
+        d2 += W[zi + 2] * ai + u2
+        w0 += t0
+        w1 += t1
+        w2 += t2
+        ci = oc + 3 * i
+        c0, c1, c2 = W[ci], W[ci + 1], W[ci + 2]
+        t0, t1, t2 = _cross(d0, d1, d2, c0, c1, c2)
+        u0, u1, u2 = _cross(w0, w1, w2, c0, c1, c2)
+        u0, u1, u2 = _cross(w0, w1, w2, u0, u1, u2)
+        m = C[cm + i]
+        W[of + 3 * i] = m * (a0 + t0 + u0)
+        W[of + 3 * i + 1] = m * (a1 + t1 + u1)
+        W[of + 3 * i + 2] = m * (a2 + t2 + u2)
+        I = oIw + 9 * i
+        t0 = W[I] * w0 + W[I + 1] * w1 + W[I + 2] * w2
+        t1 = W[I + 3] * w0 + W[I + 4] * w1 + W[I + 5] * w2
+        t2 = W[I + 6] * w0 + W[I + 7] * w1 + W[I + 8] * w2
+        u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
+        W[onn + 3 * i] = W[I] * d0 + W[I + 1] * d1 + W[I + 2] * d2 + u0
+        W[onn + 3 * i + 1] = W[I + 3] * d0 + W[I + 4] * d1 + W[I + 5] * d2 + u1
+        W[onn + 3 * i + 2] = W[I + 6] * d0 + W[I + 7] * d1 + W[I + 8] * d2 + u2
+    F0 = F1 = F2 = 0.0
+    N0 = N1 = N2 = 0.0
+    for i in range(n - 1, -1, -1):
+        if i < n - 1:
+            r0 = W[oo + 3 * i + 3] - W[oo + 3 * i]
+            r1 = W[oo + 3 * i + 4] - W[oo + 3 * i + 1]
+            r2 = W[oo + 3 * i + 5] - W[oo + 3 * i + 2]
+            t0, t1, t2 = _cross(r0, r1, r2, F0, F1, F2)
+            N0 += t0
+            N1 += t1
+            N2 += t2
+        ci, fi = oc + 3 * i, of + 3 * i
+        f0, f1, f2 = W[fi], W[fi + 1], W[fi + 2]
+        t0, t1, t2 = _cross(W[ci], W[ci + 1], W[ci + 2], f0, f1, f2)
+        N0 += W[onn + 3 * i] + t0
+        N1 += W[onn + 3 * i + 1] + t1
+        N2 += W[onn + 3 * i + 2] + t2
+        F0 += f0
+        F1 += f1
+        F2 += f2
+        zi = oz + 3 * i
+        W[itau + i] = W[zi] * N0 + W[zi + 1] * N1 + W[zi + 2] * N2 + C[carm + i] * W[ia + i]
+
+
+@njit
+def _mass_matrix(C, n, W):
+    """H(q) (armature included) column by column: RNEA with v = 0, g = 0, a = e_k; symmetrised."""
+    _, _, _, _, _, _, _, oH, _, _, _, _, ov = _lay(n)
+    ie, iz, icol = ov, ov + n, ov + 2 * n
+    for i in range(n):
+        W[iz + i] = 0.0
+    for k in range(n):
+        for i in range(n):
+            W[ie + i] = 0.0
+        W[ie + k] = 1.0
+        _rnea(C, n, W, iz, ie, icol, 0.0)
+        for i in range(n):
+            W[oH + n * i + k] = W[icol + i]
+    for i in range(n):
+        for k in range(i):
+            s = 0.5 * (W[oH + n * i + k] + W[oH + n * k + i])
+            W[oH + n * i + k] = s
+            W[oH + n * k + i] = s
+
+
+@njit
+def _jacobians(C, n, W, iw):
+    """J_x and J̇_x[w] (3×n, world-aligned, row-major) of the contact point, w = W[iw:iw+n];
+    returns ẋ = J_x w. Column j of J̇_x: (ω_j × z_j) × (x − o_j) + z_j × (ẋ − ȯ_j)."""
+    cfj = _clay(n)[9]
+    oo, oz, _, _, ox, _, _, _, _, oJ, odJ, _, _ = _lay(n)
+    fj = int(C[cfj])
+    x0, x1, x2 = W[ox], W[ox + 1], W[ox + 2]
+    for k in range(3 * n):
+        W[oJ + k] = 0.0
+        W[odJ + k] = 0.0
+    v0 = v1 = v2 = 0.0
+    for j in range(fj + 1):
+        zj, oj = oz + 3 * j, oo + 3 * j
+        c0, c1, c2 = _cross(W[zj], W[zj + 1], W[zj + 2], x0 - W[oj], x1 - W[oj + 1], x2 - W[oj + 2])
+        W[oJ + j], W[oJ + n + j], W[oJ + 2 * n + j] = c0, c1, c2
+    for j in range(n):
+        wj = W[iw + j]
+        v0 += W[oJ + j] * wj
+        v1 += W[oJ + n + j] * wj
+        v2 += W[oJ + 2 * n + j] * wj
+    om0 = om1 = om2 = 0.0
+    od0 = od1 = od2 = 0.0
+    for j in range(fj + 1):
+        zj, oj = oz + 3 * j, oo + 3 * j
+        if j > 0:
+            t0, t1, t2 = _cross(om0, om1, om2, W[oj] - W[oj - 3], W[oj + 1] - W[oj - 2], W[oj + 2] - W[oj - 1])
+            od0 += t0
+            od1 += t1
+            od2 += t2
+        wj = W[iw + j]
+        om0 += W[zj] * wj
+        om1 += W[zj + 1] * wj
+        om2 += W[zj + 2] * wj
+        t0, t1, t2 = _cross(om0, om1, om2, W[zj], W[zj + 1], W[zj + 2])
+        a0, a1, a2 = _cross(t0, t1, t2, x0 - W[oj], x1 - W[oj + 1], x2 - W[oj + 2])
+        b0, b1, b2 = _cross(W[zj], W[zj + 1], W[zj + 2], v0 - od0, v1 - od1, v2 - od2)
+        W[odJ + j], W[odJ + n + j], W[odJ + 2 * n + j] = a0 + b0, a1 + b1, a2 + b2
+    return v0, v1, v2
+
+
+@njit
+def _psi(S, s0, x0, x1, x2, W, ig):
+    """ψ(x) of the surface S[s0:s0+6] (a plane: S[s0] = 0, ∇ψ, ψ(0); a sphere: 1, c, ρ, sign);
+    ∇ψ into W[ig:ig+3], ∇²ψ into W[ig+3:ig+12] (row-major)."""
+    if S[s0] == 0.0:
+        for k in range(3):
+            W[ig + k] = S[s0 + 1 + k]
+        for k in range(9):
+            W[ig + 3 + k] = 0.0
+        return S[s0 + 1] * x0 + S[s0 + 2] * x1 + S[s0 + 3] * x2 + S[s0 + 4]
+    d0, d1, d2 = x0 - S[s0 + 1], x1 - S[s0 + 2], x2 - S[s0 + 3]
+    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    s = S[s0 + 5]
+    u0, u1, u2 = d0 / r, d1 / r, d2 / r
+    W[ig], W[ig + 1], W[ig + 2] = s * u0, s * u1, s * u2
+    for i in range(3):
+        ui = u0 if i == 0 else (u1 if i == 1 else u2)
+        for k in range(3):
+            uk = u0 if k == 0 else (u1 if k == 1 else u2)
+            W[ig + 3 + 3 * i + k] = s * ((1.0 if i == k else 0.0) - ui * uk) / r
+    return s * (r - S[s0 + 4])
+
+
+@njit
+def _cholesky(W, oH, oL, n):
+    for i in range(n):
+        for k in range(i + 1):
+            s = W[oH + n * i + k]
+            for p in range(k):
+                s -= W[oL + n * i + p] * W[oL + n * k + p]
+            W[oL + n * i + k] = math.sqrt(s) if i == k else s / W[oL + n * k + k]
+        for k in range(i + 1, n):
+            W[oL + n * i + k] = 0.0
+
+
+@njit
+def _chol_solve(W, oL, n, ib, iout):
+    """W[iout:] = H⁻¹ W[ib:] with H = LLᵀ (iout may be ib)."""
+    for i in range(n):
+        s = W[ib + i]
+        for p in range(i):
+            s -= W[oL + n * i + p] * W[iout + p]
+        W[iout + i] = s / W[oL + n * i + i]
+    for i in range(n - 1, -1, -1):
+        s = W[iout + i]
+        for p in range(i + 1, n):
+            s -= W[oL + n * p + i] * W[iout + p]
+        W[iout + i] = s / W[oL + n * i + i]
+
+
+# plant parameters P: h, v_ε, α, has Coulomb (0/1), the surface (6), D (n), F_c (n)
+_P_SURF = 4
+
+
+def plant_params(h: float, veps: float, alpha: float, sp: np.ndarray, D: np.ndarray, Fc: np.ndarray | None) -> np.ndarray:
+    """The packed parameters of :func:`plant_rk4` (``Fc`` None: no Coulomb friction)."""
+    n = D.size
+    return np.concatenate([[h, veps, alpha, 0.0 if Fc is None else 1.0], sp, D, np.zeros(n) if Fc is None else Fc])
+
+
+@njit
+def _plant_accel(C, n, P, W, iq, iv, itau, iqdd):
+    """W[iqdd:] = q̈ of the rigid plant's constrained dynamics (m = 1) at (q, q̇) = (W[iq:], W[iv:])
+    with torque W[itau:]; returns λ. As ``RigidContactPlant._accel``: λ = −(γ_p + j·a₀)/(j H⁻¹ jᵀ),
+    q̈ = a₀ + H⁻¹jᵀλ, a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g), γ_p = ∇ψᵀ(J̇_x q̇ + 2αẋ) + ẋᵀ∇²ψẋ + α²ψ."""
+    _, _, _, _, ox, _, _, oH, oL, oJ, odJ, osc, ov = _lay(n)
+    ib, ia0, iHj, ij, izero = ov + 3 * n, ov + 4 * n, ov + 5 * n, ov + 6 * n, ov + 7 * n
+    ig = osc + 18
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    for i in range(n):
+        W[izero + i] = 0.0
+    _rnea(C, n, W, iv, izero, ib, 1.0)  # C q̇ + g
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    alpha = P[2]
+    psi = _psi(P, _P_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
+    gamma = alpha * alpha * psi
+    for k in range(3):
+        dJv = 0.0
+        for i in range(n):
+            dJv += W[odJ + n * k + i] * W[iv + i]
+        xk = xd0 if k == 0 else (xd1 if k == 1 else xd2)
+        h = ig + 3 + 3 * k
+        gamma += W[ig + k] * (dJv + 2.0 * alpha * xk) + xk * (W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2)
+    coul = P[3] != 0.0
+    veps = P[1]
+    oD, oF = _P_SURF + 6, _P_SURF + 6 + n
+    for i in range(n):
+        ji = W[ig] * W[oJ + i] + W[ig + 1] * W[oJ + n + i] + W[ig + 2] * W[oJ + 2 * n + i]
+        W[ij + i] = ji
+        vi = W[iv + i]
+        t = W[itau + i] - P[oD + i] * vi
+        if coul:
+            t -= P[oF + i] * math.tanh(vi / veps)
+        W[ia0 + i] = t - W[ib + i]
+        W[iHj + i] = ji
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, ia0, ia0)
+    _chol_solve(W, oL, n, iHj, iHj)
+    ja0 = 0.0
+    jHj = 0.0
+    for i in range(n):
+        ja0 += W[ij + i] * W[ia0 + i]
+        jHj += W[ij + i] * W[iHj + i]
+    lam = -(gamma + ja0) / jHj
+    for i in range(n):
+        W[iqdd + i] = W[ia0 + i] + W[iHj + i] * lam
+    return lam
+
+
+@njit
+def plant_rk4(q, v, tau, nsteps, P, C, W, O):
+    """``nsteps`` RK4 steps of h = P[0] with τ held, as ``RigidContactPlant.step`` (the same stage
+    algebra), then λ, x, ψ, ∇ψ at the new state. O (2n + 8): q, q̇, λ, x (3), ψ, ∇ψ (3)."""
+    n = q.shape[0]
+    _, _, _, _, ox, _, _, _, _, _, _, osc, ov = _lay(n)
+    iq, iv, it, iqs, ivs = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n
+    i1, i2, i3, i4 = ov + 13 * n, ov + 14 * n, ov + 15 * n, ov + 16 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[it + i] = tau[i]
+    h = P[0]
+    h2 = 0.5 * h
+    w1, w2, wq = h / 6.0, h / 3.0, h * h / 6.0
+    for _ in range(nsteps):
+        _plant_accel(C, n, P, W, iq, iv, it, i1)
+        for i in range(n):
+            W[ivs + i] = W[iv + i] + h2 * W[i1 + i]
+            W[iqs + i] = W[iq + i] + h2 * W[iv + i]
+        _plant_accel(C, n, P, W, iqs, ivs, it, i2)  # stage 2 at (q + h/2 v, v2)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h2 * W[ivs + i]  # q + h/2 v2
+            W[ivs + i] = W[iv + i] + h2 * W[i2 + i]  # v3
+        _plant_accel(C, n, P, W, iqs, ivs, it, i3)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h * W[ivs + i]  # q + h v3
+            W[ivs + i] = W[iv + i] + h * W[i3 + i]  # v4
+        _plant_accel(C, n, P, W, iqs, ivs, it, i4)
+        for i in range(n):
+            a1, a2, a3 = W[i1 + i], W[i2 + i], W[i3 + i]
+            dv = w1 * a1 + w2 * a2 + w2 * a3 + w1 * W[i4 + i]
+            dq = wq * a1 + wq * a2 + wq * a3
+            W[iq + i] = W[iq + i] + h * W[iv + i] + dq
+            W[iv + i] = W[iv + i] + dv
+    lam = _plant_accel(C, n, P, W, iq, iv, it, i1)
+    for i in range(n):
+        O[i] = W[iq + i]
+        O[n + i] = W[iv + i]
+    O[2 * n] = lam
+    ig = osc + 18
+    for k in range(3):
+        O[2 * n + 1 + k] = W[ox + k]
+        O[2 * n + 5 + k] = W[ig + k]
+    O[2 * n + 4] = _psi(P, _P_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
+
+
+@njit
+def plant_accel(q, v, tau, P, C, W):
+    """(q̈, λ, x) of the rigid plant's constrained dynamics (m = 1) at (q, q̇) with torque τ."""
+    n = q.shape[0]
+    ov = _lay(n)[12]
+    for i in range(n):
+        W[ov + 8 * n + i] = q[i]
+        W[ov + 9 * n + i] = v[i]
+        W[ov + 10 * n + i] = tau[i]
+    lam = _plant_accel(C, n, P, W, ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 13 * n)
+    ox = _lay(n)[4]
+    return W[ov + 13 * n:ov + 14 * n].copy(), lam, W[ox:ox + 3].copy()
+
+
+@njit
+def chain_terms(q, v, a, C):
+    """(x, RNEA τ = H a + C v + g, H, J_x, J̇_x[v]) of the chain at q: the kernels' building blocks,
+    for the tests against Pinocchio."""
+    n = q.shape[0]
+    W = np.zeros(33 * n + 3 + 2 * n * n + 6 * n + 40 + _NVEC * n)
+    _, _, _, _, ox, _, _, oH, _, oJ, odJ, _, ov = _lay(n)
+    iq, iv, ia, it = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[ia + i] = a[i]
+    _kinematics(C, n, W, iq)
+    _rnea(C, n, W, iv, ia, it, 1.0)
+    tau = W[it:it + n].copy()
+    _mass_matrix(C, n, W)
+    _jacobians(C, n, W, iv)
+    return (W[ox:ox + 3].copy(), tau, W[oH:oH + n * n].copy().reshape(n, n),
+            W[oJ:oJ + 3 * n].copy().reshape(3, n), W[odJ:odJ + 3 * n].copy().reshape(3, n))
+
+
+# controller parameters P: T, k_d, k_f, β, ξ, the surface (6), Λ, Λ + k_d, k_dΛ, K_R, D + K_R (n each)
+_Q_SURF = 5
+
+
+def observer_params(T: float, k_d: float, k_f: float, beta: float, xi: float, sp: np.ndarray, Lam: np.ndarray,
+                    Lkd: np.ndarray, kdLam: np.ndarray, KR: np.ndarray, DKR: np.ndarray) -> np.ndarray:
+    """The packed parameters of :func:`observer_step_m1`."""
+    return np.concatenate([[T, k_d, k_f, beta, xi], sp, Lam, Lkd, kdLam, KR, DKR]).astype(float)
+
+
+@njit
+def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, P, C, W, O):
+    """One whole m = 1 sample of the paper's controller, (6)–(26), as the m = 1 branch of
+    ``HybridObserverController.update``, term by term; returns Δλ = λ_meas − λ_d.
+
+    Rows of O (8×n): z = q − q̂ (6), q̇̂ = v_o + (Λ + k_d)z (25), q̇_o = v_o + k_d z (16), q̇_r (9),
+    q̈̂_r (19), τ (22), q̂ and v_o of the next sample (explicit Euler over T of (25)–(26)). With
+    a = q̇_d − Λ(q̂ − q_d), u = q̈_d − Λ(q̇̂ − q̇_d), e = b − J_φa and A = j·j (J_φ = j, one row):
+    q̇_r = a + (e/A) j, q̈̂_r = u + (e/A) j̇ + A⁻¹(ξΔλ − βj·q̇_o − j·u − j̇·a − 2(j̇·j)(e/A)) j.
+    """
+    n = q.shape[0]
+    T, kd, kf, beta, xi = P[0], P[1], P[2], P[3], P[4]
+    oL_, oLkd, okdL, oKR, oDKR = _Q_SURF + 6, _Q_SURF + 6 + n, _Q_SURF + 6 + 2 * n, _Q_SURF + 6 + 3 * n, _Q_SURF + 6 + 4 * n
+    _, _, _, _, ox, _, _, oH, oL, oJ, odJ, osc, ov = _lay(n)
+    iq, iqo, ia, iu, ij, ijd = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n, ov + 13 * n
+    iqr, iqdr, itau, iHj = ov + 14 * n, ov + 15 * n, ov + 16 * n, ov + 17 * n
+    for i in range(n):
+        z = q[i] - qh[i]
+        qdh = vo[i] + P[oLkd + i] * z
+        qdo = vo[i] + kd * z
+        O[0, i] = z
+        O[1, i] = qdh
+        O[2, i] = qdo
+        W[iq + i] = q[i]
+        W[iqo + i] = qdo
+        W[ia + i] = qdot_d[i] - P[oL_ + i] * (qh[i] - q_d[i])
+        W[iu + i] = qddot_d[i] - P[oL_ + i] * (qdh - qdot_d[i])
+    _kinematics(C, n, W, iq)
+    xd0, xd1, xd2 = _jacobians(C, n, W, iqo)  # ẋ = J_x q̇_o
+    ig = osc + 18
+    psi = _psi(P, _Q_SURF, W[ox], W[ox + 1], W[ox + 2], W, ig)
+    h = ig + 3
+    Hx0 = W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2
+    Hx1 = W[h + 3] * xd0 + W[h + 4] * xd1 + W[h + 5] * xd2
+    Hx2 = W[h + 6] * xd0 + W[h + 7] * xd1 + W[h + 8] * xd2
+    G0, G1, G2 = W[ig], W[ig + 1], W[ig + 2]
+    for i in range(n):
+        J0, J1, J2 = W[oJ + i], W[oJ + n + i], W[oJ + 2 * n + i]
+        W[ij + i] = G0 * J0 + G1 * J1 + G2 * J2
+        W[ijd + i] = (G0 * W[odJ + i] + G1 * W[odJ + n + i] + G2 * W[odJ + 2 * n + i]) + (Hx0 * J0 + Hx1 * J1
+                                                                                          + Hx2 * J2)
+    jj = ja = jqo = ju = jda = jdj = 0.0
+    for i in range(n):
+        j, jd = W[ij + i], W[ijd + i]
+        jj += j * j
+        ja += j * W[ia + i]
+        jqo += j * W[iqo + i]
+        ju += j * W[iu + i]
+        jda += jd * W[ia + i]
+        jdj += jd * j
+    iA = 1.0 / jj
+    dl0 = f_meas - lam_d
+    Ae = iA * (xi * dF0 - beta * psi - ja)
+    c2 = iA * (xi * dl0 - beta * jqo - ju - jda - 2.0 * jdj * Ae)
+    for i in range(n):
+        W[iqr + i] = W[ia + i] + Ae * W[ij + i]
+        W[iqdr + i] = W[iu + i] + Ae * W[ijd + i] + c2 * W[ij + i]
+    _rnea(C, n, W, iqr, iqdr, itau, 1.0)
+    fj = lam_d - kf * dF0
+    for i in range(n):
+        qr = W[iqr + i]
+        O[3, i] = qr
+        O[4, i] = W[iqdr + i]
+        O[5, i] = W[itau + i] + P[oDKR + i] * qr - P[oKR + i] * W[iqo + i] - fj * W[ij + i]
+    _mass_matrix(C, n, W)
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, ij, iHj)
+    kk = dl0 + kf * dF0
+    for i in range(n):
+        vo_dot = W[iqdr + i] + P[okdL + i] * O[0, i] + kk * W[iHj + i]
+        O[6, i] = qh[i] + T * O[1, i]
+        O[7, i] = vo[i] + T * vo_dot
+    return dl0
+
+
+@njit
+def kinetic_energies(q, qdot, qdot_r, qdot_o, C, W):
+    """(½sᵀH(q)s, ½rᵀH(q)r, sᵀs + rᵀr) with s = q̇ − q̇_r, r = q̇ − q̇_o, H with the armature: the
+    terms of the Lyapunov function (37) and of ‖x‖ (32) of ``HybridObserverController.lyapunov`` in one
+    call (on the Pinocchio path: ``computeKineticEnergy`` twice)."""
+    n = q.shape[0]
+    oH, ov = _lay(n)[7], _lay(n)[12]
+    iq, i_s, i_r = ov + 8 * n, ov + 9 * n, ov + 10 * n
+    ss = 0.0
+    for i in range(n):
+        W[iq + i] = q[i]
+        si = qdot[i] - qdot_r[i]
+        ri = qdot[i] - qdot_o[i]
+        W[i_s + i] = si
+        W[i_r + i] = ri
+        ss += si * si + ri * ri
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    es = er = 0.0
+    for i in range(n):
+        hs = hr = 0.0
+        for k in range(n):
+            h = W[oH + n * i + k]
+            hs += h * W[i_s + k]
+            hr += h * W[i_r + k]
+        es += W[i_s + i] * hs
+        er += W[i_r + i] * hr
+    return 0.5 * es, 0.5 * er, ss
+
+
+# ----------------------------------------------------------------------------- whole samples of the loop
+#: layout of the sample state S of :func:`loop_samples` (n joints): q̂, v_o (n each), then ΔF, the plant's
+#: time, its separation flag (0/1), Δλ, the ΔF and λ_d used at the last sample, the events recorded, the
+#: row J_φ, the applied τ (n each), F_meas, its tangential part (3 each), λ_meas of the last sample
+def sample_state_size(n: int) -> int:
+    return 4 * n + 14
+
+
+@njit
+def _slay(n):
+    idF = 2 * n
+    return idF, idF + 1, idF + 2, idF + 3, idF + 4, idF + 5, idF + 6, idF + 7, idF + 7 + n, idF + 7 + 2 * n, \
+        idF + 10 + 2 * n, idF + 13 + 2 * n
+
+
+@njit
+def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
+                 Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
+                 Lqm, LV, Lnx):
+    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case: the paper's
+    controller with m = 1 on the compiled path (:func:`observer_step_m1`), the rigid plant on the
+    compiled path (:func:`plant_rk4`), the encoders and the force sensor without filter or delay on a
+    flat surface (or ideal measurements), no actuator model. Per sample, in the loop's order: the
+    measurement of the plant's state PS (the encoders' and the force sensor's operations of
+    ``forcectl.plants.sensors``, with the noise rows EN, FN drawn by their generators), the controller update,
+    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i), the
+    divergence screen (``loop._Screen``: |value|·inv ≤ 1 for τ, q̇, λ, φ, q̇_o, z) and the plant's
+    hold interval (``RigidContactPlant.step``, its λ sign changes recorded in EV).
+
+    R rows: q_d, q̇_d, q̈_d (the controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
+    Returns (samples done, failed): failed means the screen failed at sample k0 + done, whose log row
+    is written and whose plant step is not taken (the caller names the quantity, or continues).
+    """
+    n = Oc.shape[1]
+    idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt, ifm = _slay(n)
+    ij = _lay(n)[12] + 12 * n
+    enc_mode, enc_noisy, f_mode, f_noisy, f_every = SP[0], SP[1] != 0.0, SP[2], SP[3] != 0.0, SP[4] != 0.0
+    f_sig, gg = SP[5], SP[6]
+    ob, og, ofr, oer, oes = 7, 10, 13, 16, 16 + n
+    qm = np.empty(n)
+    qh0 = np.empty(n)
+    Fm = np.empty(3)
+    cap = EV.shape[0]
+    for i in range(count):
+        k = k0 + i
+        b = row0 + i
+        t = t_start + k * T
+        lam = PS[2 * n]
+        # the measurement (SensorSuite.measure, or the plant's own)
+        for a in range(n):
+            x = PS[a]
+            if enc_mode == 0.0:
+                qm[a] = x
+            else:
+                if enc_noisy:
+                    x = x + SP[oes + a] * EN[i, a]
+                r = SP[oer + a]
+                if enc_mode == 1.0 or r > 0.0:
+                    qm[a] = r * np.rint(x / r)
+                else:
+                    qm[a] = x
+        if f_mode == 0.0:
+            fm = lam
+        else:
+            for c in range(3):
+                o = -(PS[2 * n + 5 + c] * lam) + SP[ob + c]  # truth.force + bias
+                if f_noisy:
+                    o = o + f_sig * FN[i, c]
+                if f_every:
+                    r = SP[ofr + c]
+                    o = r * np.rint(o / r)
+                Fm[c] = o
+            gF = 0.0
+            for c in range(3):
+                gF += SP[og + c] * Fm[c]
+            fm = -gF / gg
+            for c in range(3):
+                S[iFm + c] = Fm[c]
+                S[iFt + c] = Fm[c] + SP[og + c] * fm
+        # the controller update (HybridObserverController._update_compiled)
+        for a in range(n):
+            qh0[a] = S[a]
+        dF0 = S[idF]
+        lam_d = R[i, 3 * n]
+        dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d, dF0,
+                               Pc, Cc, Wc, Oc)
+        for a in range(n):
+            S[iJ + a] = Wc[ij + a]
+        S[idF] = dF0 + T * dl0
+        S[idl], S[idFu], S[ilamd], S[ifm] = dl0, dF0, lam_d, fm
+        for a in range(n):
+            S[a] = Oc[6, a]
+            S[n + a] = Oc[7, a]
+        # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
+        if lyap:
+            Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
+            V = Es + Er + 0.5 * (dF0 * (xi * dF0))
+            nx = math.sqrt(ss + dF0 * dF0)
+        else:
+            V = nx = math.nan
+        # the log row (loop._Log.write)
+        Lt[b] = t
+        for a in range(n):
+            Lq[b, a] = PS[a]
+            Lqd[b, a] = R[i, 3 * n + 1 + a]
+            Lqhat[b, a] = qh0[a]
+            Lqdot[b, a] = PS[n + a]
+            Lqdoto[b, a] = Oc[2, a]
+            Ltau[b, a] = Oc[5, a]
+            Lqm[b, a] = qm[a]
+        for c in range(3):
+            Lx[b, c] = PS[2 * n + 1 + c]
+            Lxd[b, c] = R[i, 4 * n + 1 + c]
+            LF[b, c] = -(PS[2 * n + 5 + c] * lam)
+        Llam[b, 0] = lam
+        Llamd[b, 0] = R[i, 4 * n + 4]
+        Lphi[b, 0] = PS[2 * n + 4]
+        Llamm[b, 0] = fm
+        LV[b] = V
+        Lnx[b] = nx
+        # the divergence screen (loop._Screen.passes): τ, q̇, λ, φ, q̇_o, z
+        ok = True
+        for a in range(n):
+            if not (abs(Oc[5, a]) * inv[a] <= 1.0 and abs(PS[n + a]) * inv[n + a] <= 1.0
+                    and abs(Oc[2, a]) * inv[2 * n + 2 + a] <= 1.0 and abs(Oc[0, a]) * inv[3 * n + 2 + a] <= 1.0):
+                ok = False
+        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(PS[2 * n + 4]) * inv[2 * n + 1] <= 1.0):
+            ok = False
+        if not ok:
+            return i, True
+        # the plant's hold interval (RigidContactPlant.step and _evaluate)
+        for a in range(n):
+            S[itau + a] = Oc[5, a]
+        plant_rk4(PS[0:n], PS[n:2 * n], Oc[5], nsteps, Pp, Cp, Wp, Op)
+        for a in range(2 * n + 8):
+            PS[a] = Op[a]
+        S[itp] = S[itp] + nsteps * h
+        neg = PS[2 * n] < 0.0
+        sep = S[isep] != 0.0
+        if neg != sep:
+            e = int(S[inev])
+            EV[e, 0] = S[itp]
+            EV[e, 1] = PS[2 * n]
+            EV[e, 2] = 1.0 if neg else 0.0
+            S[inev] = e + 1
+            S[isep] = 1.0 if neg else 0.0
+            if e + 1 == cap:  # the event buffer is full: hand back
+                return i + 1, False
+    return count, False

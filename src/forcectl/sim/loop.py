@@ -1,0 +1,614 @@
+"""The digital loop: sample, controller update, zero-order hold, integrate, log.
+
+At each sample t_k = t_start + kT: the plant is measured (through the sensor models, if any),
+the controller computes τ_k from the measurement alone, the truth is logged, and the plant
+integrates over [t_k, t_k + T) with τ_k held. Divergence is checked every sample; when it is
+detected the loop stops, and the :class:`~forcectl.errors.DivergenceError` it raises carries the
+partial :class:`~forcectl.results.result.Result`.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from forcectl.util import interrupt as _interrupt
+from forcectl.errors import DivergenceError, Interrupted, ModelError
+from forcectl.task.forces import ForceSplit
+from forcectl.plants.base import Measurement, Plant
+from forcectl.results.result import Result
+
+__all__ = ["Limits", "ReferenceBundle", "Switch", "simulate", "Progress"]
+
+
+@dataclass
+class Limits:
+    """Bounds past which a run is declared diverged (checked every sample)."""
+
+    max_observation_error: float = 0.5  # rad, |z|
+    max_velocity: float = 20.0  # rad/s, |q̇| and |q̇_o|
+    max_drift: float = 0.01  # m, |φ| on a rigid plant (penetration + separation on a compliant one)
+    max_force: float = 1e4  # N, |λ|
+    max_torque: float = 1e5  # N·m, |τ| commanded
+
+
+class ReferenceBundle(Protocol):
+    """What the logger needs of the reference: q_d, x_d and λ_d at time t."""
+
+    def joint(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def cartesian(self, t: float) -> np.ndarray: ...
+
+    def force(self, t: float) -> np.ndarray: ...
+
+
+@dataclass
+class Switch:
+    """A scheduled action at time ``t`` (e.g. free motion → force control), logged as an event."""
+
+    t: float
+    kind: str
+    action: Callable[[], None]
+    detail: str = ""
+
+
+class Progress:
+    """A one-line progress bar on stderr: only on a terminal, only for runs longer than ``after`` s."""
+
+    def __init__(self, total: float, enabled: bool = True, after: float = 1.0, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total = total
+        self.after = after
+        self.t0 = _time.perf_counter()
+        self.shown = False
+        self._last = 0.0
+        self.label = "simulating"
+
+    def __call__(self, done: float) -> None:
+        if not self.enabled:
+            return
+        now = _time.perf_counter()
+        if now - self.t0 < self.after or now - self._last < 0.1:
+            return
+        self._last = now
+        frac = min(1.0, done / self.total) if self.total > 0 else 1.0
+        bar = "#" * int(30 * frac)
+        self.stream.write(f"\r  {self.label} [{bar:<30}] {100 * frac:5.1f}%  {now - self.t0:5.1f} s")
+        self.stream.flush()
+        self.shown = True
+
+    def sub(self, label: str, total: float) -> "Progress":
+        """A progress line for another phase (e.g. the reference IK), shown on the same terms."""
+        p = Progress(total, enabled=self.enabled, after=self.after, stream=self.stream)
+        p.label = label
+        return p
+
+    def announce(self, label: str) -> None:
+        """A phase without steps (the figures): its name on the line while it runs."""
+        if self.enabled:
+            self.stream.write(f"\r  {label} ...".ljust(70))
+            self.stream.flush()
+            self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\r" + " " * 70 + "\r")
+            self.stream.flush()
+
+
+def _chunk_rows(default: int = 4096) -> int:
+    import os
+
+    try:
+        return max(1, int(os.environ.get("FORCECTL_STREAM_CHUNK", default)))
+    except ValueError:
+        return default
+
+
+#: rows of the time series kept in memory before they are written out (see _Log); env FORCECTL_STREAM_CHUNK
+CHUNK_ROWS = _chunk_rows()
+
+
+def _n_samples(t_start: float, t_end: float, T: float) -> int:
+    k = (t_end - t_start) / T
+    return int(math.floor(k + 1e-9)) + 1
+
+
+def simulate(
+    *,
+    controller: Any,
+    plant: Plant,
+    reference: ReferenceBundle,
+    t_start: float,
+    t_end: float,
+    sensors: Any = None,
+    limits: Limits | None = None,
+    switches: list[Switch] | None = None,
+    lyapunov: bool = True,
+    progress: Callable[[float], None] | None = None,
+    meta: dict[str, Any] | None = None,
+    sink: Any = None,
+) -> Result:
+    """Run ``controller`` against ``plant`` from ``t_start`` to ``t_end`` at the controller's T.
+
+    Parameters
+    ----------
+    controller
+        Any object with ``T``, ``update(t, q_measured, force_measured) -> tau`` and optionally
+        ``velocity_estimate()``, ``signals()``, ``lyapunov(q, qdot)`` and ``stability_hint(q)``.
+    plant
+        A plant: ``step(tau, dt)``, ``measure()``, ``truth()``.
+    reference
+        q_d, x_d and λ_d for the log.
+    sensors
+        Optional object with ``measure(t, measurement, truth) -> Measurement`` (encoder and force
+        sensor models) and ``actuate(t, tau) -> tau`` (saturation).
+    limits
+        Divergence bounds.
+    switches
+        Scheduled mode changes, executed before the controller update at the first sample with
+        t ≥ switch.t.
+    sink
+        Optional :class:`forcectl.results.stream.TimeSeriesWriter`: the time series streams to it in chunks
+        (memory flat in the run length) and the result is what its ``finish`` returns.
+
+    Returns
+    -------
+    Result
+        Named time series at the sample instants and metadata.
+
+    Raises
+    ------
+    DivergenceError
+        With the time, the diverging quantity, a likely cause and the partial result.
+    """
+    T = float(controller.T)
+    limits = limits or Limits()
+    N = _n_samples(t_start, t_end, T)
+    n = plant.truth().q.size
+    m = plant.truth().lam.size
+    constraint = getattr(plant, "constraint", None)
+    log = _Log(N, n, m, getattr(constraint, "surface", None), sink=sink, meta=meta)
+    if hasattr(controller, "lambda_hat"):  # a controller that estimates λ (force_source: estimated)
+        log.add_force_estimate()
+    switches = sorted(switches or [], key=lambda s: s.t)
+    events: list[dict[str, Any]] = []
+    has_v = hasattr(controller, "velocity_estimate")
+    has_V = lyapunov and hasattr(controller, "lyapunov")
+    has_sat = sensors is not None and hasattr(sensors, "actuate")
+    no_vel = np.full(n, np.nan)
+    screen = _Screen(limits)
+    k = rows = 0
+    failure: DivergenceError | None = None
+    stopped: int | None = None  # the signal that stopped the run (forcectl.util.interrupt)
+    t = t_start
+    # the standard case in compiled code, block by block, once the controller's first update is done
+    fast = _Fast.make(controller, plant, sensors, reference, switches, log, has_V) if has_v else None
+    try:
+        _interrupt.enter_deferred()
+        k = 0
+        while k < N:
+            if _interrupt.received is not None:  # SIGINT / SIGTERM: stop before this sample
+                stopped = _interrupt.received
+                break
+            if fast is not None and fast.ready(screen):
+                done, failed = fast.run(k, min(FAST_BLOCK, N - k), t_start, T, screen)
+                k += done
+                rows = k
+                if done and progress is not None:
+                    progress((t_start + (k - 1) * T) - t_start)
+                if not failed:
+                    continue
+                # the screen failed at sample k (its row is logged): name the quantity, as a sample below would
+                rows = k + 1
+                t = t_start + k * T
+                truth, tau, vel = plant.truth(), controller.tau, controller.qdot_o
+                tau_applied = tau
+                bad = _check(t, truth, controller, tau, vel, limits)
+            else:
+                t = t_start + k * T
+                while switches and switches[0].t <= t + 1e-12:
+                    sw = switches.pop(0)
+                    sw.action()
+                    events.append({"t": t, "kind": sw.kind, "detail": sw.detail})
+                truth = plant.truth()
+                meas = plant.measure()
+                if sensors is not None:
+                    meas = sensors.measure(t, meas, truth)
+                tau = controller.update(t, meas.q, meas.force)
+                tau_applied = sensors.actuate(t, tau) if has_sat else tau
+                q_d = reference.joint(t)[0]
+                vel = controller.velocity_estimate() if has_v else no_vel
+                V, nx = controller.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
+                log.write(k, t, truth, meas, q_d, reference.cartesian(t), reference.force(t), controller,
+                          vel, tau_applied, V, nx)
+                rows = k + 1
+                bad = None if screen.passes(truth, controller, tau, vel) else _check(t, truth, controller, tau, vel,
+                                                                                     limits)
+            if bad is not None:
+                quantity, value = bad
+                hint = _hint(controller, truth.q, quantity, _reference_poses(reference, t_start, t_end, T))
+                failure = DivergenceError(t, quantity, value, hint)
+                break
+            plant.step(tau_applied, T)
+            if progress is not None:
+                progress(t - t_start)
+            k += 1
+    except (KeyboardInterrupt, Interrupted) as exc:  # Ctrl-C without forcectl's handlers, or a second signal
+        stopped = getattr(exc, "signum", 2)
+    finally:
+        _interrupt.leave_deferred()
+    if rows:
+        t = log.time_of(rows - 1)
+    for ev in getattr(plant, "events", []):
+        events.append({"t": ev.t, "kind": ev.kind, "detail": ev.detail})
+    events.sort(key=lambda e: e["t"])
+    md = dict(meta or {})
+    md.update({"t_start": t_start, "t_end": t if failure or stopped else t_end, "T": T, "n": n, "m": m,
+               "status": "diverged" if failure else "interrupted" if stopped else "ok"})
+    if failure is not None:
+        md["divergence"] = {"time": failure.time, "quantity": failure.quantity, "value": failure.value,
+                            "hint": failure.hint}
+    result = log.result(rows, md, events)
+    if stopped is not None:
+        md["interrupted"] = {"time": t, "signal": _interrupt.signal_name(stopped)}
+        raise Interrupted(stopped, result)
+    if failure is not None:
+        failure.result = result
+        raise failure
+    return result
+
+
+class _Screen:
+    """A cheap per-sample screen in front of :func:`_check`: one fused test of every value it checks.
+
+    ``passes`` is True only when every value is finite and within its bound, and then
+    :func:`_check` would find nothing; otherwise :func:`_check` runs, names the quantity, or finds
+    nothing (it ignores a non-finite velocity estimate, as from a controller that has none).
+    """
+
+    def __init__(self, limits: Limits) -> None:
+        self.limits = limits
+        self._inv: np.ndarray | None = None  # 1/bound per concatenated entry
+        self._key: tuple[int, int] = (-1, -1)  # (number of entries, size of the drift part)
+
+    def passes(self, truth, controller, tau, vel) -> bool:
+        lim = self.limits
+        z = getattr(controller, "z", None)
+        extra = truth.extra
+        drift = (extra["drift"],) if "drift" in extra else truth.phi
+        parts = [tau, truth.qdot, truth.lam, drift, vel]
+        bounds = [lim.max_torque, lim.max_velocity, lim.max_force, lim.max_drift, lim.max_velocity]
+        if z is not None:
+            parts.append(z)
+            bounds.append(lim.max_observation_error)
+        vals = np.concatenate(parts)
+        key = (vals.size, len(drift))
+        if key != self._key:  # the layout is fixed for a run; rebuilt if a plant changes it
+            self._key = key
+            sizes = tuple(np.size(p) for p in parts)
+            with np.errstate(divide="ignore"):
+                self._inv = np.concatenate([np.full(k, 1.0 / np.float64(b)) for k, b in zip(sizes, bounds)])
+        # NaN anywhere (also inf·0 for an infinite value under an infinite bound) fails the test
+        return bool(np.maximum.reduce(np.abs(vals) * self._inv) <= 1.0)  # the ufunc itself: no wrapper
+
+
+def _check(t, truth, controller, tau, vel, limits: Limits) -> tuple[str, float] | None:
+    """The first quantity out of bounds (or non-finite), else None."""
+    z = getattr(controller, "z", None)
+    checks = [
+        ("torque command |tau|", np.abs(tau).max(), limits.max_torque),
+        ("velocity |qdot|", np.abs(truth.qdot).max(), limits.max_velocity),
+        ("contact force |lambda|", np.abs(truth.lam).max() if truth.lam.size else 0.0, limits.max_force),
+        # a plant may define its own drift (a compliant one: the penetration, not the distance in free space)
+        ("constraint drift |phi|", truth.extra["drift"] if "drift" in truth.extra
+         else (np.abs(truth.phi).max() if truth.phi.size else 0.0), limits.max_drift),
+        ("velocity estimate |qdot_o|", np.abs(vel).max() if np.all(np.isfinite(vel)) else 0.0, limits.max_velocity),
+    ]
+    if z is not None:
+        checks.insert(0, ("observation error |z|", np.abs(z).max(), limits.max_observation_error))
+    for name, value, bound in checks:
+        if not np.isfinite(value) or value > bound:
+            return name, float(value)
+    if not np.all(np.isfinite(tau)):
+        return "torque command |tau|", float("nan")
+    return None
+
+
+def _reference_poses(reference, t_start: float, t_end: float, T: float, count: int = 9) -> list[np.ndarray]:
+    """q_d at ``count`` sample instants spread over the run (for the divergence message)."""
+    N = _n_samples(t_start, t_end, T)
+    out = []
+    for k in sorted({int(round(i * (N - 1) / max(1, count - 1))) for i in range(count)}):
+        try:
+            out.append(np.asarray(reference.joint(t_start + k * T)[0], dtype=float))
+        except Exception:  # a reference that cannot be evaluated there: use the others
+            continue
+    return out
+
+
+def _hint(controller, q, quantity: str, poses: list[np.ndarray] | None = None) -> str:
+    from forcectl.theory.advice import divergence_hint
+
+    # the paper's controller: every practical check at the current and the reference poses (gain_advice.py)
+    hint = divergence_hint(controller, [q] + list(poses or []))
+    if not hint:
+        fn = getattr(controller, "stability_hint", None)
+        hint = fn(q) if fn is not None else ""
+    if not hint:
+        if "drift" in quantity:
+            hint = "the plant left the surface: contact force or Baumgarte settings"
+        else:
+            hint = "gains too aggressive for the sample time, or a model mismatch"
+    return hint
+
+
+class _Log:
+    """Per-sample storage; signal names are those of ``timeseries.csv``.
+
+    Without a ``sink`` all N rows are preallocated. With one (:class:`forcectl.results.stream.TimeSeriesWriter`)
+    only :data:`CHUNK_ROWS` rows are: each full chunk is handed to the sink (written to disk) and
+    the buffer reused, so memory does not grow with the run length.
+    """
+
+    def __init__(self, N: int, n: int, m: int, surface: Any = None, sink: Any = None, meta: Any = None) -> None:
+        self.sink, self.meta = sink, meta
+        self.offset = 0  # sample index of the buffer's first row
+        self.C = N if sink is None else max(1, min(N, CHUNK_ROWS))
+        N = self.C
+        self.N, self.n, self.m = N, n, m
+        self._lhat = False
+        # F_d along the current normals and the tangential force F_t (forces.py); needs the surface
+        self._split = ForceSplit(surface) if surface is not None and m and surface.m == m else None
+        z = lambda *s: np.full((N, *s), np.nan)  # noqa: E731
+        self.t = np.full(N, np.nan)
+        self.s = {
+            "q": z(n), "qd": z(n), "qhat": z(n), "qdot": z(n), "qdot_o": z(n),
+            "x": z(3), "xd": z(3), "lambda": z(m), "lambda_d": z(m), "phi": z(m), "tau": z(n),
+            "lambda_meas": z(m), "F": z(3), "F_t": z(), "F_d": z(3), "q_meas": z(n), "V": z(), "norm_x": z(),
+        }
+
+    def add_force_estimate(self) -> None:
+        """Also log λ̂ and λ̂ − λ (columns ``lambda_hat``, ``lambda_hat_error``) of an estimating controller."""
+        self._lhat = True
+        self.s["lambda_hat"] = np.full((self.N, self.m), np.nan)
+        self.s["lambda_hat_error"] = np.full((self.N, self.m), np.nan)
+
+    def _flush(self, rows: int) -> None:
+        self.sink.append(self.t[:rows], {k: v[:rows] for k, v in self.s.items()}, self.meta)
+        self.offset += rows
+
+    def reserve(self, k: int) -> int:
+        """The buffer row of sample ``k`` for a writer other than :meth:`write` (the compiled loop),
+        streaming the buffer out first when it is full; rows up to ``C`` are free from there."""
+        b = k - self.offset
+        if b == self.C:
+            self._flush(b)
+            b = 0
+        return b
+
+    def time_of(self, k: int) -> float:
+        return float(self.t[k - self.offset])
+
+    def write(self, k, t, truth, meas, q_d, x_d, lam_d, controller, vel, tau, V, nx) -> None:
+        s = self.s
+        k -= self.offset
+        if k == self.C:  # the buffer is full: stream it out (sink only; without one C = N)
+            self._flush(k)
+            k = 0
+        if self._lhat and controller.lambda_hat.size == self.m:  # in force control (not during an approach)
+            s["lambda_hat"][k] = controller.lambda_hat
+            s["lambda_hat_error"][k] = controller.lambda_hat - truth.lam
+        self.t[k] = t
+        s["q"][k] = truth.q
+        s["qd"][k] = q_d
+        s["qhat"][k] = getattr(controller, "q_hat", meas.q)
+        s["qdot"][k] = truth.qdot
+        s["qdot_o"][k] = vel
+        s["x"][k] = truth.x
+        s["xd"][k] = x_d
+        if self.m:
+            s["lambda"][k] = truth.lam
+            s["lambda_d"][k] = lam_d
+            s["phi"][k] = truth.phi
+            s["lambda_meas"][k] = meas.force
+        s["F"][k] = truth.force
+        if self._split is not None:
+            s["F_d"][k], s["F_t"][k] = self._split(truth.x, truth.force, lam_d)
+        s["tau"][k] = tau
+        s["q_meas"][k] = meas.q
+        s["V"][k] = V
+        s["norm_x"][k] = nx
+
+    def result(self, rows: int, meta: dict, events: list) -> Result:
+        if self.sink is not None:
+            if rows > self.offset:
+                self._flush(rows - self.offset)
+            return self.sink.finish(meta, events, {k: v.shape[1:] for k, v in self.s.items()})
+        return Result(t=self.t[:rows].copy(), signals={k: v[:rows].copy() for k, v in self.s.items()},
+                      meta=meta, events=events)
+
+
+#: samples per call of the compiled loop (:class:`_Fast`): a signal stops the run at the end of the
+#: block being computed (a few ms), the log and the plant and controller objects complete to there
+FAST_BLOCK = 64
+
+
+class _Fast:
+    """The standard case of :func:`simulate` in compiled code (:func:`forcectl.kernels.loop_samples`).
+
+    Taken when every part is one the kernel reproduces operation for operation: the paper's
+    controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`, m = 1, on its
+    compiled path), the rigid plant on its compiled path, no scheduled switches, ideal measurements or
+    a :class:`~forcectl.plants.sensors.SensorSuite` of encoders and a force sensor without filter or delay
+    on a flat surface, no actuator model, no λ̂ logging. Anything else runs the sample loop of
+    :func:`simulate`, as do the first two samples (the controller's first update is its Pinocchio
+    branch). Between blocks the plant, the controller and the sensors are left exactly as the
+    sample loop leaves them (state, logged attributes, events, noise draws), so the general loop
+    can take over at any sample. ``FORCECTL_FAST_LOOP=0`` turns it off (tests compare both).
+    """
+
+    @staticmethod
+    def make(controller, plant, sensors, reference, switches, log, lyapunov) -> "_Fast | None":
+        import os
+
+        if os.environ.get("FORCECTL_FAST_LOOP", "1").strip().lower() in ("0", "false", "no", "off"):
+            return None
+        from forcectl import kernels as compiled
+        from forcectl.control.hybrid_observer import HybridObserverController
+        from forcectl.plants.rigid import RigidContactPlant
+        from forcectl.plants.sensors import EncoderModel, ForceSensorModel, SensorSuite
+
+        if not compiled.available() or switches or log._lhat:
+            return None
+        if type(controller) is not HybridObserverController or type(plant) is not RigidContactPlant:
+            return None
+        if not (controller.m == 1 and controller._fast_m1 and controller.compiled and controller._ksp is not None
+                and plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
+            return None
+        enc = frc = None
+        if sensors is not None:
+            if type(sensors) is not SensorSuite or sensors.actuator is not None:
+                return None
+            enc, frc = sensors.encoder, sensors.force
+            if enc is not None and (type(enc) is not EncoderModel or (enc._noisy and not enc._draws._block)):
+                return None
+            if frc is not None and (type(frc) is not ForceSensorModel or not frc._direct or frc._g is None
+                                    or (frc.noise > 0 and not frc._draws._block)):
+                return None
+        return _Fast(controller, plant, enc, frc, reference, log, lyapunov)
+
+    def __init__(self, controller, plant, enc, frc, reference, log, lyapunov) -> None:
+        from forcectl import kernels as compiled
+
+        self.c, self.p, self.enc, self.frc, self.ref, self.log = controller, plant, enc, frc, reference, log
+        self.lyap = bool(lyapunov)
+        self.kernel = compiled.loop_samples
+        n = self.n = controller.n
+        self.xi = float(controller.gains.xi[0])
+        self.nsteps = None
+        sp = np.zeros(16 + 2 * n)
+        if enc is not None:
+            sp[0] = 1.0 if enc._every else 2.0
+            sp[1] = float(enc._noisy)
+            sp[16:16 + n], sp[16 + n:] = enc.resolution, enc.noise
+        if frc is not None:
+            sp[2], sp[3], sp[4], sp[5], sp[6] = 1.0, float(frc.noise > 0), float(frc._every), frc.noise, frc._gg
+            sp[7:10], sp[10:13], sp[13:16] = frc.bias, frc._g, frc.resolution
+        self.SP = sp
+        self.S = np.zeros(compiled.sample_state_size(n))
+        self.Oc = np.empty((8, n))
+        self.PS = np.empty(2 * n + 8)
+        self.Op = np.empty(2 * n + 8)
+        self.EV = np.zeros((16, 3))
+        self._none = np.zeros((0, 0))
+        # the controller's and the log's references are evaluated once each when they are the same objects
+        j, f = getattr(reference, "_joint", None), getattr(reference, "_force", None)
+        self._shared_joint = j is not None and j is controller.joint_reference
+        self._shared_force = f is not None and f is controller.force_reference
+
+    def ready(self, screen: "_Screen") -> bool:
+        """The controller has done its first update (compiled from now on) and the screen knows its layout."""
+        c = self.c
+        return c._vo is not None and c._kP is not None and screen._inv is not None and screen._key == (4 * self.n + 2, 1)
+
+    def run(self, k: int, count: int, t_start: float, T: float, screen: "_Screen") -> tuple[int, bool]:
+        """Samples k … k + count − 1 (fewer if the screen fails or the event buffer fills): their log
+        rows, the controller's and the plant's steps. Returns (samples done, screen failed at k + done)."""
+        c, p, log, n = self.c, self.p, self.log, self.n
+        row0 = log.reserve(k)
+        count = min(count, log.C - row0)
+        if self.nsteps is None:
+            from forcectl.plants.base import substeps
+
+            self.nsteps = substeps(T, p.h)
+        # references, row by row as the loop would ask for them
+        R = np.empty((count, 4 * n + 5))
+        jr, fr, ref = c.joint_reference, c.force_reference, self.ref
+        ts = [t_start + (k + i) * T for i in range(count)]  # the sample instants, as the loop computes them
+        J = [jr(t) for t in ts]
+        R[:, :n] = [j[0] for j in J]
+        R[:, n:2 * n] = [j[1] for j in J]
+        R[:, 2 * n:3 * n] = [j[2] for j in J]
+        R[:, 3 * n] = [fr(t)[0] for t in ts]
+        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if self._shared_joint else [ref.joint(t)[0] for t in ts]
+        R[:, 4 * n + 1:4 * n + 4] = [ref.cartesian(t) for t in ts]
+        R[:, 4 * n + 4] = R[:, 3 * n] if self._shared_force else [ref.force(t)[0] for t in ts]
+        enc, frc = self.enc, self.frc
+        EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
+        FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none
+        # the state as the sample loop left it
+        S, PS = self.S, self.PS
+        S[:n], S[n:2 * n] = c._qhat, c._vo
+        S[2 * n] = c._dF[0]
+        S[2 * n + 1] = p.t
+        S[2 * n + 2] = 1.0 if p._separating else 0.0
+        S[2 * n + 6] = 0.0
+        tr = p.truth()
+        PS[:n], PS[n:2 * n], PS[2 * n] = tr.q, tr.qdot, tr.lam[0]
+        PS[2 * n + 1:2 * n + 4], PS[2 * n + 4] = tr.x, tr.phi[0]
+        PS[2 * n + 5:] = p._grad if p._grad is not None else 0.0
+        Pp, Cp, Wp = p._kargs
+        s = log.s
+        done, failed = self.kernel(
+            k, count, row0, t_start, T, self.nsteps, p.h, self.xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc,
+            c._kP, c._kC, c._kW, Pp, Cp, Wp, self.Op, screen._inv, self.EV, log.t, s["q"], s["qd"], s["qhat"],
+            s["qdot"], s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"],
+            s["lambda_meas"], s["F"], s["q_meas"], s["V"], s["norm_x"])
+        ran = done + 1 if failed else done  # samples whose measurement and update were computed
+        if EN.size and ran < count:
+            enc._draws.unread(count - ran)
+        if FN.size and ran < count:
+            frc._draws.unread(count - ran)
+        split = log._split
+        if split is not None:  # F_d and F_t of the rows written, by the logger's own function
+            Fd, Ft, F, x, ld = s["F_d"], s["F_t"], s["F"], s["x"], s["lambda_d"]
+            for b in range(row0, row0 + ran):
+                Fd[b], Ft[b] = split(x[b], F[b], ld[b])
+        if ran:
+            self._sync(row0 + ran - 1, done)
+        return done, failed
+
+    def _sync(self, row: int, done: int) -> None:
+        """Leave the controller, the plant and the sensors as the sample loop leaves them after the
+        last sample run (log row ``row``; ``done`` plant steps taken)."""
+        from forcectl.plants.base import PlantState
+
+        c, p, n, S, O = self.c, self.p, self.n, self.S, self.Oc.copy()
+        idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt = (2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3,
+                                                                     2 * n + 4, 2 * n + 5, 2 * n + 6, 2 * n + 7,
+                                                                     3 * n + 7, 4 * n + 7, 4 * n + 10)
+        # the controller after its last update (HybridObserverController._update_compiled)
+        c.delta_F = np.array((S[idFu],))
+        c._dF = np.array((S[idF],))
+        c.lambda_d = np.array((S[ilamd],))
+        c.q_hat = self.log.s["qhat"][row].copy()
+        c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
+        c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
+        c.delta_lambda = np.array((S[idl],))
+        c.J_phi = S[iJ:iJ + n].reshape(1, -1).copy()
+        if self.frc is not None:
+            self.frc.last_force = S[iFm:iFm + 3].copy()
+            self.frc.last_tangential = S[iFt:iFt + 3].copy()
+        if done == 0:
+            return
+        # the plant after its last hold interval (RigidContactPlant.step and _evaluate)
+        PS = self.PS
+        p.q, p.qdot = PS[:n].copy(), PS[n:2 * n].copy()
+        p.t = float(S[itp])
+        p.tau = S[itau:itau + n].copy()
+        p.lam = PS[2 * n:2 * n + 1].copy()
+        p._x = PS[2 * n + 1:2 * n + 4].copy()
+        p._phi = PS[2 * n + 4:2 * n + 5].copy()
+        p._grad = PS[2 * n + 5:].copy()
+        force = -(p._grad * p.lam[0])
+        p._truth = PlantState(t=p.t, q=p.q, qdot=p.qdot, lam=p.lam, phi=p._phi, x=p._x, force=force)
+        for e in range(int(S[inev])):
+            t_e, lam_e, neg = self.EV[e]
+            p.record_sign_change(float(t_e), np.array([lam_e]), bool(neg))
+        p._separating = S[isep] != 0.0
