@@ -131,7 +131,7 @@ def test_robot_parameter_files_are_parsed_once_and_re_read_when_changed(tmp_path
 
     from forcectl.model import robot as robot_mod
 
-    src = Path(robot_mod.__file__).parent / "robots"
+    src = Path(robot_mod.__file__).parents[1] / "robots"
     shutil.copy(src / "a465_3dof.urdf", tmp_path / "a465_3dof.urdf")
     text = (src / "a465_3dof.yaml").read_text()
     p = tmp_path / "arm.yaml"

@@ -10,7 +10,7 @@ import pytest
 import scipy.optimize
 import yaml
 
-from forcectl.cli.main import main as cli
+from forcectl import cli
 from forcectl.errors import DivergenceError
 from forcectl.sim.experiment import run
 from forcectl.studies.gain_map import map_executor, parse_grid

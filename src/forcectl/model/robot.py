@@ -428,6 +428,11 @@ class RobotModel:
                 if en @ en < err:
                     break
                 step *= 0.5
+            else:  # no step along dq lowers the residual (near a singular pose): damp more, stay at q
+                if mu > 1e6:
+                    break
+                mu *= 100.0
+                continue
             q = qn
             if np.linalg.norm(dq) * step < 1e-15:
                 break
