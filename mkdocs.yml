@@ -4,9 +4,12 @@ site_description: Hybrid force/position control with a nonlinear velocity observ
 docs_dir: docs
 site_dir: site
 strict: true
+# pages open from disk (file://): one .html file per page, no code highlighter from a CDN
+use_directory_urls: false
 theme:
   name: readthedocs
   navigation_depth: 3
+  highlightjs: false
 # generated pages: docs/hooks.py replaces <!-- forcectl:NAME --> markers with text built from the code
 hooks:
   - docs/hooks.py
@@ -30,6 +33,11 @@ markdown_extensions:
   - tables
   - admonition
   - attr_list
+  # fenced code inside list items (the how-tos' numbered steps), highlighted at build time by Pygments
+  - pymdownx.superfences
+  - pymdownx.highlight:
+      use_pygments: true
+      noclasses: true
 plugins:
   - search
   - mkdocstrings:
@@ -53,6 +61,7 @@ nav:
   - "Beyond the paper: extensions": extensions.md
   - Scenario reference: scenario.md
   - The robot parameter file: robot.md
+  - Studies at scale: sweeps.md
   - CLI reference: cli.md
   - Python API: api.md
   - How-tos:

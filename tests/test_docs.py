@@ -56,7 +56,7 @@ def test_scenario_reference_lists_every_schema_key(site):
     keys: set[str] = set()
     _schema_keys(schema, schema, "", keys)
     assert {"controller.k_d", "plant.stiffness", "surface.normal", "sensors.force.noise"} <= keys
-    page = html.unescape((site / "scenario" / "index.html").read_text(encoding="utf-8"))
+    page = html.unescape((site / "scenario.html").read_text(encoding="utf-8"))
     missing = sorted(k for k in keys if f"<code>{k}</code>" not in page)
     assert not missing, f"scenario keys missing from the reference: {missing}"
     # defaults and units come through (from the schema, not typed by hand)
@@ -69,7 +69,7 @@ def test_cli_reference_lists_every_command_and_option(site):
 
     from forcectl.cli.main import build_parser
 
-    page = html.unescape((site / "cli" / "index.html").read_text(encoding="utf-8"))
+    page = html.unescape((site / "cli.html").read_text(encoding="utf-8"))
 
     def walk(p: argparse.ArgumentParser, path: str):
         for a in p._actions:
@@ -84,13 +84,13 @@ def test_cli_reference_lists_every_command_and_option(site):
 
 
 def test_api_and_method_pages(site):
-    api = (site / "api" / "index.html").read_text(encoding="utf-8")
+    api = (site / "api.html").read_text(encoding="utf-8")
     for name in ("HybridObserverController", "load_scenario", "RigidContactPlant", "check_gains", "write_report"):
         assert name in api
-    method = html.unescape((site / "method" / "index.html").read_text(encoding="utf-8"))
+    method = html.unescape((site / "method.html").read_text(encoding="utf-8"))
     for eq in ("(6)", "(9)", "(16)", "(19)", "(22)", "(25)", "(26)", "(37)", "(43)", "(44)"):
         assert eq in method
-    robot = html.unescape((site / "robot" / "index.html").read_text(encoding="utf-8"))
+    robot = html.unescape(re.sub(r"<[^>]+>", "", (site / "robot.html").read_text(encoding="utf-8")))  # Pygments spans
     yaml_text = (ROOT / "src" / "forcectl" / "robots" / "a465_3dof.yaml").read_text(encoding="utf-8")
     assert "encoder_resolution: 1.571e-5" in yaml_text and "encoder_resolution: 1.571e-5" in robot
 
@@ -139,3 +139,120 @@ def test_every_scenario_key_has_a_description():
 
     blank = sorted({k for k, _tag, info in scenario_keys() if not info.description and not k.endswith(".type")})
     assert not blank, f"scenario keys without Field(description=...) in forcectl/scenario.py: {blank}"
+
+
+# --------------------------------------------------------------------------- the built site as a reader sees it
+class _Page:
+    """What a reader sees of one built page: the prose outside code, the ordered lists, the headings, and the
+    scripts and stylesheets it loads."""
+
+    def __init__(self, text: str) -> None:
+        from html.parser import HTMLParser
+
+        self.prose: list[str] = []
+        self.lists: list[int] = []  # items per <ol>
+        self.h1 = 0
+        self.external: list[str] = []
+        page = self
+
+        class P(HTMLParser):
+            code = 0
+            ols: list[int] = []
+
+            def handle_starttag(self, tag, attrs):
+                a = dict(attrs)
+                if tag in ("pre", "code", "script", "style"):
+                    self.code += 1
+                elif tag == "ol":
+                    self.ols.append(0)
+                elif tag == "li" and self.ols:
+                    self.ols[-1] += 1
+                elif tag == "h1":
+                    page.h1 += 1
+                url = a.get("src") if tag in ("script", "img", "iframe") else a.get("href") if tag == "link" else None
+                if url and re.match(r"^(https?:)?//", url):
+                    page.external.append(url)
+
+            def handle_endtag(self, tag):
+                if tag in ("pre", "code", "script", "style"):
+                    self.code -= 1
+                elif tag == "ol" and self.ols:
+                    page.lists.append(self.ols.pop())
+
+            def handle_data(self, data):
+                if not self.code:
+                    page.prose.append(data)
+
+        P().feed(text)
+
+    def problems(self) -> list[str]:
+        out = []
+        prose = "".join(self.prose)
+        if "```" in prose or "~~~" in prose:
+            out.append("a literal code fence in the text")
+        if any(n == 1 for n in self.lists):
+            out.append(f"a numbered list cut into one-item lists ({self.lists})")
+        if self.h1 != 1:
+            out.append(f"{self.h1} top-level headings (a '#' comment outside a code block becomes one)")
+        if self.external:
+            out.append(f"loads from the network: {self.external}")
+        return out
+
+
+def test_the_page_checker_sees_each_fault():
+    good = "<h1>t</h1><ol><li>a</li><li>b<pre><code>```x```</code></pre></li></ol>"
+    assert _Page(good).problems() == []
+    assert _Page("<h1>t</h1><p>```bash</p>").problems() == ["a literal code fence in the text"]
+    assert _Page("<h1>t</h1><ol><li>a</li></ol><pre>x</pre><ol><li>b</li></ol>").problems()[0].startswith(
+        "a numbered list cut")
+    assert "2 top-level headings" in _Page("<h1>t</h1><h1>edit: robot</h1>").problems()[0]
+    assert "network" in _Page('<h1>t</h1><script src="https://cdn.example/x.js"></script>').problems()[0]
+
+
+def test_every_built_page_renders_as_written(site):
+    pages = sorted(p for p in site.rglob("*.html") if p.name not in ("404.html", "search.html"))
+    assert len(pages) >= 12
+    bad = {str(p.relative_to(site)): pr for p in pages if (pr := _Page(p.read_text(encoding="utf-8")).problems())}
+    assert not bad, bad
+
+
+def test_every_docs_page_is_in_the_navigation():
+    import yaml
+
+    cfg = yaml.load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"), Loader=yaml.BaseLoader)
+
+    def leaves(node):
+        if isinstance(node, dict):
+            for v in node.values():
+                yield from leaves(v)
+        elif isinstance(node, list):
+            for v in node:
+                yield from leaves(v)
+        else:
+            yield node
+
+    nav = set(leaves(cfg["nav"]))
+    pages = {str(p.relative_to(ROOT / "docs")) for p in (ROOT / "docs").rglob("*.md")}
+    assert pages - nav == set() and nav - pages == set()
+
+
+def test_the_site_opens_from_disk(site):
+    """One file per page (no folder/index.html links), and the home page says how to serve the site for search."""
+    assert (site / "howto" / "my-robot.html").is_file() and not (site / "howto" / "my-robot").exists()
+    home = html.unescape((site / "index.html").read_text(encoding="utf-8"))
+    assert 'href="howto/my-robot.html"' in home
+    assert "python -m http.server" in home
+
+
+def test_generated_tables_hold_the_registry(site):
+    from forcectl.model.robot import PARAMETER_KEYS, builtin_robots
+    from forcectl.scenario import COMPARE_ENTRIES
+
+    robot = html.unescape((site / "robot.html").read_text(encoding="utf-8"))
+    for key in PARAMETER_KEYS:
+        assert f"<code>{key}</code>" in robot, key
+    for name in builtin_robots():
+        assert f"<code>{name}</code>" in robot, name
+    compare = html.unescape((site / "howto" / "compare.html").read_text(encoding="utf-8"))
+    for entry in COMPARE_ENTRIES:
+        assert f"<code>{entry}</code>" in compare, entry

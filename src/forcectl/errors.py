@@ -191,7 +191,7 @@ def exit_status(exc: BaseException) -> int:
         return EXIT_INPUT
     return EXIT_INTERNAL
 class StudyError(ScenarioError):
-    """A malformed study file (study.py): names the key path (``axes.controller.kd``) and the problem."""
+    """A malformed study file (studies/study.py): names the key path (``axes.controller.kd``) and the problem."""
 
     def __init__(self, problems: list[tuple[str, str]] | str) -> None:
         super().__init__(problems)

@@ -57,7 +57,7 @@ def _positive(v: Vec, what: str = "value") -> Vec:
 
 
 class ToolSpec(_Strict):
-    """A tool on the robot: an operational frame at an offset from ``robot.contact_frame`` (robot.py)."""
+    """A tool on the robot: an operational frame at an offset from ``robot.contact_frame`` (model/robot.py)."""
 
     translation: Vec3 = Field(description="offset of the tool's contact point from the contact frame's origin, in "
                                           "the contact frame's axes (m)")
@@ -67,7 +67,7 @@ class ToolSpec(_Strict):
 
 
 class RobotSpec(_Strict):
-    """The robot: a built-in or a robot parameter file (``load_robot`` in robot.py documents the file).
+    """The robot: a built-in or a robot parameter file (``load_robot`` in model/robot.py documents the file).
 
     A relative ``model`` path is resolved against the folder of the scenario file that names it (or
     the working directory for ``--set`` and in-memory scenarios) and stored absolute, so a saved
@@ -116,7 +116,7 @@ def _nonzero_vector(v: list[float] | None, message: str) -> list[float] | None:
 
 class OrientationSpec(_Strict):
     """What the joint reference of an arm with n > 3 joints holds besides the contact point
-    (redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
+    (task/redundancy.py): the tool orientation, and a posture in the null space (robot.posture)."""
 
     mode: Literal["auto", "constant", "normal", "none"] = Field(
         "auto", description="constant: the tool orientation of the start pose held; normal: the tool axis held along "
@@ -651,7 +651,7 @@ def _nonnegative(v: Vec) -> Vec:
 
 
 class EncoderSpec(_Strict):
-    """Joint encoders (sensors.py): q_meas = ρ·round((q + n_q)/ρ)."""
+    """Joint encoders (plants/sensors.py): q_meas = ρ·round((q + n_q)/ρ)."""
 
     resolution: Vec = Field(0.0, description="quantisation step ρ per joint (rad); 0 = ideal. A465: 1.571e-5")
     noise: Vec = Field(0.0, description="white noise σ_q added before quantisation (rad)")
@@ -660,7 +660,7 @@ class EncoderSpec(_Strict):
 
 
 class ForceSensorSpec(_Strict):
-    """3-axis wrist force sensor (sensors.py): low-pass, delay, bias, noise, quantisation."""
+    """3-axis wrist force sensor (plants/sensors.py): low-pass, delay, bias, noise, quantisation."""
 
     noise: float = Field(0.0, ge=0, description="white noise σ per axis (N)")
     resolution: float = Field(0.0, ge=0, description="quantisation step per axis (N); 0 = none")
@@ -686,7 +686,7 @@ class SensorsSpec(_Strict):
 
 
 class ActuatorsSpec(_Strict):
-    """Torque saturation (sensors.py); the saturated time goes into the metrics."""
+    """Torque saturation (plants/sensors.py); the saturated time goes into the metrics."""
 
     saturate: bool = Field(True, description="clip the commanded torque at the limits")
     torque_limits: list[float] | None = Field(None, description="per joint (N·m); null = the plant robot's limits")
@@ -738,7 +738,7 @@ class ApproachSpec(_Strict):
 
     The move runs from timing.t_start for ``duration`` s to the start of the path pushed ``press`` m
     beyond the surface (so that contact is made despite position errors), and holds there until
-    reference.t_i, when the controller switches to hybrid force control (experiment.py).
+    reference.t_i, when the controller switches to hybrid force control (sim/experiment.py).
     """
 
     home: list[float] = Field(min_length=1, description="joint home pose (rad)")
@@ -881,7 +881,7 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _workpiece_consistent(self) -> "Scenario":
-        from forcectl.task.workpiece import force_length_problem, surface_rows  # (m known without building: workpiece.py)
+        from forcectl.task.workpiece import force_length_problem, surface_rows  # (m known without building: task/workpiece.py)
 
         m = surface_rows(self.surface.model_dump())
         if m is not None:

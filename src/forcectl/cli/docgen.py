@@ -21,11 +21,13 @@ import typing
 from importlib import resources
 from typing import Any, Iterator
 
+import yaml
+
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
-__all__ = ["scenario_keys", "scenario_reference", "cli_reference", "robot_file", "render", "unit_of"]
+__all__ = ["scenario_keys", "scenario_reference", "cli_reference", "robot_file", "robot_keys", "builtin_robots_table", "controllers", "render", "unit_of"]
 
 #: units a description may state in parentheses (the first such group is the key's unit)
 _UNIT_RE = re.compile(r"\(((?:1/)?(?:s|m|N|rad|Hz|kg|µm|mm)(?:[·/](?:s|m|N|rad|kg|rad/s))*(?:/s|²|\^2)?)\)")
@@ -250,6 +252,54 @@ def robot_file(name: str) -> str:
     return f"```{lang}\n{path.read_text(encoding='utf-8').rstrip()}\n```"
 
 
+def robot_keys() -> str:
+    """The keys of a robot parameter file (:data:`forcectl.model.robot.PARAMETER_KEYS`) as a table."""
+    from forcectl.model.robot import PARAMETER_KEYS
+
+    rows = ["| key | meaning and default |", "| --- | --- |"]
+    rows += [f"| `{k}` | {_cell(v)} |" for k, v in PARAMETER_KEYS.items()]
+    return "\n".join(rows)
+
+
+_JOINT_KINDS = {"R": "revolute", "P": "prismatic"}
+
+
+def builtin_robots_table() -> str:
+    """The built-in robots: joints (and their kinds), contact frame, where the URDF comes from."""
+    from forcectl.model.robot import builtin_robots, load_robot, robot_parameters
+
+    rows = ["| name | joints | contact frame | URDF | torque limits [N·m] |", "| --- | --- | --- | --- | --- |"]
+    for name in builtin_robots():
+        params, path = robot_parameters(name)
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        r = load_robot(name)
+        kinds = sorted({_JOINT_KINDS.get(j.shortname().removeprefix("JointModel")[:1], j.shortname())
+                        for j in r.model.joints[1:]})
+        joints = f"{r.n} ({', '.join(kinds)})"
+        limits = ", ".join(f"{v:g}" for v in r.torque_limits) if r.torque_limits is not None else "none"
+        rows.append(f"| `{name}` | {joints} | `{raw.get('contact_frame', '')}` | `{raw['urdf']}` | {limits} |")
+    return "\n".join(rows)
+
+
+def controllers() -> str:
+    """The controllers of the registry (:data:`forcectl.scenario.CONTROLLER_SPECS`) and the variants
+    ``forcectl compare`` also runs (:data:`forcectl.scenario.COMPARE_ENTRIES`)."""
+    from forcectl.scenario import COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE
+
+    rows = ["| `controller.type` / compare entry | what it is |", "| --- | --- |"]
+    for entry in COMPARE_ENTRIES:
+        base = entry.removesuffix(ESTIMATED_FORCE)
+        doc = (CONTROLLER_SPECS[base].__doc__ or "").strip().split("\n")[0]
+        if entry != base:
+            doc = f"`{base}` with `controller.force_source: estimated`: λ from the momentum observer, no force sensor"
+        rows.append(f"| `{entry}` | {_cell(doc)} |")
+    return "\n".join(rows)
+
+
+def _cell(text: str) -> str:
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
 def render(name: str, arg: str | None = None) -> str:
     """The generated text of a docs marker ``<!-- forcectl:NAME ARG -->``.
 
@@ -262,6 +312,12 @@ def render(name: str, arg: str | None = None) -> str:
         return scenario_reference()
     if name == "cli-reference":
         return cli_reference()
+    if name == "robot-keys":
+        return robot_keys()
+    if name == "builtin-robots":
+        return builtin_robots_table()
+    if name == "controllers":
+        return controllers()
     if name == "robot-file" and arg:
         return robot_file(arg.strip())
     raise ValueError(f"unknown docs marker forcectl:{name} {arg or ''}".strip())

@@ -288,7 +288,7 @@ def _pin_joint_index(robot: RobotModel) -> dict[str, int]:
 
 
 def _lock_joints(mujoco: Any, spec: Any, robot: RobotModel) -> None:
-    """The robot's locked joints (robot.py, ``locked_joints``) removed from MuJoCo's model too.
+    """The robot's locked joints (model/robot.py, ``locked_joints``) removed from MuJoCo's model too.
 
     Each locked joint's body is moved to where the joint's value puts it (a slide: along the axis; a
     hinge: about the axis through the joint's anchor) and the joint deleted, with the equality

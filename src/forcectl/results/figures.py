@@ -75,7 +75,7 @@ def fig3(r: "Result") -> Figure:
     t = r.t[sel]
     xt = r.x_tilde[sel]
     F = r["F"][sel]
-    # desired force vector −Gᵀλ_d along the current normals, logged per sample (forces.py)
+    # desired force vector −Gᵀλ_d along the current normals, logged per sample (task/forces.py)
     Fd = r["F_d"][sel] if "F_d" in r.signals else np.full_like(F, np.nan)
     fig = Figure(figsize=(9, 7.2), layout="constrained")
     axes = fig.subplots(3, 2, sharex=True)

@@ -26,12 +26,12 @@ from forcectl.control.hybrid_observer import ObserverGains
 from forcectl.errors import KinematicsError, ModelError, ScenarioError
 from forcectl.sim.loop import Switch
 from forcectl.model.model_error import apply_model_error
-from forcectl.task.reference import CartesianPath, JointQuintic, JointReference, QuinticScaling
+from forcectl.task.reference import JointQuintic, JointReference, LinePath  # noqa: F401  (LinePath: re-exported)
 from forcectl.model.robot import RobotModel
 from forcectl.plants.sensors import SensorSuite, make_sensor_suite
 from forcectl.task.surfaces import Constraint, Surface
 
-__all__ = ["LinePath", "Approach", "ApproachReference", "prepare_approach", "apply_scenario_model_error",
+__all__ = ["Approach", "ApproachReference", "prepare_approach", "apply_scenario_model_error",
            "scenario_sensors"]
 
 
@@ -73,23 +73,6 @@ def scenario_sensors(sc: Any, plant_robot: RobotModel, surface: Surface) -> Sens
 
 
 # ---------------------------------------------------------------------- approach
-class LinePath(CartesianPath):
-    """A straight line x_a → x_b of the contact point with a quintic time scaling on [t0, t1]."""
-
-    def __init__(self, x_a, x_b, t0: float, t1: float) -> None:
-        self.x_a = np.asarray(x_a, dtype=float).reshape(3)
-        self.x_b = np.asarray(x_b, dtype=float).reshape(3)
-        self.scaling = QuinticScaling(float(t0), float(t1))
-
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s, ds, dds = self.scaling.value(t)
-        d = self.x_b - self.x_a
-        return self.x_a + s * d, ds * d, dds * d
-
-    def describe(self) -> dict[str, Any]:
-        return {"type": "line", "from": self.x_a.tolist(), "to": self.x_b.tolist()}
-
-
 class ApproachReference:
     """q_d, x_d, λ_d of a run with an approach: the free move before t_i, the scenario's after.
 

@@ -25,6 +25,7 @@ __all__ = [
     "CartesianPath",
     "CirclePath",
     "PointPath",
+    "LinePath",
     "ForceProfile",
     "ConstantForce",
     "SineForce",
@@ -557,6 +558,23 @@ def make_force(spec: dict[str, Any], t_i: float, m: int | None = None) -> ForceP
     if kind == "constant":
         return ConstantForce(spec["value"], m=m)
     raise ModelError(f"unknown force profile {kind!r}; known: sine, constant")
+
+
+class LinePath(CartesianPath):
+    """A straight line x_a → x_b of the contact point with a quintic time scaling on [t0, t1]."""
+
+    def __init__(self, x_a, x_b, t0: float, t1: float) -> None:
+        self.x_a = np.asarray(x_a, dtype=float).reshape(3)
+        self.x_b = np.asarray(x_b, dtype=float).reshape(3)
+        self.scaling = QuinticScaling(float(t0), float(t1))
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s, ds, dds = self.scaling.value(t)
+        d = self.x_b - self.x_a
+        return self.x_a + s * d, ds * d, dds * d
+
+    def describe(self) -> dict[str, Any]:
+        return {"type": "line", "from": self.x_a.tolist(), "to": self.x_b.tolist()}
 
 
 @dataclass(frozen=True)
