@@ -1,18 +1,22 @@
 """One self-contained HTML report per run (``forcectl report RUN_DIR``).
 
 The file opens from disk with no network and no server: it inlines meshcat's viewer (three.js,
-the viewer Pinocchio's ``MeshcatVisualizer`` uses) for the 3D view, Plotly's JavaScript for the
-plots, the data and the page's own script. It holds
+the viewer Pinocchio's ``MeshcatVisualizer`` uses) for the 3D view, Plotly's *basic* bundle
+(scatter plots only, a quarter of the full plotly.js; shipped in ``report/vendor`` with its
+licence) for the plots, the data and the page's own script. It holds
 
-* the robot (URDF visual geometry, or primitives where the URDF has none), the surface, the
-  desired and the traced path, the contact-force vector (red) and the desired force (green) at the
-  tool, animated over the run with play, pause, speed and a time slider;
+* the robot (URDF meshes resolved through the installed packages, or primitives where the URDF
+  has none; a note over the view names a mesh that was not found), the surface drawn as itself,
+  the desired and the traced path, the contact-force vector (red) and the desired force (green) at
+  the tool, animated over the run with play, pause, speed and a time slider, the camera framing
+  the task (:mod:`forcectl.report.scene`);
 * the paper's Fig. 2 and Fig. 3, the Lyapunov plot and a whole-run overview (force, φ, τ), with a
   cursor at the 3D view's time (clicking a plot moves the time there) and the events marked
   (contact, switch to force control, actuator saturation, divergence or interruption);
 * the metrics table, the status and the resolved scenario;
-* for a comparison folder (``forcectl compare``): one robot per controller on the same time line
-  (colours as in the plots), the controllers' signals overlaid and the compare table;
+* for a comparison folder (``forcectl compare``): one robot at a time (a selector) with the traced
+  paths of all controllers on the same time line (one distinct colour per controller, as in the
+  plots), the controllers' signals overlaid and the compare table;
 * for a study folder (``forcectl sweep``): the study's figures, counts, metrics over the runs and
   the worst runs (:mod:`forcectl.report.study`).
 
@@ -142,19 +146,24 @@ def run_events(result: Result) -> list[dict[str, Any]]:
 
 # ----------------------------------------------------------------------------- page assembly
 def _asset(name: str) -> str:
-    return (resources.files("forcectl.report") / name).read_text(encoding="utf-8")
+    res = resources.files("forcectl.report")
+    for part in name.split("/"):
+        res = res / part
+    return res.read_text(encoding="utf-8")
+
+
+#: the plotly.js bundle inlined: plotly.js-basic-dist-min (scatter, bar, pie), MIT, see vendor/plotly-basic.LICENSE
+PLOTLY_BUNDLE = "vendor/plotly-basic.min.js"
 
 
 def _libraries() -> tuple[str, str]:
-    """meshcat's viewer bundle and plotly.js, as shipped by the two Python packages."""
+    """meshcat's viewer bundle (from the meshcat package) and plotly.js's basic bundle (vendored)."""
     try:
         import meshcat
-        from plotly.offline import get_plotlyjs
     except ImportError as exc:
-        raise DependencyError(f"the HTML report needs meshcat and plotly (pip install 'forcectl[report]'): {exc}") \
-            from None
+        raise DependencyError(f"the HTML report needs meshcat (pip install 'forcectl[report]'): {exc}") from None
     viewer = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"
-    return viewer.read_text(encoding="utf-8"), get_plotlyjs()
+    return viewer.read_text(encoding="utf-8"), _asset(PLOTLY_BUNDLE)
 
 
 def _jsonable(o: Any) -> Any:
@@ -257,17 +266,18 @@ def _track(run: RunFolder, label: str, colour: Sequence[float] | None = None):
 
 
 def _values(results: dict[str, Result], times: Sequence[float]) -> dict[str, Any]:
-    """Per display frame and run: λ, λ_d, ‖x − x_d‖ (the readout beside the 3D view)."""
+    """Per display frame and run: every λ_i and λ_d,i (one list entry per constraint) and
+    ‖x − x_d‖ (the readout beside the 3D view)."""
     from forcectl.report.scene import _frame_indices
 
     out = {}
     tt = np.asarray(times, float)
     for name, r in results.items():
         k = _frame_indices(r.t, tt)
-        lam = r["lambda"][:, 0] if r["lambda"].shape[1] else np.zeros(len(r.t))
-        lam_d = r["lambda_d"][:, 0] if r["lambda_d"].shape[1] else np.zeros(len(r.t))
-        out[name] = {"lambda": lam[k], "lambda_d": lam_d[k], "ex": np.linalg.norm(r.x_tilde, axis=1)[k],
-                     "t_end": float(r.t[-1])}
+        m = r["lambda"].shape[1]
+        out[name] = {"lambda": [r["lambda"][k, j] for j in range(m)],
+                     "lambda_d": [r["lambda_d"][k, j] for j in range(m)],
+                     "ex": np.linalg.norm(r.x_tilde, axis=1)[k], "t_end": float(r.t[-1])}
     return out
 
 
@@ -276,6 +286,17 @@ def _page(title: str, subtitle: str, status_html: str, scene: dict[str, Any], fi
     viewer_js, plotly_js = _libraries()
     data = {"scene": scene, "figures": figures, "values": values}
     legend_html = "".join(f"<span class='swatch' style='background:{c}'></span>{html.escape(n)} " for n, c in legend)
+    selector = ""
+    if len(scene["markers"]) > 1:
+        opts = "".join(f"<option value='{i}'>{html.escape(mk['label'])}</option>"
+                       for i, mk in enumerate(scene["markers"]))
+        selector = f"<label>robot <select id='robot-select' aria-label='robot shown'>{opts}</select></label>"
+    note = ""
+    if scene.get("missing"):
+        files = ", ".join(html.escape(str(f)) for f in scene["missing"][:6])
+        more = f" and {len(scene['missing']) - 6} more" if len(scene["missing"]) > 6 else ""
+        note = (f"<div class='scene-note' id='scene-note'>mesh not found: {files}{more} — the arm is also drawn "
+                f"as primitives</div>")
     plots = "".join(f"<section class='plot'><h3>{html.escape(f['title'])}</h3><div id='plot-{f['id']}' "
                     f"class='plotdiv'></div></section>" for f in figures)
     secs = "".join(f"<section><h2>{html.escape(h)}</h2>{body}</section>" for h, body in sections[1:])
@@ -288,8 +309,8 @@ def _page(title: str, subtitle: str, status_html: str, scene: dict[str, Any], fi
 <main>
 <section class="top">
   <div class="viewbox">
-    <div id="scene-pane"></div>
-    <div class="controls">
+    <div id="scene-pane"></div>{note}
+    <div class="controls">{selector}
       <button id="play" type="button">▶ play</button>
       <input id="slider" type="range" min="0" max="{len(scene['t']) - 1}" value="0" step="1" aria-label="time">
       <span id="tlabel">t = 0 s</span>
@@ -298,7 +319,8 @@ def _page(title: str, subtitle: str, status_html: str, scene: dict[str, Any], fi
     </div>
     <div class="legend"><span class='swatch' style='background:#d62728'></span>contact force (robot on surface)
       <span class='swatch' style='background:#2ca02c'></span>desired force / desired path
-      <span class='swatch' style='background:#ff7f0e'></span>traced path {legend_html}</div>
+      {"<span class='swatch' style='background:#ff7f0e'></span>traced path" if not legend else "traced paths:"}
+      {legend_html}</div>
   </div>
   <div class="side"><h2>now</h2><div id="readout"></div>{f"<h2>{html.escape(sections[0][0])}</h2>" + sections[0][1] if sections else ''}</div>
 </section>
@@ -379,7 +401,7 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
     The folder holds ``compare.csv`` and one run folder per controller (its rows, in order).
     """
     from forcectl.results.result import COMPARE_METRICS
-    from forcectl.report.plots import CONTROLLER_COLOURS, compare_figures
+    from forcectl.report.plots import compare_figures, controller_colours
     from forcectl.report.scene import build_scene
 
     folder = Path(compare_dir)
@@ -394,10 +416,10 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
     if not runs:
         raise ReportError(f"{folder}: compare.csv names no run folder that exists ({[r.get('controller') for r in rows]})")
     names = list(runs)
-    colours = {n: CONTROLLER_COLOURS[i % len(CONTROLLER_COLOURS)] for i, n in enumerate(names)}
+    colours = dict(zip(names, controller_colours(len(names))))
 
     def rgba(hexc: str) -> list[float]:
-        return [int(hexc[i:i + 2], 16) / 255 for i in (1, 3, 5)] + [0.75]  # see-through: they overlap
+        return [int(hexc[i:i + 2], 16) / 255 for i in (1, 3, 5)] + [1.0]  # one robot shown at a time
 
     first = runs[names[0]]
     tracks = [_track(run, n, rgba(colours[n])) for n, run in runs.items()]
@@ -419,8 +441,8 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
                       f"style='border-color:{colours[n]}'>{html.escape(n)}: {html.escape(run.result.status)}</span>"
                       for n, run in runs.items())
     sections = [
-        ("controllers", "<p>one robot per controller, same time line; toggle them in the viewer's "
-                        "<i>Open Controls</i> menu (Scene → meshcat → robots)</p>" + status),
+        ("controllers", "<p>one robot per controller on the same time line; the selector under the view "
+                        "chooses the robot shown, the traced paths of all are drawn in their colours</p>" + status),
         ("compare table (compare.csv)", table),
         ("metrics per controller", _metrics_table({n: run.result.metrics for n, run in runs.items()})),
         ("runs", per_run),

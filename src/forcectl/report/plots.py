@@ -2,9 +2,9 @@
 
 The paper's Fig. 2 (q̃ᵢ, zᵢ) and Fig. 3 (x̃ and the contact forces, measured against desired) over
 the plot window [t_i, t_f], the Lyapunov function (37) and ‖x‖ (32) over the whole run, the contact
-force and the torques over the whole run, and, for a comparison, the controllers overlaid. Every
-figure has a vertical *cursor* line in each of its panels (shapes named ``cursor``) that the page
-moves with the 3D view's time, and the run's events drawn as dotted vertical lines (shaded spans
+force and the torques over the whole run, and, for a comparison, the controllers overlaid. The page
+draws a vertical *cursor* line over each panel at the 3D view's time (an overlay element it moves
+without redrawing the figure); the run's events are drawn as dotted vertical lines (shaded spans
 for saturation).
 
 The traces are decimated for display only, by :func:`decimate_minmax`: each bucket of samples
@@ -19,7 +19,8 @@ import numpy as np
 
 from forcectl.results.result import Result
 
-__all__ = ["contact_force", "decimate_minmax", "run_figures", "compare_figures", "EVENT_STYLE", "CONTROLLER_COLOURS"]
+__all__ = ["contact_force", "decimate_minmax", "run_figures", "compare_figures", "EVENT_STYLE", "CONTROLLER_COLOURS",
+           "controller_colours", "panel_letter"]
 
 #: event kind → (label, colour)
 EVENT_STYLE: dict[str, tuple[str, str]] = {
@@ -34,6 +35,41 @@ _PALETTE = ["#000000", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#
 #: one colour per controller in a comparison, in the plots and in the 3D view (none is the force red,
 #: the desired green or the traced-path orange)
 CONTROLLER_COLOURS = ["#37474f", "#1f77b4", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
+#: one colour per constraint i for λ_i and φ_i (m ≤ 4 distinct by hue, more by :func:`controller_colours`)
+CONSTRAINT_COLOURS = ["#000000", "#1f77b4", "#9467bd", "#8c564b"]
+#: hues (degrees) kept free for the force (red), the desired force/path (green) and the traced path (orange)
+_RESERVED_HUES = (0.0, 30.0, 120.0)
+
+
+def controller_colours(k: int) -> list[str]:
+    """``k`` distinct colours: :data:`CONTROLLER_COLOURS`, then hues spread by the golden angle
+    (skipping those near the reserved red, orange and green) at alternating lightness."""
+    import colorsys
+
+    out = list(CONTROLLER_COLOURS[:k])
+    i = 0
+    while len(out) < k:
+        i += 1
+        h = (i * 137.50776) % 360.0
+        if any(min(abs(h - r), 360 - abs(h - r)) < 15.0 for r in _RESERVED_HUES):
+            continue
+        light = (0.35, 0.5, 0.62)[i % 3]
+        r, g, b = colorsys.hls_to_rgb(h / 360.0, light, 0.75)
+        c = "#%02x%02x%02x" % (round(255 * r), round(255 * g), round(255 * b))
+        if c not in out:
+            out.append(c)
+    return out
+
+
+def panel_letter(i: int) -> str:
+    """The panel label of the i-th panel (0-based): a … z, then aa, ab, … (any number of panels)."""
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    s = ""
+    i += 1
+    while i > 0:
+        i, r = divmod(i - 1, 26)
+        s = letters[r] + s
+    return s
 
 
 def decimate_minmax(t: np.ndarray, y: np.ndarray, max_points: int = 1500) -> tuple[np.ndarray, np.ndarray]:
@@ -68,13 +104,16 @@ def _f32(a: np.ndarray) -> np.ndarray:
 
 
 def _line(t, y, name: str, colour: str, dash: str | None = None, xaxis: str = "x", yaxis: str = "y",
-          legend: bool = True, group: str | None = None, max_points: int = 1500) -> dict[str, Any]:
+          legend: bool = True, group: str | None = None, max_points: int = 1500,
+          opacity: float | None = None) -> dict[str, Any]:
     td, yd = decimate_minmax(t, y, max_points)
     tr: dict[str, Any] = {"type": "scatter", "mode": "lines", "x": _f32(td), "y": _f32(yd), "name": name,
                           "line": {"color": colour, "width": 1.2}, "xaxis": xaxis, "yaxis": yaxis,
                           "showlegend": legend, "hovertemplate": "t=%{x:.3f} s<br>%{y:.4g}<extra>" + name + "</extra>"}
     if dash:
         tr["line"]["dash"] = dash
+    if opacity is not None:
+        tr["opacity"] = opacity
     if group:
         tr["legendgroup"] = group
     return tr
@@ -114,8 +153,6 @@ def _grid(rows: int, cols: int, titles: Sequence[str], ylabels: Sequence[str], h
         layout["annotations"].append({"text": titles[i], "xref": "paper", "yref": "paper", "x": x0, "y": y1 + 0.01,
                                       "xanchor": "left", "yanchor": "bottom", "showarrow": False,
                                       "font": {"size": 11}})
-        layout["shapes"].append({"type": "line", "name": "cursor", "xref": f"x{ax}", "yref": f"y{ax} domain",
-                                 "x0": 0, "x1": 0, "y0": 0, "y1": 1, "line": {"color": "#e41a1c", "width": 1.5}})
     layout["_panels"] = rows * cols
     return layout
 
@@ -194,7 +231,7 @@ def run_figures(r: Result, events: Sequence[dict[str, Any]], max_points: int = 1
     qt, z = r.q_tilde[sel], r.z[sel]
     titles, ylabels, data = [], [], []
     for i in range(n):
-        titles += [f"{'abcdefghij'[i]}) tracking error q̃{i + 1}", f"{'abcdefghij'[n + i]}) observation error z{i + 1}"]
+        titles += [f"{panel_letter(i)}) tracking error q̃{i + 1}", f"{panel_letter(n + i)}) observation error z{i + 1}"]
         ylabels += [f"q̃{i + 1} [rad]", f"z{i + 1} [rad]"]
         a_l, a_r = ("" if 2 * i == 0 else str(2 * i + 1)), str(2 * i + 2)
         data.append(_line(t, qt[:, i], f"q̃{i + 1}", "#000000", xaxis=f"x{a_l}", yaxis=f"y{a_l}", legend=False,
@@ -236,13 +273,18 @@ def run_figures(r: Result, events: Sequence[dict[str, Any]], max_points: int = 1
     # the whole run: normal force, constraint value, torques
     data = []
     m = r["lambda"].shape[1]
+    cc = CONSTRAINT_COLOURS if m <= len(CONSTRAINT_COLOURS) else controller_colours(m)
     for j in range(m):
         sfx = "" if m == 1 else str(j + 1)
-        data.append(_line(ta, r["lambda_meas"][:, j], f"λ{sfx} measured (sensor)", "#aaaaaa", legend=True,
+        colour = cc[j]
+        data.append(_line(ta, r["lambda_meas"][:, j], f"λ{sfx} measured (sensor)", colour, dash="dot", legend=True,
+                          max_points=max_points, opacity=0.45))
+        data.append(_line(ta, r["lambda"][:, j], f"λ{sfx} true", colour, max_points=max_points))
+        # the desired force green for one constraint (as in Fig. 3); each constraint's own colour, dashed, for more
+        data.append(_line(ta, r["lambda_d"][:, j], f"λ{sfx} desired", "#2ca02c" if m == 1 else colour, dash="dash",
                           max_points=max_points))
-        data.append(_line(ta, r["lambda"][:, j], f"λ{sfx} true", "#000000", max_points=max_points))
-        data.append(_line(ta, r["lambda_d"][:, j], f"λ{sfx} desired", "#2ca02c", dash="dash", max_points=max_points))
-        data.append(_line(ta, r["phi"][:, j], f"φ{sfx}", "#1f77b4", xaxis="x2", yaxis="y2", max_points=max_points))
+        data.append(_line(ta, r["phi"][:, j], f"φ{sfx}", "#1f77b4" if m == 1 else colour, xaxis="x2", yaxis="y2",
+                          max_points=max_points))
     for i in range(n):
         data.append(_line(ta, r["tau"][:, i], f"τ{i + 1}", _PALETTE[(i + 1) % len(_PALETTE)], xaxis="x3", yaxis="y3",
                           max_points=max_points))
@@ -258,6 +300,7 @@ def compare_figures(results: dict[str, Result], events: dict[str, list[dict[str,
                     max_points: int = 1200) -> list[dict[str, Any]]:
     """The controllers overlaid: |Δλ|, ‖x − x_d‖, ‖q̇ − q̇_o‖ and the torques, over the plot window."""
     names = list(results)
+    colours = controller_colours(len(names))
     first = results[names[0]]
     _, lo, hi = _window(first)
     n = first["q"].shape[1]
@@ -270,7 +313,7 @@ def compare_figures(results: dict[str, Result], events: dict[str, list[dict[str,
         r = results[name]
         sel = (r.t >= lo - 1e-9) & (r.t <= hi + 1e-9)
         t = r.t[sel]
-        colour = CONTROLLER_COLOURS[c % len(CONTROLLER_COLOURS)]
+        colour = colours[c]
         series = [np.abs(r.delta_lambda[sel]).max(axis=1) if r["lambda"].shape[1] else np.zeros(len(t)),
                   np.linalg.norm(r.x_tilde[sel], axis=1),
                   np.linalg.norm(r["qdot"][sel] - r["qdot_o"][sel], axis=1)]
