@@ -81,10 +81,11 @@
   }
   if (select) select.addEventListener("change", function () { showTrack(+select.value); });
 
-  var current = -1;
+  var current = -1, steps = 0;
   function setFrame(k) {
     k = Math.max(0, Math.min(N - 1, k | 0));
     current = k;
+    steps++;
     var b = 12 * k;
     for (var i = 0; i < objects.length; i++) {
       var o = objects[i];
@@ -212,4 +213,5 @@
                               var p = plots.filter(function (q) { return q.div.id === "plot-" + id; })[0];
                               return p ? p.t : null; },
                             ready: true };
+  Object.defineProperty(window.forcectlReport, "steps", { get: function () { return steps; } });
 })();

@@ -537,7 +537,7 @@ def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.
         for p, ms in mats.items():
             a = np.stack(ms)[:, :3, :4]  # rigid part (with any mesh scale), row-major 3x4
             objects.append({"path": p, "track": i, "data": _b64(a.reshape(len(ms), 12))})
-            arm_points.append(a[[0, len(a) // 2, -1], :, 3])
+            arm_points.append(a[:1, :, 3])  # at the start (a diverged run's last pose may be anywhere)
         prefix = f"/meshcat/{root}"
         x = np.asarray(tr.x, float)[k]
         # the force the robot exerts on the surface, from the contact point (into the surface), as a
@@ -545,7 +545,8 @@ def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.
         for name, vec, rgb, radius, alpha in (("force", tr.F, 0xd62728, 0.011, 0.55),
                                               ("force_desired", tr.Fd, 0x1a9e1a, 0.004, 1.0)):
             v = np.nan_to_num(np.asarray(vec, float)[k]) * scale
-            arrow_ends.append(x + v)
+            if name == "force_desired":  # framed: the desired force at the desired path (bounded, unlike a
+                arrow_ends.append(np.asarray(path, float)[np.clip(k, 0, len(path) - 1)] + v)  # diverged run's)
             mat = mg.MeshLambertMaterial(color=rgb, opacity=alpha, transparent=alpha < 1.0)
             shaft, head = f"{prefix}/{name}/shaft", f"{prefix}/{name}/head"
             vis[shaft[len('/meshcat/'):]].set_object(mg.Cylinder(1.0, radius), mat)
