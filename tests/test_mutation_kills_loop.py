@@ -247,23 +247,24 @@ def test_sample_count_reference_poses_and_hints():
 
 
 def test_progress_bar_only_on_a_terminal_after_its_delay():
+    """A tqdm bar in simulated seconds on a terminal, cleared at the end; nothing elsewhere or for a
+    run shorter than the delay."""
     class Tty(io.StringIO):
         def isatty(self):
             return True
 
     s = Tty()
     p = Progress(10.0, stream=s, after=0.0)
-    p._last = -1.0
     p(5.0)
-    assert s.getvalue().startswith("\r  simulating [" + "#" * 15 + " " * 15 + "]  50.0%") and p.shown
-    p._last = -1.0
+    assert p.shown and p._bar.n == 5.0
     p(20.0)
-    assert "[" + "#" * 30 + "] 100.0%" in s.getvalue()
+    assert p._bar.n == 10.0  # clipped to the run
+    p._bar.refresh()
+    assert "  simulating: 100.0%|" in s.getvalue() and "10/10 s" in s.getvalue()
     p.close()
-    assert s.getvalue().endswith("\r" + " " * 70 + "\r")
+    assert s.getvalue().endswith("\r") and p._bar is None  # the line cleared
     quiet = io.StringIO()
     p2 = Progress(10.0, stream=quiet, after=0.0)
-    p2._last = -1.0
     p2(5.0)
     p2.close()
     assert quiet.getvalue() == "" and not p2.enabled  # not a terminal
@@ -274,11 +275,12 @@ def test_progress_bar_only_on_a_terminal_after_its_delay():
     assert s3.getvalue() == ""  # a short run shows nothing
     s4 = Tty()
     p4 = Progress(0.0, stream=s4, after=0.0)
-    p4._last = -1.0
     p4(1.0)
+    p4._bar.refresh()
     assert "100.0%" in s4.getvalue()
     off = Progress(10.0, enabled=False, stream=Tty(), after=0.0)
-    assert not off.enabled and off.total == 10.0 and off.after == 0.0
+    off(5.0)
+    assert not off.enabled and off.total == 10.0 and off.after == 0.0 and off._bar is None
 
 
 def test_progress_phases_chunk_size_and_force_estimate_columns(monkeypatch):
@@ -292,11 +294,13 @@ def test_progress_phases_chunk_size_and_force_estimate_columns(monkeypatch):
     p = Progress(10.0, stream=s, after=0.0)
     q = p.sub("reference IK", 4.0)
     assert (q.label, q.total, q.enabled, q.after, q.stream) == ("reference IK", 4.0, True, 0.0, s)
-    q._last = -1.0
     q(2.0)
-    assert s.getvalue().startswith("\r  reference IK [" + "#" * 15 + " " * 15 + "]  50.0%") and q.shown
+    q._bar.refresh()
+    assert "  reference IK:  50.0%|" in s.getvalue() and "2/4 samples" in s.getvalue() and q.shown
+    q.close()
     p.announce("figures")
-    assert s.getvalue().endswith("\r  figures ...".ljust(70)) and p.shown
+    assert "  figures:" in s.getvalue().rsplit("\r", 1)[-1] and p.shown
+    p.close()
     assert not Progress(1.0, enabled=False, stream=Tty()).sub("x", 1.0).enabled
     quiet = Tty()
     off = Progress(1.0, enabled=False, stream=quiet)
@@ -356,25 +360,24 @@ def test_streamed_log_hands_each_full_chunk_to_the_sink(monkeypatch):
     assert len(res.t) == 5 and np.allclose(res["q"][:, 0], [0.0, 0.1, 0.2, 0.3, 0.4], rtol=0, atol=1e-15)
 
 
-def test_progress_rate_limit_fraction_and_elapsed_time():
-    import re
-    import time as _time
-
+def test_progress_fraction_of_a_short_total_and_the_default_delay():
+    """A total below 1 s is its own fraction; tqdm is told the delay (default 1 s) before it shows the bar
+    (its rate limit and delay are tqdm's)."""
     class Tty(io.StringIO):
         def isatty(self):
             return True
 
     s = Tty()
-    p = Progress(0.5, stream=s, after=0.0)  # a total below 1 (s): its own fraction
-    p(0.25)  # the first call writes (nothing was written yet)
-    first = s.getvalue()
-    assert re.fullmatch(r"\r  simulating \[#{15} {15}\]  50\.0%  +\d+\.\d s", first), first
-    assert float(first.split("%")[1].split()[0]) < 60.0  # seconds since the bar was made, not a clock reading
-    p(0.3)  # within 0.1 s of the last write: nothing
-    assert s.getvalue() == first
-    p._last = _time.perf_counter() - 0.5  # half a second later: written again
-    p(0.5)
-    assert s.getvalue() != first and s.getvalue().endswith("s") and "100.0%" in s.getvalue()
+    p = Progress(0.5, stream=s, after=0.0)
+    p(0.25)
+    p._bar.refresh()
+    assert " 50.0%|" in s.getvalue() and "0.25/0.5 s" in s.getvalue()
+    p.close()
+    d = Progress(10.0, stream=Tty())
+    assert d.after == 1.0
+    d(1.0)
+    assert d._bar.delay == 1.0
+    d.close()
 
 
 def test_plant_without_constraint_switch_at_its_tolerance_actuator_time_and_progress_values():
@@ -433,17 +436,7 @@ def test_check_order_with_z_and_non_finite_velocity_and_poses_skip_a_failing_sam
     assert [float(p[0]) for p in poses] == pytest.approx([0.0, 0.1, 0.2, 0.5, 0.6, 0.7, 0.8], abs=1e-12)
 
 
-def test_progress_default_delay_is_one_second():
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
 
-    s = Tty()
-    p = Progress(10.0, stream=s)
-    assert p.after == 1.0
-    p.t0 -= 1.5  # a run going for 1.5 s: past the default delay
-    p(5.0)
-    assert "50.0%" in s.getvalue()
 
 
 def test_which_runs_take_the_compiled_loop(monkeypatch):
@@ -601,41 +594,6 @@ def test_screen_uses_the_plants_own_drift_and_a_zero_bound_raises_no_warning():
                      t_end=0.1, limits=Limits(max_observation_error=0.0))
     assert (ei.value.quantity, ei.value.time) == ("observation error |z|", 0.01)
     assert ei.value.value == pytest.approx(1e-3, abs=1e-15)
-
-
-def test_progress_bar_delay_and_rate_limit_at_their_bounds_on_a_clock_of_the_test(monkeypatch):
-    """On a clock the test sets: shown exactly ``after`` s after the start (not before), again exactly
-    0.1 s after the last write (not before), and the first write needs no earlier one."""
-    from types import SimpleNamespace
-
-    import forcectl.sim.loop as loop_mod
-
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    now = [0.0]
-    monkeypatch.setattr(loop_mod, "_time", SimpleNamespace(perf_counter=lambda: now[0]))
-    s = Tty()
-    p = Progress(4.0, stream=s, after=0.5)
-    assert p.shown is False and p._last == 0.0
-    now[0] = 0.25
-    p(1.0)
-    assert s.getvalue() == ""  # 0.25 s < after
-    now[0] = 0.5
-    p(1.0)
-    assert s.getvalue() == "\r  simulating [" + "#" * 7 + " " * 23 + "]  25.0%    0.5 s" and p.shown is True
-    now[0] = 0.5 + 0.0625  # 1/16 s after the last write: too soon
-    p(2.0)
-    assert "50.0%" not in s.getvalue()
-    now[0] = 0.625
-    p(2.0)  # 0.125 s after it
-    assert s.getvalue().endswith("]  50.0%    0.6 s")
-    now[0] = -5.0
-    q = Progress(4.0, stream=Tty(), after=0.0)  # _last starts at 0.0 on this clock
-    now[0] = 0.1
-    q(4.0)  # now − _last = 0.1 exactly: not too soon
-    assert q.stream.getvalue() == "\r  simulating [" + "#" * 30 + "] 100.0%    5.1 s"
 
 
 def test_a_run_ending_between_samples_keeps_its_t_end():

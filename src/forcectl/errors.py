@@ -206,3 +206,8 @@ class StudyInterrupted(ForcectlError):
         self.done, self.total, self.folder, self.signum = done, total, folder, int(signum)
         super().__init__(f"interrupted: {done} of {total} runs finished and kept in {folder}; "
                          f"run the same command again to continue")
+
+
+class RunFolderError(ForcectlError):
+    """A folder that is not a readable run folder (:meth:`forcectl.results.result.Result.load`): the
+    message names the missing or unreadable file (exit status 2)."""

@@ -90,23 +90,19 @@ def load_run(folder: str | Path) -> RunFolder:
     """
     from forcectl.scenario import Scenario
 
+    from forcectl.errors import RunFolderError
+
     folder = Path(folder)
     need = ["timeseries.csv", "metrics.json", "scenario.yaml"]
     missing = [f for f in need if not (folder / f).is_file()]
     if missing:
         raise ReportError(f"{folder}: not a run folder (missing {', '.join(missing)})")
     try:
-        doc = json.loads((folder / "metrics.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise ReportError(f"{folder / 'metrics.json'}: unreadable ({exc})") from None
-    try:
-        result = Result.from_csv(folder / "timeseries.csv", meta=doc.get("meta", {}))
-    except (OSError, ValueError, KeyError) as exc:
-        raise ReportError(f"{folder / 'timeseries.csv'}: unreadable ({exc})") from None
+        result = Result.load(folder)
+    except RunFolderError as exc:
+        raise ReportError(str(exc)) from None
     if len(result.t) < 1:
         raise ReportError(f"{folder / 'timeseries.csv'}: no samples")
-    result.events = list(doc.get("events", []))
-    result.metrics = dict(doc.get("metrics", {}))
     text = (folder / "scenario.yaml").read_text()
     sc = Scenario.from_yaml(text, str(folder / "scenario.yaml"))
     return RunFolder(path=folder, result=result, scenario_yaml=text, scenario=sc)

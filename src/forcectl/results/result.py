@@ -96,6 +96,64 @@ class Result:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.signals[name]
 
+    # ------------------------------------------------------------------ display
+    #: metrics shown by ``repr`` and the notebook display (when present)
+    SUMMARY_METRICS = ("rms_delta_lambda", "rms_cartesian_error", "rms_q_tilde", "rms_z", "peak_torque")
+
+    def _summary(self) -> tuple[str, str, list[tuple[str, str]], list[tuple[str, Any]]]:
+        name = str(self.meta.get("scenario", "?"))
+        span = (f"t = {float(self.t[0]):g} … {float(self.t[-1]):g} s, {len(self.t)} samples" if len(self.t)
+                else "no samples")
+        sigs = [(k, "×".join(str(d) for d in v.shape)) for k, v in self.signals.items()]
+        mets = [(k, self.metrics[k]) for k in self.SUMMARY_METRICS if k in self.metrics]
+        return name, span, sigs, mets
+
+    def __repr__(self) -> str:
+        """A short summary (scenario, status, time span, signal names, a few metrics): never the data."""
+        name, span, sigs, mets = self._summary()
+        m = ", ".join(f"{k}={v:.3g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in mets)
+        return (f"<Result {name!r} status={self.status!r} {span}; signals: {', '.join(k for k, _ in sigs)}; "
+                f"{len(self.events)} events" + (f"; {m}" if m else "") + ">")
+
+    def _repr_html_(self) -> str:
+        """The notebook display: the summary as a small table."""
+        import html
+
+        name, span, sigs, mets = self._summary()
+        rows = [("scenario", name), ("status", self.status), ("samples", span),
+                ("signals", ", ".join(f"{k} ({shape})" for k, shape in sigs)), ("events", str(len(self.events)))]
+        rows += [(k, f"{v:.4g}" if isinstance(v, (int, float)) else str(v)) for k, v in mets]
+        body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
+                       f"{html.escape(str(v))}</td></tr>" for k, v in rows)
+        return f"<table><caption style='text-align:left'>forcectl Result</caption>{body}</table>"
+
+    @classmethod
+    def load(cls, folder: str | Path) -> "Result":
+        """A run folder read back: ``timeseries.csv`` with ``metrics.json``'s meta, metrics and events.
+
+        Raises
+        ------
+        RunFolderError
+            Naming the missing or unreadable file.
+        """
+        from forcectl.errors import RunFolderError
+
+        folder = Path(folder)
+        missing = [f for f in ("timeseries.csv", "metrics.json") if not (folder / f).is_file()]
+        if missing:
+            raise RunFolderError(f"{folder}: not a run folder (missing {', '.join(missing)})")
+        try:
+            doc = json.loads((folder / "metrics.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise RunFolderError(f"{folder / 'metrics.json'}: unreadable ({exc})") from None
+        try:
+            res = cls.from_csv(folder / "timeseries.csv", meta=dict(doc.get("meta", {})))
+        except (OSError, ValueError, KeyError) as exc:
+            raise RunFolderError(f"{folder / 'timeseries.csv'}: unreadable ({exc})") from None
+        res.metrics = dict(doc.get("metrics", {}))
+        res.events = list(doc.get("events", []))
+        return res
+
     @property
     def status(self) -> str:
         return self.meta.get("status", "ok")
@@ -152,7 +210,10 @@ class Result:
 
     @classmethod
     def from_csv(cls, path: str | Path, meta: dict[str, Any] | None = None) -> "Result":
-        """Load a ``timeseries.csv`` back (signals regrouped by their CSV prefixes)."""
+        """Load a ``timeseries.csv`` back (signals regrouped by their CSV prefixes).
+
+        The file holds no metadata: without ``meta`` (or a ``status`` in it) the status is
+        ``"unknown"``; :meth:`load` reads a whole run folder, metrics and events included."""
         path = Path(path)
         with open(path) as f:
             header = f.readline().strip().split(",")
@@ -187,7 +248,9 @@ class Result:
                 i += 1
             if arr:
                 signals[sig] = np.column_stack(arr)
-        return cls(t=col["t"], signals=signals, meta=meta or {})
+        meta = dict(meta or {})
+        meta.setdefault("status", "unknown")
+        return cls(t=col["t"], signals=signals, meta=meta)
 
     def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True) -> Path:
         """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures.

@@ -273,12 +273,31 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
                       limits=Limits(**sc.limits.model_dump()), switches=switches, sensors=sensors, meta=meta)
 
 
-def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable[[float], None] | None = None,
-        figures: bool = True, overwrite: bool = False) -> Result:
+def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
+        progress: Callable[[float], None] | bool | None = None, figures: bool = True, overwrite: bool = False,
+        overrides: list[str] | None = None) -> Result:
     """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges or is interrupted).
 
+    ``forcectl.run("a465-paper")``, ``run("my.yaml", overrides=["timing.t_end=20"])`` and
+    ``run(scenario=load_scenario(...))`` all work (as for :func:`forcectl.studies.compare.compare`).
     The folder is checked and locked before anything is simulated (:func:`forcectl.util.outdir.prepare`;
     a folder holding other files needs ``overwrite=True``).
+
+    Parameters
+    ----------
+    scenario
+        A :class:`~forcectl.scenario.Scenario`, a built-in scenario name or a YAML path.
+    out
+        The run folder to write (default: none, the result is only returned).
+    progress
+        ``True``: a progress bar (tqdm: a widget in a notebook, a line on a terminal);
+        a callable: called with the simulated time done (s); ``None``/``False``: none.
+    figures
+        Also draw the figures into ``out``.
+    overwrite
+        Allow ``out`` to hold other files.
+    overrides
+        ``key.path=value`` overrides applied to the scenario (validated as for a file).
 
     Raises
     ------
@@ -289,9 +308,18 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
     OutputError
         Before any simulation, when ``out`` cannot be used.
     """
+    from forcectl.scenario import as_scenario
     from forcectl.util import interrupt
     from forcectl.util import outdir
 
+    scenario = as_scenario(scenario, overrides)
+    bar = None
+    if progress is True:
+        from forcectl.sim.loop import Progress
+
+        progress = bar = Progress(scenario.timing.t_end - scenario.timing.t_start)
+    elif progress is False:
+        progress = None
     owned = False
     if out is not None and not outdir.held(out):
         outdir.prepare(out, key=outdir.command_key("api-run", scenario.to_yaml()), command="forcectl.run",
@@ -323,6 +351,8 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
             _finish(exp, scenario, result, out, figures, progress)
         return result
     finally:
+        if bar is not None:
+            bar.close()
         if owned:
             outdir.release(out)
 

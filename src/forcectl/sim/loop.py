@@ -57,48 +57,63 @@ class Switch:
 
 
 class Progress:
-    """A one-line progress bar on stderr: only on a terminal, only for runs longer than ``after`` s."""
+    """The progress of one run: a tqdm bar (:func:`forcectl.util.progress.bar`) in simulated seconds,
+    in a notebook or on a terminal, only for runs longer than ``after`` s of wall time.
 
-    def __init__(self, total: float, enabled: bool = True, after: float = 1.0, stream=None) -> None:
+    Called with the simulated time done (s); :meth:`sub` gives a bar for another phase (the
+    reference IK), :meth:`announce` names a phase without steps (the figures) on the bar.
+    """
+
+    def __init__(self, total: float, enabled: bool = True, after: float = 1.0, stream=None,
+                 label: str = "simulating", unit: str = "s") -> None:
+        from forcectl.util.progress import in_notebook, is_terminal
+
         self.stream = stream or sys.stderr
-        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.enabled = enabled and (in_notebook() or is_terminal(self.stream))
         self.total = total
         self.after = after
-        self.t0 = _time.perf_counter()
+        self.label = label
+        self.unit = unit
         self.shown = False
-        self._last = 0.0
-        self.label = "simulating"
+        self._bar = None
+
+    def _get(self):
+        if self._bar is None and self.enabled:
+            from forcectl.util.progress import bar
+
+            self._bar = bar(max(float(self.total), 0.0), self.label, unit=self.unit, stream=self.stream,
+                            delay=self.after, bar_format="  {desc}: {percentage:5.1f}%|{bar}| {n:.4g}/{total:.4g} "
+                                                         "{unit} [{elapsed}<{remaining}]")
+        return self._bar
 
     def __call__(self, done: float) -> None:
-        if not self.enabled:
+        b = self._get()
+        if b is None:
             return
-        now = _time.perf_counter()
-        if now - self.t0 < self.after or now - self._last < 0.1:
-            return
-        self._last = now
-        frac = min(1.0, done / self.total) if self.total > 0 else 1.0
-        bar = "#" * int(30 * frac)
-        self.stream.write(f"\r  {self.label} [{bar:<30}] {100 * frac:5.1f}%  {now - self.t0:5.1f} s")
-        self.stream.flush()
+        target = min(float(done), float(self.total)) if self.total > 0 else float(self.total)
+        if self.total <= 0:
+            b.total = 1.0
+            target = 1.0
+        if target > b.n:
+            b.update(target - b.n)
         self.shown = True
 
     def sub(self, label: str, total: float) -> "Progress":
-        """A progress line for another phase (e.g. the reference IK), shown on the same terms."""
-        p = Progress(total, enabled=self.enabled, after=self.after, stream=self.stream)
-        p.label = label
-        return p
+        """A progress bar for another phase (e.g. the reference IK), shown on the same terms."""
+        return Progress(total, enabled=self.enabled, after=self.after, stream=self.stream, label=label,
+                        unit="samples")
 
     def announce(self, label: str) -> None:
-        """A phase without steps (the figures): its name on the line while it runs."""
-        if self.enabled:
-            self.stream.write(f"\r  {label} ...".ljust(70))
-            self.stream.flush()
+        """A phase without steps (the figures): its name on the bar while it runs."""
+        b = self._get()
+        if b is not None:
+            b.set_description_str(label, refresh=True)
             self.shown = True
 
     def close(self) -> None:
-        if self.shown:
-            self.stream.write("\r" + " " * 70 + "\r")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def _chunk_rows(default: int = 4096) -> int:

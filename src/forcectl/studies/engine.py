@@ -316,21 +316,23 @@ def _fmt_s(s: float) -> str:
 class Progress:
     """Live progress of a multi-run command on stderr: done, ok/diverged/failed, rate, ETA.
 
-    On a terminal one line is rewritten at most every 0.2 s; otherwise a line is printed at every
-    10 % of the runs (and at the end). ``skipped`` runs (resumed) count as done but not in the rate.
+    In a notebook or on a terminal a tqdm bar (:func:`forcectl.util.progress.bar`) with the counts;
+    otherwise (a log file) a line is printed at every 10 % of the runs (and at the end). ``skipped``
+    runs (resumed) count as done but not in the rate.
     """
 
     def __init__(self, total: int, label: str = "runs", skipped: int = 0, stream: Any = None,
                  enabled: bool = True) -> None:
+        from forcectl.util.progress import bar
+
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled
-        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.total, self.label, self.skipped = total, label, skipped
         self.counts = {"ok": 0, "diverged": 0, "failed": 0}
         self.t0 = time.perf_counter()
-        self._last = 0.0
         self._next_pct = 10
-        self._shown = False
+        self._bar = bar(total, label, unit="runs", stream=self.stream, initial=skipped) if enabled else None
+        self.tty = self._bar is not None
 
     @property
     def done(self) -> int:
@@ -351,13 +353,10 @@ class Progress:
         self.counts[status if status in self.counts else "failed"] += 1
         if not self.enabled:
             return
-        now = time.perf_counter()
-        if self.tty:
-            if now - self._last >= 0.2 or self.done == self.total:
-                self._last = now
-                self.stream.write("\r" + self.line()[:150].ljust(150))
-                self.stream.flush()
-                self._shown = True
+        if self._bar is not None:
+            c = self.counts
+            self._bar.set_postfix_str(f"ok {c['ok']}, diverged {c['diverged']}, failed {c['failed']}", refresh=False)
+            self._bar.update(1)
         else:
             pct = 100 * self.done / max(self.total, 1)
             if pct >= self._next_pct or self.done == self.total:
@@ -367,6 +366,6 @@ class Progress:
                 self.stream.flush()
 
     def close(self) -> None:
-        if self.tty and self._shown:
-            self.stream.write("\n")
-            self.stream.flush()
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
