@@ -174,8 +174,8 @@ def test_reproduce_testbed_writes_both_folders_and_prints_both_columns(tmp_path,
     assert "saturated time [s]" in out
     # the closing line names the files as written: every figure, no hidden marker, data first
     last = out.strip().splitlines()[-1]
-    assert last == (f"results in {tmp_path / 'a465-paper'} and {tmp_path / 'a465-testbed'}: timeseries.csv, "
-                    "metrics.json, scenario.yaml, fig2.png, fig3.png, forces.png, lyapunov.png")
+    assert last == (f"written: {tmp_path / 'a465-paper'} and {tmp_path / 'a465-testbed'} (timeseries.csv, "
+                    "metrics.json, scenario.yaml, fig2.png, fig3.png, forces.png, lyapunov.png)")
 
 
 def test_joint_space_approach_also_reaches_the_wall():

@@ -1,16 +1,68 @@
 """What the command modules share: loading a scenario with ``--set``/``--plant``, the checked run
-folder, one run with its progress bar and closing lines, the metrics table."""
+folder, one run with its progress bar and closing lines, the metrics table.
+
+Every command that writes files ends with one line of one format, :func:`closing_line`:
+``written: WHERE (ITEM, ITEM, ...)``. Messages for the user beyond the command's result go
+through the standard :mod:`logging` (logger ``forcectl``; ``-q`` shows warnings only, ``-v``
+adds debug messages: :func:`configure_logging`).
+"""
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from forcectl.errors import DivergenceError, Interrupted, exit_status
 
-__all__ = ["format_metrics_table", "report_after"]
+__all__ = ["format_metrics_table", "report_after", "closing_line", "configure_logging"]
+
+log = logging.getLogger("forcectl.cli")
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to the current ``sys.stderr`` (so that a replaced stderr, e.g. a test's, gets the lines)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            print(self.format(record), file=sys.stderr)
+        except Exception:  # noqa: BLE001 - logging never raises
+            self.handleError(record)
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        msg = record.getMessage()
+        if record.levelno == logging.INFO:
+            return msg
+        return f"{record.levelname.lower()}: {msg}"
+
+
+def configure_logging(verbose: int = 0, quiet: bool = False) -> None:
+    """The ``forcectl`` logger on stderr: INFO by default (messages as they are), WARNING with
+    ``quiet``, DEBUG with ``verbose`` (``warning: …``, ``debug: …``)."""
+    root = logging.getLogger("forcectl")
+    for h in list(root.handlers):
+        if isinstance(h, _StderrHandler):
+            root.removeHandler(h)
+    h = _StderrHandler()
+    h.setFormatter(_Formatter())
+    root.addHandler(h)
+    root.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    root.propagate = False
+
+
+def closing_line(where: str | Path | Sequence[str | Path], items: Sequence[str] = ()) -> str:
+    """The last line of every command that writes files: ``written: WHERE (ITEM, ITEM, ...)``.
+
+    ``where`` is a folder or a file, or several (joined with "and"); ``items`` what they hold."""
+    if isinstance(where, (list, tuple)):
+        place = " and ".join(str(w) for w in where)
+    else:
+        place = str(where)
+    return f"written: {place}" + (f" ({', '.join(items)})" if items else "")
 
 _TABLE_ROWS = [
     ("rms_q_tilde", "RMS q~ [rad]"),
@@ -79,8 +131,8 @@ def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
         return exc.result, exit_status(exc)
     prog.close()
     if not args.quiet:
-        print(f"{scenario.name}: simulated {scenario.timing.t_end - scenario.timing.t_start:g} s "
-              f"in {time.perf_counter() - t0:.2f} s wall", file=sys.stderr)
+        log.info(f"{scenario.name}: simulated {scenario.timing.t_end - scenario.timing.t_start:g} s "
+                 f"in {time.perf_counter() - t0:.2f} s wall")
     return result, code
 
 
@@ -132,11 +184,16 @@ def _report(args, *folders: Path) -> None:
             report_after(folder, quiet=False)
 
 
-def _written(folder: Path) -> str:
+def _written_names(folder: Path) -> list[str]:
     """The files of a run folder as written (figures only when drawn), data first: for the closing line."""
     first = ("timeseries.csv", "metrics.json", "scenario.yaml")
     names = sorted(p.name for p in Path(folder).iterdir() if p.is_file() and not p.name.startswith("."))
-    return ", ".join([n for n in first if n in names] + [n for n in names if n not in first])
+    return [n for n in first if n in names] + [n for n in names if n not in first]
+
+
+def _written(folder: Path) -> str:
+    """:func:`_written_names` as one string."""
+    return ", ".join(_written_names(folder))
 
 
 def report_after(folder: str | Path | None, quiet: bool = False, *, rerun=None) -> Path | None:
@@ -148,5 +205,5 @@ def report_after(folder: str | Path | None, quiet: bool = False, *, rerun=None) 
 
     path = report(folder, rerun=rerun)
     if not quiet:
-        print(f"report: {path} ({path.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+        print(closing_line(path, [f"{path.stat().st_size / 1e6:.1f} MB"]), file=sys.stderr)
     return path

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from forcectl.cli.common import _load, _out_folder
+from forcectl.cli.common import _load, _out_folder, closing_line, log
 from forcectl.errors import ForcectlError, Interrupted
 from forcectl.scenario import COMPARE_ENTRIES, PLANT_SPECS
 from forcectl.studies.compare import compare
@@ -24,7 +24,7 @@ def _cmd_compare(args) -> int:
 
     def progress(name: str, total: float):
         if not args.quiet:
-            print(f"  {name} ...", file=sys.stderr)
+            log.info(f"  {name} ...")
         return Progress(total, enabled=not args.quiet)
 
     try:
@@ -37,9 +37,10 @@ def _cmd_compare(args) -> int:
         raise
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
-        print(f"wall time: {walls}", file=sys.stderr)
+        log.info(f"wall time: {walls}")
     print(cmp.table())
-    print(f"results in {out}: compare.csv, compare_*.png, and one folder per controller")
+    figs = [] if args.no_figures else ["compare_*.png"]
+    print(closing_line(out, ["compare.csv", *figs, *(f"{r['controller']}/" for r in cmp.rows)]))
     if getattr(args, "report", False):
         from forcectl.cli.common import report_after
 

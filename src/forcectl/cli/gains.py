@@ -3,7 +3,7 @@
     forcectl gains check SCENARIO [--radius a] [--suggest] [--margin m] [--require theorem|practical]
                                   [--json FILE] [--set k=v]
     forcectl gains map SCENARIO --grid K_R=10,20,40,70 --grid k_d=8,30,60,120
-                                [--t-end T] [--out DIR] [--jobs N] [--scheduler ADDRESS] [--radius a]
+                                [--t-end T] [--out DIR] [--workers N] [--scheduler ADDRESS] [--radius a]
                                 [--set k=v]
 
 ``check`` prints every quantity of :mod:`forcectl.theory` and every condition with both sides and
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 __all__ = ["register"]
 
@@ -35,8 +36,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
         print()
         print(format_suggestion(sug))
     if args.json:
+        from forcectl.cli.common import closing_line
+
         save_report(rep, args.json, sug)
-        print(f"report written to {args.json}")
+        print(closing_line(args.json))
     ok = rep.theorem_holds if args.require == "theorem" else rep.practical_holds
     if not ok:
         failed = [c.key for c in rep.failed() if (c.required if args.require == "theorem" else
@@ -85,7 +88,9 @@ def _cmd_map(args: argparse.Namespace) -> int:
     print(f"outcome predicted by: frozen linearisation + sample-time figures {100 * s['agreement_frozen']:.0f} %, "
           f"k_d min lambda_min(H(q_d)) > K_R {100 * s['agreement_practical_reference']:.0f} %, "
           f"(43)-(44) {100 * s['agreement_theorem']:.0f} % of the cells")
-    print("written: " + ", ".join(str(p) for p in paths))
+    from forcectl.cli.common import closing_line
+
+    print(closing_line(out, [Path(p).name for p in paths]))
     return 0
 
 
@@ -145,7 +150,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     m.add_argument("--out", help="output folder (default runs/<scenario>-gains-map)")
     m.add_argument("--overwrite", action="store_true",
                    help="allow --out to be a folder holding other files or another run (they are removed first)")
-    m.add_argument("--jobs", type=_positive_int, default=None, help="worker processes, >= 1 (default: local cores)")
+    m.add_argument("--workers", "--jobs", type=_positive_int, default=None, dest="jobs", metavar="N",
+                   help="local worker processes, >= 1 (default: local cores); --jobs is the old spelling")
     m.add_argument("--radius", type=_finite(0.0), default=None, metavar="a",
                    help="region radius a for the theory overlay")
     m.add_argument("--scheduler", metavar="ADDRESS", default=None,

@@ -3,6 +3,13 @@
     forcectl reproduce [--out DIR] [--quiet]          the paper's experiment (a465-paper)
     forcectl run FILE|NAME [--out DIR] [--set k=v]    any scenario
     forcectl scenario list | show NAME                built-in scenarios as YAML
+    forcectl --version
+
+Every command takes ``-v``/``--verbose`` (debug messages) and ``-q``/``--quiet`` (warnings only, no
+progress bar), also before the command (``forcectl -v run ...``); the messages go through the
+standard :mod:`logging` (logger ``forcectl``). Every command that writes files ends with one line
+``written: WHERE (ITEM, ...)`` (:func:`forcectl.cli.common.closing_line`). A closed standard output
+(``forcectl scenario list | head``) ends the command quietly with status 0.
 
 Exit status (:data:`forcectl.errors.EXIT_STATUS_TABLE`): 0 ok, 1 a simulation diverged (its
 partial results are still written) or a checked condition failed, 2 bad input (malformed scenario,
@@ -26,13 +33,35 @@ __all__ = ["main", "build_parser", "format_metrics_table"]
 COMMANDS: list[str] = ["forcectl.cli.run", "forcectl.cli.compare", "forcectl.cli.gains", "forcectl.cli.report",
                        "forcectl.cli.sweep", "forcectl.cli.hardware", "forcectl.cli.scenario"]
 
+def _add_log_options(parser: argparse.ArgumentParser) -> None:
+    """``-v``/``--verbose`` on every (sub-)command, and ``-q``/``--quiet`` where the command has none."""
+    opts = {s for a in parser._actions for s in a.option_strings}
+    if "-v" not in opts and "--verbose" not in opts:
+        parser.add_argument("-v", "--verbose", action="count", default=0, help="debug messages on stderr")
+    if "-q" not in opts and "--quiet" not in opts:
+        parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only on stderr")
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in a.choices.values():
+                _add_log_options(sp)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``forcectl`` parser: one sub-command per module of :data:`COMMANDS`."""
+    from forcectl import __version__
+
     p = argparse.ArgumentParser(prog="forcectl", description="Hybrid force/position control with a velocity observer.",
                                 epilog=EXIT_STATUS_TABLE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"forcectl {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, dest="log_verbose",
+                   help="debug messages on stderr (also after the command)")
+    p.add_argument("-q", "--quiet", action="store_true", dest="log_quiet",
+                   help="warnings and errors only, no progress bars (also after the command)")
     sub = p.add_subparsers(dest="command", required=True)
     for module in COMMANDS:
         importlib.import_module(module).register(sub)
+    for sp in sub.choices.values():
+        _add_log_options(sp)
     return p
 
 
@@ -47,6 +76,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    from forcectl.cli.common import configure_logging
+
+    if getattr(args, "log_quiet", False):
+        args.quiet = True  # ``forcectl -q CMD`` as ``forcectl CMD -q``
+    configure_logging(verbose=int(getattr(args, "verbose", 0) or 0) + int(getattr(args, "log_verbose", 0) or 0),
+                      quiet=bool(getattr(args, "quiet", False)))
     with interrupt.handlers():
         try:
             return int(args.func(args) or 0)
@@ -60,8 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ForcectlError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return exit_status(exc)
-        except BrokenPipeError:  # stdout closed early (e.g. piped into head): nothing more to say
-            return EXIT_OUTPUT
+        except BrokenPipeError:  # stdout closed early (e.g. piped into head): the reader has what it wanted
+            _silence_stdout()
+            return 0
         except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
             name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
             print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
@@ -70,6 +106,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _internal_error(exc, argv)
         finally:
             outdir.release()
+
+
+def _silence_stdout() -> None:
+    """Point the closed standard output at /dev/null, so that the interpreter's last flush does not
+    fail again (Python's own advice for SIGPIPE)."""
+    import os
+
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError, AttributeError):  # no real file descriptor (a test's captured stdout)
+        pass
 
 
 def _internal_error(exc: BaseException, argv: Sequence[str] | None) -> int:

@@ -23,6 +23,8 @@ def register(subparsers) -> None:
 def _cmd_report(args) -> int:
     from forcectl.studies.sweep import rerun_series
 
+    from forcectl.cli.common import closing_line
+
     path = report(args.run_dir, args.out, rerun=rerun_series)
-    print(f"report written to {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    print(closing_line(path, [f"{path.stat().st_size / 1e6:.1f} MB"]))
     return 0

@@ -4,8 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from forcectl.cli.common import (_load, _out_folder, _report, _run_one, _written,  # noqa: F401
-                                 format_metrics_table)
+from forcectl.cli.common import (_load, _out_folder, _report, _run_one, _written, _written_names,  # noqa: F401
+                                 closing_line, format_metrics_table)
 
 
 def _cmd_run(args) -> int:
@@ -14,7 +14,7 @@ def _cmd_run(args) -> int:
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics}, title=f"scenario {sc.name}"))
-        print(f"results in {out}")
+        print(closing_line(out, _written_names(out)))
     _report(args, out)
     return code
 
@@ -28,7 +28,7 @@ def _cmd_reproduce(args) -> int:
     if result is not None and result.metrics:
         print(format_metrics_table({sc.name: result.metrics},
                                    title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
-        print(f"results in {out}: {_written(out)}")
+        print(closing_line(out, _written_names(out)))
     _report(args, out)
     return code
 
@@ -61,7 +61,7 @@ def _reproduce_testbed(args, paper) -> int:
     if columns:
         print(format_metrics_table(columns, title="Gudino-Lau & Arteaga, Section 4: exact-model reference vs the "
                                                   "A465 test bed (sensors, model error, friction, compliant wall)"))
-        print(f"results in {folders[0]} and {folders[1]}: {_written(folders[0])}")
+        print(closing_line(folders, _written_names(folders[0])))
     _report(args, root / paper.name, root / testbed.name)
     return code
 

@@ -11,7 +11,7 @@ def _cmd_scenario(args) -> int:
         for name in builtin_scenarios():
             sc = load_scenario(name)
             first = sc.description.split(". ")[0].strip()
-            print(f"{name:24s} {first[:90]}")
+            print(f"{name:24s} {first}")
         return 0
     if not args.name:
         print("error: scenario show needs a NAME", file=sys.stderr)

@@ -51,7 +51,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.list:
         for name in builtin_studies():
             st = load_study(name)
-            print(f"{name:24s} {len(st.runs):6d} runs  {st.spec.description.split('. ')[0][:80]}")
+            print(f"{name:24s} {len(st.runs):6d} runs  {st.spec.description.split('. ')[0]}")
         return 0
     if not args.study:
         print("error: sweep needs a STUDY (a study file or a built-in name; --list shows them)", file=sys.stderr)
@@ -79,7 +79,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         from forcectl.cli.common import report_after
 
         written.append(report_after(out, quiet=True, rerun=rerun_series))
-    print("written: " + ", ".join(str(p) for p in written) + f", {out / 'scenarios'}/<key>.yaml")
+    from forcectl.cli.common import closing_line
+
+    print(closing_line(out, [str(Path(p).relative_to(out)) if Path(p).is_relative_to(out) else str(p)
+                             for p in written if p is not None] + ["scenarios/<key>.yaml"]))
     return 0
 
 

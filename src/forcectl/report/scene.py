@@ -28,6 +28,7 @@ float32 arrays that the page applies with ``viewer.handle_command``.
 from __future__ import annotations
 
 import base64
+import logging
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -41,6 +42,8 @@ from forcectl.model.robot import RobotModel
 
 __all__ = ["RobotTrack", "SceneSpec", "build_scene", "primitive_geometry", "resolve_mesh", "surface_mesh",
            "camera_view", "VIEW_FOV_DEG"]
+
+_log = logging.getLogger(__name__)
 
 #: the vertical field of view of meshcat's camera (three.js PerspectiveCamera(75, ...))
 VIEW_FOV_DEG = 75.0
@@ -597,6 +600,8 @@ def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.
         source += f" ({geometry.note})"
     if missing:
         source += f"; {len(missing)} mesh file(s) not found, drawn as primitives"
+        _log.warning("3D view: mesh file(s) not found (the arm is also drawn as primitives): %s", ", ".join(missing))
+    _log.debug("3D view: %s, %d frames, %d moving objects", source, len(times), len(objects))
     return SceneSpec(commands=commands, frames_t=[float(v) for v in times], objects=objects, arrows=arrows,
                      markers=markers, camera={"position": eye.tolist(), "target": target.tolist()},
                      geometry_source=source, missing=missing + sorted(set(warned)),

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import logging
+
 import numpy as np
 
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
@@ -29,6 +31,9 @@ __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "OBSE
 
 #: controller types built on the paper's controller (its observer and gains): the paper's and its extensions
 OBSERVER_TYPES = ("hybrid_observer", "hybrid_observer_adaptive")
+
+
+_log = logging.getLogger(__name__)
 
 
 def per_joint(value: Any, n: int, key: str) -> np.ndarray:
@@ -313,6 +318,10 @@ def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
     from forcectl.util import outdir
 
     scenario = as_scenario(scenario, overrides)
+    tm = scenario.timing
+    _log.debug("%s: %d samples at T = %g s from t = %g to %g s, %s plant, %s controller%s", scenario.name,
+               len(sample_times(tm.t_start, tm.t_end, tm.T)), tm.T, tm.t_start, tm.t_end, scenario.plant.type,
+               scenario.controller.type, f", writing {out}" if out is not None else "")
     bar = None
     if progress is True:
         from forcectl.sim.loop import Progress
