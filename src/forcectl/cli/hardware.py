@@ -67,7 +67,7 @@ def _cmd_serve(args) -> int:
 
 
 def _cmd_deploy(args) -> int:
-    from forcectl.cli.common import format_metrics_table
+    from forcectl.cli.common import _written_names, closing_line, format_metrics_table
     from forcectl.hardware.deploy import Stall, deploy, format_timing
 
     sc = _load_deploy(args)
@@ -78,7 +78,7 @@ def _cmd_deploy(args) -> int:
     if not args.quiet:
         print(format_metrics_table({sc.name: res.metrics}, title=f"scenario {sc.name} deployed on {args.robot}"))
         print(format_timing(res.metrics["timing"]))
-        print(f"results in {out}: timeseries.csv, metrics.json, scenario.yaml, figures, timing.csv")
+        print(closing_line(out, _written_names(out)))
     return int(res.meta["exit_status"])
 
 
