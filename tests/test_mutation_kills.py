@@ -411,7 +411,7 @@ def test_result_csv_round_trip_save_and_its_errors(tmp_path):
     assert back.meta == {"name": "back"} and np.array_equal(back.t, r.t)
     for k in ("q", "qd", "qhat", "x", "xd", "lambda", "lambda_d", "tau", "V"):
         assert np.array_equal(back[k].reshape(r[k].shape), r[k]), k  # %.17g: every value exactly
-    assert Result.from_csv(p).meta == {}
+    assert Result.from_csv(p).meta == {"status": "unknown"}  # a bare time series: no status to claim
     head = tmp_path / "head.csv"
     head.write_text(",".join(header) + "\n")  # stopped before its first sample
     h = Result.from_csv(head)

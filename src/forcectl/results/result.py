@@ -212,8 +212,8 @@ class Result:
     def from_csv(cls, path: str | Path, meta: dict[str, Any] | None = None) -> "Result":
         """Load a ``timeseries.csv`` back (signals regrouped by their CSV prefixes).
 
-        The file holds no metadata: without ``meta`` (or a ``status`` in it) the status is
-        ``"unknown"``; :meth:`load` reads a whole run folder, metrics and events included."""
+        The file holds no metadata: without ``meta`` the status is ``"unknown"``; :meth:`load`
+        reads a whole run folder, metrics and events included."""
         path = Path(path)
         with open(path) as f:
             header = f.readline().strip().split(",")
@@ -248,9 +248,7 @@ class Result:
                 i += 1
             if arr:
                 signals[sig] = np.column_stack(arr)
-        meta = dict(meta or {})
-        meta.setdefault("status", "unknown")
-        return cls(t=col["t"], signals=signals, meta=meta)
+        return cls(t=col["t"], signals=signals, meta={"status": "unknown"} if meta is None else meta)
 
     def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True) -> Path:
         """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures.
