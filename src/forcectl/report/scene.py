@@ -459,12 +459,19 @@ def _hex(colour: Sequence[float] | None, default: int) -> int:
     return (r << 16) | (g << 8) | b
 
 
-def _free_normal(tracks: Sequence[RobotTrack], surface: dict[str, Any]) -> np.ndarray:
+def _free_normal(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.ndarray | None = None) -> np.ndarray:
     """The mean surface normal at the path, toward the free side: minus the mean direction of the
-    desired contact force (the robot pushes into the surface); a plane's own normal for a plane."""
+    desired contact force (the robot pushes into the surface); a plane's own normal for a plane;
+    for a bowl (a sphere worked from inside) with the path below its centre, up (its opening:
+    a short run's arc alone would tilt it sideways)."""
     if surface.get("type", "plane") == "plane":
         n = np.asarray(surface["normal"], float)
         return n / np.linalg.norm(n)
+    if surface.get("type") == "sphere" and not surface.get("outside", True) and path is not None:
+        ok = np.asarray(path, float)
+        ok = ok[np.all(np.isfinite(ok), axis=1)]
+        if len(ok) and float(np.mean(ok[:, 2])) < float(surface["center"][2]):
+            return np.array([0.0, 0.0, 1.0])
     Fd = np.concatenate([np.asarray(tr.Fd, float) for tr in tracks])
     Fd = Fd[np.all(np.isfinite(Fd), axis=1)]
     norms = np.linalg.norm(Fd, axis=1)
@@ -573,7 +580,7 @@ def build_scene(tracks: Sequence[RobotTrack], surface: dict[str, Any], path: np.
     path = np.asarray(path, float)
     ok = path[np.all(np.isfinite(path), axis=1)]
     span = float(np.max(np.ptp(ok, axis=0))) if len(ok) > 1 else 0.0
-    free = _free_normal(tracks, surface)
+    free = _free_normal(tracks, surface, path)
     surf_mat = mg.MeshPhongMaterial(color=0x9fb6cc, opacity=0.55, transparent=True, side=2)
     for name, v, f in surface_mesh(surface, path, free, max(0.3, 1.6 * span + 0.15)):
         vis[f"surface/{name}"].set_object(mg.TriangularMeshGeometry(v, f), surf_mat)
