@@ -139,7 +139,7 @@ def test_protocol_round_trip_is_exact():
                             tau_applied_prev=rng.normal(size=n), tau_cmd_prev=rng.normal(size=n), late_total=4,
                             truth=tr)
     data = P.pack_measurement(meas, stamp=123.5)
-    assert len(data) == P.HEADER.size + 8 + 8 * (n + m + 3 + 2 * n) + 8 * (2 * n + 2 * m + 7)
+    assert len(data) == P.HEADER.size + 8 + 8 * (n + m + 3 + 2 * n) + 8 * (2 * n + 2 * m + 7) + P.CRC.size
     h, payload = P.unpack_header(data)
     assert (h.type, h.seq, h.t, h.stamp, h.flags) == (P.MsgType.MEAS, 7, 15.049, 123.5, P.HAS_TRUTH)
     back = P.unpack_measurement(h, payload, n, m)
@@ -158,19 +158,35 @@ def test_protocol_round_trip_is_exact():
     assert P.unpack_welcome(payload) == info
 
 
+def _reseal(d: bytes) -> bytes:  # a well-formed checksum over a changed body
+    return P.seal(d[:-P.CRC.size])
+
+
 @pytest.mark.parametrize("mutate, message", [
-    (lambda d: b"XXXX" + d[4:], "bad magic"),
-    (lambda d: d[:4] + bytes([2]) + d[5:], "protocol version 2"),
-    (lambda d: d[:5] + bytes([99]) + d[6:], "unknown message type"),
+    (lambda d: _reseal(b"XXXX" + d[4:]), "bad magic"),
+    (lambda d: _reseal(d[:4] + bytes([3]) + d[5:]), "protocol version 3"),
+    (lambda d: _reseal(d[:5] + bytes([99]) + d[6:]), "unknown message type"),
     (lambda d: d[:10], "shorter than"),
+    (lambda d: d[:-1], "checksum"),
+    (lambda d: d[:-9] + d[-8:], "checksum"),  # 8 bytes of the payload missing
 ])
 def test_protocol_rejects_foreign_datagrams(mutate, message):
-    data = P.pack_command(1, 0.0, np.zeros(3), 0.0)
+    data = P.pack_command(1, 0.0, np.zeros(3), 0.0, token=7)
     with pytest.raises(P.ProtocolError, match=message):
         P.unpack_header(mutate(data))
     h, payload = P.unpack_header(data)
+    assert h.token == 7 == P.token_of(data)
     with pytest.raises(P.ProtocolError, match="expected 32"):
         P.unpack_command(payload[:-8], 4)
+
+
+def test_every_single_bit_flip_is_caught_by_the_checksum():
+    data = P.pack_command(5, 15.035, np.array([1.5, -2.25, 3.0]), 12.0, token=0x1234_5678_9ABC_DEF0)
+    for i in range(8 * len(data)):
+        b = bytearray(data)
+        b[i // 8] ^= 1 << (i % 8)
+        with pytest.raises(P.ProtocolError, match="checksum"):
+            P.unpack_header(bytes(b))
 
 
 # ---------------------------------------------------------------------- safety rules, one by one

@@ -9,7 +9,7 @@ __all__ = ["register"]
 
 
 def _max_misses(text: str) -> int:
-    """--max-misses: an integer 1..65535 (the WELCOME message carries it in 16 bits)."""
+    """--max-misses: an integer >= 1 (bounded against T later: max_misses·T <= 100 ms of held torque)."""
     import argparse
 
     try:
@@ -17,8 +17,33 @@ def _max_misses(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
     if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be in 1..65535 (a 16-bit field of the protocol), got {v}")
+        raise argparse.ArgumentTypeError(f"must be in 1..65535 and max_misses x T <= 100 ms, got {v}")
     return v
+
+
+def _limit(text: str) -> list[float]:
+    """--torque-limit / --torque-rate-limit: one number or a comma-separated list, each finite and > 0."""
+    import argparse
+    import math
+
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or a comma-separated list, got {text!r}") from None
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"every value must be finite and > 0, got {text!r}")
+    return vals
+
+
+def _realtime(args, say) -> dict | None:
+    """--realtime: SCHED_FIFO and mlockall where permitted; one line saying what was (not) granted."""
+    if not getattr(args, "realtime", False):
+        return None
+    from forcectl.hardware.realtime import enter
+
+    rep = enter(args.rt_priority)
+    say(rep.line())
+    return rep.as_dict()
 
 
 def _positive_ms(text: str) -> float:
@@ -40,14 +65,16 @@ def _cmd_serve(args) -> int:
     sc = _load(args, args.scenario)
     try:
         imp = Impairment(drop=args.drop, delay=(args.delay_ms or 0.0) * 1e-3, delay_fraction=args.delay_fraction,
-                         seed=args.impair_seed)
+                         corrupt=args.corrupt, truncate=args.truncate, duplicate=args.duplicate,
+                         reorder=args.reorder, spoof=args.spoof, seed=args.impair_seed)
     except ValueError as exc:
-        print(f"error: --drop/--delay: {exc}", file=sys.stderr)
+        print(f"error: fault injection: {exc}", file=sys.stderr)
         return 2
     try:
         server = RobotServer(sc, host=args.host, port=args.port, lockstep=args.lockstep, deadline=args.deadline_ms,
                              max_misses=args.max_misses, once=args.once, impairment=imp, log=args.log,
-                             truth=not args.no_truth)
+                             truth=not args.no_truth, torque_limit=args.torque_limit,
+                             torque_rate_limit=args.torque_rate_limit)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -59,22 +86,30 @@ def _cmd_serve(args) -> int:
         raise SystemExit(143)
 
     signal.signal(signal.SIGTERM, _term)
+    _realtime(args, server.say)
     try:
-        return server.serve()
+        return server.serve(gc_frozen=bool(args.realtime))
     except KeyboardInterrupt:
         server.say("interrupted")
         return 130
 
 
 def _cmd_deploy(args) -> int:
-    from forcectl.cli.common import _written_names, closing_line, format_metrics_table
+    from forcectl.cli.common import _out_folder, _written_names, closing_line, format_metrics_table
+    from forcectl.errors import ScenarioError
     from forcectl.hardware.deploy import Stall, deploy, format_timing
+    from forcectl.hardware.simrobot import MAX_HOLD, check_max_misses
 
     sc = _load_deploy(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-deploy"
     stall = Stall.parse(args.stall) if args.stall else None
+    try:  # every check before the session: the held-torque bound, then the folder (checked, locked, emptied)
+        check_max_misses(args.max_misses, float(sc.timing.T), MAX_HOLD)
+    except ValueError as exc:
+        raise ScenarioError([("--max-misses", str(exc))]) from None
+    out = _out_folder(args, f"{sc.name}-deploy", "deploy")
+    _realtime(args, lambda text: print(f"forcectl deploy: {text}", file=sys.stderr, flush=True))
     res = deploy(scenario=sc, robot=args.robot, out=out, lockstep=args.lockstep, deadline=args.deadline_ms,
-                 max_misses=args.max_misses, stall=stall, figures=not args.no_figures)
+                 max_misses=args.max_misses, stall=stall, figures=not args.no_figures, realtime=args.realtime)
     if not args.quiet:
         print(format_metrics_table({sc.name: res.metrics}, title=f"scenario {sc.name} deployed on {args.robot}"))
         print(format_timing(res.metrics["timing"]))
@@ -105,13 +140,32 @@ def register(sub) -> None:
     sp.add_argument("--deadline-ms", type=_positive_ms, default=None,
                     help="a command must arrive this long after its measurement (default T/2)")
     sp.add_argument("--max-misses", type=_max_misses, default=5,
-                    help="consecutive late/missing commands before braking (1..65535: a 16-bit field of WELCOME)")
+                    help="consecutive late/missing commands before braking (default 5; max_misses x T, the "
+                         "longest a torque is held, at most 100 ms)")
+    sp.add_argument("--torque-limit", type=_limit, default=None, metavar="N_M[,...]",
+                    help="|tau| the robot applies at most, per joint (default the robot file's torque_limits)")
+    sp.add_argument("--torque-rate-limit", type=_limit, default=None, metavar="N_M_PER_S[,...]",
+                    help="|dtau/dt| the robot applies at most (default the robot file's torque_rate_limits, "
+                         "else 1000 N m/s as libfranka)")
+    sp.add_argument("--realtime", action="store_true",
+                    help="SCHED_FIFO, mlockall and the garbage collector frozen, where permitted (one line says "
+                         "what was granted)")
+    sp.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority of --realtime (default 80)")
     sp.add_argument("--once", action="store_true", help="exit after the first session")
     sp.add_argument("--log", default=None, help="write the robot's per-sample log (CSV) here after each session")
     sp.add_argument("--no-truth", action="store_true", help="do not send the simulator's truth (as a real robot)")
     sp.add_argument("--drop", type=float, default=0.0, help="fault injection: drop this fraction of packets")
     sp.add_argument("--delay-ms", type=float, default=None, help="fault injection: delay commands by this much")
     sp.add_argument("--delay-fraction", type=float, default=1.0, help="fraction of commands delayed (default 1)")
+    sp.add_argument("--corrupt", type=float, default=0.0, help="fault injection: flip one bit of this fraction "
+                                                                 "of datagrams (both directions)")
+    sp.add_argument("--truncate", type=float, default=0.0, help="fault injection: truncate this fraction")
+    sp.add_argument("--duplicate", type=float, default=0.0, help="fault injection: duplicate this fraction")
+    sp.add_argument("--reorder", type=float, default=0.0,
+                    help="fault injection: hold this fraction back behind the next datagram")
+    sp.add_argument("--spoof", type=float, default=0.0,
+                    help="fault injection: for this fraction of samples, a command with a wrong session token "
+                         "from the client's address")
     sp.add_argument("--impair-seed", type=int, default=0, help="seed of the injected faults")
     sp.set_defaults(func=_cmd_serve)
 
@@ -119,11 +173,15 @@ def register(sub) -> None:
                         description="The same controller `forcectl run` builds, against a robot (udp://HOST:PORT "
                                     "or the in-process simulated robot 'sim'), with absolute deadlines, a safety "
                                     "supervisor (scenario section `safety`) and per-cycle timing. Exit status: 0 ok, "
-                                    "1 diverged, 2 bad input, 4 stopped for safety (supervisor trip, robot safe "
-                                    "mode, robot lost), 130/143 interrupted.")
+                                    "1 diverged, 2 bad input, 3 output folder unusable (checked before the "
+                                    "session), 4 stopped for safety (supervisor trip, garbage measurement, robot "
+                                    "safe mode, robot lost), 6 ran to the end with lost samples, 130/143 "
+                                    "interrupted.")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--robot", default="sim", help="udp://HOST:PORT or sim (default sim)")
-    sp.add_argument("--out", help="output folder (default runs/<scenario name>-deploy)")
+    sp.add_argument("--out", help="output folder (default runs/<scenario name>-deploy, or "
+                                  "runs/<scenario name>-deploy-set-<hash> with --set)")
+    sp.add_argument("--overwrite", action="store_true", help="allow an --out that holds other files")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
                     help="for --robot sim: this plant instead of the scenario's")
@@ -131,7 +189,11 @@ def register(sub) -> None:
     sp.add_argument("--deadline-ms", type=_positive_ms, default=None, help="--robot sim: the robot's deadline")
     sp.add_argument("--max-misses", type=_max_misses, default=5,
                     help="--robot sim: consecutive misses before the robot brakes; any robot: consecutive lost "
-                         "measurements before the robot counts as lost")
+                         "measurements before the robot counts as lost (max_misses x T <= 100 ms)")
+    sp.add_argument("--realtime", action="store_true",
+                    help="SCHED_FIFO, mlockall and the garbage collector frozen in the loop, where permitted "
+                         "(one line says what was granted)")
+    sp.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority of --realtime (default 80)")
     sp.add_argument("--stall", default=None, metavar="T_AT:SECONDS",
                     help="fault injection: sleep SECONDS inside the controller update of the sample at T_AT")
     sp.add_argument("--no-figures", action="store_true", help="do not draw the figures")

@@ -1,12 +1,17 @@
 """The safety supervisor between the controller and the robot (``safety`` section of a scenario).
 
-Every cycle of :func:`forcectl.hardware.deploy.deploy`, after the controller computed τ_k from the
-measurement of sample k and before τ_k is sent, :meth:`SafetySupervisor.check` applies the rules
-below in this order; the first that fails is a :class:`Trip`:
+Every cycle of :func:`forcectl.hardware.deploy.deploy`, :meth:`SafetySupervisor.check_measurement`
+first screens the measurement the robot sent (rule ``measurement``, before the controller sees it);
+after the controller computed τ_k from it and before τ_k is sent, :meth:`SafetySupervisor.check`
+applies the other rules below in this order; the first that fails is a :class:`Trip`:
 
 ===================  ===========================================================================
 rule                 trips when
 ===================  ===========================================================================
+``measurement``      the measurement is garbage (always on): q or λ_meas of the wrong size or not
+                     finite; its time t is not t_start + seq·T; its sample number seq is behind
+                     the expected k, past the run, or more than ``max_misses`` ahead without the
+                     robot reporting its safe mode (a robot that held that long would have braked)
 ``non_finite``       τ_k has a NaN or infinite entry (always on)
 ``watchdog``         the controller's compute time of the cycle > ``watchdog`` (s)
 ``torque``           |τ_k,i| > ``torque_limit``_i (N·m) for some joint i
@@ -33,7 +38,7 @@ import numpy as np
 
 __all__ = ["Trip", "SafetySupervisor", "RULES"]
 
-RULES = ("non_finite", "watchdog", "torque", "torque_rate", "max_normal_force", "contact_loss", "workspace")
+RULES = ("measurement", "non_finite", "watchdog", "torque", "torque_rate", "max_normal_force", "contact_loss", "workspace")
 
 
 @dataclass(frozen=True)
@@ -103,10 +108,39 @@ class SafetySupervisor:
                 "spec": None if self.spec is None else self.spec.model_dump(mode="json")}
 
     def _enabled(self, rule: str) -> bool:
-        return {"non_finite": True, "watchdog": self.watchdog is not None, "torque": self.torque_limit is not None,
+        return {"measurement": True, "non_finite": True, "watchdog": self.watchdog is not None, "torque": self.torque_limit is not None,
                 "torque_rate": self.torque_rate_limit is not None,
                 "max_normal_force": self.max_normal_force is not None,
                 "contact_loss": self.contact_loss is not None, "workspace": self.box is not None}[rule]
+
+    def check_measurement(self, meas: Any, k: int, *, m: int, t_start: float, N: int, max_misses: int) -> Trip | None:
+        """Rule ``measurement`` for the measurement ``meas`` received when sample ``k`` was expected."""
+        t = t_start + k * self.T
+        a = self.action
+
+        def bad(value: float, limit: float, detail: str) -> Trip:
+            return Trip(t, "measurement", float(value), float(limit), detail, a)
+
+        q = np.asarray(meas.q, dtype=float)
+        lam = np.asarray(meas.force, dtype=float)
+        if q.shape != (self.n,) or lam.shape != (m,):
+            return bad(q.size, self.n, f"sample {meas.seq}: q has shape {q.shape}, force {lam.shape}; expected "
+                                       f"({self.n},) and ({m},)")
+        for name, v in (("q", q), ("lambda_meas", lam)):
+            if not np.all(np.isfinite(v)):
+                i = int(np.flatnonzero(~np.isfinite(v))[0])
+                return bad(v[i], float("inf"), f"sample {meas.seq}: {name}{i + 1} = {v[i]} is not finite")
+        seq = int(meas.seq)
+        if seq < k or seq >= N + max_misses:
+            return bad(seq, k, f"sample number {seq} where {k} was expected (the run has {N} samples)")
+        if seq - k > max_misses and not meas.safe_mode:
+            return bad(seq - k, max_misses, f"the robot's sample number jumped from {k - 1} to {seq}: {seq - k} "
+                                             f"samples without a measurement, more than the {max_misses} the robot "
+                                             f"may hold a torque for, yet it reports no safe mode")
+        t_seq = t_start + seq * self.T
+        if not (abs(float(meas.t) - t_seq) <= 1e-6 * self.T):
+            return bad(meas.t, t_seq, f"sample {seq} stamped t = {meas.t!r} s, expected {t_seq:.6f} s")
+        return None
 
     def check(self, t: float, tau: np.ndarray, q_meas: np.ndarray, force_meas: np.ndarray, compute_time: float,
               force_control: bool) -> Trip | None:

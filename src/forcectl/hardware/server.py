@@ -23,13 +23,27 @@ compliant or MuJoCo plant with its sensor and actuator models) and speaks the pr
   brake. A repeated command for the previous sample makes it re-send the current measurement (the
   client's retry when a measurement was lost).
 
-:class:`Impairment` injects network faults for tests: it drops outgoing measurements and incoming
-commands with probability ``drop`` and delays a fraction of incoming commands by ``delay`` s, from
-a seeded generator.
+* **Every datagram is checked** (:mod:`.protocol`): a bad checksum, a wrong size or type is dropped
+  and counted as malformed; a message without the session's token (drawn at random for each
+  session and sent in WELCOME) is dropped and counted as foreign; a command the robot rejects (not
+  finite) counts as missing. None of them is ever applied. A command for another sample than the
+  one published (a duplicate of an earlier one, a reordered or delayed one) is a late arrival,
+  dropped. The commands it takes pass the robot's torque and torque-rate limits
+  (:class:`~forcectl.hardware.simrobot.SimulatedRobot`).
+* **Warm-up**: before it listens, the server builds a throwaway robot and steps it twice, so that
+  every compiled kernel of the plant is loaded before a client's clock starts.
+
+:class:`Impairment` injects faults for tests, from a seeded generator: it drops outgoing
+measurements and incoming commands with probability ``drop``, delays a fraction of incoming
+commands by ``delay`` s, flips one random bit (``corrupt``), truncates (``truncate``), duplicates
+(``duplicate``) or holds back behind the next datagram (``reorder``) datagrams of both directions
+with the given probabilities, and injects commands with a wrong session token from the client's own
+address (``spoof``: the fraction of samples that get one, with a torque of 1000 N·m per joint).
 """
 from __future__ import annotations
 
 import heapq
+import secrets
 import select
 import socket
 import sys
@@ -40,9 +54,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_header, pack_measurement, pack_text, pack_welcome,
-                       unpack_command, unpack_header, unpack_text)
-from forcectl.hardware.simrobot import SimulatedRobot
+from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_measurement,
+                                        pack_text, pack_welcome, unpack_command, unpack_header, unpack_text)
+from forcectl.hardware.simrobot import MAX_HOLD, SimulatedRobot
 
 __all__ = ["Impairment", "RobotServer"]
 
@@ -59,6 +73,12 @@ class Impairment:
         Delay (s) added to a delayed incoming command.
     delay_fraction
         Fraction of incoming commands that are delayed.
+    corrupt, truncate, duplicate, reorder
+        Probability of flipping one bit of, truncating, duplicating, holding back (behind the next
+        datagram) each datagram, both directions.
+    spoof
+        Fraction of samples for which a command with a wrong session token is injected from the
+        client's address.
     seed
         Seed of the fault generator.
     """
@@ -66,20 +86,65 @@ class Impairment:
     drop: float = 0.0
     delay: float = 0.0
     delay_fraction: float = 1.0
+    corrupt: float = 0.0
+    truncate: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    spoof: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.drop < 1.0:
-            raise ValueError(f"drop must lie in [0, 1) (got {self.drop})")
+        for name in ("drop", "corrupt", "truncate", "duplicate", "reorder", "spoof"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ValueError(f"{name} must lie in [0, 1) (got {v})")
         if self.delay < 0 or not 0.0 <= self.delay_fraction <= 1.0:
             raise ValueError("delay must be >= 0 and delay_fraction in [0, 1]")
         self.rng = np.random.default_rng(self.seed)
         self.dropped = 0
         self.delayed = 0
+        self.mangled = {"corrupted": 0, "truncated": 0, "duplicated": 0, "reordered": 0, "spoofed": 0}
+        self._held: dict[str, bytes | None] = {"in": None, "out": None}
 
     @property
     def active(self) -> bool:
-        return self.drop > 0 or self.delay > 0
+        return self.drop > 0 or self.delay > 0 or self.mangles
+
+    @property
+    def mangles(self) -> bool:
+        return self.corrupt > 0 or self.truncate > 0 or self.duplicate > 0 or self.reorder > 0
+
+    def mangle(self, data: bytes, way: str) -> list[bytes]:
+        """The datagrams to deliver in place of ``data`` (direction ``way``: 'in' or 'out')."""
+        if not self.mangles:
+            return [data]
+        rng, out = self.rng, []
+        if self.corrupt > 0 and rng.random() < self.corrupt:
+            b = bytearray(data)
+            i = int(rng.integers(len(b) * 8))
+            b[i // 8] ^= 1 << (i % 8)
+            data = bytes(b)
+            self.mangled["corrupted"] += 1
+        if self.truncate > 0 and rng.random() < self.truncate:
+            data = data[:int(rng.integers(len(data)))]
+            self.mangled["truncated"] += 1
+        held = self._held[way]
+        if self.reorder > 0 and held is None and rng.random() < self.reorder:
+            self._held[way] = data  # delivered behind the next datagram
+            self.mangled["reordered"] += 1
+            return []
+        out.append(data)
+        if self.duplicate > 0 and rng.random() < self.duplicate:
+            out.append(data)
+            self.mangled["duplicated"] += 1
+        if held is not None:
+            out.append(held)
+            self._held[way] = None
+        return out
+
+    def summary(self) -> str:
+        parts = [f"{self.dropped} packets dropped", f"{self.delayed} commands delayed"]
+        return ", ".join(parts + [f"{v} {k}" for k, v in self.mangled.items() if v])
 
     def drops(self) -> bool:
         if self.drop > 0 and bool(self.rng.random() < self.drop):
@@ -92,6 +157,10 @@ class Impairment:
             self.delayed += 1
             return self.delay
         return 0.0
+
+
+def _fmt(a: np.ndarray) -> str:
+    return f"{a[0]:g}" if np.all(a == a[0]) else "[" + ", ".join(f"{v:g}" for v in a) + "]"
 
 
 class RobotServer:
@@ -119,16 +188,23 @@ class RobotServer:
         Where to write the per-sample robot log (CSV) at the end of each session.
     truth
         Send the simulator's truth with every measurement (for the client's log).
+    torque_limit, torque_rate_limit, max_hold
+        The robot's limits (see :class:`~forcectl.hardware.simrobot.SimulatedRobot`).
+    warm_up
+        Step a throwaway robot twice before listening (loads the compiled kernels).
     """
 
     def __init__(self, scenario: Any, *, host: str = "127.0.0.1", port: int = 0, lockstep: bool = False,
                  deadline: float | None = None, max_misses: int = 5, once: bool = False, brake_time: float = 2.0,
                  lockstep_timeout: float = 2.0, start_timeout: float = 5.0, impairment: Impairment | None = None,
-                 log: str | Path | None = None, truth: bool = True, stream: TextIO | None = None) -> None:
+                 log: str | Path | None = None, truth: bool = True, stream: TextIO | None = None,
+                 torque_limit: Any = None, torque_rate_limit: Any = None, max_hold: float = MAX_HOLD,
+                 warm_up: bool = True) -> None:
         self.scenario = scenario
         self.lockstep = lockstep
         self.deadline = deadline
         self.max_misses = max_misses
+        self.limits = {"torque_limit": torque_limit, "torque_rate_limit": torque_rate_limit, "max_hold": max_hold}
         self.once = once
         self.brake_time = brake_time
         self.lockstep_timeout = lockstep_timeout
@@ -137,12 +213,17 @@ class RobotServer:
         self.log_path = Path(log) if log is not None else None
         self.truth = truth
         self.stream = stream or sys.stderr
+        self.robot = self._new_robot()  # checks the settings before the port is taken
+        if warm_up:
+            self._warm_up()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
-        self.robot = self._new_robot()
+        self.token = 0
+        self.foreign = 0
+        self._sent: dict[int, bytes] = {}  # seq -> the last 64 measurements sent (RESEND)
         self.malformed = 0
         self.sessions = 0
         self._delayed: list[tuple[float, int, bytes, Any]] = []
@@ -153,7 +234,15 @@ class RobotServer:
 
     def _new_robot(self) -> SimulatedRobot:
         return SimulatedRobot(self.scenario, deadline=self.deadline, max_misses=self.max_misses,
-                              lockstep=self.lockstep)
+                              lockstep=self.lockstep, **self.limits)
+
+    def _warm_up(self) -> None:
+        """Two samples of a throwaway robot (its first steps load the plant's compiled kernels), and the
+        packing of a measurement."""
+        w = self._new_robot()
+        for _ in range(2):
+            pack_measurement(w.measure(), 0.0, truth=self.truth)
+            w.apply(w._tau_cmd.copy())
 
     def say(self, text: str) -> None:
         self.stream.write(f"forcectl serve: {text}\n")
@@ -163,10 +252,11 @@ class RobotServer:
     def _send(self, data: bytes, addr, droppable: bool = False) -> None:
         if droppable and self.impair.drops():
             return
-        try:
-            self.sock.sendto(data, addr)
-        except OSError:
-            pass  # the client may be gone; the robot's clock does not wait for it
+        for d in (self.impair.mangle(data, "out") if droppable else [data]):
+            try:
+                self.sock.sendto(d, addr)
+            except OSError:
+                pass  # the client may be gone; the robot's clock does not wait for it
 
     def _recv_all(self) -> list[tuple[bytes, Any]]:
         """Every datagram waiting (impairment applied to commands), plus delayed ones now due."""
@@ -187,6 +277,8 @@ class RobotServer:
                     self._n_delayed += 1
                     heapq.heappush(self._delayed, (now + d, self._n_delayed, data, addr))
                     continue
+                out.extend((x, addr) for x in self.impair.mangle(data, "in"))
+                continue
             out.append((data, addr))
         while self._delayed and self._delayed[0][0] <= now:
             _, _, data, addr = heapq.heappop(self._delayed)
@@ -203,17 +295,25 @@ class RobotServer:
             select.select([self.sock], [], [], t - now)
 
     # ------------------------------------------------------------------ serving
-    def serve(self) -> int:
-        """Serve sessions until interrupted (or one, with ``once``). Returns the exit status (0)."""
+    def serve(self, gc_frozen: bool = False) -> int:
+        """Serve sessions until interrupted (or one, with ``once``). Returns the exit status (0).
+
+        ``gc_frozen``: the garbage collector frozen during each session (``--realtime``)."""
+        from forcectl.hardware.realtime import GcPaused
+
         host, port = self.address
-        self.say(f"{self.robot.info.name}, T = {1e3 * self.robot.T:g} ms, deadline "
-                 f"{1e3 * self.robot.deadline:g} ms, {'lockstep' if self.lockstep else 'real time'}, safe mode: "
-                 f"{self.robot.info.safe_mode} after {self.max_misses} consecutive misses or without a client")
+        r = self.robot
+        self.say(f"{r.info.name}, T = {1e3 * r.T:g} ms, deadline "
+                 f"{1e3 * r.deadline:g} ms, {'lockstep' if self.lockstep else 'real time'}, safe mode: "
+                 f"{r.info.safe_mode} after {self.max_misses} consecutive misses ({1e3 * self.max_misses * r.T:g} ms "
+                 f"of held torque at most) or without a client; limits |tau| <= {_fmt(r.torque_limit)} N m, "
+                 f"|dtau/dt| <= {_fmt(r.torque_rate_limit)} N m/s")
         print(f"listening on udp://{host}:{port}", flush=True)
         try:
             while True:
                 addr = self._wait_for_client()
-                self._session(addr)
+                with GcPaused(gc_frozen):
+                    self._session(addr)
                 self.sessions += 1
                 if self.once:
                     return 0
@@ -244,14 +344,27 @@ class RobotServer:
 
     def _publish(self, addr) -> None:
         m = self.robot.measure()
-        self._send(pack_measurement(m, time.monotonic(), truth=self.truth), addr, droppable=True)
+        data = pack_measurement(m, time.monotonic(), truth=self.truth, token=self.token)
+        self._sent[m.seq] = data
+        self._sent.pop(m.seq - 64, None)
+        self._send(data, addr, droppable=True)
+
+    def _spoof(self, addr) -> list[tuple[bytes, Any]]:
+        """Fault injection: a command for the current sample with a wrong token, 'from' the client."""
+        imp = self.impair
+        if imp.spoof <= 0 or imp.rng.random() >= imp.spoof:
+            return []
+        imp.mangled["spoofed"] += 1
+        r = self.robot
+        token = (self.token ^ int(imp.rng.integers(1, 2 ** 62))) or 1
+        return [(pack_command(r.k, r.t, np.full(r.n, 1000.0), time.monotonic(), token=token), addr)]
 
     def _handle(self, addr, k: int) -> tuple[np.ndarray | None, str | None]:
         """Process waiting datagrams; the command for sample ``k`` (latest) and a BYE reason, if any."""
         cmd = None
         bye = None
         r = self.robot
-        for data, src in self._recv_all():
+        for data, src in self._spoof(addr) + self._recv_all():
             try:
                 h, payload = unpack_header(data)
             except ProtocolError:
@@ -264,6 +377,18 @@ class RobotServer:
                 if h.type == MsgType.HELLO:
                     self._send(pack_text(MsgType.BYE, "robot busy: another client has the session",
                                          time.monotonic()), src)
+                continue
+            if h.type == MsgType.HELLO:  # the client did not get WELCOME: again
+                self._send(pack_welcome(r.info, time.monotonic(), self.token), addr)
+                self._publish(addr)
+                continue
+            if h.token != self.token:
+                self.foreign += 1  # not this session's: never applied, never obeyed
+                continue
+            if h.type == MsgType.RESEND:
+                data = self._sent.get(h.seq)
+                if data is not None:
+                    self._send(data, addr, droppable=True)
                 continue
             if h.type == MsgType.CMD:
                 try:
@@ -281,9 +406,6 @@ class RobotServer:
                 self._engage(addr, f"brake requested by the client: {unpack_text(payload)}")
             elif h.type == MsgType.BYE:
                 bye = unpack_text(payload) or "client ended the session"
-            elif h.type == MsgType.HELLO:  # the client did not get WELCOME: again
-                self._send(pack_welcome(r.info, time.monotonic()), addr)
-                self._publish(addr)
         return cmd, bye
 
     def _engage(self, addr, reason: str) -> None:
@@ -296,13 +418,16 @@ class RobotServer:
         r = self.robot
         self.say(f"SAFE MODE at t = {r.t:.4f} s ({r.info.safe_mode}): {r.safe_reason}")
         for _ in range(2):
-            self._send(pack_text(MsgType.SAFE, r.safe_reason or "", time.monotonic(), r.k, r.t), addr)
+            self._send(pack_text(MsgType.SAFE, r.safe_reason or "", time.monotonic(), r.k, r.t, self.token), addr)
 
     def _session(self, addr) -> None:
         r = self.robot
         self._rows = []
+        self._sent = {}
+        self.token = secrets.randbits(64) or 1
+        self.foreign = self.malformed = self.late_arrivals = self.overruns = 0
         self.say(f"session with {addr[0]}:{addr[1]}")
-        self._send(pack_welcome(r.info, time.monotonic()), addr)
+        self._send(pack_welcome(r.info, time.monotonic(), self.token), addr)
         self._publish(addr)
         # sample 0: wait for its command without a deadline (the clock starts with it)
         cmd, bye = self._wait_command(addr, 0, time.monotonic() + self.start_timeout)
@@ -322,10 +447,13 @@ class RobotServer:
                 brake_from = brake_from if brake_from is not None else time.monotonic()
                 if r.at_rest() or time.monotonic() - brake_from > self.brake_time:
                     self.say(f"session over at t = {r.t:.4f} s: robot {'at rest' if r.at_rest() else 'braked'}; "
-                             f"{r.applied_total} commands applied, {r.late_total} late or missing, "
+                             f"{r.applied_total} commands applied, {r.late_total} late or missing (held), "
+                             f"{r.limited_total} limited, {r.rejected_total} rejected, {self.malformed} malformed, "
+                             f"{self.foreign} foreign (wrong token), "
                              f"{self.late_arrivals} late arrivals, {self.overruns} robot overruns; injected: "
-                             f"{self.impair.dropped} packets dropped, {self.impair.delayed} commands delayed")
-                    self._send(pack_text(MsgType.BYE, r.safe_reason or "", time.monotonic(), k, r.t), addr)
+                             f"{self.impair.summary()}")
+                    self._send(pack_text(MsgType.BYE, r.safe_reason or "", time.monotonic(), k, r.t, self.token),
+                               addr)
                     self.write_log()
                     return
             if self.lockstep:
@@ -378,7 +506,7 @@ class RobotServer:
             self._announce(addr)
         tr = r.plant.truth()
         self._rows.append((k, t, wall, int(r._status_prev), int(r.safe_mode), r.consecutive_misses, r.late_total,
-                           float(np.max(np.abs(tr.qdot))), *r._tau_applied.tolist()))
+                           float(np.max(np.abs(tr.qdot))), *r._tau_applied.tolist(), *r._tau_cmd.tolist()))
 
     def write_log(self) -> None:
         """The per-sample robot log of the last session (CSV), if ``log`` was given."""
@@ -386,7 +514,7 @@ class RobotServer:
             return
         n = self.robot.n
         header = ["k", "t", "wall", "status", "safe_mode", "consecutive_misses", "late_total", "max_abs_qdot"] + \
-                 [f"tau{i + 1}" for i in range(n)]
+                 [f"tau{i + 1}" for i in range(n)] + [f"cmd{i + 1}" for i in range(n)]
         tmp = self.log_path.with_name(self.log_path.name + ".tmp")
         with open(tmp, "w") as f:
             f.write(",".join(header) + "\n")

@@ -9,14 +9,27 @@ initial state are those of the simulation) and does, per sample k, exactly what 
    noise streams and filters advance once per sample, as offline);
 2. :meth:`apply` — the actuator model on the command and ``plant.step(tau, T)`` over [t_k, t_k + T).
 
-A missing or late command (``apply(None)``) holds the previous command; after ``max_misses``
-consecutive ones the robot enters its **safe mode**, which is a brake: a zero-velocity hold about
-the pose where it engaged, computed by the robot itself from its own state every sample,
+Every command passes the robot's own checks before it is used (in this order):
+
+* **rejected** — a command with the wrong number of joints or a NaN/infinite entry is dropped and
+  counted (``rejected_total``); for the robot it is a missing command;
+* **torque limit** — |τ_i| is clipped to ``torque_limit``_i (default the robot file's
+  ``torque_limits``; a robot without finite limits cannot be served);
+* **torque-rate limit** — τ_i − τ_prev,i is clipped to ±``torque_rate_limit``_i·T, τ_prev the command
+  the robot used over the previous interval (default the robot file's ``torque_rate_limits``, else
+  1000 N·m/s: libfranka's ``kMaxTorqueRate``); a clipped command is reported ``SATURATED``.
+
+A missing, late or rejected command (``apply(None)``) holds the previous command; after
+``max_misses`` consecutive ones the robot enters its **safe mode**. ``max_misses``·T, the longest a
+torque is held, may not exceed ``max_hold`` (default :data:`MAX_HOLD` = 0.1 s). The safe mode is a
+brake: a zero-velocity hold about the pose where it engaged, computed by the robot itself from its
+own state every sample,
 
     τ_brake = g(q) + diag(H(q_b)) (ω_b² (q_b − q) − 2 ω_b q̇),        ω_b = 2π·3 Hz,
 
-(critically damped per joint on the diagonal of the robot's own inertia, through the actuator
-limits). Commands are then ignored until a new session. The reason is kept in ``safe_reason``.
+(critically damped per joint on the diagonal of the robot's own inertia), through the same torque
+and torque-rate limits (so it is bounded by ``torque_limit``) and the actuator model. Commands are
+then ignored until a new session. The reason is kept in ``safe_reason``.
 
 :class:`SimRobotInterface` is the in-process adapter of the robot-interface contract
 (``forcectl deploy --robot sim``): the same robot, with its clock either real (a sample every T of
@@ -34,10 +47,26 @@ import numpy as np
 from forcectl.plants.base import PlantState
 from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 
-__all__ = ["SimulatedRobot", "SimRobotInterface", "BRAKE_OMEGA", "scenario_digest"]
+__all__ = ["SimulatedRobot", "SimRobotInterface", "BRAKE_OMEGA", "MAX_HOLD", "DEFAULT_TORQUE_RATE_LIMIT",
+           "scenario_digest", "check_max_misses"]
 
 #: bandwidth of the brake's zero-velocity hold (rad/s)
 BRAKE_OMEGA = 2.0 * math.pi * 3.0
+#: the longest a robot holds a torque without a valid command before it brakes (s): max_misses·T ≤ MAX_HOLD
+MAX_HOLD = 0.1
+#: the torque-rate limit when the robot file gives none (N·m/s): libfranka's kMaxTorqueRate
+DEFAULT_TORQUE_RATE_LIMIT = 1000.0
+
+
+def check_max_misses(max_misses: int, T: float, max_hold: float = MAX_HOLD) -> None:
+    """Raise ValueError unless 1 ≤ max_misses and max_misses·T ≤ max_hold (the held-torque bound)."""
+    if int(max_misses) != max_misses or max_misses < 1:
+        raise ValueError(f"max_misses must be an integer >= 1 (got {max_misses})")
+    if max_misses * T > max_hold * (1 + 1e-9):
+        raise ValueError(f"max_misses = {max_misses} at T = {1e3 * T:g} ms holds a torque for up to "
+                         f"{1e3 * max_misses * T:g} ms without a valid command, more than the bound of "
+                         f"{1e3 * max_hold:g} ms: use at most {max(1, int(max_hold / T + 1e-9))} "
+                         f"(or raise max_hold)")
 
 
 def scenario_digest(scenario: Any) -> str:
@@ -58,14 +87,19 @@ class SimulatedRobot:
         Consecutive late or missing commands after which the robot brakes.
     lockstep
         Reported in :class:`RobotInfo` (the robot waits for every command).
+    torque_limit, torque_rate_limit
+        The robot's limits on the commands it takes (N·m, N·m/s; one or per joint; default the robot
+        file's, see the module docstring).
+    max_hold
+        The bound on max_misses·T (s).
     """
 
     def __init__(self, scenario: Any, *, deadline: float | None = None, max_misses: int = 5,
-                 lockstep: bool = False) -> None:
+                 lockstep: bool = False, torque_limit: Any = None, torque_rate_limit: Any = None,
+                 max_hold: float = MAX_HOLD) -> None:
         from forcectl.sim.experiment import build
 
-        if max_misses < 1:
-            raise ValueError("max_misses must be >= 1")
+        check_max_misses(max_misses, float(scenario.timing.T), max_hold)
         exp = build(scenario)
         self.scenario = scenario
         self.plant = exp.plant
@@ -81,8 +115,17 @@ class SimulatedRobot:
         if not 0.0 < self.deadline < self.T:
             raise ValueError(f"deadline must lie in (0, T = {self.T:g} s) (got {self.deadline:g})")
         self.lockstep = bool(lockstep)
+        self.torque_limit = self._limit_vec(torque_limit, self.robot.torque_limits, "torque_limit", "torque_limits")
+        if torque_rate_limit is None:  # the robot file's, libfranka's where it gives none
+            file_rate = np.asarray(getattr(self.robot, "torque_rate_limits", None) if getattr(
+                self.robot, "torque_rate_limits", None) is not None else np.full(self.n, np.inf), float)
+            torque_rate_limit = np.where(np.isfinite(file_rate), file_rate, DEFAULT_TORQUE_RATE_LIMIT)
+        self.torque_rate_limit = self._limit_vec(torque_rate_limit, None, "torque_rate_limit", "")
+        self.max_hold = float(max_hold)
         self.consecutive_misses = 0
         self.late_total = 0
+        self.rejected_total = 0
+        self.limited_total = 0
         self.applied_total = 0
         self.safe_reason: str | None = None
         self.safe_since: float | None = None
@@ -98,6 +141,25 @@ class SimulatedRobot:
                               lockstep=self.lockstep, name=f"simulated {self.plant.name} ({scenario.name})",
                               max_misses=self.max_misses, safe_mode="brake: zero-velocity hold",
                               scenario_digest=scenario_digest(scenario))
+
+    def _limit_vec(self, value: Any, default: Any, name: str, robot_key: str) -> np.ndarray:
+        v = default if value is None else value
+        a = np.asarray(v, dtype=float).reshape(-1)
+        if a.size == 1:
+            a = np.full(self.n, float(a[0]))
+        if a.size != self.n:
+            raise ValueError(f"{name} has {a.size} entries, the robot has {self.n} joints")
+        if not np.all(np.isfinite(a)) or np.any(a <= 0):
+            src = f"the robot file's {robot_key}" if value is None and robot_key else name
+            raise ValueError(f"{name}: {src} = {a.tolist()} must be finite and > 0 on every joint (a robot "
+                             f"without torque limits cannot be served; give them in the robot file or as {name})")
+        return a
+
+    def limit(self, cmd: np.ndarray) -> np.ndarray:
+        """``cmd`` through the torque limit, then the torque-rate limit against the previous command."""
+        out = np.clip(cmd, -self.torque_limit, self.torque_limit)
+        step = self.torque_rate_limit * self.T
+        return np.clip(out, self._tau_cmd - step, self._tau_cmd + step)
 
     @property
     def t(self) -> float:
@@ -152,14 +214,20 @@ class SimulatedRobot:
     def apply(self, tau: np.ndarray | None) -> None:
         """Apply the command for sample k over [t_k, t_k + T) and advance to k + 1.
 
-        ``None`` (late or missing) holds the previous command and counts a miss; ``max_misses``
-        consecutive misses engage the safe mode. In safe mode the brake torque is applied instead.
+        ``None`` (late or missing) holds the previous command and counts a miss, as does a command
+        the robot rejects (wrong size, not finite); ``max_misses`` consecutive misses engage the safe
+        mode. In safe mode the brake torque is applied instead. Every torque passes :meth:`limit`.
         """
         self.measure()  # the sample's measurement exists before its interval is integrated
         status = Status.OK
+        if tau is not None and not self.safe_mode:
+            tau = np.asarray(tau, dtype=float).reshape(-1)
+            if tau.size != self.n or not np.all(np.isfinite(tau)):
+                self.rejected_total += 1
+                tau = None
         if self.safe_mode:
-            cmd = self.brake_torque()
-        elif tau is None or not np.all(np.isfinite(tau)):
+            cmd = self.limit(self.brake_torque())
+        elif tau is None:
             self.late_total += 1
             self.consecutive_misses += 1
             status |= Status.CMD_HELD
@@ -167,12 +235,15 @@ class SimulatedRobot:
             if self.consecutive_misses >= self.max_misses:
                 self.engage_safe_mode(f"{self.consecutive_misses} consecutive commands late or missing "
                                       f"(deadline {1e3 * self.deadline:.3g} ms after each measurement)")
-                cmd = self.brake_torque()
+                cmd = self.limit(self.brake_torque())
         else:
             self.consecutive_misses = 0
             self.applied_total += 1
             status |= Status.CMD_APPLIED
-            cmd = np.asarray(tau, dtype=float)
+            cmd = self.limit(tau)
+            if np.any(cmd != tau):
+                self.limited_total += 1
+                status |= Status.SATURATED
         applied = self.sensors.actuate(self.t, cmd) if self.sensors is not None else cmd
         if np.any(applied != cmd):
             status |= Status.SATURATED
@@ -198,14 +269,16 @@ class SimRobotInterface:
         True: the robot keeps the clock (sample k is published at w_0 + kT of ``time.monotonic()``;
         a command written after ``deadline`` s from then is late and the previous one is held).
         False: lockstep (every command is waited for).
-    deadline, max_misses
-        As for :class:`SimulatedRobot`.
+    deadline, max_misses, limits
+        As for :class:`SimulatedRobot` (``limits``: ``torque_limit``, ``torque_rate_limit``, ``max_hold``).
     """
 
     def __init__(self, scenario: Any, *, realtime: bool = True, deadline: float | None = None,
-                 max_misses: int = 5) -> None:
-        self.robot = SimulatedRobot(scenario, deadline=deadline, max_misses=max_misses, lockstep=not realtime)
+                 max_misses: int = 5, **limits: Any) -> None:
+        self.robot = SimulatedRobot(scenario, deadline=deadline, max_misses=max_misses, lockstep=not realtime,
+                                    **limits)
         self.realtime = realtime
+        self.late_arrivals = 0
         self._w0: float | None = None
         self._pending = False  # measurement k published, no command applied yet
 
@@ -239,7 +312,7 @@ class SimRobotInterface:
     def write(self, seq: int, tau: np.ndarray) -> None:
         r = self.robot
         if seq != r.k or not self._pending:
-            r.late_total += 1  # an answer to a sample already integrated: late, dropped
+            self.late_arrivals += 1  # an answer to a sample already integrated (counted held there): dropped
             return
         late = self.realtime and time.monotonic() > self._tick(seq) + r.deadline
         r.apply(None if late else np.asarray(tau, float))

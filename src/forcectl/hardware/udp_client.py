@@ -2,7 +2,11 @@
 
 This is also the worked example of an adapter for one's own robot driver (README, "Deploying on a
 robot"): each of the five methods maps onto what the driver offers — here datagrams, on a real arm
-the vendor's library (a callback with the robot state, a torque command, a stop call).
+the vendor's library (a callback with the robot state, a torque command, a stop call). It also has
+the optional ``request(seq)`` of the contract (RESEND: ask again for a lost measurement).
+
+Every datagram it receives is checked (:mod:`.protocol`: checksum, size, type) and must carry the
+session token of WELCOME; anything else is dropped and counted (``malformed``, ``foreign``).
 """
 from __future__ import annotations
 
@@ -15,7 +19,7 @@ import numpy as np
 from forcectl.errors import ForcectlError
 from forcectl.hardware.interface import RobotInfo, RobotMeasurement
 from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_text, unpack_header,
-                       unpack_measurement, unpack_text, unpack_welcome)
+                                        unpack_measurement, unpack_text, unpack_welcome)
 
 __all__ = ["RobotConnectionError", "UdpRobotClient", "parse_robot_url"]
 
@@ -59,6 +63,8 @@ class UdpRobotClient:
         self.last_seq = -1
         self.skipped = 0
         self.malformed = 0
+        self.foreign = 0
+        self.token = 0
         self.safe_reason: str | None = None
         self.bye_reason: str | None = None
         self._last_cmd: bytes | None = None
@@ -100,6 +106,7 @@ class UdpRobotClient:
                     continue
                 if h.type == MsgType.WELCOME:
                     self.info = unpack_welcome(payload)
+                    self.token = h.token
                     return self.info
                 if h.type == MsgType.BYE:
                     raise RobotConnectionError(f"robot at udp://{self.addr[0]}:{self.addr[1]} refused: "
@@ -139,6 +146,10 @@ class UdpRobotClient:
             t_rx = time.monotonic()
             try:
                 h, payload = unpack_header(data)
+                if h.token != self.token:
+                    if h.type != MsgType.WELCOME:  # a repeated WELCOME of this session carries the token too
+                        self.foreign += 1
+                    continue
                 if h.type == MsgType.MEAS:
                     if h.seq <= self.last_seq:
                         continue
@@ -167,16 +178,23 @@ class UdpRobotClient:
     def write(self, seq: int, tau: np.ndarray) -> None:
         assert self.info is not None, "connect() first"
         t = self.info.t_start + seq * self.info.T
-        self._last_cmd = pack_command(seq, t, tau, time.monotonic())
+        self._last_cmd = pack_command(seq, t, tau, time.monotonic(), token=self.token)
         try:
             self.sock.send(self._last_cmd)
         except ConnectionRefusedError:
             pass
 
+    def request(self, seq: int) -> None:
+        """Ask the robot to send measurement ``seq`` again (RESEND; it keeps its last 64)."""
+        try:
+            self.sock.send(pack_header(MsgType.RESEND, seq, stamp=time.monotonic(), token=self.token))
+        except OSError:
+            pass
+
     def brake(self, reason: str) -> None:
         for _ in range(3):  # datagrams may be lost; the robot takes the first
             try:
-                self.sock.send(pack_text(MsgType.BRAKE, reason, time.monotonic()))
+                self.sock.send(pack_text(MsgType.BRAKE, reason, time.monotonic(), token=self.token))
             except OSError:
                 pass
 
@@ -200,7 +218,8 @@ class UdpRobotClient:
     def close(self) -> None:
         for _ in range(2):
             try:
-                self.sock.send(pack_text(MsgType.BYE, "client closed the session", time.monotonic()))
+                self.sock.send(pack_text(MsgType.BYE, "client closed the session", time.monotonic(),
+                                         token=self.token))
             except OSError:
                 pass
         self.sock.close()

@@ -93,6 +93,9 @@ class RobotModel:
     damping: np.ndarray | None = None
     coulomb_friction: np.ndarray | None = None
     torque_limits: np.ndarray | None = None
+    #: the robot's own limit on |dτ/dt| per joint (N·m/s; inf = none given): what a robot controller such as
+    #: ``forcectl serve`` enforces on the commands it takes (the plants do not use it)
+    torque_rate_limits: np.ndarray | None = None
     encoder_resolution: float = 0.0
     branches: dict[str, IKBranch] = field(default_factory=dict)
     default_branch: str | None = None
@@ -121,6 +124,7 @@ class RobotModel:
             lim[lim <= 0] = np.inf
             self.torque_limits = lim
         self.torque_limits = self._vec(self.torque_limits, np.inf, "torque_limits")
+        self.torque_rate_limits = self._vec(self.torque_rate_limits, np.inf, "torque_rate_limits")
         m.damping[:] = 0.0  # D is applied explicitly; never twice
         m.friction[:] = 0.0
         self.D = np.diag(self.damping)
@@ -153,6 +157,7 @@ class RobotModel:
         damping: Sequence[float] | float | None = None,
         coulomb_friction: Sequence[float] | float | None = None,
         torque_limits: Sequence[float] | None = None,
+        torque_rate_limits: Sequence[float] | float | None = None,
         encoder_resolution: float = 0.0,
         branches: Mapping[str, Mapping[str, Any]] | None = None,
         default_branch: str | None = None,
@@ -177,6 +182,9 @@ class RobotModel:
             the URDF's ``<dynamics damping>``), Coulomb friction (N·m; default the URDF's
             ``<dynamics friction>``), actuator limits (N·m; default the URDF's ``effort``, 0 or
             missing = none), encoder step (rad; default 0, ideal).
+        torque_rate_limits
+            The robot controller's limit on |dτ/dt| (N·m/s, one or per joint; default none), enforced by
+            ``forcectl serve`` on the commands it takes (not by the plants).
         branches, default_branch
             Inverse-kinematics branches ``{name: {seed: [...], joint: name, sign: ±1}}`` and the
             one used when none is asked for (default: the first).
@@ -236,6 +244,7 @@ class RobotModel:
             damping=damping,
             coulomb_friction=coulomb_friction,
             torque_limits=None if torque_limits is None else np.asarray(torque_limits, dtype=float),
+            torque_rate_limits=None if torque_rate_limits is None else np.asarray(torque_rate_limits, dtype=float),
             encoder_resolution=float(encoder_resolution),
             name=label,
             source=str(path),
@@ -276,7 +285,7 @@ class RobotModel:
         new = copy.copy(self)
         new.model = self.model.copy()
         new.data = new.model.createData()
-        for name in ("damping", "coulomb_friction", "torque_limits", "D", "lower", "upper"):
+        for name in ("damping", "coulomb_friction", "torque_limits", "torque_rate_limits", "D", "lower", "upper"):
             setattr(new, name, np.array(getattr(self, name), copy=True))
         if self.posture is not None:
             new.posture = self.posture.copy()
@@ -577,6 +586,9 @@ PARAMETER_KEYS: dict[str, str] = {
     "damping": "viscous friction D per joint, N m s/rad; default the URDF's <dynamics damping>",
     "coulomb_friction": "Coulomb friction per joint, N m (plants only); default the URDF's <dynamics friction>",
     "torque_limits": "actuator limits per joint, N m; default the URDF's effort limits (0 = none)",
+    "torque_rate_limits": "the robot controller's limit on |d tau/dt| per joint, N m/s (one or per joint), enforced "
+                          "by `forcectl serve` on the commands it takes; default none (serve then uses 1000 N m/s, "
+                          "libfranka's)",
     "encoder_resolution": "encoder step, rad (informational; sensors.encoder.resolution sets the simulated one)",
     "branches": "{name: {seed: [q...] rad, joint: name, sign: +1|-1}}: IK branches (seed, and the sign a joint "
                 "must keep)",

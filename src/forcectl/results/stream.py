@@ -77,11 +77,15 @@ class TimeSeriesWriter:
         Samples the run will have if it runs to the end (sets the preview stride).
     v_tolerance
         ``metrics.v_tolerance`` of the scenario (for the streamed metrics).
+    direct
+        Append to ``path`` itself instead of a temporary name (``forcectl deploy``: a process killed
+        mid-run leaves every chunk written so far in ``timeseries.csv``).
     """
 
-    def __init__(self, path: str | Path, planned_rows: int, v_tolerance: float = V_TOLERANCE) -> None:
+    def __init__(self, path: str | Path, planned_rows: int, v_tolerance: float = V_TOLERANCE,
+                 direct: bool = False) -> None:
         self.path = Path(path)
-        self.tmp = temp_name(self.path)
+        self.tmp = self.path if direct else temp_name(self.path)
         self.stride = max(1, math.ceil(planned_rows / KEEP_ROWS))
         self.v_tolerance = v_tolerance
         self.rows = 0
@@ -133,7 +137,8 @@ class TimeSeriesWriter:
             self._fh.close()
             self._fh = None
         try:
-            os.replace(self.tmp, self.path)
+            if self.tmp != self.path:
+                os.replace(self.tmp, self.path)
         except OSError as exc:
             raise OutputError(f"cannot write {self.path}: {exc.strerror or exc}", path=self.path) from None
         t, sig = self._joined(widths)

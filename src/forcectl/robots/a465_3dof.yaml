@@ -10,6 +10,10 @@ damping: [5.0, 5.0, 5.0]
 coulomb_friction: [2.0, 2.0, 2.0]
 # torque limits, N m (from a public URDF, provenance unknown)                          (F)
 torque_limits: [39.5, 66.08, 39.5]
+# torque-rate limit of the robot controller, N m/s (`forcectl serve` enforces it): not documented for the
+# A465's servo amplifiers; chosen above what the paper's controller commands on the test bed (about
+# 6200 N m/s at the impact), so that served runs equal `forcectl run`                  (E)
+torque_rate_limits: 10000.0
 # encoder resolution, rad (400 000 counts per joint revolution)                        (F)
 encoder_resolution: 1.571e-5
 # inverse-kinematics branches: a seed and the sign the named joint must have

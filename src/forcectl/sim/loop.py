@@ -371,10 +371,11 @@ class _Log:
     the buffer reused, so memory does not grow with the run length.
     """
 
-    def __init__(self, N: int, n: int, m: int, surface: Any = None, sink: Any = None, meta: Any = None) -> None:
+    def __init__(self, N: int, n: int, m: int, surface: Any = None, sink: Any = None, meta: Any = None,
+                 chunk: int | None = None) -> None:
         self.sink, self.meta = sink, meta
         self.offset = 0  # sample index of the buffer's first row
-        self.C = N if sink is None else max(1, min(N, CHUNK_ROWS))
+        self.C = N if sink is None else max(1, min(N, chunk or CHUNK_ROWS))
         N = self.C
         self.N, self.n, self.m = N, n, m
         self._lhat = False
