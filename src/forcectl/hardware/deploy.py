@@ -16,10 +16,11 @@ Per sample k:
 1. block for the robot's next measurement (the robot keeps the clock; a lost first measurement is
    asked for again every 0.1 s with the adapter's optional ``request(0)``). The supervisor's
    ``measurement`` rule screens it first (sizes, finite values, its time and sample number: garbage
-   trips, exit 4). If it is j > k, samples k … j − 1 are *lost*: the controller is updated for each
-   of them with the last measurement it had (so its time base stays the robot's), and their
-   commands are not sent (the robot holds); no measurement for max(max_misses·T, 0.25 s) and the
-   robot is lost;
+   trips, exit 4). If it is j > k, samples k … j − 1 were missed: those whose measurement arrived
+   late (queued behind j: the adapter's ``skipped``) are given to the controller and logged, the
+   others (*lost*) update the controller with the last measurement it had (so its time base stays
+   the robot's); none of their commands is sent (the robot holds); no measurement for
+   max(max_misses·T, 0.25 s) and the robot is lost;
 2. ``controller.update(t_k, q_meas, λ_meas)`` (compute time measured), the safety supervisor
    (:mod:`.safety`) and the divergence screen of the offline loop on the same cycle. If either
    fails, the **brake leaves at once** (τ_k is never sent) and the diagnostics (the log row, the
@@ -234,20 +235,22 @@ def warm_up(scenario: Any, samples: int = 3) -> float:
 class _TimingWriter:
     """``timing.csv`` appended during the session (rows are final once the next measurement came)."""
 
-    def __init__(self, path: Path | None) -> None:
+    def __init__(self, path: Path | None, n: int) -> None:
         self.path = path
         self.done = 0
         self._fh = None
+        self.columns = TIMING_COLUMNS + [f"tau_sent{i + 1}" for i in range(n)]
         if path is not None:
             self._fh = open(path, "w")
-            self._fh.write(",".join(TIMING_COLUMNS) + "\n")
+            self._fh.write(",".join(self.columns) + "\n")
             self._fh.flush()
 
     def upto(self, tim: dict[str, np.ndarray], rows: int) -> None:
         if self._fh is None or rows <= self.done:
             return
-        data = np.column_stack([tim[c][self.done:rows] for c in TIMING_COLUMNS])
-        np.savetxt(self._fh, data, delimiter=",", fmt="%.9g")
+        data = np.column_stack([tim[c][self.done:rows] for c in self.columns])
+        fmt = ["%.9g"] * len(TIMING_COLUMNS) + ["%.17g"] * (len(self.columns) - len(TIMING_COLUMNS))
+        np.savetxt(self._fh, data, delimiter=",", fmt=fmt)
         self._fh.flush()
         self.done = rows
 
@@ -359,7 +362,7 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                              "timing.csv hold every row written until then"},
             "metrics": {"status": "running"}, "events": []}, indent=2))
         sink = TimeSeriesWriter(out / "timeseries.csv", N, v_tolerance=sc.metrics.v_tolerance, direct=True)
-        tw = _TimingWriter(out / "timing.csv")
+        tw = _TimingWriter(out / "timing.csv", exp.controller_robot.n)
     iface = _make_robot(robot, sc, lockstep=lockstep, deadline=deadline, max_misses=max_misses)
     prepare = getattr(iface, "prepare", None)
     if callable(prepare):
@@ -389,6 +392,8 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
     tim["k"] = np.arange(N, dtype=float)
     tim["t"] = t_start + T * np.arange(N)
     tim["received"] = np.zeros(N)
+    for i in range(n):  # the command sent for sample k (NaN: none was sent)
+        tim[f"tau_sent{i + 1}"] = np.full(N, np.nan)
     received = np.zeros(N, dtype=bool)
     row_of = np.full(N, -1, dtype=np.int64)  # the log row of sample k (rows are dense: lost samples have none)
     sup = SafetySupervisor(sc.safety, n=n, T=T, robot=exp.controller_robot, t_force=sc.reference.t_i)
@@ -494,10 +499,30 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                     status, detail = "safety_trip", trip.message()
                     events.append({"t": t, "kind": "safety_trip", "detail": detail})
                     break
-                if meas.seq > k:  # samples k..seq−1 never came: the controller still steps
+                if meas.seq > k:  # samples k..seq−1 came late (skipped) or never: the controller still steps
+                    early = {s_.seq: s_ for s_ in getattr(meas, "skipped", ())}
                     while k < meas.seq and k < N:
                         t = t_start + k * T
-                        if held is not None:
+                        sm = early.get(k)
+                        if sm is not None and sup.check_measurement(sm, k, m=m, t_start=t_start, N=N,
+                                                                    max_misses=info.max_misses) is None:
+                            # it arrived, too late for its command: the controller and the log take it, the
+                            # command is not sent (the robot held)
+                            absorb(sm)
+                            tau = ctrl.update(t, sm.q, sm.force)
+                            held = sm
+                            tim["t_receive"][k] = sm.t_receive - mono0
+                            tim["received"][k] = 1.0
+                            received[k] = True
+                            vel = ctrl.velocity_estimate() if has_v else no_vel
+                            truth = sm.truth if sm.truth is not None else _pseudo_truth(
+                                sm, exp.controller_robot, vel, model_surface)
+                            V, nx = ctrl.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
+                            log.write(rows, t, truth, Measurement(q=sm.q, force=sm.force), reference.joint(t)[0],
+                                      reference.cartesian(t), reference.force(t), ctrl, vel, tau, V, nx)
+                            row_of[k] = rows
+                            rows += 1
+                        elif held is not None:
                             ctrl.update(t, held.q, held.force)
                         k += 1
                     cycle = min(k, N - 1)
@@ -539,6 +564,8 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                 else:
                     iface.write(k, tau)
                     ts = time.monotonic()
+                    for i in range(n):
+                        tim[f"tau_sent{i + 1}"][k] = tau[i]
                     tim["t_send"][k] = ts - mono0
                     if not info.lockstep and offsets and k > 0:
                         tim["lateness"][k] = ts - (min(offsets) + k * T + info.deadline)

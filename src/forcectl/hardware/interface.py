@@ -7,9 +7,11 @@ operations, in this order:
     Open the link; the robot answers with its joint count n, its number of force channels m, its
     sample time T (s), its start time t_start (s) and whether it waits for commands (lockstep).
 ``read(timeout) -> RobotMeasurement | None``
-    The next measurement the robot published, or ``None`` when none arrived within ``timeout``
+    The newest measurement the robot published, or ``None`` when none arrived within ``timeout``
     seconds (a lost sample). Measurements are numbered: ``seq = k`` is sample t_k = t_start + kT of
-    the robot's clock. A measurement older than one already returned is never returned.
+    the robot's clock. A measurement older than one already returned is never returned; older ones
+    that arrived together with it may be attached as its ``skipped`` list (oldest first): deploy
+    feeds them to the controller and the log, without sending their (late) commands.
 ``write(seq, tau)``
     The joint-torque command answering measurement ``seq`` (N·m, one per joint). The robot applies
     it over [t_seq, t_seq + T) if it arrives before the robot's deadline for ``seq``
@@ -19,6 +21,21 @@ operations, in this order:
     Ask the robot to enter its safe mode now (the safety supervisor's action, Ctrl-C).
 ``close()``
     End the session (the robot brakes if it has not already) and release the link.
+
+Two more operations are optional (deploy uses them when an adapter has them):
+
+``prepare()``
+    Called after deploy's warm-up and before ``connect()``: the adapter's own warm-up (load the
+    robot library, its model, open files), anything slow that must not happen once the clock runs.
+``request(seq)``
+    Ask the robot to send measurement ``seq`` again (deploy asks for a lost first measurement
+    every 0.1 s until it comes).
+
+What an adapter must guarantee on the robot side (``forcectl serve`` is the reference): a command
+is applied only if it passed the link's checks (checksum, session token, size, finite values) and
+only for the sample it answers; it is clipped to the robot's torque and torque-rate limits; a late,
+missing or rejected command holds the previous one for at most ``max_misses`` samples
+(max_misses·T ≤ 100 ms), then the robot brakes with a bounded torque.
 
 Units and frames (SI, the conventions of the project's README):
 
@@ -44,7 +61,7 @@ for the worked example (the network client, :class:`forcectl.hardware.udp_client
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -68,6 +85,8 @@ class Status(enum.IntFlag):
     SATURATED = 8
     #: the robot waits for each command (lockstep, hardware-in-the-loop testing) instead of keeping the clock
     LOCKSTEP = 16
+    #: the command for the previous interval failed the robot's checks (not finite, wrong size): held instead
+    CMD_REJECTED = 32
 
 
 @dataclass(frozen=True)
@@ -108,6 +127,8 @@ class RobotMeasurement:
     late_total: int = 0
     t_receive: float = float("nan")
     truth: PlantState | None = None
+    #: older measurements that arrived together with this one (oldest first; see ``read``)
+    skipped: list["RobotMeasurement"] = field(default_factory=list)
 
     @property
     def safe_mode(self) -> bool:
@@ -116,7 +137,7 @@ class RobotMeasurement:
 
 @runtime_checkable
 class RobotInterface(Protocol):
-    """connect / read / write / brake / close (see the module docstring)."""
+    """connect / read / write / brake / close, optionally prepare / request (see the module docstring)."""
 
     def connect(self) -> RobotInfo: ...
 

@@ -134,6 +134,7 @@ class SimulatedRobot:
         tau0 = getattr(self.plant, "tau", None)
         self._tau_cmd = np.array(tau0 if tau0 is not None else self.robot.gravity(self.plant.truth().q), float)
         self._tau_applied = self._tau_cmd.copy()
+        self._tau_req = self._tau_cmd.copy()  # the command as taken, before the robot's limits (tau_cmd_prev)
         self._status_prev = Status.OK
         self._measured_k = -1
         self._last: RobotMeasurement | None = None
@@ -191,7 +192,7 @@ class SimulatedRobot:
                                 extra=dict(truth.extra))
         self._last = RobotMeasurement(seq=self.k, t=t, q=np.array(meas.q, float), force=np.array(meas.force, float),
                                       force_vector=fvec, status=status, tau_applied_prev=self._tau_applied.copy(),
-                                      tau_cmd_prev=self._tau_cmd.copy(), late_total=self.late_total, truth=truth_copy)
+                                      tau_cmd_prev=self._tau_req.copy(), late_total=self.late_total, truth=truth_copy)
         self._measured_k = self.k
         return self._last
 
@@ -224,9 +225,12 @@ class SimulatedRobot:
             tau = np.asarray(tau, dtype=float).reshape(-1)
             if tau.size != self.n or not np.all(np.isfinite(tau)):
                 self.rejected_total += 1
+                status |= Status.CMD_REJECTED
                 tau = None
+        req = self._tau_req
         if self.safe_mode:
-            cmd = self.limit(self.brake_torque())
+            req = self.brake_torque()
+            cmd = self.limit(req)
         elif tau is None:
             self.late_total += 1
             self.consecutive_misses += 1
@@ -235,11 +239,13 @@ class SimulatedRobot:
             if self.consecutive_misses >= self.max_misses:
                 self.engage_safe_mode(f"{self.consecutive_misses} consecutive commands late or missing "
                                       f"(deadline {1e3 * self.deadline:.3g} ms after each measurement)")
-                cmd = self.limit(self.brake_torque())
+                req = self.brake_torque()
+                cmd = self.limit(req)
         else:
             self.consecutive_misses = 0
             self.applied_total += 1
             status |= Status.CMD_APPLIED
+            req = tau
             cmd = self.limit(tau)
             if np.any(cmd != tau):
                 self.limited_total += 1
@@ -249,6 +255,7 @@ class SimulatedRobot:
             status |= Status.SATURATED
         self.plant.step(applied, self.T)
         self._tau_cmd = np.array(cmd, float)
+        self._tau_req = np.array(req, float)
         self._tau_applied = np.array(applied, float)
         self._status_prev = status
         self.k += 1

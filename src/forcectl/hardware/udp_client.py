@@ -117,7 +117,8 @@ class UdpRobotClient:
     def read(self, timeout: float) -> RobotMeasurement | None:
         """The newest measurement newer than the last one returned, or None after ``timeout`` s.
 
-        Older measurements still queued are skipped (counted in ``skipped``); SAFE and BYE set
+        Older measurements still queued are skipped (counted in ``skipped``, attached to the one
+        returned as its ``skipped`` list); SAFE and BYE set
         ``safe_reason`` / ``bye_reason``. In lockstep the last command is repeated every 50 ms while
         waiting (the robot then re-sends a lost measurement).
         """
@@ -157,6 +158,8 @@ class UdpRobotClient:
                     m.t_receive = t_rx
                     if best is not None:
                         self.skipped += 1
+                        m.skipped = best.skipped + [best]
+                        best.skipped = []
                     best = m
                     self.last_seq = m.seq
                 elif h.type == MsgType.SAFE:
