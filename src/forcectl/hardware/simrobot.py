@@ -17,7 +17,9 @@ Every command passes the robot's own checks before it is used (in this order):
   ``torque_limits``; a robot without finite limits cannot be served);
 * **torque-rate limit** — τ_i − τ_prev,i is clipped to ±``torque_rate_limit``_i·T, τ_prev the command
   the robot used over the previous interval (default the robot file's ``torque_rate_limits``, else
-  1000 N·m/s: libfranka's ``kMaxTorqueRate``); a clipped command is reported ``SATURATED``.
+  1000 N·m/s: libfranka's ``kMaxTorqueRate``), from the second command taken on (as the
+  supervisor's ``torque_rate`` rule, the first has no previous command); a clipped command is
+  reported ``SATURATED``.
 
 A missing, late or rejected command (``apply(None)``) holds the previous command; after
 ``max_misses`` consecutive ones the robot enters its **safe mode**. ``max_misses``·T, the longest a
@@ -134,6 +136,7 @@ class SimulatedRobot:
         tau0 = getattr(self.plant, "tau", None)
         self._tau_cmd = np.array(tau0 if tau0 is not None else self.robot.gravity(self.plant.truth().q), float)
         self._tau_applied = self._tau_cmd.copy()
+        self._rated = False  # a command was taken: the rate limit applies from the next one
         self._tau_req = self._tau_cmd.copy()  # the command as taken, before the robot's limits (tau_cmd_prev)
         self._status_prev = Status.OK
         self._measured_k = -1
@@ -159,6 +162,8 @@ class SimulatedRobot:
     def limit(self, cmd: np.ndarray) -> np.ndarray:
         """``cmd`` through the torque limit, then the torque-rate limit against the previous command."""
         out = np.clip(cmd, -self.torque_limit, self.torque_limit)
+        if not self._rated and not self.safe_mode:
+            return out  # the first command of a session has no previous command to be rated against
         step = self.torque_rate_limit * self.T
         return np.clip(out, self._tau_cmd - step, self._tau_cmd + step)
 
@@ -247,6 +252,7 @@ class SimulatedRobot:
             status |= Status.CMD_APPLIED
             req = tau
             cmd = self.limit(tau)
+            self._rated = True
             if np.any(cmd != tau):
                 self.limited_total += 1
                 status |= Status.SATURATED
