@@ -62,6 +62,7 @@ nav:
   - Scenario reference: scenario.md
   - The robot parameter file: robot.md
   - Studies at scale: sweeps.md
+  - Deploying on a robot: deploy.md
   - CLI reference: cli.md
   - Python API: api.md
   - How-tos:

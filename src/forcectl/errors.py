@@ -176,6 +176,7 @@ EXIT_STATUS_TABLE = """exit status:
   3        output/I-O failure: the output folder or a file cannot be written, or is in use
   4        forcectl deploy stopped for safety (supervisor trip, robot in its safe mode, robot lost)
   5        internal error (a bug in forcectl; the message says where to report it)
+  6        forcectl deploy ran to the end but lost measurements on the way (the status names them)
   130/143  interrupted by SIGINT (Ctrl-C) / SIGTERM: everything computed so far is written"""
 
 

@@ -14,7 +14,7 @@ standard :mod:`logging` (logger ``forcectl``). Every command that writes files e
 Exit status (:data:`forcectl.errors.EXIT_STATUS_TABLE`): 0 ok, 1 a simulation diverged (its
 partial results are still written) or a checked condition failed, 2 bad input (malformed scenario,
 unreachable target, bad option, robot file), 3 an output folder or file that cannot be written,
-4 `deploy` stopped for safety, 5 an internal error, 130/143 interrupted by SIGINT/SIGTERM (everything computed so far written).
+4 `deploy` stopped for safety, 5 an internal error, 6 `deploy` ran to the end with lost measurements, 130/143 interrupted by SIGINT/SIGTERM (everything computed so far written).
 """
 from __future__ import annotations
 
