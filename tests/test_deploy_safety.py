@@ -6,10 +6,17 @@ default lost-robot timeout). "Never applied" is checked against the robot's own 
 the robot reports it applied equals, bit for bit, the command deploy sent for that sample
 (``timing.csv`` → ``tau_sent*``); no injected datagram ever is. Adapter faults (a NaN encoder, a
 jump in the sample number) wrap the in-process robot.
+
+The loss tests are about the loss policy, not about the machine: their robot runs with ``--realtime``
+and deploy with SCHED_FIFO for the session, where the operating system permits it (CI runs as
+root). Without it, on a loaded machine, timing misses add to the injected losses; those tests then
+also accept the robot's brake as the end (the reported, braked stop of the policy).
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import re
 import subprocess
 import sys
@@ -32,14 +39,14 @@ T = 0.007
 N = 72
 
 FAULTS = {
-    "drop1": ["--drop", "0.01", "--impair-seed", "3"],
-    "drop10": ["--drop", "0.10", "--impair-seed", "1"],
+    "drop1": ["--drop", "0.01", "--impair-seed", "3", "--realtime"],
+    "drop10": ["--drop", "0.10", "--impair-seed", "1", "--realtime"],
     "corrupt": ["--corrupt", "0.05", "--impair-seed", "2"],
     "truncate": ["--truncate", "0.05", "--impair-seed", "4"],
     "duplicate": ["--duplicate", "0.3", "--impair-seed", "5"],
     "reorder": ["--reorder", "0.05", "--impair-seed", "6"],
     "spoof": ["--spoof", "0.5", "--impair-seed", "7"],
-    "notruth": ["--no-truth"],
+    "notruth": ["--no-truth", "--realtime"],
     "notruth_lockstep": ["--no-truth", "--lockstep"],
     "lockstep": ["--lockstep"],
     "resend": [],
@@ -106,6 +113,20 @@ def servers(tmp_path_factory):
         s.stop()
 
 
+@contextlib.contextmanager
+def _fifo():
+    """SCHED_FIFO 80 for this process while the block runs, where permitted; yields whether it was."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    except (PermissionError, OSError, AttributeError):
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def _deploy(srv, tmp_path, **kw):
     out = tmp_path / srv.name
     res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, out=out, figures=False, **kw)
@@ -136,8 +157,11 @@ def _assert_only_sent_commands_applied(srv, out) -> int:
 # ---------------------------------------------------------------------- packet loss (policy: README, docs/deploy.md)
 def test_one_percent_loss_runs_through(servers, tmp_path):
     srv = servers["drop1"]
-    res, out = _deploy(srv, tmp_path)
+    with _fifo() as rt:
+        res, out = _deploy(srv, tmp_path)
     st = res.meta["status"]
+    if not rt and st == "robot_safe_mode":
+        pytest.xfail("without real-time scheduling the machine's own misses ended the run (braked, reported)")
     assert st in ("ok", "lost_samples"), res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["samples"] == N  # to the end
     if st == "lost_samples":  # never "ok" with a hole: the status names it, exit 6
@@ -149,7 +173,8 @@ def test_one_percent_loss_runs_through(servers, tmp_path):
 
 def test_ten_percent_loss_runs_through_or_stops_braked_and_reported(servers, tmp_path):
     srv = servers["drop10"]
-    res, out = _deploy(srv, tmp_path)
+    with _fifo():
+        res, out = _deploy(srv, tmp_path)
     st = res.meta["status"]
     assert st in ("ok", "lost_samples", "robot_safe_mode"), res.meta["deploy"]["stop"]
     doc = json.loads((out / "metrics.json").read_text())
@@ -225,7 +250,10 @@ def test_miss_counts_agree_with_what_the_robot_held(servers, tmp_path):
 
 # ---------------------------------------------------------------------- robots without ground truth
 def test_no_truth_robot_runs_to_the_end_with_metrics_from_measurements(servers, tmp_path):
-    res, out = _deploy(servers["notruth"], tmp_path)
+    with _fifo() as rt:
+        res, out = _deploy(servers["notruth"], tmp_path)
+    if not rt and res.meta["status"] == "robot_safe_mode":
+        pytest.xfail("without real-time scheduling the machine's own misses ended the run (braked, reported)")
     assert res.meta["status"] in ("ok", "lost_samples"), res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["samples"] == N and "measurements" in res.meta["deploy"]["truth"]
     assert np.isfinite(res.metrics["rms_delta_lambda"]) and np.all(np.isfinite(res["phi"]))

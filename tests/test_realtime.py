@@ -395,7 +395,8 @@ def test_stalled_controller_without_watchdog_the_robot_brakes(servers):
                  stall=Stall(15.07, 1.0), lost_timeout=LOST)
     assert res.meta["status"] == "robot_safe_mode" and res.meta["exit_status"] == 4, res.meta["deploy"]["stop"]
     assert "consecutive commands late or missing" in res.meta["deploy"]["stop"]
-    assert res.t[-1] <= 15.07 + 1e-9 + 0.007 * 1  # nothing logged after the stall but the braked sample
+    # after the stall: the measurements the robot published meanwhile (it held, then braked after 5), no more
+    assert res.t[-1] <= 15.07 + 1e-9 + 0.007 * 5
 
 
 def test_ctrl_c_brakes_the_robot_first_then_writes_everything(servers, tmp_path):

@@ -500,7 +500,12 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                     events.append({"t": t, "kind": "safety_trip", "detail": detail})
                     break
                 if meas.seq > k:  # samples k..seq−1 came late (skipped) or never: the controller still steps
-                    early = {s_.seq: s_ for s_ in getattr(meas, "skipped", ())}
+                    early = {}
+                    for s_ in getattr(meas, "skipped", ()):
+                        if s_.safe_mode and s_.seq >= k:  # the robot braked already: stop at the first saying so
+                            meas = s_
+                            break
+                        early[s_.seq] = s_
                     while k < meas.seq and k < N:
                         t = t_start + k * T
                         sm = early.get(k)
