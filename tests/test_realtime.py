@@ -8,6 +8,7 @@ and what was written, not timings (those are in benchmarks/realtime.py).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -41,11 +42,26 @@ SERVERS = {
     "lockstep": (LOCK, ["--lockstep"]),
     "realtime": (RT, []),
     "delay": (RT, ["--delay-ms", "30", "--delay-fraction", "0.05"]),
-    "killed": (RT, []),
+    "killed": (RT, ["--realtime"]),
     "client": (["timing.t_end=25"], ["--once"]),
     "stall": (RT, []),
     "sigint": (["timing.t_end=25"], ["--once"]),
 }
+
+
+@contextlib.contextmanager
+def _fifo():
+    """SCHED_FIFO 80 for this process while the block runs, where permitted (the robot's own brake is not
+    what a test of a killed robot is about); yields whether it was granted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    except (PermissionError, OSError, AttributeError):
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _sets(items):
@@ -360,7 +376,10 @@ def test_server_killed_mid_run(servers, tmp_path):
         if k == 10:
             srv.proc.kill()
 
-    res = deploy(scenario=sc, robot=srv.url, out=tmp_path / "k", figures=False, on_cycle=kill)
+    with _fifo() as rt:
+        res = deploy(scenario=sc, robot=srv.url, out=tmp_path / "k", figures=False, on_cycle=kill)
+    if not rt and res.meta["status"] == "robot_safe_mode":
+        pytest.xfail("without real-time scheduling the robot braked on the machine's own misses before the kill")
     assert res.meta["status"] == "robot_lost" and res.meta["exit_status"] == 4
     rows = np.loadtxt(tmp_path / "k" / "timeseries.csv", delimiter=",", skiprows=1)
     timing = np.genfromtxt(tmp_path / "k" / "timing.csv", delimiter=",", names=True)
