@@ -485,6 +485,12 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                     if meas is None or meas.seq >= k:
                         break
                     absorb(meas)  # a straggler of a sample already given up for lost
+                said = getattr(iface, "safe_reason", None) or getattr(iface, "bye_reason", None)
+                if meas is None and said:  # the robot said it braked (SAFE / BYE), its last measurements lost
+                    status, detail = "robot_safe_mode", str(said)
+                    brake(detail)
+                    events.append({"t": t, "kind": "robot_safe_mode", "detail": detail})
+                    break
                 if meas is None:
                     status = "robot_lost"
                     detail = (f"no measurement from the robot for {timeout:.3g} s (expected sample t = {t:.4f} s)"

@@ -39,6 +39,11 @@ type   name        direction  payload
                               64; the client's request for a lost first measurement)
 =====  ==========  =========  ==============================================================
 
+In real time every MEAS and every CMD is sent :data:`COPIES` times, back to back (a loss of one copy
+costs nothing: at 10 % independent loss a sample's measurement or command is lost with 1 %
+probability instead of 10 %); the receiver takes the first and drops the rest (an older or equal
+sequence number). In lockstep one copy is sent (a lost one is asked for again).
+
 A receiver drops datagrams with a bad checksum, another magic or version, an unknown type, or a
 size that does not match n and m (counted as malformed), and messages with another session token
 (counted as foreign). Sequence numbers wrap at 2³²; a session is far shorter.
@@ -57,7 +62,7 @@ from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 
 __all__ = ["VERSION", "MAGIC", "MsgType", "HEADER", "ProtocolError", "Header", "pack_header", "unpack_header",
            "pack_welcome", "unpack_welcome", "pack_measurement", "unpack_measurement", "pack_command",
-           "unpack_command", "pack_text", "unpack_text", "HAS_TRUTH", "CRC", "seal", "token_of"]
+           "unpack_command", "pack_text", "unpack_text", "HAS_TRUTH", "CRC", "seal", "token_of", "COPIES"]
 
 VERSION = 2
 MAGIC = b"FCTL"
@@ -66,6 +71,8 @@ HEADER = struct.Struct("<4sBBHIddQ")
 CRC = struct.Struct("<I")
 _WELCOME = struct.Struct("<HHdddBH16s64s")
 _MEAS_HEAD = struct.Struct("<II")
+#: copies of each MEAS and CMD sent in real time
+COPIES = 2
 #: header flag of MEAS: the simulator's truth follows the measurement
 HAS_TRUTH = 1
 

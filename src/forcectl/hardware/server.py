@@ -54,7 +54,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_measurement,
+from forcectl.hardware.protocol import (COPIES, MsgType, ProtocolError, pack_command, pack_header, pack_measurement,
                                         pack_text, pack_welcome, unpack_command, unpack_header, unpack_text)
 from forcectl.hardware.simrobot import MAX_HOLD, SimulatedRobot
 
@@ -347,7 +347,8 @@ class RobotServer:
         data = pack_measurement(m, time.monotonic(), truth=self.truth, token=self.token)
         self._sent[m.seq] = data
         self._sent.pop(m.seq - 64, None)
-        self._send(data, addr, droppable=True)
+        for _ in range(1 if self.lockstep else COPIES):
+            self._send(data, addr, droppable=True)
 
     def _spoof(self, addr) -> list[tuple[bytes, Any]]:
         """Fault injection: a command for the current sample with a wrong token, 'from' the client."""

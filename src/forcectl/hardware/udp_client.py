@@ -18,7 +18,7 @@ import numpy as np
 
 from forcectl.errors import ForcectlError
 from forcectl.hardware.interface import RobotInfo, RobotMeasurement
-from forcectl.hardware.protocol import (MsgType, ProtocolError, pack_command, pack_header, pack_text, unpack_header,
+from forcectl.hardware.protocol import (COPIES, MsgType, ProtocolError, pack_command, pack_header, pack_text, unpack_header,
                                         unpack_measurement, unpack_text, unpack_welcome)
 
 __all__ = ["RobotConnectionError", "UdpRobotClient", "parse_robot_url"]
@@ -164,8 +164,12 @@ class UdpRobotClient:
                     self.last_seq = m.seq
                 elif h.type == MsgType.SAFE:
                     self.safe_reason = unpack_text(payload)
+                    if best is None:
+                        return None  # the robot braked: no need to wait for a measurement that says so
                 elif h.type == MsgType.BYE:
                     self.bye_reason = unpack_text(payload)
+                    if best is None:
+                        return None
             except ProtocolError:
                 self.malformed += 1
 
@@ -182,10 +186,11 @@ class UdpRobotClient:
         assert self.info is not None, "connect() first"
         t = self.info.t_start + seq * self.info.T
         self._last_cmd = pack_command(seq, t, tau, time.monotonic(), token=self.token)
-        try:
-            self.sock.send(self._last_cmd)
-        except ConnectionRefusedError:
-            pass
+        for _ in range(1 if self.info.lockstep else COPIES):
+            try:
+                self.sock.send(self._last_cmd)
+            except ConnectionRefusedError:
+                pass
 
     def request(self, seq: int) -> None:
         """Ask the robot to send measurement ``seq`` again (RESEND; it keeps its last 64)."""
