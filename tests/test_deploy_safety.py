@@ -415,3 +415,22 @@ def test_kill_9_keeps_what_was_streamed_and_a_set_variant_has_its_own_folder(tmp
     assert len(rows) >= 32 and np.all(np.diff(rows[:, 0]) > 0)
     assert json.loads((folder / "metrics.json").read_text())["meta"]["status"] == "running"
     assert (folder / "scenario.yaml").is_file() and (folder / "timing.csv").is_file()
+
+
+def test_realtime_says_in_one_line_what_was_granted(tmp_path):
+    from forcectl.hardware.realtime import GcPaused, RealtimeReport
+
+    line = RealtimeReport(problems=["SCHED_FIFO priority 80 (Operation not permitted: ...)"]).line()
+    assert line.count("\n") == 0 and "NOT granted: SCHED_FIFO priority 80" in line and "garbage collector" in line
+    import gc
+
+    with GcPaused():
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    p = subprocess.run(FORCECTL + ["deploy", "a465-paper", "--robot", "sim", "--lockstep", "--realtime", "--no-figures",
+                                   "-q", "--out", str(tmp_path / "rt")] + _sets(["timing.t_end=15.1"]),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if "realtime: " in ln]
+    assert len(lines) == 1 and ("SCHED_FIFO priority 80" in lines[0] or "NOT granted" in lines[0]), p.stderr
+    assert json.loads((tmp_path / "rt" / "metrics.json").read_text())["meta"]["deploy"]["realtime_gc_frozen"]

@@ -366,6 +366,7 @@ def test_resolve_urdf_and_parameter_files(tmp_path, monkeypatch):
     _write(tmp_path, "urdf: planar.urdf\ncontact_frame: tip\n", "myarm.yaml")
     assert load_robot(tmp_path / "myarm.yaml").name == "myarm"
     keys = r"urdf, contact_frame, tool, locked_joints, armature, damping, coulomb_friction, torque_limits, " \
+           r"torque_rate_limits, " \
            r"encoder_resolution, branches, default_branch, posture, gains, name, notes"
     y = _write(tmp_path, "- a\n- b\n", "list.yaml")
     with pytest.raises(ModelError, match=rf"^{re.escape(str(y))}: a robot parameter file must be a mapping of keys "
