@@ -53,7 +53,7 @@ from typing import Any, Callable, TextIO
 
 import numpy as np
 
-from forcectl.errors import ScenarioError
+from forcectl.errors import OutputError, ScenarioError
 from forcectl.sim.loop import _Log, _Screen, _check, _hint, _n_samples
 from forcectl.plants.base import Measurement, PlantState
 from forcectl.results.result import Result, compute_metrics
@@ -352,17 +352,6 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
     m = int(exp.plant.truth().lam.size)
     surface = getattr(getattr(exp.plant, "constraint", None), "surface", None)
     model_surface = getattr(getattr(ctrl, "constraint", None), "surface", None) or surface
-    sink = tw = None
-    if out is not None:
-        write_text(out / "scenario.yaml", sc.to_yaml())
-        write_text(out / "metrics.json", json.dumps({
-            "meta": {"scenario": sc.name, "status": "running",
-                     "note": "written when the session started and replaced when it ends: a folder that still "
-                             "holds this file was not finished (the process was killed); timeseries.csv and "
-                             "timing.csv hold every row written until then"},
-            "metrics": {"status": "running"}, "events": []}, indent=2))
-        sink = TimeSeriesWriter(out / "timeseries.csv", N, v_tolerance=sc.metrics.v_tolerance, direct=True)
-        tw = _TimingWriter(out / "timing.csv", exp.controller_robot.n)
     iface = _make_robot(robot, sc, lockstep=lockstep, deadline=deadline, max_misses=max_misses)
     prepare = getattr(iface, "prepare", None)
     if callable(prepare):
@@ -379,9 +368,22 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
         problems.append(("timing.t_start", f"the robot starts at {info.t_start:g} s, the scenario at {t_start:g} s"))
     if problems:
         iface.close()
-        if tw is not None:
-            tw.close()
         raise ScenarioError(problems)
+    sink = tw = None
+    if out is not None:
+        try:
+            write_text(out / "scenario.yaml", sc.to_yaml())
+            write_text(out / "metrics.json", json.dumps({
+                "meta": {"scenario": sc.name, "status": "running",
+                         "note": "written when the session started and replaced when it ends: a folder that still "
+                                 "holds this file was not finished (the process was killed); timeseries.csv and "
+                                 "timing.csv hold every row written until then"},
+                "metrics": {"status": "running"}, "events": []}, indent=2))
+            sink = TimeSeriesWriter(out / "timeseries.csv", N, v_tolerance=sc.metrics.v_tolerance, direct=True)
+            tw = _TimingWriter(out / "timing.csv", exp.controller_robot.n)
+        except (OSError, OutputError) as exc:  # the folder was probed before; the robot is released either way
+            iface.close()
+            raise OutputError(f"cannot write into {out}: {getattr(exc, 'strerror', None) or exc}", path=out) from None
     digest = scenario_digest(sc)
     same = not info.scenario_digest or info.scenario_digest == digest
     if not same:
