@@ -53,8 +53,9 @@ def one(T: float, duration: float, ping_period: float) -> dict:
     sets = [f"timing.T={T}", "plant.h=0.001", f"timing.t_end={15.0 + duration}"]
     with tempfile.TemporaryDirectory() as tmp:
         err = open(Path(tmp) / "serve.err", "w+")
+        most = max(1, int(0.1 / T + 1e-9))  # the held-torque bound: max_misses·T <= 100 ms
         cmd = [sys.executable, "-m", "forcectl", "serve", "a465-paper", "--port", "0", "--once", "--max-misses",
-               "60000"] + [a for s in sets for a in ("--set", s)]
+               str(most)] + [a for s in sets for a in ("--set", s)]
         srv = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
         port = int(srv.stdout.readline().rsplit(":", 1)[1])
         rtts: list[float] = []
@@ -62,7 +63,8 @@ def one(T: float, duration: float, ping_period: float) -> dict:
         th = threading.Thread(target=pinger, args=(port, stop, ping_period, rtts), daemon=True)
         load0 = os.getloadavg()
         th.start()
-        res = deploy(scenario=load_scenario("a465-paper", sets), robot=f"udp://127.0.0.1:{port}", figures=False)
+        res = deploy(scenario=load_scenario("a465-paper", sets), robot=f"udp://127.0.0.1:{port}", figures=False,
+                     max_misses=most)
         stop.set()
         th.join()
         load1 = os.getloadavg()
@@ -95,8 +97,8 @@ def main() -> None:
               f"max {us(s['jitter_max_abs'])}")
         print(f"  round trip [us]   p50 {us(s['rtt_p50'])}  p99 {us(s['rtt_p99'])}  max {us(s['rtt_max'])}  "
               f"({s['rtt_n']} pings)")
-        print(f"  client deadline misses {s['deadline_misses']} ({100 * s['deadline_misses'] / s['samples']:.2f} %), "
-              f"commands held by the robot {s['robot_held']}, lost measurements {s['lost_measurements']}, robot "
+        print(f"  commands held by the robot {s['deadline_misses']} ({100 * s['deadline_misses'] / s['samples']:.2f} %), "
+              f"client's estimate of late sends {s['client_late']}, lost measurements {s['lost_measurements']}, robot "
               f"overruns {s['robot_overruns']}")
 
 
