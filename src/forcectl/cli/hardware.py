@@ -126,10 +126,12 @@ def _load_deploy(args):
 def register(sub) -> None:
     sp = sub.add_parser("serve", help="run a scenario's plant as a robot on UDP (real time or lockstep)",
                         description="The scenario's plant (with its sensor and actuator models) as a robot speaking "
-                                    "the forcectl wire protocol v1 on UDP. It keeps the clock: every T it publishes "
-                                    "the measurement and applies the command that arrived in time; late commands "
-                                    "are counted and the previous torque is held; after --max-misses consecutive "
-                                    "misses (or without a client) it brakes (zero-velocity hold) and says why.")
+                                    "the forcectl wire protocol v2 on UDP (CRC-32, session token). It keeps the "
+                                    "clock: every T it publishes the measurement and applies the command that "
+                                    "arrived in time and passed its checks, through its torque and torque-rate "
+                                    "limits; late, missing or rejected commands are counted and the previous torque "
+                                    "is held; after --max-misses consecutive misses (at most 100 ms) or without a "
+                                    "client it brakes (zero-velocity hold, within the limits) and says why.")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,

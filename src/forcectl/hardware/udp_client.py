@@ -43,7 +43,7 @@ def parse_robot_url(url: str) -> tuple[str, int]:
 
 
 class UdpRobotClient:
-    """A robot behind ``forcectl serve`` (or anything speaking protocol version 1).
+    """A robot behind ``forcectl serve`` (or anything speaking protocol version 2).
 
     Parameters
     ----------
