@@ -9,8 +9,8 @@ jump in the sample number) wrap the in-process robot.
 
 The loss tests are about the loss policy, not about the machine: their robot runs with ``--realtime``
 and deploy with SCHED_FIFO for the session, where the operating system permits it (CI runs as
-root). Without it, on a loaded machine, timing misses add to the injected losses; those tests then
-also accept the robot's brake as the end (the reported, braked stop of the policy).
+root). A brake that the machine caused — a pause of the loop longer than the robot may hold, seen
+as a gap between received measurements — is an expected failure (xfail), named with its length.
 """
 from __future__ import annotations
 
@@ -50,6 +50,8 @@ FAULTS = {
     "notruth_lockstep": ["--no-truth", "--lockstep"],
     "lockstep": ["--lockstep"],
     "resend": [],
+    "ur5_lockstep": ["--lockstep"],
+    "panda_lockstep": ["--lockstep"],
     "counts": ["--delay-ms", "30", "--delay-fraction", "0.1", "--impair-seed", "8"],
 }
 
@@ -58,14 +60,21 @@ def _sets(items):
     return [a for s in items for a in ("--set", s)]
 
 
+#: servers of another scenario than the paper's: (scenario, --set overrides)
+OTHER = {"ur5_lockstep": ("ur5-table-testbed", ["timing.t_end=0.3"]),
+         "panda_lockstep": ("panda-ball", ["timing.t_end=0.3"])}
+
+
 class Server:
     def __init__(self, name: str, tmp: Path) -> None:
         self.name = name
+        self.scenario, self.sets = OTHER.get(name, ("a465-paper", RT))
         self.log = tmp / f"{name}-robot.csv"
         self.err_path = tmp / f"{name}-serve.err"
         self.err = open(self.err_path, "a")
-        self.proc = subprocess.Popen(FORCECTL + ["serve", "a465-paper", "--port", "0", "--log", str(self.log)]
-                                     + _sets(RT) + FAULTS[name], stdout=subprocess.PIPE, stderr=self.err, text=True)
+        self.proc = subprocess.Popen(FORCECTL + ["serve", self.scenario, "--port", "0", "--log", str(self.log)]
+                                     + _sets(self.sets) + FAULTS[name], stdout=subprocess.PIPE, stderr=self.err,
+                                     text=True)
         self.port: int | None = None
 
     @property
@@ -127,6 +136,18 @@ def _fifo():
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
+def _xfail_if_the_machine_paused(res) -> None:
+    """A robot brake caused by the machine, not by the fault under test: a gap between two received
+    measurements longer than the 5 samples the robot holds for (a loaded or virtual machine pausing
+    the processes); the brake is then the policy's reported stop, and the test cannot say more."""
+    if res.meta["status"] != "robot_safe_mode":
+        return
+    r = res.timing["t_receive"]
+    gap = float(np.nanmax(np.diff(r[np.isfinite(r)]))) if np.isfinite(r).sum() > 1 else 0.0
+    if gap > 4.5 * T:
+        pytest.xfail(f"the machine paused the loop for {1e3 * gap:.0f} ms; the robot braked (reported)")
+
+
 def _deploy(srv, tmp_path, **kw):
     out = tmp_path / srv.name
     res = deploy(scenario=load_scenario("a465-paper", RT), robot=srv.url, out=out, figures=False, **kw)
@@ -157,11 +178,10 @@ def _assert_only_sent_commands_applied(srv, out) -> int:
 # ---------------------------------------------------------------------- packet loss (policy: README, docs/deploy.md)
 def test_one_percent_loss_runs_through(servers, tmp_path):
     srv = servers["drop1"]
-    with _fifo() as rt:
+    with _fifo():
         res, out = _deploy(srv, tmp_path)
     st = res.meta["status"]
-    if not rt and st == "robot_safe_mode":
-        pytest.xfail("without real-time scheduling the machine's own misses ended the run (braked, reported)")
+    _xfail_if_the_machine_paused(res)
     assert st in ("ok", "lost_samples"), res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["samples"] == N  # to the end
     if st == "lost_samples":  # never "ok" with a hole: the status names it, exit 6
@@ -250,10 +270,9 @@ def test_miss_counts_agree_with_what_the_robot_held(servers, tmp_path):
 
 # ---------------------------------------------------------------------- robots without ground truth
 def test_no_truth_robot_runs_to_the_end_with_metrics_from_measurements(servers, tmp_path):
-    with _fifo() as rt:
+    with _fifo():
         res, out = _deploy(servers["notruth"], tmp_path)
-    if not rt and res.meta["status"] == "robot_safe_mode":
-        pytest.xfail("without real-time scheduling the machine's own misses ended the run (braked, reported)")
+    _xfail_if_the_machine_paused(res)
     assert res.meta["status"] in ("ok", "lost_samples"), res.meta["deploy"]["stop"]
     assert res.metrics["timing"]["samples"] == N and "measurements" in res.meta["deploy"]["truth"]
     assert np.isfinite(res.metrics["rms_delta_lambda"]) and np.all(np.isfinite(res["phi"]))
@@ -268,12 +287,14 @@ def test_no_truth_lockstep_torques_equal_the_run_with_truth_bit_for_bit(servers,
         assert np.array_equal(off[name], res[name]), name
 
 
-def test_lockstep_server_files_equal_forcectl_run_byte_for_byte(servers, tmp_path):
-    r = subprocess.run(FORCECTL + ["run", "a465-paper", "--no-figures", "-q", "--out", str(tmp_path / "run")]
-                       + _sets(RT), capture_output=True, text=True, timeout=300)
+@pytest.mark.parametrize("name", ["lockstep", "ur5_lockstep", "panda_lockstep"])
+def test_lockstep_server_files_equal_forcectl_run_byte_for_byte(servers, tmp_path, name):
+    srv = servers[name]
+    r = subprocess.run(FORCECTL + ["run", srv.scenario, "--no-figures", "-q", "--out", str(tmp_path / "run")]
+                       + _sets(srv.sets), capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    p = subprocess.run(FORCECTL + ["deploy", "a465-paper", "--robot", servers["lockstep"].url, "--no-figures", "-q",
-                                   "--out", str(tmp_path / "dep")] + _sets(RT), capture_output=True, text=True,
+    p = subprocess.run(FORCECTL + ["deploy", srv.scenario, "--robot", srv.url, "--no-figures", "-q",
+                                   "--out", str(tmp_path / "dep")] + _sets(srv.sets), capture_output=True, text=True,
                        timeout=300)
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "dep" / "timeseries.csv").read_bytes() == (tmp_path / "run" / "timeseries.csv").read_bytes()

@@ -376,10 +376,13 @@ def test_server_killed_mid_run(servers, tmp_path):
         if k == 10:
             srv.proc.kill()
 
-    with _fifo() as rt:
+    with _fifo():
         res = deploy(scenario=sc, robot=srv.url, out=tmp_path / "k", figures=False, on_cycle=kill)
-    if not rt and res.meta["status"] == "robot_safe_mode":
-        pytest.xfail("without real-time scheduling the robot braked on the machine's own misses before the kill")
+    if res.meta["status"] == "robot_safe_mode":
+        r = res.timing["t_receive"]
+        gap = float(np.nanmax(np.diff(r[np.isfinite(r)])))
+        if gap > 4.5 * 0.007:
+            pytest.xfail(f"the machine paused the loop for {1e3 * gap:.0f} ms before the kill; the robot braked")
     assert res.meta["status"] == "robot_lost" and res.meta["exit_status"] == 4
     rows = np.loadtxt(tmp_path / "k" / "timeseries.csv", delimiter=",", skiprows=1)
     timing = np.genfromtxt(tmp_path / "k" / "timing.csv", delimiter=",", names=True)
