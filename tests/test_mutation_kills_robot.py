@@ -350,7 +350,7 @@ def test_resolve_urdf_and_parameter_files(tmp_path, monkeypatch):
     with pytest.raises(ModelError, match=r"^the package 'example-robot-data' \(.+\) ships no file 'no/such\.urdf'$"):
         resolve_urdf("example-robot-data://no/such.urdf", tmp_path)
     assert resolve_urdf("arm.urdf", tmp_path) == (tmp_path / "arm.urdf").resolve()
-    assert builtin_robots() == ["a465_3dof", "panda", "ur5"]
+    assert builtin_robots() == ["a465_3dof", "fr3", "panda", "ur5"]
     # a bare URDF (upper-case suffix too) is its own parameter set; contact_frame must be given
     u = _write(tmp_path, _urdf(), "Arm.URDF")
     params, path = robot_parameters(u)
