@@ -31,7 +31,8 @@ __all__ = ["main", "build_parser", "format_metrics_table"]
 
 #: the command modules, in the order of ``forcectl --help``: each has ``register(subparsers)`` and sets ``func``
 COMMANDS: list[str] = ["forcectl.cli.run", "forcectl.cli.compare", "forcectl.cli.gains", "forcectl.cli.report",
-                       "forcectl.cli.sweep", "forcectl.cli.hardware", "forcectl.cli.scenario"]
+                       "forcectl.cli.sweep", "forcectl.cli.hardware", "forcectl.cli.scenario",
+                       "forcectl.cli.scene"]
 
 def _add_log_options(parser: argparse.ArgumentParser) -> None:
     """``-v``/``--verbose`` on every (sub-)command, and ``-q``/``--quiet`` where the command has none."""

@@ -20,7 +20,7 @@ plant: {type: compliant, h: 0.0005, stiffness: 1.0e6, damping: 2000.0, friction:
 timing: {T: 0.001, t_start: 0.0, t_end: 11.0}
 initial: {observation_error: 0.0, velocity_estimate: 0.0, hold_torque: true}
 metrics: {transient: 1.0}
-approach: {home: [0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785], path: cartesian, duration: 1.5, press: 0.0005}
+approach: {home: [0.0, 0.0, 0.0, -1.57, 0.0, 1.57, 0.785], path: joint, duration: 1.5, press: 0.0025}
 safety:
   torque_limit: [40.0, 40.0, 40.0, 40.0, 8.0, 8.0, 8.0]
   max_normal_force: 40.0
