@@ -15,7 +15,12 @@ forcectl. What it does:
    sensors and its model, with a bias of a few newtons (docs/franka.md); here it is the simulator's
    exact contact force, so a test against this server checks the path from the robot state to
    λ_meas, not the estimate's bias;
-3. serves on ``--host`` (any loopback address, e.g. 127.0.0.7, so that several servers can run on
+3. reports the base's acceleration ``O_ddP_O`` = (0, 0, −9.81) m/s², as an upright FR3 does (franka-sim
+   leaves it at zero): libfranka's ``Model.gravity(state)`` takes the gravity vector from it, and the
+   adapter sends τ − g(q) with that g;
+4. steps the physics once per published state (:func:`_install_stepped`; ``--wall-clock``: franka-sim's
+   own pacing), so that the simulated robot's clock stays exact on a loaded machine;
+5. serves on ``--host`` (any loopback address, e.g. 127.0.0.7, so that several servers can run on
    one machine: libfranka always connects to port 1337) until SIGINT / SIGTERM.
 
 Everything else is franka-sim as installed: its libfranka protocol, its 1 kHz MuJoCo loop paced to
@@ -37,6 +42,7 @@ def _install_wrench(mujoco, mfs) -> None:
 
     original = mfs.MujocoFrankaSim._read_and_publish_state
     force6 = np.zeros(6)
+    gravity = [0.0, 0.0, -9.81]
 
     def publish(self) -> None:
         original(self)
@@ -68,9 +74,36 @@ def _install_wrench(mujoco, mfs) -> None:
         wrench_k = np.concatenate([R.T @ f_robot, R.T @ m_robot])
         snap["O_F_ext_hat_K"] = wrench_o
         snap["K_F_ext_hat_K"] = wrench_k
+        snap["O_ddP_O"] = gravity  # what an upright FR3 reports; libfranka's Model.gravity(state) reads it
         self._state_snapshot = snap
 
     mfs.MujocoFrankaSim._read_and_publish_state = publish
+
+
+def _install_stepped(mfs) -> None:
+    """One physics step per published state: the robot's clock is the state count, whatever the load.
+
+    franka-sim paces its physics loop to wall-clock time and publishes states from another thread at
+    ~1 kHz; on a loaded machine the two drift apart (several physics steps between two states, or a
+    state repeated), and a controller whose sample time is T = 1 ms then integrates the wrong time.
+    Here the physics loop idles and the state broadcast advances the physics by one step (1 ms)
+    before each state it sends, so that every state is 1 ms of simulated time after the one before,
+    as on the real robot; a client that misses a state sees libfranka's duration jump, as on the real
+    robot. Wall-clock time only sets how fast the simulated time passes.
+    """
+    import time
+
+    def get_robot_state(self):
+        if sys._getframe(1).f_code.co_name == "start_robot_state_transmission":
+            self.step(1)
+        return self._state_snapshot
+
+    def run_simulation(self) -> None:
+        while self.running:
+            time.sleep(0.05)
+
+    mfs.MujocoFrankaSim.get_robot_state = get_robot_state
+    mfs.MujocoFrankaSim.run_simulation = run_simulation
 
 
 def main(argv=None) -> int:
@@ -79,6 +112,8 @@ def main(argv=None) -> int:
     ap.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     ap.add_argument("--port", type=int, default=1337, help="TCP command port (libfranka uses 1337)")
     ap.add_argument("--urdf", default=None, help="URDF served to libfranka's model (default franka-sim's FR3)")
+    ap.add_argument("--wall-clock", action="store_true",
+                    help="franka-sim's own pacing (physics at wall-clock time) instead of one step per state")
     args = ap.parse_args(argv)
     if not os.path.isfile(args.mjcf):
         print(f"error: no MJCF file {args.mjcf}", file=sys.stderr)
@@ -93,6 +128,8 @@ def main(argv=None) -> int:
     from franka_sim import FrankaSimServer
 
     _install_wrench(mujoco, mfs)
+    if not args.wall_clock:
+        _install_stepped(mfs)
     server = FrankaSimServer(host=args.host, port=args.port, enable_gripper=False, urdf_path=args.urdf,
                              physics="mujoco")
     stopping = threading.Event()

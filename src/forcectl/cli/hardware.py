@@ -78,6 +78,10 @@ def _cmd_deploy(args) -> int:
     if not args.quiet:
         print(format_metrics_table({sc.name: res.metrics}, title=f"scenario {sc.name} deployed on {args.robot}"))
         print(format_timing(res.metrics["timing"]))
+        adapter = res.meta["deploy"].get("adapter")
+        if adapter and "gravity" in adapter:
+            print(f"{args.robot}: {adapter['gravity']}; torque rate limited in {adapter['rate_limited_samples']} "
+                  f"samples")
         print(closing_line(out, _written_names(out)))
     return int(res.meta["exit_status"])
 
@@ -122,7 +126,8 @@ def register(sub) -> None:
                                     "1 diverged, 2 bad input, 4 stopped for safety (supervisor trip, robot safe "
                                     "mode, robot lost), 130/143 interrupted.")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
-    sp.add_argument("--robot", default="sim", help="udp://HOST:PORT or sim (default sim)")
+    sp.add_argument("--robot", default="sim", help="udp://HOST:PORT, franka://HOST (libfranka, docs/franka.md) or "
+                                                   "sim (default sim)")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-deploy)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,

@@ -96,11 +96,16 @@ class _Stop:
             signal.signal(s, h)
 
 
-def _pseudo_truth(meas, robot, vel: np.ndarray) -> PlantState:
-    """The log's 'truth' from a robot that sends none: encoders, sensor, FK, and the controller's q̇ estimate."""
+def _pseudo_truth(meas, robot, vel: np.ndarray, surface: Any) -> PlantState:
+    """The log's 'truth' from a robot that sends none: the encoders, the force sensor, the contact point
+    x(q_meas) and φ = ψ(x) of the controller's model, and the controller's q̇ estimate. The divergence
+    screen's drift is the penetration max(−φ, 0), as for a compliant plant: a real surface is unilateral,
+    and φ > 0 is free space (an approach), not drift."""
+    x = np.asarray(robot.contact_point(meas.q), float)
+    phi = np.asarray(surface.value(x), float).reshape(-1) if surface is not None else np.zeros(meas.force.size)
+    drift = float(np.max(np.maximum(-phi, 0.0))) if phi.size else 0.0
     return PlantState(t=meas.t, q=meas.q, qdot=np.array(vel, float), lam=meas.force,
-                      phi=np.full(meas.force.size, np.nan), x=robot.contact_point(meas.q),
-                      force=meas.force_vector, extra={})
+                      phi=phi, x=x, force=meas.force_vector, extra={"drift": drift})
 
 
 def timing_summary(timing: dict[str, np.ndarray], T: float) -> dict[str, Any]:
@@ -150,6 +155,10 @@ def _make_robot(robot: RobotInterface | str, scenario, *, lockstep: bool, deadli
         return robot
     if robot == "sim":
         return SimRobotInterface(scenario, realtime=not lockstep, deadline=deadline, max_misses=max_misses)
+    if robot.startswith("franka://"):
+        from forcectl.hardware.franka import FrankaRobot
+
+        return FrankaRobot.from_url(robot, scenario)
     from forcectl.hardware.udp_client import UdpRobotClient
 
     return UdpRobotClient.from_url(robot)
@@ -166,7 +175,8 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
     scenario
         The resolved scenario (the same object ``forcectl run`` would simulate).
     robot
-        An adapter, ``"sim"`` (the in-process :class:`~.simrobot.SimRobotInterface`) or ``"udp://HOST:PORT"``.
+        An adapter, ``"sim"`` (the in-process :class:`~.simrobot.SimRobotInterface`), ``"udp://HOST:PORT"`` or
+        ``"franka://HOST"`` (:class:`~.franka.FrankaRobot`).
     out
         Run folder (also written when the run stops early).
     lockstep, deadline, max_misses
@@ -342,7 +352,8 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
                         truth_seen.append(truth is not None)
                     vel = ctrl.velocity_estimate() if has_v else no_vel
                     if truth is None:
-                        truth = _pseudo_truth(meas, exp.controller_robot, vel)
+                        truth = _pseudo_truth(meas, exp.controller_robot, vel,
+                                              getattr(getattr(exp.plant, "constraint", None), "surface", None))
                     V, nx = ctrl.lyapunov(truth.q, truth.qdot) if has_V else (math.nan, math.nan)
                     log.write(k, t, truth, Measurement(q=meas.q, force=meas.force), reference.joint(t)[0],
                               reference.cartesian(t), reference.force(t), ctrl, vel, tau, V, nx)
@@ -394,6 +405,8 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
                                     "measurements (the robot sends no truth): q = encoders, qdot = the controller's "
                                     "estimate, lambda = force sensor") if truth_seen else "none", "stop": detail, "exit_status": EXIT_STATUS[status],
                           "safety": sup.describe()}})
+    if hasattr(iface, "describe"):  # an adapter that reports what it did (franka: gravity, thresholds, tare)
+        md["deploy"]["adapter"] = iface.describe()
     if failure is not None:
         md["divergence"] = failure
     if trip is not None:

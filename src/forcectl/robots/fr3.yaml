@@ -10,8 +10,10 @@
 name: fr3
 urdf: fr3.urdf
 contact_frame: fr3_tcp
-# reflected motor inertia, kg m^2 (the URDF has none; Franka publishes none)                      (E)
-armature: [0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05]
+# reflected motor inertia J_m N^2, kg m^2 (the URDF has none; Franka publishes none): harmonic drives
+# N ~ 100 with rotors of ~2e-5 kg m^2. 0.2 on every joint also keeps franka-sim's joint-impedance servo
+# (KD = 200-450 N m s/rad, explicit at 1 ms) stable on this model (it chatters at 0.1)             (E)
+armature: [0.2, 0.2, 0.2, 0.2, 0.2, 0.2, 0.2]
 # viscous friction D, N m s/rad (the URDF's 0.003 is negligible; the FCI does not expose it)     (E)
 damping: [1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]
 # Coulomb friction, N m: plants only (plant.coulomb: true), the controller does not model it      (E)

@@ -14,8 +14,8 @@ reference:
   t_f: 10.0
   path: {type: circle, center: [0.5, 0.0, 0.45], radius: 0.05, u: [1.0, 0.0, 0.0], v: [0.0, 1.0, 0.0]}
   force: {type: constant, value: 10.0}
-  orientation: {mode: constant}
-controller: {type: hybrid_observer, Lambda: 40.0, K_R: 20.0, k_d: 800.0, k_f: 10.0, xi: 0.001, beta: 10.0}
+  orientation: {mode: constant, direction: [0.0, 0.0, -1.0]}
+controller: {type: hybrid_observer, Lambda: 40.0, K_R: 20.0, k_d: 300.0, k_f: 10.0, xi: 0.001, beta: 10.0}
 plant: {type: compliant, h: 0.0005, stiffness: 1.0e6, damping: 2000.0, friction: 0.1, friction_velocity: 0.001}
 timing: {T: 0.001, t_start: 0.0, t_end: 11.0}
 initial: {observation_error: 0.0, velocity_estimate: 0.0, hold_torque: true}
