@@ -19,7 +19,9 @@ forcectl. What it does:
    leaves it at zero): libfranka's ``Model.gravity(state)`` takes the gravity vector from it, and the
    adapter sends τ − g(q) with that g;
 4. steps the physics once per published state (:func:`_install_stepped`; ``--wall-clock``: franka-sim's
-   own pacing), so that the simulated robot's clock stays exact on a loaded machine;
+   own pacing), so that the simulated robot's clock stays exact on a loaded machine; with
+   ``--lockstep SECONDS`` it also waits, in torque control, for the client's answer to each state
+   (:func:`_install_lockstep`): a functional test of the client, not of its timing;
 5. serves on ``--host`` (any loopback address, e.g. 127.0.0.7, so that several servers can run on
    one machine: libfranka always connects to port 1337) until SIGINT / SIGTERM.
 
@@ -80,6 +82,36 @@ def _install_wrench(mujoco, mfs) -> None:
     mfs.MujocoFrankaSim._read_and_publish_state = publish
 
 
+def _install_lockstep(mfs, timeout: float) -> None:
+    """In torque control, step the physics only once the client answered the last state (or after ``timeout``).
+
+    A test on a loaded machine otherwise measures the machine: a client stalled for 40 ms loses 40
+    states, as it would on the real robot (whose own limit is 20). With this, each state is answered
+    before the physics moves on; a command that does not come within ``timeout`` seconds is held for
+    one step (and libfranka reports the lost cycle), so a dead client still cannot stop the clock.
+    """
+    import threading
+
+    from franka_sim.control_modes import ControlMode
+
+    original = mfs.MujocoFrankaSim.update_torques
+
+    def update_torques(self, torques) -> None:
+        original(self, torques)
+        self.__dict__.setdefault("_forcectl_answer", threading.Event()).set()
+
+    def wait_for_answer(self) -> None:
+        answer = self.__dict__.setdefault("_forcectl_answer", threading.Event())
+        in_torque = self.control_mode == ControlMode.TORQUE
+        if in_torque and self.__dict__.get("_forcectl_sent_in_torque", False):
+            answer.wait(timeout)
+        answer.clear()
+        self._forcectl_sent_in_torque = in_torque
+
+    mfs.MujocoFrankaSim.update_torques = update_torques
+    mfs.MujocoFrankaSim._forcectl_wait = wait_for_answer
+
+
 def _install_stepped(mfs) -> None:
     """One physics step per published state: the robot's clock is the state count, whatever the load.
 
@@ -95,6 +127,9 @@ def _install_stepped(mfs) -> None:
 
     def get_robot_state(self):
         if sys._getframe(1).f_code.co_name == "start_robot_state_transmission":
+            wait = getattr(self, "_forcectl_wait", None)
+            if wait is not None:
+                wait()
             self.step(1)
         return self._state_snapshot
 
@@ -112,6 +147,8 @@ def main(argv=None) -> int:
     ap.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     ap.add_argument("--port", type=int, default=1337, help="TCP command port (libfranka uses 1337)")
     ap.add_argument("--urdf", default=None, help="URDF served to libfranka's model (default franka-sim's FR3)")
+    ap.add_argument("--lockstep", type=float, default=None, metavar="SECONDS",
+                    help="in torque control, wait up to SECONDS for the client's command before each physics step")
     ap.add_argument("--wall-clock", action="store_true",
                     help="franka-sim's own pacing (physics at wall-clock time) instead of one step per state")
     args = ap.parse_args(argv)
@@ -130,6 +167,8 @@ def main(argv=None) -> int:
     _install_wrench(mujoco, mfs)
     if not args.wall_clock:
         _install_stepped(mfs)
+        if args.lockstep is not None:
+            _install_lockstep(mfs, args.lockstep)
     server = FrankaSimServer(host=args.host, port=args.port, enable_gripper=False, urdf_path=args.urdf,
                              physics="mujoco")
     stopping = threading.Event()
