@@ -64,6 +64,13 @@ nav:
   - Studies at scale: sweeps.md
   - CLI reference: cli.md
   - Python API: api.md
+  - "A Franka robot (FR3)":
+      - Overview: franka/index.md
+      - "1. Network": franka/network.md
+      - "2. The FCI": franka/fci.md
+      - "3. Real-time kernel": franka/realtime.md
+      - "4. First run at low gains": franka/first-run.md
+      - "Without a robot: franka-sim": franka/franka-sim.md
   - How-tos:
       - My robot: howto/my-robot.md
       - My surface: howto/my-surface.md

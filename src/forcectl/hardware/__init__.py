@@ -8,6 +8,8 @@
 * :mod:`~forcectl.hardware.protocol` — the versioned UDP wire protocol (struct-packed binary).
 * :mod:`~forcectl.hardware.server` — ``forcectl serve``: the simulated robot behind the wire protocol.
 * :mod:`~forcectl.hardware.udp_client` — the network adapter (:class:`UdpRobotClient`).
+* :mod:`~forcectl.hardware.franka` — a Franka FR3 through libfranka's bindings (:class:`FrankaRobot`,
+  ``--robot franka://HOST``).
 * :mod:`~forcectl.hardware.safety` — the safety supervisor between controller and robot.
 * :mod:`~forcectl.hardware.deploy` — ``forcectl deploy``: the scenario's controller at the robot's rate.
 """
