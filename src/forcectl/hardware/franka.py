@@ -14,7 +14,9 @@ bindings ``pylibfranka`` (extra ``forcectl[franka]``), in libfranka's torque con
     ``start_accuracy`` (2 mrad), and the tare of the wrench estimate (below). Torque control is not
     started yet, so a scenario that does not fit the robot (deploy's checks) ends with the robot idle.
 ``read``
-    The first call starts torque control (``start_torque_control``); each call is one ``readOnce``:
+    The first call starts torque control (``start_torque_control``); each call is one ``readOnce``
+    (it blocks until the robot's next state; ``timeout`` is libfranka's own, which raises when the
+    robot stops sending, and that is a safe-mode measurement below):
     the next robot state, numbered by libfranka's own clock (``seq`` advances by the state's duration
     over T = 1 ms, so a state libfranka skipped is a lost sample). q = the link-side encoders, λ_meas
     from the wrench (below). A libfranka exception (a reflex, a lost connection) is a measurement in
