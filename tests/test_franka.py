@@ -126,7 +126,9 @@ def test_scene_command_writes_both_files_and_refuses_a_bowl(tmp_path, capsys):
     assert table.ngeom == 1 and table.geom_size[0].tolist() == [0.5, 0.5, 0.025]
     np.testing.assert_allclose(table.geom_pos[0], [0.5, 0.0, 0.425])  # top face on z = 0.45
     scene = mujoco.MjModel.from_xml_path(str(mjcf))
-    assert scene.nq == 7 and scene.geom_friction[0][0] == 0.1  # the scenario's plant.friction
+    assert scene.nq == 7 and scene.geom_friction[0][0] == 0.1 and scene.geom_condim.tolist() == [3, 3]
+    assert main(["scene", "fr3-table", "--mjcf", str(mjcf), "--friction", "0"]) == 0  # frictionless: normal only
+    assert mujoco.MjModel.from_xml_path(str(mjcf)).geom_condim.tolist() == [1, 1]
     assert main(["scene", "a465-bowl", "--urdf", str(tmp_path / "bowl.urdf")]) == 2
     assert "bowl" in capsys.readouterr().err
     assert main(["scene", "fr3-table"]) == 2

@@ -186,7 +186,8 @@ def scene_mjcf(robot, surface: Surface | None, *, name: str = "scene", extent: f
         Radius of the tool ball (m); its centre lies ``tip_radius`` behind the contact frame along the
         frame's z axis (the tool axis), so the ball's pole is the contact point.
     friction
-        Coulomb coefficient of the tool ball and the workpiece (MuJoCo takes the larger of the two).
+        Coulomb coefficient of the tool ball and the workpiece (MuJoCo takes the larger of the two); 0
+        makes both frictionless (``condim`` 1).
     timestep
         MuJoCo's step (s).
 
@@ -213,7 +214,8 @@ def scene_mjcf(robot, surface: Surface | None, *, name: str = "scene", extent: f
     children: dict[int, list[int]] = {}
     for i in range(1, pm.njoints):
         children.setdefault(int(pm.parents[i]), []).append(i)
-    fric = f"{_f(friction)} 0.005 0.0001"
+    # frictionless: MuJoCo's normal-only contact (condim 1), as forcectl's own MuJoCo plant
+    contact = f'friction="{_f(friction)} 0.005 0.0001"' + (' condim="1"' if friction == 0 else "")
     g = np.asarray(pm.gravity.linear, dtype=float)
     out = ['<?xml version="1.0"?>',
            f"<!-- written by forcectl scene: robot {robot.name} (from {robot.name}'s RobotModel: inertias, "
@@ -230,7 +232,7 @@ def scene_mjcf(robot, surface: Surface | None, *, name: str = "scene", extent: f
         else:
             geom = f'type="cylinder" size="{_v(s.size)}"'
         out.append(f'    <geom name="workpiece{i}" {geom} pos="{_v(s.position)}" quat="{_v(_quat(s.rotation))}" '
-                   f'friction="{fric}" rgba="0.6 0.5 0.4 1"/>')
+                   f'{contact} rgba="0.6 0.5 0.4 1"/>')
 
     def body(i: int, depth: int) -> None:
         ind = "  " * depth
@@ -252,7 +254,7 @@ def scene_mjcf(robot, surface: Surface | None, *, name: str = "scene", extent: f
             R = np.asarray(P.rotation)
             c = np.asarray(P.translation) - tip_radius * R[:, 2]
             out.append(f'{ind}  <geom name="tool_ball" type="sphere" size="{_f(tip_radius)}" pos="{_v(c)}" '
-                       f'friction="{fric}" mass="0" rgba="0.8 0.8 0.8 1"/>')
+                       f'{contact} mass="0" rgba="0.8 0.8 0.8 1"/>')
             out.append(f'{ind}  <site name={quoteattr(robot.contact_frame)} pos="{_v(P.translation)}" '
                        f'quat="{_v(_quat(R))}"/>')
         for c_ in children.get(i, []):
