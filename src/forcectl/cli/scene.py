@@ -19,6 +19,7 @@ __all__ = ["register"]
 def _cmd_scene(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from forcectl.cli.common import closing_line
     from forcectl.errors import ModelError, OutputError
     from forcectl.scenario import load_scenario
     from forcectl.task.scene_export import scene_mjcf, workpiece_urdf
@@ -48,15 +49,15 @@ def _cmd_scene(args: argparse.Namespace) -> int:
     except ModelError as exc:
         print(f"error: {sc.name}: {exc}", file=sys.stderr)
         return 2
+    for path, text, what in texts:  # every target checked before anything is written
+        if Path(path).is_dir():
+            raise OutputError(f"{path} is a folder; give the file to write the {what} to")
     for path, text, what in texts:
-        p = Path(path)
-        if p.is_dir():
-            raise OutputError(f"{p} is a folder; give the file to write the {what} to")
         try:
-            write_text(p, text)
+            write_text(Path(path), text)
         except OSError as exc:
-            raise OutputError(f"cannot write the {what} to {p}: {exc}") from exc
-        print(f"{what} of {sc.name} written to {p}")
+            raise OutputError(f"cannot write the {what} to {path}: {exc}") from exc
+    print(closing_line([p for p, _, _ in texts], [w for _, _, w in texts]))
     return 0
 
 
