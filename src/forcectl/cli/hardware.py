@@ -113,6 +113,10 @@ def _cmd_deploy(args) -> int:
     if not args.quiet:
         print(format_metrics_table({sc.name: res.metrics}, title=f"scenario {sc.name} deployed on {args.robot}"))
         print(format_timing(res.metrics["timing"]))
+        adapter = res.meta["deploy"].get("adapter")
+        if adapter and "gravity" in adapter:
+            print(f"{args.robot}: {adapter['gravity']}; torque rate limited in {adapter['rate_limited_samples']} "
+                  f"samples")
         print(closing_line(out, _written_names(out)))
     return int(res.meta["exit_status"])
 
@@ -180,7 +184,8 @@ def register(sub) -> None:
                                     "safe mode, robot lost), 6 ran to the end with lost samples, 130/143 "
                                     "interrupted.")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
-    sp.add_argument("--robot", default="sim", help="udp://HOST:PORT or sim (default sim)")
+    sp.add_argument("--robot", default="sim", help="udp://HOST:PORT, franka://HOST (libfranka: the Franka pages of the docs) or "
+                                                   "sim (default sim)")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-deploy, or "
                                   "runs/<scenario name>-deploy-set-<hash> with --set)")
     sp.add_argument("--overwrite", action="store_true", help="allow an --out that holds other files")

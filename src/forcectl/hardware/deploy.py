@@ -116,11 +116,14 @@ class _Stop:
 
 def _pseudo_truth(meas, robot, vel: np.ndarray, surface: Any) -> PlantState:
     """The log's 'truth' from a robot that sends none: the encoders, the force sensor, the contact point
-    x(q_meas) and φ = ψ(x) of the controller's model, and the controller's q̇ estimate."""
+    x(q_meas) and φ = ψ(x) of the controller's model, and the controller's q̇ estimate. The divergence
+    screen's drift is the penetration max(−φ, 0), as for a compliant plant: a real surface is unilateral,
+    and φ > 0 is free space (an approach), not drift."""
     x = np.asarray(robot.contact_point(meas.q), float)
     phi = np.asarray(surface.value(x), float).reshape(-1) if surface is not None else np.zeros(meas.force.size)
+    drift = float(np.max(np.maximum(-phi, 0.0))) if phi.size else 0.0
     return PlantState(t=meas.t, q=meas.q, qdot=np.array(vel, float), lam=meas.force,
-                      phi=phi, x=x, force=meas.force_vector, extra={})
+                      phi=phi, x=x, force=meas.force_vector, extra={"drift": drift})
 
 
 def timing_summary(timing: dict[str, np.ndarray], T: float, robot_late_total: int | None = None) -> dict[str, Any]:
@@ -178,6 +181,10 @@ def _make_robot(robot: RobotInterface | str, scenario, *, lockstep: bool, deadli
         return robot
     if robot == "sim":
         return SimRobotInterface(scenario, realtime=not lockstep, deadline=deadline, max_misses=max_misses)
+    if robot.startswith("franka://"):
+        from forcectl.hardware.franka import FrankaRobot
+
+        return FrankaRobot.from_url(robot, scenario)
     from forcectl.hardware.udp_client import UdpRobotClient
 
     return UdpRobotClient.from_url(robot)
@@ -272,7 +279,8 @@ def deploy(*, scenario: Any, robot: RobotInterface | str = "sim", out: str | Pat
     scenario
         The resolved scenario (the same object ``forcectl run`` would simulate).
     robot
-        An adapter, ``"sim"`` (the in-process :class:`~.simrobot.SimRobotInterface`) or ``"udp://HOST:PORT"``.
+        An adapter, ``"sim"`` (the in-process :class:`~.simrobot.SimRobotInterface`), ``"udp://HOST:PORT"`` or
+        ``"franka://HOST"`` (:class:`~.franka.FrankaRobot`).
     out
         Run folder: checked and locked before the session (:func:`forcectl.util.outdir.prepare`, unless
         this process holds it already), streamed during it, completed when the run stops.
@@ -657,6 +665,8 @@ def _deploy(sc, robot, out, figures, lockstep, deadline, max_misses, stall, lost
                                    if isinstance(getattr(iface, k_, None), int)},
                           "realtime_gc_frozen": bool(realtime),
                           "safety": sup.describe()}})
+    if hasattr(iface, "describe"):  # an adapter that reports what it did (franka: gravity, thresholds, tare)
+        md["deploy"]["adapter"] = iface.describe()
     if failure is not None:
         md["divergence"] = failure
     if trip is not None:
