@@ -856,3 +856,133 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             if e + 1 == cap:  # the event buffer is full: hand back
                 return i + 1, False
     return count, False
+
+
+# ----------------------------------------------------------------------------- the compliant plant
+# compliant plant parameters P: h, v_c, k, c, μ, v_ε², has Coulomb (0/1), the surface (6), D (n), F_c (n)
+_K_SURF = 7
+
+
+def compliant_params(h: float, vc: float, k: float, c: float, mu: float, v_eps2: float, sp: np.ndarray,
+                     D: np.ndarray, Fc: np.ndarray | None) -> np.ndarray:
+    """The packed parameters of :func:`compliant_rk4` (``Fc`` None: no joint Coulomb friction)."""
+    n = D.size
+    return np.concatenate([[h, vc, k, c, mu, v_eps2, 0.0 if Fc is None else 1.0], sp, D,
+                           np.zeros(n) if Fc is None else Fc]).astype(float)
+
+
+@njit
+def _contact(P, x0, x1, x2, xd0, xd1, xd2, W, ig):
+    """The compliant contact law of ``CompliantContactPlant.contact_force`` (m = 1) at x moving at ẋ:
+    returns (λ, ψ, F_s) with ∇ψ left in W[ig:ig+3]. λ = max(0, −kψ − cψ̇) while ψ < 0, else 0;
+    F_s = ∇ψ λ − μλ v_t/√(‖v_t‖² + v_ε²), v_t = ẋ − ∇ψ ψ̇/‖∇ψ‖²."""
+    psi = _psi(P, _K_SURF, x0, x1, x2, W, ig)
+    if not psi < 0.0:
+        return 0.0, psi, 0.0, 0.0, 0.0
+    g0, g1, g2 = W[ig], W[ig + 1], W[ig + 2]
+    pd = g0 * xd0 + g1 * xd1 + g2 * xd2
+    lam = -P[2] * psi - P[3] * pd
+    if not lam > 0.0:
+        lam = 0.0
+    F0, F1, F2 = g0 * lam, g1 * lam, g2 * lam
+    mu = P[4]
+    if mu > 0.0:
+        r = pd / (g0 * g0 + g1 * g1 + g2 * g2)
+        v0, v1, v2 = xd0 - g0 * r, xd1 - g1 * r, xd2 - g2 * r
+        gam = mu * lam / math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + P[5])
+        F0, F1, F2 = F0 - gam * v0, F1 - gam * v1, F2 - gam * v2
+    return lam, psi, F0, F1, F2
+
+
+@njit
+def _compliant_accel(C, n, P, W, iq, iv, itau, iqdd):
+    """W[iqdd:] = q̈ of the compliant plant at (q, q̇) = (W[iq:], W[iv:]) with torque W[itau:]:
+    H q̈ = τ − Dq̇ − τ_c(q̇) + J_xᵀF_s − (Cq̇ + g) (one Cholesky solve; Pinocchio's path: ABA); returns ψ."""
+    _, _, _, _, ox, _, _, oH, oL, oJ, _, osc, ov = _lay(n)
+    ib, izero = ov + 3 * n, ov + 7 * n
+    ig = osc + 18
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    for i in range(n):
+        W[izero + i] = 0.0
+    _rnea(C, n, W, iv, izero, ib, 1.0)  # C q̇ + g
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    lam, psi, F0, F1, F2 = _contact(P, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, W, ig)
+    coul = P[6] != 0.0
+    ivc = 1.0 / P[1]
+    oD, oF = _K_SURF + 6, _K_SURF + 6 + n
+    for i in range(n):
+        vi = W[iv + i]
+        t = W[itau + i] - P[oD + i] * vi
+        if coul:
+            t -= P[oF + i] * math.tanh(vi * ivc)
+        if lam > 0.0:
+            t += W[oJ + i] * F0 + W[oJ + n + i] * F1 + W[oJ + 2 * n + i] * F2
+        W[iqdd + i] = t - W[ib + i]
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, iqdd, iqdd)
+    return psi
+
+
+@njit
+def compliant_rk4(q, v, tau, nsteps, contact, P, C, W, O, PH):
+    """``nsteps`` RK4 steps of h = P[0] with τ held, as ``CompliantContactPlant.step`` (the same stage
+    algebra), then λ, x, ψ, F_s at the new state. O (2n + 9): q, q̇, λ, x (3), ψ, F_s (3), and the
+    contact flag (ψ < 0) after the last step. PH (nsteps + 1): ψ at the start of each step (stage 1)
+    and at the end, for the contact events (``contact`` the flag before the first step).
+    Returns the number of contact changes seen (0 for a hold interval without events)."""
+    n = q.shape[0]
+    _, _, _, _, ox, _, _, _, _, _, _, osc, ov = _lay(n)
+    iq, iv, it, iqs, ivs = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n
+    i1, i2, i3, i4 = ov + 13 * n, ov + 14 * n, ov + 15 * n, ov + 16 * n
+    iv2 = ov + 17 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[it + i] = tau[i]
+    h = P[0]
+    h2, h6 = 0.5 * h, h / 6.0
+    changes = 0
+    for s in range(nsteps):
+        psi = _compliant_accel(C, n, P, W, iq, iv, it, i1)
+        PH[s] = psi
+        if s and (psi < 0.0) != contact:
+            contact = psi < 0.0
+            changes += 1
+        for i in range(n):
+            W[ivs + i] = W[iv + i] + h2 * W[i1 + i]  # v2
+            W[iv2 + i] = W[ivs + i]
+            W[iqs + i] = W[iq + i] + h2 * W[iv + i]
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i2)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h2 * W[iv2 + i]  # q + h/2 v2
+            W[ivs + i] = W[iv + i] + h2 * W[i2 + i]  # v3
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i3)
+        for i in range(n):
+            v3 = W[ivs + i]
+            W[iqs + i] = W[iq + i] + h * v3  # q + h v3
+            W[ivs + i] = W[iv + i] + h * W[i3 + i]  # v4
+            W[i4 + i] = v3  # v3 kept for the q update (i4 is written by the stage below after use)
+        for i in range(n):  # q ← q + h/6 (v + v4 + 2(v2 + v3)) needs v3: fold it in before stage 4 overwrites
+            W[iq + i] = W[iq + i] + h6 * (W[iv + i] + W[ivs + i] + 2.0 * (W[iv2 + i] + W[i4 + i]))
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i4)
+        for i in range(n):
+            W[iv + i] = W[iv + i] + h6 * (W[i1 + i] + W[i4 + i] + 2.0 * (W[i2 + i] + W[i3 + i]))
+    # the state after the steps: λ, ψ, F_s (CompliantContactPlant._evaluate)
+    _kinematics(C, n, W, iq)
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    ig = osc + 18
+    lam, psi, F0, F1, F2 = _contact(P, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, W, ig)
+    PH[nsteps] = psi
+    if (psi < 0.0) != contact:
+        changes += 1
+    for i in range(n):
+        O[i] = W[iq + i]
+        O[n + i] = W[iv + i]
+    O[2 * n] = lam
+    for k in range(3):
+        O[2 * n + 1 + k] = W[ox + k]
+    O[2 * n + 4] = psi
+    O[2 * n + 5], O[2 * n + 6], O[2 * n + 7] = F0, F1, F2
+    O[2 * n + 8] = 1.0 if psi < 0.0 else 0.0
+    return changes

@@ -99,6 +99,11 @@ class CompliantContactPlant:
         Torque held before the first :meth:`step`.
     t0
         Initial time (s).
+    compiled
+        Step with the compiled kernel :func:`forcectl.kernels.compliant_rk4` (the same law and RK4
+        stages, one call per :meth:`step`; H q̈ solved by Cholesky where this path calls Pinocchio's
+        ABA, so the two agree to round-off): ``None`` (default) when available for this robot and
+        surface (m = 1, plane or sphere, serial revolute chain), ``False`` for the Pinocchio path.
 
     Raises
     ------
@@ -125,6 +130,7 @@ class CompliantContactPlant:
         coulomb_velocity: float = 1e-3,
         tau0: np.ndarray | None = None,
         t0: float = 0.0,
+        compiled: bool | None = None,
     ) -> None:
         if constraint.robot is not robot:
             raise ModelError("the plant's constraint must be built on the plant's own robot model")
@@ -164,6 +170,17 @@ class CompliantContactPlant:
             self._n2 = float(self._n @ self._n)
             self._psi0 = float(np.asarray(self._surf.value(np.zeros(3))).reshape(-1)[0])
             self._accel = self._accel_plane  # type: ignore[method-assign]
+        # the compiled kernel's arguments (None: the Pinocchio path): packed parameters, chain, workspace
+        self._kargs: tuple | None = None
+        if compiled is not False and self.m == 1:
+            from forcectl import kernels as _c
+
+            chain, sp = _c.chain_params(robot), _c.surface_params(self._surf)
+            if chain is not None and sp is not None:
+                self._kargs = (_c.compliant_params(self.h, self._vc, self.k, self.c, self.mu, self.v_eps2, sp,
+                                                   self._D, self._Fc), chain.packed(), _c.workspace(self.n))
+                self._rk4 = _c.compliant_rk4
+                self._kO = np.empty(2 * self.n + 9)
         self._evaluate()
         self._contact = self._phi < 0.0
 
@@ -244,6 +261,9 @@ class CompliantContactPlant:
 
     def _evaluate(self) -> None:
         """λ, φ, x and F_s at the current state (after a step, for :meth:`truth` and :meth:`measure`)."""
+        if self._kargs is not None:  # the kernel with zero steps: the evaluation alone
+            self._compiled_steps(0)
+            return
         model, data, fid = self._m, self._d, self._fid
         pin.computeJointJacobians(model, data, self.q)
         x = np.array(pin.updateFramePlacement(model, data, fid).translation)
@@ -255,6 +275,9 @@ class CompliantContactPlant:
         """Hold τ over [t, t + dt); dt must be a whole number of steps h."""
         nsteps = substeps(dt, self.h)
         self.tau = tau = np.array(tau, dtype=float)
+        if self._kargs is not None:
+            self._compiled_steps(nsteps)
+            return
         h = self.h
         h2, h6 = 0.5 * h, h / 6.0
         q, v = self.q, self.qdot
@@ -282,6 +305,33 @@ class CompliantContactPlant:
         self.t += nsteps * h
         self._evaluate()  # λ, φ, x, F_s at the new state
         self._log_contact(phi_prev, self._phi, self.t)
+
+    def _compiled_steps(self, nsteps: int) -> None:
+        """``nsteps`` steps (or, for 0, the evaluation at the current state) by :func:`forcectl.kernels.compliant_rk4`,
+        with the contact events of :meth:`step`: ψ at the start of every step against the contact state."""
+        n, O = self.n, self._kO
+        PH = np.empty(nsteps + 1)
+        contact = bool(self._contact[0]) if nsteps else False
+        changes = self._rk4(self.q, self.qdot, self.tau, nsteps, contact, *self._kargs, O, PH)
+        t0, phi_before = self.t, self._phi
+        self.q, self.qdot = O[:n].copy(), O[n:2 * n].copy()
+        self.lam = O[2 * n:2 * n + 1].copy()
+        self._x = O[2 * n + 1:2 * n + 4].copy()
+        self._phi = O[2 * n + 4:2 * n + 5].copy()
+        self._F_s = O[2 * n + 5:2 * n + 8].copy()
+        if not nsteps:
+            return
+        self.t += nsteps * self.h
+        if changes:  # replay the checks of step() on the ψ the kernel saw
+            phi_prev = phi_before
+            for i in range(1, nsteps):
+                phi_now = PH[i:i + 1].copy()
+                if (phi_now[0] < 0.0) != bool(self._contact[0]):
+                    self._log_contact(phi_prev, phi_now, t0 + i * self.h)
+                phi_prev = phi_now
+            self._log_contact(phi_prev, self._phi, self.t)
+        else:
+            self._contact = self._phi < 0.0
 
     def _log_contact(self, phi_a: np.ndarray, phi_b: np.ndarray, t_b: float) -> None:
         """Record contact_made / contact_lost for each constraint whose sign of φ changed in the last step."""
