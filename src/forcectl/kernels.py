@@ -43,7 +43,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
-           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies",
+           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "observer_step_m0", "compliant_params",
+           "compliant_rk4", "chain_terms", "kinetic_energies",
            "refresh_inertias", "row_j_slot", "loop_samples", "sample_state_size"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
@@ -678,6 +679,40 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, P, C, 
 
 
 @njit
+def observer_step_m0(q, qh, vo, q_d, qdot_d, qddot_d, P, C, W, O):
+    """One free-motion (m = 0) sample of the paper's controller, as the m = 0 branch of
+    ``HybridObserverController.update``: q̇_r = a = q̇_d − Λ(q̂ − q_d), q̈̂_r = u = q̈_d − Λ(q̇̂ − q̇_d),
+    τ = H u + C(q, a)a + g + D a − K_R(q̇_o − a), d/dt v_o = u + k_dΛz. P as :func:`observer_params`
+    with D in the D + K_R slot; rows of O as :func:`observer_step_m1`."""
+    n = q.shape[0]
+    T, kd = P[0], P[1]
+    oL_, oLkd, okdL, oKR, oD = _Q_SURF + 6, _Q_SURF + 6 + n, _Q_SURF + 6 + 2 * n, _Q_SURF + 6 + 3 * n, _Q_SURF + 6 + 4 * n
+    ov = _lay(n)[12]
+    iq, ia, iu, itau = ov + 8 * n, ov + 10 * n, ov + 11 * n, ov + 16 * n
+    for i in range(n):
+        z = q[i] - qh[i]
+        qdh = vo[i] + P[oLkd + i] * z
+        qdo = vo[i] + kd * z
+        O[0, i] = z
+        O[1, i] = qdh
+        O[2, i] = qdo
+        W[iq + i] = q[i]
+        a = qdot_d[i] - P[oL_ + i] * (qh[i] - q_d[i])
+        W[ia + i] = a
+        W[iu + i] = qddot_d[i] - P[oL_ + i] * (qdh - qdot_d[i])
+    _kinematics(C, n, W, iq)
+    _rnea(C, n, W, ia, iu, itau, 1.0)
+    for i in range(n):
+        a = W[ia + i]
+        u = W[iu + i]
+        O[3, i] = a
+        O[4, i] = u
+        O[5, i] = W[itau + i] + P[oD + i] * a - P[oKR + i] * (O[2, i] - a)
+        O[6, i] = qh[i] + T * O[1, i]
+        O[7, i] = vo[i] + T * (u + P[okdL + i] * O[0, i])
+
+
+@njit
 def kinetic_energies(q, qdot, qdot_r, qdot_o, C, W):
     """(½sᵀH(q)s, ½rᵀH(q)r, sᵀs + rᵀr) with s = q̇ − q̇_r, r = q̇ − q̇_o, H with the armature: the
     terms of the Lyapunov function (37) and of ‖x‖ (32) of ``HybridObserverController.lyapunov`` in one
@@ -723,20 +758,26 @@ def _slay(n):
 
 
 @njit
-def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
-                 Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
-                 Lqm, LV, Lnx):
-    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case: the paper's
-    controller with m = 1 on the compiled path (:func:`observer_step_m1`), the rigid plant on the
-    compiled path (:func:`plant_rk4`), the encoders and the force sensor without filter or delay on a
-    flat surface (or ideal measurements), no actuator model. Per sample, in the loop's order: the
-    measurement of the plant's state PS (the encoders' and the force sensor's operations of
-    ``forcectl.plants.sensors``, with the noise rows EN, FN drawn by their generators), the controller update,
-    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i), the
-    divergence screen (``loop._Screen``: |value|·inv ≤ 1 for τ, q̇, λ, φ, q̇_o, z) and the plant's
-    hold interval (``RigidContactPlant.step``, its λ sign changes recorded in EV).
+def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, pk, cm, R, EN, FN, SP, ACT, SAT, S, PS, Oc, Pc,
+                 Cc, Wc, Pp, Cp, Wp, Op, PH, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi,
+                 Ltau, Llamm, LF, Lqm, LV, Lnx):
+    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case and the
+    test bed: the paper's controller with m = 1 (:func:`observer_step_m1`) or in free motion, m = 0
+    (``cm``, :func:`observer_step_m0`), on the compiled path; the rigid plant (``pk`` 0,
+    :func:`plant_rk4`) or the compliant one (``pk`` 1, :func:`compliant_rk4`) on the compiled path;
+    the encoders and the force sensor without filter or delay on a flat surface (or ideal
+    measurements); the actuators' saturation (limits ACT, none when empty). Per sample, in the loop's
+    order: the measurement of the plant's state PS (the encoders' and the force sensor's operations
+    of ``forcectl.plants.sensors``, with the noise rows EN, FN drawn by their generators), the
+    controller update, the actuators (``ActuatorModel.apply``: SAT row i flags the saturated joints),
+    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i),
+    the divergence screen (``loop._Screen``: |value|·inv ≤ 1 for the commanded τ, q̇, λ, the drift
+    (φ, or the penetration max(0, −φ) on the compliant plant), q̇_o, z) and the plant's hold interval
+    with the applied τ (its events in EV: the rigid plant's λ sign changes (t, λ, negative), the
+    compliant plant's contact changes (t_b, φ_a, φ_b, in contact) as ``_log_contact`` sees them).
 
-    R rows: q_d, q̇_d, q̈_d (the controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
+    PS: q, q̇, λ, x (3), φ, then ∇ψ (rigid) or F_s (compliant) (3). R rows: q_d, q̇_d, q̈_d (the
+    controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
     Returns (samples done, failed): failed means the screen failed at sample k0 + done, whose log row
     is written and whose plant step is not taken (the caller names the quantity, or continues).
     """
@@ -746,15 +787,25 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
     enc_mode, enc_noisy, f_mode, f_noisy, f_every = SP[0], SP[1] != 0.0, SP[2], SP[3] != 0.0, SP[4] != 0.0
     f_sig, gg = SP[5], SP[6]
     ob, og, ofr, oer, oes = 7, 10, 13, 16, 16 + n
+    compliant = pk == 1
+    sat_model = ACT.shape[0] > 0
     qm = np.empty(n)
     qh0 = np.empty(n)
     Fm = np.empty(3)
+    Ft = np.empty(3)
+    ta = np.empty(n)
     cap = EV.shape[0]
     for i in range(count):
         k = k0 + i
         b = row0 + i
         t = t_start + k * T
         lam = PS[2 * n]
+        if compliant:  # the truth's force on the surface, −F_s
+            for c in range(3):
+                Ft[c] = -PS[2 * n + 5 + c]
+        else:
+            for c in range(3):
+                Ft[c] = -(PS[2 * n + 5 + c] * lam)
         # the measurement (SensorSuite.measure, or the plant's own)
         for a in range(n):
             x = PS[a]
@@ -772,7 +823,7 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             fm = lam
         else:
             for c in range(3):
-                o = -(PS[2 * n + 5 + c] * lam) + SP[ob + c]  # truth.force + bias
+                o = Ft[c] + SP[ob + c]  # truth.force + bias
                 if f_noisy:
                     o = o + f_sig * FN[i, c]
                 if f_every:
@@ -786,20 +837,37 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             for c in range(3):
                 S[iFm + c] = Fm[c]
                 S[iFt + c] = Fm[c] + SP[og + c] * fm
-        # the controller update (HybridObserverController._update_compiled)
+        # the controller update (HybridObserverController._update_compiled / _update_compiled_m0)
         for a in range(n):
             qh0[a] = S[a]
-        dF0 = S[idF]
-        lam_d = R[i, 3 * n]
-        dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d, dF0,
-                               Pc, Cc, Wc, Oc)
-        for a in range(n):
-            S[iJ + a] = Wc[ij + a]
-        S[idF] = dF0 + T * dl0
-        S[idl], S[idFu], S[ilamd], S[ifm] = dl0, dF0, lam_d, fm
+        if cm == 1:
+            dF0 = S[idF]
+            lam_d = R[i, 3 * n]
+            dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d,
+                                   dF0, Pc, Cc, Wc, Oc)
+            for a in range(n):
+                S[iJ + a] = Wc[ij + a]
+            S[idF] = dF0 + T * dl0
+            S[idl], S[idFu], S[ilamd] = dl0, dF0, lam_d
+        else:
+            dF0 = 0.0
+            observer_step_m0(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], Pc, Cc, Wc, Oc)
+        S[ifm] = fm
         for a in range(n):
             S[a] = Oc[6, a]
             S[n + a] = Oc[7, a]
+        # the actuators (ActuatorModel.apply): τ clipped to ±τ_max when a joint saturates
+        for a in range(n):
+            ta[a] = Oc[5, a]
+        if sat_model:
+            for a in range(n):
+                lim = ACT[a]
+                v = ta[a]
+                if abs(v) > lim:
+                    SAT[i, a] = 1.0
+                    ta[a] = lim if v > lim else -lim
+                else:
+                    SAT[i, a] = 0.0
         # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
         if lyap:
             Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
@@ -815,46 +883,78 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             Lqhat[b, a] = qh0[a]
             Lqdot[b, a] = PS[n + a]
             Lqdoto[b, a] = Oc[2, a]
-            Ltau[b, a] = Oc[5, a]
+            Ltau[b, a] = ta[a]
             Lqm[b, a] = qm[a]
         for c in range(3):
             Lx[b, c] = PS[2 * n + 1 + c]
             Lxd[b, c] = R[i, 4 * n + 1 + c]
-            LF[b, c] = -(PS[2 * n + 5 + c] * lam)
+            LF[b, c] = Ft[c]
         Llam[b, 0] = lam
         Llamd[b, 0] = R[i, 4 * n + 4]
         Lphi[b, 0] = PS[2 * n + 4]
         Llamm[b, 0] = fm
         LV[b] = V
         Lnx[b] = nx
-        # the divergence screen (loop._Screen.passes): τ, q̇, λ, φ, q̇_o, z
+        # the divergence screen (loop._Screen.passes): τ, q̇, λ, the drift, q̇_o, z
+        if compliant:
+            drift = -PS[2 * n + 4]
+            if not drift > 0.0:  # max(0.0, −φ)
+                drift = 0.0
+        else:
+            drift = PS[2 * n + 4]
         ok = True
         for a in range(n):
             if not (abs(Oc[5, a]) * inv[a] <= 1.0 and abs(PS[n + a]) * inv[n + a] <= 1.0
                     and abs(Oc[2, a]) * inv[2 * n + 2 + a] <= 1.0 and abs(Oc[0, a]) * inv[3 * n + 2 + a] <= 1.0):
                 ok = False
-        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(PS[2 * n + 4]) * inv[2 * n + 1] <= 1.0):
+        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(drift) * inv[2 * n + 1] <= 1.0):
             ok = False
         if not ok:
             return i, True
-        # the plant's hold interval (RigidContactPlant.step and _evaluate)
+        # the plant's hold interval with the applied τ
         for a in range(n):
-            S[itau + a] = Oc[5, a]
-        plant_rk4(PS[0:n], PS[n:2 * n], Oc[5], nsteps, Pp, Cp, Wp, Op)
-        for a in range(2 * n + 8):
-            PS[a] = Op[a]
-        S[itp] = S[itp] + nsteps * h
-        neg = PS[2 * n] < 0.0
-        sep = S[isep] != 0.0
-        if neg != sep:
+            S[itau + a] = ta[a]
+        t0 = S[itp]
+        if compliant:
+            phi_prev = PS[2 * n + 4]
+            compliant_rk4(PS[0:n], PS[n:2 * n], ta, nsteps, S[isep] != 0.0, Pp, Cp, Wp, Op, PH)
+            for a in range(2 * n + 8):
+                PS[a] = Op[a]
+            S[itp] = t0 + nsteps * h
+            # CompliantContactPlant.step's contact checks on ψ at the start of each step and at the end
             e = int(S[inev])
-            EV[e, 0] = S[itp]
-            EV[e, 1] = PS[2 * n]
-            EV[e, 2] = 1.0 if neg else 0.0
-            S[inev] = e + 1
-            S[isep] = 1.0 if neg else 0.0
-            if e + 1 == cap:  # the event buffer is full: hand back
+            contact = S[isep] != 0.0
+            for s in range(1, nsteps + 1):
+                pn = PH[s]
+                now = pn < 0.0
+                if now != contact:
+                    EV[e, 0] = S[itp] if s == nsteps else t0 + s * h
+                    EV[e, 1] = phi_prev
+                    EV[e, 2] = pn
+                    EV[e, 3] = 1.0 if now else 0.0
+                    e += 1
+                    contact = now
+                phi_prev = pn
+            S[inev] = e
+            S[isep] = 1.0 if contact else 0.0
+            if cap - e < nsteps + 1:  # the event buffer could fill in the next sample: hand back
                 return i + 1, False
+        else:
+            plant_rk4(PS[0:n], PS[n:2 * n], ta, nsteps, Pp, Cp, Wp, Op)
+            for a in range(2 * n + 8):
+                PS[a] = Op[a]
+            S[itp] = t0 + nsteps * h
+            neg = PS[2 * n] < 0.0
+            sep = S[isep] != 0.0
+            if neg != sep:
+                e = int(S[inev])
+                EV[e, 0] = S[itp]
+                EV[e, 1] = PS[2 * n]
+                EV[e, 2] = 1.0 if neg else 0.0
+                S[inev] = e + 1
+                S[isep] = 1.0 if neg else 0.0
+                if e + 1 == cap:  # the event buffer is full: hand back
+                    return i + 1, False
     return count, False
 
 

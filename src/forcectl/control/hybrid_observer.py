@@ -156,6 +156,7 @@ class HybridObserverController:
         self._kC = chain.packed() if chain is not None else None  # the chain, one flat array
         self._kW = _compiled.workspace(self.n) if chain is not None else None  # preallocated, reused
         self._kstep, self._kinetic = _compiled.observer_step_m1, _compiled.kinetic_energies
+        self._kstep0 = _compiled.observer_step_m0
         self._kP: np.ndarray | None = None  # the gains and the surface packed (built at the first update)
         self._kj = _compiled.row_j_slot(self.n) if chain is not None else 0  # where the kernel leaves J_φ
         self.compiled = chain is not None
@@ -258,8 +259,11 @@ class HybridObserverController:
         m = 1 takes a fast branch in which J_φ is a row j and A = jjᵀ a scalar (the same algebra
         as the general branch, with J⁺ = jᵀ/A and Ȧ = 2 j̇·j); any m > 1 takes the general branch.
         """
-        if self._vo is not None and self.m == 1 and self._fast_m1 and self.compiled and self._ksp is not None:
-            return self._update_compiled(t, q_measured, force_measured)
+        if self._vo is not None and self.compiled:
+            if self.m == 1 and self._fast_m1 and self._ksp is not None:
+                return self._update_compiled(t, q_measured, force_measured)
+            if self.m == 0:
+                return self._update_compiled_m0(t, q_measured)
         q = q_measured
         qh = self._qhat
         z = q - qh
@@ -366,6 +370,24 @@ class HybridObserverController:
         self.delta_lambda = np.array((dl0,))
         ij = self._kj
         self.J_phi = self._kW[ij:ij + self.n].reshape(1, -1).copy()  # the row j the kernel left in its workspace
+        return self.tau
+
+    def _update_compiled_m0(self, t: float, q: np.ndarray) -> np.ndarray:
+        """The free-motion (m = 0) sample of :meth:`update` in compiled code (:func:`forcectl.kernels.observer_step_m0`):
+        the m = 0 branch's law with H u + C(q, a)a + g by the kernels' Newton–Euler (Pinocchio's RNEA on the
+        Python path: the same to round-off) and the same explicit Euler step."""
+        P = self._kP
+        if P is None:
+            from forcectl import kernels as _compiled
+
+            P = self._kP = _compiled.observer_params(self.T, self._kd, 0.0, 0.0, 0.0, np.zeros(6), self._Lam,
+                                                     self._Lkd, self._kdLam, self._KR, self._D)
+        q_d, qdot_d, qddot_d = self.joint_reference(t)
+        O = np.empty((8, self.n))
+        self._kstep0(q, self._qhat, self._vo, q_d, qdot_d, qddot_d, P, self._kC, self._kW, O)
+        self.q_hat = self._qhat
+        self.z, self.qdot_hat, self.qdot_o, self.qdot_r, self.qddot_r_hat, self.tau, self._qhat, self._vo = O
+        self.J_phi = self._J0
         return self.tau
 
     def model_changed(self) -> None:

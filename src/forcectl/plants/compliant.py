@@ -337,19 +337,23 @@ class CompliantContactPlant:
         """Record contact_made / contact_lost for each constraint whose sign of φ changed in the last step."""
         now = phi_b < 0.0
         for i in np.flatnonzero(now != self._contact):
-            # linear interpolation of φ over the step [t_b − h, t_b]
-            a, b = float(phi_a[i]), float(phi_b[i])
-            frac = a / (a - b) if a != b else 1.0
-            t_ev = t_b - self.h + min(1.0, max(0.0, frac)) * self.h
-            speed = (b - a) / self.h
-            label = f" (constraint {i})" if self.m > 1 else ""
-            if now[i]:
-                self.events.append(PlantEvent(t_ev, "contact_made",
-                                              f"contact made{label} at {-speed * 1e3:.3g} mm/s into the surface"))
-            else:
-                self.events.append(PlantEvent(t_ev, "contact_lost",
-                                              f"contact lost{label}: separating at {speed * 1e3:.3g} mm/s"))
+            self.contact_event(int(i), float(phi_a[i]), float(phi_b[i]), t_b, bool(now[i]))
         self._contact = now
+
+    def contact_event(self, i: int, a: float, b: float, t_b: float, now: bool) -> None:
+        """The event of constraint i's φ going from a to b over the step [t_b − h, t_b] (``now``: in contact
+        after it), timed by linear interpolation of φ. Also called by the compiled loop for the changes
+        inside a block."""
+        frac = a / (a - b) if a != b else 1.0
+        t_ev = t_b - self.h + min(1.0, max(0.0, frac)) * self.h
+        speed = (b - a) / self.h
+        label = f" (constraint {i})" if self.m > 1 else ""
+        if now:
+            self.events.append(PlantEvent(t_ev, "contact_made",
+                                          f"contact made{label} at {-speed * 1e3:.3g} mm/s into the surface"))
+        else:
+            self.events.append(PlantEvent(t_ev, "contact_lost",
+                                          f"contact lost{label}: separating at {speed * 1e3:.3g} mm/s"))
 
     # ------------------------------------------------------------------ output
     @property

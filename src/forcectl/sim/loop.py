@@ -211,8 +211,9 @@ def simulate(
             if _interrupt.received is not None:  # SIGINT / SIGTERM: stop before this sample
                 stopped = _interrupt.received
                 break
-            if fast is not None and fast.ready(screen):
-                done, failed = fast.run(k, min(FAST_BLOCK, N - k), t_start, T, screen)
+            block = min(FAST_BLOCK, N - k, _before_switch(k, switches, t_start, T)) if fast is not None else 0
+            if block > 0 and fast.ready(screen):
+                done, failed = fast.run(k, block, t_start, T, screen)
                 k += done
                 rows = k
                 if done and progress is not None:
@@ -277,6 +278,20 @@ def simulate(
         failure.result = result
         raise failure
     return result
+
+
+def _before_switch(k: int, switches: list[Switch], t_start: float, T: float) -> int:
+    """How many samples from k run before the next scheduled switch (which the sample loop executes at
+    the first sample with t ≥ switch.t, t = t_start + kT as it computes it); a large number without one."""
+    if not switches:
+        return 1 << 30
+    ts = switches[0].t
+    j = max(k, int(math.floor((ts - t_start) / T)) - 2)
+    while t_start + j * T + 1e-12 < ts:  # the sample loop's test, on its own t
+        j += 1
+    while j > k and not (t_start + (j - 1) * T + 1e-12 < ts):
+        j -= 1
+    return j - k
 
 
 class _Screen:
@@ -455,17 +470,19 @@ FAST_BLOCK = 64
 
 
 class _Fast:
-    """The standard case of :func:`simulate` in compiled code (:func:`forcectl.kernels.loop_samples`).
+    """The standard case of :func:`simulate` and the test bed in compiled code (:func:`forcectl.kernels.loop_samples`).
 
     Taken when every part is one the kernel reproduces operation for operation: the paper's
-    controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`, m = 1, on its
-    compiled path), the rigid plant on its compiled path, no scheduled switches, ideal measurements or
-    a :class:`~forcectl.plants.sensors.SensorSuite` of encoders and a force sensor without filter or delay
-    on a flat surface, no actuator model, no λ̂ logging. Anything else runs the sample loop of
-    :func:`simulate`, as do the first two samples (the controller's first update is its Pinocchio
-    branch). Between blocks the plant, the controller and the sensors are left exactly as the
-    sample loop leaves them (state, logged attributes, events, noise draws), so the general loop
-    can take over at any sample. ``FORCECTL_FAST_LOOP=0`` turns it off (tests compare both).
+    controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`, m = 1 or free
+    motion, on its compiled path), the rigid or the compliant plant (m = 1) on its compiled path, ideal
+    measurements or a :class:`~forcectl.plants.sensors.SensorSuite` of encoders and a force sensor
+    without filter or delay on a flat surface, with or without the actuators' saturation, no λ̂
+    logging. Scheduled switches (the test bed's free motion → force control) run in the sample
+    loop: the blocks stop before each. Anything else runs the sample loop of :func:`simulate`, as do
+    the first two samples (the controller's first update is its Pinocchio branch) and the sample
+    after a switch. Between blocks the plant, the controller and the sensors are left exactly as the
+    sample loop leaves them (state, logged attributes, events, noise draws, saturation record), so
+    the general loop can take over at any sample. ``FORCECTL_FAST_LOOP=0`` turns it off (tests compare both).
     """
 
     @staticmethod
@@ -476,36 +493,41 @@ class _Fast:
             return None
         from forcectl import kernels as compiled
         from forcectl.control.hybrid_observer import HybridObserverController
+        from forcectl.plants.compliant import CompliantContactPlant
         from forcectl.plants.rigid import RigidContactPlant
-        from forcectl.plants.sensors import EncoderModel, ForceSensorModel, SensorSuite
+        from forcectl.plants.sensors import ActuatorModel, EncoderModel, ForceSensorModel, SensorSuite
 
-        if not compiled.available() or switches or log._lhat:
+        if not compiled.available() or log._lhat:
             return None
-        if type(controller) is not HybridObserverController or type(plant) is not RigidContactPlant:
+        if type(controller) is not HybridObserverController or type(plant) not in (RigidContactPlant,
+                                                                                   CompliantContactPlant):
             return None
-        if not (controller.m == 1 and controller._fast_m1 and controller.compiled and controller._ksp is not None
-                and plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
+        if not (controller.compiled and plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
             return None
-        enc = frc = None
+        enc = frc = act = None
         if sensors is not None:
-            if type(sensors) is not SensorSuite or sensors.actuator is not None:
+            if type(sensors) is not SensorSuite:
                 return None
-            enc, frc = sensors.encoder, sensors.force
+            enc, frc, act = sensors.encoder, sensors.force, sensors.actuator
+            if act is not None and (type(act) is not ActuatorModel or act.limits.size != controller.n):
+                return None
             if enc is not None and (type(enc) is not EncoderModel or (enc._noisy and not enc._draws._block)):
                 return None
             if frc is not None and (type(frc) is not ForceSensorModel or not frc._direct or frc._g is None
                                     or (frc.noise > 0 and not frc._draws._block)):
                 return None
-        return _Fast(controller, plant, enc, frc, reference, log, lyapunov)
+        return _Fast(controller, plant, enc, frc, act, reference, log, lyapunov)
 
-    def __init__(self, controller, plant, enc, frc, reference, log, lyapunov) -> None:
+    def __init__(self, controller, plant, enc, frc, act, reference, log, lyapunov) -> None:
         from forcectl import kernels as compiled
+        from forcectl.plants.compliant import CompliantContactPlant
 
-        self.c, self.p, self.enc, self.frc, self.ref, self.log = controller, plant, enc, frc, reference, log
+        self.c, self.p, self.enc, self.frc, self.act, self.ref, self.log = (controller, plant, enc, frc, act,
+                                                                            reference, log)
+        self.compliant = type(plant) is CompliantContactPlant
         self.lyap = bool(lyapunov)
         self.kernel = compiled.loop_samples
         n = self.n = controller.n
-        self.xi = float(controller.gains.xi[0])
         self.nsteps = None
         sp = np.zeros(16 + 2 * n)
         if enc is not None:
@@ -516,20 +538,23 @@ class _Fast:
             sp[2], sp[3], sp[4], sp[5], sp[6] = 1.0, float(frc.noise > 0), float(frc._every), frc.noise, frc._gg
             sp[7:10], sp[10:13], sp[13:16] = frc.bias, frc._g, frc.resolution
         self.SP = sp
+        self.ACT = np.asarray(act.limits, dtype=float) if act is not None else np.zeros(0)
         self.S = np.zeros(compiled.sample_state_size(n))
         self.Oc = np.empty((8, n))
         self.PS = np.empty(2 * n + 8)
-        self.Op = np.empty(2 * n + 8)
-        self.EV = np.zeros((16, 3))
+        self.Op = np.empty(2 * n + 9)
+        self.EV = self.PH = None
         self._none = np.zeros((0, 0))
-        # the controller's and the log's references are evaluated once each when they are the same objects
-        j, f = getattr(reference, "_joint", None), getattr(reference, "_force", None)
-        self._shared_joint = j is not None and j is controller.joint_reference
-        self._shared_force = f is not None and f is controller.force_reference
 
     def ready(self, screen: "_Screen") -> bool:
-        """The controller has done its first update (compiled from now on) and the screen knows its layout."""
+        """The controller is in a mode the kernel runs (m = 1 compiled, or free motion), has done its
+        first update (compiled from now on), and the screen knows its layout."""
         c = self.c
+        if c.m == 1:
+            if not (c._fast_m1 and c._ksp is not None):
+                return False
+        elif c.m != 0:
+            return False
         return c._vo is not None and c._kP is not None and screen._inv is not None and screen._key == (4 * self.n + 2, 1)
 
     def run(self, k: int, count: int, t_start: float, T: float, screen: "_Screen") -> tuple[int, bool]:
@@ -542,54 +567,75 @@ class _Fast:
             from forcectl.plants.base import substeps
 
             self.nsteps = substeps(T, p.h)
+            self.EV = np.zeros((max(16, 2 * (self.nsteps + 2)), 4))
+            self.PH = np.empty(self.nsteps + 1)
+        cm = c.m
         # references, row by row as the loop would ask for them
         R = np.empty((count, 4 * n + 5))
-        jr, fr, ref = c.joint_reference, c.force_reference, self.ref
+        jr, ref = c.joint_reference, self.ref
         ts = [t_start + (k + i) * T for i in range(count)]  # the sample instants, as the loop computes them
         J = [jr(t) for t in ts]
         R[:, :n] = [j[0] for j in J]
         R[:, n:2 * n] = [j[1] for j in J]
         R[:, 2 * n:3 * n] = [j[2] for j in J]
-        R[:, 3 * n] = [fr(t)[0] for t in ts]
-        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if self._shared_joint else [ref.joint(t)[0] for t in ts]
+        # the controller's and the log's references are evaluated once each when they are the same objects
+        rj, rf = getattr(ref, "_joint", None), getattr(ref, "_force", None)
+        if cm == 1:
+            fr = c.force_reference
+            R[:, 3 * n] = [fr(t)[0] for t in ts]
+            shared_force = rf is not None and rf is fr
+        else:
+            R[:, 3 * n] = 0.0
+            shared_force = False
+        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if (rj is not None and rj is jr) else [ref.joint(t)[0] for t in ts]
         R[:, 4 * n + 1:4 * n + 4] = [ref.cartesian(t) for t in ts]
-        R[:, 4 * n + 4] = R[:, 3 * n] if self._shared_force else [ref.force(t)[0] for t in ts]
-        enc, frc = self.enc, self.frc
+        R[:, 4 * n + 4] = R[:, 3 * n] if shared_force else [ref.force(t)[0] for t in ts]
+        enc, frc, act = self.enc, self.frc, self.act
         EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
         FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none
+        SAT = np.empty((count, n)) if act is not None else self._none
         # the state as the sample loop left it
         S, PS = self.S, self.PS
         S[:n], S[n:2 * n] = c._qhat, c._vo
-        S[2 * n] = c._dF[0]
+        S[2 * n] = c._dF[0] if cm == 1 else 0.0
         S[2 * n + 1] = p.t
-        S[2 * n + 2] = 1.0 if p._separating else 0.0
+        S[2 * n + 2] = (1.0 if p._contact[0] else 0.0) if self.compliant else (1.0 if p._separating else 0.0)
         S[2 * n + 6] = 0.0
-        tr = p.truth()
-        PS[:n], PS[n:2 * n], PS[2 * n] = tr.q, tr.qdot, tr.lam[0]
-        PS[2 * n + 1:2 * n + 4], PS[2 * n + 4] = tr.x, tr.phi[0]
-        PS[2 * n + 5:] = p._grad if p._grad is not None else 0.0
+        if self.compliant:
+            PS[:n], PS[n:2 * n], PS[2 * n] = p.q, p.qdot, p.lam[0]
+            PS[2 * n + 1:2 * n + 4], PS[2 * n + 4] = p._x, p._phi[0]
+            PS[2 * n + 5:] = p._F_s
+        else:
+            tr = p.truth()
+            PS[:n], PS[n:2 * n], PS[2 * n] = tr.q, tr.qdot, tr.lam[0]
+            PS[2 * n + 1:2 * n + 4], PS[2 * n + 4] = tr.x, tr.phi[0]
+            PS[2 * n + 5:] = p._grad if p._grad is not None else 0.0
+        xi = float(c.gains.xi[0]) if cm == 1 else 0.0
         Pp, Cp, Wp = p._kargs
         s = log.s
         done, failed = self.kernel(
-            k, count, row0, t_start, T, self.nsteps, p.h, self.xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc,
-            c._kP, c._kC, c._kW, Pp, Cp, Wp, self.Op, screen._inv, self.EV, log.t, s["q"], s["qd"], s["qhat"],
-            s["qdot"], s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"],
-            s["lambda_meas"], s["F"], s["q_meas"], s["V"], s["norm_x"])
+            k, count, row0, t_start, T, self.nsteps, p.h, xi, self.lyap, 1 if self.compliant else 0, cm, R, EN, FN,
+            self.SP, self.ACT, SAT, S, PS, self.Oc, c._kP, c._kC, c._kW, Pp, Cp, Wp, self.Op, self.PH, screen._inv,
+            self.EV, log.t, s["q"], s["qd"], s["qhat"], s["qdot"], s["qdot_o"], s["x"], s["xd"], s["lambda"],
+            s["lambda_d"], s["phi"], s["tau"], s["lambda_meas"], s["F"], s["q_meas"], s["V"], s["norm_x"])
         ran = done + 1 if failed else done  # samples whose measurement and update were computed
         if EN.size and ran < count:
             enc._draws.unread(count - ran)
         if FN.size and ran < count:
             frc._draws.unread(count - ran)
+        if act is not None and ran:  # ActuatorModel.apply's record of these samples
+            act.times.extend(ts[:ran])
+            act._flags += SAT[:ran].astype(np.uint8).tobytes()
         split = log._split
         if split is not None:  # F_d and F_t of the rows written, by the logger's own function
             Fd, Ft, F, x, ld = s["F_d"], s["F_t"], s["F"], s["x"], s["lambda_d"]
             for b in range(row0, row0 + ran):
                 Fd[b], Ft[b] = split(x[b], F[b], ld[b])
         if ran:
-            self._sync(row0 + ran - 1, done)
+            self._sync(row0 + ran - 1, done, cm)
         return done, failed
 
-    def _sync(self, row: int, done: int) -> None:
+    def _sync(self, row: int, done: int, cm: int) -> None:
         """Leave the controller, the plant and the sensors as the sample loop leaves them after the
         last sample run (log row ``row``; ``done`` plant steps taken)."""
         from forcectl.plants.base import PlantState
@@ -598,21 +644,23 @@ class _Fast:
         idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt = (2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3,
                                                                      2 * n + 4, 2 * n + 5, 2 * n + 6, 2 * n + 7,
                                                                      3 * n + 7, 4 * n + 7, 4 * n + 10)
-        # the controller after its last update (HybridObserverController._update_compiled)
-        c.delta_F = np.array((S[idFu],))
-        c._dF = np.array((S[idF],))
-        c.lambda_d = np.array((S[ilamd],))
+        # the controller after its last update (HybridObserverController._update_compiled[_m0])
+        if cm == 1:
+            c.delta_F = np.array((S[idFu],))
+            c._dF = np.array((S[idF],))
+            c.lambda_d = np.array((S[ilamd],))
+            c.delta_lambda = np.array((S[idl],))
+            c.J_phi = S[iJ:iJ + n].reshape(1, -1).copy()
+        else:
+            c.J_phi = c._J0
         c.q_hat = self.log.s["qhat"][row].copy()
         c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
         c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
-        c.delta_lambda = np.array((S[idl],))
-        c.J_phi = S[iJ:iJ + n].reshape(1, -1).copy()
         if self.frc is not None:
             self.frc.last_force = S[iFm:iFm + 3].copy()
             self.frc.last_tangential = S[iFt:iFt + 3].copy()
         if done == 0:
             return
-        # the plant after its last hold interval (RigidContactPlant.step and _evaluate)
         PS = self.PS
         p.q, p.qdot = PS[:n].copy(), PS[n:2 * n].copy()
         p.t = float(S[itp])
@@ -620,10 +668,18 @@ class _Fast:
         p.lam = PS[2 * n:2 * n + 1].copy()
         p._x = PS[2 * n + 1:2 * n + 4].copy()
         p._phi = PS[2 * n + 4:2 * n + 5].copy()
+        if self.compliant:  # the plant after its last hold interval (CompliantContactPlant.step)
+            p._F_s = PS[2 * n + 5:2 * n + 8].copy()
+            for e in range(int(S[inev])):
+                t_b, a, b, now = self.EV[e]
+                p.contact_event(0, float(a), float(b), float(t_b), bool(now))
+            p._contact = np.array([S[isep] != 0.0])
+            return
+        # the plant after its last hold interval (RigidContactPlant.step and _evaluate)
         p._grad = PS[2 * n + 5:].copy()
         force = -(p._grad * p.lam[0])
         p._truth = PlantState(t=p.t, q=p.q, qdot=p.qdot, lam=p.lam, phi=p._phi, x=p._x, force=force)
         for e in range(int(S[inev])):
-            t_e, lam_e, neg = self.EV[e]
+            t_e, lam_e, neg = self.EV[e, :3]
             p.record_sign_change(float(t_e), np.array([lam_e]), bool(neg))
         p._separating = S[isep] != 0.0
