@@ -76,10 +76,11 @@ def _same_objects(e1, e2):
             assert np.array_equal(a._draws.take(5), b._draws.take(5))
 
 
-@pytest.mark.parametrize("case", ["plane", "sphere", "bed", "noisy"])
+@pytest.mark.parametrize("case", ["plane", "sphere", "bed", "noisy", "saturated"])
 def test_the_compiled_loop_gives_the_sample_loops_numbers(case, monkeypatch):
     """2 s of the reference (286 samples, several blocks): every signal bit for bit, and the objects after."""
-    ov = {"plane": [], "sphere": [_SPHERE], "bed": [_BED], "noisy": [_NOISY]}[case]
+    ov = {"plane": [], "sphere": [_SPHERE], "bed": [_BED], "noisy": [_NOISY],
+          "saturated": [_BED, "actuators={saturate: true, torque_limits: [15.0, 60.0, 12.0]}"]}[case]
     ov = ["timing.t_end=17.0"] + ov
     calls: list[int] = []
     e1, a, _ = _run(ov, True, monkeypatch, calls)
@@ -138,10 +139,9 @@ def test_a_diverging_run_stops_at_the_same_sample(monkeypatch):
 
 
 def test_cases_outside_the_kernel_take_the_sample_loop(monkeypatch):
-    """The actuator model, a filtered force sensor and a force sensor on a curved surface are not in
-    the kernel: the run does not call it."""
-    for ov in (["timing.t_end=15.5", "actuators={saturate: true}"],
-               ["timing.t_end=15.5", "sensors={seed: 1, force: {noise: 0.1, cutoff: 30.0}}"],
+    """A filtered force sensor and a force sensor on a curved surface are not in the kernel: the run
+    does not call it (the actuators' saturation is: tests/test_compiled_testbed.py)."""
+    for ov in (["timing.t_end=15.5", "sensors={seed: 1, force: {noise: 0.1, cutoff: 30.0}}"],
                ["timing.t_end=15.5", _SPHERE, _BED]):
         calls: list[int] = []
         _run(ov, True, monkeypatch, calls)
