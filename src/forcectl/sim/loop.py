@@ -17,7 +17,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from forcectl.util import interrupt as _interrupt
-from forcectl.errors import DivergenceError, Interrupted, ModelError
+from forcectl.errors import DivergenceError, Interrupted, KinematicsError, ModelError
 from forcectl.task.forces import ForceSplit
 from forcectl.plants.base import Measurement, Plant
 from forcectl.results.result import Result
@@ -255,6 +255,12 @@ def simulate(
             if progress is not None:
                 progress(t - t_start)
             k += 1
+    except KinematicsError as exc:
+        # a reference solved as the loop goes (past JointReference.cache_limit samples) left the workspace at
+        # sample k: the run stops there, as a divergence would, with every sample before it kept
+        t = t_start + k * T
+        failure = DivergenceError(t, "reference q_d (inverse kinematics)", math.nan,
+                                  f"the reference cannot be followed from t = {t:.6g} s: {exc}")
     except (KeyboardInterrupt, Interrupted) as exc:  # Ctrl-C without forcectl's handlers, or a second signal
         stopped = getattr(exc, "signum", 2)
     finally:
@@ -570,26 +576,31 @@ class _Fast:
             self.EV = np.zeros((max(16, 2 * (self.nsteps + 2)), 4))
             self.PH = np.empty(self.nsteps + 1)
         cm = c.m
-        # references, row by row as the loop would ask for them
-        R = np.empty((count, 4 * n + 5))
+        # references, row by row as the loop would ask for them; a reference that cannot be solved at a
+        # sample (past JointReference.cache_limit, solved as the loop goes) ends the block before it
         jr, ref = c.joint_reference, self.ref
         ts = [t_start + (k + i) * T for i in range(count)]  # the sample instants, as the loop computes them
-        J = [jr(t) for t in ts]
-        R[:, :n] = [j[0] for j in J]
-        R[:, n:2 * n] = [j[1] for j in J]
-        R[:, 2 * n:3 * n] = [j[2] for j in J]
         # the controller's and the log's references are evaluated once each when they are the same objects
         rj, rf = getattr(ref, "_joint", None), getattr(ref, "_force", None)
-        if cm == 1:
-            fr = c.force_reference
-            R[:, 3 * n] = [fr(t)[0] for t in ts]
-            shared_force = rf is not None and rf is fr
-        else:
-            R[:, 3 * n] = 0.0
-            shared_force = False
-        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if (rj is not None and rj is jr) else [ref.joint(t)[0] for t in ts]
-        R[:, 4 * n + 1:4 * n + 4] = [ref.cartesian(t) for t in ts]
-        R[:, 4 * n + 4] = R[:, 3 * n] if shared_force else [ref.force(t)[0] for t in ts]
+        fr = c.force_reference if cm == 1 else None
+        shared_joint = rj is not None and rj is jr
+        shared_force = fr is not None and rf is fr
+        R = np.empty((count, 4 * n + 5))
+        for i, t in enumerate(ts):
+            try:
+                q_d, qd_d, qdd_d = jr(t)
+                lam_c = fr(t)[0] if fr is not None else 0.0
+                q_log = q_d if shared_joint else ref.joint(t)[0]
+                x_log = ref.cartesian(t)
+                lam_log = lam_c if shared_force else ref.force(t)[0]
+            except KinematicsError:
+                if i == 0:
+                    raise
+                count, ts, R = i, ts[:i], R[:i]
+                break
+            row = R[i]
+            row[:n], row[n:2 * n], row[2 * n:3 * n], row[3 * n] = q_d, qd_d, qdd_d, lam_c
+            row[3 * n + 1:4 * n + 1], row[4 * n + 1:4 * n + 4], row[4 * n + 4] = q_log, x_log, lam_log
         enc, frc, act = self.enc, self.frc, self.act
         EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
         FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none

@@ -320,17 +320,22 @@ class JointReference:
             self._xcache[t] = x
         return s[:3]
 
-    #: samples kept in the caches (a longer run solves the rest again as the loop asks: memory stays flat)
+    #: samples kept in the caches (a longer run solves the rest as the loop asks for them: memory stays flat)
     cache_limit: int = 20_000
 
     def precompute(self, times: np.ndarray, progress=None) -> None:
-        """Solve the IK at every time in ``times`` now (raises on the first unreachable point).
+        """Solve the IK at the first :attr:`cache_limit` times of ``times`` now and keep them (raises on
+        the first unreachable point among them).
 
-        The first :attr:`cache_limit` solutions are kept; ``progress(i)`` is called every 512 samples.
-        A reference of the same content solved before in this process is reused (:mod:`forcectl.task.refcache`).
+        The later samples of a longer run are not solved here: the loop asks for them in order and
+        each is solved then, from the one before (the same chain of solutions, each solved once, so
+        the cost is linear in the run length and the memory flat); an unreachable point among them
+        is raised when the loop gets there. ``progress(i)`` is called every 512 samples. A reference
+        of the same content solved before in this process is reused (:mod:`forcectl.task.refcache`).
         """
         from forcectl.task import refcache
 
+        times = np.asarray(times, dtype=float)[:self.cache_limit]
         key = refcache.fingerprint(self, times)
         if not refcache.restore(self, key):
             cache, limit = self._cache, self.cache_limit
