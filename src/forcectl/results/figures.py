@@ -39,6 +39,24 @@ if TYPE_CHECKING:
 __all__ = ["fig2", "fig3", "forces", "lyapunov", "save_all", "figure_jobs", "constraint_labels"]
 
 
+def _grid(fig: Figure, rows: int, cols: int, *, title: bool = True, left: float = 0.85, right: float = 0.2,
+          bottom: float = 0.5, top: float = 0.35, wgap: float = 0.95, hgap: float = 0.55, **kw):
+    """``fig.subplots(rows, cols)`` placed by fixed margins (inches): room for the tick labels, the y
+    label and a ×10ⁿ offset on the left, the axes' titles above, the x label below, the suptitle on top.
+
+    Matplotlib's constrained layout finds the same kind of margins by measuring every text's extent
+    (drawing the ticks twice): about half of a figure's cost, for margins that here depend only on
+    the font sizes, not on the data.
+    """
+    w, h = fig.get_size_inches()
+    top_in = top + (0.3 if title else 0.0)
+    sub_h = (h - bottom - top_in - (rows - 1) * hgap) / rows
+    sub_w = (w - left - right - (cols - 1) * wgap) / cols
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=1.0 - top_in / h,
+                        wspace=wgap / sub_w, hspace=hgap / sub_h)
+    return fig.subplots(rows, cols, **kw)
+
+
 def _window(r: "Result") -> np.ndarray:
     lo, hi = r.meta.get("plot_window", (r.t[0], r.t[-1]))
     return (r.t >= lo - 1e-9) & (r.t <= hi + 1e-9)
@@ -50,8 +68,8 @@ def fig2(r: "Result") -> Figure:
     t = r.t[sel]
     qt, z = r.q_tilde[sel], r.z[sel]
     n = qt.shape[1]
-    fig = Figure(figsize=(9, 2.2 * n + 0.6), layout="constrained")
-    axes = fig.subplots(n, 2, squeeze=False, sharex=True)
+    fig = Figure(figsize=(9, 2.2 * n + 0.6))
+    axes = _grid(fig, n, 2, squeeze=False, sharex=True)
     letters = "abcdefghijklmnopqrstuvwxyz"
     for i in range(n):
         axes[i, 0].plot(t, qt[:, i], "k-", lw=0.8)
@@ -77,8 +95,8 @@ def fig3(r: "Result") -> Figure:
     F = r["F"][sel]
     # desired force vector −Gᵀλ_d along the current normals, logged per sample (task/forces.py)
     Fd = r["F_d"][sel] if "F_d" in r.signals else np.full_like(F, np.nan)
-    fig = Figure(figsize=(9, 7.2), layout="constrained")
-    axes = fig.subplots(3, 2, sharex=True)
+    fig = Figure(figsize=(9, 7.2))
+    axes = _grid(fig, 3, 2, sharex=True)
     for i, lab in enumerate("xyz"):
         axes[i, 0].plot(t, xt[:, i], "k-", lw=0.8)
         axes[i, 0].set_ylabel(f"{lab}̃ [m]")
@@ -143,8 +161,8 @@ def forces(r: "Result") -> Figure:
     m = lam.shape[1]
     labels = constraint_labels(r.meta.get("surface"), m)
     rows = m + 1
-    fig = Figure(figsize=(9, 2.2 * rows + 0.6), layout="constrained")
-    axes = fig.subplots(rows, 1, squeeze=False, sharex=True)[:, 0]
+    fig = Figure(figsize=(9, 2.2 * rows + 0.6))
+    axes = _grid(fig, rows, 1, squeeze=False, sharex=True)[:, 0]
     letters = "abcdefghijklmnopqrstuvwxyz"
     for i in range(m):
         ax = axes[i]
@@ -169,8 +187,8 @@ def forces(r: "Result") -> Figure:
 
 def lyapunov(r: "Result") -> Figure:
     """V(x) (37) and ‖x‖ (32) on a log scale."""
-    fig = Figure(figsize=(8, 5), layout="constrained")
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    fig = Figure(figsize=(8, 5))
+    ax1, ax2 = _grid(fig, 2, 1, title=False, sharex=True)
     V, nx = r["V"], r["norm_x"]
     ax1.semilogy(r.t, np.where(V > 0, V, np.nan), "k-", lw=0.8)
     ax1.set_ylabel("V(x)")
