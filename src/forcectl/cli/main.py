@@ -66,7 +66,41 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (see :data:`forcectl.errors.EXIT_STATUS_TABLE`)."""
+    """Run the command line; returns the exit status (see :data:`forcectl.errors.EXIT_STATUS_TABLE`).
+
+    As the program itself (``argv`` None: the ``forcectl`` script, ``python -m forcectl``) the process
+    then ends at once (:func:`_leave`): everything is written and closed by then, and the interpreter's
+    own teardown of the loaded modules (Pinocchio, Numba, Matplotlib) would cost ≈ 0.4 s of CPU.
+    """
+    code = _main(argv)
+    if argv is None:
+        _leave(code)
+    return code
+
+
+def _leave(code: int) -> None:
+    """End the process with ``code`` after the ``atexit`` handlers and a flush of the standard streams,
+    without the interpreter's teardown of modules and objects; only with no other thread running (a
+    thread would be joined by a normal exit)."""
+    import atexit
+    import os
+    import threading
+
+    if threading.active_count() != 1:
+        return
+    run_exit = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit is None:  # not CPython: the normal exit
+        return
+    run_exit()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said
+            pass
+    os._exit(code)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     from forcectl.util import interrupt
     from forcectl.util import outdir
     from forcectl.errors import EXIT_OUTPUT
