@@ -328,3 +328,31 @@ def test_gain_map_tiny_grid(tmp_path):
     assert all(r["theorem_43_44"] == "0" for r in rows)
     assert (tmp_path / "map" / "gains_map.png").stat().st_size > 10_000
     assert (tmp_path / "map" / "gains_map_summary.json").is_file()
+
+
+def test_map_executor_runs_a_small_map_in_process_and_a_large_one_on_the_cluster(monkeypatch):
+    """With local workers, tasks whose estimated remaining time is below the cluster's overhead run in
+    this process; past it the rest goes to the engine, the results in task order either way."""
+    import time as _time
+
+    from forcectl.studies import engine, gain_map as gm
+
+    sent: list[list] = []
+
+    def fake_run_tasks(fn, tasks, scheduler=None, workers=None):
+        sent.append(list(tasks))
+        return [fn(t) for t in tasks]
+
+    monkeypatch.setattr(engine, "run_tasks", fake_run_tasks)
+    assert map_executor(abs, [-3, 1, -2, 5], jobs=2) == [3, 1, 2, 5] and sent == []  # fast tasks: in process
+
+    def slow_abs(x):
+        _time.sleep(0.02)
+        return abs(x)
+
+    monkeypatch.setattr(gm, "CLUSTER_OVERHEAD_S", 0.01)  # any remaining work is worth the cluster
+    assert map_executor(slow_abs, [-3, 1, -2, 5, -7], jobs=2) == [3, 1, 2, 5, 7]
+    assert sent == [[-2, 5, -7]]  # the first two always run here; the estimate sent the rest
+    sent.clear()
+    assert map_executor(slow_abs, [-3, 1, -2], jobs=1) == [3, 1, 2] and sent == []  # one worker: never a cluster
+    assert map_executor(slow_abs, [-3, 1], jobs=2, scheduler="tcp://x:1") == [3, 1] and sent == [[-3, 1]]

@@ -37,6 +37,11 @@ from forcectl.theory import GainReport, check_gains, frozen_kd_for
 __all__ = ["MapCell", "GainMap", "map_executor", "simulate_cell", "gain_map", "parse_grid"]
 
 
+#: what starting a local cluster costs before its workers are as far as this process (s, 2 cores): the
+#: scheduler and the worker processes, and in each worker the imports and the compiled kernels' loading
+CLUSTER_OVERHEAD_S = 4.0
+
+
 def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | None = None,
                  scheduler: str | None = None) -> list[Any]:
     """Run ``fn`` on every task and return the results in task order, on the engine (Dask).
@@ -51,24 +56,39 @@ def map_executor(fn: Callable[[Any], Any], tasks: Sequence[Any], jobs: int | Non
         Local worker processes: ``None`` = the number of local cores, ``1`` = in this process.
     scheduler
         Address of an existing Dask scheduler (see :class:`forcectl.studies.engine.Engine`).
+
+    Notes
+    -----
+    With local workers (no ``scheduler``) a small map is not worth a cluster: the first two tasks run
+    in this process, and so do the following ones while the time left, estimated from the last task
+    (the first pays the one-off imports), stays below what ``jobs`` workers would save,
+    :data:`CLUSTER_OVERHEAD_S`·w/(w − 1); the rest, if any, goes to the cluster. Every task gives the
+    same result wherever it runs, so the outcome does not depend on where the split falls.
     """
     from forcectl.util import interrupt
 
     tasks = list(tasks)
     n = (os.cpu_count() or 1) if jobs is None else int(jobs)
     n = max(1, min(n, len(tasks) or 1))
-    if n == 1 and scheduler is None:
-        out: list[Any] = []
+    out: list[Any] = []
+    if scheduler is None:
+        budget = math.inf if n == 1 else CLUSTER_OVERHEAD_S * n / (n - 1)
         with interrupt.deferred():  # a signal stops the running cell at its next sample (partial, marked)
-            for t in tasks:
+            for i, t in enumerate(tasks):
                 if interrupt.received is not None:  # SIGINT / SIGTERM: the remaining tasks are not run (None)
                     out.append(None)
                     continue
+                t0 = time.perf_counter()
                 out.append(fn(t))
-        return out
+                left = len(tasks) - i - 1
+                if left and i >= 1 and (time.perf_counter() - t0) * left > budget:
+                    break  # the rest is worth the cluster
+        if len(out) == len(tasks):
+            return out
     from forcectl.studies.engine import run_tasks
 
-    return run_tasks(fn, tasks, scheduler=scheduler, workers=jobs)
+    rest = tasks[len(out):]
+    return out + run_tasks(fn, rest, scheduler=scheduler, workers=None if jobs is None else min(int(jobs), len(rest)))
 
 
 @dataclass
