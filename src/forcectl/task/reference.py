@@ -236,6 +236,7 @@ class JointReference:
         self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._xcache: dict[float, np.ndarray] = {}
         self._last_q: np.ndarray | None = None
+        self._last_x: tuple[float, np.ndarray] | None = None
         # (t, q_d, q̇_d, q̈_d, J_x⁻¹ or None) of the last solved sample
         self._last: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         n = robot.n
@@ -316,6 +317,7 @@ class JointReference:
             s = self._solve_general(t, x, xd, xdd)
         self._last = (t, *s)
         self._last_q = s[0]
+        self._last_x = (t, x)  # x_d of the last solved sample, for cartesian() past the cache
         if len(self._xcache) < self.cache_limit:
             self._xcache[t] = x
         return s[:3]
@@ -366,7 +368,10 @@ class JointReference:
     def cartesian(self, t: float) -> np.ndarray:
         """x_d(t) (cached with the IK samples)."""
         x = self._xcache.get(t)
-        return self.path.sample(t)[0] if x is None else x
+        if x is None:
+            last = self._last_x
+            return last[1] if last is not None and last[0] == t else self.path.sample(t)[0]
+        return x
 
 
 class JointQuintic:
