@@ -470,14 +470,21 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
         assert make(e) is None, off
     monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
     assert make(e) is not None
-    assert make(e, switches=[L.Switch(1.0, "switch", lambda: None)]) is None
+    assert make(e, switches=[L.Switch(1.0, "switch", lambda: None)]) is not None  # blocks stop before a switch
+    # the block before a switch at t = 1 s (T = 7 ms from 0): samples 0 … 142 (t = 0.994 s) run, 143 is the switch's
+    sw = [L.Switch(1.0, "switch", lambda: None)]
+    assert L._before_switch(0, sw, 0.0, 0.007) == 143 and L._before_switch(140, sw, 0.0, 0.007) == 3
+    assert L._before_switch(143, sw, 0.0, 0.007) == 0 and L._before_switch(5, [], 0.0, 0.007) > 10 ** 6
+    assert L._before_switch(0, [L.Switch(0.994 + 1e-13, "s", lambda: None)], 0.0, 0.007) == 142  # within 1e-12
     assert make(e, lhat=True) is None
     assert make(e, sensors=SimpleNamespace(encoder=None, force=None, actuator=None)) is None  # not a SensorSuite
     filt = build(load_scenario("a465-paper", ["sensors={seed: 7, force: {cutoff: 30.0}}"]))
     assert make(filt) is None
     sat = build(load_scenario("a465-paper", ["actuators={saturate: true}"]))
-    assert sat.sensors is not None and sat.sensors.actuator is not None and make(sat) is None
+    assert sat.sensors is not None and sat.sensors.actuator is not None and make(sat) is not None
     comp = build(load_scenario("a465-paper", ["plant={type: compliant}"]))
+    assert make(comp) is not None
+    comp.plant._kargs = None  # the compliant plant on its Pinocchio path
     assert make(comp) is None
     fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
     assert make(fs) is None
@@ -869,13 +876,24 @@ def test_which_runs_take_the_compiled_loop_one_condition_at_a_time(monkeypatch):
         return L._Fast.make(e.controller, e.plant, e.sensors, e.reference, [], log, True)
 
     assert make() is not None
-    for obj, name, value in ((e.controller, "compiled", False), (e.controller, "_ksp", None),
-                             (e.plant, "_kargs", None)):
+    for obj, name, value in ((e.controller, "compiled", False), (e.plant, "_kargs", None)):
         keep = getattr(obj, name)
         setattr(obj, name, value)
         assert make() is None, name
         setattr(obj, name, keep)
     assert make() is not None
+    # the controller's mode is checked before every block (it may switch): no compiled m = 1 surface, no block
+    c, n = e.controller, e.plant.n
+    scr = L._Screen(L.Limits())
+    scr._inv, scr._key = np.ones(4 * n + 2), (4 * n + 2, 1)
+    keep = (c._vo, c._kP)
+    c._vo, c._kP = np.zeros(n), np.zeros(1)
+    f = make()
+    assert f.ready(scr)
+    ksp, c._ksp = c._ksp, None
+    assert not f.ready(scr)
+    c._ksp = ksp
+    c._vo, c._kP = keep
     enc, frc = e.sensors.encoder, e.sensors.force
 
     class Encoder(EncoderModel):
@@ -916,7 +934,8 @@ def test_a_streamed_compiled_run_to_its_end_and_a_run_with_a_switch(monkeypatch,
     for k in b.signals:
         assert np.array_equal(a[k], b[k], equal_nan=True), k
     _same_state(e1, e2)
-    # a switch at 15.1 s: acted on once, before the update of sample 15 (t = 15.105 s), no compiled block
+    # a switch at 15.1 s: acted on once, before the update of sample 15 (t = 15.105 s), by the sample loop;
+    # compiled blocks run up to it (samples 2 … 14) and after it (16 … 28), the same numbers as the sample loop
     e = _experiment([_QUIET])
     acted = []
     sw = L.Switch(15.1, "mark", lambda: acted.append(e.plant.t), "a mark")
@@ -928,6 +947,12 @@ def test_a_streamed_compiled_run_to_its_end_and_a_run_with_a_switch(monkeypatch,
     res = L.simulate(controller=e.controller, plant=e.plant, reference=e.reference, t_start=15.0, t_end=15.2,
                      sensors=e.sensors, switches=[sw])
     monkeypatch.setattr(compiled, "loop_samples", real)
-    assert calls == [] and acted == [pytest.approx(15.105, abs=1e-9)]
+    assert calls == [(2, 13, 13, False), (16, 13, 13, False)] and acted == [pytest.approx(15.105, abs=1e-9)]
     assert [(ev["kind"], ev["detail"]) for ev in res.events] == [("mark", "a mark")]
     assert res.events[0]["t"] == pytest.approx(15.105, abs=1e-12)
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "0")
+    e2 = _experiment([_QUIET])
+    sw2 = L.Switch(15.1, "mark", lambda: None, "a mark")
+    slow = L.simulate(controller=e2.controller, plant=e2.plant, reference=e2.reference, t_start=15.0, t_end=15.2,
+                      sensors=e2.sensors, switches=[sw2])
+    _same_run(res, slow)

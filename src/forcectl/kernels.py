@@ -758,9 +758,9 @@ def _slay(n):
 
 
 @njit
-def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, pk, cm, R, EN, FN, SP, ACT, SAT, S, PS, Oc, Pc,
-                 Cc, Wc, Pp, Cp, Wp, Op, PH, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi,
-                 Ltau, Llamm, LF, Lqm, LV, Lnx):
+def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
+                 Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
+                 Lqm, LV, Lnx, pk, cm, ACT, SAT, PH):
     """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case and the
     test bed: the paper's controller with m = 1 (:func:`observer_step_m1`) or in free motion, m = 0
     (``cm``, :func:`observer_step_m0`), on the compiled path; the rigid plant (``pk`` 0,

@@ -573,7 +573,9 @@ class _Fast:
             from forcectl.plants.base import substeps
 
             self.nsteps = substeps(T, p.h)
-            self.EV = np.zeros((max(16, 2 * (self.nsteps + 2)), 4))
+            # events a block can hold before it hands back: 16 λ sign changes (rigid), or room for every
+            # step of two more samples (compliant: a contact change can come at any step)
+            self.EV = np.zeros((2 * (self.nsteps + 2) if self.compliant else 16, 4))
             self.PH = np.empty(self.nsteps + 1)
         cm = c.m
         # references, row by row as the loop would ask for them; a reference that cannot be solved at a
@@ -625,10 +627,10 @@ class _Fast:
         Pp, Cp, Wp = p._kargs
         s = log.s
         done, failed = self.kernel(
-            k, count, row0, t_start, T, self.nsteps, p.h, xi, self.lyap, 1 if self.compliant else 0, cm, R, EN, FN,
-            self.SP, self.ACT, SAT, S, PS, self.Oc, c._kP, c._kC, c._kW, Pp, Cp, Wp, self.Op, self.PH, screen._inv,
-            self.EV, log.t, s["q"], s["qd"], s["qhat"], s["qdot"], s["qdot_o"], s["x"], s["xd"], s["lambda"],
-            s["lambda_d"], s["phi"], s["tau"], s["lambda_meas"], s["F"], s["q_meas"], s["V"], s["norm_x"])
+            k, count, row0, t_start, T, self.nsteps, p.h, xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc, c._kP,
+            c._kC, c._kW, Pp, Cp, Wp, self.Op, screen._inv, self.EV, log.t, s["q"], s["qd"], s["qhat"], s["qdot"],
+            s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"], s["lambda_meas"], s["F"],
+            s["q_meas"], s["V"], s["norm_x"], 1 if self.compliant else 0, cm, self.ACT, SAT, self.PH)
         ran = done + 1 if failed else done  # samples whose measurement and update were computed
         if EN.size and ran < count:
             enc._draws.unread(count - ran)
