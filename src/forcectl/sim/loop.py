@@ -587,22 +587,26 @@ class _Fast:
         fr = c.force_reference if cm == 1 else None
         shared_joint = rj is not None and rj is jr
         shared_force = fr is not None and rf is fr
-        R = np.empty((count, 4 * n + 5))
-        for i, t in enumerate(ts):
+        got = []
+        for t in ts:
             try:
-                q_d, qd_d, qdd_d = jr(t)
-                lam_c = fr(t)[0] if fr is not None else 0.0
-                q_log = q_d if shared_joint else ref.joint(t)[0]
-                x_log = ref.cartesian(t)
-                lam_log = lam_c if shared_force else ref.force(t)[0]
+                j = jr(t)
+                got.append((j, fr(t)[0] if fr is not None else 0.0, None if shared_joint else ref.joint(t)[0],
+                            ref.cartesian(t), None if shared_force else ref.force(t)[0]))
             except KinematicsError:
-                if i == 0:
+                if not got:
                     raise
-                count, ts, R = i, ts[:i], R[:i]
                 break
-            row = R[i]
-            row[:n], row[n:2 * n], row[2 * n:3 * n], row[3 * n] = q_d, qd_d, qdd_d, lam_c
-            row[3 * n + 1:4 * n + 1], row[4 * n + 1:4 * n + 4], row[4 * n + 4] = q_log, x_log, lam_log
+        if len(got) < count:
+            count, ts = len(got), ts[:len(got)]
+        R = np.empty((count, 4 * n + 5))
+        R[:, :n] = [g[0][0] for g in got]
+        R[:, n:2 * n] = [g[0][1] for g in got]
+        R[:, 2 * n:3 * n] = [g[0][2] for g in got]
+        R[:, 3 * n] = [g[1] for g in got]
+        R[:, 3 * n + 1:4 * n + 1] = R[:, :n] if shared_joint else [g[2] for g in got]
+        R[:, 4 * n + 1:4 * n + 4] = [g[3] for g in got]
+        R[:, 4 * n + 4] = R[:, 3 * n] if shared_force else [g[4] for g in got]
         enc, frc, act = self.enc, self.frc, self.act
         EN = enc._draws.take(count) if enc is not None and enc._noisy else self._none
         FN = frc._draws.take(count) if frc is not None and frc.noise > 0 else self._none
