@@ -23,11 +23,22 @@ other model keeps the Pinocchio path):
   a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g) (one Cholesky factorisation), and RK4 exactly as
   :meth:`forcectl.plants.rigid.RigidContactPlant.step`;
 * the m = 1 branch of :meth:`forcectl.control.hybrid_observer.HybridObserverController.update`
-  term by term ((9), (19), (22), (26));
+  term by term ((9), (19), (22), (26)), and its free-motion (m = 0) branch (:func:`observer_step_m0`);
+* the compliant plant's whole ``step`` (:func:`compliant_rk4`, the test bed's wall): the spring–damper
+  contact law with regularised Coulomb friction on a plane or a sphere, the joint Coulomb friction
+  F_c tanh(q̇/v_c), H q̈ = τ − Dq̇ − τ_c + J_xᵀF_s − (Cq̇ + g) by one Cholesky solve (Pinocchio's
+  path: ABA), the RK4 stages of :meth:`forcectl.plants.compliant.CompliantContactPlant.step` and ψ at the
+  start of every step for its contact events;
 * whole samples of the loop (:func:`loop_samples`, used by :func:`forcectl.sim.loop.simulate` in blocks
-  for the standard case): the sensors' reading, the update, the Lyapunov terms, the log row, the
-  divergence screen and the plant's hold interval, the same operations in the same order as the
-  Python objects they replace (the same numbers, bit for bit: ``tests/test_fast_loop.py``).
+  for the standard case and the test bed): the sensors' reading, the update, the actuators'
+  saturation, the Lyapunov terms, the log row, the divergence screen and the plant's hold interval
+  (rigid or compliant), the same operations in the same order as the Python objects they replace
+  (the same numbers, bit for bit: ``tests/test_fast_loop.py``, ``tests/test_compiled_testbed.py``).
+
+The compliant plant's kernel agrees with the Pinocchio path to round-off per step (1e-12 of q, 1e-9
+of q̇ and λ: the wall's stiffness multiplies the round-off of x); over a whole test-bed run the stick-slip
+of the joint friction and the sensors' quantisation amplify any round-off to differences as large as
+those between two Pinocchio runs whose initial q differ by one unit in the last place (README, Performance).
 
 The pure-Python path (Pinocchio) stays, and is what runs when Numba is not installed or
 ``FORCECTL_COMPILED=0``; ``tests/test_compiled.py`` checks both give the same numbers (1e-12 per
