@@ -74,6 +74,7 @@ elif case == "make_result":
     import pickle
     e = build(load_scenario("a465-paper"))
     pickle.dump(e.simulate(), open(arg, "wb"))
+    print("{}")
 '''
 
 
