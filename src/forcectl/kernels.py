@@ -23,11 +23,22 @@ other model keeps the Pinocchio path):
   a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g) (one Cholesky factorisation), and RK4 exactly as
   :meth:`forcectl.plants.rigid.RigidContactPlant.step`;
 * the m = 1 branch of :meth:`forcectl.control.hybrid_observer.HybridObserverController.update`
-  term by term ((9), (19), (22), (26));
+  term by term ((9), (19), (22), (26)), and its free-motion (m = 0) branch (:func:`observer_step_m0`);
+* the compliant plant's whole ``step`` (:func:`compliant_rk4`, the test bed's wall): the spring–damper
+  contact law with regularised Coulomb friction on a plane or a sphere, the joint Coulomb friction
+  F_c tanh(q̇/v_c), H q̈ = τ − Dq̇ − τ_c + J_xᵀF_s − (Cq̇ + g) by one Cholesky solve (Pinocchio's
+  path: ABA), the RK4 stages of :meth:`forcectl.plants.compliant.CompliantContactPlant.step` and ψ at the
+  start of every step for its contact events;
 * whole samples of the loop (:func:`loop_samples`, used by :func:`forcectl.sim.loop.simulate` in blocks
-  for the standard case): the sensors' reading, the update, the Lyapunov terms, the log row, the
-  divergence screen and the plant's hold interval, the same operations in the same order as the
-  Python objects they replace (the same numbers, bit for bit: ``tests/test_fast_loop.py``).
+  for the standard case and the test bed): the sensors' reading, the update, the actuators'
+  saturation, the Lyapunov terms, the log row, the divergence screen and the plant's hold interval
+  (rigid or compliant), the same operations in the same order as the Python objects they replace
+  (the same numbers, bit for bit: ``tests/test_fast_loop.py``, ``tests/test_compiled_testbed.py``).
+
+The compliant plant's kernel agrees with the Pinocchio path to round-off per step (1e-12 of q, 1e-9
+of q̇ and λ: the wall's stiffness multiplies the round-off of x); over a whole test-bed run the stick-slip
+of the joint friction and the sensors' quantisation amplify any round-off to differences as large as
+those between two Pinocchio runs whose initial q differ by one unit in the last place (README, Performance).
 
 The pure-Python path (Pinocchio) stays, and is what runs when Numba is not installed or
 ``FORCECTL_COMPILED=0``; ``tests/test_compiled.py`` checks both give the same numbers (1e-12 per
@@ -43,7 +54,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["available", "ChainParams", "chain_params", "surface_params", "workspace", "plant_params",
-           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "chain_terms", "kinetic_energies",
+           "observer_params", "plant_rk4", "plant_accel", "observer_step_m1", "observer_step_m0", "compliant_params",
+           "compliant_rk4", "chain_terms", "kinetic_energies",
            "refresh_inertias", "row_j_slot", "loop_samples", "sample_state_size"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
@@ -678,6 +690,40 @@ def observer_step_m1(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF0, P, C, 
 
 
 @njit
+def observer_step_m0(q, qh, vo, q_d, qdot_d, qddot_d, P, C, W, O):
+    """One free-motion (m = 0) sample of the paper's controller, as the m = 0 branch of
+    ``HybridObserverController.update``: q̇_r = a = q̇_d − Λ(q̂ − q_d), q̈̂_r = u = q̈_d − Λ(q̇̂ − q̇_d),
+    τ = H u + C(q, a)a + g + D a − K_R(q̇_o − a), d/dt v_o = u + k_dΛz. P as :func:`observer_params`
+    with D in the D + K_R slot; rows of O as :func:`observer_step_m1`."""
+    n = q.shape[0]
+    T, kd = P[0], P[1]
+    oL_, oLkd, okdL, oKR, oD = _Q_SURF + 6, _Q_SURF + 6 + n, _Q_SURF + 6 + 2 * n, _Q_SURF + 6 + 3 * n, _Q_SURF + 6 + 4 * n
+    ov = _lay(n)[12]
+    iq, ia, iu, itau = ov + 8 * n, ov + 10 * n, ov + 11 * n, ov + 16 * n
+    for i in range(n):
+        z = q[i] - qh[i]
+        qdh = vo[i] + P[oLkd + i] * z
+        qdo = vo[i] + kd * z
+        O[0, i] = z
+        O[1, i] = qdh
+        O[2, i] = qdo
+        W[iq + i] = q[i]
+        a = qdot_d[i] - P[oL_ + i] * (qh[i] - q_d[i])
+        W[ia + i] = a
+        W[iu + i] = qddot_d[i] - P[oL_ + i] * (qdh - qdot_d[i])
+    _kinematics(C, n, W, iq)
+    _rnea(C, n, W, ia, iu, itau, 1.0)
+    for i in range(n):
+        a = W[ia + i]
+        u = W[iu + i]
+        O[3, i] = a
+        O[4, i] = u
+        O[5, i] = W[itau + i] + P[oD + i] * a - P[oKR + i] * (O[2, i] - a)
+        O[6, i] = qh[i] + T * O[1, i]
+        O[7, i] = vo[i] + T * (u + P[okdL + i] * O[0, i])
+
+
+@njit
 def kinetic_energies(q, qdot, qdot_r, qdot_o, C, W):
     """(½sᵀH(q)s, ½rᵀH(q)r, sᵀs + rᵀr) with s = q̇ − q̇_r, r = q̇ − q̇_o, H with the armature: the
     terms of the Lyapunov function (37) and of ‖x‖ (32) of ``HybridObserverController.lyapunov`` in one
@@ -725,18 +771,24 @@ def _slay(n):
 @njit
 def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
                  Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
-                 Lqm, LV, Lnx):
-    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case: the paper's
-    controller with m = 1 on the compiled path (:func:`observer_step_m1`), the rigid plant on the
-    compiled path (:func:`plant_rk4`), the encoders and the force sensor without filter or delay on a
-    flat surface (or ideal measurements), no actuator model. Per sample, in the loop's order: the
-    measurement of the plant's state PS (the encoders' and the force sensor's operations of
-    ``forcectl.plants.sensors``, with the noise rows EN, FN drawn by their generators), the controller update,
-    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i), the
-    divergence screen (``loop._Screen``: |value|·inv ≤ 1 for τ, q̇, λ, φ, q̇_o, z) and the plant's
-    hold interval (``RigidContactPlant.step``, its λ sign changes recorded in EV).
+                 Lqm, LV, Lnx, pk, cm, ACT, SAT, PH):
+    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case and the
+    test bed: the paper's controller with m = 1 (:func:`observer_step_m1`) or in free motion, m = 0
+    (``cm``, :func:`observer_step_m0`), on the compiled path; the rigid plant (``pk`` 0,
+    :func:`plant_rk4`) or the compliant one (``pk`` 1, :func:`compliant_rk4`) on the compiled path;
+    the encoders and the force sensor without filter or delay on a flat surface (or ideal
+    measurements); the actuators' saturation (limits ACT, none when empty). Per sample, in the loop's
+    order: the measurement of the plant's state PS (the encoders' and the force sensor's operations
+    of ``forcectl.plants.sensors``, with the noise rows EN, FN drawn by their generators), the
+    controller update, the actuators (``ActuatorModel.apply``: SAT row i flags the saturated joints),
+    the Lyapunov terms (``HybridObserverController.lyapunov``), the log row (buffer row row0 + i),
+    the divergence screen (``loop._Screen``: |value|·inv ≤ 1 for the commanded τ, q̇, λ, the drift
+    (φ, or the penetration max(0, −φ) on the compliant plant), q̇_o, z) and the plant's hold interval
+    with the applied τ (its events in EV: the rigid plant's λ sign changes (t, λ, negative), the
+    compliant plant's contact changes (t_b, φ_a, φ_b, in contact) as ``_log_contact`` sees them).
 
-    R rows: q_d, q̇_d, q̈_d (the controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
+    PS: q, q̇, λ, x (3), φ, then ∇ψ (rigid) or F_s (compliant) (3). R rows: q_d, q̇_d, q̈_d (the
+    controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
     Returns (samples done, failed): failed means the screen failed at sample k0 + done, whose log row
     is written and whose plant step is not taken (the caller names the quantity, or continues).
     """
@@ -746,15 +798,25 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
     enc_mode, enc_noisy, f_mode, f_noisy, f_every = SP[0], SP[1] != 0.0, SP[2], SP[3] != 0.0, SP[4] != 0.0
     f_sig, gg = SP[5], SP[6]
     ob, og, ofr, oer, oes = 7, 10, 13, 16, 16 + n
+    compliant = pk == 1
+    sat_model = ACT.shape[0] > 0
     qm = np.empty(n)
     qh0 = np.empty(n)
     Fm = np.empty(3)
+    Ft = np.empty(3)
+    ta = np.empty(n)
     cap = EV.shape[0]
     for i in range(count):
         k = k0 + i
         b = row0 + i
         t = t_start + k * T
         lam = PS[2 * n]
+        if compliant:  # the truth's force on the surface, −F_s
+            for c in range(3):
+                Ft[c] = -PS[2 * n + 5 + c]
+        else:
+            for c in range(3):
+                Ft[c] = -(PS[2 * n + 5 + c] * lam)
         # the measurement (SensorSuite.measure, or the plant's own)
         for a in range(n):
             x = PS[a]
@@ -772,7 +834,7 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             fm = lam
         else:
             for c in range(3):
-                o = -(PS[2 * n + 5 + c] * lam) + SP[ob + c]  # truth.force + bias
+                o = Ft[c] + SP[ob + c]  # truth.force + bias
                 if f_noisy:
                     o = o + f_sig * FN[i, c]
                 if f_every:
@@ -786,20 +848,37 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             for c in range(3):
                 S[iFm + c] = Fm[c]
                 S[iFt + c] = Fm[c] + SP[og + c] * fm
-        # the controller update (HybridObserverController._update_compiled)
+        # the controller update (HybridObserverController._update_compiled / _update_compiled_m0)
         for a in range(n):
             qh0[a] = S[a]
-        dF0 = S[idF]
-        lam_d = R[i, 3 * n]
-        dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d, dF0,
-                               Pc, Cc, Wc, Oc)
-        for a in range(n):
-            S[iJ + a] = Wc[ij + a]
-        S[idF] = dF0 + T * dl0
-        S[idl], S[idFu], S[ilamd], S[ifm] = dl0, dF0, lam_d, fm
+        if cm == 1:
+            dF0 = S[idF]
+            lam_d = R[i, 3 * n]
+            dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d,
+                                   dF0, Pc, Cc, Wc, Oc)
+            for a in range(n):
+                S[iJ + a] = Wc[ij + a]
+            S[idF] = dF0 + T * dl0
+            S[idl], S[idFu], S[ilamd] = dl0, dF0, lam_d
+        else:
+            dF0 = 0.0
+            observer_step_m0(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], Pc, Cc, Wc, Oc)
+        S[ifm] = fm
         for a in range(n):
             S[a] = Oc[6, a]
             S[n + a] = Oc[7, a]
+        # the actuators (ActuatorModel.apply): τ clipped to ±τ_max when a joint saturates
+        for a in range(n):
+            ta[a] = Oc[5, a]
+        if sat_model:
+            for a in range(n):
+                lim = ACT[a]
+                v = ta[a]
+                if abs(v) > lim:
+                    SAT[i, a] = 1.0
+                    ta[a] = lim if v > lim else -lim
+                else:
+                    SAT[i, a] = 0.0
         # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
         if lyap:
             Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
@@ -815,44 +894,206 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             Lqhat[b, a] = qh0[a]
             Lqdot[b, a] = PS[n + a]
             Lqdoto[b, a] = Oc[2, a]
-            Ltau[b, a] = Oc[5, a]
+            Ltau[b, a] = ta[a]
             Lqm[b, a] = qm[a]
         for c in range(3):
             Lx[b, c] = PS[2 * n + 1 + c]
             Lxd[b, c] = R[i, 4 * n + 1 + c]
-            LF[b, c] = -(PS[2 * n + 5 + c] * lam)
+            LF[b, c] = Ft[c]
         Llam[b, 0] = lam
         Llamd[b, 0] = R[i, 4 * n + 4]
         Lphi[b, 0] = PS[2 * n + 4]
         Llamm[b, 0] = fm
         LV[b] = V
         Lnx[b] = nx
-        # the divergence screen (loop._Screen.passes): τ, q̇, λ, φ, q̇_o, z
+        # the divergence screen (loop._Screen.passes): τ, q̇, λ, the drift, q̇_o, z
+        if compliant:
+            drift = -PS[2 * n + 4]
+            if not drift > 0.0:  # max(0.0, −φ)
+                drift = 0.0
+        else:
+            drift = PS[2 * n + 4]
         ok = True
         for a in range(n):
             if not (abs(Oc[5, a]) * inv[a] <= 1.0 and abs(PS[n + a]) * inv[n + a] <= 1.0
                     and abs(Oc[2, a]) * inv[2 * n + 2 + a] <= 1.0 and abs(Oc[0, a]) * inv[3 * n + 2 + a] <= 1.0):
                 ok = False
-        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(PS[2 * n + 4]) * inv[2 * n + 1] <= 1.0):
+        if not (abs(lam) * inv[2 * n] <= 1.0 and abs(drift) * inv[2 * n + 1] <= 1.0):
             ok = False
         if not ok:
             return i, True
-        # the plant's hold interval (RigidContactPlant.step and _evaluate)
+        # the plant's hold interval with the applied τ
         for a in range(n):
-            S[itau + a] = Oc[5, a]
-        plant_rk4(PS[0:n], PS[n:2 * n], Oc[5], nsteps, Pp, Cp, Wp, Op)
-        for a in range(2 * n + 8):
-            PS[a] = Op[a]
-        S[itp] = S[itp] + nsteps * h
-        neg = PS[2 * n] < 0.0
-        sep = S[isep] != 0.0
-        if neg != sep:
+            S[itau + a] = ta[a]
+        t0 = S[itp]
+        if compliant:
+            phi_prev = PS[2 * n + 4]
+            compliant_rk4(PS[0:n], PS[n:2 * n], ta, nsteps, S[isep] != 0.0, Pp, Cp, Wp, Op, PH)
+            for a in range(2 * n + 8):
+                PS[a] = Op[a]
+            S[itp] = t0 + nsteps * h
+            # CompliantContactPlant.step's contact checks on ψ at the start of each step and at the end
             e = int(S[inev])
-            EV[e, 0] = S[itp]
-            EV[e, 1] = PS[2 * n]
-            EV[e, 2] = 1.0 if neg else 0.0
-            S[inev] = e + 1
-            S[isep] = 1.0 if neg else 0.0
-            if e + 1 == cap:  # the event buffer is full: hand back
+            contact = S[isep] != 0.0
+            for s in range(1, nsteps + 1):
+                pn = PH[s]
+                now = pn < 0.0
+                if now != contact:
+                    EV[e, 0] = S[itp] if s == nsteps else t0 + s * h
+                    EV[e, 1] = phi_prev
+                    EV[e, 2] = pn
+                    EV[e, 3] = 1.0 if now else 0.0
+                    e += 1
+                    contact = now
+                phi_prev = pn
+            S[inev] = e
+            S[isep] = 1.0 if contact else 0.0
+            if cap - e < nsteps + 1:  # the event buffer could fill in the next sample: hand back
                 return i + 1, False
+        else:
+            plant_rk4(PS[0:n], PS[n:2 * n], ta, nsteps, Pp, Cp, Wp, Op)
+            for a in range(2 * n + 8):
+                PS[a] = Op[a]
+            S[itp] = t0 + nsteps * h
+            neg = PS[2 * n] < 0.0
+            sep = S[isep] != 0.0
+            if neg != sep:
+                e = int(S[inev])
+                EV[e, 0] = S[itp]
+                EV[e, 1] = PS[2 * n]
+                EV[e, 2] = 1.0 if neg else 0.0
+                S[inev] = e + 1
+                S[isep] = 1.0 if neg else 0.0
+                if e + 1 == cap:  # the event buffer is full: hand back
+                    return i + 1, False
     return count, False
+
+
+# ----------------------------------------------------------------------------- the compliant plant
+# compliant plant parameters P: h, v_c, k, c, μ, v_ε², has Coulomb (0/1), the surface (6), D (n), F_c (n)
+_K_SURF = 7
+
+
+def compliant_params(h: float, vc: float, k: float, c: float, mu: float, v_eps2: float, sp: np.ndarray,
+                     D: np.ndarray, Fc: np.ndarray | None) -> np.ndarray:
+    """The packed parameters of :func:`compliant_rk4` (``Fc`` None: no joint Coulomb friction)."""
+    n = D.size
+    return np.concatenate([[h, vc, k, c, mu, v_eps2, 0.0 if Fc is None else 1.0], sp, D,
+                           np.zeros(n) if Fc is None else Fc]).astype(float)
+
+
+@njit
+def _contact(P, x0, x1, x2, xd0, xd1, xd2, W, ig):
+    """The compliant contact law of ``CompliantContactPlant.contact_force`` (m = 1) at x moving at ẋ:
+    returns (λ, ψ, F_s) with ∇ψ left in W[ig:ig+3]. λ = max(0, −kψ − cψ̇) while ψ < 0, else 0;
+    F_s = ∇ψ λ − μλ v_t/√(‖v_t‖² + v_ε²), v_t = ẋ − ∇ψ ψ̇/‖∇ψ‖²."""
+    psi = _psi(P, _K_SURF, x0, x1, x2, W, ig)
+    if not psi < 0.0:
+        return 0.0, psi, 0.0, 0.0, 0.0
+    g0, g1, g2 = W[ig], W[ig + 1], W[ig + 2]
+    pd = g0 * xd0 + g1 * xd1 + g2 * xd2
+    lam = -P[2] * psi - P[3] * pd
+    if not lam > 0.0:
+        lam = 0.0
+    F0, F1, F2 = g0 * lam, g1 * lam, g2 * lam
+    mu = P[4]
+    if mu > 0.0:
+        r = pd / (g0 * g0 + g1 * g1 + g2 * g2)
+        v0, v1, v2 = xd0 - g0 * r, xd1 - g1 * r, xd2 - g2 * r
+        gam = mu * lam / math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + P[5])
+        F0, F1, F2 = F0 - gam * v0, F1 - gam * v1, F2 - gam * v2
+    return lam, psi, F0, F1, F2
+
+
+@njit
+def _compliant_accel(C, n, P, W, iq, iv, itau, iqdd):
+    """W[iqdd:] = q̈ of the compliant plant at (q, q̇) = (W[iq:], W[iv:]) with torque W[itau:]:
+    H q̈ = τ − Dq̇ − τ_c(q̇) + J_xᵀF_s − (Cq̇ + g) (one Cholesky solve; Pinocchio's path: ABA); returns ψ."""
+    _, _, _, _, ox, _, _, oH, oL, oJ, _, osc, ov = _lay(n)
+    ib, izero = ov + 3 * n, ov + 7 * n
+    ig = osc + 18
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    for i in range(n):
+        W[izero + i] = 0.0
+    _rnea(C, n, W, iv, izero, ib, 1.0)  # C q̇ + g
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    lam, psi, F0, F1, F2 = _contact(P, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, W, ig)
+    coul = P[6] != 0.0
+    ivc = 1.0 / P[1]
+    oD, oF = _K_SURF + 6, _K_SURF + 6 + n
+    for i in range(n):
+        vi = W[iv + i]
+        t = W[itau + i] - P[oD + i] * vi
+        if coul:
+            t -= P[oF + i] * math.tanh(vi * ivc)
+        if lam > 0.0:
+            t += W[oJ + i] * F0 + W[oJ + n + i] * F1 + W[oJ + 2 * n + i] * F2
+        W[iqdd + i] = t - W[ib + i]
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, iqdd, iqdd)
+    return psi
+
+
+@njit
+def compliant_rk4(q, v, tau, nsteps, contact, P, C, W, O, PH):
+    """``nsteps`` RK4 steps of h = P[0] with τ held, as ``CompliantContactPlant.step`` (the same stage
+    algebra), then λ, x, ψ, F_s at the new state. O (2n + 9): q, q̇, λ, x (3), ψ, F_s (3), and the
+    contact flag (ψ < 0) after the last step. PH (nsteps + 1): ψ at the start of each step (stage 1)
+    and at the end, for the contact events (``contact`` the flag before the first step).
+    Returns the number of contact changes seen (0 for a hold interval without events)."""
+    n = q.shape[0]
+    _, _, _, _, ox, _, _, _, _, _, _, osc, ov = _lay(n)
+    iq, iv, it, iqs, ivs = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n
+    i1, i2, i3, i4 = ov + 13 * n, ov + 14 * n, ov + 15 * n, ov + 16 * n
+    iv2 = ov + 17 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[it + i] = tau[i]
+    h = P[0]
+    h2, h6 = 0.5 * h, h / 6.0
+    changes = 0
+    for s in range(nsteps):
+        psi = _compliant_accel(C, n, P, W, iq, iv, it, i1)
+        PH[s] = psi
+        if s and (psi < 0.0) != contact:
+            contact = psi < 0.0
+            changes += 1
+        for i in range(n):
+            W[ivs + i] = W[iv + i] + h2 * W[i1 + i]  # v2
+            W[iv2 + i] = W[ivs + i]
+            W[iqs + i] = W[iq + i] + h2 * W[iv + i]
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i2)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h2 * W[iv2 + i]  # q + h/2 v2
+            W[ivs + i] = W[iv + i] + h2 * W[i2 + i]  # v3
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i3)
+        for i in range(n):
+            v3 = W[ivs + i]
+            W[iqs + i] = W[iq + i] + h * v3  # q + h v3
+            W[ivs + i] = W[iv + i] + h * W[i3 + i]  # v4
+            W[i4 + i] = v3  # v3 kept for the q update (i4 is written by the stage below after use)
+        for i in range(n):  # q ← q + h/6 (v + v4 + 2(v2 + v3)) needs v3: fold it in before stage 4 overwrites
+            W[iq + i] = W[iq + i] + h6 * (W[iv + i] + W[ivs + i] + 2.0 * (W[iv2 + i] + W[i4 + i]))
+        _compliant_accel(C, n, P, W, iqs, ivs, it, i4)
+        for i in range(n):
+            W[iv + i] = W[iv + i] + h6 * (W[i1 + i] + W[i4 + i] + 2.0 * (W[i2 + i] + W[i3 + i]))
+    # the state after the steps: λ, ψ, F_s (CompliantContactPlant._evaluate)
+    _kinematics(C, n, W, iq)
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    ig = osc + 18
+    lam, psi, F0, F1, F2 = _contact(P, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, W, ig)
+    PH[nsteps] = psi
+    if (psi < 0.0) != contact:
+        changes += 1
+    for i in range(n):
+        O[i] = W[iq + i]
+        O[n + i] = W[iv + i]
+    O[2 * n] = lam
+    for k in range(3):
+        O[2 * n + 1 + k] = W[ox + k]
+    O[2 * n + 4] = psi
+    O[2 * n + 5], O[2 * n + 6], O[2 * n + 7] = F0, F1, F2
+    O[2 * n + 8] = 1.0 if psi < 0.0 else 0.0
+    return changes

@@ -236,6 +236,7 @@ class JointReference:
         self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._xcache: dict[float, np.ndarray] = {}
         self._last_q: np.ndarray | None = None
+        self._last_x: tuple[float, np.ndarray] | None = None
         # (t, q_d, q̇_d, q̈_d, J_x⁻¹ or None) of the last solved sample
         self._last: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         n = robot.n
@@ -316,21 +317,27 @@ class JointReference:
             s = self._solve_general(t, x, xd, xdd)
         self._last = (t, *s)
         self._last_q = s[0]
+        self._last_x = (t, x)  # x_d of the last solved sample, for cartesian() past the cache
         if len(self._xcache) < self.cache_limit:
             self._xcache[t] = x
         return s[:3]
 
-    #: samples kept in the caches (a longer run solves the rest again as the loop asks: memory stays flat)
+    #: samples kept in the caches (a longer run solves the rest as the loop asks for them: memory stays flat)
     cache_limit: int = 20_000
 
     def precompute(self, times: np.ndarray, progress=None) -> None:
-        """Solve the IK at every time in ``times`` now (raises on the first unreachable point).
+        """Solve the IK at the first :attr:`cache_limit` times of ``times`` now and keep them (raises on
+        the first unreachable point among them).
 
-        The first :attr:`cache_limit` solutions are kept; ``progress(i)`` is called every 512 samples.
-        A reference of the same content solved before in this process is reused (:mod:`forcectl.task.refcache`).
+        The later samples of a longer run are not solved here: the loop asks for them in order and
+        each is solved then, from the one before (the same chain of solutions, each solved once, so
+        the cost is linear in the run length and the memory flat); an unreachable point among them
+        is raised when the loop gets there. ``progress(i)`` is called every 512 samples. A reference
+        of the same content solved before in this process is reused (:mod:`forcectl.task.refcache`).
         """
         from forcectl.task import refcache
 
+        times = np.asarray(times, dtype=float)[:self.cache_limit]
         key = refcache.fingerprint(self, times)
         if not refcache.restore(self, key):
             cache, limit = self._cache, self.cache_limit
@@ -361,7 +368,10 @@ class JointReference:
     def cartesian(self, t: float) -> np.ndarray:
         """x_d(t) (cached with the IK samples)."""
         x = self._xcache.get(t)
-        return self.path.sample(t)[0] if x is None else x
+        if x is None:
+            last = self._last_x
+            return last[1] if last is not None and last[0] == t else self.path.sample(t)[0]
+        return x
 
 
 class JointQuintic:
