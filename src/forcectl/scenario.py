@@ -27,6 +27,7 @@ __all__ = [
     "scenario_to_yaml",
     "replace_plant",
     "resolve_relative_paths",
+    "set_key",
 ]
 
 Vec = Union[float, list[float]]
@@ -226,6 +227,18 @@ class CircleSpec(_Strict):
     u: Vec3 = Field(description="in-plane unit vector: x = c + r(sin θ u + cos θ v)")
     v: Vec3 = Field(description="in-plane unit vector; the path starts at c + r v")
     turns: float = Field(1.0, gt=0, description="number of turns")
+
+    @model_validator(mode="after")
+    def _spans_a_plane(self) -> "CircleSpec":
+        u, v = np.asarray(self.u, dtype=float), np.asarray(self.v, dtype=float)
+        for key, w in (("u", u), ("v", v)):
+            if not float(np.linalg.norm(w)) > 1e-12:
+                raise FieldProblem(key, f"must be a non-zero vector (got {w.tolist()})")
+        sin_angle = float(np.linalg.norm(np.cross(u, v))) / (float(np.linalg.norm(u)) * float(np.linalg.norm(v)))
+        if sin_angle < 1e-6:
+            raise FieldProblem("v", f"u {u.tolist()} and v {v.tolist()} are parallel: the circle would be a line "
+                                    f"(they must span the circle's plane)")
+        return self
 
 
 class PointSpec(_Strict):
@@ -763,6 +776,9 @@ class TimingSpec(_Strict):
     def _order(self) -> "TimingSpec":
         if self.t_end <= self.t_start:
             raise FieldProblem("t_end", f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+        if self.t_end - self.t_start < self.T * (1.0 - 1e-9):
+            raise FieldProblem("t_end", f"the run from t_start = {self.t_start:g} s to t_end = {self.t_end:g} s is "
+                                        f"shorter than one sample of timing.T = {self.T:g} s")
         samples = (self.t_end - self.t_start) / self.T
         if not samples <= MAX_SAMPLES:
             raise FieldProblem("t_end", f"the run would have {samples:.3g} samples of T = {self.T:g} s; at most "
@@ -891,6 +907,25 @@ class Scenario(_Strict):
             if self.reference.path.type == "edge" and (self.surface.type != "planes" or m != 2):
                 raise FieldProblem("reference.path", "an edge path moves along the intersection of two planes: it "
                                                      "needs surface type planes with two normals (m = 2)")
+        return self
+
+    @model_validator(mode="after")
+    def _pushing_on_rigid(self) -> "Scenario":
+        """The rigid plant holds the tool on the surface in both directions (bilateral): a λ_d < 0 would
+        pull on a real surface, which no contact can do, so it is refused there."""
+        if self.plant.type != "rigid":
+            return self
+        f = self.reference.force
+        if f.type == "constant":
+            low, what, key = np.min(np.atleast_1d(f.value)), "value", "value"
+        else:
+            low = float(np.min(np.atleast_1d(f.mean) - np.abs(np.atleast_1d(f.amplitude))))
+            what, key = "mean - |amplitude|", "mean"
+        if low < 0:
+            raise FieldProblem(f"reference.force.{key}", f"lambda_d reaches {float(low):g} N ({what}) < 0: a pulling "
+                                                         f"force, which a real contact cannot exert; the rigid plant is "
+                                                         f"bilateral and would follow it (use a force >= 0, or a "
+                                                         f"unilateral plant: compliant or mujoco)")
         return self
 
     @model_validator(mode="after")
@@ -1128,8 +1163,57 @@ def _resolve_plugin_path(target: str, base: Path) -> str:
     return f"{p if p.is_absolute() else (base / p).resolve()}:{cls}"
 
 
+def _typed_sections() -> dict[tuple[str, ...], tuple[str, dict[str, type[BaseModel]]]]:
+    """The sections chosen by a ``type`` key: key path -> (the default type, type -> its spec)."""
+    def tags(*specs: type[BaseModel]) -> dict[str, type[BaseModel]]:
+        return {s.model_fields["type"].annotation.__args__[0]: s for s in specs}
+
+    return {("plant",): ("rigid", dict(PLANT_SPECS)),
+            ("controller",): ("hybrid_observer", dict(CONTROLLER_SPECS)),
+            ("surface",): ("", tags(PlaneSpec, SphereSpec, CylinderSpec, PlanesSpec, CustomSurfaceSpec)),
+            ("reference", "path"): ("circle", tags(CircleSpec, PointSpec, SegmentSpec, PolylineSpec, RasterSpec,
+                                                   EdgeSpec)),
+            ("reference", "force"): ("sine", tags(SineForceSpec, ConstantForceSpec))}
+
+
+def set_key(data: dict[str, Any], path: str, value: Any) -> None:
+    """Set the key ``path`` (``a.b.c``) of the mapping ``data`` in place, creating the sections on the way.
+
+    Setting the ``type`` of a section chosen by its type (``plant``, ``controller``, ``surface``,
+    ``reference.path``, ``reference.force``) to another type drops the keys of the old type that the
+    new one does not take (``plant.type=compliant`` drops the rigid plant's ``baumgarte``), as
+    ``--plant`` does; the keys both types take are kept.
+
+    Raises
+    ------
+    ScenarioError
+        A section on the way is not a mapping.
+    """
+    parts = path.split(".")
+    node = data
+    for i, p in enumerate(parts[:-1]):
+        if not isinstance(node, dict):
+            raise ScenarioError([(".".join(parts[:i]), f"is not a mapping, cannot set {path}")])
+        if not isinstance(node.get(p), dict) and p not in node:
+            node[p] = {}
+        node = node[p]
+    if not isinstance(node, dict):
+        raise ScenarioError([(".".join(parts[:-1]), f"is not a mapping ({node!r}), cannot set {path}")])
+    section = _typed_sections().get(tuple(parts[:-1])) if parts[-1] == "type" else None
+    if section is not None and isinstance(value, str):
+        default, specs = section
+        old = node.get("type", default)
+        new = specs.get(value)
+        if new is not None and old != value:
+            taken = set(new.model_fields) | {f.alias for f in new.model_fields.values() if f.alias}
+            for k in [k for k in node if k not in taken]:
+                del node[k]
+    node[parts[-1]] = value
+
+
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Layer ``a.b.c=value`` overrides (values parsed as YAML) on a scenario mapping."""
+    """Layer ``a.b.c=value`` overrides (values parsed as YAML) on a scenario mapping (:func:`set_key`:
+    a section's ``type`` switched drops the keys the new type does not take)."""
     data = copy.deepcopy(data)
     for item in overrides:
         if "=" not in item:
@@ -1139,14 +1223,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         parts = key.split(".")
         if not key or any(not p for p in parts):
             raise ScenarioError([(item, "an override must look like key.path=value (no empty key)")])
-        node = data
-        for i, p in enumerate(parts[:-1]):
-            if not isinstance(node, dict):
-                raise ScenarioError([(".".join(parts[:i]), f"is not a mapping, cannot set {key}")])
-            node = node.setdefault(p, {})
-        if not isinstance(node, dict):
-            raise ScenarioError([(".".join(parts[:-1]), f"is not a mapping ({node!r}), cannot set {key}")])
-        node[parts[-1]] = _load_yaml(raw, f"--set {key}")
+        set_key(data, key, _load_yaml(raw, f"--set {key}"))
     return data
 
 
