@@ -199,6 +199,7 @@ def test_default_location_of_overrides_differs(tmp_path, monkeypatch, capsys):
 def test_lock_detects_a_second_process(tmp_path):
     out = tmp_path / "locked"
     outdir.prepare(out, key="holder", command="test")  # this process holds the folder
+    outdir.finish(out)  # and its command finished (an unfinished attempt of the same command is reused)
     try:
         env = {**os.environ, "PYTHONWARNINGS": "ignore"}
         p = subprocess.run([sys.executable, "-m", "forcectl", "run", "a465-paper", *SHORT, "--out", str(out), "-q"],

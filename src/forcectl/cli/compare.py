@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from forcectl.cli.common import _load, _out_folder
+from forcectl.cli.gains import _positive_int
 from forcectl.errors import ForcectlError, Interrupted
 from forcectl.scenario import COMPARE_ENTRIES, PLANT_SPECS
 from forcectl.studies.compare import compare
@@ -74,7 +75,7 @@ def register(subparsers) -> None:
                     help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
                          "file; the output folder must be shared with its workers); default: Dask's "
                          "scheduler-address configuration, else a local cluster")
-    sp.add_argument("--workers", type=int, default=None,
+    sp.add_argument("--workers", type=_positive_int, default=None,
                     help="local Dask worker processes (default: one per core, at most one per controller; "
                          "1: one after another in this process, with a progress bar per run)")
     sp.add_argument("--report", action="store_true",

@@ -42,34 +42,49 @@ def main(argv: Sequence[str] | None = None) -> int:
     from forcectl.util import outdir
     from forcectl.errors import EXIT_OUTPUT
 
-    parser = build_parser()
-    try:
+    try:  # the command modules import the numerical stack here: a Ctrl-C now has nothing to keep
+        parser = build_parser()
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    except KeyboardInterrupt:
+        print("interrupted (before the command started: nothing was written)", file=sys.stderr)
+        return 130
     with interrupt.handlers():
+        code = EXIT_OUTPUT
         try:
-            return int(args.func(args) or 0)
-        except Interrupted as exc:
-            if exc.result is None:
-                print(f"{exc}", file=sys.stderr)
-            return exit_status(exc)
-        except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
-            print("interrupted", file=sys.stderr)
-            return 130
-        except ForcectlError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return exit_status(exc)
-        except BrokenPipeError:  # stdout closed early (e.g. piped into head): nothing more to say
-            return EXIT_OUTPUT
-        except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
-            name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
-            print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
-            return EXIT_OUTPUT
-        except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
-            return _internal_error(exc, argv)
+            code = _dispatch(args, argv)
+            return code
         finally:
+            if code in (0, 1):  # finished (diverged runs are results): their folders are protected
+                outdir.finish()
             outdir.release()
+
+
+def _dispatch(args: argparse.Namespace, argv: Sequence[str] | None) -> int:
+    """The command's exit status; every exception turned into its message and status."""
+    from forcectl.errors import EXIT_OUTPUT
+
+    try:
+        return int(args.func(args) or 0)
+    except Interrupted as exc:
+        if exc.result is None:
+            print(f"{exc}", file=sys.stderr)
+        return exit_status(exc)
+    except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
+        print("interrupted", file=sys.stderr)
+        return 130
+    except ForcectlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exit_status(exc)
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): nothing more to say
+        return EXIT_OUTPUT
+    except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
+        name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_OUTPUT
+    except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
+        return _internal_error(exc, argv)
 
 
 def _internal_error(exc: BaseException, argv: Sequence[str] | None) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +43,33 @@ def _summary(res) -> str:
     return "\n".join(lines)
 
 
+def _study_folder(args: argparse.Namespace, study) -> Path:
+    """The study folder, checked and locked before anything runs (:func:`forcectl.util.outdir.prepare`).
+
+    Default ``runs/<study name>`` (``runs/<name>-set-<hash>`` with ``--set``). The folder's marker
+    records the study's runs (their content keys, in order): the same study again resumes in it; a
+    folder holding anything else (another command's output, a study with other runs, other files)
+    is refused unless ``--overwrite`` (which empties it first), so two studies never mix."""
+    from forcectl.util import outdir
+
+    explicit = bool(args.out)
+    folder = Path(args.out) if explicit else outdir.default_folder("runs", study.name, args.set or [])
+    key = outdir.command_key("sweep", *(r.key for r in study.runs))
+    return outdir.prepare(folder, key=key, command="forcectl sweep", explicit=explicit, overwrite=args.overwrite,
+                          resume=True)
+
+
+def _workers(text: str) -> int:
+    """--workers: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (1: in this process), got {v}")
+    return v
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from forcectl.studies.engine import SchedulerLost
     from forcectl.errors import StudyInterrupted
@@ -56,8 +84,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if not args.study:
         print("error: sweep needs a STUDY (a study file or a built-in name; --list shows them)", file=sys.stderr)
         return 2
-    study = load_study(args.study, args.set)
-    out = Path(args.out) if args.out else Path("runs") / study.name
+    def announce(size) -> None:  # before any run is generated: a large study says what it will cost
+        from forcectl.studies.study import LARGE_RUNS
+
+        if size.runs > LARGE_RUNS and not args.quiet:
+            print(f"note: a large study: {size.describe(args.workers or os.cpu_count() or 1)}", file=sys.stderr)
+
+    study = load_study(args.study, args.set, announce=announce)
+    out = _study_folder(args, study)
     try:
         res = run_study(study, out=out, scheduler=args.scheduler, workers=args.workers,
                         timeseries=True if args.timeseries else None, progress=not args.quiet)
@@ -92,11 +126,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "finished runs are kept and skipped.")
     sp.add_argument("study", nargs="?", help="study YAML file or built-in study name (see --list)")
     sp.add_argument("--list", action="store_true", help="list the built-in studies")
-    sp.add_argument("--out", help="study folder (default runs/<study name>)")
+    sp.add_argument("--out", help="study folder (default runs/<study name>, or runs/<name>-set-<hash> with --set); "
+                                  "the same study again resumes there, another one is refused")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="allow --out to hold other files, another command's output or another study (they are "
+                         "removed first: the study starts afresh)")
     sp.add_argument("--scheduler", metavar="ADDRESS",
                     help="Dask scheduler address (tcp://host:8786) or scheduler file; default: Dask's "
                          "scheduler-address configuration, else a local cluster on every core")
-    sp.add_argument("--workers", type=int, default=None,
+    sp.add_argument("--workers", type=_workers, default=None,
                     help="local worker processes (default: the number of cores; 1: in this process)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a key of the study file, e.g. --set samples=20 (repeatable)")

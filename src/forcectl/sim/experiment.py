@@ -318,9 +318,13 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
             if exc.result is not None:
                 with interrupt.deferred():
                     _finish(exp, scenario, exc.result, out, figures, progress)
+                    if owned and isinstance(exc, DivergenceError):  # a result: protected like a finished run
+                        outdir.finish(out)
             raise
         with interrupt.deferred():
             _finish(exp, scenario, result, out, figures, progress)
+            if owned:
+                outdir.finish(out)
         return result
     finally:
         if owned:

@@ -36,7 +36,12 @@ from typing import Any, Callable, Iterator, Sequence
 
 from forcectl.errors import DependencyError, ForcectlError
 
-__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address", "SchedulerLost"]
+__all__ = ["Engine", "run_tasks", "Progress", "scheduler_address", "SchedulerLost", "SchedulerError"]
+
+
+class SchedulerError(ForcectlError):
+    """A scheduler address that is not one (``--scheduler garbage``), or a scheduler that cannot be
+    reached when the command starts (exit status 2: nothing has run)."""
 
 
 class SchedulerLost(ForcectlError):
@@ -157,6 +162,8 @@ class Engine:
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
         self.address = scheduler_address(scheduler)
+        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+            raise ForcectlError(f"workers must be a whole number >= 1 (1: in this process), got {workers!r}")
         self.workers = workers
         self.client: Any = None
         self.cluster: Any = None
@@ -169,10 +176,7 @@ class Engine:
             return self
         distributed = _import_distributed()
         if self.address is not None:
-            if self.address.endswith(".json") and os.path.isfile(self.address):
-                self.client = distributed.Client(scheduler_file=self.address, timeout="30s")
-            else:
-                self.client = distributed.Client(self.address, timeout="30s")
+            self.client = self._connect(distributed, self.address)
         else:
             n = self.workers or os.cpu_count() or 1
             self.cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
@@ -180,6 +184,23 @@ class Engine:
                                                     preload=["forcectl.studies.engine"])
             self.client = distributed.Client(self.cluster)
         return self
+
+    @staticmethod
+    def _connect(distributed: Any, address: str) -> Any:
+        """A client of the scheduler ``address`` (or scheduler file); :class:`SchedulerError` if it is not one."""
+        what = ("a Dask scheduler address (tcp://host:8786, or host:port) or an existing scheduler file (*.json; "
+                "written by dask scheduler --scheduler-file)")
+        if address.endswith(".json") and not os.path.isfile(address):
+            raise SchedulerError(f"--scheduler {address!r}: no such scheduler file (expected {what})")
+        try:
+            if address.endswith(".json"):
+                return distributed.Client(scheduler_file=address, timeout="30s")
+            return distributed.Client(address, timeout="30s")
+        except (ValueError, TypeError, KeyError) as exc:  # distributed's address parser
+            raise SchedulerError(f"--scheduler {address!r} is not {what}: {exc}") from None
+        except (OSError, TimeoutError) as exc:  # refused, unreachable, timed out
+            raise SchedulerError(f"cannot connect to the Dask scheduler {address!r}: {type(exc).__name__}: "
+                                 f"{str(exc).splitlines()[0] if str(exc) else 'no answer'}") from None
 
     def __exit__(self, *exc: Any) -> None:
         for obj in (self.client, self.cluster):

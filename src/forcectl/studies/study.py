@@ -41,18 +41,30 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Callable, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from forcectl.errors import ScenarioError, StudyError
-from forcectl.scenario import Scenario, _problems, apply_overrides, builtin_scenarios, load_scenario
+from forcectl.scenario import Scenario, _problems, apply_overrides, builtin_scenarios, load_scenario, set_key
 
-__all__ = ["AxisSpec", "StudySpec", "Study", "RunSpec", "load_study", "builtin_studies", "scenario_key", "read_table"]
+__all__ = ["AxisSpec", "StudySpec", "Study", "RunSpec", "StudySize", "load_study", "builtin_studies", "scenario_key",
+           "read_table", "study_size", "MAX_RUNS", "LARGE_RUNS"]
 
 GRID_KINDS = ("values", "linspace", "logspace", "range")
+#: the most runs a study may have (its runs are all generated and held before the first one is submitted:
+#: about 11 kB and 3.5 ms each on the reference machine, so 1.1 GB and 6 min at the cap)
+MAX_RUNS = 100_000
+#: studies with more runs than this print their estimate first (``forcectl sweep``)
+LARGE_RUNS = 1_000
+#: measured (2000 runs of a465-paper): memory per generated run in the process that runs the study
+_BYTES_PER_RUN = 11e3
+#: generating (drawing and validating) one run
+_SECONDS_PER_RUN_BUILD = 3.5e-3
+#: disk per run: scenarios/<key>.yaml, its row of runs.parquet (the scenario text too), parts/<key>.parquet
+_DISK_PER_RUN = 12e3
 RANDOM_KINDS = ("uniform", "normal", "log_uniform", "integers")
 
 
@@ -80,14 +92,21 @@ class AxisSpec(_Strict):
             raise ValueError(f"give exactly one of {', '.join(GRID_KINDS + RANDOM_KINDS)} (got {kinds or 'none'})")
         kind = kinds[0]
         v = getattr(self, kind)
+        if kind in GRID_KINDS[1:] and (len(v) != 3 or not all(math.isfinite(x) for x in v)):
+            raise ValueError(f"{kind} is [start, stop, {'step' if kind == 'range' else 'num'}], three finite "
+                             f"numbers (got {v})")
         if kind in ("linspace", "logspace"):
-            if len(v) != 3 or v[2] < 1 or v[2] != int(v[2]):
+            if v[2] < 1 or v[2] != int(v[2]):
                 raise ValueError(f"{kind} is [start, stop, num] with a whole num >= 1 (got {v})")
+            if v[2] > MAX_RUNS:
+                raise ValueError(f"{kind}: num = {v[2]:.6g} values; a study has at most {MAX_RUNS:,} runs")
             if kind == "logspace" and (v[0] <= 0 or v[1] <= 0):
                 raise ValueError(f"logspace needs positive start and stop (got {v})")
         elif kind == "range":
-            if len(v) != 3 or v[2] == 0 or (v[1] - v[0]) / v[2] <= 0:
+            if v[2] == 0 or not (v[1] - v[0]) / v[2] > 0:
                 raise ValueError(f"range is [start, stop, step] with a step toward stop (got {v})")
+            if self.grid_count() > MAX_RUNS:
+                raise ValueError(f"range: {self.grid_count():.6g} values; a study has at most {MAX_RUNS:,} runs")
         elif kind in RANDOM_KINDS:
             if len(v) != 2 or not all(math.isfinite(x) for x in v):
                 raise ValueError(f"{kind} takes two finite numbers (got {v})")
@@ -101,6 +120,18 @@ class AxisSpec(_Strict):
         if self.size is not None and kind not in RANDOM_KINDS:
             raise ValueError("size applies to drawn axes only (a grid axis lists its values)")
         return self
+
+    def grid_count(self) -> float:
+        """How many values this grid axis has (1 for a drawn axis), computed without making them."""
+        k, v = self.kind, getattr(self, self.kind)
+        if k == "values":
+            return float(len(v))
+        if k in ("linspace", "logspace"):
+            return float(v[2])
+        if k == "range":
+            n = (v[1] - v[0]) / v[2]
+            return float(math.ceil(n - 1e-12)) if math.isfinite(n) else math.inf
+        return 1.0
 
     @property
     def kind(self) -> str:
@@ -152,6 +183,18 @@ class StudySpec(_Strict):
 
     name: str = "study"
     description: str = ""
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("must not be empty (it names the study folder runs/<name>)")
+        if "/" in v or "\\" in v or v in (".", "..") or v.startswith(".") or any(ord(c) < 32 for c in v):
+            raise ValueError(f"{v!r} is not a valid name: it names the folder runs/<name>, so no path separators, "
+                             f"no leading '.', no '..', no control characters")
+        if len(v) > 200:
+            raise ValueError(f"longer than 200 characters ({len(v)})")
+        return v
     base: str = Field(description="built-in scenario name or scenario file (relative to the study file)")
     set: list[str] = Field(default_factory=list, description="key.path=value overrides of the base")
     axes: dict[str, AxisSpec] = Field(min_length=1)
@@ -302,12 +345,72 @@ def _resolve_base(spec: StudySpec, folder: Path | None) -> Scenario:
         raise StudyError([(f"base {spec.base}" + (f".{k}" if k else ""), m) for k, m in exc.problems]) from None
 
 
-def build_study(spec: StudySpec, folder: Path | None = None, source: str = "study") -> Study:
-    """Validate the axes against the base scenario and generate every run (all draws made here)."""
+@dataclass(frozen=True)
+class StudySize:
+    """What a study will cost, known before its runs are generated: :func:`study_size`."""
+
+    runs: int
+    samples_per_run: int
+    cpu_seconds: float
+    memory_bytes: float
+    disk_bytes: float
+    build_seconds: float
+
+    def describe(self, workers: int | None = None) -> str:
+        """One line: runs, samples, CPU time (and wall time on ``workers``), memory and disk."""
+        from forcectl.sim.preflight import _duration
+
+        wall = f" (about {_duration(self.cpu_seconds / workers)} on {workers} workers)" if workers else ""
+        return (f"{self.runs:,} runs of {self.samples_per_run:,} samples: about {_duration(self.cpu_seconds)} of "
+                f"CPU time{wall}; generating the runs takes about {_duration(self.build_seconds)} and "
+                f"{self.memory_bytes / 1e6:,.0f} MB of memory; about {self.disk_bytes / 1e6:,.0f} MB in the "
+                f"study folder")
+
+
+def study_size(spec: StudySpec, base: Scenario) -> StudySize:
+    """The size of ``spec``'s study on ``base`` (the base's run length), computed without generating a run.
+
+    Raises
+    ------
+    StudyError
+        More than :data:`MAX_RUNS` runs (naming the grid sizes and ``samples``).
+    """
+    from forcectl.sim.preflight import _SECONDS_PER_SAMPLE
+
+    counts = {p: a.grid_count() for p, a in spec.axes.items() if a.is_grid}
+    runs = float(spec.samples)
+    for c in counts.values():
+        runs *= c
+    if not runs <= MAX_RUNS:
+        parts = [f"{p}: {c:,.0f} values" for p, c in counts.items()] + [f"samples: {spec.samples:,}"]
+        raise StudyError([("", f"the study would have {runs:.4g} runs ({' x '.join(parts)}); at most {MAX_RUNS:,} "
+                               f"are allowed (split it into several studies)")])
+    tm = base.timing
+    samples = int((tm.t_end - tm.t_start) / tm.T + 1e-9) + 1
+    n = int(runs)
+    return StudySize(runs=n, samples_per_run=samples, cpu_seconds=n * samples * _SECONDS_PER_SAMPLE,
+                     memory_bytes=n * _BYTES_PER_RUN, disk_bytes=n * _DISK_PER_RUN,
+                     build_seconds=n * _SECONDS_PER_RUN_BUILD)
+
+
+def build_study(spec: StudySpec, folder: Path | None = None, source: str = "study",
+                announce: Callable[[StudySize], None] | None = None) -> Study:
+    """Validate the axes against the base scenario and generate every run (all draws made here).
+
+    ``announce(size)`` is called with the :func:`study_size` before any run is generated (the command
+    line prints the estimate of a large study there). A study over :data:`MAX_RUNS` runs raises
+    :class:`~forcectl.errors.StudyError` before anything is generated.
+    """
     base = _resolve_base(spec, folder)
     base_dict = base.to_dict()
     for path in spec.axes:
         _check_path(base_dict, path)
+    try:
+        size = study_size(spec, base)
+    except StudyError as exc:
+        raise StudyError([(source, m) for _, m in exc.problems]) from None
+    if announce is not None:
+        announce(size)
     grid = [(p, a) for p, a in spec.axes.items() if a.is_grid]
     rand = [(p, a) for p, a in spec.axes.items() if not a.is_grid]
     dims = sum(a.dims for _, a in rand)
@@ -335,14 +438,11 @@ def build_study(spec: StudySpec, folder: Path | None = None, source: str = "stud
 
 def _make_run(index: int, values: dict[str, Any], base: dict[str, Any], spec: StudySpec, source: str) -> RunSpec:
     data = json.loads(json.dumps(base))  # a deep copy of plain data
-    for path, v in values.items():
-        parts = path.split(".")
-        node = data
-        for p in parts[:-1]:
-            if not isinstance(node.get(p), dict):
-                node[p] = {}
-            node = node[p]
-        node[parts[-1]] = v
+    for path, v in values.items():  # a section's type switched drops the old type's keys (scenario.set_key)
+        try:
+            set_key(data, path, v)
+        except ScenarioError as exc:
+            raise StudyError([(f"axes.{path}", m) for _, m in exc.problems]) from None
     data["name"] = f"{spec.name}-{index:05d}"
     data["description"] = (f"run {index} of study {spec.name}: "
                            + ", ".join(f"{k}={v}" for k, v in values.items()))
@@ -367,29 +467,31 @@ def study_text(spec: str | Path) -> tuple[str, str, Path | None]:
     if s in builtin_studies():
         return (resources.files("forcectl") / "studies" / f"{s}.yaml").read_text(), s, None
     p = Path(s)
-    if not p.is_file():
+    if not p.exists():
         raise StudyError([("", f"no study file {s!r} and no built-in study of that name "
                                   f"(built-ins: {', '.join(builtin_studies())})")])
-    return p.read_text(), str(p), p.parent
+    from forcectl.util.yamlio import read_text
+
+    return read_text(p, "study", lambda m: StudyError([("", m)])), str(p), p.parent
 
 
-def load_study(spec: str | Path, overrides: list[str] | None = None) -> Study:
+def load_study(spec: str | Path, overrides: list[str] | None = None,
+               announce: Callable[[StudySize], None] | None = None) -> Study:
     """Load and validate a built-in study by name or a study file; ``overrides`` (``key=value``)
-    apply to the study mapping (e.g. ``samples=10``)."""
+    apply to the study mapping (e.g. ``samples=10``); ``announce``: see :func:`build_study`."""
+    from forcectl.util.yamlio import load
+
     text, source, folder = study_text(spec)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise StudyError([("", f"{source}: not valid YAML: {exc}")]) from None
+    data = load(text, source, lambda m: StudyError([("", m)]))  # a key given twice is refused, naming both lines
     if not isinstance(data, dict):
-        raise StudyError([("", f"{source}: a study must be a mapping")])
+        raise StudyError([("", f"{source}: a study must be a mapping (got {type(data).__name__})")])
     if overrides:
         data = apply_overrides(data, overrides)
     try:
         st = StudySpec.model_validate(data)
     except ValidationError as exc:
         raise StudyError([(f"{source}: {k}" if k else source, m) for k, m in _study_problems(exc)]) from None
-    return build_study(st, folder, source)
+    return build_study(st, folder, source, announce)
 
 
 def _study_problems(exc: ValidationError) -> list[tuple[str, str]]:

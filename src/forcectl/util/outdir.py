@@ -10,8 +10,13 @@
    * a **default** location (``runs/<name>``, chosen by forcectl) is replaced as a whole when it
      holds a forcectl run (marker file :data:`MARKER`) or only files forcectl writes;
    * an **explicit** ``--out`` is replaced when it holds the output of the *same command* (the
-     marker's key); any other content (other files, another run) needs ``overwrite=True``
-     (``--overwrite``), which then removes the old files first.
+     marker's key), or only an attempt of the same kind of command that did not finish (refused
+     after the folder was prepared, interrupted, killed: the marker still says ``running``, see
+     :func:`finish`); any other content (other files, another run) needs ``overwrite=True``
+     (``--overwrite``), which then removes the old files first;
+   * with ``resume=True`` (``forcectl sweep``) a folder holding the same command's output is kept as it
+     is (its finished runs are the resume state), and an unfinished attempt of another one is not
+     reused (its finished runs are results).
 
 Every failure is an :class:`~forcectl.errors.OutputError` (exit status 3).
 """
@@ -29,7 +34,7 @@ from typing import Iterable
 from forcectl.util.atomic import TEMP_MARK, write_text
 from forcectl.errors import OutputError
 
-__all__ = ["MARKER", "prepare", "release", "command_key", "default_folder", "held"]
+__all__ = ["MARKER", "prepare", "release", "finish", "command_key", "default_folder", "held"]
 
 #: written into every run folder: which command wrote it (lets the same command replace it)
 MARKER = ".forcectl-run.json"
@@ -71,11 +76,31 @@ def _is_ours(folder: Path, depth: int = 0) -> bool:
     return True
 
 
-def _marker_key(folder: Path) -> str | None:
+def _marker(folder: Path) -> dict:
     try:
-        return str(json.loads((folder / MARKER).read_text()).get("key"))
-    except (OSError, ValueError, AttributeError):
-        return None
+        doc = json.loads((folder / MARKER).read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _marker_key(folder: Path) -> str | None:
+    key = _marker(folder).get("key")
+    return None if key is None else str(key)
+
+
+def finish(path: str | Path | None = None) -> None:
+    """Record in the marker of ``path`` (every folder this process holds when None) that its command
+    finished (``state: done``): from then on only the same command, or ``--overwrite``, replaces it.
+    A folder whose marker still says ``running`` when its lock is free holds an attempt that was
+    refused, interrupted or killed; :func:`prepare` lets the same kind of command reuse it."""
+    for folder in (list(_held) if path is None else [Path(path).resolve()]):
+        doc = _marker(folder)
+        if doc.get("state") == "running":
+            try:
+                write_text(folder / MARKER, json.dumps({**doc, "state": "done"}) + "\n")
+            except OSError:  # pragma: no cover - the folder went away: nothing to protect
+                pass
 
 
 def _clear(folder: Path) -> None:
@@ -91,7 +116,7 @@ def _clear(folder: Path) -> None:
 
 
 def prepare(path: str | Path, *, key: str, command: str = "run", explicit: bool = True,
-            overwrite: bool = False) -> Path:
+            overwrite: bool = False, resume: bool = False) -> Path:
     """Check, lock and (when it holds an earlier run) empty the output folder ``path``.
 
     Parameters
@@ -107,6 +132,9 @@ def prepare(path: str | Path, *, key: str, command: str = "run", explicit: bool 
         ``True`` for a folder the user named (``--out``), ``False`` for a default location.
     overwrite
         Remove whatever the folder holds.
+    resume
+        Keep the contents of a folder holding the same command's output (``key``) instead of
+        emptying it, and never reuse another command's unfinished attempt (``forcectl sweep``).
 
     Returns
     -------
@@ -147,13 +175,23 @@ def prepare(path: str | Path, *, key: str, command: str = "run", explicit: bool 
     _held[folder.resolve()] = fd
     try:
         if any(folder.iterdir()):
-            same = _marker_key(folder) == key
-            if not (overwrite or same or (not explicit and _is_ours(folder))):
+            old = _marker(folder)
+            same = old.get("key") is not None and str(old.get("key")) == key
+            # the lock was free, so a marker still saying "running" is an attempt that did not finish
+            unfinished = not resume and old.get("state") == "running" and old.get("command") == command
+            if not (overwrite or same or unfinished or (not explicit and _is_ours(folder))):
                 what = "another forcectl run" if (folder / MARKER).is_file() else "other files"
+                if old.get("command") == command and resume:
+                    what += f" (an earlier {command} with other input: a changed study or other --set)"
+                elif old.get("command"):
+                    what += f" (written by {old['command']})"
                 raise OutputError(f"the output folder {folder} holds {what}; pass --overwrite to replace its "
                                   f"contents, or choose another --out", path=folder)
+            if same and resume and not overwrite:
+                write_text(folder / MARKER, json.dumps({**old, "state": "running"}) + "\n")
+                return folder
             _clear(folder)
-        write_text(folder / MARKER, json.dumps({"command": command, "key": key}) + "\n")
+        write_text(folder / MARKER, json.dumps({"command": command, "key": key, "state": "running"}) + "\n")
     except BaseException:
         release(folder)
         raise
