@@ -21,6 +21,59 @@ def _max_misses(text: str) -> int:
     return v
 
 
+def _port(text: str) -> int:
+    """--port: a UDP port 0..65535 (0: any free port)."""
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a UDP port in 0..65535 (0: any free port), got {v}")
+    return v
+
+
+def _host(text: str) -> str:
+    """--host: a host name or address to listen on (no port, no scheme, no spaces)."""
+    import argparse
+
+    t = text.strip()
+    if not t or any(c.isspace() or ord(c) < 32 for c in t) or "/" in t or (":" in t and not _ipv6(t)):
+        raise argparse.ArgumentTypeError(f"must be a host name or an IP address to listen on, e.g. 127.0.0.1 "
+                                         f"(the port goes in --port), got {text!r}")
+    return t
+
+
+def _ipv6(text: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(text).version == 6
+    except ValueError:
+        return False
+
+
+def _robot(text: str) -> str:
+    """--robot: ``sim`` or ``udp://HOST:PORT`` with a port 1..65535."""
+    import argparse
+    from urllib.parse import urlparse
+
+    if text == "sim":
+        return text
+    want = "expected udp://HOST:PORT (a port 1..65535) or sim"
+    u = urlparse(text)
+    if u.scheme != "udp" or u.path not in ("", "/") or u.query or u.fragment or u.username or not u.hostname:
+        raise argparse.ArgumentTypeError(f"{want}, got {text!r}")
+    try:
+        port = u.port
+    except ValueError:  # not a number, or out of 0..65535
+        port = -1
+    if port is None or not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{want}: the port of {text!r} is missing or out of range")
+    return text
+
+
 def _positive_ms(text: str) -> float:
     import argparse
 
@@ -99,8 +152,8 @@ def register(sub) -> None:
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
                     help="serve this plant instead of the scenario's")
-    sp.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    sp.add_argument("--port", type=int, default=47011, help="UDP port (default 47011; 0: any free port, printed)")
+    sp.add_argument("--host", type=_host, default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    sp.add_argument("--port", type=_port, default=47011, help="UDP port (default 47011; 0: any free port, printed)")
     sp.add_argument("--lockstep", action="store_true", help="wait for each command instead of keeping the clock")
     sp.add_argument("--deadline-ms", type=_positive_ms, default=None,
                     help="a command must arrive this long after its measurement (default T/2)")
@@ -122,7 +175,7 @@ def register(sub) -> None:
                                     "1 diverged, 2 bad input, 4 stopped for safety (supervisor trip, robot safe "
                                     "mode, robot lost), 130/143 interrupted.")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
-    sp.add_argument("--robot", default="sim", help="udp://HOST:PORT or sim (default sim)")
+    sp.add_argument("--robot", type=_robot, default="sim", help="udp://HOST:PORT or sim (default sim)")
     sp.add_argument("--out", help="output folder (default runs/<scenario name>-deploy)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     sp.add_argument("--plant", choices=["rigid", "compliant", "mujoco"], default=None,
