@@ -78,3 +78,10 @@ def rng() -> np.random.Generator:
 def random_config(robot: RobotModel, rng: np.random.Generator) -> np.ndarray:
     lo, hi = np.maximum(robot.lower, -2.5), np.minimum(robot.upper, 2.5)
     return lo + (hi - lo) * rng.random(robot.n)
+
+
+@pytest.fixture(autouse=True)
+def _code_allowed(monkeypatch):
+    """The plug-in tests load their own surface classes: scenarios may run Python code here (the tests of
+    the refusal take it back with ``monkeypatch.delenv("FORCECTL_ALLOW_CODE")``)."""
+    monkeypatch.setenv("FORCECTL_ALLOW_CODE", "1")

@@ -33,7 +33,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for module in COMMANDS:
         importlib.import_module(module).register(sub)
+    _add_allow_code(sub)
     return p
+
+
+#: the help of ``--allow-code`` (docs/scenario.md, "Custom surfaces")
+ALLOW_CODE_HELP = ("this scenario runs Python code: let a custom surface (surface.class) import its module or run "
+                   "its file (refused without it; only for scenarios you trust as a program)")
+
+
+def _add_allow_code(sub: argparse._SubParsersAction) -> None:
+    """``--allow-code`` on every command (:func:`forcectl.task.surfaces.allow_code`)."""
+    for parser in dict.fromkeys(sub.choices.values()):
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if nested:
+            for n in nested:
+                _add_allow_code(n)
+        elif not any("--allow-code" in a.option_strings for a in parser._actions):
+            parser.add_argument("--allow-code", action="store_true", dest="allow_code", help=ALLOW_CODE_HELP)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -50,6 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted (before the command started: nothing was written)", file=sys.stderr)
         return 130
+    if getattr(args, "allow_code", False):
+        from forcectl.task.surfaces import allow_code
+
+        allow_code()
     with interrupt.handlers():
         code = EXIT_OUTPUT
         try:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
+import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +25,33 @@ from forcectl.errors import ModelError
 from forcectl.model.robot import RobotModel
 
 __all__ = ["Surface", "Plane", "PlaneSet", "Sphere", "Cylinder", "CustomSurface", "Constraint", "ConstraintTerms",
-           "make_surface", "load_plugin"]
+           "make_surface", "load_plugin", "ALLOW_CODE_ENV", "allow_code", "code_allowed",
+           "check_surface_class"]
+
+#: the environment variable that lets a scenario run Python code (a ``custom`` surface's module or file);
+#: ``forcectl --allow-code`` sets it, and the worker processes of a local Dask cluster inherit it
+ALLOW_CODE_ENV = "FORCECTL_ALLOW_CODE"
+
+
+def code_allowed() -> bool:
+    """True when a scenario may import and run the Python code it names (:data:`ALLOW_CODE_ENV` is 1)."""
+    return os.environ.get(ALLOW_CODE_ENV, "").strip().lower() in ("1", "true", "yes")
+
+
+def allow_code(allowed: bool = True) -> None:
+    """Let scenarios run the Python code they name (custom surfaces), in this process and the worker
+    processes it starts from now on; ``allow_code(False)`` takes it back.
+
+    A scenario naming ``class: "module:Class"`` or ``class: "file.py:Class"`` imports that module or
+    runs that file: any code at all. Allow it only for scenarios you trust as you trust a program."""
+    if allowed:
+        os.environ[ALLOW_CODE_ENV] = "1"
+    else:
+        os.environ.pop(ALLOW_CODE_ENV, None)
+
+
+#: the methods a custom surface class provides (value and gradient always, one Hessian form unless flat)
+_SURFACE_METHODS = ("value", "gradient")
 
 
 class Surface(ABC):
@@ -222,16 +250,26 @@ def load_plugin(target: str, base_dir: str | Path | None = None) -> type:
 
     A file path is resolved against ``base_dir`` (the scenario file's folder) when it is relative.
 
+    This runs Python code (the module's or the file's), so it is refused unless the user has
+    allowed it (:func:`allow_code`, ``forcectl --allow-code``, ``FORCECTL_ALLOW_CODE=1``). The
+    object found is checked to be a class (:class:`CustomSurface` then checks its methods,
+    :func:`check_surface_class`, before calling it).
+
     Raises
     ------
     ModelError
-        Malformed target, module not importable, no such class (each message names the target).
+        Code not allowed, malformed target, module not importable, no such class or not a class
+        (each message names the target).
     """
     if not isinstance(target, str) or ":" not in target:
         raise ModelError(f"{target!r}: give the class as 'module:Class' or 'file.py:Class'")
     mod_name, _, cls_name = (p.strip() for p in target.rpartition(":"))
     if not mod_name or not cls_name:
         raise ModelError(f"{target!r}: give the class as 'module:Class' or 'file.py:Class'")
+    if not code_allowed():
+        raise ModelError(f"{target!r}: this scenario runs Python code (a custom surface imports {mod_name!r}); "
+                         f"it is run only when you allow it: pass --allow-code (or set {ALLOW_CODE_ENV}=1) if you "
+                         f"trust that code as you would a program")
     if mod_name.endswith(".py"):
         path = Path(mod_name)
         if not path.is_absolute() and base_dir is not None:
@@ -254,10 +292,31 @@ def load_plugin(target: str, base_dir: str | Path | None = None) -> type:
             raise ModelError(f"{target!r}: cannot import module {mod_name!r} ({exc}); is it on PYTHONPATH?") from None
         except Exception as exc:
             raise ModelError(f"{target!r}: importing {mod_name!r} failed: {type(exc).__name__}: {exc}") from None
-    cls = getattr(module, cls_name, None)
-    if cls is None or not isinstance(cls, type):
+    cls = inspect.getattr_static(module, cls_name, None)  # no module __getattr__ or descriptor runs
+    if cls is None or not inspect.isclass(cls):
         raise ModelError(f"{target!r}: module {mod_name!r} has no class {cls_name!r}")
     return cls
+
+
+def check_surface_class(cls: type, target: str) -> None:
+    """Refuse a class that is not a surface before anything calls it (``value``, ``gradient`` and, unless
+    it declares ``flat = True`` as a class attribute, ``hessian`` or ``hessian_vector`` as methods).
+
+    Raises
+    ------
+    ModelError
+        Naming the target and the missing method.
+    """
+    def method(name: str) -> bool:
+        a = inspect.getattr_static(cls, name, None)
+        return inspect.isroutine(a) or isinstance(a, (staticmethod, classmethod))
+
+    for name in _SURFACE_METHODS:
+        if not method(name):
+            raise ModelError(f"{target!r}: the surface class needs a method {name}(x)")
+    if not inspect.getattr_static(cls, "flat", False) is True and not (method("hessian") or method("hessian_vector")):
+        raise ModelError(f"{target!r}: a curved surface needs hessian(x) or hessian_vector(x, v) "
+                         f"(or declare flat = True)")
 
 
 class CustomSurface(Surface):
@@ -276,6 +335,7 @@ class CustomSurface(Surface):
     def __init__(self, target: str, params: dict[str, Any] | None = None,
                  base_dir: str | Path | None = None) -> None:
         cls = load_plugin(target, base_dir)
+        check_surface_class(cls, target)  # before the class is called: a class with the surface's methods
         params = dict(params or {})
         try:
             obj = cls(**params)

@@ -38,6 +38,9 @@ def _setup(scenario: Scenario | str, overrides: Sequence[str] | None = None) -> 
         raise ScenarioError([("robot.model", str(exc))]) from None
     try:
         surface = make_surface(sc.surface.model_dump())
+    except ModelError as exc:
+        raise ScenarioError([("surface.class" if sc.surface.type == "custom" else "surface", str(exc))]) from None
+    try:
         path = make_path(sc.reference.path.model_dump(), sc.reference.t_i, sc.reference.t_f, surface=surface)
     except ModelError as exc:
         raise ScenarioError([("reference.path", str(exc))]) from None
