@@ -107,6 +107,7 @@ class RobotModel:
     def __post_init__(self) -> None:
         m = self.model
         _check_joint_types(m, self.name)
+        _check_inertias(m, self.name)
         if m.nq != m.nv:
             raise ModelError(f"{self.name}: only revolute one-DOF joints are supported (nq={m.nq}, nv={m.nv})")
         if not m.existFrame(self.contact_frame):
@@ -680,6 +681,30 @@ def builtin_robots() -> list[str]:
     """Names of the robots shipped inside the package (``robot.model: NAME``)."""
     root = resources.files("forcectl") / "robots"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def _check_inertias(model: Any, label: str) -> None:
+    """Refuse a body whose inertial parameters no physical body has: a mass < 0 or not finite, a
+    rotational inertia (about the centre of mass) that is not finite, not symmetric or not positive
+    semi-definite (the mass matrix H(q) of such a robot is not positive definite, eq. (1))."""
+    for i in range(1, model.njoints):
+        body = model.inertias[i]
+        where = f"{label}: the body moved by joint {model.names[i]!r}"
+        mass = float(body.mass)
+        if not np.isfinite(mass) or mass < 0:
+            raise ModelError(f"{where} has mass {mass:g} kg; a mass must be finite and >= 0 (check the URDF's "
+                             f"<inertial><mass value=.../> of its links)")
+        inertia = np.asarray(body.inertia, dtype=float)
+        lever = np.asarray(body.lever, dtype=float)
+        if not (np.all(np.isfinite(inertia)) and np.all(np.isfinite(lever))):
+            raise ModelError(f"{where} has a non-finite inertia or centre of mass (check the URDF's <inertial>)")
+        scale = max(1.0, float(np.abs(inertia).max()))
+        if np.abs(inertia - inertia.T).max() > 1e-9 * scale:
+            raise ModelError(f"{where} has a non-symmetric rotational inertia {inertia.tolist()}")
+        low = float(np.linalg.eigvalsh(inertia).min())
+        if low < -1e-9 * scale:
+            raise ModelError(f"{where} has a rotational inertia with a negative principal moment ({low:.4g} kg m^2): "
+                             f"no body has one (check ixx, iyy, izz, ixy, ixz, iyz of the URDF's <inertia>)")
 
 
 def load_robot(spec: str | Path, **overrides: Any) -> RobotModel:
