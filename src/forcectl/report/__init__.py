@@ -91,20 +91,33 @@ def load_run(folder: str | Path) -> RunFolder:
     missing = [f for f in need if not (folder / f).is_file()]
     if missing:
         raise ReportError(f"{folder}: not a run folder (missing {', '.join(missing)})")
+    from forcectl.errors import ScenarioError
+    from forcectl.util.yamlio import read_text
+
+    def text_of(name: str) -> str:  # a binary or non-UTF-8 file is a damaged run folder, named
+        return read_text(folder / name, f"run folder's {name}", ReportError)
+
     try:
-        doc = json.loads((folder / "metrics.json").read_text())
+        doc = json.loads(text_of("metrics.json"))
     except (OSError, ValueError) as exc:
         raise ReportError(f"{folder / 'metrics.json'}: unreadable ({exc})") from None
+    shapes = {"meta": dict, "events": list, "metrics": dict}
+    if not isinstance(doc, dict) or any(not isinstance(doc.get(k, t()), t) for k, t in shapes.items()):
+        raise ReportError(f"{folder / 'metrics.json'}: damaged (not the mapping forcectl writes: meta and metrics "
+                          f"mappings, events a list)")
     try:
         result = Result.from_csv(folder / "timeseries.csv", meta=doc.get("meta", {}))
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as exc:
         raise ReportError(f"{folder / 'timeseries.csv'}: unreadable ({exc})") from None
     if len(result.t) < 1:
         raise ReportError(f"{folder / 'timeseries.csv'}: no samples")
     result.events = list(doc.get("events", []))
     result.metrics = dict(doc.get("metrics", {}))
-    text = (folder / "scenario.yaml").read_text()
-    sc = Scenario.from_yaml(text, str(folder / "scenario.yaml"))
+    text = text_of("scenario.yaml")
+    try:
+        sc = Scenario.from_yaml(text, str(folder / "scenario.yaml"))
+    except ScenarioError as exc:
+        raise ReportError(f"{folder / 'scenario.yaml'}: damaged: {exc}") from None
     return RunFolder(path=folder, result=result, scenario_yaml=text, scenario=sc)
 
 
@@ -367,9 +380,14 @@ def _short(text: str, limit: int = 160) -> str:
 def _read_compare_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     import csv
 
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ReportError(f"{path}: damaged (not the CSV table forcectl compare writes: {exc})") from None
     cols = list(rows[0].keys()) if rows else []
+    if rows and "controller" not in cols:
+        raise ReportError(f"{path}: damaged (no column 'controller'; columns: {', '.join(map(str, cols))})")
     return cols, rows
 
 

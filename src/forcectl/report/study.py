@@ -76,19 +76,31 @@ def load_study_folder(folder: str | Path) -> StudyFolder:
         table = read_table(d)
     except Exception as exc:  # noqa: BLE001  (pyarrow raises several kinds)
         raise ReportError(f"{d / 'runs.parquet'}: cannot be read ({type(exc).__name__}: {exc})") from None
+    lacking = [c for c in ("run", "key", "status", "scenario_file") if c not in table.columns]
+    if lacking:
+        raise ReportError(f"{d / 'runs.parquet'}: damaged (not the table forcectl sweep writes: no column "
+                          f"{', '.join(lacking)})")
     p = d / "study.yaml"
     if not p.is_file():
         raise ReportError(f"{p}: missing (the study folder's copy of its study file)")
-    text = p.read_text()
+    from forcectl.util.yamlio import read_text
+
+    text = read_text(p, "study", ReportError)
     try:
         spec = StudySpec.model_validate(yaml.safe_load(text))
     except (yaml.YAMLError, ValidationError) as exc:
         raise ReportError(f"{p}: not a valid study file ({str(exc).splitlines()[0]})") from None
+    missing_axes = [c for c in spec.axis_columns() if c not in table.columns]
+    if missing_axes:
+        raise ReportError(f"{d / 'runs.parquet'}: its columns do not match {p} (no axis column "
+                          f"{', '.join(missing_axes)})")
     doc: dict[str, Any] = {}
     if (d / "study.json").is_file():
         try:
-            doc = json.loads((d / "study.json").read_text())
+            doc = json.loads((d / "study.json").read_text(encoding="utf-8", errors="replace"))
         except ValueError:
+            doc = {}
+        if not isinstance(doc, dict):
             doc = {}
     return StudyFolder(folder=d, table=table, study=_StudyView(spec), study_yaml=text, doc=doc)
 
