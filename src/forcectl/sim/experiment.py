@@ -23,9 +23,9 @@ from forcectl.model.robot import RobotModel, load_robot, load_robot_spec  # noqa
 from forcectl.scenario import Scenario
 from forcectl.task.surfaces import Constraint, Surface
 from forcectl.sim.testbed import apply_scenario_model_error, prepare_approach, scenario_sensors
-from forcectl.task.workpiece import build_workpiece, verify_path
+from forcectl.task.workpiece import build_workpiece, verify_path, verify_path_chunks  # noqa: F401
 
-__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "OBSERVER_TYPES"]
+__all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "sample_count", "OBSERVER_TYPES"]
 
 #: controller types built on the paper's controller (its observer and gains): the paper's and its extensions
 OBSERVER_TYPES = ("hybrid_observer", "hybrid_observer_adaptive")
@@ -41,10 +41,36 @@ def per_joint(value: Any, n: int, key: str) -> np.ndarray:
     return a.copy()
 
 
+def sample_count(t_start: float, t_end: float, T: float) -> int:
+    """How many controller samples t_start + kT ≤ t_end there are (the length of :func:`sample_times`)."""
+    return int(np.floor((t_end - t_start) / T + 1e-9)) + 1
+
+
 def sample_times(t_start: float, t_end: float, T: float) -> np.ndarray:
     """The controller's sample instants t_start + kT ≤ t_end."""
-    N = int(np.floor((t_end - t_start) / T + 1e-9)) + 1
-    return t_start + T * np.arange(N)
+    return t_start + T * np.arange(sample_count(t_start, t_end, T))
+
+
+#: samples per piece when the setup walks every sample time (the reference IK, the path check): the
+#: memory of the setup does not grow with the length of the run
+SETUP_CHUNK = 1 << 16
+
+
+def _time_chunks(t_start: float, T: float, k0: int, N: int, size: int = SETUP_CHUNK):
+    """The sample times t_start + kT for k0 ≤ k < N, as arrays of at most ``size`` (the same numbers as
+    :func:`sample_times`, piece by piece)."""
+    for a in range(k0, N, size):
+        yield t_start + T * np.arange(a, min(a + size, N), dtype=float)
+
+
+def _first_at_or_after(t_start: float, T: float, N: int, t: float) -> int:
+    """The first k with t_start + kT >= t (N if none): the boundary of ``times >= t`` without the array."""
+    k = min(max(int(np.ceil((t - t_start) / T)) - 1, 0), N)
+    while k < N and not (t_start + T * np.float64(k)) >= t:
+        k += 1
+    while k > 0 and (t_start + T * np.float64(k - 1)) >= t:
+        k -= 1
+    return k
 
 
 class PaperReference:
@@ -192,8 +218,9 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     rc, rp, model_error = apply_scenario_model_error(sc, rc, rp)  # separate, possibly different models
     ref = sc.reference
     T = sc.timing.T
-    times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
-    work = build_workpiece(sc, times, check=False)  # surface, path, force (workpiece.py)
+    t_start = sc.timing.t_start
+    N = sample_count(t_start, sc.timing.t_end, T)  # the times are walked piece by piece: memory flat in N
+    work = build_workpiece(sc, t_start + T * np.arange(1), check=False)  # surface, path, force (workpiece.py)
     surface, path, force = work.surface, work.path, work.force
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
@@ -205,12 +232,18 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     except ModelError as exc:
         raise ScenarioError([("reference.orientation", str(exc))]) from None
     approach = None
+    k0 = 0
     if sc.approach is not None:  # free-space start at home, force control from t_i (testbed.py)
-        approach = prepare_approach(sc, rc, cc, jref, force, times)
-        times = times[times >= ref.t_i - 1e-12]
+        k0 = _first_at_or_after(t_start, T, N, ref.t_i - 1e-12)
+        approach = prepare_approach(sc, rc, cc, jref, force, t_start + T * np.arange(k0, dtype=float))
     # raises UnreachableError naming the time and point; a progress line on a terminal for long paths
-    jref.precompute(times, progress=progress.sub("reference IK", len(times)) if hasattr(progress, "sub") else None)
-    verify_path(work, sc, times, [jref.cartesian(float(t)) for t in times])  # on the surface at every sample
+    sub = progress.sub("reference IK", N - k0) if hasattr(progress, "sub") else None
+    for a, chunk in zip(range(k0, N, SETUP_CHUNK), _time_chunks(t_start, T, k0, N)):
+        jref.precompute(chunk, progress=None if sub is None else (lambda i, off=a - k0: sub(i + off)))
+    if sub is not None and hasattr(sub, "close"):
+        sub.close()
+    verify_path_chunks(work, sc, ((c, np.array([jref.cartesian(float(t)) for t in c]).reshape(-1, 3))
+                                  for c in _time_chunks(t_start, T, k0, N)))  # on the surface at every sample
     if approach is None:
         q0 = jref(sc.timing.t_start)[0]
         phi0 = float(np.abs(cp.phi(q0)).max())
@@ -310,7 +343,7 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
             from forcectl.results.stream import TimeSeriesWriter
 
             tm = scenario.timing
-            sink = TimeSeriesWriter(Path(out) / "timeseries.csv", len(sample_times(tm.t_start, tm.t_end, tm.T)),
+            sink = TimeSeriesWriter(Path(out) / "timeseries.csv", sample_count(tm.t_start, tm.t_end, tm.T),
                                     v_tolerance=scenario.metrics.v_tolerance)
         try:
             result = exp.simulate(progress=progress, sink=sink)

@@ -78,11 +78,14 @@ def fingerprint(ref: Any, times: np.ndarray) -> str | None:
         return None  # the redundant (n > 3) reference, or one that has solved samples already
     try:
         key = (type(ref).__qualname__, _chain(ref.robot), type(ref.path).__qualname__, _canon(vars(ref.path)),
-               ref.branch, repr(float(ref.warm_start_horizon)), int(ref.newton_steps),
-               _canon(np.asarray(times, dtype=float)))
+               ref.branch, repr(float(ref.warm_start_horizon)), int(ref.newton_steps))
+        t = np.ascontiguousarray(times, dtype=float)
     except (_Opaque, AttributeError, TypeError, ValueError):
         return None
-    return hashlib.sha256(repr(key).encode()).hexdigest()
+    h = hashlib.sha256(repr(key).encode())
+    h.update(repr(("nd", t.dtype.str, t.shape)).encode())
+    h.update(memoryview(t).cast("B"))  # the sample times by their bytes, without a copy (memory flat in N)
+    return h.hexdigest()
 
 
 def restore(ref: Any, key: str | None) -> bool:

@@ -12,9 +12,9 @@ with a :class:`~forcectl.errors.ScenarioError` naming the key, what cannot run h
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from forcectl.errors import ForcectlError, ModelError, ScenarioError
 from forcectl.task.reference import CartesianPath, ForceProfile, PathSurfaceCheck, check_path_on_surface, make_force, make_path
 from forcectl.task.surfaces import CustomSurface, Surface, make_surface
 
-__all__ = ["Workpiece", "build_workpiece", "verify_path", "force_length_problem", "surface_rows"]
+__all__ = ["Workpiece", "build_workpiece", "verify_path", "verify_path_chunks", "force_length_problem", "surface_rows"]
 
 
 @dataclass
@@ -117,14 +117,33 @@ def verify_path(work: Workpiece, sc: Any, times: np.ndarray, positions: np.ndarr
     ``reference.path``, the time, the point and the value when max |ψᵢ(x_d(t))| exceeds
     ``reference.path_tolerance``.
     """
+    return verify_path_chunks(work, sc, [(times, positions)])
+
+
+def verify_path_chunks(work: Workpiece, sc: Any,
+                       chunks: Iterable[tuple[np.ndarray, np.ndarray | None]]) -> PathSurfaceCheck:
+    """:func:`verify_path` over the sample times given piece by piece (``(times, positions)`` pairs, in
+    time order): the same check and message as over all of them at once, in memory of one piece."""
     tol = sc.reference.path_tolerance
+    check = None
+    samples = 0
     try:
-        check = check_path_on_surface(work.path, work.surface, times, positions)
+        for times, positions in chunks:
+            part = check_path_on_surface(work.path, work.surface, times, positions)
+            samples += part.samples
+            if check is None or not part.max_abs_phi <= check.max_abs_phi:  # the first worst one is named
+                check = part
+            if not np.isfinite(part.max_abs_phi):  # the first non-finite value is named
+                break
     except ForcectlError:
         raise
     except Exception as exc:  # a custom surface failing somewhere along the path
         raise ScenarioError([("reference.path", f"cannot evaluate the surface along the path: "
                                                 f"{type(exc).__name__}: {exc}")]) from None
+    if check is None:
+        raise ScenarioError([("reference.path", "no sample times to check the path at")])
+    if np.isfinite(check.max_abs_phi):
+        check = replace(check, samples=samples)
     work.check = check
     if not check.max_abs_phi <= tol:
         raise ScenarioError([("reference.path", check.message(tol))])
