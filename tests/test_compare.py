@@ -94,7 +94,7 @@ def test_a_diverged_run_is_a_row_not_a_crash(tmp_path, capsys):
     """The paper's literal gains diverge on this model; the full-state law with the same K_R does not."""
     code = main(["compare", "a465-paper-gains", "--controllers", "hybrid_observer,full_state",
                  "--set", "timing.t_end=15.5", "--out", str(tmp_path), "-q"])
-    assert code == 0
+    assert code == 1  # everything written, and the exit status (and the last line) say that a run diverged
     with open(tmp_path / "compare.csv") as f:
         rows = {r["controller"]: r for r in csv.DictReader(f)}
     assert rows["hybrid_observer"]["diverged"] == "true"
@@ -102,6 +102,8 @@ def test_a_diverged_run_is_a_row_not_a_crash(tmp_path, capsys):
     assert rows["full_state"]["diverged"] == "false"
     out = capsys.readouterr()
     assert "hybrid_observer" in out.out and "diverged" in out.out
+    last = out.out.strip().splitlines()[-1]
+    assert last.startswith("diverged: 1 of 2 controllers: hybrid_observer at t = 15.") and str(tmp_path) in last
     for stem in ("compare_force_error", "compare_tracking_error", "compare_velocity_error", "compare_torque"):
         assert (tmp_path / f"{stem}.png").stat().st_size > 1000
     assert (tmp_path / "hybrid_observer" / "metrics.json").is_file()

@@ -45,9 +45,12 @@ def _cmd_compare(args) -> int:
         from forcectl.cli.common import report_after
 
         report_after(out)
-    diverged = [r["controller"] for r in cmp.rows if r["diverged"]]
-    if diverged:  # a diverged controller is a result of the comparison, not a failure of the command
-        print(f"note: diverged: {', '.join(diverged)} (partial results in their folders)", file=sys.stderr)
+    diverged = [r for r in cmp.rows if r["diverged"]]
+    if diverged:  # the comparison is written; the exit status says that a run diverged (as for run)
+        print(f"diverged: {len(diverged)} of {len(cmp.rows)} controllers: "
+              + ", ".join(f"{r['controller']} at t = {r['diverged_at']:.4f} s" for r in diverged)
+              + f" (partial results in {out}/<controller>)")
+        return 1
     return 0
 
 
@@ -56,7 +59,8 @@ def register(subparsers) -> None:
     sp = subparsers.add_parser(
         "compare", help="run the paper's controller and the baselines on one scenario, side by side",
         description="Run each controller on the same scenario (same plant, sensors, seed) and write "
-                    "compare.csv, overlaid figures and one run folder per controller.")
+                    "compare.csv, overlaid figures and one run folder per controller. Exit status 1 when a "
+                    "controller diverged (everything is still written; the last line names it).")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--controllers", metavar="A,B,...",
                     help=f"comma-separated controller types (default: the scenario's compare.controllers, "

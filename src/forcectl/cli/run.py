@@ -26,11 +26,20 @@ def _cmd_reproduce(args) -> int:
     out = _out_folder(args, sc.name, "reproduce")
     result, code = _run_one(args, sc, out)
     if result is not None and result.metrics:
-        print(format_metrics_table({sc.name: result.metrics},
-                                   title="Gudino-Lau & Arteaga, Section 4, simulated (exact model)"))
+        print(format_metrics_table({sc.name: result.metrics}, title=_reproduce_title(args, sc)))
         print(f"results in {out}: {_written(out)}")
     _report(args, out)
     return code
+
+
+def _reproduce_title(args, sc) -> str:
+    """The title of ``reproduce``'s table: the paper's exact model only when nothing was changed."""
+    changes = [f"--set {o}" for o in (getattr(args, "set", None) or [])]
+    if getattr(args, "plant", None) and sc.name != "a465-paper":  # (the same plant type changes nothing)
+        changes.insert(0, f"--plant {args.plant}")
+    if not changes:
+        return "Gudino-Lau & Arteaga, Section 4, simulated (exact model)"
+    return f"Gudino-Lau & Arteaga, Section 4, simulated with {', '.join(changes)} (not the paper's exact setting)"
 
 
 def _reproduce_testbed(args, paper) -> int:
