@@ -32,10 +32,16 @@ def _cmd_compare(args) -> int:
         cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
                       workers=args.workers, figures=not args.no_figures)
     except Interrupted as exc:
+        from forcectl.errors import exit_status
+
         done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
-        print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
-              f"the stopped ones marked interrupted)", file=sys.stderr)
-        raise
+        if done and (out / "compare.csv").is_file():
+            print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done)}; "
+                  f"the stopped ones marked interrupted)", file=sys.stderr)
+        else:
+            print(f"{exc} before any controller's run had a result: no compare.csv written (run the same "
+                  f"command again to compare)", file=sys.stderr)
+        return exit_status(exc)
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         print(f"wall time: {walls}", file=sys.stderr)

@@ -59,14 +59,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     from forcectl.util import outdir
     from forcectl.errors import EXIT_OUTPUT
 
-    try:  # the command modules import the numerical stack here: a Ctrl-C now has nothing to keep
-        parser = build_parser()
-        args = parser.parse_args(argv)
+    try:  # the command modules import the numerical stack here: a signal is recorded, acted on below
+        with interrupt.recorded():
+            parser = build_parser()
+            args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    except KeyboardInterrupt:
-        print("interrupted (before the command started: nothing was written)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:  # (not the main thread: no handler could be installed)
+        interrupt.received = interrupt.received or 2
+    if interrupt.received is not None:
+        signum, interrupt.received = interrupt.received, None
+        print(f"interrupted by {interrupt.signal_name(signum)} before the command started: nothing was written",
+              file=sys.stderr)
+        return 128 + signum
     if getattr(args, "allow_code", False):
         from forcectl.task.surfaces import allow_code
 

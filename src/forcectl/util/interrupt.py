@@ -108,3 +108,27 @@ def handlers() -> Iterator[None]:
         for s, h in old.items():
             signal.signal(s, h)
         reset()  # a signal that ended this command must not stop the next run of the process
+
+
+def _record(signum, frame) -> None:  # noqa: ARG001
+    global received
+    if received is None:
+        received = signum
+
+
+@contextmanager
+def recorded() -> Iterator[None]:
+    """A region in which SIGINT / SIGTERM are only recorded in :data:`received`, never raised (the command
+    line's imports and argument parsing: a library importing then cannot swallow or print a
+    ``KeyboardInterrupt``); the caller reads :data:`received` afterwards. Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    reset()
+    old = {s: signal.signal(s, _record) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
