@@ -12,6 +12,7 @@ unreachable target, bad option, robot file), 3 an output folder or file that can
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 from typing import Sequence
@@ -72,11 +73,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"interrupted by {interrupt.signal_name(signum)} before the command started: nothing was written",
               file=sys.stderr)
         return 128 + signum
-    if getattr(args, "allow_code", False):
-        from forcectl.task.surfaces import allow_code
+    allowed = contextlib.nullcontext()
+    if getattr(args, "allow_code", False):  # this command's scenarios may run the Python code they name
+        from forcectl.task.surfaces import code_allowed_here
 
-        allow_code()
-    with interrupt.handlers():
+        allowed = code_allowed_here()
+    with interrupt.handlers(), allowed:
         code = EXIT_OUTPUT
         try:
             code = _dispatch(args, argv)

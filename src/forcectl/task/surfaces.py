@@ -15,9 +15,10 @@ import importlib.util
 import inspect
 import os
 from abc import ABC, abstractmethod
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from forcectl.errors import ModelError
 from forcectl.model.robot import RobotModel
 
 __all__ = ["Surface", "Plane", "PlaneSet", "Sphere", "Cylinder", "CustomSurface", "Constraint", "ConstraintTerms",
-           "make_surface", "load_plugin", "ALLOW_CODE_ENV", "allow_code", "code_allowed",
+           "make_surface", "load_plugin", "ALLOW_CODE_ENV", "allow_code", "code_allowed", "code_allowed_here",
            "check_surface_class"]
 
 #: the environment variable that lets a scenario run Python code (a ``custom`` surface's module or file);
@@ -48,6 +49,20 @@ def allow_code(allowed: bool = True) -> None:
         os.environ[ALLOW_CODE_ENV] = "1"
     else:
         os.environ.pop(ALLOW_CODE_ENV, None)
+
+
+@contextmanager
+def code_allowed_here() -> Iterator[None]:
+    """:func:`allow_code` for the duration of a block (``forcectl --allow-code``: the command's own run)."""
+    before = os.environ.get(ALLOW_CODE_ENV)
+    os.environ[ALLOW_CODE_ENV] = "1"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(ALLOW_CODE_ENV, None)
+        else:
+            os.environ[ALLOW_CODE_ENV] = before
 
 
 #: the methods a custom surface class provides (value and gradient always, one Hessian form unless flat)
