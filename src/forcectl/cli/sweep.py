@@ -1,11 +1,15 @@
 """``forcectl sweep STUDY``: run a study (a file or a built-in name) on Dask, resumably.
 
-    forcectl sweep STUDY [--out DIR] [--scheduler ADDRESS] [--workers N] [--set key=value]
+    forcectl sweep STUDY [--out DIR] [--overwrite] [--scheduler ADDRESS] [--workers N] [--set key=value]
                          [--timeseries] [--no-figures] [--quiet]
     forcectl sweep --list
 
+The study folder is checked and locked before anything runs; it resumes the same study and refuses
+anything else (another command's output, a changed study, other files) without ``--overwrite``.
+
 Exit status: 0 when every run finished (diverged and failed runs are results, counted in the
-summary), 2 on bad input, 130 / 143 when interrupted by SIGINT / SIGTERM, 1 when the Dask scheduler
+summary), 2 on bad input (also a study over the size cap, ``--workers`` < 1, a ``--scheduler`` that is
+not one), 3 when the folder cannot be used, 130 / 143 when interrupted by SIGINT / SIGTERM, 1 when the Dask scheduler
 was lost (in both cases what finished is kept, the rest is pending, and the same command resumes).
 """
 from __future__ import annotations

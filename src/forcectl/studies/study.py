@@ -65,6 +65,16 @@ _BYTES_PER_RUN = 11e3
 _SECONDS_PER_RUN_BUILD = 3.5e-3
 #: disk per run: scenarios/<key>.yaml, its row of runs.parquet (the scenario text too), parts/<key>.parquet
 _DISK_PER_RUN = 12e3
+#: CPU per sample of a run (loop + reference), as forcectl.sim.preflight's estimate of one run
+_SECONDS_PER_SAMPLE = 1.2e-4
+
+
+def _duration(s: float) -> str:
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
 RANDOM_KINDS = ("uniform", "normal", "log_uniform", "integers")
 
 
@@ -358,8 +368,6 @@ class StudySize:
 
     def describe(self, workers: int | None = None) -> str:
         """One line: runs, samples, CPU time (and wall time on ``workers``), memory and disk."""
-        from forcectl.sim.preflight import _duration
-
         wall = f" (about {_duration(self.cpu_seconds / workers)} on {workers} workers)" if workers else ""
         return (f"{self.runs:,} runs of {self.samples_per_run:,} samples: about {_duration(self.cpu_seconds)} of "
                 f"CPU time{wall}; generating the runs takes about {_duration(self.build_seconds)} and "
@@ -375,8 +383,6 @@ def study_size(spec: StudySpec, base: Scenario) -> StudySize:
     StudyError
         More than :data:`MAX_RUNS` runs (naming the grid sizes and ``samples``).
     """
-    from forcectl.sim.preflight import _SECONDS_PER_SAMPLE
-
     counts = {p: a.grid_count() for p, a in spec.axes.items() if a.is_grid}
     runs = float(spec.samples)
     for c in counts.values():
