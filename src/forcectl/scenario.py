@@ -1194,7 +1194,7 @@ def set_key(data: dict[str, Any], path: str, value: Any) -> None:
     for i, p in enumerate(parts[:-1]):
         if not isinstance(node, dict):
             raise ScenarioError([(".".join(parts[:i]), f"is not a mapping, cannot set {path}")])
-        if not isinstance(node.get(p), dict) and p not in node:
+        if node.get(p) is None:  # absent or null (an optional section left out): created
             node[p] = {}
         node = node[p]
     if not isinstance(node, dict):

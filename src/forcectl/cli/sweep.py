@@ -58,7 +58,9 @@ def _study_folder(args: argparse.Namespace, study) -> Path:
 
     explicit = bool(args.out)
     folder = Path(args.out) if explicit else outdir.default_folder("runs", study.name, args.set or [])
-    key = outdir.command_key("sweep", *(r.key for r in study.runs))
+    from forcectl.studies.sweep import study_key
+
+    key = study_key(study)
     return outdir.prepare(folder, key=key, command="forcectl sweep", explicit=explicit, overwrite=args.overwrite,
                           resume=True)
 

@@ -42,7 +42,7 @@ import numpy as np
 from forcectl.errors import DivergenceError, Interrupted, StudyInterrupted
 from forcectl.studies.study import Study, read_table  # noqa: F401  (read_table: re-exported)
 
-__all__ = ["run_study", "run_one", "StudyResult", "read_table", "rerun_series", "RESULT_COLUMNS"]
+__all__ = ["run_study", "run_one", "study_key", "StudyResult", "read_table", "rerun_series", "RESULT_COLUMNS"]
 
 #: result columns after the axis columns, before the metrics
 RESULT_COLUMNS = ["status", "divergence_time", "divergence_quantity", "divergence_value", "divergence_hint",
@@ -221,13 +221,39 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
 
     Raises
     ------
+    OutputError
+        The folder cannot be used: a file, not writable, in use by another process, or holding
+        anything but this study (another command's output, a study with other runs, other files).
     StudyInterrupted
         On SIGINT / SIGTERM (or Ctrl-C through the API), after writing the table (the stopped runs
         ``interrupted``, the ones not started ``pending``) and ``study.json``; ``signum`` holds the signal.
     """
-    from forcectl.studies.engine import Engine, Progress, SchedulerLost
+    from forcectl.util import outdir
 
     folder = Path(out) if out is not None else Path("runs") / study.name
+    owned = not outdir.held(folder)
+    if owned:  # checked and locked (the command line has done it already): this study resumes, nothing else mixes in
+        outdir.prepare(folder, key=study_key(study), command="forcectl sweep", explicit=out is not None,
+                       resume=True)
+    try:
+        return _run_study(study, folder, scheduler, workers, timeseries, progress, on_result, owned)
+    finally:
+        if owned:
+            outdir.release(folder)
+
+
+def study_key(study: Study) -> str:
+    """The key of a study folder's marker (:mod:`forcectl.util.outdir`): the content keys of its runs, in
+    order. The same study resumes in its folder; a study with other runs is another study."""
+    from forcectl.util import outdir
+
+    return outdir.command_key("sweep", *(r.key for r in study.runs))
+
+
+def _run_study(study: Study, folder: Path, scheduler: str | None, workers: int | None, timeseries: bool | None,
+               progress: bool, on_result: Callable[[dict[str, Any]], None] | None, owned: bool) -> StudyResult:
+    from forcectl.studies.engine import Engine, Progress, SchedulerLost
+
     (folder / "parts").mkdir(parents=True, exist_ok=True)
     (folder / "scenarios").mkdir(exist_ok=True)
     keep_ts = study.spec.timeseries if timeseries is None else bool(timeseries)
@@ -324,6 +350,10 @@ def run_study(study: Study, *, out: str | Path | None = None, scheduler: str | N
     if interrupted:
         raise StudyInterrupted(len(study.runs) - counts["pending"] - counts["interrupted"], len(study.runs), folder,
                                signum=interrupted)
+    if owned:
+        from forcectl.util import outdir
+
+        outdir.finish(folder)
     return StudyResult(study=study, folder=folder, table=table, computed=computed, kept=kept, wall_s=wall,
                        engine=engine_desc, counts=counts)
 
