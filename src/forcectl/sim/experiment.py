@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import logging
+
 import numpy as np
 
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
@@ -29,6 +31,9 @@ __all__ = ["Experiment", "PaperReference", "build", "run", "sample_times", "samp
 
 #: controller types built on the paper's controller (its observer and gains): the paper's and its extensions
 OBSERVER_TYPES = ("hybrid_observer", "hybrid_observer_adaptive")
+
+
+_log = logging.getLogger(__name__)
 
 
 def per_joint(value: Any, n: int, key: str) -> np.ndarray:
@@ -306,12 +311,31 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
                       limits=Limits(**sc.limits.model_dump()), switches=switches, sensors=sensors, meta=meta)
 
 
-def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable[[float], None] | None = None,
-        figures: bool = True, overwrite: bool = False) -> Result:
+def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
+        progress: Callable[[float], None] | bool | None = None, figures: bool = True, overwrite: bool = False,
+        overrides: list[str] | None = None) -> Result:
     """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges or is interrupted).
 
+    ``forcectl.run("a465-paper")``, ``run("my.yaml", overrides=["timing.t_end=20"])`` and
+    ``run(scenario=load_scenario(...))`` all work (as for :func:`forcectl.studies.compare.compare`).
     The folder is checked and locked before anything is simulated (:func:`forcectl.util.outdir.prepare`;
     a folder holding other files needs ``overwrite=True``).
+
+    Parameters
+    ----------
+    scenario
+        A :class:`~forcectl.scenario.Scenario`, a built-in scenario name or a YAML path.
+    out
+        The run folder to write (default: none, the result is only returned).
+    progress
+        ``True``: a progress bar (tqdm: a widget in a notebook, a line on a terminal);
+        a callable: called with the simulated time done (s); ``None``/``False``: none.
+    figures
+        Also draw the figures into ``out``.
+    overwrite
+        Allow ``out`` to hold other files.
+    overrides
+        ``key.path=value`` overrides applied to the scenario (validated as for a file).
 
     Raises
     ------
@@ -322,9 +346,22 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
     OutputError
         Before any simulation, when ``out`` cannot be used.
     """
+    from forcectl.scenario import as_scenario
     from forcectl.util import interrupt
     from forcectl.util import outdir
 
+    scenario = as_scenario(scenario, overrides)
+    tm = scenario.timing
+    _log.debug("%s: %d samples at T = %g s from t = %g to %g s, %s plant, %s controller%s", scenario.name,
+               len(sample_times(tm.t_start, tm.t_end, tm.T)), tm.T, tm.t_start, tm.t_end, scenario.plant.type,
+               scenario.controller.type, f", writing {out}" if out is not None else "")
+    bar = None
+    if progress is True:
+        from forcectl.sim.loop import Progress
+
+        progress = bar = Progress(scenario.timing.t_end - scenario.timing.t_start)
+    elif progress is False:
+        progress = None
     owned = False
     if out is not None and not outdir.held(out):
         outdir.prepare(out, key=outdir.command_key("api-run", scenario.to_yaml()), command="forcectl.run",
@@ -360,6 +397,8 @@ def run(*, scenario: Scenario, out: str | Path | None = None, progress: Callable
                 outdir.finish(out)
         return result
     finally:
+        if bar is not None:
+            bar.close()
         if owned:
             outdir.release(out)
 
