@@ -271,7 +271,7 @@ def test_reproduce_with_set_is_not_the_exact_model(tmp_path, capsys):
 # ------------------------------------------------------------------ report: damaged folders
 @pytest.mark.parametrize("damage, words", [
     (lambda d: (d / "metrics.json").write_text("[1, 2]"), "metrics.json: damaged"),
-    (lambda d: (d / "metrics.json").write_bytes(b"\xff\xfe\x00bin"), "metrics.json: not a run folder's metrics.json"),
+    (lambda d: (d / "metrics.json").write_bytes(b"\xff\xfe\x00bin"), "metrics.json: unreadable"),
     (lambda d: (d / "scenario.yaml").write_bytes(b"\x99\x01garbage"), "scenario.yaml: not a run folder's scenario.yaml"),
     (lambda d: (d / "scenario.yaml").write_text("name: x\n"), "scenario.yaml: damaged"),
 ])

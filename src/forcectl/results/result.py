@@ -146,9 +146,13 @@ class Result:
             doc = json.loads((folder / "metrics.json").read_text())
         except (OSError, ValueError) as exc:
             raise RunFolderError(f"{folder / 'metrics.json'}: unreadable ({exc})") from None
+        shapes = {"meta": dict, "events": list, "metrics": dict}
+        if not isinstance(doc, dict) or any(not isinstance(doc.get(k, t()), t) for k, t in shapes.items()):
+            raise RunFolderError(f"{folder / 'metrics.json'}: damaged (not the mapping forcectl writes: meta and "
+                                 f"metrics mappings, events a list)")
         try:
             res = cls.from_csv(folder / "timeseries.csv", meta=dict(doc.get("meta", {})))
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
             raise RunFolderError(f"{folder / 'timeseries.csv'}: unreadable ({exc})") from None
         res.metrics = dict(doc.get("metrics", {}))
         res.events = list(doc.get("events", []))
