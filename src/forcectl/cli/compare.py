@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from forcectl.cli.common import _load, _out_folder, closing_line, log
+from forcectl.cli.gains import _positive_int
 from forcectl.errors import ForcectlError, Interrupted
 from forcectl.scenario import COMPARE_ENTRIES, PLANT_SPECS
 from forcectl.studies.compare import compare
@@ -31,10 +32,16 @@ def _cmd_compare(args) -> int:
         cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
                       workers=args.workers, figures=not args.no_figures)
     except Interrupted as exc:
+        from forcectl.errors import exit_status
+
         done = [r["controller"] for r in exc.result.rows] if exc.result is not None else []
-        print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done) or 'none'}; "
-              f"the stopped ones marked interrupted)", file=sys.stderr)
-        raise
+        if done and (out / "compare.csv").is_file():
+            print(f"{exc}: compare.csv and the figures in {out} hold the runs so far ({', '.join(done)}; "
+                  f"the stopped ones marked interrupted)", file=sys.stderr)
+        else:
+            print(f"{exc} before any controller's run had a result: no compare.csv written (run the same "
+                  f"command again to compare)", file=sys.stderr)
+        return exit_status(exc)
     if not args.quiet:
         walls = ", ".join(f"{n} {w:.1f} s" for n, w in cmp.wall_time.items())
         log.info(f"wall time: {walls}")
@@ -45,9 +52,12 @@ def _cmd_compare(args) -> int:
         from forcectl.cli.common import report_after
 
         report_after(out)
-    diverged = [r["controller"] for r in cmp.rows if r["diverged"]]
-    if diverged:  # a diverged controller is a result of the comparison, not a failure of the command
-        print(f"note: diverged: {', '.join(diverged)} (partial results in their folders)", file=sys.stderr)
+    diverged = [r for r in cmp.rows if r["diverged"]]
+    if diverged:  # the comparison is written; the exit status says that a run diverged (as for run)
+        print(f"diverged: {len(diverged)} of {len(cmp.rows)} controllers: "
+              + ", ".join(f"{r['controller']} at t = {r['diverged_at']:.4f} s" for r in diverged)
+              + f" (partial results in {out}/<controller>)")
+        return 1
     return 0
 
 
@@ -56,7 +66,8 @@ def register(subparsers) -> None:
     sp = subparsers.add_parser(
         "compare", help="run the paper's controller and the baselines on one scenario, side by side",
         description="Run each controller on the same scenario (same plant, sensors, seed) and write "
-                    "compare.csv, overlaid figures and one run folder per controller.")
+                    "compare.csv, overlaid figures and one run folder per controller. Exit status 1 when a "
+                    "controller diverged (everything is still written; the last line names it).")
     sp.add_argument("scenario", help="YAML file or built-in scenario name")
     sp.add_argument("--controllers", metavar="A,B,...",
                     help=f"comma-separated controller types (default: the scenario's compare.controllers, "
@@ -75,7 +86,7 @@ def register(subparsers) -> None:
                     help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
                          "file; the output folder must be shared with its workers); default: Dask's "
                          "scheduler-address configuration, else a local cluster")
-    sp.add_argument("--workers", type=int, default=None,
+    sp.add_argument("--workers", type=_positive_int, default=None,
                     help="local Dask worker processes (default: one per core, at most one per controller; "
                          "1: one after another in this process, with a progress bar per run)")
     sp.add_argument("--report", action="store_true",

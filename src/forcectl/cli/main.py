@@ -19,6 +19,7 @@ unreachable target, bad option, robot file), 3 an output folder or file that can
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 from typing import Sequence
@@ -63,7 +64,24 @@ def build_parser() -> argparse.ArgumentParser:
         importlib.import_module(module).register(sub)
     for sp in sub.choices.values():
         _add_log_options(sp)
+    _add_allow_code(sub)
     return p
+
+
+#: the help of ``--allow-code`` (docs/scenario.md, "Custom surfaces")
+ALLOW_CODE_HELP = ("this scenario runs Python code: let a custom surface (surface.class) import its module or run "
+                   "its file (refused without it; only for scenarios you trust as a program)")
+
+
+def _add_allow_code(sub: argparse._SubParsersAction) -> None:
+    """``--allow-code`` on every command (:func:`forcectl.task.surfaces.allow_code`)."""
+    for parser in dict.fromkeys(sub.choices.values()):
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if nested:
+            for n in nested:
+                _add_allow_code(n)
+        elif not any("--allow-code" in a.option_strings for a in parser._actions):
+            parser.add_argument("--allow-code", action="store_true", dest="allow_code", help=ALLOW_CODE_HELP)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -106,41 +124,66 @@ def _main(argv: Sequence[str] | None) -> int:
     from forcectl.util import outdir
     from forcectl.errors import EXIT_OUTPUT
 
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
+    try:  # the command modules import the numerical stack here: a signal is recorded, acted on below
+        with interrupt.recorded():
+            parser = build_parser()
+            args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error, already printed (2)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    except KeyboardInterrupt:  # (not the main thread: no handler could be installed)
+        interrupt.received = interrupt.received or 2
+    if interrupt.received is not None:
+        signum, interrupt.received = interrupt.received, None
+        print(f"interrupted by {interrupt.signal_name(signum)} before the command started: nothing was written",
+              file=sys.stderr)
+        return 128 + signum
     from forcectl.cli.common import configure_logging
 
     if getattr(args, "log_quiet", False):
         args.quiet = True  # ``forcectl -q CMD`` as ``forcectl CMD -q``
     configure_logging(verbose=int(getattr(args, "verbose", 0) or 0) + int(getattr(args, "log_verbose", 0) or 0),
                       quiet=bool(getattr(args, "quiet", False)))
-    with interrupt.handlers():
+    allowed = contextlib.nullcontext()
+    if getattr(args, "allow_code", False):  # this command's scenarios may run the Python code they name
+        from forcectl.task.surfaces import code_allowed_here
+
+        allowed = code_allowed_here()
+    with interrupt.handlers(), allowed:
+        code = EXIT_OUTPUT
         try:
-            return int(args.func(args) or 0)
-        except Interrupted as exc:
-            if exc.result is None:
-                print(f"{exc}", file=sys.stderr)
-            return exit_status(exc)
-        except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
-            print("interrupted", file=sys.stderr)
-            return 130
-        except ForcectlError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return exit_status(exc)
-        except BrokenPipeError:  # stdout closed early (e.g. piped into head): the reader has what it wanted
-            _silence_stdout()
-            return 0
-        except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
-            name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
-            print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
-            return EXIT_OUTPUT
-        except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
-            return _internal_error(exc, argv)
+            code = _dispatch(args, argv)
+            return code
         finally:
+            if code in (0, 1):  # finished (diverged runs are results): their folders are protected
+                outdir.finish()
             outdir.release()
+
+
+def _dispatch(args: argparse.Namespace, argv: Sequence[str] | None) -> int:
+    """The command's exit status; every exception turned into its message and status."""
+    from forcectl.errors import EXIT_OUTPUT
+
+    try:
+        return int(args.func(args) or 0)
+    except Interrupted as exc:
+        if exc.result is None:
+            print(f"{exc}", file=sys.stderr)
+        return exit_status(exc)
+    except KeyboardInterrupt:  # a signal handler that could not be installed (not the main thread)
+        print("interrupted", file=sys.stderr)
+        return 130
+    except ForcectlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exit_status(exc)
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): the reader has what it wanted
+        _silence_stdout()
+        return 0
+    except OSError as exc:  # a file forcectl could not read or write, outside the checked paths
+        name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"error: I/O failure on{name}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_OUTPUT
+    except Exception as exc:  # noqa: BLE001 - never a bare traceback for the user
+        return _internal_error(exc, argv)
 
 
 def _silence_stdout() -> None:

@@ -1,17 +1,22 @@
 """``forcectl sweep STUDY``: run a study (a file or a built-in name) on Dask, resumably.
 
-    forcectl sweep STUDY [--out DIR] [--scheduler ADDRESS] [--workers N] [--set key=value]
+    forcectl sweep STUDY [--out DIR] [--overwrite] [--scheduler ADDRESS] [--workers N] [--set key=value]
                          [--timeseries] [--no-figures] [--quiet]
     forcectl sweep --list
 
+The study folder is checked and locked before anything runs; it resumes the same study and refuses
+anything else (another command's output, a changed study, other files) without ``--overwrite``.
+
 Exit status: 0 when every run finished (diverged and failed runs are results, counted in the
-summary), 2 on bad input, 130 / 143 when interrupted by SIGINT / SIGTERM, 1 when the Dask scheduler
+summary), 2 on bad input (also a study over the size cap, ``--workers`` < 1, a ``--scheduler`` that is
+not one), 3 when the folder cannot be used, 130 / 143 when interrupted by SIGINT / SIGTERM, 1 when the Dask scheduler
 was lost (in both cases what finished is kept, the rest is pending, and the same command resumes).
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +47,35 @@ def _summary(res) -> str:
     return "\n".join(lines)
 
 
+def _study_folder(args: argparse.Namespace, study) -> Path:
+    """The study folder, checked and locked before anything runs (:func:`forcectl.util.outdir.prepare`).
+
+    Default ``runs/<study name>`` (``runs/<name>-set-<hash>`` with ``--set``). The folder's marker
+    records the study's runs (their content keys, in order): the same study again resumes in it; a
+    folder holding anything else (another command's output, a study with other runs, other files)
+    is refused unless ``--overwrite`` (which empties it first), so two studies never mix."""
+    from forcectl.util import outdir
+
+    explicit = bool(args.out)
+    folder = Path(args.out) if explicit else outdir.default_folder("runs", study.name, args.set or [])
+    from forcectl.studies.sweep import study_key
+
+    key = study_key(study)
+    return outdir.prepare(folder, key=key, command="forcectl sweep", explicit=explicit, overwrite=args.overwrite,
+                          resume=True)
+
+
+def _workers(text: str) -> int:
+    """--workers: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (1: in this process), got {v}")
+    return v
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from forcectl.studies.engine import SchedulerLost
     from forcectl.errors import StudyInterrupted
@@ -56,8 +90,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if not args.study:
         print("error: sweep needs a STUDY (a study file or a built-in name; --list shows them)", file=sys.stderr)
         return 2
-    study = load_study(args.study, args.set)
-    out = Path(args.out) if args.out else Path("runs") / study.name
+    def announce(size) -> None:  # before any run is generated: a large study says what it will cost
+        from forcectl.studies.study import LARGE_RUNS
+
+        if size.runs > LARGE_RUNS and not args.quiet:
+            print(f"note: a large study: {size.describe(args.workers or os.cpu_count() or 1)}", file=sys.stderr)
+
+    study = load_study(args.study, args.set, announce=announce)
+    out = _study_folder(args, study)
     try:
         res = run_study(study, out=out, scheduler=args.scheduler, workers=args.workers,
                         timeseries=True if args.timeseries else None, progress=not args.quiet)
@@ -95,11 +135,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "finished runs are kept and skipped.")
     sp.add_argument("study", nargs="?", help="study YAML file or built-in study name (see --list)")
     sp.add_argument("--list", action="store_true", help="list the built-in studies")
-    sp.add_argument("--out", help="study folder (default runs/<study name>)")
+    sp.add_argument("--out", help="study folder (default runs/<study name>, or runs/<name>-set-<hash> with --set); "
+                                  "the same study again resumes there, another one is refused")
+    sp.add_argument("--overwrite", action="store_true",
+                    help="allow --out to hold other files, another command's output or another study (they are "
+                         "removed first: the study starts afresh)")
     sp.add_argument("--scheduler", metavar="ADDRESS",
                     help="Dask scheduler address (tcp://host:8786) or scheduler file; default: Dask's "
                          "scheduler-address configuration, else a local cluster on every core")
-    sp.add_argument("--workers", type=int, default=None,
+    sp.add_argument("--workers", type=_workers, default=None,
                     help="local worker processes (default: the number of cores; 1: in this process)")
     sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a key of the study file, e.g. --set samples=20 (repeatable)")

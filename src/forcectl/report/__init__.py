@@ -97,14 +97,23 @@ def load_run(folder: str | Path) -> RunFolder:
     missing = [f for f in need if not (folder / f).is_file()]
     if missing:
         raise ReportError(f"{folder}: not a run folder (missing {', '.join(missing)})")
+    from forcectl.errors import ScenarioError
+    from forcectl.util.yamlio import read_text
+
+    def text_of(name: str) -> str:  # a binary or non-UTF-8 file is a damaged run folder, named
+        return read_text(folder / name, f"run folder's {name}", ReportError)
+
     try:
         result = Result.load(folder)
     except RunFolderError as exc:
         raise ReportError(str(exc)) from None
     if len(result.t) < 1:
         raise ReportError(f"{folder / 'timeseries.csv'}: no samples")
-    text = (folder / "scenario.yaml").read_text()
-    sc = Scenario.from_yaml(text, str(folder / "scenario.yaml"))
+    text = text_of("scenario.yaml")
+    try:
+        sc = Scenario.from_yaml(text, str(folder / "scenario.yaml"))
+    except ScenarioError as exc:
+        raise ReportError(f"{folder / 'scenario.yaml'}: damaged: {exc}") from None
     return RunFolder(path=folder, result=result, scenario_yaml=text, scenario=sc)
 
 
@@ -385,9 +394,14 @@ def _short(text: str, limit: int = 160) -> str:
 def _read_compare_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     import csv
 
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ReportError(f"{path}: damaged (not the CSV table forcectl compare writes: {exc})") from None
     cols = list(rows[0].keys()) if rows else []
+    if rows and "controller" not in cols:
+        raise ReportError(f"{path}: damaged (no column 'controller'; columns: {', '.join(map(str, cols))})")
     return cols, rows
 
 
