@@ -10,6 +10,7 @@ from typing import Any
 __all__ = [
     "ForcectlError",
     "ModelError",
+    "IdentificationError",
     "ScenarioError",
     "KinematicsError",
     "UnreachableError",
@@ -135,6 +136,11 @@ class OutputError(ForcectlError, OSError):
 
     def __str__(self) -> str:  # OSError's own formatting would show the args tuple
         return str(self.args[0]) if self.args else ""
+
+
+class IdentificationError(ForcectlError):
+    """Identification (forcectl identify) cannot use its input: a folder that is not a run, missing
+    columns, a robot that does not match the run, or data that do not excite every base parameter."""
 
 
 class Interrupted(SimulationError):

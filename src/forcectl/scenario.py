@@ -88,10 +88,21 @@ class RobotSpec(_Strict):
                                                           "of the tool task; default: the parameter file's posture, "
                                                           "else the branch seed")
 
+    controller_model: str | None = Field(
+        None, description="the controller's own robot model when it is not `model`: a robot parameter file (e.g. "
+                          "written by forcectl identify) or a built-in name; the plant keeps `model` (and "
+                          "model_error.plant), the controller uses this file (and model_error.controller). "
+                          "null: the controller's model is `model`")
+
     @field_validator("model")
     @classmethod
     def _resolve_model(cls, v: str) -> str:
         return _resolve_robot_path(v, Path.cwd())
+
+    @field_validator("controller_model")
+    @classmethod
+    def _resolve_controller_model(cls, v: str | None) -> str | None:
+        return None if v is None else _resolve_robot_path(v, Path.cwd())
 
 
 def _builtin_robot_names() -> list[str]:
@@ -347,6 +358,14 @@ class HybridObserverSpec(_HybridLawSpec):
     _pos_kd = field_validator("k_d")(classmethod(lambda cls, v: _positive(v)))
 
 
+    coulomb_compensation: bool = Field(
+        False, description="an extension beyond the paper: add the controller model's Coulomb friction "
+                           "F_c tanh(q̇_r / coulomb_velocity) to the torque (22) and to the force estimator's model "
+                           "(for an identified model, forcectl identify); false: the paper's law, which has no "
+                           "Coulomb term. The adaptive variant starts its Coulomb estimate from F_c instead of 0 "
+                           "and uses adaptation.coulomb_velocity")
+    coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
+                                    description="v_c (rad/s) of the compensation's tanh(q̇_r / v_c)")
     force_source: Literal["sensor", "estimated"] = Field(
         "sensor", description="where λ comes from: the force sensor (the paper), or `estimated` — an extension "
                               "beyond the paper: a generalised-momentum observer on joint torques and encoders "
@@ -748,6 +767,40 @@ class ApproachSpec(_Strict):
     press: float = Field(0.002, ge=0, description="end point beyond the surface along its inward normal (m)")
 
 
+class ExcitationSpec(_Strict):
+    """A periodic joint trajectory in free space, to identify the robot's model (forcectl excite / identify).
+
+    q_j(t) = offset_j + Σ_l [a_jl/(ω l) sin(ω l t) − b_jl/(ω l) cos(ω l t)], ω = 2π·frequency, t from
+    timing.t_start (ident/excitation.py). The controller tracks it in free motion (m = 0) for the whole
+    run; the surface stays in the plant (the trajectory keeps clear of it) and reference is not used.
+    """
+
+    frequency: float = Field(gt=0, allow_inf_nan=False, description="fundamental frequency f_f (Hz)")
+    offset: list[float] = Field(min_length=1, description="q_0 per joint (rad)")
+    a: list[list[float]] = Field(min_length=1, description="sine coefficients a_jl (rad/s), one row per joint")
+    b: list[list[float]] = Field(min_length=1, description="cosine coefficients b_jl (rad/s), one row per joint")
+    condition: float | None = Field(None, description="cond(W1) of the base regressor over one period at the "
+                                                      "design (informational)")
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "ExcitationSpec":
+        n = len(self.offset)
+        for key in ("a", "b"):
+            rows = getattr(self, key)
+            if len(rows) != n:
+                raise FieldProblem(key, f"{len(rows)} rows given, offset has {n} joints")
+            L = len(rows[0])
+            if L < 1 or any(len(r) != L for r in rows):
+                raise FieldProblem(key, "every row must have the same number (≥ 1) of harmonics")
+            if not np.all(np.isfinite(rows)):
+                raise FieldProblem(key, "must be finite")
+        if len(self.a[0]) != len(self.b[0]):
+            raise FieldProblem("b", f"{len(self.b[0])} harmonics, a has {len(self.a[0])}")
+        if not np.all(np.isfinite(self.offset)):
+            raise FieldProblem("offset", "must be finite")
+        return self
+
+
 #: the most plant integration steps per controller sample (T/h)
 MAX_SUBSTEPS = 100_000
 #: the longest run a scenario may ask for, in samples (about 8 days at T = 7 ms; see forcectl.sim.preflight)
@@ -846,6 +899,9 @@ class Scenario(_Strict):
     actuators: ActuatorsSpec | None = Field(None, description="torque saturation; null = none")
     model_error: ModelErrorSpec | None = Field(None, description="scale / perturb the plant's and controller's models")
     approach: ApproachSpec | None = Field(None, description="free-space approach from a home pose before t_i")
+    excitation: ExcitationSpec | None = Field(None, description="an identification run: a Fourier joint "
+                                                                "trajectory in free space instead of the reference "
+                                                                "(forcectl excite); null = none")
     compare: CompareSpec = Field(default_factory=CompareSpec,
                                  description="controllers and their parameters for `forcectl compare`")
     safety: SafetySpec | None = Field(None, description="safety supervisor of `forcectl deploy` (hardware/safety.py)")
@@ -904,6 +960,12 @@ class Scenario(_Strict):
             if abs(d - round(d)) > 1e-9 * max(1.0, d):
                 raise FieldProblem("sensors.force.delay", f"{self.sensors.force.delay:g} s is not a whole number of "
                                                           f"samples of timing.T = {T:g} s ({d:.4g} samples)")
+        if self.excitation is not None:
+            if self.plant.type == "rigid":
+                raise FieldProblem("excitation", "an excitation in free space needs a unilateral plant (plant.type "
+                                                 "compliant or mujoco); the rigid plant holds the tool on the surface")
+            if self.approach is not None:
+                raise FieldProblem("excitation", "an excitation run starts at its own pose: remove approach")
         if self.approach is not None:
             if self.plant.type == "rigid":
                 raise FieldProblem("approach", "an approach from free space needs a unilateral plant (plant.type "
@@ -931,10 +993,26 @@ class Scenario(_Strict):
         return cls.from_dict(_load_yaml(text, source), source)
 
     def to_dict(self) -> dict[str, Any]:
-        return self.model_dump(mode="json")
+        d = self.model_dump(mode="json")
+        # keys added after 0.1 are left out at their defaults, so older scenarios resolve (and hash) as before
+        for path, default in _LATE_DEFAULTS:
+            *parents, key = path
+            node = d
+            for p in parents:
+                node = node.get(p) if isinstance(node, dict) else None
+            if isinstance(node, dict) and key in node and node[key] == default:
+                del node[key]
+        return d
 
     def to_yaml(self) -> str:
         return scenario_to_yaml(self.to_dict())
+
+
+#: (key path, default) of keys added after 0.1: :meth:`Scenario.to_dict` leaves them out at their default
+_LATE_DEFAULTS: tuple[tuple[tuple[str, ...], Any], ...] = (
+    (("excitation",), None), (("robot", "controller_model"), None),
+    (("controller", "coulomb_compensation"), False), (("controller", "coulomb_velocity"), 0.05),
+)
 
 
 #: the controller keys a robot parameter file's ``gains`` may fill, per controller type
@@ -1113,6 +1191,10 @@ def resolve_relative_paths(data: Any, base: Path) -> Any:
     scenario file they appear in (a built-in robot name stays a name)."""
     if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(data["robot"].get("model"), str):
         data = {**data, "robot": {**data["robot"], "model": _resolve_robot_path(data["robot"]["model"], base)}}
+    if isinstance(data, dict) and isinstance(data.get("robot"), dict) and isinstance(
+            data["robot"].get("controller_model"), str):
+        data = {**data, "robot": {**data["robot"],
+                                  "controller_model": _resolve_robot_path(data["robot"]["controller_model"], base)}}
     surf = data.get("surface") if isinstance(data, dict) else None
     if isinstance(surf, dict) and surf.get("type") == "custom" and isinstance(surf.get("class"), str):
         data = {**data, "surface": {**surf, "class": _resolve_plugin_path(surf["class"], base)}}

@@ -104,6 +104,7 @@ import numpy as np
 import pinocchio as pin
 
 from forcectl.errors import ModelError
+from forcectl.model.inertia import N_INERTIAL, from_pseudo_inertia, pseudo_inertia, pseudo_inertia_map
 from forcectl.model.robot import RobotModel
 from forcectl.control.hybrid_observer import HybridObserverController
 from forcectl.control.wrapper import ControllerWrapper
@@ -111,50 +112,7 @@ from forcectl.control.wrapper import ControllerWrapper
 __all__ = ["adaptation_gains", "dead_zone", "quantisation_dead_zone", "AdaptationGains", "ParameterModel", "AdaptiveHybridObserverController", "pseudo_inertia",
            "from_pseudo_inertia"]
 
-N_INERTIAL = 10  # per body: m, h (3), I about the joint origin (6)
 N_JOINT = 3  # per joint: armature, viscous, Coulomb
-_IDX = {(0, 0): 4, (0, 1): 5, (1, 1): 6, (0, 2): 7, (1, 2): 8, (2, 2): 9}  # Pinocchio's order of I entries
-
-
-def pseudo_inertia(theta: np.ndarray) -> np.ndarray:
-    """J = [[Σ, h], [hᵀ, m]], Σ = ½tr(I)·1 − I, of inertial parameters (…, 10) in Pinocchio's order.
-
-    Linear in θ; J ≻ 0 ⇔ the parameters are physically consistent (a positive mass distribution).
-    Works on stacks (…, 10) → (…, 4, 4).
-    """
-    th = np.asarray(theta, dtype=float)
-    I = np.empty(th.shape[:-1] + (3, 3))
-    for (a, b), k in _IDX.items():
-        I[..., a, b] = th[..., k]
-        I[..., b, a] = th[..., k]
-    tr = I[..., 0, 0] + I[..., 1, 1] + I[..., 2, 2]
-    J = np.zeros(th.shape[:-1] + (4, 4))
-    J[..., :3, :3] = 0.5 * tr[..., None, None] * np.eye(3) - I
-    J[..., :3, 3] = th[..., 1:4]
-    J[..., 3, :3] = th[..., 1:4]
-    J[..., 3, 3] = th[..., 0]
-    return J
-
-
-def from_pseudo_inertia(J: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`pseudo_inertia`: I = tr(Σ)·1 − Σ."""
-    J = np.asarray(J, dtype=float)
-    S = J[..., :3, :3]
-    trS = S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2]
-    I = trS[..., None, None] * np.eye(3) - S
-    th = np.empty(J.shape[:-2] + (10,))
-    th[..., 0] = J[..., 3, 3]
-    th[..., 1:4] = J[..., :3, 3]
-    for (a, b), k in _IDX.items():
-        th[..., k] = I[..., a, b]
-    return th
-
-
-def _pseudo_inertia_map() -> np.ndarray:
-    """P (16 × 10) with vec(J(θ)) = Pθ."""
-    return np.stack([pseudo_inertia(e).reshape(16) for e in np.eye(N_INERTIAL)], axis=1)
-
-
 @dataclass
 class AdaptationGains:
     """Adaptation gains and projection bounds of :class:`AdaptiveHybridObserverController`.
@@ -299,9 +257,12 @@ class ParameterModel:
         :meth:`write` (it must be the controller's own model, never the plant's).
     gains
         :class:`AdaptationGains`.
+    coulomb0
+        θ̂(0)'s Coulomb levels (default 0, the paper's model; ``controller.coulomb_compensation``:
+        the controller model's own F_c, e.g. an identified one).
     """
 
-    def __init__(self, robot: RobotModel, gains: AdaptationGains) -> None:
+    def __init__(self, robot: RobotModel, gains: AdaptationGains, coulomb0: np.ndarray | None = None) -> None:
         m = robot.model
         self.robot = robot
         self.n = n = robot.n
@@ -311,8 +272,11 @@ class ParameterModel:
         self._data = m.createData()
         self.gains = gains
         inertial = np.stack([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
+        fc0 = np.zeros(n) if coulomb0 is None else np.broadcast_to(np.asarray(coulomb0, dtype=float), (n,)).copy()
+        if not (np.all(np.isfinite(fc0)) and np.all(fc0 >= 0)):
+            raise ModelError(f"the initial Coulomb estimate must be finite and >= 0 (got {fc0.tolist()})")
         self.theta0 = self._pack(inertial, np.array(m.armature, dtype=float), np.array(robot.damping, dtype=float),
-                                 np.zeros(n))
+                                 fc0)
         self.theta = self.theta0.copy()
         # Γ: block (PᵀP)⁻¹ for the inertial part, diagonal for the joint part
         J0 = pseudo_inertia(inertial)
@@ -328,7 +292,7 @@ class ParameterModel:
             self.body_scale = np.ones(n)
         else:
             raise ModelError(f"inertial_gain must be relative or uniform, got {gains.inertial_gain!r}")
-        P = _pseudo_inertia_map()
+        P = pseudo_inertia_map()
         G_i = gains.gamma_inertial * np.linalg.inv(P.T @ P)
         self._G_inertial = self.body_scale[:, None, None] * G_i
         self._G_joint = np.array([gains.gamma_armature, gains.gamma_viscous, gains.gamma_coulomb])
@@ -504,6 +468,8 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         its compiled kernel, when it has one).
     gains
         :class:`AdaptationGains`.
+    coulomb0
+        θ̂(0)'s Coulomb levels (:class:`ParameterModel`); default 0.
 
     Notes
     -----
@@ -515,9 +481,10 @@ class AdaptiveHybridObserverController(ControllerWrapper):
     name = "hybrid_observer_adaptive"
     _own = ("params", "_D0", "tau", "mu_hat")
 
-    def __init__(self, inner: HybridObserverController, gains: AdaptationGains) -> None:
+    def __init__(self, inner: HybridObserverController, gains: AdaptationGains,
+                 coulomb0: np.ndarray | None = None) -> None:
         super().__init__(inner)
-        self.params = ParameterModel(inner.robot, gains)
+        self.params = ParameterModel(inner.robot, gains, coulomb0)
         self._D0 = np.array(inner.robot.damping, dtype=float)
         self.tau = np.zeros(inner.n)
         #: the contact-friction coefficient μ̂ (``gamma_contact``); 0 until adapted
@@ -582,3 +549,7 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         out = super().signals()
         out["tau"] = self.tau  # with the friction estimate added
         return out
+
+
+#: the name this map had when it lived here (tests and older imports)
+_pseudo_inertia_map = pseudo_inertia_map

@@ -23,7 +23,8 @@ sample t_k (before the controller's update, so λ̂_k enters τ_k):
 
 (explicit Euler over the hold, v = q̇_o; stable for T·K_O < 2, non-oscillating for T·K_O < 1;
 λ̂ is the least-squares solution of J_φᵀλ = r). The model terms H, C, g, D (and a Coulomb
-estimate F̂_c when the adaptive variant supplies one) are the controller's own.
+estimate F̂_c when the adaptive variant or ``coulomb_compensation`` supplies one) are the
+controller's own.
 
 Assumptions and bias
 --------------------
@@ -62,7 +63,8 @@ class MomentumForceObserver:
         Sample time (s).
     friction
         Optional callable v ↦ joint friction torque the model should explain beyond D v
-        (the adaptive variant's Coulomb estimate); ``None``: none.
+        (the adaptive variant's Coulomb estimate, or the compensated F_c of
+        :class:`~forcectl.control.friction.CoulombCompensation`); ``None``: none.
     """
 
     def __init__(self, robot: RobotModel, bandwidth: float, T: float, friction: Any = None) -> None:
@@ -147,6 +149,8 @@ class EstimatedForceController(ControllerWrapper):
 
             def friction(v: np.ndarray) -> np.ndarray:
                 return params.friction_torque(v, v) - D0 * v
+        elif callable(getattr(type(inner), "friction_torque", None)):  # CoulombCompensation (control/friction.py)
+            friction = inner.friction_torque
 
         self.observer = MomentumForceObserver(paper.robot, bandwidth, inner.T, friction=friction)
         self.name = f"{inner.name}+estimated_force"

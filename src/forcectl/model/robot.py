@@ -33,6 +33,7 @@ import pinocchio as pin
 import yaml
 
 from forcectl.errors import DependencyError, JointLimitError, ModelError, UnreachableError
+from forcectl.model.inertia import pseudo_inertia
 
 __all__ = ["IKBranch", "RobotModel", "load_robot", "load_robot_spec", "builtin_robots", "resolve_urdf", "robot_parameters",
            "PARAMETER_KEYS"]
@@ -166,6 +167,7 @@ class RobotModel:
         locked_joints: Mapping[str, float] | None = None,
         posture: Sequence[float] | None = None,
         gains: Mapping[str, Any] | None = None,
+        inertias: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> "RobotModel":
         """Build a model from a URDF file.
 
@@ -201,6 +203,10 @@ class RobotModel:
             Null-space reference posture of a redundant arm (rad, one per unlocked joint).
         gains
             Suggested controller gains (stored as :attr:`default_gains`).
+        inertias
+            ``{joint: {mass: kg, com: [x, y, z] m, inertia: 3 × 3 kg·m² about the centre of mass}}``
+            in the joint's frame: replaces the URDF's inertia of the link that joint moves (after
+            locking; e.g. identified by ``forcectl identify``). Each must be physically consistent.
 
         Raises
         ------
@@ -233,6 +239,8 @@ class RobotModel:
         if coulomb_friction is None:
             coulomb_friction = np.array(model.friction, dtype=float)
         _check_joint_types(model, label)
+        if inertias:
+            _set_inertias(model, inertias, label)
         if armature is not None:
             a = np.asarray(armature, dtype=float).reshape(-1)
             if a.size not in (1, model.nv):
@@ -494,6 +502,33 @@ def _check_joint_types(model: pin.Model, label: str) -> None:
                          f"only (lock it with locked_joints, or make it fixed in the URDF)")
 
 
+def _set_inertias(model: pin.Model, inertias: Mapping[str, Mapping[str, Any]], label: str) -> None:
+    """Replace the inertia of the body each named joint moves (``inertias`` of a parameter file)."""
+    if not isinstance(inertias, Mapping):
+        raise ModelError(f"{label}: inertias must be a mapping {{joint: {{mass, com, inertia}}}}")
+    names = [model.names[i] for i in range(1, model.njoints)]
+    for jn, spec in inertias.items():
+        if jn not in names:
+            raise ModelError(f"{label}: inertias names {jn!r}, which is not a joint of the model ({names})")
+        if not isinstance(spec, Mapping) or set(spec) != {"mass", "com", "inertia"}:
+            raise ModelError(f"{label}: inertias.{jn} needs exactly the keys mass, com, inertia")
+        mass = float(spec["mass"])
+        com = np.asarray(spec["com"], dtype=float).reshape(-1)
+        inertia = np.asarray(spec["inertia"], dtype=float)
+        if com.size != 3 or inertia.shape != (3, 3):
+            raise ModelError(f"{label}: inertias.{jn}: com needs 3 numbers and inertia a 3 × 3 matrix")
+        if not (np.all(np.isfinite(com)) and np.all(np.isfinite(inertia)) and math.isfinite(mass)):
+            raise ModelError(f"{label}: inertias.{jn} must be finite")
+        if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(inertia).max()))):
+            raise ModelError(f"{label}: inertias.{jn}.inertia must be symmetric")
+        Y = pin.Inertia(mass, com, 0.5 * (inertia + inertia.T))
+        ev = np.linalg.eigvalsh(pseudo_inertia(Y.toDynamicParameters()))
+        if not (mass > 0 and ev[0] > 0):
+            raise ModelError(f"{label}: inertias.{jn} is not physically consistent (mass {mass:g} kg, smallest "
+                             f"pseudo-inertia eigenvalue {ev[0]:.3g}; both must be > 0)")
+        model.inertias[model.getJointId(jn)] = Y
+
+
 def _continuous_joints(model: pin.Model) -> list[str]:
     return [model.names[i] for i in range(1, model.njoints) if model.joints[i].shortname() in _CONTINUOUS]
 
@@ -596,6 +631,8 @@ PARAMETER_KEYS: dict[str, str] = {
     "posture": "null-space reference posture of a redundant arm, rad; default the default branch's seed",
     "gains": "controller gains used where the scenario's controller section does not set them "
              "(Lambda, K_R, k_d, k_f, xi, beta)",
+    "inertias": "{joint: {mass: kg, com: [x, y, z] m, inertia: [[3 x 3]] kg m^2 about the centre of mass}}: the "
+                "link inertias in each joint's frame, replacing the URDF's (written by forcectl identify)",
     "name": "label for reports; default the file's stem",
     "notes": "free text (ignored): assumptions and provenance",
 }
@@ -739,6 +776,10 @@ def load_robot(spec: str | Path, **overrides: Any) -> RobotModel:
     ``gains``
         Controller gains (``Lambda, K_R, k_d, k_f, xi, beta``) used where the scenario's
         ``controller`` section does not set them.
+    ``inertias``
+        ``{joint: {mass, com, inertia}}``: link inertias (kg; m; 3 × 3 kg·m² about the centre of
+        mass, in the joint frame) replacing the URDF's; each must be physically consistent.
+        ``forcectl identify`` writes them.
     ``name``, ``notes``
         A label for reports (default: the file's stem); free text (ignored).
 

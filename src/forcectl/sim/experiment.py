@@ -129,9 +129,18 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
         rho = sc.sensors.encoder.resolution if sc.sensors is not None else 0.0
         try:
             dz = quantisation_dead_zone(c.k_d, rho, robot.n)
-            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation, default_dead_zone=dz))
+            fc0 = robot.coulomb_friction if c.coulomb_compensation else None
+            controller = AdaptiveHybridObserverController(controller, adaptation_gains(c.adaptation, default_dead_zone=dz),
+                                                          coulomb0=fc0)
         except ModelError as exc:
             raise ScenarioError([("controller.adaptation", str(exc))]) from None
+    elif c.coulomb_compensation:  # an extension beyond the paper: the model's Coulomb friction fed forward
+        from forcectl.control.friction import CoulombCompensation
+
+        try:
+            controller = CoulombCompensation(controller, c.coulomb_velocity)
+        except ModelError as exc:
+            raise ScenarioError([("controller.coulomb_velocity", str(exc))]) from None
     if c.force_source == "estimated":
         from forcectl.control.force_estimation import EstimatedForceController
 
@@ -185,10 +194,10 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     """
     sc = scenario
     try:
-        rc = _robot(sc)
         rp = _robot(sc)
     except (ModelError, DependencyError) as exc:
         raise ScenarioError([("robot.model", str(exc))]) from None
+    rc = _controller_robot(sc, rp)
     for key in ("seed", "posture"):
         v = getattr(sc.robot, key)
         if v is not None and len(v) != rc.n:
@@ -200,6 +209,8 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     times = sample_times(sc.timing.t_start, sc.timing.t_end, T)
     work = build_workpiece(sc, times, check=False)  # surface, path, force (workpiece.py)
     surface, path, force = work.surface, work.path, work.force
+    if sc.excitation is not None:  # an identification run: a Fourier trajectory in free space (ident/excitation.py)
+        return _build_excitation(sc, rc, rp, surface, times, model_error)
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
     if branch is not None and branch not in rc.branches:
@@ -276,6 +287,105 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     return Experiment(scenario=sc, controller_robot=rc, plant_robot=rp, surface=surface,
                       reference=reference, controller=controller, plant=plant,
                       limits=Limits(**sc.limits.model_dump()), switches=switches, sensors=sensors, meta=meta)
+
+
+def _controller_robot(sc: Scenario, plant_robot: RobotModel) -> RobotModel:
+    """The controller's model: ``robot.controller_model`` when given (checked against the plant's joints), else
+    another copy of ``robot.model``."""
+    spec = sc.robot.controller_model
+    if spec is None:
+        try:
+            return _robot(sc)
+        except (ModelError, DependencyError) as exc:  # pragma: no cover - the plant's model loaded a moment ago
+            raise ScenarioError([("robot.model", str(exc))]) from None
+    tool = sc.robot.tool
+    try:
+        rc = load_robot(spec, contact_frame=sc.robot.contact_frame, tool=None if tool is None else tool.model_dump())
+    except (ModelError, DependencyError) as exc:
+        raise ScenarioError([("robot.controller_model", str(exc))]) from None
+    if rc.joint_names != plant_robot.joint_names:
+        raise ScenarioError([("robot.controller_model", f"its joints {rc.joint_names} are not the plant's "
+                                                         f"{plant_robot.joint_names} (robot.model)")])
+    return rc
+
+
+class ExcitationReference:
+    """q_d, x_d, λ_d of an excitation run: the Fourier trajectory, its contact point, no force."""
+
+    def __init__(self, trajectory: Any, robot: RobotModel, m: int) -> None:
+        self._traj, self._robot = trajectory, robot
+        self._zero = np.zeros(m)
+
+    def joint(self, t: float):
+        return self._traj(t)
+
+    def cartesian(self, t: float) -> np.ndarray:
+        return self._robot.contact_point(self._traj(t)[0])
+
+    def force(self, t: float) -> np.ndarray:
+        return self._zero
+
+
+def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Surface, times: np.ndarray,
+                      model_error: dict[str, Any] | None) -> Experiment:
+    """:func:`build` for a scenario with ``excitation``: free motion (m = 0) along the Fourier trajectory.
+
+    Raises
+    ------
+    ScenarioError
+        ``excitation.offset`` of the wrong size; ``excitation`` when the trajectory leaves the joint
+        limits or reaches the surface at a sample (naming the time).
+    """
+    from forcectl.ident.excitation import FourierTrajectory
+
+    ex = sc.excitation
+    if len(ex.offset) != rc.n:
+        raise ScenarioError([("excitation.offset", f"{len(ex.offset)} joint values given, the robot has {rc.n} joints")])
+    try:
+        traj = FourierTrajectory(ex.frequency, ex.offset, ex.a, ex.b, t0=sc.timing.t_start)
+    except ModelError as exc:
+        raise ScenarioError([("excitation", str(exc))]) from None
+    cc, cp = Constraint(rc, surface), Constraint(rp, surface)
+    q_all = traj.sample(times)[0]
+    for t, q in zip(times, q_all):
+        if not rc.within_limits(q):
+            raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory leaves the joint limits "
+                                                f"(q = {np.round(q, 4).tolist()} rad)")])
+        if np.any(cc.phi(q) <= 0.0):
+            raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory reaches the surface (φ = "
+                                                f"{np.round(cc.phi(q), 6).tolist()} m); it must stay in free space")])
+    q0 = traj(sc.timing.t_start)[0]
+    z0 = per_joint(sc.initial.observation_error, rc.n, "initial.observation_error")
+    qdo0 = per_joint(sc.initial.velocity_estimate, rc.n, "initial.velocity_estimate")
+    reference = ExcitationReference(traj, rc, cp.m)
+    plants: list[Any] = []
+
+    def tachometer() -> np.ndarray:
+        return np.array(plants[0].truth().qdot, dtype=float)
+
+    controller = make_controller(sc, rc, None, traj, reference.force, q_hat0=q0 - z0, qdot_o0=qdo0,
+                                 tachometer=tachometer)
+    tau0 = rp.gravity(q0) if sc.initial.hold_torque else None
+    plant = make_plant(sc, rp, cp, q0, tau0)
+    plants.append(plant)
+    t0, t1 = sc.timing.t_start, sc.timing.t_end
+    meta = {
+        "scenario": sc.name, "controller": controller.name, "plant": plant.name,
+        "plot_window": [t0, t1], "metrics_from": t0 + sc.metrics.transient,
+        "push_direction": (-surface.gradient(rp.contact_point(q0))[0]).tolist(),
+        "surface": surface.describe(), "controller_model": rc.describe(), "plant_model": rp.describe(),
+        "excitation": {"frequency": ex.frequency, "harmonics": len(ex.a[0]), "periods": (t1 - t0) * ex.frequency,
+                       "condition": ex.condition,
+                       "min_phi": float(min(np.min(cc.phi(q)) for q in q_all))},
+    }
+    sensors = scenario_sensors(sc, rp, surface)
+    if model_error is not None:
+        meta["model_error"] = model_error
+    if sensors is not None:
+        meta["sensors"] = sensors.describe()
+    return Experiment(scenario=sc, controller_robot=rc, plant_robot=rp, surface=surface, reference=reference,
+                      controller=controller, plant=plant, limits=Limits(**sc.limits.model_dump()), switches=[],
+                      sensors=sensors, meta=meta)
 
 
 def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
