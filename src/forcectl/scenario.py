@@ -366,6 +366,12 @@ class HybridObserverSpec(_HybridLawSpec):
                            "and uses adaptation.coulomb_velocity")
     coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
                                     description="v_c (rad/s) of the compensation's tanh(q̇_r / v_c)")
+    contact_friction: float = Field(
+        0.0, ge=0, allow_inf_nan=False,
+        description="an extension beyond the paper: μ̂ of the surface's Coulomb friction, fed forward in contact as "
+                    "μ̂ λ_d J_xᵀ t̂ (t̂ the unit sliding direction of J_x q̇_r, regularised at 1 mm/s); e.g. the "
+                    "contact_friction forcectl identify reports from a run in contact. The adaptive variant starts "
+                    "its μ̂ there. 0: none (the paper)")
     force_source: Literal["sensor", "estimated"] = Field(
         "sensor", description="where λ comes from: the force sensor (the paper), or `estimated` — an extension "
                               "beyond the paper: a generalised-momentum observer on joint torques and encoders "
@@ -504,9 +510,11 @@ ControllerType = Literal["hybrid_observer", "full_state", "backward_difference",
 ESTIMATED_FORCE = "+estimated_force"
 COMPARE_ENTRIES: tuple[str, ...] = CONTROLLER_TYPES + ("hybrid_observer" + ESTIMATED_FORCE,
                                                        "hybrid_observer_adaptive" + ESTIMATED_FORCE)
-CompareEntry = Literal["hybrid_observer", "full_state", "backward_difference", "dirty_derivative", "impedance",
-                       "parallel", "hybrid_observer_adaptive", "hybrid_observer+estimated_force",
-                       "hybrid_observer_adaptive+estimated_force"]
+#: ``ENTRY+nominal_model`` is ENTRY with the controller on robot.model instead of robot.controller_model (and no
+#: coulomb_compensation): the same controller before identification (not in the default list)
+NOMINAL_MODEL = "+nominal_model"
+ALL_COMPARE_ENTRIES: tuple[str, ...] = COMPARE_ENTRIES + tuple(e + NOMINAL_MODEL for e in COMPARE_ENTRIES)
+CompareEntry = Literal[ALL_COMPARE_ENTRIES]  # type: ignore[valid-type]
 
 
 def _controller_tag(v: Any) -> str:
@@ -1012,6 +1020,7 @@ class Scenario(_Strict):
 _LATE_DEFAULTS: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("excitation",), None), (("robot", "controller_model"), None),
     (("controller", "coulomb_compensation"), False), (("controller", "coulomb_velocity"), 0.05),
+    (("controller", "contact_friction"), 0.0),
 )
 
 

@@ -3,6 +3,8 @@
     forcectl reproduce [--out DIR] [--quiet]          the paper's experiment (a465-paper)
     forcectl run FILE|NAME [--out DIR] [--set k=v]    any scenario
     forcectl scenario list | show NAME                built-in scenarios as YAML
+    forcectl excite ROBOT_OR_SCENARIO [--out FILE]    an excitation scenario for identification
+    forcectl identify RUN_DIR... --robot FILE         the robot's parameters from its logs
     forcectl --version
 
 Every command takes ``-v``/``--verbose`` (debug messages) and ``-q``/``--quiet`` (warnings only, no
@@ -32,7 +34,7 @@ __all__ = ["main", "build_parser", "format_metrics_table"]
 #: the command modules, in the order of ``forcectl --help``: each has ``register(subparsers)`` and sets ``func``
 COMMANDS: list[str] = ["forcectl.cli.run", "forcectl.cli.compare", "forcectl.cli.gains", "forcectl.cli.report",
                        "forcectl.cli.sweep", "forcectl.cli.hardware", "forcectl.cli.scenario",
-                       "forcectl.cli.scene"]
+                       "forcectl.cli.scene", "forcectl.cli.excite", "forcectl.cli.identify"]
 
 def _add_log_options(parser: argparse.ArgumentParser) -> None:
     """``-v``/``--verbose`` on every (sub-)command, and ``-q``/``--quiet`` where the command has none."""

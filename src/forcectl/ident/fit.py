@@ -10,7 +10,14 @@ surface of the run's scenario gives J_φ(q), and the measured force enters the m
 
     y = τ + J_φᵀ(q) λ_meas = Y(q, q̇, q̈) π               (:mod:`forcectl.ident.regressor`)
 
-(in free space λ_meas is the sensor's noise about zero). The first and last ``trim`` seconds are
+(in free space λ_meas is the sensor's noise about zero). When a run is in contact (λ_meas above
+``contact_threshold``) the surface's Coulomb friction, whose tangential force the normal force
+sensor does not measure, enters as one more parameter, its coefficient μ, with the column
+
+    c = λ_meas J_xᵀ t̂,   t̂ = v_t / √(‖v_t‖² + v_ε²),   v_t = (I − P_G) J_x q̇
+
+(the plants' regularised friction f_t = −μλ t̂ on the robot, P_G the projection on the surface
+normals, v_ε = ``contact_velocity``): y = Yπ + μ c. The first and last ``trim`` seconds are
 dropped (the filter's edges), and every ``decimate``-th sample is kept: after a low-pass at f_c,
 samples 1/(2 f_c) apart are close to independent, which the standard deviations below assume.
 Joint j's equation at a sample where |q̇_j| < ``reversal_velocity`` is left out: there the Coulomb
@@ -60,9 +67,15 @@ from forcectl.ident.regressor import (DEFAULT_COULOMB_VELOCITY, BaseParameters, 
                                       parameter_vector, stacked_regressor)
 from forcectl.model.inertia import N_INERTIAL, pseudo_inertia, pseudo_inertia_map
 from forcectl.model.robot import RobotModel
+from forcectl.task.forces import tangent_direction
+
+#: λ (N) above which a run counts as in contact (its contact-friction column is identified)
+CONTACT_THRESHOLD = 1.0
+#: the prior of the contact-friction coefficient μ (matters only when the consistency constraint is active)
+CONTACT_PRIOR = 0.05
 
 __all__ = ["RunData", "run_data", "load_run", "Identification", "identify", "consistent_fit", "nearest_consistent", "apply_parameters",
-           "identified_parameters", "prediction"]
+           "identified_parameters", "prediction", "nominal"]
 
 
 @dataclass
@@ -77,6 +90,8 @@ class RunData:
     y: np.ndarray
     T: float
     mask: np.ndarray | None = None
+    contact: np.ndarray | None = None
+    force: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.mask is None:
@@ -88,13 +103,19 @@ class RunData:
     def segment(self, keep: np.ndarray, name: str | None = None) -> "RunData":
         """The samples where ``keep`` (a boolean mask or indices) is true."""
         return RunData(name or self.name, self.t[keep], self.q[keep], self.qdot[keep], self.qddot[keep], self.y[keep],
-                       self.T, self.mask[keep])
+                       self.T, self.mask[keep], None if self.contact is None else self.contact[keep],
+                       None if self.force is None else self.force[keep])
+
+    @property
+    def in_contact(self) -> bool:
+        """Whether the run pushes on its surface (its contact column matters)."""
+        return self.contact is not None and bool(np.any(self.force > CONTACT_THRESHOLD))
 
 
 def run_data(robot: RobotModel, t: np.ndarray, q_meas: np.ndarray, tau: np.ndarray, T: float, *,
              lambda_meas: np.ndarray | None = None, constraint: Any = None,
              filt: ZeroPhaseFilter = ZeroPhaseFilter(), trim: float = 1.0, decimate: int | None = None,
-             reversal_velocity: float = 0.1, name: str = "run") -> RunData:
+             reversal_velocity: float = 0.1, contact_velocity: float = 1e-3, name: str = "run") -> RunData:
     """The identification samples of one run (module docstring) from its logged arrays.
 
     Parameters
@@ -115,6 +136,8 @@ def run_data(robot: RobotModel, t: np.ndarray, q_meas: np.ndarray, tau: np.ndarr
         Keep every ``decimate``-th sample (default: the samples 1/(2 f_c) apart).
     reversal_velocity
         Joint j's equation is left out where |q̇_j| is below this (rad/s; 0: never).
+    contact_velocity
+        v_ε (m/s) of the contact-friction column's t̂ (the plants' ``friction_velocity``).
 
     Raises
     ------
@@ -140,13 +163,24 @@ def run_data(robot: RobotModel, t: np.ndarray, q_meas: np.ndarray, tau: np.ndarr
         ext = np.array([constraint.jacobian(qk).T @ lk for qk, lk in zip(q_meas, lam)])
         y = y + ext
     y = filt.lowpass(y, T)
+    contact = force = None
+    if lambda_meas is not None and constraint is not None:
+        lam_f = filt.lowpass(lam, T).sum(axis=1)
+        robot_c = constraint.robot
+        contact = np.zeros_like(qf)
+        for k in range(N):
+            Jx = robot_c.contact_jacobian(qf[k])
+            G = constraint.surface.gradient(robot_c.contact_point(qf[k]))
+            contact[k] = lam_f[k] * (Jx.T @ tangent_direction(G, Jx @ qd[k], contact_velocity))
+        force = lam_f
     step = decimate if decimate is not None else max(1, int(round(1.0 / (2.0 * filt.cutoff * T))))
     keep = np.nonzero((t >= t[0] + trim) & (t <= t[-1] - trim))[0][::max(1, int(step))]
     if keep.size * robot.n < 4 * (N_INERTIAL + 3) * robot.n // 3:
         raise ModelError(f"{name}: only {keep.size} samples left after trimming {trim} s at each end and keeping "
                          f"every {step}-th; the run is too short to identify {13 * robot.n} parameters")
     mask = np.abs(qd[keep]) >= reversal_velocity
-    return RunData(name, t[keep], qf[keep], qd[keep], qdd[keep], y[keep], float(T), mask)
+    return RunData(name, t[keep], qf[keep], qd[keep], qdd[keep], y[keep], float(T), mask,
+                   None if contact is None else contact[keep], None if force is None else force[keep])
 
 
 def load_run(folder: str | Path, robot: RobotModel, *, filt: ZeroPhaseFilter = ZeroPhaseFilter(),
@@ -192,9 +226,18 @@ def load_run(folder: str | Path, robot: RobotModel, *, filt: ZeroPhaseFilter = Z
                     reversal_velocity=reversal_velocity, name=folder.name)
 
 
-def _stack(robot: RobotModel, runs: Sequence[RunData], vc: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """W, y and the joint of each row, of the rows the runs' masks keep."""
-    W = np.vstack([stacked_regressor(robot, r.q, r.qdot, r.qddot, vc) for r in runs])
+def _stack(robot: RobotModel, runs: Sequence[RunData], vc: float,
+           contact: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """W (with the contact-friction column last when ``contact``), y and the joint of each row, of the rows the
+    runs' masks keep."""
+    blocks = []
+    for r in runs:
+        Wr = stacked_regressor(robot, r.q, r.qdot, r.qddot, vc)
+        if contact:
+            col = np.zeros(Wr.shape[0]) if r.contact is None else r.contact.reshape(-1)
+            Wr = np.hstack([Wr, col[:, None]])
+        blocks.append(Wr)
+    W = np.vstack(blocks)
     y = np.concatenate([r.y.reshape(-1) for r in runs])
     keep = np.concatenate([r.mask.reshape(-1) for r in runs])
     joint = np.tile(np.arange(robot.n), W.shape[0] // robot.n)
@@ -402,6 +445,18 @@ class Identification:
     def names(self) -> list[str]:
         return list(self.base.names)
 
+    @property
+    def contact_friction(self) -> tuple[float, float] | None:
+        """(μ̂, σ) of the surface's friction coefficient, when the runs were in contact."""
+        if self.base.names[-1] != "contact_friction":
+            return None
+        return float(self.pi[-1]), float(self.beta_std[-1])
+
+    @property
+    def robot_parameters(self) -> np.ndarray:
+        """π̂ of the robot alone (13 n: without the surface's friction)."""
+        return self.pi[:13 * self.residual_rms.size]
+
     def table(self) -> list[dict[str, Any]]:
         """One row per base parameter: combination, consistent and WLS estimates, σ, prior, truth."""
         combos = self.base.combinations()
@@ -430,18 +485,33 @@ class Identification:
             "settings": self.settings, "table": self.table(),
             "standard": {name: float(v) for name, v in zip(self.names, self.pi)},
             "joints": n,
+            "contact_friction": None if self.contact_friction is None else
+            {"estimate": self.contact_friction[0], "std": self.contact_friction[1]},
         }
         return doc
 
 
+def nominal(prior: np.ndarray) -> np.ndarray:
+    """The prior as the nominal model predicts with it: no surface friction (μ = 0) when π has that entry."""
+    out = np.array(prior, dtype=float)
+    if out.size % 13:
+        out[-1] = 0.0
+    return out
+
+
 def prediction(robot: RobotModel, pi: np.ndarray, data: RunData, vc: float) -> np.ndarray:
-    """Y π at every sample of ``data`` (N × n)."""
-    return (stacked_regressor(robot, data.q, data.qdot, data.qddot, vc) @ pi).reshape(len(data), robot.n)
+    """Y π (+ μ c in contact, when π has the contact-friction entry) at every sample of ``data`` (N × n)."""
+    n = robot.n
+    p = 13 * n
+    out = (stacked_regressor(robot, data.q, data.qdot, data.qddot, vc) @ pi[:p]).reshape(len(data), n)
+    if pi.size > p and data.contact is not None:
+        out = out + pi[p] * data.contact
+    return out
 
 
 def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData | None = None,
              coulomb_velocity: float = DEFAULT_COULOMB_VELOCITY, gamma: float = 1e-7,
-             truth: RobotModel | None = None) -> Identification:
+             truth: RobotModel | None = None, truth_contact_friction: float | None = None) -> Identification:
     """Identify ``robot``'s base parameters and a physically consistent model from ``runs``.
 
     Parameters
@@ -458,6 +528,8 @@ def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData 
         The divergence's relative weight (:func:`consistent_fit`).
     truth
         The true model when it is known (simulation): its base parameters go into the table.
+    truth_contact_friction
+        The surface's true friction coefficient (with ``truth``, when the runs are in contact).
 
     Raises
     ------
@@ -468,7 +540,10 @@ def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData 
         raise ModelError("identify: no runs given")
     base = base_parameters(robot, coulomb_velocity=coulomb_velocity)
     n = robot.n
-    W, y, joint = _stack(robot, runs, coulomb_velocity)
+    contact = any(r.in_contact for r in runs)
+    if contact:  # μ of the surface's friction, a parameter of its own (module docstring)
+        base = base.extended("contact_friction")
+    W, y, joint = _stack(robot, runs, coulomb_velocity, contact)
     W1 = base.columns(W)
     s = np.linalg.svd(W1, compute_uv=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
@@ -500,6 +575,8 @@ def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData 
     std = np.sqrt(np.diag(cov))
     # 2. the physically consistent standard parameters
     prior = parameter_vector(robot)
+    if contact:
+        prior = np.append(prior, CONTACT_PRIOR)
     pi, info = consistent_fit(W, y, w, prior, n, gamma=gamma)
     # the unconstrained optimum is physically consistent when some consistent π has β̂ as its base parameters:
     # then that π (the one nearest the prior) is the constrained optimum itself, without the penalty's bias
@@ -513,18 +590,27 @@ def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData 
     trms = np.sqrt(np.bincount(joint, weights=y ** 2, minlength=n) / counts)
     val = None
     if validation is not None:
-        Wv, yv, jv = _stack(robot, [validation], coulomb_velocity)
+        Wv, yv, jv = _stack(robot, [validation], coulomb_velocity, contact)
         cv = np.maximum(np.bincount(jv, minlength=n), 1)
 
         def per_joint_rms(e: np.ndarray) -> list[float]:
             return np.sqrt(np.bincount(jv, weights=e ** 2, minlength=n) / cv).tolist()
 
         val = {"run": validation.name, "samples": len(validation), "residual_rms": per_joint_rms(yv - Wv @ pi),
-               "torque_rms": per_joint_rms(yv), "prior_residual_rms": per_joint_rms(yv - Wv @ prior)}
+               "torque_rms": per_joint_rms(yv), "prior_residual_rms": per_joint_rms(yv - Wv @ nominal(prior))}
     return Identification(robot_name=robot.name, base=base, beta_wls=beta_wls, beta_std=std, pi=pi, beta=beta,
                           sigma=sigma, condition=cond, residual_rms=resid, torque_rms=trms, validation=val,
                           fit_info=info, runs=[r.name for r in runs], samples=int(y.size), coulomb_velocity=coulomb_velocity,
-                          prior=prior, truth=None if truth is None else parameter_vector(truth))
+                          prior=prior, truth=None if truth is None else _truth(truth, truth_contact_friction, contact))
+
+
+def _truth(truth: RobotModel, mu: float | None, contact: bool) -> np.ndarray:
+    pi = parameter_vector(truth)
+    if contact:
+        if mu is None:
+            raise ModelError("identify: the runs are in contact; the true model needs truth_contact_friction too")
+        pi = np.append(pi, float(mu))
+    return pi
 
 
 # ---------------------------------------------------------------------- the identified model
@@ -558,7 +644,7 @@ def identified_parameters(params: dict[str, Any], robot: RobotModel, ident: Iden
     out = dict(params)
     n = robot.n
     k = N_INERTIAL * n
-    pi = ident.pi
+    pi = ident.robot_parameters
     inertias = {}
     for i, jn in enumerate(robot.joint_names):
         Y = pin.Inertia.FromDynamicParameters(pi[i * N_INERTIAL:(i + 1) * N_INERTIAL])
@@ -571,7 +657,10 @@ def identified_parameters(params: dict[str, Any], robot: RobotModel, ident: Iden
     out["name"] = f"{params.get('name', robot.name)}-identified"
     out["notes"] = (f"identified by forcectl identify from {', '.join(ident.runs)}: {ident.base.r} base parameters "
                     f"(cond(W1) = {ident.condition:.4g}), physically consistent standard parameters (LogDet-regularised "
-                    f"fit towards the nominal model); Coulomb friction as F_c tanh(qdot / {ident.coulomb_velocity:g})")
+                    f"fit towards the nominal model); Coulomb friction as F_c tanh(qdot / {ident.coulomb_velocity:g})"
+                    + ("" if ident.contact_friction is None else
+                       f"; the surface's friction coefficient (not a robot parameter: controller.contact_friction) "
+                       f"{ident.contact_friction[0]:.4g} +- {ident.contact_friction[1]:.2g}"))
     return out
 
 

@@ -141,6 +141,14 @@ class BaseParameters:
         B[:, self.dependent] = self.K
         return B
 
+    def extended(self, name: str) -> "BaseParameters":
+        """The base parameters of π with one more, independent entry ``name`` appended (a column of its own,
+        e.g. the surface's friction coefficient)."""
+        p = self.p
+        K = np.vstack([self.K, np.zeros((1, self.K.shape[1]))])
+        return BaseParameters(independent=np.append(self.independent, p), dependent=self.dependent, K=K,
+                              names=self.names + (name,))
+
     def beta(self, pi: np.ndarray) -> np.ndarray:
         """β = π₁ + K π₂."""
         pi = np.asarray(pi, dtype=float)

@@ -134,11 +134,13 @@ def make_controller(sc: Scenario, robot: RobotModel, constraint: Constraint | No
                                                           coulomb0=fc0)
         except ModelError as exc:
             raise ScenarioError([("controller.adaptation", str(exc))]) from None
-    elif c.coulomb_compensation:  # an extension beyond the paper: the model's Coulomb friction fed forward
-        from forcectl.control.friction import CoulombCompensation
+        controller.mu_hat = float(c.contact_friction)  # μ̂(0): 0, or an identified coefficient
+    elif c.coulomb_compensation or c.contact_friction > 0:  # extensions beyond the paper: known friction fed forward
+        from forcectl.control.friction import FrictionCompensation
 
         try:
-            controller = CoulombCompensation(controller, c.coulomb_velocity)
+            controller = FrictionCompensation(controller, coulomb=c.coulomb_compensation, velocity=c.coulomb_velocity,
+                                              contact_friction=c.contact_friction)
         except ModelError as exc:
             raise ScenarioError([("controller.coulomb_velocity", str(exc))]) from None
     if c.force_source == "estimated":

@@ -20,7 +20,10 @@ How each controller's parameters are derived from the scenario (:func:`controlle
    ``--set compare.overrides.dirty_derivative.cutoff_hz=30``).
 
 The controllers run by default are ``compare.controllers`` of the scenario (default: the paper's
-``hybrid_observer`` and all baselines).
+``hybrid_observer`` and all baselines). ``ENTRY+nominal_model`` (e.g. ``hybrid_observer+nominal_model``,
+``hybrid_observer_adaptive+nominal_model``) runs ENTRY with the controller on ``robot.model`` instead of
+``robot.controller_model`` and without ``coulomb_compensation``: with an identified controller model
+(``forcectl identify``) the same controller before and after identification, side by side.
 
 Metrics (after the transient, t ≥ t_i + ``metrics.transient``; see
 :func:`forcectl.results.result.compute_metrics`): RMS and max |Δλ| (true force), RMS and max
@@ -43,7 +46,8 @@ import numpy as np
 from forcectl.util.atomic import savefig
 from forcectl.errors import DivergenceError, ForcectlError, Interrupted
 from forcectl.results.result import Result, compute_metrics
-from forcectl.scenario import (COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE, Scenario,
+from forcectl.scenario import (ALL_COMPARE_ENTRIES, COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE, NOMINAL_MODEL,
+                               Scenario,
                        load_scenario)
 
 __all__ = ["COMPARE_METRICS", "ComparisonResult", "UnknownControllerError", "compare", "comparison_figures",
@@ -69,8 +73,9 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
     UnknownControllerError
         When ``name`` is not a known controller type.
     """
-    if name not in COMPARE_ENTRIES:
+    if name not in ALL_COMPARE_ENTRIES:
         raise UnknownControllerError(name)
+    name, nominal = name.removesuffix(NOMINAL_MODEL), name.endswith(NOMINAL_MODEL)
     name, estimated = name.removesuffix(ESTIMATED_FORCE), name.endswith(ESTIMATED_FORCE)
     cls = CONTROLLER_SPECS[name]
     base = scenario.controller
@@ -83,12 +88,16 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
     data["type"] = name
     if estimated:  # the extension: the same controller without its force sensor
         data["force_source"] = "estimated"
+    if nominal and "coulomb_compensation" in cls.model_fields:  # the model before identification: no Coulomb term
+        data["coulomb_compensation"] = False
     return cls.model_validate(data)
 
 
 def _scenario_for(scenario: Scenario, name: str) -> Scenario:
     d = scenario.to_dict()
     d["controller"] = controller_spec(scenario, name).model_dump(mode="json")
+    if name.endswith(NOMINAL_MODEL):  # the controller on robot.model, the plant's nominal model
+        d["robot"] = {k: v for k, v in d["robot"].items() if k != "controller_model"}
     return Scenario.from_dict(d, f"{scenario.name} with controller {name}")
 
 
@@ -263,7 +272,7 @@ def compare(
     if not names:
         raise ForcectlError(f"no controllers to compare; known controllers: {', '.join(COMPARE_ENTRIES)}")
     for name in names:
-        if name not in COMPARE_ENTRIES:
+        if name not in ALL_COMPARE_ENTRIES:
             raise UnknownControllerError(name)
     if len(set(names)) != len(names):
         raise ForcectlError(f"controller listed twice in {names}")

@@ -21,7 +21,7 @@ import numpy as np
 
 from forcectl.task.surfaces import Surface
 
-__all__ = ["ForceSplit", "split_forces", "normals"]
+__all__ = ["ForceSplit", "split_forces", "normals", "tangent_direction"]
 
 
 class ForceSplit:
@@ -73,3 +73,13 @@ def split_forces(surface: Surface, x: np.ndarray, F: np.ndarray, lam_d: np.ndarr
     lam_d = np.asarray(lam_d, float).reshape(len(x), -1)
     out = [s(xi, Fi, li) for xi, Fi, li in zip(x, F, lam_d)]
     return np.array([o[0] for o in out]).reshape(-1, 3), np.array([o[1] for o in out])
+
+
+def tangent_direction(G: np.ndarray, v: np.ndarray, v_eps: float) -> np.ndarray:
+    """t̂ = v_t / √(‖v_t‖² + v_ε²), v_t = v − Gᵀ(GGᵀ)⁻¹G v: the regularised unit sliding direction of a
+    contact-point velocity v on a surface with constraint gradients G (rows), as the plants' contact
+    friction f_t = −μλ t̂ uses it (v_ε > 0 keeps it continuous at a stop)."""
+    G = np.atleast_2d(np.asarray(G, dtype=float))
+    v = np.asarray(v, dtype=float)
+    vt = v - G.T @ np.linalg.solve(G @ G.T, G @ v)
+    return vt / math.sqrt(float(vt @ vt) + v_eps * v_eps)
