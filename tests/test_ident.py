@@ -253,7 +253,7 @@ def test_controller_model_key_gives_the_controller_the_identified_file(testbed_r
     inner = exp.controller.inner
     q0 = exp.plant.truth().q
     tau = exp.controller.update(0.0, q0, np.zeros(1))
-    assert np.allclose(tau - inner.tau, ident_robot.coulomb_friction * np.tanh(inner.qdot_r / 0.05))
+    assert np.allclose(tau - inner.tau, ident_robot.coulomb_friction * np.tanh(inner.qdot_r / 0.005))
     # a file of another robot is refused, naming the key
     bad = load_scenario("a465-testbed", ["robot.controller_model=ur5"])
     with pytest.raises(ScenarioError, match="robot.controller_model"):

@@ -364,8 +364,9 @@ class HybridObserverSpec(_HybridLawSpec):
                            "(for an identified model, forcectl identify); false: the paper's law, which has no "
                            "Coulomb term. The adaptive variant starts its Coulomb estimate from F_c instead of 0 "
                            "and uses adaptation.coulomb_velocity")
-    coulomb_velocity: float = Field(0.05, gt=0, allow_inf_nan=False,
-                                    description="v_c (rad/s) of the compensation's tanh(q̇_r / v_c)")
+    coulomb_velocity: float = Field(0.005, gt=0, allow_inf_nan=False,
+                                    description="v_c (rad/s) of the compensation's tanh(q̇_r / v_c); measured on the "
+                                                "A465 test bed, 0.005 tracks 4× better than 0.05 (docs/identify.md)")
     contact_friction: float = Field(
         0.0, ge=0, allow_inf_nan=False,
         description="an extension beyond the paper: μ̂ of the surface's Coulomb friction, fed forward in contact as "
@@ -1019,7 +1020,7 @@ class Scenario(_Strict):
 #: (key path, default) of keys added after 0.1: :meth:`Scenario.to_dict` leaves them out at their default
 _LATE_DEFAULTS: tuple[tuple[tuple[str, ...], Any], ...] = (
     (("excitation",), None), (("robot", "controller_model"), None),
-    (("controller", "coulomb_compensation"), False), (("controller", "coulomb_velocity"), 0.05),
+    (("controller", "coulomb_compensation"), False), (("controller", "coulomb_velocity"), 0.005),
     (("controller", "contact_friction"), 0.0),
 )
 

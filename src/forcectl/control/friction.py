@@ -48,7 +48,7 @@ class FrictionCompensation(ControllerWrapper):
 
     _own = ("coulomb", "v_c", "mu", "v_eps", "tau", "name", "contact_torque")
 
-    def __init__(self, inner: Any, coulomb: bool = True, velocity: float = 0.05, contact_friction: float = 0.0,
+    def __init__(self, inner: Any, coulomb: bool = True, velocity: float = 0.005, contact_friction: float = 0.0,
                  contact_velocity: float = 1e-3) -> None:
         super().__init__(inner)
         if not (np.isfinite(velocity) and velocity > 0):
