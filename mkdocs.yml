@@ -59,6 +59,7 @@ nav:
   - Home: index.md
   - The method: method.md
   - "Beyond the paper: extensions": extensions.md
+  - "Beyond the paper: identification": identify.md
   - Scenario reference: scenario.md
   - The robot parameter file: robot.md
   - Studies at scale: sweeps.md
