@@ -8,14 +8,15 @@ Beyond the paper (docs/identify.md). On one test-bed scenario (default ``a465-te
 
 1. ``forcectl excite SCENARIO``: a Fourier excitation in free space on the test bed's plant and sensors;
 2. ``forcectl run`` of it, and ``forcectl compare SCENARIO`` of the paper's controller and the adaptive
-   variant on the nominal model (their runs are in contact: the paper's is fitted too, the adaptive
-   one is the held-out validation run);
+   variant, with the force sensor and with ``force_source: estimated``, on the nominal model (their runs
+   are in contact: the paper's is fitted too, the adaptive one is the held-out validation run);
 3. ``forcectl identify EXCITATION_RUN PAPER_RUN --validate ADAPTIVE_RUN --truth plant``: the robot file,
    the surface's friction coefficient, the parameter table against the plant's true values;
 4. ``forcectl compare SCENARIO --set robot.controller_model=robot.yaml --set controller.coulomb_compensation=true
-   --set controller.contact_friction=MU``: the paper's controller and the adaptive variant, each with its
-   force sensor and with ``force_source: estimated``, on the identified model and (``+nominal_model``) on
-   the nominal one, side by side.
+   --set controller.contact_friction=MU``: the paper's controller and the adaptive variant (started from the
+   identified model), each with its force sensor and with ``force_source: estimated``, against the same four
+   on the nominal model (step 2's compare), side by side. (``ENTRY+nominal_model`` entries would run both in
+   one compare; two compares share step 2's runs.)
 
 Prints the table of RMS q̃, RMS ‖x − x_d‖, RMS Δλ and the estimated force's bias mean(λ̂ − λ), after the
 transient, and the ratios the goal asks for. This is a measurement, not a test: it runs about ten test-bed
@@ -31,9 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-CONTROLLERS = ["hybrid_observer+nominal_model", "hybrid_observer", "hybrid_observer_adaptive+nominal_model",
-               "hybrid_observer_adaptive", "hybrid_observer+estimated_force+nominal_model",
-               "hybrid_observer+estimated_force", "hybrid_observer_adaptive+estimated_force+nominal_model",
+#: the controllers compared, each on the nominal model (the scenario as it is) and on the identified one
+CONTROLLERS = ["hybrid_observer", "hybrid_observer_adaptive", "hybrid_observer+estimated_force",
                "hybrid_observer_adaptive+estimated_force"]
 
 
@@ -70,18 +70,26 @@ def main() -> int:
     ap.add_argument("--workers", default="2")
     ap.add_argument("--coulomb-velocity", default="0.005", dest="coulomb_velocity",
                     help="controller.coulomb_velocity of the compensation (rad/s; default 0.005, the key's default)")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS),
+                    help="comma-separated subset of the four compared controllers (hybrid_observer and "
+                         "hybrid_observer_adaptive are needed: the fitted contact run and the validation run)")
+    ap.add_argument("--excite", default="", help="extra options of forcectl excite, e.g. '--harmonics 3 --maxiter 40'")
     ap.add_argument("--reuse", action="store_true",
-                    help="keep an excitation.yaml already in the output folder (skip forcectl excite)")
+                    help="keep what an earlier run left in the output folder (the excitation scenario and run, the "
+                         "nominal compare) instead of computing it again")
     args = ap.parse_args()
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     root = Path(args.out) / args.scenario
     root.mkdir(parents=True, exist_ok=True)
     exc = root / "excitation.yaml"
     if not (args.reuse and exc.is_file()):
-        forcectl("excite", args.scenario, "--out", str(exc), "--overwrite", "--quiet")
-    forcectl("run", str(exc), "--out", str(root / "excitation"), "--overwrite", "--quiet", "--no-figures")
+        forcectl("excite", args.scenario, "--out", str(exc), "--overwrite", "--quiet", *args.excite.split())
+    if not (args.reuse and (root / "excitation" / "metrics.json").is_file()):
+        forcectl("run", str(exc), "--out", str(root / "excitation"), "--overwrite", "--quiet", "--no-figures")
     nominal = root / "nominal"
-    forcectl("compare", args.scenario, "--controllers", "hybrid_observer,hybrid_observer_adaptive", "--out",
-             str(nominal), "--overwrite", "--quiet", "--no-figures", "--workers", args.workers)
+    if not (args.reuse and all((nominal / c / "metrics.json").is_file() for c in controllers)):
+        forcectl("compare", args.scenario, "--controllers", ",".join(controllers), "--out", str(nominal),
+                 "--overwrite", "--quiet", "--no-figures", "--workers", args.workers)
     import yaml
 
     model = yaml.safe_load((root / "excitation" / "scenario.yaml").read_text())["robot"]["model"]
@@ -93,20 +101,23 @@ def main() -> int:
     cmp = root / "compare"
     forcectl("compare", args.scenario, "--set", f"robot.controller_model={ident / 'robot.yaml'}", "--set",
              "controller.coulomb_compensation=true", "--set", f"controller.contact_friction={mu:.4g}", "--set",
-             f"controller.coulomb_velocity={args.coulomb_velocity}", "--controllers", ",".join(CONTROLLERS),
+             f"controller.coulomb_velocity={args.coulomb_velocity}", "--controllers", ",".join(controllers),
              "--out", str(cmp), "--overwrite", "--quiet", "--workers", args.workers)
     rows = {}
-    for name in CONTROLLERS:
-        m = json.loads((cmp / name / "metrics.json").read_text())["metrics"]
-        rows[name] = (m["rms_q_tilde"], m["rms_cartesian_error"], m["rms_delta_lambda"], bias(cmp / name))
+    for name in controllers:
+        for label, folder in ((f"{name}, nominal", nominal / name), (f"{name}, identified", cmp / name)):
+            m = json.loads((folder / "metrics.json").read_text())["metrics"]
+            rows[label] = (m["rms_q_tilde"], m["rms_cartesian_error"], m["rms_delta_lambda"], bias(folder))
     print(f"\n{args.scenario}: identified (mu = {mu:.4g}) vs nominal model, after the transient")
     print(f"{'controller':52s} {'RMS q~':>10s} {'RMS |x-xd|':>11s} {'RMS dlam':>9s} {'bias lam^':>10s}")
     for name, (q, x, lam, b) in rows.items():
         print(f"{name:52s} {q:10.3e} {x:11.3e} {lam:9.3f} {b:10.3f}")
-    p, pn = rows["hybrid_observer"], rows["hybrid_observer+nominal_model"]
-    e, en = rows["hybrid_observer+estimated_force"], rows["hybrid_observer+estimated_force+nominal_model"]
+    p, pn = rows["hybrid_observer, identified"], rows["hybrid_observer, nominal"]
     print(f"\nRMS q~ nominal / identified: {pn[0] / p[0]:.2f} (goal >= 5); RMS dlambda identified / nominal: "
-          f"{p[2] / pn[2]:.3f} (goal <= 1); |bias| nominal / identified: {abs(en[3]) / abs(e[3]):.2f} (goal >= 5)")
+          f"{p[2] / pn[2]:.3f} (goal <= 1)")
+    if "hybrid_observer+estimated_force" in controllers:
+        e, en = rows["hybrid_observer+estimated_force, identified"], rows["hybrid_observer+estimated_force, nominal"]
+        print(f"|bias| nominal / identified: {abs(en[3]) / abs(e[3]):.2f} (goal >= 5)")
     return 0
 
 

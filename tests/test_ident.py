@@ -280,9 +280,12 @@ def test_compare_nominal_model_entry(tmp_path):
     f = tmp_path / "r.yaml"
     params, _ = robot_parameters("a465_3dof")
     f.write_text(yaml.safe_dump(params))
-    sc = load_scenario("a465-testbed", [f"robot.controller_model={f}", "controller.coulomb_compensation=true"])
+    sc = load_scenario("a465-testbed", [f"robot.controller_model={f}", "controller.coulomb_compensation=true",
+                                        "controller.contact_friction=0.1"])
     nominal = _scenario_for(sc, "hybrid_observer_adaptive+nominal_model")
     assert nominal.robot.controller_model is None and not nominal.controller.coulomb_compensation
+    assert nominal.controller.contact_friction == 0.0
+    assert _scenario_for(sc, "hybrid_observer+estimated_force+nominal_model").controller.contact_friction == 0.0
     ident = _scenario_for(sc, "hybrid_observer_adaptive")
     assert ident.robot.controller_model == str(f) and ident.controller.coulomb_compensation
 

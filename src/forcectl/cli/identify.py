@@ -68,7 +68,8 @@ def _cmd_identify(args) -> int:
     print("RMS residual per joint [N m]: " + ", ".join(f"{v:.3g} ({r:.1%})" for v, r in zip(ident.residual_rms, rel)))
     v = ident.validation
     print(f"validation on {val_note}: RMS residual " + ", ".join(f"{x:.3g}" for x in v["residual_rms"])
-          + " N m (nominal model: " + ", ".join(f"{x:.3g}" for x in v["prior_residual_rms"]) + ")")
+          + " N m (nominal model: " + ", ".join(f"{x:.3g}" for x in v["prior_residual_rms"]) + "; equations per joint "
+          + ", ".join(str(c) for c in v["equations"]) + ", nan: none faster than --reversal-velocity)")
     if ident.contact_friction is not None:
         mu, smu = ident.contact_friction
         print(f"the surface's friction coefficient mu = {mu:.4g} +- {smu:.2g} (from the runs in contact; give it to "

@@ -591,12 +591,14 @@ def identify(robot: RobotModel, runs: Sequence[RunData], *, validation: RunData 
     val = None
     if validation is not None:
         Wv, yv, jv = _stack(robot, [validation], coulomb_velocity, contact)
-        cv = np.maximum(np.bincount(jv, minlength=n), 1)
+        cv = np.bincount(jv, minlength=n)
 
         def per_joint_rms(e: np.ndarray) -> list[float]:
-            return np.sqrt(np.bincount(jv, weights=e ** 2, minlength=n) / cv).tolist()
+            """RMS per joint; NaN for a joint without usable samples (never faster than the reversal velocity)."""
+            ss = np.bincount(jv, weights=e ** 2, minlength=n)
+            return np.where(cv > 0, np.sqrt(ss / np.maximum(cv, 1)), np.nan).tolist()
 
-        val = {"run": validation.name, "samples": len(validation), "residual_rms": per_joint_rms(yv - Wv @ pi),
+        val = {"run": validation.name, "samples": len(validation), "equations": cv.tolist(), "residual_rms": per_joint_rms(yv - Wv @ pi),
                "torque_rms": per_joint_rms(yv), "prior_residual_rms": per_joint_rms(yv - Wv @ nominal(prior))}
     return Identification(robot_name=robot.name, base=base, beta_wls=beta_wls, beta_std=std, pi=pi, beta=beta,
                           sigma=sigma, condition=cond, residual_rms=resid, torque_rms=trms, validation=val,

@@ -22,7 +22,7 @@ How each controller's parameters are derived from the scenario (:func:`controlle
 The controllers run by default are ``compare.controllers`` of the scenario (default: the paper's
 ``hybrid_observer`` and all baselines). ``ENTRY+nominal_model`` (e.g. ``hybrid_observer+nominal_model``,
 ``hybrid_observer_adaptive+nominal_model``) runs ENTRY with the controller on ``robot.model`` instead of
-``robot.controller_model`` and without ``coulomb_compensation``: with an identified controller model
+``robot.controller_model`` and without ``coulomb_compensation`` and ``contact_friction``: with an identified controller model
 (``forcectl identify``) the same controller before and after identification, side by side.
 
 Metrics (after the transient, t ≥ t_i + ``metrics.transient``; see
@@ -88,8 +88,10 @@ def controller_spec(scenario: Scenario, name: str) -> Any:
     data["type"] = name
     if estimated:  # the extension: the same controller without its force sensor
         data["force_source"] = "estimated"
-    if nominal and "coulomb_compensation" in cls.model_fields:  # the model before identification: no Coulomb term
-        data["coulomb_compensation"] = False
+    if nominal:  # the model before identification: no friction compensation
+        for key, off in (("coulomb_compensation", False), ("contact_friction", 0.0)):
+            if key in cls.model_fields:
+                data[key] = off
     return cls.model_validate(data)
 
 
