@@ -69,7 +69,7 @@ def _cmd_identify(args) -> int:
     v = ident.validation
     print(f"validation on {val_note}: RMS residual " + ", ".join(f"{x:.3g}" for x in v["residual_rms"])
           + " N m (nominal model: " + ", ".join(f"{x:.3g}" for x in v["prior_residual_rms"]) + "; equations per joint "
-          + ", ".join(str(c) for c in v["equations"]) + ", nan: none faster than --reversal-velocity)")
+          + ", ".join(str(c) for c in v["equations"]) + "; nan: no joint speed above --reversal-velocity)")
     if ident.contact_friction is not None:
         mu, smu = ident.contact_friction
         print(f"the surface's friction coefficient mu = {mu:.4g} +- {smu:.2g} (from the runs in contact; give it to "

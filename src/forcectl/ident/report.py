@@ -91,7 +91,7 @@ def torque_figure(robot: RobotModel, ident: Identification, data: RunData, title
         ax.plot(data.t, prior[:, j], "C0:", lw=0.9, label="nominal model")
         e = data.y[:, j] - pred[:, j]
         ax.set_ylabel(f"τ{j + 1} [N·m]")
-        ax.set_title(f"joint {j + 1}: RMS residual {np.sqrt(np.mean(e ** 2)):.3g} N·m (nominal "
+        ax.set_title(f"joint {j + 1}: RMS residual over all samples {np.sqrt(np.mean(e ** 2)):.3g} N·m (nominal "
                      f"{np.sqrt(np.mean((data.y[:, j] - prior[:, j]) ** 2)):.3g})", fontsize=9, loc="left")
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t [s]")
