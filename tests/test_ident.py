@@ -223,6 +223,7 @@ def test_identify_cli_writes_the_robot_file_report_and_figure(testbed_run, tmp_p
     assert main(["identify", str(testbed_run), "--robot", "a465_3dof", "--out", str(out), "--truth", "plant"]) == 0
     text = capsys.readouterr().out
     assert "22 base parameters of 39" in text and "validation on the last quarter" in text
+    assert text.strip().splitlines()[-1] == f"written: {out} (robot.yaml, identify.json, parameters.md, torques.png)"
     for name in ("robot.yaml", "identify.json", "parameters.md", "torques.png"):
         assert (out / name).is_file()
     report = json.loads((out / "identify.json").read_text())
@@ -307,7 +308,8 @@ def test_excite_cli_on_a_robot(tmp_path, capsys):
     out = tmp_path / "exc.yaml"
     assert main(["excite", "a465_3dof", "--out", str(out), "--harmonics", "2", "--maxiter", "5", "--quiet",
                  "--frequency", "0.2", "--periods", "1"]) == 0
-    assert "cond(W1) =" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "cond(W1) =" in text and text.strip().splitlines()[-1] == f"written: {out}"
     sc = load_scenario(str(out))
     assert sc.excitation is not None and sc.timing.t_end == pytest.approx(5.0)
     exp = build(sc)

@@ -80,8 +80,11 @@ def _cmd_excite(args) -> int:
           + ("" if chk["clearance"] is None else f", surface clearance {chk['clearance']:.3g} m"))
     print(f"peak |tau| (nominal) {np.round(chk['peak_torque'], 2).tolist()} N m, peak |qdot| "
           f"{np.round(chk['peak_velocity'], 3).tolist()} rad/s")
-    print(f"wrote {out}: run it with `forcectl run {out}` (or `forcectl deploy {out}`), then "
-          f"`forcectl identify RUN_DIR --robot FILE`")
+    print(f"run it with `forcectl run {out}` (or `forcectl deploy {out}`), then `forcectl identify RUN_DIR "
+          f"--robot FILE`")
+    from forcectl.cli.common import closing_line
+
+    print(closing_line(out))
     return 0
 
 

@@ -76,10 +76,12 @@ def _cmd_identify(args) -> int:
               f"the controller with controller.contact_friction={mu:.4g})")
     if args.table:
         print(markdown_table(ident))
-    print(f"results in {out}: robot.yaml (give it to the controller with robot.controller_model), identify.json, "
-          f"parameters.md, torques.png")
+    print("give robot.yaml to the controller with robot.controller_model (and controller.coulomb_compensation)")
     if not np.all(np.isfinite(ident.beta_std)):
         raise IdentificationError("the standard deviations are not finite")
+    from forcectl.cli.common import closing_line
+
+    print(closing_line(out, ["robot.yaml", "identify.json", "parameters.md", "torques.png"]))
     return 0
 
 
