@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import logging
 
@@ -239,7 +239,7 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     work = build_workpiece(sc, t_start + T * np.arange(1), check=False)  # surface, path, force (workpiece.py)
     surface, path, force = work.surface, work.path, work.force
     if sc.excitation is not None:  # an identification run: a Fourier trajectory in free space (ident/excitation.py)
-        return _build_excitation(sc, rc, rp, surface, times, model_error)
+        return _build_excitation(sc, rc, rp, surface, _time_chunks(t_start, T, 0, N), model_error)
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
     branch = sc.robot.branch
     if branch is not None and branch not in rc.branches:
@@ -361,7 +361,7 @@ class ExcitationReference:
         return self._zero
 
 
-def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Surface, times: np.ndarray,
+def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Surface, chunks: Iterable[np.ndarray],
                       model_error: dict[str, Any] | None) -> Experiment:
     """:func:`build` for a scenario with ``excitation``: free motion (m = 0) along the Fourier trajectory.
 
@@ -381,14 +381,18 @@ def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Sur
     except ModelError as exc:
         raise ScenarioError([("excitation", str(exc))]) from None
     cc, cp = Constraint(rc, surface), Constraint(rp, surface)
-    q_all = traj.sample(times)[0]
-    for t, q in zip(times, q_all):
-        if not rc.within_limits(q):
-            raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory leaves the joint limits "
-                                                f"(q = {np.round(q, 4).tolist()} rad)")])
-        if np.any(cc.phi(q) <= 0.0):
-            raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory reaches the surface (φ = "
-                                                f"{np.round(cc.phi(q), 6).tolist()} m); it must stay in free space")])
+    min_phi = np.inf
+    for times in chunks:  # the sample times piece by piece (memory flat in the run length)
+        for t, q in zip(times, traj.sample(times)[0]):
+            phi = cc.phi(q)
+            min_phi = min(min_phi, float(np.min(phi)))
+            if not rc.within_limits(q):
+                raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory leaves the joint limits "
+                                                    f"(q = {np.round(q, 4).tolist()} rad)")])
+            if np.any(phi <= 0.0):
+                raise ScenarioError([("excitation", f"at t = {t:.4f} s the trajectory reaches the surface (φ = "
+                                                    f"{np.round(phi, 6).tolist()} m); it must stay in free "
+                                                    f"space")])
     q0 = traj(sc.timing.t_start)[0]
     z0 = per_joint(sc.initial.observation_error, rc.n, "initial.observation_error")
     qdo0 = per_joint(sc.initial.velocity_estimate, rc.n, "initial.velocity_estimate")
@@ -411,7 +415,7 @@ def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Sur
         "surface": surface.describe(), "controller_model": rc.describe(), "plant_model": rp.describe(),
         "excitation": {"frequency": ex.frequency, "harmonics": len(ex.a[0]), "periods": (t1 - t0) * ex.frequency,
                        "condition": ex.condition,
-                       "min_phi": float(min(np.min(cc.phi(q)) for q in q_all))},
+                       "min_phi": min_phi},
     }
     sensors = scenario_sensors(sc, rp, surface)
     if model_error is not None:
