@@ -53,6 +53,47 @@ _WORKPIECE_TESTS = """
     bowl_and_bore_keep_the_robot_inside constraint_jacobian_and_jacobian_dot_against_finite_differences
     custom_surface_errors_name_the_class custom_surface_round_trips_through_yaml
 """.split()
+#: tests/test_compliant.py: the wall law, the dynamics and the RK4 step against equations written in the test (≈ 1 s)
+_COMPLIANT_TESTS = """
+    compliant_contact_force_is_the_wall_law compliant_accel_satisfies_the_dynamics
+    compliant_step_is_classical_rk4_and_truth compliant_contact_events_are_interpolated_and_worded
+    compliant_arguments_defaults_and_critical_damping
+    compliant_plane_path_with_a_gradient_that_is_not_unit_length
+    compliant_state_types_flags_and_zero_penetration
+    compliant_contact_events_do_not_depend_on_the_hold_interval
+    compliant_event_speed_in_mm_per_s_to_three_digits
+""".split()
+#: tests/test_mujoco.py: the model as compiled, tilted walls, the Kelvin–Voigt formulas, every message (≈ 2 s)
+_MUJOCO_MODEL_TESTS = """
+    locked_hinge_and_slide_joints_are_locked_in_mujoco_too model_defaults_and_settings_as_compiled
+    walls_that_are_not_axis_aligned_and_the_force_on_them
+    a_corner_two_walls_two_contacts_and_contact_made_when_both_push
+    events_of_a_hold_interval_are_those_of_single_mujoco_steps free_space_state_velocity_and_torque
+    tau0_is_what_the_first_measurement_sees_and_the_tanh_coulomb_law
+    kelvin_voigt_contact_parameters_from_their_formula kelvin_voigt_wall_settings_step_ratios_and_parameters
+    stiff_wall_parameters_from_solref_and_solimp every_error_message_of_the_mujoco_plant
+    without_mujoco_the_message_says_how_to_install_it
+""".split()
+#: tests/test_theory.py: (43)–(49) from their definitions, the searches against closed forms, the report's text (≈ 8 s)
+_THEORY_TESTS = """
+    report_text_line_by_line suggestion_text_line_by_line vec_fmt_and_domain_description
+    save_report_and_to_dict planar_closed_form_is_the_arm
+    robot_bounds_coarse_grid_every_number_from_the_closed_form
+    robot_bounds_refinement_and_branch_and_bound_reach_the_closed_form robot_bounds_grid_size_from_the_budget
+    inertia_joints_drops_the_root_and_the_axisymmetric_wrist robot_bounds_with_no_joint_in_h
+    visited_bounds_coarse_every_number_from_the_closed_form
+    visited_bounds_branch_and_bound_reach_the_closed_form visited_bounds_two_joints_clipped_to_the_box
+    check_gains_on_a_scenario_every_quantity_from_its_definition check_gains_notes_radius_and_settings
+    scenario_errors_name_the_key certified_radius_frozen_threshold_and_evaluate
+    suggest_gains_from_the_definitions an_edge_path_is_built_on_the_scenarios_two_planes
+    a_moving_start_x0_and_the_visited_radius certified_radius_below_the_first_bracket
+    suggestion_warnings_order_stiffness_and_no_practical_pair report_text_when_a_practical_condition_fails
+    frozen_linearisation_by_solving_its_equations frozen_threshold_below_and_above_one
+""".split()
+#: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
+_CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
+C = "tests/test_compliant.py::test_"
+TH = "tests/test_theory.py::test_"
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
                  "control/backward_difference.py", "control/dirty_derivative.py"],
@@ -65,14 +106,13 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  "tests/test_baselines.py::test_hybrid_law_reproduces_the_paper_controllers_torque",
                  "tests/test_baselines.py::test_switch_free_motion_to_contact",
                  P + "test_object_validators_at_their_bound",
-                 "tests/test_compiled.py", "tests/test_mutation_kills.py", "tests/test_mutation_kills_control.py"]),
+                 "tests/test_compiled.py", *_CORE]),
     #: with the cylinder, bowl and plug-in tests of tests/test_workpiece.py (≈ 1 s)
-    "surfaces": (["task/surfaces.py"], ["tests/test_surfaces.py", "tests/test_oracle_hybrid_law.py",
-                                   "tests/test_mutation_kills.py", "tests/test_mutation_kills_surfaces.py",
+    "surfaces": (["task/surfaces.py"], ["tests/test_oracle_hybrid_law.py", *_CORE,
                                    *("tests/test_workpiece.py::test_" + t for t in _WORKPIECE_TESTS)]),
     "robot": (["model/robot.py"], ["tests/test_robot.py", "tests/test_oracle_hybrid_law.py::test_oracle_blocks_against_independent_checks",
                              "tests/test_robot_setup.py", "tests/test_scenario_robot.py",
-                             "tests/test_mutation_kills.py", "tests/test_mutation_kills_robot.py"]),
+                             *_CORE]),
     "reference": (["task/reference.py"], ["tests/test_reference.py",
                                      "tests/test_fast_paths.py::test_joint_reference_square_newton_equals_least_squares_path",
                                      "tests/test_fast_paths.py::test_joint_reference_far_sample_and_unreachable_point_take_the_general_path",
@@ -84,8 +124,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                      "tests/test_workpiece.py::test_force_references_for_any_m",
                                      "tests/test_workpiece.py::test_scenario_errors_name_the_key",
                                      "tests/test_workpiece.py::test_tilted_circle_is_refused_naming_time_point_value",
-                                     "tests/test_refcache.py", "tests/test_redundancy.py",
-                                     "tests/test_mutation_kills_reference.py"]),
+                                     "tests/test_refcache.py", "tests/test_redundancy.py"]),
     "rigid": (["plants/rigid.py", "plants/base.py"],
               [P + "test_rigid_plant_rk4_is_fourth_order", P + "test_contact_event_is_timed_inside_its_step",
                P + "test_object_validators_at_their_bound",
@@ -93,19 +132,19 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                "tests/test_fast_paths.py::test_plant_kkt_matches_the_multiplier_formula",
                "tests/test_closed_loop.py::test_static_equilibrium_gives_lambda_d",
                "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
-               "tests/test_compiled.py", "tests/test_mutation_kills_plants.py"]),
+               "tests/test_compiled.py", "tests/test_rigid.py", *(C + t for t in _COMPLIANT_TESTS)]),
     "compliant": (["plants/compliant.py"],
                   [P + "test_compliant_plant_rk4_is_fourth_order_in_free_space", P + "test_object_validators_at_their_bound",
                    "tests/test_compliant.py::test_contact_law_pushes_never_pulls_and_friction_opposes_sliding",
                    "tests/test_compliant.py::test_bad_compliant_input_names_the_key",
                    "tests/test_compliant.py::test_truth_reports_penetration_as_drift_not_distance",
                    "tests/test_compliant.py::test_plane_fast_path_is_the_general_law",
-                   "tests/test_mutation_kills_plants.py"]),
+                   "tests/test_rigid.py", *(C + t for t in _COMPLIANT_TESTS)]),
     #: the MuJoCo plant: tests/test_mujoco.py without its two closed-loop runs of 8 s and 18 s (the CLI
     #: run and the testbed), whose plant code the other tests reach
     "mujoco": (["plants/mujoco.py"],
                [*(M + t for t in _MUJOCO_TESTS), P + "test_mujoco_contact_force_on_a_tilted_wall",
-                "tests/test_mutation_kills_plants.py", "tests/test_mutation_kills_mujoco.py"]),
+                "tests/test_rigid.py", *(C + t for t in _COMPLIANT_TESTS), *(M + t for t in _MUJOCO_MODEL_TESTS)]),
     "loop": (["sim/loop.py"], [P + "test_switch_acts_at_the_first_sample_at_or_after_its_time",
                            P + "test_contact_event_is_timed_inside_its_step",
                            "tests/test_fast_paths.py::test_divergence_screen_passes_exactly_when_check_finds_nothing",
@@ -114,7 +153,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                            "tests/test_closed_loop.py::test_paper_gains_stop_with_a_clear_message",
                            "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
                            "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
-                           "tests/test_fast_loop.py", "tests/test_mutation_kills_loop.py"]),
+                           "tests/test_fast_loop.py", "tests/test_loop.py"]),
     "theory": (["theory/bounds.py", "theory/trajectory.py", "theory/linearisation.py", "theory/conditions.py", "theory/check.py", "theory/text.py"], ["tests/test_theorem_bounds.py",
                                "tests/test_theory.py::test_planar_model_is_the_closed_form",
                                "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",
@@ -123,13 +162,12 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                "tests/test_theory.py::test_gain_pair_failing_43_is_reported",
                                "tests/test_theory.py::test_sample_time_bound_numerically",
                                "tests/test_theory.py::test_frozen_linearisation_predicts_divergence",
-                               "tests/test_mutation_kills.py", "tests/test_mutation_kills_theory.py"]),
+                               *_CORE, *(TH + t for t in _THEORY_TESTS)]),
     "sensors": (["plants/sensors.py"], ["tests/test_sensors.py", P + "test_sensor_noise_streams_reproducible_and_independent",
-                                 P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound",
-                                 "tests/test_mutation_kills_sensors.py"]),
-    #: results.py: its kill tests (hand-written series, every metric from its definition) and two
+                                 P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound"]),
+    #: results.py: tests/test_results.py (hand-written series, every metric from its definition) and two
     #: tests of a real run's columns and CSV (≈ 1 s together)
-    "metrics": (["results/result.py"], ["tests/test_mutation_kills_metrics.py",
+    "metrics": (["results/result.py"], ["tests/test_results.py",
                                  "tests/test_closed_loop.py::test_timeseries_columns_exactly",
                                  "tests/test_outputs.py::test_csv_round_trips_every_value_exactly"]),
 }

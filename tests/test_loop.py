@@ -1,4 +1,4 @@
-"""Tests written against the surviving mutants of ``loop.py`` (issue 14, §3; tests/MUTATION.md).
+"""The sample loop (forcectl.sim.loop) and its compiled form.
 
 The loop is driven by a scripted plant, controller and reference written here, whose every value is
 a known function of the sample index, so each logged signal, the order of measure → update → log →
@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from forcectl.errors import DivergenceError
-from forcectl.sim.loop import Limits, Progress, Switch, _check, _hint, _n_samples, _reference_poses, simulate
 from forcectl.plants.base import Measurement, PlantEvent, PlantState
+from forcectl.sim.loop import Limits, Progress, Switch, _check, _hint, _n_samples, _reference_poses, simulate
 from forcectl.task.surfaces import Plane
+
 
 T = 0.01
 
@@ -490,7 +491,7 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     assert make(fs) is None
 
 
-# ------------------------------------------------------------------ interruption, optional parts (session 3)
+# ------------------------------------------------------------------ interruption, optional parts
 class _Sink:
     """A streamed log's sink that keeps every chunk it is handed."""
 
@@ -610,15 +611,22 @@ def test_a_run_ending_between_samples_keeps_its_t_end():
     assert len(res.t) == 4 and res.t[-1] == pytest.approx(0.03, abs=1e-15)
     assert res.meta["t_end"] == 0.035 and res.meta["status"] == "ok"
 
-# ------------------------------------------------------------------ the compiled loop (loop._Fast, session 3)
+
+# ------------------------------------------------------------------ the compiled loop (loop._Fast)
 # Each run is the sample loop's (FORCECTL_FAST_LOOP=0) or the compiled blocks'; the two must agree on every
 # logged column, the events, the metadata and the objects after the run. The force reference is made to
 # cross zero (λ_d a fast sine around 0 or 2 N), so that the rigid plant's λ changes sign inside the
 # compiled blocks (the lambda_negative / lambda_positive events the block rebuilds).
 _NOISY = ("sensors={seed: 3, encoder: {resolution: [1.571e-5, 0.0, 2e-5], noise: 1e-5}, "
           "force: {noise: 0.3, resolution: 0.0, bias: [0.5, -0.2, 0.1]}}")
+
+
 _QUIET = "sensors={seed: 5, encoder: {resolution: 1.571e-5}, force: {resolution: 0.025}}"  # no noise
+
+
 _FAST_SINE = "reference.force={type: sine, mean: 0.0, amplitude: 20.0, period: 0.04}"
+
+
 _SLOW_SINE = "reference.force={type: sine, mean: 2.0, amplitude: 20.0, period: 0.3}"
 
 

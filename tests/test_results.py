@@ -1,8 +1,5 @@
-"""Kill tests for ``forcectl.results.result`` (mutation group ``metrics``, tests/MUTATION.md).
-
-Every expected value is computed here from its definition with plain Python loops over small
-hand-written series (never with the functions under test), and compared to what
-:func:`compute_metrics`, :class:`Result` and its CSV/JSON writers return.
+"""A run's results (forcectl.results.result): Result, its columns, its CSV round trip, save, and every
+metric of compute_metrics recomputed here from its definition on hand-written series.
 """
 from __future__ import annotations
 
@@ -13,11 +10,187 @@ import re
 import numpy as np
 import pytest
 
+from forcectl.errors import OutputError
 from forcectl.results import figures
 from forcectl.results import result as R
-from forcectl.errors import OutputError
 from forcectl.results.result import Result, compute_metrics
 
+
+# ----------------------------------- compute_metrics from the definitions, the CSV round trip, save
+# ------------------------------------------------------------------------------ results.compute_metrics
+def _metrics_result(N=8, n=2, m=1, T=0.5, meta=None, V=None):
+    """A hand-made run: every signal a known function of the sample index k."""
+    from forcectl.results.result import Result
+
+    k = np.arange(N, dtype=float)
+    t = 1.0 + T * k
+    col = lambda f: np.stack([f(k, j) for j in range(n)], axis=1)  # noqa: E731
+    sig = {
+        "q": col(lambda k, j: 0.1 * k + j), "qd": col(lambda k, j: 0.1 * k + j - 0.01 * (j + 1) * (k % 3 - 1)),
+        "qhat": col(lambda k, j: 0.1 * k + j + 0.002 * (k - 3)), "qdot": col(lambda k, j: 0.05 * k * (j + 1)),
+        "qdot_o": col(lambda k, j: 0.05 * k * (j + 1) + 0.001 * (-1) ** k),
+        "x": np.stack([k, 2 * k, -k], axis=1) * 0.01, "xd": np.stack([k + 1, 2 * k, -k - 2], axis=1) * 0.01,
+        "lambda": (40.0 + k)[:, None] * np.ones((1, m)), "lambda_d": np.full((N, m), 42.0),
+        "phi": (1e-5 * (k - 2))[:, None] * np.ones((1, m)),
+        "tau": col(lambda k, j: (-1) ** k * (3.0 + k + j)),
+        "V": np.array([1.0, 0.5, 0.6, 0.3, 0.31, 0.2, 0.25, 0.1][:N]) if V is None else V,
+    }
+    return Result(t=t, signals=sig, meta=dict(meta or {}))
+
+
+def _rms_ref(a):
+    a = np.asarray(a, float).ravel()
+    return math.sqrt(sum(v * v for v in a) / len(a))
+
+
+def test_compute_metrics_after_the_transient_from_the_definitions():
+    from forcectl.results.result import compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [1.5, 4.5], "status": "ok"})
+    out = compute_metrics(r)
+    sel = r.t >= 2.0  # samples k = 2..7
+    qt, z, xt = (r["q"] - r["qd"])[sel], (r["q"] - r["qhat"])[sel], (r["x"] - r["xd"])[sel]
+    assert out["t_from"] == 2.0 and out["samples"] == 6 and out["status"] == "ok" and "note" not in out
+    assert out["rms_q_tilde"] == pytest.approx(_rms_ref(qt), rel=1e-13)
+    assert out["max_q_tilde"] == pytest.approx(np.abs(qt).max(), rel=1e-15)
+    assert out["rms_q_tilde_per_joint"] == pytest.approx([_rms_ref(qt[:, 0]), _rms_ref(qt[:, 1])], rel=1e-13)
+    assert out["rms_z"] == pytest.approx(_rms_ref(z), rel=1e-13) and out["max_z"] == pytest.approx(0.008, rel=1e-12)
+    assert out["rms_z_per_joint"] == pytest.approx([_rms_ref(z[:, 0]), _rms_ref(z[:, 1])], rel=1e-13)
+    nx = [math.sqrt(sum(v * v for v in row)) for row in xt]
+    assert out["rms_cartesian_error"] == pytest.approx(_rms_ref(nx), rel=1e-13)
+    assert out["max_cartesian_error"] == pytest.approx(max(nx), rel=1e-15)
+    assert out["rms_cartesian_error_xyz"] == pytest.approx([0.01, 0.0, 0.02], rel=1e-13, abs=1e-16)
+    assert out["rms_velocity_error"] == pytest.approx(0.001, rel=1e-12)
+    dl = (40.0 + np.arange(8))[sel] - 42.0  # 0 .. 5
+    assert out["rms_delta_lambda"] == pytest.approx(_rms_ref(dl), rel=1e-13) and out["max_delta_lambda"] == 5.0
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # from t = 1.5 (k = 1) on: |1e-5 (k − 2)|, k = 7
+    tau = r["tau"][sel]
+    assert out["peak_torque"] == 11.0  # k = 7, joint 2: 3 + 7 + 1
+    assert out["torque_variation_per_s"] == pytest.approx(np.abs(np.diff(tau, axis=0)).sum() / 2.5, rel=1e-13)
+    V = r["V"][sel]  # 0.6, 0.3, 0.31, 0.2, 0.25, 0.1: increases 0.01 (> 1 % of 0.3) and 0.05
+    assert out["V_increase_fraction"] == pytest.approx(2 / 5, rel=1e-15)
+    assert out["V_max_increase"] == pytest.approx(0.05, rel=1e-12)
+    assert out["V_max_relative_increase"] == pytest.approx(0.05 / 0.2, rel=1e-12)
+    assert out["V_final"] == 0.1 and out["V_decay"] == pytest.approx(0.6, rel=1e-15)
+    assert out["V_transient_increase_fraction"] == 0.0  # 1.0 → 0.5 only
+    assert out["V_increase_tolerance"] == "dV > 0.01*max(V,1e-12) + 1e-15"
+    # a looser tolerance does not count the 0.01 rise (3.3 % of 0.3)
+    assert compute_metrics(r, v_tolerance=0.05)["V_increase_fraction"] == pytest.approx(1 / 5, rel=1e-15)
+    # the window edge within 1e-12 counts, and an explicit t_from wins over the metadata
+    assert compute_metrics(r, t_from=2.0 + 1e-13)["samples"] == 6
+    assert compute_metrics(r, t_from=1.0)["samples"] == 8
+
+
+def test_compute_metrics_edge_cases():
+    from forcectl.results.result import Result, compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 10.0, "status": "diverged"})
+    out = compute_metrics(r)
+    assert out["note"] == "the run ended before t = 10 s; metrics cover the whole run"
+    assert out["t_from"] == 1.0 and out["samples"] == 8 and out["status"] == "diverged"
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # no plot window: from the first sample
+    assert out["V_transient_increase_fraction"] == pytest.approx(3 / 7, rel=1e-15)  # all 8 are before t_from
+    empty = Result(t=np.zeros(0), signals={}, meta={})
+    assert compute_metrics(empty) == {"t_from": 0.0, "samples": 0, "note": "no samples"}
+    one = _metrics_result(N=1, V=np.array([2.0]))
+    o1 = compute_metrics(one)
+    assert "torque_variation_per_s" not in o1 and "V_increase_fraction" not in o1 and o1["peak_torque"] == 4.0
+    nanv = _metrics_result(V=np.full(8, np.nan))
+    nanv.signals["qdot_o"][3, 0] = np.nan
+    o2 = compute_metrics(nanv)
+    assert "V_final" not in o2 and "rms_velocity_error" not in o2
+    zero = _metrics_result(V=np.array([0.0, 0.5, 0.6, 0.3, 0.31, 0.2, 0.25, 0.1]))
+    assert "V_decay" not in compute_metrics(zero)
+    free = _metrics_result(m=0)
+    free.signals["lambda"] = np.zeros((8, 0))
+    free.signals["lambda_d"] = np.zeros((8, 0))
+    assert "rms_delta_lambda" not in compute_metrics(free) and "max_abs_phi" not in compute_metrics(free)
+
+
+def test_result_csv_round_trip_save_and_its_errors(tmp_path):
+    import json
+
+    from forcectl.errors import OutputError
+    from forcectl.results.result import Result, compute_metrics
+
+    r = _metrics_result(meta={"metrics_from": 2.0, "status": "ok"})
+    r.events = [{"t": 1.5, "kind": "switch", "detail": "to force control"}]
+    p = tmp_path / "ts.csv"
+    r.to_csv(p)
+    header = p.read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and "q1" in header and "q2" in header and not p.read_text().startswith("#")
+    back = Result.from_csv(p, meta={"name": "back"})
+    assert back.meta == {"name": "back"} and np.array_equal(back.t, r.t)
+    for k in ("q", "qd", "qhat", "x", "xd", "lambda", "lambda_d", "tau", "V"):
+        assert np.array_equal(back[k].reshape(r[k].shape), r[k]), k  # %.17g: every value exactly
+    assert Result.from_csv(p).meta == {"status": "unknown"}  # a bare time series: no status to claim
+    head = tmp_path / "head.csv"
+    head.write_text(",".join(header) + "\n")  # stopped before its first sample
+    h = Result.from_csv(head)
+    assert len(h.t) == 0 and h["q"].shape == (0, 2)
+    single = _metrics_result(N=1, V=np.array([2.0]))
+    single.to_csv(tmp_path / "one.csv")  # one row: still a table of one row
+    s1 = Result.from_csv(tmp_path / "one.csv")
+    assert s1.t.tolist() == [1.0] and np.array_equal(s1["q"], single["q"])
+    r.meta["numpy"] = {"array": np.array([1.5, 2.0]), "int": np.int64(3), "bool": np.bool_(True), "nan": np.nan,
+                       "tuple": (1, np.float64(np.inf)), 7: "key"}
+    out = r.save(tmp_path / "a" / "b", scenario_yaml="name: x\n", figures=False)
+    assert out == tmp_path / "a" / "b" and sorted(f.name for f in out.iterdir()) == [
+        "metrics.json", "scenario.yaml", "timeseries.csv"]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["meta"]["numpy"] == {"array": [1.5, 2.0], "int": 3, "bool": True, "nan": None, "tuple": [1, None],
+                                    "7": "key"}
+    del r.meta["numpy"], doc["meta"]["numpy"]
+    assert doc["meta"] == {"metrics_from": 2.0, "status": "ok"} and doc["events"] == r.events
+    assert (out / "metrics.json").read_text().startswith('{\n  "meta": {')  # indented by 2
+    assert doc["metrics"]["samples"] == compute_metrics(r)["samples"] == 6
+    assert (out / "scenario.yaml").read_text() == "name: x\n"
+    assert np.array_equal(Result.from_csv(out / "timeseries.csv").t, r.t)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OutputError, match=rf"^cannot create the output folder {tmp_path / 'file' / 'sub'}: "
+                                          r"Not a directory$") as ei:
+        r.save(tmp_path / "file" / "sub", figures=False)
+    assert ei.value.path == tmp_path / "file" / "sub"
+
+
+def test_compute_metrics_windows_and_counts_at_their_edges():
+    from forcectl.results.result import compute_metrics
+
+    V = np.array([2.0, 0.5, 0.6, 0.3, 0.304, 0.2, 0.25, 0.1])
+    r = _metrics_result(meta={"metrics_from": 2.0, "plot_window": [4.5, 5.0]}, V=V)
+    r.signals["phi"][6, 0] = -9e-5  # at t = 4.0, before the force window
+    out = compute_metrics(r)
+    assert out["max_abs_phi"] == pytest.approx(5e-5, rel=1e-12)  # only t = 4.5 is in the window
+    # 0.304 − 0.3 is above 1 % of 0.3 (the previous V), below 1 % of 0.6: counted
+    assert out["V_increase_fraction"] == pytest.approx(2 / 5, rel=1e-15)
+    assert out["V_decay"] == pytest.approx(0.6 / 2.0, rel=1e-15)
+    late = _metrics_result(meta={"plot_window": [9.0, 9.5]})  # a window after the run: no φ there
+    assert math.isnan(compute_metrics(late)["max_abs_phi"])
+    assert compute_metrics(late)["t_from"] == 1.0  # no metrics_from: from the first sample
+    one_before = compute_metrics(_metrics_result(meta={"metrics_from": 1.5}))
+    assert "V_transient_increase_fraction" not in one_before  # one sample before t_from: no difference
+    two = compute_metrics(_metrics_result(N=2, T=0.5, V=np.array([1.0, 1.5])))
+    assert two["torque_variation_per_s"] == pytest.approx((abs(-4.0 - 3.0) + abs(-5.0 - 4.0)) / 0.5, rel=1e-14)
+    assert two["V_increase_fraction"] == 1.0 and two["V_max_increase"] == 0.5
+
+
+def test_save_keeps_a_time_series_streamed_to_the_same_file(tmp_path):
+    from forcectl.results.result import Result
+
+    r = _metrics_result()
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "timeseries.csv").write_text("streamed\n")
+    r.timeseries_path = str(folder / "timeseries.csv")
+    r.save(folder, figures=False)
+    assert (folder / "timeseries.csv").read_text() == "streamed\n"  # already there: not written again
+    r.timeseries_path = str(tmp_path / "elsewhere.csv")
+    r.save(folder, figures=False)
+    assert np.array_equal(Result.from_csv(folder / "timeseries.csv").t, r.t)
+
+
+
+# -------------------- Result, its columns and CSV, compute_metrics value by value and at its bounds
 T = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
 
 
@@ -59,9 +232,6 @@ def make(m: int = 1, n: int = 2, t=None, meta=None, **over) -> Result:
     return Result(t=t, signals=sig, meta=dict(meta or {}))
 
 
-# --------------------------------------------------------------------------- small helpers
-
-
 def test_rms_absmax_of_empty_are_nan_and_of_values_exact():
     assert math.isnan(R._rms(np.zeros(0)))
     assert math.isnan(R._absmax(np.zeros(0)))
@@ -88,9 +258,6 @@ def test_names_expand_each_kind_of_spec():
     assert R._names("lambda", "lambda", 2) == ["lambda1", "lambda2"]
     assert R._names("q", "q", 1) == ["q1"]
     assert R._names("tau", "tau", 3) == ["tau1", "tau2", "tau3"]
-
-
-# --------------------------------------------------------------------------- Result
 
 
 def test_result_properties_and_status():
@@ -239,9 +406,6 @@ def test_plot_dispatches_each_kind(monkeypatch):
         assert r.plot(kind) == (kind, r)
     with pytest.raises(KeyError):
         r.plot("fig4")
-
-
-# --------------------------------------------------------------------------- compute_metrics
 
 
 def _expected(r: Result, idx: list[int], v_tol: float = 1e-2) -> dict:
@@ -400,9 +564,6 @@ def test_compute_metrics_phi_from_the_plot_window_default_the_first_sample():
     assert math.isnan(compute_metrics(r2)["max_abs_phi"])
     r2.signals["phi"][0, 1] = 5e-3
     assert compute_metrics(r2)["max_abs_phi"] == 5e-3
-
-
-# --------------------------------------------------------------------------- boundaries (run 1 survivors)
 
 
 def test_columns_skip_a_missing_signal_and_keep_the_rest():

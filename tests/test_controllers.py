@@ -1,5 +1,6 @@
-"""Kill tests for the control group (forcectl.control: the hybrid law, the paper's observer
-controller, the given-velocity baselines and their estimators; tests/MUTATION.md, "control").
+"""The controllers (forcectl.control): the hybrid law, the paper's observer controller, the
+given-velocity baselines and their estimators — gains, signals, switches, the stability hint and the
+compiled path.
 
 Expected numbers are written here from the definitions (gains, messages, shapes, the velocity
 estimators' recursions) or computed on the other code path (the compiled kernel against the
@@ -14,16 +15,203 @@ import pinocchio as pin
 import pytest
 
 from forcectl import kernels as C
-from forcectl.control.backward_difference import BackwardDifference, BackwardDifferenceController
-from forcectl.control.dirty_derivative import DirtyDerivative, DirtyDerivativeController
+from forcectl.control.backward_difference import BackwardDifference
+from forcectl.control.backward_difference import BackwardDifferenceController
+from forcectl.control.dirty_derivative import DirtyDerivative
+from forcectl.control.dirty_derivative import DirtyDerivativeController
 from forcectl.control.full_state import FullStateController
 from forcectl.control.hybrid_law import HybridGains, HybridLaw
 from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
 from forcectl.errors import ModelError
-from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
+from forcectl.task.surfaces import Constraint, Plane, PlaneSet
+from forcectl.task.surfaces import Sphere
 
+
+# ---------------------------- gains, switches, signals and the Lyapunov function of the controllers
 Q0 = np.array([0.1, 0.55, 1.0])
+
+
+# ------------------------------------------------------------------------------------ control
+def _still_ref(t):
+    return Q0.copy(), np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.4, -0.3])
+
+
+def _constant_fref(t):
+    return np.array([40.0])
+
+
+@pytest.fixture
+def wall(a465):
+    return Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+
+
+def test_gain_errors_name_the_gain():
+    with pytest.raises(ModelError, match=r"^gain K_R has 2 entries, expected 3$"):
+        HybridGains(K_R=[1.0, 2.0]).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"^gain Lambda must be positive, got \[1.0, -1.0, 1.0\]$"):
+        HybridGains(Lambda=[1.0, -1.0, 1.0]).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"gain xi must be positive"):
+        HybridGains(xi=math.nan).resolved(3, 1)
+    with pytest.raises(ModelError, match=r"^gains k_f and beta must be positive, got k_f=0.0, beta=10.0$"):
+        HybridGains(k_f=0.0).resolved(3, 1)
+    r = HybridGains(Lambda=[1, 2, 3], K_R=4.0, xi=0.5).resolved(3, 2)
+    assert np.array_equal(r.Lambda, [1, 2, 3]) and np.array_equal(r.K_R, [4, 4, 4]) and np.array_equal(r.xi, [.5, .5])
+    assert HybridGains().resolved(3, 0).xi.size == 0
+    for kw in ({"k_d": 0.0}, {"k_f": 0.0}, {"beta": 0.0}):
+        with pytest.raises(ModelError, match=r"^gains k_d, k_f and beta must be positive$"):
+            ObserverGains(**kw).resolved(3, 1)
+    og = ObserverGains(Lambda=[1, 2, 3], xi=0.2).resolved(3, 1)
+    assert np.array_equal(og.Lambda, [1, 2, 3]) and og.xi.tolist() == [0.2] and og.k_d == 60.0
+
+
+def test_constraint_must_be_built_on_the_controllers_robot(a465, wall):
+    other = a465.copy()
+    with pytest.raises(ModelError, match=r"^the controller's constraint must be built on the controller's own robot model$"):
+        HybridLaw(other, wall, HybridGains())
+    with pytest.raises(ModelError, match=r"^the controller's constraint must be built on the controller's own robot model$"):
+        HybridObserverController(other, wall, _still_ref, _constant_fref, ObserverGains(), 0.007, q_hat0=Q0)
+
+
+def test_sample_time_must_be_positive(a465, wall):
+    for T in (0.0, -0.007, math.inf):
+        with pytest.raises(ModelError, match=r"^sample time T must be positive, got "):
+            BackwardDifferenceController(a465, wall, _still_ref, _constant_fref, HybridGains(), T)
+
+
+def test_given_velocity_signals_lyapunov_and_estimate(a465, wall):
+    v = np.array([0.2, -0.1, 0.3])
+    c = FullStateController(a465, wall, _still_ref, _constant_fref, HybridGains(xi=0.3), 0.007, tachometer=lambda: v.copy())
+    c.update(0.0, Q0, np.array([42.0]))
+    c.update(0.007, Q0 + 1e-3, np.array([43.0]))
+    sig = c.signals()
+    assert set(sig) == {"q_hat", "qdot_o", "qdot_r", "qddot_r_hat", "delta_F", "delta_lambda", "tau"}
+    for k, val in sig.items():
+        assert np.array_equal(val, getattr(c, k)), k
+    assert np.array_equal(c.velocity_estimate(), v) and np.array_equal(c.q_hat, Q0 + 1e-3)
+    assert c.delta_F == pytest.approx([0.007 * 2.0]) and c.delta_lambda == pytest.approx([3.0])
+    assert np.array_equal(c.lambda_d, [40.0])
+    qt, qd = Q0 + 0.01, np.array([0.5, 0.1, -0.2])
+    V, nx = c.lyapunov(qt, qd)
+    s = qd - c.qdot_r
+    H = a465.inertia(qt)
+    assert V == pytest.approx(0.5 * (s @ H @ s + 0.3 * c.delta_F[0] ** 2), rel=1e-13)
+    assert nx == pytest.approx(math.sqrt(s @ s + c.delta_F[0] ** 2), rel=1e-13)
+    assert c.gains.xi.tolist() == [0.3] and c.constraint is wall
+    with pytest.raises(ModelError, match=r"^the tachometer returned 2 velocities, the robot has 3 joints$"):
+        FullStateController(a465, wall, _still_ref, _constant_fref, HybridGains(), 0.007, tachometer=lambda: np.zeros(2)).update(
+            0.0, Q0, np.array([40.0]))
+    with pytest.raises(ModelError, match=r"^full_state needs a tachometer: a callable returning the joint velocity$"):
+        FullStateController(a465, wall, _still_ref, _constant_fref, HybridGains(), 0.007, tachometer=None)
+
+
+@pytest.mark.parametrize("cls", [BackwardDifferenceController, DirtyDerivativeController])
+def test_given_velocity_switch_resets_the_force_integral_keeps_the_estimator(a465, wall, cls):
+    c = cls(a465, None, _still_ref, None, HybridGains(), 0.007, qdot0=np.array([0.1, 0.2, 0.3]))
+    c.update(0.0, Q0, np.zeros(0))
+    assert c.m == 0 and c.delta_F.size == 0
+    c.switch(wall, force_reference=_constant_fref, gains=HybridGains(xi=[0.2]))
+    assert c.m == 1 and c.delta_F.tolist() == [0.0] and c.lambda_d.tolist() == [0.0]
+    assert c.gains.xi.tolist() == [0.2] and c.force_reference is _constant_fref
+    v_before = c.estimator(Q0 + 0.007 * np.array([1.0, 1.0, 1.0]))  # the estimator still remembers q_{k-1}
+    assert np.all(np.abs(v_before) > 0.05)
+    c.switch(None)
+    assert c.m == 0 and c.delta_F.size == 0 and c.delta_lambda.size == 0
+
+
+def test_observer_switch_keeps_q_hat_and_v_o_resets_delta_F(a465, wall):
+    c = HybridObserverController(a465, None, _still_ref, None, ObserverGains(), 0.007, q_hat0=Q0 - 0.01,
+                                 qdot_o0=np.array([0.1, 0.0, -0.1]))
+    c.update(0.0, Q0, np.zeros(0))
+    c.update(0.007, Q0 + 1e-3, np.zeros(0))
+    st = c.state
+    c.switch(wall, force_reference=_constant_fref)
+    st2 = c.state
+    assert np.array_equal(st["q_hat"], st2["q_hat"]) and np.array_equal(st["v_o"], st2["v_o"])
+    assert st2["delta_F"].tolist() == [0.0] and c.m == 1 and c.gains.xi.tolist() == [0.001]
+    c.update(0.014, Q0 + 2e-3, np.array([50.0]))
+    assert c.state["delta_F"] == pytest.approx([0.007 * 10.0])
+    sig = c.signals()
+    assert set(sig) == {"q_hat", "z", "qdot_hat", "qdot_o", "qdot_r", "qddot_r_hat", "delta_F", "delta_lambda", "tau"}
+    for k, val in sig.items():
+        assert np.array_equal(val, getattr(c, k)), k
+    assert np.array_equal(c.velocity_estimate(), c.qdot_o)
+    c.switch(None)
+    assert c.m == 0 and c.state["delta_F"].size == 0
+
+
+def test_observer_initial_state_and_first_v_o(a465, wall):
+    q_hat0, qdo0 = Q0 - 0.02, np.array([0.3, -0.2, 0.1])
+    c = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(k_d=50.0), 0.007, q_hat0=q_hat0,
+                                 qdot_o0=qdo0)
+    st = c.state
+    assert np.array_equal(st["q_hat"], q_hat0) and np.array_equal(st["v_o"], qdo0)
+    assert st["delta_F"].tolist() == [0.0]
+    c.update(0.0, Q0, np.array([40.0]))
+    assert np.allclose(c.qdot_o, qdo0, rtol=0, atol=1e-14)  # v_o(0) = q̇_o(0) − k_d z(0)
+    assert np.array_equal(c.lambda_d, [40.0]) and c.delta_lambda.tolist() == [0.0]
+    c0 = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(), 0.007, q_hat0=Q0)
+    c0.update(0.0, Q0, np.array([40.0]))
+    assert np.array_equal(c0.qdot_o, np.zeros(3))
+
+
+def test_stability_hint_states_condition_44(a465, wall):
+    H = a465.inertia(Q0)
+    lam_h = float(np.linalg.eigvalsh(H)[0])
+    kr = 20.0
+    good = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(K_R=kr, k_d=1.01 * kr / lam_h), 0.007,
+                                    q_hat0=Q0)
+    assert good.stability_hint(Q0) == ""
+    bad = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(K_R=kr, k_d=0.99 * kr / lam_h), 0.007,
+                                   q_hat0=Q0)
+    hint = bad.stability_hint(Q0)
+    assert "condition (44) fails" in hint and f"{kr / lam_h:.4g}" in hint and "lambda_max(K_R) = 20" in hint
+
+
+def test_observer_lyapunov_is_equation_37(a465, wall):
+    c = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(xi=0.4), 0.007, q_hat0=Q0 - 0.01)
+    c.update(0.0, Q0, np.array([45.0]))
+    c.update(0.007, Q0, np.array([47.0]))
+    qd = np.array([0.2, 0.1, -0.3])
+    V, nx = c.lyapunov(Q0, qd)
+    s, r, dF = qd - c.qdot_r, qd - c.qdot_o, c.delta_F
+    H = a465.inertia(Q0)
+    assert V == pytest.approx(0.5 * (s @ H @ s + r @ H @ r + 0.4 * dF[0] ** 2), rel=1e-12)
+    assert nx == pytest.approx(math.sqrt(s @ s + r @ r + dF[0] ** 2), rel=1e-13)
+
+
+def test_free_motion_update_has_empty_force_quantities(a465):
+    """m = 0: λ_d and Δλ are empty vectors (not None, not a 1-vector) and the law is the tracking law."""
+    c = BackwardDifferenceController(a465, None, _still_ref, None, HybridGains(), 0.007)
+    tau = c.update(0.0, [0.1, 0.55, 1.0], np.zeros(0))  # a list of floats is accepted as q
+    assert c.delta_lambda.shape == (0,) and c.lambda_d.shape == (0,) and c.delta_F.shape == (0,)
+    assert tau.shape == (3,) and np.all(np.isfinite(tau))
+    assert c.q_hat.dtype == float and np.array_equal(c.q_hat, Q0)
+
+
+def test_observer_logs_lambda_d_and_delta_lambda_in_every_branch(a465):
+    """Free motion: Δλ is an empty vector; m = 1 general branch and m = 2: λ_d of the sample is logged."""
+    from forcectl.task.surfaces import PlaneSet
+
+    c = HybridObserverController(a465, None, _still_ref, None, ObserverGains(), 0.007, q_hat0=Q0)
+    c.update(0.0, Q0, np.zeros(0))
+    assert c.delta_lambda.shape == (0,) and c.lambda_d.shape == (0,)
+    wall = Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
+    g = HybridObserverController(a465, wall, _still_ref, _constant_fref, ObserverGains(), 0.007, q_hat0=Q0)
+    g._fast_m1 = False
+    g.update(0.0, Q0, np.array([41.0]))
+    assert np.array_equal(g.lambda_d, [40.0]) and g.delta_lambda.tolist() == [1.0]
+    corner = Constraint(a465, PlaneSet([[-1, 0, 0], [0, 0, -1]], [[0.626, 0, 0], [0, 0, 0.6]]))
+    c2 = HybridObserverController(a465, corner, _still_ref, lambda t: np.array([30.0, 20.0]), ObserverGains(), 0.007,
+                                  q_hat0=Q0)
+    c2.update(0.0, Q0, np.array([31.0, 18.0]))
+    assert np.array_equal(c2.lambda_d, [30.0, 20.0]) and c2.delta_lambda.tolist() == [1.0, -2.0]
+
+
+
+# ------------ gains, estimators, placeholders, switches, J_φ, the stability hint, the compiled path
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
 needs_kernels = pytest.mark.skipif(not C.available(), reason="numba not installed (no compiled path)")
 
 
@@ -40,11 +228,6 @@ def _fref(t):
 
 
 @pytest.fixture
-def wall(a465):
-    return Constraint(a465, Plane([-1, 0, 0], [0.626, 0, 0]))
-
-
-@pytest.fixture
 def corner(a465):
     return Constraint(a465, PlaneSet([[-1, 0, 0], [0, 0, -1]], [[0.626, 0, 0], [0, 0, 0.6]]))
 
@@ -53,9 +236,6 @@ def _jx(robot, q):
     pin.computeJointJacobians(robot.model, robot.data, q)
     pin.updateFramePlacements(robot.model, robot.data)
     return pin.getFrameJacobian(robot.model, robot.data, robot.frame_id, _LWA)[:3]
-
-
-# ------------------------------------------------------------------------------- gains
 
 
 def test_gains_are_float_arrays_and_xi_is_dropped_in_free_motion():
@@ -93,9 +273,6 @@ def test_law_in_free_motion_returns_an_empty_constraint_jacobian(a465):
     z = np.zeros(3)
     terms = law.evaluate(Q0, Q0, z, z, Q0, z, z, np.zeros(0), np.zeros(0), np.zeros(0))
     assert terms.J.shape == (0, 3) and terms.tau.shape == (3,)
-
-
-# ------------------------------------------------------------------------------- estimators
 
 
 def test_estimators_refuse_a_bad_sample_time_or_cutoff_with_the_whole_message():
@@ -142,9 +319,6 @@ def test_given_velocity_update_takes_integer_encoder_readings_as_floats(a465, wa
     assert c.q_hat.dtype == float and c.q_hat.tolist() == [0.0, 1.0, 1.0]
 
 
-# ------------------------------------------------------------------------------- placeholders
-
-
 def test_given_velocity_signals_before_the_first_update_are_zeros(a465, wall):
     c = BackwardDifferenceController(a465, wall, _ref, _fref, HybridGains(), 0.007)
     for k, v in c.signals().items():
@@ -170,9 +344,6 @@ def test_observer_signals_before_the_first_update(a465, wall, with_wall):
         assert isinstance(sig[k], np.ndarray) and sig[k].shape == (m,) and not sig[k].any(), k
     assert c.lambda_d.shape == (m,) and c.J_phi.shape == (0, 3)
     assert c._fast_m1 is True and c.compiled is C.available()
-
-
-# ------------------------------------------------------------------------------- switches
 
 
 def test_given_velocity_switch_keeps_the_gains_and_takes_the_new_reference(a465, wall):
@@ -216,9 +387,6 @@ def test_observer_switch_keeps_every_gain_and_takes_new_ones(a465, wall, corner)
     assert c3.gains.xi.tolist() == [0.25]
 
 
-# ------------------------------------------------------------------------------- J_φ logged
-
-
 def test_observer_logs_j_phi_in_every_branch(a465, wall, corner):
     q = Q0 + 0.01
     Jx = _jx(a465, q)
@@ -238,9 +406,6 @@ def test_observer_logs_j_phi_in_every_branch(a465, wall, corner):
     assert isinstance(f.J_phi, np.ndarray) and f.J_phi.shape == (0, 3)
 
 
-# ------------------------------------------------------------------------------- stability hint
-
-
 def test_stability_hint_at_the_tie_and_its_numbers(a465, wall):
     H = a465.inertia(Q0)
     lam_h = float(np.linalg.eigvalsh(H)[0])
@@ -254,9 +419,6 @@ def test_stability_hint_at_the_tie_and_its_numbers(a465, wall):
                     f"{kr / lam_h:.4g} or lower K_R below {kd * lam_h:.4g} (see `forcectl gains check`)")
     assert f"= {kd * lam_h:.4g} <" in hint and f"below {kd * lam_h:.4g} " in hint
     assert f"{kd * lam_h:.4g}" != f"{kd / lam_h:.4g}"
-
-
-# ------------------------------------------------------------------------------- compiled path
 
 
 def _run_pair(robot, constraint, fref, m, n_samples=5):
