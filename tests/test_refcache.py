@@ -56,3 +56,153 @@ def test_the_key_follows_the_path_the_kinematics_and_the_times(a465):
     solved = JointReference(a465, path)
     solved(15.0)
     assert refcache.fingerprint(solved, times) is None  # not fresh: not cacheable
+
+
+# ------------------------------------------------------------------------ every field that changes the solution
+#: four samples 7 ms apart (the warm-started Newton path) and one far from them (the general IK)
+_TIMES = np.array([15.0, 15.007, 15.014, 15.021, 15.4])
+
+
+def _leaves(obj, attrs=()):
+    """(attribute path, array index or None, value) of every number a path object holds (recursing
+    into the forcectl objects it holds: the time scaling, the planes of an edge)."""
+    for k, v in vars(obj).items():
+        if isinstance(v, bool):
+            continue
+        if isinstance(v, (int, float, np.integer, np.floating)):
+            yield attrs + (k,), None, float(v)
+        elif isinstance(v, np.ndarray) and v.dtype.kind in "fi":
+            for i in np.ndindex(v.shape):
+                yield attrs + (k,), i, float(v[i])
+        elif hasattr(v, "__dict__") and type(v).__module__.startswith("forcectl"):
+            yield from _leaves(v, attrs + (k,))
+
+
+def _perturbed(obj, attrs, index, dv):
+    """A deep copy of ``obj`` with one number changed by ``dv`` (an integer by one)."""
+    import copy
+
+    new = copy.deepcopy(obj)
+    node = new
+    for k in attrs[:-1]:
+        node = getattr(node, k)
+    v = getattr(node, attrs[-1])
+    if index is None:
+        object.__setattr__(node, attrs[-1], v + 1 if isinstance(v, (int, np.integer)) else type(v)(v + dv))
+    else:
+        a = np.array(v, dtype=float)
+        a[index] += dv
+        object.__setattr__(node, attrs[-1], a)
+    return new
+
+
+def _solution(ref, times=_TIMES):
+    """A fresh solve (no cache): q_d, q̇_d, q̈_d at every time as one array, or the error's message."""
+    from forcectl.errors import ForcectlError
+
+    refcache.clear()
+    try:
+        ref.precompute(times)
+        return np.concatenate([np.concatenate(ref(float(t))) for t in times])
+    except ForcectlError as exc:
+        return np.array([str(exc)])
+    finally:
+        refcache.clear()
+
+
+def _paths():
+    from forcectl.task.reference import EdgePath, SegmentPath
+    from forcectl.task.surfaces import PlaneSet
+
+    yield CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0, turns=1.25)
+    yield SegmentPath([0.626, -0.05, 0.55], [0.626, 0.05, 0.5], 15.0, 16.0, back=True)
+    edge = PlaneSet([[-1.0, 0.0, 0.0], [0.0, 0.6, -0.8]], [[0.626, 0, 0], [0.626, 0.0, 0.52]])
+    yield EdgePath(edge, [0.626, -0.03, 0.5], 0.06, 15.0, 16.0)
+
+
+@pytest.mark.parametrize("path", list(_paths()), ids=["circle", "segment", "edge-not-at-right-angles"])
+def test_every_path_field_that_changes_the_solution_changes_the_key(a465, path):
+    """A property over the path's fields: each number of the path object (its own and those of the
+    objects it holds) changed a little, one at a time — whenever a fresh solve gives other numbers,
+    the fingerprint differs; the unchanged path gives the same fingerprint again."""
+    base_key = refcache.fingerprint(JointReference(a465, path), _TIMES)
+    assert base_key is not None and refcache.fingerprint(JointReference(a465, path), _TIMES) == base_key
+    base = _solution(JointReference(a465, path))
+    changed = 0
+    for attrs, index, v in _leaves(path):
+        other = _perturbed(path, attrs, index, 1e-7 * max(1.0, abs(v)))
+        where = (attrs, index)
+        sol = _solution(JointReference(a465, other))
+        if sol.shape == base.shape and np.array_equal(sol, base):
+            continue
+        changed += 1
+        assert refcache.fingerprint(JointReference(a465, other), _TIMES) != base_key, where
+    assert changed >= 5  # the property was exercised (every path here has more numbers than that)
+
+
+def test_every_kinematic_field_and_setting_that_changes_the_solution_changes_the_key(a465):
+    """The chain (each joint placement's translation and rotation, the contact frame), the joint limits
+    the IK clips to, the branch and its seed, the solver's settings and the times: each changed alone."""
+    import pinocchio as pin
+
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    base_key = refcache.fingerprint(JointReference(a465, path), _TIMES)
+    base = _solution(JointReference(a465, path))
+
+    def variants():
+        for j in range(1, a465.model.njoints):
+            for axis in range(3):
+                r = a465.copy()
+                M = r.model.jointPlacements[j].copy()
+                M.translation = M.translation + 1e-6 * np.eye(3)[axis]
+                r.model.jointPlacements[j] = M
+                yield f"joint {j} translation {axis}", r, {}
+            r = a465.copy()
+            M = r.model.jointPlacements[j].copy()
+            M.rotation = M.rotation @ pin.exp3(np.array([0.0, 1e-6, 1e-6]))
+            r.model.jointPlacements[j] = M
+            yield f"joint {j} rotation", r, {}
+        r = a465.copy()
+        f = r.model.frames[r.frame_id]
+        P = f.placement.copy()
+        P.translation = P.translation + np.array([0.0, 0.0, 1e-6])
+        f.placement = P
+        r.model.frames[r.frame_id] = f
+        yield "contact frame", r, {}
+        r = a465.copy()
+        r.branches = dict(r.branches)
+        name = r.default_branch
+        b = r.branches[name]
+        r.branches[name] = type(b)(seed=np.asarray(b.seed, float) + 0.3, joint=b.joint, sign=b.sign)
+        yield "branch seed", r, {}
+        q0 = base[:3]
+        for j in range(3):
+            r = a465.copy()
+            r.upper = np.array(r.upper, dtype=float)
+            r.upper[j] = q0[j] - 1e-3  # the first sample's solution now past the limit
+            yield f"upper limit {j}", r, {}
+            r = a465.copy()
+            r.lower = np.array(r.lower, dtype=float)
+            r.lower[j] = q0[j] + 1e-3
+            yield f"lower limit {j}", r, {}
+        yield "branch", a465, {"branch": "elbow_down"}
+        yield "warm start horizon", a465, {"warm_start_horizon": 0.0}
+        yield "newton steps", a465, {"newton_steps": 1}
+        yield "times", a465, {"times": _TIMES + np.array([0.0, 0.0, 1e-6, 0.0, 0.0])}
+
+    changed = 0
+    for what, robot, kw in variants():
+        times = kw.pop("times", _TIMES)
+        settings = {k: kw.pop(k) for k in ("warm_start_horizon", "newton_steps") if k in kw}
+        ref = JointReference(robot, path, **kw)
+        for k, v in settings.items():
+            setattr(ref, k, v)
+        key = refcache.fingerprint(ref, times)
+        ref2 = JointReference(robot, path, **kw)
+        for k, v in settings.items():
+            setattr(ref2, k, v)
+        sol = _solution(ref2, times)
+        if not (sol.shape == base.shape and np.array_equal(sol, base)):
+            changed += 1
+            assert key != base_key, what
+    assert changed >= 24
