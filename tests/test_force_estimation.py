@@ -161,3 +161,59 @@ def test_the_controller_feeds_the_observer_q_dot_o_of_16_and_the_inner_law_lambd
     assert np.array_equal(seen[-1], ctrl.lambda_hat) and ctrl.lambda_hat[0] != 99.0
     assert np.array_equal(ctrl.lambda_sensor, [99.0]) and np.array_equal(ctrl.signals()["lambda_hat"], ctrl.lambda_hat)
     assert ctrl.name.endswith("+estimated_force")
+
+
+def test_before_any_sample_the_residual_and_lambda_hat_are_zero_and_tau_defaults_to_zero(a465):
+    """r = 0 before the first sample; a residual advanced without a command in between integrates τ = 0."""
+    obs = MomentumForceObserver(a465, K_O, T)
+    assert np.array_equal(obs.r, np.zeros(3))
+    obs.residual(Q_A, V_A)
+    I1 = _H(a465, Q_A) @ V_A + T * _drift(a465, Q_A, V_A)
+    assert np.allclose(obs.residual(Q_B, V_B), K_O * (_H(a465, Q_B) @ V_B - I1), rtol=1e-6, atol=1e-6)
+    MomentumForceObserver(a465, 0.5, T)  # any positive bandwidth, also below 1 rad/s
+
+
+def _paper(a465, ref):
+    con = Constraint(a465, Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0]))
+    return HybridObserverController(a465, con, ref, lambda t: np.array([40.0 + t]),
+                                    ObserverGains(K_R=30.0, k_d=150.0, k_f=1.0, xi=1.0), T, q_hat0=Q_A, qdot_o0=V_A)
+
+
+def test_the_wrapped_law_gets_the_sample_time_q_and_lambda_hat_it_would_get_alone(a465):
+    """τ of the wrapper equals τ of a twin controller fed (t, q, λ̂) directly, on a time-varying reference
+    (so a wrong t changes τ); integer readings are taken as floats; signals before the first sample are zeros."""
+    def ref(t):
+        return Q_A + 0.1 * t, np.full(3, 0.1), np.zeros(3)
+
+    ctrl = EstimatedForceController(_paper(a465, ref), bandwidth=K_O)
+    twin = _paper(a465, ref)
+    assert np.array_equal(ctrl.signals()["lambda_hat"], [0.0]) and np.array_equal(ctrl.lambda_sensor, [0.0])
+    for k, q in enumerate([Q_A, Q_A + 1e-3, Q_A + np.array([2e-3, -1e-3, 0.0])]):
+        tau = ctrl.update(0.5 + k * T, q, np.array([7]))
+        assert np.array_equal(tau, twin.update(0.5 + k * T, q, ctrl.lambda_hat))
+    assert ctrl.lambda_sensor.dtype == float and ctrl.lambda_sensor.tolist() == [7.0]
+
+
+def test_with_the_adaptive_variant_the_observer_explains_its_learnt_friction(a465):
+    """Wrapping the adaptive variant, q̇_o is that of the paper's controller inside it, and the friction
+    the momentum model explains beyond D v is the adaptive model's D̂v + F̂_c tanh(v / v_c) − D v."""
+    from forcectl.control.adaptive import AdaptiveHybridObserverController
+    from forcectl.scenario import load_scenario
+    from forcectl.sim.experiment import build
+
+    exp = build(load_scenario("a465-paper", ["timing.t_end=15.05", "controller.type=hybrid_observer_adaptive",
+                                             "controller.force_source=estimated"]))
+    ctrl = exp.controller
+    assert isinstance(ctrl, EstimatedForceController)
+    inner = ctrl.inner
+    assert isinstance(inner, AdaptiveHybridObserverController) and ctrl._paper is inner.inner
+    params = inner.params
+    theta = np.array(params.theta, dtype=float)
+    p = params.split(theta)
+    p["viscous"][:] = p["viscous"] * np.array([1.5, 0.5, 2.0])  # estimates off the model's D
+    p["coulomb"][:] = np.array([0.7, -0.2, 0.4])
+    v = np.array([0.02, -0.5, 0.003])
+    want = p["viscous"] * v + p["coulomb"] * np.tanh(v / params.v_c) - np.asarray(a465.damping, float) * v
+    params.theta = theta
+    assert np.abs(want).max() > 0.1
+    assert np.allclose(ctrl.observer.friction(v), want, rtol=1e-12, atol=1e-12)

@@ -90,6 +90,25 @@ _THEORY_TESTS = """
     suggestion_warnings_order_stiffness_and_no_practical_pair report_text_when_a_practical_condition_fails
     frozen_linearisation_by_solving_its_equations frozen_threshold_below_and_above_one
 """.split()
+X = "tests/test_extensions.py::test_"
+#: tests/test_extensions.py without its closed-loop runs (≈ 3 s)
+_ADAPTIVE_TESTS = """
+    regressor_reproduces_pinocchio_inverse_dynamics pseudo_inertia_is_pinocchios_and_inverts
+    write_sets_the_model_so_rnea_equals_Y_theta force_free_correction_leaves_the_motion_and_removes_its_force
+    schema_defaults_are_the_objects_defaults projection_keeps_estimates_in_bounds_under_noise
+    projection_is_the_nearest_point_in_the_gamma_metric adaptation_off_with_true_parameters_is_the_papers_controller
+    compiled_adaptive_equals_the_pinocchio_path dead_zone_is_zero_inside_and_shortens_by_delta_outside
+    dead_zone_default_is_the_encoder_quantisation_bound inertial_removed_projects_the_rigid_body_part_and_applies_the_friction
+    relative_inertial_gain_scales_each_body_by_its_size contact_friction_column_cancels_the_surfaces_friction
+""".split()
+SW = "tests/test_sweep.py::test_"
+#: tests/test_sweep.py without the runs that kill workers and schedulers (≈ 20 s)
+_SWEEP_TESTS = """
+    design_grid_times_lhs_samples random_draws_follow_their_distributions unknown_key_path_is_an_error_naming_it
+    table_rows_and_a_row_rerun_alone diverged_and_failed_runs_are_rows
+""".split()
+#: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
+_GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -154,7 +173,9 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                            "tests/test_closed_loop.py::test_rigid_plant_logs_when_lambda_turns_negative",
                            "tests/test_closed_loop.py::test_free_motion_controller_m0_tracks",
                            "tests/test_fast_loop.py", "tests/test_loop.py"]),
-    "theory": (["theory/bounds.py", "theory/trajectory.py", "theory/linearisation.py", "theory/conditions.py", "theory/check.py", "theory/text.py"], ["tests/test_theorem_bounds.py",
+    "theory": (["theory/bounds.py", "theory/trajectory.py", "theory/linearisation.py", "theory/conditions.py",
+                "theory/check.py", "theory/text.py", "theory/advice.py", "theory/__init__.py"],
+               ["tests/test_gain_tools.py", "tests/test_theorem_bounds.py",
                                "tests/test_theory.py::test_planar_model_is_the_closed_form",
                                "tests/test_theory.py::test_planar_bounds_match_closed_form_within_search_error",
                                "tests/test_theory.py::test_coarse_grid_bound_is_honest",
@@ -170,6 +191,58 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "metrics": (["results/result.py"], ["tests/test_results.py",
                                  "tests/test_closed_loop.py::test_timeseries_columns_exactly",
                                  "tests/test_outputs.py::test_csv_round_trips_every_value_exactly"]),
+    # ---- the modules added in the fourth round and the rest of the package (every module is in a group:
+    # tests/test_architecture.py checks it)
+    #: the momentum observer of ``force_source: estimated``: one step against its formula at a moving state
+    "force_estimation": (["control/force_estimation.py"],
+                         ["tests/test_force_estimation.py",
+                          "tests/test_extensions.py::test_momentum_observer_recovers_a_known_external_torque"]),
+    #: the adaptive variant: its regressor, projection, friction modes and the compiled path
+    "adaptive": (["control/adaptive.py"], ["tests/test_adaptive.py", *(X + t for t in _ADAPTIVE_TESTS)]),
+    #: the other controllers and the controller plumbing
+    "control_other": (["control/base.py", "control/cartesian.py", "control/factory.py", "control/impedance.py",
+                       "control/parallel.py", "control/wrapper.py", "control/__init__.py"],
+                      ["tests/test_baselines.py", "tests/test_controllers.py"]),
+    #: the safety rules and the timing figures of deploy (tests/test_safety.py, ≈ 1 s)
+    "safety": (["hardware/safety.py"], ["tests/test_safety.py",
+                                        "tests/test_realtime.py::test_each_safety_rule_trips_when_provoked_and_not_before",
+                                        "tests/test_realtime.py::test_safety_section_is_validated"]),
+    #: the robot side: the interface, the simulated robot, the UDP client (real processes: ≈ 1 min)
+    "hardware": (["hardware/interface.py", "hardware/simrobot.py", "hardware/udp_client.py", "hardware/__init__.py"],
+                 ["tests/test_realtime.py"]),
+    #: deploy, the server and the wire protocol (being rewritten in the fourth round: run after it lands)
+    "deploy": (["hardware/deploy.py", "hardware/server.py", "hardware/protocol.py"],
+               ["tests/test_realtime.py", "tests/test_safety.py"]),
+    #: sweeps: the study's runs and content keys, resume, the engine (a local Dask cluster: slow)
+    "studies": (["studies/sweep.py", "studies/study.py", "studies/engine.py", "studies/__init__.py"],
+                ["tests/test_study_keys.py", *(SW + t for t in _SWEEP_TESTS)]),
+    "compare": (["studies/compare.py"], ["tests/test_compare.py"]),
+    #: the gain map: outcomes, worst cases, the CSV and the figure's limits
+    "gain_map": (["studies/gain_map.py"], ["tests/test_gain_tools.py", *(TH + t for t in _GAIN_MAP_TESTS)]),
+    #: the per-process cache of solved references: every field that changes the solution changes the key
+    "refcache": (["task/refcache.py"], ["tests/test_refcache.py"]),
+    "task": (["task/redundancy.py", "task/workpiece.py", "task/forces.py", "task/__init__.py"],
+             ["tests/test_redundancy.py", "tests/test_workpiece.py"]),
+    #: the HTML reports and their readouts (the browser test skips without Chromium)
+    "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
+                "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
+    #: the Numba kernels themselves are compiled (mutmut's trampolines cannot enter them): their glue is
+    #: mutated with ``run --compiled``; the kernels are checked value by value against Pinocchio there
+    "kernels": (["kernels.py"], ["tests/test_compiled.py", "tests/test_fast_loop.py", "tests/test_rigid.py"]),
+    "results_io": (["results/figures.py", "results/stream.py", "results/__init__.py"],
+                   ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py"]),
+    "sim": (["sim/experiment.py", "sim/preflight.py", "sim/testbed.py", "sim/__init__.py"],
+            ["tests/test_closed_loop.py", "tests/test_testbed.py", "tests/test_baselines.py"]),
+    "scenario": (["scenario.py", "errors.py", "model/model_error.py", "model/__init__.py", "robots/__init__.py",
+                  "__init__.py", "__main__.py"],
+                 ["tests/test_scenario_cli.py", "tests/test_scenario_robot.py", "tests/test_testbed.py",
+                  P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound"]),
+    "util": (["util/atomic.py", "util/interrupt.py", "util/jsonable.py", "util/moved.py", "util/outdir.py",
+              "util/yamlio.py", "util/__init__.py"], ["tests/test_trust.py", "tests/test_architecture.py",
+                                                       "tests/test_stream.py"]),
+    "cli": (["cli/__init__.py", "cli/common.py", "cli/compare.py", "cli/docgen.py", "cli/gains.py",
+             "cli/hardware.py", "cli/main.py", "cli/report.py", "cli/run.py", "cli/scenario.py", "cli/sweep.py"],
+            ["tests/test_scenario_cli.py", "tests/test_docs.py", "tests/test_outputs.py"]),
 }
 
 
