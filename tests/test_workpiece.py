@@ -290,3 +290,54 @@ def test_custom_surface_file_is_relative_to_the_scenario_file(tmp_path, monkeypa
     assert sc.surface.class_ == f"{tmp_path / 'shapes.py'}:Wall"
     exp = build(sc)
     assert exp.surface.m == 1 and exp.meta["path_on_surface"]["max_abs_phi"] < 1e-15
+
+
+# ------------------------------------------------------------------ an edge of two planes not at right angles
+_TILTED = PlaneSet([[-1.0, 0.0, -0.3], [-1.0, 0.4, 1.0]], [[0.626, 0.0, 0.535], [0.626, 0.0, 0.535]])
+
+
+def test_edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line():
+    """Normals 63° apart (not orthogonal: the Gram matrix N Nᵀ is not diagonal). The start is the point of
+    the planes' line nearest the given point — on both planes, and x₀ − p ⊥ e — and the path runs along
+    e = n₁ × n₂/‖n₁ × n₂‖ for ``length`` m, on both planes at every sample."""
+    n = _TILTED._G
+    assert abs(n[0] @ n[1]) > 0.4  # 63° apart, not at right angles
+    x0 = np.array([0.60, -0.04, 0.58])
+    e = EdgePath(_TILTED, x0, -0.08, 0.0, 4.0)
+    d = np.cross([-1.0, 0.0, -0.3], [-1.0, 0.4, 1.0])
+    assert np.allclose(e.edge_direction, d / np.linalg.norm(d), rtol=0, atol=1e-15)
+    p = e.sample(0.0)[0]
+    assert np.allclose(_TILTED.value(p), 0.0, atol=1e-14)
+    assert abs((x0 - p) @ e.edge_direction) < 1e-14
+    # the closest point, found here by minimising over the line: p + s e for the s nearest to x0
+    s = np.linspace(-0.2, 0.2, 40001)
+    line = p + s[:, None] * e.edge_direction
+    assert np.argmin(np.linalg.norm(line - x0, axis=1)) == 20000
+    end = e.sample(4.0)[0]
+    assert np.allclose(end - p, -0.08 * e.edge_direction, rtol=0, atol=1e-15)
+    chk = check_path_on_surface(e, _TILTED, np.linspace(0.0, 4.0, 401))
+    assert chk.max_abs_phi < 1e-14
+    # velocity and acceleration of the samples against central differences
+    h = 1e-5
+    for t in (0.7, 2.0, 3.1):
+        x_m, x_p = e.sample(t - h)[0], e.sample(t + h)[0]
+        _, xd, xdd = e.sample(t)
+        assert np.allclose(xd, (x_p - x_m) / (2 * h), rtol=1e-6, atol=1e-9)
+        assert np.allclose(xdd, (x_p - 2 * e.sample(t)[0] + x_m) / h ** 2, rtol=1e-4, atol=1e-5)
+        assert abs(np.cross(xd, e.edge_direction)).max() < 1e-12  # along the edge
+
+
+def test_a465_pushes_on_both_faces_of_a_groove_not_at_right_angles():
+    """a465-groove with its faces turned to 65° apart: in closed loop both contact forces follow λ_d
+    (each measured along its own normal of the non-orthogonal pair) and the tip stays on both faces."""
+    sets = ["surface.normals=[[-1.0, 0.0, -0.5], [-1.0, 0.0, 0.8]]", "timing.t_end=3.0",
+            "reference.force={type: constant, value: [30.0, 20.0]}", "metrics.transient=1.5"]
+    from forcectl.sim.experiment import run
+
+    res = run(scenario=load_scenario("a465-groove", sets), figures=False)
+    n1, n2 = np.array([-1.0, 0.0, -0.5]), np.array([-1.0, 0.0, 0.8])
+    assert abs(n1 @ n2 / np.linalg.norm(n1) / np.linalg.norm(n2)) > 0.4  # 65° apart
+    late = res.t >= 2.0
+    lam = res["lambda"][late]
+    assert np.allclose(lam.mean(axis=0), [30.0, 20.0], atol=0.5)
+    assert np.abs(res["phi"][late]).max() < 1e-4
