@@ -1,0 +1,199 @@
+"""The gains tools' worst cases and limits (forcectl.theory.advice, .linearisation, forcectl.studies.gain_map),
+checked on pose sets where the best and the worst pose differ — and where the worst is not the first.
+
+Closed forms written here: with a diagonal H = diag(h) and D = diag(d), λ_max(H⁻¹(kI + D)) = max_i (k + d_i)/h_i,
+so T·λ_max(H⁻¹(kI + D)) ≤ L at every pose holds exactly for k ≤ min over poses and i of (L h_i/T − d_i);
+λ_min(H) of a 2 × 2 block is (a + c)/2 − √(((a − c)/2)² + b²). Generalised eigenvalues of a full H are
+computed here from H⁻¹K (NumPy's general eigensolver), not from the symmetric one the code uses.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from forcectl.theory.advice import practical_checks, suggest_practical, velocity_K_limit
+from forcectl.theory.linearisation import frozen_abscissa, frozen_kd_threshold, velocity_step_ratio
+
+T = 0.01
+D = np.diag([0.5, 1.0, 2.0])
+H_EASY = np.diag([4.0, 3.0, 2.5])  # the best pose
+H_WORST = np.diag([3.5, 0.8, 2.0])  # the worst: joint 2 light
+H_FULL = np.array([[2.0, 0.6, 0.1], [0.6, 1.5, 0.3], [0.1, 0.3, 1.2]])  # a pose with coupling
+J = np.array([[0.3, -0.8, 0.5]])
+
+
+def _lam_max_gen(K, H):
+    return float(np.max(np.linalg.eigvals(np.linalg.solve(H, K)).real))
+
+
+def test_velocity_step_ratio_is_the_worst_pose_of_the_generalised_eigenvalue():
+    k = 30.0
+    KDR = k * np.eye(3) + D
+    by_hand = T * max((k + np.diag(D)) / np.diag(H_WORST))  # (30 + 1)/0.8
+    assert velocity_step_ratio(T, [H_EASY, H_WORST], k, D) == pytest.approx(by_hand, rel=1e-12)
+    assert velocity_step_ratio(T, [H_WORST, H_EASY], k, D) == pytest.approx(by_hand, rel=1e-12)
+    assert velocity_step_ratio(T, [H_EASY], k, D) < by_hand / 2
+    full = T * _lam_max_gen(KDR, H_FULL)
+    assert velocity_step_ratio(T, [H_EASY, H_FULL], k, D) == pytest.approx(full, rel=1e-10)
+    assert full != pytest.approx(T * max((k + np.diag(D)) / np.diag(H_FULL)), rel=1e-3)  # the coupling counts
+    # a per-joint K_R: K_R + D joint by joint
+    K = np.array([10.0, 40.0, 20.0])
+    assert velocity_step_ratio(T, [H_EASY, H_WORST], K, D) == pytest.approx(T * max((K + np.diag(D)) / np.diag(H_WORST)))
+
+
+def test_velocity_K_limit_is_set_by_the_worst_pose_and_joint():
+    L = 1.0
+    want = min(min(L * np.diag(H) / T - np.diag(D)) for H in (H_EASY, H_WORST))  # 0.8/0.01 − 1 = 79
+    assert want == pytest.approx(79.0)
+    for Hs in ([H_EASY, H_WORST], [H_WORST, H_EASY]):
+        k = velocity_K_limit(T, Hs, D, L)
+        assert k == pytest.approx(want, rel=1e-8) and k <= want
+        assert velocity_step_ratio(T, Hs, k, D) <= L < velocity_step_ratio(T, Hs, k * (1 + 1e-6), D)
+    assert velocity_K_limit(T, [H_EASY], D, L) == pytest.approx(min(np.diag(H_EASY) / T - np.diag(D)), rel=1e-8)
+    # D alone past the level: no K_R helps (0); a pose so heavy that no K_R reaches it: unbounded
+    assert velocity_K_limit(T, [H_EASY, np.diag([4.0, 0.005, 2.0])], D, L) == 0.0
+    assert velocity_K_limit(T, [1e12 * np.eye(3)], D, L) == math.inf
+
+
+def test_practical_checks_take_the_worst_pose_of_each_check():
+    Lam = np.array([20.0, 5.0, 12.0])
+    K_R = np.array([10.0, 30.0, 20.0])
+    lam_min_full = float(np.linalg.eigvalsh(H_FULL)[0])
+    Hs = [H_EASY, H_FULL, H_WORST]
+    lam_min = min(0.8, lam_min_full)
+    kd = 30.0 / lam_min * 1.5
+    cks = {c.key: c for c in practical_checks(Hs, [J, J, J], D, Lambda=Lam, K_R=K_R, k_d=kd, k_f=10.0, xi=0.001,
+                                              beta=10.0, T=T)}
+    assert set(cks) == {"r_dynamics", "frozen", "sample_time", "sample_time_velocity"}
+    r = cks["r_dynamics"]
+    assert (r.value, r.bound) == (pytest.approx(kd * lam_min, rel=1e-12), 30.0)  # λ_max(K_R) = 30, not K_R's first
+    assert r.holds and r.severity == pytest.approx(1 / 1.5)
+    st = cks["sample_time"]
+    assert st.value == pytest.approx(T * (kd + 20.0)) and st.bound == 2.0 and st.holds == (T * (kd + 20.0) < 2.0)
+    sv = cks["sample_time_velocity"]
+    want = T * max(_lam_max_gen(np.diag(K_R) + D, H) for H in Hs)
+    assert sv.value == pytest.approx(want, rel=1e-10)
+    fr = cks["frozen"]
+    each = [frozen_abscissa(H, J, D, K_R, kd, 10.0, 0.001, 10.0) for H in Hs]
+    assert max(each) - min(each) > 1e-3  # the poses disagree
+    assert fr.value == pytest.approx(max(each), rel=1e-12) and fr.holds == (max(each) < 0)
+    # at the r-dynamics bound exactly: k_d λ_min(H) = λ_max(K_R) does not hold (strict)
+    at = {c.key: c for c in practical_checks([H_EASY, H_WORST], None, D, Lambda=Lam, K_R=K_R, k_d=37.5, k_f=10.0,
+                                             xi=0.001, beta=10.0, T=T)}
+    assert "frozen" not in at and at["r_dynamics"].value == 30.0 and not at["r_dynamics"].holds  # 37.5 · 0.8
+    assert at["r_dynamics"].severity == 1.0
+    # at the sample-time bound exactly: T(k_d + λ_max(Λ)) = 2 does not hold either
+    at = {c.key: c for c in practical_checks([H_EASY], None, D, Lambda=[0.0, 0.0, 0.0], K_R=1.0, k_d=200.0, k_f=10.0,
+                                             xi=0.001, beta=10.0, T=0.01)}
+    assert at["sample_time"].value == 2.0 and not at["sample_time"].holds
+
+
+def test_frozen_threshold_is_the_largest_of_the_poses_thresholds():
+    """Stable at every pose: the threshold of a pose set is the largest single-pose threshold (to the
+    bisection's tolerance), whichever pose comes first."""
+    args = (D, 40.0, 10.0, 0.001, 10.0)
+    J2 = np.array([[0.9, 0.1, -0.2]])
+    each = [frozen_kd_threshold([H], [Jx], *args, rel_tol=1e-6) for H, Jx in ((H_EASY, J), (H_WORST, J2), (H_FULL, J))]
+    assert max(each) > 1.2 * min(each)
+    for order in ((0, 1, 2), (2, 1, 0), (1, 0, 2)):
+        Hs = [(H_EASY, H_WORST, H_FULL)[i] for i in order]
+        Js = [(J, J2, J)[i] for i in order]
+        assert frozen_kd_threshold(Hs, Js, *args, rel_tol=1e-6) == pytest.approx(max(each), rel=1e-5)
+
+
+def test_suggested_k_d_clears_the_worst_pose_by_the_margin():
+    Hs = [H_EASY, H_WORST]
+    sug = suggest_practical(Hs, None, D, Lambda=20.0, K_R=40.0, k_d=1.0, k_f=10.0, xi=0.001, beta=10.0, T=T,
+                            margin=0.2, level=1.0)
+    assert sug.feasible
+    assert sug.limits["lambda_min_H"] == 0.8 and sug.limits["k_d_max"] == pytest.approx(1.0 / T - 20.0)
+    assert sug.limits["K_R_velocity"] == pytest.approx(79.0, rel=1e-8)
+    # K_R = min(40, K_vel, k_d,max λ_min/f) = min(40, 79, 80·0.8/1.2) = 40; k_d = 1.2·40/0.8 = 60 (the given 1 clipped up)
+    assert sug.K_R == pytest.approx(40.0) and sug.k_d == pytest.approx(60.0) and sug.limits["k_d_min"] == pytest.approx(60.0)
+    # a stiffer request is capped where f k/λ_min(H) reaches k_d,max: 80·0.8/1.2
+    sug = suggest_practical(Hs, None, D, Lambda=20.0, K_R=500.0, k_d=1.0, k_f=10.0, xi=0.001, beta=10.0, T=T,
+                            margin=0.2, level=1.0)
+    assert sug.K_R == pytest.approx(80.0 * 0.8 / 1.2) and sug.k_d == pytest.approx(80.0)
+
+
+# ------------------------------------------------------------------------------------------ the gain map
+def _rep(Hs, D_diag, T_, Lambda, lam_min_H, h_normal, lambda_h=0.9, certified=True):
+    return SimpleNamespace(
+        reference=SimpleNamespace(H=Hs, D=list(D_diag), lambda_min_H=lam_min_H, h_normal=h_normal, J=[J] * len(Hs)),
+        gains={"T": T_, "Lambda": Lambda, "k_f": 10.0, "xi": [0.001], "beta": 10.0},
+        bounds=SimpleNamespace(lambda_h_bound=lambda_h, certified=certified),
+        region=SimpleNamespace(mu1=5.0, alpha=30.0, a=0.1),
+        robot=SimpleNamespace(lambda_h=SimpleNamespace(value=lambda_h)))
+
+
+def test_gain_map_velocity_limit_is_the_worst_reference_pose():
+    from forcectl.studies.gain_map import _velocity_limit
+
+    rep = _rep([H_EASY, H_WORST], np.diag(D), T, [20.0] * 3, [2.5, 0.8], [1.0, 0.7])
+    want = min(min(2.0 * np.diag(H) / T - np.diag(D)) for H in (H_EASY, H_WORST))  # 2·0.8/0.01 − 1 = 159
+    assert _velocity_limit(rep) == pytest.approx(want, rel=1e-9)
+    rep.reference.H = [H_WORST, H_EASY]
+    assert _velocity_limit(rep) == pytest.approx(want, rel=1e-9)
+
+
+def test_gain_map_edges_are_geometric_midpoints():
+    from forcectl.studies.gain_map import _edges
+
+    e = _edges(np.array([10.0, 40.0, 90.0]))
+    assert np.allclose(e, [10.0 ** 2 / 20.0, 20.0, 60.0, 90.0 ** 2 / 60.0])
+    assert np.allclose(_edges(np.array([30.0])), [20.0, 45.0])
+
+
+def test_gain_map_figure_draws_the_limits_of_the_worst_pose():
+    """The overlay lines: k_d min λ_min(H(q_d)) = K_R and k_d min h_n(q_d) = K_R at the *smallest* of the
+    reference values (listed not first), T(k_d + λ_max(Λ)) = 2 and 1 at k_d = ratio/T − λ_max(Λ), the
+    velocity limit at the worst pose's K_R, and (44) at k_d = (K_R + α)/λ_h."""
+    from forcectl.studies.gain_map import GainMap, MapCell
+
+    rep = _rep([H_EASY, H_WORST], np.diag(D), T, [20.0, 35.0, 10.0], [2.5, 0.8, 1.1], [1.0, 0.4, 0.7])
+    cells = [MapCell(K_R=kr, k_d=kd, status="converged", t_end=1.0, norm_x0=1.0, norm_x_final=0.01,
+                     max_z_final=1e-3) for kr in (20.0, 120.0) for kd in (40.0, 200.0)]
+    fig = GainMap("s", [20.0, 120.0], [40.0, 200.0], cells, rep, meta={"duration": 1.0}).figure()
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    ln = lines["k_d min lambda_min(H(q_d)) = K_R (0.8)"]
+    assert np.allclose(np.asarray(ln.get_ydata()) / np.asarray(ln.get_xdata()), 0.8)
+    ln = lines["k_d min h_n(q_d) = K_R (0.4)"]
+    assert np.allclose(np.asarray(ln.get_ydata()) / np.asarray(ln.get_xdata()), 0.4)
+    ln = lines["k_d lambda_h = K_R (lambda_h = 0.9)"]
+    assert np.allclose(np.asarray(ln.get_ydata()) / np.asarray(ln.get_xdata()), 0.9)
+    ln = lines["T(k_d + lambda_max(Lambda)) = 1"]
+    assert np.allclose(ln.get_xdata(), 1.0 / T - 35.0)  # λ_max(Λ) = 35, its second entry
+    ln = lines["T(k_d + lambda_max(Lambda)) = 2"]
+    assert np.allclose(ln.get_xdata(), 2.0 / T - 35.0)
+    ln = lines["T lambda_max(H^-1 (K_R + D)) = 2"]
+    assert np.allclose(ln.get_ydata(), 159.0, rtol=1e-8)
+    kr = np.asarray(fig.axes[0].get_lines()[0].get_ydata())
+    b44 = fig.axes[0].get_lines()[0]
+    assert np.allclose(np.asarray(b44.get_xdata()), (kr + 30.0) / 0.9)
+    assert np.all(kr > 5.0 + 1.0)  # only where (43) holds: K_R > μ₁ + 1
+
+
+def test_gain_map_summary_fractions_from_hand_made_cells():
+    from forcectl.studies.gain_map import GainMap, MapCell
+
+    def cell(status, frozen, theorem=False, st=0.5, sv=0.5, pr=True):
+        return MapCell(K_R=1.0, k_d=1.0, status=status, t_end=1.0, cond_43=theorem, cond_44=theorem,
+                       frozen_abscissa=frozen, sample_time_ratio=st, sample_time_velocity_ratio=sv,
+                       practical_reference=pr, practical_domain=False)
+
+    cells = [cell("converged", -1.0, True), cell("converged", -0.5), cell("converged", 0.2),
+             cell("diverged", 0.3), cell("diverged", -0.1, st=2.0), cell("bounded", -1.0), cell("error", math.nan)]
+    s = GainMap("s", [1.0], [1.0], cells, report=None).summary()
+    assert (s["cells"], s["converged"], s["diverged"], s["bounded"], s["errors"], s["theorem_cells"]) == (7, 3, 2, 1, 1, 1)
+    assert s["converged_certified_by_43_44"] == pytest.approx(1 / 3)
+    assert s["converged_with_frozen_stable"] == pytest.approx(2 / 3)
+    assert s["diverged_with_frozen_unstable"] == pytest.approx(1 / 2)
+    # agreement over the 5 finished cells: frozen stable and both sample-time figures < 2 predicts convergence
+    assert s["agreement_frozen"] == pytest.approx(4 / 5)  # wrong only on the converged cell with frozen 0.2
+    assert s["agreement_practical_reference"] == pytest.approx(4 / 5)  # wrong on the diverged one with st < 2
+    assert s["agreement_practical_domain"] == pytest.approx(2 / 5)
+    assert s["agreement_theorem"] == pytest.approx(3 / 5)
+    assert not cell("converged", -1.0, st=2.0).sampled_ok and cell("converged", -1.0, st=1.999).sampled_ok
