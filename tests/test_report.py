@@ -88,6 +88,43 @@ def test_scene_frames_follow_the_run(run_dir):
     assert np.linalg.norm(_f32(desired["vector"]).reshape(-1, 3), axis=1).max() == pytest.approx(0.25, rel=0.02)
 
 
+def _csv_columns(path: Path) -> dict[str, np.ndarray]:
+    """timeseries.csv read with the csv module alone: column name → float array."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    return {name: np.array([float(r[i]) for r in rows[1:]]) for i, name in enumerate(rows[0])}
+
+
+def _arr(v) -> np.ndarray:
+    return _f32(v["bdata"]) if isinstance(v, dict) else np.asarray(v, float)
+
+
+def _readout_rows(run_dir: Path) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """The frame times, the readout's numbers per frame (λ₁, λ_d,1, ‖x − x_d‖) and the CSV row each frame shows."""
+    d = _data((run_dir / REPORT_NAME).read_text(encoding="utf-8"))
+    t = np.asarray(d["scene"]["t"])
+    (name, v), = d["values"].items()
+    vals = {"lambda": _arr(v["lambda"][0]), "lambda_d": _arr(v["lambda_d"][0]), "ex": _arr(v["ex"])}
+    csv_t = _csv_columns(run_dir / "timeseries.csv")["t"]
+    k = np.array([np.flatnonzero(csv_t <= tf + 1e-9)[-1] for tf in t])  # the last sample at or before the frame
+    return t, vals, k
+
+
+def test_readout_numbers_are_the_csv_values_at_each_frame(run_dir):
+    """λ, λ_d and ‖x − x_d‖ shown beside the 3D view at every display frame are timeseries.csv's λ, λ_d and
+    the norm of its (x, y, z) − (xd, yd, zd) at the last sample at or before the frame (float32)."""
+    t, vals, k = _readout_rows(run_dir)
+    c = _csv_columns(run_dir / "timeseries.csv")
+    assert len(t) > 100 and len(set(k)) == len(k)  # distinct samples: the numbers move with the slider
+    np.testing.assert_allclose(vals["lambda"], c["lambda"][k], rtol=2e-7, atol=1e-6)
+    np.testing.assert_allclose(vals["lambda_d"], c["lambda_d"][k], rtol=2e-7, atol=1e-6)
+    ex = np.sqrt((c["x"] - c["xd"]) ** 2 + (c["y"] - c["yd"]) ** 2 + (c["z"] - c["zd"]) ** 2)[k]
+    np.testing.assert_allclose(vals["ex"], ex, rtol=1e-6, atol=1e-12)
+    assert np.ptp(vals["lambda_d"]) > 1.0 and np.ptp(vals["ex"]) > 0  # the readout is not constant
+
+
 def test_decimate_minmax_keeps_extremes_and_ends():
     t = np.linspace(0.0, 10.0, 100_001)
     y = np.sin(7 * t) + 0.01 * np.random.default_rng(1).standard_normal(t.size)
@@ -411,6 +448,16 @@ def test_report_in_headless_chromium(run_dir, browser, tmp_path):
     try:
         check_report_page(page, errors, tmp_path, min_move=0.01)
         assert page.evaluate("() => document.querySelectorAll('.plotdiv').length") == 4
+        # the readout at the last frame: the numbers of the CSV row it shows, as the page prints them
+        cells = page.evaluate("() => Array.from(document.querySelectorAll('#readout td')).map(e => e.textContent)")
+        n = page.evaluate("forcectlReport.frames")
+        _, _, k = _readout_rows(run_dir)
+        c = _csv_columns(run_dir / "timeseries.csv")
+        kk = k[n - 1]
+        assert cells[0] == f"{c['lambda'][kk]:.2f}" and cells[1] == f"{c['lambda_d'][kk]:.2f}"
+        ex = float(np.sqrt((c["x"][kk] - c["xd"][kk]) ** 2 + (c["y"][kk] - c["yd"][kk]) ** 2
+                           + (c["z"][kk] - c["zd"][kk]) ** 2))
+        assert float(cells[2].split()[0]) == pytest.approx(ex, rel=6e-3)  # toExponential(2)
         assert page.locator("#robot-select").count() == 0 and page.locator("#scene-note").count() == 0
     finally:
         page.close()
