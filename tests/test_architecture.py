@@ -137,3 +137,27 @@ def test_the_public_api_is_where_users_find_it():
     from forcectl.cli import main
 
     assert main(["scenario", "list"]) == 0
+
+
+def test_every_module_is_in_exactly_one_mutation_group():
+    """tools/mutation.py's groups cover the package: each module of src/forcectl is mutated by one group,
+    and every group names files that exist and tests that exist."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        mutation = importlib.import_module("mutation")
+    finally:
+        sys.path.remove(str(ROOT / "tools"))
+    modules = sorted(str(p.relative_to(SRC)) for p in SRC.rglob("*.py"))
+    owner: dict[str, list[str]] = {}
+    for group, (files, tests) in mutation.GROUPS.items():
+        for f in files:
+            assert (SRC / f).is_file(), (group, f)
+            owner.setdefault(f, []).append(group)
+        for t in tests:
+            path, _, name = t.partition("::")
+            assert (ROOT / path).is_file(), (group, t)
+            if name:
+                tree = ast.parse((ROOT / path).read_text())
+                assert name in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, (group, t)
+    assert [m for m in modules if m not in owner] == []
+    assert {m: g for m, g in owner.items() if len(g) > 1} == {}

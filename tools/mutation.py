@@ -144,7 +144,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                      "tests/test_workpiece.py::test_scenario_errors_name_the_key",
                                      "tests/test_workpiece.py::test_tilted_circle_is_refused_naming_time_point_value",
                                      "tests/test_refcache.py", "tests/test_redundancy.py"]),
-    "rigid": (["plants/rigid.py", "plants/base.py"],
+    "rigid": (["plants/rigid.py", "plants/base.py", "plants/__init__.py"],
               [P + "test_rigid_plant_rk4_is_fourth_order", P + "test_contact_event_is_timed_inside_its_step",
                P + "test_object_validators_at_their_bound",
                "tests/test_fast_paths.py::test_plant_flat_fast_path_equals_general_path",
