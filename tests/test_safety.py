@@ -84,8 +84,8 @@ def test_torque_rate_is_the_change_over_T_against_the_last_command_sent():
     prev = TAU + step
     # joint 3: 10.5 N m/s against 10 — past its limit while joint 1 moves faster (90 N m/s, under its 100)
     tau = prev + np.array([90.0 * T, 0.0, 10.5 * T])
-    trip = _check(sup, tau=tau)
-    assert trip.rule == "torque_rate" and trip.limit == 10.0
+    trip = _check(sup, t=2.5, tau=tau)
+    assert trip.rule == "torque_rate" and trip.limit == 10.0 and (trip.t, trip.action) == (2.5, "brake")
     assert trip.value == pytest.approx(10.5, rel=1e-9) and trip.detail.startswith("|d tau3/dt| = 10.5")
     # a tripped command is not remembered: the next one is compared with the last command that passed
     assert _check(sup, tau=prev + np.array([0.0, 0.0, -10.0 * T])) is None
@@ -115,7 +115,7 @@ def test_contact_loss_timer_starts_at_the_first_low_sample_and_trips_at_the_dura
     for k in range(3):
         assert _check(sup, t=t0 + k * T, lam=low) is None, k
     trip = _check(sup, t=t0 + 3 * T, lam=low)
-    assert (trip.rule, trip.value, trip.limit) == ("contact_loss", 1.9, 2.0)
+    assert (trip.rule, trip.value, trip.limit, trip.t, trip.action) == ("contact_loss", 1.9, 2.0, t0 + 3 * T, "brake")
     assert trip.detail == f"lambda_meas below 2 N since t = {t0:.4f} s in force control (duration limit {dur:g} s)"
     # one channel at the threshold (not below it): in contact, the timer restarts
     sup = _sup(contact_loss={"threshold": 2.0, "duration": dur})
@@ -158,6 +158,7 @@ def test_rules_apply_in_the_documented_order():
         if trip is None:
             break
         order.append(trip.rule)
+        assert (trip.t, trip.action) == (2.0, "brake"), trip
         # remove the cause of this trip
         if trip.rule == "non_finite":
             every["tau"] = [0.0, 5.0, 0.0]
@@ -174,7 +175,12 @@ def test_rules_apply_in_the_documented_order():
         else:
             every["q"] = [0.5, 0.5, 0.5]
     assert order == list(RULES)
-    assert set(_sup(**spec).describe()["rules"]) == set(RULES)
+    d = _sup(**spec).describe()
+    assert d["rules"] == list(RULES) and d["action"] == "brake"
+    assert d["spec"] == {"action": "brake", "torque_limit": 1.0, "torque_rate_limit": 1.0, "max_normal_force": 10.0,
+                         "contact_loss": {"threshold": 5.0, "duration": 0.0},
+                         "workspace": {"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0]}, "watchdog": 0.001}
+    assert _sup(watchdog=0.5).describe()["rules"] == ["non_finite", "watchdog"]
 
 
 def test_trip_message_and_record():

@@ -91,18 +91,17 @@ _THEORY_TESTS = """
     frozen_linearisation_by_solving_its_equations frozen_threshold_below_and_above_one
 """.split()
 X = "tests/test_extensions.py::test_"
-#: tests/test_extensions.py without its closed-loop runs (≈ 3 s)
+#: tests/test_extensions.py without its closed-loop runs and its UR5 builds (≈ 3 s with tests/test_adaptive.py)
 _ADAPTIVE_TESTS = """
     regressor_reproduces_pinocchio_inverse_dynamics pseudo_inertia_is_pinocchios_and_inverts
     write_sets_the_model_so_rnea_equals_Y_theta force_free_correction_leaves_the_motion_and_removes_its_force
     schema_defaults_are_the_objects_defaults projection_keeps_estimates_in_bounds_under_noise
     projection_is_the_nearest_point_in_the_gamma_metric adaptation_off_with_true_parameters_is_the_papers_controller
     compiled_adaptive_equals_the_pinocchio_path dead_zone_is_zero_inside_and_shortens_by_delta_outside
-    dead_zone_default_is_the_encoder_quantisation_bound inertial_removed_projects_the_rigid_body_part_and_applies_the_friction
-    relative_inertial_gain_scales_each_body_by_its_size contact_friction_column_cancels_the_surfaces_friction
+    adaptive_variant_takes_the_robot_files_gains
 """.split()
 SW = "tests/test_sweep.py::test_"
-#: tests/test_sweep.py without the runs that kill workers and schedulers (≈ 20 s)
+#: tests/test_sweep.py without the runs that kill workers and schedulers (≈ 4 s)
 _SWEEP_TESTS = """
     design_grid_times_lhs_samples random_draws_follow_their_distributions unknown_key_path_is_an_error_naming_it
     table_rows_and_a_row_rerun_alone diverged_and_failed_runs_are_rows
