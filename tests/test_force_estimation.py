@@ -93,7 +93,6 @@ def test_an_external_torque_held_constant_is_tracked_with_the_first_order_lag(a4
     follows τ_ext like the discrete lag r_k = r_{k−1} + T K_O(τ_ext − r_{k−1}) up to the O(T) Euler error."""
     tau_ext = np.array([3.0, -5.0, 2.0])
     obs = MomentumForceObserver(a465, K_O, T)
-    d = a465.model.createData()
     q, v = Q_A.copy(), 0.2 * V_A
     lag = np.zeros(3)
     for k in range(60):
@@ -109,7 +108,6 @@ def test_an_external_torque_held_constant_is_tracked_with_the_first_order_lag(a4
         v = np.linalg.solve(_H(a465, q), p_next)
     assert np.allclose(r, lag, rtol=1e-5, atol=1e-6)
     assert np.all(np.abs(r) < np.abs(tau_ext)) and np.all(np.sign(r) == np.sign(tau_ext))
-    del d
 
 
 @pytest.mark.parametrize("surface", [Plane([-1.0, 0.0, 0.0], [0.626, 0.0, 0.0]),
