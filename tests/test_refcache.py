@@ -206,3 +206,53 @@ def test_every_kinematic_field_and_setting_that_changes_the_solution_changes_the
             changed += 1
             assert key != base_key, what
     assert changed >= 24
+
+
+# ------------------------------------------------------------------------ what is kept, for how long, and shared read-only
+def _solved(a465, t0: float) -> tuple[JointReference, str]:
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    ref = JointReference(a465, path)
+    times = np.array([t0, t0 + 0.007])
+    key = refcache.fingerprint(ref, times)
+    ref.precompute(times)
+    return ref, key
+
+
+def test_the_cache_keeps_the_last_four_references_used(a465):
+    """Least recently used out: of five references solved one after the other, with the first one
+    reused before the fifth, the second is the one forgotten."""
+    refcache.clear()
+    keys = [_solved(a465, 15.0 + 0.1 * i)[1] for i in range(4)]
+    assert list(refcache._CACHE) == keys and refcache.MAX_ENTRIES == 4
+    fresh = JointReference(a465, CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0))
+    assert refcache.restore(fresh, keys[0]) and set(fresh._cache) == {15.0, 15.007}
+    _, k5 = _solved(a465, 15.5)
+    assert list(refcache._CACHE) == [keys[2], keys[3], keys[0], k5]
+    assert not refcache.restore(fresh, keys[1]) and not refcache.restore(fresh, None)
+    refcache.clear()
+
+
+def test_every_shared_array_of_a_restored_reference_is_read_only(a465):
+    refcache.clear()
+    ref, key = _solved(a465, 15.0)
+    other = JointReference(a465, ref.path)
+    assert refcache.restore(other, key)
+    shared = [a for s in other._cache.values() for a in s] + list(other._xcache.values())
+    shared += [a for a in other._last if isinstance(a, np.ndarray)] + [other._last_q]
+    assert shared and all(isinstance(a, np.ndarray) and not a.flags.writeable for a in shared)
+    other._cache[99.0] = ()  # the reference's own dict: adding a sample does not touch the shared one
+    assert 99.0 not in refcache._CACHE[key][0]
+    refcache.clear()
+
+
+def test_numpy_integers_are_fingerprinted_by_value_and_a_cycle_is_not_cacheable(a465):
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    path.passes = np.int64(3)
+    k3 = refcache.fingerprint(JointReference(a465, path), _TIMES)
+    path.passes = np.int64(4)
+    k4 = refcache.fingerprint(JointReference(a465, path), _TIMES)
+    assert k3 is not None and k4 is not None and k3 != k4
+    path.passes = [path]  # a path that holds itself: not by value, solved again (no recursion error)
+    assert refcache.fingerprint(JointReference(a465, path), _TIMES) is None
+    path.passes = lambda t: t  # a callable: not by value either
+    assert refcache.fingerprint(JointReference(a465, path), _TIMES) is None
