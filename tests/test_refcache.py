@@ -256,3 +256,59 @@ def test_numpy_integers_are_fingerprinted_by_value_and_a_cycle_is_not_cacheable(
     assert refcache.fingerprint(JointReference(a465, path), _TIMES) is None
     path.passes = lambda t: t  # a callable: not by value either
     assert refcache.fingerprint(JointReference(a465, path), _TIMES) is None
+
+
+def _a465_with_axes(tmp_path, axis2: str, axis3: str = "0 1 0"):
+    from importlib import resources
+
+    from forcectl.model.robot import RobotModel
+
+    text = (resources.files("forcectl") / "robots" / "a465_3dof.urdf").read_text()
+    lines = text.splitlines()
+    j2 = next(i for i, ln in enumerate(lines) if 'name="joint2"' in ln)
+    j3 = next(i for i, ln in enumerate(lines) if 'name="joint3"' in ln)
+    for start, axis in ((j2, axis2), (j3, axis3)):
+        i = next(k for k in range(start, len(lines)) if "<axis" in lines[k])
+        lines[i] = f'    <axis xyz="{axis}"/>'
+    p = tmp_path / f"arm-{abs(hash((axis2, axis3)))}.urdf"
+    p.write_text("\n".join(lines))
+    return RobotModel.from_urdf(str(p), "tool_tip")
+
+
+def test_joint_types_axes_and_branch_seeds_that_change_the_solution_change_the_key(tmp_path, a465):
+    """A joint turned about an axis that is not a coordinate axis (Pinocchio's unaligned revolute joint,
+    whose axis is not in the placements), that axis tilted by 1e-6, a joint of another type at the same
+    placement (about x instead of y), and a branch seed moved by 1e-10 (below what the seed's repr
+    shows): each solves to other numbers, and each has another key."""
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    tilted = _a465_with_axes(tmp_path, "0 0.99995 0.0099995")
+    assert tilted.model.joints[2].shortname() == "JointModelRevoluteUnaligned"
+    variants = {"unaligned": tilted, "tilted more": _a465_with_axes(tmp_path, "0 0.99995 0.0100005"),
+                "aligned": _a465_with_axes(tmp_path, "0 1 0"),
+                "about x": _a465_with_axes(tmp_path, "0 1 0", "1 0 0")}
+    assert variants["about x"].model.joints[3].shortname() != variants["aligned"].model.joints[3].shortname()
+    seeded = {}
+    for name, robot in list(variants.items())[:1]:
+        r = robot.copy()
+        r.branches = {"b": type(a465.branches["elbow_up"])(seed=np.array([0.0, 0.55, 1.0]), joint=2, sign=1)}
+        r.default_branch = "b"
+        seeded["seed"] = r
+        r2 = robot.copy()
+        r2.branches = {"b": type(a465.branches["elbow_up"])(seed=np.array([0.0, 0.55, 1.0 + 1e-10]), joint=2, sign=1)}
+        r2.default_branch = "b"
+        seeded["seed + 1e-10"] = r2
+    variants.update(seeded)
+    sols, keys = {}, {}
+    for name, robot in variants.items():
+        ref = JointReference(robot, path)
+        keys[name] = refcache.fingerprint(ref, _TIMES)
+        sols[name] = _solution(JointReference(robot, path))
+        assert keys[name] is not None, name
+    names = list(variants)
+    pairs = 0
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if not (sols[a].shape == sols[b].shape and np.array_equal(sols[a], sols[b])):
+                pairs += 1
+                assert keys[a] != keys[b], (a, b)
+    assert pairs >= 10
