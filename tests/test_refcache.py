@@ -312,3 +312,45 @@ def test_joint_types_axes_and_branch_seeds_that_change_the_solution_change_the_k
                 pairs += 1
                 assert keys[a] != keys[b], (a, b)
     assert pairs >= 10
+
+
+def test_only_a_fresh_reference_of_known_classes_is_cacheable(a465):
+    """A reference that solved samples (its cache, or its last sample alone), a redundant one (with a pose
+    reference) and a path holding a foreign object (not a forcectl one) have no key; a subclass of the
+    reference or of the path, or an object of another class with the same attributes, has another key;
+    times given as integers are the same times."""
+    import types
+
+    from forcectl.task.reference import QuinticScaling
+    from forcectl.task.surfaces import Plane, Sphere
+
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    k0 = refcache.fingerprint(JointReference(a465, path), _TIMES)
+    assert refcache.fingerprint(JointReference(a465, path), np.array([15, 16])) == refcache.fingerprint(
+        JointReference(a465, path), np.array([15.0, 16.0]))
+    for attr, value in (("_cache", {15.0: ()}), ("_last", (15.0,)), ("pose", object())):
+        ref = JointReference(a465, path)
+        setattr(ref, attr, value)
+        assert refcache.fingerprint(ref, _TIMES) is None, attr
+
+    class Sub(JointReference):
+        pass
+
+    class SubPath(CirclePath):
+        pass
+
+    sub_path = SubPath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    assert len({k0, refcache.fingerprint(Sub(a465, path), _TIMES), refcache.fingerprint(JointReference(a465, sub_path), _TIMES)}) == 3
+    # the class of every object the path holds is part of the key
+    a = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    a.extra = Plane([1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    b = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    b.extra = object.__new__(Sphere)
+    b.extra.__dict__.update(vars(a.extra))
+    assert refcache.fingerprint(JointReference(a465, a), _TIMES) != refcache.fingerprint(JointReference(a465, b), _TIMES)
+    a.extra = types.SimpleNamespace(x=1.0)  # a foreign object: not by value
+    assert refcache.fingerprint(JointReference(a465, a), _TIMES) is None
+    a.extra = a  # a path that holds itself through an attribute: no key, no recursion error
+    assert refcache.fingerprint(JointReference(a465, a), _TIMES) is None
+    a.extra = QuinticScaling(15.0, 16.0)
+    assert refcache.fingerprint(JointReference(a465, a), _TIMES) is not None
