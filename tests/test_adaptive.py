@@ -108,3 +108,112 @@ def test_an_unknown_force_component_is_refused():
     with pytest.raises(ForcectlError, match="force_component"):
         build(load_scenario("a465-paper", ["controller.type=hybrid_observer_adaptive",
                                            "controller.adaptation.force_component=bogus"]))
+
+
+# ------------------------------------------------------------------ one step of the adaptation law
+def _adaptive(sets):
+    exp = build(load_scenario("a465-paper", ["timing.t_end=30.05", "controller.type=hybrid_observer_adaptive",
+                                             *sets]))
+    return exp.controller
+
+
+def _spy_step(ctrl):
+    calls = []
+    real = ctrl.params.step
+
+    def step(Y, s_hat, T):
+        calls.append((np.array(Y), np.array(s_hat), T))
+        return real(Y, s_hat, T)
+
+    ctrl.params.step = step
+    return calls
+
+
+def _contact_column_by_hand(ctrl, q, qdot_r):
+    """λ_d J_xᵀ t̂, t̂ = v_t/√(‖v_t‖² + v_ε²), v_t = (I − Gᵀ(GGᵀ)⁻¹G) J_x q̇_r (the gains' docstring)."""
+    r = ctrl.inner.robot
+    m, d = r.model, r.model.createData()
+    Jx = pin.computeFrameJacobian(m, d, q, r.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+    pin.framesForwardKinematics(m, d, q)
+    x = d.oMf[r.frame_id].translation
+    G = np.atleast_2d(ctrl.inner.constraint.surface.gradient(x))
+    v = Jx @ qdot_r
+    vt = v - G.T @ np.linalg.solve(G @ G.T, G @ v)
+    t_hat = vt / np.sqrt(vt @ vt + ctrl.params.gains.contact_velocity ** 2)
+    return float(np.sum(ctrl.inner.lambda_d)) * (Jx.T @ t_hat)
+
+
+@pytest.mark.parametrize("subspace", ["tangential", "full"])
+def test_one_adaptation_step_in_contact_is_the_projected_dead_zoned_gradient_law(subspace):
+    """In contact: ŝ = q̇_o − q̇_r, its part Qŝ along the surface ("tangential": Q = I − J_φᵀ(J_φJ_φᵀ)⁻¹J_φ;
+    "full": ŝ itself), the dead zone D_δ, then θ̂ stepped with the regressor at (q, q̇_r, q̈̂_r, q̇_c) and
+    μ̂ ← clip(μ̂ − Tγ_μ y_μᵀD_δ(Qŝ), 0, μ_max); the torque of the sample carries P(μ̂_k y_μ) of the μ̂ before the step."""
+    delta = 1e-4
+    ctrl = _adaptive([f"controller.adaptation.subspace={subspace}", f"controller.adaptation.dead_zone={delta}",
+                      "controller.adaptation.gamma_contact=0.5", "controller.adaptation.contact_max=0.6"])
+    paper = build(load_scenario("a465-paper", ["timing.t_end=30.05"])).controller
+    calls = _spy_step(ctrl)
+    mu0 = 0.3
+    ctrl.mu_hat = mu0
+    q = np.asarray(ctrl.inner.joint_reference(T_SAMPLE)[0]) + np.array([2e-3, -1e-3, 1.5e-3])
+    # P of this sample: with the model θ̂_k of the torque (the step writes θ̂_k+1 into the model after it)
+    P, _ = _P(ctrl.inner.robot, q, np.atleast_2d(ctrl.inner.constraint.jacobian(q)))
+    tau = ctrl.update(T_SAMPLE, q, LAM)
+    tau_paper = paper.update(T_SAMPLE, q, LAM)
+    inner = ctrl.inner
+    (Y, s_hat, Ts), = calls
+    assert Ts == ctrl.T
+    s = inner.qdot_o - inner.qdot_r
+    J = np.atleast_2d(inner.J_phi)
+    if subspace == "tangential":
+        s = s - J.T @ np.linalg.solve(J @ J.T, J @ s)
+        assert np.abs(J @ s_hat).max() < 1e-12
+    ns = np.linalg.norm(s)
+    assert ns > 10 * delta
+    s = s * (ns - delta) / ns
+    assert np.allclose(s_hat, s, rtol=1e-12, atol=1e-15)
+    assert np.allclose(Y, ctrl.params.regressor(q, inner.qdot_r, inner.qddot_r_hat, inner.qdot_r), rtol=0, atol=1e-12)
+    y = _contact_column_by_hand(ctrl, q, inner.qdot_r)
+    assert np.abs(y).max() > 1e-3
+    mu1 = float(np.clip(mu0 - ctrl.T * 0.5 * (y @ s), 0.0, 0.6))
+    assert mu1 != mu0 and ctrl.mu_hat == pytest.approx(mu1, rel=1e-12, abs=1e-15)
+    # the torque: the paper's, the learnt friction (zero: θ̂ = θ₀ at the first sample) and P(μ̂₀ y)
+    assert np.allclose(tau - tau_paper, P @ (mu0 * y), rtol=1e-9, atol=1e-9)
+    assert np.abs(P @ y - y).max() > 1e-3  # the projection matters here
+
+
+def test_the_contact_coefficient_stays_in_its_box():
+    seen = set()
+    # the initial velocity estimate q̇_o(0) sets the sign of ŝ = q̇_o − q̇_r along the sliding direction
+    for mu0, v0 in ((m, v) for m in (0.0, 0.3, 0.6) for v in (-3.0, 3.0)):
+        ctrl = _adaptive(["controller.adaptation.gamma_contact=1e6", "controller.adaptation.contact_max=0.6",
+                          "controller.adaptation.dead_zone=0", f"initial.velocity_estimate={v0}"])
+        ctrl.mu_hat = mu0
+        q = np.asarray(ctrl.inner.joint_reference(T_SAMPLE)[0]) + np.array([2e-3, -1e-3, 1.5e-3])
+        ctrl.update(T_SAMPLE, q, LAM)
+        step = -ctrl.T * 1e6 * (_contact_column_by_hand(ctrl, q, ctrl.inner.qdot_r) @ (ctrl.inner.qdot_o - ctrl.inner.qdot_r))
+        assert abs(step) > 1.0  # far past the box
+        assert ctrl.mu_hat == float(np.clip(mu0 + step, 0.0, 0.6)), (mu0, step)
+        seen.add(ctrl.mu_hat)
+    assert seen == {0.0, 0.6}
+
+
+def test_in_free_motion_the_law_adapts_only_when_asked_and_on_the_whole_s_hat():
+    """a465-testbed starts in free motion (its approach, m = 0): no step unless in_free_motion, and then
+    on ŝ itself (no surface to project on), with μ̂ left alone."""
+    for on in (False, True):
+        exp = build(load_scenario("a465-testbed", ["timing.t_end=15.2", "controller.type=hybrid_observer_adaptive",
+                                                   f"controller.adaptation.in_free_motion={str(on).lower()}",
+                                                   "controller.adaptation.dead_zone=0"]))
+        ctrl = exp.controller
+        calls = _spy_step(ctrl)
+        q = exp.plant.q.copy() + np.array([2e-3, -1e-3, 1.5e-3])
+        ctrl.update(0.0, q, np.zeros(0))
+        assert ctrl.inner.m == 0 and ctrl.mu_hat == 0.0
+        if not on:
+            assert calls == []
+            continue
+        (Y, s_hat, _), = calls
+        assert np.abs(s_hat).max() > 1e-6
+        assert np.allclose(s_hat, ctrl.inner.qdot_o - ctrl.inner.qdot_r, rtol=0, atol=1e-15)
+        assert np.allclose(Y, ctrl.params.regressor(q, ctrl.inner.qdot_r, ctrl.inner.qddot_r_hat, ctrl.inner.qdot_r))
