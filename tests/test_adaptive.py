@@ -19,7 +19,7 @@ T_SAMPLE = 30.0  # mid-path: q̇_d and q̇_r are not zero
 LAM = np.array([44.0])
 
 
-def _sample(mode: str, coulomb_on: str = "reference", move: str = "friction"):
+def _sample(mode: str, coulomb_on: str = "reference", move: str = "friction", mu_hat: float = 0.0):
     """(τ of the adaptive law, τ of the paper's law, the adaptive controller) at T_SAMPLE, θ̂ moved by hand."""
     sets = ["timing.t_end=30.05", "controller.type=hybrid_observer_adaptive", f"controller.adaptation.force_component={mode}",
             f"controller.adaptation.coulomb_on={coulomb_on}", "controller.adaptation.gamma_contact=0",
@@ -31,12 +31,13 @@ def _sample(mode: str, coulomb_on: str = "reference", move: str = "friction"):
     pm = ctrl.params
     th = pm.theta0.copy()
     p = pm.split(th)
-    if move == "friction":
+    if move in ("friction", "both"):
         p["viscous"][:] = p["viscous"] * np.array([1.5, 0.6, 2.0])
         p["coulomb"][:] = [2.0, -1.0, 1.5]
-    else:
+    if move in ("inertial", "both"):
         p["inertial"][:] *= 1.15
         p["armature"][:] *= 0.8
+    ctrl.mu_hat = mu_hat
     pm.theta = th
     pm.write()
     ctrl.inner.model_changed()
@@ -217,3 +218,53 @@ def test_in_free_motion_the_law_adapts_only_when_asked_and_on_the_whole_s_hat():
         assert np.abs(s_hat).max() > 1e-6
         assert np.allclose(s_hat, ctrl.inner.qdot_o - ctrl.inner.qdot_r, rtol=0, atol=1e-15)
         assert np.allclose(Y, ctrl.params.regressor(q, ctrl.inner.qdot_r, ctrl.inner.qddot_r_hat, ctrl.inner.qdot_r))
+
+
+def test_removed_and_inertial_removed_project_their_parts_of_the_correction():
+    """θ̂ off θ₀ in both its rigid-body and friction parts. With r = τ_inner(θ̂) − τ_paper the rigid-body
+    correction and f the learnt friction (both measured here): ``kept`` = τ_paper + r + f,
+    ``removed`` = τ_paper + P(r + f), ``inertial_removed`` = τ_paper + P r + f, P from H(θ̂)."""
+    tau_k, tau_p, ctrl_k, q = _sample("kept", move="both")
+    f = _learnt_friction(ctrl_k, ctrl_k.inner.qdot_r)
+    r = tau_k - tau_p - f
+    assert np.abs(r).max() > 0.1 and np.abs(f).max() > 0.5
+    P, _ = _P(ctrl_k.inner.robot, q, np.atleast_2d(ctrl_k.inner.J_phi))
+    tau_r, _, ctrl_r, _ = _sample("removed", move="both")
+    assert np.allclose(tau_r, tau_p + P @ (r + f), rtol=1e-9, atol=1e-9)
+    tau_i, _, _, _ = _sample("inertial_removed", move="both")
+    assert np.allclose(tau_i, tau_p + P @ r + f, rtol=1e-9, atol=1e-9)
+    assert np.array_equal(ctrl_r.signals()["tau"], tau_r)
+
+
+@pytest.mark.parametrize("mode", ["kept", "friction_removed"])
+def test_a_frozen_contact_coefficient_still_compensates_at_the_top_of_its_box(mode):
+    """γ_μ = 0 and μ̂ = 1 (contact_max, set by hand): μ̂ stays, and its term μ̂ y_μ enters τ — in full with
+    ``kept``, projected by P otherwise."""
+    tau, tau_p, ctrl, q = _sample(mode, move="none", mu_hat=1.0)
+    y = _contact_column_by_hand(ctrl, q, ctrl.inner.qdot_r)
+    P, _ = _P(ctrl.inner.robot, q, np.atleast_2d(ctrl.inner.J_phi))
+    want = y if mode == "kept" else P @ y
+    assert np.allclose(tau - tau_p, want, rtol=1e-9, atol=1e-9) and ctrl.mu_hat == 1.0
+
+
+def test_the_contact_coefficient_learns_from_zero():
+    ctrl = _adaptive(["controller.adaptation.gamma_contact=0.5", "controller.adaptation.dead_zone=0"])
+    q = np.asarray(ctrl.inner.joint_reference(T_SAMPLE)[0]) + np.array([2e-3, -1e-3, 1.5e-3])
+    ctrl.update(T_SAMPLE, q, LAM)
+    s = ctrl.inner.qdot_o - ctrl.inner.qdot_r
+    J = np.atleast_2d(ctrl.inner.J_phi)
+    s = s - J.T @ np.linalg.solve(J @ J.T, J @ s)
+    want = float(np.clip(-ctrl.T * 0.5 * (_contact_column_by_hand(ctrl, q, ctrl.inner.qdot_r) @ s), 0.0, 1.0))
+    assert want > 0 and ctrl.mu_hat == pytest.approx(want, rel=1e-12)
+
+
+def test_coulomb_on_desired_enters_the_regressor_of_the_step():
+    ctrl = _adaptive(["controller.adaptation.coulomb_on=desired", "controller.adaptation.dead_zone=0"])
+    calls = _spy_step(ctrl)
+    q = np.asarray(ctrl.inner.joint_reference(T_SAMPLE)[0]) + np.array([2e-3, -1e-3, 1.5e-3])
+    ctrl.update(T_SAMPLE, q, LAM)
+    (Y, _, _), = calls
+    qd_dot = ctrl.inner.joint_reference(T_SAMPLE)[1]
+    inner = ctrl.inner
+    assert np.allclose(Y, ctrl.params.regressor(q, inner.qdot_r, inner.qddot_r_hat, qd_dot), rtol=0, atol=1e-12)
+    assert not np.allclose(Y, ctrl.params.regressor(q, inner.qdot_r, inner.qddot_r_hat, inner.qdot_r), atol=1e-6)
