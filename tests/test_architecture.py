@@ -149,6 +149,7 @@ def test_every_module_is_in_exactly_one_mutation_group():
         sys.path.remove(str(ROOT / "tools"))
     modules = sorted(str(p.relative_to(SRC)) for p in SRC.rglob("*.py"))
     owner: dict[str, list[str]] = {}
+    names: dict[str, set[str]] = {}  # test file → its test functions (each file parsed once)
     for group, (files, tests) in mutation.GROUPS.items():
         for f in files:
             assert (SRC / f).is_file(), (group, f)
@@ -157,7 +158,9 @@ def test_every_module_is_in_exactly_one_mutation_group():
             path, _, name = t.partition("::")
             assert (ROOT / path).is_file(), (group, t)
             if name:
-                tree = ast.parse((ROOT / path).read_text())
-                assert name in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, (group, t)
+                if path not in names:
+                    tree = ast.parse((ROOT / path).read_text())
+                    names[path] = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+                assert name in names[path], (group, t)
     assert [m for m in modules if m not in owner] == []
     assert {m: g for m, g in owner.items() if len(g) > 1} == {}

@@ -1,4 +1,4 @@
-"""Mutation testing of forcectl's core, one module group at a time (mutmut 3.x).
+"""Mutation testing of forcectl, one module group at a time (mutmut 3.x); every module is in one group.
 
 Each group is mutated in a scratch copy of the repository (``.mutation/<group>/``, git-ignored) with
 its own fast test selection, so a run never touches the working tree and groups can be run one by
