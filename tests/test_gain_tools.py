@@ -197,3 +197,41 @@ def test_gain_map_summary_fractions_from_hand_made_cells():
     assert s["agreement_practical_domain"] == pytest.approx(2 / 5)
     assert s["agreement_theorem"] == pytest.approx(3 / 5)
     assert not cell("converged", -1.0, st=2.0).sampled_ok and cell("converged", -1.0, st=1.999).sampled_ok
+
+
+def test_gain_map_summary_at_a_frozen_abscissa_of_zero_and_of_empty_classes():
+    """A frozen abscissa of exactly 0 is not stable (the linearisation's test is < 0); a class with no cell
+    gives NaN, not a division by zero."""
+    from forcectl.studies.gain_map import GainMap, MapCell
+
+    def cell(status, frozen):
+        return MapCell(K_R=1.0, k_d=1.0, status=status, t_end=1.0, frozen_abscissa=frozen, sample_time_ratio=0.5,
+                       sample_time_velocity_ratio=0.5)
+
+    s = GainMap("s", [1.0], [1.0], [cell("converged", 0.0), cell("diverged", 0.0), cell("converged", 0.5)],
+                report=None).summary()
+    assert s["converged_with_frozen_stable"] == 0.0 and s["diverged_with_frozen_unstable"] == 1.0
+    assert s["agreement_frozen"] == pytest.approx(1 / 3)  # only the diverged cell is predicted right
+    s = GainMap("s", [1.0], [1.0], [cell("bounded", -1.0)], report=None).summary()
+    assert all(math.isnan(s[k]) for k in ("converged_certified_by_43_44", "converged_with_frozen_stable",
+                                          "diverged_with_frozen_unstable", "agreement_frozen", "agreement_theorem"))
+
+
+def test_parse_grid_values_and_every_message_whole():
+    from forcectl.errors import ScenarioError
+    from forcectl.studies.gain_map import parse_grid
+
+    assert parse_grid(["K_R=20,0.5,20", "k_d=1e3"]) == {"K_R": [0.5, 20.0], "k_d": [1000.0]}  # sorted, unique
+
+    def problems(specs):
+        with pytest.raises(ScenarioError) as ei:
+            parse_grid(specs)
+        return ei.value.problems
+
+    assert problems(["K_R"]) == [("--grid K_R", "expected NAME=v1,v2,... with NAME K_R or k_d")]
+    assert problems(["K_R=10=20", "k_d=1"]) == [("--grid K_R=10=20", "values must be numbers separated by commas")]
+    assert problems(["Lambda=1", "k_d=1"]) == [("--grid Lambda=1", "unknown gain 'Lambda'; the map is over K_R and k_d")]
+    for bad in ("K_R=0", "K_R=1,-2", "K_R=inf", "K_R=", "K_R=,"):
+        assert problems([bad, "k_d=1"]) == [(f"--grid {bad}", "values must be positive and finite")], bad
+    assert problems([]) == [("--grid", "missing --grid K_R=... and k_d=...")]
+    assert problems(["k_d=2"]) == [("--grid", "missing --grid K_R=...")]
