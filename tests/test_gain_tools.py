@@ -137,6 +137,9 @@ def test_gain_map_velocity_limit_is_the_worst_reference_pose():
     assert _velocity_limit(rep) == pytest.approx(want, rel=1e-9)
     rep.reference.H = [H_WORST, H_EASY]
     assert _velocity_limit(rep) == pytest.approx(want, rel=1e-9)
+    # a limit below 1 (the first bracket [0, 1] already holds it): a light joint, h = 0.003 kg m², d = 0.1
+    rep = _rep([H_EASY, np.diag([4.0, 0.003, 2.0])], [0.5, 0.1, 2.0], T, [20.0] * 3, [2.5, 0.003], [1.0, 0.7])
+    assert _velocity_limit(rep) == pytest.approx(2.0 * 0.003 / T - 0.1, rel=1e-9)  # 0.5
 
 
 def test_gain_map_edges_are_geometric_midpoints():
@@ -208,10 +211,10 @@ def test_gain_map_summary_at_a_frozen_abscissa_of_zero_and_of_empty_classes():
         return MapCell(K_R=1.0, k_d=1.0, status=status, t_end=1.0, frozen_abscissa=frozen, sample_time_ratio=0.5,
                        sample_time_velocity_ratio=0.5)
 
-    s = GainMap("s", [1.0], [1.0], [cell("converged", 0.0), cell("diverged", 0.0), cell("converged", 0.5)],
-                report=None).summary()
+    cells = [cell("converged", 0.0), cell("converged", 0.0), cell("diverged", 0.0), cell("diverged", 0.5)]
+    s = GainMap("s", [1.0], [1.0], cells, report=None).summary()
     assert s["converged_with_frozen_stable"] == 0.0 and s["diverged_with_frozen_unstable"] == 1.0
-    assert s["agreement_frozen"] == pytest.approx(1 / 3)  # only the diverged cell is predicted right
+    assert s["agreement_frozen"] == pytest.approx(2 / 4)  # every cell predicted to diverge: the two diverged right
     s = GainMap("s", [1.0], [1.0], [cell("bounded", -1.0)], report=None).summary()
     assert all(math.isnan(s[k]) for k in ("converged_certified_by_43_44", "converged_with_frozen_stable",
                                           "diverged_with_frozen_unstable", "agreement_frozen", "agreement_theorem"))
