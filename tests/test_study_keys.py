@@ -134,3 +134,54 @@ def test_the_table_of_a_study_marks_a_run_with_a_foreign_part_pending(tmp_path):
     df = _table(st, _read_parts(tmp_path), tmp_path)
     assert list(df["status"]) == ["ok", "pending"] and df["rms_delta_lambda"].iloc[0] == 1.5
     assert np.isnan(df["rms_delta_lambda"].iloc[1])
+
+
+def test_the_key_of_a_content_stays_the_same_across_sessions():
+    """Folders written by an earlier session resume only if the same content still has the same key: the
+    first 16 hex digits of the SHA-256 of the compact, key-sorted JSON (NaN as NaN) — checked against
+    hashlib here, and against a key written out for a fixed mapping."""
+    import hashlib
+    import json
+
+    body = {"b": [1.0, 2.5], "a": {"y": float("nan"), "x": 3}, "name": "ignored", "description": "ignored"}
+    text = '{"a":{"x":3,"y":NaN},"b":[1.0,2.5]}'
+    assert json.loads(text.replace("NaN", "null"))["b"] == [1.0, 2.5]
+    assert scenario_key(body) == hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def test_a_part_file_holds_every_result_column_with_its_type_and_the_time_series(tmp_path):
+    """The part row read back with pyarrow alone: each result column under its name and Arrow type (also
+    when its value is None), the session, the metrics as JSON; a result with a time series also writes
+    timeseries/<key>.parquet with its columns."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from forcectl.studies.sweep import RESULT_COLUMNS
+
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "timeseries").mkdir()
+    key = "d" * 16
+    res = {"key": key, "status": "diverged", "divergence_time": 17.25, "divergence_quantity": "q_tilde",
+           "divergence_value": 3.5, "divergence_hint": "lower k_d", "error": None, "wall_s": 0.75,
+           "metrics": {"rms_z": 1e-4}, "timeseries": {"t": np.array([15.0, 15.007]), "q1": np.array([0.1, 0.2])}}
+    row = _write_part(tmp_path, res, "session-1")
+    table = pq.read_table(tmp_path / "parts" / f"{key}.parquet")
+    want_types = {"key": pa.string(), "status": pa.string(), "divergence_time": pa.float64(),
+                  "divergence_quantity": pa.string(), "divergence_value": pa.float64(), "divergence_hint": pa.string(),
+                  "error": pa.string(), "wall_s": pa.float64(), "computed_in": pa.string(), "metrics_json": pa.string()}
+    assert {f.name: f.type for f in table.schema} == want_types
+    assert set(RESULT_COLUMNS) <= set(want_types)
+    got = table.to_pylist()[0]
+    assert got == {"key": key, "status": "diverged", "divergence_time": 17.25, "divergence_quantity": "q_tilde",
+                   "divergence_value": 3.5, "divergence_hint": "lower k_d", "error": None, "wall_s": 0.75,
+                   "computed_in": "session-1", "metrics_json": '{"rms_z": 0.0001}'}
+    assert row == got
+    ts = pq.read_table(tmp_path / "timeseries" / f"{key}.parquet").to_pydict()
+    assert ts == {"t": [15.0, 15.007], "q1": [0.1, 0.2]}
+    # a failed run: every number None, still typed
+    res2 = {"key": "e" * 16, "status": "failed", "error": "ScenarioError: x", "metrics": {}}
+    _write_part(tmp_path, res2, "session-2")
+    t2 = pq.read_table(tmp_path / "parts" / f"{'e' * 16}.parquet")
+    assert {f.name: f.type for f in t2.schema} == want_types
+    assert t2.to_pylist()[0]["divergence_time"] is None and t2.to_pylist()[0]["metrics_json"] == "{}"
+    assert not (tmp_path / "timeseries" / f"{'e' * 16}.parquet").exists()
