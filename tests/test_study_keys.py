@@ -114,6 +114,9 @@ def test_a_part_file_renamed_to_another_runs_key_is_refused(tmp_path):
     assert _read_parts(tmp_path) == {}
     _write_part(tmp_path, _result(ka, 1.0), "s2")
     assert set(_read_parts(tmp_path)) == {ka}
+    # an unreadable file read first (its name sorts before the others) does not hide the rest
+    (tmp_path / "parts" / f"{'0' * 16}.parquet").write_bytes(b"")
+    assert set(_read_parts(tmp_path)) == {ka}
 
 
 def test_the_table_of_a_study_marks_a_run_with_a_foreign_part_pending(tmp_path):
