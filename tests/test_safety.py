@@ -269,6 +269,11 @@ def test_timing_csv_has_one_row_per_sample_and_the_columns(tmp_path):
     back = np.genfromtxt(tmp_path / "timing.csv", delimiter=",", names=True)
     assert np.allclose(back["t_receive"], tim["t_receive"], rtol=1e-9, equal_nan=True)
     assert np.isnan(back["lateness"][6]) and back["missed"].sum() == 3
+    # nine significant digits, NaN as "nan": compact and read by any CSV reader
+    row0, row6 = lines[1].split(","), lines[7].split(",")
+    assert row0[:3] == ["0", "15", "1"] and row0[3] == "100" and row6[3] == "nan" and row6[7] == "nan"
+    assert lines[2].split(",")[3] == f"{100.0 + TT + 1e-4:.9g}"
+    assert not list(tmp_path.glob("*.tmp"))  # written through a temporary file, replaced
 
 
 @pytest.mark.parametrize("seq", [2 ** 16 - 1, 2 ** 16, 2 ** 16 + 7, 3 * 2 ** 20 + 5, 2 ** 32 - 1])
