@@ -292,10 +292,11 @@ def test_sequence_numbers_past_16_bits_cross_the_wire_unchanged(seq):
 
 def test_format_timing_line_in_full():
     s = {"samples": 5715, "T": 0.007, "compute_p50": 0.9, "compute_p99": 2.5e-4, "compute_max": 1.2345e-3,
-         "jitter_std": 3e-5, "jitter_p99_abs": 7.25e-5, "jitter_max_abs": float("nan"), "deadline_misses": 2,
+         "jitter_std": 3e-5, "jitter_p99_abs": 7.25e-5, "jitter_max_abs": 1.5e-4, "deadline_misses": 2,
          "lost_measurements": 1, "robot_held": 3}
     assert format_timing(s) == ("timing over 5715 samples at T = 7 ms: compute p50 900000 us, p99 250 us, "
-                                "max 1234 us; cycle jitter std 30 us, p99 72 us, max -; deadline misses 2, "
+                                "max 1234 us; cycle jitter std 30 us, p99 72 us, max 150 us; deadline misses 2, "
                                 "lost measurements 1, commands held by the robot 3")
-    s["jitter_max_abs"] = None
-    assert "p99 72 us, max -;" in format_timing(s)
+    for missing in (None, float("nan")):
+        s["jitter_max_abs"] = missing
+        assert "p99 72 us, max -;" in format_timing(s)
