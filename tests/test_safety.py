@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 
-from forcectl.hardware.deploy import TIMING_COLUMNS, format_timing, timing_summary, write_timing
+from forcectl.hardware.deploy import TIMING_COLUMNS, _TimingWriter, format_timing, timing_summary
 from forcectl.hardware.safety import RULES, SafetySupervisor, Trip
 from forcectl.scenario import SafetySpec
 
@@ -46,7 +46,7 @@ def _check(sup, t=2.0, tau=TAU, q=Q, lam=LAM2, compute=1e-4, force_control=True)
 # ---------------------------------------------------------------------------------------- one rule at a time
 def test_without_a_safety_section_only_non_finite_torques_trip():
     sup = SafetySupervisor(None, n=3, T=T, robot=_PointRobot(), t_force=0.0)
-    assert sup.describe() == {"rules": ["non_finite"], "action": "brake", "spec": None}
+    assert sup.describe() == {"rules": ["measurement", "non_finite"], "action": "brake", "spec": None}
     assert _check(sup, tau=[1e9, -1e9, 0.0], lam=[1e6, 1e6], compute=10.0, q=[99, 99, 99]) is None
     for bad, i in (([0.0, math.inf, 0.0], 1), ([0.0, 0.0, -math.inf], 2), ([math.nan, math.nan, 0.0], 0)):
         trip = _check(sup, tau=bad)
@@ -174,13 +174,13 @@ def test_rules_apply_in_the_documented_order():
             every["lam"] = [6.0, 0.0]
         else:
             every["q"] = [0.5, 0.5, 0.5]
-    assert order == list(RULES)
+    assert order == [r for r in RULES if r != "measurement"]  # the measurement is screened before, on its own
     d = _sup(**spec).describe()
     assert d["rules"] == list(RULES) and d["action"] == "brake"
     assert d["spec"] == {"action": "brake", "torque_limit": 1.0, "torque_rate_limit": 1.0, "max_normal_force": 10.0,
                          "contact_loss": {"threshold": 5.0, "duration": 0.0},
                          "workspace": {"min": [0.0, 0.0, 0.0], "max": [1.0, 1.0, 1.0]}, "watchdog": 0.001}
-    assert _sup(watchdog=0.5).describe()["rules"] == ["non_finite", "watchdog"]
+    assert _sup(watchdog=0.5).describe()["rules"] == ["measurement", "non_finite", "watchdog"]
 
 
 def test_trip_message_and_record():
@@ -231,8 +231,10 @@ def test_timing_summary_figures_from_a_known_log():
     assert s["compute_p50"] == pytest.approx(np.median(w["comp"]), rel=1e-12)
     assert s["compute_max"] == pytest.approx(1e-3) and s["compute_p99"] < 1e-3
     assert s["lateness_max"] == pytest.approx(2e-3) and s["lateness_p99"] == pytest.approx(np.percentile(w["lat"], 99))
-    assert s["deadline_misses"] == 3  # lateness > 0 at samples 2, 5 and 9
-    assert s["lost_measurements"] == 1 and s["robot_held"] == 1 and s["robot_applied"] == 8
+    assert s["client_late"] == 3  # the client's own estimate: lateness > 0 at samples 2, 5 and 9
+    assert s["deadline_misses"] == s["robot_held"] == 1  # what the robot reported it held (sample 3)
+    assert s["lost_measurements"] == 1 and s["robot_applied"] == 8 and s["robot_late_total"] is None
+    assert timing_summary(tim, TT, robot_late_total=7)["robot_late_total"] == 7
     assert s["first_robot_miss_t"] == pytest.approx(15.0 + 3 * TT)  # held at 3 comes before the loss at 6
 
 
@@ -247,7 +249,8 @@ def test_timing_summary_of_a_clean_log_and_of_an_empty_one():
     empty = {c: np.zeros(0) for c in TIMING_COLUMNS}
     s = timing_summary(empty, TT)
     assert s["samples"] == 0 and math.isnan(s["compute_p50"]) and math.isnan(s["jitter_std"])
-    assert math.isnan(s["lateness_max"]) and s["deadline_misses"] == 0 and s["first_robot_miss_t"] is None
+    assert math.isnan(s["lateness_max"]) and s["deadline_misses"] == 0 and s["client_late"] == 0
+    assert s["first_robot_miss_t"] is None
 
 
 def test_format_timing_prints_the_figures_in_microseconds():
@@ -256,24 +259,32 @@ def test_format_timing_prints_the_figures_in_microseconds():
     text = format_timing(s)
     assert text.startswith("timing over 10 samples at T = 4 ms: compute p50 ")
     assert f"max {1e6 * s['compute_max']:.0f} us" in text and "cycle jitter std " in text
-    assert text.endswith("deadline misses 3, lost measurements 1, commands held by the robot 1")
+    assert text.endswith("commands held by the robot 1 (client's estimate of late sends 3), lost measurements 1")
     s["jitter_std"] = math.nan
     assert "cycle jitter std -," in format_timing(s)
 
 
-def test_timing_csv_has_one_row_per_sample_and_the_columns(tmp_path):
+def test_timing_csv_streams_one_row_per_sample_with_the_columns(tmp_path):
+    """timing.csv written in two chunks as the session goes: the header (the timing columns, then the
+    command sent per joint), one row per sample, nine significant digits for times, seventeen for τ, NaN as nan."""
     tim, _ = _timing()
-    write_timing(tmp_path / "timing.csv", tim)
+    tau = np.array([[1.0 / 3.0, -2.0, 0.1]] * 10)
+    for i in range(3):
+        tim[f"tau_sent{i + 1}"] = tau[:, i]
+    w = _TimingWriter(tmp_path / "timing.csv", 3)
+    w.upto(tim, 4)
+    w.upto(tim, 4)  # nothing new: nothing written twice
+    w.upto(tim, 10)
+    w.close()
     lines = (tmp_path / "timing.csv").read_text().splitlines()
-    assert lines[0] == ",".join(TIMING_COLUMNS) and len(lines) == 11
+    assert lines[0] == ",".join(TIMING_COLUMNS + ["tau_sent1", "tau_sent2", "tau_sent3"]) and len(lines) == 11
     back = np.genfromtxt(tmp_path / "timing.csv", delimiter=",", names=True)
     assert np.allclose(back["t_receive"], tim["t_receive"], rtol=1e-9, equal_nan=True)
     assert np.isnan(back["lateness"][6]) and back["missed"].sum() == 3
-    # nine significant digits, NaN as "nan": compact and read by any CSV reader
     row0, row6 = lines[1].split(","), lines[7].split(",")
-    assert row0[:3] == ["0", "15", "1"] and row0[3] == "100" and row6[3] == "nan" and row6[7] == "nan"
+    assert row0[:4] == ["0", "15", "1", "100"] and row6[3] == "nan" and row6[7] == "nan"
     assert lines[2].split(",")[3] == f"{100.0 + TT + 1e-4:.9g}"
-    assert not list(tmp_path.glob("*.tmp"))  # written through a temporary file, replaced
+    assert row0[-3] == f"{1.0 / 3.0:.17g}" and float(row0[-3]) == 1.0 / 3.0  # τ sent, exactly
 
 
 @pytest.mark.parametrize("seq", [2 ** 16 - 1, 2 ** 16, 2 ** 16 + 7, 3 * 2 ** 20 + 5, 2 ** 32 - 1])
@@ -293,10 +304,10 @@ def test_sequence_numbers_past_16_bits_cross_the_wire_unchanged(seq):
 def test_format_timing_line_in_full():
     s = {"samples": 5715, "T": 0.007, "compute_p50": 0.9, "compute_p99": 2.5e-4, "compute_max": 1.2345e-3,
          "jitter_std": 3e-5, "jitter_p99_abs": 7.25e-5, "jitter_max_abs": 1.5e-4, "deadline_misses": 2,
-         "lost_measurements": 1, "robot_held": 3}
+         "client_late": 4, "lost_measurements": 1, "robot_held": 2}
     assert format_timing(s) == ("timing over 5715 samples at T = 7 ms: compute p50 900000 us, p99 250 us, "
-                                "max 1234 us; cycle jitter std 30 us, p99 72 us, max 150 us; deadline misses 2, "
-                                "lost measurements 1, commands held by the robot 3")
+                                "max 1234 us; cycle jitter std 30 us, p99 72 us, max 150 us; commands held by the "
+                                "robot 2 (client's estimate of late sends 4), lost measurements 1")
     for missing in (None, float("nan")):
         s["jitter_max_abs"] = missing
         assert "p99 72 us, max -;" in format_timing(s)
