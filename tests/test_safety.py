@@ -311,3 +311,46 @@ def test_format_timing_line_in_full():
     for missing in (None, float("nan")):
         s["jitter_max_abs"] = missing
         assert "p99 72 us, max -;" in format_timing(s)
+
+
+# ---------------------------------------------------------------------------------------- the measurement rule
+class _Meas:
+    def __init__(self, seq, t, q=(0.1, 0.2, 0.3), force=(40.0,), safe_mode=False):
+        self.seq, self.t, self.q, self.force, self.safe_mode = seq, t, np.asarray(q, float), np.asarray(force, float), safe_mode
+
+
+def test_a_measurement_is_screened_for_size_finiteness_sample_number_and_time():
+    """Sample k = 10 expected, t_start = 15, N = 100 samples, max_misses = 5: shapes (n,) and (m,), finite
+    values, seq ≥ k and < N + max_misses, at most max_misses samples skipped unless the robot says it is in its
+    safe mode, and t = t_start + seq·T to 1e-6 T — each at its limit and just past it."""
+    sup = _sup()
+    k, t0, N, mm = 10, 15.0, 100, 5
+
+    def check(meas):
+        return sup.check_measurement(meas, k, m=1, t_start=t0, N=N, max_misses=mm)
+
+    def at(seq, **kw):
+        return _Meas(seq, t0 + seq * T, **kw)
+
+    assert check(at(k)) is None and check(at(k + mm)) is None  # max_misses skipped: still in step
+    trip = check(at(k + mm + 1))
+    assert (trip.rule, trip.value, trip.limit, trip.t) == ("measurement", mm + 1, mm, t0 + k * T)
+    assert f"jumped from {k - 1} to {k + mm + 1}: {mm + 1} samples without a measurement" in trip.detail
+    assert check(at(k + mm + 1, safe_mode=True)) is None  # the robot braked itself and says so
+    trip = check(at(k - 1))
+    assert (trip.value, trip.limit) == (k - 1, k) and trip.detail == (
+        f"sample number {k - 1} where {k} was expected (the run has {N} samples)")
+    assert check(at(N + mm - 1, safe_mode=True)) is None
+    assert check(at(N + mm, safe_mode=True)).detail.startswith(f"sample number {N + mm} where")
+    trip = check(_Meas(k, t0 + k * T, q=(0.1, 0.2)))
+    assert (trip.value, trip.limit) == (2, 3) and trip.detail == (
+        f"sample {k}: q has shape (2,), force (1,); expected (3,) and (1,)")
+    assert check(_Meas(k, t0 + k * T, force=(1.0, 2.0))).detail.endswith("force (2,); expected (3,) and (1,)")
+    trip = check(_Meas(k, t0 + k * T, q=(0.1, math.nan, 0.3)))
+    assert trip.limit == math.inf and trip.detail == f"sample {k}: q2 = nan is not finite"
+    assert check(_Meas(k, t0 + k * T, force=(math.inf,))).detail == f"sample {k}: lambda_meas1 = inf is not finite"
+    good_t = t0 + k * T
+    assert check(_Meas(k, good_t + 0.9e-6 * T)) is None
+    trip = check(_Meas(k, good_t + 1.1e-6 * T))
+    assert (trip.value, trip.limit) == (good_t + 1.1e-6 * T, good_t) and trip.detail.startswith(f"sample {k} stamped t = ")
+    assert check(_Meas(k, math.nan)) is not None
