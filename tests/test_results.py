@@ -301,7 +301,7 @@ def test_csv_round_trip_header_format_and_shapes(tmp_path):
     assert lines[3].split(",")[1] == "0.30000000000000004"
     assert lines[1].split(",")[0] == "0" and lines[2].split(",")[0] == "0.10000000000000001"
     back = Result.from_csv(p)
-    assert back.meta == {} and np.array_equal(back.t, r.t)
+    assert back.meta == {"status": "unknown"} and np.array_equal(back.t, r.t)  # a bare time series: no status to claim
     for s in r.signals:
         assert back[s].shape == r[s].shape, s
         assert np.array_equal(back[s], r[s]), s

@@ -207,7 +207,8 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                         "tests/test_realtime.py::test_each_safety_rule_trips_when_provoked_and_not_before",
                                         "tests/test_realtime.py::test_safety_section_is_validated"]),
     #: the robot side: the interface, the simulated robot, the UDP client (real processes: ≈ 1 min)
-    "hardware": (["hardware/interface.py", "hardware/simrobot.py", "hardware/udp_client.py", "hardware/__init__.py"],
+    "hardware": (["hardware/interface.py", "hardware/simrobot.py", "hardware/udp_client.py", "hardware/franka.py",
+                  "hardware/realtime.py", "hardware/__init__.py"],
                  ["tests/test_realtime.py"]),
     #: deploy, the server and the wire protocol (being rewritten in the fourth round: run after it lands)
     "deploy": (["hardware/deploy.py", "hardware/server.py", "hardware/protocol.py"],
@@ -220,7 +221,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "gain_map": (["studies/gain_map.py"], ["tests/test_gain_tools.py", *(TH + t for t in _GAIN_MAP_TESTS)]),
     #: the per-process cache of solved references: every field that changes the solution changes the key
     "refcache": (["task/refcache.py"], ["tests/test_refcache.py"]),
-    "task": (["task/redundancy.py", "task/workpiece.py", "task/forces.py", "task/__init__.py"],
+    "task": (["task/redundancy.py", "task/workpiece.py", "task/forces.py", "task/scene_export.py", "task/__init__.py"],
              ["tests/test_redundancy.py", "tests/test_workpiece.py"]),
     #: the HTML reports and their readouts (the browser test skips without Chromium)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
@@ -237,10 +238,11 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  ["tests/test_scenario_cli.py", "tests/test_scenario_robot.py", "tests/test_testbed.py",
                   P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound"]),
     "util": (["util/atomic.py", "util/interrupt.py", "util/jsonable.py", "util/moved.py", "util/outdir.py",
-              "util/yamlio.py", "util/__init__.py"], ["tests/test_trust.py", "tests/test_architecture.py",
+              "util/yamlio.py", "util/progress.py", "util/__init__.py"], ["tests/test_trust.py", "tests/test_architecture.py",
                                                        "tests/test_stream.py"]),
     "cli": (["cli/__init__.py", "cli/common.py", "cli/compare.py", "cli/docgen.py", "cli/gains.py",
-             "cli/hardware.py", "cli/main.py", "cli/report.py", "cli/run.py", "cli/scenario.py", "cli/sweep.py"],
+             "cli/hardware.py", "cli/main.py", "cli/report.py", "cli/run.py", "cli/scenario.py", "cli/scene.py",
+             "cli/sweep.py"],
             ["tests/test_scenario_cli.py", "tests/test_docs.py", "tests/test_outputs.py"]),
 }
 
