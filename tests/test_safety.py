@@ -334,7 +334,7 @@ def test_a_measurement_is_screened_for_size_finiteness_sample_number_and_time():
 
     assert check(at(k)) is None and check(at(k + mm)) is None  # max_misses skipped: still in step
     trip = check(at(k + mm + 1))
-    assert (trip.rule, trip.value, trip.limit, trip.t) == ("measurement", mm + 1, mm, t0 + k * T)
+    assert (trip.rule, trip.value, trip.limit, trip.t, trip.action) == ("measurement", mm + 1, mm, t0 + k * T, "brake")
     assert f"jumped from {k - 1} to {k + mm + 1}: {mm + 1} samples without a measurement" in trip.detail
     assert check(at(k + mm + 1, safe_mode=True)) is None  # the robot braked itself and says so
     trip = check(at(k - 1))
