@@ -200,7 +200,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "adaptive": (["control/adaptive.py"], ["tests/test_adaptive.py", *(X + t for t in _ADAPTIVE_TESTS)]),
     #: the other controllers and the controller plumbing
     "control_other": (["control/base.py", "control/cartesian.py", "control/factory.py", "control/impedance.py",
-                       "control/parallel.py", "control/wrapper.py", "control/__init__.py"],
+                       "control/parallel.py", "control/wrapper.py", "control/friction.py", "control/__init__.py"],
                       ["tests/test_baselines.py", "tests/test_controllers.py"]),
     #: the safety rules and the timing figures of deploy (tests/test_safety.py, ≈ 1 s)
     "safety": (["hardware/safety.py"], ["tests/test_safety.py",
@@ -233,6 +233,9 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                    ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py"]),
     "sim": (["sim/experiment.py", "sim/preflight.py", "sim/testbed.py", "sim/__init__.py"],
             ["tests/test_closed_loop.py", "tests/test_testbed.py", "tests/test_baselines.py"]),
+    #: parameter identification (the excitation, the regressor, the physically consistent fit)
+    "ident": (["ident/__init__.py", "ident/excitation.py", "ident/regressor.py", "ident/filtering.py", "ident/fit.py",
+               "ident/report.py", "model/inertia.py"], ["tests/test_ident.py"]),
     "scenario": (["scenario.py", "errors.py", "model/model_error.py", "model/__init__.py", "robots/__init__.py",
                   "__init__.py", "__main__.py"],
                  ["tests/test_scenario_cli.py", "tests/test_scenario_robot.py", "tests/test_testbed.py",
@@ -242,7 +245,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                                        "tests/test_stream.py"]),
     "cli": (["cli/__init__.py", "cli/common.py", "cli/compare.py", "cli/docgen.py", "cli/gains.py",
              "cli/hardware.py", "cli/main.py", "cli/report.py", "cli/run.py", "cli/scenario.py", "cli/scene.py",
-             "cli/sweep.py"],
+             "cli/sweep.py", "cli/identify.py", "cli/excite.py"],
             ["tests/test_scenario_cli.py", "tests/test_docs.py", "tests/test_outputs.py"]),
 }
 
