@@ -264,9 +264,13 @@ def test_validator_at_its_bound(bad, key, good):
         load_scenario("a465-paper", [good])
 
 
-def test_timing_t_end_just_after_t_start_is_valid():
-    sc = load_scenario("a465-paper", ["timing.t_end=15.000000001"])
-    assert sc.timing.t_end > sc.timing.t_start
+def test_timing_one_sample_is_the_shortest_run():
+    """t_end must leave at least one control sample after t_start: one T is valid, a hair less names the key."""
+    sc = load_scenario("a465-paper", ["timing.t_end=15.007"])
+    assert sc.timing.t_end - sc.timing.t_start == pytest.approx(sc.timing.T)
+    with pytest.raises(ScenarioError) as ei:
+        load_scenario("a465-paper", ["timing.t_end=15.000000001"])
+    assert [k for k, _ in ei.value.problems] == ["timing.t_end"]
 
 
 def test_object_validators_at_their_bound(a465):

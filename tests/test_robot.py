@@ -505,7 +505,7 @@ def test_resolve_urdf_and_parameter_files(tmp_path, monkeypatch):
     assert load_robot(tmp_path / "myarm.yaml").name == "myarm"
     keys = r"urdf, contact_frame, tool, locked_joints, armature, damping, coulomb_friction, torque_limits, " \
            r"torque_rate_limits, " \
-           r"encoder_resolution, branches, default_branch, posture, gains, name, notes"
+           r"encoder_resolution, branches, default_branch, posture, gains, inertias, name, notes"
     y = _write(tmp_path, "- a\n- b\n", "list.yaml")
     with pytest.raises(ModelError, match=rf"^{re.escape(str(y))}: a robot parameter file must be a mapping of keys "
                                          rf"\({keys}\)$"):

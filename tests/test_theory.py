@@ -1275,7 +1275,7 @@ def test_scenario_errors_name_the_key(planar_params):
     sc.surface = {"type": "custom", "class": "no_such_module_for_theory:Wall"}
     with pytest.raises(ScenarioError) as ei:
         check_gains(sc)
-    assert ei.value.problems == [("reference.path", "'no_such_module_for_theory:Wall': cannot import module "
+    assert ei.value.problems == [("surface.class", "'no_such_module_for_theory:Wall': cannot import module "
                                                     "'no_such_module_for_theory' (No module named "
                                                     "'no_such_module_for_theory'); is it on PYTHONPATH?")]
 
