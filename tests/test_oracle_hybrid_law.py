@@ -334,7 +334,16 @@ def _observer_run(robot, case, branch):
     assert seen_offnominal, "the random states never left the nominal trajectory"
 
 
-@pytest.mark.parametrize("branch", ["fast", "general", "compiled"])
+def _m(name: str) -> int:
+    surface = build_surface(*SURFACES[name])
+    return 0 if surface is None else surface.m
+
+
+#: the controller's branches: the fast/general/compiled switch exists for m = 1; m ≠ 1 has one branch
+_BRANCHES = [(n, b) for n in SURFACES for b in ("fast", "general", "compiled") if b == "fast" or _m(n) == 1]
+
+
+@pytest.mark.parametrize("case, branch", _BRANCHES, indirect=["case"])
 def test_hybrid_observer_matches_oracle(robot, case, branch):
     """The paper's controller: τ, q̇_r, q̈̂_r, q̇_o, q̇̂ at each sample and q̂, v_o, ΔF after it, to 1e-9.
 
@@ -342,8 +351,6 @@ def test_hybrid_observer_matches_oracle(robot, case, branch):
     hybrid_law.py; ``compiled``: the Numba kernel of forcectl.kernels (from the second sample on;
     skipped where Numba is not installed)."""
     name, kind, p, surface, m, rng = case
-    if branch != "fast" and m != 1:
-        pytest.skip("the fast/general/compiled switch exists for m = 1 only (m ≠ 1 always takes the general branch)")
     _observer_run(robot, case, branch)
 
 
