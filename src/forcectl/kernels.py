@@ -771,7 +771,7 @@ def _slay(n):
 @njit
 def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP, S, PS, Oc, Pc, Cc, Wc, Pp, Cp,
                  Wp, Op, inv, EV, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
-                 Lqm, LV, Lnx, pk, cm, ACT, SAT, PH):
+                 Lqm, LV, Lnx, pk, cm, ACT, SAT, PH, vm, alpha):
     """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` for the standard case and the
     test bed: the paper's controller with m = 1 (:func:`observer_step_m1`) or in free motion, m = 0
     (``cm``, :func:`observer_step_m0`), on the compiled path; the rigid plant (``pk`` 0,
@@ -791,6 +791,12 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
     controller's), λ_d (the controller's), q_d, x_d, λ_d (the log's).
     Returns (samples done, failed): failed means the screen failed at sample k0 + done, whose log row
     is written and whose plant step is not taken (the caller names the quantity, or continues).
+
+    ``vm`` selects the controller: 0 the paper's (S holds q̂, v_o); otherwise a hybrid-law baseline
+    (``GivenVelocityHybridController``: the same kernels with q̂ = q_meas, v_o = v, k_d = 0, so z = 0 and
+    q̇_o = q̇̂ = v) whose velocity v is the plant's true q̇ (1, ``full_state``), (q_k − q_{k−1})/T (2,
+    ``backward_difference``) or α v_{k−1} + (1 − α)(q_k − q_{k−1})/T (3, ``dirty_derivative``), with
+    q_{k−1} and v_{k−1} in S's q̂ and v_o slots; their Lyapunov terms are ½sᵀHs and sᵀs (r = 0).
     """
     n = Oc.shape[1]
     idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt, ifm = _slay(n)
@@ -802,6 +808,7 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
     sat_model = ACT.shape[0] > 0
     qm = np.empty(n)
     qh0 = np.empty(n)
+    vv = np.empty(n)
     Fm = np.empty(3)
     Ft = np.empty(3)
     ta = np.empty(n)
@@ -849,12 +856,24 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
                 S[iFm + c] = Fm[c]
                 S[iFt + c] = Fm[c] + SP[og + c] * fm
         # the controller update (HybridObserverController._update_compiled / _update_compiled_m0)
-        for a in range(n):
-            qh0[a] = S[a]
+        # (GivenVelocityHybridController.update: the estimator's v, then the law with q̂ = q_meas)
+        if vm == 0:
+            for a in range(n):
+                qh0[a] = S[a]
+                vv[a] = S[n + a]
+        else:
+            for a in range(n):
+                qh0[a] = qm[a]
+                if vm == 1:
+                    vv[a] = PS[n + a]
+                elif vm == 2:
+                    vv[a] = (qm[a] - S[a]) / T
+                else:
+                    vv[a] = alpha * S[n + a] + (1.0 - alpha) * (qm[a] - S[a]) / T
         if cm == 1:
             dF0 = S[idF]
             lam_d = R[i, 3 * n]
-            dl0 = observer_step_m1(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d,
+            dl0 = observer_step_m1(qm, qh0, vv, R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, lam_d,
                                    dF0, Pc, Cc, Wc, Oc)
             for a in range(n):
                 S[iJ + a] = Wc[ij + a]
@@ -862,11 +881,16 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
             S[idl], S[idFu], S[ilamd] = dl0, dF0, lam_d
         else:
             dF0 = 0.0
-            observer_step_m0(qm, qh0, S[n:2 * n], R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], Pc, Cc, Wc, Oc)
+            observer_step_m0(qm, qh0, vv, R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], Pc, Cc, Wc, Oc)
         S[ifm] = fm
-        for a in range(n):
-            S[a] = Oc[6, a]
-            S[n + a] = Oc[7, a]
+        if vm == 0:
+            for a in range(n):
+                S[a] = Oc[6, a]
+                S[n + a] = Oc[7, a]
+        else:
+            for a in range(n):
+                S[a] = qm[a]
+                S[n + a] = vv[a]
         # the actuators (ActuatorModel.apply): τ clipped to ±τ_max when a joint saturates
         for a in range(n):
             ta[a] = Oc[5, a]
@@ -881,7 +905,7 @@ def loop_samples(k0, count, row0, t_start, T, nsteps, h, xi, lyap, R, EN, FN, SP
                     SAT[i, a] = 0.0
         # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
         if lyap:
-            Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
+            Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2] if vm == 0 else PS[n:2 * n], Cc, Wc)
             V = Es + Er + 0.5 * (dF0 * (xi * dF0))
             nx = math.sqrt(ss + dF0 * dF0)
         else:

@@ -277,6 +277,8 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
         """The plant's true q̇: the ideal velocity sensor of the ``full_state`` baseline only."""
         return np.array(plants[0].truth().qdot, dtype=float)
 
+    tachometer.plant_list = plants  # type: ignore[attr-defined]  # what it reads (loop._Baseline checks it)
+
     if approach is None:
         controller = make_controller(sc, rc, cc, jref, force, q_hat0=q0 - z0, qdot_o0=qdo0, tachometer=tachometer)
     else:  # free motion (m = 0) until the switch at t_i
@@ -401,6 +403,8 @@ def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Sur
 
     def tachometer() -> np.ndarray:
         return np.array(plants[0].truth().qdot, dtype=float)
+
+    tachometer.plant_list = plants  # type: ignore[attr-defined]  # what it reads (loop._Baseline checks it)
 
     controller = make_controller(sc, rc, None, traj, reference.force, q_hat0=q0 - z0, qdot_o0=qdo0,
                                  tachometer=tachometer)

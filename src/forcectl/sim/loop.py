@@ -476,6 +476,115 @@ class _Log:
 FAST_BLOCK = 64
 
 
+class _Baseline:
+    """A hybrid-law baseline (:class:`~forcectl.control.hybrid_law.GivenVelocityHybridController`) in the
+    compiled loop: ``full_state`` with the experiment's tachometer (the plant's true q̇),
+    ``backward_difference`` and ``dirty_derivative``. The kernel runs the paper's law kernels with
+    q̂ = q_meas, v_o = v and k_d = 0 (z = 0, q̇_o = q̇̂ = v: the law (9), (19), (22) the baselines
+    evaluate); the velocity estimators' arithmetic is theirs operation for operation, the law and
+    its Lyapunov terms equal the Pinocchio path's to round-off (tests/test_fast_loop.py)."""
+
+    @staticmethod
+    def make(controller, plant) -> "_Baseline | None":
+        from forcectl import kernels as compiled
+        from forcectl.control.backward_difference import BackwardDifference, BackwardDifferenceController
+        from forcectl.control.dirty_derivative import DirtyDerivative, DirtyDerivativeController
+        from forcectl.control.full_state import FullStateController
+
+        kind = type(controller)
+        if kind is FullStateController:
+            plants = getattr(controller.tachometer, "plant_list", None)  # the experiment's: plants[0].truth().qdot
+            if not (isinstance(plants, list) and plants and plants[0] is plant):
+                return None
+            vm = 1
+        elif kind is BackwardDifferenceController and type(controller.estimator) is BackwardDifference:
+            vm = 2
+        elif kind is DirtyDerivativeController and type(controller.estimator) is DirtyDerivative:
+            vm = 3
+        else:
+            return None
+        if vm > 1 and controller.estimator.T != controller.T:
+            return None
+        chain = compiled.chain_params(controller.robot)
+        if chain is None:
+            return None
+        return _Baseline(controller, vm, chain)
+
+    def __init__(self, controller, vm: int, chain) -> None:
+        from forcectl import kernels as compiled
+
+        self.c, self.vm = controller, vm
+        self.alpha = float(controller.estimator.alpha) if vm == 3 else 0.0
+        self.C = chain.packed()
+        self.W = compiled.workspace(controller.n)
+        self._key: tuple | None = None
+        self._P: np.ndarray | None = None
+        self._inv: tuple | None = None
+
+    def _mode(self) -> tuple:
+        law = self.c.law
+        return (id(law.gains), law.m, id(law._surface))
+
+    def ready(self) -> bool:
+        """In a mode the kernel runs (m = 0, or m = 1 on a plane or a sphere) with the estimator primed."""
+        from forcectl import kernels as compiled
+
+        law = self.c.law
+        if law.m == 1:
+            if compiled.surface_params(law._surface) is None:
+                return False
+        elif law.m != 0:
+            return False
+        return self.vm == 1 or self.c.estimator._q_prev is not None
+
+    def params(self) -> np.ndarray:
+        """:func:`forcectl.kernels.observer_params` of the law in its current mode (k_d = 0)."""
+        from forcectl import kernels as compiled
+
+        key = self._mode()
+        if key != self._key or self._P is None:
+            law, c = self.c.law, self.c
+            g, D, n = law.gains, law._D, c.n
+            Lam = np.asarray(g.Lambda, dtype=float)
+            if law.m == 1:
+                self._P = compiled.observer_params(c.T, 0.0, g.k_f, g.beta, float(g.xi[0]),
+                                                   compiled.surface_params(law._surface), Lam, Lam, np.zeros(n),
+                                                   g.K_R, D + g.K_R)
+            else:
+                self._P = compiled.observer_params(c.T, 0.0, 0.0, 0.0, 0.0, np.zeros(6), Lam, Lam, np.zeros(n),
+                                                   g.K_R, D)
+            self._key = key
+        return self._P
+
+    def screen_inv(self, inv: np.ndarray) -> np.ndarray:
+        """The screen's bounds with z's (which the baselines do not have: z = 0 here) appended as 0."""
+        if self._inv is None or self._inv[0] is not inv:
+            self._inv = (inv, np.concatenate([inv, np.zeros(self.c.n)]))
+        return self._inv[1]
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q_{k−1}, v_{k−1}) of the estimator, the kernel's q̂ and v_o slots."""
+        n, est = self.c.n, getattr(self.c, "estimator", None)
+        if self.vm == 1:
+            return np.zeros(n), np.zeros(n)
+        return est._q_prev, (est._v if self.vm == 3 else np.zeros(n))
+
+    def sync(self, S, O, qhat_row, cm, idF, idl, idFu, ilamd) -> None:
+        """The controller and its estimator as ``GivenVelocityHybridController.update`` leaves them."""
+        c, n = self.c, self.c.n
+        c.q_hat = qhat_row.copy()
+        c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[2], O[3], O[4], O[5]
+        if cm == 1:
+            c.delta_F = np.array((S[idFu],))
+            c._dF = np.array((S[idF],))
+            c.lambda_d = np.array((S[ilamd],))
+            c.delta_lambda = np.array((S[idl],))
+        if self.vm >= 2:
+            c.estimator._q_prev = S[:n].copy()
+        if self.vm == 3:
+            c.estimator._v = S[n:2 * n].copy()
+
+
 class _Fast:
     """The standard case of :func:`simulate` and the test bed in compiled code (:func:`forcectl.kernels.loop_samples`).
 
@@ -506,10 +615,14 @@ class _Fast:
 
         if not compiled.available() or log._lhat:
             return None
-        if type(controller) is not HybridObserverController or type(plant) not in (RigidContactPlant,
-                                                                                   CompliantContactPlant):
+        if type(plant) not in (RigidContactPlant, CompliantContactPlant):
             return None
-        if not (controller.compiled and plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
+        if type(controller) is HybridObserverController:
+            if not controller.compiled:
+                return None
+        elif _Baseline.make(controller, plant) is None:
+            return None
+        if not (plant._kargs is not None and plant.m == 1 and plant.n == controller.n):
             return None
         enc = frc = act = None
         if sensors is not None:
@@ -532,6 +645,8 @@ class _Fast:
         self.c, self.p, self.enc, self.frc, self.act, self.ref, self.log = (controller, plant, enc, frc, act,
                                                                             reference, log)
         self.compliant = type(plant) is CompliantContactPlant
+        #: a hybrid-law baseline's kernel arrays (None: the paper's controller)
+        self.base = _Baseline.make(controller, plant)
         self.lyap = bool(lyapunov)
         self.kernel = compiled.loop_samples
         n = self.n = controller.n
@@ -557,6 +672,8 @@ class _Fast:
         """The controller is in a mode the kernel runs (m = 1 compiled, or free motion), has done its
         first update (compiled from now on), and the screen knows its layout."""
         c = self.c
+        if self.base is not None:
+            return self.base.ready() and screen._inv is not None and screen._key == (3 * self.n + 2, 1)
         if c.m == 1:
             if not (c._fast_m1 and c._ksp is not None):
                 return False
@@ -614,7 +731,14 @@ class _Fast:
         SAT = np.empty((count, n)) if act is not None else self._none
         # the state as the sample loop left it
         S, PS = self.S, self.PS
-        S[:n], S[n:2 * n] = c._qhat, c._vo
+        base = self.base
+        if base is None:
+            S[:n], S[n:2 * n] = c._qhat, c._vo
+            kP, kC, kW, inv, vm, alpha = c._kP, c._kC, c._kW, screen._inv, 0, 0.0
+        else:
+            S[:n], S[n:2 * n] = base.state()
+            kP, kC, kW, inv = base.params(), base.C, base.W, base.screen_inv(screen._inv)
+            vm, alpha = base.vm, base.alpha
         S[2 * n] = c._dF[0] if cm == 1 else 0.0
         S[2 * n + 1] = p.t
         S[2 * n + 2] = (1.0 if p._contact[0] else 0.0) if self.compliant else (1.0 if p._separating else 0.0)
@@ -632,10 +756,10 @@ class _Fast:
         Pp, Cp, Wp = p._kargs
         s = log.s
         done, failed = self.kernel(
-            k, count, row0, t_start, T, self.nsteps, p.h, xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc, c._kP,
-            c._kC, c._kW, Pp, Cp, Wp, self.Op, screen._inv, self.EV, log.t, s["q"], s["qd"], s["qhat"], s["qdot"],
+            k, count, row0, t_start, T, self.nsteps, p.h, xi, self.lyap, R, EN, FN, self.SP, S, PS, self.Oc, kP,
+            kC, kW, Pp, Cp, Wp, self.Op, inv, self.EV, log.t, s["q"], s["qd"], s["qhat"], s["qdot"],
             s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"], s["lambda_meas"], s["F"],
-            s["q_meas"], s["V"], s["norm_x"], 1 if self.compliant else 0, cm, self.ACT, SAT, self.PH)
+            s["q_meas"], s["V"], s["norm_x"], 1 if self.compliant else 0, cm, self.ACT, SAT, self.PH, vm, alpha)
         ran = done + 1 if failed else done  # samples whose measurement and update were computed
         if EN.size and ran < count:
             enc._draws.unread(count - ran)
@@ -662,8 +786,10 @@ class _Fast:
         idF, itp, isep, idl, idFu, ilamd, inev, iJ, itau, iFm, iFt = (2 * n, 2 * n + 1, 2 * n + 2, 2 * n + 3,
                                                                      2 * n + 4, 2 * n + 5, 2 * n + 6, 2 * n + 7,
                                                                      3 * n + 7, 4 * n + 7, 4 * n + 10)
+        if self.base is not None:  # the baseline after its last update (GivenVelocityHybridController.update)
+            self.base.sync(S, O, self.log.s["qhat"][row], cm, idF, idl, idFu, ilamd)
         # the controller after its last update (HybridObserverController._update_compiled[_m0])
-        if cm == 1:
+        elif cm == 1:
             c.delta_F = np.array((S[idFu],))
             c._dF = np.array((S[idF],))
             c.lambda_d = np.array((S[ilamd],))
@@ -671,9 +797,10 @@ class _Fast:
             c.J_phi = S[iJ:iJ + n].reshape(1, -1).copy()
         else:
             c.J_phi = c._J0
-        c.q_hat = self.log.s["qhat"][row].copy()
-        c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
-        c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
+        if self.base is None:
+            c.q_hat = self.log.s["qhat"][row].copy()
+            c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
+            c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
         if self.frc is not None:
             self.frc.last_force = S[iFm:iFm + 3].copy()
             self.frc.last_tangential = S[iFt:iFt + 3].copy()
