@@ -18,6 +18,10 @@ Cases (``--only``):
 * ``length`` — ``a465-paper`` stretched to a 40 s and to a 400 s circle (``reference.t_f``, ``timing.t_end``):
   CPU of ``build`` + ``simulate`` per simulated second, and the ratio 400 s / 40 s;
 * ``reproduce`` — ``forcectl reproduce --quiet`` as a user runs it: wall, and CPU of it and its children;
+* ``baselines`` — ``a465-testbed`` (55 s) with each hybrid-law baseline (``full_state``,
+  ``backward_difference``, ``dirty_derivative``, as ``forcectl compare`` derives them): CPU of ``simulate``;
+* ``compare`` — ``forcectl compare a465-testbed --workers 2 --quiet`` as a user runs it: wall, and CPU of it
+  and its children (the Dask workers);
 * ``figures`` — the four figures of a reproduce run drawn in one process (``save_all(jobs=1)``): CPU;
 * ``gainsmap`` — ``forcectl gains map a465-paper`` on a 3×3 grid, ``--jobs 1`` and the default (two
   workers on a 2-core machine): wall of each.
@@ -62,6 +66,13 @@ elif case == "length":
     import resource
     print(json.dumps({"cpu_s": c, "cpu_per_s": c / seconds, "samples": len(r.t),
                       "maxrss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+elif case == "baseline":  # one hybrid-law baseline on the whole test bed, as `forcectl compare` runs it
+    from forcectl.studies.compare import _scenario_for
+    sc = load_scenario("a465-testbed")
+    build(_scenario_for(load_scenario("a465-testbed", ["timing.t_end=15.05"]), arg)).simulate()
+    e = build(_scenario_for(sc, arg))
+    c = P(); r = e.simulate(); c = P() - c
+    print(json.dumps({"cpu_s": c, "us_per_sample": 1e6 * c / len(r.t), "samples": len(r.t)}))
 elif case == "figures":
     import pickle
     from forcectl.results import figures
@@ -153,6 +164,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"length    {s:3.0f} s circle: build + simulate {1e3 * c['old']:6.1f} -> {1e3 * c['new']:6.1f} ms CPU "
                       f"per simulated second ({c['ratio']:.2f}x); peak RSS {m['old']:.0f} -> {m['new']:.0f} MiB")
             print(f"          per-second cost of 400 s / 40 s: {g_old:.2f} -> {g_new:.2f} (target <= 1.1)")
+        if "baselines" in args.only:
+            out["baselines"] = {}
+            for name in ("full_state", "backward_difference", "dirty_derivative"):
+                r = _interleave(base, rep, lambda s: _child(s, "baseline", name))
+                out["baselines"][name] = p = _pair(r, "cpu_s")
+                print(f"baseline  a465-testbed, 55 s, {name:19s}: {p['old']:5.2f} -> {p['new']:5.2f} s CPU of simulate "
+                      f"({p['ratio']:.2f}x)")
+        if "compare" in args.only:
+            r = _interleave(base, rep, lambda s: _command(s, ["compare", "a465-testbed", "--workers", "2", "--quiet",
+                                                               "--out", str(tmp / "cmp"), "--overwrite"], tmp))
+            out["compare"] = {k: _pair(r, k) for k in ("wall_s", "cpu_s")}
+            w, c = out["compare"]["wall_s"], out["compare"]["cpu_s"]
+            print(f"compare   forcectl compare a465-testbed --workers 2: {w['old']:.1f} -> {w['new']:.1f} s wall "
+                  f"({w['ratio']:.2f}x), {c['old']:.1f} -> {c['new']:.1f} s CPU with its children ({c['ratio']:.2f}x); "
+                  f"target <= 10 s on 2 cores")
         if "reproduce" in args.only:
             r = _interleave(base, rep, lambda s: _command(s, ["reproduce", "--out", str(tmp / "rp"), "--quiet",
                                                                "--overwrite"], tmp))

@@ -487,8 +487,16 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     assert make(comp) is not None
     comp.plant._kargs = None  # the compliant plant on its Pinocchio path
     assert make(comp) is None
+    # the hybrid-law baselines take it (tests/test_fast_baselines.py), full_state only with the experiment's
+    # tachometer (the plant's true q̇); the other baselines do not
     fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
+    assert make(fs) is not None
+    fs.controller.tachometer = lambda: fs.plant.truth().qdot  # a tachometer the kernel cannot vouch for
     assert make(fs) is None
+    for kind in ("backward_difference", "dirty_derivative"):
+        assert make(build(load_scenario("a465-paper", [f"controller={{type: {kind}}}"]))) is not None, kind
+    imp = build(load_scenario("a465-paper", ["controller={type: impedance}"]))
+    assert make(imp) is None
 
 
 # ------------------------------------------------------------------ interruption, optional parts
