@@ -590,7 +590,9 @@ class _Fast:
 
     Taken when every part is one the kernel reproduces operation for operation: the paper's
     controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`, m = 1 or free
-    motion, on its compiled path), the rigid or the compliant plant (m = 1) on its compiled path, ideal
+    motion, on its compiled path) or a hybrid-law baseline (:class:`_Baseline`: ``full_state`` with the
+    experiment's tachometer, ``backward_difference``, ``dirty_derivative``; equal to their Pinocchio
+    law to round-off), the rigid or the compliant plant (m = 1) on its compiled path, ideal
     measurements or a :class:`~forcectl.plants.sensors.SensorSuite` of encoders and a force sensor
     without filter or delay on a flat surface, with or without the actuators' saturation, no λ̂
     logging. Scheduled switches (the test bed's free motion → force control) run in the sample
