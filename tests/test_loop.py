@@ -488,7 +488,7 @@ def test_which_runs_take_the_compiled_loop(monkeypatch):
     comp.plant._kargs = None  # the compliant plant on its Pinocchio path
     assert make(comp) is None
     # the hybrid-law baselines take it (tests/test_fast_baselines.py), full_state only with the experiment's
-    # tachometer (the plant's true q̇); the other baselines do not
+    # tachometer (the plant's true q̇); impedance (not the hybrid law) does not
     fs = build(load_scenario("a465-paper", ["controller={type: full_state}"]))
     assert make(fs) is not None
     fs.controller.tachometer = lambda: fs.plant.truth().qdot  # a tachometer the kernel cannot vouch for
