@@ -396,3 +396,10 @@ def test_default_scenario_defaults_reach_the_built_objects():
     c = parts.controller if hasattr(parts, "controller") else parts["controller"]
     assert c.T == sc.timing.T
     assert np.allclose(c.gains.Lambda, sc.controller.Lambda) and c.gains.k_d == sc.controller.k_d
+
+
+def test_duration_text_changes_unit_at_two_minutes_and_two_hours():
+    from forcectl.util.human import duration_text
+
+    assert [duration_text(s) for s in (0.4, 119.4, 120.0, 7199.0, 7200.0, 36000.0)] == [
+        "0 s", "119 s", "2 min", "120 min", "2.0 h", "10.0 h"]

@@ -905,6 +905,19 @@ class SafetySpec(_Strict):
         classmethod(lambda cls, v: v if v is None else _positive(v)))
 
 
+
+def folder_name(v: str, empty: str = "must not be empty") -> str:
+    """``v`` if it can name the folder runs/<v> (a scenario's or a study's name), else ValueError saying why."""
+    if not v.strip():
+        raise ValueError(empty)
+    if "/" in v or "\\" in v or v in (".", "..") or v.startswith(".") or any(ord(c) < 32 for c in v):
+        raise ValueError(f"{v!r} is not a valid name: it names the folder runs/<name>, so no path separators, "
+                         f"no leading '.', no '..', no control characters")
+    if len(v) > 200:
+        raise ValueError(f"longer than 200 characters ({len(v)})")
+    return v
+
+
 class Scenario(_Strict):
     """One experiment, fully specified. See ``forcectl scenario show a465-paper``."""
 
@@ -934,14 +947,7 @@ class Scenario(_Strict):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, v: str) -> str:
-        if not v.strip():
-            raise ValueError("must not be empty")
-        if "/" in v or "\\" in v or v in (".", "..") or v.startswith(".") or any(ord(c) < 32 for c in v):
-            raise ValueError(f"{v!r} is not a valid name: it names the folder runs/<name>, so no path separators, "
-                             f"no leading '.', no '..', no control characters")
-        if len(v) > 200:
-            raise ValueError(f"longer than 200 characters ({len(v)})")
-        return v
+        return folder_name(v)
 
     @model_validator(mode="before")
     @classmethod

@@ -11,6 +11,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+from forcectl.util.human import duration_text
 from forcectl.errors import ModelError, ScenarioError
 
 __all__ = ["RunSize", "run_size", "preflight", "LARGE_SAMPLES"]
@@ -36,15 +37,7 @@ class RunSize:
     def describe(self) -> str:
         return (f"{self.samples:,} samples: timeseries.csv about {self.disk_bytes / 1e6:,.0f} MB on disk, "
                 f"memory about {self.memory_bytes / 1e6:,.0f} MB above the program's own (the time series "
-                f"streams to disk), about {_duration(self.seconds)} of wall time")
-
-
-def _duration(s: float) -> str:
-    if s < 120:
-        return f"{s:.0f} s"
-    if s < 7200:
-        return f"{s / 60:.0f} min"
-    return f"{s / 3600:.1f} h"
+                f"streams to disk), about {duration_text(self.seconds)} of wall time")
 
 
 def run_size(scenario: Any, n: int, m: int) -> RunSize:

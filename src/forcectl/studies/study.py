@@ -48,7 +48,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from forcectl.errors import ScenarioError, StudyError
-from forcectl.scenario import Scenario, _problems, apply_overrides, builtin_scenarios, load_scenario, set_key
+from forcectl.util.human import duration_text
+from forcectl.scenario import Scenario, _problems, folder_name, apply_overrides, builtin_scenarios, load_scenario, set_key
 
 __all__ = ["AxisSpec", "StudySpec", "Study", "RunSpec", "StudySize", "load_study", "builtin_studies", "scenario_key",
            "read_table", "study_size", "MAX_RUNS", "LARGE_RUNS"]
@@ -69,12 +70,6 @@ _DISK_PER_RUN = 12e3
 _SECONDS_PER_SAMPLE = 1.2e-4
 
 
-def _duration(s: float) -> str:
-    if s < 120:
-        return f"{s:.0f} s"
-    if s < 7200:
-        return f"{s / 60:.0f} min"
-    return f"{s / 3600:.1f} h"
 RANDOM_KINDS = ("uniform", "normal", "log_uniform", "integers")
 
 
@@ -197,14 +192,7 @@ class StudySpec(_Strict):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, v: str) -> str:
-        if not v.strip():
-            raise ValueError("must not be empty (it names the study folder runs/<name>)")
-        if "/" in v or "\\" in v or v in (".", "..") or v.startswith(".") or any(ord(c) < 32 for c in v):
-            raise ValueError(f"{v!r} is not a valid name: it names the folder runs/<name>, so no path separators, "
-                             f"no leading '.', no '..', no control characters")
-        if len(v) > 200:
-            raise ValueError(f"longer than 200 characters ({len(v)})")
-        return v
+        return folder_name(v, "must not be empty (it names the study folder runs/<name>)")
     base: str = Field(description="built-in scenario name or scenario file (relative to the study file)")
     set: list[str] = Field(default_factory=list, description="key.path=value overrides of the base")
     axes: dict[str, AxisSpec] = Field(min_length=1)
@@ -368,9 +356,9 @@ class StudySize:
 
     def describe(self, workers: int | None = None) -> str:
         """One line: runs, samples, CPU time (and wall time on ``workers``), memory and disk."""
-        wall = f" (about {_duration(self.cpu_seconds / workers)} on {workers} workers)" if workers else ""
-        return (f"{self.runs:,} runs of {self.samples_per_run:,} samples: about {_duration(self.cpu_seconds)} of "
-                f"CPU time{wall}; generating the runs takes about {_duration(self.build_seconds)} and "
+        wall = f" (about {duration_text(self.cpu_seconds / workers)} on {workers} workers)" if workers else ""
+        return (f"{self.runs:,} runs of {self.samples_per_run:,} samples: about {duration_text(self.cpu_seconds)} of "
+                f"CPU time{wall}; generating the runs takes about {duration_text(self.build_seconds)} and "
                 f"{self.memory_bytes / 1e6:,.0f} MB of memory; about {self.disk_bytes / 1e6:,.0f} MB in the "
                 f"study folder")
 
