@@ -13,7 +13,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from forcectl.errors import DivergenceError, Interrupted, exit_status
 
@@ -207,3 +207,21 @@ def report_after(folder: str | Path | None, quiet: bool = False, *, rerun=None) 
     if not quiet:
         print(closing_line(path, [f"{path.stat().st_size / 1e6:.1f} MB"]), file=sys.stderr)
     return path
+
+
+def whole_number(lo: int, hi: int | None = None, *, not_int: str = "must be a whole number",
+                 out_of_range: str = "must be >= {lo}") -> Callable[[str], int]:
+    """An argparse ``type`` for an integer option in ``lo..hi``: ``"{not_int}, got 'TEXT'"`` for a value that
+    is not an integer, ``out_of_range`` (formatted with ``lo``, ``hi``) + ``", got V"`` outside the range."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{not_int}, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"{out_of_range.format(lo=lo, hi=hi)}, got {v}")
+        return v
+
+    return parse

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from forcectl.cli.common import _load, _out_folder, closing_line, log
-from forcectl.cli.gains import _positive_int
+from forcectl.cli.gains import _positive_int  # the same --workers as gains map
 from forcectl.errors import ForcectlError, Interrupted
 from forcectl.scenario import COMPARE_ENTRIES, PLANT_SPECS
 from forcectl.studies.compare import compare

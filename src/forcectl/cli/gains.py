@@ -22,6 +22,8 @@ import math
 import sys
 from pathlib import Path
 
+from forcectl.cli.common import whole_number
+
 __all__ = ["register"]
 
 
@@ -94,14 +96,8 @@ def _cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
+#: --workers of gains map and compare: a whole number >= 1
+_positive_int = whole_number(1, not_int="must be a whole number >= 1")
 
 
 def _finite(minimum: float | None = None, strict: bool = True):

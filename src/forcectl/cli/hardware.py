@@ -4,20 +4,14 @@ from __future__ import annotations
 import signal
 import sys
 
+from forcectl.cli.common import whole_number
+
 __all__ = ["register"]
 
 
-def _max_misses(text: str) -> int:
-    """--max-misses: an integer >= 1 (bounded against T later: max_misses·T <= 100 ms of held torque)."""
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be in 1..65535 and max_misses x T <= 100 ms, got {v}")
-    return v
+#: --max-misses: an integer >= 1 (bounded against T later: max_misses·T <= 100 ms of held torque)
+_max_misses = whole_number(1, 65535, not_int="must be an integer",
+                           out_of_range="must be in 1..65535 and max_misses x T <= 100 ms")
 
 
 def _limit(text: str) -> list[float]:
@@ -45,17 +39,8 @@ def _realtime(args, say) -> dict | None:
     return rep.as_dict()
 
 
-def _port(text: str) -> int:
-    """--port: a UDP port 0..65535 (0: any free port)."""
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a UDP port in 0..65535 (0: any free port), got {v}")
-    return v
+#: --port: a UDP port 0..65535 (0: any free port)
+_port = whole_number(0, 65535, out_of_range="must be a UDP port in 0..65535 (0: any free port)")
 
 
 def _host(text: str) -> str:

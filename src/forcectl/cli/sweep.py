@@ -15,10 +15,11 @@ was lost (in both cases what finished is kept, the rest is pending, and the same
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
+
+from forcectl.cli.common import whole_number
 
 __all__ = ["register"]
 
@@ -65,15 +66,8 @@ def _study_folder(args: argparse.Namespace, study) -> Path:
                           resume=True)
 
 
-def _workers(text: str) -> int:
-    """--workers: a whole number >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (1: in this process), got {v}")
-    return v
+#: --workers: a whole number >= 1
+_workers = whole_number(1, not_int="must be a whole number >= 1", out_of_range="must be >= 1 (1: in this process)")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
