@@ -43,6 +43,7 @@ import numpy as np
 
 from forcectl.errors import DependencyError, ForcectlError
 from forcectl.results.result import Result
+from forcectl.util.jsonable import jsonable
 
 __all__ = ["RunFolder", "load_run", "run_events", "write_report", "write_compare_report", "report",
            "REPORT_NAME"]
@@ -171,24 +172,15 @@ def _libraries() -> tuple[str, str]:
     return viewer.read_text(encoding="utf-8"), _asset(PLOTLY_BUNDLE)
 
 
+def _f4(a: np.ndarray) -> dict[str, str]:
+    """A float array as the page's base64 float32 block."""
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    return {"dtype": "f4", "bdata": base64.b64encode(a.tobytes()).decode("ascii")}
+
+
 def _jsonable(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        if o.dtype.kind == "f":
-            a = np.ascontiguousarray(o, dtype=np.float32)
-            return {"dtype": "f4", "bdata": base64.b64encode(a.tobytes()).decode("ascii")}
-        return o.tolist()
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        f = float(o)
-        return f if math.isfinite(f) else None
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return o
+    """Page data as JSON values: float arrays as base64 float32 blocks, the rest as :func:`~forcectl.util.jsonable.jsonable`."""
+    return jsonable(o, _f4)
 
 
 def _script_json(obj: Any) -> str:
