@@ -1121,3 +1121,527 @@ def compliant_rk4(q, v, tau, nsteps, contact, P, C, W, O, PH):
     O[2 * n + 5], O[2 * n + 6], O[2 * n + 7] = F0, F1, F2
     O[2 * n + 8] = 1.0 if psi < 0.0 else 0.0
     return changes
+
+
+# ============================================================================= m ≥ 2 constraints
+# (issue 25) The rigid plant and the paper's controller with m constraint rows ψ_1 … ψ_m — a
+# PlaneSet: a groove or an edge (m = 2), a corner (m = 3) — and whole samples of the loop for them.
+# Everything above is m = 1 (or m = 0) and stays as it is; this section only adds. The rows of the
+# surface are packed 6 floats each as in :func:`surface_params` (each row a plane, kind 0, or a
+# sphere, kind 1, evaluated by :func:`_psi`); the m-sized intermediates live in a tail of the
+# workspace after the n-vector slots (:func:`_mlay`), so the m = 1 layout is untouched.
+#
+# The algebra is that of the general (any m) branch of the Python path, operation for operation where
+# it can be: the controller as :meth:`forcectl.control.hybrid_law.HybridLaw.evaluate` with the observer
+# update (26) of ``HybridObserverController.update`` — Q and Q̇ never formed: with e = b − J_φa,
+# q̇_r = a + J⁺e (9) and q̈̂_r = u + J̇⁺[q̇_o]e + J⁺(c − J_φu − J̇_φa) (19) expanded with Q = I − J⁺J_φ,
+# Q̇ = −(J̇⁺J_φ + J⁺J̇_φ), J⁺ = J_φᵀA⁻¹, J̇⁺e = J̇_φᵀA⁻¹e − J⁺ȦA⁻¹e, A = J_φJ_φᵀ, Ȧ = J̇_φJ_φᵀ + J_φJ̇_φᵀ;
+# τ (22) with the force term −J_φᵀ(λ_d − k_fΔF) summed over the rows (one λ_i per row) — and the plant
+# as ``RigidContactPlant._accel``'s KKT system with m multipliers. A⁻¹ and (J_φH⁻¹J_φᵀ)⁻¹ are applied
+# by Cholesky solves (NumPy's ``inv`` and Pinocchio's KKT solve on the Python path): the compiled
+# numbers equal the Python path's to round-off, not bit for bit (tests/test_compiled_m2.py).
+
+__all__ += ["surface_params_m", "workspace_m", "plant_params_m", "plant_rk4_m", "plant_accel_m",
+            "observer_params_m", "observer_step_m", "force_terms", "loop_samples_m", "sample_state_size_m",
+            "plant_output_size_m"]
+
+
+def surface_params_m(surface: Any) -> np.ndarray | None:
+    """The rows of a :class:`~forcectl.task.surfaces.PlaneSet`, 6 floats each as :func:`surface_params`
+    packs a plane (0, ∇ψ_i, ψ_i(0), 0), m rows in one flat array; None for any other surface."""
+    from forcectl.task.surfaces import PlaneSet
+
+    if not isinstance(surface, PlaneSet):
+        return None
+    m = int(surface.m)
+    G = np.asarray(surface.gradient(np.zeros(3)), dtype=float).reshape(m, 3)
+    psi0 = np.asarray(surface.value(np.zeros(3)), dtype=float).reshape(m)
+    out = np.zeros(6 * m)
+    for i in range(m):
+        out[6 * i:6 * i + 6] = (0.0, G[i, 0], G[i, 1], G[i, 2], psi0[i], 0.0)
+    return out
+
+
+def workspace_m(n: int, m: int) -> np.ndarray:
+    """A workspace for the m-row kernels of an n-joint chain: :func:`workspace`'s and the tail of :func:`_mlay`."""
+    return np.zeros(33 * n + 3 + 2 * n * n + 6 * n + 40 + _NVEC * n + 21 * m + 3 * m * n + 3 * m * m)
+
+
+@njit
+def _mlay(n, m):
+    """Offsets of the m-row tail of the workspace (after the n-vector slots of :func:`_lay`): per row its
+    ∇ψ_i (3) and ∇²ψ_i (9) (12 floats a row), ψ (m), J_φ, J̇_φ and H⁻¹J_φᵀ (m×n, row-major: row i is
+    J_φ's row i, resp. H⁻¹ times it), an m×m matrix, its Cholesky factor, a second m×m matrix, then
+    eight m-vectors."""
+    o = _lay(n)[12] + _NVEC * n
+    iGH = o
+    ipsi = iGH + 12 * m
+    iJ = ipsi + m
+    iJd = iJ + m * n
+    iHJ = iJd + m * n
+    iA = iHJ + m * n
+    iLA = iA + m * m
+    iAd = iLA + m * m
+    ivm = iAd + m * m
+    return iGH, ipsi, iJ, iJd, iHJ, iA, iLA, iAd, ivm
+
+
+@njit
+def _rows(S, s0, m, n, W, x0, x1, x2, xd0, xd1, xd2, iGH, ipsi, iJ, iJd, curv):
+    """ψ_i, ∇ψ_i, ∇²ψ_i of the m rows S[s0 + 6i:] at x, and J_φ = ∇ψᵀJ_x (row i: ∇ψ_iᵀJ_x); with
+    ``curv`` also J̇_φ[w] (row i: ∇ψ_iᵀJ̇_x[w] + (∇²ψ_i ẋ)ᵀJ_x, ẋ = J_x w), J_x and J̇_x as
+    :func:`_jacobians` left them."""
+    oJ, odJ = _lay(n)[9], _lay(n)[10]
+    for r in range(m):
+        g = iGH + 12 * r
+        W[ipsi + r] = _psi(S, s0 + 6 * r, x0, x1, x2, W, g)
+        G0, G1, G2 = W[g], W[g + 1], W[g + 2]
+        h = g + 3
+        Hx0 = W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2
+        Hx1 = W[h + 3] * xd0 + W[h + 4] * xd1 + W[h + 5] * xd2
+        Hx2 = W[h + 6] * xd0 + W[h + 7] * xd1 + W[h + 8] * xd2
+        for i in range(n):
+            J0, J1, J2 = W[oJ + i], W[oJ + n + i], W[oJ + 2 * n + i]
+            W[iJ + n * r + i] = G0 * J0 + G1 * J1 + G2 * J2
+            if curv:
+                W[iJd + n * r + i] = ((G0 * W[odJ + i] + G1 * W[odJ + n + i] + G2 * W[odJ + 2 * n + i])
+                                      + (Hx0 * J0 + Hx1 * J1 + Hx2 * J2))
+
+
+# plant parameters P (m rows): h, v_ε, α, has Coulomb (0/1), m, the rows (6m), D (n), F_c (n)
+_PM_SURF = 5
+
+
+def plant_params_m(h: float, veps: float, alpha: float, sp: np.ndarray, D: np.ndarray,
+                   Fc: np.ndarray | None) -> np.ndarray:
+    """The packed parameters of :func:`plant_rk4_m` (``sp`` of :func:`surface_params_m`; ``Fc`` None: no
+    Coulomb friction)."""
+    n, m = D.size, sp.size // 6
+    return np.concatenate([[h, veps, alpha, 0.0 if Fc is None else 1.0, float(m)], sp, D,
+                           np.zeros(n) if Fc is None else Fc]).astype(float)
+
+
+def plant_output_size_m(n: int, m: int) -> int:
+    """Size of :func:`plant_rk4_m`'s output: q, q̇ (n each), λ (m), x (3), ψ (m), ∇ψ (m×3), F (3)."""
+    return 2 * n + 5 * m + 6
+
+
+@njit
+def _plant_accel_m(C, n, m, P, W, iq, iv, itau, iqdd):
+    """W[iqdd:] = q̈ of the rigid plant's constrained dynamics with m rows at (q, q̇) = (W[iq:], W[iv:])
+    and torque W[itau:], λ (m) left in the fifth m-vector of :func:`_mlay` (returned as its offset).
+    As ``RigidContactPlant._accel`` (Pinocchio's KKT solve): a₀ = H⁻¹(τ − Dq̇ − τ_c − Cq̇ − g),
+    λ = −(J_φH⁻¹J_φᵀ)⁻¹(γ_p + J_φa₀), q̈ = a₀ + H⁻¹J_φᵀλ, γ_p,i = ∇ψ_iᵀ(J̇_x q̇ + 2αẋ) + ẋᵀ∇²ψ_iẋ + α²ψ_i."""
+    _, _, _, _, ox, _, _, oH, oL, oJ, odJ, _, ov = _lay(n)
+    ib, ia0, izero = ov + 3 * n, ov + 4 * n, ov + 7 * n
+    iGH, ipsi, iJ, iJd, iHJ, iA, iLA, _, ivm = _mlay(n, m)
+    igam, ilam = ivm, ivm + 4 * m
+    _kinematics(C, n, W, iq)
+    _mass_matrix(C, n, W)
+    for i in range(n):
+        W[izero + i] = 0.0
+    _rnea(C, n, W, iv, izero, ib, 1.0)  # C q̇ + g
+    xd0, xd1, xd2 = _jacobians(C, n, W, iv)
+    _rows(P, _PM_SURF, m, n, W, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, iGH, ipsi, iJ, iJd, False)
+    alpha = P[2]
+    dJv0 = dJv1 = dJv2 = 0.0
+    for i in range(n):
+        dJv0 += W[odJ + i] * W[iv + i]
+        dJv1 += W[odJ + n + i] * W[iv + i]
+        dJv2 += W[odJ + 2 * n + i] * W[iv + i]
+    for r in range(m):
+        g = iGH + 12 * r
+        gamma = alpha * alpha * W[ipsi + r]
+        for k in range(3):
+            dJv = dJv0 if k == 0 else (dJv1 if k == 1 else dJv2)
+            xk = xd0 if k == 0 else (xd1 if k == 1 else xd2)
+            h = g + 3 + 3 * k
+            gamma += W[g + k] * (dJv + 2.0 * alpha * xk) + xk * (W[h] * xd0 + W[h + 1] * xd1 + W[h + 2] * xd2)
+        W[igam + r] = gamma
+        for i in range(n):
+            W[iHJ + n * r + i] = W[iJ + n * r + i]
+    coul = P[3] != 0.0
+    veps = P[1]
+    oD = _PM_SURF + 6 * m
+    oF = oD + n
+    for i in range(n):
+        vi = W[iv + i]
+        t = W[itau + i] - P[oD + i] * vi
+        if coul:
+            t -= P[oF + i] * math.tanh(vi / veps)
+        W[ia0 + i] = t - W[ib + i]
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, ia0, ia0)  # a₀
+    for r in range(m):
+        _chol_solve(W, oL, n, iHJ + n * r, iHJ + n * r)  # H⁻¹J_φᵀ, column r
+    for r in range(m):
+        s = 0.0
+        for i in range(n):
+            s += W[iJ + n * r + i] * W[ia0 + i]
+        W[ilam + r] = -(W[igam + r] + s)
+        for c in range(m):
+            s = 0.0
+            for i in range(n):
+                s += W[iJ + n * r + i] * W[iHJ + n * c + i]
+            W[iA + m * r + c] = s  # J_φH⁻¹J_φᵀ
+    _cholesky(W, iA, iLA, m)
+    _chol_solve(W, iLA, m, ilam, ilam)  # λ
+    for i in range(n):
+        s = W[ia0 + i]
+        for r in range(m):
+            s += W[iHJ + n * r + i] * W[ilam + r]
+        W[iqdd + i] = s
+    return ilam
+
+
+@njit
+def plant_rk4_m(q, v, tau, nsteps, P, C, W, O):
+    """``nsteps`` RK4 steps of h = P[0] with τ held, as ``RigidContactPlant.step`` (the stage algebra
+    of :func:`plant_rk4`), with m = P[4] constraint rows; then at the new state O (2n + 5m + 6): q, q̇,
+    λ (m), x (3), ψ (m), ∇ψ (m rows of 3), and F = −∇ψᵀλ, the force the robot exerts on the surface."""
+    n = q.shape[0]
+    m = int(P[4])
+    ox, ov = _lay(n)[4], _lay(n)[12]
+    iGH, ipsi = _mlay(n, m)[0], _mlay(n, m)[1]
+    iq, iv, it, iqs, ivs = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n, ov + 12 * n
+    i1, i2, i3, i4 = ov + 13 * n, ov + 14 * n, ov + 15 * n, ov + 16 * n
+    for i in range(n):
+        W[iq + i] = q[i]
+        W[iv + i] = v[i]
+        W[it + i] = tau[i]
+    h = P[0]
+    h2 = 0.5 * h
+    w1, w2, wq = h / 6.0, h / 3.0, h * h / 6.0
+    for _ in range(nsteps):
+        _plant_accel_m(C, n, m, P, W, iq, iv, it, i1)
+        for i in range(n):
+            W[ivs + i] = W[iv + i] + h2 * W[i1 + i]
+            W[iqs + i] = W[iq + i] + h2 * W[iv + i]
+        _plant_accel_m(C, n, m, P, W, iqs, ivs, it, i2)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h2 * W[ivs + i]
+            W[ivs + i] = W[iv + i] + h2 * W[i2 + i]
+        _plant_accel_m(C, n, m, P, W, iqs, ivs, it, i3)
+        for i in range(n):
+            W[iqs + i] = W[iq + i] + h * W[ivs + i]
+            W[ivs + i] = W[iv + i] + h * W[i3 + i]
+        _plant_accel_m(C, n, m, P, W, iqs, ivs, it, i4)
+        for i in range(n):
+            a1, a2, a3 = W[i1 + i], W[i2 + i], W[i3 + i]
+            dv = w1 * a1 + w2 * a2 + w2 * a3 + w1 * W[i4 + i]
+            dq = wq * a1 + wq * a2 + wq * a3
+            W[iq + i] = W[iq + i] + h * W[iv + i] + dq
+            W[iv + i] = W[iv + i] + dv
+    ilam = _plant_accel_m(C, n, m, P, W, iq, iv, it, i1)
+    for i in range(n):
+        O[i] = W[iq + i]
+        O[n + i] = W[iv + i]
+    ox3, opsi, oG, oF = 2 * n + m, 2 * n + m + 3, 2 * n + 2 * m + 3, 2 * n + 5 * m + 3
+    for r in range(m):
+        O[2 * n + r] = W[ilam + r]
+        O[opsi + r] = W[ipsi + r]
+        for k in range(3):
+            O[oG + 3 * r + k] = W[iGH + 12 * r + k]
+    for k in range(3):
+        O[ox3 + k] = W[ox + k]
+        s = 0.0
+        for r in range(m):
+            s += W[iGH + 12 * r + k] * W[ilam + r]
+        O[oF + k] = -s
+
+
+@njit
+def plant_accel_m(q, v, tau, P, C, W):
+    """(q̈, λ, x) of the rigid plant's constrained dynamics with m = P[4] rows at (q, q̇) with torque τ."""
+    n = q.shape[0]
+    m = int(P[4])
+    ov = _lay(n)[12]
+    for i in range(n):
+        W[ov + 8 * n + i] = q[i]
+        W[ov + 9 * n + i] = v[i]
+        W[ov + 10 * n + i] = tau[i]
+    ilam = _plant_accel_m(C, n, m, P, W, ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 13 * n)
+    ox = _lay(n)[4]
+    return W[ov + 13 * n:ov + 14 * n].copy(), W[ilam:ilam + m].copy(), W[ox:ox + 3].copy()
+
+
+# controller parameters P (m rows): T, k_d, k_f, β, m, the rows (6m), ξ (m), Λ, Λ + k_d, k_dΛ, K_R, D (n each)
+_QM_SURF = 5
+
+
+def observer_params_m(T: float, k_d: float, k_f: float, beta: float, sp: np.ndarray, xi: np.ndarray,
+                      Lam: np.ndarray, Lkd: np.ndarray, kdLam: np.ndarray, KR: np.ndarray,
+                      D: np.ndarray) -> np.ndarray:
+    """The packed parameters of :func:`observer_step_m` (``sp`` of :func:`surface_params_m`, ξ of size m)."""
+    m = sp.size // 6
+    return np.concatenate([[T, k_d, k_f, beta, float(m)], sp, xi, Lam, Lkd, kdLam, KR, D]).astype(float)
+
+
+@njit
+def observer_step_m(q, qh, vo, q_d, qdot_d, qddot_d, f_meas, lam_d, dF, P, C, W, O, M):
+    """One whole sample of the paper's controller with m = P[4] constraint rows, (6)–(26), as the
+    general branch of ``HybridObserverController.update`` (``HybridLaw.evaluate`` and (26)).
+
+    Rows of O (8×n) as :func:`observer_step_m1`: z, q̇̂, q̇_o, q̇_r, q̈̂_r, τ, and q̂, v_o of the next sample.
+    M (2m + mn): Δλ = λ_meas − λ_d, ΔF + TΔλ (the next ΔF, (11)), J_φ (m×n, row-major). With
+    a = q̇_d − Λ(q̂ − q_d), u = q̈_d − Λ(q̇̂ − q̇_d), b = ξΔF − βφ, e = b − J_φa, c = ξΔλ − βJ_φq̇_o:
+    q̇_r = a + J_φᵀA⁻¹e, q̈̂_r = u + J̇_φᵀA⁻¹e + J_φᵀA⁻¹(c − J_φu − J̇_φa − ȦA⁻¹e),
+    τ = H q̈̂_r + C(q, q̇_r)q̇_r + g + Dq̇_r − K_R(q̇_o − q̇_r) − Σ_i J_φ,iᵀ(λ_d,i − k_fΔF_i),
+    d/dt v_o = q̈̂_r + k_dΛz + H⁻¹J_φᵀ(Δλ + k_fΔF).
+    """
+    n = q.shape[0]
+    m = int(P[4])
+    T, kd, kf, beta = P[0], P[1], P[2], P[3]
+    oxi = _QM_SURF + 6 * m
+    oL_, oLkd, okdL, oKR, oD = oxi + m, oxi + m + n, oxi + m + 2 * n, oxi + m + 3 * n, oxi + m + 4 * n
+    _, _, _, _, ox, _, _, oH, oL, _, _, _, ov = _lay(n)
+    iq, iqo, ia, iu = ov + 8 * n, ov + 9 * n, ov + 10 * n, ov + 11 * n
+    iqr, iqdr, itau, irhs = ov + 14 * n, ov + 15 * n, ov + 16 * n, ov + 17 * n
+    iGH, ipsi, iJ, iJd, _, iA, iLA, iAd, ivm = _mlay(n, m)
+    iAe, iw = ivm, ivm + m
+    for i in range(n):
+        z = q[i] - qh[i]
+        qdh = vo[i] + P[oLkd + i] * z
+        qdo = vo[i] + kd * z
+        O[0, i] = z
+        O[1, i] = qdh
+        O[2, i] = qdo
+        W[iq + i] = q[i]
+        W[iqo + i] = qdo
+        W[ia + i] = qdot_d[i] - P[oL_ + i] * (qh[i] - q_d[i])
+        W[iu + i] = qddot_d[i] - P[oL_ + i] * (qdh - qdot_d[i])
+    _kinematics(C, n, W, iq)
+    xd0, xd1, xd2 = _jacobians(C, n, W, iqo)  # ẋ = J_x q̇_o
+    _rows(P, _QM_SURF, m, n, W, W[ox], W[ox + 1], W[ox + 2], xd0, xd1, xd2, iGH, ipsi, iJ, iJd, True)
+    for r in range(m):  # A = J_φJ_φᵀ, Ȧ = J̇_φJ_φᵀ + J_φJ̇_φᵀ
+        for c in range(m):
+            s = 0.0
+            d1 = 0.0
+            d2 = 0.0
+            for i in range(n):
+                s += W[iJ + n * r + i] * W[iJ + n * c + i]
+                d1 += W[iJd + n * r + i] * W[iJ + n * c + i]
+                d2 += W[iJ + n * r + i] * W[iJd + n * c + i]
+            W[iA + m * r + c] = s
+            W[iAd + m * r + c] = d1 + d2
+    for r in range(m):
+        dl = f_meas[r] - lam_d[r]
+        M[r] = dl
+        ja = 0.0
+        for i in range(n):
+            ja += W[iJ + n * r + i] * W[ia + i]
+        W[iAe + r] = (P[oxi + r] * dF[r] - beta * W[ipsi + r]) - ja  # e = b − J_φa
+    _cholesky(W, iA, iLA, m)
+    _chol_solve(W, iLA, m, iAe, iAe)  # A⁻¹e
+    for r in range(m):
+        jqo = ju = jda = ade = 0.0
+        for i in range(n):
+            j = W[iJ + n * r + i]
+            jqo += j * W[iqo + i]
+            ju += j * W[iu + i]
+            jda += W[iJd + n * r + i] * W[ia + i]
+        for c in range(m):
+            ade += W[iAd + m * r + c] * W[iAe + c]
+        W[iw + r] = (P[oxi + r] * M[r] - beta * jqo) - ju - jda - ade  # c − J_φu − J̇_φa − ȦA⁻¹e
+    _chol_solve(W, iLA, m, iw, iw)
+    for i in range(n):
+        qr = W[ia + i]
+        qdr = W[iu + i]
+        for r in range(m):
+            qr += W[iJ + n * r + i] * W[iAe + r]
+            qdr += W[iJd + n * r + i] * W[iAe + r] + W[iJ + n * r + i] * W[iw + r]
+        W[iqr + i] = qr
+        W[iqdr + i] = qdr
+    _rnea(C, n, W, iqr, iqdr, itau, 1.0)
+    for i in range(n):
+        qr = W[iqr + i]
+        fj = 0.0
+        ff = 0.0
+        for r in range(m):
+            j = W[iJ + n * r + i]
+            fj += j * (lam_d[r] - kf * dF[r])
+            ff += j * (M[r] + kf * dF[r])
+        O[3, i] = qr
+        O[4, i] = W[iqdr + i]
+        O[5, i] = W[itau + i] + P[oD + i] * qr - P[oKR + i] * (W[iqo + i] - qr) - fj  # (22)
+        W[irhs + i] = ff  # J_φᵀ(Δλ + k_fΔF)
+    _mass_matrix(C, n, W)
+    _cholesky(W, oH, oL, n)
+    _chol_solve(W, oL, n, irhs, irhs)
+    for i in range(n):
+        vo_dot = W[iqdr + i] + P[okdL + i] * O[0, i] + W[irhs + i]  # (26)
+        O[6, i] = qh[i] + T * O[1, i]
+        O[7, i] = vo[i] + T * vo_dot
+    for r in range(m):
+        M[m + r] = dF[r] + T * M[r]  # ΔF ← ΔF + TΔλ (11)
+        for i in range(n):
+            M[2 * m + n * r + i] = W[iJ + n * r + i]
+
+
+@njit
+def force_terms(dF, xi):
+    """(ΔFᵀξΔF, ΔFᵀΔF), summed row by row: the force terms of V (37) and ‖x‖ (32) for m rows."""
+    a = 0.0
+    b = 0.0
+    for r in range(dF.shape[0]):
+        a += dF[r] * (xi[r] * dF[r])
+        b += dF[r] * dF[r]
+    return a, b
+
+
+# ----------------------------------------------------------------------------- whole samples, m rows
+#: layout of the sample state S of :func:`loop_samples_m` (n joints, m rows): q̂, v_o (n each), ΔF (m), the
+#: plant's time, its separation flag (0/1), the events recorded, the applied τ (n), Δλ, the ΔF and λ_d used
+#: at the last sample (m each), J_φ (m×n)
+def sample_state_size_m(n: int, m: int) -> int:
+    return 3 * n + 4 * m + 3 + m * n
+
+
+@njit
+def _smlay(n, m):
+    idF = 2 * n
+    itp = idF + m
+    itau = itp + 3
+    idl = itau + n
+    return idF, itp, itp + 1, itp + 2, itau, idl, idl + m, idl + 2 * m, idl + 3 * m
+
+
+@njit
+def loop_samples_m(k0, count, row0, t_start, T, nsteps, h, lyap, R, S, PS, Oc, Mc, Pc, Cc, Wc, Pp, Cp, Wp, Op,
+                   inv, EV, xi, Lt, Lq, Lqd, Lqhat, Lqdot, Lqdoto, Lx, Lxd, Llam, Llamd, Lphi, Ltau, Llamm, LF,
+                   Lqm, LV, Lnx, cm, ACT, SAT):
+    """Samples k0 … k0 + count − 1 of :func:`forcectl.sim.loop.simulate` with m = Pp[4] ≥ 2 constraint
+    rows: the paper's controller with the m rows (``cm`` = m, :func:`observer_step_m`) or in free motion
+    (``cm`` 0, :func:`observer_step_m0`), the rigid plant (:func:`plant_rk4_m`), ideal measurements
+    (q and λ of the plant), the actuators' saturation (limits ACT, none when empty). Per sample, in the
+    sample loop's order and with its operations: the update, the actuators (``ActuatorModel.apply``, SAT
+    row i flags the saturated joints), the Lyapunov terms (``HybridObserverController.lyapunov``), the log
+    row (buffer row row0 + i), the divergence screen (``loop._Screen``: |value|·inv ≤ 1 for the commanded
+    τ, q̇, λ, φ, q̇_o, z) and the plant's hold interval with the applied τ (its λ sign changes in EV:
+    t, any λ_i < 0, λ).
+
+    PS (the plant's state, as :func:`plant_rk4_m` leaves it): q, q̇, λ, x, ψ, ∇ψ, F. R rows: q_d, q̇_d, q̈_d,
+    λ_d (the controller's), q_d, x_d, λ_d (the log's). Returns (samples done, failed) as :func:`loop_samples`.
+    """
+    n = Oc.shape[1]
+    m = int(Pp[4])
+    idF, itp, isep, inev, itau, idl, idFu, ilamd, iJ = _smlay(n, m)
+    ox, opsi, oF = 2 * n + m, 2 * n + m + 3, 2 * n + 5 * m + 3
+    rl, rq, rx, rld = 3 * n, 3 * n + m, 4 * n + m, 4 * n + m + 3
+    sat_model = ACT.shape[0] > 0
+    qm = np.empty(n)
+    qh0 = np.empty(n)
+    vv = np.empty(n)
+    ta = np.empty(n)
+    fm = np.empty(m)
+    dFu = np.empty(m)
+    cap = EV.shape[0]
+    for i in range(count):
+        k = k0 + i
+        b = row0 + i
+        t = t_start + k * T
+        # the measurement (the plant's own: q and λ)
+        for a in range(n):
+            qm[a] = PS[a]
+            qh0[a] = S[a]
+            vv[a] = S[n + a]
+        for r in range(m):
+            fm[r] = PS[2 * n + r]
+        # the controller update (HybridObserverController._update_compiled_m / _update_compiled_m0)
+        if cm > 0:
+            for r in range(m):
+                dFu[r] = S[idF + r]
+            observer_step_m(qm, qh0, vv, R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], fm, R[i, rl:rl + m], dFu,
+                            Pc, Cc, Wc, Oc, Mc)
+            for r in range(m):
+                S[idl + r] = Mc[r]
+                S[idFu + r] = dFu[r]
+                S[ilamd + r] = R[i, rl + r]
+                S[idF + r] = Mc[m + r]
+            for a in range(m * n):
+                S[iJ + a] = Mc[2 * m + a]
+        else:
+            observer_step_m0(qm, qh0, vv, R[i, 0:n], R[i, n:2 * n], R[i, 2 * n:3 * n], Pc, Cc, Wc, Oc)
+        for a in range(n):
+            S[a] = Oc[6, a]
+            S[n + a] = Oc[7, a]
+        # the actuators (ActuatorModel.apply): τ clipped to ±τ_max when a joint saturates
+        for a in range(n):
+            ta[a] = Oc[5, a]
+        if sat_model:
+            for a in range(n):
+                lim = ACT[a]
+                v = ta[a]
+                if abs(v) > lim:
+                    SAT[i, a] = 1.0
+                    ta[a] = lim if v > lim else -lim
+                else:
+                    SAT[i, a] = 0.0
+        # Lyapunov terms with the plant's true q̇ (HybridObserverController.lyapunov)
+        if lyap:
+            Es, Er, ss = kinetic_energies(PS[0:n], PS[n:2 * n], Oc[3], Oc[2], Cc, Wc)
+            if cm > 0:
+                fx, ff = force_terms(dFu, xi)
+            else:
+                fx = ff = 0.0
+            V = Es + Er + 0.5 * fx
+            nx = math.sqrt(ss + ff)
+        else:
+            V = nx = math.nan
+        # the log row (loop._Log.write)
+        Lt[b] = t
+        for a in range(n):
+            Lq[b, a] = PS[a]
+            Lqd[b, a] = R[i, rq + a]
+            Lqhat[b, a] = qh0[a]
+            Lqdot[b, a] = PS[n + a]
+            Lqdoto[b, a] = Oc[2, a]
+            Ltau[b, a] = ta[a]
+            Lqm[b, a] = qm[a]
+        for c in range(3):
+            Lx[b, c] = PS[ox + c]
+            Lxd[b, c] = R[i, rx + c]
+            LF[b, c] = PS[oF + c]
+        for r in range(m):
+            Llam[b, r] = PS[2 * n + r]
+            Llamd[b, r] = R[i, rld + r]
+            Lphi[b, r] = PS[opsi + r]
+            Llamm[b, r] = fm[r]
+        LV[b] = V
+        Lnx[b] = nx
+        # the divergence screen (loop._Screen.passes): τ, q̇, λ, φ, q̇_o, z
+        ok = True
+        for a in range(n):
+            if not (abs(Oc[5, a]) * inv[a] <= 1.0 and abs(PS[n + a]) * inv[n + a] <= 1.0
+                    and abs(Oc[2, a]) * inv[2 * n + 2 * m + a] <= 1.0 and abs(Oc[0, a]) * inv[3 * n + 2 * m + a] <= 1.0):
+                ok = False
+        for r in range(m):
+            if not (abs(PS[2 * n + r]) * inv[2 * n + r] <= 1.0 and abs(PS[opsi + r]) * inv[2 * n + m + r] <= 1.0):
+                ok = False
+        if not ok:
+            return i, True
+        # the plant's hold interval with the applied τ
+        for a in range(n):
+            S[itau + a] = ta[a]
+        t0 = S[itp]
+        plant_rk4_m(PS[0:n], PS[n:2 * n], ta, nsteps, Pp, Cp, Wp, Op)
+        for a in range(2 * n + 5 * m + 6):
+            PS[a] = Op[a]
+        S[itp] = t0 + nsteps * h
+        neg = False
+        for r in range(m):
+            if PS[2 * n + r] < 0.0:
+                neg = True
+        sep = S[isep] != 0.0
+        if neg != sep:
+            e = int(S[inev])
+            EV[e, 0] = S[itp]
+            EV[e, 1] = 1.0 if neg else 0.0
+            for r in range(m):
+                EV[e, 2 + r] = PS[2 * n + r]
+            S[inev] = e + 1
+            S[isep] = 1.0 if neg else 0.0
+            if e + 1 == cap:  # the event buffer is full: hand back
+                return i + 1, False
+    return count, False
+# ============================================================================= end of the m ≥ 2 section

@@ -157,6 +157,8 @@ class HybridObserverController:
         self._kW = _compiled.workspace(self.n) if chain is not None else None  # preallocated, reused
         self._kstep, self._kinetic = _compiled.observer_step_m1, _compiled.kinetic_energies
         self._kstep0 = _compiled.observer_step_m0
+        self._kstepm, self._kforce = _compiled.observer_step_m, _compiled.force_terms  # m ≥ 2 rows
+        self._kWm: np.ndarray | None = None  # the m-row kernel's workspace (built at its first update)
         self._kP: np.ndarray | None = None  # the gains and the surface packed (built at the first update)
         self._kj = _compiled.row_j_slot(self.n) if chain is not None else 0  # where the kernel leaves J_φ
         self.compiled = chain is not None
@@ -181,6 +183,8 @@ class HybridObserverController:
         self._flat = False
         self._kP = None  # repacked for the compiled update
         self._ksp = None
+        #: the rows of an m ≥ 2 surface for the compiled update (None: the general branch)
+        self._ksp_m: np.ndarray | None = None
         if constraint is not None:
             if constraint.robot is not self.robot:
                 raise ModelError("the controller's constraint must be built on the controller's own robot model")
@@ -191,6 +195,7 @@ class HybridObserverController:
             from forcectl import kernels as _compiled
 
             self._ksp = _compiled.surface_params(surf) if self.m == 1 else None
+            self._ksp_m = _compiled.surface_params_m(surf) if self.m >= 2 else None
             if self._flat:
                 G = np.array(surf.gradient(np.zeros(3)), dtype=float).reshape(self.m, 3)
                 self._G = G
@@ -264,6 +269,8 @@ class HybridObserverController:
                 return self._update_compiled(t, q_measured, force_measured)
             if self.m == 0:
                 return self._update_compiled_m0(t, q_measured)
+            if self.m >= 2 and self._ksp_m is not None:
+                return self._update_compiled_m(t, q_measured, force_measured)
         q = q_measured
         qh = self._qhat
         z = q - qh
@@ -372,6 +379,38 @@ class HybridObserverController:
         self.J_phi = self._kW[ij:ij + self.n].reshape(1, -1).copy()  # the row j the kernel left in its workspace
         return self.tau
 
+    def _update_compiled_m(self, t: float, q: np.ndarray, force_measured: np.ndarray) -> np.ndarray:
+        """The sample of :meth:`update` with m ≥ 2 constraint rows in compiled code
+        (:func:`forcectl.kernels.observer_step_m`): the general branch's law (``HybridLaw.evaluate``: (9),
+        (19), (22) with J⁺ = J_φᵀA⁻¹, Q and Q̇ never formed) and (26), A⁻¹ and H⁻¹ applied by Cholesky
+        solves (``np.linalg.inv`` and ``computeMinverse`` on the Python path: the same to round-off), and the
+        same explicit Euler step."""
+        P = self._kP
+        n, m = self.n, self.m
+        if P is None:
+            from forcectl import kernels as _compiled
+
+            g = self.gains
+            P = self._kP = _compiled.observer_params_m(self.T, self._kd, g.k_f, g.beta, self._ksp_m, g.xi, self._Lam,
+                                                       self._Lkd, self._kdLam, self._KR, self._D)
+            if self._kWm is None or self._kWm.size != _compiled.workspace_m(n, m).size:
+                self._kWm = _compiled.workspace_m(n, m)
+        q_d, qdot_d, qddot_d = self.joint_reference(t)
+        lam_d = self.force_reference(t)
+        dF = self._dF
+        O = np.empty((8, n))
+        M = np.empty(2 * m + m * n)  # Δλ, the next ΔF, J_φ
+        self._kstepm(q, self._qhat, self._vo, q_d, qdot_d, qddot_d, force_measured, lam_d, dF, P, self._kC, self._kWm,
+                     O, M)
+        self.delta_F = dF
+        self._dF = M[m:2 * m].copy()  # ΔF ← ΔF + TΔλ (11)
+        self.lambda_d = lam_d
+        self.q_hat = self._qhat
+        self.z, self.qdot_hat, self.qdot_o, self.qdot_r, self.qddot_r_hat, self.tau, self._qhat, self._vo = O
+        self.delta_lambda = M[:m].copy()
+        self.J_phi = M[2 * m:].reshape(m, n).copy()
+        return self.tau
+
     def _update_compiled_m0(self, t: float, q: np.ndarray) -> np.ndarray:
         """The free-motion (m = 0) sample of :meth:`update` in compiled code (:func:`forcectl.kernels.observer_step_m0`):
         the m = 0 branch's law with H u + C(q, a)a + g by the kernels' Newton–Euler (Pinocchio's RNEA on the
@@ -439,6 +478,10 @@ class HybridObserverController:
         the compiled path one kernel call for both).
         """
         dF = self.delta_F
+        if self.compiled and self.m >= 2:  # the force terms row by row, as forcectl.kernels.loop_samples_m
+            Es, Er, ss_rr = self._kinetic(q, qdot_true, self.qdot_r, self.qdot_o, self._kC, self._kW)
+            fx, ff = self._kforce(dF, self.gains.xi)
+            return float(Es + Er + 0.5 * fx), math.sqrt(ss_rr + ff)
         if self.compiled:  # s, r, both energies and sᵀs + rᵀr in one call (forcectl.kernels.kinetic_energies)
             Es, Er, ss_rr = self._kinetic(q, qdot_true, self.qdot_r, self.qdot_o, self._kC, self._kW)
             V = Es + Er + 0.5 * dF.dot(self.gains.xi * dF)

@@ -55,8 +55,8 @@ class RigidContactPlant:
         Initial time (s).
     compiled
         Step with the compiled kernels of :mod:`forcectl.kernels` (same equations, one call per
-        :meth:`step`): ``None`` (default) when available for this robot and surface (m = 1, plane or
-        sphere, serial revolute chain), ``False`` for the Pinocchio path.
+        :meth:`step`): ``None`` (default) when available for this robot and surface (a serial revolute
+        chain; m = 1 on a plane or a sphere, or m ≥ 2 rows of a plane set), ``False`` for the Pinocchio path.
     """
 
     name = "rigid"
@@ -126,6 +126,14 @@ class RigidContactPlant:
                 self._kargs = (_c.plant_params(self.h, self._veps, self.alpha, sp, self._D, self._Fc),
                                chain.packed(), _c.workspace(self.n))
                 self._rk4 = _c.plant_rk4
+        elif compiled is not False and self.m >= 2:  # m rows (a PlaneSet): forcectl.kernels.plant_rk4_m
+            from forcectl import kernels as _c
+
+            chain, sp = _c.chain_params(robot), _c.surface_params_m(surf)
+            if chain is not None and sp is not None:
+                self._kargs = (_c.plant_params_m(self.h, self._veps, self.alpha, sp, self._D, self._Fc),
+                               chain.packed(), _c.workspace_m(self.n, self.m))
+                self._rk4 = _c.plant_rk4_m
         self._evaluate()
 
     # ------------------------------------------------------------------ dynamics
@@ -176,9 +184,9 @@ class RigidContactPlant:
             nsteps = substeps(dt, self.h)
             self._last_dt, self._last_n = dt, nsteps
         self.tau = tau = np.array(tau, dtype=float)
-        if self._kargs is not None:  # the same RK4 in compiled code (forcectl.kernels.plant_rk4)
-            n = self.n
-            O = np.empty(2 * n + 8)  # q, q̇, λ, x, ψ, ∇ψ after the steps
+        if self._kargs is not None:  # the same RK4 in compiled code (forcectl.kernels.plant_rk4[_m])
+            n, m = self.n, self.m
+            O = np.empty(2 * n + 8 if m == 1 else 2 * n + 5 * m + 6)  # q, q̇, λ, x, ψ, ∇ψ (and F) after the steps
             self._rk4(self.q, self.qdot, tau, nsteps, *self._kargs, O)
             self.q, self.qdot = O[:n], O[n:2 * n]
             self.t += nsteps * self.h
@@ -212,7 +220,18 @@ class RigidContactPlant:
         Only here (once per :meth:`step`, not at every RK4 stage) are λ, φ, x and the truth stored.
         ``O``: what :func:`forcectl.kernels.plant_rk4` computed at the new state (compiled path).
         """
-        if self._kargs is not None:
+        if self._kargs is not None and self.m >= 2:  # forcectl.kernels.plant_rk4_m's output
+            n, m = self.n, self.m
+            if O is None:  # zero steps: the evaluation alone
+                O = np.empty(2 * n + 5 * m + 6)
+                self._rk4(self.q, self.qdot, self.tau, 0, *self._kargs, O)
+            self.lam = lam = O[2 * n:2 * n + m]
+            self._x = x = O[2 * n + m:2 * n + m + 3]
+            self._phi = O[2 * n + m + 3:2 * n + 2 * m + 3]
+            self._grad = O[2 * n + 2 * m + 3:2 * n + 5 * m + 3].reshape(m, 3)  # the rows ∇ψ_i at x
+            force = O[2 * n + 5 * m + 3:]  # −∇ψᵀλ, summed row by row in the kernel
+            neg = bool(np.logical_or.reduce(lam < 0.0))
+        elif self._kargs is not None:
             n = self.n
             if O is None:  # zero steps: the evaluation alone
                 O = np.empty(2 * n + 8)

@@ -617,6 +617,8 @@ class _Fast:
 
         if not compiled.available() or log._lhat:
             return None
+        if type(plant) is RigidContactPlant and plant.m >= 2:  # m constraint rows: loop_samples_m
+            return _FastM.make(controller, plant, sensors, reference, log, lyapunov)
         if type(plant) not in (RigidContactPlant, CompliantContactPlant):
             return None
         if type(controller) is HybridObserverController:
@@ -829,4 +831,179 @@ class _Fast:
         for e in range(int(S[inev])):
             t_e, lam_e, neg = self.EV[e, :3]
             p.record_sign_change(float(t_e), np.array([lam_e]), bool(neg))
+        p._separating = S[isep] != 0.0
+
+
+class _FastM:
+    """:class:`_Fast` for m ≥ 2 constraint rows (a groove, an edge, a corner): :func:`forcectl.kernels.loop_samples_m`.
+
+    Taken when the paper's controller (:class:`~forcectl.control.hybrid_observer.HybridObserverController`
+    on its compiled path, in contact with the plant's m rows or in free motion) drives the rigid plant on
+    its compiled m-row path (:func:`forcectl.kernels.plant_rk4_m`, a plane set), with ideal measurements
+    (no sensors, or a :class:`~forcectl.plants.sensors.SensorSuite` without encoders and force sensor)
+    and with or without the actuators' saturation, no λ̂ logging. Anything else (the hybrid-law
+    baselines, sensors, a custom surface, the compliant plant) runs the sample loop. The kernel runs the
+    same kernels as the sample loop's compiled update and plant step, in the same order, so the numbers
+    are the sample loop's bit for bit (tests/test_compiled_m2.py); blocks, switches, the screen and the
+    hand-over to the sample loop are those of :class:`_Fast`.
+    """
+
+    @staticmethod
+    def make(controller, plant, sensors, reference, log, lyapunov) -> "_FastM | None":
+        from forcectl.control.hybrid_observer import HybridObserverController
+        from forcectl.plants.sensors import ActuatorModel, SensorSuite
+
+        if type(controller) is not HybridObserverController or not controller.compiled:
+            return None
+        if plant._kargs is None or plant.n != controller.n:
+            return None
+        act = None
+        if sensors is not None:
+            if type(sensors) is not SensorSuite or sensors.encoder is not None or sensors.force is not None:
+                return None
+            act = sensors.actuator
+            if act is not None and (type(act) is not ActuatorModel or act.limits.size != controller.n):
+                return None
+        return _FastM(controller, plant, act, reference, log, lyapunov)
+
+    def __init__(self, controller, plant, act, reference, log, lyapunov) -> None:
+        from forcectl import kernels as compiled
+
+        self.c, self.p, self.act, self.ref, self.log = controller, plant, act, reference, log
+        self.lyap = bool(lyapunov)
+        self.kernel = compiled.loop_samples_m
+        n, m = self.n, self.m = controller.n, plant.m
+        self.nsteps: int | None = None
+        self.ACT = np.asarray(act.limits, dtype=float) if act is not None else np.zeros(0)
+        self.S = np.zeros(compiled.sample_state_size_m(n, m))
+        self.Oc = np.empty((8, n))
+        self.Mc = np.empty(2 * m + m * n)
+        self.PS = np.empty(compiled.plant_output_size_m(n, m))
+        self.Op = np.empty(compiled.plant_output_size_m(n, m))
+        self.EV = np.zeros((16, 2 + m))
+        self._none = np.zeros((0, 0))
+        self._W0: np.ndarray | None = None  # the free-motion kernel's workspace (the m-row one holds it)
+
+    def ready(self, screen: "_Screen") -> bool:
+        """The controller is in a mode the kernel runs (the plant's m rows compiled, or free motion), has
+        done its first update (compiled from now on), and the screen knows its layout."""
+        c, m = self.c, self.m
+        if c.m == m:
+            if c._ksp_m is None or c._kWm is None:
+                return False
+        elif c.m != 0:
+            return False
+        return c._vo is not None and c._kP is not None and screen._inv is not None and screen._key == (4 * self.n + 2 * m, m)
+
+    def run(self, k: int, count: int, t_start: float, T: float, screen: "_Screen") -> tuple[int, bool]:
+        """Samples k … k + count − 1 as :meth:`_Fast.run`. Returns (samples done, screen failed at k + done)."""
+        c, p, log, n, m = self.c, self.p, self.log, self.n, self.m
+        row0 = log.reserve(k)
+        count = min(count, log.C - row0)
+        if self.nsteps is None:
+            from forcectl.plants.base import substeps
+
+            self.nsteps = substeps(T, p.h)
+        cm = c.m
+        jr, ref = c.joint_reference, self.ref
+        ts = [t_start + (k + i) * T for i in range(count)]
+        rj, rf = getattr(ref, "_joint", None), getattr(ref, "_force", None)
+        fr = c.force_reference if cm else None
+        shared_joint = rj is not None and rj is jr
+        shared_force = fr is not None and rf is fr
+        got = []
+        for t in ts:
+            try:
+                j = jr(t)
+                got.append((j, fr(t) if fr is not None else None, None if shared_joint else ref.joint(t)[0],
+                            ref.cartesian(t), None if shared_force else ref.force(t)))
+            except KinematicsError:
+                if not got:
+                    raise
+                break
+        if len(got) < count:
+            count, ts = len(got), ts[:len(got)]
+        # R rows: q_d, q̇_d, q̈_d, λ_d (the controller's), q_d, x_d, λ_d (the log's)
+        R = np.zeros((count, 4 * n + 2 * m + 3))
+        rl, rq, rx, rld = 3 * n, 3 * n + m, 4 * n + m, 4 * n + m + 3
+        R[:, :n] = [g[0][0] for g in got]
+        R[:, n:2 * n] = [g[0][1] for g in got]
+        R[:, 2 * n:3 * n] = [g[0][2] for g in got]
+        if fr is not None:
+            R[:, rl:rl + m] = [g[1] for g in got]
+        R[:, rq:rq + n] = R[:, :n] if shared_joint else [g[2] for g in got]
+        R[:, rx:rx + 3] = [g[3] for g in got]
+        R[:, rld:rld + m] = R[:, rl:rl + m] if shared_force else [g[4] for g in got]
+        act = self.act
+        SAT = np.empty((count, n)) if act is not None else self._none
+        S, PS = self.S, self.PS
+        idF, itp, isep, inev = 2 * n, 2 * n + m, 2 * n + m + 1, 2 * n + m + 2
+        S[:n], S[n:2 * n] = c._qhat, c._vo
+        S[idF:idF + m] = c._dF if cm else 0.0
+        S[itp] = p.t
+        S[isep] = 1.0 if p._separating else 0.0
+        S[inev] = 0.0
+        tr = p.truth()
+        PS[:n], PS[n:2 * n], PS[2 * n:2 * n + m] = tr.q, tr.qdot, tr.lam
+        PS[2 * n + m:2 * n + m + 3], PS[2 * n + m + 3:2 * n + 2 * m + 3] = tr.x, tr.phi
+        PS[2 * n + 2 * m + 3:2 * n + 5 * m + 3] = p._grad.reshape(-1)
+        PS[2 * n + 5 * m + 3:] = tr.force
+        if cm:
+            kW, xi = c._kWm, c.gains.xi
+        else:  # free motion: observer_step_m0 on the controller's m = 0 workspace
+            kW, xi = c._kW, np.zeros(m)
+        Pp, Cp, Wp = p._kargs
+        s = log.s
+        done, failed = self.kernel(
+            k, count, row0, t_start, T, self.nsteps, p.h, self.lyap, R, S, PS, self.Oc, self.Mc, c._kP, c._kC, kW,
+            Pp, Cp, Wp, self.Op, screen._inv, self.EV, xi, log.t, s["q"], s["qd"], s["qhat"], s["qdot"],
+            s["qdot_o"], s["x"], s["xd"], s["lambda"], s["lambda_d"], s["phi"], s["tau"], s["lambda_meas"], s["F"],
+            s["q_meas"], s["V"], s["norm_x"], cm, self.ACT, SAT)
+        ran = done + 1 if failed else done
+        if act is not None and ran:  # ActuatorModel.apply's record of these samples
+            act.times.extend(ts[:ran])
+            act._flags += SAT[:ran].astype(np.uint8).tobytes()
+        split = log._split
+        if split is not None:  # F_d and F_t of the rows written, by the logger's own function
+            Fd, Ft, F, x, ld = s["F_d"], s["F_t"], s["F"], s["x"], s["lambda_d"]
+            for b in range(row0, row0 + ran):
+                Fd[b], Ft[b] = split(x[b], F[b], ld[b])
+        if ran:
+            self._sync(row0 + ran - 1, done, cm)
+        return done, failed
+
+    def _sync(self, row: int, done: int, cm: int) -> None:
+        """Leave the controller and the plant as the sample loop leaves them after the last sample run."""
+        from forcectl.plants.base import PlantState
+
+        c, p, n, m, S, O = self.c, self.p, self.n, self.m, self.S, self.Oc.copy()
+        idF, itp, isep, inev = 2 * n, 2 * n + m, 2 * n + m + 1, 2 * n + m + 2
+        itau = itp + 3
+        idl = itau + n
+        idFu, ilamd, iJ = idl + m, idl + 2 * m, idl + 3 * m
+        if cm:  # HybridObserverController._update_compiled_m
+            c.delta_F = S[idFu:idFu + m].copy()
+            c._dF = S[idF:idF + m].copy()
+            c.lambda_d = S[ilamd:ilamd + m].copy()
+            c.delta_lambda = S[idl:idl + m].copy()
+            c.J_phi = S[iJ:iJ + m * n].reshape(m, n).copy()
+        else:
+            c.J_phi = c._J0
+        c.q_hat = self.log.s["qhat"][row].copy()
+        c.z, c.qdot_hat, c.qdot_o, c.qdot_r, c.qddot_r_hat, c.tau = O[0], O[1], O[2], O[3], O[4], O[5]
+        c._qhat, c._vo = S[:n].copy(), S[n:2 * n].copy()
+        if done == 0:
+            return
+        PS = self.PS.copy()
+        p.q, p.qdot = PS[:n], PS[n:2 * n]
+        p.t = float(S[itp])
+        p.tau = S[itau:itau + n].copy()
+        p.lam = PS[2 * n:2 * n + m]
+        p._x = PS[2 * n + m:2 * n + m + 3]
+        p._phi = PS[2 * n + m + 3:2 * n + 2 * m + 3]
+        p._grad = PS[2 * n + 2 * m + 3:2 * n + 5 * m + 3].reshape(m, 3)
+        force = PS[2 * n + 5 * m + 3:]
+        p._truth = PlantState(t=p.t, q=p.q, qdot=p.qdot, lam=p.lam, phi=p._phi, x=p._x, force=force)
+        for e in range(int(S[inev])):
+            p.record_sign_change(float(self.EV[e, 0]), self.EV[e, 2:2 + m].copy(), bool(self.EV[e, 1]))
         p._separating = S[isep] != 0.0
