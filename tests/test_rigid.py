@@ -222,7 +222,8 @@ def test_rigid_compiled_glue_state_time_force_and_events(a465):
     assert RigidContactPlant(a465, plane, Q0, compiled=True)._kargs is not None
     assert RigidContactPlant(a465, plane, Q0, compiled=False)._kargs is None
     two = Constraint(a465, PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0]))
-    assert RigidContactPlant(a465, two, Q0)._kargs is None  # m = 2: the Pinocchio path
+    assert RigidContactPlant(a465, two, Q0)._kargs is not None  # m = 2 rows of a plane set: compiled too
+    assert RigidContactPlant(a465, two, Q0, compiled=False)._kargs is None  # (tests/test_compiled_m2.py)
     v0 = [0.1, -0.2, 0.3]
     for coulomb in (False, True):
         # λ(τ) is affine at a state: pick τ with λ = 0.4 N (0 < λ < 1: no separation event)

@@ -1,0 +1,328 @@
+"""The compiled path for m ≥ 2 constraint rows (forcectl.kernels' m ≥ 2 section, issue 25).
+
+Three statements, each against something the kernels do not compute themselves:
+
+* per evaluation, the compiled plant (the KKT system with m multipliers) and the compiled controller
+  update (the paper's (9), (19), (22), (26) with m rows) equal the general Python path (Pinocchio's KKT
+  solve, ``HybridLaw.evaluate``) to round-off, 1e-12 of their scale — not bit for bit: A⁻¹ and
+  (J_φH⁻¹J_φᵀ)⁻¹ are Cholesky solves here and ``np.linalg.inv`` / Pinocchio there; and they satisfy the
+  equations as the paper writes them (the constraint rows of the KKT system, Q a + J⁺b with the
+  projector Q and J⁺ formed explicitly);
+* a short closed-loop run of ``a465-groove`` (m = 2) computed compiled and on the general Python path in
+  this test agrees to 1e-12 relative in q and λ (every signal within 1e-9 of its scale);
+* the whole-sample kernel (``loop_samples_m``) gives the sample loop's numbers bit for bit (it runs the
+  same kernels in the same order), and configurations without a kernel take the sample loop or the
+  general Python path, as the test checks.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forcectl import kernels as K
+from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
+from forcectl.errors import DivergenceError
+from forcectl.plants.rigid import RigidContactPlant
+from forcectl.scenario import load_scenario
+from forcectl.sim import loop
+from forcectl.sim.experiment import build
+from forcectl.task.surfaces import Constraint, CustomSurface, PlaneSet, code_allowed_here
+
+pytestmark = pytest.mark.skipif(not K.available(), reason="numba not installed (the pure-Python path runs)")
+
+Q0 = np.array([0.1, 0.6, 0.9])
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+_SAT = "actuators={saturate: true, torque_limits: [15.0, 60.0, 4.0]}"
+
+
+def _planes(robot, m):
+    """m planes through the contact point at Q0 (m = 2: an edge, m = 3: a corner), unit normals."""
+    x0 = robot.contact_point(Q0)
+    normals = [[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0], [0.2, -1.0, 0.3]][:m]
+    return PlaneSet(normals, [x0] * m)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+@pytest.mark.parametrize("coulomb", [False, True])
+def test_plant_kernel_m_rows_equals_pinocchio_kkt(a465, rng, m, coulomb):
+    """q̈ and λ of the compiled m-row dynamics equal Pinocchio's KKT solve (1e-12 of their scale) and
+    satisfy the system itself: H q̈ + Cq̇ + g + Dq̇ + τ_c = τ + J_φᵀλ and J_φq̈ + J̇_φq̇ = −2αJ_φq̇ − α²φ;
+    seven RK4 steps of each from the same state agree to 1e-12; λ, φ, x and the force −∇ψᵀλ too."""
+    con = Constraint(a465, _planes(a465, m))
+    fast = RigidContactPlant(a465, con, Q0, coulomb=coulomb)
+    slow = RigidContactPlant(a465, con, Q0, coulomb=coulomb, compiled=False)
+    assert fast._kargs is not None and slow._kargs is None
+    model, data = a465.model, a465.model.createData()
+    G = con.surface.gradient(np.zeros(3))
+    for _ in range(8):
+        q, v, tau = Q0 + 0.05 * rng.standard_normal(3), rng.standard_normal(3), 5 * rng.standard_normal(3)
+        a_ref = slow._accel(q, v, tau)
+        lam_ref = np.array(slow._d.lambda_c)
+        a_c, lam_c, x_c = K.plant_accel_m(q, v, tau, *fast._kargs)
+        assert np.allclose(a_c, a_ref, rtol=0, atol=1e-12 * np.abs(a_ref).max())
+        assert np.allclose(lam_c, lam_ref, rtol=0, atol=1e-12 * max(1.0, np.abs(lam_ref).max()))
+        assert np.allclose(x_c, a465.contact_point(q), rtol=0, atol=1e-14)
+        # the KKT rows, by hand from Pinocchio's terms
+        H = pin.crba(model, data, q)
+        H = np.triu(H) + np.triu(H, 1).T
+        nle = pin.nonLinearEffects(model, data, q, v)
+        pin.computeJointJacobiansTimeVariation(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        Jx = pin.getFrameJacobian(model, data, a465.frame_id, _LWA)[:3]
+        dJx = pin.getFrameJacobianTimeVariation(model, data, a465.frame_id, _LWA)[:3]
+        J = G @ Jx
+        fric = a465.coulomb_friction * np.tanh(v / fast._veps) if coulomb else 0.0
+        res = H @ a_c + nle + a465.damping * v + fric - tau - J.T @ lam_c
+        assert np.abs(res).max() <= 1e-10 * max(1.0, np.abs(tau).max())
+        phi = con.surface.value(a465.contact_point(q))
+        alpha = fast.alpha
+        res_c = J @ a_c + G @ dJx @ v + 2 * alpha * J @ v + alpha ** 2 * phi
+        assert np.abs(res_c).max() <= 1e-10
+    tau = np.array([1.0, -2.0, 0.5])
+    fast.step(tau, 0.007)
+    slow.step(tau, 0.007)
+    assert fast.t == slow.t
+    assert np.allclose(fast.q, slow.q, rtol=0, atol=1e-13)
+    assert np.allclose(fast.qdot, slow.qdot, rtol=0, atol=1e-12)
+    a, b = fast.truth(), slow.truth()
+    # with Coulomb friction F_c tanh(q̇/v_ε), v_ε = 1e-3 rad/s, λ at the new state moves by F_c/v_ε times
+    # the round-off of q̇ (≈ 1e-15 rad/s after the steps): 1e-9 of λ's scale there, 1e-12 without
+    tol = (1e-9 if coulomb else 1e-12) * np.abs(b.lam).max()
+    assert a.lam.shape == b.lam.shape == (m,) and np.allclose(a.lam, b.lam, rtol=0, atol=tol)
+    for k in ("x", "phi"):
+        assert np.allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-14), k
+    assert np.allclose(a.force, b.force, rtol=0, atol=tol)
+
+
+def _controllers(robot, m, rng):
+    """The paper's controller with m rows twice (compiled and the general branch) at the same state."""
+    con = Constraint(robot, _planes(robot, m))
+    qd = Q0 + 0.01 * rng.standard_normal(3)
+    jref = lambda t: (qd, np.array([0.02, -0.01, 0.03]), np.array([0.1, 0.2, -0.1]))  # noqa: E731
+    fref = lambda t: np.linspace(30.0, 40.0, m)  # noqa: E731
+    gains = ObserverGains(Lambda=[20.0, 15.0, 25.0], K_R=[20.0, 30.0, 10.0], k_d=60.0, k_f=10.0,
+                          xi=np.linspace(1e-3, 3e-3, m), beta=10.0)
+    out = []
+    for compiled in (True, False):
+        c = HybridObserverController(robot, con, jref, fref, gains, 0.007, q_hat0=Q0)
+        c.compiled = compiled
+        c._qhat = Q0 + 1e-3 * np.array([1.0, -2.0, 0.5])
+        c._vo = np.array([0.05, -0.1, 0.2])
+        c._dF = np.linspace(0.2, -0.1, m)
+        out.append(c)
+    return out, con, gains, jref, fref
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_controller_kernel_m_rows_equals_the_general_branch_and_the_paper(a465, rng, m):
+    """One update with m rows: the compiled sample equals the general (HybridLaw) branch to 1e-12 of each
+    quantity's scale (τ, q̇_r, q̈̂_r, J_φ, Δλ, the next q̂, v_o, ΔF), and both equal (9), (19), (22), (26)
+    written with the projector Q = I − J⁺J_φ, J⁺, Q̇[q̇_o] and J̇⁺[q̇_o] formed as matrices (Constraint's
+    projector, pinv, projector_dot, pinv_dot, each checked against finite differences in test_surfaces)."""
+    (fast, slow), con, g, jref, fref = _controllers(a465, m, rng)
+    q = Q0 + 2e-3 * np.array([0.3, -0.4, 0.5])
+    lam = np.linspace(31.0, 38.0, m)
+    state = dict(slow.state)
+    called = []
+    real = fast._update_compiled_m
+    fast._update_compiled_m = lambda *a: called.append(1) or real(*a)
+    tf, ts = fast.update(0.3, q, lam), slow.update(0.3, q, lam)
+    assert called == [1]
+    for name in ("tau", "qdot_r", "qddot_r_hat", "qdot_o", "J_phi", "delta_lambda", "_qhat", "_vo", "_dF",
+                 "delta_F", "lambda_d"):
+        a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(slow, name))
+        assert a.shape == b.shape, name
+        assert np.allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max())), name
+    assert np.array_equal(tf, fast.tau) and np.array_equal(ts, slow.tau)
+    # the paper's equations with the matrices formed
+    qh, vo, dF = state["q_hat"], state["v_o"], state["delta_F"]
+    q_d, qdot_d, qddot_d = jref(0.3)
+    z = q - qh
+    Lam = np.asarray(g.Lambda)
+    qdot_hat = vo + (Lam + g.k_d) * z
+    qdot_o = vo + g.k_d * z
+    a = qdot_d - Lam * (qh - q_d)
+    u = qddot_d - Lam * (qdot_hat - qdot_d)
+    Q, Jp, J = con.projector(q), con.pinv(q), con.jacobian(q)
+    Qd, Jpd = con.projector_dot(q, qdot_o), con.pinv_dot(q, qdot_o)
+    xi = np.asarray(g.xi)
+    dlam = lam - fref(0.3)
+    b = xi * dF - g.beta * con.phi(q)
+    qdot_r = Q @ a + Jp @ b  # (9)
+    qddot_r = Qd @ a + Jpd @ b + Q @ u + Jp @ (-g.beta * (J @ qdot_o) + xi * dlam)  # (19)
+    model, data = a465.model, a465.model.createData()
+    tau = (pin.rnea(model, data, q, qdot_r, qddot_r) + a465.damping * qdot_r - np.asarray(g.K_R) * (qdot_o - qdot_r)
+           - J.T @ (fref(0.3) - g.k_f * dF))  # (22)
+    vo_dot = qddot_r + g.k_d * Lam * z + np.linalg.solve(a465.inertia(q), J.T @ (dlam + g.k_f * dF))  # (26)
+    assert np.allclose(J @ fast.qdot_r, b, rtol=0, atol=1e-12)  # J_φQ = 0, J_φJ⁺ = I
+    for got, want in ((fast.qdot_r, qdot_r), (fast.qddot_r_hat, qddot_r), (fast.tau, tau),
+                      (fast._vo, vo + 0.007 * vo_dot), (fast._qhat, qh + 0.007 * qdot_hat),
+                      (fast._dF, dF + 0.007 * dlam)):
+        assert np.allclose(got, want, rtol=0, atol=1e-10 * max(1.0, np.abs(want).max()))
+
+
+def _max_rel(a, b) -> dict[str, float]:
+    out = {}
+    for k, y in b.signals.items():
+        x = a.signals[k]
+        if np.all(np.isnan(y)):
+            continue
+        y2, x2 = y.reshape(len(y), -1), x.reshape(len(x), -1)
+        scale = np.nanmax(np.abs(y2), axis=0)
+        scale[scale == 0] = 1.0
+        out[k] = float(np.nanmax(np.abs(x2 - y2) / scale))
+    return out
+
+
+def test_groove_closed_loop_compiled_equals_the_general_python_path(monkeypatch):
+    """a465-groove (m = 2) for 1 s (143 samples), compiled (loop_samples_m) and on the general Python path
+    (Pinocchio plant, HybridLaw branch): q and λ within 1e-12 relative, every signal within 1e-9 of its
+    column's scale; φ (≈ 1e-14 m, round-off of ψ(x) at x ≈ 0.6 m) within 1e-14 m, F_t (≈ 1e-16 N) within
+    1e-12 of the scale of F."""
+    calls: list[int] = []
+    real = K.loop_samples_m
+
+    def counted(*a):
+        calls.append(a[1])
+        return real(*a)
+
+    monkeypatch.setattr(K, "loop_samples_m", counted)
+    sc = load_scenario("a465-groove", ["timing.t_end=1.0"])
+    fast, slow = build(sc), build(sc)
+    slow.plant._kargs = None
+    slow.controller.compiled = False
+    assert fast.plant._kargs is not None and fast.controller._ksp_m is not None
+    a, b = fast.simulate(), slow.simulate()
+    assert len(a.t) == len(b.t) == 143 and sum(calls) == 141  # all but the first two samples compiled
+    rel = _max_rel(a, b)
+    assert max(np.abs(a["phi"] - b["phi"]).max(), 0.0) <= 1e-14
+    assert np.abs(a["F_t"] - b["F_t"]).max() <= 1e-12 * np.abs(b["F"]).max()
+    rel.pop("phi"), rel.pop("F_t")
+    assert rel["q"] <= 1e-12 and rel["lambda"] <= 1e-12, (rel["q"], rel["lambda"])
+    assert max(rel.values()) <= 1e-9, rel
+    assert a.events == b.events and a.status == b.status == "ok"
+
+
+def _run(name, overrides, fast, monkeypatch, calls=None):
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
+    e = build(load_scenario(name, overrides))
+    if calls is not None:
+        real = K.loop_samples_m
+
+        def counted(*a):
+            calls.append(a[1])
+            return real(*a)
+
+        monkeypatch.setattr(K, "loop_samples_m", counted)
+    try:
+        res, err = e.simulate(), None
+    except DivergenceError as exc:
+        res, err = exc.result, exc
+    monkeypatch.setattr(K, "loop_samples_m", K.loop_samples_m)
+    return e, res, err
+
+
+@pytest.mark.parametrize("case", ["plain", "saturated", "diverging"])
+def test_the_m_row_loop_kernel_gives_the_sample_loops_numbers(case, monkeypatch):
+    """a465-groove for 2 s: loop_samples_m against the sample loop (both with the compiled update and
+    plant step): every signal, the events, the metadata bit for bit, and the controller and plant after;
+    with the actuators' saturation (joint 3 at 4 N m), and a run whose screen fails inside a block
+    (k_d = 2, below condition (44)): the same divergence both ways."""
+    ov = {"plain": [], "saturated": [_SAT], "diverging": ["controller.k_d=2.0"]}[case]
+    ov = ["timing.t_end=2.0"] + ov
+    calls: list[int] = []
+    e1, a, ea = _run("a465-groove", ov, True, monkeypatch, calls)
+    e2, b, eb = _run("a465-groove", ov, False, monkeypatch)
+    assert sum(calls) >= (284 if case != "diverging" else 10)
+    if case == "diverging":
+        assert ea is not None and eb is not None
+        assert (ea.time, ea.quantity, ea.value, ea.hint) == (eb.time, eb.quantity, eb.value, eb.hint)
+    else:
+        assert ea is None and eb is None and len(a.t) == 286
+    if case == "saturated":
+        assert e1.sensors.actuator.saturated.any()
+        assert np.array_equal(e1.sensors.actuator.saturated, e2.sensors.actuator.saturated)
+        assert list(e1.sensors.actuator.times) == list(e2.sensors.actuator.times)
+    assert np.array_equal(a.t, b.t) and set(a.signals) == set(b.signals)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    assert a.events == b.events and a.meta == b.meta
+    c1, c2, p1, p2 = e1.controller, e2.controller, e1.plant, e2.plant
+    for name in ("q_hat", "z", "qdot_hat", "qdot_o", "qdot_r", "qddot_r_hat", "tau", "delta_F", "delta_lambda",
+                 "lambda_d", "J_phi", "_qhat", "_vo", "_dF"):
+        assert np.array_equal(getattr(c1, name), getattr(c2, name)), name
+    assert p1.t == p2.t and p1._separating == p2._separating
+    t1, t2 = p1.truth(), p2.truth()
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(t1, name), getattr(t2, name)), name
+    assert np.array_equal(p1.tau, p2.tau) and np.array_equal(p1._grad, p2._grad)
+
+
+def test_sign_change_events_in_the_m_row_kernel(monkeypatch):
+    """A controller asked for λ_d,1 = −5 + 10 sin(2πt) N on one face (the scenario refuses a pulling force:
+    the force reference is replaced on the controller): λ_1 turns negative and back (a real contact would
+    separate); the events, their messages and every signal are the sample loop's."""
+    out = []
+    for fast in (True, False):
+        monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
+        e = build(load_scenario("a465-groove", ["timing.t_end=1.5"]))
+        e.controller.force_reference = lambda t: np.array([-5.0 + 10.0 * np.sin(2 * np.pi * t), 30.0])
+        calls: list[int] = []
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        out.append((e.simulate(), sum(calls)))
+        monkeypatch.setattr(K, "loop_samples_m", real)
+    (a, na), (b, nb) = out
+    assert na > 200 and nb == 0
+    kinds = [ev["kind"] for ev in a.events]
+    assert kinds.count("lambda_negative") >= 2 and kinds.count("lambda_positive") >= 1
+    assert a.events == b.events
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+
+
+def test_configurations_without_an_m_row_kernel_fall_back(a465, monkeypatch):
+    """Which path each configuration takes: a custom m = 2 surface has no kernel (plant and controller on
+    the Pinocchio path, the general branch); the compliant plant with m = 2 and a force sensor at m = 2
+    run the sample loop (the compliant plant on its Pinocchio path, the controller compiled); the plain
+    groove and the groove with the actuators' saturation run loop_samples_m. Each fallback run is
+    finite and ends with status ok."""
+    with code_allowed_here():
+        custom = CustomSurface("plugin_surfaces:TwoPlanesFull",
+                               {"normals": [[-1.0, 0.0, -1.0], [-1.0, 0.0, 1.0]], "offsets": [0.0, 0.0]})
+    con = Constraint(a465, custom)
+    assert K.surface_params_m(custom) is None
+    assert RigidContactPlant(a465, con, Q0)._kargs is None
+    c = HybridObserverController(a465, con, lambda t: (Q0, np.zeros(3), np.zeros(3)), lambda t: np.zeros(2),
+                                 ObserverGains(), 0.007, q_hat0=Q0)
+    assert c.compiled and c._ksp_m is None  # the general branch at every sample
+
+    def path(overrides):
+        monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+        calls: list[int] = []
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        e = build(load_scenario("a465-groove", ["timing.t_end=0.2"] + overrides))
+        log = loop._Log(4, e.plant.n, e.plant.m, e.plant.constraint.surface)
+        fast = loop._Fast.make(e.controller, e.plant, e.sensors, e.reference, [], log, True)
+        r = e.simulate()
+        monkeypatch.setattr(K, "loop_samples_m", real)
+        assert r.status == "ok" and np.all(np.isfinite(r["q"]))
+        return type(fast).__name__ if fast is not None else None, sum(calls), e
+
+    kind, done, e = path(["plant={type: compliant}"])
+    assert (kind, done, e.plant._kargs) == (None, 0, None) and e.controller._ksp_m is not None
+    kind, done, e = path(["sensors={seed: 1, force: {noise: 0.1}}"])
+    assert (kind, done) == (None, 0) and e.plant._kargs is not None
+    assert path([])[:2] == ("_FastM", 27)
+    assert path([_SAT])[:2] == ("_FastM", 27)
+
+
+def test_force_terms_by_hand():
+    """(ΔFᵀξΔF, ΔFᵀΔF) of force_terms: the sums by hand."""
+    dF, xi = np.array([0.5, -2.0, 3.0]), np.array([1e-3, 2e-3, 4e-3])
+    a, b = K.force_terms(dF, xi)
+    assert a == pytest.approx(0.25e-3 + 8e-3 + 36e-3, rel=1e-15)
+    assert b == pytest.approx(0.25 + 4.0 + 9.0, rel=1e-15)
+    assert K.force_terms(np.zeros(0), np.zeros(0)) == (0.0, 0.0)
