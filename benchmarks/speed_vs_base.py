@@ -15,6 +15,8 @@ Cases (``--only``):
   control on the compliant wall with the sensors, friction and torque limits): CPU per 7 ms sample of
   ``simulate`` (a short run first loads the compiled kernels);
 * ``paper`` — ``a465-paper`` (55 s, the standard case): CPU per sample of ``simulate``, unchanged work;
+* ``m2`` — two constraints against one: CPU per 7 ms sample of ``simulate`` for ``a465-groove`` (m = 2,
+  22 s) and ``a465-paper`` (m = 1, 55 s) in the same child, and their ratio (target m = 2 ≤ 2× m = 1);
 * ``length`` — ``a465-paper`` stretched to a 40 s and to a 400 s circle (``reference.t_f``, ``timing.t_end``):
   CPU of ``build`` + ``simulate`` per simulated second, and the ratio 400 s / 40 s;
 * ``reproduce`` — ``forcectl reproduce --quiet`` as a user runs it: wall, and CPU of it and its children;
@@ -58,6 +60,16 @@ elif case == "paper":
     e = build(load_scenario("a465-paper"))
     c = P(); r = e.simulate(); c = P() - c
     print(json.dumps({"us_per_sample": 1e6 * c / len(r.t), "samples": len(r.t)}))
+elif case == "m2":  # two constraints (a465-groove, 22 s) against one (a465-paper, 55 s), CPU per sample
+    build(load_scenario("a465-groove", ["timing.t_end=0.2"])).simulate()  # load the kernels
+    build(load_scenario("a465-paper", ["timing.t_end=15.05"])).simulate()
+    out = {}
+    for name in ("a465-groove", "a465-paper"):
+        e = build(load_scenario(name))
+        c = P(); r = e.simulate(); c = P() - c
+        out[name] = 1e6 * c / len(r.t)
+    print(json.dumps({"groove": out["a465-groove"], "paper": out["a465-paper"],
+                      "m2_over_m1": out["a465-groove"] / out["a465-paper"]}))
 elif case == "length":
     build(load_scenario("a465-paper", ["timing.t_end=15.05"])).simulate()
     seconds = float(arg)
@@ -151,6 +163,13 @@ def main(argv: list[str] | None = None) -> int:
             r = _interleave(base, rep, lambda s: _child(s, "paper"))
             out["paper"] = p = _pair(r, "us_per_sample")
             print(f"paper     a465-paper, 55 s:   {p['old']:7.1f} -> {p['new']:6.1f} us CPU per sample ({p['ratio']:.2f}x)")
+        if "m2" in args.only:
+            r = _interleave(base, rep, lambda s: _child(s, "m2"))
+            out["m2"] = {k: _pair(r, k) for k in ("groove", "paper", "m2_over_m1")}
+            g, p, q = out["m2"]["groove"], out["m2"]["paper"], out["m2"]["m2_over_m1"]
+            print(f"m2        a465-groove (m = 2), 22 s: {g['old']:7.1f} -> {g['new']:6.1f} us CPU per sample "
+                  f"({g['ratio']:.1f}x); a465-paper (m = 1): {p['old']:6.1f} -> {p['new']:6.1f} us ({p['ratio']:.2f}x)")
+            print(f"          m = 2 / m = 1 per sample: {q['old']:.2f} -> {q['new']:.2f} (target <= 2)")
         if "length" in args.only:
             res = {}
             for seconds in (40.0, 400.0):
