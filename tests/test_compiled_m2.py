@@ -204,9 +204,11 @@ def test_groove_closed_loop_compiled_equals_the_general_python_path(monkeypatch)
     assert a.events == b.events and a.status == b.status == "ok"
 
 
-def _run(name, overrides, fast, monkeypatch, calls=None):
+def _run(name, overrides, fast, monkeypatch, calls=None, free=False):
     monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
     e = build(load_scenario(name, overrides))
+    if free:  # the controller in free motion (m = 0) on the plant's two rows: observer_step_m0 in the kernel
+        e.controller.switch(None)
     if calls is not None:
         real = K.loop_samples_m
 
@@ -223,17 +225,20 @@ def _run(name, overrides, fast, monkeypatch, calls=None):
     return e, res, err
 
 
-@pytest.mark.parametrize("case", ["plain", "saturated", "diverging"])
+@pytest.mark.parametrize("case", ["plain", "saturated", "diverging", "free"])
 def test_the_m_row_loop_kernel_gives_the_sample_loops_numbers(case, monkeypatch):
     """a465-groove for 2 s: loop_samples_m against the sample loop (both with the compiled update and
     plant step): every signal, the events, the metadata bit for bit, and the controller and plant after;
-    with the actuators' saturation (joint 3 at 4 N m), and a run whose screen fails inside a block
-    (k_d = 2, below condition (44)): the same divergence both ways."""
-    ov = {"plain": [], "saturated": [_SAT], "diverging": ["controller.k_d=2.0"]}[case]
+    with the actuators' saturation (joint 3 at 4 N m), a run whose screen fails inside a block
+    (k_d = 2, below condition (44)): the same divergence both ways, and the controller in free motion
+    (m = 0) while the plant keeps its two rows."""
+    ov = {"plain": [], "saturated": [_SAT], "diverging": ["controller.k_d=2.0"], "free": []}[case]
     ov = ["timing.t_end=2.0"] + ov
     calls: list[int] = []
-    e1, a, ea = _run("a465-groove", ov, True, monkeypatch, calls)
-    e2, b, eb = _run("a465-groove", ov, False, monkeypatch)
+    free = case == "free"
+    e1, a, ea = _run("a465-groove", ov, True, monkeypatch, calls, free)
+    e2, b, eb = _run("a465-groove", ov, False, monkeypatch, free=free)
+    assert e1.controller.m == (0 if free else 2)
     assert sum(calls) >= (284 if case != "diverging" else 10)
     if case == "diverging":
         assert ea is not None and eb is not None
