@@ -1645,3 +1645,363 @@ def loop_samples_m(k0, count, row0, t_start, T, nsteps, h, lyap, R, S, PS, Oc, M
                 return i + 1, False
     return count, False
 # ============================================================================= end of the m ≥ 2 section
+
+
+# ============================================================================= the adaptive controller's update
+# (issue 25: :meth:`forcectl.control.adaptive.AdaptiveHybridObserverController.update` after the inner law: the
+# friction and learnt-model correction, the force-free map P, the contact-friction column, the adaptation
+# signal Qŝ with its dead zone, the μ̂ and θ̂ steps, the projection Π and the inertias of θ̂ for the inner
+# kernel.) Pinocchio's regressor, H⁻¹(q), J_x and x, NumPy's tanh (its own SIMD implementation, not libm's)
+# and the surface's gradient stay in Python and come in as arrays. Every other operation is the NumPy
+# path's, in the order NumPy's kernels evaluate it, so that for n ≤ 3 joints the numbers are the same bit
+# for bit (tests/test_compiled_adaptive.py), as measured of the BLAS and einsum NumPy calls:
+#
+# * a dot product of fewer than 16 terms (``ddot``; ``A @ x`` with one row, ``Aᵀ @ x`` of a C-ordered A,
+#   ``(n, 1) @ (1,)``): a plain left-to-right sum from 0 (:func:`_ad_dot`);
+# * ``A @ x`` of a C-ordered A with 2 or 3 rows (``dgemv_t`` of OpenBLAS's Haswell/Zen kernels): the first
+#   k − k mod 4 terms in two SSE2 lanes (even and odd terms, two rows at a time) or in four partial sums
+#   (one row), then the last k mod 4 terms with fused multiply-adds (:func:`_ad_gemv_rows`); with 4 or
+#   more rows (and ``Yᵀŝ`` for n ≥ 4) OpenBLAS uses AVX2 kernels whose order is not reproduced here: a
+#   plain sum, equal to round-off;
+# * ``einsum("nij,nj->ni")`` (SSE2, two lanes, four vectors per step taken last to first, no FMA) and
+#   ``einsum("nij,nj,nkj->nik")`` (a left-to-right sum of (a·b)·c), :func:`_ad_einsum2`;
+# * ``np.linalg.solve`` of a 1 × 1 system: b / a; ``np.linalg.eigh``: the same LAPACK routine (Numba's);
+# * ``pin.Inertia.FromDynamicParameters`` (for the inner kernel's packed chain): :func:`_ad_inertia`.
+
+if _AVAILABLE:  # pragma: no cover - exercised by whichever environment runs the tests
+    from llvmlite import ir as _ir
+    from numba.core import types as _nbt
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _fma(typingctx, a, b, c):
+        """a·b + c rounded once (LLVM's ``llvm.fma.f64``): what the FMA instructions of a BLAS kernel compute."""
+        sig = _nbt.float64(_nbt.float64, _nbt.float64, _nbt.float64)
+
+        def codegen(context, builder, signature, args):
+            d = _ir.DoubleType()
+            f = builder.module.declare_intrinsic("llvm.fma", [d], _ir.FunctionType(d, [d, d, d]))
+            return builder.call(f, args)
+
+        return sig, codegen
+else:
+    def _fma(a, b, c):  # type: ignore[no-redef]  # never called: without Numba the adaptive path is NumPy's
+        return a * b + c
+
+__all__ += ["ADAPTIVE_FORCE_COMPONENT", "adaptive_params", "adaptive_update"]
+
+#: force_component codes of :func:`adaptive_params`
+ADAPTIVE_FORCE_COMPONENT = {"removed": 0, "friction_removed": 1, "inertial_removed": 2, "kept": 3}
+
+
+def adaptive_params(T: float, dead_zone: float, gamma_contact: float, contact_max: float, contact_velocity: float,
+                    force_component: str, tangential: bool, learns_model: bool, n_rigid: int) -> np.ndarray:
+    """The scalars of :func:`adaptive_update` in one array: T, δ, γ_μ, μ_max, v_ε², the force_component code,
+    Q on (1/0), θ̂ adapts (1/0), the number of rigid-body entries of θ."""
+    return np.array([T, dead_zone, gamma_contact, contact_max, contact_velocity ** 2,
+                     float(ADAPTIVE_FORCE_COMPONENT[force_component]), float(tangential), float(learns_model),
+                     float(n_rigid)])
+
+
+@njit
+def _ad_dot(a, oa, b, ob, k):
+    """Σ a[oa+i] b[ob+i], i < k, left to right from 0 (OpenBLAS's ``ddot`` below 16 terms)."""
+    s = 0.0
+    for i in range(k):
+        s += a[oa + i] * b[ob + i]
+    return s
+
+
+@njit
+def _ad_gemv_rows(A, oa, lda, nr, x, ox, k, y, oy):
+    """y[oy+r] = Σ_j A[oa + r lda + j] x[ox+j] (r < nr, j < k): ``A @ x`` of a C-ordered A, in the order of
+    OpenBLAS's ``dgemv_t`` when nr ≤ 3 (module comment above); a plain sum for nr ≥ 4."""
+    if nr > 3:
+        for r in range(nr):
+            y[oy + r] = _ad_dot(A, oa + r * lda, x, ox, k)
+        return
+    m3 = k & 3
+    m2 = k - m3
+    r0 = 0
+    if nr & 2:  # dgemv_kernel_4x2: two rows, lanes of the even and odd terms
+        for r in range(2):
+            a = oa + r * lda
+            l0 = 0.0
+            l1 = 0.0
+            for i in range(0, m2, 4):
+                l0 += A[a + i] * x[ox + i]
+                l1 += A[a + i + 1] * x[ox + i + 1]
+                l0 += A[a + i + 2] * x[ox + i + 2]
+                l1 += A[a + i + 3] * x[ox + i + 3]
+            y[oy + r] = l0 + l1
+        r0 = 2
+    if nr & 1:  # dgemv_kernel_4x1: one row, four partial sums
+        a = oa + r0 * lda
+        a0 = 0.0
+        a1 = 0.0
+        b0 = 0.0
+        b1 = 0.0
+        for i in range(0, m2, 4):
+            a0 += A[a + i] * x[ox + i]
+            a1 += A[a + i + 1] * x[ox + i + 1]
+            b0 += A[a + i + 2] * x[ox + i + 2]
+            b1 += A[a + i + 3] * x[ox + i + 3]
+        y[oy + r0] = (a0 + b0) + (a1 + b1)
+    for r in range(nr):  # the last k mod 4 terms (compiled C with FMA contraction)
+        a = oa + r * lda + m2
+        xo = ox + m2
+        if m3 == 3:
+            y[oy + r] += _fma(A[a + 2], x[xo + 2], _fma(A[a], x[xo], A[a + 1] * x[xo + 1]))
+        elif m3 == 2:
+            y[oy + r] += _fma(A[a], x[xo], A[a + 1] * x[xo + 1])
+        elif m3 == 1:
+            y[oy + r] = _fma(A[a], x[xo], y[oy + r])
+
+
+@njit
+def _ad_einsum2(G, og, g, ogv, k):
+    """Σ_j G[og + j] g[ogv + j], j < k, as NumPy's ``einsum`` sums a contiguous pair into a scalar output:
+    two lanes (even, odd terms), four pairs of terms per step added last to first, then lane 0 + lane 1."""
+    l0 = 0.0
+    l1 = 0.0
+    c = k
+    p = 0
+    while c >= 8:
+        for blk in range(3, -1, -1):
+            l0 = G[og + p + 2 * blk] * g[ogv + p + 2 * blk] + l0
+            l1 = G[og + p + 2 * blk + 1] * g[ogv + p + 2 * blk + 1] + l1
+        c -= 8
+        p += 8
+    while c > 0:
+        l0 = G[og + p] * g[ogv + p] + l0
+        if c > 1:
+            l1 = G[og + p + 1] * g[ogv + p + 1] + l1
+        else:
+            l1 = 0.0 * 0.0 + l1
+        c -= 2
+        p += 2
+    return 0.0 + (l0 + l1)
+
+
+@njit
+def _ad_force_free(Minv, J, n, A, HJ, x, out):
+    """out = x − J_φᵀ (J_φH⁻¹x̃) / A with HJ = H⁻¹J_φᵀ, A = J_φH⁻¹J_φᵀ (m = 1): ``force_free_map``'s map."""
+    s = _ad_dot(HJ, 0, x, 0, n) / A
+    for i in range(n):
+        out[i] = x[i] - J[i] * s
+
+
+@njit
+def _ad_inertia(th, o, C, cm, ccom, cIc, i):
+    """``pin.Inertia.FromDynamicParameters(th[o:o+10])`` (mass, lever c = h/m, I_c = I_o − m(‖c‖²1 − ccᵀ)) into
+    body i of the packed chain C, in Pinocchio's operation order."""
+    m = th[o]
+    x = th[o + 1] / m
+    y = th[o + 2] / m
+    z = th[o + 3] / m
+    ixx = th[o + 4] - m * (y * y + z * z)
+    ixy = th[o + 5] + m * x * y
+    iyy = th[o + 6] - m * (x * x + z * z)
+    ixz = th[o + 7] + m * x * z
+    iyz = th[o + 8] + m * y * z
+    izz = th[o + 9] - m * (x * x + y * y)
+    C[cm + i] = m
+    C[ccom + 3 * i] = x
+    C[ccom + 3 * i + 1] = y
+    C[ccom + 3 * i + 2] = z
+    b = cIc + 9 * i
+    C[b], C[b + 1], C[b + 2] = ixx, ixy, ixz
+    C[b + 3], C[b + 4], C[b + 5] = ixy, iyy, iyz
+    C[b + 6], C[b + 7], C[b + 8] = ixz, iyz, izz
+
+
+@njit
+def _ad_project(th, n, elo, ehi, jmax):
+    """Π of :meth:`forcectl.control.adaptive.ParameterModel.project`, in place: each body's pseudo-inertia
+    eigenvalues clipped into [e_lo, e_hi] (J ← V diag(w_c) Vᵀ when one moved), the joint coefficients into
+    their boxes [0, max]."""
+    J = np.empty((4, 4))
+    for b in range(n):
+        o = 10 * b
+        ixx, ixy, iyy, ixz, iyz, izz = th[o + 4], th[o + 5], th[o + 6], th[o + 7], th[o + 8], th[o + 9]
+        h = 0.5 * ((ixx + iyy) + izz)
+        J[0, 0] = h * 1.0 - ixx
+        J[1, 1] = h * 1.0 - iyy
+        J[2, 2] = h * 1.0 - izz
+        J[0, 1] = J[1, 0] = h * 0.0 - ixy
+        J[0, 2] = J[2, 0] = h * 0.0 - ixz
+        J[1, 2] = J[2, 1] = h * 0.0 - iyz
+        for a in range(3):
+            J[a, 3] = J[3, a] = th[o + 1 + a]
+        J[3, 3] = th[o]
+        w, V = np.linalg.eigh(J)
+        moved = False
+        wc = np.empty(4)
+        for j in range(4):
+            v = w[j]
+            if v < elo[b]:
+                v = elo[b]
+            if v > ehi[b]:
+                v = ehi[b]
+            wc[j] = v
+            if v != w[j]:
+                moved = True
+        if moved:  # J_c = V diag(w_c) Vᵀ (einsum "nij,nj,nkj->nik"), then from_pseudo_inertia
+            Jc = np.empty((4, 4))
+            for i in range(4):
+                for k in range(4):
+                    s = 0.0
+                    for j in range(4):
+                        s += V[i, j] * wc[j] * V[k, j]
+                    Jc[i, k] = s + 0.0
+            trS = (Jc[0, 0] + Jc[1, 1]) + Jc[2, 2]
+            th[o] = Jc[3, 3]
+            for a in range(3):
+                th[o + 1 + a] = Jc[a, 3]
+            th[o + 4] = trS * 1.0 - Jc[0, 0]
+            th[o + 5] = trS * 0.0 - Jc[0, 1]
+            th[o + 6] = trS * 1.0 - Jc[1, 1]
+            th[o + 7] = trS * 0.0 - Jc[0, 2]
+            th[o + 8] = trS * 0.0 - Jc[1, 2]
+            th[o + 9] = trS * 1.0 - Jc[2, 2]
+    k = 10 * n
+    for c in range(3):
+        for i in range(n):
+            v = th[k + c * n + i]
+            if v < 0.0:
+                v = 0.0
+            if v > jmax[i, c]:
+                v = jmax[i, c]
+            th[k + c * n + i] = v
+
+
+@njit
+def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, contact, mu, P, th, th0, thn, Gi, GJ,
+                    D0, elo, ehi, jmax, C, O):
+    """The adaptive update after the inner law (:meth:`AdaptiveHybridObserverController._update_compiled`).
+
+    Inputs: the inner law's τ, Pinocchio's regressor ``Yi`` (n × 10n), H⁻¹(q) ``Minv``, the frame Jacobian
+    ``J6`` (rows 0–2: J_x), the surface's gradient ``G`` (3) at x, tanh(q̇_c/v_c) ``thc``, q̇_r, q̈̂_r, q̇_o,
+    J_φ (n, m = 1), λ_d ``lam``; ``m`` (0 or 1), ``adapting``, ``contact`` (the μ̂ column is used), μ̂; the
+    scalars ``P`` (:func:`adaptive_params`), θ̂, θ₀, Γ's blocks ``Gi`` (n×10×10) and ``GJ`` (3), D₀, the
+    bounds. Writes τ + the correction into O, θ̂_{k+1} into ``thn`` (when θ̂ adapts) and the inertias and
+    armature of θ̂_{k+1} into the packed chain C; returns μ̂_{k+1}."""
+    n = qr.shape[0]
+    T, delta, gc, cmax, ve2 = P[0], P[1], P[2], P[3], P[4]
+    fc = int(P[5])
+    tangential = P[6] != 0.0
+    learns = P[7] != 0.0
+    nrig = int(P[8])
+    k10 = 10 * n
+    N = 13 * n
+    ov, oc = k10 + n, k10 + 2 * n  # viscous, Coulomb entries of θ
+    fr = np.empty(n)
+    for i in range(n):  # friction_torque − D₀q̇_r
+        fr[i] = (th[ov + i] * qr[i] + th[oc + i] * thc[i]) - D0[i] * qr[i]
+    need_Y = adapting or m > 0
+    Y = np.zeros(n * N)
+    if need_Y:  # [Y_inertial, diag(q̈̂_r), diag(q̇_r), diag(tanh(q̇_c/v_c))]
+        for i in range(n):
+            for j in range(k10):
+                Y[i * N + j] = Yi[i, j]
+            Y[i * N + k10 + i] = qa[i]
+            Y[i * N + k10 + n + i] = qr[i]
+            Y[i * N + k10 + 2 * n + i] = thc[i]
+    use_ff = m > 0 and fc != 3
+    HJ = np.empty(n)
+    A = 1.0
+    tmp = np.empty(n)
+    if use_ff:
+        _ad_gemv_rows(Minv.ravel(), 0, n, n, J, 0, n, HJ, 0)  # H⁻¹J_φᵀ
+        A = _ad_dot(J, 0, HJ, 0, n)
+        if fc == 0 or fc == 2:
+            kk = nrig if fc == 2 else N
+            d = np.empty(kk)
+            for j in range(kk):
+                d[j] = th[j] - th0[j]
+            dtau = np.empty(n)
+            _ad_gemv_rows(Y, 0, N, n, d, 0, kk, dtau, 0)
+            _ad_force_free(Minv, J, n, A, HJ, dtau, tmp)
+            for i in range(n):
+                fr[i] = fr[i] - (dtau[i] - tmp[i])
+        else:
+            _ad_force_free(Minv, J, n, A, HJ, fr, tmp)
+            for i in range(n):
+                fr[i] = tmp[i]
+    ymu = np.zeros(n)
+    if contact:  # λ_d J_xᵀ t̂ (ParameterModel.contact_column)
+        Jx = J6.ravel()
+        v = np.empty(3)
+        _ad_gemv_rows(Jx, 0, n, 3, qr, 0, n, v, 0)
+        s = _ad_dot(G, 0, v, 0, 3) / _ad_dot(G, 0, G, 0, 3)
+        vt = np.empty(3)
+        for a in range(3):
+            vt[a] = v[a] - G[a] * s
+        nrm = math.sqrt(_ad_dot(vt, 0, vt, 0, 3) + ve2)
+        for a in range(3):
+            vt[a] = vt[a] / nrm
+        for i in range(n):
+            acc = 0.0
+            for a in range(3):
+                acc += Jx[a * n + i] * vt[a]
+            ymu[i] = lam * acc
+        cmu = np.empty(n)
+        for i in range(n):
+            cmu[i] = mu * ymu[i]
+        if use_ff and mu != 0.0:
+            _ad_force_free(Minv, J, n, A, HJ, cmu, tmp)
+            for i in range(n):
+                cmu[i] = tmp[i]
+        for i in range(n):
+            fr[i] = fr[i] + cmu[i]
+    nonzero = False
+    for i in range(n):
+        if fr[i] != 0.0:
+            nonzero = True
+    for i in range(n):
+        O[i] = tau[i] + fr[i] if nonzero else tau[i]
+    if not adapting:
+        return mu
+    sh = np.empty(n)
+    for i in range(n):
+        sh[i] = qo[i] - qr[i]
+    if m > 0 and tangential:  # Q ŝ
+        s = _ad_dot(J, 0, sh, 0, n) / _ad_dot(J, 0, J, 0, n)
+        for i in range(n):
+            sh[i] = sh[i] - J[i] * s
+    if delta > 0.0:  # D_δ
+        ns = math.sqrt(_ad_dot(sh, 0, sh, 0, n))
+        f = (ns - delta) / ns if ns > delta else 0.0
+        for i in range(n):
+            sh[i] = sh[i] * f if ns > delta else 0.0
+    if contact and gc > 0.0:
+        mu = mu - T * gc * _ad_dot(ymu, 0, sh, 0, n)
+        if mu < 0.0:
+            mu = 0.0
+        if mu > cmax:
+            mu = cmax
+    if not learns:
+        return mu
+    grad = np.empty(N)  # Yᵀŝ
+    for j in range(N):
+        acc = 0.0
+        for i in range(n):
+            acc += Y[i * N + j] * sh[i]
+        grad[j] = acc
+    Gf = Gi.ravel()
+    for b in range(n):
+        for i in range(10):
+            e = _ad_einsum2(Gf, 100 * b + 10 * i, grad, 10 * b, 10)
+            thn[10 * b + i] = th[10 * b + i] - T * e
+    for c in range(3):
+        for i in range(n):
+            j = k10 + c * n + i
+            thn[j] = th[j] - T * (GJ[c] * grad[j])
+    _ad_project(thn, n, elo, ehi, jmax)
+    _, _, _, cm, ccom, cIc, carm, _, _, _ = _clay(n)
+    for b in range(n):
+        _ad_inertia(thn, 10 * b, C, cm, ccom, cIc, b)
+    for i in range(n):
+        C[carm + i] = thn[k10 + i]
+    return mu
+# ============================================================================= end of the adaptive controller's update

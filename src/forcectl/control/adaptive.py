@@ -479,7 +479,7 @@ class AdaptiveHybridObserverController(ControllerWrapper):
     """
 
     name = "hybrid_observer_adaptive"
-    _own = ("params", "_D0", "tau", "mu_hat")
+    _own = ("params", "_D0", "tau", "mu_hat", "compiled_update", "_kargs")
 
     def __init__(self, inner: HybridObserverController, gains: AdaptationGains,
                  coulomb0: np.ndarray | None = None) -> None:
@@ -489,6 +489,13 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         self.tau = np.zeros(inner.n)
         #: the contact-friction coefficient μ̂ (``gamma_contact``); 0 until adapted
         self.mu_hat = 0.0
+        from forcectl import kernels as _compiled
+
+        #: run the part of :meth:`update` after the inner law in compiled code
+        #: (:func:`forcectl.kernels.adaptive_update`; m ≤ 1, a chain the inner kernel packs); set False for
+        #: the NumPy path (the reference it is tested against)
+        self.compiled_update = _compiled.available() and getattr(inner, "_kC", None) is not None
+        self._kargs: tuple | None = None  # the constant arrays of the kernel (built at the first compiled update)
 
     @property
     def theta(self) -> np.ndarray:
@@ -502,6 +509,8 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         """One sample: τ from the paper's law on θ̂_k, then θ̂_{k+1} = Π(θ̂_k − TΓYᵀ D_δ(Q(q̇_o − q̇_r)))."""
         inner = self.inner
         tau = inner.update(t, q_measured, force_measured)
+        if self.compiled_update and inner.m <= 1:
+            return self._update_compiled(t, q_measured, tau)
         qdot_r = inner.qdot_r
         p = self.params
         g = p.gains
@@ -544,6 +553,60 @@ class AdaptiveHybridObserverController(ControllerWrapper):
                 p.write()
                 inner.model_changed()
         return tau
+
+    def _update_compiled(self, t: float, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """The rest of :meth:`update` after the inner law ``tau`` in one kernel call
+        (:func:`forcectl.kernels.adaptive_update`), the same operations in NumPy's order (for n ≤ 3 joints the
+        same numbers bit for bit, otherwise to round-off: ``tests/test_compiled_adaptive.py``). Pinocchio's
+        regressor, H⁻¹(q), J_x and x, NumPy's tanh and the surface's gradient are evaluated here; the new
+        θ̂ is written into the Pinocchio model here and, by the kernel, into the inner kernel's packed chain."""
+        from forcectl import kernels as _compiled
+
+        inner = self.inner
+        p = self.params
+        g = p.gains
+        n = p.n
+        ka = self._kargs
+        if ka is None:
+            P = _compiled.adaptive_params(self.T, g.dead_zone, g.gamma_contact, g.contact_max, g.contact_velocity,
+                                          g.force_component, g.subspace == "tangential", g.learns_model, p.n_rigid)
+            ka = self._kargs = (P, np.zeros((n, N_INERTIAL * n)), np.zeros((n, n)), np.zeros((6, n)), np.zeros(3),
+                                np.zeros(n), np.ascontiguousarray(p.joint_max), p._model.inertias)
+        P, Y0, M0, J60, G0, z0, jmax, inertias = ka
+        m = inner.m
+        qdot_r = inner.qdot_r
+        qddot_r = inner.qddot_r_hat
+        qdot_c = inner.joint_reference(t)[1] if g.coulomb_on == "desired" else qdot_r
+        thc = np.tanh(qdot_c / p.v_c)
+        adapting = g.enabled and (m > 0 or g.in_free_motion)
+        model, data = p._model, p._data
+        Yi = pin.computeJointTorqueRegressor(model, data, q, qdot_r, qddot_r) if adapting or m > 0 else Y0
+        Minv = pin.computeMinverse(model, data, q) if m > 0 and g.force_component != "kept" else M0
+        contact = m > 0 and (g.gamma_contact > 0 or self.mu_hat != 0.0)
+        J6, G, lam = J60, G0, 0.0
+        if contact:
+            fid = inner.robot.frame_id
+            J6 = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            x = pin.updateFramePlacement(model, data, fid).translation
+            G = np.atleast_2d(inner.constraint.surface.gradient(x))[0]
+            lam = float(np.sum(inner.lambda_d))
+        J = inner.J_phi[0] if m > 0 else z0
+        stepped = adapting and g.learns_model
+        th = p.theta
+        thn = np.empty(th.shape[0]) if stepped else th
+        out = np.empty(n)
+        self.mu_hat = float(_compiled.adaptive_update(
+            tau, Yi, Minv, J6, G, thc, qdot_r, qddot_r, inner.qdot_o, J, lam, m, adapting, contact, self.mu_hat, P,
+            th, p.theta0, thn, p._G_inertial, p._G_joint, self._D0, p.eig_lo, p.eig_hi, jmax, inner._kC, out))
+        self.tau = out
+        if stepped:  # θ̂ into the controller's model (ParameterModel.write); the kernel refreshed inner's chain
+            p.theta = thn
+            fdp = pin.Inertia.FromDynamicParameters
+            for i in range(n):
+                inertias[i + 1] = fdp(thn[N_INERTIAL * i:N_INERTIAL * (i + 1)])
+            k = N_INERTIAL * n
+            model.armature[:] = thn[k:k + n]
+        return out
 
     def signals(self) -> dict[str, np.ndarray]:
         out = super().signals()
