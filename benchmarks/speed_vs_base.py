@@ -14,6 +14,9 @@ Cases (``--only``):
 * ``testbed`` — ``a465-testbed`` for 25 s (the free-motion approach, the switch at 15 s, 10 s of force
   control on the compliant wall with the sensors, friction and torque limits): CPU per 7 ms sample of
   ``simulate`` (a short run first loads the compiled kernels);
+* ``adaptive`` — the adaptive controller's ``update`` on ``a465-testbed`` (25 s: 15 s of free motion, 10 s on
+  the wall), the median of this thread's CPU time per call in contact and in free motion, and the whole
+  loop's CPU per sample;
 * ``paper`` — ``a465-paper`` (55 s, the standard case): CPU per sample of ``simulate``, unchanged work;
 * ``m2`` — two constraints against one: CPU per 7 ms sample of ``simulate`` for ``a465-groove`` (m = 2,
   22 s) and ``a465-paper`` (m = 1, 55 s) in the same child, and their ratio (target m = 2 ≤ 2× m = 1);
@@ -93,6 +96,20 @@ elif case == "figures":
         figures.save_all(res, d, jobs=1)  # imports and fonts once
         c = P(); figures.save_all(res, d, jobs=1); c = P() - c
     print(json.dumps({"cpu_s": c}))
+elif case == "adaptive":  # the adaptive controller's update (issue 25), timed per call on this thread's CPU clock
+    import statistics
+    ov = ["controller.type=hybrid_observer_adaptive", "timing.t_end=" + arg]
+    build(load_scenario("a465-testbed", ["controller.type=hybrid_observer_adaptive", "timing.t_end=15.05"])).simulate()
+    e = build(load_scenario("a465-testbed", ov))
+    f, clock, free, contact = e.controller.update, time.thread_time_ns, [], []
+    def timed(t, q, fm):
+        t0 = clock(); out = f(t, q, fm); dt = clock() - t0
+        (contact if e.controller.inner.m > 0 else free).append(dt)
+        return out
+    e.controller.update = timed
+    c = P(); r = e.simulate(); c = P() - c
+    print(json.dumps({"contact_us": statistics.median(contact[5:]) / 1e3, "free_us": statistics.median(free[5:]) / 1e3,
+                      "us_per_sample": 1e6 * c / len(r.t), "samples": len(r.t)}))
 elif case == "make_result":
     import pickle
     e = build(load_scenario("a465-paper"))
@@ -170,6 +187,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"m2        a465-groove (m = 2), 22 s: {g['old']:7.1f} -> {g['new']:6.1f} us CPU per sample "
                   f"({g['ratio']:.1f}x); a465-paper (m = 1): {p['old']:6.1f} -> {p['new']:6.1f} us ({p['ratio']:.2f}x)")
             print(f"          m = 2 / m = 1 per sample: {q['old']:.2f} -> {q['new']:.2f} (target <= 2)")
+        if "adaptive" in args.only:
+            r = _interleave(base, rep, lambda s: _child(s, "adaptive", "25.0"))
+            out["adaptive"] = {k: _pair(r, k) for k in ("contact_us", "free_us", "us_per_sample")}
+            c, f, w = (out["adaptive"][k] for k in ("contact_us", "free_us", "us_per_sample"))
+            print(f"adaptive  a465-testbed, adaptive controller, 25 s: update in contact {c['old']:6.1f} -> {c['new']:5.1f} us "
+                  f"CPU median ({c['ratio']:.1f}x; target <= 30 us), in free motion {f['old']:5.1f} -> {f['new']:5.1f} us "
+                  f"({f['ratio']:.2f}x); whole loop {w['old']:6.1f} -> {w['new']:6.1f} us per sample ({w['ratio']:.2f}x)")
         if "length" in args.only:
             res = {}
             for seconds in (40.0, 400.0):
