@@ -119,6 +119,9 @@ def _adaptive(sets):
 
 
 def _spy_step(ctrl):
+    # the step is spied on the NumPy path (the reference); the compiled update gives its numbers bit for bit on
+    # the A465 (tests/test_compiled_adaptive.py) without calling ParameterModel.step
+    ctrl.compiled_update = False
     calls = []
     real = ctrl.params.step
 

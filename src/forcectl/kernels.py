@@ -1695,12 +1695,27 @@ ADAPTIVE_FORCE_COMPONENT = {"removed": 0, "friction_removed": 1, "inertial_remov
 
 
 def adaptive_params(T: float, dead_zone: float, gamma_contact: float, contact_max: float, contact_velocity: float,
-                    force_component: str, tangential: bool, learns_model: bool, n_rigid: int) -> np.ndarray:
-    """The scalars of :func:`adaptive_update` in one array: T, δ, γ_μ, μ_max, v_ε², the force_component code,
-    Q on (1/0), θ̂ adapts (1/0), the number of rigid-body entries of θ."""
-    return np.array([T, dead_zone, gamma_contact, contact_max, contact_velocity ** 2,
-                     float(ADAPTIVE_FORCE_COMPONENT[force_component]), float(tangential), float(learns_model),
-                     float(n_rigid)])
+                    force_component: str, tangential: bool, learns_model: bool, n_rigid: int, theta0: np.ndarray,
+                    G_inertial: np.ndarray, G_joint: np.ndarray, D0: np.ndarray, eig_lo: np.ndarray,
+                    eig_hi: np.ndarray, joint_max: np.ndarray) -> np.ndarray:
+    """The constants of :func:`adaptive_update` in one array (one argument to unbox per call): T, δ, γ_μ, μ_max,
+    v_ε², the force_component code, Q on (1/0), θ̂ adapts (1/0), the number of rigid-body entries of θ; then
+    θ₀ (13n), Γ's inertial blocks (n × 10 × 10), its joint gains (3), D₀, e_lo, e_hi (n each) and the boxes'
+    upper bounds (n × 3), offsets in :func:`_ad_lay`."""
+    head = [T, dead_zone, gamma_contact, contact_max, contact_velocity ** 2, float(ADAPTIVE_FORCE_COMPONENT[force_component]),
+            float(tangential), float(learns_model), float(n_rigid)]
+    return np.concatenate([np.array(head), theta0, np.ascontiguousarray(G_inertial).reshape(-1), G_joint, D0, eig_lo,
+                           eig_hi, np.ascontiguousarray(joint_max).reshape(-1)]).astype(float)
+
+
+@njit
+def _ad_lay(n):
+    """Offsets in the constants of :func:`adaptive_params`: θ₀, Γ_inertial, Γ_joint, D₀, e_lo, e_hi, the boxes."""
+    o0 = 9
+    og = o0 + 13 * n
+    oj = og + 100 * n
+    od = oj + 3
+    return o0, og, oj, od, od + n, od + 2 * n, od + 3 * n
 
 
 @njit
@@ -1816,7 +1831,28 @@ def _ad_inertia(th, o, C, cm, ccom, cIc, i):
 
 
 @njit
-def _ad_project(th, n, elo, ehi, jmax):
+def _ad_inside(J, a, b):
+    """True when every eigenvalue of the symmetric 4 × 4 J lies in (a, b): J − a1 and b1 − J both have a Cholesky
+    factorisation with positive pivots (no eigen-decomposition needed then)."""
+    L = np.empty((4, 4))
+    for sgn in (1.0, -1.0):
+        c = a if sgn > 0 else b
+        for i in range(4):
+            for j in range(i + 1):
+                s = sgn * (J[i, j] - (c if i == j else 0.0))
+                for k in range(j):
+                    s -= L[i, k] * L[j, k]
+                if i == j:
+                    if not s > 0.0:
+                        return False
+                    L[i, i] = math.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+    return True
+
+
+@njit
+def _ad_project(th, n, K, olo, ohi, omax):
     """Π of :meth:`forcectl.control.adaptive.ParameterModel.project`, in place: each body's pseudo-inertia
     eigenvalues clipped into [e_lo, e_hi] (J ← V diag(w_c) Vᵀ when one moved), the joint coefficients into
     their boxes [0, max]."""
@@ -1834,15 +1870,21 @@ def _ad_project(th, n, elo, ehi, jmax):
         for a in range(3):
             J[a, 3] = J[3, a] = th[o + 1 + a]
         J[3, 3] = th[o]
+        # a body well inside its bounds is not moved (LAPACK's eigenvalues are within ~1e-15 ‖J‖ of the exact
+        # ones, the margin is 1e-9 e_hi): skip its eigen-decomposition, the one costly step here
+        lo, hi = K[olo + b], K[ohi + b]
+        eps = 1e-9 * hi
+        if _ad_inside(J, lo + eps, hi - eps):
+            continue
         w, V = np.linalg.eigh(J)
         moved = False
         wc = np.empty(4)
         for j in range(4):
             v = w[j]
-            if v < elo[b]:
-                v = elo[b]
-            if v > ehi[b]:
-                v = ehi[b]
+            if v < lo:
+                v = lo
+            if v > hi:
+                v = hi
             wc[j] = v
             if v != w[j]:
                 moved = True
@@ -1870,21 +1912,19 @@ def _ad_project(th, n, elo, ehi, jmax):
             v = th[k + c * n + i]
             if v < 0.0:
                 v = 0.0
-            if v > jmax[i, c]:
-                v = jmax[i, c]
+            if v > K[omax + 3 * i + c]:
+                v = K[omax + 3 * i + c]
             th[k + c * n + i] = v
 
 
 @njit
-def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, contact, mu, P, th, th0, thn, Gi, GJ,
-                    D0, elo, ehi, jmax, C, O):
+def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, contact, mu, P, th, thn, C, O):
     """The adaptive update after the inner law (:meth:`AdaptiveHybridObserverController._update_compiled`).
 
     Inputs: the inner law's τ, Pinocchio's regressor ``Yi`` (n × 10n), H⁻¹(q) ``Minv``, the frame Jacobian
     ``J6`` (rows 0–2: J_x), the surface's gradient ``G`` (3) at x, tanh(q̇_c/v_c) ``thc``, q̇_r, q̈̂_r, q̇_o,
     J_φ (n, m = 1), λ_d ``lam``; ``m`` (0 or 1), ``adapting``, ``contact`` (the μ̂ column is used), μ̂; the
-    scalars ``P`` (:func:`adaptive_params`), θ̂, θ₀, Γ's blocks ``Gi`` (n×10×10) and ``GJ`` (3), D₀, the
-    bounds. Writes τ + the correction into O, θ̂_{k+1} into ``thn`` (when θ̂ adapts) and the inertias and
+    constants ``P`` (:func:`adaptive_params`), θ̂. Writes τ + the correction into O, θ̂_{k+1} into ``thn`` (when θ̂ adapts) and the inertias and
     armature of θ̂_{k+1} into the packed chain C; returns μ̂_{k+1}."""
     n = qr.shape[0]
     T, delta, gc, cmax, ve2 = P[0], P[1], P[2], P[3], P[4]
@@ -1892,12 +1932,13 @@ def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, 
     tangential = P[6] != 0.0
     learns = P[7] != 0.0
     nrig = int(P[8])
+    o0, og, oj, od, olo, ohi, omax = _ad_lay(n)
     k10 = 10 * n
     N = 13 * n
     ov, oc = k10 + n, k10 + 2 * n  # viscous, Coulomb entries of θ
     fr = np.empty(n)
     for i in range(n):  # friction_torque − D₀q̇_r
-        fr[i] = (th[ov + i] * qr[i] + th[oc + i] * thc[i]) - D0[i] * qr[i]
+        fr[i] = (th[ov + i] * qr[i] + th[oc + i] * thc[i]) - P[od + i] * qr[i]
     need_Y = adapting or m > 0
     Y = np.zeros(n * N)
     if need_Y:  # [Y_inertial, diag(q̈̂_r), diag(q̇_r), diag(tanh(q̇_c/v_c))]
@@ -1918,7 +1959,7 @@ def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, 
             kk = nrig if fc == 2 else N
             d = np.empty(kk)
             for j in range(kk):
-                d[j] = th[j] - th0[j]
+                d[j] = th[j] - P[o0 + j]
             dtau = np.empty(n)
             _ad_gemv_rows(Y, 0, N, n, d, 0, kk, dtau, 0)
             _ad_force_free(Minv, J, n, A, HJ, dtau, tmp)
@@ -1988,16 +2029,15 @@ def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, 
         for i in range(n):
             acc += Y[i * N + j] * sh[i]
         grad[j] = acc
-    Gf = Gi.ravel()
     for b in range(n):
         for i in range(10):
-            e = _ad_einsum2(Gf, 100 * b + 10 * i, grad, 10 * b, 10)
+            e = _ad_einsum2(P, og + 100 * b + 10 * i, grad, 10 * b, 10)
             thn[10 * b + i] = th[10 * b + i] - T * e
     for c in range(3):
         for i in range(n):
             j = k10 + c * n + i
-            thn[j] = th[j] - T * (GJ[c] * grad[j])
-    _ad_project(thn, n, elo, ehi, jmax)
+            thn[j] = th[j] - T * (P[oj + c] * grad[j])
+    _ad_project(thn, n, P, olo, ohi, omax)
     _, _, _, cm, ccom, cIc, carm, _, _, _ = _clay(n)
     for b in range(n):
         _ad_inertia(thn, 10 * b, C, cm, ccom, cIc, b)

@@ -569,35 +569,37 @@ class AdaptiveHybridObserverController(ControllerWrapper):
         ka = self._kargs
         if ka is None:
             P = _compiled.adaptive_params(self.T, g.dead_zone, g.gamma_contact, g.contact_max, g.contact_velocity,
-                                          g.force_component, g.subspace == "tangential", g.learns_model, p.n_rigid)
+                                          g.force_component, g.subspace == "tangential", g.learns_model, p.n_rigid,
+                                          p.theta0, p._G_inertial, p._G_joint, self._D0, p.eig_lo, p.eig_hi,
+                                          p.joint_max)
             ka = self._kargs = (P, np.zeros((n, N_INERTIAL * n)), np.zeros((n, n)), np.zeros((6, n)), np.zeros(3),
-                                np.zeros(n), np.ascontiguousarray(p.joint_max), p._model.inertias)
-        P, Y0, M0, J60, G0, z0, jmax, inertias = ka
+                                np.zeros(n), p._model.inertias, g.enabled, g.learns_model, g.coulomb_on == "desired",
+                                g.force_component != "kept", g.gamma_contact > 0, _compiled.adaptive_update)
+        P, Y0, M0, J60, G0, z0, inertias, enabled, learns, desired, projects, gc_on, kernel = ka
         m = inner.m
         qdot_r = inner.qdot_r
         qddot_r = inner.qddot_r_hat
-        qdot_c = inner.joint_reference(t)[1] if g.coulomb_on == "desired" else qdot_r
+        qdot_c = inner.joint_reference(t)[1] if desired else qdot_r
         thc = np.tanh(qdot_c / p.v_c)
-        adapting = g.enabled and (m > 0 or g.in_free_motion)
+        adapting = enabled and (m > 0 or g.in_free_motion)
         model, data = p._model, p._data
         Yi = pin.computeJointTorqueRegressor(model, data, q, qdot_r, qddot_r) if adapting or m > 0 else Y0
-        Minv = pin.computeMinverse(model, data, q) if m > 0 and g.force_component != "kept" else M0
-        contact = m > 0 and (g.gamma_contact > 0 or self.mu_hat != 0.0)
+        Minv = pin.computeMinverse(model, data, q) if m > 0 and projects else M0
+        contact = m > 0 and (gc_on or self.mu_hat != 0.0)
         J6, G, lam = J60, G0, 0.0
         if contact:
             fid = inner.robot.frame_id
             J6 = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
             x = pin.updateFramePlacement(model, data, fid).translation
             G = np.atleast_2d(inner.constraint.surface.gradient(x))[0]
-            lam = float(np.sum(inner.lambda_d))
+            lam = float(inner.lambda_d[0])  # np.sum of the one λ_d (m = 1)
         J = inner.J_phi[0] if m > 0 else z0
-        stepped = adapting and g.learns_model
+        stepped = adapting and learns
         th = p.theta
         thn = np.empty(th.shape[0]) if stepped else th
         out = np.empty(n)
-        self.mu_hat = float(_compiled.adaptive_update(
-            tau, Yi, Minv, J6, G, thc, qdot_r, qddot_r, inner.qdot_o, J, lam, m, adapting, contact, self.mu_hat, P,
-            th, p.theta0, thn, p._G_inertial, p._G_joint, self._D0, p.eig_lo, p.eig_hi, jmax, inner._kC, out))
+        self.mu_hat = float(kernel(tau, Yi, Minv, J6, G, thc, qdot_r, qddot_r, inner.qdot_o, J, lam, m, adapting, contact,
+                                   self.mu_hat, P, th, thn, inner._kC, out))
         self.tau = out
         if stepped:  # θ̂ into the controller's model (ParameterModel.write); the kernel refreshed inner's chain
             p.theta = thn
@@ -605,7 +607,7 @@ class AdaptiveHybridObserverController(ControllerWrapper):
             for i in range(n):
                 inertias[i + 1] = fdp(thn[N_INERTIAL * i:N_INERTIAL * (i + 1)])
             k = N_INERTIAL * n
-            model.armature[:] = thn[k:k + n]
+            model.armature = thn[k:k + n]
         return out
 
     def signals(self) -> dict[str, np.ndarray]:
