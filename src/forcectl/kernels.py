@@ -1800,7 +1800,7 @@ def _ad_einsum2(G, og, g, ogv, k):
 
 @njit
 def _ad_force_free(Minv, J, n, A, HJ, x, out):
-    """out = x − J_φᵀ (J_φH⁻¹x̃) / A with HJ = H⁻¹J_φᵀ, A = J_φH⁻¹J_φᵀ (m = 1): ``force_free_map``'s map."""
+    """out = x − J_φᵀ (HJᵀx) / A with HJ = H⁻¹J_φᵀ, A = J_φH⁻¹J_φᵀ (m = 1): ``force_free_map``'s map."""
     s = _ad_dot(HJ, 0, x, 0, n) / A
     for i in range(n):
         out[i] = x[i] - J[i] * s
@@ -1881,9 +1881,9 @@ def _ad_project(th, n, K, olo, ohi, omax):
         wc = np.empty(4)
         for j in range(4):
             v = w[j]
-            if v < lo:
+            if v < lo:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
                 v = lo
-            if v > hi:
+            if v > hi:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
                 v = hi
             wc[j] = v
             if v != w[j]:
@@ -1910,9 +1910,9 @@ def _ad_project(th, n, K, olo, ohi, omax):
     for c in range(3):
         for i in range(n):
             v = th[k + c * n + i]
-            if v < 0.0:
+            if v < 0.0:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
                 v = 0.0
-            if v > K[omax + 3 * i + c]:
+            if v > K[omax + 3 * i + c]:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
                 v = K[omax + 3 * i + c]
             th[k + c * n + i] = v
 
@@ -1924,8 +1924,8 @@ def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, 
     Inputs: the inner law's τ, Pinocchio's regressor ``Yi`` (n × 10n), H⁻¹(q) ``Minv``, the frame Jacobian
     ``J6`` (rows 0–2: J_x), the surface's gradient ``G`` (3) at x, tanh(q̇_c/v_c) ``thc``, q̇_r, q̈̂_r, q̇_o,
     J_φ (n, m = 1), λ_d ``lam``; ``m`` (0 or 1), ``adapting``, ``contact`` (the μ̂ column is used), μ̂; the
-    constants ``P`` (:func:`adaptive_params`), θ̂. Writes τ + the correction into O, θ̂_{k+1} into ``thn`` (when θ̂ adapts) and the inertias and
-    armature of θ̂_{k+1} into the packed chain C; returns μ̂_{k+1}."""
+    constants ``P`` (:func:`adaptive_params`), θ̂. Writes τ + the correction into O, θ̂_{k+1} into ``thn``
+    (when θ̂ adapts) and the inertias and armature of θ̂_{k+1} into the packed chain C; returns μ̂_{k+1}."""
     n = qr.shape[0]
     T, delta, gc, cmax, ve2 = P[0], P[1], P[2], P[3], P[4]
     fc = int(P[5])
@@ -2017,9 +2017,9 @@ def adaptive_update(tau, Yi, Minv, J6, G, thc, qr, qa, qo, J, lam, m, adapting, 
             sh[i] = sh[i] * f if ns > delta else 0.0
     if contact and gc > 0.0:
         mu = mu - T * gc * _ad_dot(ymu, 0, sh, 0, n)
-        if mu < 0.0:
+        if mu < 0.0:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
             mu = 0.0
-        if mu > cmax:
+        if mu > cmax:  # noqa: PLR1730  (np.clip's max-then-min, NaN kept)
             mu = cmax
     if not learns:
         return mu
