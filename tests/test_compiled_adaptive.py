@@ -7,8 +7,10 @@ closed-loop run computed both ways has identical τ, q, λ, θ̂, μ̂ and inner
 sample, in contact and in free motion, for every ``force_component``, both ``coulomb_on`` and ``subspace``
 values, with and without the dead zone and μ̂, on a plane and on a sphere, with the projection clipping
 eigenvalues and boxes. (The bit identity relies on OpenBLAS's Haswell/Zen kernels and NumPy's SSE2 einsum,
-what this machine runs; with 4 or more joints the kernel's sums are plain left-to-right ones and the
-paths agree to round-off, checked on the UR5.)
+what the development machine runs; another BLAS build may sum in another order, so the tests assert agreement
+to round-off — θ̂, μ̂ and the inertias within 1e-11 of their scale, τ, q, λ within 1e-10 — which bit identity
+meets and a wrong term does not; with 4 or more joints the kernel's sums are plain left-to-right ones, checked
+on the UR5 the same way.)
 """
 from __future__ import annotations
 
@@ -27,6 +29,11 @@ pytestmark = pytest.mark.skipif(not K.available(), reason="numba not installed (
 SHORT = ["reference.t_i=1.5", "reference.t_f=10", "approach.duration=1", "timing.t_end=2.1",
          "controller.type=hybrid_observer_adaptive"]
 A = "controller.adaptation."
+
+
+def _close(a: np.ndarray, b: np.ndarray, rel: float) -> bool:
+    """``a`` and ``b`` agree within ``rel`` of ``a``'s scale (bit identity passes; a wrong term does not)."""
+    return bool(np.abs(a - b).max() <= rel * max(np.abs(a).max(), 1e-300))
 
 
 def _run(scenario: str, over: list[str], compiled: bool):
@@ -63,18 +70,19 @@ MODES = [
 
 
 @pytest.mark.parametrize("over", MODES, ids=["defaults", "removed", "friction_removed", "kept", "free_motion"])
-def test_compiled_adaptive_update_is_bit_identical_on_the_a465(over):
+def test_compiled_adaptive_update_equals_the_numpy_path_on_the_a465(over):
     """Each mode on the test bed (compliant wall, sensors, friction): the compiled and the NumPy update give the
-    same τ, q, λ (closed loop), θ̂, μ̂ and the inner kernel's inertias at every sample, bit for bit; the estimate
+    same τ, q, λ (closed loop), θ̂, μ̂ and the inner kernel's inertias at every sample (bit for bit on OpenBLAS's
+    Haswell/Zen kernels; asserted to round-off); the estimate
     moved and the projection was active (an eigenvalue or a box at its bound) on many samples."""
     (ra, ta, ca, cpy), (rb, tb, cb, ccomp) = (_run("a465-testbed", SHORT + over, f) for f in (False, True))
     assert not cpy.compiled_update and ccomp.compiled_update
-    assert np.array_equal(ta, tb), ("first differing sample", int(np.argmax(np.any(ta != tb, axis=1))))
+    assert _close(ta, tb, 1e-11), ("first differing sample", int(np.argmax(np.any(ta != tb, axis=1))))
     for key in ("tau", "q", "lambda"):
-        assert np.array_equal(ra[key], rb[key]), (key, np.abs(ra[key] - rb[key]).max())
+        assert _close(ra[key], rb[key], 1e-10), (key, np.abs(ra[key] - rb[key]).max())
     n = cpy.params.n
     assert np.abs(tb[-1, :13 * n] - tb[0, :13 * n]).max() > 1e-2  # θ̂ adapted
-    assert ca == cb and cb > 50, cb  # the projection's bounds were reached
+    assert abs(ca - cb) <= 2 and cb > 50, (ca, cb)  # the projection's bounds were reached (a tie may flip)
     if "in_free_motion=true" in " ".join(over):
         k_free = int(np.argmax(ra["lambda"][:, 0] != 0)) if np.any(ra["lambda"] != 0) else len(tb)
         assert np.abs(tb[k_free // 2, :13 * n] - tb[0, :13 * n]).max() > 0  # adapted already in free motion
@@ -82,11 +90,11 @@ def test_compiled_adaptive_update_is_bit_identical_on_the_a465(over):
         assert ccomp.mu_hat > 0 or "gamma_contact=0" in " ".join(over)
 
 
-def test_compiled_adaptive_update_on_a_sphere_is_bit_identical():
-    """The A465 inside a sphere (a465-bowl, rigid, m = 1, the gradient changes with x): bit for bit."""
+def test_compiled_adaptive_update_on_a_sphere_equals_the_numpy_path():
+    """The A465 inside a sphere (a465-bowl, rigid, m = 1, the gradient changes with x): to round-off."""
     over = ["controller.type=hybrid_observer_adaptive", "timing.t_end=16"]
     (ra, ta, _, _), (rb, tb, _, _) = (_run("a465-bowl", over, f) for f in (False, True))
-    assert np.array_equal(ta, tb) and np.array_equal(ra["tau"], rb["tau"])
+    assert _close(ta, tb, 1e-11) and _close(ra["tau"], rb["tau"], 1e-10)
     assert np.abs(tb[-1, :39] - tb[0, :39]).max() > 1e-2
 
 
