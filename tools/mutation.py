@@ -108,6 +108,16 @@ _SWEEP_TESTS = """
 """.split()
 #: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
 _GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
+#: tests/test_workpiece.py without its closed-loop run (the A465 on a groove, ≈ 7 s)
+_TASK_WORKPIECE_TESTS = """
+    gradient_hessian_and_hessian_vector_against_finite_differences signed_distance_surfaces
+    bowl_and_bore_keep_the_robot_inside constraint_jacobian_and_jacobian_dot_against_finite_differences
+    custom_surface_errors_name_the_class polyline_visits_the_waypoints_at_rest_and_is_smooth
+    raster_pattern_on_a_plane edge_path_stays_on_both_planes whole_path_check_finds_the_worst_time
+    force_references_for_any_m scenario_errors_name_the_key tilted_circle_is_refused_naming_time_point_value
+    custom_surface_round_trips_through_yaml custom_surface_file_is_relative_to_the_scenario_file
+    edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
+""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -221,8 +231,13 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "gain_map": (["studies/gain_map.py"], ["tests/test_gain_tools.py", *(TH + t for t in _GAIN_MAP_TESTS)]),
     #: the per-process cache of solved references: every field that changes the solution changes the key
     "refcache": (["task/refcache.py"], ["tests/test_refcache.py"]),
+    #: the workpiece, the pose reference, the force split and the exported scene (≈ 3 s: without the groove's
+    #: closed-loop run of tests/test_workpiece.py; the scene's MuJoCo checks of tests/test_franka.py)
     "task": (["task/redundancy.py", "task/workpiece.py", "task/forces.py", "task/scene_export.py", "task/__init__.py"],
-             ["tests/test_redundancy.py", "tests/test_workpiece.py"]),
+             ["tests/test_redundancy.py", *("tests/test_workpiece.py::test_" + t for t in _TASK_WORKPIECE_TESTS),
+              "tests/test_franka.py::test_workpiece_urdf_solids_have_the_surface_as_boundary",
+              "tests/test_franka.py::test_hollow_workpieces_are_refused",
+              "tests/test_franka.py::test_scene_mjcf_is_the_robot_model"]),
     #: the HTML reports and their readouts (the browser test skips without Chromium)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
                 "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
