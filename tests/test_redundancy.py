@@ -5,11 +5,13 @@ on a closed circle, the contact point, and q̇_d, q̈_d against central differen
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcectl.errors import ModelError
+from forcectl.errors import JointLimitError, ModelError, UnreachableError
 from forcectl.task.redundancy import PoseReference, tool_axis_deviation
 from forcectl.task.reference import CirclePath, JointReference
 from forcectl.model.robot import load_robot
@@ -121,3 +123,165 @@ def test_orientation_needs_six_joints():
     assert pr.mode == "none" and pr.k == 3
     qs = np.array([pr.solve(float(t))[0] for t in TIMES[::5]])
     assert np.linalg.norm(qs[-1] - qs[0]) < 1e-8  # the posture closes the path even without orientation
+
+
+# ---------------------------------------------------------------------- the rules, the start pose, the messages
+def test_orientation_mode_rules_and_their_messages():
+    from forcectl.task.redundancy import resolve_orientation_mode
+
+    assert [resolve_orientation_mode("auto", n) for n in (4, 5, 6, 7)] == ["none", "none", "constant", "constant"]
+    assert resolve_orientation_mode("none", 4) == "none" and resolve_orientation_mode("normal", 6) == "normal"
+    with pytest.raises(ModelError) as exc:
+        resolve_orientation_mode("tilted", 7)
+    assert str(exc.value) == "unknown orientation mode 'tilted'; known: auto, constant, normal, none"
+    with pytest.raises(ModelError) as exc:
+        resolve_orientation_mode("normal", 5)
+    assert str(exc.value) == ("orientation mode 'normal' needs at least 6 joints (3 for the contact point, 3 for the "
+                              "orientation); the robot has 5: use mode none")
+    _, path = _table("ur5")
+    with pytest.raises(ModelError) as exc:
+        PoseReference(load_robot("a465_3dof"), path)
+    assert str(exc.value) == "a465_3dof: PoseReference is for arms with more than 3 joints (n = 3)"
+    with pytest.raises(ModelError) as exc:
+        PoseReference(load_robot("ur5"), path, mode="normal")
+    assert str(exc.value) == "orientation mode 'normal' needs the surface"
+
+
+def test_four_joints_are_enough_for_the_contact_point_and_one_posture_row():
+    from forcectl.model.robot import RobotModel
+
+    r4 = RobotModel.from_urdf(load_robot("ur5").source, "tool0",
+                              locked_joints={"wrist_2_joint": -1.5708, "wrist_3_joint": 0.0},
+                              armature=0.1, posture=[0.0, -1.9, 1.9, -1.5708])
+    _, path = _table("ur5")
+    assert r4.n == 4
+    pr = PoseReference(r4, path, t_anchor=0.0)
+    q0 = pr.solve(0.0)[0]
+    assert pr.k == 3 and pr.Z0.shape == (4, 1)
+    assert np.linalg.norm(r4.contact_point(q0) - path.sample(0.0)[0]) < 1e-10
+    J = r4.contact_jacobian(q0)
+    assert np.abs(J @ pr.Z0).max() < 1e-10
+    assert np.linalg.norm((np.eye(4) - np.linalg.pinv(J) @ J) @ (q0 - r4.reference_posture())) < 1e-9
+    assert pr.describe() == {"mode": "none", "axis": [0.0, 0.0, 1.0], "direction": None,
+                             "posture": [0.0, -1.9, 1.9, -1.5708], "q0": q0.tolist(), "task_dof": 3, "null_dof": 1}
+
+
+def _axis_kkt(robot, q0, qp, axis_world):
+    """‖the part of q₀ − q_p outside the row space of [J_x; (I − aaᵀ)J_ω]‖: zero at the closest start pose with the
+    tool axis a held (the spin about a is free)."""
+    pin.computeJointJacobians(robot.model, robot.data, q0)
+    J6 = pin.getFrameJacobian(robot.model, robot.data, robot.frame_id, pin.LOCAL_WORLD_ALIGNED)
+    a = np.asarray(axis_world, float)
+    J = np.vstack([J6[:3], (np.eye(3) - np.outer(a, a)) @ J6[3:]])
+    return np.linalg.norm((np.eye(robot.n) - np.linalg.pinv(J, rcond=1e-10) @ J) @ (q0 - qp))
+
+
+def test_start_pose_with_the_tool_axis_asked_is_the_closest_to_the_posture():
+    """Mode normal on a ball and mode constant with a direction: at q₀ the contact point is x_d(t₀), the tool
+    axis (given as a vector of length 2) is along the asked direction, and q₀ is the pose nearest the posture
+    with both (q₀ − q_p in the row space of the constraints); describe() states the start."""
+    robot = load_robot("panda")
+    ball = Sphere([0.45, 0.0, 0.10], 0.30)
+    zc, rc = 0.10 + 0.30 * np.cos(0.4), 0.30 * np.sin(0.4)
+    path = CirclePath([0.45, 0.0, zc], rc, [1, 0, 0], [0, 1, 0], 0.0, T_F)
+    x0 = path.sample(0.0)[0]
+    inward = -(x0 - ball.center) / np.linalg.norm(x0 - ball.center)
+    for kw, target in ((dict(mode="normal", surface=ball), inward),
+                       (dict(mode="constant", direction=[0.0, 0.6, -2.0]), np.array([0.0, 0.6, -2.0]) / np.hypot(0.6, 2))):
+        pr = PoseReference(robot, path, axis=[0.0, 0.0, 2.0], t_anchor=0.0, **kw)
+        q = pr.solve(0.0)[0]
+        np.testing.assert_allclose(pr.q0, q, atol=1e-10)
+        assert np.linalg.norm(robot.contact_point(pr.q0) - x0) < 1e-10
+        assert tool_axis_deviation(robot, pr.q0[None], reference=target)[0] < 1e-9
+        assert _axis_kkt(robot, pr.q0, robot.reference_posture(), target) < 1e-8
+        d = pr.describe()
+        assert d["axis"] == [0.0, 0.0, 1.0] and d["q0"] == pr.q0.tolist() and d["task_dof"] == 6
+        assert d["null_dof"] == 1 and d["posture"] == robot.reference_posture().tolist()
+        assert d["direction"] == (None if kw["mode"] == "normal" else target.tolist())
+        assert d["mode"] == kw["mode"]
+    assert PoseReference(robot, path).describe()["q0"] is None
+
+
+def test_posture_and_seed_given_and_the_branch_each_sample_must_lie_on():
+    """An explicit posture moves the start pose to the one nearest it; a seed only where the solve starts; a
+    start pose off the branch asked (or the default branch) is refused naming the branch, the time and the point."""
+    robot = load_robot("ur5")
+    _, path = _table("ur5")
+    x0 = path.sample(0.0)[0]
+    up, down = robot.branches["elbow_up"].seed, robot.branches["elbow_down"].seed
+    # the branch's own seed and posture: the start pose lies on it
+    q_down = PoseReference(robot, path, mode="constant", branch="elbow_down", t_anchor=0.0).solve(0.0)[0]
+    assert q_down[2] < 0
+    pr = PoseReference(robot, path, mode="constant", seed=down, posture=list(down), t_anchor=0.0)
+    with pytest.raises(JointLimitError) as exc:  # default branch elbow_up, the start found near the other one
+        pr.solve(0.0)
+    assert np.array_equal(pr.posture, down) and pr.posture.dtype == float
+    assert str(exc.value).startswith("ur5: target point [0.4, 0.21, 0.309] m at t = 0.0000 s has no solution on "
+                                     "branch 'elbow_up' (found q = [")
+    assert np.array_equal(exc.value.point, x0) and exc.value.time == 0.0
+    with pytest.raises(JointLimitError) as exc:
+        PoseReference(robot, path, mode="constant", branch="elbow_down", seed=up, posture=up, t_anchor=0.0).solve(0.0)
+    found = np.round(PoseReference(robot, path, mode="constant", seed=up, posture=up, t_anchor=0.0).solve(0.0)[0], 4)
+    assert str(exc.value) == ("ur5: target point [0.4, 0.21, 0.309] m at t = 0.0000 s has no solution on branch "
+                              f"'elbow_down' (found q = {found.tolist()})")
+    # a seed on the other branch with the posture on this one: the start still goes to the posture's pose
+    q_seeded = PoseReference(robot, path, mode="constant", seed=down, posture=up, t_anchor=0.0).solve(0.0)[0]
+    np.testing.assert_allclose(q_seeded, found, atol=1e-4)
+    with pytest.raises(ModelError, match=r"^ur5: posture has 5 entries, the robot has 6 joints$"):
+        PoseReference(robot, path, posture=[0.0] * 5)
+    with pytest.raises(ModelError, match=r"^ur5: seed has 4 entries, the robot has 6 joints$"):
+        PoseReference(robot, path, seed=[0.0] * 4)
+
+
+def test_start_pose_outside_the_joint_limits_names_the_joints():
+    """Limits moved so that the start pose lies just outside one of them and exactly on two others: only the joint
+    outside is named (a joint at its limit is inside)."""
+    base = load_robot("panda")
+    _, path = _table("panda")
+    q0 = PoseReference(base, path, mode="constant", t_anchor=0.0).solve(0.0)[0]
+    robot = base.copy()
+    robot.lower, robot.upper = base.lower.copy(), base.upper.copy()
+    robot.lower[0], robot.upper[1] = q0[0], q0[1]  # at the limit: inside
+    robot.upper[3] = q0[3] - 0.1
+    with pytest.raises(JointLimitError) as exc:
+        PoseReference(robot, path, mode="constant", t_anchor=0.0).solve(0.0)
+    x0 = path.sample(0.0)[0]
+    assert str(exc.value) == (f"panda: target point {np.round(x0, 6).tolist()} m at t = 0.0000 s needs q = "
+                              f"{np.round(q0, 4).tolist()} rad, outside the joint limits of ['{robot.joint_names[3]}']")
+    assert np.array_equal(exc.value.point, x0) and exc.value.time == 0.0
+
+
+def test_an_unreachable_start_is_refused_naming_the_point_the_axis_and_the_time():
+    robot = load_robot("ur5")
+    far = CirclePath([1.5, 0.11, 0.309], 0.1, [1, 0, 0], [0, 1, 0], 2.0, T_F)  # 1.5 m away: out of reach
+    with pytest.raises(UnreachableError) as exc:
+        PoseReference(robot, far, mode="none", t_anchor=2.0).solve(2.0)
+    assert re.fullmatch(r"ur5: no start pose places 'tool_tip' at \[1\.5, 0\.21, 0\.309\] m near the posture "
+                        r"\(residual 0\.\d+\) at t = 2\.0000 s", str(exc.value)), str(exc.value)
+    assert np.array_equal(exc.value.point, far.sample(2.0)[0]) and exc.value.time == 2.0
+    with pytest.raises(UnreachableError) as exc:
+        PoseReference(robot, far, mode="constant", direction=[0, 0, -3], t_anchor=2.0).solve(2.0)
+    assert re.fullmatch(r"ur5: no start pose places 'tool_tip' at \[1\.5, 0\.21, 0\.309\] m with the tool axis along "
+                        r"\[0\.0, 0\.0, -1\.0\] near the posture \(residual 0\.\d+\) at t = 2\.0000 s", str(exc.value))
+
+
+def test_tool_axis_deviation_against_the_angle_of_two_vectors():
+    """Each row's angle to the first row's axis (or to a reference given as any non-unit vector)."""
+    robot = load_robot("ur5")
+    q = robot.branches["elbow_up"].seed
+    qs = np.array([q, q + [0.3, 0, 0, 0.2, 0, 0], q + [0, 0, 0, 0, 0.2, 0.5]])
+    axes = []
+    for qi in qs:
+        pin.framesForwardKinematics(robot.model, robot.data, qi)
+        axes.append(robot.data.oMf[robot.frame_id].rotation[:, 0].copy())  # the frame's x axis, asked as (2, 0, 0)
+    axes = np.array(axes)
+
+    def angle(a, b):
+        return np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+
+    dev = tool_axis_deviation(robot, qs, axis_local=[2, 0, 0])
+    np.testing.assert_allclose(dev, [angle(a, axes[0]) for a in axes], atol=1e-7)
+    assert dev[1] > 0.1 and dev[2] > 0.1
+    ref = [0, 1, 3]
+    np.testing.assert_allclose(tool_axis_deviation(robot, qs, axis_local=[2, 0, 0], reference=ref),
+                               [angle(a, np.array(ref, float)) for a in axes], atol=1e-7)
