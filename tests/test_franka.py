@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import socket
 import subprocess
 import sys
@@ -132,6 +133,272 @@ def test_scene_command_writes_both_files_and_refuses_a_bowl(tmp_path, capsys):
     assert main(["scene", "a465-bowl", "--urdf", str(tmp_path / "bowl.urdf")]) == 2
     assert "bowl" in capsys.readouterr().err
     assert main(["scene", "fr3-table"]) == 2
+
+
+def _rot(rng):
+    """A random rotation (QR of a Gaussian matrix, det +1)."""
+    Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    return Q if np.linalg.det(Q) > 0 else -Q
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _ry(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def test_scene_rotations_quaternion_rpy_and_frame_are_the_rotation():
+    """MuJoCo's quaternion (w, x, y, z) turned back by MuJoCo is R, also for the half turns whose trace is −1
+    (each of Shepperd's branches); roll, pitch, yaw rebuild R = Rz(y) Ry(p) Rx(r), also at ±90° of pitch; the frame
+    of a direction has that unit direction as its third column and is a rotation."""
+    from forcectl.task.scene_export import _quat, frame_to, rpy
+
+    rng = np.random.default_rng(4)
+    rots = [_rot(rng) for _ in range(30)]
+    rots += [_rx(np.pi), _ry(np.pi), _rz(np.pi), _rx(0.9 * np.pi) @ _ry(0.2), _ry(0.95 * np.pi), _rz(-0.9 * np.pi),
+             np.eye(3)]
+    for R in rots:
+        q = np.array(_quat(R))
+        assert abs(np.linalg.norm(q) - 1.0) < 1e-12
+        back = np.zeros(9)
+        mujoco.mju_quat2Mat(back, q)
+        np.testing.assert_allclose(back.reshape(3, 3), R, atol=1e-12)
+        r, p, y = rpy(R)
+        np.testing.assert_allclose(_rz(y) @ _ry(p) @ _rx(r), R, atol=1e-12)
+    for p in (np.pi / 2, -np.pi / 2):  # gimbal lock: yaw 0, roll absorbs it
+        R = _rz(0.4) @ _ry(p) @ _rx(-0.7)
+        r_, p_, y_ = rpy(R)
+        assert y_ == 0.0 and p_ == pytest.approx(p, abs=1e-8)
+        np.testing.assert_allclose(_rz(y_) @ _ry(p_) @ _rx(r_), R, atol=1e-7)
+    for z in ([0.0, 0.0, 3.0], [0.0, 0.0, -0.5], [2.0, 0.0, 0.0], [0.3, -1.0, 0.2], [0.1, 0.2, 0.95], [0, 0.5, 0]):
+        F = frame_to(np.array(z))
+        np.testing.assert_allclose(F[:, 2], np.array(z) / np.linalg.norm(z), atol=1e-15)
+        np.testing.assert_allclose(F.T @ F, np.eye(3), atol=1e-15)
+        assert np.linalg.det(F) == pytest.approx(1.0, abs=1e-15)
+
+
+def test_workpiece_solids_by_hand_defaults_and_refusals():
+    """A plane's box lies behind it (its free face on the plane), a ball and a post are the sphere and the cylinder
+    of the surface; the defaults are extent 0.5 m and thickness 0.05 m; what has no primitive solid is refused
+    with the whole reason."""
+    from forcectl.task.scene_export import Solid, frame_to
+    from forcectl.task.surfaces import CustomSurface
+
+    plane = Plane([0.0, 0.0, 2.0], [0.5, 0.1, 0.2])
+    (box,) = workpiece_solids(plane)
+    assert box.kind == "box" and box.size == (0.5, 0.5, 0.025)
+    np.testing.assert_allclose(box.position, [0.5, 0.1, 0.175], atol=1e-15)
+    np.testing.assert_allclose(box.rotation[:, 2], [0.0, 0.0, 1.0])
+    (box,) = workpiece_solids(plane, extent=0.3, thickness=0.02)
+    assert box.size == (0.3, 0.3, 0.01)
+    ball = Sphere([0.55, 0.0, 0.15], 0.15)
+    (s,) = workpiece_solids(ball)
+    assert s.kind == "sphere" and s.size == (0.15,) and s.rotation.shape == (3, 3)
+    np.testing.assert_array_equal(s.position, [0.55, 0.0, 0.15])
+    np.testing.assert_array_equal(s.rotation, np.eye(3))
+    post = Cylinder([0.6, 0.0, 0.3], [0.0, 2.0, 0.0], 0.08)
+    (c,) = workpiece_solids(post, extent=0.4)
+    assert c.kind == "cylinder" and c.size == (0.08, 0.4)
+    np.testing.assert_array_equal(c.position, [0.6, 0.0, 0.3])
+    np.testing.assert_allclose(c.rotation, frame_to(np.array([0.0, 1.0, 0.0])))
+    assert isinstance(c, Solid)
+    for bad, what in ((dict(extent=0.0), "extent"), (dict(extent=np.inf), "extent"), (dict(thickness=0.0), "thickness"),
+                      (dict(thickness=np.inf), "thickness"), (dict(thickness=-0.01), "thickness")):
+        with pytest.raises(ModelError) as exc:
+            workpiece_solids(plane, **bad)
+        assert str(exc.value) == f"workpiece {what} must be a positive length (got {list(bad.values())[0]})"
+    bowl = Sphere([0.5, 0, 0.2], 0.2, outside=False)
+    with pytest.raises(ModelError) as exc:
+        workpiece_solids(bowl)
+    assert str(exc.value) == ("cannot export the inside of a sphere (a bowl) as a solid: a primitive solid is filled "
+                              f"and the tool would be inside it ({bowl.describe()})")
+    bore = Cylinder([0.5, 0, 0.2], [0, 0, 1], 0.2, outside=False)
+    with pytest.raises(ModelError) as exc:
+        workpiece_solids(bore)
+    assert str(exc.value).startswith("cannot export the inside of a cylinder (a bore) as a solid:")
+    with pytest.raises(ModelError) as exc:
+        workpiece_solids(CustomSurface("plugin_surfaces:Ellipsoid", {"center": [0, 0, 0], "axes": [1, 1, 1]}))
+    assert str(exc.value) == ("cannot export 'custom' as a solid: only planes, plane sets (grooves, edges, corners), "
+                              "and spheres and cylinders with the robot outside have a primitive solid")
+
+
+def _xml(text):
+    """Parse the file with the standard library (a well-formed XML document) and check that no element holds stray
+    text."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    for el in root.iter():
+        assert not (el.text or "").strip() and not (el.tail or "").strip(), (el.tag, el.text, el.tail)
+    return root
+
+
+def test_workpiece_urdf_geometry_names_and_header():
+    """The URDF's geometry read back: each solid's size (box: full lengths; cylinder: its length 2·extent), its
+    origin and rpy (the rotation rebuilt); the header names the scenario and the surface and stays a valid
+    comment when the name holds '--'; no '-0.0' is written."""
+    from forcectl.task.scene_export import rpy
+
+    post = Cylinder([0.6, -0.0, 0.3], [0.0, 1.0, 0.2], 0.08)
+    text = workpiece_urdf(post, name="cell--7", extent=0.4)
+    root = _xml(text)
+    assert root.tag == "robot" and root.get("name") == "cell--7-workpiece"
+    comment = re.search(r"<!--(.*?)-->", text, re.S).group(1)  # before the root element; valid XML: parsed above
+    assert comment == (f" written by forcectl scene: the workpiece of scenario cell- -7 ({post.describe()}),\n"
+                            "     world frame, metres; load as a fixed base ")
+    (link,) = root.findall("link")
+    assert link.get("name") == "workpiece"
+    (c,) = workpiece_solids(post, extent=0.4)
+    for tag in ("visual", "collision"):
+        (el,) = link.findall(tag)
+        assert el.get("name") == "solid0"
+        cyl = el.find("geometry/cylinder")
+        assert float(cyl.get("radius")) == 0.08 and float(cyl.get("length")) == 0.8
+        o = el.find("origin")
+        np.testing.assert_array_equal([float(v) for v in o.get("xyz").split()], c.position)
+        r, p, y = (float(v) for v in o.get("rpy").split())
+        np.testing.assert_allclose(_rz(y) @ _ry(p) @ _rx(r), c.rotation, atol=1e-12)
+        assert tuple(float(v) for v in o.get("rpy").split()) == rpy(c.rotation)
+    assert "-0.0 " not in text and '-0.0"' not in text
+    groove = PlaneSet([[0.0, 0.7071067811865476, 0.7071067811865476], [0.0, -0.7071067811865476, 0.7071067811865476]],
+                      [[0.5, 0.0, 0.2], [0.5, 0.0, 0.2]])
+    link = _xml(workpiece_urdf(groove)).find("link")
+    sizes = [[float(v) for v in el.find("geometry/box").get("size").split()] for el in link.findall("visual")]
+    assert sizes == [[1.0, 1.0, 0.05], [1.0, 1.0, 0.05]]  # the defaults: extent 0.5, thickness 0.05
+    assert workpiece_urdf(groove) == workpiece_urdf(groove, name="workpiece", extent=0.5, thickness=0.05)
+    ball = Sphere([0.55, 0.0, 0.15], 0.15)
+    assert float(_xml(workpiece_urdf(ball)).find("link/visual/geometry/sphere").get("radius")) == 0.15
+
+
+def _a465_variant(tmp_path, axis2, axis3):
+    """The A465 with joints 2 and 3 turned about other axes (a coordinate axis: Pinocchio's RX/RY/RZ joint; any
+    other: its unaligned revolute joint)."""
+    from importlib import resources
+
+    from forcectl.model.robot import RobotModel
+
+    lines = (resources.files("forcectl") / "robots" / "a465_3dof.urdf").read_text().splitlines()
+    for name, axis in (("joint2", axis2), ("joint3", axis3)):
+        j = next(i for i, ln in enumerate(lines) if f'name="{name}"' in ln)
+        i = next(k for k in range(j, len(lines)) if "<axis" in lines[k])
+        lines[i] = f'    <axis xyz="{axis}"/>'
+    p = tmp_path / f"a465-{axis2.replace(' ', '_')}-{axis3.replace(' ', '_')}.urdf"
+    p.write_text("\n".join(lines))
+    return RobotModel.from_urdf(str(p), "tool_tip", armature=[0.1, 0.2, 0.3], damping=[1.0, 2.0, 3.0])
+
+
+def _same_dynamics(robot, text, tip_radius):
+    m = mujoco.MjModel.from_xml_string(text)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        q = robot.lower + (robot.upper - robot.lower) * rng.uniform(0.1, 0.9, robot.n)
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        M = np.zeros((robot.n, robot.n))
+        mujoco.mj_fullM(m, d, M)
+        np.testing.assert_allclose(M, robot.inertia(q), atol=1e-12)
+        np.testing.assert_allclose(d.qfrc_bias, robot.gravity(q), atol=1e-10)
+        np.testing.assert_allclose(d.site_xpos[0], robot.contact_point(q), atol=1e-12)
+        ball = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "tool_ball")
+        np.testing.assert_allclose(d.geom_xpos[ball] + tip_radius * d.site_xmat[0].reshape(3, 3)[:, 2],
+                                   robot.contact_point(q), atol=1e-12)
+    return m
+
+
+def test_scene_mjcf_of_joints_about_x_and_about_a_tilted_axis(tmp_path):
+    """Joints about x and about an axis that is no coordinate axis: MuJoCo's H(q), g(q), x(q) are the model's; the
+    bodies carry the URDF's link names, the hinges the joints' names, limits, armature and damping."""
+    import xml.etree.ElementTree as ET
+
+    for axes in (("1 0 0", "0 0 1"), ("0 0.6 0.8", "0.6 0 -0.8")):
+        robot = _a465_variant(tmp_path, *axes)
+        kinds = [robot.model.joints[i].shortname() for i in (2, 3)]
+        assert kinds == (["JointModelRX", "JointModelRZ"] if axes[0] == "1 0 0" else ["JointModelRevoluteUnaligned"] * 2)
+        text = scene_mjcf(robot, None, tip_radius=0.02)
+        m = _same_dynamics(robot, text, 0.02)
+        assert m.ngeom == 1  # no workpiece: the tool ball alone
+        urdf = ET.parse(robot.source).getroot()
+        child = {j.get("name"): j.find("child").get("link") for j in urdf.findall("joint")}
+        root = _xml(text)
+        bodies = list(root.iter("body"))
+        assert [b.get("name") for b in bodies] == [child["joint1"], child["joint2"], child["joint3"]]
+        assert [b.find("joint").get("name") for b in bodies] == ["joint1", "joint2", "joint3"]
+        for i, b in enumerate(bodies):
+            j = b.find("joint")
+            assert [float(v) for v in j.get("range").split()] == [robot.lower[i], robot.upper[i]]
+            assert float(j.get("armature")) == [0.1, 0.2, 0.3][i] and float(j.get("damping")) == [1.0, 2.0, 3.0][i]
+        assert bodies[1] in list(bodies[0]) and bodies[2] in list(bodies[1])  # the chain is nested
+    # a joint without finite limits has no range
+    free = robot.copy()
+    free.lower, free.upper = robot.lower.copy(), robot.upper.copy()
+    free.lower[0], free.upper[1] = -np.inf, np.inf
+    hinges = [b.find("joint") for b in _xml(scene_mjcf(free, None)).iter("body")]
+    assert [h.get("range") is None for h in hinges] == [True, True, False]
+
+
+def test_scene_mjcf_settings_solids_and_refusals():
+    """The option line (timestep, gravity), the defaults, friction on both geoms and condim 1 exactly when
+    frictionless, the workpiece's solids as MuJoCo compiles them, and every refusal's whole message."""
+    robot = load_robot("a465_3dof")
+    plane = Plane([0, 0, 1], [0.5, -0.0, 0.2])
+    text = scene_mjcf(robot, plane)
+    assert text == scene_mjcf(robot, plane, name="scene", extent=0.5, thickness=0.05, tip_radius=0.01,
+                              friction=1.0, timestep=0.001)
+    root = _xml(text)
+    assert root.tag == "mujoco" and root.get("model") == "scene"
+    m = mujoco.MjModel.from_xml_string(text)
+    assert m.opt.timestep == 0.001
+    np.testing.assert_allclose(m.opt.gravity, robot.model.gravity.linear)
+    assert m.geom_friction[:, 0].tolist() == [1.0, 1.0] and m.geom_condim.tolist() == [3, 3]
+    assert "-0.0 " not in text and '-0.0"' not in text
+    for mu, condim in ((0.0, 1), (0.3, 3), (1.0, 3)):
+        mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, plane, friction=mu, timestep=0.002))
+        assert mm.geom_condim.tolist() == [condim, condim] and mm.geom_friction[:, 0].tolist() == [mu, mu]
+        assert mm.opt.timestep == 0.002
+    mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, plane, extent=0.3, thickness=0.02))
+    np.testing.assert_allclose(mm.geom_size[0], [0.3, 0.3, 0.01])
+    np.testing.assert_allclose(mm.geom_pos[0], [0.5, 0.0, 0.19])
+    ball, post = Sphere([0.55, 0.0, 0.15], 0.15), Cylinder([0.6, 0.0, 0.3], [0.0, 1.0, 0.0], 0.08)
+    mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, ball))
+    assert mm.geom_type[0] == mujoco.mjtGeom.mjGEOM_SPHERE and mm.geom_size[0][0] == 0.15
+    np.testing.assert_allclose(mm.geom_pos[0], [0.55, 0.0, 0.15])
+    mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, post, extent=0.4))
+    assert mm.geom_type[0] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    np.testing.assert_allclose(mm.geom_size[0][:2], [0.08, 0.4])
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, mm.geom_quat[0])
+    np.testing.assert_allclose(R.reshape(3, 3)[:, 2], [0.0, 1.0, 0.0], atol=1e-12)  # the cylinder along its axis
+    for kw, msg in ((dict(tip_radius=0.0), "tool-ball radius must be positive (got 0.0)"),
+                    (dict(tip_radius=np.inf), "tool-ball radius must be positive (got inf)"),
+                    (dict(friction=-0.1), "friction must be >= 0 (got -0.1)"),
+                    (dict(friction=np.inf), "friction must be >= 0 (got inf)"),
+                    (dict(timestep=0.0), "timestep must be positive (got 0.0)"),
+                    (dict(timestep=np.inf), "timestep must be positive (got inf)")):
+        with pytest.raises(ModelError) as exc:
+            scene_mjcf(robot, plane, **kw)
+        assert str(exc.value) == msg
+    fixed = robot.copy()
+    fixed.frame_id = robot.model.getFrameId("base_link")  # a frame on the world
+    with pytest.raises(ModelError) as exc:
+        scene_mjcf(fixed, plane)
+    assert str(exc.value) == "a465_3dof: contact frame 'tool_tip' is fixed to the world"
+    # the header names the robot and the scenario, as a comment that stays valid with '--' in the name
+    text = scene_mjcf(robot, plane, name="x--y")
+    _xml(text)
+    comment = re.search(r"<!--(.*?)-->", text, re.S).group(1)
+    assert comment == (" written by forcectl scene: robot a465_3dof (from a465_3dof's RobotModel: inertias, "
+                            "armature, damping, limits) and the workpiece of scenario x- -y ")
 
 
 # ----------------------------------------------------------------------------------------- fr3, fr3-table

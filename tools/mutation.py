@@ -118,6 +118,12 @@ _TASK_WORKPIECE_TESTS = """
     custom_surface_round_trips_through_yaml custom_surface_file_is_relative_to_the_scenario_file
     edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
 """.split()
+#: tests/test_franka.py: the scene export by hand (rotations, solids, the URDF and the MJCF read back)
+_SCENE_TESTS = """
+    scene_rotations_quaternion_rpy_and_frame_are_the_rotation workpiece_solids_by_hand_defaults_and_refusals
+    workpiece_urdf_geometry_names_and_header scene_mjcf_of_joints_about_x_and_about_a_tilted_axis
+    scene_mjcf_settings_solids_and_refusals
+""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -237,7 +243,8 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
              ["tests/test_redundancy.py", *("tests/test_workpiece.py::test_" + t for t in _TASK_WORKPIECE_TESTS),
               "tests/test_franka.py::test_workpiece_urdf_solids_have_the_surface_as_boundary",
               "tests/test_franka.py::test_hollow_workpieces_are_refused",
-              "tests/test_franka.py::test_scene_mjcf_is_the_robot_model"]),
+              "tests/test_franka.py::test_scene_mjcf_is_the_robot_model", "tests/test_forces.py",
+              *("tests/test_franka.py::test_" + t for t in _SCENE_TESTS)]),
     #: the HTML reports and their readouts (the browser test skips without Chromium)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
                 "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
