@@ -341,3 +341,87 @@ def test_a465_pushes_on_both_faces_of_a_groove_not_at_right_angles():
     lam = res["lambda"][late]
     assert np.allclose(lam.mean(axis=0), [30.0, 20.0], atol=0.5)
     assert np.abs(res["phi"][late]).max() < 1e-4
+
+
+# ------------------------------------------------------------------ build_workpiece and its errors, key by key
+def _edit(sc, part, **fields):
+    """``sc`` with fields of one section changed without validation (what build_workpiece gets from a caller
+    that skipped the scenario's own checks)."""
+    if part.startswith("reference."):
+        sub = part.split(".")[1]
+        ref = sc.reference.model_copy(update={sub: getattr(sc.reference, sub).model_copy(update=fields)})
+        return sc.model_copy(update={"reference": ref})
+    return sc.model_copy(update={part: getattr(sc, part).model_copy(update=fields)})
+
+
+def test_force_length_problem_and_surface_rows():
+    from forcectl.task.workpiece import force_length_problem, surface_rows
+
+    assert force_length_problem({"type": "constant", "value": [1.0, 2.0, 3.0]}, 2) == (
+        "value", "3 values given for m = 2 constraints (give one number for all, or 2)")
+    assert force_length_problem({"type": "constant", "value": (1.0, 2.0)}, 1) == (
+        "value", "2 values given for m = 1 constraint (give one number for all, or 1)")
+    for key in ("mean", "amplitude", "period"):
+        spec = {"type": "sine", "mean": 1.0, "amplitude": 1.0, "period": 1.0, key: [1.0, 2.0]}
+        assert force_length_problem(spec, 3) == (key, "2 values given for m = 3 constraints (give one number for all, "
+                                                      "or 3)")
+    # one number for all, or m of them; the keys of the other profile are not read
+    assert force_length_problem({"type": "constant", "value": [5.0]}, 3) is None
+    assert force_length_problem({"type": "constant", "value": [5.0, 6.0, 7.0]}, 3) is None
+    assert force_length_problem({"type": "constant", "value": 5.0, "mean": [1, 2, 3, 4]}, 2) is None
+    assert force_length_problem({"type": "sine", "mean": [1.0], "amplitude": 0.0, "period": [2.0, 3.0],
+                                 "value": [1, 2, 3, 4]}, 2) is None
+    assert surface_rows({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}) == 3
+    assert surface_rows({"type": "planes"}) == 0
+    assert [surface_rows({"type": t}) for t in ("plane", "sphere", "cylinder")] == [1, 1, 1]
+    assert surface_rows({}) == 1 and surface_rows({"type": "custom", "class": "m:C"}) is None
+
+
+def test_build_workpiece_names_the_key_of_each_refusal(tmp_path, monkeypatch):
+    from forcectl.task.workpiece import build_workpiece, verify_path
+
+    sc = load_scenario("a465-paper")
+    times = 15.0 + 0.007 * np.arange(100)
+    work = build_workpiece(sc, times, check=False)
+    assert work.check is None and work.surface.m == 1
+    checked = build_workpiece(sc, times)
+    assert checked.check is not None and checked.check.samples == 100 and checked.check.max_abs_phi < 1e-15
+    # verify_path, from the path itself and from positions sampled before (the worst one named)
+    chk = verify_path(work, sc, times)
+    assert work.check is chk and chk.samples == 100
+    xs = np.array([work.path.sample(float(t))[0] for t in times])
+    xs[40, 0] += 2e-6  # off the wall x = 0.626 by 2 µm at the 41st sample: over the 1e-6 m tolerance
+    with pytest.raises(ScenarioError) as exc:
+        verify_path(work, sc, times, xs)
+    assert exc.value.problems[0][0] == "reference.path"
+    assert f"t = {times[40]:.4f} s" in exc.value.problems[0][1]
+
+    def problems(s, **kw):
+        with pytest.raises(ScenarioError) as exc:
+            build_workpiece(s, times, **kw)
+        return exc.value.problems
+
+    assert problems(_edit(sc, "surface", normal=[0.0, 0.0, 0.0])) == [("surface", "plane normal must be non-zero")]
+    constant = load_scenario("a465-paper", ["reference.force={type: constant, value: 20.0}"])
+    assert problems(_edit(constant, "reference.force", value=[1.0, 2.0])) == [
+        ("reference.force.value", "2 values given for m = 1 constraint (give one number for all, or 1)")]
+    assert problems(_edit(sc, "reference.force", type="triangle")) == [
+        ("reference.force", "unknown force profile 'triangle'; known: sine, constant")]
+    assert problems(_edit(sc, "reference.path", type="spiral")) == [
+        ("reference.path", "unknown path type 'spiral'; known: circle, point, segment, polyline, raster, edge")]
+    # a custom surface: its class is resolved against base_dir, and its failures are named surface.class
+    (tmp_path / "walls.py").write_text(
+        "class Wall:\n    flat = True\n    def value(self, x):\n        return [0.626 - x[0]]\n"
+        "    def gradient(self, x):\n        return [[-1.0, 0.0, 0.0]]\n"
+        "class Broken(Wall):\n    def gradient(self, x):\n        return [[-1.0 / 0.0, 0.0, 0.0]]\n")
+    spec = Scenario.from_dict({**sc.to_dict(), "surface": {"type": "custom", "class": f"{tmp_path}/walls.py:Wall"}})
+    custom = _edit(spec, "surface", class_="walls.py:Wall")  # relative: resolved against base_dir
+    monkeypatch.chdir(tmp_path / "..")
+    assert build_workpiece(custom, times, base_dir=tmp_path).surface.m == 1
+    (key, msg), = problems(custom)  # not found from the working folder
+    assert key == "surface.class" and "walls" in msg
+    broken = _edit(custom, "surface", class_="walls.py:Broken")
+    (key, msg), = problems(broken, base_dir=tmp_path)
+    x0 = work.path.sample(float(times[0]))[0]
+    assert (key, msg) == ("surface.class", f"'walls.py:Broken' failed at x = {x0.tolist()}: "
+                                           "ZeroDivisionError: float division by zero")
