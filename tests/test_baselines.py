@@ -5,6 +5,7 @@ import inspect
 import math
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from forcectl.control import HybridObserverController, ObserverGains
@@ -19,6 +20,7 @@ from forcectl.errors import ModelError, ScenarioError
 from forcectl.sim.experiment import build, run
 from forcectl.task.reference import JointQuintic
 from forcectl.scenario import CONTROLLER_SPECS, load_scenario
+from forcectl.task.surfaces import Plane
 
 T = 0.007
 
@@ -267,3 +269,275 @@ def test_baselines_are_generic_planar_arm_on_a_line(name, planar_urdf):
     # sampling lag (measured 0.13 N here)
     assert m["rms_delta_lambda"] < (0.05 if name != "impedance" else 0.3), m["rms_delta_lambda"]
     assert m["max_abs_phi"] < 1e-6
+
+
+# ---------------------------------------------------------------------- the Cartesian laws at one chosen state
+# τ = J_xᵀ(Λ_x(ẍ_d − J̇_x v) + F) + C(q, v)v + D v + g(q), Λ_x = (J_x H⁻¹ J_xᵀ)⁺, with F of each law written out
+# below, evaluated here on the robot's own Pinocchio quantities at a chosen state: q, v (the dirty derivative's
+# first value is its initial estimate), a joint reference q_d(t) = q_a + w t + α t²/2 and λ_d given. J̇_x v and
+# J̇_x(q_d) q̇_d come from central differences of J_x along the motion; P, the projector on the normals, from
+# cross products (m = 2) or the outer product of one gradient (m = 1).
+Q_A = np.array([0.05, 0.45, 1.1])
+W_D, ALPHA_D = np.array([0.2, -0.1, 0.15]), np.array([0.4, 0.3, -0.5])
+T_NOW = 0.3
+
+
+def _moving_ref(q_a, w, alpha):
+    return lambda t: (q_a + w * t + 0.5 * alpha * t * t, w + alpha * t, alpha.copy())
+
+
+def _jdot(robot, q, v, h=1e-6):
+    return (robot.contact_jacobian(q + h * v) - robot.contact_jacobian(q - h * v)) / (2 * h)
+
+
+def _cartesian_by_hand(robot, ref, t):
+    q_d, qd_d, qdd_d = ref(t)
+    J = robot.contact_jacobian(q_d)
+    return robot.contact_point(q_d), J @ qd_d, J @ qdd_d + _jdot(robot, q_d, qd_d) @ qd_d
+
+
+def _torque_by_hand(robot, q, v, a_x, F):
+    J = robot.contact_jacobian(q)
+    Lam = np.linalg.pinv(J @ np.linalg.inv(robot.inertia(q)) @ J.T)
+    nle = pin.nonLinearEffects(robot.model, robot.data, q, v)
+    return J.T @ (Lam @ (a_x - _jdot(robot, q, v) @ v) + F) + nle + robot.damping * v
+
+
+def _normal_projector(G):
+    G = np.atleast_2d(G)
+    if len(G) == 1:
+        return np.outer(G[0], G[0]) / (G[0] @ G[0])
+    e = np.cross(G[0], G[1])
+    return np.eye(3) - np.outer(e, e) / (e @ e)
+
+
+def _surfaces():
+    from forcectl.task.surfaces import CustomSurface, PlaneSet, Sphere
+
+    tilted = Plane([-1.0, 0.2, 0.3], [0.62, 0.0, 0.0])
+    ell = CustomSurface("plugin_surfaces:Ellipsoid", {"center": [0.9, 0.0, 0.5], "axes": [0.3, 0.4, 0.25],
+                                                      "scale": 2.0})  # ‖∇ψ‖ ≠ 1
+    corner = PlaneSet([[-1.0, 0.0, 0.0], [-0.5, 0.0, np.sqrt(0.75)]], [[0.62, 0.0, 0.0], [0.62, 0.0, 0.3]])
+    return {"tilted plane": (tilted, [35.0]), "ellipsoid": (ell, [25.0]), "sphere": (Sphere([0.9, 0.1, 0.5], 0.3),
+                                                                                     [30.0]),
+            "corner at 60°": (corner, [30.0, 12.0])}
+
+
+@pytest.mark.parametrize("name", ["tilted plane", "ellipsoid", "sphere", "corner at 60°"])
+def test_impedance_law_by_hand_at_a_moving_state(name, a465):
+    """F = K_t(I − P)e + K_n P e + B_t(I − P)ė + B_n P ė, e = x_ref − x, x_ref = x_d − ∇ψ(x_d)ᵀλ_d/K_n, ė = ẋ_d − J_x v."""
+    from forcectl.task.surfaces import Constraint
+
+    surface, lam_d = _surfaces()[name]
+    lam_d = np.array(lam_d)
+    cons = Constraint(a465, surface)
+    ref = _moving_ref(Q_A, W_D, ALPHA_D)
+    v = np.array([0.3, -0.2, 0.25])
+    q = ref(T_NOW)[0] + np.array([0.004, -0.003, 0.005])
+    K_t, B_t, K_n, B_n = 700.0, 60.0, 1500.0, 90.0
+    ctrl = ImpedanceController(a465, cons, ref, lambda t: lam_d.copy(), T, stiffness=K_t, damping=B_t,
+                               stiffness_normal=K_n, damping_normal=B_n, qdot0=v)
+    force = lam_d - np.array([2.0, -1.0][:len(lam_d)])
+    tau = ctrl.update(T_NOW, q, force)
+    x_d, xd_d, xdd_d = _cartesian_by_hand(a465, ref, T_NOW)
+    G = np.atleast_2d(surface.gradient(x_d))
+    x_ref = x_d - G.T @ lam_d / K_n
+    x = a465.contact_point(q)
+    e, edot = x_ref - x, xd_d - a465.contact_jacobian(q) @ v
+    P = _normal_projector(G)
+    N = np.eye(3) - P
+    F = K_t * N @ e + K_n * P @ e + B_t * N @ edot + B_n * P @ edot
+    np.testing.assert_allclose(ctrl.x_ref, x_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctrl.F, F, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(tau, _torque_by_hand(a465, q, v, xdd_d, F), rtol=1e-7, atol=1e-6)
+    s = ctrl.signals()
+    assert set(s) == {"q_hat", "qdot_o", "x", "x_d", "x_ref", "F", "lambda_d", "delta_lambda", "tau"}
+    np.testing.assert_array_equal(s["q_hat"], q)
+    np.testing.assert_array_equal(s["qdot_o"], v)
+    np.testing.assert_allclose(s["x"], x, atol=1e-14)
+    np.testing.assert_allclose(s["x_d"], x_d, atol=1e-14)
+    np.testing.assert_array_equal(s["lambda_d"], lam_d)
+    np.testing.assert_allclose(s["delta_lambda"], force - lam_d, atol=1e-14)
+    np.testing.assert_array_equal(s["tau"], tau)
+    assert ctrl.velocity_estimate() is s["qdot_o"]
+
+
+@pytest.mark.parametrize("name", ["tilted plane", "ellipsoid", "sphere", "corner at 60°"])
+def test_parallel_law_by_hand_at_a_moving_state(name, a465):
+    """F = K_P(x_d − x) + K_D(ẋ_d − J_x v) − ∇ψ(x)ᵀf, f = λ_d + k_P(λ_d − λ) + k_I E, E the Euler sum of λ_d − λ
+    before this sample; two samples."""
+    from forcectl.task.surfaces import Constraint
+
+    surface, lam_d = _surfaces()[name]
+    lam_d = np.array(lam_d)
+    cons = Constraint(a465, surface)
+    ref = _moving_ref(Q_A, W_D, ALPHA_D)
+    v = np.array([0.3, -0.2, 0.25])
+    K_P, K_D, k_P, k_I = 800.0, 70.0, 0.3, 12.0
+    ctrl = ParallelController(a465, cons, ref, lambda t: lam_d.copy(), T, kp_position=K_P, kd_position=K_D,
+                              kp_force=k_P, ki_force=k_I, qdot0=v)
+    lam = [lam_d - np.array([2.0, -1.0][:len(lam_d)]), lam_d + np.array([0.5, 3.0][:len(lam_d)])]
+    E = np.zeros(len(lam_d))
+    q = ref(T_NOW)[0] + np.array([0.004, -0.003, 0.005])
+    for k, t in enumerate((T_NOW, T_NOW + T)):
+        q_k = q + k * T * v  # the second sample moves on at v: the dirty derivative then still returns v
+        tau = ctrl.update(t, q_k, lam[k])
+        v_k = ctrl.qdot_o
+        x_d, xd_d, xdd_d = _cartesian_by_hand(a465, ref, t)
+        x = a465.contact_point(q_k)
+        f = lam_d + k_P * (lam_d - lam[k]) + k_I * E
+        F = K_P * (x_d - x) + K_D * (xd_d - a465.contact_jacobian(q_k) @ v_k) - np.atleast_2d(surface.gradient(x)).T @ f
+        np.testing.assert_allclose(ctrl.f, f, rtol=1e-12)
+        np.testing.assert_allclose(ctrl.force_integral, E, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(ctrl.F, F, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tau, _torque_by_hand(a465, q_k, v_k, xdd_d, F), rtol=1e-7, atol=1e-6)
+        np.testing.assert_array_equal(ctrl.lambda_d, lam_d)
+        np.testing.assert_allclose(ctrl.delta_lambda, lam[k] - lam_d, atol=1e-14)
+        E = E + T * (lam_d - lam[k])
+    s = ctrl.signals()
+    assert set(s) == {"q_hat", "qdot_o", "x", "x_d", "F", "f", "force_integral", "lambda_d", "delta_lambda", "tau"}
+    assert s["f"] is ctrl.f and s["force_integral"] is ctrl.force_integral and s["tau"] is ctrl.tau
+    # a switch resets the force loop (E, f, λ_d, Δλ) to zeros of the new m
+    ctrl.switch(None)
+    assert ctrl.m == 0 and ctrl.f.shape == ctrl.force_integral.shape == ctrl.lambda_d.shape == (0,)
+    ctrl.switch(cons, force_reference=lambda t: lam_d.copy())
+    np.testing.assert_array_equal(ctrl.f, np.zeros(len(lam_d)))
+    np.testing.assert_array_equal(ctrl.force_integral, np.zeros(len(lam_d)))
+    ctrl.update(T_NOW + 2 * T, q, lam[0])
+    np.testing.assert_allclose(ctrl.f, lam_d + k_P * (lam_d - lam[0]), rtol=1e-12)  # E restarted at zero
+
+
+@pytest.mark.parametrize("robot_name", ["planar", "ur5"])
+def test_cartesian_laws_by_hand_off_a_square_jacobian(robot_name, planar):
+    """n = 2 (J_x 3×2, its contact point in a plane) and n = 6 (J_x 3×6): the pseudo-inverse path of Λ_x, in free
+    motion (F = K(x_d − x) + B(ẋ_d − J_x v), both laws) and in contact (impedance on a plane)."""
+    from forcectl.model.robot import load_robot
+    from forcectl.task.surfaces import Constraint
+
+    robot = planar if robot_name == "planar" else load_robot("ur5")
+    n = robot.n
+    rng = np.random.default_rng(5)
+    q_a = robot.branches[robot.default_branch].seed.copy()
+    ref = _moving_ref(q_a, rng.normal(scale=0.2, size=n), rng.normal(scale=0.3, size=n))
+    v = rng.normal(scale=0.2, size=n)
+    q = ref(T_NOW)[0] + rng.normal(scale=0.003, size=n)
+    x_d, xd_d, xdd_d = _cartesian_by_hand(robot, ref, T_NOW)
+    x, ex = robot.contact_point(q), None
+    ex = xd_d - robot.contact_jacobian(q) @ v
+    for ctrl, (K, B) in ((ImpedanceController(robot, None, ref, None, T, stiffness=600.0, damping=50.0, qdot0=v),
+                          (600.0, 50.0)),
+                         (ParallelController(robot, None, ref, None, T, kp_position=900.0, kd_position=40.0, qdot0=v),
+                          (900.0, 40.0))):
+        tau = ctrl.update(T_NOW, q, np.zeros(0))
+        F = K * (x_d - x) + B * ex
+        np.testing.assert_allclose(ctrl.F, F, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tau, _torque_by_hand(robot, q, v, xdd_d, F), rtol=1e-7, atol=1e-6)
+        assert ctrl.lambda_d.shape == (0,) and ctrl.delta_lambda.shape == (0,)
+    if robot_name == "ur5":
+        np.testing.assert_allclose(ctrl.x_d, x_d, atol=1e-14)
+        plane = Plane([0.1, -0.2, 1.0], x_d)
+        imp = ImpedanceController(robot, Constraint(robot, plane), ref, lambda t: np.array([20.0]), T, qdot0=v)
+        tau = imp.update(T_NOW, q, np.array([19.0]))
+        nrm = plane.normal
+        P = np.outer(nrm, nrm)
+        e = x_d - 20.0 * nrm / 1000.0 - x
+        F = 1000.0 * e + 100.0 * ex  # the defaults: K_t = K_n, B_t = B_n
+        np.testing.assert_allclose(imp.F, F, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(P @ imp.F, P @ F, atol=1e-9)
+        np.testing.assert_allclose(tau, _torque_by_hand(robot, q, v, xdd_d, F), rtol=1e-7, atol=1e-6)
+        assert imp.x_ref == pytest.approx(x_d - 0.02 * nrm, abs=1e-12)
+
+
+def test_cartesian_gains_sample_time_and_constraint_are_checked_with_the_whole_message(a465, a465_constraint):
+    from forcectl.model.robot import load_robot
+    from forcectl.task.surfaces import Constraint
+
+    ref = _static_ref(Q_A)
+    for cls, key in ((ImpedanceController, "stiffness"), (ImpedanceController, "damping"),
+                     (ImpedanceController, "stiffness_normal"), (ImpedanceController, "damping_normal"),
+                     (ParallelController, "kp_position"), (ParallelController, "kd_position"),
+                     (ParallelController, "ki_force")):
+        for bad in (0.0, -2.0, math.inf, math.nan):
+            with pytest.raises(ModelError) as exc:
+                cls(a465, a465_constraint, ref, None, T, **{key: bad})
+            assert str(exc.value) == f"gain {key} must be positive, got {bad}"
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ModelError) as exc:
+            ParallelController(a465, a465_constraint, ref, None, T, kp_force=bad)
+        assert str(exc.value) == f"gain kp_force must be >= 0, got {bad}"
+    assert ParallelController(a465, a465_constraint, ref, None, T, kp_force=0.0).k_P == 0.0
+    for cls in (ImpedanceController, ParallelController):
+        for bad in (0.0, -T, math.inf, math.nan):
+            with pytest.raises(ModelError) as exc:
+                cls(a465, a465_constraint, ref, None, bad)
+            assert str(exc.value) == f"sample time T must be positive, got {bad}"
+        with pytest.raises(ModelError) as exc:
+            cls(a465, Constraint(load_robot("a465_3dof"), Plane([-1, 0, 0], [0.626, 0, 0])), ref, None, T)
+        assert str(exc.value) == "the controller's constraint must be built on the controller's own robot model"
+        ctrl = cls(a465, None, ref, None, T)
+        with pytest.raises(ModelError):
+            ctrl.switch(Constraint(load_robot("a465_3dof"), Plane([-1, 0, 0], [0.626, 0, 0])))
+        # before the first update: zeros of the right sizes; the estimator starts at 0 without qdot0
+        assert ctrl.tau.shape == ctrl.q_hat.shape == ctrl.qdot_o.shape == (3,) and not ctrl.tau.any()
+        assert ctrl.x.shape == ctrl.x_d.shape == ctrl.F.shape == (3,)
+        ctrl.update(0.0, Q_A, np.zeros(0))
+        np.testing.assert_array_equal(ctrl.velocity_estimate(), np.zeros(3))
+        # a switch takes a new joint and force reference and keeps the estimator
+        ctrl.switch(a465_constraint, joint_reference=_static_ref(Q_A + 0.01), force_reference=lambda t: np.array([7.0]))
+        ctrl.update(T, Q_A + T * np.ones(3), np.array([6.0]))
+        np.testing.assert_array_equal(ctrl.lambda_d, [7.0])
+        np.testing.assert_allclose(ctrl.x_d, a465.contact_point(Q_A + 0.01), atol=1e-14)
+        alpha = math.exp(-2 * math.pi * 10.0 * T)
+        np.testing.assert_allclose(ctrl.qdot_o, (1 - alpha) * np.ones(3), rtol=1e-12)
+
+
+def test_make_baseline_passes_each_specs_settings(a465, a465_constraint):
+    """Each type gets its spec's gains, cut-off and initial velocity; full_state needs the tachometer; an unknown
+    type is refused naming the known ones."""
+    from types import SimpleNamespace
+
+    from forcectl.control.factory import hybrid_gains, make_baseline
+
+    ref, fref = _static_ref(Q_A), (lambda t: np.array([40.0]))
+    qdot0 = np.array([0.1, -0.2, 0.3])
+    spec = CONTROLLER_SPECS["impedance"].model_validate({"type": "impedance", "stiffness": 510.0, "damping": 52.0,
+                                                         "stiffness_normal": 1530.0, "damping_normal": 94.0,
+                                                         "cutoff_hz": 7.0})
+    c = make_baseline(spec, a465, a465_constraint, ref, fref, T, qdot0)
+    assert type(c) is ImpedanceController and (c.K_t, c.B_t, c.K_n, c.B_n) == (510.0, 52.0, 1530.0, 94.0)
+    assert c.estimator.alpha == pytest.approx(math.exp(-2 * math.pi * 7.0 * T), rel=1e-15)
+    c.update(0.0, Q_A, np.array([40.0]))
+    np.testing.assert_array_equal(c.qdot_o, qdot0)
+    assert c.T == T and c.force_reference is fref and c.joint_reference is ref and c.constraint is a465_constraint
+    spec = CONTROLLER_SPECS["parallel"].model_validate({"type": "parallel", "kp_position": 810.0, "kd_position": 71.0,
+                                                        "kp_force": 0.35, "ki_force": 13.0, "cutoff_hz": 6.0})
+    c = make_baseline(spec, a465, a465_constraint, ref, fref, T, qdot0)
+    assert type(c) is ParallelController and (c.K_P, c.K_D, c.k_P, c.k_I) == (810.0, 71.0, 0.35, 13.0)
+    assert c.estimator.alpha == pytest.approx(math.exp(-2 * math.pi * 6.0 * T), rel=1e-15)
+    c.update(0.0, Q_A, np.array([40.0]))
+    np.testing.assert_array_equal(c.qdot_o, qdot0)
+    law = {"Lambda": [21.0, 22.0, 23.0], "K_R": 11.0, "k_f": 9.0, "xi": 0.002, "beta": 8.0}
+    g = hybrid_gains(SimpleNamespace(**law))
+    assert np.array_equal(g.Lambda, law["Lambda"]) and g.K_R == 11.0 and g.k_f == 9.0 and g.beta == 8.0
+    assert g.xi == 0.002 and g.Lambda.dtype == float
+    tach = lambda: np.array([0.5, 0.6, 0.7])  # noqa: E731
+    for kind, cls in (("full_state", FullStateController), ("backward_difference", BackwardDifferenceController),
+                      ("dirty_derivative", DirtyDerivativeController)):
+        spec = CONTROLLER_SPECS[kind].model_validate({"type": kind, **law, **({"cutoff_hz": 4.0}
+                                                                              if kind == "dirty_derivative" else {})})
+        c = make_baseline(spec, a465, a465_constraint, ref, fref, T, qdot0, tachometer=tach)
+        assert type(c) is cls and c.T == T and c.robot is a465 and c.constraint is a465_constraint
+        assert np.array_equal(c.law.gains.Lambda, law["Lambda"]) and c.law.gains.k_f == 9.0
+        c.update(0.0, Q_A, np.array([40.0]))
+        expected = {"full_state": tach(), "backward_difference": qdot0, "dirty_derivative": qdot0}[kind]
+        np.testing.assert_array_equal(c.velocity_estimate(), expected)
+        if kind == "dirty_derivative":
+            assert c.estimator.alpha == pytest.approx(math.exp(-2 * math.pi * 4.0 * T), rel=1e-15)
+    with pytest.raises(ModelError) as exc:
+        make_baseline(CONTROLLER_SPECS["full_state"].model_validate({"type": "full_state"}), a465, a465_constraint,
+                      ref, fref, T, qdot0)
+    assert str(exc.value) == "full_state needs a tachometer (in simulation: the plant's true velocity)"
+    with pytest.raises(ModelError) as exc:
+        make_baseline(SimpleNamespace(type="pid"), a465, a465_constraint, ref, fref, T, qdot0)
+    assert str(exc.value) == ("unknown baseline controller 'pid'; known: full_state, backward_difference, "
+                              "dirty_derivative, impedance, parallel")

@@ -10,6 +10,7 @@ from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverCo
                                        from_pseudo_inertia, pseudo_inertia)
 from forcectl import kernels as compiled
 from forcectl.control.force_estimation import MomentumForceObserver
+from forcectl.errors import ModelError
 from forcectl.sim.experiment import build
 from forcectl.results.result import compute_metrics
 from forcectl.scenario import load_scenario
@@ -474,3 +475,115 @@ def test_contact_friction_column_cancels_the_surfaces_friction(rng):
         col = pm.contact_column(q, v, surface, robot.frame_id, float(lam.sum()))
         ref = Jx.T @ f_t
         assert np.allclose(mu * col, -ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max())), (scale, mu * col, -ref)
+
+
+# ---------------------------------------------------------------------- known friction fed forward (control/friction.py)
+def _observer(robot, constraint, lam_d):
+    from forcectl.control.hybrid_observer import HybridObserverController, ObserverGains
+
+    q0 = np.array([0.1, 0.55, 1.0])
+    ref = lambda t: (q0 + 0.02 * t, np.array([0.1, -0.2, 0.3]), np.array([0.5, 0.4, -0.3]))  # noqa: E731
+    return HybridObserverController(robot, constraint, ref, None if constraint is None else (lambda t: lam_d.copy()),
+                                    ObserverGains(), 0.007, q_hat0=q0 - 0.01, qdot_o0=np.array([0.2, -0.1, 0.3]))
+
+
+@pytest.mark.parametrize("surface", ["tilted plane", "corner at 60°", "free"])
+def test_friction_compensation_adds_coulomb_and_contact_terms_by_hand(surface):
+    """τ = τ_(22) + F_c tanh(q̇_r/v_c) + μ̂ Σλ_d J_xᵀ t̂, t̂ = v_t/√(‖v_t‖² + v_ε²), v_t the part of J_x q̇_r across the
+    normals at x(q) (one normal: minus its projection; two planes: along their common line): two samples, each
+    against a twin paper controller given the same measurements."""
+    from forcectl.control.friction import CoulombCompensation, FrictionCompensation
+    from forcectl.model.robot import load_robot
+    from forcectl.task.surfaces import Constraint, Plane, PlaneSet
+
+    robot = load_robot("a465_3dof")
+    robot.coulomb_friction = np.array([2.0, 3.0, 1.5])
+    surf = {"tilted plane": Plane([-1.0, 0.2, 0.3], [0.62, 0.0, 0.0]),
+            "corner at 60°": PlaneSet([[-1.0, 0.0, 0.0], [-0.5, 0.0, np.sqrt(0.75)]], [[0.62, 0, 0], [0.62, 0, 0.3]]),
+            "free": None}[surface]
+    cons = None if surf is None else Constraint(robot, surf)
+    lam_d = np.array([30.0, 12.0][:0 if surf is None else surf.m])
+    inner, twin = _observer(robot, cons, lam_d), _observer(robot, cons, lam_d)
+    mu, v_c, v_eps = 0.15, 0.004, 2e-3
+    fc = FrictionCompensation(inner, coulomb=True, velocity=v_c, contact_friction=mu, contact_velocity=v_eps)
+    assert fc.T == inner.T and fc.name == "hybrid_observer+coulomb_contact_compensation"
+    assert fc.signals()["tau"].shape == (3,) and not fc.contact_torque.any()
+    for k, (q, lam) in enumerate(((np.array([0.1, 0.56, 1.01]), lam_d - 1.0), (np.array([0.102, 0.561, 1.012]), lam_d))):
+        t = 0.007 * k
+        tau = fc.update(t, q, lam)
+        tau_22 = twin.update(t, q, lam)
+        np.testing.assert_array_equal(inner.tau, tau_22)
+        qdr = twin.qdot_r
+        coulomb = robot.coulomb_friction * np.tanh(qdr / v_c)
+        if surf is None:
+            contact = np.zeros(3)
+        else:
+            Jx = robot.contact_jacobian(q)
+            u = Jx @ qdr
+            G = np.atleast_2d(surf.gradient(robot.contact_point(q)))
+            if len(G) == 1:
+                nrm = G[0] / np.linalg.norm(G[0])
+                vt = u - (u @ nrm) * nrm
+            else:
+                e = np.cross(G[0], G[1])
+                e /= np.linalg.norm(e)
+                vt = (u @ e) * e
+            contact = mu * lam_d.sum() * (Jx.T @ (vt / np.sqrt(vt @ vt + v_eps ** 2)))
+            assert np.abs(contact).max() > 1e-3
+        np.testing.assert_allclose(fc.contact_torque, contact, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(tau, tau_22 + coulomb + contact, rtol=1e-12, atol=1e-10)
+        assert fc.signals()["tau"] is fc.tau and np.array_equal(fc.tau, tau)
+        assert fc.signals()["q_hat"] is inner.q_hat  # the rest read through from the paper's controller
+        v = np.array([0.01, -0.003, 0.0])
+        np.testing.assert_allclose(fc.friction_torque(v), robot.coulomb_friction * np.tanh(v / v_c) + contact,
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fc.coulomb_torque(v), robot.coulomb_friction * np.tanh(v / v_c), rtol=1e-12)
+    # the Coulomb term alone, the contact term alone, neither: names and torques
+    inner2, twin2 = _observer(robot, cons, lam_d), _observer(robot, cons, lam_d)
+    only_contact = FrictionCompensation(inner2, coulomb=False, contact_friction=mu)
+    assert only_contact.name == "hybrid_observer+contact_compensation" and not only_contact.coulomb.any()
+    q = np.array([0.1, 0.56, 1.01])
+    d = only_contact.update(0.0, q, lam_d) - twin2.update(0.0, q, lam_d)
+    np.testing.assert_allclose(d, only_contact.contact_torque, rtol=1e-12, atol=1e-12)
+    assert CoulombCompensation(_observer(robot, cons, lam_d)).name == "hybrid_observer+coulomb_compensation"
+    none = FrictionCompensation(_observer(robot, cons, lam_d), coulomb=False)
+    assert none.name == "hybrid_observer+no_compensation"
+    twin3 = _observer(robot, cons, lam_d)
+    np.testing.assert_array_equal(none.update(0.0, q, lam_d), twin3.update(0.0, q, lam_d))
+    default = FrictionCompensation(_observer(robot, cons, lam_d))
+    assert (default.v_c, default.mu, default.v_eps) == (0.005, 0.0, 1e-3)
+    np.testing.assert_array_equal(default.coulomb, [2.0, 3.0, 1.5])
+
+
+def test_friction_compensation_refuses_bad_settings_and_reads_the_inner_controller_through():
+    from forcectl.control.friction import FrictionCompensation
+    from forcectl.model.robot import load_robot
+
+    inner = _observer(load_robot("a465_3dof"), None, np.zeros(0))
+    for kw, msg in ((dict(velocity=0.0), "coulomb_velocity must be > 0 (got 0.0)"),
+                    (dict(velocity=np.nan), "coulomb_velocity must be > 0 (got nan)"),
+                    (dict(contact_friction=-0.1), "contact_friction must be >= 0 (got -0.1)"),
+                    (dict(contact_friction=np.inf), "contact_friction must be >= 0 (got inf)"),
+                    (dict(contact_velocity=0.0), "contact_velocity must be > 0 (got 0.0)"),
+                    (dict(contact_velocity=np.inf), "contact_velocity must be > 0 (got inf)")):
+        with pytest.raises(ModelError) as exc:
+            FrictionCompensation(inner, **kw)
+        assert str(exc.value) == msg
+    assert FrictionCompensation(inner, contact_friction=0.0).mu == 0.0
+    fc = FrictionCompensation(inner)
+    assert fc.robot is inner.robot and fc.gains is inner.gains and fc.m == 0
+    inner.update(0.0, np.array([0.1, 0.56, 1.01]), np.zeros(0))
+    np.testing.assert_array_equal(fc.velocity_estimate(), inner.velocity_estimate())
+    sig = fc.signals()
+    assert set(sig) == set(inner.signals())
+    # an own attribute is never read from the inner controller: before it is set it is missing
+    bare = FrictionCompensation.__new__(FrictionCompensation)
+    bare.inner = inner
+    for name in ("tau", "name", "coulomb", "mu", "contact_torque", "v_c", "v_eps"):
+        with pytest.raises(AttributeError):
+            getattr(bare, name)
+    with pytest.raises(AttributeError):
+        bare.__deepcopy__
+    assert bare.q_hat is inner.q_hat
+    with pytest.raises(AttributeError):
+        FrictionCompensation.__new__(FrictionCompensation).inner

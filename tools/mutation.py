@@ -118,6 +118,14 @@ _TASK_WORKPIECE_TESTS = """
     custom_surface_round_trips_through_yaml custom_surface_file_is_relative_to_the_scenario_file
     edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
 """.split()
+#: tests/test_baselines.py without its closed-loop runs: the Cartesian laws, the factory and the switches by hand (≈ 2 s)
+_CARTESIAN_TESTS = """
+    impedance_pushes_with_lambda_d_at_the_desired_point parallel_force_loop_integrates_the_force_error
+    switch_free_motion_to_contact spec_defaults_are_the_controllers_defaults impedance_law_by_hand_at_a_moving_state
+    parallel_law_by_hand_at_a_moving_state cartesian_laws_by_hand_off_a_square_jacobian
+    cartesian_gains_sample_time_and_constraint_are_checked_with_the_whole_message
+    make_baseline_passes_each_specs_settings
+""".split()
 #: tests/test_franka.py: the scene export by hand (rotations, solids, the URDF and the MJCF read back)
 _SCENE_TESTS = """
     scene_rotations_quaternion_rpy_and_frame_are_the_rotation workpiece_solids_by_hand_defaults_and_refusals
@@ -217,7 +225,9 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: the other controllers and the controller plumbing
     "control_other": (["control/base.py", "control/cartesian.py", "control/factory.py", "control/impedance.py",
                        "control/parallel.py", "control/wrapper.py", "control/friction.py", "control/__init__.py"],
-                      ["tests/test_baselines.py", "tests/test_controllers.py"]),
+                      [*("tests/test_baselines.py::test_" + t for t in _CARTESIAN_TESTS),
+                       *(X + t for t in ("friction_compensation_adds_coulomb_and_contact_terms_by_hand",
+                                         "friction_compensation_refuses_bad_settings_and_reads_the_inner_controller_through"))]),
     #: the safety rules and the timing figures of deploy (tests/test_safety.py, ≈ 1 s)
     "safety": (["hardware/safety.py"], ["tests/test_safety.py",
                                         "tests/test_realtime.py::test_each_safety_rule_trips_when_provoked_and_not_before",
