@@ -415,3 +415,105 @@ def test_reference_cache_key_does_not_copy_the_times(a465):
     tracemalloc.stop()
     assert key is not None and peak < 2e6, peak
     assert key == refcache.fingerprint(ref, times.copy()) and key != refcache.fingerprint(ref, times[:-1])
+
+
+def test_preflight_names_every_per_joint_list_of_the_wrong_length():
+    from forcectl.sim.preflight import preflight
+
+    cases = {
+        "initial.observation_error=[0.1, 0.2]": ("initial.observation_error", "1 or 3"),
+        "initial.velocity_estimate=[0.1, 0.2, 0.3, 0.4]": ("initial.velocity_estimate", "1 or 3"),
+        "controller.Lambda=[1, 2]": ("controller.Lambda", "1 or 3"),
+        "controller.K_R=[1, 2]": ("controller.K_R", "1 or 3"),
+        "sensors.encoder.resolution=[1e-5, 1e-5]": ("sensors.encoder.resolution", "1 or 3"),
+        "sensors.encoder.noise=[1e-5, 1e-5]": ("sensors.encoder.noise", "1 or 3"),
+        "actuators={torque_limits: [10, 10]}": ("actuators.torque_limits", "3"),
+    }
+    for side in ("plant", "controller"):
+        for q in ("mass", "inertia", "com", "armature", "damping", "coulomb"):
+            cases[f"model_error={{{side}: {{{q}: [1.1, 1.0]}}}}"] = (f"model_error.{side}.{q}", "1 or 3")
+    for override, (key, want) in cases.items():
+        n_given = override.split("[")[-1].count(",") + 1
+        with pytest.raises(ScenarioError) as exc:
+            preflight(load_scenario("a465-paper", [override]), quiet=True)
+        assert exc.value.problems == [(key, f"{n_given} values given, {want} expected (the robot has 3 joints)")], override
+    # one value for all joints, or n, pass; all the problems of a scenario are named at once
+    for ok in ("initial.observation_error=[0.1]", "initial.velocity_estimate=[0.1, 0.2, 0.3]", "controller.K_R=[5]",
+               "actuators={torque_limits: [10, 10, 10]}", "model_error={plant: {mass: [1.1]}}"):
+        preflight(load_scenario("a465-paper", [ok]), quiet=True)
+    with pytest.raises(ScenarioError) as exc:
+        preflight(load_scenario("a465-paper", ["initial.observation_error=[0.1, 0.2]", "controller.Lambda=[1, 2]"]))
+    assert [k for k, _ in exc.value.problems] == ["initial.observation_error", "controller.Lambda"]
+    # the approach's home pose has exactly n values; a robot that does not load is named robot.model
+    with pytest.raises(ScenarioError) as exc:
+        preflight(load_scenario("a465-testbed", ["approach={home: [0.1, 0.2], duration: 1.0}"]), quiet=True)
+    assert exc.value.problems == [("approach.home", "2 values given, 3 expected (the robot has 3 joints)")]
+    with pytest.raises(ScenarioError) as exc:
+        preflight(load_scenario("a465-paper", ["robot.model=no_such_robot"]), quiet=True)
+    assert exc.value.problems[0][0] == "robot.model" and "no_such_robot" in exc.value.problems[0][1]
+
+
+def test_run_size_is_the_documented_estimate_and_a_large_run_says_so():
+    """samples = ⌊(t_end − t_start)/T⌋ + 1; columns 1 + 7n + 4m + 10; 18 bytes a value on disk; memory: two chunk
+    buffers of (columns + 8) float64 plus 40 MB; 1.2e-4 s a sample, times n/3 above three joints."""
+    import io
+
+    from forcectl.sim.loop import CHUNK_ROWS
+    from forcectl.sim.preflight import LARGE_SAMPLES, preflight, run_size
+
+    sc = load_scenario("a465-paper")  # 15 s to 55 s at 7 ms
+    size = preflight(sc, quiet=True)
+    samples = int(40.0 / 0.007) + 1
+    assert size.samples == samples == 5715 and size.columns == 1 + 21 + 4 + 10
+    assert size.disk_bytes == samples * 36 * 18.0
+    assert size.memory_bytes == min(samples, CHUNK_ROWS) * 44 * 16.0 + 40e6
+    assert size.seconds == pytest.approx(samples * 1.2e-4, rel=1e-15)
+    seven = run_size(sc, 7, 2)
+    assert seven.columns == 1 + 49 + 8 + 10 and seven.seconds == pytest.approx(samples * 1.2e-4 * 7 / 3, rel=1e-15)
+    assert run_size(sc, 2, 1).seconds == pytest.approx(samples * 1.2e-4, rel=1e-15)  # never below one sample's cost
+    corner = load_scenario("a465-paper", ["surface={type: planes, normals: [[-1, 0, 0], [0, 0, -1]], "
+                                          "points: [[0.626, 0, 0], [0, 0, 0.5]]}"])
+    assert preflight(corner, quiet=True).columns == 36 + 4
+    for surface in ("{type: sphere, center: [0.8, 0, 0.5], radius: 0.2}",
+                    "{type: cylinder, point: [0.8, 0, 0], axis: [0, 0, 1], radius: 0.2}"):
+        assert preflight(load_scenario("a465-paper", [f"surface={surface}"]), quiet=True).columns == 36
+    # LARGE_SAMPLES samples: quiet; one more: the note with the estimate
+    T = 0.007
+    at = load_scenario("a465-paper", [f"timing.t_end={15.0 + (LARGE_SAMPLES - 1) * T}"])
+    out = io.StringIO()
+    assert preflight(at, stream=out).samples == LARGE_SAMPLES and out.getvalue() == ""
+    big = load_scenario("a465-paper", [f"timing.t_end={15.0 + LARGE_SAMPLES * T}"])
+    size = preflight(big, stream=out)
+    assert size.samples == LARGE_SAMPLES + 1
+    assert out.getvalue() == f"note: a large run: {size.describe()}\n"
+    assert size.describe() == (f"1,000,001 samples: timeseries.csv about {size.disk_bytes / 1e6:,.0f} MB on disk, "
+                               f"memory about {size.memory_bytes / 1e6:,.0f} MB above the program's own (the time "
+                               f"series streams to disk), about {size.seconds / 60:.0f} min of wall time")
+    quiet = io.StringIO()
+    preflight(big, quiet=True, stream=quiet)
+    assert quiet.getvalue() == ""
+
+
+def test_per_joint_values_and_sample_times_at_their_edges():
+    from forcectl.sim.experiment import _first_at_or_after, _time_chunks, per_joint, sample_count, sample_times
+
+    assert per_joint(2, 3, "k").tolist() == [2.0, 2.0, 2.0] and per_joint([2], 3, "k").dtype == float
+    a = [1, 2, 3]
+    out = per_joint(a, 3, "k")
+    assert out.tolist() == [1.0, 2.0, 3.0] and out.dtype == float
+    src = np.array([1.0, 2.0, 3.0])
+    assert per_joint(src, 3, "k") is not src
+    with pytest.raises(ScenarioError) as exc:
+        per_joint([1, 2], 3, "controller.K_R")
+    assert exc.value.problems == [("controller.K_R", "2 values given, the robot has 3 joints (give one number or 3)")]
+    # t_end on a sample (up to rounding) is included, just before it is not
+    assert sample_count(0.0, 1.0, 0.1) == 11 and sample_count(0.0, 0.999, 0.1) == 10 and sample_count(0, 0, 0.1) == 1
+    np.testing.assert_allclose(sample_times(1.0, 1.3, 0.1), [1.0, 1.1, 1.2, 1.3], rtol=0, atol=1e-15)
+    chunks = list(_time_chunks(2.0, 0.5, 3, 10, size=3))
+    assert [c.tolist() for c in chunks] == [[3.5, 4.0, 4.5], [5.0, 5.5, 6.0], [6.5]]
+    assert list(_time_chunks(0.0, 0.5, 4, 4)) == []
+    N = 10
+    times = 2.0 + 0.5 * np.arange(N)
+    for t in (-5.0, 2.0, 2.0 + 1e-12, 3.25, 3.5, 6.5, 6.5 + 1e-9, 99.0):
+        k = _first_at_or_after(2.0, 0.5, N, t)
+        assert k == (int(np.argmax(times >= t)) if np.any(times >= t) else N), t

@@ -188,3 +188,57 @@ def test_joint_space_approach_also_reaches_the_wall():
     k = int(np.searchsorted(res.t, 15.0))
     assert res["lambda"][k - 1, 0] > 1.0
     assert res["qd"][k - 1] == pytest.approx(res.meta["approach"]["q_target"], abs=1e-12)
+
+
+def test_approach_reference_hands_over_at_t_i_and_the_switch_keeps_or_passes_the_gains():
+    """Before t_i (less 1e-12 s of rounding) the free move and λ_d = 0; from then on the path's reference; the
+    switch event at t_i calls the controller's switch with the new gains only when there are some."""
+    from forcectl.sim.testbed import Approach, ApproachReference
+
+    class Joint:
+        def __call__(self, t):
+            return np.full(3, t), np.ones(3), np.zeros(3)
+
+        def cartesian(self, t):
+            return np.array([t, 1.0, 1.0])
+
+    free = lambda t: (np.full(3, -t), -np.ones(3), np.zeros(3))  # noqa: E731
+    ref = ApproachReference(free, lambda t: np.array([-t, 0.0, 0.0]), Joint(), lambda t: np.array([5.0, 6.0]),
+                            t_switch=15, m=2)
+    assert ref.t_switch == 15.0 and isinstance(ref.t_switch, float)
+    for t, before in ((14.0, True), (15.0 - 2e-12, True), (15.0 - 0.5e-12, False), (15.0, False), (16.0, False)):
+        q = ref.joint(t)[0]
+        assert np.array_equal(q, np.full(3, -t if before else t)), t
+        assert np.array_equal(ref.cartesian(t), [-t, 0.0, 0.0] if before else [t, 1.0, 1.0]), t
+        assert np.array_equal(ref.force(t), [0.0, 0.0] if before else [5.0, 6.0]), t
+    assert ref.force(0.0).shape == (2,)
+    calls = []
+
+    class Ctrl:
+        name = "paper"
+
+        def switch(self, *args, **kw):
+            calls.append((args, kw))
+
+    ap = Approach(q0=np.zeros(3), free_reference=free, reference=ref, t_switch=15.0, x_home=np.zeros(3),
+                  x_target=np.ones(3), meta={})
+    cons, jref, force, gains = object(), object(), object(), object()
+    sw = ap.switch(Ctrl(), cons, jref, force, gains)
+    assert (sw.t, sw.kind) == (15.0, "force_control")
+    assert sw.detail == "free motion (m = 0) -> hybrid force control; observer state kept, Delta F = 0"
+    assert calls == []  # nothing happens before the loop runs the event
+    sw.action()
+    assert calls == [((cons, jref, force), {"gains": gains})]
+    ap.switch(Ctrl(), cons, jref, force, None).action()
+    assert calls[-1] == ((cons, jref, force), {})
+
+    class NoSwitch:
+        name = "impedance-like"
+
+    with pytest.raises(ScenarioError) as exc:
+        ap.switch(NoSwitch(), cons, jref, force, None)
+    assert exc.value.problems == [("approach", "controller 'impedance-like' has no free-motion mode to switch from "
+                                               "(no switch())")]
+    with pytest.raises(ScenarioError) as exc:
+        ap.switch(object(), cons, jref, force, None)
+    assert exc.value.problems == [("approach", "controller '?' has no free-motion mode to switch from (no switch())")]
