@@ -582,8 +582,9 @@ def test_friction_compensation_refuses_bad_settings_and_reads_the_inner_controll
     for name in ("tau", "name", "coulomb", "mu", "contact_torque", "v_c", "v_eps"):
         with pytest.raises(AttributeError):
             getattr(bare, name)
+    inner.__marker__ = 1  # a dunder the inner controller has is not the wrapper's either (copy, pickle)
     with pytest.raises(AttributeError):
-        bare.__deepcopy__
+        bare.__marker__
     assert bare.q_hat is inner.q_hat
     with pytest.raises(AttributeError):
         FrictionCompensation.__new__(FrictionCompensation).inner
