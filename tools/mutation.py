@@ -117,6 +117,7 @@ _TASK_WORKPIECE_TESTS = """
     force_references_for_any_m scenario_errors_name_the_key tilted_circle_is_refused_naming_time_point_value
     custom_surface_round_trips_through_yaml custom_surface_file_is_relative_to_the_scenario_file
     edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
+    force_length_problem_and_surface_rows build_workpiece_names_the_key_of_each_refusal
 """.split()
 #: tests/test_baselines.py without its closed-loop runs: the Cartesian laws, the factory and the switches by hand (≈ 2 s)
 _CARTESIAN_TESTS = """
