@@ -276,6 +276,8 @@ def test_workpiece_urdf_geometry_names_and_header():
     sizes = [[float(v) for v in el.find("geometry/box").get("size").split()] for el in link.findall("visual")]
     assert sizes == [[1.0, 1.0, 0.05], [1.0, 1.0, 0.05]]  # the defaults: extent 0.5, thickness 0.05
     assert workpiece_urdf(groove) == workpiece_urdf(groove, name="workpiece", extent=0.5, thickness=0.05)
+    link = _xml(workpiece_urdf(groove, extent=0.2, thickness=0.02)).find("link")
+    assert [float(v) for v in link.find("visual/geometry/box").get("size").split()] == [0.4, 0.4, 0.02]
     ball = Sphere([0.55, 0.0, 0.15], 0.15)
     assert float(_xml(workpiece_urdf(ball)).find("link/visual/geometry/sphere").get("radius")) == 0.15
 
@@ -368,6 +370,7 @@ def test_scene_mjcf_settings_solids_and_refusals():
         assert mm.opt.timestep == 0.002
     mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, plane, extent=0.3, thickness=0.02))
     np.testing.assert_allclose(mm.geom_size[0], [0.3, 0.3, 0.01])
+    assert mm.geom_type[0] == mujoco.mjtGeom.mjGEOM_BOX
     np.testing.assert_allclose(mm.geom_pos[0], [0.5, 0.0, 0.19])
     ball, post = Sphere([0.55, 0.0, 0.15], 0.15), Cylinder([0.6, 0.0, 0.3], [0.0, 1.0, 0.0], 0.08)
     mm = mujoco.MjModel.from_xml_string(scene_mjcf(robot, ball))

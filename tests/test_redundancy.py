@@ -285,3 +285,121 @@ def test_tool_axis_deviation_against_the_angle_of_two_vectors():
     ref = [0, 1, 3]
     np.testing.assert_allclose(tool_axis_deviation(robot, qs, axis_local=[2, 0, 0], reference=ref),
                                [angle(a, np.array(ref, float)) for a in axes], atol=1e-7)
+
+
+def test_solve_takes_a_given_sample_the_first_time_as_anchor_and_names_what_fails_later():
+    """Without t_anchor the start pose is at the first time solved; a sample given is used instead of the path's;
+    a far start (no warm start) converges to the same q_d; a sample out of reach or outside the joint limits later
+    on is refused naming its time and point."""
+    from forcectl.task.reference import SegmentPath
+
+    robot = load_robot("ur5")
+    _, path = _table("ur5")
+    pr = PoseReference(robot, path, mode="constant")  # anchored at the first time solved
+    q = pr.solve(2.5)[0]
+    assert np.linalg.norm(robot.contact_point(q) - path.sample(2.5)[0]) < 1e-10
+    np.testing.assert_allclose(pr.q0, q, atol=1e-12)
+    # a sample (x_d, ẋ_d, ẍ_d) given is what is solved, also in mode normal (R_d from the x_d given)
+    ref = PoseReference(robot, path, mode="constant", t_anchor=0.0)
+    a = ref.solve(4.0, sample=path.sample(7.0))
+    b = PoseReference(robot, path, mode="constant", t_anchor=0.0).solve(7.0)
+    for u, w in zip(a, b):
+        np.testing.assert_allclose(u, w, atol=1e-9)
+    ball = Sphere([0.45, 0.11, 0.10], 0.20)
+    zc, rc = 0.10 + 0.20 * np.cos(0.5), 0.20 * np.sin(0.5)
+    lat = CirclePath([0.45, 0.11, zc], rc, [1, 0, 0], [0, 1, 0], 0.0, T_F)
+    n1 = PoseReference(robot, lat, mode="normal", surface=ball, t_anchor=0.0)
+    n1.solve(0.0)
+    q_given = n1.solve(1.0, sample=lat.sample(3.0))[0]
+    q_path = PoseReference(robot, lat, mode="normal", surface=ball, t_anchor=0.0).solve(3.0)[0]
+    np.testing.assert_allclose(q_given, q_path, atol=1e-9)
+    # the same q_d from a far start with the step limited from the first Newton step on
+    far = PoseReference(robot, path, mode="constant", t_anchor=0.0)
+    far.newton_steps = 0
+    far.solve(0.0)
+    np.testing.assert_allclose(far.solve(5.0)[0], PoseReference(robot, path, mode="constant", t_anchor=0.0).solve(5.0)[0],
+                               atol=1e-10)
+    # a segment running out of reach: the sample at its end is refused, naming it
+    x0 = path.sample(0.0)[0]
+    seg = SegmentPath(x0, x0 + np.array([1.2345678, 0.0, 0.0]), 0.0, 1.0)
+    out = PoseReference(robot, seg, mode="constant", t_anchor=0.0)
+    out.solve(0.0)
+    with pytest.raises(UnreachableError) as exc:
+        out.solve(1.0)
+    x1 = seg.sample(1.0)[0]
+    assert re.fullmatch(re.escape(f"ur5: target point {np.round(x1, 6).tolist()} m at t = 1.0000 s is unreachable by "
+                                  "'tool_tip' with the tool orientation held (constant) (residual ") + r"[0-9.e+-]+\)",
+                        str(exc.value)), str(exc.value)
+    assert np.array_equal(exc.value.point, x1) and exc.value.time == 1.0
+    # joint limits that the start pose is inside and a later sample is not
+    qs = {t: PoseReference(robot, path, mode="constant", t_anchor=0.0).solve(t)[0] for t in (0.0, 2.5)}
+    j = int(np.argmax(np.abs(qs[2.5] - qs[0.0])))
+    tight = robot.copy()
+    tight.lower, tight.upper = robot.lower.copy(), robot.upper.copy()
+    if qs[2.5][j] > qs[0.0][j]:
+        tight.upper[j] = 0.5 * (qs[0.0][j] + qs[2.5][j])
+    else:
+        tight.lower[j] = 0.5 * (qs[0.0][j] + qs[2.5][j])
+    lim = PoseReference(tight, path, mode="constant", t_anchor=0.0)
+    lim.solve(0.0)
+    with pytest.raises(JointLimitError) as exc:
+        lim.solve(2.5)
+    x = path.sample(2.5)[0]
+    assert str(exc.value).startswith(f"ur5: target point {np.round(x, 6).tolist()} m at t = 2.5000 s needs q = ")
+    assert str(exc.value).endswith(f"outside the joint limits of ['{robot.joint_names[j]}']")
+    assert np.array_equal(exc.value.point, x) and exc.value.time == 2.5
+
+
+def test_normal_of_two_constraints_of_unequal_gradient_length_and_the_half_turn():
+    """Mode normal on two planes whose gradients have lengths 2 and 1 (a plug-in surface): the tool axis is along
+    minus the normalised sum of the two *unit* normals; a tool axis asked to turn by 180° is refused."""
+    from forcectl.errors import KinematicsError
+    from forcectl.task.redundancy import _min_rotation
+    from forcectl.task.reference import SegmentPath
+    from forcectl.task.surfaces import CustomSurface
+
+    robot = load_robot("ur5")
+    corner = CustomSurface("plugin_surfaces:TwoPlanesFull", {"normals": [[-2.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+                                                             "offsets": [-0.9, 0.3]})  # x = 0.45, z = 0.3
+    edge = SegmentPath([0.45, 0.05, 0.3], [0.45, 0.15, 0.3], 0.0, 2.0)
+    pr = PoseReference(robot, edge, mode="normal", surface=corner, t_anchor=0.0)
+    want = np.array([1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    for t in (0.0, 1.0, 2.0):
+        q = pr.solve(t)[0]
+        assert tool_axis_deviation(robot, q[None], reference=want)[0] < 1e-9
+        assert np.linalg.norm(robot.contact_point(q) - edge.sample(t)[0]) < 1e-10
+    a = np.array([0.0, 0.6, 0.8])
+    np.testing.assert_array_equal(_min_rotation(a, a), np.eye(3))
+    with pytest.raises(KinematicsError) as exc:
+        _min_rotation(a, -a)
+    assert str(exc.value) == "the tool axis would have to turn by 180° (the surface normal reversed)"
+    R = _min_rotation(a, np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(R @ a, [1.0, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(R @ np.cross(a, [1.0, 0.0, 0.0]), np.cross(a, [1.0, 0.0, 0.0]), atol=1e-15)
+
+
+def test_axis_and_direction_as_columns_and_a_direction_in_mode_none_is_not_used():
+    robot = load_robot("ur5")
+    _, path = _table("ur5")
+    pr = PoseReference(robot, path, mode="constant", axis=np.array([[0.0], [0.0], [3.0]]),
+                       direction=np.array([[0.0, 0.6, -2.0]]), t_anchor=0.0)
+    assert pr.axis_local.shape == (3,) and pr.direction.shape == (3,)
+    q = pr.solve(0.0)[0]
+    d = np.array([0.0, 0.6, -2.0]) / np.hypot(0.6, 2.0)
+    assert tool_axis_deviation(robot, q[None], reference=d)[0] < 1e-9
+    q_none = PoseReference(robot, path, mode="none", direction=[0.0, 0.6, -2.0], t_anchor=0.0).solve(0.0)[0]
+    q_plain = PoseReference(robot, path, mode="none", t_anchor=0.0).solve(0.0)[0]
+    np.testing.assert_allclose(q_none, q_plain, atol=1e-12)
+    # the messages print the point to 6 decimals and the tool axis to 4
+    far = CirclePath([1.5123456789, 0.11, 0.309], 0.1, [1, 0, 0], [0, 1, 0], 2.0, T_F)
+    with pytest.raises(UnreachableError) as exc:
+        PoseReference(robot, far, mode="constant", direction=[0.0, 0.6, -2.0], t_anchor=2.0).solve(2.0)
+    x = far.sample(2.0)[0]
+    assert str(exc.value).startswith(f"ur5: no start pose places 'tool_tip' at {np.round(x, 6).tolist()} m with the "
+                                     f"tool axis along {np.round(d, 4).tolist()} near the posture (residual ")
+    up = robot.branches["elbow_up"].seed
+    _, tpath = _table("ur5")
+    odd = CirclePath([0.4012345678, 0.11, 0.309], 0.1, [1, 0, 0], [0, 1, 0], 0.0, T_F)
+    with pytest.raises(JointLimitError) as exc:
+        PoseReference(robot, odd, mode="constant", branch="elbow_down", seed=up, posture=up, t_anchor=0.0).solve(0.0)
+    assert str(exc.value).startswith(f"ur5: target point {np.round(odd.sample(0.0)[0], 6).tolist()} m at t = 0.0000 s")

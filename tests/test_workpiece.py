@@ -425,3 +425,48 @@ def test_build_workpiece_names_the_key_of_each_refusal(tmp_path, monkeypatch):
     x0 = work.path.sample(float(times[0]))[0]
     assert (key, msg) == ("surface.class", f"'walls.py:Broken' failed at x = {x0.tolist()}: "
                                            "ZeroDivisionError: float division by zero")
+
+
+def test_path_check_over_pieces_sums_samples_names_the_first_worst_and_stops_at_a_non_finite_value(tmp_path):
+    """verify_path_chunks: the samples of every piece counted; of two equally bad pieces the first named; the first
+    non-finite ψ named and the rest not evaluated; the tolerance itself passes; no piece, or a surface that fails,
+    refused under reference.path."""
+    from forcectl.task.workpiece import Workpiece, build_workpiece, verify_path_chunks
+
+    sc = load_scenario("a465-paper")
+    times = 15.0 + 0.007 * np.arange(60)
+    work = build_workpiece(sc, times, check=False)
+    xs = np.array([work.path.sample(float(t))[0] for t in times])
+    xs[[10, 40], 0] -= 5e-7  # the same error at two samples, one in each piece
+    chk = verify_path_chunks(work, sc, [(times[:30], xs[:30]), (times[30:], xs[30:])])
+    assert chk.samples == 60 and chk.time == times[10] and work.check is chk
+    assert chk.max_abs_phi == pytest.approx(5e-7, rel=1e-6)
+    exact = sc.model_copy(update={"reference": sc.reference.model_copy(update={"path_tolerance": chk.max_abs_phi})})
+    assert verify_path_chunks(work, exact, [(times, xs)]).max_abs_phi == chk.max_abs_phi  # at the tolerance: passes
+    with pytest.raises(ScenarioError) as exc:
+        verify_path_chunks(work, sc, [])
+    assert exc.value.problems == [("reference.path", "no sample times to check the path at")]
+    # a custom surface that is NaN past x = 0.62 and raises past x = 0.7
+    (tmp_path / "odd.py").write_text(
+        "import math\nclass Odd:\n    flat = False\n    def value(self, x):\n"
+        "        if x[0] > 0.7:\n            raise RuntimeError('no value here')\n"
+        "        return [math.nan if x[0] > 0.62 else 0.0]\n"
+        "    def gradient(self, x):\n        return [[1.0, 0.0, 0.0]]\n"
+        "    def hessian(self, x):\n        return [[[0.0] * 3] * 3]\n")
+    from forcectl.task.surfaces import CustomSurface
+
+    odd = Workpiece(surface=CustomSurface("odd.py:Odd", base_dir=tmp_path), path=work.path, force=work.force)
+    ok_x = np.tile([0.6, 0.0, 0.5], (30, 1))
+    nan_x = ok_x.copy()
+    nan_x[7, 0] = 0.65
+    boom = ok_x.copy()
+    boom[0, 0] = 0.8
+    with pytest.raises(ScenarioError) as exc:  # the NaN piece is named; the piece after it is never evaluated
+        verify_path_chunks(odd, sc, [(times[:30], ok_x), (times[30:], nan_x), (times[:30], boom)])
+    ((key, msg),) = exc.value.problems
+    assert key == "reference.path" and f"t = {times[37]:.4f} s" in msg
+    assert odd.check.time == times[37] and odd.check.samples == 30 and not np.isfinite(odd.check.max_abs_phi)
+    with pytest.raises(ScenarioError) as exc:
+        verify_path_chunks(odd, sc, [(times[:30], boom)])
+    assert exc.value.problems == [("reference.path", "cannot evaluate the surface along the path: "
+                                                     "RuntimeError: no value here")]

@@ -118,6 +118,7 @@ _TASK_WORKPIECE_TESTS = """
     custom_surface_round_trips_through_yaml custom_surface_file_is_relative_to_the_scenario_file
     edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
     force_length_problem_and_surface_rows build_workpiece_names_the_key_of_each_refusal
+    path_check_over_pieces_sums_samples_names_the_first_worst_and_stops_at_a_non_finite_value
 """.split()
 #: tests/test_baselines.py without its closed-loop runs: the Cartesian laws, the factory and the switches by hand (≈ 2 s)
 _CARTESIAN_TESTS = """
@@ -255,7 +256,8 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
               "tests/test_franka.py::test_workpiece_urdf_solids_have_the_surface_as_boundary",
               "tests/test_franka.py::test_hollow_workpieces_are_refused",
               "tests/test_franka.py::test_scene_mjcf_is_the_robot_model", "tests/test_forces.py",
-              *("tests/test_franka.py::test_" + t for t in _SCENE_TESTS)]),
+              *("tests/test_franka.py::test_" + t for t in _SCENE_TESTS),
+              "tests/test_bad_input.py::test_chunked_path_check_equals_the_whole"]),
     #: the HTML reports and their readouts (the browser test skips without Chromium)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
                 "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
