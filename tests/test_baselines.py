@@ -484,6 +484,7 @@ def test_cartesian_gains_sample_time_and_constraint_are_checked_with_the_whole_m
         np.testing.assert_array_equal(ctrl.velocity_estimate(), np.zeros(3))
         # a switch takes a new joint and force reference and keeps the estimator
         ctrl.switch(a465_constraint, joint_reference=_static_ref(Q_A + 0.01), force_reference=lambda t: np.array([7.0]))
+        assert ctrl.lambda_d.shape == ctrl.delta_lambda.shape == (1,) and not ctrl.delta_lambda.any()
         ctrl.update(T, Q_A + T * np.ones(3), np.array([6.0]))
         np.testing.assert_array_equal(ctrl.lambda_d, [7.0])
         np.testing.assert_allclose(ctrl.x_d, a465.contact_point(Q_A + 0.01), atol=1e-14)
@@ -513,13 +514,14 @@ def test_make_baseline_passes_each_specs_settings(a465, a465_constraint):
                                                         "kp_force": 0.35, "ki_force": 13.0, "cutoff_hz": 6.0})
     c = make_baseline(spec, a465, a465_constraint, ref, fref, T, qdot0)
     assert type(c) is ParallelController and (c.K_P, c.K_D, c.k_P, c.k_I) == (810.0, 71.0, 0.35, 13.0)
+    assert c.constraint is a465_constraint and c.m == 1 and c.T == T and c.force_reference is fref
     assert c.estimator.alpha == pytest.approx(math.exp(-2 * math.pi * 6.0 * T), rel=1e-15)
     c.update(0.0, Q_A, np.array([40.0]))
     np.testing.assert_array_equal(c.qdot_o, qdot0)
     law = {"Lambda": [21.0, 22.0, 23.0], "K_R": 11.0, "k_f": 9.0, "xi": 0.002, "beta": 8.0}
-    g = hybrid_gains(SimpleNamespace(**law))
+    g = hybrid_gains(SimpleNamespace(Lambda=[21, 22, 23], K_R=11, k_f=9.0, xi=1, beta=8.0))  # integers become floats
     assert np.array_equal(g.Lambda, law["Lambda"]) and g.K_R == 11.0 and g.k_f == 9.0 and g.beta == 8.0
-    assert g.xi == 0.002 and g.Lambda.dtype == float
+    assert g.xi == 1.0 and g.Lambda.dtype == g.K_R.dtype == g.xi.dtype == float
     tach = lambda: np.array([0.5, 0.6, 0.7])  # noqa: E731
     for kind, cls in (("full_state", FullStateController), ("backward_difference", BackwardDifferenceController),
                       ("dirty_derivative", DirtyDerivativeController)):

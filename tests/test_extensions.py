@@ -487,20 +487,20 @@ def _observer(robot, constraint, lam_d):
                                     ObserverGains(), 0.007, q_hat0=q0 - 0.01, qdot_o0=np.array([0.2, -0.1, 0.3]))
 
 
-@pytest.mark.parametrize("surface", ["tilted plane", "corner at 60°", "free"])
+@pytest.mark.parametrize("surface", ["tilted plane", "corner at 60°", "ball", "free"])
 def test_friction_compensation_adds_coulomb_and_contact_terms_by_hand(surface):
     """τ = τ_(22) + F_c tanh(q̇_r/v_c) + μ̂ Σλ_d J_xᵀ t̂, t̂ = v_t/√(‖v_t‖² + v_ε²), v_t the part of J_x q̇_r across the
     normals at x(q) (one normal: minus its projection; two planes: along their common line): two samples, each
     against a twin paper controller given the same measurements."""
     from forcectl.control.friction import CoulombCompensation, FrictionCompensation
     from forcectl.model.robot import load_robot
-    from forcectl.task.surfaces import Constraint, Plane, PlaneSet
+    from forcectl.task.surfaces import Constraint, Plane, PlaneSet, Sphere
 
     robot = load_robot("a465_3dof")
     robot.coulomb_friction = np.array([2.0, 3.0, 1.5])
     surf = {"tilted plane": Plane([-1.0, 0.2, 0.3], [0.62, 0.0, 0.0]),
             "corner at 60°": PlaneSet([[-1.0, 0.0, 0.0], [-0.5, 0.0, np.sqrt(0.75)]], [[0.62, 0, 0], [0.62, 0, 0.3]]),
-            "free": None}[surface]
+            "ball": Sphere([0.9, 0.1, 0.5], 0.3), "free": None}[surface]
     cons = None if surf is None else Constraint(robot, surf)
     lam_d = np.array([30.0, 12.0][:0 if surf is None else surf.m])
     inner, twin = _observer(robot, cons, lam_d), _observer(robot, cons, lam_d)
@@ -580,8 +580,9 @@ def test_friction_compensation_refuses_bad_settings_and_reads_the_inner_controll
     bare = FrictionCompensation.__new__(FrictionCompensation)
     bare.inner = inner
     for name in ("tau", "name", "coulomb", "mu", "contact_torque", "v_c", "v_eps"):
-        with pytest.raises(AttributeError):
+        with pytest.raises(AttributeError) as exc:
             getattr(bare, name)
+        assert str(exc.value) == name
     inner.__marker__ = 1  # a dunder the inner controller has is not the wrapper's either (copy, pickle)
     with pytest.raises(AttributeError):
         bare.__marker__
