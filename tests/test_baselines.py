@@ -335,8 +335,11 @@ def test_impedance_law_by_hand_at_a_moving_state(name, a465):
     v = np.array([0.3, -0.2, 0.25])
     q = ref(T_NOW)[0] + np.array([0.004, -0.003, 0.005])
     K_t, B_t, K_n, B_n = 700.0, 60.0, 1500.0, 90.0
-    ctrl = ImpedanceController(a465, cons, ref, lambda t: lam_d.copy(), T, stiffness=K_t, damping=B_t,
-                               stiffness_normal=K_n, damping_normal=B_n, qdot0=v)
+    base = lam_d.astype(int)
+    ctrl = ImpedanceController(a465, cons, ref, lambda t: base + int(round(10 * t)), T, stiffness=K_t, damping=B_t,
+                               stiffness_normal=K_n, damping_normal=B_n, qdot0=v)  # integers, changing with t
+    assert set(ctrl.signals()) >= {"x_ref"} and np.array_equal(ctrl.signals()["x_ref"], np.zeros(3))
+    lam_d = lam_d + 3.0  # λ_d(0.3 s)
     force = lam_d - np.array([2.0, -1.0][:len(lam_d)])
     tau = ctrl.update(T_NOW, q, force)
     x_d, xd_d, xdd_d = _cartesian_by_hand(a465, ref, T_NOW)
@@ -357,6 +360,7 @@ def test_impedance_law_by_hand_at_a_moving_state(name, a465):
     np.testing.assert_allclose(s["x"], x, atol=1e-14)
     np.testing.assert_allclose(s["x_d"], x_d, atol=1e-14)
     np.testing.assert_array_equal(s["lambda_d"], lam_d)
+    assert s["lambda_d"].dtype == float
     np.testing.assert_allclose(s["delta_lambda"], force - lam_d, atol=1e-14)
     np.testing.assert_array_equal(s["tau"], tau)
     assert ctrl.velocity_estimate() is s["qdot_o"]
@@ -374,10 +378,13 @@ def test_parallel_law_by_hand_at_a_moving_state(name, a465):
     ref = _moving_ref(Q_A, W_D, ALPHA_D)
     v = np.array([0.3, -0.2, 0.25])
     K_P, K_D, k_P, k_I = 800.0, 70.0, 0.3, 12.0
-    ctrl = ParallelController(a465, cons, ref, lambda t: lam_d.copy(), T, kp_position=K_P, kd_position=K_D,
+    lam_ref = lambda t: lam_d + 10.0 * t  # noqa: E731
+    ctrl = ParallelController(a465, cons, ref, lam_ref, T, kp_position=K_P, kd_position=K_D,
                               kp_force=k_P, ki_force=k_I, qdot0=v)
-    lam = [lam_d - np.array([2.0, -1.0][:len(lam_d)]), lam_d + np.array([0.5, 3.0][:len(lam_d)])]
-    E = np.zeros(len(lam_d))
+    m = len(lam_d)
+    assert np.array_equal(ctrl.f, np.zeros(m)) and np.array_equal(ctrl.force_integral, np.zeros(m))  # before a sample
+    lam = [lam_d - np.array([2.0, -1.0][:m]), lam_d + np.array([0.5, 3.0][:m])]
+    E = np.zeros(m)
     q = ref(T_NOW)[0] + np.array([0.004, -0.003, 0.005])
     for k, t in enumerate((T_NOW, T_NOW + T)):
         q_k = q + k * T * v  # the second sample moves on at v: the dirty derivative then still returns v
@@ -385,15 +392,16 @@ def test_parallel_law_by_hand_at_a_moving_state(name, a465):
         v_k = ctrl.qdot_o
         x_d, xd_d, xdd_d = _cartesian_by_hand(a465, ref, t)
         x = a465.contact_point(q_k)
-        f = lam_d + k_P * (lam_d - lam[k]) + k_I * E
+        ld = lam_ref(t)
+        f = ld + k_P * (ld - lam[k]) + k_I * E
         F = K_P * (x_d - x) + K_D * (xd_d - a465.contact_jacobian(q_k) @ v_k) - np.atleast_2d(surface.gradient(x)).T @ f
         np.testing.assert_allclose(ctrl.f, f, rtol=1e-12)
         np.testing.assert_allclose(ctrl.force_integral, E, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(ctrl.F, F, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tau, _torque_by_hand(a465, q_k, v_k, xdd_d, F), rtol=1e-7, atol=1e-6)
-        np.testing.assert_array_equal(ctrl.lambda_d, lam_d)
-        np.testing.assert_allclose(ctrl.delta_lambda, lam[k] - lam_d, atol=1e-14)
-        E = E + T * (lam_d - lam[k])
+        np.testing.assert_array_equal(ctrl.lambda_d, ld)
+        np.testing.assert_allclose(ctrl.delta_lambda, lam[k] - ld, atol=1e-14)
+        E = E + T * (ld - lam[k])
     s = ctrl.signals()
     assert set(s) == {"q_hat", "qdot_o", "x", "x_d", "F", "f", "force_integral", "lambda_d", "delta_lambda", "tau"}
     assert s["f"] is ctrl.f and s["force_integral"] is ctrl.force_integral and s["tau"] is ctrl.tau
@@ -401,8 +409,8 @@ def test_parallel_law_by_hand_at_a_moving_state(name, a465):
     ctrl.switch(None)
     assert ctrl.m == 0 and ctrl.f.shape == ctrl.force_integral.shape == ctrl.lambda_d.shape == (0,)
     ctrl.switch(cons, force_reference=lambda t: lam_d.copy())
-    np.testing.assert_array_equal(ctrl.f, np.zeros(len(lam_d)))
-    np.testing.assert_array_equal(ctrl.force_integral, np.zeros(len(lam_d)))
+    np.testing.assert_array_equal(ctrl.f, np.zeros(m))
+    np.testing.assert_array_equal(ctrl.force_integral, np.zeros(m))
     ctrl.update(T_NOW + 2 * T, q, lam[0])
     np.testing.assert_allclose(ctrl.f, lam_d + k_P * (lam_d - lam[0]), rtol=1e-12)  # E restarted at zero
 
@@ -433,6 +441,8 @@ def test_cartesian_laws_by_hand_off_a_square_jacobian(robot_name, planar):
         np.testing.assert_allclose(ctrl.F, F, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(tau, _torque_by_hand(robot, q, v, xdd_d, F), rtol=1e-7, atol=1e-6)
         assert ctrl.lambda_d.shape == (0,) and ctrl.delta_lambda.shape == (0,)
+        if isinstance(ctrl, ImpedanceController):
+            np.testing.assert_allclose(ctrl.x_ref, x_d, atol=1e-14)  # no surface: the rest point is x_d
     if robot_name == "ur5":
         np.testing.assert_allclose(ctrl.x_d, x_d, atol=1e-14)
         plane = Plane([0.1, -0.2, 1.0], x_d)
