@@ -476,6 +476,13 @@ def test_cartesian_gains_sample_time_and_constraint_are_checked_with_the_whole_m
             ParallelController(a465, a465_constraint, ref, None, T, kp_force=bad)
         assert str(exc.value) == f"gain kp_force must be >= 0, got {bad}"
     assert ParallelController(a465, a465_constraint, ref, None, T, kp_force=0.0).k_P == 0.0
+    soft = ImpedanceController(a465, a465_constraint, ref, None, T, stiffness=0.5, damping=0.25)
+    assert (soft.K_t, soft.B_t) == (0.5, 0.25)  # any positive gain, also below 1
+    # integer encoder readings are taken as floats (Pinocchio needs float64)
+    imp = ImpedanceController(a465, None, ref, None, T)
+    tau = imp.update(0.0, np.array([0, 1, 1]), np.zeros(0))
+    assert imp.q_hat.dtype == float and np.all(np.isfinite(tau))
+    np.testing.assert_allclose(imp.x, a465.contact_point(np.array([0.0, 1.0, 1.0])), atol=1e-14)
     for cls in (ImpedanceController, ParallelController):
         for bad in (0.0, -T, math.inf, math.nan):
             with pytest.raises(ModelError) as exc:
