@@ -413,6 +413,9 @@ def test_parallel_law_by_hand_at_a_moving_state(name, a465):
     np.testing.assert_array_equal(ctrl.force_integral, np.zeros(m))
     ctrl.update(T_NOW + 2 * T, q, lam[0])
     np.testing.assert_allclose(ctrl.f, lam_d + k_P * (lam_d - lam[0]), rtol=1e-12)  # E restarted at zero
+    ints = ParallelController(a465, cons, ref, lambda t: np.full(m, 40), T)  # an integer λ_d is logged as float
+    ints.update(T_NOW, q, lam[0])
+    assert ints.lambda_d.dtype == float and ints.lambda_d.tolist() == [40.0] * m
 
 
 @pytest.mark.parametrize("robot_name", ["planar", "ur5"])
