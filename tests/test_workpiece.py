@@ -470,3 +470,22 @@ def test_path_check_over_pieces_sums_samples_names_the_first_worst_and_stops_at_
         verify_path_chunks(odd, sc, [(times[:30], boom)])
     assert exc.value.problems == [("reference.path", "cannot evaluate the surface along the path: "
                                                      "RuntimeError: no value here")]
+
+
+def test_build_workpiece_gives_the_force_for_every_constraint_and_the_edge_its_planes():
+    """On the groove (m = 2) one number of λ_d is each plane's; an edge path is built on the scenario's two planes;
+    the paper's sine λ_d(t) = 45 + 30 sin(2π(t − t_i)/40) starts its phase at t_i."""
+    import math
+
+    from forcectl.task.workpiece import build_workpiece
+
+    times = np.linspace(0.0, 2.0, 50)
+    work = build_workpiece(Scenario.from_dict(_groove()), times)
+    assert np.array_equal(work.force(1.0), [20.0, 20.0])
+    assert work.check.max_abs_phi < 1e-15 and work.check.samples == 50
+    np.testing.assert_allclose(work.path.sample(0.0)[0], [0.626, -0.02, 0.535], atol=1e-15)
+    paper = load_scenario("a465-paper")
+    f = build_workpiece(paper, 15.0 + 0.007 * np.arange(10)).force
+    t_i = paper.reference.t_i
+    for t in (15.0, 20.0, 33.3):
+        assert f(t)[0] == pytest.approx(45.0 + 30.0 * math.sin(2.0 * math.pi * (t - t_i) / 40.0), rel=1e-15)

@@ -119,6 +119,7 @@ _TASK_WORKPIECE_TESTS = """
     edge_of_planes_not_at_right_angles_starts_at_the_closest_point_of_their_line
     force_length_problem_and_surface_rows build_workpiece_names_the_key_of_each_refusal
     path_check_over_pieces_sums_samples_names_the_first_worst_and_stops_at_a_non_finite_value
+    build_workpiece_gives_the_force_for_every_constraint_and_the_edge_its_planes
 """.split()
 #: tests/test_baselines.py without its closed-loop runs: the Cartesian laws, the factory and the switches by hand (≈ 2 s)
 _CARTESIAN_TESTS = """
