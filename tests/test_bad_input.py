@@ -517,3 +517,14 @@ def test_per_joint_values_and_sample_times_at_their_edges():
     for t in (-5.0, 2.0, 2.0 + 1e-12, 3.25, 3.5, 6.5, 6.5 + 1e-9, 99.0):
         k = _first_at_or_after(2.0, 0.5, N, t)
         assert k == (int(np.argmax(times >= t)) if np.any(times >= t) else N), t
+
+
+def test_run_size_text_rounds_to_whole_megabytes_and_names_the_duration():
+    from forcectl.sim.preflight import RunSize
+
+    s = RunSize(samples=1234567, columns=3, disk_bytes=1.5e6, memory_bytes=3.5e6, seconds=7200.0)
+    assert s.describe() == ("1,234,567 samples: timeseries.csv about 2 MB on disk, memory about 4 MB above the "
+                            "program's own (the time series streams to disk), about 2.0 h of wall time")
+    assert RunSize(1, 1, 2.6e9, 1.2e7, 30.0).describe().endswith("about 2,600 MB on disk, memory about 12 MB above "
+                                                                 "the program's own (the time series streams to "
+                                                                 "disk), about 30 s of wall time")

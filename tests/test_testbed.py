@@ -242,3 +242,37 @@ def test_approach_reference_hands_over_at_t_i_and_the_switch_keeps_or_passes_the
     with pytest.raises(ScenarioError) as exc:
         ap.switch(object(), cons, jref, force, None)
     assert exc.value.problems == [("approach", "controller '?' has no free-motion mode to switch from (no switch())")]
+
+
+def test_scenario_model_error_is_applied_to_each_side_and_named_by_it():
+    """The plant's and the controller's model each get their own factors, the perturbed one says so in its name,
+    the factors go to the metadata; no model_error: the models as given; a bad side is named."""
+    from forcectl.sim.experiment import PaperReference
+    from forcectl.sim.testbed import apply_scenario_model_error
+
+    rc, rp = load_robot("a465_3dof"), load_robot("a465_3dof")
+    c, p, out = apply_scenario_model_error(load_scenario("a465-paper"), rc, rp)
+    assert c is rc and p is rp and out is None
+    sc = load_scenario("a465-paper", ["model_error={plant: {mass: 1.1}, controller: {damping: 0.9}}"])
+    c, p, out = apply_scenario_model_error(sc, rc, rp)
+    assert p.name == "a465_3dof [plant model error]" and c.name == "a465_3dof [controller model error]"
+    assert out["plant"]["mass"] == [1.1] * 3 and out["controller"]["damping"] == [0.9] * 3
+    q = np.array([0.1, 0.5, 1.0])
+    np.testing.assert_allclose(p.gravity(q), 1.1 * rp.gravity(q), rtol=1e-12)  # g is linear in the masses
+    np.testing.assert_allclose(c.damping, 0.9 * rc.damping, rtol=1e-15)
+    for side in ("plant", "controller"):
+        with pytest.raises(ScenarioError) as exc:
+            apply_scenario_model_error(load_scenario("a465-paper", [f"model_error={{{side}: {{mass: [1.1, 1.2]}}}}"]),
+                                       rc, rp)
+        assert exc.value.problems[0][0] == f"model_error.{side}"
+    # the paper's reference: the joint reference, its Cartesian path and λ_d, each at the time asked
+    class J:
+        def __call__(self, t):
+            return np.full(3, t), np.zeros(3), np.zeros(3)
+
+        def cartesian(self, t):
+            return np.array([t, -t, 0.0])
+
+    ref = PaperReference(J(), lambda t: np.array([2.0 * t]))
+    assert np.array_equal(ref.joint(0.25)[0], [0.25] * 3) and np.array_equal(ref.cartesian(0.5), [0.5, -0.5, 0.0])
+    assert np.array_equal(ref.force(1.5), [3.0])
