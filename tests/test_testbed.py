@@ -264,7 +264,7 @@ def test_scenario_model_error_is_applied_to_each_side_and_named_by_it():
         with pytest.raises(ScenarioError) as exc:
             apply_scenario_model_error(load_scenario("a465-paper", [f"model_error={{{side}: {{mass: [1.1, 1.2]}}}}"]),
                                        rc, rp)
-        assert exc.value.problems[0][0] == f"model_error.{side}"
+        assert exc.value.problems[0][0] == f"model_error.{side}" and "2" in exc.value.problems[0][1]
     # the paper's reference: the joint reference, its Cartesian path and λ_d, each at the time asked
     class J:
         def __call__(self, t):
@@ -276,3 +276,34 @@ def test_scenario_model_error_is_applied_to_each_side_and_named_by_it():
     ref = PaperReference(J(), lambda t: np.array([2.0 * t]))
     assert np.array_equal(ref.joint(0.25)[0], [0.25] * 3) and np.array_equal(ref.cartesian(0.5), [0.5, -0.5, 0.0])
     assert np.array_equal(ref.force(1.5), [3.0])
+
+
+def test_scenario_sensors_and_the_checks_preflight_adds(monkeypatch):
+    """No sensors and no actuators: the ideal loop (None); actuators alone saturate at the plant robot's limits
+    with the controller's T. preflight asks for MuJoCo only for a MuJoCo plant, and loads the robot with the
+    scenario's contact frame."""
+    from forcectl.errors import DependencyError
+    from forcectl.plants import mujoco as mj
+    from forcectl.sim.preflight import preflight
+    from forcectl.sim.testbed import scenario_sensors
+    from forcectl.task.surfaces import Plane
+
+    robot = load_robot("a465_3dof")
+    wall = Plane([-1, 0, 0], [0.626, 0, 0])
+    assert scenario_sensors(load_scenario("a465-paper"), robot, wall) is None
+    suite = scenario_sensors(load_scenario("a465-paper", ["actuators={saturate: true}"]), robot, wall)
+    assert suite.encoder is None and suite.force is None
+    np.testing.assert_array_equal(suite.actuator.limits, robot.torque_limits)
+    assert suite.actuator.T == 0.007
+    assert scenario_sensors(load_scenario("a465-testbed"), robot, wall).encoder is not None
+
+    def missing():
+        raise DependencyError("no mujoco here")
+
+    monkeypatch.setattr(mj, "import_mujoco", missing)
+    preflight(load_scenario("a465-paper"), quiet=True)  # the rigid plant needs no MuJoCo
+    with pytest.raises(DependencyError, match="no mujoco here"):
+        preflight(load_scenario("a465-paper", ["plant={type: mujoco}"]), quiet=True)
+    with pytest.raises(ScenarioError) as exc:
+        preflight(load_scenario("a465-paper", ["robot.contact_frame=no_such_frame"]), quiet=True)
+    assert exc.value.problems[0][0] == "robot.model" and "no_such_frame" in exc.value.problems[0][1]
