@@ -203,14 +203,15 @@ def test_approach_reference_hands_over_at_t_i_and_the_switch_keeps_or_passes_the
             return np.array([t, 1.0, 1.0])
 
     free = lambda t: (np.full(3, -t), -np.ones(3), np.zeros(3))  # noqa: E731
-    ref = ApproachReference(free, lambda t: np.array([-t, 0.0, 0.0]), Joint(), lambda t: np.array([5.0, 6.0]),
+    ref = ApproachReference(free, lambda t: np.array([-t, 0.0, 0.0]), Joint(), lambda t: np.array([5.0, 6.0]) * t,
                             t_switch=15, m=2)
     assert ref.t_switch == 15.0 and isinstance(ref.t_switch, float)
-    for t, before in ((14.0, True), (15.0 - 2e-12, True), (15.0 - 0.5e-12, False), (15.0, False), (16.0, False)):
+    for t, before in ((14.0, True), (15.0 - 2e-12, True), (15.0 - 1e-12, False), (15.0 - 0.5e-12, False), (15.0, False),
+                      (16.0, False)):
         q = ref.joint(t)[0]
         assert np.array_equal(q, np.full(3, -t if before else t)), t
         assert np.array_equal(ref.cartesian(t), [-t, 0.0, 0.0] if before else [t, 1.0, 1.0]), t
-        assert np.array_equal(ref.force(t), [0.0, 0.0] if before else [5.0, 6.0]), t
+        assert np.array_equal(ref.force(t), [0.0, 0.0] if before else [5.0 * t, 6.0 * t]), t
     assert ref.force(0.0).shape == (2,)
     calls = []
 
