@@ -296,7 +296,10 @@ def test_scenario_sensors_and_the_checks_preflight_adds(monkeypatch):
     assert suite.encoder is None and suite.force is None
     np.testing.assert_array_equal(suite.actuator.limits, robot.torque_limits)
     assert suite.actuator.T == 0.007
-    assert scenario_sensors(load_scenario("a465-testbed"), robot, wall).encoder is not None
+    testbed = scenario_sensors(load_scenario("a465-testbed"), robot, wall)
+    assert testbed.encoder is not None and testbed.force.surface is wall  # λ_meas along the real surface's normal
+    only = scenario_sensors(load_scenario("a465-paper", ["sensors={encoder: {resolution: 1.0e-5}}"]), robot, wall)
+    assert only.encoder is not None and only.actuator is None  # sensors without actuators
 
     def missing():
         raise DependencyError("no mujoco here")
