@@ -433,7 +433,7 @@ def test_cartesian_laws_by_hand_off_a_square_jacobian(robot_name, planar):
     v = rng.normal(scale=0.2, size=n)
     q = ref(T_NOW)[0] + rng.normal(scale=0.003, size=n)
     x_d, xd_d, xdd_d = _cartesian_by_hand(robot, ref, T_NOW)
-    x, ex = robot.contact_point(q), None
+    x = robot.contact_point(q)
     ex = xd_d - robot.contact_jacobian(q) @ v
     for ctrl, (K, B) in ((ImpedanceController(robot, None, ref, None, T, stiffness=600.0, damping=50.0, qdot0=v),
                           (600.0, 50.0)),
