@@ -271,3 +271,282 @@ def test_coulomb_on_desired_enters_the_regressor_of_the_step():
     inner = ctrl.inner
     assert np.allclose(Y, ctrl.params.regressor(q, inner.qdot_r, inner.qddot_r_hat, qd_dot), rtol=0, atol=1e-12)
     assert not np.allclose(Y, ctrl.params.regressor(q, inner.qdot_r, inner.qddot_r_hat, inner.qdot_r), atol=1e-6)
+
+
+# ------------------------------------------------------------------ ParameterModel and the gains, by hand
+from types import SimpleNamespace  # noqa: E402
+
+from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController,  # noqa: E402
+                                       ParameterModel, adaptation_gains, dead_zone, quantisation_dead_zone)
+from forcectl.errors import ModelError  # noqa: E402
+from forcectl.model.robot import load_robot  # noqa: E402
+
+_KINDS = ["m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz"]
+
+
+def _pj(th10):
+    """Pinocchio's own pseudo-inertia matrix of ten dynamic parameters."""
+    return pin.Inertia.FromDynamicParameters(np.asarray(th10, float)).toPseudoInertia().toMatrix()
+
+
+def test_adaptation_gains_maps_every_key_to_its_own_field():
+    """Every key of controller.adaptation lands in the AdaptationGains field of its name (distinct values, so
+    a swapped or dropped key shows); dead_zone null takes the caller's default, an explicit value wins."""
+    vals = dict(gamma_inertial=1.25, gamma_armature=0.75, gamma_viscous=3.5, gamma_coulomb=7.5, coulomb_velocity=0.03,
+                inertial_bounds=[0.4, 2.5], armature_max=4.5, viscous_max=45.0, coulomb_max=15.0, subspace="full",
+                in_free_motion=True, coulomb_on="desired", force_component="kept", inertial_gain="uniform",
+                gamma_contact=0.35, contact_velocity=2e-3, contact_max=0.9)
+    g = adaptation_gains(SimpleNamespace(dead_zone=None, **vals), default_dead_zone=0.125)
+    assert g == AdaptationGains(dead_zone=0.125, **{**vals, "inertial_bounds": (0.4, 2.5)})
+    assert isinstance(g.inertial_bounds, tuple) and type(g.dead_zone) is float
+    assert adaptation_gains(SimpleNamespace(dead_zone=0.0, **vals), default_dead_zone=0.125).dead_zone == 0.0
+    assert adaptation_gains(SimpleNamespace(dead_zone=2.5, **vals)).dead_zone == 2.5
+    assert adaptation_gains(SimpleNamespace(dead_zone=None, **vals)).dead_zone == 0.0
+
+
+def test_quantisation_dead_zone_is_kd_times_half_the_step_norm():
+    """δ = k_d‖ρ/2‖₂ evaluated by hand: a scalar step broadcast over n joints, and one step per joint."""
+    assert quantisation_dead_zone(150.0, 2e-4, 4) == pytest.approx(150.0 * 1e-4 * 2.0, rel=1e-14)
+    assert quantisation_dead_zone(8.0, [6e-4, 8e-4], 2) == pytest.approx(8.0 * 5e-4, rel=1e-14)
+    assert type(quantisation_dead_zone(1.0, 1.0, 1)) is float
+
+
+def test_dead_zone_at_the_origin_and_on_its_boundary():
+    """D_0(0) = 0 (no 0/0), D_δ(s) = 0 with ‖s‖ = δ exactly, and D_δ(s) = s(‖s‖ − δ)/‖s‖ by hand just outside."""
+    assert np.array_equal(dead_zone(np.zeros(3), 0.0), np.zeros(3))
+    s = np.array([3.0, 4.0])
+    assert np.array_equal(dead_zone(s, 5.0), np.zeros(2))
+    assert np.allclose(dead_zone(s, 1.0), s * 0.8, rtol=1e-15, atol=0)
+    assert np.array_equal(dead_zone(s, 0.0), s)
+
+
+def _pm(**kw):
+    return ParameterModel(load_robot("a465_3dof"), AdaptationGains(**kw))
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(inertial_bounds=(0.0, 2.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.0, 2.0)"),
+    (dict(inertial_bounds=(1.0, 2.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (1.0, 2.0)"),
+    (dict(inertial_bounds=(0.5, 1.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.5, 1.0)"),
+    (dict(armature_max=-1e-3), "armature_max, viscous_max and coulomb_max must be >= 0"),
+    (dict(viscous_max=np.array([1.0, -1.0, 1.0])), "armature_max, viscous_max and coulomb_max must be >= 0"),
+    (dict(coulomb_max=-2.0), "armature_max, viscous_max and coulomb_max must be >= 0"),
+    (dict(coulomb_velocity=0.0), "coulomb_velocity must be > 0, got 0.0"),
+    (dict(dead_zone=-0.5), "dead_zone must be >= 0, got -0.5"),
+    (dict(dead_zone=float("inf")), "dead_zone must be >= 0, got inf"),
+    (dict(force_component="bogus"), "force_component must be removed, friction_removed, inertial_removed or kept, "
+                                    "got 'bogus'"),
+    (dict(gamma_contact=-0.5), "gamma_contact must be >= 0, got -0.5"),
+    (dict(gamma_contact=float("nan")), "gamma_contact must be >= 0, got nan"),
+    (dict(contact_max=-1.0), "contact_max must be >= 0, got -1.0"),
+    (dict(contact_max=float("inf")), "contact_max must be >= 0, got inf"),
+    (dict(contact_velocity=0.0), "contact_velocity must be > 0, got 0.0"),
+    (dict(contact_velocity=float("inf")), "contact_velocity must be > 0, got inf"),
+    (dict(inertial_gain="bogus"), "inertial_gain must be relative or uniform, got 'bogus'"),
+])
+def test_every_parameter_model_error_message_whole(kw, message):
+    with pytest.raises(ModelError) as e:
+        _pm(**kw)
+    assert str(e.value) == message
+
+
+def test_parameter_model_limits_that_are_accepted():
+    """The edges of each rule that are allowed: zero boxes, no dead zone, no contact term, r_lo and r_hi near 1."""
+    pm = _pm(armature_max=0.0, viscous_max=0.0, coulomb_max=0.0, dead_zone=0.0, gamma_contact=0.0, contact_max=0.0,
+             inertial_bounds=(0.999, 1.001))
+    assert np.array_equal(pm.joint_max, np.zeros((3, 3)))
+
+
+def test_initial_coulomb_and_inconsistent_bodies_are_refused_with_the_value():
+    robot = load_robot("a465_3dof")
+    for bad in ([1.0, -0.5, 0.0], [1.0, float("nan"), 0.0]):
+        with pytest.raises(ModelError) as e:
+            ParameterModel(robot, AdaptationGains(), np.array(bad))
+        assert str(e.value) == f"the initial Coulomb estimate must be finite and >= 0 (got {bad})"
+    ParameterModel(robot, AdaptationGains(), np.zeros(3))  # zero is allowed
+    r = robot.copy()
+    name = r.model.names[2]
+    Y = r.model.inertias[2]
+    # a rotational inertia that breaks the triangle inequality (I_zz > I_xx + I_yy about the c.o.m.)
+    r.model.inertias[2] = pin.Inertia(Y.mass, Y.lever, np.diag([0.01, 0.01, 0.5]))
+    lam = np.linalg.eigvalsh(_pj(r.model.inertias[2].toDynamicParameters()))[0]
+    assert lam < 0
+    with pytest.raises(ModelError) as e:
+        ParameterModel(r, AdaptationGains())
+    assert str(e.value) == (f"body {name!r} of the controller's model is not physically consistent "
+                            f"(pseudo-inertia eigenvalue {lam:.3g} <= 0)")
+
+
+def test_theta0_names_split_and_true_parameters_by_hand():
+    """θ₀ = (ten Pinocchio parameters per body, armature, viscous, Coulomb), its names in that order, split
+    back into the four parts; true_parameters carries the robot's own Coulomb friction."""
+    robot = load_robot("a465_3dof")
+    m = robot.model
+    pm = ParameterModel(robot, AdaptationGains(), 1.5)
+    inert = [m.inertias[i].toDynamicParameters() for i in (1, 2, 3)]
+    expect = np.concatenate([*inert, m.armature, robot.damping, [1.5, 1.5, 1.5]])
+    assert np.array_equal(pm.theta0, expect) and np.array_equal(pm.theta, expect)
+    assert pm.theta is not pm.theta0
+    assert pm.names == [f"{k}_{i}" for i in (1, 2, 3) for k in _KINDS] + [
+        f"{k}_{i}" for k in ("armature", "viscous", "coulomb") for i in (1, 2, 3)]
+    th = np.arange(39.0)
+    p = pm.split(th)
+    assert sorted(p) == ["armature", "coulomb", "inertial", "viscous"]
+    assert np.array_equal(p["inertial"], th[:30].reshape(3, 10))
+    assert np.array_equal(p["armature"], th[30:33]) and np.array_equal(p["viscous"], th[33:36])
+    assert np.array_equal(p["coulomb"], th[36:39])
+    assert np.array_equal(pm.split()["coulomb"], [1.5, 1.5, 1.5])
+    assert pm.n_rigid == 33
+    r = robot.copy()
+    r.coulomb_friction = np.array([0.3, 0.2, 0.1])
+    assert np.array_equal(ParameterModel.true_parameters(r), np.concatenate([*inert, m.armature, r.damping,
+                                                                             [0.3, 0.2, 0.1]]))
+
+
+@pytest.mark.parametrize("mode", ["relative", "uniform"])
+def test_gain_blocks_and_eigenvalue_bounds_by_hand(mode):
+    """Γ_i = γ s_i (PᵀP)⁻¹ with P the linear map θ ↦ vec J(θ) (built here column by column from Pinocchio's
+    pseudo-inertia), s_i = λ_max(J₀,i)/max_j λ_max(J₀,j) or 1; bounds r_lo λ_min(J₀,i), r_hi λ_max(J₀,i)."""
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains(gamma_inertial=3.0, inertial_gain=mode, inertial_bounds=(0.4, 2.5),
+                                               armature_max=[1.0, 2.0, 3.0], viscous_max=4.0, coulomb_max=5.0))
+    # P by columns: J(θ) is linear, J(e_k) = J(θ + e_k) − J(θ) at a consistent θ
+    th = robot.model.inertias[1].toDynamicParameters()
+    P = np.stack([(_pj(th + e) - _pj(th)).reshape(16) for e in np.eye(10)], axis=1)
+    ev = np.array([np.linalg.eigvalsh(_pj(robot.model.inertias[i].toDynamicParameters())) for i in (1, 2, 3)])
+    s = ev[:, -1] / ev[:, -1].max() if mode == "relative" else np.ones(3)
+    if mode == "relative":
+        assert s.min() < 0.9  # the bodies differ in size
+    for i in range(3):
+        assert np.allclose(pm._G_inertial[i], 3.0 * s[i] * np.linalg.inv(P.T @ P), rtol=1e-9, atol=1e-12)
+    assert np.allclose(pm.eig_lo, 0.4 * ev[:, 0], rtol=1e-12) and np.allclose(pm.eig_hi, 2.5 * ev[:, -1], rtol=1e-12)
+    assert np.array_equal(pm._G_joint, [0.5, 20.0, 100.0])
+    assert np.array_equal(pm.joint_max, [[1.0, 4.0, 5.0], [2.0, 4.0, 5.0], [3.0, 4.0, 5.0]])
+    assert pm.v_c == 0.05
+
+
+def test_one_step_is_the_gradient_law_by_hand(rng):
+    """Well inside the bounds θ ← θ − TΓYᵀŝ with Γ = blockdiag(Γ_i, γ_a, γ_v, γ_c) assembled here; it returns
+    True; with every model gain 0 nothing moves and it returns False."""
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains(gamma_inertial=1e-3, gamma_armature=1e-3, gamma_viscous=2e-3,
+                                               gamma_coulomb=3e-3, inertial_gain="uniform"))
+    pm.theta = pm.theta0 + np.r_[np.zeros(30), 0.01, 0.02, 0.03, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+    q = np.array([0.2, 0.5, 0.9])
+    Y = pm.regressor(q, rng.normal(size=3), rng.normal(size=3))
+    s = rng.normal(size=3) * 0.1
+    G = np.zeros((39, 39))
+    for i in range(3):
+        G[10 * i:10 * i + 10, 10 * i:10 * i + 10] = pm._G_inertial[i]
+    G[30:39, 30:39] = np.diag(np.repeat([1e-3, 2e-3, 3e-3], 3))
+    expect = pm.theta - 0.01 * G @ (Y.T @ s)
+    assert pm.project(expect) is not expect and np.array_equal(pm.project(expect), expect)  # inside: Π = identity
+    assert pm.step(Y, s, 0.01) is True
+    assert np.allclose(pm.theta, expect, rtol=1e-13, atol=1e-15)
+    assert np.abs(pm.theta - expect).max() < 1e-3 * np.abs(expect - pm.theta0 - np.r_[np.zeros(30), 0.01, 0.02,
+                                                                                        0.03, 0.1, 0.2, 0.3,
+                                                                                        0.4, 0.5, 0.6]).max()
+    frozen = ParameterModel(robot, AdaptationGains(gamma_inertial=0, gamma_armature=0, gamma_viscous=0,
+                                                   gamma_coulomb=0))
+    assert frozen.step(Y, s, 0.01) is False and np.array_equal(frozen.theta, frozen.theta0)
+    only_coulomb = ParameterModel(robot, AdaptationGains(gamma_inertial=0, gamma_armature=0, gamma_viscous=0,
+                                                         gamma_coulomb=1.0))
+    assert only_coulomb.step(Y, np.abs(s), 0.01) is True
+    assert np.array_equal(only_coulomb.theta[:36], only_coulomb.theta0[:36])
+
+
+def test_projection_is_the_gamma_metric_nearest_point_by_scipy(rng):
+    """Π(θ) of a body pushed outside its eigenvalue bounds against an independent constrained minimisation
+    (SLSQP) of (x − θ)ᵀΓ_i⁻¹(x − θ) subject to r_lo λ_min(J₀) ≤ eig J(x) ≤ r_hi λ_max(J₀); the projected
+    J's eigenvalues are its own clipped into the bounds; the friction boxes are clipped per joint."""
+    from scipy.optimize import minimize
+
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains(inertial_bounds=(0.5, 2.0), armature_max=[1.0, 2.0, 3.0],
+                                               viscous_max=[4.0, 5.0, 6.0], coulomb_max=[7.0, 8.0, 9.0]))
+    lo, hi = pm.eig_lo[1], pm.eig_hi[1]
+    Ginv = np.linalg.inv(pm._G_inertial[1])
+    th0 = pm.theta0[10:20]
+    for scale in (3.0, 0.2):
+        b = th0 * scale + 0.02 * np.abs(th0).max() * rng.normal(size=10)
+        theta = pm.theta0.copy()
+        theta[10:20] = b
+        w_in, V = np.linalg.eigh(_pj(b))
+        assert w_in.min() < lo or w_in.max() > hi  # outside
+        proj = pm.project(theta)
+        assert np.array_equal(proj[:10], pm.theta0[:10]) and np.array_equal(proj[20:30], pm.theta0[20:30])
+        p1 = proj[10:20]
+        assert np.allclose(np.linalg.eigvalsh(_pj(p1)), np.clip(w_in, lo, hi), rtol=1e-9, atol=1e-12 * hi)
+        sc = np.abs(th0).max()  # x = y·sc: the minimisation on numbers of order 1
+        cons = [{"type": "ineq", "fun": lambda y: (np.linalg.eigvalsh(_pj(y * sc)) - lo) / hi},
+                {"type": "ineq", "fun": lambda y: 1.0 - np.linalg.eigvalsh(_pj(y * sc)) / hi}]
+        res = minimize(lambda y: (y * sc - b) @ Ginv @ (y * sc - b) / sc ** 2, th0 / sc, constraints=cons,
+                       method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+        d_proj = (p1 - b) @ Ginv @ (p1 - b)
+        d_min = (res.x * sc - b) @ Ginv @ (res.x * sc - b)
+        assert d_proj <= d_min * (1 + 1e-6) + 1e-12
+        assert np.allclose(res.x * sc, p1, rtol=0, atol=1e-4 * sc)
+    joint = np.array([-1.0, 0.5, 9.0, 4.5, -0.1, 7.0, 8.0, 0.0, 10.0])  # armature, viscous, Coulomb per joint
+    theta = pm.theta0.copy()
+    theta[30:] = joint
+    assert np.array_equal(pm.project(theta)[30:], [0.0, 0.5, 3.0, 4.0, 0.0, 6.0, 7.0, 0.0, 9.0])
+    inside = _pm()
+    assert np.array_equal(inside.project(inside.theta0), inside.theta0)
+
+
+def test_within_bounds_at_and_just_past_each_limit():
+    """Eigenvalues scaled to sit at r_hi λ_max·(1 ± 2 tol) and r_lo λ_min·(1 ± 2 tol), boxes at −tol/2, −2tol,
+    max(1 + tol/2), max(1 + 2tol): in, out, in, out; θ defaults to the current estimate."""
+    robot = load_robot("a465_3dof")
+    tol = 1e-6
+    pm = ParameterModel(robot, AdaptationGains(inertial_bounds=(0.5, 2.0), coulomb_max=[7.0, 8.0, 9.0]))
+    assert pm.within_bounds() and pm.within_bounds(pm.theta0, tol)
+    th0 = pm.theta0[:10]
+    w = np.linalg.eigvalsh(_pj(th0))
+    # scale J₀ of body 1 so that its largest eigenvalue is r_hi λ_max (1 ± 2 tol): J scales with θ
+    for f, ok in ((1 - 2 * tol, True), (1 + 2 * tol, False)):
+        th = pm.theta0.copy()
+        th[:10] = th0 * (pm.eig_hi[0] / w[-1]) * f
+        assert pm.within_bounds(th, tol) is ok
+    for f, ok in ((1 + 2 * tol, True), (1 - 2 * tol, False)):
+        th = pm.theta0.copy()
+        th[:10] = th0 * (pm.eig_lo[0] / w[0]) * f
+        assert pm.within_bounds(th, tol) is ok
+    for j, v, ok in ((30, -tol / 2, True), (30, -2 * tol, False), (38, 9.0 * (1 + tol / 2), True),
+                     (38, 9.0 * (1 + 2 * tol), False), (36, 7.0 * (1 + 2 * tol), False), (34, 50.0, True),
+                     (34, 50.0 * (1 + 2 * tol), False), (32, 5.0 * (1 + 2 * tol), False)):
+        th = pm.theta0.copy()
+        th[j] = v
+        assert pm.within_bounds(th, tol) is ok, (j, v)
+    pm.theta = pm.theta0.copy()
+    pm.theta[36] = 7.1
+    assert pm.within_bounds() is False and pm.within_bounds(pm.theta0) is True
+
+
+def test_write_puts_every_body_and_the_armature_into_the_model(rng):
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains())
+    pm.theta = pm.theta0 * rng.uniform(0.8, 1.2, 39)
+    pm.write()
+    for i in (1, 2, 3):
+        assert np.allclose(robot.model.inertias[i].toDynamicParameters(), pm.theta[10 * (i - 1):10 * i], rtol=1e-12)
+    assert np.array_equal(robot.model.armature, pm.theta[30:33])
+
+
+def test_the_adaptive_controllers_state_names_and_signals():
+    """θ̂ and its names are the parameter model's; before any sample τ = 0, μ̂ = 0 and D₀ the model's damping;
+    after one, signals()["tau"] is the torque update returned (the learnt friction included)."""
+    ctrl = _adaptive(["controller.adaptation.gamma_contact=0"])
+    assert isinstance(ctrl, AdaptiveHybridObserverController)
+    assert ctrl.theta is ctrl.params.theta and ctrl.parameter_names == ctrl.params.names
+    assert len(ctrl.parameter_names) == 39 and ctrl.parameter_names[0] == "m_1"
+    assert np.array_equal(ctrl.tau, np.zeros(3)) and ctrl.mu_hat == 0.0
+    assert np.array_equal(ctrl._D0, ctrl.inner.robot.damping)
+    assert ctrl.params.robot is ctrl.inner.robot
+    ctrl.compiled_update = False
+    p = ctrl.params.split()
+    p["coulomb"][:] = [1.0, 2.0, 3.0]
+    q = np.asarray(ctrl.inner.joint_reference(T_SAMPLE)[0])
+    tau = ctrl.update(T_SAMPLE, q, LAM)
+    assert ctrl.signals()["tau"] is ctrl.tau and np.array_equal(tau, ctrl.tau)
+    assert not np.array_equal(ctrl.signals()["tau"], ctrl.inner.tau)
