@@ -279,6 +279,7 @@ from types import SimpleNamespace  # noqa: E402
 from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController,  # noqa: E402
                                        ParameterModel, adaptation_gains, dead_zone, quantisation_dead_zone)
 from forcectl.errors import ModelError  # noqa: E402
+from forcectl.model.inertia import pseudo_inertia  # noqa: E402
 from forcectl.model.robot import load_robot  # noqa: E402
 
 _KINDS = ["m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz"]
@@ -550,3 +551,46 @@ def test_the_adaptive_controllers_state_names_and_signals():
     tau = ctrl.update(T_SAMPLE, q, LAM)
     assert ctrl.signals()["tau"] is ctrl.tau and np.array_equal(tau, ctrl.tau)
     assert not np.array_equal(ctrl.signals()["tau"], ctrl.inner.tau)
+
+
+def test_within_bounds_holds_exactly_on_the_bounds_with_no_tolerance():
+    """tol = 0: a body scaled by r_lo = ½ or r_hi = 2 (exact in floating point, J is linear in θ) has its
+    extreme eigenvalue exactly on r_lo λ_min(J₀) or r_hi λ_max(J₀) and is inside; so are boxes at 0 and at max."""
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains(inertial_bounds=(0.5, 2.0), coulomb_max=[7.0, 8.0, 9.0]))
+    for f, idx, bound in ((0.5, 0, pm.eig_lo[0]), (2.0, -1, pm.eig_hi[0])):
+        th = pm.theta0.copy()
+        th[:10] *= f
+        assert np.linalg.eigvalsh(_pj(th[:10]))[idx] == pytest.approx(bound, rel=1e-15)
+        assert np.linalg.eigvalsh(pseudo_inertia(th[:10]))[idx] == bound  # exactly on it
+        assert pm.within_bounds(th, 0.0) is True
+    th = pm.theta0.copy()
+    th[30:] = [0.0, 0.0, 0.0, 50.0, 50.0, 50.0, 7.0, 8.0, 9.0]
+    assert pm.within_bounds(th, 0.0) is True
+    th[36] = np.nextafter(7.0, 8.0)
+    assert pm.within_bounds(th, 0.0) is False
+    th[36] = 7.0
+    th[31] = -1e-300
+    assert pm.within_bounds(th, 0.0) is False
+
+
+def test_contact_column_on_a_sphere_uses_the_gradient_at_the_tool():
+    """On a sphere (a gradient that changes with x): λ J_xᵀ t̂ with v_t the part of J_x q̇_r tangent to the sphere
+    at the tool's position x (G = ∇φ(x) = 2(x − c)ᵀ, by hand), t̂ = v_t/√(‖v_t‖² + v_ε²)."""
+    from forcectl.task.surfaces import Sphere
+
+    robot = load_robot("a465_3dof")
+    pm = ParameterModel(robot, AdaptationGains(contact_velocity=2e-3))
+    q, qr = np.array([0.1, 0.6, 0.9]), np.array([0.3, -0.2, 0.5])
+    x = robot.contact_point(q)
+    c = x + np.array([0.05, 0.08, 0.0])
+    sphere = Sphere(c, float(np.linalg.norm(x - c)))
+    m, d = robot.model, robot.model.createData()
+    Jx = pin.computeFrameJacobian(m, d, q, robot.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+    n = (x - c) / np.linalg.norm(x - c)
+    v = Jx @ qr
+    vt = v - n * (n @ v)
+    expect = 7.0 * Jx.T @ (vt / np.sqrt(vt @ vt + 4e-6))
+    col = pm.contact_column(q, qr, sphere, robot.frame_id, 7.0)
+    assert np.allclose(col, expect, rtol=1e-12, atol=1e-13)
+    assert abs(n @ v) > 1e-2  # the normal part removed is not small
