@@ -594,3 +594,26 @@ def test_contact_column_on_a_sphere_uses_the_gradient_at_the_tool():
     col = pm.contact_column(q, qr, sphere, robot.frame_id, 7.0)
     assert np.allclose(col, expect, rtol=1e-12, atol=1e-13)
     assert abs(n @ v) > 1e-2  # the normal part removed is not small
+
+
+def test_the_initial_coulomb_estimate_reaches_the_parameter_model():
+    """coulomb0 given to the controller is θ̂(0)'s Coulomb levels (the rest of θ̂(0) the inner model's)."""
+    inner = _adaptive([]).inner
+    ctrl = AdaptiveHybridObserverController(inner, AdaptationGains(), np.array([0.5, 0.25, 0.125]))
+    assert np.array_equal(ctrl.params.split(ctrl.params.theta0)["coulomb"], [0.5, 0.25, 0.125])
+    assert np.array_equal(ctrl.theta[36:], [0.5, 0.25, 0.125])
+    assert np.array_equal(AdaptiveHybridObserverController(inner, AdaptationGains()).theta[36:], np.zeros(3))
+
+
+def test_the_compiled_update_is_chosen_only_with_kernels_on_and_a_packed_chain(monkeypatch):
+    """compiled_update is True exactly when the kernels can run and the inner law has a packed chain; else the
+    NumPy path (False) — whatever FORCECTL_COMPILED says for this test run."""
+    from forcectl import kernels
+
+    inner = _adaptive([]).inner
+    for on in (True, False):
+        monkeypatch.setattr(kernels, "available", lambda on=on: on)
+        for chain in (np.zeros(4), None):
+            monkeypatch.setattr(inner, "_kC", chain)
+            got = AdaptiveHybridObserverController(inner, AdaptationGains()).compiled_update
+            assert got is (on and chain is not None), (on, chain)
