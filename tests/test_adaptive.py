@@ -364,6 +364,12 @@ def test_initial_coulomb_and_inconsistent_bodies_are_refused_with_the_value():
         with pytest.raises(ModelError) as e:
             ParameterModel(robot, AdaptationGains(), np.array(bad))
         assert str(e.value) == f"the initial Coulomb estimate must be finite and >= 0 (got {bad})"
+    with pytest.raises(ModelError) as e:  # integers are read as floats (and a scalar broadcasts)
+        ParameterModel(robot, AdaptationGains(), [1, -1, 0])
+    assert str(e.value) == "the initial Coulomb estimate must be finite and >= 0 (got [1.0, -1.0, 0.0])"
+    with pytest.raises(ModelError) as e:
+        ParameterModel(robot, AdaptationGains(), float("inf"))
+    assert str(e.value) == "the initial Coulomb estimate must be finite and >= 0 (got [inf, inf, inf])"
     ParameterModel(robot, AdaptationGains(), np.zeros(3))  # zero is allowed
     r = robot.copy()
     name = r.model.names[2]
@@ -376,6 +382,12 @@ def test_initial_coulomb_and_inconsistent_bodies_are_refused_with_the_value():
         ParameterModel(r, AdaptationGains())
     assert str(e.value) == (f"body {name!r} of the controller's model is not physically consistent "
                             f"(pseudo-inertia eigenvalue {lam:.3g} <= 0)")
+    r.model.inertias[2] = Y
+    r.model.inertias[3] = pin.Inertia.Zero()  # a massless body: J = 0, the eigenvalue 0 itself is refused
+    with pytest.raises(ModelError) as e:
+        ParameterModel(r, AdaptationGains())
+    assert str(e.value) == (f"body {r.model.names[3]!r} of the controller's model is not physically consistent "
+                            f"(pseudo-inertia eigenvalue 0 <= 0)")
 
 
 def test_theta0_names_split_and_true_parameters_by_hand():
