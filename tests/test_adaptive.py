@@ -382,7 +382,7 @@ def test_initial_coulomb_and_inconsistent_bodies_are_refused_with_the_value():
         ParameterModel(r, AdaptationGains())
     assert str(e.value) == (f"body {name!r} of the controller's model is not physically consistent "
                             f"(pseudo-inertia eigenvalue {lam:.3g} <= 0)")
-    r.model.inertias[2] = Y
+    r = robot.copy()
     r.model.inertias[3] = pin.Inertia.Zero()  # a massless body: J = 0, the eigenvalue 0 itself is refused
     with pytest.raises(ModelError) as e:
         ParameterModel(r, AdaptationGains())
