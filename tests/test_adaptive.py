@@ -629,3 +629,17 @@ def test_the_compiled_update_is_chosen_only_with_kernels_on_and_a_packed_chain(m
             monkeypatch.setattr(inner, "_kC", chain)
             got = AdaptiveHybridObserverController(inner, AdaptationGains()).compiled_update
             assert got is (on and chain is not None), (on, chain)
+
+
+def test_a_joint_that_is_not_one_dof_is_refused_whole():
+    """One 1-DOF joint per body is needed: a ball joint (nq = 4 ≠ n = 1 with one body), and a model whose n does
+    not count its bodies (3 bodies, n = 2), are refused with the rule."""
+    ball = pin.Model()
+    j = ball.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    ball.appendBodyToJoint(j, pin.Inertia.FromBox(1.0, 0.1, 0.2, 0.3), pin.SE3.Identity())
+    three = load_robot("a465_3dof")
+    for robot in (SimpleNamespace(model=ball, n=1, damping=np.zeros(1)),
+                  SimpleNamespace(model=three.model, n=2, damping=np.zeros(2))):
+        with pytest.raises(ModelError) as e:
+            ParameterModel(robot, AdaptationGains())
+        assert str(e.value) == "the adaptive controller needs one 1-DOF joint per body (nq = nv = n)"
