@@ -614,7 +614,11 @@ def test_the_initial_coulomb_estimate_reaches_the_parameter_model():
     ctrl = AdaptiveHybridObserverController(inner, AdaptationGains(), np.array([0.5, 0.25, 0.125]))
     assert np.array_equal(ctrl.params.split(ctrl.params.theta0)["coulomb"], [0.5, 0.25, 0.125])
     assert np.array_equal(ctrl.theta[36:], [0.5, 0.25, 0.125])
-    assert np.array_equal(AdaptiveHybridObserverController(inner, AdaptationGains()).theta[36:], np.zeros(3))
+    fresh = AdaptiveHybridObserverController(inner, AdaptationGains())
+    assert np.array_equal(fresh.theta[36:], np.zeros(3))
+    # μ̂(0) = 0 and τ = 0 before the first sample (build() sets μ̂(0) from the scenario; this is the object's own)
+    assert type(fresh.mu_hat) is float and fresh.mu_hat == 0.0
+    assert np.array_equal(fresh.tau, np.zeros(3))
 
 
 def test_the_compiled_update_is_chosen_only_with_kernels_on_and_a_packed_chain(monkeypatch):
@@ -629,6 +633,10 @@ def test_the_compiled_update_is_chosen_only_with_kernels_on_and_a_packed_chain(m
             monkeypatch.setattr(inner, "_kC", chain)
             got = AdaptiveHybridObserverController(inner, AdaptationGains()).compiled_update
             assert got is (on and chain is not None), (on, chain)
+    # an inner law without a packed chain at all (a controller that never had a kernel): the NumPy path
+    monkeypatch.setattr(kernels, "available", lambda: True)
+    monkeypatch.delattr(inner, "_kC")
+    assert AdaptiveHybridObserverController(inner, AdaptationGains()).compiled_update is False
 
 
 def test_a_joint_that_is_not_one_dof_is_refused_whole():
