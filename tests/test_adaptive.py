@@ -8,10 +8,23 @@ projected by P = I − J_φᵀ(J_φH⁻¹J_φᵀ)⁻¹J_φH⁻¹ (H from Pinocch
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from forcectl.control.adaptive import (
+    AdaptationGains,
+    AdaptiveHybridObserverController,
+    ParameterModel,
+    adaptation_gains,
+    dead_zone,
+    quantisation_dead_zone,
+)
+from forcectl.errors import ModelError
+from forcectl.model.inertia import pseudo_inertia
+from forcectl.model.robot import load_robot
 from forcectl.scenario import load_scenario
 from forcectl.sim.experiment import build
 
@@ -274,13 +287,6 @@ def test_coulomb_on_desired_enters_the_regressor_of_the_step():
 
 
 # ------------------------------------------------------------------ ParameterModel and the gains, by hand
-from types import SimpleNamespace  # noqa: E402
-
-from forcectl.control.adaptive import (AdaptationGains, AdaptiveHybridObserverController,  # noqa: E402
-                                       ParameterModel, adaptation_gains, dead_zone, quantisation_dead_zone)
-from forcectl.errors import ModelError  # noqa: E402
-from forcectl.model.inertia import pseudo_inertia  # noqa: E402
-from forcectl.model.robot import load_robot  # noqa: E402
 
 _KINDS = ["m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz"]
 
@@ -293,10 +299,11 @@ def _pj(th10):
 def test_adaptation_gains_maps_every_key_to_its_own_field():
     """Every key of controller.adaptation lands in the AdaptationGains field of its name (distinct values, so
     a swapped or dropped key shows); dead_zone null takes the caller's default, an explicit value wins."""
-    vals = dict(gamma_inertial=1.25, gamma_armature=0.75, gamma_viscous=3.5, gamma_coulomb=7.5, coulomb_velocity=0.03,
-                inertial_bounds=[0.4, 2.5], armature_max=4.5, viscous_max=45.0, coulomb_max=15.0, subspace="full",
-                in_free_motion=True, coulomb_on="desired", force_component="kept", inertial_gain="uniform",
-                gamma_contact=0.35, contact_velocity=2e-3, contact_max=0.9)
+    vals = {"gamma_inertial": 1.25, "gamma_armature": 0.75, "gamma_viscous": 3.5, "gamma_coulomb": 7.5,
+            "coulomb_velocity": 0.03, "inertial_bounds": [0.4, 2.5], "armature_max": 4.5, "viscous_max": 45.0,
+            "coulomb_max": 15.0, "subspace": "full", "in_free_motion": True, "coulomb_on": "desired",
+            "force_component": "kept", "inertial_gain": "uniform", "gamma_contact": 0.35, "contact_velocity": 2e-3,
+            "contact_max": 0.9}
     g = adaptation_gains(SimpleNamespace(dead_zone=None, **vals), default_dead_zone=0.125)
     assert g == AdaptationGains(dead_zone=0.125, **{**vals, "inertial_bounds": (0.4, 2.5)})
     assert isinstance(g.inertial_bounds, tuple) and type(g.dead_zone) is float
@@ -326,24 +333,24 @@ def _pm(**kw):
 
 
 @pytest.mark.parametrize("kw, message", [
-    (dict(inertial_bounds=(0.0, 2.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.0, 2.0)"),
-    (dict(inertial_bounds=(1.0, 2.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (1.0, 2.0)"),
-    (dict(inertial_bounds=(0.5, 1.0)), "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.5, 1.0)"),
-    (dict(armature_max=-1e-3), "armature_max, viscous_max and coulomb_max must be >= 0"),
-    (dict(viscous_max=np.array([1.0, -1.0, 1.0])), "armature_max, viscous_max and coulomb_max must be >= 0"),
-    (dict(coulomb_max=-2.0), "armature_max, viscous_max and coulomb_max must be >= 0"),
-    (dict(coulomb_velocity=0.0), "coulomb_velocity must be > 0, got 0.0"),
-    (dict(dead_zone=-0.5), "dead_zone must be >= 0, got -0.5"),
-    (dict(dead_zone=float("inf")), "dead_zone must be >= 0, got inf"),
-    (dict(force_component="bogus"), "force_component must be removed, friction_removed, inertial_removed or kept, "
-                                    "got 'bogus'"),
-    (dict(gamma_contact=-0.5), "gamma_contact must be >= 0, got -0.5"),
-    (dict(gamma_contact=float("nan")), "gamma_contact must be >= 0, got nan"),
-    (dict(contact_max=-1.0), "contact_max must be >= 0, got -1.0"),
-    (dict(contact_max=float("inf")), "contact_max must be >= 0, got inf"),
-    (dict(contact_velocity=0.0), "contact_velocity must be > 0, got 0.0"),
-    (dict(contact_velocity=float("inf")), "contact_velocity must be > 0, got inf"),
-    (dict(inertial_gain="bogus"), "inertial_gain must be relative or uniform, got 'bogus'"),
+    ({"inertial_bounds": (0.0, 2.0)}, "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.0, 2.0)"),
+    ({"inertial_bounds": (1.0, 2.0)}, "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (1.0, 2.0)"),
+    ({"inertial_bounds": (0.5, 1.0)}, "inertial_bounds must satisfy 0 < r_lo < 1 < r_hi, got (0.5, 1.0)"),
+    ({"armature_max": -1e-3}, "armature_max, viscous_max and coulomb_max must be >= 0"),
+    ({"viscous_max": np.array([1.0, -1.0, 1.0])}, "armature_max, viscous_max and coulomb_max must be >= 0"),
+    ({"coulomb_max": -2.0}, "armature_max, viscous_max and coulomb_max must be >= 0"),
+    ({"coulomb_velocity": 0.0}, "coulomb_velocity must be > 0, got 0.0"),
+    ({"dead_zone": -0.5}, "dead_zone must be >= 0, got -0.5"),
+    ({"dead_zone": float("inf")}, "dead_zone must be >= 0, got inf"),
+    ({"force_component": "bogus"}, ("force_component must be removed, friction_removed, inertial_removed or kept, "
+                                     "got 'bogus'")),
+    ({"gamma_contact": -0.5}, "gamma_contact must be >= 0, got -0.5"),
+    ({"gamma_contact": float("nan")}, "gamma_contact must be >= 0, got nan"),
+    ({"contact_max": -1.0}, "contact_max must be >= 0, got -1.0"),
+    ({"contact_max": float("inf")}, "contact_max must be >= 0, got inf"),
+    ({"contact_velocity": 0.0}, "contact_velocity must be > 0, got 0.0"),
+    ({"contact_velocity": float("inf")}, "contact_velocity must be > 0, got inf"),
+    ({"inertial_gain": "bogus"}, "inertial_gain must be relative or uniform, got 'bogus'"),
 ])
 def test_every_parameter_model_error_message_whole(kw, message):
     with pytest.raises(ModelError) as e:
@@ -484,16 +491,16 @@ def test_projection_is_the_gamma_metric_nearest_point_by_scipy(rng):
         b = th0 * scale + 0.02 * np.abs(th0).max() * rng.normal(size=10)
         theta = pm.theta0.copy()
         theta[10:20] = b
-        w_in, V = np.linalg.eigh(_pj(b))
+        w_in = np.linalg.eigvalsh(_pj(b))
         assert w_in.min() < lo or w_in.max() > hi  # outside
         proj = pm.project(theta)
         assert np.array_equal(proj[:10], pm.theta0[:10]) and np.array_equal(proj[20:30], pm.theta0[20:30])
         p1 = proj[10:20]
         assert np.allclose(np.linalg.eigvalsh(_pj(p1)), np.clip(w_in, lo, hi), rtol=1e-9, atol=1e-12 * hi)
         sc = np.abs(th0).max()  # x = y·sc: the minimisation on numbers of order 1
-        cons = [{"type": "ineq", "fun": lambda y: (np.linalg.eigvalsh(_pj(y * sc)) - lo) / hi},
-                {"type": "ineq", "fun": lambda y: 1.0 - np.linalg.eigvalsh(_pj(y * sc)) / hi}]
-        res = minimize(lambda y: (y * sc - b) @ Ginv @ (y * sc - b) / sc ** 2, th0 / sc, constraints=cons,
+        cons = [{"type": "ineq", "fun": lambda y, sc=sc: (np.linalg.eigvalsh(_pj(y * sc)) - lo) / hi},
+                {"type": "ineq", "fun": lambda y, sc=sc: 1.0 - np.linalg.eigvalsh(_pj(y * sc)) / hi}]
+        res = minimize(lambda y, sc=sc, b=b: (y * sc - b) @ Ginv @ (y * sc - b) / sc ** 2, th0 / sc, constraints=cons,
                        method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
         d_proj = (p1 - b) @ Ginv @ (p1 - b)
         d_min = (res.x * sc - b) @ Ginv @ (res.x * sc - b)
