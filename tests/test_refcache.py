@@ -55,7 +55,59 @@ def test_the_key_follows_the_path_the_kinematics_and_the_times(a465):
     assert refcache.fingerprint(JointReference(a465, path), times) == k0
     solved = JointReference(a465, path)
     solved(15.0)
-    assert refcache.fingerprint(solved, times) is None  # not fresh: not cacheable
+    k1 = refcache.fingerprint(solved, times)  # what it solved is part of the key
+    assert k1 is not None and k1 != k0
+    again = JointReference(a465, path)
+    again(15.0)
+    assert refcache.fingerprint(again, times) == k1
+    elsewhere = JointReference(a465, path)
+    elsewhere(15.001)
+    assert refcache.fingerprint(elsewhere, times) not in (k0, k1)
+    many = JointReference(a465, path)
+    for t in 15.0 + 0.007 * np.arange(refcache.MAX_PRIOR + 1):
+        many(float(t))
+    assert refcache.fingerprint(many, times) is None  # too much solved outside precompute: solved again
+
+
+def _state(ref: JointReference) -> tuple:
+    return (list(ref._cache.items()), list(ref._xcache.items()), ref._last, ref._last_q)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b and type(a) is type(b)
+
+
+def test_a_reference_that_solved_a_sample_first_is_restored_as_a_solve_from_that_state_gives(a465):
+    """The test bed's approach asks for q_d(t_i) before the reference is precomputed, and a long run's
+    chunks follow one another: both are restored from the cache with the state (every sample, the warm
+    start) that solving them again from the same state gives, bit for bit."""
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    chunk1, chunk2 = 15.0 + 0.007 * np.arange(40), 15.0 + 0.007 * np.arange(40, 80)
+
+    def walk(ref):
+        ref(15.0)  # the approach's question, answered before the precompute
+        ref.precompute(chunk1)
+        ref.precompute(chunk2)
+        return ref
+
+    refcache.clear()
+    fresh = walk(JointReference(a465, path))
+    assert len(refcache._CACHE) == 2  # both chunks stored, the second keyed by the first
+    reused = walk(JointReference(a465, path))
+    assert len(refcache._CACHE) == 2
+    assert next(iter(reused._cache.values()))[0] is next(iter(fresh._cache.values()))[0]  # not solved again
+    refcache.clear()
+    solved = JointReference(a465, path)
+    solved(15.0)
+    solved.precompute(chunk1)
+    refcache.clear()  # the second chunk solved from the restored first one's state, not from the cache
+    solved.precompute(chunk2)
+    assert _same(_state(reused), _state(solved)) and len(solved._cache) == 80
+    refcache.clear()
 
 
 # ------------------------------------------------------------------------ every field that changes the solution
@@ -314,8 +366,9 @@ def test_joint_types_axes_and_branch_seeds_that_change_the_solution_change_the_k
     assert pairs >= 10
 
 
-def test_only_a_fresh_reference_of_known_classes_is_cacheable(a465):
-    """A reference that solved samples (its cache, or its last sample alone), a redundant one (with a pose
+def test_only_a_reference_of_known_classes_is_cacheable(a465):
+    """A reference that solved samples (its cache, or its last sample alone) has another key than a fresh
+    one; a redundant one (with a pose
     reference) and a path holding a foreign object (not a forcectl one) have no key; a subclass of the
     reference or of the path, or an object of another class with the same attributes, has another key;
     times given as integers are the same times."""
@@ -331,7 +384,8 @@ def test_only_a_fresh_reference_of_known_classes_is_cacheable(a465):
     for attr, value in (("_cache", {15.0: ()}), ("_last", (15.0,)), ("pose", object())):
         ref = JointReference(a465, path)
         setattr(ref, attr, value)
-        assert refcache.fingerprint(ref, _TIMES) is None, attr
+        assert refcache.fingerprint(ref, _TIMES) != k0, attr
+        assert (refcache.fingerprint(ref, _TIMES) is None) == (attr == "pose"), attr
 
     class Sub(JointReference):
         pass

@@ -9,7 +9,8 @@ branches), the path (its class and every attribute), the reference's settings an
 times. A reference built from the same content reuses the solution (the same arrays, made
 read-only); anything that cannot be fingerprinted (a path holding a callable, say) is simply
 solved again. The numbers are those a fresh solve gives: :meth:`JointReference.precompute` from a
-fresh object is deterministic, and the cache stores its complete state after it.
+given state (a fresh object, or one that solved a few samples before, whose values are then part of
+the key) is deterministic, and the cache stores its complete state after it.
 """
 from __future__ import annotations
 
@@ -72,13 +73,39 @@ def _chain(robot: Any) -> tuple:
                    np.asarray(robot.lower), np.asarray(robot.upper), branches, robot.default_branch))
 
 
+#: solved samples a reference may hold before ``precompute`` and still have a key (their values are part of it)
+MAX_PRIOR = 64
+
+
+def _prior(ref: Any) -> Any:
+    """What ``ref`` has solved before this ``precompute``: None for a fresh reference; the key of the
+    cached solve that left it as it is (:func:`restore` or :func:`store`, no sample solved since: its
+    last sample is the very object they left); else its samples by value (at most :data:`MAX_PRIOR`),
+    the warm start of the next solve included. A solve from the same state gives the same numbers."""
+    if not ref._cache and ref._last is None:
+        return None
+    token = getattr(ref, "_refcache_state", None)
+    if token is not None and token[1] is ref._last and token[2] == (len(ref._cache), len(ref._xcache)):
+        return ("after", token[0])
+    if len(ref._cache) > MAX_PRIOR or len(ref._xcache) > MAX_PRIOR:
+        raise _Opaque
+    return ("solved", _canon(list(ref._cache.items())), _canon(list(ref._xcache.items())), _canon(ref._last),
+            _canon(ref._last_q))
+
+
 def fingerprint(ref: Any, times: np.ndarray) -> str | None:
-    """The content key of ``ref.precompute(times)`` for a fresh reference, or None (not cacheable)."""
-    if getattr(ref, "pose", None) is not None or ref._cache or ref._last is not None:
-        return None  # the redundant (n > 3) reference, or one that has solved samples already
+    """The content key of ``ref.precompute(times)``, or None (not cacheable).
+
+    The key holds the kinematic chain, the path, the solver's settings, the sample times and what the
+    reference has solved already (:func:`_prior`: e.g. the test bed's approach asks for q_d(t_i)
+    before the reference is precomputed, and the chunks of a long run follow one another).
+    """
+    if getattr(ref, "pose", None) is not None:
+        return None  # the redundant (n > 3) reference
     try:
         key = (type(ref).__qualname__, _chain(ref.robot), type(ref.path).__qualname__, _canon(vars(ref.path)),
-               ref.branch, repr(float(ref.warm_start_horizon)), int(ref.newton_steps))
+               ref.branch, repr(float(ref.warm_start_horizon)), int(ref.newton_steps), int(ref.cache_limit),
+               _prior(ref))
         t = np.ascontiguousarray(times, dtype=float)
     except (_Opaque, AttributeError, TypeError, ValueError):
         return None
@@ -96,7 +123,13 @@ def restore(ref: Any, key: str | None) -> bool:
     _CACHE.move_to_end(key)
     ref._cache, ref._xcache = dict(cache), dict(xcache)  # the reference may add samples of its own
     ref._last, ref._last_q = last, last_q
+    _mark(ref, key)
     return True
+
+
+def _mark(ref: Any, key: str) -> None:
+    """Remember that ``ref``'s state is the one stored under ``key`` (until it solves another sample)."""
+    ref._refcache_state = (key, ref._last, (len(ref._cache), len(ref._xcache)))
 
 
 def _freeze(v: Any) -> None:
@@ -119,6 +152,7 @@ def store(ref: Any, key: str | None) -> None:
     _freeze(ref._last_q)
     _CACHE[key] = (dict(ref._cache), dict(ref._xcache), ref._last, ref._last_q)
     _CACHE.move_to_end(key)
+    _mark(ref, key)
     while len(_CACHE) > MAX_ENTRIES:
         _CACHE.popitem(last=False)
 
