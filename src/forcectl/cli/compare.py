@@ -30,7 +30,8 @@ def _cmd_compare(args) -> int:
 
     try:
         cmp = compare(scenario=sc, controllers=names, out=out, progress=progress, scheduler=args.scheduler,
-                      workers=args.workers, figures=not args.no_figures)
+                      workers=args.workers, figures=not args.no_figures,
+                      run_figures=args.run_figures)
     except Interrupted as exc:
         from forcectl.errors import exit_status
 
@@ -82,6 +83,9 @@ def register(subparsers) -> None:
     sp.add_argument("--quiet", "-q", action="store_true", help="no progress bar or timing lines")
     sp.add_argument("--no-figures", action="store_true", dest="no_figures",
                     help="write compare.csv and the run folders without figures")
+    sp.add_argument("--run-figures", action="store_true", dest="run_figures",
+                    help="also draw each run's own figures into its folder (fig2.png, fig3.png, forces.png, "
+                         "lyapunov.png: about a CPU second per run; by default only the overlaid compare_*.png)")
     sp.add_argument("--scheduler", metavar="ADDRESS", default=None,
                     help="run the controllers on an existing Dask scheduler (tcp://host:8786 or a scheduler "
                          "file; the output folder must be shared with its workers); default: Dask's "

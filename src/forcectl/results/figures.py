@@ -36,7 +36,7 @@ from matplotlib.figure import Figure
 if TYPE_CHECKING:
     from forcectl.results.result import Result
 
-__all__ = ["fig2", "fig3", "forces", "lyapunov", "save_all", "figure_jobs", "constraint_labels"]
+__all__ = ["fig2", "fig3", "forces", "lyapunov", "save_all", "draw_files", "figure_jobs", "constraint_labels"]
 
 
 def _grid(fig: Figure, rows: int, cols: int, *, title: bool = True, left: float = 0.85, right: float = 0.2,
@@ -224,12 +224,6 @@ def figure_jobs(jobs: int | None, count: int) -> int:
     return max(1, min(int(jobs), count))
 
 
-def _draw(r: "Result", fn: Callable[["Result"], Figure], path: Path, dpi: int) -> None:
-    from forcectl.util.atomic import savefig
-
-    savefig(fn(r), path, dpi=dpi)  # a temporary name renamed into place: never a half-written PNG
-
-
 def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None = None) -> list[Path]:
     """Write fig2.png, fig3.png, forces.png (m > 0) and (when V was logged) lyapunov.png into ``folder``.
 
@@ -245,11 +239,24 @@ def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None =
         makers.append(("forces.png", forces))
     if "V" in r.signals and np.any(np.isfinite(r["V"])):
         makers.append(("lyapunov.png", lyapunov))
-    tasks = [(fn, folder / name) for name, fn in makers]
+    return draw_files([(lambda fn=fn: fn(r), folder / name) for name, fn in makers], dpi=dpi, jobs=jobs)
+
+
+def draw_files(tasks: list[tuple[Callable[[], Figure], Path]], dpi: int = 110, jobs: int | None = None) -> list[Path]:
+    """Write each ``(make, path)``: the figure ``make()`` returns, saved as ``path`` (atomically).
+
+    With ``jobs`` > 1 (default: :func:`figure_jobs`) forked children draw shares of them at the same
+    time as this process (see :func:`save_all`); a figure a child did not write is drawn here afterwards.
+    """
+    from forcectl.util.atomic import savefig
+
+    def draw(make: Callable[[], Figure], path: Path) -> None:
+        savefig(make(), path, dpi=dpi)  # a temporary name renamed into place: never a half-written PNG
+
     jobs = figure_jobs(jobs, len(tasks))
     if jobs <= 1:
-        for fn, path in tasks:
-            _draw(r, fn, path, dpi)
+        for make, path in tasks:
+            draw(make, path)
         return [path for _, path in tasks]
     shares = [tasks[i::jobs] for i in range(jobs)]  # share 0 is drawn here
     children: list[tuple[int, list]] = []
@@ -265,20 +272,20 @@ def save_all(r: "Result", folder: str | Path, dpi: int = 110, jobs: int | None =
 
                     signal.signal(signal.SIGINT, signal.SIG_IGN)
                     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-                    for fn, path in share:
-                        _draw(r, fn, path, dpi)
+                    for make, path in share:
+                        draw(make, path)
                     code = 0
                 finally:
                     os._exit(code)
             children.append((pid, share))
-        for fn, path in shares[0]:
-            _draw(r, fn, path, dpi)
+        for make, path in shares[0]:
+            draw(make, path)
     finally:
         failed = []
         for pid, share in children:
             _, status = os.waitpid(pid, 0)
             if status != 0:
                 failed.extend(share)
-    for fn, path in failed:  # e.g. a child killed: draw its figures here
-        _draw(r, fn, path, dpi)
+    for make, path in failed:  # e.g. a child killed: draw its figures here
+        draw(make, path)
     return [path for _, path in tasks]

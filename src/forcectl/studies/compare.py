@@ -2,10 +2,13 @@
 
 ``forcectl compare SCENARIO [--controllers a,b,...] [--out DIR] [--set k=v] [--plant TYPE]`` runs each controller
 on the same scenario — same plant, same sensors and seed, same reference, same timing — writes
-each run's folder (``DIR/<controller>/``: ``timeseries.csv``, ``metrics.json``, ``scenario.yaml``,
-figures), a table ``DIR/compare.csv`` with one row per controller, and four overlaid figures
-(``compare_force_error.png``, ``compare_tracking_error.png``, ``compare_velocity_error.png``,
-``compare_torque.png``). A run that diverges is a row with ``diverged = true`` (its metrics cover
+each run's folder (``DIR/<controller>/``: ``timeseries.csv``, ``metrics.json``, ``scenario.yaml``, and
+with ``run_figures`` the run's own figures), a table ``DIR/compare.csv`` with one row per controller,
+and four overlaid figures (``compare_force_error.png``, ``compare_tracking_error.png``,
+``compare_velocity_error.png``, ``compare_torque.png``). The overlays show every controller; each
+run's own four figures cost about a CPU second of Matplotlib, more than most runs of the test bed
+cost to simulate, so they are drawn only when asked (``forcectl compare --run-figures``; ``forcectl
+report DIR`` shows every run's signals without them). A run that diverges is a row with ``diverged = true`` (its metrics cover
 what was computed up to the divergence), not a crash.
 
 How each controller's parameters are derived from the scenario (:func:`controller_spec`):
@@ -43,7 +46,6 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from forcectl.util.atomic import savefig
 from forcectl.errors import DivergenceError, ForcectlError, Interrupted
 from forcectl.results.result import Result, compute_metrics
 from forcectl.scenario import (ALL_COMPARE_ENTRIES, COMPARE_ENTRIES, CONTROLLER_SPECS, ESTIMATED_FORCE, NOMINAL_MODEL,
@@ -51,7 +53,7 @@ from forcectl.scenario import (ALL_COMPARE_ENTRIES, COMPARE_ENTRIES, CONTROLLER_
                        load_scenario)
 
 __all__ = ["COMPARE_METRICS", "ComparisonResult", "UnknownControllerError", "compare", "comparison_figures",
-           "controller_spec"]
+           "comparison_figure_makers", "controller_spec"]
 
 from forcectl.results.result import COMPARE_METRICS  # noqa: E402  (the columns of compare.csv, re-exported)
 
@@ -235,6 +237,7 @@ def compare(
     controllers: Sequence[str] | None = None,
     out: str | Path | None = None,
     figures: bool = True,
+    run_figures: bool = False,
     progress: Callable[[str, float], Callable[[float], None] | None] | None = None,
     scheduler: str | None = None,
     workers: int | None = 1,
@@ -250,7 +253,9 @@ def compare(
     out
         Folder to write: ``<controller>/`` per run, ``compare.csv`` and the overlaid figures.
     figures
-        Also write each run's figures and the overlaid ones (when ``out`` is given).
+        Also write the overlaid figures (when ``out`` is given).
+    run_figures
+        Also write each run's own figures into its folder (with ``figures``).
     progress
         Optional factory ``(controller, duration) -> callable(done)`` for a progress display (runs in
         this process); on the engine, any non-None value turns on its runs-done line instead.
@@ -290,7 +295,7 @@ def compare(
     from forcectl.studies.engine import Engine, Progress, scheduler_address
 
     tasks = [{"name": name, "scenario": sc_c.to_dict(), "out": None if folder is None else str(folder / name),
-              "figures": figures} for name, sc_c in runs.items()]
+              "figures": figures and run_figures} for name, sc_c in runs.items()]
     done: dict[str, dict[str, Any]] = {}
     stopped: Interrupted | None = None
     if workers == 1 and scheduler_address(scheduler) is None:  # in this process, with per-run progress
@@ -342,9 +347,11 @@ def compare(
 
         with interrupt.deferred():  # a signal now: finish these files first (each written atomically)
             cmp.to_csv(folder / "compare.csv")
-            if figures:
-                for fname, fig in comparison_figures(cmp).items():
-                    savefig(fig, folder / f"{fname}.png", dpi=110)
+            if figures:  # the four at once in forked children where that is safe (results.figures.figure_jobs)
+                from forcectl.results.figures import draw_files
+
+                draw_files([(make, folder / f"{stem}.png") for stem, make in comparison_figure_makers(cmp).items()],
+                           dpi=110)
         if stopped is None and interrupt.received is not None:  # it arrived while they were written
             stopped = Interrupted(interrupt.received)
     if stopped is not None:
@@ -386,17 +393,26 @@ def comparison_figures(cmp: ComparisonResult) -> dict[str, Any]:
 
     Returns a mapping file stem → :class:`matplotlib.figure.Figure` (never shown). Errors are
     plotted over the scenario's plot window (t ∈ [t_i, t_f]); tracking and velocity errors as
-    norms on a log scale.
+    norms on a log scale. :func:`comparison_figure_makers` gives the same figures one at a time.
     """
-    from forcectl.results import figures as _figs  # noqa: F401  (selects the Agg backend)
+    return {stem: make() for stem, make in comparison_figure_makers(cmp).items()}
+
+
+def comparison_figure_makers(cmp: ComparisonResult) -> dict[str, Callable[[], Any]]:
+    """File stem → a function drawing that figure of :func:`comparison_figures` (each independent of
+    the others: :func:`forcectl.results.figures.draw_files` draws them in parallel).
+
+    The axes are placed by fixed margins (:func:`forcectl.results.figures._grid`), not by Matplotlib's
+    constrained layout, which measures every text twice for margins that depend on the font sizes only.
+    """
+    from forcectl.results import figures as _figs  # (selects the Agg backend)
     from matplotlib.figure import Figure
 
-    out: dict[str, Any] = {}
     items = [(n, r) for n, r in cmp.results.items() if len(r.t) > 1]
 
     def new(title: str, ylabel: str, log: bool = False) -> tuple[Any, Any]:
-        fig = Figure(figsize=(9, 4), layout="constrained")
-        ax = fig.subplots()
+        fig = Figure(figsize=(9, 4))
+        ax = _figs._grid(fig, 1, 1, title=False)
         ax.set_title(f"{cmp.scenario}: {title}", fontsize=10)
         ax.set_xlabel("t [s]")
         ax.set_ylabel(ylabel)
@@ -405,53 +421,59 @@ def comparison_figures(cmp: ComparisonResult) -> dict[str, Any]:
         ax.grid(True, lw=0.3)
         return fig, ax
 
-    # force error: the whole window (the contact transient included) and, below, the metrics window
-    fig = Figure(figsize=(9, 6), layout="constrained")
-    ax_all, ax_after = fig.subplots(2, 1)
-    for n, r in items:
-        if not r["lambda"].shape[1]:
-            continue
-        sel = _window(r)
-        ax_all.plot(r.t[sel], r.delta_lambda[sel, 0], lw=0.8, label=n)
-        after = sel & (r.t >= float(r.metrics.get("t_from", r.t[0])) - 1e-12)
-        ax_after.plot(r.t[after], r.delta_lambda[after, 0], lw=0.8, label=n)
-    ax_all.set_title(f"{cmp.scenario}: force error (true normal force)", fontsize=10)
-    ax_after.set_title("after the transient (the metrics window)", fontsize=9, loc="left")
-    for a in (ax_all, ax_after):
-        a.set_ylabel("λ − λ_d [N]")
-        a.grid(True, lw=0.3)
-    ax_after.set_xlabel("t [s]")
-    ax_all.legend(fontsize=8, ncol=3)
-    out["compare_force_error"] = fig
+    def force_error() -> Any:
+        # the whole window (the contact transient included) and, below, the metrics window
+        fig = Figure(figsize=(9, 6))
+        ax_all, ax_after = _figs._grid(fig, 2, 1, title=False, hgap=0.75)
+        for n, r in items:
+            if not r["lambda"].shape[1]:
+                continue
+            sel = _window(r)
+            ax_all.plot(r.t[sel], r.delta_lambda[sel, 0], lw=0.8, label=n)
+            after = sel & (r.t >= float(r.metrics.get("t_from", r.t[0])) - 1e-12)
+            ax_after.plot(r.t[after], r.delta_lambda[after, 0], lw=0.8, label=n)
+        ax_all.set_title(f"{cmp.scenario}: force error (true normal force)", fontsize=10)
+        ax_after.set_title("after the transient (the metrics window)", fontsize=9, loc="left")
+        for a in (ax_all, ax_after):
+            a.set_ylabel("λ − λ_d [N]")
+            a.grid(True, lw=0.3)
+        ax_after.set_xlabel("t [s]")
+        ax_all.legend(fontsize=8, ncol=3)
+        return fig
 
-    fig, ax = new("Cartesian tracking error", "‖x − x_d‖ [m]", log=True)
-    for n, r in items:
-        sel = _window(r)
-        ax.plot(r.t[sel], np.maximum(np.linalg.norm(r.x_tilde[sel], axis=1), 1e-12), lw=0.8, label=n)
-    ax.legend(fontsize=8, ncol=3)
-    out["compare_tracking_error"] = fig
+    def tracking_error() -> Any:
+        fig, ax = new("Cartesian tracking error", "‖x − x_d‖ [m]", log=True)
+        for n, r in items:
+            sel = _window(r)
+            ax.plot(r.t[sel], np.maximum(np.linalg.norm(r.x_tilde[sel], axis=1), 1e-12), lw=0.8, label=n)
+        ax.legend(fontsize=8, ncol=3)
+        return fig
 
-    fig, ax = new("velocity estimation error", "‖q̇ − q̇_o‖ [rad/s]", log=True)
-    for n, r in items:
-        sel = _window(r)
-        err = np.linalg.norm(r["qdot"][sel] - r["qdot_o"][sel], axis=1)
-        exact = bool(np.all(err == 0.0))
-        ax.plot(r.t[sel], np.maximum(err, 1e-12), lw=0.8, label=f"{n} (exact, drawn at 1e-12)" if exact else n)
-    ax.legend(fontsize=8, ncol=3)
-    out["compare_velocity_error"] = fig
+    def velocity_error() -> Any:
+        fig, ax = new("velocity estimation error", "‖q̇ − q̇_o‖ [rad/s]", log=True)
+        for n, r in items:
+            sel = _window(r)
+            err = np.linalg.norm(r["qdot"][sel] - r["qdot_o"][sel], axis=1)
+            exact = bool(np.all(err == 0.0))
+            ax.plot(r.t[sel], np.maximum(err, 1e-12), lw=0.8, label=f"{n} (exact, drawn at 1e-12)" if exact else n)
+        ax.legend(fontsize=8, ncol=3)
+        return fig
 
-    n_j = items[0][1]["tau"].shape[1] if items else 1
-    fig = Figure(figsize=(9, 2.2 * n_j + 0.6), layout="constrained")
-    axes = fig.subplots(n_j, 1, squeeze=False, sharex=True)[:, 0]
-    for n, r in items:
-        sel = _window(r)
-        for i in range(n_j):
-            axes[i].plot(r.t[sel], r["tau"][sel, i], lw=0.7, label=n)
-    for i, axi in enumerate(axes):
-        axi.set_ylabel(f"τ{i + 1} [N·m]")
-        axi.grid(True, lw=0.3)
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{cmp.scenario}: applied joint torques", fontsize=10)
-    out["compare_torque"] = fig
-    return out
+    def torque() -> Any:
+        n_j = items[0][1]["tau"].shape[1] if items else 1
+        fig = Figure(figsize=(9, 2.2 * n_j + 0.6))
+        axes = _figs._grid(fig, n_j, 1, squeeze=False, sharex=True, hgap=0.25)[:, 0]
+        for n, r in items:
+            sel = _window(r)
+            for i in range(n_j):
+                axes[i].plot(r.t[sel], r["tau"][sel, i], lw=0.7, label=n)
+        for i, axi in enumerate(axes):
+            axi.set_ylabel(f"τ{i + 1} [N·m]")
+            axi.grid(True, lw=0.3)
+        axes[0].legend(fontsize=8, ncol=3)
+        axes[-1].set_xlabel("t [s]")
+        fig.suptitle(f"{cmp.scenario}: applied joint torques", fontsize=10)
+        return fig
+
+    return {"compare_force_error": force_error, "compare_tracking_error": tracking_error,
+            "compare_velocity_error": velocity_error, "compare_torque": torque}
