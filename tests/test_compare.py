@@ -115,3 +115,21 @@ def test_plant_option_runs_every_controller_on_that_plant(tmp_path):
     assert code == 0
     for name in ("backward_difference", "parallel"):
         assert "type: compliant" in (tmp_path / name / "scenario.yaml").read_text()
+
+
+def test_each_runs_own_figures_only_with_run_figures(tmp_path):
+    """By default compare draws the four overlays and no per-run figure (about a CPU second each);
+    --run-figures adds each run's fig2/fig3/forces/lyapunov to its folder; --no-figures draws none."""
+    base = ["compare", "a465-paper", "--controllers", "full_state", "--set", "timing.t_end=15.3", "-q",
+            "--workers", "1"]
+    overlays = ["compare_force_error.png", "compare_tracking_error.png", "compare_velocity_error.png",
+                "compare_torque.png"]
+    assert main(base + ["--out", str(tmp_path / "default")]) == 0
+    assert all((tmp_path / "default" / f).stat().st_size > 1000 for f in overlays)
+    assert not list((tmp_path / "default" / "full_state").glob("*.png"))
+    assert main(base + ["--out", str(tmp_path / "all"), "--run-figures"]) == 0
+    assert all((tmp_path / "all" / f).is_file() for f in overlays)
+    assert sorted(p.name for p in (tmp_path / "all" / "full_state").glob("*.png")) == [
+        "fig2.png", "fig3.png", "forces.png", "lyapunov.png"]
+    assert main(base + ["--out", str(tmp_path / "none"), "--no-figures", "--run-figures"]) == 0
+    assert not list((tmp_path / "none").rglob("*.png"))

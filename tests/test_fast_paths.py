@@ -205,3 +205,54 @@ def test_figures_drawn_in_parallel_are_the_same_files(tmp_path):
     for pa, pb in zip(a, b):
         assert pa.read_bytes() == pb.read_bytes(), pa.name
     assert figures.figure_jobs(1, 3) == 1 and figures.figure_jobs(8, 3) == 3
+
+
+def test_a_figure_drawer_started_before_the_run_writes_the_same_files(tmp_path):
+    """FigureDrawer: a child forked before the run (Matplotlib imported there) draws the result handed
+    to it; its files are byte-identical to save_all's in this process. A child that was let go draws
+    nothing and exits cleanly; a child that died makes draw() answer False (the caller draws)."""
+    import os
+    import signal
+
+    from forcectl.results import figures
+    from forcectl.results.drawer import FigureDrawer
+    from forcectl.sim.experiment import build
+    from forcectl.scenario import load_scenario
+
+    if not hasattr(os, "fork"):
+        pytest.skip("no os.fork on this platform")
+    os.environ["FORCECTL_FIGURE_JOBS"] = "2"  # the drawer whatever the machine's cores
+    try:
+        drawer = FigureDrawer.start()
+        idle = FigureDrawer.start()
+        dead = FigureDrawer.start()
+    finally:
+        del os.environ["FORCECTL_FIGURE_JOBS"]
+    assert drawer is not None and idle is not None and dead is not None
+    result = build(load_scenario("a465-paper", ["timing.t_end=15.5"])).simulate()
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir()
+    there.mkdir()
+    a = figures.save_all(result, here, jobs=1)
+    assert drawer.draw(result, there) and drawer.status == 0
+    assert sorted(p.name for p in a) == sorted(p.name for p in there.iterdir()) and len(a) == 4
+    for p in a:
+        assert p.read_bytes() == (there / p.name).read_bytes(), p.name
+    idle.close()
+    idle.close()  # idempotent
+    assert idle.status == 0
+    os.kill(dead.pid, signal.SIGKILL)
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    assert not dead.draw(result, gone) and not list(gone.iterdir())
+    with pytest.raises(ValueError, match="FORCECTL_FIGURE_JOBS"):
+        os.environ["FORCECTL_FIGURE_JOBS"] = "two"
+        try:
+            FigureDrawer.start()
+        finally:
+            del os.environ["FORCECTL_FIGURE_JOBS"]
+    os.environ["FORCECTL_FIGURE_JOBS"] = "1"
+    try:
+        assert FigureDrawer.start() is None  # one process asked for: no child
+    finally:
+        del os.environ["FORCECTL_FIGURE_JOBS"]

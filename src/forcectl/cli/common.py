@@ -114,10 +114,26 @@ def _progress(args, total: float):
 def _run_one(args, scenario, out: Path | None) -> tuple[Any, int]:
     from forcectl.sim.experiment import run
 
+    figures = not getattr(args, "no_figures", False)
+    drawer = None
+    if figures and out is not None:  # Matplotlib imported in a child while this process simulates
+        from forcectl.results.drawer import FigureDrawer
+
+        drawer = FigureDrawer.start()
+    try:
+        return _run_with(args, scenario, out, figures, drawer)
+    finally:
+        if drawer is not None:  # not used (no result, an error): the child leaves without drawing
+            drawer.close()
+
+
+def _run_with(args, scenario, out: Path | None, figures: bool, drawer: Any) -> tuple[Any, int]:
+    from forcectl.sim.experiment import run
+
     prog = _progress(args, scenario.timing.t_end - scenario.timing.t_start)
     t0 = time.perf_counter()
     try:
-        result = run(scenario=scenario, out=out, progress=prog, figures=not getattr(args, "no_figures", False))
+        result = run(scenario=scenario, out=out, progress=prog, figures=figures, drawer=drawer)
         code = 0
     except DivergenceError as exc:
         prog.close()

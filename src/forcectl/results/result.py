@@ -254,10 +254,13 @@ class Result:
                 signals[sig] = np.column_stack(arr)
         return cls(t=col["t"], signals=signals, meta={"status": "unknown"} if meta is None else meta)
 
-    def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True) -> Path:
+    def save(self, folder: str | Path, scenario_yaml: str | None = None, figures: bool = True,
+             drawer: Any = None) -> Path:
         """Write ``timeseries.csv``, ``metrics.json``, ``scenario.yaml`` and the figures.
 
         Every file is written under a temporary name and renamed into place (:mod:`forcectl.util.atomic`).
+        ``drawer``: a :class:`forcectl.results.drawer.FigureDrawer` started before the run, which draws
+        the figures (the same files; drawn here when it fails).
         """
         from forcectl.util.atomic import write_text
         from forcectl.errors import OutputError
@@ -279,6 +282,8 @@ class Result:
             write_text(folder / "scenario.yaml", scenario_yaml)
         source = getattr(self, "preview", self)  # a long streamed run: its preview (every s-th row)
         if figures and len(source.t) > 1:
+            if drawer is not None and drawer.draw(source, folder):
+                return folder
             from forcectl.results import figures as figs
 
             figs.save_all(source, folder)

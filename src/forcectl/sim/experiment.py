@@ -433,7 +433,7 @@ def _build_excitation(sc: Scenario, rc: RobotModel, rp: RobotModel, surface: Sur
 
 def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
         progress: Callable[[float], None] | bool | None = None, figures: bool = True, overwrite: bool = False,
-        overrides: list[str] | None = None) -> Result:
+        overrides: list[str] | None = None, drawer: Any = None) -> Result:
     """Simulate ``scenario``; with ``out``, write the run folder (also when the run diverges or is interrupted).
 
     ``forcectl.run("a465-paper")``, ``run("my.yaml", overrides=["timing.t_end=20"])`` and
@@ -456,6 +456,9 @@ def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
         Allow ``out`` to hold other files.
     overrides
         ``key.path=value`` overrides applied to the scenario (validated as for a file).
+    drawer
+        A :class:`forcectl.results.drawer.FigureDrawer` started before (it draws the figures, with Matplotlib
+        imported while the run went); the caller closes it.
 
     Raises
     ------
@@ -507,12 +510,12 @@ def run(scenario: Scenario | str | Path, *, out: str | Path | None = None,
         except (DivergenceError, Interrupted) as exc:
             if exc.result is not None:
                 with interrupt.deferred():
-                    _finish(exp, scenario, exc.result, out, figures, progress)
+                    _finish(exp, scenario, exc.result, out, figures, progress, drawer)
                     if owned and isinstance(exc, DivergenceError):  # a result: protected like a finished run
                         outdir.finish(out)
             raise
         with interrupt.deferred():
-            _finish(exp, scenario, result, out, figures, progress)
+            _finish(exp, scenario, result, out, figures, progress, drawer)
             if owned:
                 outdir.finish(out)
         return result
@@ -535,7 +538,7 @@ def _stub(out: str | Path, scenario: Scenario, note: str) -> None:
 
 
 def _finish(exp: Experiment, scenario: Scenario, result: Result, out: str | Path | None, figures: bool,
-            progress: Any = None) -> None:
+            progress: Any = None, drawer: Any = None) -> None:
     """Metrics (computed from the streamed data: :func:`forcectl.results.stream.metrics_of`), sensor metrics
     and (with ``out``) the run folder of a finished or stopped run."""
     from forcectl.results.stream import metrics_of
@@ -545,7 +548,7 @@ def _finish(exp: Experiment, scenario: Scenario, result: Result, out: str | Path
     if out is not None:
         if figures and hasattr(progress, "announce"):
             progress.announce("drawing figures")
-        result.save(out, scenario.to_yaml(), figures=figures)
+        result.save(out, scenario.to_yaml(), figures=figures, drawer=drawer)
 
 
 def _sensor_metrics(exp: Experiment, result: Result) -> None:
