@@ -22,7 +22,9 @@ Cases (``--only``):
   22 s) and ``a465-paper`` (m = 1, 55 s) in the same child, and their ratio (target m = 2 ≤ 2× m = 1);
 * ``length`` — ``a465-paper`` stretched to a 40 s and to a 400 s circle (``reference.t_f``, ``timing.t_end``):
   CPU of ``build`` + ``simulate`` per simulated second, and the ratio 400 s / 40 s;
-* ``reproduce`` — ``forcectl reproduce --quiet`` as a user runs it: wall, and CPU of it and its children;
+* ``reproduce`` — ``forcectl reproduce --quiet`` as a user runs it: wall, CPU of it and its children, and
+  CPU of its main process alone (the serial part: on a quiet 2-core machine the forked figure processes
+  run beside it);
 * ``baselines`` — ``a465-testbed`` (55 s) with each hybrid-law baseline (``full_state``,
   ``backward_difference``, ``dirty_derivative``, as ``forcectl compare`` derives them): CPU of ``simulate``;
 * ``compare`` — ``forcectl compare a465-testbed --workers 2 --quiet`` as a user runs it: wall, and CPU of it
@@ -124,16 +126,34 @@ def _child(src: Path, case: str, arg: str = "") -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# ``forcectl ARGV`` as the console script runs it, and at its exit (the atexit handlers run before the
+# process ends: cli.main._leave) the CPU of this process alone, without its children, into a file
+WRAP = r'''
+import atexit, json, os, resource, sys
+def _report():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    with open(os.environ["FORCECTL_BENCH_SELF"], "w") as f:
+        json.dump({"self_cpu_s": r.ru_utime + r.ru_stime}, f)
+atexit.register(_report)
+sys.argv = ["forcectl", *sys.argv[1:]]
+from forcectl.cli.main import main
+sys.exit(main())
+'''
+
+
 def _command(src: Path, argv: list[str], cwd: Path) -> dict:
-    """Wall time of ``python -m forcectl ARGV`` and the CPU of it and its children."""
-    env = dict(os.environ, PYTHONPATH=str(src))
+    """Wall time of ``forcectl ARGV``, the CPU of it and its children, and the CPU of its main process
+    alone (``main_cpu_s``: the serial part, what a quiet 2-core machine waits for at least when the
+    children draw on the other core)."""
+    env = dict(os.environ, PYTHONPATH=str(src), FORCECTL_BENCH_SELF=str(cwd / "self_cpu.json"))
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "forcectl", *argv], env=env, check=True, cwd=cwd,
+    subprocess.run([sys.executable, "-c", WRAP, *argv], env=env, check=True, cwd=cwd,
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return {"wall_s": wall, "cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)}
+    main_cpu = json.loads((cwd / "self_cpu.json").read_text())["self_cpu_s"]
+    return {"wall_s": wall, "cpu_s": (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), "main_cpu_s": main_cpu}
 
 
 def _interleave(base: Path, repeat: int, fn) -> dict:
@@ -217,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         if "compare" in args.only:
             r = _interleave(base, rep, lambda s: _command(s, ["compare", "a465-testbed", "--workers", "2", "--quiet",
                                                                "--out", str(tmp / "cmp"), "--overwrite"], tmp))
-            out["compare"] = {k: _pair(r, k) for k in ("wall_s", "cpu_s")}
+            out["compare"] = {k: _pair(r, k) for k in ("wall_s", "cpu_s", "main_cpu_s")}
             w, c = out["compare"]["wall_s"], out["compare"]["cpu_s"]
             print(f"compare   forcectl compare a465-testbed --workers 2: {w['old']:.1f} -> {w['new']:.1f} s wall "
                   f"({w['ratio']:.2f}x), {c['old']:.1f} -> {c['new']:.1f} s CPU with its children ({c['ratio']:.2f}x); "
@@ -225,11 +245,12 @@ def main(argv: list[str] | None = None) -> int:
         if "reproduce" in args.only:
             r = _interleave(base, rep, lambda s: _command(s, ["reproduce", "--out", str(tmp / "rp"), "--quiet",
                                                                "--overwrite"], tmp))
-            out["reproduce"] = {k: _pair(r, k) for k in ("wall_s", "cpu_s")}
-            w, c = out["reproduce"]["wall_s"], out["reproduce"]["cpu_s"]
+            out["reproduce"] = {k: _pair(r, k) for k in ("wall_s", "cpu_s", "main_cpu_s")}
+            w, c, m = (out["reproduce"][k] for k in ("wall_s", "cpu_s", "main_cpu_s"))
             print(f"reproduce forcectl reproduce --quiet: {w['old']:.2f} -> {w['new']:.2f} s wall ({w['ratio']:.2f}x), "
-                  f"{c['old']:.2f} -> {c['new']:.2f} s CPU with its children ({c['ratio']:.2f}x); target <= 2 s wall "
-                  f"on a quiet machine")
+                  f"{c['old']:.2f} -> {c['new']:.2f} s CPU with its children ({c['ratio']:.2f}x), "
+                  f"{m['old']:.2f} -> {m['new']:.2f} s CPU of the main process alone ({m['ratio']:.2f}x); "
+                  f"target <= 2 s wall on a quiet machine")
         if "figures" in args.only:
             pkl = tmp / "result.pkl"
             _child(NEW, "make_result", str(pkl))

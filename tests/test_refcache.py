@@ -408,3 +408,39 @@ def test_only_a_reference_of_known_classes_is_cacheable(a465):
     assert refcache.fingerprint(JointReference(a465, a), _TIMES) is None
     a.extra = QuinticScaling(15.0, 16.0)
     assert refcache.fingerprint(JointReference(a465, a), _TIMES) is not None
+
+
+def test_solving_ahead_in_a_forked_child_stores_what_a_solve_here_gives(a465):
+    """refcache.solve_ahead: the child's solutions of two chunks, stored here, restore into a reference the
+    very state that solving the chunks here gives (every sample, the warm start), while ``meanwhile`` ran
+    here once; a chunk with an unreachable point gives False (nothing stored) and the solve here raises."""
+    import os
+
+    from forcectl.errors import ForcectlError
+
+    if not hasattr(os, "fork") or len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("no fork or a single core: solve_ahead only runs meanwhile()")
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    chunks = [15.0 + 0.007 * np.arange(40), 15.0 + 0.007 * np.arange(40, 80)]
+    refcache.clear()
+    calls = []
+    ahead = JointReference(a465, path)
+    assert refcache.solve_ahead(ahead, chunks, lambda: calls.append(os.getpid()))
+    assert calls == [os.getpid()] and len(refcache._CACHE) == 2 and not ahead._cache  # solved there, not here
+    for c in chunks:
+        ahead.precompute(c)  # restored
+    stored = next(iter(refcache._CACHE.values()))
+    assert next(iter(ahead._cache.values()))[0] is next(iter(stored[0].values()))[0]
+    refcache.clear()
+    here = JointReference(a465, path)
+    for c in chunks:
+        here.precompute(c)
+    assert _same(_state(ahead), _state(here)) and len(here._cache) == 80
+    refcache.clear()
+    far = CirclePath([0.626, 0.0, 0.535], 5.0, [0, 1, 0], [0, 0, 1], 15.0, 16.0)  # leaves the workspace
+    calls.clear()
+    assert not refcache.solve_ahead(JointReference(a465, far), chunks, lambda: calls.append(1))
+    assert calls == [1] and not refcache._CACHE
+    with pytest.raises(ForcectlError):
+        JointReference(a465, far).precompute(chunks[0])
+    refcache.clear()

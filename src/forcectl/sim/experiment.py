@@ -20,6 +20,7 @@ from forcectl.errors import (DependencyError, DivergenceError, ForcectlError, In
 from forcectl.sim.loop import Limits, Switch, simulate
 from forcectl.plants.rigid import RigidContactPlant
 from forcectl.task.reference import JointReference
+from forcectl.task import refcache
 from forcectl.results.result import Result, compute_metrics
 from forcectl.model.robot import RobotModel, load_robot, load_robot_spec  # noqa: F401
 from forcectl.scenario import Scenario
@@ -210,6 +211,29 @@ def make_plant(sc: Scenario, robot: RobotModel, constraint: Constraint, q0: np.n
                              coulomb_velocity=p.coulomb_velocity, tau0=tau0, t0=sc.timing.t_start)
 
 
+#: set by :func:`_load_compiled`: this process has loaded Numba's target (nothing left to overlap with the IK)
+_compiled_loaded = False
+
+
+def _load_compiled() -> None:
+    """Import the compiled kernels and load Numba's CPU target (its typing and lowering registries, SciPy's
+    BLAS bindings: ≈ 0.45 s of CPU at the first kernel a process loads), as the controller's first kernel
+    call would; nothing when Numba is not there or off."""
+    global _compiled_loaded
+    from forcectl import kernels
+
+    _compiled_loaded = True
+
+    if kernels.available():
+        try:
+            from numba.core.registry import cpu_target
+
+            cpu_target.typing_context.refresh()
+            cpu_target.target_context.refresh()
+        except Exception:  # noqa: BLE001  pragma: no cover - another Numba: its first kernel call does it
+            pass
+
+
 def build(scenario: Scenario, progress: Any = None) -> Experiment:
     """Assemble controller, plant and reference for ``scenario``.
 
@@ -254,6 +278,9 @@ def build(scenario: Scenario, progress: Any = None) -> Experiment:
     if sc.approach is not None:  # free-space start at home, force control from t_i (testbed.py)
         k0 = _first_at_or_after(t_start, T, N, ref.t_i - 1e-12)
         approach = prepare_approach(sc, rc, cc, jref, force, t_start + T * np.arange(k0, dtype=float))
+    if not _compiled_loaded and N - k0 <= SETUP_CHUNK * (refcache.MAX_ENTRIES - 1):
+        # the first run of a process: the IK in a forked child while the kernels load here
+        refcache.solve_ahead(jref, list(_time_chunks(t_start, T, k0, N)), _load_compiled)
     # raises UnreachableError naming the time and point; a progress line on a terminal for long paths
     sub = progress.sub("reference IK", N - k0) if hasattr(progress, "sub") else None
     for a, chunk in zip(range(k0, N, SETUP_CHUNK), _time_chunks(t_start, T, k0, N)):

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["fingerprint", "restore", "store", "clear", "MAX_ENTRIES"]
+__all__ = ["fingerprint", "restore", "store", "clear", "solve_ahead", "MAX_ENTRIES", "MAX_PRIOR"]
 
 #: references kept per process (each a few hundred kB for a 40 s run)
 MAX_ENTRIES = 4
@@ -160,3 +160,78 @@ def store(ref: Any, key: str | None) -> None:
 def clear() -> None:
     """Forget every stored reference."""
     _CACHE.clear()
+
+
+def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
+    """Solve ``ref.precompute(chunk)`` for every chunk in a forked child while this process runs
+    ``meanwhile()`` (e.g. loading the compiled kernels); the child's solutions are stored here, so the
+    same ``precompute`` calls afterwards restore them. True when they were stored.
+
+    The child is a fork of this process at this point, so it solves from the very state this process
+    would solve from (the same code, the same numbers: the cache holds what a solve gives). Only on
+    Linux with more than one usable core and a single Python thread, for a cacheable reference whose
+    chunks fit :data:`MAX_ENTRIES`; otherwise (and when the child fails: an unreachable point, say) it
+    only runs ``meanwhile()`` and the caller's ``precompute`` solves as usual, raising as usual.
+    """
+    import os
+    import pickle
+    import sys
+    import threading
+
+    usable = (sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
+              and len(os.sched_getaffinity(0)) > 1 and 0 < len(chunks) < MAX_ENTRIES
+              and fingerprint(ref, chunks[0]) is not None)
+    if not usable:
+        meanwhile()
+        return False
+    r, w = os.pipe()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:  # the child: solve, send the new entries (a length, then their pickle), leave at once
+        code = 1
+        try:
+            os.close(r)
+            import signal
+
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what a Ctrl-C stops
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            before = set(_CACHE)
+            for chunk in chunks:
+                ref.precompute(chunk)
+            data = pickle.dumps([(k, v) for k, v in _CACHE.items() if k not in before],
+                                protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(w, "wb") as f:
+                f.write(len(data).to_bytes(8, "little") + data)
+            code = 0
+        except BaseException:  # noqa: BLE001 - the parent solves again and reports the error itself
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(w)
+    try:
+        meanwhile()
+    finally:
+        entries = None
+        try:
+            with os.fdopen(r, "rb") as f:
+                head = f.read(8)
+                size = int.from_bytes(head, "little") if len(head) == 8 else 0
+                data = f.read(size) if size else b""
+            if size and len(data) == size:
+                entries = pickle.loads(data)
+        finally:
+            _, status = os.waitpid(pid, 0)
+    if entries is None or os.waitstatus_to_exitcode(status) != 0:
+        return False
+    for key, entry in entries:  # read-only, as a solve here would have stored them
+        for part in entry[:2]:
+            for v in part.values():
+                _freeze(v)
+        _freeze(entry[2])
+        _freeze(entry[3])
+        _CACHE[key] = entry
+        _CACHE.move_to_end(key)
+        while len(_CACHE) > MAX_ENTRIES:
+            _CACHE.popitem(last=False)
+    return True
