@@ -410,37 +410,77 @@ def test_only_a_reference_of_known_classes_is_cacheable(a465):
     assert refcache.fingerprint(JointReference(a465, a), _TIMES) is not None
 
 
-def test_solving_ahead_in_a_forked_child_stores_what_a_solve_here_gives(a465):
+_AHEAD = r"""
+import os, sys
+import numpy as np
+from forcectl.errors import ForcectlError
+from forcectl.model.robot import load_robot
+from forcectl.task import refcache
+from forcectl.task.reference import CirclePath, JointReference
+
+sys.path.insert(0, sys.argv[1])
+from test_refcache import _same, _state
+
+a465 = load_robot("a465_3dof")
+path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+chunks = [15.0 + 0.007 * np.arange(40), 15.0 + 0.007 * np.arange(40, 80)]
+calls = []
+ahead = JointReference(a465, path)
+assert refcache.solve_ahead(ahead, chunks, lambda: calls.append(os.getpid()))
+assert calls == [os.getpid()] and len(refcache._CACHE) == 2 and not ahead._cache  # solved there, not here
+for c in chunks:
+    ahead.precompute(c)  # restored
+stored = next(iter(refcache._CACHE.values()))
+assert next(iter(ahead._cache.values()))[0] is next(iter(stored[0].values()))[0]
+refcache.clear()
+here = JointReference(a465, path)
+for c in chunks:
+    here.precompute(c)
+assert _same(_state(ahead), _state(here)) and len(here._cache) == 80
+refcache.clear()
+far = CirclePath([0.626, 0.0, 0.535], 5.0, [0, 1, 0], [0, 0, 1], 15.0, 16.0)  # leaves the workspace
+calls.clear()
+assert not refcache.solve_ahead(JointReference(a465, far), chunks, lambda: calls.append(1))
+assert calls == [1] and not refcache._CACHE
+try:
+    JointReference(a465, far).precompute(chunks[0])
+except ForcectlError:
+    print("ok")
+"""
+
+
+def test_solving_ahead_in_a_forked_child_stores_what_a_solve_here_gives():
     """refcache.solve_ahead: the child's solutions of two chunks, stored here, restore into a reference the
     very state that solving the chunks here gives (every sample, the warm start), while ``meanwhile`` ran
-    here once; a chunk with an unreachable point gives False (nothing stored) and the solve here raises."""
+    here once; a chunk with an unreachable point gives False (nothing stored) and the solve here raises.
+    In a fresh process (single-threaded, as a command is; the test session may hold other threads)."""
     import os
-
-    from forcectl.errors import ForcectlError
+    import subprocess
+    import sys
+    from pathlib import Path
 
     if not hasattr(os, "fork") or len(os.sched_getaffinity(0)) < 2:
         pytest.skip("no fork or a single core: solve_ahead only runs meanwhile()")
+    here = Path(__file__).resolve().parent
+    out = subprocess.run([sys.executable, "-c", _AHEAD, str(here)], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def test_solving_ahead_falls_back_to_meanwhile_alone_with_other_threads(a465):
+    """With another Python thread running nothing is forked: meanwhile() runs, False, nothing stored."""
+    import threading
+
     path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
-    chunks = [15.0 + 0.007 * np.arange(40), 15.0 + 0.007 * np.arange(40, 80)]
-    refcache.clear()
-    calls = []
-    ahead = JointReference(a465, path)
-    assert refcache.solve_ahead(ahead, chunks, lambda: calls.append(os.getpid()))
-    assert calls == [os.getpid()] and len(refcache._CACHE) == 2 and not ahead._cache  # solved there, not here
-    for c in chunks:
-        ahead.precompute(c)  # restored
-    stored = next(iter(refcache._CACHE.values()))
-    assert next(iter(ahead._cache.values()))[0] is next(iter(stored[0].values()))[0]
-    refcache.clear()
-    here = JointReference(a465, path)
-    for c in chunks:
-        here.precompute(c)
-    assert _same(_state(ahead), _state(here)) and len(here._cache) == 80
-    refcache.clear()
-    far = CirclePath([0.626, 0.0, 0.535], 5.0, [0, 1, 0], [0, 0, 1], 15.0, 16.0)  # leaves the workspace
-    calls.clear()
-    assert not refcache.solve_ahead(JointReference(a465, far), chunks, lambda: calls.append(1))
-    assert calls == [1] and not refcache._CACHE
-    with pytest.raises(ForcectlError):
-        JointReference(a465, far).precompute(chunks[0])
-    refcache.clear()
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        refcache.clear()
+        calls = []
+        assert not refcache.solve_ahead(JointReference(a465, path), [15.0 + 0.007 * np.arange(5)],
+                                        lambda: calls.append(1))
+        assert calls == [1] and not refcache._CACHE
+    finally:
+        stop.set()
+        t.join()
