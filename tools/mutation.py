@@ -265,8 +265,8 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: the Numba kernels themselves are compiled (mutmut's trampolines cannot enter them): their glue is
     #: mutated with ``run --compiled``; the kernels are checked value by value against Pinocchio there
     "kernels": (["kernels.py"], ["tests/test_compiled.py", "tests/test_fast_loop.py", "tests/test_rigid.py"]),
-    "results_io": (["results/figures.py", "results/stream.py", "results/__init__.py"],
-                   ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py"]),
+    "results_io": (["results/figures.py", "results/stream.py", "results/drawer.py", "results/__init__.py"],
+                   ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py", "tests/test_fast_paths.py"]),
     "sim": (["sim/experiment.py", "sim/preflight.py", "sim/testbed.py", "sim/__init__.py"],
             ["tests/test_closed_loop.py", "tests/test_testbed.py", "tests/test_baselines.py"]),
     #: parameter identification (the excitation, the regressor, the physically consistent fit)
