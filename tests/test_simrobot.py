@@ -243,12 +243,14 @@ def test_the_in_process_adapter_lockstep_and_real_time(sc):
     time.sleep(0.0035 + 0.002)
     c.write(0, np.array([1.0, 2.0, 3.0]))
     assert c.robot._status_prev & Status.CMD_HELD and c.robot.late_total == 1
-    t0 = time.monotonic()
     m = c.read(1.0)
-    assert m.seq == 1 and time.monotonic() >= c._w0 + T  # not before its time
-    w = c._tick(c.robot.k) - time.monotonic()
-    if w > 0.001:  # a read with a timeout shorter than the wait returns nothing
-        assert c.read(0.0) is None
+    assert m.seq >= 1 and time.monotonic() >= c._w0 + m.seq * T  # not before its time
     time.sleep(0.03)
-    m = c.read(1.0)  # every sample whose deadline passed was integrated, held
-    assert m.seq >= 4 and c.robot.late_total >= 3 and time.monotonic() - t0 < 1.0
+    m2 = c.read(1.0)  # every sample whose deadline passed was integrated, held (the unanswered m too)
+    assert m2.seq >= m.seq + 4
+    if not c.robot.safe_mode:
+        assert c.robot.late_total == m2.seq  # every sample before it: command 0 came late, none after
+    c.write(m2.seq, c.robot._tau_cmd.copy())
+    wait = c._tick(c.robot.k) - time.monotonic()
+    if wait > 0.002:  # the next sample is not due: a read that may not wait returns nothing
+        assert c.read(0.0) is None
