@@ -124,7 +124,7 @@ def test_a_command_is_n_float64_after_the_header():
 
 
 def _meas(truth: PlantState | None, n: int = 3, m: int = 2) -> RobotMeasurement:
-    a = lambda k, s: np.arange(k, dtype=float) + s  # noqa: E731
+    a = lambda k, s: np.arange(k, dtype=float) + s
     return RobotMeasurement(seq=70000, t=15.49, q=a(n, 0.125), force=a(m, 40.5), force_vector=a(3, -1.0),
                             status=Status.CMD_HELD | Status.SATURATED | Status.LOCKSTEP,
                             tau_applied_prev=a(n, 10.0), tau_cmd_prev=a(n, 20.0), late_total=3_000_000_000,
@@ -132,7 +132,7 @@ def _meas(truth: PlantState | None, n: int = 3, m: int = 2) -> RobotMeasurement:
 
 
 def _truth(n: int = 3, m: int = 2, extra=None) -> PlantState:
-    a = lambda k, s: np.arange(k, dtype=float) + s  # noqa: E731
+    a = lambda k, s: np.arange(k, dtype=float) + s
     return PlantState(t=15.49, q=a(n, 100.0), qdot=a(n, 200.0), lam=a(m, 300.0), phi=a(m, -1e-6), x=a(3, 400.0),
                       force=a(3, 500.0), extra={"drift": 2.5e-7} if extra is None else extra)
 
@@ -207,7 +207,7 @@ def test_welcome_is_the_specifications_record():
     info = RobotInfo(n=7, m=2, T=0.001, t_start=15.0, deadline=0.0004, lockstep=True, name="simulated robot é",
                      max_misses=9, scenario_digest="0123456789abcdef")
     body = struct.pack("<HHdddBH16s64s", 7, 2, 0.001, 15.0, 0.0004, 1, 9, b"0123456789abcdef",
-                       "simulated robot é".encode("utf-8"))
+                       "simulated robot é".encode())
     assert P.pack_welcome(info, 3.5, token=99) == datagram(2, body, stamp=3.5, token=99)
     h, payload = P.unpack_header(datagram(2, body, token=99))
     assert P.unpack_welcome(payload) == info
@@ -230,13 +230,91 @@ def test_welcome_is_the_specifications_record():
 
 def test_text_messages_are_utf8_cut_at_1024_bytes():
     got = P.pack_text(P.MsgType.SAFE, "brake: ü", 4.0, seq=12, t=15.084, token=6)
-    assert got == datagram(7, "brake: ü".encode("utf-8"), seq=12, t=15.084, stamp=4.0, token=6)
+    assert got == datagram(7, "brake: ü".encode(), seq=12, t=15.084, stamp=4.0, token=6)
     assert P.pack_text(P.MsgType.BYE, "x" * 2000, 0.0) == datagram(6, b"x" * 1024)
     assert P.unpack_text(memoryview(b"why: \xe2\x82")) == "why: \ufffd"
-    assert P.unpack_text(memoryview("Δτ".encode("utf-8"))) == "Δτ"
+    assert P.unpack_text(memoryview("Δτ".encode())) == "Δτ"
 
 
 def test_floats_cross_the_wire_bit_for_bit():
     vals = [math.pi, -0.0, 5e-324, 1.7976931348623157e308, math.inf, -math.inf]
     back = P.unpack_command(P.unpack_header(P.pack_command(1, 0.0, np.array(vals), 0.0))[1], len(vals))
     assert [struct.pack("<d", v) for v in back] == [struct.pack("<d", v) for v in vals]
+
+
+def test_integer_inputs_are_sent_as_float64_and_an_unset_token_is_zero():
+    """A caller's list of ints (τ = [1, 2, 3]) is encoded as the float64 of the specification, never as int64."""
+    assert P.pack_command(2, 15.014, [1, -2, 3], 0.5) == datagram(4, f8([1.0, -2.0, 3.0]), seq=2, t=15.014, stamp=0.5)
+    meas = RobotMeasurement(seq=1, t=15.007, q=[1, 2], force=[3], force_vector=[4, 5, 6], status=Status.OK,
+                            tau_applied_prev=[7, 8], tau_cmd_prev=[9, 10])
+    assert P.pack_measurement(meas, 0.0) == datagram(3, struct.pack("<II", 0, 0) + f8(range(1, 11)), seq=1,
+                                                     t=15.007)
+    info = RobotInfo(n=1, m=0, T=0.001, t_start=0.0, deadline=0.0005)
+    assert P.token_of(P.pack_welcome(info, 0.0)) == 0 and P.token_of(P.pack_text(P.MsgType.BYE, "", 0.0)) == 0
+
+
+def test_names_and_digests_keep_every_character_but_the_nul_padding():
+    info = RobotInfo(n=1, m=0, T=0.001, t_start=0.0, deadline=0.0005, name="FRANKA X\x00\x00", scenario_digest="ABCX")
+    back = P.unpack_welcome(P.unpack_header(P.pack_welcome(info, 0.0))[1])
+    assert back.name == "FRANKA X" and back.scenario_digest == "ABCX"
+
+
+# ---------------------------------------------------------------------- round trips (moved from test_realtime.py)
+def test_protocol_round_trip_is_exact():
+    rng = np.random.default_rng(0)
+    n, m = 3, 1
+    tr = PlantState(t=15.007, q=rng.normal(size=n), qdot=rng.normal(size=n), lam=rng.normal(size=m),
+                    phi=rng.normal(size=m), x=rng.normal(size=3), force=rng.normal(size=3), extra={"drift": 1e-9})
+    meas = RobotMeasurement(seq=7, t=15.049, q=rng.normal(size=n), force=rng.normal(size=m),
+                            force_vector=rng.normal(size=3), status=Status.CMD_APPLIED | Status.SATURATED,
+                            tau_applied_prev=rng.normal(size=n), tau_cmd_prev=rng.normal(size=n), late_total=4,
+                            truth=tr)
+    data = P.pack_measurement(meas, stamp=123.5)
+    assert len(data) == P.HEADER.size + 8 + 8 * (n + m + 3 + 2 * n) + 8 * (2 * n + 2 * m + 7) + P.CRC.size
+    h, payload = P.unpack_header(data)
+    assert (h.type, h.seq, h.t, h.stamp, h.flags) == (P.MsgType.MEAS, 7, 15.049, 123.5, P.HAS_TRUTH)
+    back = P.unpack_measurement(h, payload, n, m)
+    for name in ("q", "force", "force_vector", "tau_applied_prev", "tau_cmd_prev"):
+        assert np.array_equal(getattr(back, name), getattr(meas, name)), name  # bit for bit
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(back.truth, name), getattr(tr, name)), name
+    assert back.truth.extra == {"drift": 1e-9}
+    assert back.status == Status.CMD_APPLIED | Status.SATURATED and back.late_total == 4
+    tau = rng.normal(size=n)
+    h, payload = P.unpack_header(P.pack_command(9, 15.063, tau, 1.0))
+    assert h.type == P.MsgType.CMD and h.seq == 9 and np.array_equal(P.unpack_command(payload, n), tau)
+    info = RobotInfo(n=3, m=1, T=0.007, t_start=15.0, deadline=0.0035, lockstep=True, name="r", max_misses=5,
+                     scenario_digest="0123456789abcdef")
+    h, payload = P.unpack_header(P.pack_welcome(info, 0.0))
+    assert P.unpack_welcome(payload) == info
+
+
+def _reseal(d: bytes) -> bytes:  # a well-formed checksum over a changed body
+    return P.seal(d[:-P.CRC.size])
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: _reseal(b"XXXX" + d[4:]), "bad magic"),
+    (lambda d: _reseal(d[:4] + bytes([3]) + d[5:]), "protocol version 3"),
+    (lambda d: _reseal(d[:5] + bytes([99]) + d[6:]), "unknown message type"),
+    (lambda d: d[:10], "shorter than"),
+    (lambda d: d[:-1], "checksum"),
+    (lambda d: d[:-9] + d[-8:], "checksum"),  # 8 bytes of the payload missing
+])
+def test_protocol_rejects_foreign_datagrams(mutate, message):
+    data = P.pack_command(1, 0.0, np.zeros(3), 0.0, token=7)
+    with pytest.raises(P.ProtocolError, match=message):
+        P.unpack_header(mutate(data))
+    h, payload = P.unpack_header(data)
+    assert h.token == 7 == P.token_of(data)
+    with pytest.raises(P.ProtocolError, match="expected 32"):
+        P.unpack_command(payload[:-8], 4)
+
+
+def test_every_single_bit_flip_is_caught_by_the_checksum():
+    data = P.pack_command(5, 15.035, np.array([1.5, -2.25, 3.0]), 12.0, token=0x1234_5678_9ABC_DEF0)
+    for i in range(8 * len(data)):
+        b = bytearray(data)
+        b[i // 8] ^= 1 << (i % 8)
+        with pytest.raises(P.ProtocolError, match="checksum"):
+            P.unpack_header(bytes(b))

@@ -1,4 +1,4 @@
-"""The controller against a robot: wire protocol, safety rules, lockstep and real-time equivalence, faults.
+"""The controller against a robot: safety rules, lockstep and real-time equivalence, faults.
 
 Real processes: every robot here is a ``forcectl serve`` subprocess on loopback (started together
 by one fixture, so that their start-up overlaps). No assertion depends on how fast the machine is:
@@ -21,11 +21,8 @@ import numpy as np
 import pytest
 
 from forcectl.sim.experiment import run
-from forcectl.hardware import protocol as P
 from forcectl.hardware.deploy import Stall, deploy
-from forcectl.hardware.interface import RobotInfo, RobotMeasurement, Status
 from forcectl.hardware.safety import SafetySupervisor
-from forcectl.plants.base import PlantState
 from forcectl.model.robot import load_robot
 from forcectl.scenario import SafetySpec, load_scenario
 
@@ -139,67 +136,6 @@ def servers(tmp_path_factory):
 
 def _offline(sets):
     return run(scenario=load_scenario("a465-paper", sets), figures=False)
-
-
-# ---------------------------------------------------------------------- wire protocol
-def test_protocol_round_trip_is_exact():
-    rng = np.random.default_rng(0)
-    n, m = 3, 1
-    tr = PlantState(t=15.007, q=rng.normal(size=n), qdot=rng.normal(size=n), lam=rng.normal(size=m),
-                    phi=rng.normal(size=m), x=rng.normal(size=3), force=rng.normal(size=3), extra={"drift": 1e-9})
-    meas = RobotMeasurement(seq=7, t=15.049, q=rng.normal(size=n), force=rng.normal(size=m),
-                            force_vector=rng.normal(size=3), status=Status.CMD_APPLIED | Status.SATURATED,
-                            tau_applied_prev=rng.normal(size=n), tau_cmd_prev=rng.normal(size=n), late_total=4,
-                            truth=tr)
-    data = P.pack_measurement(meas, stamp=123.5)
-    assert len(data) == P.HEADER.size + 8 + 8 * (n + m + 3 + 2 * n) + 8 * (2 * n + 2 * m + 7) + P.CRC.size
-    h, payload = P.unpack_header(data)
-    assert (h.type, h.seq, h.t, h.stamp, h.flags) == (P.MsgType.MEAS, 7, 15.049, 123.5, P.HAS_TRUTH)
-    back = P.unpack_measurement(h, payload, n, m)
-    for name in ("q", "force", "force_vector", "tau_applied_prev", "tau_cmd_prev"):
-        assert np.array_equal(getattr(back, name), getattr(meas, name)), name  # bit for bit
-    for name in ("q", "qdot", "lam", "phi", "x", "force"):
-        assert np.array_equal(getattr(back.truth, name), getattr(tr, name)), name
-    assert back.truth.extra == {"drift": 1e-9}
-    assert back.status == Status.CMD_APPLIED | Status.SATURATED and back.late_total == 4
-    tau = rng.normal(size=n)
-    h, payload = P.unpack_header(P.pack_command(9, 15.063, tau, 1.0))
-    assert h.type == P.MsgType.CMD and h.seq == 9 and np.array_equal(P.unpack_command(payload, n), tau)
-    info = RobotInfo(n=3, m=1, T=0.007, t_start=15.0, deadline=0.0035, lockstep=True, name="r", max_misses=5,
-                     scenario_digest="0123456789abcdef")
-    h, payload = P.unpack_header(P.pack_welcome(info, 0.0))
-    assert P.unpack_welcome(payload) == info
-
-
-def _reseal(d: bytes) -> bytes:  # a well-formed checksum over a changed body
-    return P.seal(d[:-P.CRC.size])
-
-
-@pytest.mark.parametrize("mutate, message", [
-    (lambda d: _reseal(b"XXXX" + d[4:]), "bad magic"),
-    (lambda d: _reseal(d[:4] + bytes([3]) + d[5:]), "protocol version 3"),
-    (lambda d: _reseal(d[:5] + bytes([99]) + d[6:]), "unknown message type"),
-    (lambda d: d[:10], "shorter than"),
-    (lambda d: d[:-1], "checksum"),
-    (lambda d: d[:-9] + d[-8:], "checksum"),  # 8 bytes of the payload missing
-])
-def test_protocol_rejects_foreign_datagrams(mutate, message):
-    data = P.pack_command(1, 0.0, np.zeros(3), 0.0, token=7)
-    with pytest.raises(P.ProtocolError, match=message):
-        P.unpack_header(mutate(data))
-    h, payload = P.unpack_header(data)
-    assert h.token == 7 == P.token_of(data)
-    with pytest.raises(P.ProtocolError, match="expected 32"):
-        P.unpack_command(payload[:-8], 4)
-
-
-def test_every_single_bit_flip_is_caught_by_the_checksum():
-    data = P.pack_command(5, 15.035, np.array([1.5, -2.25, 3.0]), 12.0, token=0x1234_5678_9ABC_DEF0)
-    for i in range(8 * len(data)):
-        b = bytearray(data)
-        b[i // 8] ^= 1 << (i % 8)
-        with pytest.raises(P.ProtocolError, match="checksum"):
-            P.unpack_header(bytes(b))
 
 
 # ---------------------------------------------------------------------- safety rules, one by one

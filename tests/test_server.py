@@ -69,7 +69,7 @@ class Link:
         while True:
             try:
                 d = s.recv(65536)
-            except (socket.timeout, BlockingIOError):
+            except (TimeoutError, BlockingIOError):
                 return out
             h, payload = P.unpack_header(d)
             out.append((h, bytes(payload)))

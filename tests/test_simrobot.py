@@ -17,8 +17,15 @@ import numpy as np
 import pytest
 
 from forcectl.hardware.interface import Status
-from forcectl.hardware.simrobot import (BRAKE_OMEGA, DEFAULT_TORQUE_RATE_LIMIT, MAX_HOLD, SimRobotInterface,
-                                        SimulatedRobot, check_max_misses, scenario_digest)
+from forcectl.hardware.simrobot import (
+    BRAKE_OMEGA,
+    DEFAULT_TORQUE_RATE_LIMIT,
+    MAX_HOLD,
+    SimRobotInterface,
+    SimulatedRobot,
+    check_max_misses,
+    scenario_digest,
+)
 from forcectl.scenario import load_scenario
 from forcectl.sim.experiment import build
 

@@ -17,7 +17,11 @@ import pytest
 
 from forcectl.hardware import protocol as P
 from forcectl.hardware.interface import RobotInfo
-from forcectl.hardware.udp_client import RobotConnectionError, UdpRobotClient, parse_robot_url
+from forcectl.hardware.udp_client import (
+    RobotConnectionError,
+    UdpRobotClient,
+    parse_robot_url,
+)
 
 HEAD = "<4sBBHIddQ"
 TOKEN = 0xABCD_EF01_2345_6789
@@ -65,7 +69,7 @@ class Robot:
         while True:
             try:
                 out.append(self.recv(wait))
-            except socket.timeout:
+            except TimeoutError:
                 return out
 
     def send(self, *data: bytes) -> None:
