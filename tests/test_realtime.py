@@ -253,6 +253,74 @@ def test_stalled_controller_trips_the_watchdog():
     assert res.t[-1] == pytest.approx(15.07)
 
 
+# ---------------------------------------------------------------------- real-time settings (--realtime)
+def test_realtime_settings_are_reported_in_one_line(monkeypatch):
+    """What enter() asked for, got and did not get, with the reason and the remedy (no setting is changed:
+    the operating system's calls are replaced by stand-ins that grant or refuse)."""
+    import ctypes
+    import errno
+    import gc
+
+    from forcectl.hardware import realtime as R
+
+    assert R.DEFAULT_PRIORITY == 80 and (R._MCL_CURRENT, R._MCL_FUTURE) == (1, 2)
+    asked = []
+
+    class Libc:
+        def __init__(self, rc):
+            self.rc = rc
+
+        def mlockall(self, flags):
+            asked.append(("mlockall", flags))
+            if self.rc:
+                ctypes.set_errno(errno.ENOMEM)
+            return self.rc
+
+    monkeypatch.setattr(R.os, "sched_setscheduler", lambda pid, pol, p: asked.append((pid, pol, p.sched_priority)))
+    monkeypatch.setattr(R.ctypes, "CDLL", lambda name, use_errno: Libc(0))
+    rep = R.enter(42)
+    assert asked == [(0, R.os.SCHED_FIFO, 42), ("mlockall", 3)]
+    assert (rep.sched_fifo, rep.priority, rep.mlockall, rep.problems, rep.complete) == (True, 42, True, [], True)
+    assert rep.line() == ("realtime: SCHED_FIFO priority 42, memory locked (mlockall), garbage collector frozen in "
+                          "the loop")
+    assert rep.as_dict() == {"sched_fifo": True, "priority": 42, "mlockall": True, "problems": []}
+    assert R.enter().priority == 80
+
+    def refuse(pid, pol, p):
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(R.os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(R.ctypes, "CDLL", lambda name, use_errno: Libc(-1))
+    rep = R.enter()
+    assert (rep.sched_fifo, rep.priority, rep.mlockall, rep.complete) == (False, 0, False, False)
+    assert rep.problems == ["SCHED_FIFO priority 80 (Operation not permitted: needs CAP_SYS_NICE or an rtprio limit, "
+                            "e.g. `ulimit -r 99`)",
+                            f"mlockall ({R.os.strerror(errno.ENOMEM)}: needs CAP_IPC_LOCK or a memlock limit, "
+                            "e.g. `ulimit -l unlimited`)"]
+    assert rep.line() == ("realtime: garbage collector frozen in the loop; NOT granted: " + "; ".join(rep.problems)
+                          + " (running with what was granted)")
+    assert rep.as_dict()["problems"] == rep.problems and rep.as_dict()["problems"] is not rep.problems
+
+    def no_libc(name, use_errno):
+        raise OSError("no libc here")
+
+    monkeypatch.setattr(R.ctypes, "CDLL", no_libc)
+    assert R.enter().problems[-1] == "mlockall (no C library function: no libc here)"
+    assert not R.RealtimeReport(sched_fifo=True).complete and not R.RealtimeReport(mlockall=True).complete
+    # the garbage collector: frozen and off inside, as it was after (also when it was off before)
+    was = gc.isenabled()
+    try:
+        for before in (True, False):
+            (gc.enable if before else gc.disable)()
+            with R.GcPaused():
+                assert not gc.isenabled() and gc.get_freeze_count() > 0
+            assert gc.isenabled() is before and gc.get_freeze_count() == 0
+            with R.GcPaused(enabled=False):
+                assert gc.isenabled() is before and gc.get_freeze_count() == 0
+    finally:
+        (gc.enable if was else gc.disable)()
+
+
 # ---------------------------------------------------------------------- real processes
 def test_lockstep_server_reproduces_run_exactly(servers, tmp_path):
     srv = servers["lockstep"]

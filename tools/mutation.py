@@ -138,6 +138,12 @@ _SCENE_TESTS = """
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
+FR = "tests/test_franka.py::test_"
+#: tests/test_franka.py without pylibfranka or franka-sim: the URL, the thresholds, the conversions (≈ 0.1 s)
+_FRANKA_TESTS = """
+    franka_url collision_thresholds_from_the_safety_section normal_force_and_rate_limit_by_hand
+    missing_pylibfranka_is_a_dependency_error
+""".split()
 TH = "tests/test_theory.py::test_"
 GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "control": (["control/hybrid_law.py", "control/hybrid_observer.py", "control/full_state.py",
@@ -235,13 +241,23 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "safety": (["hardware/safety.py"], ["tests/test_safety.py",
                                         "tests/test_realtime.py::test_each_safety_rule_trips_when_provoked_and_not_before",
                                         "tests/test_realtime.py::test_safety_section_is_validated"]),
-    #: the robot side: the interface, the simulated robot, the UDP client (real processes: ≈ 1 min)
+    #: the robot side: the interface, the simulated robot, the UDP client, the real-time settings, franka's pure
+    #: functions (its adapter needs pylibfranka and a franka-sim server: test_franka.py skips those), in-process
+    #: robots and loopback sockets only (≈ 6 s)
     "hardware": (["hardware/interface.py", "hardware/simrobot.py", "hardware/udp_client.py", "hardware/franka.py",
                   "hardware/realtime.py", "hardware/__init__.py"],
-                 ["tests/test_realtime.py"]),
-    #: deploy, the server and the wire protocol (being rewritten in the fourth round: run after it lands)
+                 ["tests/test_simrobot.py", "tests/test_udp_client.py", "tests/test_server.py", "tests/test_deploy.py",
+                  "tests/test_protocol.py", *(FR + t for t in _FRANKA_TESTS),
+                  "tests/test_deploy_safety.py::test_robot_clips_torque_and_rate_and_bounds_the_brake",
+                  "tests/test_realtime.py::test_realtime_settings_are_reported_in_one_line"]),
+    #: deploy, the server and the wire protocol: hand-built datagrams, an in-process server on loopback, the
+    #: loop against a scripted in-process robot (≈ 10 s; the subprocess tests of test_realtime.py and
+    #: test_deploy_safety.py check the same end to end, outside mutmut's reach)
     "deploy": (["hardware/deploy.py", "hardware/server.py", "hardware/protocol.py"],
-               ["tests/test_realtime.py", "tests/test_safety.py"]),
+               ["tests/test_protocol.py", "tests/test_server.py", "tests/test_deploy.py", "tests/test_safety.py",
+                "tests/test_realtime.py::test_stalled_controller_trips_the_watchdog",
+                "tests/test_deploy_safety.py::test_garbage_measurement_trips_the_supervisor_and_keeps_the_data",
+                "tests/test_deploy_safety.py::test_divergence_brakes_before_the_diagnostics_and_a_trip_wins"]),
     #: sweeps: the study's runs and content keys, resume, the engine (a local Dask cluster: slow)
     "studies": (["studies/sweep.py", "studies/study.py", "studies/engine.py", "studies/__init__.py"],
                 ["tests/test_study_keys.py", *(SW + t for t in _SWEEP_TESTS)]),
