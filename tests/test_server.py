@@ -21,6 +21,7 @@ import pytest
 from forcectl.hardware import protocol as P
 from forcectl.hardware.interface import Status
 from forcectl.hardware.server import Impairment, RobotServer, _fmt
+from forcectl.hardware.simrobot import SimulatedRobot
 from forcectl.scenario import load_scenario
 
 HEAD = "<4sBBHIddQ"
@@ -178,14 +179,18 @@ def test_brake_and_bye_of_the_client_and_only_of_the_client(link):
         in link.out.getvalue()
 
 
-def test_a_lockstep_session_end_to_end_on_the_wire(scenario, tmp_path):
+def test_a_lockstep_session_end_to_end_on_the_wire(scenario, tmp_path, capsys):
     """HELLO, WELCOME with a fresh token, measurement k, command k, …, BYE: the robot brakes, says why, logs."""
+    import gc
+
     out = io.StringIO()
     srv = RobotServer(scenario, lockstep=True, once=True, warm_up=False, stream=out, log=tmp_path / "robot.csv",
                       brake_time=0.3, lockstep_timeout=0.2)
     th = threading.Thread(target=srv.serve, daemon=True)
     th.start()
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s_port = s.getsockname()[1]
     s.settimeout(5.0)
     try:
         s.sendto(datagram(8, seq=3, stamp=4.5), srv.address)  # before a session: answered too
@@ -195,6 +200,7 @@ def test_a_lockstep_session_end_to_end_on_the_wire(scenario, tmp_path):
         h, payload = P.unpack_header(s.recv(65536))
         assert h.type == P.MsgType.WELCOME and h.token != 0
         token, info = h.token, P.unpack_welcome(payload)
+        assert gc.isenabled()  # the collector is frozen in a session only with serve(gc_frozen=True)
         assert info.lockstep and (info.n, info.m, info.T, info.t_start) == (3, 1, 0.007, 15.0)
         taus = [np.array([1.0, 2.0, 3.0]) * (k + 1) for k in range(4)]
         for k in range(4):
@@ -220,6 +226,14 @@ def test_a_lockstep_session_end_to_end_on_the_wire(scenario, tmp_path):
     finally:
         s.close()
     err = out.getvalue()
+    host, port = srv.address
+    assert capsys.readouterr().out == f"listening on udp://{host}:{port}\n"
+    assert err.splitlines()[:3] == [
+        "forcectl serve: simulated rigid (a465-paper), T = 7 ms, deadline 3.5 ms, lockstep, safe mode: brake: "
+        "zero-velocity hold after 5 consecutive misses (35 ms of held torque at most) or without a client; limits "
+        "|tau| <= [39.5, 66.08, 39.5] N m, |dtau/dt| <= 10000 N m/s",
+        "forcectl serve: waiting for a client (no session: the robot is idle, braked)",
+        f"forcectl serve: session with 127.0.0.1:{s_port}"]
     assert "command 0 received: the clock runs" in err
     assert "SAFE MODE at t = 15.0280 s (brake: zero-velocity hold): session ended by the client (test over)" in err
     assert "4 commands applied, 0 late or missing (held), 0 limited, 0 rejected, 0 malformed, 0 foreign" in err
@@ -277,3 +291,33 @@ def test_the_impairments_validate_and_count(scenario):
 def test_the_servers_limits_line_shows_one_value_or_every_joint():
     assert _fmt(np.array([39.5, 39.5, 39.5])) == "39.5"
     assert _fmt(np.array([39.5, 66.08, 1e4])) == "[39.5, 66.08, 10000]"
+
+
+def test_a_real_time_robot_says_so_and_the_warm_up_leaves_the_robot_at_its_start(scenario):
+    out = io.StringIO()
+    srv = RobotServer(scenario, stream=out, max_misses=3, torque_limit=20.0)  # warm_up=True: two throwaway samples
+    try:
+        assert srv.robot.k == 0 and srv.robot.applied_total == 0
+        m = srv.robot.measure()
+        assert m.seq == 0 and np.array_equal(m.q, SimulatedRobot(scenario).measure().q)
+        srv.say("x")
+        assert out.getvalue() == "forcectl serve: x\n"
+        assert srv.limits == {"torque_limit": 20.0, "torque_rate_limit": None, "max_hold": 0.1}
+        r = srv._new_robot()
+        assert r.max_misses == 3 and r.torque_limit.tolist() == [20.0] * 3 and not r.lockstep
+    finally:
+        srv.sock.close()
+
+
+def test_a_delayed_command_is_held_back_and_the_wait_ends_when_it_is_due(link):
+    srv = link.srv
+    srv.impair = Impairment(delay=0.05, delay_fraction=1.0)
+    link.send(cmd(2, [1.0, 2.0, 3.0]), datagram(8, seq=1))  # a command is delayed, a ping is not
+    t0 = time.monotonic()
+    got = srv._recv_all()
+    assert [P.unpack_header(d)[0].type for d, _ in got] == [P.MsgType.PING] and srv.impair.delayed == 1
+    srv._wait(t0 + 1.0)
+    waited = time.monotonic() - t0
+    assert 0.04 < waited < 0.5
+    got = srv._recv_all()
+    assert [P.unpack_header(d)[0].seq for d, _ in got] == [2]

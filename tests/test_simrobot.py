@@ -73,7 +73,7 @@ def test_the_robot_states_itself_and_its_limits(sc):
     i = r.info
     assert (i.n, i.m, i.T, i.t_start, i.deadline, i.lockstep, i.max_misses, i.safe_mode, i.scenario_digest) == \
         (3, 1, T, 15.0, 0.0035, False, 5, "brake: zero-velocity hold", scenario_digest(sc))
-    assert i.name == "simulated rigid (a465-paper)" or i.name.startswith("simulated ") and "(a465-paper)" in i.name
+    assert i.name == "simulated rigid (a465-paper)"
     r = SimulatedRobot(sc, deadline=0.001, max_misses=3, lockstep=True, torque_limit=7.0, torque_rate_limit=[1, 2, 3])
     assert r.info.lockstep and r.info.deadline == 0.001 and r.info.max_misses == 3
     assert r.torque_limit.tolist() == [7.0] * 3 and r.torque_rate_limit.tolist() == [1.0, 2.0, 3.0]
