@@ -321,3 +321,61 @@ def test_a_delayed_command_is_held_back_and_the_wait_ends_when_it_is_due(link):
     assert 0.04 < waited < 0.5
     got = srv._recv_all()
     assert [P.unpack_header(d)[0].seq for d, _ in got] == [2]
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_each_hello_after_a_session_starts_a_new_one_with_a_new_token_from_the_start(scenario, monkeypatch):
+    import sys
+
+    class Out(io.StringIO):
+        flushed = 0
+
+        def flush(self):
+            Out.flushed += 1
+
+    stdout = Out()
+    monkeypatch.setattr(sys, "stdout", stdout)
+    srv = RobotServer(scenario, lockstep=True, warm_up=False, stream=io.StringIO(), brake_time=0.1,
+                      lockstep_timeout=0.05)
+    waits = {"n": 0}
+    real_wait = srv._wait_for_client
+
+    def wait_for_client():
+        waits["n"] += 1
+        if waits["n"] == 3:
+            raise _Stop
+        return real_wait()
+
+    srv._wait_for_client = wait_for_client
+    th = threading.Thread(target=lambda: pytest.raises(_Stop, srv.serve), daemon=True)
+    th.start()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(5.0)
+    tokens, robots = [], []
+    try:
+        for session in range(2):
+            s.sendto(datagram(1), srv.address)
+            h, _ = P.unpack_header(s.recv(65536))
+            assert h.type == P.MsgType.WELCOME
+            tokens.append(h.token)
+            h, payload = P.unpack_header(s.recv(65536))
+            m = P.unpack_measurement(h, payload, 3, 1)
+            assert (h.seq, m.t, m.late_total) == (0, 15.0, 0)  # the robot restarted from the initial state
+            robots.append(srv.robot)
+            s.sendto(datagram(4, struct.pack("<3d", 1.0, 2.0, 3.0), seq=0, token=h.token), srv.address)
+            s.sendto(datagram(6, b"done", token=h.token), srv.address)
+            while P.unpack_header(s.recv(65536))[0].type != P.MsgType.BYE:
+                pass
+            end = time.monotonic() + 5
+            while srv.sessions < session + 1:
+                assert time.monotonic() < end
+                time.sleep(0.01)
+        th.join(5)
+        assert not th.is_alive()
+    finally:
+        s.close()
+    assert srv.sessions == 2 and tokens[0] != tokens[1] and 0 not in tokens and robots[0] is not robots[1]
+    assert stdout.getvalue() == f"listening on udp://{srv.address[0]}:{srv.address[1]}\n" and Out.flushed >= 1
