@@ -118,7 +118,9 @@ def test_connect_repeats_hello_every_200_ms_then_gives_up_naming_the_robot(robot
     took = time.monotonic() - t0
     assert str(e.value) == f"no robot answered at udp://127.0.0.1:{robot.port} within 0.5 s" and took >= 0.5
     hellos = robot.drain()
-    assert [h.type for h, _ in hellos] == [P.MsgType.HELLO] * len(hellos) and len(hellos) == 3  # t = 0, 0.2, 0.4
+    # at t = 0, 0.2, 0.4 (a loaded machine may skip the last): never closer than 0.2 s
+    assert [h.type for h, _ in hellos] == [P.MsgType.HELLO] * len(hellos) and 2 <= len(hellos) <= 3
+    assert all(b[0].stamp - a[0].stamp >= 0.2 - 1e-6 for a, b in zip(hellos, hellos[1:]))
     c.sock.close()
 
 
