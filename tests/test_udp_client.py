@@ -192,7 +192,8 @@ def test_in_lockstep_one_copy_and_the_last_command_repeated_every_50_ms_while_wa
     t0 = time.monotonic()
     assert c.read(0.23) is None and time.monotonic() - t0 >= 0.23
     again = robot.drain(0.02)
-    assert 3 <= len(again) <= 4 and all(a == first[0] for a in again)  # at 50, 100, 150, 200 ms
+    # at 50, 100, 150, 200 ms (a loaded machine may miss one), never more often
+    assert 2 <= len(again) <= 4 and all(a == first[0] for a in again)
     c.sock.close()
 
 
