@@ -379,3 +379,34 @@ def test_each_hello_after_a_session_starts_a_new_one_with_a_new_token_from_the_s
         s.close()
     assert srv.sessions == 2 and tokens[0] != tokens[1] and 0 not in tokens and robots[0] is not robots[1]
     assert stdout.getvalue() == f"listening on udp://{srv.address[0]}:{srv.address[1]}\n" and Out.flushed >= 1
+
+
+def test_between_sessions_datagrams_that_are_not_the_protocol_are_counted(link):
+    srv = link.srv
+    assert srv._header(b"FCTL") is None and srv._header(datagram(4)[:-1] + b"\0") is None
+    assert srv.malformed == 2
+    assert srv._header(datagram(8, seq=5)).seq == 5 and srv.malformed == 2
+
+
+def test_the_robot_announces_its_own_brake_once_and_logs_every_sample(link):
+    srv, r = link.srv, link.srv.robot
+    tau = np.array([1.0, -2.0, 3.0])
+    srv._step(link.addr, tau, 100.0)
+    for k in range(1, 5):  # misses 1..4: held, no brake yet
+        srv._step(link.addr, None, 100.0 + k)
+        assert link.replies(wait=0.01) == []
+    srv._step(link.addr, None, 105.0)  # the 5th consecutive miss: the robot brakes and says so, twice
+    reason = "5 consecutive commands late or missing (deadline 3.5 ms after each measurement)"
+    got = link.replies()
+    assert [(h.type, h.seq, h.token, p) for h, p in got] == [(P.MsgType.SAFE, 6, TOKEN, reason.encode())] * 2
+    srv._step(link.addr, None, 106.0)
+    srv._step(link.addr, tau, 107.0)
+    assert link.replies(wait=0.02) == []  # braking: nothing more to announce
+    rows = srv._rows
+    assert [row[0] for row in rows] == list(range(8)) and [row[2] for row in rows] == [100.0 + k for k in range(8)]
+    assert [row[1] for row in rows] == [15.0 + k * 0.007 for k in range(8)]
+    assert [row[4] for row in rows] == [0] * 5 + [1] * 3 and [row[5] for row in rows] == [0, 1, 2, 3, 4, 5, 5, 5]
+    assert [row[6] for row in rows] == [0, 1, 2, 3, 4, 5, 5, 5]
+    assert rows[0][3] == int(Status.CMD_APPLIED) and rows[1][3] == int(Status.CMD_HELD)
+    assert list(rows[1][-3:]) == tau.tolist() and list(rows[1][8:11]) == tau.tolist()  # held: τ and command
+    assert rows[-1][7] == float(np.max(np.abs(r.plant.truth().qdot))) > 0  # after the sample's step
