@@ -410,3 +410,49 @@ def test_the_robot_announces_its_own_brake_once_and_logs_every_sample(link):
     assert rows[0][3] == int(Status.CMD_APPLIED) and rows[1][3] == int(Status.CMD_HELD)
     assert list(rows[1][-3:]) == tau.tolist() and list(rows[1][8:11]) == tau.tolist()  # held: τ and command
     assert rows[-1][7] == float(np.max(np.abs(r.plant.truth().qdot))) > 0  # after the sample's step
+
+
+def test_outgoing_faults_touch_measurements_only_and_the_truth_is_sent_when_asked(link, scenario):
+    srv, addr = link.srv, link.addr
+    srv._publish(addr)
+    got = link.replies()
+    assert [(h.type, h.flags) for h, _ in got] == [(P.MsgType.MEAS, P.HAS_TRUTH)] * P.COPIES
+    srv.impair = Impairment(duplicate=0.999999)
+    srv._publish(addr)
+    assert len(link.replies()) == 2 * P.COPIES and srv.impair.mangled["duplicated"] == P.COPIES
+    srv._engage(addr, "test")  # SAFE: never dropped, duplicated or held back
+    assert [h.type for h, _ in link.replies()] == [P.MsgType.SAFE] * 2
+    srv.impair = Impairment(reorder=0.999999)
+    srv._publish(addr)
+    # the first copy is held back and delivered behind the second (held per direction: "out" here)
+    assert len(link.replies()) == P.COPIES and srv.impair.mangled["reordered"] == 1
+    assert srv.impair._held == {"in": None, "out": None}
+    srv.impair = Impairment(drop=0.999999)
+    srv._publish(addr)
+    srv._send(P.pack_text(P.MsgType.BYE, "x", 0.0), addr)
+    assert [h.type for h, _ in link.replies()] == [P.MsgType.BYE] and srv.impair.dropped == P.COPIES
+    quiet = Link(scenario, truth=False)
+    try:
+        quiet.srv._publish(quiet.addr)
+        got = quiet.replies()
+        assert [h.flags for h, _ in got] == [0] * P.COPIES
+        assert P.unpack_measurement(got[0][0], memoryview(got[0][1]), 3, 1).truth is None
+    finally:
+        quiet.close()
+
+
+def test_a_spoofed_command_has_another_token_and_is_never_applied(link):
+    srv = link.srv
+    srv.impair = Impairment(spoof=0.999999, seed=4)
+    (data, src), = srv._spoof(link.addr)
+    h, payload = P.unpack_header(data)
+    assert src == link.addr and (h.type, h.seq, h.t) == (P.MsgType.CMD, 0, 15.0)
+    assert h.token not in (0, TOKEN) and P.unpack_command(payload, 3).tolist() == [1000.0] * 3
+    assert srv.impair.mangled["spoofed"] == 1
+    c, _ = link.handle(0, cmd(0, [1.0, 2.0, 3.0]))  # the client's command is taken, the spoofed one counted
+    assert c.tolist() == [1.0, 2.0, 3.0] and srv.foreign == 1 and srv.impair.mangled["spoofed"] == 2
+    srv.impair = Impairment(spoof=0.0)
+    assert srv._spoof(link.addr) == []
+    srv.impair = Impairment(spoof=0.5, seed=9)
+    n = sum(len(srv._spoof(link.addr)) for _ in range(400))
+    assert 150 < n < 250 and srv.impair.mangled["spoofed"] == n
