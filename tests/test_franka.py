@@ -447,6 +447,35 @@ def test_franka_url():
             parse_franka_url(bad)
 
 
+def test_franka_url_every_option_and_value():
+    """Each option of the docstring with each of its values; the host keeps its port; a blank value is a bad
+    value (not dropped); each positive number is refused at 0 and taken just above it (0.5)."""
+    assert parse_franka_url("franka://10.0.0.2:1337") == ("10.0.0.2:1337", {})
+    for key, text, value in [("realtime", "enforce", True), ("realtime", "ignore", False), ("tare", "1", True),
+                             ("tare", "0", False), ("wrench_sign", "1", 1.0), ("wrench_sign", "-1", -1.0),
+                             ("move", "1", True), ("move", "0", False), ("tare_samples", "3", 3),
+                             ("start_tolerance", "0.5", 0.5), ("torque_rate", "0.5", 0.5), ("move_speed", "0.5", 0.5),
+                             ("start_accuracy", "0.5", 0.5)]:
+        _, kw = parse_franka_url(f"franka://h?{key}={text}")
+        assert kw == {key: value} and type(kw[key]) is type(value), (key, text)
+    for key in ("start_tolerance", "torque_rate", "move_speed", "start_accuracy"):
+        for bad in ("0", "-1", "inf", "nan"):
+            url = f"franka://h?{key}={bad}"
+            with pytest.raises(FrankaError) as e:
+                parse_franka_url(url)
+            assert str(e.value) == f"--robot {url!r}: {key} must be a positive number"
+    url = "franka://h?tare="
+    with pytest.raises(FrankaError) as e:
+        parse_franka_url(url)
+    assert str(e.value) == f"--robot {url!r}: bad value '' for tare"
+    url = "franka://h?speed=3"
+    with pytest.raises(FrankaError) as e:
+        parse_franka_url(url)
+    assert str(e.value) == (f"--robot {url!r}: unknown option 'speed' (known: realtime, tare, tare_samples, "
+                            "wrench_sign, start_tolerance, torque_rate, move, move_speed, start_accuracy)")
+    assert parse_franka_url("franka://h?tare_samples=1")[1] == {"tare_samples": 1}
+
+
 def test_collision_thresholds_from_the_safety_section():
     assert collision_thresholds(None) == (list(DEFAULT_TORQUE_THRESHOLDS), list(DEFAULT_TORQUE_THRESHOLDS),
                                           list(DEFAULT_FORCE_THRESHOLDS), list(DEFAULT_FORCE_THRESHOLDS))

@@ -259,5 +259,6 @@ def test_the_in_process_adapter_lockstep_and_real_time(sc):
         assert c.robot.late_total == m2.seq  # every sample before it: command 0 came late, none after
     c.write(m2.seq, c.robot._tau_cmd.copy())
     wait = c._tick(c.robot.k) - time.monotonic()
-    if wait > 0.002:  # the next sample is not due: a read that may not wait returns nothing
-        assert c.read(0.0) is None
+    if wait > 0.002:  # the next sample is not due: a read that may not wait returns nothing, at once
+        t0 = time.monotonic()
+        assert c.read(0.0) is None and time.monotonic() - t0 < 0.5
