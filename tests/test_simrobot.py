@@ -243,7 +243,14 @@ def test_the_in_process_adapter_lockstep_and_real_time(sc):
     b = SimRobotInterface(sc, realtime=True)
     b.close()
     assert b.robot.safe_reason == "session closed by the client"
-    # real time: the robot's clock runs; a command after the deadline is held, a sample not yet due is awaited
+    # real time: a sample not yet due is not returned by a read that may not wait, and that read returns at once
+    d = SimRobotInterface(sc, realtime=True)
+    assert d.read(1.0).seq == 0
+    d.write(0, d.robot._tau_cmd.copy())
+    if d._tick(1) - time.monotonic() > 0.002:
+        t0 = time.monotonic()
+        assert d.read(0.0) is None and time.monotonic() - t0 < 0.5
+    # the robot's clock runs; a command after the deadline is held, a sample not yet due is awaited
     c = SimRobotInterface(sc, realtime=True, max_misses=14)
     m = c.read(1.0)
     assert m.seq == 0

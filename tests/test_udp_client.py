@@ -137,8 +137,14 @@ def test_connect_refused_with_the_robots_words(robot):
 
 def test_read_returns_the_newest_of_this_session_and_attaches_the_older(robot):
     c = _connected(robot)
+    with pytest.raises(AssertionError, match=r"^connect\(\) first$"):
+        UdpRobotClient("127.0.0.1", robot.port).read(0.0)
+    with pytest.raises(AssertionError, match=r"^connect\(\) first$"):
+        UdpRobotClient("127.0.0.1", robot.port).write(0, np.zeros(2))
     robot.send(meas(0))
+    t0 = time.monotonic()
     m = c.read(1.0)
+    assert time.monotonic() - t0 < 0.5  # a measurement waiting is returned at once, not after the timeout
     assert (m.seq, m.t, m.q.tolist(), m.force.tolist(), m.tau_cmd_prev.tolist(), m.skipped) == \
         (0, 5.0, [0.0, 1.0], [2.0], [8.0, 9.0], [])
     assert m.t_receive <= time.monotonic() and c.last_seq == 0
@@ -150,8 +156,13 @@ def test_read_returns_the_newest_of_this_session_and_attaches_the_older(robot):
     assert c.read(0.0) is None and c.last_seq == 3  # the late duplicate of 1 is never returned
     robot.send(meas(4))
     assert c.read(0.0).seq == 4  # a zero timeout still takes what is there
+    polls = []
+    real_poll = c._poll
+    c._poll = lambda: (polls.append(1), real_poll())[1]
     t0 = time.monotonic()
     assert c.read(0.1) is None and time.monotonic() - t0 >= 0.1
+    assert len(polls) <= 1  # it waits in recv (blocking), it does not spin on polls
+    c._poll = real_poll
     robot.send(meas(5), datagram(7, b"brake: 3 misses", token=TOKEN))
     assert c.read(1.0).seq == 5 and c.safe_reason == "brake: 3 misses"  # SAFE after a measurement: it is returned
     robot.send(datagram(7, b"second", token=TOKEN))
@@ -173,12 +184,14 @@ def test_commands_carry_the_sample_its_time_and_the_token_in_copies(robot):
     h, payload = got[0]
     assert (h.type, h.seq, h.t, h.token) == (P.MsgType.CMD, 7, 5.0 + 7 * 0.01, TOKEN)
     assert struct.unpack("<2d", payload) == (1.5, -2.5)
-    c.request(0)
+    t0 = time.monotonic()
+    c.request(5)
     c.brake("operator stop")
     c.close()
     got = robot.drain()
+    assert t0 <= got[0][0].stamp <= time.monotonic()  # the sender's monotonic clock when sent
     assert [(h.type, h.seq, h.token, p) for h, p in got] == \
-        [(P.MsgType.RESEND, 0, TOKEN, b"")] + [(P.MsgType.BRAKE, 0, TOKEN, b"operator stop")] * 3 + \
+        [(P.MsgType.RESEND, 5, TOKEN, b"")] + [(P.MsgType.BRAKE, 0, TOKEN, b"operator stop")] * 3 + \
         [(P.MsgType.BYE, 0, TOKEN, b"client closed the session")] * 2
 
 
@@ -198,20 +211,28 @@ def test_in_lockstep_one_copy_and_the_last_command_repeated_every_50_ms_while_wa
 
 
 def test_ping_measures_the_round_trip_of_its_own_stamp(robot):
-    c = UdpRobotClient("127.0.0.1", robot.port)
-    assert c.ping(0.1) is None
-    h, _ = robot.recv()
-    assert (h.type, h.seq, h.token) == (P.MsgType.PING, 0xFFFF, 0)
-    c.sock.settimeout(None)
     import threading
 
-    def answer():
-        h, _ = robot.recv(2.0)
-        robot.send(b"junk", datagram(9, stamp=h.stamp + 1.0), datagram(9, seq=h.seq, stamp=h.stamp))
+    c = UdpRobotClient("127.0.0.1", robot.port)
+    t0 = time.monotonic()
+    assert c.ping() is None and time.monotonic() - t0 >= 0.5  # 0.5 s by default
+    h, payload = robot.recv()
+    assert datagram(8, seq=0xFFFF, stamp=h.stamp) == P.pack_header(P.MsgType.PING, 0xFFFF, 0.0, h.stamp) and \
+        (h.type, h.seq, h.t, h.token, payload) == (P.MsgType.PING, 0xFFFF, 0.0, 0, b"")
 
-    th = threading.Thread(target=answer)
-    th.start()
-    rtt = c.ping(2.0)
-    th.join()
-    assert rtt is not None and 0.0 < rtt < 2.0
+    def answer(right: bool):
+        h, _ = robot.recv(2.0)
+        robot.send(b"junk", datagram(9, stamp=h.stamp + 1.0), datagram(6, seq=h.seq, stamp=h.stamp))
+        if right:
+            robot.send(datagram(9, seq=h.seq, stamp=h.stamp))
+
+    for right in (False, True):
+        th = threading.Thread(target=answer, args=(right,))
+        th.start()
+        rtt = c.ping(0.3)
+        th.join()
+        if right:
+            assert rtt is not None and 0.0 < rtt < 0.3
+        else:  # a PONG of another stamp, a BYE of the right one: no answer to this ping
+            assert rtt is None
     c.sock.close()
