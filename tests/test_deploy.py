@@ -317,7 +317,77 @@ def test_a_stall_sleeps_in_the_update_of_its_sample_only(sc):
     res, _ = _run(sc, robot, stall=Stall(at=15.021, sleep=0.05))
     c = res.timing["compute"]
     assert c[3] >= 0.05 and np.all(np.delete(c, 3) < 0.05)
-    assert Stall.parse("15.2:0.05") == Stall(15.2, 0.05)
-    for bad in ("15.2", "a:b", "1:2:3", "nan:1", "1:-1", "1:inf"):
-        with pytest.raises(ScenarioError):
+
+
+def test_sigint_and_sigterm_brake_and_stop_and_the_handlers_are_restored(sc):
+    import os
+    import signal
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    for sig, status, code in ((signal.SIGINT, "interrupted", 130), (signal.SIGTERM, "terminated", 143)):
+        robot = Scripted(sc)
+        res, err = _run(sc, robot, on_cycle=lambda k, s=sig: os.kill(os.getpid(), s) if k == 3 else None)
+        name = signal.Signals(sig).name
+        assert res.meta["status"] == status and res.meta["exit_status"] == code
+        assert res.meta["deploy"]["stop"] == f"signal {name}" and err == f"forcectl deploy: stopped: signal {name}\n"
+        assert ("brake", f"signal {name}") in robot.calls and ("write", 4) not in robot.calls and len(res.t) == 4
+        assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_without_truth_the_log_holds_the_measurements_and_the_models_contact(sc):
+    class NoTruth(Scripted):
+        def read(self, timeout):
+            m = super().read(timeout)
+            if m is not None:
+                m.truth = None
+            return m
+
+    res, _ = _run(sc, NoTruth(sc))
+    assert res.meta["status"] == "ok"
+    assert res.meta["deploy"]["truth"] == ("measurements (the robot sends no truth): q = encoders, qdot = the "
+                                           "controller's estimate, lambda = force sensor, x and phi from q by the "
+                                           "controller's model")
+    from forcectl.sim.experiment import build
+
+    exp = build(sc)
+    robot, surface = exp.controller_robot, exp.controller.constraint.surface
+    s = res.signals
+    assert np.array_equal(s["q"], s["q_meas"]) and np.array_equal(s["lambda"], s["lambda_meas"])
+    assert np.array_equal(s["qdot"], s["qdot_o"])  # the controller's estimate
+    for k in range(N):
+        x = np.asarray(robot.contact_point(s["q_meas"][k]), float)
+        assert np.allclose(s["x"][k], x, rtol=0, atol=1e-15)
+        assert np.allclose(s["phi"][k], np.asarray(surface.value(x), float).reshape(-1), rtol=0, atol=1e-15)
+
+
+def test_the_robot_named_by_a_string_is_built_with_the_options():
+    from forcectl.hardware.deploy import _make_robot
+    from forcectl.hardware.udp_client import UdpRobotClient
+
+    sc_ = load_scenario("a465-paper", SETS)
+    a = _make_robot("sim", sc_, lockstep=True, deadline=0.002, max_misses=3)
+    assert isinstance(a, SimRobotInterface) and not a.realtime and a.robot.deadline == 0.002
+    assert a.robot.max_misses == 3 and a.robot.lockstep
+    b = _make_robot("sim", sc_, lockstep=False, deadline=None, max_misses=5)
+    assert b.realtime and b.robot.deadline == 0.0035 and not b.robot.lockstep
+    u = _make_robot("udp://127.0.0.1:9", sc_, lockstep=False, deadline=None, max_misses=5)
+    assert isinstance(u, UdpRobotClient) and u.addr == ("127.0.0.1", 9)
+    u.sock.close()
+    assert _make_robot(a, sc_, lockstep=False, deadline=None, max_misses=5) is a
+    fr = load_scenario("fr3-table")
+    from forcectl.hardware.franka import FrankaRobot
+
+    f = _make_robot("franka://10.0.0.2?tare=0", fr, lockstep=False, deadline=None, max_misses=5)
+    assert isinstance(f, FrankaRobot)
+
+
+def test_stall_parse_messages():
+    assert Stall.parse("15.2:0.05") == Stall(15.2, 0.05) and Stall.parse("-1:0") == Stall(-1.0, 0.0)
+    for bad in ("15.2", "a:b", "1:2:3", ""):
+        with pytest.raises(ScenarioError) as e:
             Stall.parse(bad)
+        assert e.value.problems == [("--stall", f"expected T_AT:SECONDS, e.g. 15.2:0.05 (got {bad!r})")]
+    for bad in ("nan:1", "1:-1", "1:inf", "inf:1", "1:nan"):
+        with pytest.raises(ScenarioError) as e:
+            Stall.parse(bad)
+        assert e.value.problems == [("--stall", f"need finite values, sleep >= 0 (got {bad!r})")]
