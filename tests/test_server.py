@@ -89,7 +89,7 @@ def link(scenario):
 
 def test_a_command_is_taken_only_for_the_published_sample_with_the_sessions_token(link):
     srv = link.srv
-    c, bye = link.handle(4, cmd(4, [1.0, 2.0, 3.0]), cmd(4, [4.0, 5.0, 6.0]))
+    c, bye = link.handle(4, datagram(8, seq=1), cmd(4, [1.0, 2.0, 3.0]), cmd(4, [4.0, 5.0, 6.0]))
     assert c.tolist() == [4.0, 5.0, 6.0] and bye is None  # the latest for the sample
     assert (srv.malformed, srv.foreign, srv.late_arrivals) == (0, 0, 0)
     c, _ = link.handle(4, cmd(4, [9.0, 9.0, 9.0], token=TOKEN ^ 1), cmd(4, [9.0, 9.0, 9.0], token=0))
@@ -102,7 +102,7 @@ def test_a_command_is_taken_only_for_the_published_sample_with_the_sessions_toke
     assert c is None and srv.late_arrivals == 3 and srv.foreign == 2
     c, _ = link.handle(-1, cmd(0, [9.0] * 3))  # between deadline and publication every command is late
     assert c is None and srv.late_arrivals == 4
-    assert link.replies() == []  # none of them is answered
+    assert [h.type for h, _ in link.replies()] == [P.MsgType.PONG]  # the ping; none of the others is answered
 
 
 def test_a_repeated_command_in_lockstep_makes_the_robot_send_its_measurement_again(scenario):
@@ -123,8 +123,10 @@ def test_ping_is_answered_to_anyone_and_hello_from_another_address_is_told_busy(
     other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     other.bind(("127.0.0.1", 0))
     try:
+        link.send(cmd(0, [5.0, 5.0, 5.0]), datagram(6, token=TOKEN), sock=other)  # the right token, another address
+        c, bye = link.srv._handle(link.addr, 0)
+        assert c is None and bye is None and link.replies(other) == []  # not the client: ignored, not answered
         link.send(datagram(8, seq=77, t=1.5, stamp=123.25), datagram(1), sock=other)
-        link.send(cmd(0, [5.0, 5.0, 5.0]), sock=other)  # the right token from another address: not the client
         c, bye = link.srv._handle(link.addr, 0)
         assert c is None and bye is None
         got = link.replies(other)
