@@ -458,3 +458,41 @@ def test_a_spoofed_command_has_another_token_and_is_never_applied(link):
     srv.impair = Impairment(spoof=0.5, seed=9)
     n = sum(len(srv._spoof(link.addr)) for _ in range(400))
     assert 150 < n < 250 and srv.impair.mangled["spoofed"] == n
+
+
+def test_incoming_faults_touch_commands_only_and_every_waiting_datagram_is_read(link):
+    srv = link.srv
+    srv.impair = Impairment(duplicate=0.999999)
+    link.send(cmd(1, [1.0, 1.0, 1.0]), datagram(8, seq=9), cmd(2, [2.0, 2.0, 2.0]))
+    got = [P.unpack_header(d)[0] for d, _ in srv._recv_all()]  # all of them in one call, commands twice
+    assert [(h.type, h.seq) for h in got] == [(P.MsgType.CMD, 1)] * 2 + [(P.MsgType.PING, 9)] + \
+        [(P.MsgType.CMD, 2)] * 2
+    srv.impair = Impairment(corrupt=0.999999)
+    c, _ = link.handle(0, cmd(0, [1.0, 2.0, 3.0]), datagram(8, seq=3))
+    assert c is None and srv.malformed == 1 and [h.seq for h, _ in link.replies()] == [3]  # the ping intact
+    srv.impair = Impairment(drop=0.999999)
+    link.send(cmd(0, [1.0, 2.0, 3.0]), datagram(8, seq=4), cmd(0, [1.0, 2.0, 3.0]))
+    got = [P.unpack_header(d)[0] for d, _ in srv._recv_all()]
+    assert [(h.type, h.seq) for h in got] == [(P.MsgType.PING, 4)] and srv.impair.dropped == 2
+    # delayed commands come out in the order they came, also when due at the same instant
+    srv.impair = Impairment(delay=0.02, delay_fraction=1.0)
+    link.send(cmd(7, [1.0, 1.0, 1.0]), cmd(6, [1.0, 1.0, 1.0]), cmd(5, [1.0, 1.0, 1.0]))
+    assert srv._recv_all() == [] and srv.impair.delayed == 3
+    time.sleep(0.03)
+    assert [P.unpack_header(d)[0].seq for d, _ in srv._recv_all()] == [7, 6, 5]
+    # a measurement asked for again is an outgoing measurement: the injected loss applies to it
+    srv.impair = Impairment(drop=0.999999)
+    srv._sent[0] = P.pack_measurement(srv.robot.measure(), 0.0, token=TOKEN)
+    link.handle(0, datagram(10, seq=0, token=TOKEN))
+    assert link.replies() == [] and srv.impair.dropped == 1
+
+
+def test_a_datagram_from_another_address_does_not_end_the_batch(link):
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    try:
+        link.send(cmd(0, [9.0, 9.0, 9.0]), sock=other)
+        c, _ = link.handle(0, cmd(0, [1.0, 2.0, 3.0]))
+        assert c.tolist() == [1.0, 2.0, 3.0]
+    finally:
+        other.close()
