@@ -258,6 +258,7 @@ def test_realtime_settings_are_reported_in_one_line(monkeypatch):
     """What enter() asked for, got and did not get, with the reason and the remedy (no setting is changed:
     the operating system's calls are replaced by stand-ins that grant or refuse)."""
     import ctypes
+    import ctypes.util
     import errno
     import gc
 
@@ -277,9 +278,11 @@ def test_realtime_settings_are_reported_in_one_line(monkeypatch):
             return self.rc
 
     monkeypatch.setattr(R.os, "sched_setscheduler", lambda pid, pol, p: asked.append((pid, pol, p.sched_priority)))
-    monkeypatch.setattr(R.ctypes, "CDLL", lambda name, use_errno: Libc(0))
+    opened = []
+    monkeypatch.setattr(R.ctypes, "CDLL", lambda name, use_errno: (opened.append((name, use_errno)), Libc(0))[1])
     rep = R.enter(42)
     assert asked == [(0, R.os.SCHED_FIFO, 42), ("mlockall", 3)]
+    assert opened == [(ctypes.util.find_library("c") or "libc.so.6", True)]  # errno kept for the message
     assert (rep.sched_fifo, rep.priority, rep.mlockall, rep.problems, rep.complete) == (True, 42, True, [], True)
     assert rep.line() == ("realtime: SCHED_FIFO priority 42, memory locked (mlockall), garbage collector frozen in "
                           "the loop")
@@ -306,6 +309,13 @@ def test_realtime_settings_are_reported_in_one_line(monkeypatch):
 
     monkeypatch.setattr(R.ctypes, "CDLL", no_libc)
     assert R.enter().problems[-1] == "mlockall (no C library function: no libc here)"
+
+    def missing(pid, pol, p):  # no strerror: the exception's text
+        raise AttributeError("no sched_setscheduler on this system")
+
+    monkeypatch.setattr(R.os, "sched_setscheduler", missing)
+    assert R.enter(7).problems[0] == ("SCHED_FIFO priority 7 (no sched_setscheduler on this system: needs "
+                                      "CAP_SYS_NICE or an rtprio limit, e.g. `ulimit -r 99`)")
     assert not R.RealtimeReport(sched_fifo=True).complete and not R.RealtimeReport(mlockall=True).complete
     # the garbage collector: frozen and off inside, as it was after (also when it was off before)
     was = gc.isenabled()

@@ -176,6 +176,8 @@ def test_the_brake_is_the_zero_velocity_hold_of_the_docstring(sc):
     r = SimulatedRobot(sc)
     for k in range(5):  # move: a torque away from the start
         r.apply(r._tau_cmd + np.array([2.0, -3.0, 1.0]))
+    speed = float(np.max(np.abs(r.plant.truth().qdot)))
+    assert 1e-3 < speed < 0.5 and not r.at_rest() and r.at_rest(tol=2 * speed)  # at rest: |q̇| < 1e-3 rad/s
     r.engage_safe_mode("first")
     qb = r.plant.truth().q.copy()
     r.engage_safe_mode("second")  # the first reason and pose are kept
@@ -247,6 +249,8 @@ def test_the_in_process_adapter_lockstep_and_real_time(sc):
     d = SimRobotInterface(sc, realtime=True)
     assert d.read(1.0).seq == 0
     d.write(0, d.robot._tau_cmd.copy())
+    if time.monotonic() < d._tick(0) + 0.0035:  # written before its deadline: applied, not held
+        assert d.robot._status_prev & Status.CMD_APPLIED and d.robot.late_total == 0
     if d._tick(1) - time.monotonic() > 0.002:
         t0 = time.monotonic()
         assert d.read(0.0) is None and time.monotonic() - t0 < 0.5

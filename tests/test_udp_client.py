@@ -108,6 +108,17 @@ def test_robot_urls():
     c = UdpRobotClient.from_url("udp://127.0.0.1:9", connect_timeout=0.25)
     assert c.addr == ("127.0.0.1", 9) and c.connect_timeout == 0.25
     c.sock.close()
+    assert UdpRobotClient("127.0.0.1", 9).connect_timeout == 10.0
+
+
+def test_a_client_that_never_connected_brakes_and_closes_with_token_zero(robot):
+    c = UdpRobotClient("127.0.0.1", robot.port)
+    assert (c.token, c.info, c.last_seq, c.skipped, c.malformed, c.foreign) == (0, None, -1, 0, 0, 0)
+    c.brake("before the session")
+    c.close()
+    got = robot.drain()
+    assert [(h.type, h.token, p) for h, p in got] == [(P.MsgType.BRAKE, 0, b"before the session")] * 3 + \
+        [(P.MsgType.BYE, 0, b"client closed the session")] * 2
 
 
 def test_connect_repeats_hello_every_200_ms_then_gives_up_naming_the_robot(robot):
