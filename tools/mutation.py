@@ -243,11 +243,12 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                                         "tests/test_realtime.py::test_safety_section_is_validated"]),
     #: the robot side: the interface, the simulated robot, the UDP client, the real-time settings, franka's pure
     #: functions (its adapter needs pylibfranka and a franka-sim server: test_franka.py skips those), in-process
-    #: robots and loopback sockets only (≈ 6 s)
+    #: robots and loopback sockets only (≈ 5 s; the server and deploy tests reach the simulated robot too, but
+    #: at ≈ 15 s a mutant they are left to the deploy group)
     "hardware": (["hardware/interface.py", "hardware/simrobot.py", "hardware/udp_client.py", "hardware/franka.py",
                   "hardware/realtime.py", "hardware/__init__.py"],
-                 ["tests/test_simrobot.py", "tests/test_udp_client.py", "tests/test_server.py", "tests/test_deploy.py",
-                  "tests/test_protocol.py", *(FR + t for t in _FRANKA_TESTS),
+                 ["tests/test_simrobot.py", "tests/test_udp_client.py", "tests/test_protocol.py",
+                  *(FR + t for t in _FRANKA_TESTS),
                   "tests/test_deploy_safety.py::test_robot_clips_torque_and_rate_and_bounds_the_brake",
                   "tests/test_realtime.py::test_realtime_settings_are_reported_in_one_line"]),
     #: deploy, the server and the wire protocol: hand-built datagrams, an in-process server on loopback, the
