@@ -391,3 +391,35 @@ def test_stall_parse_messages():
         with pytest.raises(ScenarioError) as e:
             Stall.parse(bad)
         assert e.value.problems == [("--stall", f"need finite values, sleep >= 0 (got {bad!r})")]
+
+
+def test_the_pseudo_truth_of_a_robot_without_truth_by_hand():
+    """x = x(q_meas) of the model, φ = ψ(x), drift = the deepest penetration max(−φ, 0), 0 in free space."""
+    from types import SimpleNamespace
+
+    from forcectl.hardware.deploy import _pseudo_truth
+    from forcectl.task.surfaces import PlaneSet
+
+    class Robot:  # x(q) = q: the contact point is the joint vector
+        def contact_point(self, q):
+            return [int(v) for v in q] if all(float(v).is_integer() for v in q) else list(q)
+
+    walls = PlaneSet([[1, 0, 0], [0, 1, 0]], [[0, 0, 0], [0, 0, 0]])  # ψ = (x, y), free for x, y > 0
+    meas = SimpleNamespace(t=15.5, q=np.array([-2.0, 3.0, 1.0]), force=np.array([4.0, 5.0]),
+                           force_vector=np.array([6.0, 7.0, 8.0]))
+    st = _pseudo_truth(meas, Robot(), [0.5, 0.25, 1], walls)
+    assert st.t == 15.5 and st.q is meas.q and st.lam is meas.force and st.force is meas.force_vector
+    assert st.x.dtype == np.float64 and st.x.tolist() == [-2.0, 3.0, 1.0]
+    assert st.phi.shape == (2,) and st.phi.tolist() == [-2.0, 3.0] and st.extra == {"drift": 2.0}
+    assert st.qdot.dtype == np.float64 and st.qdot.tolist() == [0.5, 0.25, 1.0]
+    meas.q = np.array([1.0, 0.5, 0.0])  # in free space on both: no drift
+    assert _pseudo_truth(meas, Robot(), np.zeros(3), walls).extra == {"drift": 0.0}
+    from forcectl.task.surfaces import Plane
+
+    st = _pseudo_truth(meas, Robot(), np.zeros(3), Plane([1, 0, 0], [1.25, 0, 0]))  # one wall: φ a 1-vector
+    assert st.phi.shape == (1,) and st.phi.tolist() == [-0.25] and st.extra == {"drift": 0.25}
+    st = _pseudo_truth(meas, Robot(), np.zeros(3), None)  # no surface: φ = 0 per force channel
+    assert st.phi.tolist() == [0.0, 0.0] and st.extra == {"drift": 0.0}
+    meas.force = np.zeros(0)  # free motion, no channel
+    st = _pseudo_truth(meas, Robot(), np.zeros(3), None)
+    assert st.phi.shape == (0,) and st.extra == {"drift": 0.0}
