@@ -273,3 +273,49 @@ def test_the_in_process_adapter_lockstep_and_real_time(sc):
     if wait > 0.002:  # the next sample is not due: a read that may not wait returns nothing, at once
         t0 = time.monotonic()
         assert c.read(0.0) is None and time.monotonic() - t0 < 0.5
+
+
+def test_with_sensor_models_a_measurement_is_what_the_offline_loop_measures():
+    """The testbed scenario (quantised encoders, a noisy 3-axis force sensor, saturating actuators): each
+    measurement is the sensors' output on the plant at t_k, as the offline loop computes it with a twin
+    built here, and the truth is a complete float copy of the plant's state."""
+    sc = load_scenario("a465-testbed", ["timing.t_end=15.05"])
+    r = SimulatedRobot(sc)
+    twin = build(sc)
+    T_ = float(sc.timing.T)
+    tau = np.array([0.5, -3.0, 2.0])
+    for k in range(3):
+        t = 15.0 + k * T_
+        truth = twin.plant.truth()
+        meas = twin.sensors.measure(t, twin.plant.measure(), truth)
+        m = r.measure()
+        assert np.array_equal(m.q, meas.q) and np.array_equal(m.force, meas.force)
+        assert np.array_equal(m.force_vector, twin.sensors.force.last_force) and np.all(np.isfinite(m.force_vector))
+        for name in ("q", "qdot", "lam", "phi", "x", "force"):
+            got = getattr(m.truth, name)
+            assert got.dtype == np.float64 and np.array_equal(got, getattr(truth, name)), name
+            assert got is not getattr(truth, name)
+        assert m.truth.t == truth.t and m.truth.extra == truth.extra and m.truth.extra is not truth.extra
+        cmd = r.limit(tau) if k else np.clip(tau, -LIM, LIM)
+        r.apply(tau)
+        twin.plant.step(twin.sensors.actuate(t, cmd), T_)
+
+
+def test_the_in_process_adapter_passes_its_options_to_the_robot(sc):
+    a = SimRobotInterface(sc)
+    assert a.realtime and a.robot.max_misses == 5 and a.robot.deadline == T / 2 and not a.robot.lockstep
+    b = SimRobotInterface(sc, realtime=False, deadline=0.001, max_misses=2, torque_limit=5.0)
+    assert (b.robot.deadline, b.robot.max_misses, b.robot.torque_limit.tolist()) == (0.001, 2, [5.0] * 3)
+    assert b.robot.lockstep and b._w0 is None and not b._pending and b.late_arrivals == 0
+
+
+def test_the_first_command_is_not_rated_but_a_brake_before_any_command_is():
+    sc = load_scenario("a465-paper", ["timing.t_end=15.05"])
+    r = SimulatedRobot(sc)
+    tau0 = r._tau_cmd.copy()  # gravity at the start: (0, −5.6, −7.97) N·m
+    first = np.array([100.0, 100.0, 20.0])  # joint 2: 66.08 − (−5.6) = 71.7 N·m > one rate step of 70
+    assert np.array_equal(r.limit(first), [39.5, 66.08, 20.0])
+    r = SimulatedRobot(sc)
+    r.engage_safe_mode("at once")
+    r.apply(None)
+    assert np.all(np.abs(r._tau_cmd - tau0) <= RATE * T + 1e-9)
