@@ -139,7 +139,8 @@ def test_ping_is_answered_to_anyone_and_hello_from_another_address_is_told_busy(
 
 def test_hello_of_the_client_again_repeats_welcome_and_the_measurement(link):
     srv = link.srv
-    c, _ = link.handle(0, datagram(1))
+    c, _ = link.handle(0, datagram(1), cmd(0, [1.0, 2.0, 3.0]))
+    assert c.tolist() == [1.0, 2.0, 3.0]  # the command behind the HELLO in the same batch is taken
     got = link.replies()
     assert [h.type for h, _ in got] == [P.MsgType.WELCOME] + [P.MsgType.MEAS] * P.COPIES
     assert all(h.token == TOKEN for h, _ in got)
@@ -304,6 +305,17 @@ def test_a_real_time_robot_says_so_and_the_warm_up_leaves_the_robot_at_its_start
         assert m.seq == 0 and np.array_equal(m.q, SimulatedRobot(scenario).measure().q)
         srv.say("x")
         assert out.getvalue() == "forcectl serve: x\n"
+
+        def stop():
+            raise _Stop
+
+        srv._wait_for_client = stop
+        with pytest.raises(_Stop):
+            srv.serve()
+        assert out.getvalue().splitlines()[1] == (
+            "forcectl serve: simulated rigid (a465-paper), T = 7 ms, deadline 3.5 ms, real time, safe mode: brake: "
+            "zero-velocity hold after 3 consecutive misses (21 ms of held torque at most) or without a client; "
+            "limits |tau| <= 20 N m, |dtau/dt| <= 10000 N m/s")
         assert srv.limits == {"torque_limit": 20.0, "torque_rate_limit": None, "max_hold": 0.1}
         r = srv._new_robot()
         assert r.max_misses == 3 and r.torque_limit.tolist() == [20.0] * 3 and not r.lockstep
