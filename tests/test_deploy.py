@@ -145,6 +145,7 @@ def test_a_run_without_faults_is_the_offline_simulation(sc, offline, tmp_path):
     assert len(tm) == N and list(tm.dtype.names) == TIMING_COLUMNS + ["tau_sent1", "tau_sent2", "tau_sent3"]
     assert np.array_equal(np.column_stack([tm[f"tau_sent{i}"] for i in (1, 2, 3)]), offline.signals["tau"])
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["meta"]["status"] == "ok"
+    assert (tmp_path / "run" / "scenario.yaml").read_text() == sc.to_yaml()
 
 
 def test_a_lost_measurement_has_no_row_no_command_and_is_named(sc):
@@ -423,3 +424,22 @@ def test_the_pseudo_truth_of_a_robot_without_truth_by_hand():
     meas.force = np.zeros(0)  # free motion, no channel
     st = _pseudo_truth(meas, Robot(), np.zeros(3), None)
     assert st.phi.shape == (0,) and st.extra == {"drift": 0.0}
+
+
+def test_a_lost_last_measurement_is_no_row_of_the_log(sc):
+    robot = Scripted(sc, lose={N})  # measurement N (after the run's last sample) lost: N + 1 comes instead
+    res, err = _run(sc, robot)
+    assert res.meta["status"] == "ok" and err == "" and len(res.t) == N
+    assert np.isnan(res.timing["robot_applied"][N - 1])  # its report was in the lost measurement
+
+
+def test_a_divergence_is_recorded_with_its_quantity_and_value_and_the_last_report_is_read(sc):
+    div = load_scenario("a465-paper", [*SETS, "limits.max_torque=5"])
+    robot = Scripted(div)
+    res, _ = _run(div, robot)
+    assert res.meta["status"] == "diverged" and res.meta["exit_status"] == 1
+    d = res.meta["divergence"]
+    assert set(d) == {"time", "quantity", "value", "hint"} and d["value"] > 5
+    assert res.meta["deploy"]["stop"] == f"diverged at t = {d['time']:.4f} s: {d['quantity']} = {d['value']:.4g}"
+    i = robot.calls.index(next(c for c in robot.calls if c[0] == "brake"))
+    assert robot.calls[i + 1][0] == "read" and robot.calls[-1] == ("close",)  # the robot's report after the brake
