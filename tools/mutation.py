@@ -141,7 +141,8 @@ C = "tests/test_compliant.py::test_"
 FR = "tests/test_franka.py::test_"
 #: tests/test_franka.py without pylibfranka or franka-sim: the URL, the thresholds, the conversions (≈ 0.1 s)
 _FRANKA_TESTS = """
-    franka_url collision_thresholds_from_the_safety_section normal_force_and_rate_limit_by_hand
+    franka_url franka_url_every_option_and_value collision_thresholds_from_the_safety_section
+    normal_force_and_rate_limit_by_hand
     missing_pylibfranka_is_a_dependency_error
 """.split()
 TH = "tests/test_theory.py::test_"
