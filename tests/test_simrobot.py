@@ -139,6 +139,10 @@ def test_limits_clip_first_the_torque_then_the_rate_from_the_second_command(sc):
     assert np.array_equal(r.limit(small), small)
     r.apply(small)
     assert r._status_prev == Status.CMD_APPLIED and r.limited_total == 1
+    r2 = SimulatedRobot(sc)
+    r2.apply(np.array([100.0, 0.0, 0.0]))
+    r2.apply(np.array([100.0, 0.0, 0.0]))
+    assert r2.limited_total == 2 and r2.applied_total == 2
     lo = np.array([-39.5, 66.08, -39.5])  # within the torque limit, 78 / 130.16 / 62.5 N·m away
     got = r.limit(lo)
     assert np.allclose(got, [small[0] - step, small[1] + step, lo[2]], rtol=0, atol=1e-12)
@@ -161,6 +165,7 @@ def test_a_rejected_command_is_a_miss_and_misses_engage_the_brake(sc):
     assert r.rejected_total == 3 and r.late_total == 3 and r.safe_mode
     assert r.safe_reason == "3 consecutive commands late or missing (deadline 3.5 ms after each measurement)"
     assert r.safe_since == 15.0 + 3 * T
+    assert np.all(np.isfinite(r._tau_cmd)) and np.all(np.abs(r._tau_cmd) <= LIM)  # the brake's first torque
     r = SimulatedRobot(sc, max_misses=2)
     r.apply(None)
     assert r.consecutive_misses == 1 and not r.safe_mode and r._status_prev == Status.CMD_HELD
