@@ -52,6 +52,8 @@ def test_max_misses_is_bounded_by_the_held_torque_time():
         check_max_misses(15, T)
     assert str(e.value) == ("max_misses = 15 at T = 7 ms holds a torque for up to 105 ms without a valid command, "
                             "more than the bound of 100 ms: use at most 14 (or raise max_hold)")
+    with pytest.raises(ValueError, match="use at most 10 "):  # 100 ms / 10 ms: exactly 10, not 9
+        check_max_misses(11, 0.01)
     with pytest.raises(ValueError, match="use at most 1 "):
         check_max_misses(2, 0.07)
     with pytest.raises(ValueError, match="use at most 1 "):
