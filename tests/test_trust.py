@@ -213,3 +213,58 @@ def test_lock_detects_a_second_process(tmp_path):
         outdir.prepare(out, key="someone else", command="test")  # released; a different command still refused
     outdir.prepare(out, key="holder", command="test")  # the same one may replace it
     outdir.release(out)
+
+
+_FORKED_HOLDER = r"""
+import os, signal, sys, time
+from forcectl.util import outdir
+from forcectl.util.forked import enter_child
+outdir.prepare(sys.argv[1], key="holder", command="test")
+parent = os.getpid()
+pid = os.fork()
+if pid == 0:
+    if sys.argv[2] == "enter":
+        enter_child(parent)
+    time.sleep(60)  # a helper still at work when its parent dies
+    os._exit(0)
+with open(sys.argv[3], "w") as f:
+    f.write(str(pid))
+time.sleep(0.5)  # the child is past enter_child
+os.kill(parent, signal.SIGKILL)  # the parent dies as `kill -9` leaves it: no cleanup, no release
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[-1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork helpers and PR_SET_PDEATHSIG are Linux-only")
+@pytest.mark.parametrize("mode", ["enter", "bare"])
+def test_a_forked_helper_neither_outlives_a_killed_parent_nor_keeps_its_folder_locked(mode, tmp_path):
+    """A process holding an output folder forks a helper and is killed with SIGKILL. With ``enter_child`` the
+    helper dies with it and the folder is free at once; without it (the control) the helper lives on and the
+    folder stays locked — so the test tells the two apart."""
+    out = tmp_path / "held"
+    pidfile = tmp_path / "child.pid"
+    subprocess.run([sys.executable, "-c", _FORKED_HOLDER, str(out), mode, str(pidfile)], stdin=subprocess.DEVNULL,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=60)  # no pipe the helper could hold
+    child = int(pidfile.read_text())
+    try:
+        deadline = time.time() + 5
+        while _alive(child) and time.time() < deadline:
+            time.sleep(0.05)
+        if mode == "enter":
+            assert not _alive(child)
+            outdir.prepare(out, key="holder", command="test")  # free: the unfinished attempt is reused
+            outdir.release(out)
+        else:
+            assert _alive(child)
+            with pytest.raises(OutputError, match="in use by another forcectl process"):
+                outdir.prepare(out, key="holder", command="test")
+    finally:
+        if _alive(child):
+            os.kill(child, 9)

@@ -295,7 +295,7 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
                  ["tests/test_scenario_cli.py", "tests/test_scenario_robot.py", "tests/test_testbed.py",
                   P + "test_validator_at_its_bound", P + "test_object_validators_at_their_bound"]),
     "util": (["util/atomic.py", "util/interrupt.py", "util/jsonable.py", "util/moved.py", "util/outdir.py",
-              "util/yamlio.py", "util/progress.py", "util/human.py", "util/__init__.py"], ["tests/test_trust.py", "tests/test_architecture.py",
+              "util/yamlio.py", "util/progress.py", "util/human.py", "util/forked.py", "util/__init__.py"], ["tests/test_trust.py", "tests/test_architecture.py",
                                                        "tests/test_stream.py"]),
     "cli": (["cli/__init__.py", "cli/common.py", "cli/compare.py", "cli/docgen.py", "cli/gains.py",
              "cli/hardware.py", "cli/main.py", "cli/report.py", "cli/run.py", "cli/scenario.py", "cli/scene.py",

@@ -60,10 +60,14 @@ class FigureDrawer:
         r, w = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
+        parent = os.getpid()
         pid = os.fork()
         if pid == 0:  # the child: import, wait for the result, draw, leave at once
             code = 1
             try:
+                from forcectl.util.forked import enter_child
+
+                enter_child(parent)  # no folder lock outlives a killed parent
                 os.close(w)
                 import signal  # the parent finishes the run folder on SIGINT/SIGTERM; so does its child
 

@@ -264,10 +264,14 @@ def draw_files(tasks: list[tuple[Callable[[], Figure], Path]], dpi: int = 110, j
         for share in shares[1:]:
             sys.stdout.flush()
             sys.stderr.flush()
+            parent = os.getpid()
             pid = os.fork()
             if pid == 0:  # child: draw, then leave at once (no atexit handlers, no buffered output)
                 code = 1
                 try:
+                    from forcectl.util.forked import enter_child
+
+                    enter_child(parent)  # no folder lock outlives a killed parent
                     import signal  # the parent finishes the folder on SIGINT/SIGTERM; so does its child
 
                     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -187,10 +187,14 @@ def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
     r, w = os.pipe()
     sys.stdout.flush()
     sys.stderr.flush()
+    parent = os.getpid()
     pid = os.fork()
     if pid == 0:  # the child: solve, send the new entries (a length, then their pickle), leave at once
         code = 1
         try:
+            from forcectl.util.forked import enter_child
+
+            enter_child(parent)  # no folder lock outlives a killed parent
             os.close(r)
             import signal
 

@@ -198,6 +198,21 @@ def prepare(path: str | Path, *, key: str, command: str = "run", explicit: bool 
     return folder
 
 
+def forget_locks() -> None:
+    """In a forked child: close the inherited descriptors of the parent's folder locks without unlocking.
+
+    ``flock`` belongs to the open file, which parent and child share after a fork: ``LOCK_UN`` here would
+    unlock the parent's folder, while closing the child's copy leaves the parent's lock as it is and frees
+    the folder as soon as the parent ends (see :mod:`forcectl.util.forked`).
+    """
+    for fd in _held.values():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _held.clear()
+
+
 def release(path: str | Path | None = None) -> None:
     """Release the lock of ``path`` (every lock this process holds when None)."""
     keys = list(_held) if path is None else [Path(path).resolve()]
