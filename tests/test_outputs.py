@@ -5,6 +5,8 @@ plane normals as given), independently of :mod:`forcectl.task.forces`.
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -137,3 +139,247 @@ def test_constraint_labels_name_each_surface():
     assert labels({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0]], "points": [[0, 0, 0], [0, 0.2, 0]]}, 2)[1] \
         == "plane 2, normal (0, 1, 0) through (0, 0.2, 0)"
     assert labels(None, 2) == ["constraint 1", "constraint 2"]
+
+
+# ---------------------------------------------------------------------- the figures' data, on a hand-made run
+def _figure_run(N=40, n=3, m=1, window=(0.1, 0.3), title=None, seed=0, with_fd=True, with_ft=True):
+    """t = 0, 0.01, …; random signals; the plot window in ``meta`` (a title if given)."""
+    rng = np.random.default_rng(seed)
+    t = 0.01 * np.arange(N)
+    sig = {"q": rng.normal(size=(N, n)), "qd": rng.normal(size=(N, n)), "qhat": rng.normal(size=(N, n)),
+           "x": rng.normal(size=(N, 3)), "xd": rng.normal(size=(N, 3)), "F": rng.normal(size=(N, 3)),
+           "lambda": rng.normal(size=(N, m)), "lambda_d": rng.normal(size=(N, m)),
+           "V": np.exp(rng.normal(size=N)), "norm_x": np.exp(rng.normal(size=N))}
+    if with_fd:
+        sig["F_d"] = rng.normal(size=(N, 3))
+    if with_ft:
+        sig["F_t"] = np.abs(rng.normal(size=N))
+    meta = {"plot_window": window} if window is not None else {}
+    if title:
+        meta["title"] = title
+    return Result(t=t, signals=sig, meta=meta)
+
+
+def _by_title(fig):
+    return {ax.get_title(loc="left"): ax for ax in fig.axes}
+
+
+def _only_line(ax):
+    (ln,) = ax.get_lines()
+    return np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+
+
+def test_fig2_plots_q_tilde_and_z_of_every_joint_over_the_plot_window():
+    """Panel a)–c): q̃ᵢ = qᵢ − q_d,ᵢ; d)–f): zᵢ = qᵢ − q̂ᵢ; t ∈ [0.1, 0.3] both ends included (to 1e-9)."""
+    r = _figure_run(window=(0.1 + 5e-10, 0.3 - 5e-10))
+    sel = slice(10, 31)
+    fig = figures.fig2(r)
+    axes = _by_title(fig)
+    assert list(axes) == ["a) tracking error q̃1", "d) observation error z1", "b) tracking error q̃2",
+                          "e) observation error z2", "c) tracking error q̃3", "f) observation error z3"]
+    for i in range(3):
+        x, y = _only_line(axes[f"{'abc'[i]}) tracking error q̃{i + 1}"])
+        assert np.array_equal(x, r.t[sel]) and np.array_equal(y, (r["q"] - r["qd"])[sel, i])
+        assert axes[f"{'abc'[i]}) tracking error q̃{i + 1}"].get_ylabel() == f"q̃{i + 1} [rad]"
+        x, y = _only_line(axes[f"{'def'[i]}) observation error z{i + 1}"])
+        assert np.array_equal(x, r.t[sel]) and np.array_equal(y, (r["q"] - r["qhat"])[sel, i])
+        assert axes[f"{'def'[i]}) observation error z{i + 1}"].get_ylabel() == f"z{i + 1} [rad]"
+    assert [ax.get_xlabel() for ax in fig.axes[-2:]] == ["t [s]", "t [s]"]
+    assert fig._suptitle.get_text() == "Tracking and observation errors in joint coordinates"
+    assert figures.fig2(_figure_run(title="my run"))._suptitle.get_text() == "my run"
+    # without a plot window: the whole run
+    x, _ = _only_line(figures.fig2(_figure_run(window=None, n=1)).axes[0])
+    assert np.array_equal(x, 0.01 * np.arange(40))
+
+
+def test_fig3_plots_the_cartesian_errors_and_the_measured_and_desired_force():
+    r = _figure_run()
+    sel = slice(10, 31)
+    fig = figures.fig3(r)
+    axes = _by_title(fig)
+    assert sorted(axes) == [f"{'abc'[i]}) tracking error {c}\u0303" for i, c in enumerate("xyz")] + \
+        ["d) force Fx", "e) force Fy", "f) force Fz"]
+    for i, c in enumerate("xyz"):
+        ax = axes[f"{'abc'[i]}) tracking error {c}\u0303"]
+        x, y = _only_line(ax)
+        assert np.array_equal(x, r.t[sel]) and np.array_equal(y, (r["x"] - r["xd"])[sel, i])
+        assert ax.get_ylabel() == f"{c}\u0303 [m]"
+        ax = axes[f"{'def'[i]}) force F{c}"]
+        lines = {ln.get_label(): ln for ln in ax.get_lines()}
+        assert sorted(lines) == ["desired", "measured"] and ax.get_ylabel() == f"F{c} [N]"
+        assert np.array_equal(lines["measured"].get_ydata(), r["F"][sel, i])
+        assert np.array_equal(lines["desired"].get_ydata(), r["F_d"][sel, i])
+        assert np.array_equal(lines["desired"].get_xdata(), r.t[sel])
+        assert lines["measured"].get_linestyle() == "-" and lines["desired"].get_linestyle() == "--"
+    legend = axes["d) force Fx"].get_legend()
+    assert [tx.get_text() for tx in legend.get_texts()] == ["measured", "desired"]
+    assert [ax.get_xlabel() for ax in fig.axes[-2:]] == ["t [s]", "t [s]"]
+    assert fig._suptitle.get_text() == "Tracking errors in Cartesian coordinates and contact forces"
+    # a run logged before F_d existed: the desired force is not drawn (NaN), the measured one is
+    ax = _by_title(figures.fig3(_figure_run(with_fd=False)))["e) force Fy"]
+    lines = {ln.get_label(): np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()}
+    assert np.all(np.isnan(lines["desired"])) and len(lines["desired"]) == 21
+    assert np.array_equal(lines["measured"], r["F"][sel, 1])
+
+
+def test_force_figure_plots_each_constraints_lambda_and_the_tangential_force():
+    """m = 2: panels a) λ1, b) λ2 (measured vs desired), c) |F_t| against 0; the labels name the planes."""
+    r = _figure_run(m=2, title="corner")
+    r.meta["surface"] = {"type": "planes", "normals": [[1, 0, 0], [0, 0, 1]], "points": [[0.5, 0, 0], [0, 0, 0.25]]}
+    sel = slice(10, 31)
+    fig = figures.forces(r)
+    titles = [ax.get_title(loc="left") for ax in fig.axes]
+    assert titles == ["a) normal force λ1: plane 1, normal (1, 0, 0) through (0.5, 0, 0)",
+                      "b) normal force λ2: plane 2, normal (0, 0, 1) through (0, 0, 0.25)",
+                      "c) tangential (friction) force |F_t|"]
+    for i in range(2):
+        lines = {ln.get_label(): ln for ln in fig.axes[i].get_lines()}
+        assert np.array_equal(lines["measured"].get_ydata(), r["lambda"][sel, i])
+        assert np.array_equal(lines["desired"].get_ydata(), r["lambda_d"][sel, i])
+        assert np.array_equal(lines["measured"].get_xdata(), r.t[sel])
+        assert fig.axes[i].get_ylabel() == f"λ{i + 1} [N]"
+    lines = {ln.get_label(): ln for ln in fig.axes[2].get_lines()}
+    assert np.array_equal(lines["measured"].get_ydata(), r["F_t"][sel])
+    assert np.array_equal(lines["desired"].get_ydata(), np.zeros(21))
+    assert np.array_equal(lines["desired"].get_xdata(), r.t[sel])
+    assert fig.axes[2].get_ylabel() == "F_t [N]" and fig.axes[2].get_xlabel() == "t [s]"
+    assert [tx.get_text() for tx in fig.axes[0].get_legend().get_texts()] == ["measured", "desired"]
+    assert fig._suptitle.get_text() == "corner"
+    # m = 1: "λ" without an index, the default title, no F_t logged: NaN
+    fig = figures.forces(_figure_run(with_ft=False))
+    assert fig.axes[0].get_title(loc="left") == "a) normal force λ: constraint 1" and fig.axes[0].get_ylabel() == "λ [N]"
+    assert fig.axes[1].get_title(loc="left") == "b) tangential (friction) force |F_t|"
+    assert np.all(np.isnan(np.asarray(fig.axes[1].get_lines()[0].get_ydata(), float)))
+    assert fig._suptitle.get_text() == "Normal force per constraint and tangential force"
+
+
+def test_lyapunov_figure_plots_v_and_the_state_norm_on_a_log_scale():
+    """Over the whole run (not the plot window); values ≤ 0 are not drawn (NaN) on the log axis."""
+    r = _figure_run()
+    r.signals["V"][[3, 7]] = [0.0, -1.0]
+    r.signals["norm_x"][5] = 0.0
+    fig = figures.lyapunov(r)
+    ax1, ax2 = fig.axes
+    x, y = _only_line(ax1)
+    expect = r["V"].copy()
+    expect[[3, 7]] = np.nan
+    assert np.array_equal(x, r.t) and np.array_equal(y, expect, equal_nan=True)
+    x, y = _only_line(ax2)
+    expect = r["norm_x"].copy()
+    expect[5] = np.nan
+    assert np.array_equal(x, r.t) and np.array_equal(y, expect, equal_nan=True)
+    assert ax1.get_yscale() == "log" and ax2.get_yscale() == "log"
+    assert ax1.get_ylabel() == "V(x)" and ax2.get_ylabel() == "‖x‖" and ax2.get_xlabel() == "t [s]"
+    assert ax1.get_title(loc="left") == "Lyapunov function (37), true q̇"
+    assert ax2.get_title(loc="left") == "state norm (32), x = (s, r, ΔF)"
+
+
+def test_figure_panels_lie_inside_the_figure_without_overlapping():
+    """The fixed margins: every panel inside the figure with room for labels, no two panels overlapping."""
+    for fig in (figures.fig2(_figure_run()), figures.fig3(_figure_run()), figures.forces(_figure_run(m=2)),
+                figures.lyapunov(_figure_run())):
+        w, h = fig.get_size_inches()
+        boxes = [ax.get_position() for ax in fig.axes]
+        for b in boxes:
+            assert b.x0 * w >= 0.8 and (1 - b.x1) * w >= 0.15 and b.y0 * h >= 0.45 and (1 - b.y1) * h >= 0.3
+            assert b.width * w > 2.0 and b.height * h > 1.0
+        for i, a in enumerate(boxes):
+            for b in boxes[i + 1:]:
+                gap_x = max(b.x0 - a.x1, a.x0 - b.x1) * w
+                gap_y = max(b.y0 - a.y1, a.y0 - b.y1) * h
+                assert gap_x >= 0.9 or gap_y >= 0.5, (a, b)
+
+
+def test_constraint_labels_of_every_surface_kind():
+    labels = figures.constraint_labels
+    assert labels({"type": "plane", "normal": [-1, 0, 0], "point": [0.62612345, 0, 0]}, 1) == \
+        ["plane, normal (-1, 0, 0) through (0.6261, 0, 0)"]
+    assert labels({"type": "sphere", "center": [0.8, 0, 0.5], "radius": 0.174}, 1) == \
+        ["sphere (outside), centre (0.8, 0, 0.5), radius 0.174"]
+    assert labels({"type": "sphere", "center": [0, 0, 0], "radius": 2, "outside": False}, 1) == \
+        ["sphere (inside), centre (0, 0, 0), radius 2"]
+    assert labels({"type": "cylinder", "point": [0, 0, 0], "axis": [0, 0, 1], "radius": 0.1}, 1) == \
+        ["cylinder (outside), axis (0, 0, 1) through (0, 0, 0), radius 0.1"]
+    assert labels({"type": "planes", "normals": [[1, 0, 0], [0, 1, 0]], "points": [[0, 0, 0], [0, 0.2, 0]]}, 2) == \
+        ["plane 1, normal (1, 0, 0) through (0, 0, 0)", "plane 2, normal (0, 1, 0) through (0, 0.2, 0)"]
+    assert labels({"type": "custom", "class": "pkg.Bowl"}, 1) == ["user surface pkg.Bowl"]
+    assert labels({"type": "custom", "class": "pkg.Edge"}, 2) == ["user surface pkg.Edge, constraint 1",
+                                                                  "user surface pkg.Edge, constraint 2"]
+    assert labels({"type": "custom"}, 1) == ["user surface "]
+    assert labels({"type": "torus", "R": 1, "r": 0.2}, 1) == ["torus (R 1, r 0.2)"]
+    assert labels({"type": "wedge"}, 2) == ["wedge, constraint 1", "wedge, constraint 2"]
+    assert labels({"normal": [1, 0, 0]}, 1) == ["surface (normal [1, 0, 0])"]
+    assert labels({}, 1) == ["constraint 1"]
+
+
+def test_figure_jobs_from_the_argument_the_environment_and_the_machine(monkeypatch):
+    fj = figures.figure_jobs
+    assert fj(3, 4) == 3 and fj(9, 4) == 4 and fj(0, 4) == 1 and fj(-2, 4) == 1 and fj(2, 1) == 1
+    monkeypatch.setenv("FORCECTL_FIGURE_JOBS", " 2 ")
+    assert fj(None, 4) == 2 and fj(3, 4) == 3  # an argument wins over the environment
+    monkeypatch.setenv("FORCECTL_FIGURE_JOBS", "two")
+    with pytest.raises(ValueError, match=r"^FORCECTL_FIGURE_JOBS must be an integer, got 'two'$"):
+        fj(None, 4)
+    monkeypatch.setenv("FORCECTL_FIGURE_JOBS", "")
+    monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    monkeypatch.setattr(figures.threading, "active_count", lambda: 1)
+    monkeypatch.setattr(figures.sys, "platform", "linux")
+    assert fj(None, 4) == 4  # one process per figure
+    monkeypatch.setattr(figures.threading, "active_count", lambda: 2)
+    assert fj(None, 4) == 1  # another thread: no fork
+    monkeypatch.setattr(figures.threading, "active_count", lambda: 1)
+    monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0})
+    assert fj(None, 4) == 1  # one core
+    monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(figures.sys, "platform", "darwin")
+    assert fj(None, 4) == 1
+
+
+def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypatch):
+    """fig2, fig3, forces (m > 0), lyapunov (a finite V): each file drawn by its own function, in a forked
+    child or here; the same list and the same files either way, and a child that fails is made up for."""
+    drawn = []
+
+    def fake(name):
+        def draw(r):
+            from matplotlib.figure import Figure
+
+            drawn.append((name, os.getpid()))
+            fig = Figure(figsize=(1, 1))
+            fig.text(0.5, 0.5, name)
+            return fig
+        return draw
+
+    for name in ("fig2", "fig3", "forces", "lyapunov"):
+        monkeypatch.setattr(figures, name, fake(name))
+    r = _figure_run()
+    for d in "abcde":
+        (tmp_path / d).mkdir()
+    names = ["fig2.png", "fig3.png", "forces.png", "lyapunov.png"]
+    paths = figures.save_all(r, tmp_path / "a", dpi=20, jobs=1)
+    assert paths == [tmp_path / "a" / n for n in names] and all(p.stat().st_size > 0 for p in paths)
+    assert drawn == [(n[:-4], os.getpid()) for n in names]
+    paths = figures.save_all(r, tmp_path / "b", dpi=20, jobs=3)
+    assert paths == [tmp_path / "b" / n for n in names]
+    for n in names:
+        assert (tmp_path / "b" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
+    # no constraint: no force figure; V never finite: no Lyapunov figure
+    r0 = _figure_run(m=0)
+    r0.signals["V"][:] = np.nan
+    assert figures.save_all(r0, tmp_path / "c", jobs=1) == [tmp_path / "c" / "fig2.png", tmp_path / "c" / "fig3.png"]
+    r1 = _figure_run()
+    del r1.signals["V"]
+    assert [p.name for p in figures.save_all(r1, tmp_path / "d", jobs=1)] == ["fig2.png", "fig3.png", "forces.png"]
+    # a child that dies: its figures are drawn here afterwards
+    real_draw = figures._draw
+    parent = os.getpid()
+
+    def draw_or_die(r, fn, path, dpi):
+        if os.getpid() != parent:
+            os._exit(3)
+        real_draw(r, fn, path, dpi)
+
+    monkeypatch.setattr(figures, "_draw", draw_or_die)
+    paths = figures.save_all(r, tmp_path / "e", dpi=20, jobs=2)
+    for n in names:
+        assert (tmp_path / "e" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()

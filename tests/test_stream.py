@@ -403,3 +403,303 @@ def test_a_signal_does_not_outlive_its_command(tmp_path):
     assert interrupt.received is None
     res = run(scenario=load_scenario("a465-paper", ["timing.t_end=15.1"]))
     assert res.status == "ok" and len(res.t) == 15
+
+
+# ---------------------------------------------------------------------- the writer on hand-written chunks
+#: the columns of timeseries.csv for n = 3 joints and m = 1 constraint, written out by hand
+_HEADER_N3_M1 = ("t q1 q2 q3 qd1 qd2 qd3 qhat1 qhat2 qhat3 qdot1 qdot2 qdot3 qdot_o1 qdot_o2 qdot_o3 x y z xd yd zd "
+                 "lambda lambda_d phi tau1 tau2 tau3 lambda_meas Fx Fy Fz F_t Fdx Fdy Fdz q_meas1 q_meas2 q_meas3 "
+                 "V norm_x").split()
+
+
+def _hand_run(N, n=3, m=1, seed=0, T=0.01, t0=0.0):
+    """A run of N samples with every signal of the CSV, random values (V a positive random walk)."""
+    rng = np.random.default_rng(seed)
+    t = t0 + T * np.arange(N)
+    q = rng.normal(size=(N, n))
+    sig = {"q": q, "qd": q + 0.01 * rng.normal(size=(N, n)), "qhat": q + 0.001 * rng.normal(size=(N, n)),
+           "qdot": rng.normal(size=(N, n)), "x": rng.normal(size=(N, 3)), "tau": 10 * rng.normal(size=(N, n)),
+           "lambda": 40 + rng.normal(size=(N, m)), "lambda_d": np.full((N, m), 40.0),
+           "phi": 1e-5 * rng.normal(size=(N, m)), "lambda_meas": 40 + rng.normal(size=(N, m)),
+           "F": rng.normal(size=(N, 3)), "F_t": np.abs(rng.normal(size=N)), "F_d": rng.normal(size=(N, 3)),
+           "q_meas": q + 1e-4 * rng.normal(size=(N, n)),
+           "V": np.exp(np.cumsum(rng.normal(-0.01, 0.03, size=N))), "norm_x": np.abs(rng.normal(size=N))}
+    sig["qdot_o"] = sig["qdot"] + 0.01 * rng.normal(size=(N, n))
+    sig["xd"] = sig["x"] + 0.001 * rng.normal(size=(N, 3))
+    return t, sig
+
+
+def _chunks(t, sig, borders):
+    """The run cut at ``borders`` (row indices), as the loop hands it over."""
+    edges = [0, *borders, len(t)]
+    for a, b in zip(edges[:-1], edges[1:]):
+        yield t[a:b], {k: v[a:b] for k, v in sig.items()}
+
+
+def _csv_rows(path):
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], [[float(c) for c in r] for r in rows[1:]]
+
+
+def _expected_rows(t, sig, n=3):
+    """Row k of timeseries.csv for n = 3, m = 1, built column by column from the signals."""
+    out = []
+    for k in range(len(t)):
+        s = {a: np.atleast_1d(v[k]) for a, v in sig.items()}
+        out.append([t[k], *s["q"], *s["qd"], *s["qhat"], *s["qdot"], *s["qdot_o"], *s["x"], *s["xd"], *s["lambda"],
+                    *s["lambda_d"], *s["phi"], *s["tau"], *s["lambda_meas"], *s["F"], *s["F_t"], *s["F_d"],
+                    *s["q_meas"], *s["V"], *s["norm_x"]])
+    return [[float(v) for v in r] for r in out]
+
+
+def test_writer_streams_every_row_exactly_and_flushes_each_chunk(tmp_path):
+    """Each chunk is on disk (flushed) when ``append`` returns, under the temporary name, with the header of the
+    CSV layout and every value exact (read back with the csv module); ``finish`` renames it into place."""
+    t, sig = _hand_run(23)
+    path = tmp_path / "out" / "timeseries.csv"
+    w = stream.TimeSeriesWriter(path, planned_rows=23)
+    assert w.tmp.name == f".timeseries.tmp-{os.getpid()}.csv" and w.tmp.parent == path.parent
+    expected = _expected_rows(t, sig)
+    done = 0
+    for tc, sc in _chunks(t, sig, [5, 6, 17]):
+        w.append(tc, sc, {})
+        done += len(tc)
+        assert w.rows == done
+        header, rows = _csv_rows(w.tmp)  # another reader sees the chunk now, not at close
+        assert header == _HEADER_N3_M1 and rows == expected[:done]
+        assert not path.exists()
+    res = w.finish({"status": "ok"}, [{"t": 0.05, "kind": "contact"}], {})
+    assert path.is_file() and not w.tmp.exists()
+    assert _csv_rows(path) == (_HEADER_N3_M1, expected)
+    # a short run (stride 1) is the ordinary result, whole in memory, and says where its file is
+    assert type(res) is Result and res.timeseries_path == path and res.status == "ok"
+    assert res.events == [{"t": 0.05, "kind": "contact"}]
+    np.testing.assert_array_equal(res.t, t)
+    for k, v in sig.items():
+        np.testing.assert_array_equal(res[k], v)
+    w.abort()  # nothing open any more: no error
+
+
+def test_writer_copies_the_loops_arrays(tmp_path):
+    """The loop reuses its chunk buffers: what was appended stays as it was."""
+    t, sig = _hand_run(6)
+    keep_t, keep = t.copy(), {k: v.copy() for k, v in sig.items()}
+    w = stream.TimeSeriesWriter(tmp_path / "ts.csv", planned_rows=6)
+    w.append(t, sig, {})
+    t[:] = -1.0
+    for v in sig.values():
+        v[...] = -1.0
+    res = w.finish({}, [], {})
+    np.testing.assert_array_equal(res.t, keep_t)
+    for k in keep:
+        np.testing.assert_array_equal(res[k], keep[k])
+
+
+def test_rows_written_before_a_kill_9_are_in_the_file(tmp_path):
+    """``direct=True`` (forcectl deploy): a process killed by SIGKILL right after an ``append`` leaves every
+    row appended so far in ``timeseries.csv`` itself, exact."""
+    t, sig = _hand_run(30, seed=3)
+    path = tmp_path / "timeseries.csv"
+    pid = os.fork()
+    if pid == 0:  # the child: two chunks, then killed without any clean-up
+        try:
+            w = stream.TimeSeriesWriter(path, planned_rows=1000, direct=True)
+            for tc, sc in _chunks(t[:20], {k: v[:20] for k, v in sig.items()}, [7]):
+                w.append(tc, sc, {})
+        finally:
+            os.kill(os.getpid(), signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL
+    header, rows = _csv_rows(path)
+    assert header == _HEADER_N3_M1 and rows == _expected_rows(t[:20], {k: v[:20] for k, v in sig.items()})
+    assert list(tmp_path.iterdir()) == [path]  # direct: no temporary name
+
+
+def test_long_run_keeps_every_strideth_row_and_streams_its_metrics(tmp_path, monkeypatch):
+    """Past KEEP_ROWS samples the result keeps rows 0, s, 2s, … (s = ⌈N / KEEP_ROWS⌉, across chunk borders),
+    reads the full arrays back from the file, and its metrics equal ``compute_metrics`` of the whole run."""
+    monkeypatch.setattr(stream, "KEEP_ROWS", 10)
+    N = 47
+    t, sig = _hand_run(N, seed=1)
+    meta = {"metrics_from": float(t[12]), "plot_window": (float(t[9]), float(t[-1])), "status": "ok"}
+    w = stream.TimeSeriesWriter(tmp_path / "ts.csv", planned_rows=N, v_tolerance=0.02)
+    assert w.stride == 5
+    for tc, sc in _chunks(t, sig, [3, 11, 12, 31]):
+        w.append(tc, sc, meta)
+    res = w.finish(dict(meta), [], {})
+    assert isinstance(res, stream.StreamedResult) and res.path == tmp_path / "ts.csv"
+    assert res.meta["samples"] == N and res.meta["preview_stride"] == 5 and res.timeseries_path == res.path
+    np.testing.assert_array_equal(res.preview.t, t[::5])
+    for k, v in sig.items():
+        np.testing.assert_array_equal(res.preview[k], v[::5])
+    assert res._full is None  # nothing read back yet
+    np.testing.assert_array_equal(res.t, t)
+    np.testing.assert_array_equal(res["tau"], sig["tau"])
+    assert res.signals["V"].shape == (N,)
+    assert repr(res) == f"StreamedResult({res.path}, status='ok', samples={N})"
+    ref = compute_metrics(Result(t=t, signals=sig, meta=meta), v_tolerance=0.02)
+    assert set(res.metrics) == set(ref)
+    for k, v in ref.items():
+        assert _close(v, res.metrics[k]), (k, v, res.metrics[k])
+    assert res.metrics["V_increase_tolerance"] == "dV > 0.02*max(V,1e-12) + 1e-15"
+    assert 0 < res.metrics["V_increase_fraction"] < 1 and 0 < res.metrics["V_transient_increase_fraction"] < 1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_streaming_metrics_equal_compute_metrics_for_any_chunking(seed):
+    """A property over generated runs: random length, joints, constraints (m = 0, 1, 2), transient end, force
+    window, chunk borders, NaN in q̇_o or V: every key and value of ``compute_metrics``, also with the
+    window of the metrics at the first sample (no transient) or past the force window's start."""
+    rng = np.random.default_rng(100 + seed)
+    N, n, m = int(rng.integers(8, 60)), int(rng.integers(1, 4)), int(seed % 3)
+    t, sig = _hand_run(N, n=n, m=m, seed=seed, t0=float(rng.uniform(-1, 1)))
+    if seed == 1:
+        sig["qdot_o"][N // 2, 0] = np.nan  # the velocity error is then not reported
+    if seed == 4:
+        sig["V"][N - 2] = np.inf  # nor the V figures
+    if seed == 5:
+        sig["phi"][: N // 3, 0] = np.nan  # rows of φ that are NaN are left out of max |φ|
+    i_from = 0 if seed == 2 else int(rng.integers(1, N - 2))
+    i_force = int(rng.integers(0, N - 1))
+    meta = {"metrics_from": float(t[i_from]) if seed != 3 else None, "plot_window": (float(t[i_force]), 99.0)}
+    if seed == 3:
+        del meta["metrics_from"], meta["plot_window"]  # the defaults: the first sample
+    borders = sorted(set(rng.integers(1, N, size=int(rng.integers(0, 6))).tolist()))
+    sm = stream.StreamingMetrics(meta, v_tolerance=0.01)
+    for tc, sc in _chunks(t, sig, borders):
+        sm.update(tc, sc)
+    sm.update(t[:0], {k: v[:0] for k, v in sig.items()})  # an empty chunk changes nothing
+    got = sm.result("ok")
+    ref = compute_metrics(Result(t=t, signals=sig, meta={**meta, "status": "ok"}), v_tolerance=0.01)
+    if seed == 3:
+        ref = compute_metrics(Result(t=t, signals=sig, meta={"status": "ok"}), v_tolerance=0.01)
+    assert set(got) == set(ref), set(got) ^ set(ref)
+    for k, v in ref.items():
+        assert _close(v, got[k]), (k, v, got[k])
+
+
+def test_metrics_streamed_per_sample_against_their_definitions():
+    """Two joints, one constraint, rows of one sample each: the values by hand."""
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    z = np.zeros((4, 2))
+    sig = {"q": np.array([[1.0, 0.0], [2.0, 0.0], [0.0, 3.0], [1.0, 1.0]]), "qd": z, "qhat": z, "qdot": z,
+           "qdot_o": np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
+           "x": np.zeros((4, 3)), "xd": np.array([[0, 0, 0], [0, 0, 0], [3.0, 4.0, 0], [0, 0, 0]]),
+           "lambda": np.array([[1.0], [2.0], [5.0], [3.0]]), "lambda_d": np.full((4, 1), 3.0),
+           "phi": np.array([[-9.0], [0.5], [-0.25], [0.1]]),
+           "tau": np.array([[1.0, -1.0], [-2.0, 0.0], [4.0, 0.0], [0.0, -6.0]]),
+           "V": np.array([8.0, 4.0, 4.5, 2.0])}
+    sm = stream.StreamingMetrics({"metrics_from": 1.0, "plot_window": (1.0, 3.0)}, v_tolerance=0.1)
+    for k in range(4):
+        sm.update(t[k:k + 1], {a: v[k:k + 1] for a, v in sig.items()})
+    got = sm.result("diverged")
+    # samples 1, 2, 3: q̃ = q, z = q (q̂ = 0)
+    assert got["t_from"] == 1.0 and got["samples"] == 3 and got["status"] == "diverged"
+    assert got["rms_q_tilde"] == pytest.approx(math.sqrt((4 + 9 + 1 + 1) / 6))
+    assert got["max_q_tilde"] == 3.0 and got["max_z"] == 3.0
+    assert got["rms_q_tilde_per_joint"] == pytest.approx([math.sqrt(5 / 3), math.sqrt(10 / 3)])
+    assert got["rms_z_per_joint"] == pytest.approx([math.sqrt(5 / 3), math.sqrt(10 / 3)])
+    assert got["rms_cartesian_error"] == pytest.approx(math.sqrt(25 / 3)) and got["max_cartesian_error"] == 5.0
+    assert got["rms_cartesian_error_xyz"] == pytest.approx([math.sqrt(3.0), math.sqrt(16 / 3), 0.0])
+    assert got["rms_velocity_error"] == pytest.approx(math.sqrt(2 / 6))
+    assert got["rms_delta_lambda"] == pytest.approx(math.sqrt((1 + 4 + 0) / 3)) and got["max_delta_lambda"] == 2.0
+    assert got["max_abs_phi"] == 0.5  # from t = 1 on: the −9 before force control is left out
+    assert got["peak_torque"] == 6.0
+    assert got["torque_variation_per_s"] == pytest.approx((6 + 0 + 4 + 6) / 2.0)  # |Δτ| of rows 1→2→3 over 2 s
+    assert got["V_increase_fraction"] == pytest.approx(1 / 2)  # 4 → 4.5 (> 0.1·4), 4.5 → 2
+    assert got["V_max_increase"] == 0.5 and got["V_max_relative_increase"] == pytest.approx(0.125)
+    assert got["V_final"] == 2.0 and got["V_decay"] == pytest.approx(4.5 / 8.0)
+    assert "V_transient_increase_fraction" not in got  # one sample before t = 1: no pair
+
+
+def test_streaming_metrics_of_no_sample_after_the_transient_and_metrics_of():
+    """A run stopped before ``metrics_from``: the streamed metrics say so; ``metrics_of`` then reads the
+    file back and reports the whole run (as ``compute_metrics``), with the result's status."""
+    t, sig = _hand_run(9, seed=7)
+    sm = stream.StreamingMetrics({"metrics_from": 50.0})
+    sm.update(t, sig)
+    assert sm.result("interrupted") == {"t_from": 50.0, "samples": 0, "note": "no samples after the transient",
+                                        "status": "interrupted"}
+    assert stream.StreamingMetrics({}).result("ok") == {"t_from": 0.0, "samples": 0,
+                                                        "note": "no samples after the transient", "status": "ok"}
+
+
+def test_metrics_of_a_streamed_and_an_ordinary_result(tmp_path, monkeypatch):
+    monkeypatch.setattr(stream, "KEEP_ROWS", 4)
+    t, sig = _hand_run(9, seed=8)
+    # stopped before its metrics window: the streamed metrics are empty, metrics_of computes them from the file
+    meta = {"metrics_from": 50.0, "status": "interrupted"}
+    w = stream.TimeSeriesWriter(tmp_path / "a.csv", planned_rows=100)
+    w.append(t, sig, meta)
+    res = w.finish(dict(meta), [], {})
+    assert res.metrics["samples"] == 0
+    m = stream.metrics_of(res, v_tolerance=0.05)
+    ref = compute_metrics(Result(t=t, signals=sig, meta=dict(meta)), v_tolerance=0.05)
+    assert m["samples"] == 9 and set(m) == set(ref) and all(_close(ref[k], m[k]) for k in ref)
+    assert m["status"] == "interrupted"
+    # a streamed result with metrics: those, with the status of its meta now
+    w = stream.TimeSeriesWriter(tmp_path / "b.csv", planned_rows=100)
+    w.append(t, sig, {})
+    res = w.finish({"status": "ok"}, [], {})
+    res.meta["status"] = "diverged"
+    m = stream.metrics_of(res)
+    assert m["status"] == "diverged" and m["samples"] == 9 and m["rms_z"] == res.metrics["rms_z"]
+    assert res.metrics["status"] == "ok"  # a copy: the result's own dict is not changed
+    # an ordinary result: compute_metrics with the tolerance given
+    r = Result(t=t, signals=sig, meta={"metrics_from": float(t[2])})
+    assert stream.metrics_of(r, v_tolerance=0.3) == compute_metrics(r, v_tolerance=0.3)
+
+
+def test_a_run_with_no_row_leaves_a_header_only_file(tmp_path, monkeypatch):
+    """``finish`` before any chunk: the header of the signals' widths, and an empty result of those widths."""
+    widths = {"q": (3,), "qd": (3,), "qhat": (3,), "qdot": (3,), "qdot_o": (3,), "x": (3,), "xd": (3,),
+              "lambda": (1,), "lambda_d": (1,), "phi": (1,), "tau": (3,), "lambda_meas": (1,), "F": (3,),
+              "F_t": (), "F_d": (3,), "q_meas": (3,), "V": (), "norm_x": ()}
+    w = stream.TimeSeriesWriter(tmp_path / "ts.csv", planned_rows=10)
+    res = w.finish({"status": "interrupted"}, [], widths)
+    assert (tmp_path / "ts.csv").read_text() == ",".join(_HEADER_N3_M1) + "\n"
+    assert len(res.t) == 0 and res["q"].shape == (0, 3) and res["V"].shape == (0,)
+    # the long-run path too (stride > 1): an empty preview and metrics that say there was no sample
+    monkeypatch.setattr(stream, "KEEP_ROWS", 2)
+    w = stream.TimeSeriesWriter(tmp_path / "ts2.csv", planned_rows=10)
+    res = w.finish({"status": "interrupted"}, [], widths)
+    assert isinstance(res, stream.StreamedResult) and res.meta["samples"] == 0
+    assert res.metrics == {"t_from": 0.0, "samples": 0, "note": "no samples after the transient",
+                           "status": "interrupted"}
+    assert len(res.preview.t) == 0 and res.preview["tau"].shape == (0, 3)
+    assert (tmp_path / "ts2.csv").read_text() == ",".join(_HEADER_N3_M1) + "\n"
+
+
+def test_a_file_that_cannot_be_written_is_an_output_error_naming_it(tmp_path):
+    from forcectl.errors import OutputError
+
+    t, sig = _hand_run(3)
+    (tmp_path / "file").write_text("x")
+    path = tmp_path / "file" / "ts.csv"  # under a file: the folder cannot be made
+    w = stream.TimeSeriesWriter(path, planned_rows=3)
+    with pytest.raises(OutputError) as info:
+        w.append(t, sig, {})
+    assert str(info.value).startswith(f"cannot write {path}: ") and info.value.path == path
+    # the rename into place fails: a folder is where the file goes
+    path = tmp_path / "d" / "ts.csv"
+    w = stream.TimeSeriesWriter(path, planned_rows=3)
+    w.append(t, sig, {})
+    path.mkdir()
+    (path / "x").write_text("keep")
+    with pytest.raises(OutputError) as info:
+        w.finish({}, [], {})
+    assert str(info.value).startswith(f"cannot write {path}: ") and info.value.path == path
+    assert w.tmp.is_file()  # the rows are kept under the temporary name
+
+
+def test_abort_closes_the_file_and_keeps_its_rows(tmp_path):
+    t, sig = _hand_run(4)
+    w = stream.TimeSeriesWriter(tmp_path / "ts.csv", planned_rows=4)
+    w.append(t, sig, {})
+    fh = w._fh
+    w.abort()
+    assert fh.closed and w._fh is None
+    assert _csv_rows(w.tmp)[1] == _expected_rows(t, sig)
