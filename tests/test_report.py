@@ -582,3 +582,405 @@ def test_study_report_opens_in_chromium(tmp_path, browser):
         assert errors == []
     finally:
         page.close()
+
+
+# ----------------------------------------------------------------------------- the plots' data, on hand-made runs
+def _hand_result(N=50, n=3, m=1, seed=0, t0=15.0, T=0.007, meta=None, events=None):
+    """A run of N samples with every signal the report reads, random values (V, ‖x‖ positive)."""
+    rng = np.random.default_rng(seed)
+    t = t0 + T * np.arange(N)
+    q = np.array([0.1, 0.5, -0.3, 0.2, 0.1, 0.0, 0.3] * 3)[:n] + 0.01 * np.cumsum(rng.normal(size=(N, n)), axis=0)
+    x = np.array([0.626, 0.0, 0.55]) + 0.001 * rng.normal(size=(N, 3))
+    sig = {"q": q, "qd": q + 1e-3 * rng.normal(size=(N, n)), "qhat": q + 1e-4 * rng.normal(size=(N, n)),
+           "qdot": rng.normal(size=(N, n)), "qdot_o": rng.normal(size=(N, n)), "x": x,
+           "xd": x + 1e-3 * rng.normal(size=(N, 3)), "lambda": 40 + rng.normal(size=(N, m)),
+           "lambda_d": 40 + np.linspace(0, 5, N)[:, None] + np.arange(m)[None, :],
+           "phi": 1e-5 * rng.normal(size=(N, m)), "tau": rng.normal(size=(N, n)),
+           "lambda_meas": 40 + rng.normal(size=(N, m)), "F": rng.normal(size=(N, 3)), "F_t": np.abs(rng.normal(size=N)),
+           "F_d": rng.normal(size=(N, 3)), "q_meas": q + 1e-5 * rng.normal(size=(N, n)),
+           "V": np.exp(rng.normal(size=N)), "norm_x": np.exp(rng.normal(size=N))}
+    meta = {"scenario": "hand", "status": "ok", "T": T, **(meta or {})}
+    return Result(t=t, signals=sig, meta=meta, events=list(events or []))
+
+
+def _f4(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32)
+
+
+def _panels(layout: dict) -> dict[str, dict]:
+    """Axis suffix ("", "2", …) → {"title", "ylabel", "xaxis", "yaxis"}: each panel's title is the annotation
+    placed at its x domain's left end, just above its y domain (where a reader sees it)."""
+    out = {}
+    for key in layout:
+        if key.startswith("xaxis"):
+            sfx = key[len("xaxis"):]
+            xa, ya = layout[key], layout[f"yaxis{sfx}"]
+            (title,) = [a["text"] for a in layout["annotations"] if a.get("xref") == "paper"
+                        and a["x"] == xa["domain"][0] and abs(a["y"] - (ya["domain"][1] + 0.01)) < 1e-12]
+            out[sfx] = {"title": title, "ylabel": ya["title"]["text"], "xaxis": xa, "yaxis": ya}
+    return out
+
+
+def _traces_by_panel(fig: dict) -> dict[str, list[dict]]:
+    """Panel title → its traces (a trace's axes ``x<k>``/``y<k>`` name the panel)."""
+    panels = _panels(fig["layout"])
+    out: dict[str, list[dict]] = {p["title"]: [] for p in panels.values()}
+    for tr in fig["data"]:
+        sfx = tr["xaxis"][1:]
+        assert tr["yaxis"] == "y" + sfx  # x and y axes of the same panel
+        out[panels[sfx]["title"]].append(tr)
+    return out
+
+
+def test_run_figures_trace_the_signals_under_their_panel_titles():
+    """Fig. 2: q̃ᵢ = qᵢ − q_d,ᵢ under "a) tracking error q̃1" …, zᵢ = qᵢ − q̂ᵢ under "d) observation error z1" …;
+    Fig. 3: x̃ and the measured and desired force; the Lyapunov plot and the overview over the whole run;
+    every value the float32 of the signal at its time (no decimation below 1500 samples)."""
+    from forcectl.report.plots import run_figures
+
+    r = _hand_result(meta={"plot_window": (15.05, 15.25)})
+    sel = (r.t >= 15.05 - 1e-9) & (r.t <= 15.25 + 1e-9)
+    figs = {f["id"]: f for f in run_figures(r, [])}
+    assert [f["id"] for f in run_figures(r, [])] == ["fig2", "fig3", "lyapunov", "overview"]
+    assert figs["fig2"]["title"] == "Fig. 2 — tracking and observation errors in joint coordinates"
+    assert figs["fig3"]["title"] == "Fig. 3 — Cartesian tracking errors and contact forces"
+    assert figs["lyapunov"]["title"] == "Lyapunov function and state norm"
+    assert figs["overview"]["title"] == "The whole run: contact force, distance to the surface, torques"
+    by = _traces_by_panel(figs["fig2"]["figure"])
+    assert list(by) == ["a) tracking error q̃1", "d) observation error z1", "b) tracking error q̃2",
+                        "e) observation error z2", "c) tracking error q̃3", "f) observation error z3"]
+    ylabels = [p["ylabel"] for p in _panels(figs["fig2"]["figure"]["layout"]).values()]
+    assert ylabels == ["q̃1 [rad]", "z1 [rad]", "q̃2 [rad]", "z2 [rad]", "q̃3 [rad]", "z3 [rad]"]
+    for i in range(3):
+        (tr,) = by[f"{'abc'[i]}) tracking error q̃{i + 1}"]
+        assert np.array_equal(tr["x"], _f4(r.t[sel])) and np.array_equal(tr["y"], _f4((r["q"] - r["qd"])[sel, i]))
+        assert tr["name"] == f"q̃{i + 1}" and tr["showlegend"] is False
+        (tr,) = by[f"{'def'[i]}) observation error z{i + 1}"]
+        assert np.array_equal(tr["y"], _f4((r["q"] - r["qhat"])[sel, i])) and tr["name"] == f"z{i + 1}"
+        assert tr["x"].dtype == np.float32 and tr["type"] == "scatter" and tr["mode"] == "lines"
+    by = _traces_by_panel(figs["fig3"]["figure"])
+    assert list(by) == [t for i, c in enumerate("xyz")
+                        for t in (f"{'abc'[i]}) tracking error {c}\u0303", f"{'def'[i]}) force F{c}")]
+    ylabels = [p["ylabel"] for p in _panels(figs["fig3"]["figure"]["layout"]).values()]
+    assert ylabels == [t for c in "xyz" for t in (f"{c}\u0303 [m]", f"F{c} [N]")]
+    for i, c in enumerate("xyz"):
+        (tr,) = by[f"{'abc'[i]}) tracking error {c}\u0303"]
+        assert np.array_equal(tr["y"], _f4((r["x"] - r["xd"])[sel, i])) and tr["name"] == f"{c}\u0303"
+        meas, des = by[f"{'def'[i]}) force F{c}"]
+        assert np.array_equal(meas["y"], _f4(r["F"][sel, i])) and np.array_equal(des["y"], _f4(r["F_d"][sel, i]))
+        assert np.array_equal(des["x"], _f4(r.t[sel]))
+        assert (meas["name"], des["name"]) == (("measured", "desired") if i == 0 else (f"F{c}", f"F{c} desired"))
+        assert meas["showlegend"] is (i == 0) and des["showlegend"] is (i == 0)  # one legend entry each
+        assert (meas["legendgroup"], des["legendgroup"]) == ("measured", "desired")
+        assert des["line"]["dash"] == "dash" and "dash" not in meas["line"]
+        assert des["line"]["color"] == "#2ca02c" and meas["line"]["color"] == "#000000"
+    # the Lyapunov plot and the overview: the whole run
+    lay = figs["lyapunov"]["figure"]["layout"]
+    by = _traces_by_panel(figs["lyapunov"]["figure"])
+    assert list(by) == ["Lyapunov function V(x) (37), true q̇", "state norm ‖x‖ (32), x = (s, r, ΔF)"]
+    assert [p["ylabel"] for p in _panels(lay).values()] == ["V(x)", "‖x‖"]
+    assert lay["yaxis"]["type"] == "log" and lay["yaxis2"]["type"] == "log"
+    (v,), (nx,) = by.values()
+    assert np.array_equal(v["x"], _f4(r.t)) and np.array_equal(v["y"], _f4(r["V"]))
+    assert np.array_equal(nx["y"], _f4(r["norm_x"])) and (v["name"], nx["name"]) == ("V(x)", "‖x‖")
+    by = _traces_by_panel(figs["overview"]["figure"])
+    assert list(by) == ["normal contact force λ (≥ 0: the robot pushes)", "constraint value φ(q) = ψ(x(q))",
+                        "applied joint torques τ"]
+    assert [p["ylabel"] for p in _panels(figs["overview"]["figure"]["layout"]).values()] == \
+        ["λ [N]", "φ [m]", "τ [N·m]"]
+    meas, true, des = by["normal contact force λ (≥ 0: the robot pushes)"]
+    assert [meas["name"], true["name"], des["name"]] == ["λ measured (sensor)", "λ true", "λ desired"]
+    assert np.array_equal(meas["y"], _f4(r["lambda_meas"][:, 0])) and np.array_equal(true["y"], _f4(r["lambda"][:, 0]))
+    assert np.array_equal(des["y"], _f4(r["lambda_d"][:, 0])) and np.array_equal(true["x"], _f4(r.t))
+    assert meas["line"]["dash"] == "dot" and meas["opacity"] == 0.45 and "opacity" not in true
+    assert des["line"]["color"] == "#2ca02c" and des["line"]["dash"] == "dash" and true["line"]["color"] == "#000000"
+    (phi,) = by["constraint value φ(q) = ψ(x(q))"]
+    assert np.array_equal(phi["y"], _f4(r["phi"][:, 0])) and phi["name"] == "φ" and phi["line"]["color"] == "#1f77b4"
+    taus = by["applied joint torques τ"]
+    assert [tr["name"] for tr in taus] == ["τ1", "τ2", "τ3"]
+    for i, tr in enumerate(taus):
+        assert np.array_equal(tr["y"], _f4(r["tau"][:, i]))
+    assert len({tr["line"]["color"] for tr in taus}) == 3  # one colour per joint
+
+
+def test_run_figures_layout_window_axes_and_log_scales():
+    """The time axis of Fig. 2 and Fig. 3 is the plot window (clipped to the run's end), of the others the
+    whole run; each column shares its x axis, only the bottom row has tick labels and "t [s]"; the panels'
+    domains lie in [0, 1] without overlapping."""
+    from forcectl.report.plots import run_figures
+
+    r = _hand_result(meta={"plot_window": (15.1, 99.0)})
+    figs = {f["id"]: f["figure"]["layout"] for f in run_figures(r, [])}
+    end = float(r.t[-1])
+    for fid, rows, cols, (lo, hi) in (("fig2", 3, 2, (15.1, end)), ("fig3", 3, 2, (15.1, end)),
+                                      ("lyapunov", 2, 1, (15.0, end)), ("overview", 3, 1, (15.0, end))):
+        lay = figs[fid]
+        panels = _panels(lay)
+        assert len(panels) == rows * cols and "_panels" not in lay
+        for i, (sfx, p) in enumerate(panels.items()):
+            r_, c = divmod(i, cols)
+            xa, ya = p["xaxis"], p["yaxis"]
+            assert xa["anchor"] == f"y{sfx}" and ya["anchor"] == f"x{sfx}"
+            if r_ == 0:
+                assert xa["range"] == [pytest.approx(lo), pytest.approx(hi)] and "matches" not in xa
+            else:
+                assert xa["matches"] == ("x" if c == 0 else f"x{c + 1}") and "range" not in xa
+            if r_ == rows - 1:
+                assert xa["title"] == {"text": "t [s]"} and "showticklabels" not in xa
+            else:
+                assert xa["showticklabels"] is False and "title" not in xa
+            assert ya["exponentformat"] == "e" and xa["showgrid"] and ya["showgrid"]
+        doms = [(p["xaxis"]["domain"], p["yaxis"]["domain"]) for p in panels.values()]
+        for (x0, x1), (y0, y1) in doms:
+            assert 0.0 <= x0 < x1 <= 1.0 + 1e-12 and 0.0 - 1e-12 <= y0 < y1 <= 1.0
+        for i, (xd, yd) in enumerate(doms):
+            for xe, ye in doms[i + 1:]:
+                assert min(xd[1], xe[1]) <= max(xd[0], xe[0]) + 1e-12 or min(yd[1], ye[1]) <= max(yd[0], ye[0]) + 1e-12
+        assert max(d[0][1] for d in doms) == pytest.approx(1.0) and max(d[1][1] for d in doms) == pytest.approx(1.0)
+        assert min(d[0][0] for d in doms) == 0.0 and min(d[1][0] for d in doms) == pytest.approx(0.0, abs=1e-12)
+    assert figs["fig2"]["height"] == 190 * 3 + 80 and figs["fig3"]["height"] == 650
+    assert figs["lyapunov"]["height"] == 460 and figs["overview"]["height"] == 620
+    assert figs["overview"].get("yaxis", {}).get("type") != "log" and "type" not in figs["fig2"]["yaxis"]
+    # a run that stopped before its plot window: the whole run
+    r = _hand_result(meta={"plot_window": (20.0, 30.0)})
+    fig2 = run_figures(r, [])[0]["figure"]
+    assert fig2["layout"]["xaxis"]["range"] == [pytest.approx(15.0), pytest.approx(end)]
+    assert np.array_equal(fig2["data"][0]["x"], _f4(r.t))
+    # no plot window: the whole run
+    r = _hand_result()
+    fig2 = run_figures(r, [])[0]["figure"]
+    assert np.array_equal(fig2["data"][0]["x"], _f4(r.t))
+
+
+@pytest.mark.parametrize("n", [6, 7, 14])
+def test_panel_letters_of_many_joints(n):
+    """2n panels: q̃ᵢ lettered a, b, … and zᵢ from the n-th letter on, past z as aa, ab, …; each under its
+    own title with its own data."""
+    from forcectl.report.plots import panel_letter, run_figures
+
+    r = _hand_result(N=12, n=n, seed=n)
+    by = _traces_by_panel(run_figures(r, [])[0]["figure"])
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    expect = []
+    for i in range(n):
+        zl = letters[n + i] if n + i < 26 else "a" + letters[n + i - 26]
+        expect += [f"{letters[i]}) tracking error q̃{i + 1}", f"{zl}) observation error z{i + 1}"]
+        assert panel_letter(i) == letters[i] and panel_letter(n + i) == zl
+    assert list(by) == expect
+    for i in range(n):
+        (tr,) = by[expect[2 * i + 1]]
+        assert np.array_equal(tr["y"], _f4((r["q"] - r["qhat"])[:, i]))
+    assert run_figures(r, [])[0]["figure"]["layout"]["height"] == 190 * n + 80
+
+
+def test_overview_of_two_constraints_names_and_colours_each():
+    from forcectl.report.plots import CONSTRAINT_COLOURS, run_figures
+
+    r = _hand_result(m=2)
+    by = _traces_by_panel(run_figures(r, [])[3]["figure"])
+    lam = by["normal contact force λ (≥ 0: the robot pushes)"]
+    assert [tr["name"] for tr in lam] == ["λ1 measured (sensor)", "λ1 true", "λ1 desired",
+                                          "λ2 measured (sensor)", "λ2 true", "λ2 desired"]
+    for j in range(2):
+        meas, true, des = lam[3 * j:3 * j + 3]
+        assert np.array_equal(true["y"], _f4(r["lambda"][:, j])) and np.array_equal(des["y"], _f4(r["lambda_d"][:, j]))
+        assert np.array_equal(meas["y"], _f4(r["lambda_meas"][:, j]))
+        assert meas["line"]["color"] == true["line"]["color"] == des["line"]["color"] == CONSTRAINT_COLOURS[j]
+    phis = by["constraint value φ(q) = ψ(x(q))"]
+    assert [tr["name"] for tr in phis] == ["φ1", "φ2"]
+    assert [tr["line"]["color"] for tr in phis] == CONSTRAINT_COLOURS[:2]
+    assert np.array_equal(phis[1]["y"], _f4(r["phi"][:, 1]))
+    # more constraints than constraint colours: distinct colours all the same
+    r = _hand_result(N=8, m=5)
+    lam = _traces_by_panel(run_figures(r, [])[3]["figure"])["normal contact force λ (≥ 0: the robot pushes)"]
+    assert len({tr["line"]["color"] for tr in lam[1::3]}) == 5
+
+
+def test_lyapunov_plot_leaves_out_values_that_are_not_positive():
+    from forcectl.report.plots import run_figures
+
+    r = _hand_result(N=10)
+    r.signals["V"][[2, 5]] = [0.0, -3.0]
+    r.signals["norm_x"][7] = 0.0
+    v, nx = run_figures(r, [])[2]["figure"]["data"]
+    assert np.flatnonzero(np.isnan(v["y"])).tolist() == [2, 5] and np.flatnonzero(np.isnan(nx["y"])).tolist() == [7]
+    assert v["y"][3] == _f4(r["V"][3])
+
+
+def test_events_are_drawn_in_every_panel_and_labelled_in_the_first():
+    """An event inside the time axis: a dotted line in each panel (its label once, in the first panel); a span
+    (t to t_end): a shaded rectangle; outside the axis: nothing. Colours and labels from EVENT_STYLE."""
+    from forcectl.report.plots import EVENT_STYLE, run_figures
+
+    evs = [{"t": 15.02, "kind": "contact_made"}, {"t": 15.1, "kind": "force_control"},
+           {"t": 15.12, "t_end": 15.2, "kind": "saturation"}, {"t": 15.3, "kind": "mystery"},
+           {"t": 14.0, "t_end": 14.5, "kind": "saturation"}, {"t": 16.0, "kind": "diverged"}]
+    r = _hand_result(meta={"plot_window": (15.05, 15.25)})
+    figs = {f["id"]: f["figure"]["layout"] for f in run_figures(r, evs)}
+    lay = figs["fig2"]  # axis 15.05 … 15.25: the force-control switch and the saturation span
+    lines = [s for s in lay["shapes"] if s["type"] == "line"]
+    rects = [s for s in lay["shapes"] if s["type"] == "rect"]
+    sfx = ["" if i == 0 else str(i + 1) for i in range(6)]
+    assert [(s["xref"], s["yref"], s["x0"], s["x1"]) for s in lines] == [(f"x{a}", f"y{a} domain", 15.1, 15.1)
+                                                                        for a in sfx]
+    assert all(s["line"] == {"color": EVENT_STYLE["force_control"][1], "width": 1, "dash": "dot"} and
+               (s["y0"], s["y1"]) == (0, 1) for s in lines)
+    assert [(s["xref"], s["x0"], s["x1"]) for s in rects] == [(f"x{a}", 15.12, 15.2) for a in sfx]
+    assert all(s["fillcolor"] == EVENT_STYLE["saturation"][1] and s["opacity"] == 0.15 and
+               (s["y0"], s["y1"], s["yref"]) == (0, 1, s["yref"]) and s["yref"].endswith(" domain") for s in rects)
+    labels = [a for a in lay["annotations"] if a.get("xref") != "paper"]
+    assert [(a["text"], a["x"], a["xref"], a["y"]) for a in labels] == [("force control", 15.1, "x", 1.0)]
+    assert labels[0]["font"]["color"] == EVENT_STYLE["force_control"][1]
+    lay = figs["overview"]  # the whole run, 15.0 … 15.343: contact, switch, span, the unknown kind (grey)
+    labels = [(a["text"], a["x"]) for a in lay["annotations"] if a.get("xref") != "paper"]
+    assert labels == [("contact", 15.02), ("force control", 15.1), ("mystery", 15.3)]
+    grey = [s for s in lay["shapes"] if s["type"] == "line" and s["x0"] == 15.3]
+    assert len(grey) == 3 and all(s["line"]["color"] == "#7f7f7f" for s in grey)
+    # at the ends of the axis: drawn (an event exactly at the last sample, a span ending at the first)
+    end = float(r.t[-1])
+    lay = run_figures(r, [{"t": end, "kind": "interrupted"}, {"t": 14.0, "t_end": 15.0, "kind": "saturation"}])[2]
+    shapes = lay["figure"]["layout"]["shapes"]
+    assert sorted(s["type"] for s in shapes) == ["line", "line", "rect", "rect"]
+
+
+def test_compare_figures_overlay_the_controllers_errors_and_torques():
+    """|Δλ| (largest over the constraints), ‖x − x_d‖, ‖q̇ − q̇_o‖ (log scales: values ≤ 0 not drawn) and each
+    τᵢ over the first run's plot window, one colour per controller, one legend entry per controller."""
+    from forcectl.report.plots import compare_figures, controller_colours
+
+    a = _hand_result(m=2, seed=1, meta={"plot_window": (15.05, 15.25)})
+    b = _hand_result(m=2, seed=2, meta={"plot_window": (15.0, 15.3)})
+    b.signals["qdot_o"][20] = b.signals["qdot"][20]  # a zero velocity error: a gap on the log axis
+    evs = {"A": [{"t": 15.1, "kind": "force_control"}, {"t": 15.2, "kind": "diverged"}],
+           "B": [{"t": 15.1 + 1e-12, "kind": "force_control"}, {"t": 15.06, "kind": "contact_made"},
+                 {"t": 15.22, "kind": "diverged"}, {"t": 15.15, "kind": "contact_lost"}]}
+    (fig,) = compare_figures({"A": a, "B": b}, evs)
+    assert fig["id"] == "compare" and fig["title"] == "The controllers overlaid"
+    lay = fig["figure"]["layout"]
+    panels = _panels(lay)
+    titles = [p["title"] for p in panels.values()]
+    assert titles == ["force error |λ − λ_d| (true force)", "Cartesian tracking error ‖x − x_d‖",
+                      "velocity-estimation error ‖q̇ − q̇_o‖", "applied torque τ1", "applied torque τ2", "applied torque τ3"]
+    assert [p["ylabel"] for p in panels.values()] == ["|Δλ| [N]", "‖x − x_d‖ [m]", "‖q̇ − q̇_o‖ [rad/s]",
+                                                      "τ1 [N·m]", "τ2 [N·m]", "τ3 [N·m]"]
+    assert [p["yaxis"].get("type") for p in panels.values()] == ["log", "log", "log", None, None, None]
+    assert lay["height"] == 230 * 6 and lay["xaxis"]["range"] == [15.05, pytest.approx(15.25)]
+    by = _traces_by_panel(fig["figure"])
+    colours = controller_colours(2)
+    for c, (name, r) in enumerate((("A", a), ("B", b))):
+        sel = (r.t >= 15.05 - 1e-9) & (r.t <= 15.25 + 1e-9)  # the first run's window for both
+        expect = [np.abs(r["lambda"] - r["lambda_d"]).max(axis=1), np.linalg.norm(r["x"] - r["xd"], axis=1),
+                  np.linalg.norm(r["qdot"] - r["qdot_o"], axis=1), *r["tau"].T]
+        for p, title in enumerate(titles):
+            tr = by[title][c]
+            y = expect[p][sel]
+            if p < 3:
+                y = np.where(y > 0, y, np.nan)
+            assert np.array_equal(tr["y"], _f4(y), equal_nan=True), (name, title)
+            assert np.array_equal(tr["x"], _f4(r.t[sel]))
+            assert tr["name"] == name and tr["legendgroup"] == name and tr["line"]["color"] == colours[c]
+            assert tr["showlegend"] is (p == 0)
+    first = int(np.flatnonzero(b.t >= 15.05 - 1e-9)[0])
+    assert np.isnan(by[titles[2]][1]["y"][20 - first])
+    # the events: the switch once (the same time in both runs), each run's divergence, no contact loss
+    labels = [(x["text"], x["x"]) for x in lay["annotations"] if x.get("xref") != "paper"]
+    assert sorted(labels) == [("contact", 15.06), ("diverged", 15.2), ("diverged", 15.22), ("force control", 15.1)]
+    # free motion (m = 0): a zero force error, not drawn on the log axis
+    a0, b0 = _hand_result(m=0, seed=3), _hand_result(m=0, seed=4)
+    (fig,) = compare_figures({"A": a0, "B": b0}, {"A": [], "B": []})
+    assert np.all(np.isnan(fig["figure"]["data"][0]["y"])) and len(fig["figure"]["data"][0]["y"]) == 50
+
+
+def test_decimate_minmax_keeps_first_min_and_max_of_every_bucket():
+    """A property over generated series: the kept samples are exactly the first, smallest and largest of each
+    of the max_points // 3 buckets (NaN ignored; an all-NaN bucket keeps its first) and the last sample."""
+    from forcectl.report.plots import decimate_minmax
+
+    rng = np.random.default_rng(5)
+    for N, mp in ((1000, 90), (1001, 91), (5000, 300), (97, 9), (301, 300), (50, 5)):
+        t = np.cumsum(rng.uniform(0.5, 1.5, size=N))
+        y = rng.normal(size=N)
+        y[rng.integers(0, N, size=N // 10)] = np.nan
+        y[N // 3: N // 3 + N // 5] = np.nan  # whole buckets of NaN: gaps
+        td, yd = decimate_minmax(t, y, mp)
+        nb = mp // 3
+        expect = {N - 1}
+        for j in range(nb):
+            a, b = (j * N) // nb, ((j + 1) * N) // nb
+            seg = y[a:b]
+            expect.add(a)
+            if not np.all(np.isnan(seg)):
+                expect |= {a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))}
+        k = np.array(sorted(expect))
+        assert np.array_equal(td, t[k]) and np.array_equal(yd, y[k], equal_nan=True), (N, mp)
+    t = np.arange(10.0)
+    td, yd = decimate_minmax(t, -t, 10)
+    assert td is not None and np.array_equal(td, t) and np.array_equal(yd, -t)  # N ≤ max_points: as given
+    td, yd = decimate_minmax(np.arange(5.0), np.arange(5.0), 2)  # fewer than 3 points: one bucket
+    assert td.tolist() == [0.0, 4.0]
+    td, yd = decimate_minmax([0, 1, 2, 3], [3, 1, 2, 0], 3)  # lists are taken as float arrays
+    assert td.tolist() == [0.0, 3.0] and yd.tolist() == [3.0, 0.0]
+
+
+def test_traces_are_decimated_to_at_most_1500_points_keeping_the_spike():
+    from forcectl.report.plots import run_figures
+
+    r = _hand_result(N=1700, seed=9)
+    r.signals["tau"][1234, 1] = 99.0
+    ov = run_figures(r, [])[3]["figure"]
+    (tau2,) = [tr for tr in ov["data"] if tr["name"] == "τ2"]
+    assert len(tau2["x"]) <= 1501 and tau2["y"].max() == 99.0 and tau2["x"][-1] == _f4(r.t[-1])
+    k = np.searchsorted(_f4(r.t), tau2["x"])
+    assert np.array_equal(tau2["y"], _f4(r["tau"][k, 1]))  # each point is a sample of the signal
+    fig = run_figures(r, [], max_points=90)[0]["figure"]
+    assert all(len(tr["x"]) <= 91 for tr in fig["data"])
+
+
+def test_contact_and_desired_force_of_an_old_run_folder():
+    """A folder written before F had its own columns reads F_x as NaN: F_x = (λ − n_y F_y − n_z F_z)/n_x
+    (n the push direction), 0 where n_x = 0; before F_d was logged the desired force is λ_d along n."""
+    from forcectl.report.plots import _desired_force, contact_force
+
+    r = _hand_result(N=5)
+    np.testing.assert_array_equal(contact_force(r), r["F"])
+    np.testing.assert_array_equal(_desired_force(r), r["F_d"])
+    F = r.signals["F"]
+    F[:, 0] = np.nan
+    n = np.array([0.6, 0.0, 0.8])
+    r.meta["push_direction"] = n.tolist()
+    got = contact_force(r)
+    np.testing.assert_allclose(got[:, 0], (r["lambda"][:, 0] - 0.8 * F[:, 2]) / 0.6, rtol=1e-14)
+    np.testing.assert_array_equal(got[:, 1:], F[:, 1:])
+    assert np.all(np.isnan(r["F"][:, 0]))  # the result's own array is not changed
+    r.meta["push_direction"] = [0.0, 0.0, 1.0]
+    assert np.all(contact_force(r)[:, 0] == 0.0)
+    del r.meta["push_direction"]  # the default: the paper's wall normal (1, 0, 0)
+    np.testing.assert_allclose(contact_force(r)[:, 0], r["lambda"][:, 0], rtol=1e-14)
+    r.signals["F_d"][:] = np.nan
+    np.testing.assert_array_equal(_desired_force(r), r["lambda_d"][:, :1] * np.array([[1.0, 0.0, 0.0]]))
+    r.meta["push_direction"] = n.tolist()
+    np.testing.assert_allclose(_desired_force(r), r["lambda_d"][:, :1] * n[None, :], rtol=1e-15)
+    del r.signals["F_d"]
+    np.testing.assert_allclose(_desired_force(r), r["lambda_d"][:, :1] * n[None, :], rtol=1e-15)
+    r0 = _hand_result(N=5, m=0)
+    r0.signals["F"][:, 0] = np.nan
+    del r0.signals["F_d"]
+    assert np.all(contact_force(r0)[:, 0] == 0.0) and np.all(_desired_force(r0) == 0.0)
+
+
+def test_controller_colours_avoid_the_reserved_hues_and_alternate_lightness():
+    import colorsys
+
+    from forcectl.report.plots import CONTROLLER_COLOURS, controller_colours
+
+    cs = controller_colours(40)
+    assert cs[:8] == CONTROLLER_COLOURS and len(set(cs)) == 40 and controller_colours(3) == CONTROLLER_COLOURS[:3]
+    assert controller_colours(0) == []
+    lights = []
+    for c in cs[8:]:
+        r, g, b = (int(c[i:i + 2], 16) / 255 for i in (1, 3, 5))
+        h, light, s = colorsys.rgb_to_hls(r, g, b)
+        assert all(min(abs(360 * h - x), 360 - abs(360 * h - x)) >= 14.0 for x in (0.0, 30.0, 120.0)), c
+        assert s == pytest.approx(0.75, abs=0.03)
+        lights.append(round(light, 1))
+    assert set(lights) == {0.3, 0.5, 0.6}  # dark, middle and light, in turn

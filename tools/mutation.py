@@ -108,6 +108,24 @@ _SWEEP_TESTS = """
 """.split()
 #: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
 _GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
+#: tests/test_stream.py: the writer and the streamed metrics on hand-written chunks (no simulation, no signal)
+_STREAM_TESTS = """
+    writer_streams_every_row_exactly_and_flushes_each_chunk writer_copies_the_loops_arrays
+    rows_written_before_a_kill_9_are_in_the_file long_run_keeps_every_strideth_row_and_streams_its_metrics
+    streaming_metrics_equal_compute_metrics_for_any_chunking metrics_streamed_per_sample_against_their_definitions
+    streaming_metrics_of_no_sample_after_the_transient_and_metrics_of metrics_of_a_streamed_and_an_ordinary_result
+    a_run_with_no_row_leaves_a_header_only_file a_file_that_cannot_be_written_is_an_output_error_naming_it
+    abort_closes_the_file_and_keeps_its_rows
+""".split()
+#: tests/test_outputs.py: the figures of a hand-made run, their lines against its signals
+_FIGURE_TESTS = """
+    fig2_plots_q_tilde_and_z_of_every_joint_over_the_plot_window
+    fig3_plots_the_cartesian_errors_and_the_measured_and_desired_force
+    force_figure_plots_each_constraints_lambda_and_the_tangential_force
+    lyapunov_figure_plots_v_and_the_state_norm_on_a_log_scale figure_panels_lie_inside_the_figure_without_overlapping
+    constraint_labels_of_every_surface_kind constraint_labels_name_each_surface
+    figure_jobs_from_the_argument_the_environment_and_the_machine save_all_writes_the_figures_of_the_run_forked_or_not
+""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -229,8 +247,12 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: the Numba kernels themselves are compiled (mutmut's trampolines cannot enter them): their glue is
     #: mutated with ``run --compiled``; the kernels are checked value by value against Pinocchio there
     "kernels": (["kernels.py"], ["tests/test_compiled.py", "tests/test_fast_loop.py", "tests/test_rigid.py"]),
+    #: the writer on hand-written chunks (rows read back with the csv module, flushing, kill -9, the
+    #: preview's stride, the streamed metrics against compute_metrics) and the figures' line data against
+    #: the signals, without the runs and the real signals of the two files (≈ 4 s)
     "results_io": (["results/figures.py", "results/stream.py", "results/__init__.py"],
-                   ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py"]),
+                   ["tests/test_results.py", *("tests/test_stream.py::test_" + t for t in _STREAM_TESTS),
+                    *("tests/test_outputs.py::test_" + t for t in _FIGURE_TESTS)]),
     "sim": (["sim/experiment.py", "sim/preflight.py", "sim/testbed.py", "sim/__init__.py"],
             ["tests/test_closed_loop.py", "tests/test_testbed.py", "tests/test_baselines.py"]),
     #: parameter identification (the excitation, the regressor, the physically consistent fit)
