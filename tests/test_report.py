@@ -984,3 +984,336 @@ def test_controller_colours_avoid_the_reserved_hues_and_alternate_lightness():
         assert s == pytest.approx(0.75, abs=0.03)
         lights.append(round(light, 1))
     assert set(lights) == {0.3, 0.5, 0.6}  # dark, middle and light, in turn
+
+
+# ----------------------------------------------------------------------------- the page's data, on hand-made folders
+def _hand_folder(folder: Path, seed=0, status="ok", metrics_extra=None, scenario=None, **kw) -> Path:
+    """A run folder written from a hand-made run (no simulation): timeseries.csv, metrics.json (the
+    metrics of compute_metrics and ``metrics_extra``), scenario.yaml (the built-in a465-paper's)."""
+    from forcectl.results.result import compute_metrics
+    from forcectl.scenario import load_scenario
+
+    r = _hand_result(seed=seed, **kw)
+    r.meta["status"] = status
+    r.metrics = {**compute_metrics(r), **(metrics_extra or {})}
+    r.save(folder, scenario_yaml=(scenario or load_scenario("a465-paper")).to_yaml(), figures=False)
+    return folder
+
+
+def _page_of(path: Path) -> tuple[str, dict]:
+    page = path.read_text(encoding="utf-8")
+    return page, _data(page)
+
+
+@pytest.fixture(scope="module")
+def hand_report(tmp_path_factory):
+    """A hand-made run with a force-control switch, a saturation span (τ₂ at its limit for samples 10–12)
+    and a plot window; its report with at most 30 display frames."""
+    folder = tmp_path_factory.mktemp("hand") / "run"
+    meta = {"plot_window": (15.05, 15.25), "metrics_from": 15.05, "plant_model": {"torque_limits": [None, 2.5, 9.0]},
+            "controller": "hybrid_observer", "plant": "rigid", "push_direction": [1.0, 0.0, 0.0]}
+    _hand_folder(folder, meta=meta, events=[{"t": 15.1, "kind": "force_control", "detail": "λ_d > 0 <now>"}],
+                 metrics_extra={"saturated_time": 0.021, "per_joint": [0.5, 2, None]})
+    r = Result.load(folder)
+    tau = r["tau"].copy()
+    tau[:, 1] = np.clip(tau[:, 1], -2.0, 2.0)
+    tau[10:13, 1] = -2.5
+    r.signals["tau"] = tau
+    r.save(folder, figures=False)  # the CSV again, with the saturated samples
+    return folder, write_report(folder, max_frames=30)
+
+
+def test_page_readout_numbers_are_the_csv_values_at_each_frame(hand_report):
+    """The numbers beside the 3D view at each display frame: λ, λ_d and ‖x − x_d‖ of timeseries.csv (read
+    with the csv module) at the last sample at or before the frame, in float32; the frames span the run."""
+    folder, path = hand_report
+    t, vals, k = _readout_rows(folder)
+    c = _csv_columns(folder / "timeseries.csv")
+    assert len(t) == 30 and t[0] == c["t"][0] and t[-1] == pytest.approx(c["t"][-1], abs=1e-12)
+    np.testing.assert_allclose(np.diff(t), (c["t"][-1] - c["t"][0]) / 29, rtol=1e-9)
+    np.testing.assert_array_equal(vals["lambda"], _f4(c["lambda"][k]))
+    np.testing.assert_array_equal(vals["lambda_d"], _f4(c["lambda_d"][k]))
+    ex = np.sqrt((c["x"] - c["xd"]) ** 2 + (c["y"] - c["yd"]) ** 2 + (c["z"] - c["zd"]) ** 2)[k]
+    np.testing.assert_allclose(vals["ex"], _f4(ex), rtol=1e-7)
+    (v,) = _data(path.read_text(encoding="utf-8"))["values"].values()
+    assert v["t_end"] == c["t"][-1] and len(v["lambda"]) == len(v["lambda_d"]) == 1
+    assert int(re.search(r'id="slider" type="range" min="0" max="(\d+)"', path.read_text()).group(1)) == 29
+
+
+def test_page_figures_are_the_csv_columns(hand_report):
+    """Fig. 2's q̃₁ and z₃, Fig. 3's F_y (measured, desired), the overview's λ and τ₂ in the page's JSON are
+    the CSV's columns (q1 − qd1, q3 − qhat3, Fy, Fdy, lambda, tau2) over the plot window or the whole run."""
+    folder, path = hand_report
+    c = _csv_columns(folder / "timeseries.csv")
+    figs = {f["id"]: f["figure"] for f in _data(path.read_text(encoding="utf-8"))["figures"]}
+    sel = (c["t"] >= 15.05 - 1e-9) & (c["t"] <= 15.25 + 1e-9)
+    tr = lambda fid, name: next(x for x in figs[fid]["data"] if x["name"] == name)  # noqa: E731
+    np.testing.assert_array_equal(_arr(tr("fig2", "q̃1")["y"]), _f4((c["q1"] - c["qd1"])[sel]))
+    np.testing.assert_array_equal(_arr(tr("fig2", "q̃1")["x"]), _f4(c["t"][sel]))
+    np.testing.assert_array_equal(_arr(tr("fig2", "z3")["y"]), _f4((c["q3"] - c["qhat3"])[sel]))
+    np.testing.assert_array_equal(_arr(tr("fig3", "Fy")["y"]), _f4(c["Fy"][sel]))
+    np.testing.assert_array_equal(_arr(tr("fig3", "Fy desired")["y"]), _f4(c["Fdy"][sel]))
+    np.testing.assert_array_equal(_arr(tr("overview", "λ true")["y"]), _f4(c["lambda"]))
+    np.testing.assert_array_equal(_arr(tr("overview", "τ2")["y"]), _f4(c["tau2"]))
+    # the saturation span is shaded in the overview, from sample 10 to one sample time past sample 12
+    rects = [s for s in figs["overview"]["layout"]["shapes"] if s["type"] == "rect"]
+    assert {(s["x0"], s["x1"]) for s in rects} == {(c["t"][10], c["t"][12] + 0.007)}
+
+
+def test_page_tables_show_the_values_of_metrics_json(hand_report):
+    """Every metric row is the label a reader sees, its unit and metrics.json's value to 4 significant digits;
+    the whole metrics.json is listed too; the run table, the events, the status and the scenario."""
+    folder, path = hand_report
+    page = path.read_text(encoding="utf-8")
+    doc = json.loads((folder / "metrics.json").read_text())
+    m = doc["metrics"]
+    rows = [("rms_q_tilde", "RMS q̃", "rad"), ("max_q_tilde", "max |q̃|", "rad"), ("rms_z", "RMS z = q − q̂", "rad"),
+            ("max_z", "max |z|", "rad"), ("rms_cartesian_error", "RMS ‖x − x_d‖", "m"),
+            ("max_cartesian_error", "max ‖x − x_d‖", "m"), ("rms_delta_lambda", "RMS Δλ", "N"),
+            ("max_delta_lambda", "max |Δλ|", "N"), ("max_abs_phi", "max |φ| (from force control on)", "m"),
+            ("rms_velocity_error", "RMS q̇ − q̇_o", "rad/s"), ("peak_torque", "peak |τ|", "N·m"),
+            ("torque_variation_per_s", "torque chatter TV(τ)/s", "N·m/s"), ("saturated_time", "saturated time", "s"),
+            ("V_increase_fraction", "fraction of samples V increases", "–"), ("V_final", "V at the end", "–")]
+    table = re.search(r"<table class='metrics'>.*?</table>", page, re.S).group(0)
+    got = re.findall(r"<tr><th>([^<]*)</th><td class='unit'>([^<]*)</td><td>([^<]*)</td></tr>", table)
+    assert got == [(html.escape(label), unit, f"{m[key]:.4g}") for key, label, unit in rows]
+    assert "<tr><th>status</th><td></td><td>ok</td></tr>" in table
+    assert "<caption>after the transient, t ≥ 15.05 s</caption>" in table
+    assert "<thead><tr><th>metric</th><th>unit</th><th>a465-paper</th></tr></thead>" in table
+    every = re.search(r"<summary>every metric in metrics.json</summary><table class='kv'>(.*?)</table>", page).group(1)
+    kv = dict(re.findall(r"<tr><th>([^<]*)</th><td>([^<]*)</td></tr>", every))
+    assert list(kv) == list(m)
+    assert kv["per_joint"] == "[0.5, 2, –]" and kv["samples"] == str(m["samples"])
+    assert kv["rms_z"] == f"{m['rms_z']:.4g}" and kv["V_increase_tolerance"] == html.escape(m["V_increase_tolerance"])
+    info = dict(re.findall(r"<tr><th>([^<]*)</th><td>([^<]*)</td></tr>",
+                           re.search(r"<h2>run</h2><table class='kv'>(.*?)</table>", page).group(1)))
+    c = _csv_columns(folder / "timeseries.csv")
+    sc = _data(page)["scene"]
+    assert info == {"scenario": "a465-paper", "controller": "hybrid_observer", "plant": "rigid", "robot": "a465_3dof",
+                    "T (sample time)": "0.007 s", "run": f"15 – {c['t'][-1]:g} s, 50 samples",
+                    "3D geometry": sc["geometry"],
+                    "force arrows": f"{sc['meta']['force_scale_m_per_N'] * 1000:.3g} mm per N"}
+    events = re.findall(r"<li><a href='#' class='ev' data-t='([^']*)' style='color:([^']*)'>t = ([^<]*) s</a> "
+                        r"<b>([^<]*)</b> <span class='muted'>([^<]*)</span></li>", page)
+    assert events == [("15.07", "#ff7f0e", f"15.070–{c['t'][12] + 0.007:.3f}", "saturated",
+                       "torque at the limit on joint(s) [2]"),
+                      ("15.1", "#2ca02c", "15.100", "force control", "λ_d &gt; 0 &lt;now&gt;")]
+    assert "<span class='badge ok'>ok</span>" in page
+    assert "<title>forcectl report — a465-paper</title>" in page
+    assert ("<div class=\"sub\">The experiment of Section 4 of Gudino-Lau &amp; Arteaga, simulated on an exact "
+            "model: the CRS A465 (joints 1-3) pushes on the rigid wall x = 0.626 m while its tool …") in page
+    assert f"<pre class='yaml'>{html.escape((folder / 'scenario.yaml').read_text())}</pre>" in page
+    assert "<select id='robot-select'" not in page and "<div class='scene-note'" not in page  # one robot, all found
+    assert "<h2>now</h2><div id=\"readout\"></div><h2>run</h2>" in page
+    assert "<span class='swatch' style='background:#ff7f0e'></span>traced path" in page
+    assert [h for h in re.findall(r"<h3>([^<]*)</h3>", page) if h != "events"] == [
+        "Fig. 2 — tracking and observation errors in joint coordinates",
+        "Fig. 3 — Cartesian tracking errors and contact forces", "Lyapunov function and state norm",
+        "The whole run: contact force, distance to the surface, torques"]
+    assert re.findall(r"<section><h2>([^<]*)</h2>", page) == ["metrics", "resolved scenario"]
+
+
+def test_report_of_a_diverged_and_of_an_interrupted_hand_made_run(tmp_path):
+    folder = _hand_folder(tmp_path / "d", status="diverged",
+                          meta={"divergence": {"time": 15.123456, "quantity": "|q|", "value": 9.5, "hint": "k_d"}})
+    page = write_report(folder, out=tmp_path / "d.html", max_frames=5).read_text(encoding="utf-8")
+    assert "<span class='badge bad'>diverged at t = 15.1235 s (|q|)</span>" in page
+    assert "<b>diverged</b> <span class='muted'>|q| = 9.5; k_d</span>" in page
+    assert not (folder / REPORT_NAME).exists() and len(_data(page)["scene"]["t"]) == 5
+    folder = _hand_folder(tmp_path / "i", status="interrupted")
+    page = report(folder).read_text(encoding="utf-8")
+    assert "<span class='badge bad'>interrupted</span>" in page
+    assert f"<b>interrupted</b> <span class='muted'>status interrupted</span>" in page
+
+
+def _compare_folder(folder: Path) -> Path:
+    """compare.csv (hand-written) and two hand-made run folders, plus a row whose folder does not exist."""
+    import csv
+
+    folder.mkdir()
+    _hand_folder(folder / "hybrid_observer", seed=1)
+    _hand_folder(folder / "full_state", seed=2, m=2, status="diverged",
+                 meta={"divergence": {"time": 15.2, "quantity": "|q|", "value": 3.0}})
+    with open(folder / "compare.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["controller", "rms_delta_lambda", "peak_torque", "diverged", "diverged_at", "status", "extra"])
+        w.writerow(["hybrid_observer", "0.123456789", "12", "False", "", "ok", "a<b"])
+        w.writerow(["full_state", "1e-300", "inf", "True", "15.2", "diverged", "x"])
+        w.writerow(["gone", "1", "2", "false", "", "failed", ""])
+    return folder
+
+
+def test_compare_page_data_selector_and_table_are_compare_csvs(tmp_path):
+    from forcectl.report import write_compare_report
+    from forcectl.report.plots import controller_colours
+
+    folder = _compare_folder(tmp_path / "cmp")
+    page, d = _page_of(write_compare_report(folder, max_frames=20))
+    names = ["hybrid_observer", "full_state"]
+    c0, c1 = controller_colours(2)
+    # one robot at a time: the selector names the controllers in compare.csv's order
+    assert re.findall(r"<option value='(\d)'>([^<]*)</option>", page.split("robot-select")[1].split("</select>")[0]) \
+        == [("0", "hybrid_observer"), ("1", "full_state")]
+    assert [(mk["label"], mk["root"], mk["colour"]) for mk in d["scene"]["markers"]] == \
+        [(n, f"/meshcat/robots/{n}", c) for n, c in zip(names, (c0, c1))]
+    # each controller's readout: its own CSV's λ (one entry per constraint) at each frame
+    assert list(d["values"]) == names
+    t = np.asarray(d["scene"]["t"])
+    for name, m in zip(names, (1, 2)):
+        c = _csv_columns(folder / name / "timeseries.csv")
+        k = np.array([np.flatnonzero(c["t"] <= tf + 1e-9)[-1] for tf in t])
+        v = d["values"][name]
+        cols = ["lambda"] if m == 1 else ["lambda1", "lambda2"]
+        assert len(v["lambda"]) == m and v["t_end"] == c["t"][-1]
+        for j, col in enumerate(cols):
+            np.testing.assert_array_equal(_arr(v["lambda"][j]), _f4(c[col][k]))
+            np.testing.assert_array_equal(_arr(v["lambda_d"][j]), _f4(c[col.replace("lambda", "lambda_d")][k]))
+        ex = np.sqrt((c["x"] - c["xd"]) ** 2 + (c["y"] - c["yd"]) ** 2 + (c["z"] - c["zd"]) ** 2)[k]
+        np.testing.assert_allclose(_arr(v["ex"]), _f4(ex), rtol=1e-7)
+    # the compare table: compare.csv's columns (labelled, the key as tooltip) and values as a reader sees them
+    table = page.split("<h2>compare table (compare.csv)</h2>")[1].split("</table>")[0]
+    assert re.findall(r"<th title='([^']*)'>([^<]*)</th>", table) == [
+        ("controller", "controller"), ("rms_delta_lambda", "RMS |d_lambda| [N]"), ("peak_torque", "peak |tau| [N m]"),
+        ("diverged", "diverged"), ("diverged_at", "diverged at t [s]"), ("status", "status"), ("extra", "extra")]
+    body = re.findall(r"<tr><th style='color:([^']*)'>([^<]*)</th>((?:<td>[^<]*</td>)*)</tr>", table)
+    assert [(col, n, re.findall(r"<td>([^<]*)</td>", cells)) for col, n, cells in body] == [
+        (c0, "hybrid_observer", ["0.1235", "12", "no", "–", "ok", "a&lt;b"]),
+        (c1, "full_state", ["1e-300", "–", "yes", "15.2", "diverged", "x"]),
+        ("#000", "gone", ["1", "2", "no", "–", "failed", "–"])]
+    # the metrics of each run folder side by side, the badges, the legend, each run's scenario
+    mt = page.split("<h2>metrics per controller</h2>")[1].split("</table>")[0]
+    assert "<th>metric</th><th>unit</th><th>hybrid_observer</th><th>full_state</th>" in mt
+    m0 = json.loads((folder / "hybrid_observer" / "metrics.json").read_text())["metrics"]
+    m1 = json.loads((folder / "full_state" / "metrics.json").read_text())["metrics"]
+    assert (f"<tr><th>RMS Δλ</th><td class='unit'>N</td><td>{m0['rms_delta_lambda']:.4g}</td>"
+            f"<td>{m1['rms_delta_lambda']:.4g}</td></tr>") in mt
+    assert "<tr><th>status</th><td></td><td>ok</td><td>diverged</td></tr>" in mt
+    assert (f"<span class='badge ok' style='border-color:{c0}'>hybrid_observer: ok</span> "
+            f"<span class='badge bad' style='border-color:{c1}'>full_state: diverged</span>") in page
+    assert (f"<span class='swatch' style='background:{c0}'></span>hybrid_observer "
+            f"<span class='swatch' style='background:{c1}'></span>full_state ") in page
+    assert "traced paths:" in page
+    assert page.count("<summary>hybrid_observer: events and resolved scenario</summary>") == 1
+    assert "<title>forcectl compare — a465-paper</title>" in page
+    assert "2 controllers, same plant, sensors, seed and reference" in page
+    assert [tr["name"] for tr in d["figures"][0]["figure"]["data"] if tr["showlegend"]] == names
+    assert re.findall(r"<section><h2>([^<]*)</h2>", page) == [
+        "compare table (compare.csv)", "metrics per controller", "runs"]
+
+
+def test_compare_folder_errors_name_the_file(tmp_path):
+    from forcectl.report import write_compare_report
+
+    with pytest.raises(ReportError, match=r"^.*x: not a compare folder \(missing compare.csv\)$"):
+        write_compare_report(tmp_path / "x")
+    d = tmp_path / "c"
+    d.mkdir()
+    (d / "compare.csv").write_text("controller,status\nnobody,ok\n")
+    with pytest.raises(ReportError) as info:
+        write_compare_report(d)
+    assert str(info.value) == f"{d}: compare.csv names no run folder that exists (['nobody'])"
+    (d / "compare.csv").write_text("name,status\na,ok\n")
+    with pytest.raises(ReportError) as info:
+        report(d)
+    assert str(info.value) == f"{d / 'compare.csv'}: damaged (no column 'controller'; columns: name, status)"
+    (d / "compare.csv").write_bytes(b"controller\n\xff\xfe\n")
+    with pytest.raises(ReportError, match=r"compare\.csv: damaged \(not the CSV table forcectl compare writes: "):
+        report(d)
+    (d / "compare.csv").write_text("")
+    with pytest.raises(ReportError, match=r"names no run folder that exists \(\[\]\)"):
+        report(d)
+
+
+def test_run_folder_errors_name_the_file(tmp_path):
+    folder = _hand_folder(tmp_path / "r")
+    with pytest.raises(ReportError) as info:
+        report(tmp_path / "nowhere")
+    assert str(info.value) == f"{tmp_path / 'nowhere'}: no such folder"
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ReportError, match="no such folder"):
+        report(tmp_path / "f")
+    (folder / "scenario.yaml").write_text("controller: {type: nope}\n")
+    with pytest.raises(ReportError, match=r"^.*scenario\.yaml: damaged: "):
+        load_run(folder)
+    (folder / "scenario.yaml").write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ReportError, match=r"scenario\.yaml"):
+        load_run(folder)
+    (folder / "metrics.json").unlink()
+    with pytest.raises(ReportError) as info:
+        load_run(folder)
+    assert str(info.value) == f"{folder}: not a run folder (missing metrics.json)"
+    folder = _hand_folder(tmp_path / "e")
+    (folder / "timeseries.csv").write_text((folder / "timeseries.csv").read_text().splitlines()[0] + "\n")
+    with pytest.raises(ReportError) as info:
+        load_run(folder)
+    assert str(info.value) == f"{folder / 'timeseries.csv'}: no samples"
+    (folder / "metrics.json").write_text("{not json")
+    with pytest.raises(ReportError):
+        load_run(folder)
+    rf = load_run(_hand_folder(tmp_path / "ok"))
+    assert rf.name == "hand" and rf.path == tmp_path / "ok" and rf.scenario.name == "a465-paper"
+    rf.result.meta.pop("scenario")
+    assert rf.name == "ok"
+
+
+def test_run_events_saturation_spans_per_joint_and_the_end_of_a_run():
+    """Spans of samples at a torque limit (|τᵢ| ≥ limᵢ(1 − 1e-9)), each naming its joints, ending one sample
+    time after its last sample; no limit (None) on a joint; none without a saturated time in the metrics."""
+    t = 2.0 + np.arange(12) * 0.5
+    tau = np.zeros((12, 3))
+    tau[0, 0] = 4.0 * (1 - 1e-10)  # at the limit to 1e-9 relative
+    tau[4:6, 1] = [-2.0, 2.5]
+    tau[5, 0] = -4.0
+    tau[8, 2] = 1e6  # no limit on joint 3
+    tau[11, 1] = 2.0
+    lims = {"plant_model": {"torque_limits": [4.0, 2.0, None]}}
+    r = Result(t=t, signals={"tau": tau}, meta={"T": 0.5, **lims}, metrics={"saturated_time": 1.0},
+               events=[{"t": 3.0, "kind": "contact_made", "detail": ""}])
+    evs = run_events(r)
+    assert evs == [{"t": 2.0, "t_end": 2.5, "kind": "saturation", "detail": "torque at the limit on joint(s) [1]"},
+                   {"t": 3.0, "kind": "contact_made", "detail": ""},
+                   {"t": 4.0, "t_end": 5.0, "kind": "saturation", "detail": "torque at the limit on joint(s) [1, 2]"},
+                   {"t": 7.5, "t_end": 8.0, "kind": "saturation", "detail": "torque at the limit on joint(s) [2]"}]
+    assert evs[1] is not r.events[0]  # copies: the result's events are not changed
+    # without T in meta: the median sample interval
+    r.meta.pop("T")
+    assert run_events(r)[0]["t_end"] == 2.5
+    # no saturated time, or other joint counts, or no tau: no span
+    assert [e["kind"] for e in run_events(Result(t=t, signals={"tau": tau}, meta=lims))] == []
+    assert run_events(Result(t=t, signals={"tau": tau[:, :2]}, meta=lims, metrics={"saturated_time": 1.0})) == []
+    assert run_events(Result(t=t, signals={"tau": tau}, meta={"plant_model": {"torque_limits": [None] * 3}},
+                             metrics={"saturated_time": 1.0})) == []
+    assert run_events(Result(t=t, signals={}, meta=lims, metrics={"saturated_time": 1.0})) == []
+    # a divergence without a time or a hint; an interrupted or failed run's end
+    r = Result(t=t, signals={}, meta={"status": "diverged", "divergence": {"quantity": "V", "value": 1e9}})
+    assert run_events(r) == [{"t": 7.5, "kind": "diverged", "detail": "V = 1000000000.0"}]
+    r = Result(t=t, signals={}, meta={"status": "failed"}, events=[{"t": 9.0, "kind": "x"}])
+    assert run_events(r) == [{"t": 7.5, "kind": "interrupted", "detail": "status failed"}, {"t": 9.0, "kind": "x"}]
+    assert run_events(Result(t=t, signals={}, meta={"status": "diverged"})) == []
+
+
+def test_formatting_of_the_page_values():
+    from forcectl.report import _events_list, _fmt, _metrics_table, _num, _short, _status_badge
+
+    assert [_fmt(v) for v in (None, True, False, 3, np.int64(-2), 0.000123456, np.float32(2.5), float("nan"),
+                              float("-inf"), [1, 2.25, None], (True,), "<a & b>")] == \
+        ["–", "yes", "no", "3", "-2", "0.0001235", "2.5", "–", "–", "[1, 2.25, –]", "[yes]", "&lt;a &amp; b&gt;"]
+    assert [_num(s) for s in (None, "", "True", "true", "False", "false", "1.5", "1e3", "abc")] == \
+        [None, None, True, True, False, False, 1.5, 1000.0, "abc"]
+    assert _short("One. Two.") == "One" and _short("") == "" and _short(None) == ""
+    long = "word " * 40
+    assert _short(long) == ("word " * 32).strip() + " …" and len(_short(long, 20)) <= 22
+    assert _short("a" * 160) == "a" * 160 and _short("ab cd", limit=4) == "ab …"
+    assert _status_badge("ok", {}) == "<span class='badge ok'>ok</span>"
+    assert _status_badge("a<b", {"divergence": {"quantity": "q"}}) == \
+        "<span class='badge bad'>a&lt;b at t = 0.0000 s (q)</span>"
+    assert _events_list([]) == "<p class='muted'>no events logged</p>"
+    many = _events_list([{"t": 0.001 * i, "kind": "contact_lost"} for i in range(43)])
+    assert many.count("<li><a") == 40 and "<li class='muted'>… 3 more</li>" in many and "color:#9467bd" in many
+    assert "t = 0.039 s</a> <b>contact lost</b> <span class='muted'></span>" in many
+    tab = _metrics_table({"A": {"rms_z": 0.5, "t_from": 2.5}, "B<": {"peak_torque": 3}})
+    assert "<th>A</th><th>B&lt;</th>" in tab and "<caption>after the transient, t ≥ 2.5 s</caption>" in tab
+    assert "<tr><th>RMS z = q − q̂</th><td class='unit'>rad</td><td>0.5</td><td>–</td></tr>" in tab
+    assert "<tr><th>peak |τ|</th><td class='unit'>N·m</td><td>–</td><td>3</td></tr>" in tab
+    assert "<tr><th>status</th><td></td><td>?</td><td>?</td></tr>" in tab and "RMS q̃" not in tab
+    assert "<caption></caption>" in _metrics_table({"A": {}})
