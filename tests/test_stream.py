@@ -1,6 +1,7 @@
 """The time series streamed to disk (memory flat in the run length) and interruption by a real signal."""
 from __future__ import annotations
 
+import errno
 import filecmp
 import json
 import math
@@ -459,7 +460,7 @@ def test_writer_streams_every_row_exactly_and_flushes_each_chunk(tmp_path):
     """Each chunk is on disk (flushed) when ``append`` returns, under the temporary name, with the header of the
     CSV layout and every value exact (read back with the csv module); ``finish`` renames it into place."""
     t, sig = _hand_run(23)
-    path = tmp_path / "out" / "timeseries.csv"
+    path = tmp_path / "out" / "run" / "timeseries.csv"  # folders made as needed
     w = stream.TimeSeriesWriter(path, planned_rows=23)
     assert w.tmp.name == f".timeseries.tmp-{os.getpid()}.csv" and w.tmp.parent == path.parent
     expected = _expected_rows(t, sig)
@@ -471,11 +472,14 @@ def test_writer_streams_every_row_exactly_and_flushes_each_chunk(tmp_path):
         header, rows = _csv_rows(w.tmp)  # another reader sees the chunk now, not at close
         assert header == _HEADER_N3_M1 and rows == expected[:done]
         assert not path.exists()
-    res = w.finish({"status": "ok"}, [{"t": 0.05, "kind": "contact"}], {})
+    res = w.finish({"status": "interrupted"}, [{"t": 0.05, "kind": "contact"}], {})
     assert path.is_file() and not w.tmp.exists()
     assert _csv_rows(path) == (_HEADER_N3_M1, expected)
+    # the number format of the CSV written at once (17 significant digits), byte for byte
+    Result(t=t, signals=sig).to_csv(tmp_path / "whole.csv")
+    assert path.read_bytes() == (tmp_path / "whole.csv").read_bytes()
     # a short run (stride 1) is the ordinary result, whole in memory, and says where its file is
-    assert type(res) is Result and res.timeseries_path == path and res.status == "ok"
+    assert type(res) is Result and res.timeseries_path == path and res.status == "interrupted"
     assert res.events == [{"t": 0.05, "kind": "contact"}]
     np.testing.assert_array_equal(res.t, t)
     for k, v in sig.items():
@@ -503,12 +507,12 @@ def test_rows_written_before_a_kill_9_are_in_the_file(tmp_path):
     row appended so far in ``timeseries.csv`` itself, exact."""
     t, sig = _hand_run(30, seed=3)
     path = tmp_path / "timeseries.csv"
+    w = stream.TimeSeriesWriter(path, planned_rows=1000, direct=True)
+    w.append(t[:7], {k: v[:7] for k, v in sig.items()}, {})
     pid = os.fork()
-    if pid == 0:  # the child: two chunks, then killed without any clean-up
+    if pid == 0:  # the child goes on with the same writer, then is killed without any clean-up
         try:
-            w = stream.TimeSeriesWriter(path, planned_rows=1000, direct=True)
-            for tc, sc in _chunks(t[:20], {k: v[:20] for k, v in sig.items()}, [7]):
-                w.append(tc, sc, {})
+            w.append(t[7:20], {k: v[7:20] for k, v in sig.items()}, {})
         finally:
             os.kill(os.getpid(), signal.SIGKILL)
     _, status = os.waitpid(pid, 0)
@@ -516,6 +520,7 @@ def test_rows_written_before_a_kill_9_are_in_the_file(tmp_path):
     header, rows = _csv_rows(path)
     assert header == _HEADER_N3_M1 and rows == _expected_rows(t[:20], {k: v[:20] for k, v in sig.items()})
     assert list(tmp_path.iterdir()) == [path]  # direct: no temporary name
+    w.abort()
 
 
 def test_long_run_keeps_every_strideth_row_and_streams_its_metrics(tmp_path, monkeypatch):
@@ -529,8 +534,11 @@ def test_long_run_keeps_every_strideth_row_and_streams_its_metrics(tmp_path, mon
     assert w.stride == 5
     for tc, sc in _chunks(t, sig, [3, 11, 12, 31]):
         w.append(tc, sc, meta)
-    res = w.finish(dict(meta), [], {})
+    events = [{"t": 0.1, "kind": "force_control"}]
+    res = w.finish(dict(meta), events, {})
     assert isinstance(res, stream.StreamedResult) and res.path == tmp_path / "ts.csv"
+    assert res.events == events and res.preview.events == events and res.preview.meta is res.meta
+    assert res.preview.status == "ok" and res.metrics["status"] == "ok"
     assert res.meta["samples"] == N and res.meta["preview_stride"] == 5 and res.timeseries_path == res.path
     np.testing.assert_array_equal(res.preview.t, t[::5])
     for k, v in sig.items():
@@ -671,6 +679,7 @@ def test_a_run_with_no_row_leaves_a_header_only_file(tmp_path, monkeypatch):
                            "status": "interrupted"}
     assert len(res.preview.t) == 0 and res.preview["tau"].shape == (0, 3)
     assert (tmp_path / "ts2.csv").read_text() == ",".join(_HEADER_N3_M1) + "\n"
+    w.abort()  # the file of the empty run is closed: nothing to do
 
 
 def test_a_file_that_cannot_be_written_is_an_output_error_naming_it(tmp_path):
@@ -682,7 +691,7 @@ def test_a_file_that_cannot_be_written_is_an_output_error_naming_it(tmp_path):
     w = stream.TimeSeriesWriter(path, planned_rows=3)
     with pytest.raises(OutputError) as info:
         w.append(t, sig, {})
-    assert str(info.value).startswith(f"cannot write {path}: ") and info.value.path == path
+    assert str(info.value) == f"cannot write {path}: {os.strerror(errno.EEXIST)}" and info.value.path == path
     # the rename into place fails: a folder is where the file goes
     path = tmp_path / "d" / "ts.csv"
     w = stream.TimeSeriesWriter(path, planned_rows=3)
@@ -691,7 +700,7 @@ def test_a_file_that_cannot_be_written_is_an_output_error_naming_it(tmp_path):
     (path / "x").write_text("keep")
     with pytest.raises(OutputError) as info:
         w.finish({}, [], {})
-    assert str(info.value).startswith(f"cannot write {path}: ") and info.value.path == path
+    assert str(info.value) == f"cannot write {path}: {os.strerror(errno.EISDIR)}" and info.value.path == path
     assert w.tmp.is_file()  # the rows are kept under the temporary name
 
 
@@ -703,3 +712,83 @@ def test_abort_closes_the_file_and_keeps_its_rows(tmp_path):
     w.abort()
     assert fh.closed and w._fh is None
     assert _csv_rows(w.tmp)[1] == _expected_rows(t, sig)
+
+
+def test_stride_two_keeps_every_other_row_and_a_missing_status_is_ok(tmp_path, monkeypatch):
+    monkeypatch.setattr(stream, "KEEP_ROWS", 10)
+    t, sig = _hand_run(20, seed=4)
+    w = stream.TimeSeriesWriter(tmp_path / "ts.csv", planned_rows=20)
+    assert w.stride == 2
+    for tc, sc in _chunks(t, sig, [5, 9]):
+        w.append(tc, sc, {})
+    res = w.finish({"scenario": "x"}, [], {})
+    np.testing.assert_array_equal(res.preview.t, t[::2])
+    assert res.metrics["status"] == "ok" and res.metrics["samples"] == 20 and res.status == "ok"
+    assert stream.TimeSeriesWriter(tmp_path / "u.csv", planned_rows=21).stride == 3
+    assert stream.TimeSeriesWriter(tmp_path / "u.csv", planned_rows=10).stride == 1
+    assert stream.TimeSeriesWriter(tmp_path / "u.csv", planned_rows=0).stride == 1
+
+
+def test_streamed_metrics_at_the_ties_of_their_windows_and_tolerances():
+    """Samples at t_from − 1e-12 and at plot_window[0] − 1e-12 exactly are inside their windows; an increase
+    of V by exactly its tolerance is not counted; under V = 1e-12 the tolerance is that of 1e-12; each step's
+    tolerance follows its own V (V far from 1); for any chunk borders — by hand and as compute_metrics."""
+    tf = 0.5 + 1e-12
+    assert tf - 1e-12 == 0.5
+    tol = 0.5 * 1e-12 + 1e-15  # the tolerance at V = 0 (v_tolerance 0.5)
+    t = np.round(np.arange(14) * 0.1, 12)
+    N = len(t)
+    _, sig = _hand_run(N, seed=5)
+    # transient t = 0 … 0.4: 0 → tol (not), tol → 1e-6 (counted), 1e-6 → 4 (counted), 4 → 5 (not: 1 < 0.5·4)
+    # from t = 0.5 on: 4e3 → 6e3 and 6e3 → 9e3 exactly at 0.5·V (not), 9e3 → 9e3, 9e3 → 20e3 (counted),
+    # 20e3 → 0, 0 → tol (not), tol → 5e2 (counted), 5e2 → 5e2
+    sig["V"] = np.array([0.0, tol, 1e-6, 4.0, 5.0, 4e3, 6e3, 9e3, 9e3, 20e3, 0.0, tol, 5e2, 5e2])
+    sig["phi"][:, 0] = [5.0, 5.0, 5.0, 5.0, 7e-4, 1e-4, 2e-4, -3e-4, 0, 0, 0, 0, 0, 0]
+    meta = {"metrics_from": tf, "plot_window": (0.4 + 1e-12, 2.0)}
+    assert meta["plot_window"][0] - 1e-12 == 0.4
+    for borders in ([], [5], [1, 2, 3, 4, 8], list(range(1, N))):
+        sm = stream.StreamingMetrics(meta, v_tolerance=0.5)
+        for tc, sc in _chunks(t, sig, borders):
+            sm.update(tc, sc)
+        got = sm.result("ok")
+        ref = compute_metrics(Result(t=t, signals=sig, meta=meta), v_tolerance=0.5)
+        assert set(got) == set(ref) and all(_close(ref[k], got[k]) for k in ref), borders
+        assert got["samples"] == 9 and got["t_from"] == tf
+        assert got["V_transient_increase_fraction"] == 2 / 4
+        assert got["V_increase_fraction"] == 2 / 8
+        assert got["max_abs_phi"] == 7e-4  # t = 0.4 is in the force window, t = 0.3 not
+        assert got["V_max_increase"] == 11e3 and got["V_final"] == 5e2
+        assert "V_decay" not in got  # V = 0 at the first sample: no decay ratio
+
+
+def test_non_finite_values_in_a_later_chunk_drop_their_metrics():
+    t, sig = _hand_run(30, seed=6)
+    sig["V"][25] = np.nan
+    sig["qdot_o"][27, 1] = np.inf
+    sm = stream.StreamingMetrics({"metrics_from": float(t[5])})
+    for tc, sc in _chunks(t, sig, [10, 20]):
+        sm.update(tc, sc)
+    got = sm.result("ok")
+    ref = compute_metrics(Result(t=t, signals=sig, meta={"metrics_from": float(t[5])}))
+    assert "V_increase_fraction" not in got and "V_final" not in got and "rms_velocity_error" not in got
+    assert set(got) == set(ref)
+
+
+def test_metrics_of_a_streamed_result_reads_the_file_only_when_it_must(tmp_path):
+    """Its metrics are in memory: with the file gone they are still there; a streamed result without metrics
+    but with samples has them computed from the file; one with neither reports what it has."""
+    t, sig = _hand_run(12, seed=9)
+    path = tmp_path / "ts.csv"
+    Result(t=t, signals=sig).to_csv(path)
+    preview = Result(t=t[::3], signals={k: v[::3] for k, v in sig.items()})
+    res = stream.StreamedResult(path, {"samples": 12, "status": "ok"}, [], {}, preview)
+    m = stream.metrics_of(res, v_tolerance=0.1)
+    ref = compute_metrics(Result(t=t, signals=sig), v_tolerance=0.1)
+    assert set(m) == set(ref) and all(_close(ref[k], m[k]) for k in ref)
+    kept = {"samples": 4, "rms_z": 1.5, "status": "running"}
+    res = stream.StreamedResult(path, {"samples": 12, "status": "ok"}, [], kept, preview)
+    path.unlink()
+    assert stream.metrics_of(res) == {"samples": 4, "rms_z": 1.5, "status": "ok"}
+    empty = {"t_from": 0.0, "samples": 0, "note": "no samples after the transient", "status": "x"}
+    res = stream.StreamedResult(path, {"status": "interrupted"}, [], empty, preview)
+    assert stream.metrics_of(res) == {**empty, "status": "interrupted"}

@@ -115,7 +115,9 @@ _STREAM_TESTS = """
     streaming_metrics_equal_compute_metrics_for_any_chunking metrics_streamed_per_sample_against_their_definitions
     streaming_metrics_of_no_sample_after_the_transient_and_metrics_of metrics_of_a_streamed_and_an_ordinary_result
     a_run_with_no_row_leaves_a_header_only_file a_file_that_cannot_be_written_is_an_output_error_naming_it
-    abort_closes_the_file_and_keeps_its_rows
+    abort_closes_the_file_and_keeps_its_rows stride_two_keeps_every_other_row_and_a_missing_status_is_ok
+    streamed_metrics_at_the_ties_of_their_windows_and_tolerances non_finite_values_in_a_later_chunk_drop_their_metrics
+    metrics_of_a_streamed_result_reads_the_file_only_when_it_must
 """.split()
 #: tests/test_outputs.py: the figures of a hand-made run, their lines against its signals
 _FIGURE_TESTS = """
