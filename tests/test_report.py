@@ -925,7 +925,7 @@ def test_decimate_minmax_keeps_first_min_and_max_of_every_bucket():
 def test_traces_are_decimated_to_at_most_1500_points_keeping_the_spike():
     from forcectl.report.plots import run_figures
 
-    r = _hand_result(N=1700, seed=9)
+    r = _hand_result(N=1600, seed=9)
     r.signals["tau"][1234, 1] = 99.0
     ov = run_figures(r, [])[3]["figure"]
     (tau2,) = [tr for tr in ov["data"] if tr["name"] == "τ2"]

@@ -295,7 +295,7 @@ def test_success_map_counts_each_cell_and_colours_the_ok_fraction(tmp_path):
     assert fig._suptitle.get_text() == "hand: errors of the 3 ok runs (after the transient)"
 
 
-def test_worst_runs_figure_draws_the_kept_series_or_the_rerun(tmp_path):
+def test_worst_runs_figure_draws_the_kept_series_or_the_rerun(tmp_path, monkeypatch):
     """Δλ(t) = λ − λ_d and ‖x − x_d‖ of a worst run from timeseries/<key>.parquet, else from ``rerun`` of its
     scenario file, else named in the legend only; save_study_figures writes the three files."""
     import pyarrow as pa
@@ -333,12 +333,24 @@ def test_worst_runs_figure_draws_the_kept_series_or_the_rerun(tmp_path):
     fig = worst_runs(sf, 2)  # no rerun: run 2 named only
     assert [tx.get_text() for tx in fig.axes[0].get_legend().get_texts()] == [
         "run 4 (diverged, 60 samples)", "run 2 (diverged): time series not kept"]
+    from matplotlib.figure import Figure
+
+    saved = []  # the files and what is in them (drawing them is the PNG test's part)
+    monkeypatch.setattr(Figure, "savefig", lambda fig, path, dpi=None: saved.append(
+        (path.name, dpi, fig.axes[0].get_title(loc="left") or fig._suptitle.get_text())))
     out = tmp_path / "figs"
-    out.mkdir()
     paths = save_study_figures(sf, out, dpi=30)
     assert paths == [out / "study_success.png", out / "study_errors.png", out / "study_worst.png"]
-    assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
-    assert [p.name for p in save_study_figures(sf, out, worst=0, dpi=30)] == ["study_success.png", "study_errors.png"]
+    assert saved == [("study_success.png", 30, "hand: 3/7 runs ok, 2 diverged"),
+                     ("study_errors.png", 30, "hand: errors of the 3 ok runs (after the transient)"),
+                     ("study_worst.png", 30, "hand: the 2 worst runs (diverged first, then largest RMS d_lambda)")]
+    saved.clear()
+    assert [p.name for p in save_study_figures(sf, out, worst=1)] == ["study_success.png", "study_errors.png",
+                                                                      "study_worst.png"]
+    assert saved[2] == ("study_worst.png", 110, "hand: the 1 worst runs (diverged first, then largest RMS d_lambda)")
+    assert [p.name for p in save_study_figures(sf, out, worst=0)] == ["study_success.png", "study_errors.png"]
+    failed = load_study_folder(_hand_study(tmp_path / "f", df=_hand_table().query("status == 'failed'")))
+    assert [p.name for p in save_study_figures(failed, out)] == ["study_success.png", "study_errors.png"]
 
 
 def test_study_report_figures_are_png_images(tmp_path):

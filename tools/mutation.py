@@ -128,6 +128,30 @@ _FIGURE_TESTS = """
     constraint_labels_of_every_surface_kind constraint_labels_name_each_surface
     figure_jobs_from_the_argument_the_environment_and_the_machine save_all_writes_the_figures_of_the_run_forked_or_not
 """.split()
+#: tests/test_report.py without the runs, the compare and the browser (hand-made folders and results)
+_REPORT_TESTS = """
+    decimate_minmax_keeps_extremes_and_ends events_mark_saturation_spans_and_divergence
+    cli_report_errors_name_the_folder meshes_resolve_through_the_installed_package_and_dist_urls
+    a_missing_mesh_is_named_and_the_arm_still_drawn surfaces_are_drawn_as_themselves the_camera_frames_the_task
+    panels_and_colours_for_any_number run_figures_trace_the_signals_under_their_panel_titles
+    run_figures_layout_window_axes_and_log_scales panel_letters_of_many_joints
+    overview_of_two_constraints_names_and_colours_each lyapunov_plot_leaves_out_values_that_are_not_positive
+    events_are_drawn_in_every_panel_and_labelled_in_the_first compare_figures_overlay_the_controllers_errors_and_torques
+    decimate_minmax_keeps_first_min_and_max_of_every_bucket traces_are_decimated_to_at_most_1500_points_keeping_the_spike
+    contact_and_desired_force_of_an_old_run_folder controller_colours_avoid_the_reserved_hues_and_alternate_lightness
+    page_readout_numbers_are_the_csv_values_at_each_frame page_figures_are_the_csv_columns
+    page_tables_show_the_values_of_metrics_json report_of_a_diverged_and_of_an_interrupted_hand_made_run
+    compare_page_data_selector_and_table_are_compare_csvs compare_folder_errors_name_the_file
+    run_folder_errors_name_the_file run_events_saturation_spans_per_joint_and_the_end_of_a_run
+    formatting_of_the_page_values
+""".split()
+#: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
+_STUDY_REPORT_TESTS = """
+    study_report_of_a_damaged_folder_names_the_file worst_run_keys_diverged_by_time_then_the_largest_force_error
+    study_tables_are_the_values_of_runs_parquet study_status_from_the_folder_and_worst_given
+    study_folder_errors_name_the_file success_map_counts_each_cell_and_colours_the_ok_fraction
+    worst_runs_figure_draws_the_kept_series_or_the_rerun study_report_figures_are_png_images
+""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -243,9 +267,13 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     "refcache": (["task/refcache.py"], ["tests/test_refcache.py"]),
     "task": (["task/redundancy.py", "task/workpiece.py", "task/forces.py", "task/scene_export.py", "task/__init__.py"],
              ["tests/test_redundancy.py", "tests/test_workpiece.py"]),
-    #: the HTML reports and their readouts (the browser test skips without Chromium)
+    #: the HTML reports on hand-made run, compare and study folders (the page's JSON and tables against the
+    #: CSV, metrics.json, compare.csv and runs.parquet; the plots' data against the signals), the scene's
+    #: geometry; without the real runs and study and the Chromium tests (≈ 15 s)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
-                "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
+                "report/study_figures.py"],
+               [*("tests/test_report.py::test_" + t for t in _REPORT_TESTS),
+                *("tests/test_study_report.py::test_" + t for t in _STUDY_REPORT_TESTS)]),
     #: the Numba kernels themselves are compiled (mutmut's trampolines cannot enter them): their glue is
     #: mutated with ``run --compiled``; the kernels are checked value by value against Pinocchio there
     "kernels": (["kernels.py"], ["tests/test_compiled.py", "tests/test_fast_loop.py", "tests/test_rigid.py"]),
