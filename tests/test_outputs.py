@@ -6,6 +6,9 @@ plane normals as given), independently of :mod:`forcectl.task.forces`.
 from __future__ import annotations
 
 import os
+import signal
+import struct
+import time
 
 import numpy as np
 import pytest
@@ -336,43 +339,75 @@ def test_figure_jobs_from_the_argument_the_environment_and_the_machine(monkeypat
 
 
 def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypatch):
-    """fig2, fig3, forces (m > 0), lyapunov (a finite V): each file drawn by its own function, in a forked
-    child or here; the same list and the same files either way, and a child that fails is made up for."""
-    drawn = []
+    """fig2, fig3, forces (m > 0), lyapunov (a finite V): each file drawn once, from this run, at the dpi
+    asked; with jobs > 1 by that many processes (forked children that ignore SIGINT/SIGTERM — the parent
+    finishes the folder — and never come back from save_all), the same files either way; the figures of a
+    child that fails are drawn here afterwards."""
+    log = tmp_path / "log"
+    log.mkdir()
 
     def fake(name):
         def draw(r):
             from matplotlib.figure import Figure
 
-            drawn.append((name, os.getpid()))
+            if os.environ.get("SIGNAL_THE_DRAWER") and os.getpid() != parent:
+                os.kill(os.getpid(), signal.SIGTERM)  # a Ctrl-C or kill reaching the child: it draws on
+                os.kill(os.getpid(), signal.SIGINT)
+            with open(log / f"{name}.{os.getpid()}.{time.monotonic_ns()}", "w") as f:
+                f.write(str(r.meta.get("title")))
             fig = Figure(figsize=(1, 1))
             fig.text(0.5, 0.5, name)
             return fig
         return draw
 
+    def drawn():
+        """figure → [(process, title of the run it was drawn from)]; the log emptied."""
+        out = {}
+        for p in sorted(log.iterdir()):
+            name, pid, _ = p.name.split(".")
+            out.setdefault(name, []).append((int(pid), p.read_text()))
+            p.unlink()
+        return out
+
     for name in ("fig2", "fig3", "forces", "lyapunov"):
         monkeypatch.setattr(figures, name, fake(name))
-    r = _figure_run()
-    for d in "abcde":
+    parent = os.getpid()
+    r = _figure_run(title="this run")
+    for d in "abcdef":
         (tmp_path / d).mkdir()
     names = ["fig2.png", "fig3.png", "forces.png", "lyapunov.png"]
     paths = figures.save_all(r, tmp_path / "a", dpi=20, jobs=1)
-    assert paths == [tmp_path / "a" / n for n in names] and all(p.stat().st_size > 0 for p in paths)
-    assert drawn == [(n[:-4], os.getpid()) for n in names]
-    paths = figures.save_all(r, tmp_path / "b", dpi=20, jobs=3)
-    assert paths == [tmp_path / "b" / n for n in names]
-    for n in names:
-        assert (tmp_path / "b" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
+    assert paths == [tmp_path / "a" / n for n in names]
+    assert drawn() == {n[:-4]: [(parent, "this run")] for n in names}
+    w, h = struct.unpack(">II", (tmp_path / "a" / "fig2.png").read_bytes()[16:24])
+    assert (w, h) == (20, 20)  # 1 × 1 in at 20 dpi
+    for jobs, env in ((3, None), (2, "1")):
+        if env:
+            monkeypatch.setenv("SIGNAL_THE_DRAWER", env)
+        out = tmp_path / ("b" if jobs == 3 else "c")
+        paths = figures.save_all(r, out, dpi=20, jobs=jobs)
+        if os.getpid() != parent:  # a child that came back from save_all: end it (the parent then sees it fail)
+            os._exit(99)
+        assert paths == [out / n for n in names]
+        for n in names:
+            assert (out / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
+        got = drawn()
+        assert sorted(got) == [n[:-4] for n in names] and all(len(v) == 1 for v in got.values()), got
+        assert {v[0][1] for v in got.values()} == {"this run"}
+        procs = {v[0][0] for v in got.values()}
+        assert len(procs) == jobs and parent in procs  # one share here, the others in children
+        assert got["fig2"][0][0] == parent and got["fig3"][0][0] != parent  # share 0 is this process's
+    monkeypatch.delenv("SIGNAL_THE_DRAWER")
     # no constraint: no force figure; V never finite: no Lyapunov figure
     r0 = _figure_run(m=0)
     r0.signals["V"][:] = np.nan
-    assert figures.save_all(r0, tmp_path / "c", jobs=1) == [tmp_path / "c" / "fig2.png", tmp_path / "c" / "fig3.png"]
+    assert figures.save_all(r0, tmp_path / "d", jobs=1) == [tmp_path / "d" / "fig2.png", tmp_path / "d" / "fig3.png"]
     r1 = _figure_run()
     del r1.signals["V"]
-    assert [p.name for p in figures.save_all(r1, tmp_path / "d", jobs=1)] == ["fig2.png", "fig3.png", "forces.png"]
+    assert [p.name for p in figures.save_all(r1, tmp_path / "e", jobs=1)] == ["fig2.png", "fig3.png", "forces.png"]
+    drawn()
     # a child that dies: its figures are drawn here afterwards
     real_draw = figures._draw
-    parent = os.getpid()
 
     def draw_or_die(r, fn, path, dpi):
         if os.getpid() != parent:
@@ -380,6 +415,7 @@ def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypa
         real_draw(r, fn, path, dpi)
 
     monkeypatch.setattr(figures, "_draw", draw_or_die)
-    paths = figures.save_all(r, tmp_path / "e", dpi=20, jobs=2)
+    figures.save_all(r, tmp_path / "f", dpi=20, jobs=2)
     for n in names:
-        assert (tmp_path / "e" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
+        assert (tmp_path / "f" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
+    assert {k: [p for p, _ in v] for k, v in drawn().items()} == {n[:-4]: [parent] for n in names}

@@ -792,3 +792,46 @@ def test_metrics_of_a_streamed_result_reads_the_file_only_when_it_must(tmp_path)
     empty = {"t_from": 0.0, "samples": 0, "note": "no samples after the transient", "status": "x"}
     res = stream.StreamedResult(path, {"status": "interrupted"}, [], empty, preview)
     assert stream.metrics_of(res) == {**empty, "status": "interrupted"}
+
+
+def test_streamed_metrics_of_few_samples_and_runs_that_start_or_end_at_zero():
+    """Two samples after the transient: TV(τ)/s and the V figures are reported, one: neither; a run starting or
+    ending at t = 0 has its span from its own times; one transient pair gives the transient fraction; a first V
+    that is not finite gives no decay ratio; φ NaN on every row of the force window: max |φ| is NaN — all as
+    compute_metrics of the same run, for any chunk borders."""
+    cases = []
+    _, sig = _hand_run(6, seed=11)
+    t = np.array([-0.5, -0.4, -0.3, -0.2, -0.1, 0.0])  # the last sample at t = 0
+    cases.append((t, sig, {"metrics_from": -0.2}))
+    t, sig = _hand_run(6, seed=12)  # from t = 0, no transient
+    cases.append((t, sig, {"metrics_from": 0.0}))
+    t, sig = _hand_run(5, seed=13)  # three transient samples, the first V not finite (one pair), two after
+    sig["V"][0] = np.inf
+    cases.append((t, sig, {"metrics_from": float(t[3])}))
+    t, sig = _hand_run(5, seed=14)  # one sample after the transient
+    cases.append((t, sig, {"metrics_from": float(t[4])}))
+    t, sig = _hand_run(7, seed=15)
+    sig["phi"][:] = np.nan
+    cases.append((t, sig, {"metrics_from": float(t[1]), "plot_window": (float(t[3]), 1.0)}))
+    t, sig = _hand_run(7, seed=16)  # the force window after the run: no φ row at all
+    cases.append((t, sig, {"metrics_from": float(t[1]), "plot_window": (5.0, 6.0)}))
+    for i, (t, sig, meta) in enumerate(cases):
+        ref = compute_metrics(Result(t=t, signals=sig, meta=meta))
+        for borders in ([], [1], list(range(1, len(t)))):
+            sm = stream.StreamingMetrics(meta)
+            for tc, sc in _chunks(t, sig, borders):
+                sm.update(tc, sc)
+            got = sm.result("ok")
+            assert set(got) == set(ref), (i, set(got) ^ set(ref))
+            assert all(_close(ref[k], got[k]) for k in ref), (i, borders)
+        if i in (0, 1):
+            span = float(t[-1] - max(t[0], meta["metrics_from"]))
+            sel = t >= meta["metrics_from"] - 1e-12
+            assert got["torque_variation_per_s"] == pytest.approx(np.abs(np.diff(sig["tau"][sel], axis=0)).sum() / span)
+        if i == 2:
+            assert "V_decay" not in got and got["V_transient_increase_fraction"] in (0.0, 1.0)
+            assert "torque_variation_per_s" in got and "V_increase_fraction" in got
+        if i == 3:
+            assert got["samples"] == 1 and "torque_variation_per_s" not in got and "V_increase_fraction" not in got
+        if i in (4, 5):
+            assert math.isnan(got["max_abs_phi"])

@@ -118,6 +118,7 @@ _STREAM_TESTS = """
     abort_closes_the_file_and_keeps_its_rows stride_two_keeps_every_other_row_and_a_missing_status_is_ok
     streamed_metrics_at_the_ties_of_their_windows_and_tolerances non_finite_values_in_a_later_chunk_drop_their_metrics
     metrics_of_a_streamed_result_reads_the_file_only_when_it_must
+    streamed_metrics_of_few_samples_and_runs_that_start_or_end_at_zero
 """.split()
 #: tests/test_outputs.py: the figures of a hand-made run, their lines against its signals
 _FIGURE_TESTS = """
