@@ -323,8 +323,8 @@ def test_figure_jobs_from_the_argument_the_environment_and_the_machine(monkeypat
     monkeypatch.setenv("FORCECTL_FIGURE_JOBS", "two")
     with pytest.raises(ValueError, match=r"^FORCECTL_FIGURE_JOBS must be an integer, got 'two'$"):
         fj(None, 4)
-    monkeypatch.setenv("FORCECTL_FIGURE_JOBS", "")
-    monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    monkeypatch.delenv("FORCECTL_FIGURE_JOBS")
+    monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     monkeypatch.setattr(figures.threading, "active_count", lambda: 1)
     monkeypatch.setattr(figures.sys, "platform", "linux")
     assert fj(None, 4) == 4  # one process per figure
@@ -336,6 +336,9 @@ def test_figure_jobs_from_the_argument_the_environment_and_the_machine(monkeypat
     monkeypatch.setattr(figures.os, "sched_getaffinity", lambda pid: {0, 1})
     monkeypatch.setattr(figures.sys, "platform", "darwin")
     assert fj(None, 4) == 1
+    monkeypatch.setattr(figures.sys, "platform", "linux")
+    monkeypatch.setenv("FORCECTL_FIGURE_JOBS", "   ")  # blank: as if unset
+    assert fj(None, 4) == 4
 
 
 def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypatch):
@@ -419,3 +422,40 @@ def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypa
     for n in names:
         assert (tmp_path / "f" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
     assert {k: [p for p, _ in v] for k, v in drawn().items()} == {n[:-4]: [parent] for n in names}
+
+
+def test_figures_are_black_and_white_at_their_sizes():
+    """The paper's style: every data line black, 0.8 pt, measured solid and desired dashed; titles at the left
+    of each panel in 9 pt; a light grid (the log axes' also at their minor ticks); the error axes in scientific
+    notation outside 10⁻² … 10²; the sizes (inches): fig2 9 × (2.2n + 0.6), fig3 9 × 7.2, forces
+    9 × (2.2(m + 1) + 0.6), lyapunov 8 × 5; each figure's panels share their time axis; a suptitle gets room
+    above the panels, the Lyapunov plot has none."""
+    import matplotlib.colors as mcolors
+
+    r = _figure_run(m=2)
+    figs = {"fig2": figures.fig2(r), "fig3": figures.fig3(r), "forces": figures.forces(r), "lyapunov": figures.lyapunov(r)}
+    sizes = {"fig2": (9, 2.2 * 3 + 0.6), "fig3": (9, 7.2), "forces": (9, 2.2 * 3 + 0.6), "lyapunov": (8, 5)}
+    for name, fig in figs.items():
+        assert tuple(fig.get_size_inches()) == pytest.approx(sizes[name]), name
+        for ax in fig.axes:
+            for ln in ax.get_lines():
+                assert mcolors.to_hex(ln.get_color()) == "#000000" and ln.get_linewidth() == 0.8, (name, ln)
+                assert ln.get_linestyle() == ("--" if ln.get_label() == "desired" else "-"), (name, ln.get_label())
+            assert ax._left_title.get_text() and ax._left_title.get_fontsize() == 9 and not ax.title.get_text()
+            grid = ax.get_xgridlines()[0]
+            assert grid.get_visible() and grid.get_linewidth() == 0.3
+            assert ax.yaxis._minor_tick_kw.get("gridOn", False) is (name == "lyapunov"), name
+            assert ax.get_shared_x_axes().joined(ax, fig.axes[0]), name
+        w, h = fig.get_size_inches()
+        top = max(ax.get_position().y1 for ax in fig.axes)
+        if name == "lyapunov":
+            assert fig._suptitle is None and (1 - top) * h == pytest.approx(0.35)
+        else:
+            assert fig._suptitle.get_fontsize() == 10 and (1 - top) * h == pytest.approx(0.65)
+    # scientific notation (×10ⁿ) on the error axes, from |values| outside 10⁻² … 10²; not on the forces
+    for axes in (figs["fig2"].axes, figs["fig3"].axes[0::2]):
+        for ax in axes:
+            fmt = ax.yaxis.get_major_formatter()
+            assert fmt._scientific and tuple(fmt._powerlimits) == (-2, 2)
+    for ax in (*figs["fig3"].axes[1::2], *figs["forces"].axes):
+        assert tuple(ax.yaxis.get_major_formatter()._powerlimits) != (-2, 2)
