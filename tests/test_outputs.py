@@ -439,6 +439,8 @@ def test_figures_are_black_and_white_at_their_sizes():
         assert tuple(fig.get_size_inches()) == pytest.approx(sizes[name]), name
         for ax in fig.axes:
             for ln in ax.get_lines():
+                t_plot = r.t if name == "lyapunov" else r.t[10:31]  # the plot window (0.1, 0.3)
+                assert np.array_equal(np.asarray(ln.get_xdata(), float), t_plot), (name, ln)
                 assert mcolors.to_hex(ln.get_color()) == "#000000" and ln.get_linewidth() == 0.8, (name, ln)
                 assert ln.get_linestyle() == ("--" if ln.get_label() == "desired" else "-"), (name, ln.get_label())
             assert ax._left_title.get_text() and ax._left_title.get_fontsize() == 9 and not ax.title.get_text()
@@ -446,6 +448,10 @@ def test_figures_are_black_and_white_at_their_sizes():
             assert grid.get_visible() and grid.get_linewidth() == 0.3
             assert ax.yaxis._minor_tick_kw.get("gridOn", False) is (name == "lyapunov"), name
             assert ax.get_shared_x_axes().joined(ax, fig.axes[0]), name
+        legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+        assert len(legends) == (0 if name in ("fig2", "lyapunov") else 1)
+        for lg in legends:  # small, where it hides the least data
+            assert lg._loc == 0 and lg.get_texts()[0].get_fontsize() == 8
         w, h = fig.get_size_inches()
         top = max(ax.get_position().y1 for ax in fig.axes)
         if name == "lyapunov":
