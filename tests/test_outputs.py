@@ -173,8 +173,10 @@ def _only_line(ax):
 
 
 def test_fig2_plots_q_tilde_and_z_of_every_joint_over_the_plot_window():
-    """Panel a)–c): q̃ᵢ = qᵢ − q_d,ᵢ; d)–f): zᵢ = qᵢ − q̂ᵢ; t ∈ [0.1, 0.3] both ends included (to 1e-9)."""
-    r = _figure_run(window=(0.1 + 5e-10, 0.3 - 5e-10))
+    """Panel a)–c): q̃ᵢ = qᵢ − q_d,ᵢ; d)–f): zᵢ = qᵢ − q̂ᵢ; t ∈ [0.1, 0.3] both ends included (to 1e-9, the
+    ties included: 0.1 = (0.1 + 1e-9) − 1e-9 in floating point)."""
+    assert (0.1 + 1e-9) - 1e-9 == 0.01 * 10 and (0.3 - 1e-9) + 1e-9 == 0.01 * 30
+    r = _figure_run(window=(0.1 + 1e-9, 0.3 - 1e-9))
     sel = slice(10, 31)
     fig = figures.fig2(r)
     axes = _by_title(fig)
@@ -277,20 +279,25 @@ def test_lyapunov_figure_plots_v_and_the_state_norm_on_a_log_scale():
     assert ax2.get_title(loc="left") == "state norm (32), x = (s, r, ΔF)"
 
 
-def test_figure_panels_lie_inside_the_figure_without_overlapping():
-    """The fixed margins: every panel inside the figure with room for labels, no two panels overlapping."""
-    for fig in (figures.fig2(_figure_run()), figures.fig3(_figure_run()), figures.forces(_figure_run(m=2)),
-                figures.lyapunov(_figure_run())):
+def test_figure_panels_are_placed_by_fixed_margins():
+    """The panels are placed by margins in inches, whatever the figure's size: 0.85 left (tick labels, the y
+    label, a ×10ⁿ offset), 0.2 right, 0.5 below (the x label), 0.35 above plus 0.3 for a suptitle; 0.95 between
+    columns and 0.55 between rows; the panels share the rest equally."""
+    r = _figure_run(m=2)
+    for fig, rows, cols, title in ((figures.fig2(r), 3, 2, True), (figures.fig3(r), 3, 2, True),
+                                   (figures.forces(r), 3, 1, True), (figures.lyapunov(r), 2, 1, False)):
         w, h = fig.get_size_inches()
         boxes = [ax.get_position() for ax in fig.axes]
-        for b in boxes:
-            assert b.x0 * w >= 0.8 and (1 - b.x1) * w >= 0.15 and b.y0 * h >= 0.45 and (1 - b.y1) * h >= 0.3
-            assert b.width * w > 2.0 and b.height * h > 1.0
-        for i, a in enumerate(boxes):
-            for b in boxes[i + 1:]:
-                gap_x = max(b.x0 - a.x1, a.x0 - b.x1) * w
-                gap_y = max(b.y0 - a.y1, a.y0 - b.y1) * h
-                assert gap_x >= 0.9 or gap_y >= 0.5, (a, b)
+        assert len(boxes) == rows * cols
+        top = 0.35 + (0.3 if title else 0.0)
+        pw = (w - 0.85 - 0.2 - (cols - 1) * 0.95) / cols
+        ph = (h - 0.5 - top - (rows - 1) * 0.55) / rows
+        for k, b in enumerate(boxes):  # row-major
+            i, j = divmod(k, cols)
+            assert b.x0 * w == pytest.approx(0.85 + j * (pw + 0.95)) and b.width * w == pytest.approx(pw)
+            assert (1 - b.y1) * h == pytest.approx(top + i * (ph + 0.55)) and b.height * h == pytest.approx(ph)
+        assert min(b.y0 for b in boxes) * h == pytest.approx(0.5)
+        assert (1 - max(b.x1 for b in boxes)) * w == pytest.approx(0.2)
 
 
 def test_constraint_labels_of_every_surface_kind():
