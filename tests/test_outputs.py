@@ -470,5 +470,6 @@ def test_figures_are_black_and_white_at_their_sizes():
         for ax in axes:
             fmt = ax.yaxis.get_major_formatter()
             assert fmt._scientific and tuple(fmt._powerlimits) == (-2, 2)
+            assert tuple(ax.xaxis.get_major_formatter()._powerlimits) != (-2, 2)  # the time axis: plain
     for ax in (*figs["fig3"].axes[1::2], *figs["forces"].axes):
         assert tuple(ax.yaxis.get_major_formatter()._powerlimits) != (-2, 2)
