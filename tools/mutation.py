@@ -381,6 +381,8 @@ def _diff(dest: Path, name: str) -> str:
 
     module, _, func = name.rpartition(".")
     src = dest / "mutants" / "src" / Path(*module.split(".")).with_suffix(".py")
+    if not src.is_file():  # a package's own module: PKG/__init__.py
+        src = dest / "mutants" / "src" / Path(*module.split(".")) / "__init__.py"
     funcs = _functions(src)
     base = func.rsplit("__mutmut_", 1)[0]
     orig, mut = funcs.get(base + "__mutmut_orig"), funcs.get(func)
