@@ -1317,3 +1317,53 @@ def test_formatting_of_the_page_values():
     assert "<tr><th>peak |τ|</th><td class='unit'>N·m</td><td>–</td><td>3</td></tr>" in tab
     assert "<tr><th>status</th><td></td><td>?</td><td>?</td></tr>" in tab and "RMS q̃" not in tab
     assert "<caption></caption>" in _metrics_table({"A": {}})
+
+
+def test_compare_scene_is_built_from_the_first_run_with_opaque_controller_colours(tmp_path, monkeypatch):
+    """The scene of a compare folder: one track per controller in compare.csv's order, each opaque in its
+    controller's colour (RGBA, alpha 1), the first run's surface and desired path, at most 600 frames unless
+    asked; a quoted cell keeps its line break; the header and the rows of the compare table in order."""
+    import csv
+
+    from forcectl.report import scene as scene_mod
+    from forcectl.report import write_compare_report
+    from forcectl.report.plots import controller_colours
+
+    folder = _compare_folder(tmp_path / "cmp")
+    first = Result.load(folder / "hybrid_observer")
+    with open(folder / "compare.csv", "a", newline="") as f:
+        csv.writer(f).writerow(["nobody", "", "", "", "", "ok", "two\rlines"])
+    calls = []
+    real = scene_mod.build_scene
+
+    def spy(tracks, surface, path, **kw):
+        calls.append((tracks, surface, np.asarray(path), kw))
+        return real(tracks, surface, path, max_frames=5)
+
+    monkeypatch.setattr(scene_mod, "build_scene", spy)
+    page = write_compare_report(folder).read_bytes().decode("utf-8")  # no newline translation
+    (tracks, surface, path, kw), = calls
+    assert kw == {"max_frames": 600}
+    assert [tr.label for tr in tracks] == ["hybrid_observer", "full_state"]
+    for tr, hexc in zip(tracks, controller_colours(2)):
+        assert tr.colour == [int(hexc[i:i + 2], 16) / 255 for i in (1, 3, 5)] + [1.0]
+    np.testing.assert_array_equal(path, first["xd"])
+    from forcectl.scenario import load_scenario
+
+    assert surface == load_scenario("a465-paper").surface.model_dump(mode="json")
+    write_compare_report(folder, out=tmp_path / "p.html", max_frames=7)
+    assert calls[1][3] == {"max_frames": 7}
+    assert "<td>two\rlines</td>" in page
+    table = page.split("<h2>compare table (compare.csv)</h2>")[1].split("</table>")[0]
+    assert table.startswith("<table class='metrics'><thead><tr><th title='controller'>controller</th>"
+                            "<th title='rms_delta_lambda'>RMS |d_lambda| [N]</th><th title='peak_torque'>")
+    assert re.fullmatch(r"<table class='metrics'><thead><tr>(<th title='[^']*'>[^<]*</th>){7}</tr></thead><tbody>"
+                        r"(<tr><th style='color:[^']*'>[^<]*</th>(<td>[^<]*</td>){6}</tr>){4}</tbody>", table)
+    # a short row of a damaged file (its controller cell missing) names no run: listed, not drawn
+    (folder / "compare.csv").write_text("status,controller\nok\nok,full_state\n")
+    page = write_compare_report(folder).read_text(encoding="utf-8")
+    assert "<tr><th style='color:#000'></th></tr>" in page.replace("<td>ok</td>", "")
+    assert [mk["label"] for mk in _data(page)["scene"]["markers"]] == ["full_state"]
+    (folder / "compare.csv").write_text("status,controller\nok\n")
+    with pytest.raises(ReportError, match=r"compare.csv names no run folder that exists \(\[None\]\)"):
+        write_compare_report(folder)

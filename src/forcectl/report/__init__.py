@@ -412,8 +412,8 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
     cols, rows = _read_compare_csv(folder / "compare.csv")
     runs: dict[str, RunFolder] = {}
     for row in rows:
-        name = row.get("controller", "")
-        if (folder / name).is_dir():
+        name = row.get("controller") or ""  # a short row of a damaged file reads None
+        if name and (folder / name).is_dir():
             runs[name] = load_run(folder / name)
     if not runs:
         raise ReportError(f"{folder}: compare.csv names no run folder that exists ({[r.get('controller') for r in rows]})")
@@ -433,7 +433,7 @@ def write_compare_report(compare_dir: str | Path, out: str | Path | None = None,
     labels = dict(COMPARE_METRICS)
     head = "".join(f"<th title='{html.escape(c)}'>{html.escape(labels.get(c, c))}</th>" for c in cols)
     body = "".join("<tr>" + "".join(
-        (f"<th style='color:{colours.get(r.get(c, ''), '#000')}'>{html.escape(r.get(c, ''))}</th>" if c == "controller"
+        (f"<th style='color:{colours.get(r.get(c) or '', '#000')}'>{html.escape(r.get(c) or '')}</th>" if c == "controller"
          else f"<td>{_fmt(_num(r.get(c)))}</td>") for c in cols) + "</tr>" for r in rows)
     table = f"<table class='metrics'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
     per_run = "".join(f"<details><summary>{html.escape(n)}: events and resolved scenario</summary>"
