@@ -1367,3 +1367,14 @@ def test_compare_scene_is_built_from_the_first_run_with_opaque_controller_colour
     (folder / "compare.csv").write_text("status,controller\nok\n")
     with pytest.raises(ReportError, match=r"compare.csv names no run folder that exists \(\[None\]\)"):
         write_compare_report(folder)
+
+
+def test_compare_traces_are_decimated_above_1200_samples():
+    """The overlay keeps every sample of a run of at most 1200 in its window, and decimates a longer one."""
+    from forcectl.report.plots import compare_figures
+
+    for N, decimated in ((1200, False), (1201, True)):
+        a = _hand_result(N=N, seed=N)
+        (fig,) = compare_figures({"A": a}, {"A": []})
+        lens = {len(tr["x"]) for tr in fig["figure"]["data"]}
+        assert (lens == {N}) is (not decimated) and max(lens) <= N, (N, lens)
