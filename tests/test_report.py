@@ -1378,3 +1378,19 @@ def test_compare_traces_are_decimated_above_1200_samples():
         (fig,) = compare_figures({"A": a}, {"A": []})
         lens = {len(tr["x"]) for tr in fig["figure"]["data"]}
         assert (lens == {N}) is (not decimated) and max(lens) <= N, (N, lens)
+
+
+def test_plot_windows_include_samples_at_their_ends_to_1e_9():
+    """A sample 1e-9 before the window's start or after its end (a tie in floating point) is plotted, in
+    Fig. 2 and in the compare overlay."""
+    from forcectl.report.plots import compare_figures, run_figures
+
+    r = _hand_result(N=40)
+    ks = [k for k in range(5, 35) if (r.t[k] + 1e-9) - 1e-9 == r.t[k] and (r.t[k] - 1e-9) + 1e-9 == r.t[k]]
+    lo_k, hi_k = ks[0], ks[-1]
+    assert hi_k - lo_k > 10
+    r.meta["plot_window"] = (float(r.t[lo_k] + 1e-9), float(r.t[hi_k] - 1e-9))
+    x = run_figures(r, [])[0]["figure"]["data"][0]["x"]
+    assert np.array_equal(x, _f4(r.t[lo_k:hi_k + 1]))
+    (fig,) = compare_figures({"A": r}, {"A": []})
+    assert np.array_equal(fig["figure"]["data"][0]["x"], _f4(r.t[lo_k:hi_k + 1]))

@@ -146,7 +146,7 @@ _REPORT_TESTS = """
     compare_page_data_selector_and_table_are_compare_csvs compare_folder_errors_name_the_file
     run_folder_errors_name_the_file run_events_saturation_spans_per_joint_and_the_end_of_a_run
     formatting_of_the_page_values compare_scene_is_built_from_the_first_run_with_opaque_controller_colours
-    compare_traces_are_decimated_above_1200_samples
+    compare_traces_are_decimated_above_1200_samples plot_windows_include_samples_at_their_ends_to_1e_9
 """.split()
 #: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
 _STUDY_REPORT_TESTS = """
