@@ -1394,3 +1394,40 @@ def test_plot_windows_include_samples_at_their_ends_to_1e_9():
     assert np.array_equal(x, _f4(r.t[lo_k:hi_k + 1]))
     (fig,) = compare_figures({"A": r}, {"A": []})
     assert np.array_equal(fig["figure"]["data"][0]["x"], _f4(r.t[lo_k:hi_k + 1]))
+
+
+def test_compare_events_merge_only_the_same_kind_within_1e_9():
+    from forcectl.report.plots import compare_figures
+
+    a, b = _hand_result(N=40, seed=1, t0=0.0), _hand_result(N=40, seed=2, t0=0.0)
+    assert (1e-9 - 0.0) == 1e-9
+    evs = {"A": [{"t": 0.0, "kind": "force_control"}, {"t": 0.05, "kind": "contact_made"},
+                 {"t": 0.25, "kind": "diverged"}],
+           "B": [{"t": 1e-9, "kind": "force_control"}, {"t": 0.2, "kind": "force_control"},
+                 {"t": 0.05 + 1e-12, "kind": "contact_made"}, {"t": 0.25, "kind": "diverged"},
+                 {"t": 0.1, "kind": "saturation", "t_end": 0.2}]}
+    (fig,) = compare_figures({"A": a, "B": b}, evs)
+    labels = sorted((x["text"], x["x"]) for x in fig["figure"]["layout"]["annotations"] if x.get("xref") != "paper")
+    assert labels == [("contact", 0.05), ("diverged", 0.25), ("diverged", 0.25), ("force control", 0.0),
+                      ("force control", 1e-9), ("force control", 0.2)]
+    assert not [s for s in fig["figure"]["layout"]["shapes"] if s["type"] == "rect"]  # no saturation span
+
+
+def test_controller_colours_past_the_eight_follow_the_golden_angle():
+    """Colour 9 on: hue k·137.50776° (mod 360) for k = 1, 2, … in turn, skipping the hues within 15° of the
+    reserved red (0°), orange (30°) and green (120°); lightness 0.35, 0.5, 0.62 by k mod 3; saturation 0.75."""
+    import colorsys
+
+    from forcectl.report.plots import controller_colours
+
+    cs = controller_colours(30)[8:]
+    k, expect = 0, []
+    while len(expect) < len(cs):
+        k += 1
+        h = (k * 137.50776) % 360.0
+        if min(min(abs(h - r), 360 - abs(h - r)) for r in (0.0, 30.0, 120.0)) < 15.0:
+            continue
+        r, g, b = colorsys.hls_to_rgb(h / 360.0, (0.35, 0.5, 0.62)[k % 3], 0.75)
+        expect.append("#%02x%02x%02x" % (round(255 * r), round(255 * g), round(255 * b)))
+    assert cs == expect
+    assert k > len(cs)  # some hues were skipped
