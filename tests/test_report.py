@@ -1020,13 +1020,14 @@ def hand_report(tmp_path_factory):
     tau[10:13, 1] = -2.5
     r.signals["tau"] = tau
     r.save(folder, figures=False)  # the CSV again, with the saturated samples
-    return folder, write_report(folder, max_frames=30)
+    return folder, lambda: write_report(folder, max_frames=30)  # each test writes the page itself
 
 
 def test_page_readout_numbers_are_the_csv_values_at_each_frame(hand_report):
     """The numbers beside the 3D view at each display frame: λ, λ_d and ‖x − x_d‖ of timeseries.csv (read
     with the csv module) at the last sample at or before the frame, in float32; the frames span the run."""
-    folder, path = hand_report
+    folder, write = hand_report
+    path = write()
     t, vals, k = _readout_rows(folder)
     c = _csv_columns(folder / "timeseries.csv")
     assert len(t) == 30 and t[0] == c["t"][0] and t[-1] == pytest.approx(c["t"][-1], abs=1e-12)
@@ -1035,15 +1036,23 @@ def test_page_readout_numbers_are_the_csv_values_at_each_frame(hand_report):
     np.testing.assert_array_equal(vals["lambda_d"], _f4(c["lambda_d"][k]))
     ex = np.sqrt((c["x"] - c["xd"]) ** 2 + (c["y"] - c["yd"]) ** 2 + (c["z"] - c["zd"]) ** 2)[k]
     np.testing.assert_allclose(vals["ex"], _f4(ex), rtol=1e-7)
-    (v,) = _data(path.read_text(encoding="utf-8"))["values"].values()
+    page = path.read_text(encoding="utf-8")
+    (v,) = _data(page)["values"].values()
     assert v["t_end"] == c["t"][-1] and len(v["lambda"]) == len(v["lambda_d"]) == 1
+    assert set(v["ex"]) == {"dtype", "bdata"} and v["ex"]["dtype"] == "f4"  # the page decodes float32 blocks
+    # the data element: compact JSON with no "</" inside (that would end the <script> element early)
+    raw = re.search(r'<script type="application/json" id="forcectl-data">(.*?)</script>', page, re.S).group(1)
+    assert "</" not in raw and raw == json.dumps(json.loads(raw), separators=(",", ":")).replace("</", "<\\/")
+    fig2 = next(f for f in _data(page)["figures"] if f["id"] == "fig2")["figure"]
+    assert fig2["data"][0]["hovertemplate"] == "t=%{x:.3f} s<br>%{y:.4g}<extra>q̃1</extra>"
     assert int(re.search(r'id="slider" type="range" min="0" max="(\d+)"', path.read_text()).group(1)) == 29
 
 
 def test_page_figures_are_the_csv_columns(hand_report):
     """Fig. 2's q̃₁ and z₃, Fig. 3's F_y (measured, desired), the overview's λ and τ₂ in the page's JSON are
     the CSV's columns (q1 − qd1, q3 − qhat3, Fy, Fdy, lambda, tau2) over the plot window or the whole run."""
-    folder, path = hand_report
+    folder, write = hand_report
+    path = write()
     c = _csv_columns(folder / "timeseries.csv")
     figs = {f["id"]: f["figure"] for f in _data(path.read_text(encoding="utf-8"))["figures"]}
     sel = (c["t"] >= 15.05 - 1e-9) & (c["t"] <= 15.25 + 1e-9)
@@ -1063,7 +1072,8 @@ def test_page_figures_are_the_csv_columns(hand_report):
 def test_page_tables_show_the_values_of_metrics_json(hand_report):
     """Every metric row is the label a reader sees, its unit and metrics.json's value to 4 significant digits;
     the whole metrics.json is listed too; the run table, the events, the status and the scenario."""
-    folder, path = hand_report
+    folder, write = hand_report
+    path = write()
     page = path.read_text(encoding="utf-8")
     doc = json.loads((folder / "metrics.json").read_text())
     m = doc["metrics"]
@@ -1431,3 +1441,16 @@ def test_controller_colours_past_the_eight_follow_the_golden_angle():
         expect.append("#%02x%02x%02x" % (round(255 * r), round(255 * g), round(255 * b)))
     assert cs == expect
     assert k > len(cs)  # some hues were skipped
+
+
+def test_without_meshcat_the_report_says_how_to_install_it(tmp_path, monkeypatch):
+    import sys
+
+    from forcectl.errors import DependencyError
+
+    folder = _hand_folder(tmp_path / "r")
+    monkeypatch.setitem(sys.modules, "meshcat", None)  # import meshcat raises ImportError
+    with pytest.raises(DependencyError) as info:
+        __import__("forcectl.report", fromlist=["_libraries"])._libraries()
+    assert str(info.value).startswith("the HTML report needs meshcat (pip install 'forcectl[report]'): ")
+    assert folder.is_dir()
