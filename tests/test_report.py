@@ -1454,3 +1454,49 @@ def test_without_meshcat_the_report_says_how_to_install_it(tmp_path, monkeypatch
         __import__("forcectl.report", fromlist=["_libraries"])._libraries()
     assert str(info.value).startswith("the HTML report needs meshcat (pip install 'forcectl[report]'): ")
     assert folder.is_dir()
+
+
+def test_run_events_at_the_limit_exactly_and_of_short_runs():
+    """|τ| = lim·(1 − 1e-9) exactly is at the limit (its joint named); a span ends one sample time T (meta's)
+    after its last sample, else one median sample interval, else (a single sample) at that sample."""
+    lim = 3.0
+    t = np.array([0.0, 0.5, 1.0, 1.5])
+    tau = np.zeros((4, 2))
+    tau[1, 1] = -lim * (1 - 1e-9)
+    r = Result(t=t, signals={"tau": tau}, meta={"T": 0.3, "plant_model": {"torque_limits": [None, lim]}},
+               metrics={"saturated_time": 0.3})
+    assert run_events(r) == [{"t": 0.5, "t_end": 0.8, "kind": "saturation",
+                              "detail": "torque at the limit on joint(s) [2]"}]
+    r.meta.pop("T")
+    assert run_events(r)[0]["t_end"] == 1.0
+    r = Result(t=t[:2], signals={"tau": tau[:2]}, meta=dict(r.meta), metrics=r.metrics)
+    assert run_events(r)[0]["t_end"] == 1.0  # two samples: their interval
+    r = Result(t=t[1:2], signals={"tau": tau[1:2]}, meta=dict(r.meta), metrics=r.metrics)
+    assert run_events(r) == [{"t": 0.5, "t_end": 0.5, "kind": "saturation",
+                              "detail": "torque at the limit on joint(s) [2]"}]
+
+
+def test_page_selector_and_missing_mesh_note():
+    """More than one robot: a selector naming each (escaped); meshes not found: the first six named and how
+    many more, with the note that the arm is also drawn as primitives; one robot and every mesh: neither."""
+    from forcectl.report import _page
+
+    scene = {"markers": [{"label": "a<1"}, {"label": "b"}], "t": [0.0, 0.5, 1.0],
+             "missing": [f"m{i}.stl" for i in range(8)]}
+    page = _page("T", "S", "<b>ok</b>", scene, [{"id": "x", "title": "plot <1>"}], {},
+                 [("side", "<p>side body</p>"), ("later", "<p>later body</p>")], [("n1", "#123456")])
+    assert ("<label>robot <select id='robot-select' aria-label='robot shown'><option value='0'>a&lt;1</option>"
+            "<option value='1'>b</option></select></label>") in page
+    assert ("<div class='scene-note' id='scene-note'>mesh not found: m0.stl, m1.stl, m2.stl, m3.stl, m4.stl, "
+            "m5.stl and 2 more — the arm is also drawn as primitives</div>") in page
+    assert 'id="slider" type="range" min="0" max="2"' in page
+    assert "<section class='plot'><h3>plot &lt;1&gt;</h3><div id='plot-x' class='plotdiv'></div></section>" in page
+    assert "<h2>side</h2><p>side body</p></div>" in page and "<section><h2>later</h2><p>later body</p></section>" in page
+    assert "<span class='swatch' style='background:#123456'></span>n1 " in page and "<b>ok</b>" in page
+    scene = {"markers": [{"label": "a"}], "t": [0.0], "missing": [f"m{i}.stl" for i in range(6)]}
+    page = _page("T", "S", "", scene, [], {}, [], [])
+    assert "<select id='robot-select'" not in page and "<label>robot" not in page
+    assert "mesh not found: m0.stl, m1.stl, m2.stl, m3.stl, m4.stl, m5.stl — the arm" in page
+    page = _page("T", "S", "", {"markers": [{"label": "a"}], "t": [0.0], "missing": []}, [], {}, [], [])
+    assert "<div class='scene-note'" not in page and "mesh not found" not in page
+    assert '<div class="controls">\n      <button id="play"' in page  # no selector, nothing in its place

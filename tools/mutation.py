@@ -148,7 +148,8 @@ _REPORT_TESTS = """
     formatting_of_the_page_values compare_scene_is_built_from_the_first_run_with_opaque_controller_colours
     compare_traces_are_decimated_above_1200_samples plot_windows_include_samples_at_their_ends_to_1e_9
     compare_events_merge_only_the_same_kind_within_1e_9 controller_colours_past_the_eight_follow_the_golden_angle
-    without_meshcat_the_report_says_how_to_install_it
+    without_meshcat_the_report_says_how_to_install_it run_events_at_the_limit_exactly_and_of_short_runs
+    page_selector_and_missing_mesh_note
 """.split()
 #: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
 _STUDY_REPORT_TESTS = """
