@@ -1297,6 +1297,10 @@ def test_run_events_saturation_spans_per_joint_and_the_end_of_a_run():
     # a divergence without a time or a hint; an interrupted or failed run's end
     r = Result(t=t, signals={}, meta={"status": "diverged", "divergence": {"quantity": "V", "value": 1e9}})
     assert run_events(r) == [{"t": 7.5, "kind": "diverged", "detail": "V = 1000000000.0"}]
+    r.meta["divergence"] = {"time": 3.25, "quantity": "X", "value": "X", "hint": "raise k_X"}
+    assert run_events(r) == [{"t": 3.25, "kind": "diverged", "detail": "X = X; raise k_X"}]
+    r.meta["divergence"] = {"time": 3.25, "quantity": "X", "value": 1, "hint": None}
+    assert run_events(r)[0]["detail"] == "X = 1"
     r = Result(t=t, signals={}, meta={"status": "failed"}, events=[{"t": 9.0, "kind": "x"}])
     assert run_events(r) == [{"t": 7.5, "kind": "interrupted", "detail": "status failed"}, {"t": 9.0, "kind": "x"}]
     assert run_events(Result(t=t, signals={}, meta={"status": "diverged"})) == []
@@ -1326,6 +1330,10 @@ def test_formatting_of_the_page_values():
     assert "<tr><th>RMS z = q − q̂</th><td class='unit'>rad</td><td>0.5</td><td>–</td></tr>" in tab
     assert "<tr><th>peak |τ|</th><td class='unit'>N·m</td><td>–</td><td>3</td></tr>" in tab
     assert "<tr><th>status</th><td></td><td>?</td><td>?</td></tr>" in tab and "RMS q̃" not in tab
+    assert tab.endswith("<tbody><tr><th>RMS z = q − q̂</th><td class='unit'>rad</td><td>0.5</td><td>–</td></tr>"
+                        "<tr><th>peak |τ|</th><td class='unit'>N·m</td><td>–</td><td>3</td></tr>"
+                        "<tr><th>status</th><td></td><td>?</td><td>?</td></tr></tbody></table>")
+    assert _short("a" * 161) == "a" * 160 + " …"
     assert "<caption></caption>" in _metrics_table({"A": {}})
 
 
@@ -1493,10 +1501,18 @@ def test_page_selector_and_missing_mesh_note():
     assert "<section class='plot'><h3>plot &lt;1&gt;</h3><div id='plot-x' class='plotdiv'></div></section>" in page
     assert "<h2>side</h2><p>side body</p></div>" in page and "<section><h2>later</h2><p>later body</p></section>" in page
     assert "<span class='swatch' style='background:#123456'></span>n1 " in page and "<b>ok</b>" in page
+    assert "traced paths:" in page and "background:#ff7f0e" not in page
+    page2 = _page("T", "S", "", scene, [{"id": "x", "title": "A"}, {"id": "y", "title": "B"}], {},
+                  [("side", "<p>1</p>"), ("b", "<p>2</p>"), ("c", "<p>3</p>")], [])
+    assert ("<section class='plot'><h3>A</h3><div id='plot-x' class='plotdiv'></div></section>"
+            "<section class='plot'><h3>B</h3>") in page2
+    assert "<section><h2>b</h2><p>2</p></section><section><h2>c</h2><p>3</p></section>" in page2
+    assert "<span class='swatch' style='background:#ff7f0e'></span>traced path\n" in page2
     scene = {"markers": [{"label": "a"}], "t": [0.0], "missing": [f"m{i}.stl" for i in range(6)]}
     page = _page("T", "S", "", scene, [], {}, [], [])
     assert "<select id='robot-select'" not in page and "<label>robot" not in page
     assert "mesh not found: m0.stl, m1.stl, m2.stl, m3.stl, m4.stl, m5.stl — the arm" in page
     page = _page("T", "S", "", {"markers": [{"label": "a"}], "t": [0.0], "missing": []}, [], {}, [], [])
+    assert '<div class="side"><h2>now</h2><div id="readout"></div></div>' in page
     assert "<div class='scene-note'" not in page and "mesh not found" not in page
     assert '<div class="controls">\n      <button id="play"' in page  # no selector, nothing in its place
