@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import os
 import signal
+import tempfile
+from pathlib import Path
 import struct
 import time
 
@@ -220,6 +222,7 @@ def test_fig3_plots_the_cartesian_errors_and_the_measured_and_desired_force():
     assert [tx.get_text() for tx in legend.get_texts()] == ["measured", "desired"]
     assert [ax.get_xlabel() for ax in fig.axes[-2:]] == ["t [s]", "t [s]"]
     assert fig._suptitle.get_text() == "Tracking errors in Cartesian coordinates and contact forces"
+    assert figures.fig3(_figure_run(title="run 7"))._suptitle.get_text() == "run 7"
     # a run logged before F_d existed: the desired force is not drawn (NaN), the measured one is
     ax = _by_title(figures.fig3(_figure_run(with_fd=False)))["e) force Fy"]
     lines = {ln.get_label(): np.asarray(ln.get_ydata(), float) for ln in ax.get_lines()}
@@ -473,3 +476,23 @@ def test_figures_are_black_and_white_at_their_sizes():
             assert tuple(ax.xaxis.get_major_formatter()._powerlimits) != (-2, 2)  # the time axis: plain
     for ax in (*figs["fig3"].axes[1::2], *figs["forces"].axes):
         assert tuple(ax.yaxis.get_major_formatter()._powerlimits) != (-2, 2)
+
+
+def test_save_all_returns_in_the_calling_process_only():
+    """With forked children, save_all returns in the process that called it (and only there): run in a
+    helper process, the helper comes back from it, its children never do."""
+    r = _figure_run()
+    marks = Path(tempfile.mkdtemp())
+    pid = os.fork()
+    if pid == 0:  # the helper: save_all with two processes, then say that it came back and leave
+        code = 1
+        try:
+            figures.save_all(r, marks, dpi=10, jobs=2)
+            (marks / f"returned-{os.getpid()}").write_text("")
+            code = 7
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 7
+    assert [p.name for p in marks.glob("returned-*")] == [f"returned-{pid}"]
+    assert sorted(p.name for p in marks.glob("*.png")) == ["fig2.png", "fig3.png", "forces.png", "lyapunov.png"]

@@ -128,7 +128,7 @@ _FIGURE_TESTS = """
     lyapunov_figure_plots_v_and_the_state_norm_on_a_log_scale figure_panels_are_placed_by_fixed_margins
     constraint_labels_of_every_surface_kind constraint_labels_name_each_surface
     figure_jobs_from_the_argument_the_environment_and_the_machine save_all_writes_the_figures_of_the_run_forked_or_not
-    figures_are_black_and_white_at_their_sizes
+    figures_are_black_and_white_at_their_sizes save_all_returns_in_the_calling_process_only
 """.split()
 #: tests/test_report.py without the runs, the compare and the browser (hand-made folders and results)
 _REPORT_TESTS = """
