@@ -1091,6 +1091,7 @@ def test_page_tables_show_the_values_of_metrics_json(hand_report):
     assert "<caption>after the transient, t ≥ 15.05 s</caption>" in table
     assert "<thead><tr><th>metric</th><th>unit</th><th>a465-paper</th></tr></thead>" in table
     every = re.search(r"<summary>every metric in metrics.json</summary><table class='kv'>(.*?)</table>", page).group(1)
+    assert re.fullmatch(r"(<tr><th>[^<]*</th><td>[^<]*</td></tr>)+", every)
     kv = dict(re.findall(r"<tr><th>([^<]*)</th><td>([^<]*)</td></tr>", every))
     assert list(kv) == list(m)
     assert kv["per_joint"] == "[0.5, 2, –]" and kv["samples"] == str(m["samples"])
@@ -1205,7 +1206,9 @@ def test_compare_page_data_selector_and_table_are_compare_csvs(tmp_path):
     assert "traced paths:" in page
     assert page.count("<summary>hybrid_observer: events and resolved scenario</summary>") == 1
     assert "<title>forcectl compare — a465-paper</title>" in page
-    assert "2 controllers, same plant, sensors, seed and reference" in page
+    assert "<div class=\"sub\">2 controllers, same plant, sensors, seed and reference </div>" in page
+    assert ("<p>one robot per controller on the same time line; the selector under the view chooses the robot "
+            "shown, the traced paths of all are drawn in their colours</p><span class='badge") in page
     assert [tr["name"] for tr in d["figures"][0]["figure"]["data"] if tr["showlegend"]] == names
     assert re.findall(r"<section><h2>([^<]*)</h2>", page) == [
         "compare table (compare.csv)", "metrics per controller", "runs"]
@@ -1322,6 +1325,14 @@ def test_formatting_of_the_page_values():
     assert _status_badge("a<b", {"divergence": {"quantity": "q"}}) == \
         "<span class='badge bad'>a&lt;b at t = 0.0000 s (q)</span>"
     assert _events_list([]) == "<p class='muted'>no events logged</p>"
+    forty = _events_list([{"t": 0.001 * i, "kind": "contact_lost"} for i in range(40)])
+    assert forty.startswith("<ul class='events'><li><a") and forty.endswith("</li></ul>") and "more" not in forty
+    assert forty.count("</li><li>") == 39
+    assert "more" not in _events_list([{"t": 0.0, "kind": "x"}] * 40)
+    assert "<li class='muted'>… 1 more</li>" in _events_list([{"t": 0.0, "kind": "x"}] * 41)
+    odd = _events_list([{"t": 1.0, "kind": "my_kind", "detail": "d"}])
+    assert odd == ("<ul class='events'><li><a href='#' class='ev' data-t='1.0' style='color:#7f7f7f'>t = 1.000 s</a> "
+                   "<b>my_kind</b> <span class='muted'>d</span></li></ul>")
     many = _events_list([{"t": 0.001 * i, "kind": "contact_lost"} for i in range(43)])
     assert many.count("<li><a") == 40 and "<li class='muted'>… 3 more</li>" in many and "color:#9467bd" in many
     assert "t = 0.039 s</a> <b>contact lost</b> <span class='muted'></span>" in many
@@ -1515,4 +1526,8 @@ def test_page_selector_and_missing_mesh_note():
     page = _page("T", "S", "", {"markers": [{"label": "a"}], "t": [0.0], "missing": []}, [], {}, [], [])
     assert '<div class="side"><h2>now</h2><div id="readout"></div></div>' in page
     assert "<div class='scene-note'" not in page and "mesh not found" not in page
+    assert '<div id="scene-pane"></div>\n    <div class="controls">' in page  # nothing in the note's place
+    seven = {"markers": [{"label": "a"}], "t": [0.0], "missing": [f"m{i}.stl" for i in range(7)]}
+    assert "m5.stl and 1 more — the arm" in _page("T", "S", "", seven, [], {}, [], [("x", "#000000")])
+    assert "traced paths:\n" in _page("T", "S", "", seven, [], {}, [], [("x", "#000000")])
     assert '<div class="controls">\n      <button id="play"' in page  # no selector, nothing in its place
