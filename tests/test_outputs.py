@@ -483,6 +483,8 @@ def test_save_all_returns_in_the_calling_process_only():
     helper process, the helper comes back from it, its children never do."""
     r = _figure_run()
     marks = Path(tempfile.mkdtemp())
+    here = Path(tempfile.mkdtemp())
+    assert len(figures.save_all(r, here, dpi=10, jobs=1)) == 4  # here too (one process: no fork)
     pid = os.fork()
     if pid == 0:  # the helper: save_all with two processes, then say that it came back and leave
         code = 1
