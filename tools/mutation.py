@@ -135,6 +135,58 @@ _SCENE_TESTS = """
     workpiece_urdf_geometry_names_and_header scene_mjcf_of_joints_about_x_and_about_a_tilted_axis
     scene_mjcf_settings_solids_and_refusals
 """.split()
+#: tests/test_fast_paths.py: the figure drawer forked before the run, and the figures drawn in parallel
+_DRAWER_TESTS = "figures_drawn_in_parallel_are_the_same_files a_figure_drawer_started_before_the_run_writes_the_same_files".split()
+#: tests/test_stream.py: the writer and the streamed metrics on hand-written chunks (no simulation, no signal)
+_STREAM_TESTS = """
+    writer_streams_every_row_exactly_and_flushes_each_chunk writer_copies_the_loops_arrays
+    rows_written_before_a_kill_9_are_in_the_file long_run_keeps_every_strideth_row_and_streams_its_metrics
+    streaming_metrics_equal_compute_metrics_for_any_chunking metrics_streamed_per_sample_against_their_definitions
+    streaming_metrics_of_no_sample_after_the_transient_and_metrics_of metrics_of_a_streamed_and_an_ordinary_result
+    a_run_with_no_row_leaves_a_header_only_file a_file_that_cannot_be_written_is_an_output_error_naming_it
+    abort_closes_the_file_and_keeps_its_rows stride_two_keeps_every_other_row_and_a_missing_status_is_ok
+    streamed_metrics_at_the_ties_of_their_windows_and_tolerances non_finite_values_in_a_later_chunk_drop_their_metrics
+    metrics_of_a_streamed_result_reads_the_file_only_when_it_must
+    streamed_metrics_of_few_samples_and_runs_that_start_or_end_at_zero
+""".split()
+#: tests/test_outputs.py: the figures of a hand-made run, their lines against its signals
+_FIGURE_TESTS = """
+    fig2_plots_q_tilde_and_z_of_every_joint_over_the_plot_window
+    fig3_plots_the_cartesian_errors_and_the_measured_and_desired_force
+    force_figure_plots_each_constraints_lambda_and_the_tangential_force
+    lyapunov_figure_plots_v_and_the_state_norm_on_a_log_scale figure_panels_are_placed_by_fixed_margins
+    constraint_labels_of_every_surface_kind constraint_labels_name_each_surface
+    figure_jobs_from_the_argument_the_environment_and_the_machine save_all_writes_the_figures_of_the_run_forked_or_not
+    figures_are_black_and_white_at_their_sizes save_all_returns_in_the_calling_process_only
+""".split()
+#: tests/test_report.py without the runs, the compare and the browser (hand-made folders and results)
+_REPORT_TESTS = """
+    decimate_minmax_keeps_extremes_and_ends events_mark_saturation_spans_and_divergence
+    cli_report_errors_name_the_folder meshes_resolve_through_the_installed_package_and_dist_urls
+    a_missing_mesh_is_named_and_the_arm_still_drawn surfaces_are_drawn_as_themselves the_camera_frames_the_task
+    panels_and_colours_for_any_number run_figures_trace_the_signals_under_their_panel_titles
+    run_figures_layout_window_axes_and_log_scales panel_letters_of_many_joints
+    overview_of_two_constraints_names_and_colours_each lyapunov_plot_leaves_out_values_that_are_not_positive
+    events_are_drawn_in_every_panel_and_labelled_in_the_first compare_figures_overlay_the_controllers_errors_and_torques
+    decimate_minmax_keeps_first_min_and_max_of_every_bucket traces_are_decimated_to_at_most_1500_points_keeping_the_spike
+    contact_and_desired_force_of_an_old_run_folder controller_colours_avoid_the_reserved_hues_and_alternate_lightness
+    page_readout_numbers_are_the_csv_values_at_each_frame page_figures_are_the_csv_columns
+    page_tables_show_the_values_of_metrics_json report_of_a_diverged_and_of_an_interrupted_hand_made_run
+    compare_page_data_selector_and_table_are_compare_csvs compare_folder_errors_name_the_file
+    run_folder_errors_name_the_file run_events_saturation_spans_per_joint_and_the_end_of_a_run
+    formatting_of_the_page_values compare_scene_is_built_from_the_first_run_with_opaque_controller_colours
+    compare_traces_are_decimated_above_1200_samples plot_windows_include_samples_at_their_ends_to_1e_9
+    compare_events_merge_only_the_same_kind_within_1e_9 controller_colours_past_the_eight_follow_the_golden_angle
+    without_meshcat_the_report_says_how_to_install_it run_events_at_the_limit_exactly_and_of_short_runs
+    page_selector_and_missing_mesh_note
+""".split()
+#: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
+_STUDY_REPORT_TESTS = """
+    study_report_of_a_damaged_folder_names_the_file worst_run_keys_diverged_by_time_then_the_largest_force_error
+    study_tables_are_the_values_of_runs_parquet study_status_from_the_folder_and_worst_given
+    study_folder_errors_name_the_file success_map_counts_each_cell_and_colours_the_ok_fraction
+    worst_runs_figure_draws_the_kept_series_or_the_rerun study_report_figures_are_png_images
+""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -277,14 +329,23 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
               "tests/test_franka.py::test_scene_mjcf_is_the_robot_model", "tests/test_forces.py",
               *("tests/test_franka.py::test_" + t for t in _SCENE_TESTS),
               "tests/test_bad_input.py::test_chunked_path_check_equals_the_whole"]),
-    #: the HTML reports and their readouts (the browser test skips without Chromium)
+    #: the HTML reports on hand-made run, compare and study folders (the page's JSON and tables against the
+    #: CSV, metrics.json, compare.csv and runs.parquet; the plots' data against the signals), the scene's
+    #: geometry; without the real runs and study and the Chromium tests (≈ 15 s)
     "report": (["report/__init__.py", "report/plots.py", "report/scene.py", "report/study.py",
-                "report/study_figures.py"], ["tests/test_report.py", "tests/test_study_report.py"]),
+                "report/study_figures.py"],
+               [*("tests/test_report.py::test_" + t for t in _REPORT_TESTS),
+                *("tests/test_study_report.py::test_" + t for t in _STUDY_REPORT_TESTS)]),
     #: the Numba kernels themselves are compiled (mutmut's trampolines cannot enter them): their glue is
     #: mutated with ``run --compiled``; the kernels are checked value by value against Pinocchio there
     "kernels": (["kernels.py"], ["tests/test_compiled.py", "tests/test_fast_loop.py", "tests/test_rigid.py"]),
+    #: the writer on hand-written chunks (rows read back with the csv module, flushing, kill -9, the
+    #: preview's stride, the streamed metrics against compute_metrics) and the figures' line data against
+    #: the signals, without the runs and the real signals of the two files (≈ 4 s)
     "results_io": (["results/figures.py", "results/stream.py", "results/drawer.py", "results/__init__.py"],
-                   ["tests/test_outputs.py", "tests/test_stream.py", "tests/test_results.py", "tests/test_fast_paths.py"]),
+                   ["tests/test_results.py", *("tests/test_stream.py::test_" + t for t in _STREAM_TESTS),
+                    *("tests/test_outputs.py::test_" + t for t in _FIGURE_TESTS),
+                    *("tests/test_fast_paths.py::test_" + t for t in _DRAWER_TESTS)]),
     "sim": (["sim/experiment.py", "sim/preflight.py", "sim/testbed.py", "sim/__init__.py"],
             ["tests/test_closed_loop.py", "tests/test_testbed.py", "tests/test_baselines.py"]),
     #: parameter identification (the excitation, the regressor, the physically consistent fit)
@@ -381,6 +442,8 @@ def _diff(dest: Path, name: str) -> str:
 
     module, _, func = name.rpartition(".")
     src = dest / "mutants" / "src" / Path(*module.split(".")).with_suffix(".py")
+    if not src.is_file():  # a package's own module: PKG/__init__.py
+        src = dest / "mutants" / "src" / Path(*module.split(".")) / "__init__.py"
     funcs = _functions(src)
     base = func.rsplit("__mutmut_", 1)[0]
     orig, mut = funcs.get(base + "__mutmut_orig"), funcs.get(func)
