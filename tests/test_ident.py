@@ -523,6 +523,9 @@ def test_pseudo_inertia_of_a_point_mass_and_a_box():
     J = pseudo_inertia(T)
     assert J.shape == (2, 5, 4, 4) and np.allclose(J, np.swapaxes(J, -1, -2))
     assert np.allclose(from_pseudo_inertia(J), T, atol=1e-14)
+    one = from_pseudo_inertia(pseudo_inertia(th))  # one body: (4, 4) → (10,)
+    assert one.shape == (10,) and np.allclose(one, th, atol=1e-15)
+    assert from_pseudo_inertia(J[0]).shape == (5, 10)
     P = pseudo_inertia_map()
     assert P.shape == (16, 10)
     for t in T[0]:
@@ -819,6 +822,17 @@ def test_excitation_limits_and_check_by_hand(robot):
     assert at(clearance=phi)["ok"] and not at(clearance=phi + 1e-9)["ok"]
     margin = min(np.min(q - robot.lower), np.min(robot.upper - q))
     assert at(position_margin=margin)["ok"] and not at(position_margin=margin + 1e-9)["ok"]
+    r3 = robot.copy()  # each joint's limit its peak torque: a ratio of exactly 1 is within the limit
+    r3.torque_limits = np.array(chk["peak_torque"])
+    one = ExcitationLimits(torque_fraction=1.0, max_velocity=10.0)
+    assert check_excitation(r3, tr, one, times)["torque"] == [1.0, 1.0, 1.0] and check_excitation(r3, tr, one, times)["ok"]
+    r3.torque_limits = r3.torque_limits * (1 - 1e-9)
+    assert not check_excitation(r3, tr, one, times)["ok"]
+    # a trajectory nearer its lower limits: the excursion below lo counts
+    low = FourierTrajectory.at_rest(0.2, [-0.1, -0.2, -1.0], [[0.1], [0.2], [-0.1]], [[0.05], [0.1], [0.0]])
+    ql = low.sample(times)[0]
+    assert check_excitation(robot, low, lim, times)["position"] == pytest.approx(
+        max(np.max(lo - ql), np.max(ql - hi)), rel=1e-12)
     bad = {"position": 0.0, "velocity": [0.5, 1.5], "torque": [1.25, 0.1], "clearance": 0.01}
     assert _violation(bad, lim) == ("no excitation trajectory within the limits was found: it violates velocity "
                                     "(1.5 × the limit), torque (1.25 × 0.6 of the limit), clearance from the surface "
