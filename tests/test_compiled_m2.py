@@ -331,3 +331,94 @@ def test_force_terms_by_hand():
     assert a == pytest.approx(0.25e-3 + 8e-3 + 36e-3, rel=1e-15)
     assert b == pytest.approx(0.25 + 4.0 + 9.0, rel=1e-15)
     assert K.force_terms(np.zeros(0), np.zeros(0)) == (0.0, 0.0)
+
+
+def test_which_m_row_runs_take_the_loop_kernel_one_condition_at_a_time(monkeypatch):
+    """Each condition of _FastM.make alone on the groove: the controller's compiled path off, a controller of
+    another class, the plant without kernel arguments or of another size, a sensor suite of another class,
+    with an encoder, with a force sensor, an actuator model of another class or size — no kernel; no
+    sensors, a suite with nothing, with only the actuators — the kernel. And ready(): the controller's mode
+    (the plant's m rows compiled, or free motion; not another m), its first update done, the screen's layout."""
+    from forcectl.control.full_state import FullStateController
+    from forcectl.plants.sensors import ActuatorModel, EncoderModel, ForceSensorModel, SensorSuite
+    from types import SimpleNamespace
+
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+    e = build(load_scenario("a465-groove", ["timing.t_end=0.05"]))
+    c, p = e.controller, e.plant
+    n, m = p.n, p.m
+
+    def make(controller=c, plant=p, sensors=None):
+        log = loop._Log(4, n, m, p.constraint.surface)
+        return loop._FastM.make(controller, plant, sensors, e.reference, log, True)
+
+    assert type(make()).__name__ == "_FastM"
+    c.compiled = False
+    assert make() is None
+    c.compiled = True
+
+    class Sub(HybridObserverController):
+        pass
+
+    other = Sub.__new__(Sub)
+    other.__dict__.update(c.__dict__)
+    assert make(controller=other) is None
+    law = FullStateController.__new__(FullStateController)
+    law.compiled = True  # a baseline with the attribute set: still not the paper's controller
+    assert make(controller=law) is None
+    assert make(plant=SimpleNamespace(_kargs=None, n=n)) is None
+    assert make(plant=SimpleNamespace(_kargs=p._kargs, n=n + 1)) is None
+    assert make(plant=SimpleNamespace(_kargs=p._kargs, n=n, m=m)) is not None
+    act = ActuatorModel([15.0, 60.0, 4.0], 0.007)
+    assert make(sensors=SensorSuite()) is not None and make(sensors=SensorSuite(actuator=act)) is not None
+
+    class Suite(SensorSuite):
+        pass
+
+    assert make(sensors=Suite()) is None
+    assert make(sensors=SensorSuite(encoder=EncoderModel(n, 1.571e-5), actuator=act)) is None
+    assert make(sensors=SensorSuite(encoder=EncoderModel(n, 1.571e-5))) is None
+    assert make(sensors=SensorSuite(force=ForceSensorModel(p.constraint.surface, 0.007, noise=0.1))) is None
+
+    class Act(ActuatorModel):
+        pass
+
+    assert make(sensors=SensorSuite(actuator=Act([15.0, 60.0, 4.0], 0.007))) is None
+    assert make(sensors=SensorSuite(actuator=ActuatorModel([15.0, 60.0], 0.007))) is None
+    f = make(sensors=SensorSuite(actuator=act))
+    assert f.act is act and np.array_equal(f.ACT, [15.0, 60.0, 4.0]) and f.ACT.dtype == float
+    assert make().ACT.size == 0
+    # ready(): before the first update (no v_o, no packed gains) and with the screen not laid out: no block
+    scr = loop._Screen(loop.Limits())
+    f = make()
+    assert not f.ready(scr)
+    for t in (0.0, 0.007):  # the first update sets v_o(0), the second is the compiled one
+        e.controller.update(t, p.truth().q, p.truth().lam)
+        if t == 0.0:
+            assert not f.ready(scr)
+    assert c._vo is not None and c._kP is not None and c._kWm is not None
+    assert not f.ready(scr)  # the screen has no bounds yet
+    scr._inv, scr._key = np.ones(4 * n + 2 * m), (4 * n + 2 * m, m)
+    assert f.ready(scr)
+    scr._key = (4 * n + 2 * m, 1)
+    assert not f.ready(scr)
+    scr._key = (4 * n + 2 * m + 1, m)
+    assert not f.ready(scr)
+    scr._key = (4 * n + 2 * m, m)
+    inv, scr._inv = scr._inv, None
+    assert not f.ready(scr)
+    scr._inv = inv
+    for name in ("_ksp_m", "_kWm", "_vo", "_kP"):
+        keep = getattr(c, name)
+        setattr(c, name, None)
+        assert not f.ready(scr), name
+        setattr(c, name, keep)
+    assert f.ready(scr)
+    c.m = 1  # a controller with one row on the two-row plant: not this kernel
+    assert not f.ready(scr)
+    c.m = 0  # free motion: observer_step_m0, whatever the m-row fields hold
+    keep = c._ksp_m, c._kWm
+    c._ksp_m = c._kWm = None
+    assert f.ready(scr)
+    c.m = m
+    c._ksp_m, c._kWm = keep
