@@ -497,6 +497,9 @@ def test_base_parameters_extended_matrix_beta_and_combinations_by_hand():
     unit = BaseParameters(np.array([0]), np.array([1, 2]), np.array([[5e-10, 1.0 + 1e-13]]), ("a", "b", "c"))
     assert unit.combinations() == ["a + c"] and unit.combinations(tol=1e-10) == ["a + 5e-10 b + c"]
     assert BaseParameters(np.array([0]), np.array([1]), np.array([[0.5]]), ("a", "b")).combinations(tol=0.6) == ["a"]
+    # the cut is relative to max(1, max|K|) and strict: 1.5e-9 > 1e-9 is written, 1e-9 itself is not
+    cut = BaseParameters(np.array([0]), np.array([1, 2]), np.array([[1.5e-9, 1e-9]]), ("a", "b", "c"))
+    assert cut.combinations() == ["a + 1.5e-09 b"]
     neg = BaseParameters(np.array([0]), np.array([1]), np.array([[-1.0]]), ("a", "b"))
     assert neg.combinations() == ["a - b"]
     empty = BaseParameters(np.array([0, 1]), np.array([], dtype=int), np.zeros((2, 0)), ("a", "b"))
@@ -719,7 +722,8 @@ def test_identify_with_contact_adds_the_friction_coefficient(robot, true_robot):
     assert np.allclose(p, (W @ ident.pi[:39]).reshape(-1, 3) + ident.pi[39] * data.contact)
     assert np.array_equal(nominal(ident.pi)[:39], ident.pi[:39]) and nominal(ident.pi)[39] == 0.0
     assert np.array_equal(nominal(ident.pi[:39]), ident.pi[:39])
-    with pytest.raises(ModelError, match="truth_contact_friction"):
+    with pytest.raises(ModelError, match="^identify: the runs are in contact; the true model needs truth_contact_friction "
+                                         "too$"):
         identify(robot, [data], truth=true_robot)
     light = _noisy(robot, true_robot, 3, mu=0.3)
     light.force[:] = 1.0  # at the threshold, not above: free space
