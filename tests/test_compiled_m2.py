@@ -422,3 +422,41 @@ def test_which_m_row_runs_take_the_loop_kernel_one_condition_at_a_time(monkeypat
     assert f.ready(scr)
     c.m = m
     c._ksp_m, c._kWm = keep
+
+
+@pytest.mark.parametrize("sizes", [(1,), (1, 2, 1, 3)])
+def test_m_row_blocks_handing_back_early_give_the_sample_loops_run(sizes, monkeypatch):
+    """The kernel made to hand back after 1 sample (every block), or after 1, 2, 1, 3 samples in turn (as when
+    its event buffer fills): each block's state handed to the controller and the plant and picked up by the
+    next one; every signal, the events and the objects after the run are the sample loop's bit for bit."""
+    real = K.loop_samples_m
+    done: list[int] = []
+
+    def short(*a):
+        a = list(a)
+        a[1] = min(a[1], sizes[len(done) % len(sizes)])
+        out = real(*a)
+        done.append(out[0])
+        return out
+
+    ov = ["timing.t_end=0.3", _SAT]
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1")
+    e1 = build(load_scenario("a465-groove", ov))
+    monkeypatch.setattr(K, "loop_samples_m", short)
+    a = e1.simulate()
+    monkeypatch.setattr(K, "loop_samples_m", real)
+    e2, b, _ = _run("a465-groove", ov, False, monkeypatch)
+    assert len(a.t) == 43 and sum(done) == 41 and set(done) == set(sizes)
+    assert np.array_equal(a.t, b.t)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    assert a.events == b.events and a.meta == b.meta
+    c1, c2, p1, p2 = e1.controller, e2.controller, e1.plant, e2.plant
+    for name in ("q_hat", "z", "qdot_hat", "qdot_o", "qdot_r", "qddot_r_hat", "tau", "delta_F", "delta_lambda",
+                 "lambda_d", "J_phi", "_qhat", "_vo", "_dF"):
+        assert np.array_equal(getattr(c1, name), getattr(c2, name)), name
+    assert p1.t == p2.t and np.array_equal(p1.tau, p2.tau) and np.array_equal(p1._grad, p2._grad)
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(p1.truth(), name), getattr(p2.truth(), name)), name
+    assert list(e1.sensors.actuator.times) == list(e2.sensors.actuator.times)
+    assert np.array_equal(e1.sensors.actuator.saturated, e2.sensors.actuator.saturated)
