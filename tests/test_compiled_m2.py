@@ -456,6 +456,7 @@ def test_m_row_blocks_handing_back_early_give_the_sample_loops_run(sizes, monkey
                  "lambda_d", "J_phi", "_qhat", "_vo", "_dF"):
         assert np.array_equal(getattr(c1, name), getattr(c2, name)), name
     assert p1.t == p2.t and np.array_equal(p1.tau, p2.tau) and np.array_equal(p1._grad, p2._grad)
+    assert p1.truth().t == p2.truth().t == p1.t
     for name in ("q", "qdot", "lam", "phi", "x", "force"):
         assert np.array_equal(getattr(p1.truth(), name), getattr(p2.truth(), name)), name
     assert list(e1.sensors.actuator.times) == list(e2.sensors.actuator.times)
