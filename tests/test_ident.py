@@ -732,8 +732,17 @@ def test_identify_with_contact_adds_the_friction_coefficient(robot, true_robot):
     still.mask[:, 2] = False  # joint 3's Coulomb column is then zero: refused as not excited
     with pytest.raises(IdentificationError, match=r"do not excite every base parameter \(cond\(W1\) = inf\)"):
         identify(robot, [still])
-    with pytest.raises(ModelError, match="no runs given"):
+    with pytest.raises(ModelError, match="^identify: no runs given$"):
         identify(robot, [])
+
+
+def test_identify_refuses_a_single_unexcited_combination(robot, true_robot):
+    """One rank short: joint 3 always at 0.5 rad/s makes its viscous and Coulomb columns proportional (one zero
+    singular value of W₁): refused."""
+    one = _noisy(robot, true_robot, 5)
+    one.qdot[:, 2] = 0.5
+    with pytest.raises(IdentificationError, match="do not excite every base parameter"):
+        identify(robot, [one])
 
 
 # ---------------------------------------------------------------------- the excitation and its limits, by hand
