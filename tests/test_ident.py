@@ -711,7 +711,11 @@ def test_identify_with_contact_adds_the_friction_coefficient(robot, true_robot):
 
     data = _noisy(robot, true_robot, 3, mu=0.3)
     assert data.in_contact
-    ident = identify(robot, [data], truth=true_robot, truth_contact_friction=0.3)
+    free = _noisy(robot, true_robot, 7)  # a validation run without contact data: its contact column is zero
+    ident = identify(robot, [data], validation=free, truth=true_robot, truth_contact_friction=0.3)
+    Wv = stacked_regressor(robot, free.q, free.qdot, free.qddot)
+    ev = (free.y.reshape(-1) - Wv @ ident.pi[:39]).reshape(-1, 3)
+    assert np.allclose(ident.validation["residual_rms"], np.sqrt(np.mean(ev ** 2, axis=0)), rtol=1e-10)
     assert ident.base.names[-1] == "contact_friction" and ident.base.r == 23
     mu, s = ident.contact_friction
     assert abs(mu - 0.3) < 4 * s and 0 < s < 0.05
@@ -776,6 +780,7 @@ def test_fourier_series_by_hand_at_a_chosen_time_and_its_checks():
         FourierTrajectory(0.5, [0.7, 0.1], a, b)
     with pytest.raises(ModelError, match="must both be n × L"):
         FourierTrajectory(0.5, [0.7], np.zeros((1, 0)), np.zeros((1, 0)))
+    assert FourierTrajectory(0.5, [0.7], [[0.4]], [[0.1]]).harmonics == 1  # one harmonic is a series too
     for f in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ModelError, match=r"excitation.frequency must be > 0 Hz \(got "):
             FourierTrajectory(f, [0.7], a, b)
