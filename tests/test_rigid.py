@@ -244,3 +244,40 @@ def test_rigid_compiled_glue_state_time_force_and_events(a465):
                 assert np.allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-10), k
             assert np.allclose(a.x, a465.contact_point(fast.q), rtol=0, atol=1e-12)
         assert [e.kind for e in fast.events] == [e.kind for e in slow.events]
+
+
+def test_rigid_plant_on_a_surface_without_a_kernel_takes_the_pinocchio_path(a465):
+    """A cylinder (m = 1, neither a plane nor a sphere) has no compiled kernel: the plant steps on the Pinocchio
+    path, exactly as the plant asked for it (compiled=False)."""
+    from forcectl.task.surfaces import Cylinder
+
+    q0 = np.array([0.1, 0.6, 0.9])
+    x0 = a465.contact_point(q0)
+    cyl = Cylinder(x0 + np.array([0.3, 0.0, 0.0]), [0.0, 0.0, 1.0], 0.3, outside=True)
+    con = Constraint(a465, cyl)
+    auto, slow = RigidContactPlant(a465, con, q0), RigidContactPlant(a465, con, q0, compiled=False)
+    assert auto._kargs is None
+    tau = np.array([1.0, -2.0, 0.5])
+    auto.step(tau, 0.007)
+    slow.step(tau, 0.007)
+    for name in ("q", "qdot", "lam", "phi", "x", "force"):
+        assert np.array_equal(getattr(auto.truth(), name), getattr(slow.truth(), name)), name
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_rigid_compiled_plant_before_its_first_step_is_the_pinocchio_plants(a465, m):
+    """At t₀, before any step (the kernel's evaluation alone, no RK4 step), λ, x, φ and the force of a compiled
+    plant (a plane, or two planes) are the Pinocchio plant's to round-off, with q̇(0) ≠ 0 so that a step
+    would move them."""
+    q0 = np.array([0.1, 0.6, 0.9])
+    x0 = a465.contact_point(q0)
+    surf = Plane([-1.0, 0.1, 0.0], x0) if m == 1 else PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0])
+    con = Constraint(a465, surf)
+    qd0 = np.array([0.3, -0.2, 0.4])
+    fast = RigidContactPlant(a465, con, q0, qdot0=qd0)
+    slow = RigidContactPlant(a465, con, q0, qdot0=qd0, compiled=False)
+    assert fast._kargs is not None and slow._kargs is None
+    a, b = fast.truth(), slow.truth()
+    assert a.t == b.t and np.array_equal(a.q, b.q)
+    for name in ("lam", "x", "phi", "force"):
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-10), name
