@@ -354,3 +354,19 @@ def test_only_a_fresh_reference_of_known_classes_is_cacheable(a465):
     assert refcache.fingerprint(JointReference(a465, a), _TIMES) is None
     a.extra = QuinticScaling(15.0, 16.0)
     assert refcache.fingerprint(JointReference(a465, a), _TIMES) is not None
+
+
+def test_times_of_another_shape_with_the_same_bytes_are_not_served_from_the_cache(a465):
+    """The key holds the shape of the sample times, not only their bytes: after the 1-D times were solved
+    and cached, the same numbers as one row (1, N) — which a fresh reference refuses, one sample being a
+    row of N times — are refused as well instead of being handed the cached solution."""
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    refcache.clear()
+    row = _TIMES.reshape(1, -1)
+    with pytest.raises(TypeError):
+        JointReference(a465, path).precompute(row)  # fresh: not a list of sample times
+    JointReference(a465, path).precompute(_TIMES)
+    assert len(refcache._CACHE) == 1
+    with pytest.raises(TypeError):
+        JointReference(a465, path).precompute(row)
+    refcache.clear()

@@ -363,3 +363,100 @@ def test_a_killed_scheduler_then_the_same_command_again(tmp_path):
     assert all(sessions[k] == before[k]["computed_in"] for k in before)
     local = run_study(load_study(study), out=tmp_path / "local", workers=1, progress=False)
     _same_table(df, local.table)
+
+
+# ---------------------------------------------------------------------------------- axes, by their definitions
+_AXIS_KINDS = "values, linspace, logspace, range, uniform, normal, log_uniform, integers"
+
+
+@pytest.mark.parametrize("spec, message", [
+    ({}, f"give exactly one of {_AXIS_KINDS} (got none)"),
+    ({"values": [1], "linspace": [1, 2, 3]}, f"give exactly one of {_AXIS_KINDS} (got ['values', 'linspace'])"),
+    ({"linspace": [1, 2]}, "linspace is [start, stop, num], three finite numbers (got [1.0, 2.0])"),
+    ({"logspace": [1, 2, float("inf")]}, "logspace is [start, stop, num], three finite numbers (got [1.0, 2.0, inf])"),
+    ({"range": [0, float("nan"), 1]}, "range is [start, stop, step], three finite numbers (got [0.0, nan, 1.0])"),
+    ({"linspace": [1, 2, 0]}, "linspace is [start, stop, num] with a whole num >= 1 (got [1.0, 2.0, 0.0])"),
+    ({"logspace": [1, 2, 2.5]}, "logspace is [start, stop, num] with a whole num >= 1 (got [1.0, 2.0, 2.5])"),
+    ({"linspace": [1, 2, 100_001]}, "linspace: num = 100001 values; a study has at most 100,000 runs"),
+    ({"logspace": [0, 2, 3]}, "logspace needs positive start and stop (got [0.0, 2.0, 3.0])"),
+    ({"logspace": [1, -2, 3]}, "logspace needs positive start and stop (got [1.0, -2.0, 3.0])"),
+    ({"range": [0, 1, 0]}, "range is [start, stop, step] with a step toward stop (got [0.0, 1.0, 0.0])"),
+    ({"range": [0, 1, -0.1]}, "range is [start, stop, step] with a step toward stop (got [0.0, 1.0, -0.1])"),
+    ({"range": [1, 1, 0.5]}, "range is [start, stop, step] with a step toward stop (got [1.0, 1.0, 0.5])"),
+    ({"range": [0, 100_000.5, 1]}, "range: 100001 values; a study has at most 100,000 runs"),
+    ({"uniform": [1]}, "uniform takes two finite numbers (got [1.0])"),
+    ({"normal": [1, 2, 3]}, "normal takes two finite numbers (got [1.0, 2.0, 3.0])"),
+    ({"log_uniform": [1, float("nan")]}, "log_uniform takes two finite numbers (got [1.0, nan])"),
+    ({"normal": [0, -1e-9]}, "normal is [mean, std] with std >= 0 (got [0.0, -1e-09])"),
+    ({"uniform": [2, 2]}, "uniform is [lo, hi] with hi > lo (got [2.0, 2.0])"),
+    ({"integers": [3, 1]}, "integers is [lo, hi] with hi > lo (got [3, 1])"),
+    ({"log_uniform": [0, 1]}, "log_uniform is [lo, hi] with 0 < lo < hi (got [0.0, 1.0])"),
+    ({"log_uniform": [2, 2]}, "log_uniform is [lo, hi] with 0 < lo < hi (got [2.0, 2.0])"),
+    ({"values": [1, 2], "size": 2}, "size applies to drawn axes only (a grid axis lists its values)"),
+    ({"range": [0, 3, 1], "size": 1}, "size applies to drawn axes only (a grid axis lists its values)"),
+])
+def test_a_malformed_axis_is_refused_with_its_whole_message(spec, message):
+    from pydantic import ValidationError
+
+    from forcectl.studies.study import AxisSpec
+
+    with pytest.raises(ValidationError) as ei:
+        AxisSpec.model_validate(spec)
+    assert [e["msg"] for e in ei.value.errors()] == ["Value error, " + message]
+
+
+def test_grid_axes_at_their_bounds_and_their_values():
+    """Each grid kind from its definition (stop excluded for range, a step toward stop, floating steps
+    that do not divide exactly), the bounds that are allowed (num = 1, num = MAX_RUNS, std = 0, a range
+    of exactly MAX_RUNS values), and the count computed without the values."""
+    from forcectl.studies.study import MAX_RUNS, AxisSpec
+
+    def ax(**kw):
+        return AxisSpec.model_validate(kw)
+
+    cases = [({"values": [3, "a", 1.5]}, [3, "a", 1.5]), ({"linspace": [10, 40, 4]}, [10.0, 20.0, 30.0, 40.0]),
+             ({"linspace": [2, 9, 1]}, [2.0]), ({"logspace": [1, 100, 3]}, [1.0, 10.0, 100.0]),
+             ({"range": [0, 1, 0.25]}, [0.0, 0.25, 0.5, 0.75]), ({"range": [1, 0, -0.5]}, [1.0, 0.5]),
+             ({"range": [0, 0.3, 0.1]}, [0.0, 0.1, 0.2]), ({"range": [0, 1.05, 0.5]}, [0.0, 0.5, 1.0])]
+    for kw, want in cases:
+        a = ax(**kw)
+        got = a.grid_values()
+        assert a.is_grid and a.dims == 0 and a.kind == next(iter(kw))
+        assert len(got) == len(want) and a.grid_count() == len(want), kw
+        for g, w in zip(got, want):
+            assert (g == w if isinstance(w, str) else g == pytest.approx(w, rel=1e-12, abs=1e-15)), kw
+            assert type(g) is type(w), kw
+    assert ax(linspace=[0, 1, MAX_RUNS]).grid_count() == MAX_RUNS
+    assert ax(range=[0, MAX_RUNS, 1]).grid_count() == MAX_RUNS
+    assert ax(range=[0, MAX_RUNS - 0.5, 1]).grid_count() == MAX_RUNS
+    assert ax(normal=[1.0, 0.0]).dims == 1 and ax(uniform=[0, 1], size=3).dims == 3
+    assert ax(uniform=[0, 1]).grid_count() == 1.0 and not ax(integers=[0, 2]).is_grid
+    assert ax(log_uniform=[1e-3, 1]).kind == "log_uniform"
+
+
+def test_draws_are_the_inverse_cdf_of_their_distribution_at_chosen_points():
+    """u ↦ value at hand-picked u: uniform a + (b − a)u; normal mean + std Φ⁻¹(u) (u = Φ(1) gives one
+    std, u = 0 and 1 stay finite); log-uniform the geometric interpolation; integers ⌊a + (b − a)u⌋
+    in [a, b), the top stratum (u → 1) giving b − 1, also at u = 1 exactly."""
+    import math
+
+    from forcectl.studies.study import AxisSpec
+
+    u = np.array([0.0, 0.25, 0.5, 1.0])
+    assert np.allclose(AxisSpec(uniform=[2.0, 6.0]).from_unit(u), [2.0, 3.0, 4.0, 6.0], rtol=1e-15)
+    phi1 = 0.5 * (1 + math.erf(1 / math.sqrt(2)))
+    nrm = AxisSpec(normal=[10.0, 2.0]).from_unit(np.array([0.5, phi1, 1 - phi1, 0.0, 1.0]))
+    assert nrm[:3] == pytest.approx([10.0, 12.0, 8.0], rel=1e-12)
+    assert np.all(np.isfinite(nrm)) and nrm[3] < 10.0 - 2.0 * 8 and nrm[4] > 10.0 + 2.0 * 8
+    lu = AxisSpec(log_uniform=[1.0, 100.0]).from_unit(u)
+    assert lu == pytest.approx([1.0, math.sqrt(10.0), 10.0, 100.0], rel=1e-12)
+    ints = AxisSpec(integers=[3, 7]).from_unit(np.array([0.0, 0.2499, 0.25, 0.9999, 1.0]))
+    assert ints.tolist() == [3, 3, 4, 6, 6] and ints.dtype == np.int64
+
+
+def test_axis_columns_name_each_entry_of_a_vector_axis():
+    spec = StudySpec.model_validate({"base": "a465-paper", "axes": {
+        "controller.k_d": {"values": [1.0]}, "model_error.plant.mass": {"uniform": [0.9, 1.1], "size": 3},
+        "sensors.seed": {"integers": [0, 9]}}})
+    assert spec.axis_columns() == ["controller.k_d", "model_error.plant.mass[0]", "model_error.plant.mass[1]",
+                                   "model_error.plant.mass[2]", "sensors.seed"]
