@@ -6,6 +6,7 @@ stays within a few tens of seconds on 2 loaded cores.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -460,3 +461,295 @@ def test_axis_columns_name_each_entry_of_a_vector_axis():
         "sensors.seed": {"integers": [0, 9]}}})
     assert spec.axis_columns() == ["controller.k_d", "model_error.plant.mass[0]", "model_error.plant.mass[1]",
                                    "model_error.plant.mass[2]", "sensors.seed"]
+
+
+def test_study_size_from_its_definitions_and_the_cap():
+    """runs = samples × the product of the grid sizes (drawn axes count once); samples per run from the
+    base's timing, (t_end − t_start)/T + 1; CPU, memory, disk and build time per run and sample from the
+    module's constants; the text whole; a study past MAX_RUNS refused, naming every grid and samples."""
+    from forcectl.errors import StudyError
+    from forcectl.scenario import load_scenario
+    from forcectl.studies import study as S
+
+    base = load_scenario("a465-paper", ["timing.t_end=16.0"])  # T = 7 ms from 15 s: 1/0.007 + 1 = 143 samples
+    spec = StudySpec.model_validate({"base": "a465-paper", "samples": 3, "axes": {
+        "controller.k_d": {"values": [1.0, 2.0]}, "controller.K_R": {"linspace": [1, 2, 5]},
+        "sensors.seed": {"integers": [0, 5]}}})
+    s = S.study_size(spec, base)
+    assert (s.runs, s.samples_per_run) == (30, 143) and isinstance(s.runs, int)
+    assert s.cpu_seconds == pytest.approx(30 * 143 * S._SECONDS_PER_SAMPLE, rel=1e-12)
+    assert (s.memory_bytes, s.disk_bytes) == pytest.approx((30 * S._BYTES_PER_RUN, 30 * S._DISK_PER_RUN))
+    assert s.build_seconds == pytest.approx(30 * S._SECONDS_PER_RUN_BUILD)
+    big = S.StudySize(runs=12_345, samples_per_run=2_001, cpu_seconds=7_200.0, memory_bytes=2.5e9, disk_bytes=3.4e8,
+                      build_seconds=150.0)
+    assert big.describe() == ("12,345 runs of 2,001 samples: about 2.0 h of CPU time; generating the runs takes "
+                              "about 2 min and 2,500 MB of memory; about 340 MB in the study folder")
+    assert big.describe(workers=4) == ("12,345 runs of 2,001 samples: about 2.0 h of CPU time (about 30 min on 4 "
+                                       "workers); generating the runs takes about 2 min and 2,500 MB of memory; about "
+                                       "340 MB in the study folder")
+    at_cap = StudySpec.model_validate({"base": "a465-paper", "samples": 4, "axes": {
+        "controller.k_d": {"linspace": [1, 2, 250]}, "controller.K_R": {"range": [0, 100, 1]}}})
+    assert S.study_size(at_cap, base).runs == S.MAX_RUNS  # 4 × 250 × 100: allowed
+    over = at_cap.model_copy(update={"samples": 5})
+    msg = ("the study would have 1.25e+05 runs (controller.k_d: 250 values x controller.K_R: 100 values x "
+           "samples: 5); at most 100,000 are allowed (split it into several studies)")
+    with pytest.raises(StudyError) as ei:
+        S.study_size(over, base)
+    assert ei.value.problems == [("", msg)]
+    with pytest.raises(StudyError) as ei:  # build_study names the study file, before generating anything
+        S.build_study(over, source="big.yaml", announce=lambda size: pytest.fail("announced"))
+    assert ei.value.problems == [("big.yaml", msg)]
+
+
+def test_an_axis_path_is_checked_against_the_sections_of_the_base():
+    """A path's every name must be a field of the scenario's section it is in, the section's member of a
+    union chosen by the base's ``type`` (a compliant plant has a stiffness, a rigid one does not); under
+    a free-form mapping anything goes; empty names are refused. Each message whole."""
+    from forcectl.errors import StudyError
+    from forcectl.scenario import load_scenario
+    from forcectl.studies.study import _check_path
+
+    def problems(path, sets=()):
+        try:
+            _check_path(load_scenario("a465-paper", list(sets)).to_dict(), path)
+        except StudyError as exc:
+            return exc.problems
+        return []
+
+    for bad in ("controller.", ".x", "", "a..b"):
+        assert problems(bad) == [(f"axes.{bad}", "a key path looks like section.key (dots between names)")]
+    hybrid = ("type, Lambda, K_R, k_f, xi, beta, k_d, coulomb_compensation, coulomb_velocity, contact_friction, "
+              "force_source, force_estimator")
+    assert problems("controller.kd") == [("axes.controller.kd", "unknown key path: 'controller.kd' is not a "
+                                          f"scenario key (known here: {hybrid})")]
+    assert problems("timimg.T")[0][1].startswith("unknown key path: 'timimg' is not a scenario key (known here: name, ")
+    assert problems("sensors.force.nosie") == [("axes.sensors.force.nosie", "unknown key path: 'sensors.force.nosie' "
+                                                "is not a scenario key (known here: noise, resolution, bias, cutoff, delay)")]
+    assert problems("plant.stiffness") == [("axes.plant.stiffness", "unknown key path: 'plant.stiffness' is not a "
+                                            "scenario key (known here: type, h, baumgarte, coulomb, coulomb_velocity)")]
+    assert problems("plant.stiffness", ["plant.type=compliant"]) == []
+    assert problems("controller.cutoff_hz") and problems("controller.cutoff_hz", ["controller.type=dirty_derivative"]) == []
+    assert problems("controller.k_d", ["controller.type=dirty_derivative"])[0][1].endswith(
+        "(known here: type, Lambda, K_R, k_f, xi, beta, cutoff_hz)")
+    for ok in ("controller.k_d", "model_error.plant.mass", "compare.overrides.anything.x", "sensors.force.noise"):
+        assert problems(ok) == [], ok
+
+
+def test_a_study_file_every_message_whole_and_its_base_beside_it(tmp_path, monkeypatch):
+    """The study file's problems, each with its location: not a mapping, an unknown key, a figures axis
+    that is not an axis, a name that cannot name a folder, a key given twice, an unknown base or study;
+    overrides apply to the study mapping; a base file is found beside the study file, wherever the
+    command runs."""
+    from forcectl.scenario import load_scenario
+
+    p = tmp_path / "s.yaml"
+
+    def problems(text, overrides=None):
+        p.write_text(text)
+        with pytest.raises(StudyError) as ei:
+            load_study(p, overrides)
+        return ei.value.problems
+
+    ax = "axes: {controller.k_d: {values: [1.0]}}\n"
+    assert problems("- 1\n- 2\n") == [("", f"{p}: a study must be a mapping (got list)")]
+    assert problems("base: a465-paper\n" + ax + "bogus: 1\n") == [(f"{p}: bogus", "unknown key")]
+    assert problems("base: a465-paper\n" + ax + "figures: {axes: [controller.k_d, controller.K_R]}\n") == [
+        (str(p), "figures.axes: 'controller.K_R' is not an axis of this study (controller.k_d)")]
+    assert problems("base: a465-paper\nname: ''\n" + ax) == [
+        (f"{p}: name", "must not be empty (it names the study folder runs/<name>)")]
+    assert problems("base: a465-paper\n" + ax + ax) == [("", f"{p}: key 'axes' given twice: on line 2 and on line 3")]
+    assert problems("base: a465-paper\nset: [controller.kd=3]\n" + ax) == [("base a465-paper.controller.kd", "unknown key")]
+    assert problems("base: nosuch\n" + ax)[0][0] == "base nosuch"
+    with pytest.raises(StudyError) as ei:
+        load_study("nosuch-study")
+    assert ei.value.problems == [("", "no study file 'nosuch-study' and no built-in study of that name "
+                                      "(built-ins: a465-robustness)")]
+    # a vector figures axis names its path; overrides of the study mapping
+    p.write_text("base: a465-paper\nsamples: 2\naxes: {controller.k_d: {values: [1.0]}, "
+                 "model_error.plant.mass: {uniform: [0.9, 1.1], size: 3}}\n"
+                 "figures: {axes: [controller.k_d, 'model_error.plant.mass[1]']}\n")
+    st = load_study(p, ["samples=3", "name=ov"])
+    assert (len(st.runs), st.name, st.source) == (3, "ov", str(p))
+    # the base beside the study file, the command run elsewhere
+    (tmp_path / "mine.yaml").write_text(load_scenario("a465-paper", ["controller.k_d=77.0"]).to_yaml())
+    p.write_text("base: mine.yaml\n" + ax.replace("controller.k_d", "controller.K_R"))
+    monkeypatch.chdir(tmp_path.parent)
+    st = load_study(p)
+    assert st.base.controller.k_d == 77.0 and st.runs[0].scenario["controller"]["k_d"] == 77.0
+
+
+# ---------------------------------------------------------------------------------- one run, the table, the folder
+def test_scalar_metrics_keep_numbers_and_flags_as_floats_only():
+    from forcectl.studies.sweep import _scalar_metrics
+
+    m = {"rms": 0.25, "n": 3, "flag": True, "off": np.bool_(False), "i64": np.int64(7), "f32": np.float32(0.5),
+         "status": 1.0, "samples": 20, "note": "text", "list": [1.0], "map": {"a": 1.0}, "pair": (1.0, 2.0),
+         "none": None}
+    got = _scalar_metrics(m)
+    assert got == {"rms": 0.25, "n": 3.0, "flag": 1.0, "off": 0.0, "i64": 7.0, "f32": 0.5}
+    assert all(type(v) is float for v in got.values())
+
+
+def test_run_one_never_raises_a_failure_is_its_result(monkeypatch):
+    """A run that cannot be built is a failed row naming the error (no source location for the package's
+    own errors); a crash of another kind names the file and line it came from; a divergence keeps its
+    time, quantity, value and hint; a signal marks the run interrupted (the next session runs it)."""
+    import forcectl.sim.experiment as experiment
+    from forcectl.errors import DivergenceError, Interrupted
+    from forcectl.scenario import load_scenario
+    from forcectl.studies.sweep import run_one
+
+    good = load_scenario("a465-paper", TINY).to_dict()
+    bad = run_one({"key": "k1", "scenario": {**good, "timing": {"T": -1.0}}})
+    assert bad["status"] == "failed" and bad["key"] == "k1" and bad["error"].startswith("ScenarioError: ")
+    assert "(at " not in bad["error"] and bad["metrics"] == {} and bad["wall_s"] >= 0
+    assert math.isnan(bad["divergence_time"]) and math.isnan(bad["divergence_value"])
+    assert bad["divergence_quantity"] is None and bad["divergence_hint"] is None and bad["timeseries"] is None
+    notmap = run_one({"key": "k2", "scenario": [1, 2]})
+    assert notmap["status"] == "failed" and notmap["error"] == (
+        "ScenarioError: invalid scenario:\n  k2: a scenario must be a mapping, got list")
+
+    def crash(**kw):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(experiment, "run", crash)
+    out = run_one({"key": "k3", "scenario": good})
+    line = crash.__code__.co_firstlineno + 1
+    assert out["status"] == "failed" and out["error"] == f"ZeroDivisionError: boom (at test_sweep.py:{line})"
+
+    def stopped(**kw):
+        raise Interrupted(15)
+
+    monkeypatch.setattr(experiment, "run", stopped)
+    out = run_one({"key": "k4", "scenario": good})
+    assert out["status"] == "interrupted" and out["error"] == str(Interrupted(15)) and out["wall_s"] >= 0
+    monkeypatch.undo()
+    res = experiment.run(scenario=load_scenario("a465-paper", TINY), figures=False)
+
+    def diverges(**kw):
+        raise DivergenceError(15.125, "qdot_o", 1.5e3, "lower k_d", res)
+
+    monkeypatch.setattr(experiment, "run", diverges)
+    out = run_one({"key": "k5", "scenario": good, "timeseries": True})
+    assert (out["status"], out["divergence_time"], out["divergence_quantity"], out["divergence_value"],
+            out["divergence_hint"], out["error"]) == ("diverged", 15.125, "qdot_o", 1500.0, "lower k_d", None)
+    assert out["metrics"]["rms_delta_lambda"] == res.metrics["rms_delta_lambda"]
+    assert set(out["timeseries"]) == set(res.columns()) and np.array_equal(out["timeseries"]["t"], res.t)
+    monkeypatch.undo()
+    ok = run_one({"key": "k6", "scenario": good})
+    assert ok["status"] == "ok" and ok["error"] is None and ok["timeseries"] is None
+    assert ok["metrics"]["rms_delta_lambda"] == res.metrics["rms_delta_lambda"]  # the same run, the same numbers
+
+
+def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, capsys):
+    """Two grid values, each repeated twice (no drawn axis: the same content): 4 rows, 2 runs computed,
+    their part files the only results; the table's columns in order, every metric of a row the one in
+    its part file; the folder holds the study file as given, each run's scenario, the time series when
+    asked, a study.json that counts what happened, and a marker keyed by the runs' keys (another study
+    is refused there, the same one resumes and computes nothing)."""
+    import pyarrow.parquet as pq
+
+    from forcectl.errors import OutputError
+    from forcectl.studies.sweep import RESULT_COLUMNS, study_key
+    from forcectl.util import outdir
+
+    p = tmp_path / "dup.yaml"
+    p.write_text("name: dup\nbase: a465-paper\nset: [timing.t_end=15.02]\nsamples: 2\ntimeseries: true\n"
+                 "axes:\n  controller.k_d: {values: [50.0, 60.0]}\n")
+    st = load_study(p)
+    keys = [r.key for r in st.runs]
+    assert len(keys) == 4 and keys[0] == keys[1] and keys[2] == keys[3] and keys[0] != keys[2]
+    out = tmp_path / "out"
+    seen = []
+    res = run_study(st, out=out, workers=1, progress=True, on_result=seen.append)
+    err = capsys.readouterr().err
+    assert f"sweep dup: 4 runs (0 finished before, 2 to compute) on in this process; results in {out}" in err
+    assert (res.computed, res.kept, res.engine, res.counts) == (2, 0, "in this process",
+                                                                {"ok": 4, "diverged": 0, "failed": 0, "interrupted": 0,
+                                                                 "pending": 0})
+    assert sorted(r["key"] for r in seen) == sorted({keys[0], keys[2]})
+    assert sorted(x.stem for x in (out / "parts").iterdir()) == sorted({keys[0], keys[2]})
+    assert (out / "study.yaml").read_text() == p.read_text()
+    for r in st.runs:  # the scenario file of a content is its first run's
+        assert (out / "scenarios" / f"{r.key}.yaml").read_text() == st.runs[keys.index(r.key)].yaml
+        assert pq.read_table(out / "timeseries" / f"{r.key}.parquet").num_rows == 3  # 15.0, 15.007, 15.014
+    df = read_table(out)
+    metrics = [c for c in json.loads(next(iter(_read_parts(out).values()))["metrics_json"])]
+    assert list(df.columns) == ["run", "key", "controller.k_d", *RESULT_COLUMNS, *metrics, "scenario_file", "scenario"]
+    assert list(df["run"]) == [0, 1, 2, 3] and list(df["key"]) == keys
+    assert list(df["controller.k_d"]) == [50.0, 50.0, 60.0, 60.0]
+    parts = _read_parts(out)
+    for _, row in df.iterrows():
+        part = parts[row["key"]]
+        for name, v in json.loads(part["metrics_json"]).items():
+            assert row[name] == v, name
+        for c in RESULT_COLUMNS:
+            x, y = part[c], row[c]
+            assert y == x or (x is None or x != x) and (y is None or y != y), c  # None / NaN alike
+        assert row["scenario_file"] == f"scenarios/{row['key']}.yaml"
+        assert row["scenario"] == st.runs[row["run"]].yaml
+    assert df["wall_s"].dtype == float and df["divergence_time"].dtype == float
+    doc = json.loads((out / "study.json").read_text())
+    assert {k: doc[k] for k in ("study", "status", "runs", "counts", "computed_this_session", "kept_from_before",
+                                "engine")} == {"study": "dup", "status": "complete", "runs": 4, "counts": res.counts,
+                                               "computed_this_session": 2, "kept_from_before": 0,
+                                               "engine": "in this process"}
+    assert doc["wall_s"] >= 0 and "signal" not in doc and "reason" not in doc
+    assert set(df["computed_in"]) == {doc["session"]}
+    assert len(doc["session"]) == 22 and doc["session"][8] == "T" and doc["session"][15] == "-"
+    marker = json.loads((out / outdir.MARKER).read_text())
+    assert marker == {"command": "forcectl sweep", "key": outdir.command_key("sweep", *keys), "state": "done"}
+    assert study_key(st) == marker["key"] and not outdir.held(out)
+    again = run_study(st, out=out, workers=1, progress=False)
+    assert (again.computed, again.kept) == (0, 2)
+    other = load_study(p, ["samples=1"])
+    with pytest.raises(OutputError, match="an earlier forcectl sweep with other input"):
+        run_study(other, out=out, workers=1, progress=False)
+    assert not outdir.held(out)
+
+
+def test_the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending(tmp_path):
+    """A run stopped by a signal is ``interrupted``, one never started ``pending``; a run whose part lacks a
+    metric the others have gets NaN there, and the metric columns come in the runs' order."""
+    from forcectl.studies.study import build_study
+    from forcectl.studies.sweep import _table, _write_part
+
+    spec = StudySpec(name="three", base="a465-paper", set=["timing.t_end=15.02"],
+                     axes={"controller.k_d": {"values": [50.0, 60.0, 70.0]}})
+    st = build_study(spec)
+    k = [r.key for r in st.runs]
+    (tmp_path / "parts").mkdir()
+    base = {"status": "ok", "divergence_time": math.nan, "divergence_value": math.nan, "wall_s": 0.5}
+    _write_part(tmp_path, {**base, "key": k[2], "metrics": {"b": 2.0, "a": 1.0}}, "s")
+    _write_part(tmp_path, {**base, "key": k[0], "metrics": {"c": 3.0}}, "s")
+    df = _table(st, _read_parts(tmp_path), tmp_path, frozenset({k[1]}))
+    assert list(df["status"]) == ["ok", "interrupted", "ok"]
+    assert list(df.columns[-5:]) == ["c", "b", "a", "scenario_file", "scenario"]
+    assert df["c"].iloc[0] == 3.0 and np.isnan(df["c"].iloc[2]) and df["a"].iloc[2] == 1.0 and np.isnan(df["a"].iloc[0])
+    assert df["wall_s"].iloc[1] != df["wall_s"].iloc[1]  # NaN, as a float column
+    assert df["error"].iloc[1] is None and df["key"].iloc[1] == k[1]
+    df = _table(st, _read_parts(tmp_path), tmp_path)
+    assert list(df["status"]) == ["ok", "pending", "ok"]
+
+
+def test_rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges(tmp_path):
+    """A study report's worst run drawn without kept series: rerun_series of a scenario file gives the
+    columns of the same run made directly, the partial series up to the divergence when it diverges."""
+    from forcectl.errors import DivergenceError
+    from forcectl.scenario import load_scenario
+    from forcectl.sim.experiment import run
+    from forcectl.studies.sweep import rerun_series
+
+    for sets in (["timing.t_end=15.03"], ["timing.t_end=15.3", "controller.k_d=8.0", "controller.K_R=70.0"]):
+        sc = load_scenario("a465-paper", sets)
+        f = tmp_path / "run.yaml"
+        f.write_text(sc.to_yaml())
+        try:
+            want = run(scenario=sc, figures=False).columns()
+        except DivergenceError as exc:
+            want = exc.result.columns()
+            assert want["t"][-1] < 15.3 - 0.007
+        got = rerun_series(f)
+        assert list(got) == list(want)
+        for k in want:
+            assert np.array_equal(np.asarray(got[k]), np.asarray(want[k]), equal_nan=True), k

@@ -105,6 +105,13 @@ SW = "tests/test_sweep.py::test_"
 _SWEEP_TESTS = """
     design_grid_times_lhs_samples random_draws_follow_their_distributions unknown_key_path_is_an_error_naming_it
     table_rows_and_a_row_rerun_alone diverged_and_failed_runs_are_rows
+    a_malformed_axis_is_refused_with_its_whole_message grid_axes_at_their_bounds_and_their_values
+    draws_are_the_inverse_cdf_of_their_distribution_at_chosen_points axis_columns_name_each_entry_of_a_vector_axis
+    study_size_from_its_definitions_and_the_cap an_axis_path_is_checked_against_the_sections_of_the_base
+    a_study_file_every_message_whole_and_its_base_beside_it scalar_metrics_keep_numbers_and_flags_as_floats_only
+    run_one_never_raises_a_failure_is_its_result a_study_computes_each_content_once_and_writes_its_folder
+    the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending
+    rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
 """.split()
 #: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
 _GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
