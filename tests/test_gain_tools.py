@@ -238,3 +238,176 @@ def test_parse_grid_values_and_every_message_whole():
         assert problems([bad, "k_d=1"]) == [(f"--grid {bad}", "values must be positive and finite")], bad
     assert problems([]) == [("--grid", "missing --grid K_R=... and k_d=...")]
     assert problems(["k_d=2"]) == [("--grid", "missing --grid K_R=...")]
+
+
+# ------------------------------------------------------------------------------------------ one cell, the map
+_CELL_END = 15.203  # 30 samples of 7 ms from 15 s: the last 10 % are the last 3
+
+
+def _direct(K_R, k_d, t_end=_CELL_END):
+    """The cell's run made directly, and the number of its samples."""
+    from forcectl.errors import DivergenceError
+    from forcectl.scenario import load_scenario
+    from forcectl.sim.experiment import run
+
+    sc = load_scenario("a465-paper", [f"controller.K_R={K_R!r}", f"controller.k_d={k_d!r}", f"timing.t_end={t_end!r}"])
+    try:
+        return run(scenario=sc, figures=False), None
+    except DivergenceError as exc:
+        return exc.result, exc
+
+
+def test_a_cell_is_its_run_summed_up_by_the_definitions():
+    """simulate_cell against the run made directly: ‖x(0)‖ the first sample of ‖x‖, the final ‖x‖ the
+    median over the last 10 % of the samples, the final |z|, |q̃| and |Δλ| their largest entry there,
+    V its last sample; converged when the final ‖x‖ is below converge_ratio·‖x(0)‖ (strictly), bounded
+    otherwise."""
+    from forcectl.scenario import load_scenario
+    from forcectl.studies.gain_map import simulate_cell
+
+    base = load_scenario("a465-paper").to_dict()
+    res, exc = _direct(20.0, 60.0)
+    assert exc is None and len(res.t) == 30
+    tail = slice(27, 30)
+    nx = res["norm_x"]
+    want = {"K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END, "norm_x0": nx[0], "norm_x_final": float(np.median(nx[tail])),
+            "max_z_final": np.abs(res.z[tail]).max(), "max_q_tilde_final": np.abs(res.q_tilde[tail]).max(),
+            "max_delta_lambda_final": np.abs(res.delta_lambda[tail]).max(), "V_final": res["V"][-1],
+            "V_increase_fraction": res.metrics["V_increase_fraction"]}
+    assert len(set(np.round(nx[tail], 12))) == 3  # the median is not the mean nor an end sample
+    ratio = want["norm_x_final"] / want["norm_x0"]
+    for conv_ratio, status in ((ratio * 1.01, "converged"), (ratio * 0.99, "bounded"), (ratio, "bounded")):
+        out = simulate_cell({"scenario": base, "K_R": 20, "k_d": 60, "t_end": _CELL_END, "converge_ratio": conv_ratio})
+        assert out["status"] == status, conv_ratio
+        for k, v in want.items():
+            assert out[k] == v and type(out[k]) is float, k
+        assert out["wall_s"] > 0 and "divergence_time" not in out and "message" not in out
+    # the default converge_ratio is 0.1
+    out = simulate_cell({"scenario": base, "K_R": 20, "k_d": 60, "t_end": _CELL_END})
+    assert out["status"] == ("converged" if ratio < 0.1 else "bounded")
+
+
+def test_a_diverged_an_unbuildable_and_an_interrupted_cell(monkeypatch):
+    """The paper's gains (K_R = 70, k_d = 8) diverge: the time and quantity of the divergence and the
+    partial run's numbers; gains the scenario refuses are an error with the message; a signal marks the
+    cell interrupted and keeps its partial numbers."""
+    import forcectl.sim.experiment as experiment
+    from forcectl.errors import Interrupted
+    from forcectl.scenario import load_scenario
+    from forcectl.studies.gain_map import simulate_cell
+
+    base = load_scenario("a465-paper").to_dict()
+    res, exc = _direct(70.0, 8.0, 15.3)
+    assert exc is not None
+    out = simulate_cell({"scenario": base, "K_R": 70.0, "k_d": 8.0, "t_end": 15.3})
+    assert (out["status"], out["divergence_time"], out["divergence_quantity"]) == ("diverged", float(exc.time),
+                                                                                    str(exc.quantity))
+    k = max(1, len(res.t) // 10)
+    assert out["norm_x_final"] == float(np.nanmedian(res["norm_x"][-k:])) and out["V_final"] == res["V"][-1]
+    bad = simulate_cell({"scenario": base, "K_R": -1.0, "k_d": 8.0, "t_end": 15.3})
+    assert bad["status"] == "error" and "K_R" in bad["message"] and bad["wall_s"] >= 0
+    assert set(bad) == {"K_R", "k_d", "t_end", "status", "message", "wall_s"}
+    part, _ = _direct(20.0, 60.0)
+
+    def stopped(**kw):
+        raise Interrupted(2, part)
+
+    monkeypatch.setattr(experiment, "run", stopped)
+    out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
+    assert out["status"] == "interrupted" and out["message"] == str(Interrupted(2))
+    assert out["norm_x0"] == part["norm_x"][0]
+
+
+class _Verdicts:
+    """A stand-in GainReport: each condition's verdict a different hand-written function of the gains, so
+    that every MapCell field can be traced to its condition; the reference poses of the module's closed forms."""
+
+    def __init__(self):
+        self.calls = []
+        self.reference = SimpleNamespace(H=[H_EASY, H_WORST], J=[J, J], D=list(np.diag(D)))
+        self.gains = {"T": T, "Lambda": [20.0, 20.0, 20.0], "k_f": 10.0, "xi": [0.001], "beta": 10.0}
+        self.region = SimpleNamespace(a=0.125)
+
+    def evaluate(self, K_R, k_d, thresholds=True):
+        self.calls.append((K_R, k_d, thresholds))
+        c = SimpleNamespace
+        return SimpleNamespace(conditions=[
+            c(key="43", holds=K_R > 30, lhs=0.0), c(key="44", holds=k_d > 30, lhs=0.0),
+            c(key="proof", holds=K_R + k_d > 100, lhs=0.0), c(key="practical_domain", holds=k_d > 2 * K_R, lhs=0.0),
+            c(key="practical_reference", holds=k_d < K_R, lhs=0.0),
+            c(key="constrained_direction", holds=K_R == 70.0, lhs=0.0),
+            c(key="frozen", holds=False, lhs=K_R - k_d), c(key="sample_time", holds=True, lhs=k_d / 100),
+            c(key="sample_time_velocity", holds=True, lhs=K_R / 1000)])
+
+
+def test_the_map_is_k_r_major_with_each_cells_verdicts_and_the_frozen_curve():
+    from forcectl.scenario import load_scenario
+    from forcectl.studies.gain_map import gain_map, simulate_cell
+    from forcectl.theory import frozen_kd_for
+
+    rep = _Verdicts()
+    sc = load_scenario("a465-paper")
+    gm = gain_map(sc, [70, 20], [60.0, 8.0], t_end=15.02, jobs=1, frozen_points=3, report=rep, converge_ratio=0.5)
+    assert [(c.K_R, c.k_d) for c in gm.cells] == [(70.0, 60.0), (70.0, 8.0), (20.0, 60.0), (20.0, 8.0)]
+    assert gm.K_R_values == [70.0, 20.0] and gm.k_d_values == [60.0, 8.0] and gm.scenario == sc.name
+    assert rep.calls == [(c.K_R, c.k_d, False) for c in gm.cells]
+    base = sc.to_dict()
+    for c in gm.cells:
+        alone = simulate_cell({"scenario": base, "K_R": c.K_R, "k_d": c.k_d, "t_end": 15.02, "converge_ratio": 0.5})
+        assert (c.status, c.norm_x_final, c.t_end) == (alone["status"], alone["norm_x_final"], 15.02)
+        kr, kd = c.K_R, c.k_d
+        assert (c.cond_43, c.cond_44, c.proof_bound, c.practical_domain, c.practical_reference,
+                c.constrained_direction) == (kr > 30, kd > 30, kr + kd > 100, kd > 2 * kr, kd < kr, kr == 70.0)
+        assert (c.frozen_abscissa, c.sample_time_ratio, c.sample_time_velocity_ratio) == (kr - kd, kd / 100, kr / 1000)
+    krs = np.geomspace(20.0 / 1.5, 70.0 * 1.5, 3)
+    assert gm.frozen_curve == [(float(k), float(frozen_kd_for(rep.reference, rep.gains, k))) for k in krs]
+    assert {k: gm.meta[k] for k in ("t_start", "t_end", "converge_ratio", "jobs", "radius")} == {
+        "t_start": 15.0, "t_end": 15.02, "converge_ratio": 0.5, "jobs": 1, "radius": 0.125}
+    assert gm.meta["duration"] == pytest.approx(0.02, abs=1e-12) and gm.meta["wall_s"] > 0
+    assert "interrupted" not in gm.meta
+    none = gain_map(sc, [20.0], [60.0], t_end=15.02, jobs=1, frozen_points=0, report=_Verdicts())
+    assert none.frozen_curve == [] and len(none.cells) == 1
+
+
+def test_the_map_window_defaults_to_three_seconds_and_must_follow_the_start(monkeypatch):
+    from forcectl.errors import ScenarioError
+    from forcectl.scenario import load_scenario
+    from forcectl.studies import gain_map as gm_mod
+
+    sc = load_scenario("a465-paper")
+    for t_end in (15.0, 14.0):
+        with pytest.raises(ScenarioError) as ei:
+            gm_mod.gain_map(sc, [20.0], [60.0], t_end=t_end, jobs=1, report=_Verdicts())
+        assert ei.value.problems == [("--t-end", f"t_end ({t_end}) must be after timing.t_start (15.0)")]
+    seen = []
+    monkeypatch.setattr(gm_mod, "map_executor", lambda fn, tasks, jobs, scheduler: seen.extend(tasks) or
+                        [{"K_R": t["K_R"], "k_d": t["k_d"], "t_end": t["t_end"], "status": "bounded"} for t in tasks])
+    gm = gm_mod.gain_map(sc, [20.0], [60.0], jobs=3, report=_Verdicts(), frozen_points=0, converge_ratio=0.25,
+                         overrides=["controller.beta=11.0"])
+    assert [t["t_end"] for t in seen] == [18.0] and gm.meta["t_end"] == 18.0 and gm.meta["jobs"] == 3
+    assert seen[0]["converge_ratio"] == 0.25 and seen[0]["scenario"]["controller"]["beta"] == 11.0
+    assert gm.cells[0].status == "bounded"
+
+
+def test_an_interrupted_map_keeps_its_finished_cells_and_marks_the_others(monkeypatch):
+    from forcectl.errors import Interrupted
+    from forcectl.scenario import load_scenario
+    from forcectl.studies import gain_map as gm_mod
+    from forcectl.util import interrupt
+
+    def first_only(fn, tasks, jobs, scheduler):
+        interrupt.received = 15
+        return [{"K_R": tasks[0]["K_R"], "k_d": tasks[0]["k_d"], "t_end": tasks[0]["t_end"], "status": "bounded"},
+                None]
+
+    monkeypatch.setattr(gm_mod, "map_executor", first_only)
+    try:
+        with pytest.raises(Interrupted) as ei:
+            gm_mod.gain_map(load_scenario("a465-paper"), [20.0], [60.0, 8.0], t_end=15.1, jobs=1, report=_Verdicts())
+    finally:
+        interrupt.reset()
+    gm = ei.value.result
+    assert ei.value.signum == 15 and gm.meta["interrupted"] == "SIGTERM" and gm.frozen_curve == []
+    assert [c.status for c in gm.cells] == ["bounded", "interrupted"]
+    c = gm.cells[1]
+    assert (c.K_R, c.k_d, c.t_end, c.message) == (20.0, 8.0, 15.1, "not run: interrupted")
