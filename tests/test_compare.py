@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import math
 
+import numpy as np
 import pytest
 
 from forcectl.cli.main import main
@@ -115,3 +116,201 @@ def test_plant_option_runs_every_controller_on_that_plant(tmp_path):
     assert code == 0
     for name in ("backward_difference", "parallel"):
         assert "type: compliant" in (tmp_path / name / "scenario.yaml").read_text()
+
+
+# ---------------------------------------------------------------------- the table's cells, rows and text
+def test_cells_of_the_csv_and_of_the_text_table():
+    from forcectl.studies.compare import _csv_cell, _text_cell
+
+    cases = [(None, "", "-"), (math.nan, "", "-"), (math.inf, "", "-"), (-math.inf, "", "-"), (True, "true", "yes"),
+             (False, "false", "no"), (0.000123456789, "0.000123457", "1.235e-04"), (2.0, "2", "2.000e+00"),
+             (1234567.0, "1.23457e+06", "1.235e+06"), (3, "3", "3"), ("ok", "ok", "ok")]
+    for v, csv_text, text in cases:
+        assert (_csv_cell(v), _text_cell(v)) == (csv_text, text), v
+
+
+def _result(t, metrics, status="ok", **signals):
+    from forcectl.results.result import Result
+
+    r = Result(t=np.asarray(t, dtype=float), signals={k: np.asarray(v) for k, v in signals.items()},
+               meta={"status": status, "T": 0.01})
+    r.metrics = dict(metrics)
+    return r
+
+
+def test_saturated_time_after_the_transient_from_the_actuators_or_the_flags():
+    """The actuator model's figure when the metrics have it (after the transient first); else the samples
+    at or after t_from with any joint saturated, times T; 0 without actuators or samples."""
+    from forcectl.studies.compare import _saturated_time
+
+    t = [0.0, 0.01, 0.02, 0.03, 0.04]
+    flags = [[1, 0], [0, 0], [0, 1], [1, 1], [0, 0]]
+    assert _saturated_time(_result(t, {"saturated_time_after_transient": 0.5, "saturated_time": 0.7})) == 0.5
+    assert _saturated_time(_result(t, {"saturated_time_after_transient": None, "saturated_time": 0.7})) == 0.7
+    assert _saturated_time(_result(t, {"t_from": 0.02}, saturated=flags)) == pytest.approx(0.02)  # 0.02, 0.03
+    assert _saturated_time(_result(t, {"t_from": 0.02 + 1e-13}, saturated=flags)) == pytest.approx(0.02)
+    assert _saturated_time(_result(t, {}, saturated=flags)) == pytest.approx(0.03)  # from the first sample
+    assert _saturated_time(_result(t, {"t_from": 0.0}, saturated=[[0.4, 0], [0.6, 0], [0, 0], [0, 0], [0, 0]])) == \
+        pytest.approx(0.01)  # a flag is set above one half
+    assert _saturated_time(_result(t, {})) == 0.0 and _saturated_time(_result([], {}, saturated=[])) == 0.0
+    assert isinstance(_saturated_time(_result(t, {"saturated_time": 1})), float)
+
+
+def test_a_row_holds_every_metric_nan_when_missing_and_the_divergence():
+    from forcectl.errors import DivergenceError
+    from forcectl.studies.compare import _row
+
+    m = {k: float(i) + 0.5 for i, (k, _) in enumerate(COMPARE_METRICS)}
+    m["peak_torque"] = 7  # an int is a number
+    m["rms_velocity_error"] = "n/a"  # not a number
+    del m["max_cartesian_error"]
+    r = _row("full_state", _result([0.0, 0.01], m, status="diverged"), DivergenceError(15.25, "q", 1.0, ""))
+    assert list(r) == ["controller"] + [k for k, _ in COMPARE_METRICS if k not in (
+        "saturated_time", "diverged", "diverged_at", "status")] + ["saturated_time", "diverged", "diverged_at", "status"]
+    assert r["controller"] == "full_state" and r["rms_delta_lambda"] == 0.5 and r["peak_torque"] == 7.0
+    assert math.isnan(r["max_cartesian_error"]) and math.isnan(r["rms_velocity_error"])
+    assert (r["diverged"], r["diverged_at"], r["status"]) == (True, 15.25, "diverged")
+    assert r["saturated_time"] == m["saturated_time"]  # from the metrics of the actuators
+    ok = _row("x", _result([0.0], {}), None)
+    assert ok["diverged"] is False and math.isnan(ok["diverged_at"]) and ok["status"] == "ok"
+
+
+def test_the_comparison_csv_and_text_table_whole(tmp_path):
+    from forcectl.studies.compare import ComparisonResult
+
+    def row(name, base, diverged):
+        r = {"controller": name}
+        for i, (k, _) in enumerate(COMPARE_METRICS):
+            r[k] = base * (i + 1)
+        r.update(diverged=diverged, diverged_at=15.5 if diverged else math.nan, status="diverged" if diverged else "ok")
+        return r
+
+    rows = [row("hybrid_observer", 0.001, False), row("dirty_derivative", 2.0, True)]
+    res = {"hybrid_observer": _result([15.0, 15.01], {"t_from": 15.5}), "dirty_derivative": _result([15.0], {})}
+    cmp = ComparisonResult(scenario="s1", rows=rows, results=res)
+    assert cmp.controllers == ["hybrid_observer", "dirty_derivative"]
+    assert cmp.columns == ["controller"] + [k for k, _ in COMPARE_METRICS]
+    assert cmp.row("dirty_derivative") is rows[1]
+    with pytest.raises(KeyError, match=r"no row for controller 'pid'; rows: \['hybrid_observer', 'dirty_derivative'\]"):
+        cmp.row("pid")
+    cmp.to_csv(tmp_path / "c.csv")
+    head = ",".join(cmp.columns)
+    assert (tmp_path / "c.csv").read_text().splitlines() == [
+        head, "hybrid_observer,0.001,0.002,0.003,0.004,0.005,0.006,0.007,0.008,false,,ok",
+        "dirty_derivative,2,4,6,8,10,12,14,16,true,15.5,diverged"]
+    df = cmp.to_pandas()
+    assert list(df.index) == cmp.controllers and list(df.columns) == cmp.columns[1:]
+    assert df.loc["dirty_derivative", "peak_torque"] == 14.0
+    w0 = max(len(lbl) for _, lbl in COMPARE_METRICS) + 2
+    w = len("dirty_derivative") + 2  # the widest name + 2
+    lines = cmp.table().splitlines()
+    assert lines[:4] == ["scenario s1: comparison", "(after the transient: t >= 15.5 s)",
+                         "metric".ljust(w0) + "hybrid_observer".rjust(w) + "dirty_derivative".rjust(w),
+                         "-" * (w0 + 2 * w)]
+    assert lines[4] == "RMS |d_lambda| [N]".ljust(w0) + "1.000e-03".rjust(w) + "2.000e+00".rjust(w)
+    assert lines[-3] == "diverged".ljust(w0) + "no".rjust(w) + "yes".rjust(w)
+    assert lines[-2] == "diverged at t [s]".ljust(w0) + "-".rjust(w) + "1.550e+01".rjust(w)
+    assert len(lines) == 4 + len(COMPARE_METRICS)
+    # no metrics window known (every run without samples after it): no such line; narrow names: 13 wide
+    short = ComparisonResult(scenario="s2", rows=[row("a", 1.0, False)],
+                             results={"a": _result([15.0], {"t_from": 15.0, "note": "no samples"})})
+    lines = short.table().splitlines()
+    assert lines[1] == "metric".ljust(w0) + "a".rjust(13) and len(lines) == 3 + len(COMPARE_METRICS)
+
+
+def test_controller_specs_of_the_extensions_and_unknown_names():
+    """``+estimated_force`` is the controller without its force sensor; ``+nominal_model`` without friction
+    compensation (for the types that have it); the scenario's own type keeps every setting and takes
+    compare.overrides on top; an unknown name is refused naming the known ones."""
+    sc = load_scenario("a465-paper", ["controller.k_d=61.0", "compare.overrides.hybrid_observer.beta=13.0",
+                                      "controller.coulomb_compensation=true"])
+    own = controller_spec(sc, "hybrid_observer")
+    assert own.k_d == 61.0 and own.beta == 13.0 and own.coulomb_compensation is True
+    est = controller_spec(sc, "hybrid_observer+estimated_force")
+    assert est.force_source == "estimated" and est.k_d == 61.0 and est.beta == 13.0
+    assert controller_spec(sc, "hybrid_observer").force_source != "estimated"
+    nom = controller_spec(sc, "hybrid_observer+nominal_model")
+    assert nom.coulomb_compensation is False and nom.contact_friction == 0.0 and nom.k_d == 61.0
+    both = controller_spec(sc, "hybrid_observer+estimated_force+nominal_model")
+    assert both.force_source == "estimated" and both.coulomb_compensation is False
+    fs = controller_spec(sc, "full_state+nominal_model")  # no friction settings: only the type
+    assert fs.type == "full_state" and not hasattr(fs, "coulomb_compensation")
+    assert controller_spec(sc, "full_state").K_R == sc.controller.K_R
+    assert controller_spec(sc, "full_state").beta == sc.controller.beta  # shared: the scenario's, not the override
+    with pytest.raises(UnknownControllerError) as ei:
+        controller_spec(sc, "pid")
+    assert str(ei.value) == f"unknown controller 'pid'; known controllers: {', '.join(COMPARE_ENTRIES)}"
+    assert ei.value.name == "pid" and ei.value.known == list(COMPARE_ENTRIES) and isinstance(ei.value, ValueError)
+
+
+def test_compare_in_this_process_rows_from_each_runs_metrics(tmp_path):
+    """Two controllers on 20 ms: the rows in the order asked, each the run's own metrics; the csv the rows;
+    the specs those of controller_spec; a progress display per run, with the run's duration, closed."""
+    from forcectl.errors import ForcectlError
+    from forcectl.studies.compare import _row
+
+    sc = load_scenario("a465-paper", ["timing.t_end=15.02"])
+    with pytest.raises(ForcectlError, match=r"^no controllers to compare; known controllers: hybrid_observer, "):
+        compare(scenario=sc, controllers=[])
+    with pytest.raises(ForcectlError, match=r"^controller listed twice in \['full_state', 'full_state'\]$"):
+        compare(scenario=sc, controllers=["full_state", "full_state"])
+    with pytest.raises(UnknownControllerError, match="'nope'"):
+        compare(scenario=sc, controllers=["full_state", "nope"], out=tmp_path / "never")
+    assert not (tmp_path / "never").exists()
+    shown = []
+
+    class Bar:
+        def __init__(self, name, duration):
+            shown.append([name, duration, False])
+
+        def __call__(self, done):
+            pass
+
+        def close(self):
+            shown[-1][2] = True
+
+    names = ["full_state", "hybrid_observer"]
+    cmp = compare(scenario=sc, controllers=names, out=tmp_path / "c", figures=False, progress=Bar)
+    assert cmp.controllers == names and set(cmp.results) == set(names) and set(cmp.wall_time) == set(names)
+    assert [s[0] for s in shown] == names and all(s[2] for s in shown)
+    assert all(s[1] == pytest.approx(0.02, abs=1e-12) for s in shown)
+    for name in names:
+        want = _row(name, cmp.results[name], None)
+        got = cmp.row(name)
+        assert list(got) == list(want)
+        for k in want:
+            assert got[k] == want[k] or (got[k] != got[k] and want[k] != want[k]), k
+        assert cmp.specs[name] == controller_spec(sc, name).model_dump(mode="json")
+        assert cmp.results[name].metrics["rms_delta_lambda"] == got["rms_delta_lambda"]
+    with open(tmp_path / "c" / "compare.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["controller"] for r in rows] == names
+    assert float(rows[1]["rms_delta_lambda"]) == pytest.approx(cmp.row("hybrid_observer")["rms_delta_lambda"], rel=1e-5)
+    assert not list((tmp_path / "c").glob("*.png"))  # figures=False
+    assert cmp.out == tmp_path / "c" and cmp.scenario == sc.name
+
+
+def test_an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one(tmp_path, monkeypatch):
+    import forcectl.sim.experiment as experiment
+    from forcectl.errors import Interrupted
+
+    sc = load_scenario("a465-paper", ["timing.t_end=15.02"])
+    real = experiment.run
+    calls = []
+
+    def second_stops(**kw):
+        calls.append(kw["scenario"].controller.type)
+        res = real(**kw)
+        if len(calls) == 2:
+            raise Interrupted(2, res)
+        return res
+
+    monkeypatch.setattr(experiment, "run", second_stops)
+    with pytest.raises(Interrupted) as ei:
+        compare(scenario=sc, controllers=["full_state", "backward_difference", "hybrid_observer"], out=tmp_path,
+                figures=False)
+    assert calls == ["full_state", "backward_difference"]  # the third never started
+    cmp = ei.value.result
+    assert cmp.controllers == ["full_state", "backward_difference"]
+    with open(tmp_path / "compare.csv") as f:
+        assert [r["controller"] for r in csv.DictReader(f)] == ["full_state", "backward_difference"]

@@ -113,6 +113,15 @@ _SWEEP_TESTS = """
     the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending
     rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
 """.split()
+CP = "tests/test_compare.py::test_"
+#: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
+_COMPARE_TESTS = """
+    baselines_inherit_the_scenarios_gains unknown_controller_is_a_clear_error cells_of_the_csv_and_of_the_text_table
+    saturated_time_after_the_transient_from_the_actuators_or_the_flags
+    a_row_holds_every_metric_nan_when_missing_and_the_divergence the_comparison_csv_and_text_table_whole
+    controller_specs_of_the_extensions_and_unknown_names compare_in_this_process_rows_from_each_runs_metrics
+    an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one
+""".split()
 #: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
 _GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
@@ -223,7 +232,9 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: sweeps: the study's runs and content keys, resume, the engine (a local Dask cluster: slow)
     "studies": (["studies/sweep.py", "studies/study.py", "studies/engine.py", "studies/__init__.py"],
                 ["tests/test_study_keys.py", *(SW + t for t in _SWEEP_TESTS)]),
-    "compare": (["studies/compare.py"], ["tests/test_compare.py"]),
+    #: without the module fixture's six 1.5 s runs and the CLI runs that draw figures (≈ 5 s)
+    "compare": (["studies/compare.py"], [*(CP + t for t in _COMPARE_TESTS),
+                                         "tests/test_ident.py::test_compare_nominal_model_entry"]),
     #: the gain map: outcomes, worst cases, the CSV and the figure's limits
     "gain_map": (["studies/gain_map.py"], ["tests/test_gain_tools.py", *(TH + t for t in _GAIN_MAP_TESTS)]),
     #: the per-process cache of solved references: every field that changes the solution changes the key
