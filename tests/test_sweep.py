@@ -480,13 +480,13 @@ def test_study_size_from_its_definitions_and_the_cap():
     assert s.cpu_seconds == pytest.approx(30 * 143 * S._SECONDS_PER_SAMPLE, rel=1e-12)
     assert (s.memory_bytes, s.disk_bytes) == pytest.approx((30 * S._BYTES_PER_RUN, 30 * S._DISK_PER_RUN))
     assert s.build_seconds == pytest.approx(30 * S._SECONDS_PER_RUN_BUILD)
-    big = S.StudySize(runs=12_345, samples_per_run=2_001, cpu_seconds=7_200.0, memory_bytes=2.5e9, disk_bytes=3.4e8,
-                      build_seconds=150.0)
+    big = S.StudySize(runs=12_345, samples_per_run=2_001, cpu_seconds=7_200.0, memory_bytes=1.2e12,
+                      disk_bytes=3.4e12, build_seconds=150.0)  # MB = 1e6 bytes (1.2e12 / 1e6, not 1.2e12 / 1000001)
     assert big.describe() == ("12,345 runs of 2,001 samples: about 2.0 h of CPU time; generating the runs takes "
-                              "about 2 min and 2,500 MB of memory; about 340 MB in the study folder")
+                              "about 2 min and 1,200,000 MB of memory; about 3,400,000 MB in the study folder")
     assert big.describe(workers=4) == ("12,345 runs of 2,001 samples: about 2.0 h of CPU time (about 30 min on 4 "
-                                       "workers); generating the runs takes about 2 min and 2,500 MB of memory; about "
-                                       "340 MB in the study folder")
+                                       "workers); generating the runs takes about 2 min and 1,200,000 MB of memory; "
+                                       "about 3,400,000 MB in the study folder")
     at_cap = StudySpec.model_validate({"base": "a465-paper", "samples": 4, "axes": {
         "controller.k_d": {"linspace": [1, 2, 250]}, "controller.K_R": {"range": [0, 100, 1]}}})
     assert S.study_size(at_cap, base).runs == S.MAX_RUNS  # 4 × 250 × 100: allowed
@@ -661,7 +661,7 @@ def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, caps
     assert len(keys) == 4 and keys[0] == keys[1] and keys[2] == keys[3] and keys[0] != keys[2]
     out = tmp_path / "out"
     seen = []
-    res = run_study(st, out=out, workers=1, progress=True, on_result=seen.append)
+    res = run_study(st, out=out, workers=1, on_result=seen.append)  # progress on by default
     err = capsys.readouterr().err
     assert f"sweep dup: 4 runs (0 finished before, 2 to compute) on in this process; results in {out}" in err
     assert (res.computed, res.kept, res.engine, res.counts) == (2, 0, "in this process",
@@ -753,3 +753,40 @@ def test_rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges(
         assert list(got) == list(want)
         for k in want:
             assert np.array_equal(np.asarray(got[k]), np.asarray(want[k]), equal_nan=True), k
+
+
+def test_the_default_folder_the_scheduler_and_the_time_series_of_run_study(tmp_path, monkeypatch):
+    """Without ``out`` the study goes to runs/<name>, which (a default location) may hold forcectl's own files;
+    a folder given explicitly holding them is refused; ``timeseries=False`` overrides the study's ``true``;
+    a scheduler that is not one is an error after which the folder is free; the study releases its own folder
+    only."""
+    from forcectl.errors import OutputError
+    from forcectl.studies.engine import SchedulerError
+    from forcectl.util import outdir
+
+    p = tmp_path / "deflt.yaml"
+    p.write_text("name: deflt\nbase: a465-paper\nset: [timing.t_end=15.02]\ntimeseries: true\n"
+                 "axes:\n  controller.k_d: {values: [50.0]}\n")
+    st = load_study(p)
+    explicit = tmp_path / "given"
+    explicit.mkdir()
+    (explicit / "metrics.json").write_text("{}")
+    with pytest.raises(OutputError, match="holds other files"):
+        run_study(st, out=explicit, workers=1, progress=False)
+    assert not outdir.held(explicit) and (explicit / "metrics.json").is_file()
+    with pytest.raises(SchedulerError, match="no such scheduler file"):
+        run_study(st, out=tmp_path / "s", scheduler=str(tmp_path / "nowhere.json"), workers=1, progress=False)
+    assert not outdir.held(tmp_path / "s")
+    work = tmp_path / "cwd"
+    (work / "runs" / "deflt").mkdir(parents=True)
+    (work / "runs" / "deflt" / "metrics.json").write_text("{}")
+    monkeypatch.chdir(work)
+    other = outdir.prepare(tmp_path / "held", key="k")
+    try:
+        res = run_study(st, workers=1, progress=False, timeseries=False)
+        assert outdir.held(other)  # not released by the study
+    finally:
+        outdir.release(other)
+    assert res.folder == Path("runs") / "deflt" and res.computed == 1
+    assert (work / "runs" / "deflt" / "runs.parquet").is_file() and not (work / "runs" / "deflt" / "timeseries").exists()
+    assert not (work / "runs" / "deflt" / "metrics.json").exists()

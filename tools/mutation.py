@@ -112,6 +112,7 @@ _SWEEP_TESTS = """
     run_one_never_raises_a_failure_is_its_result a_study_computes_each_content_once_and_writes_its_folder
     the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending
     rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
+    the_default_folder_the_scheduler_and_the_time_series_of_run_study
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
