@@ -790,3 +790,21 @@ def test_the_default_folder_the_scheduler_and_the_time_series_of_run_study(tmp_p
     assert res.folder == Path("runs") / "deflt" and res.computed == 1
     assert (work / "runs" / "deflt" / "runs.parquet").is_file() and not (work / "runs" / "deflt" / "timeseries").exists()
     assert not (work / "runs" / "deflt" / "metrics.json").exists()
+
+
+def test_a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs(tmp_path):
+    """A study built from a StudySpec (no study file) leaves a study.yaml holding the spec in its field order;
+    loading it gives the same runs (the same keys); ``timeseries=True`` keeps the series the spec does not."""
+    import yaml
+
+    from forcectl.studies.study import build_study
+
+    spec = StudySpec(name="py", base="a465-paper", set=["timing.t_end=15.02"],
+                     axes={"controller.k_d": {"values": [50.0]}})
+    st = build_study(spec)
+    res = run_study(st, out=tmp_path / "py", workers=1, progress=False, timeseries=True)
+    text = (tmp_path / "py" / "study.yaml").read_text()
+    doc = yaml.safe_load(text)
+    assert doc == spec.model_dump(mode="json") and list(doc) == list(StudySpec.model_fields)
+    assert [r.key for r in load_study(tmp_path / "py" / "study.yaml").runs] == [r.key for r in st.runs]
+    assert [p.stem for p in (tmp_path / "py" / "timeseries").iterdir()] == [st.runs[0].key] and res.computed == 1

@@ -101,10 +101,10 @@ _ADAPTIVE_TESTS = """
     adaptive_variant_takes_the_robot_files_gains
 """.split()
 SW = "tests/test_sweep.py::test_"
-#: tests/test_sweep.py without the runs that kill workers and schedulers (≈ 4 s)
+#: tests/test_sweep.py without the runs that kill workers and schedulers, the CLI runs and the 4-run
+#: table test (its row-by-row re-run is the chain run_one = a direct run, table = the part files, below)
 _SWEEP_TESTS = """
     design_grid_times_lhs_samples random_draws_follow_their_distributions unknown_key_path_is_an_error_naming_it
-    table_rows_and_a_row_rerun_alone diverged_and_failed_runs_are_rows
     a_malformed_axis_is_refused_with_its_whole_message grid_axes_at_their_bounds_and_their_values
     draws_are_the_inverse_cdf_of_their_distribution_at_chosen_points axis_columns_name_each_entry_of_a_vector_axis
     study_size_from_its_definitions_and_the_cap an_axis_path_is_checked_against_the_sections_of_the_base
@@ -113,6 +113,7 @@ _SWEEP_TESTS = """
     the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending
     rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
     the_default_folder_the_scheduler_and_the_time_series_of_run_study
+    a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
