@@ -411,3 +411,104 @@ def test_an_interrupted_map_keeps_its_finished_cells_and_marks_the_others(monkey
     assert [c.status for c in gm.cells] == ["bounded", "interrupted"]
     c = gm.cells[1]
     assert (c.K_R, c.k_d, c.t_end, c.message) == (20.0, 8.0, 15.1, "not run: interrupted")
+
+
+def _full_rep(certified=True, mu1=5.0):
+    """_rep with what save() and the figure's legend read besides."""
+    rep = _rep([H_EASY, H_WORST], np.diag(D), T, [20.0, 35.0, 10.0], [2.5, 0.8, 1.1], [1.0, 0.4, 0.7],
+               certified=certified)
+    rep.region.mu1 = mu1
+    rep.robot.lambda_h.conservative = 0.85
+    rep.robot.lambda_H = SimpleNamespace(value=12.5)
+    rep.robot.k_c = SimpleNamespace(value=3.25)
+    rep.bounds_used = "visited"
+    rep.limit = SimpleNamespace(alpha=44.0)
+    return rep
+
+
+def _cells():
+    from forcectl.studies.gain_map import MapCell
+
+    return [MapCell(K_R=20.0, k_d=40.0, status="converged", t_end=16.0, norm_x0=2.0, norm_x_final=0.02, max_z_final=1e-3,
+                    cond_43=True, cond_44=False, frozen_abscissa=-0.5, sample_time_ratio=0.25, message="a, b"),
+            MapCell(K_R=20.0, k_d=200.0, status="diverged", t_end=16.0, divergence_time=15.125, divergence_quantity="q"),
+            MapCell(K_R=120.0, k_d=40.0, status="error", t_end=16.0, message="bad"),
+            MapCell(K_R=120.0, k_d=200.0, status="bounded", t_end=16.0, norm_x0=2.0, norm_x_final=4.0, max_z_final=0.5,
+                    cond_43=True, cond_44=True)]
+
+
+def test_the_map_csv_row_by_row_and_the_summary_file(tmp_path):
+    """Every MapCell field in its order, then theorem_43_44: flags as 0/1, floats to 10 significant digits
+    (NaN as nan), text as is; save() writes the csv, the figure and the summary with the theory's numbers."""
+    import csv
+    import json
+    from dataclasses import fields
+
+    from forcectl.studies.gain_map import GainMap, MapCell
+
+    gm = GainMap("sc", [20.0, 120.0], [40.0, 200.0], _cells(), _full_rep(), frozen_curve=[(10.0, 50.0)],
+                 meta={"t_start": 15.0, "duration": 1.0})
+    gm.to_csv(tmp_path / "m.csv")
+    rows = list(csv.reader(open(tmp_path / "m.csv")))
+    assert rows[0] == [f.name for f in fields(MapCell)] + ["theorem_43_44"]
+    first = dict(zip(rows[0], rows[1]))
+    assert (first["K_R"], first["k_d"], first["status"], first["norm_x_final"], first["max_z_final"]) == (
+        "20", "40", "converged", "0.02", "0.001")
+    assert (first["cond_43"], first["cond_44"], first["theorem_43_44"], first["frozen_abscissa"]) == ("1", "0", "0", "-0.5")
+    assert first["divergence_time"] == "nan" and first["message"] == "a, b" and first["divergence_quantity"] == ""
+    assert dict(zip(rows[0], rows[2]))["divergence_time"] == "15.125"
+    assert dict(zip(rows[0], rows[4]))["theorem_43_44"] == "1" and len(rows) == 5
+    gm.cells[0].V_final = 1.0 / 3.0
+    gm.to_csv(tmp_path / "m.csv")
+    assert dict(zip(rows[0], list(csv.reader(open(tmp_path / "m.csv")))[1]))["V_final"] == "0.3333333333"
+    out = gm.save(tmp_path / "folder", dpi=30)
+    assert [p.name for p in out] == ["gains_map.csv", "gains_map.png", "gains_map_summary.json"]
+    assert all(p.is_file() for p in out) and (tmp_path / "folder" / "gains_map.png").read_bytes()[:4] == b"\x89PNG"
+    doc = json.loads((tmp_path / "folder" / "gains_map_summary.json").read_text())
+    assert doc["scenario"] == "sc" and doc["meta"] == {"t_start": 15.0, "duration": 1.0}
+    assert doc["summary"]["cells"] == 4 and doc["summary"]["converged"] == 1
+    assert doc["theory"] == {"lambda_h": 0.9, "lambda_h_conservative": 0.85, "certified": True,
+                             "bounds_used": "visited", "lambda_h_used": 0.9, "lambda_H": 12.5, "k_c": 3.25,
+                             "mu1": 5.0, "alpha": 30.0, "radius": 0.1, "alpha_limit": 44.0,
+                             "frozen_curve": [[10.0, 50.0]]}
+
+
+def test_the_map_figure_cells_colours_and_legend():
+    """Each cell's colour is log10(final ‖x‖/‖x(0)‖) for converged and bounded cells only (the others blank),
+    the colour scale spans them; the cell texts say the outcome (the divergence time from the window's
+    start); the axes carry the grid values; the legend says why (43)–(44) are not drawn when they are not."""
+    from forcectl.studies.gain_map import GainMap
+
+    gm = GainMap("sc", [20.0, 120.0], [40.0, 200.0], _cells(), _full_rep(), meta={"t_start": 15.0, "duration": 1.0})
+    fig = gm.figure()
+    ax = fig.axes[0]
+    mesh = ax.collections[0]
+    Z = np.ma.getdata(mesh.get_array()).reshape(2, 2)
+    mask = np.ma.getmaskarray(mesh.get_array()).reshape(2, 2)
+    assert Z[0, 0] == pytest.approx(-2.0) and Z[1, 1] == pytest.approx(math.log10(2.0))
+    assert mask.tolist() == [[False, True], [True, False]]
+    assert mesh.norm.vmin == pytest.approx(-2.0) and mesh.norm.vmax == pytest.approx(math.log10(2.0))
+    texts = sorted(t.get_text() for t in ax.texts)
+    assert texts == sorted(["converged\n|x|=2.0e-02\n|z|=1.0e-03", "diverged\nt=0.12s", "error",
+                            "bounded\n|x|=4.0e+00\n|z|=5.0e-01"])
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["40", "200"]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["20", "120"]
+    assert ax.get_xlabel() == "k_d" and ax.get_ylabel() == "K_R (= K_R I)"
+    assert ax.get_xlim() == pytest.approx((40.0 ** 2 / math.sqrt(8000.0), 200.0 ** 2 / math.sqrt(8000.0)))
+    assert ax.get_title(loc="left") == ("sc: 1 s runs per cell; theory on the same window, Theorem 3.1 region for "
+                                        "a = 0.1")
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[0] == "(43)-(44) hold"
+    fig = GainMap("sc", [20.0, 120.0], [40.0, 200.0], _cells(), _full_rep(certified=False), meta={}).figure()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[0] == "(43)-(44) not certified: the lambda_h search error exceeds lambda_h"
+    fig = GainMap("sc", [20.0, 120.0], [40.0, 200.0], _cells(), _full_rep(mu1=500.0), meta={}).figure()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    lo_kr = 20.0 / (math.sqrt(2400.0) / 20.0)  # the lower edge of the K_R axis
+    assert labels[0] == (f"(43)-(44) hold nowhere here: need K_R > {501.0:.3g}, "
+                         f"k_d > {(max(501.0, lo_kr) + 30.0) / 0.9:.3g} (a = 0.1)")
+    # no converged or bounded cell: the default colour scale
+    only = [c for c in _cells() if c.status in ("diverged", "error")]
+    mesh = GainMap("sc", [20.0, 120.0], [40.0, 200.0], only, _full_rep(), meta={}).figure().axes[0].collections[0]
+    assert (mesh.norm.vmin, mesh.norm.vmax) == (-3, 0)

@@ -124,8 +124,10 @@ _COMPARE_TESTS = """
     controller_specs_of_the_extensions_and_unknown_names compare_in_this_process_rows_from_each_runs_metrics
     an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one
 """.split()
-#: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
-_GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
+#: the gain map's executor and grid of tests/test_theory.py (its CLI run of a 2 × 2 grid, with the theory's
+#: bounds search, is left out: tests/test_gain_tools.py runs the cells and the map on a stand-in report)
+_GAIN_MAP_TESTS = """map_executor_keeps_order parse_grid_rejects_bad_input
+    map_executor_runs_a_small_map_in_process_and_a_large_one_on_the_cluster""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
