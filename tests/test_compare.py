@@ -314,3 +314,40 @@ def test_an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one(tmp_
     assert cmp.controllers == ["full_state", "backward_difference"]
     with open(tmp_path / "compare.csv") as f:
         assert [r["controller"] for r in csv.DictReader(f)] == ["full_state", "backward_difference"]
+
+
+def test_the_overlaid_figures_draw_each_run_over_its_plot_window():
+    """Force error (the whole window, and after the transient), the tracking and velocity errors as norms
+    (the exact full-state estimate drawn at 1e-12 and labelled so), one torque panel per joint; each line
+    the run's own numbers."""
+    from forcectl.studies.compare import comparison_figures
+
+    sc = load_scenario("a465-paper", ["timing.t_end=15.05", "metrics.transient=0.02"])
+    cmp = compare(scenario=sc, controllers=["full_state", "hybrid_observer"])
+    figs = comparison_figures(cmp)
+    assert list(figs) == ["compare_force_error", "compare_tracking_error", "compare_velocity_error", "compare_torque"]
+    r = cmp.results["hybrid_observer"]
+    lo, hi = r.meta["plot_window"]
+    sel = (r.t >= lo - 1e-9) & (r.t <= hi + 1e-9)
+    ax_all, ax_after = figs["compare_force_error"].axes
+    assert [ln.get_label() for ln in ax_all.get_lines()] == ["full_state", "hybrid_observer"]
+    ln = ax_all.get_lines()[1]
+    assert np.array_equal(ln.get_xdata(), r.t[sel]) and np.array_equal(ln.get_ydata(), r.delta_lambda[sel, 0])
+    after = sel & (r.t >= r.metrics["t_from"] - 1e-12)
+    assert after.sum() < sel.sum()
+    assert np.array_equal(ax_after.get_lines()[1].get_xdata(), r.t[after])
+    assert ax_all.get_ylabel() == "λ − λ_d [N]" and ax_after.get_xlabel() == "t [s]"
+    assert ax_all.get_title() == f"{sc.name}: force error (true normal force)"
+    ax = figs["compare_tracking_error"].axes[0]
+    assert ax.get_yscale() == "log" and ax.get_title() == f"{sc.name}: Cartesian tracking error"
+    assert np.array_equal(ax.get_lines()[1].get_ydata(), np.maximum(np.linalg.norm(r.x_tilde[sel], axis=1), 1e-12))
+    ax = figs["compare_velocity_error"].axes[0]
+    assert [ln.get_label() for ln in ax.get_lines()] == ["full_state (exact, drawn at 1e-12)", "hybrid_observer"]
+    err = np.linalg.norm(r["qdot"][sel] - r["qdot_o"][sel], axis=1)
+    assert np.array_equal(ax.get_lines()[1].get_ydata(), np.maximum(err, 1e-12))
+    assert np.all(ax.get_lines()[0].get_ydata() == 1e-12) and ax.get_ylabel() == "‖q̇ − q̇_o‖ [rad/s]"
+    axes = figs["compare_torque"].axes
+    assert len(axes) == 3 and [a.get_ylabel() for a in axes] == ["τ1 [N·m]", "τ2 [N·m]", "τ3 [N·m]"]
+    assert np.array_equal(axes[2].get_lines()[1].get_ydata(), r["tau"][sel, 2])
+    assert axes[-1].get_xlabel() == "t [s]" and figs["compare_torque"]._suptitle.get_text() == (
+        f"{sc.name}: applied joint torques")
