@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -808,3 +809,144 @@ def test_a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs(tmp
     assert doc == spec.model_dump(mode="json") and list(doc) == list(StudySpec.model_fields)
     assert [r.key for r in load_study(tmp_path / "py" / "study.yaml").runs] == [r.key for r in st.runs]
     assert [p.stem for p in (tmp_path / "py" / "timeseries").iterdir()] == [st.runs[0].key] and res.computed == 1
+
+
+# ---------------------------------------------------------------------------------- the engine, in this process
+def test_engine_durations_and_the_progress_line_of_a_log_file():
+    """The progress of a multi-run command written to a log (not a terminal): a line at every 10 % of the
+    runs and at the end, with the counts, the kept runs, the rate over the new runs and the ETA."""
+    import io
+
+    from forcectl.studies.engine import Progress, _fmt_s
+
+    assert [_fmt_s(s) for s in (0, 59.4, 59.6, 61, 3599.4, 3600, 7322, math.inf, math.nan)] == [
+        "0s", "59s", "1m00s", "1m01s", "59m59s", "1h00m", "2h02m", "?", "?"]
+    s = io.StringIO()
+    p = Progress(20, label="sweep x", skipped=10, stream=s)
+    assert not p.tty and p.done == 10 and p.counts == {"ok": 0, "diverged": 0, "failed": 0}
+    p.t0 = time.perf_counter() - 100.0  # 100 s ago
+    for st in ("ok", "diverged", "failed", "weird", "ok"):
+        p.update(st)
+    lines = s.getvalue().splitlines()
+    # 10 kept + 5 new of 20: a line when a 10 % mark is reached: 11/20 (marks 10..50), 12/20 (60), 14/20 (70)
+    assert len(lines) == 3
+    assert lines[-1].startswith("sweep x: 14/20 done (ok 1, diverged 1, failed 2, 10 kept from before), 0.04 runs/s, "
+                                "elapsed 1m40s, ETA 2m30s")
+    for _ in range(6):
+        p.update("ok")
+    last = s.getvalue().splitlines()[-1]
+    assert last.startswith("sweep x: 20/20 done (ok 7, diverged 1, failed 2, 10 kept from before)") and last.endswith(
+        "ETA 0s")
+    fresh = Progress(4, stream=io.StringIO())
+    assert fresh.line().startswith("runs: 0/4 done (ok 0, diverged 0, failed 0), 0.00 runs/s") and \
+        fresh.line().endswith("ETA ?")
+    quiet = io.StringIO()
+    off = Progress(2, stream=quiet, enabled=False)
+    off.update("ok")
+    off.close()
+    assert quiet.getvalue() == "" and off.counts["ok"] == 1
+
+
+def test_engine_in_this_process_order_errors_and_a_signal():
+    """workers=1 without a scheduler runs the tasks here, in order; a task that raises is reported, not
+    raised (run_tasks raises it); a signal stops the tasks not yet started; the workers argument is
+    checked; the scheduler is the argument, else Dask's configuration."""
+    import dask
+
+    from forcectl.errors import ForcectlError
+    from forcectl.studies import engine as E
+    from forcectl.util import interrupt
+
+    for bad in (0, -1, True, 1.5, "2"):
+        with pytest.raises(ForcectlError) as ei:
+            E.Engine(None, bad)
+        assert str(ei.value) == f"workers must be a whole number >= 1 (1: in this process), got {bad!r}"
+    with dask.config.set({"scheduler-address": None}):
+        eng = E.Engine(None, 1)
+        assert eng.inprocess and eng.describe() == "in this process" and eng.address is None
+        assert not E.Engine(None, 2).inprocess and not E.Engine(None, None).inprocess
+        assert E.scheduler_address(None) is None and E.scheduler_address("tcp://a:1") == "tcp://a:1"
+    with dask.config.set({"scheduler-address": "tcp://cfg:8786"}):
+        assert E.scheduler_address(None) == "tcp://cfg:8786" and E.scheduler_address("tcp://a:1") == "tcp://a:1"
+        eng = E.Engine(None, 1)
+        assert not eng.inprocess and eng.describe() == "Dask scheduler tcp://cfg:8786"
+    with dask.config.set({"scheduler-address": ""}):
+        assert E.scheduler_address(None) is None
+
+    def f(x):
+        if x == 2:
+            raise ValueError("two")
+        return 10 * x
+
+    with dask.config.set({"scheduler-address": None}):
+        with E.Engine(None, 1) as eng:
+            got = list(eng.as_completed(f, [1, 2, 3]))
+        assert [(i, r) for i, r, _ in got] == [(0, 10), (1, None), (2, 30)]
+        assert got[0][2] is None and isinstance(got[1][2], ValueError) and eng.interrupted is None
+        assert E.run_tasks(f, [3, 1], workers=1) == [30, 10] and E.run_tasks(f, []) == []
+        assert E.run_tasks(f, [4]) == [40]  # one task: in this process by default
+        with pytest.raises(ValueError, match="two"):
+            E.run_tasks(f, [1, 2, 3], workers=1)
+        p = E.Progress(2, enabled=False)
+        assert E.run_tasks(f, [1, 3], workers=1, progress=p) == [10, 30] and p.counts["ok"] == 2
+
+        def g(x):
+            if x == 2:
+                interrupt.received = 15
+            return x
+
+        interrupt.reset()
+        try:
+            with E.Engine(None, 1) as eng:
+                got = list(eng.as_completed(g, [1, 2, 3, 4]))
+            assert [r for _, r, _ in got] == [1, 2] and eng.interrupted == 15
+            interrupt.reset()
+            interrupt.received = 2
+            assert E.run_tasks(g, [5, 6], workers=1) == [None, None]
+        finally:
+            interrupt.reset()
+
+
+def test_a_task_of_a_stopped_command_is_not_started_and_a_lost_scheduler_is_told_apart():
+    import asyncio
+    import concurrent.futures
+
+    from distributed.comm.core import CommClosedError
+
+    from forcectl.studies import engine as E
+    from forcectl.util import interrupt
+
+    seen = []
+
+    def fn(x):
+        seen.append(dict(E._running))
+        return x + 1
+
+    interrupt.reset()
+    try:
+        assert E._Task(fn, "tok")(1) == ("ran", 2) and seen == [{"tok": 1}] and "tok" not in E._running
+        E._running["other"] = 1
+        E._Task(fn, "tok")(1)
+        assert seen[-1] == {"other": 1, "tok": 1} and E._running == {"other": 1}
+        del E._running["other"]
+        interrupt.received = 2  # left over from an earlier command on this worker: cleared
+        assert E._Task(fn, "tok")(5) == ("ran", 6) and interrupt.received is None
+        E._stopped["tok"] = 15
+        assert E._Task(fn, "tok")(1) == (E._NOT_RUN, None) and len(seen) == 3
+        E._running["tok"] = 1
+        interrupt.received = 2  # a stopped command still running here: the signal stays
+        assert E._Task(fn, "new")(1) == ("ran", 2) and interrupt.received == 2
+    finally:
+        E._stopped.pop("tok", None)
+        E._running.pop("tok", None)
+        interrupt.reset()
+    interrupt.reset()
+    E._record_sigint(2, None)  # nothing running: not recorded
+    assert interrupt.received is None
+    running = SimpleNamespace(status="running")
+    for exc in (concurrent.futures.CancelledError(), asyncio.CancelledError(), CommClosedError("x")):
+        assert E._lost(exc, running)
+    assert not E._lost(ValueError("task"), running) and not E._lost(ValueError("task"), object())
+    for status in ("connecting", "newly-created"):
+        assert not E._lost(ValueError("task"), SimpleNamespace(status=status))
+    assert E._lost(ValueError("task"), SimpleNamespace(status="closed"))

@@ -114,6 +114,8 @@ _SWEEP_TESTS = """
     rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
     the_default_folder_the_scheduler_and_the_time_series_of_run_study
     a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs
+    engine_durations_and_the_progress_line_of_a_log_file engine_in_this_process_order_errors_and_a_signal
+    a_task_of_a_stopped_command_is_not_started_and_a_lost_scheduler_is_told_apart
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
