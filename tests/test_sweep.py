@@ -450,8 +450,8 @@ def test_draws_are_the_inverse_cdf_of_their_distribution_at_chosen_points():
     nrm = AxisSpec(normal=[10.0, 2.0]).from_unit(np.array([0.5, phi1, 1 - phi1, 0.0, 1.0]))
     assert nrm[:3] == pytest.approx([10.0, 12.0, 8.0], rel=1e-12)
     assert np.all(np.isfinite(nrm)) and nrm[3] < 10.0 - 2.0 * 8 and nrm[4] > 10.0 + 2.0 * 8
-    lu = AxisSpec(log_uniform=[1.0, 100.0]).from_unit(u)
-    assert lu == pytest.approx([1.0, math.sqrt(10.0), 10.0, 100.0], rel=1e-12)
+    lu = AxisSpec(log_uniform=[2.0, 200.0]).from_unit(u)
+    assert lu == pytest.approx([2.0, 2.0 * math.sqrt(10.0), 20.0, 200.0], rel=1e-12)
     ints = AxisSpec(integers=[3, 7]).from_unit(np.array([0.0, 0.2499, 0.25, 0.9999, 1.0]))
     assert ints.tolist() == [3, 3, 4, 6, 6] and ints.dtype == np.int64
 
@@ -665,6 +665,7 @@ def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, caps
     res = run_study(st, out=out, workers=1, on_result=seen.append)  # progress on by default
     err = capsys.readouterr().err
     assert f"sweep dup: 4 runs (0 finished before, 2 to compute) on in this process; results in {out}" in err
+    assert "sweep dup: 2/2 done (ok 2, diverged 0, failed 0), " in err  # the progress line of a log
     assert (res.computed, res.kept, res.engine, res.counts) == (2, 0, "in this process",
                                                                 {"ok": 4, "diverged": 0, "failed": 0, "interrupted": 0,
                                                                  "pending": 0})
@@ -702,7 +703,15 @@ def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, caps
     assert marker == {"command": "forcectl sweep", "key": outdir.command_key("sweep", *keys), "state": "done"}
     assert study_key(st) == marker["key"] and not outdir.held(out)
     again = run_study(st, out=out, workers=1, progress=False)
-    assert (again.computed, again.kept) == (0, 2)
+    assert (again.computed, again.kept, again.engine) == (0, 2, "nothing to run")
+    assert json.loads((out / "study.json").read_text())["engine"] == "nothing to run"
+    (out / "parts" / f"{keys[2]}.parquet").unlink()  # one content lost: computed again, the other kept
+    capsys.readouterr()
+    again = run_study(st, out=out, workers=1)
+    assert (again.computed, again.kept) == (1, 1)
+    err = capsys.readouterr().err
+    assert "sweep dup: 4 runs (1 finished before, 1 to compute)" in err
+    assert "sweep dup: 2/2 done (ok 1, diverged 0, failed 0, 1 kept from before), " in err
     other = load_study(p, ["samples=1"])
     with pytest.raises(OutputError, match="an earlier forcectl sweep with other input"):
         run_study(other, out=out, workers=1, progress=False)
@@ -950,3 +959,94 @@ def test_a_task_of_a_stopped_command_is_not_started_and_a_lost_scheduler_is_told
     for status in ("connecting", "newly-created"):
         assert not E._lost(ValueError("task"), SimpleNamespace(status=status))
     assert E._lost(ValueError("task"), SimpleNamespace(status="closed"))
+
+
+def _three(tmp_path, name="three"):
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(f"name: {name}\nbase: a465-paper\nset: [timing.t_end=15.02]\n"
+                 "axes:\n  controller.k_d: {values: [50.0, 60.0, 70.0]}\n")
+    return load_study(p)
+
+
+def test_a_signal_during_a_study_keeps_what_finished_and_names_the_stopped_run(tmp_path, monkeypatch):
+    """A SIGTERM while the second run simulates: that run returns interrupted (not kept: no part file), the
+    third is not started; the table says ok / interrupted / pending, study.json interrupted by SIGTERM, and
+    StudyInterrupted carries the counts and the signal. The same command then computes the other two."""
+    import forcectl.sim.experiment as experiment
+    from forcectl.errors import Interrupted
+    from forcectl.util import interrupt
+
+    st = _three(tmp_path)
+    real = experiment.run
+    calls = []
+
+    def second_is_stopped(**kw):
+        calls.append(kw["scenario"].controller.k_d)
+        if len(calls) == 2:
+            interrupt.received = 15
+            raise Interrupted(15)
+        return real(**kw)
+
+    monkeypatch.setattr(experiment, "run", second_is_stopped)
+    out = tmp_path / "sig"
+    interrupt.reset()
+    try:
+        with pytest.raises(StudyInterrupted) as ei:
+            run_study(st, out=out, workers=1, progress=False)
+    finally:
+        interrupt.reset()
+    assert calls == [50.0, 60.0] and (ei.value.done, ei.value.total, ei.value.signum) == (1, 3, 15)
+    assert list(read_table(out)["status"]) == ["ok", "interrupted", "pending"]
+    assert sorted(p.stem for p in (out / "parts").iterdir()) == [st.runs[0].key]
+    doc = json.loads((out / "study.json").read_text())
+    assert (doc["status"], doc["signal"], doc["computed_this_session"]) == ("interrupted", "SIGTERM", 1)
+    assert doc["counts"] == {"ok": 1, "diverged": 0, "failed": 0, "interrupted": 1, "pending": 1}
+    monkeypatch.setattr(experiment, "run", real)
+    res = run_study(st, out=out, workers=1, progress=False)
+    assert (res.computed, res.kept) == (2, 1) and list(res.table["status"]) == ["ok"] * 3
+
+
+def test_a_run_the_engine_could_not_run_is_a_failed_row_and_the_default_workers(tmp_path, monkeypatch):
+    """A task the engine reports as an error (a cluster's KilledWorker; here the task function raising) is a
+    failed row naming the error, its numbers NaN, kept like any result; by default a study runs on
+    min(cores, runs to compute) local workers (one: in this process), or as many as the scheduler has."""
+    from forcectl.studies import engine, sweep
+
+    st = _three(tmp_path)
+    real_run_one = sweep.run_one
+
+    def third_kills_its_worker(task):
+        if task["key"] == st.runs[2].key:
+            raise RuntimeError("worker died")
+        return real_run_one(task)
+
+    monkeypatch.setattr(sweep, "run_one", third_kills_its_worker)
+    seen = []
+
+    class Spy(engine.Engine):
+        def __init__(self, scheduler=None, workers=None):
+            seen.append((scheduler, workers))
+            super().__init__(None, 1)
+
+    monkeypatch.setattr(engine, "Engine", Spy)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    res = run_study(st, out=tmp_path / "f", progress=False)
+    assert seen == [(None, 2)]  # 2 cores, 3 runs
+    assert list(res.table["status"]) == ["ok", "ok", "failed"] and res.computed == 3
+    row = res.table.iloc[2]
+    assert row["error"] == "RuntimeError: worker died" and row["key"] == st.runs[2].key
+    assert all(np.isnan(row[c]) for c in ("divergence_time", "divergence_value", "wall_s", "rms_delta_lambda"))
+    part = _read_parts(tmp_path / "f")[st.runs[2].key]
+    assert (part["status"], part["error"], part["metrics_json"]) == ("failed", "RuntimeError: worker died", "{}")
+    import dataclasses
+
+    for cores, n_runs, want in ((8, 1, 1), (None, 2, 1), (1, 3, 1), (4, 3, 3)):
+        seen.clear()
+        monkeypatch.setattr(os, "cpu_count", lambda: cores)
+        sub = dataclasses.replace(st, runs=st.runs[:n_runs])
+        run_study(sub, out=tmp_path / f"o{cores}{n_runs}", progress=False)
+        assert seen == [(None, want)], (cores, n_runs)
+    seen.clear()
+    run_study(dataclasses.replace(st, runs=st.runs[:2]), out=tmp_path / "os", scheduler="tcp://127.0.0.1:9",
+              progress=False)
+    assert seen == [("tcp://127.0.0.1:9", None)]  # the scheduler's workers: not counted here

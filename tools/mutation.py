@@ -116,6 +116,8 @@ _SWEEP_TESTS = """
     a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs
     engine_durations_and_the_progress_line_of_a_log_file engine_in_this_process_order_errors_and_a_signal
     a_task_of_a_stopped_command_is_not_started_and_a_lost_scheduler_is_told_apart
+    a_signal_during_a_study_keeps_what_finished_and_names_the_stopped_run
+    a_run_the_engine_could_not_run_is_a_failed_row_and_the_default_workers
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
