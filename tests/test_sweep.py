@@ -386,6 +386,7 @@ _AXIS_KINDS = "values, linspace, logspace, range, uniform, normal, log_uniform, 
     ({"range": [0, 1, -0.1]}, "range is [start, stop, step] with a step toward stop (got [0.0, 1.0, -0.1])"),
     ({"range": [1, 1, 0.5]}, "range is [start, stop, step] with a step toward stop (got [1.0, 1.0, 0.5])"),
     ({"range": [0, 100_000.5, 1]}, "range: 100001 values; a study has at most 100,000 runs"),
+    ({"range": [-1e308, 1e308, 1e-300]}, "range: inf values; a study has at most 100,000 runs"),
     ({"uniform": [1]}, "uniform takes two finite numbers (got [1.0])"),
     ({"normal": [1, 2, 3]}, "normal takes two finite numbers (got [1.0, 2.0, 3.0])"),
     ({"log_uniform": [1, float("nan")]}, "log_uniform takes two finite numbers (got [1.0, nan])"),
@@ -500,6 +501,14 @@ def test_study_size_from_its_definitions_and_the_cap():
     with pytest.raises(StudyError) as ei:  # build_study names the study file, before generating anything
         S.build_study(over, source="big.yaml", announce=lambda size: pytest.fail("announced"))
     assert ei.value.problems == [("big.yaml", msg)]
+    with pytest.raises(StudyError) as ei:
+        S.build_study(over)
+    assert ei.value.problems == [("study", msg)]  # a study made in Python: "study"
+    sizes = []
+    small = StudySpec.model_validate({"base": "a465-paper", "set": ["timing.t_end=16.0"], "samples": 2,
+                                      "axes": {"controller.k_d": {"values": [1.0, 2.0]}}})
+    st = S.build_study(small, announce=sizes.append)
+    assert sizes == [S.study_size(small, base)] and st.source == "study" and len(st.runs) == 4
 
 
 def test_an_axis_path_is_checked_against_the_sections_of_the_base():
@@ -610,20 +619,34 @@ def test_run_one_never_raises_a_failure_is_its_result(monkeypatch):
     assert notmap["status"] == "failed" and notmap["error"] == (
         "ScenarioError: invalid scenario:\n  k2: a scenario must be a mapping, got list")
 
-    def crash(**kw):
+    def deep():
         raise ZeroDivisionError("boom")
+
+    def crash(**kw):
+        deep()
 
     monkeypatch.setattr(experiment, "run", crash)
     out = run_one({"key": "k3", "scenario": good})
-    line = crash.__code__.co_firstlineno + 1
+    line = deep.__code__.co_firstlineno + 1  # the innermost frame: where it was raised
     assert out["status"] == "failed" and out["error"] == f"ZeroDivisionError: boom (at test_sweep.py:{line})"
+    from forcectl.errors import UnreachableError
+
+    for exc in (UnreachableError("point out of reach"), StudyError([("axes.x", "bad")])):
+        def raises(exc=exc, **kw):
+            raise exc
+
+        monkeypatch.setattr(experiment, "run", raises)
+        out = run_one({"key": "k3", "scenario": good})
+        assert out["error"] == f"{type(exc).__name__}: {exc}".strip() and "(at " not in out["error"]
 
     def stopped(**kw):
         raise Interrupted(15)
 
     monkeypatch.setattr(experiment, "run", stopped)
+    t0 = time.perf_counter()
     out = run_one({"key": "k4", "scenario": good})
-    assert out["status"] == "interrupted" and out["error"] == str(Interrupted(15)) and out["wall_s"] >= 0
+    assert out["status"] == "interrupted" and out["error"] == str(Interrupted(15))
+    assert 0 <= out["wall_s"] <= time.perf_counter() - t0
     monkeypatch.undo()
     res = experiment.run(scenario=load_scenario("a465-paper", TINY), figures=False)
 
@@ -637,7 +660,9 @@ def test_run_one_never_raises_a_failure_is_its_result(monkeypatch):
     assert out["metrics"]["rms_delta_lambda"] == res.metrics["rms_delta_lambda"]
     assert set(out["timeseries"]) == set(res.columns()) and np.array_equal(out["timeseries"]["t"], res.t)
     monkeypatch.undo()
+    t0 = time.perf_counter()
     ok = run_one({"key": "k6", "scenario": good})
+    assert 0 < ok["wall_s"] <= time.perf_counter() - t0
     assert ok["status"] == "ok" and ok["error"] is None and ok["timeseries"] is None
     assert ok["metrics"]["rms_delta_lambda"] == res.metrics["rms_delta_lambda"]  # the same run, the same numbers
 
@@ -725,21 +750,35 @@ def test_the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pendin
     from forcectl.studies.sweep import _table, _write_part
 
     spec = StudySpec(name="three", base="a465-paper", set=["timing.t_end=15.02"],
-                     axes={"controller.k_d": {"values": [50.0, 60.0, 70.0]}})
+                     axes={"controller.k_d": {"values": [50.0, 60.0, 70.0]},
+                           "model_error.plant.mass": {"uniform": [0.9, 1.1], "size": 2}})
     st = build_study(spec)
     k = [r.key for r in st.runs]
     (tmp_path / "parts").mkdir()
     base = {"status": "ok", "divergence_time": math.nan, "divergence_value": math.nan, "wall_s": 0.5}
     _write_part(tmp_path, {**base, "key": k[2], "metrics": {"b": 2.0, "a": 1.0}}, "s")
-    _write_part(tmp_path, {**base, "key": k[0], "metrics": {"c": 3.0}}, "s")
+    _write_part(tmp_path, {**base, "key": k[0], "metrics": {"c": 3.0, "a": 4.0}}, "s")
     df = _table(st, _read_parts(tmp_path), tmp_path, frozenset({k[1]}))
     assert list(df["status"]) == ["ok", "interrupted", "ok"]
-    assert list(df.columns[-5:]) == ["c", "b", "a", "scenario_file", "scenario"]
-    assert df["c"].iloc[0] == 3.0 and np.isnan(df["c"].iloc[2]) and df["a"].iloc[2] == 1.0 and np.isnan(df["a"].iloc[0])
+    assert list(df.columns[:5]) == ["run", "key", "controller.k_d", "model_error.plant.mass[0]",
+                                    "model_error.plant.mass[1]"]
+    for i, r in enumerate(st.runs):  # a vector axis: one column per entry, the run's own values
+        assert [df["model_error.plant.mass[0]"].iloc[i], df["model_error.plant.mass[1]"].iloc[i]] == \
+            r.values["model_error.plant.mass"]
+    assert list(df.columns[-5:]) == ["c", "a", "b", "scenario_file", "scenario"]  # each metric once, runs' order
+    assert df["c"].iloc[0] == 3.0 and np.isnan(df["c"].iloc[2]) and df["a"].iloc[2] == 1.0 and df["a"].iloc[0] == 4.0
     assert df["wall_s"].iloc[1] != df["wall_s"].iloc[1]  # NaN, as a float column
     assert df["error"].iloc[1] is None and df["key"].iloc[1] == k[1]
     df = _table(st, _read_parts(tmp_path), tmp_path)
     assert list(df["status"]) == ["ok", "pending", "ok"]
+    # nothing finished: the number columns are still float columns (NaN), not columns of None
+    df = _table(st, {}, tmp_path)
+    assert list(df["status"]) == ["pending"] * 3
+    for c in ("divergence_time", "divergence_value", "wall_s"):
+        assert df[c].dtype == np.float64 and df[c].isna().all(), c
+    # a part without metrics (written by an older session): its row has none
+    df = _table(st, {k[0]: {"key": k[0], "status": "ok"}}, tmp_path)
+    assert df["status"].iloc[0] == "ok" and list(df.columns[-2:]) == ["scenario_file", "scenario"]
 
 
 def test_rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges(tmp_path):
@@ -1050,3 +1089,48 @@ def test_a_run_the_engine_could_not_run_is_a_failed_row_and_the_default_workers(
     run_study(dataclasses.replace(st, runs=st.runs[:2]), out=tmp_path / "os", scheduler="tcp://127.0.0.1:9",
               progress=False)
     assert seen == [("tcp://127.0.0.1:9", None)]  # the scheduler's workers: not counted here
+
+
+def test_the_draws_come_from_the_seeded_generator_in_their_documented_order():
+    """design: random — at every grid point, in grid order, S rows of independent U(0, 1) numbers from
+    numpy.random.default_rng(seed), one column per drawn dimension in axis order, mapped by each axis;
+    design: lhs — every stratum once, with an offset of its own inside it. Each run's description names its
+    values; the axes are checked on the base's own sections (a compliant base has a stiffness)."""
+    spec = StudySpec.model_validate({
+        "name": "draws", "base": "a465-paper", "samples": 3, "seed": 11,
+        "axes": {"controller.K_R": {"values": [20.0, 30.0]}, "controller.k_d": {"uniform": [40.0, 80.0]},
+                 "model_error.plant.mass": {"uniform": [0.5, 1.5], "size": 2}, "controller.beta": {"uniform": [1.0, 2.0]}}})
+    st = build_study(spec)
+    rng = np.random.default_rng(11)
+    for g in range(2):
+        U = rng.random((3, 4))
+        for s in range(3):
+            v = st.runs[3 * g + s].values
+            assert v["controller.K_R"] == [20.0, 30.0][g]
+            assert v["controller.k_d"] == pytest.approx(40.0 + 40.0 * U[s, 0], rel=1e-15)
+            assert v["model_error.plant.mass"] == pytest.approx(list(0.5 + U[s, 1:3]), rel=1e-15)
+            assert v["controller.beta"] == pytest.approx(1.0 + U[s, 3], rel=1e-15)
+    r = st.runs[4]
+    assert r.scenario["name"] == "draws-00004"
+    assert r.scenario["description"] == ("run 4 of study draws: " + ", ".join(f"{k}={v}" for k, v in r.values.items()))
+    assert ", controller.k_d=" in r.scenario["description"]
+    lhs = build_study(StudySpec.model_validate({"base": "a465-paper", "samples": 4, "design": "lhs", "seed": 2,
+                                                "axes": {"model_error.plant.mass": {"uniform": [1.0, 5.0], "size": 2}}}))
+    x = np.array([r.values["model_error.plant.mass"] for r in lhs.runs]) - 1.0  # (4 samples, 2 dims), strata 1 wide
+    for j in range(2):
+        assert sorted(np.floor(x[:, j]).astype(int)) == [0, 1, 2, 3]
+    offsets = (x - np.floor(x)).ravel()
+    assert len(set(np.round(offsets, 12))) == 8  # each draw its own place in its stratum
+    compliant = build_study(StudySpec(base="a465-paper", set=["plant.type=compliant"],
+                                      axes={"plant.stiffness": {"values": [2.0e5]}}))
+    assert compliant.runs[0].scenario["plant"]["stiffness"] == 2.0e5
+
+
+def test_a_value_the_scenario_cannot_take_names_the_run_and_every_value():
+    with pytest.raises(StudyError) as ei:
+        build_study(StudySpec(base="a465-paper", axes={"controller.k_d.x": {"values": [1.0]}}))
+    assert ei.value.problems == [("axes.controller.k_d.x", "is not a mapping (60.0), cannot set controller.k_d.x")]
+    with pytest.raises(StudyError) as ei:
+        build_study(StudySpec(base="a465-paper", axes={"controller.k_d": {"values": [50.0]},
+                                                        "controller.K_R": {"values": [-1.0]}}))
+    assert [k for k, _ in ei.value.problems] == ["axes: run 0 (controller.k_d=50.0, controller.K_R=-1.0): controller.K_R"]
