@@ -687,8 +687,11 @@ def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, caps
     assert len(keys) == 4 and keys[0] == keys[1] and keys[2] == keys[3] and keys[0] != keys[2]
     out = tmp_path / "out"
     seen = []
+    t0 = time.perf_counter()
     res = run_study(st, out=out, workers=1, on_result=seen.append)  # progress on by default
+    elapsed = time.perf_counter() - t0
     err = capsys.readouterr().err
+    assert res.study is st and 0 < res.wall_s <= elapsed and res.folder == out
     assert f"sweep dup: 4 runs (0 finished before, 2 to compute) on in this process; results in {out}" in err
     assert "sweep dup: 2/2 done (ok 2, diverged 0, failed 0), " in err  # the progress line of a log
     assert (res.computed, res.kept, res.engine, res.counts) == (2, 0, "in this process",
@@ -721,7 +724,9 @@ def test_a_study_computes_each_content_once_and_writes_its_folder(tmp_path, caps
                                 "engine")} == {"study": "dup", "status": "complete", "runs": 4, "counts": res.counts,
                                                "computed_this_session": 2, "kept_from_before": 0,
                                                "engine": "in this process"}
-    assert doc["wall_s"] >= 0 and "signal" not in doc and "reason" not in doc
+    assert 0 < doc["wall_s"] <= elapsed and "signal" not in doc and "reason" not in doc
+    assert (out / "study.json").read_text().startswith('{\n  "study": "dup",\n  "status": "complete",\n')
+    assert pq.read_table(out / "runs.parquet").column_names == list(df.columns)  # no index column
     assert set(df["computed_in"]) == {doc["session"]}
     assert len(doc["session"]) == 22 and doc["session"][8] == "T" and doc["session"][15] == "-"
     marker = json.loads((out / outdir.MARKER).read_text())
@@ -804,7 +809,7 @@ def test_rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges(
             assert np.array_equal(np.asarray(got[k]), np.asarray(want[k]), equal_nan=True), k
 
 
-def test_the_default_folder_the_scheduler_and_the_time_series_of_run_study(tmp_path, monkeypatch):
+def test_the_default_folder_the_scheduler_and_the_time_series_of_run_study(tmp_path, monkeypatch, capsys):
     """Without ``out`` the study goes to runs/<name>, which (a default location) may hold forcectl's own files;
     a folder given explicitly holding them is refused; ``timeseries=False`` overrides the study's ``true``;
     a scheduler that is not one is an error after which the folder is free; the study releases its own folder
@@ -831,11 +836,14 @@ def test_the_default_folder_the_scheduler_and_the_time_series_of_run_study(tmp_p
     (work / "runs" / "deflt" / "metrics.json").write_text("{}")
     monkeypatch.chdir(work)
     other = outdir.prepare(tmp_path / "held", key="k")
+    capsys.readouterr()
     try:
         res = run_study(st, workers=1, progress=False, timeseries=False)
-        assert outdir.held(other)  # not released by the study
+        assert outdir.held(other)  # not released by the study, nor marked finished
+        assert json.loads((other / outdir.MARKER).read_text())["state"] == "running"
     finally:
         outdir.release(other)
+    assert capsys.readouterr().err == ""  # progress=False: nothing on stderr
     assert res.folder == Path("runs") / "deflt" and res.computed == 1
     assert (work / "runs" / "deflt" / "runs.parquet").is_file() and not (work / "runs" / "deflt" / "timeseries").exists()
     assert not (work / "runs" / "deflt" / "metrics.json").exists()
@@ -1035,6 +1043,7 @@ def test_a_signal_during_a_study_keeps_what_finished_and_names_the_stopped_run(t
     finally:
         interrupt.reset()
     assert calls == [50.0, 60.0] and (ei.value.done, ei.value.total, ei.value.signum) == (1, 3, 15)
+    assert ei.value.folder == out
     assert list(read_table(out)["status"]) == ["ok", "interrupted", "pending"]
     assert sorted(p.stem for p in (out / "parts").iterdir()) == [st.runs[0].key]
     doc = json.loads((out / "study.json").read_text())
@@ -1134,3 +1143,39 @@ def test_a_value_the_scenario_cannot_take_names_the_run_and_every_value():
         build_study(StudySpec(base="a465-paper", axes={"controller.k_d": {"values": [50.0]},
                                                         "controller.K_R": {"values": [-1.0]}}))
     assert [k for k, _ in ei.value.problems] == ["axes: run 0 (controller.k_d=50.0, controller.K_R=-1.0): controller.K_R"]
+
+
+def test_a_second_signal_and_a_lost_scheduler_stop_a_study_keeping_what_finished(tmp_path, monkeypatch):
+    """A second signal (forcectl.util.interrupt raises Interrupted wherever the process is, here while a
+    result is handed on) stops the study with that signal; a scheduler lost after the first result raises
+    SchedulerLost naming what was kept and how to go on, study.json saying why, the rest pending."""
+    from forcectl.errors import Interrupted
+    from forcectl.studies import engine
+
+    st = _three(tmp_path)
+
+    def second_signal(row):
+        raise Interrupted(15)
+
+    with pytest.raises(StudyInterrupted) as ei:
+        run_study(st, out=tmp_path / "a", workers=1, progress=False, on_result=second_signal)
+    assert (ei.value.done, ei.value.signum) == (1, 15)
+    assert json.loads((tmp_path / "a" / "study.json").read_text())["signal"] == "SIGTERM"
+
+    class Lost(engine.Engine):
+        def __init__(self, scheduler=None, workers=None):
+            super().__init__(None, 1)
+
+        def as_completed(self, fn, tasks, keys=None):
+            yield 0, fn(tasks[0]), None
+            raise engine.SchedulerLost("lost the Dask scheduler tcp://x:1 (CommClosedError: gone)")
+
+    monkeypatch.setattr(engine, "Engine", Lost)
+    out = tmp_path / "b"
+    with pytest.raises(engine.SchedulerLost) as ei:
+        run_study(st, out=out, progress=False)
+    assert str(ei.value) == (f"lost the Dask scheduler tcp://x:1 (CommClosedError: gone): 1 of 3 runs finished and kept "
+                             f"in {out}; run the same command again (with a scheduler that is up) to continue")
+    doc = json.loads((out / "study.json").read_text())
+    assert (doc["status"], doc["reason"]) == ("interrupted", "lost the Dask scheduler tcp://x:1 (CommClosedError: gone)")
+    assert "signal" not in doc and list(read_table(out)["status"]) == ["ok", "pending", "pending"]

@@ -120,6 +120,8 @@ _SWEEP_TESTS = """
     a_run_the_engine_could_not_run_is_a_failed_row_and_the_default_workers
     the_draws_come_from_the_seeded_generator_in_their_documented_order
     a_value_the_scenario_cannot_take_names_the_run_and_every_value
+    a_second_signal_and_a_lost_scheduler_stop_a_study_keeping_what_finished
+    ctrl_c_marks_the_study_interrupted_and_resumes
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
