@@ -387,6 +387,18 @@ def test_the_map_window_defaults_to_three_seconds_and_must_follow_the_start(monk
     assert [t["t_end"] for t in seen] == [18.0] and gm.meta["t_end"] == 18.0 and gm.meta["jobs"] == 3
     assert seen[0]["converge_ratio"] == 0.25 and seen[0]["scenario"]["controller"]["beta"] == 11.0
     assert gm.cells[0].status == "bounded"
+    seen.clear()
+    gm = gm_mod.gain_map(sc, [20.0, 40.0], [60.0], t_end=15.5, report=_Verdicts())  # the defaults
+    assert [t["converge_ratio"] for t in seen] == [0.1, 0.1] and gm.meta["converge_ratio"] == 0.1
+    assert [k for k, _ in gm.frozen_curve] == pytest.approx(list(np.geomspace(20.0 / 1.5, 40.0 * 1.5, 8)), rel=1e-12)
+    assert gm.meta["jobs"] is None and gm.meta["t_end"] == 15.5
+    # a cell is found by its gains (to rounding), a pair off the grid is a KeyError naming it
+    assert gm.cell(40.0 * (1 + 1e-12), 60.0) is gm.cells[1] and gm.cell(20.0, 60.0) is gm.cells[0]
+    with pytest.raises(KeyError) as ei:
+        gm.cell(20.0, 61.0)
+    assert ei.value.args == ((20.0, 61.0),)
+    with pytest.raises(KeyError):
+        gm.cell(30.0, 60.0)
 
 
 def test_an_interrupted_map_keeps_its_finished_cells_and_marks_the_others(monkeypatch):
