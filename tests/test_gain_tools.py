@@ -9,6 +9,7 @@ computed here from H⁻¹K (NumPy's general eigensolver), not from the symmetric
 from __future__ import annotations
 
 import math
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -379,11 +380,24 @@ def test_the_map_window_defaults_to_three_seconds_and_must_follow_the_start(monk
         with pytest.raises(ScenarioError) as ei:
             gm_mod.gain_map(sc, [20.0], [60.0], t_end=t_end, jobs=1, report=_Verdicts())
         assert ei.value.problems == [("--t-end", f"t_end ({t_end}) must be after timing.t_start (15.0)")]
-    seen = []
-    monkeypatch.setattr(gm_mod, "map_executor", lambda fn, tasks, jobs, scheduler: seen.extend(tasks) or
-                        [{"K_R": t["K_R"], "k_d": t["k_d"], "t_end": t["t_end"], "status": "bounded"} for t in tasks])
-    gm = gm_mod.gain_map(sc, [20.0], [60.0], jobs=3, report=_Verdicts(), frozen_points=0, converge_ratio=0.25,
-                         overrides=["controller.beta=11.0"])
+    seen, how = [], []
+
+    def fake_map(fn, tasks, jobs, scheduler):
+        how.append((fn, jobs, scheduler))
+        seen.extend(tasks)
+        return [{"K_R": t["K_R"], "k_d": t["k_d"], "t_end": t["t_end"], "status": "bounded"} for t in tasks]
+
+    monkeypatch.setattr(gm_mod, "map_executor", fake_map)
+    theory = []
+    monkeypatch.setattr(gm_mod, "check_gains", lambda *a, **kw: theory.append((a, kw)) or _Verdicts())
+    t0 = time.perf_counter()
+    gm = gm_mod.gain_map(sc, [20.0], [60.0], jobs=3, frozen_points=0, converge_ratio=0.25, radius=0.02,
+                         overrides=["controller.beta=11.0"], scheduler="tcp://s:1")
+    assert 0 <= gm.meta["wall_s"] <= time.perf_counter() - t0
+    assert how == [(gm_mod.simulate_cell, 3, "tcp://s:1")]
+    # the theory on the same window as the runs, of the scenario with the overrides
+    (args, kw), = theory
+    assert args[0].controller.beta == 11.0 and kw == {"radius": 0.02, "overrides": ["timing.t_end=18.0"]}
     assert [t["t_end"] for t in seen] == [18.0] and gm.meta["t_end"] == 18.0 and gm.meta["jobs"] == 3
     assert seen[0]["converge_ratio"] == 0.25 and seen[0]["scenario"]["controller"]["beta"] == 11.0
     assert gm.cells[0].status == "bounded"
