@@ -9,6 +9,7 @@ computed here from H⁻¹K (NumPy's general eigensolver), not from the symmetric
 from __future__ import annotations
 
 import math
+import os
 import time
 from types import SimpleNamespace
 
@@ -368,6 +369,8 @@ def test_the_map_is_k_r_major_with_each_cells_verdicts_and_the_frozen_curve():
     assert "interrupted" not in gm.meta
     none = gain_map(sc, [20.0], [60.0], t_end=15.02, jobs=1, frozen_points=0, report=_Verdicts())
     assert none.frozen_curve == [] and len(none.cells) == 1
+    one = gain_map(sc, [20.0], [60.0], t_end=15.02, jobs=1, frozen_points=1, report=rep)
+    assert one.frozen_curve == [(20.0 / 1.5, float(frozen_kd_for(rep.reference, rep.gains, 20.0 / 1.5)))]
 
 
 def test_the_map_window_defaults_to_three_seconds_and_must_follow_the_start(monkeypatch):
@@ -487,10 +490,27 @@ def test_the_map_csv_row_by_row_and_the_summary_file(tmp_path):
     gm.cells[0].V_final = 1.0 / 3.0
     gm.to_csv(tmp_path / "m.csv")
     assert dict(zip(rows[0], list(csv.reader(open(tmp_path / "m.csv")))[1]))["V_final"] == "0.3333333333"
-    out = gm.save(tmp_path / "folder", dpi=30)
+    import struct
+
+    def png_size(path):  # the IHDR chunk: width and height in pixels
+        return struct.unpack(">II", path.read_bytes()[16:24])
+
+    folder = tmp_path / "a" / "b"  # made with its parents
+    out = gm.save(folder, dpi=20)
     assert [p.name for p in out] == ["gains_map.csv", "gains_map.png", "gains_map_summary.json"]
-    assert all(p.is_file() for p in out) and (tmp_path / "folder" / "gains_map.png").read_bytes()[:4] == b"\x89PNG"
-    doc = json.loads((tmp_path / "folder" / "gains_map_summary.json").read_text())
+    assert all(p.is_file() for p in out) and (folder / "gains_map.png").read_bytes()[:4] == b"\x89PNG"
+    assert png_size(folder / "gains_map.png") == (170, 140)  # the 8.5 in x 7 in figure at 20 dpi
+    import forcectl.util.atomic as atomic
+
+    drawn = []
+    real = atomic.savefig
+    atomic.savefig = lambda fig, path, **kw: drawn.append((path, kw))  # the default dpi, without drawing it
+    try:
+        gm.save(folder)  # again into the same folder
+    finally:
+        atomic.savefig = real
+    assert drawn == [(folder / "gains_map.png", {"dpi": 110})]
+    doc = json.loads((folder / "gains_map_summary.json").read_text())
     assert doc["scenario"] == "sc" and doc["meta"] == {"t_start": 15.0, "duration": 1.0}
     assert doc["summary"]["cells"] == 4 and doc["summary"]["converged"] == 1
     assert doc["theory"] == {"lambda_h": 0.9, "lambda_h_conservative": 0.85, "certified": True,
@@ -538,3 +558,61 @@ def test_the_map_figure_cells_colours_and_legend():
     only = [c for c in _cells() if c.status in ("diverged", "error")]
     mesh = GainMap("sc", [20.0, 120.0], [40.0, 200.0], only, _full_rep(), meta={}).figure().axes[0].collections[0]
     assert (mesh.norm.vmin, mesh.norm.vmax) == (-3, 0)
+
+
+def test_map_executor_keeps_a_map_here_while_the_time_left_is_below_what_the_workers_save(monkeypatch):
+    """On a clock of our own, every task 1 s: after the second task the time left is 1 s × the tasks left;
+    the rest goes to the engine when that exceeds CLUSTER_OVERHEAD_S·w/(w − 1) (w workers: 4·3/2 = 6 s with
+    3), with min(w, tasks sent) workers and the scheduler given; one worker never sends anything; after a
+    signal the tasks not run are None and nothing is sent."""
+    from forcectl.studies import engine, gain_map as gm
+    from forcectl.util import interrupt
+
+    now = [0.0]
+    monkeypatch.setattr(gm, "time", SimpleNamespace(perf_counter=lambda: now[0]))
+    sent = []
+
+    def fake_run_tasks(fn, tasks, scheduler=None, workers=None):
+        sent.append((list(tasks), scheduler, workers))
+        return [fn(t) for t in tasks]
+
+    monkeypatch.setattr(engine, "run_tasks", fake_run_tasks)
+
+    def one_second(x):
+        now[0] += 1.0
+        return -x
+
+    assert gm.CLUSTER_OVERHEAD_S == 4.0
+    # 8 tasks: after the second, 6 left x 1 s = 6 s, not more than 6 s: all here
+    assert gm.map_executor(one_second, list(range(8)), jobs=3) == [-x for x in range(8)] and sent == []
+    # 9 tasks: 7 s left > 6 s: the other 7 to the engine, on min(3, 7) workers
+    assert gm.map_executor(one_second, list(range(9)), jobs=3, scheduler=None) == [-x for x in range(9)]
+    assert sent == [(list(range(2, 9)), None, 3)]
+    sent.clear()
+    # 2 workers: 4·2/1 = 8 s; 10 tasks: 8 s left: here; 11 tasks: 9 s left: sent, on min(2, 9) = 2
+    assert gm.map_executor(one_second, list(range(10)), jobs=2) == [-x for x in range(10)] and sent == []
+    gm.map_executor(one_second, list(range(11)), jobs=2)
+    assert sent == [(list(range(2, 11)), None, 2)]
+    sent.clear()
+    # jobs=None: the local cores (3 here: 6 s), the engine then chooses its workers; no core count: one
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    gm.map_executor(one_second, list(range(9)))
+    assert sent == [(list(range(2, 9)), None, None)]
+    sent.clear()
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert gm.map_executor(one_second, list(range(30))) == [-x for x in range(30)] and sent == []
+    assert gm.map_executor(one_second, list(range(30)), jobs=1) == [-x for x in range(30)] and sent == []
+    # with a scheduler everything goes to it, with min(jobs, tasks) workers
+    assert gm.map_executor(one_second, [1, 2], jobs=5, scheduler="tcp://s:1") == [-1, -2]
+    assert sent == [([1, 2], "tcp://s:1", 2)]
+    sent.clear()
+
+    def stops_at_the_second(x):
+        if x == 1:
+            interrupt.received = 15
+        return x
+
+    try:
+        assert gm.map_executor(stops_at_the_second, [0, 1, 2, 3], jobs=1) == [0, 1, None, None] and sent == []
+    finally:
+        interrupt.reset()
