@@ -352,6 +352,7 @@ def test_the_map_is_k_r_major_with_each_cells_verdicts_and_the_frozen_curve():
     gm = gain_map(sc, [70, 20], [60.0, 8.0], t_end=15.02, jobs=1, frozen_points=3, report=rep, converge_ratio=0.5)
     assert [(c.K_R, c.k_d) for c in gm.cells] == [(70.0, 60.0), (70.0, 8.0), (20.0, 60.0), (20.0, 8.0)]
     assert gm.K_R_values == [70.0, 20.0] and gm.k_d_values == [60.0, 8.0] and gm.scenario == sc.name
+    assert gm.report is rep
     assert rep.calls == [(c.K_R, c.k_d, False) for c in gm.cells]
     base = sc.to_dict()
     for c in gm.cells:
