@@ -217,6 +217,9 @@ def test_gain_map_summary_at_a_frozen_abscissa_of_zero_and_of_empty_classes():
     s = GainMap("s", [1.0], [1.0], cells, report=None).summary()
     assert s["converged_with_frozen_stable"] == 0.0 and s["diverged_with_frozen_unstable"] == 1.0
     assert s["agreement_frozen"] == pytest.approx(2 / 4)  # every cell predicted to diverge: the two diverged right
+    # a frozen abscissa of 0.5 predicts divergence (it is not below 0): right on a diverged cell
+    s = GainMap("s", [1.0], [1.0], [cell("converged", -1.0), cell("diverged", 0.5)], report=None).summary()
+    assert s["agreement_frozen"] == 1.0 and s["diverged_with_frozen_unstable"] == 1.0
     s = GainMap("s", [1.0], [1.0], [cell("bounded", -1.0)], report=None).summary()
     assert all(math.isnan(s[k]) for k in ("converged_certified_by_43_44", "converged_with_frozen_stable",
                                           "diverged_with_frozen_unstable", "agreement_frozen", "agreement_theorem"))
