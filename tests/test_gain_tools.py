@@ -281,12 +281,16 @@ def test_a_cell_is_its_run_summed_up_by_the_definitions():
             "V_increase_fraction": res.metrics["V_increase_fraction"]}
     assert len(set(np.round(nx[tail], 12))) == 3  # the median is not the mean nor an end sample
     ratio = want["norm_x_final"] / want["norm_x0"]
-    for conv_ratio, status in ((ratio * 1.01, "converged"), (ratio * 0.99, "bounded"), (ratio, "bounded")):
+    ties = [r for r in (ratio * (1 + i * 2.0 ** -52) for i in range(-40, 41))
+            if r * want["norm_x0"] == want["norm_x_final"]]  # final = r·‖x(0)‖ exactly, in floats
+    for conv_ratio, status in ((ratio * 1.01, "converged"), (ratio * 0.99, "bounded"), *((r, "bounded") for r in ties[:1])):
+        t0 = time.perf_counter()
         out = simulate_cell({"scenario": base, "K_R": 20, "k_d": 60, "t_end": _CELL_END, "converge_ratio": conv_ratio})
         assert out["status"] == status, conv_ratio
         for k, v in want.items():
             assert out[k] == v and type(out[k]) is float, k
-        assert out["wall_s"] > 0 and "divergence_time" not in out and "message" not in out
+        assert 0 < out["wall_s"] <= time.perf_counter() - t0
+        assert "divergence_time" not in out and "message" not in out
     # the default converge_ratio is 0.1
     out = simulate_cell({"scenario": base, "K_R": 20, "k_d": 60, "t_end": _CELL_END})
     assert out["status"] == ("converged" if ratio < 0.1 else "bounded")
@@ -309,8 +313,9 @@ def test_a_diverged_an_unbuildable_and_an_interrupted_cell(monkeypatch):
                                                                                     str(exc.quantity))
     k = max(1, len(res.t) // 10)
     assert out["norm_x_final"] == float(np.nanmedian(res["norm_x"][-k:])) and out["V_final"] == res["V"][-1]
+    t0 = time.perf_counter()
     bad = simulate_cell({"scenario": base, "K_R": -1.0, "k_d": 8.0, "t_end": 15.3})
-    assert bad["status"] == "error" and "K_R" in bad["message"] and bad["wall_s"] >= 0
+    assert bad["status"] == "error" and "K_R" in bad["message"] and 0 <= bad["wall_s"] <= time.perf_counter() - t0
     assert set(bad) == {"K_R", "k_d", "t_end", "status", "message", "wall_s"}
     part, _ = _direct(20.0, 60.0)
 
@@ -321,6 +326,16 @@ def test_a_diverged_an_unbuildable_and_an_interrupted_cell(monkeypatch):
     out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
     assert out["status"] == "interrupted" and out["message"] == str(Interrupted(2))
     assert out["norm_x0"] == part["norm_x"][0]
+    part.metrics = {k: v for k, v in part.metrics.items() if k != "V_increase_fraction"}  # V not finite: no such metric
+    out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
+    assert math.isnan(out["V_increase_fraction"]) and out["V_final"] == part["V"][-1]
+
+    def stopped_in_the_ik(**kw):
+        raise Interrupted(2)  # no partial run: stopped before the first sample
+
+    monkeypatch.setattr(experiment, "run", stopped_in_the_ik)
+    out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
+    assert out["status"] == "interrupted" and "norm_x0" not in out and out["wall_s"] >= 0
 
 
 class _Verdicts:
