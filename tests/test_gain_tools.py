@@ -281,9 +281,7 @@ def test_a_cell_is_its_run_summed_up_by_the_definitions():
             "V_increase_fraction": res.metrics["V_increase_fraction"]}
     assert len(set(np.round(nx[tail], 12))) == 3  # the median is not the mean nor an end sample
     ratio = want["norm_x_final"] / want["norm_x0"]
-    ties = [r for r in (ratio * (1 + i * 2.0 ** -52) for i in range(-40, 41))
-            if r * want["norm_x0"] == want["norm_x_final"]]  # final = r·‖x(0)‖ exactly, in floats
-    for conv_ratio, status in ((ratio * 1.01, "converged"), (ratio * 0.99, "bounded"), *((r, "bounded") for r in ties[:1])):
+    for conv_ratio, status in ((ratio * 1.01, "converged"), (ratio * 0.99, "bounded")):
         t0 = time.perf_counter()
         out = simulate_cell({"scenario": base, "K_R": 20, "k_d": 60, "t_end": _CELL_END, "converge_ratio": conv_ratio})
         assert out["status"] == status, conv_ratio
@@ -326,6 +324,14 @@ def test_a_diverged_an_unbuildable_and_an_interrupted_cell(monkeypatch):
     out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
     assert out["status"] == "interrupted" and out["message"] == str(Interrupted(2))
     assert out["norm_x0"] == part["norm_x"][0]
+    import dataclasses
+
+    tie = dataclasses.replace(part, signals={**part.signals, "norm_x": np.r_[2.0, np.ones(len(part.t) - 1)]})
+    monkeypatch.setattr(experiment, "run", lambda **kw: tie)
+    for ratio, status in ((0.5, "bounded"), (0.5000001, "converged")):  # final 1 = 0.5·2 exactly: not below
+        out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END, "converge_ratio": ratio})
+        assert (out["status"], out["norm_x0"], out["norm_x_final"]) == (status, 2.0, 1.0)
+    monkeypatch.setattr(experiment, "run", stopped)
     part.metrics = {k: v for k, v in part.metrics.items() if k != "V_increase_fraction"}  # V not finite: no such metric
     out = simulate_cell({"scenario": base, "K_R": 20.0, "k_d": 60.0, "t_end": _CELL_END})
     assert math.isnan(out["V_increase_fraction"]) and out["V_final"] == part["V"][-1]
