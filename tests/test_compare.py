@@ -150,7 +150,7 @@ def test_saturated_time_after_the_transient_from_the_actuators_or_the_flags():
     assert _saturated_time(_result(t, {"t_from": 0.02}, saturated=flags)) == pytest.approx(0.02)  # 0.02, 0.03
     assert _saturated_time(_result(t, {"t_from": 0.02 + 1e-13}, saturated=flags)) == pytest.approx(0.02)
     assert _saturated_time(_result(t, {}, saturated=flags)) == pytest.approx(0.03)  # from the first sample
-    assert _saturated_time(_result(t, {"t_from": 0.0}, saturated=[[0.4, 0], [0.6, 0], [0, 0], [0, 0], [0, 0]])) == \
+    assert _saturated_time(_result(t, {"t_from": 0.0}, saturated=[[0.4, 0], [0.6, 0], [0.5, 0], [0, 0], [0, 0]])) == \
         pytest.approx(0.01)  # a flag is set above one half
     assert _saturated_time(_result(t, {})) == 0.0 and _saturated_time(_result([], {}, saturated=[])) == 0.0
     assert isinstance(_saturated_time(_result(t, {"saturated_time": 1})), float)
@@ -200,6 +200,8 @@ def test_the_comparison_csv_and_text_table_whole(tmp_path):
         "dirty_derivative,2,4,6,8,10,12,14,16,true,15.5,diverged"]
     df = cmp.to_pandas()
     assert list(df.index) == cmp.controllers and list(df.columns) == cmp.columns[1:]
+    partial = ComparisonResult(scenario="s", rows=[{"controller": "a", "status": "ok"}], results={})
+    assert list(partial.to_pandas().columns) == cmp.columns[1:]  # every column, NaN where a row has none
     assert df.loc["dirty_derivative", "peak_torque"] == 14.0
     w0 = max(len(lbl) for _, lbl in COMPARE_METRICS) + 2
     w = len("dirty_derivative") + 2  # the widest name + 2
@@ -264,7 +266,7 @@ def test_compare_in_this_process_rows_from_each_runs_metrics(tmp_path):
             shown.append([name, duration, False])
 
         def __call__(self, done):
-            pass
+            shown[-1].append(done)
 
         def close(self):
             shown[-1][2] = True
@@ -273,6 +275,7 @@ def test_compare_in_this_process_rows_from_each_runs_metrics(tmp_path):
     cmp = compare(scenario=sc, controllers=names, out=tmp_path / "c", figures=False, progress=Bar)
     assert cmp.controllers == names and set(cmp.results) == set(names) and set(cmp.wall_time) == set(names)
     assert [s[0] for s in shown] == names and all(s[2] for s in shown)
+    assert all(len(s) > 3 for s in shown)  # each display was told how far its run got
     assert all(s[1] == pytest.approx(0.02, abs=1e-12) for s in shown)
     for name in names:
         want = _row(name, cmp.results[name], None)
@@ -351,3 +354,37 @@ def test_the_overlaid_figures_draw_each_run_over_its_plot_window():
     assert np.array_equal(axes[2].get_lines()[1].get_ydata(), r["tau"][sel, 2])
     assert axes[-1].get_xlabel() == "t [s]" and figs["compare_torque"]._suptitle.get_text() == (
         f"{sc.name}: applied joint torques")
+
+
+def test_a_controllers_run_as_an_engine_task_from_its_mapping(tmp_path, monkeypatch):
+    """On an engine worker the task carries the scenario as a mapping: the run is that scenario's (the same
+    numbers as run here), its folder written where the task says (figures only when asked); a divergence
+    keeps its partial run and (time, quantity, value, hint); a signal there gives the partial run back."""
+    import forcectl.sim.experiment as experiment
+    from forcectl.errors import DivergenceError, Interrupted
+    from forcectl.studies.compare import _compare_task, _scenario_for
+
+    sc = _scenario_for(load_scenario("a465-paper", ["timing.t_end=15.02"]), "full_state")
+    here = experiment.run(scenario=sc, figures=False)
+    task = {"name": "full_state", "scenario": sc.to_dict(), "out": str(tmp_path / "fs"), "figures": False}
+    got = _compare_task(task)
+    assert got["divergence"] is None and got["wall_s"] > 0
+    assert np.array_equal(got["result"]["tau"], here["tau"]) and got["result"].meta["scenario"] == sc.name
+    assert (tmp_path / "fs" / "timeseries.csv").is_file() and not list((tmp_path / "fs").glob("*.png"))
+    _compare_task({**task, "out": str(tmp_path / "fig"), "figures": True})
+    assert list((tmp_path / "fig").glob("*.png"))
+    bad = _scenario_for(load_scenario("a465-paper-gains", ["timing.t_end=15.3"]), "hybrid_observer")
+    with pytest.raises(DivergenceError) as ei:
+        experiment.run(scenario=bad, figures=False)
+    got = _compare_task({"name": "hybrid_observer", "scenario": bad.to_dict(), "out": None, "figures": False})
+    e = ei.value
+    assert got["divergence"] == (e.time, e.quantity, e.value, e.hint)
+    assert np.array_equal(got["result"].t, e.result.t)
+
+    def stopped(**kw):
+        raise Interrupted(2, here)
+
+    monkeypatch.setattr(experiment, "run", stopped)
+    assert _compare_task({**task, "out": None})["result"] is here
+    with pytest.raises(Interrupted):  # in this process the caller keeps it
+        _compare_task(task, sc)
