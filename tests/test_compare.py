@@ -349,7 +349,18 @@ def test_the_overlaid_figures_draw_each_run_over_its_plot_window():
     err = np.linalg.norm(r["qdot"][sel] - r["qdot_o"][sel], axis=1)
     assert np.array_equal(ax.get_lines()[1].get_ydata(), np.maximum(err, 1e-12))
     assert np.all(ax.get_lines()[0].get_ydata() == 1e-12) and ax.get_ylabel() == "‖q̇ − q̇_o‖ [rad/s]"
+    assert ax_after.get_title(loc="left") == "after the transient (the metrics window)"
+    assert [ln.get_label() for ln in ax_after.get_lines()] == ["full_state", "hybrid_observer"]
+    assert [t.get_text() for t in ax_all.get_legend().get_texts()] == ["full_state", "hybrid_observer"]
+    for stem, title, ylabel in (("compare_tracking_error", "Cartesian tracking error", "‖x − x_d‖ [m]"),
+                                ("compare_velocity_error", "velocity estimation error", "‖q̇ − q̇_o‖ [rad/s]")):
+        a = figs[stem].axes[0]
+        assert (a.get_title(), a.get_xlabel(), a.get_ylabel(), a.get_yscale()) == (f"{sc.name}: {title}", "t [s]",
+                                                                                   ylabel, "log")
+        assert np.array_equal(a.get_lines()[1].get_xdata(), r.t[sel]) and a.get_legend() is not None
     axes = figs["compare_torque"].axes
+    assert [ln.get_label() for ln in axes[1].get_lines()] == ["full_state", "hybrid_observer"]
+    assert np.array_equal(axes[1].get_lines()[1].get_xdata(), r.t[sel]) and axes[0].get_legend() is not None
     assert len(axes) == 3 and [a.get_ylabel() for a in axes] == ["τ1 [N·m]", "τ2 [N·m]", "τ3 [N·m]"]
     assert np.array_equal(axes[2].get_lines()[1].get_ydata(), r["tau"][sel, 2])
     assert axes[-1].get_xlabel() == "t [s]" and figs["compare_torque"]._suptitle.get_text() == (
@@ -388,3 +399,17 @@ def test_a_controllers_run_as_an_engine_task_from_its_mapping(tmp_path, monkeypa
     assert _compare_task({**task, "out": None})["result"] is here
     with pytest.raises(Interrupted):  # in this process the caller keeps it
         _compare_task(task, sc)
+
+
+def test_the_plot_window_of_a_run_with_its_tolerance():
+    """The samples inside the run's plot window, each end included to 1e-9 s; the whole run without one."""
+    from forcectl.studies.compare import _window
+
+    t = [0.1, 0.2, 0.3 - 5e-10, 0.4, 0.5 + 5e-10, 0.6]
+    r = _result(t, {})
+    r.meta["plot_window"] = [0.3, 0.5]
+    assert _window(r).tolist() == [False, False, True, True, True, False]
+    r.meta["plot_window"] = [0.3 + 2e-9, 0.5 - 2e-9]
+    assert _window(r).tolist() == [False, False, False, True, False, False]
+    assert _window(_result(t, {})).tolist() == [True] * 6
+    assert _window(_result([], {})).tolist() == []
