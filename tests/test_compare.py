@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 
 import numpy as np
 import pytest
@@ -413,3 +414,48 @@ def test_the_plot_window_of_a_run_with_its_tolerance():
     assert _window(r).tolist() == [False, False, False, True, False, False]
     assert _window(_result(t, {})).tolist() == [True] * 6
     assert _window(_result([], {})).tolist() == []
+
+
+def test_compare_on_the_engine_rows_in_order_the_workers_and_its_progress(tmp_path, monkeypatch, capsys):
+    """workers other than 1 hand the runs to the engine (here one that runs them in this process): as many
+    workers as runs or cores, the scheduler passed on, the rows in the order asked whatever the order of
+    completion, a diverged run its row with the time; a progress request shows the runs-done line; a
+    signal reported by the engine raises Interrupted with the rows of the runs that finished."""
+    from forcectl.errors import Interrupted
+    from forcectl.studies import engine
+
+    seen = []
+
+    class Here(engine.Engine):
+        def __init__(self, scheduler=None, workers=None):
+            seen.append((scheduler, workers))
+            super().__init__(None, 1)
+
+        def as_completed(self, fn, tasks, keys=None):
+            done = list(super().as_completed(fn, tasks, keys))
+            yield from reversed(done)  # the last one first
+
+    monkeypatch.setattr(engine, "Engine", Here)
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    sc = load_scenario("a465-paper-gains", ["timing.t_end=15.3"])
+    names = ["hybrid_observer", "full_state"]
+    cmp = compare(scenario=sc, controllers=names, workers=None, progress=lambda name, duration: None)
+    assert seen == [(None, 2)] and cmp.controllers == names
+    assert cmp.row("hybrid_observer")["diverged"] is True and 15.0 < cmp.row("hybrid_observer")["diverged_at"] < 15.3
+    assert cmp.row("full_state")["diverged"] is False and set(cmp.wall_time) == set(names)
+    assert "compare a465-paper-gains: 2/2 done (ok 1, diverged 1, failed 0)" in capsys.readouterr().err
+    seen.clear()
+    short = load_scenario("a465-paper", ["timing.t_end=15.02"])
+    compare(scenario=short, controllers=["full_state"], workers=3, scheduler="tcp://s:1")
+    assert seen == [("tcp://s:1", 3)] and capsys.readouterr().err == ""  # no progress asked: none shown
+
+    class Stopped(Here):
+        def as_completed(self, fn, tasks, keys=None):
+            yield 0, fn(tasks[0]), None
+            self.interrupted = 15
+
+    monkeypatch.setattr(engine, "Engine", Stopped)
+    with pytest.raises(Interrupted) as ei:
+        compare(scenario=short, controllers=["full_state", "backward_difference"], workers=2, out=tmp_path / "s",
+                figures=False)
+    assert ei.value.signum == 15 and ei.value.result.controllers == ["full_state"]

@@ -132,7 +132,7 @@ _COMPARE_TESTS = """
     controller_specs_of_the_extensions_and_unknown_names compare_in_this_process_rows_from_each_runs_metrics
     an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one
     the_overlaid_figures_draw_each_run_over_its_plot_window a_controllers_run_as_an_engine_task_from_its_mapping
-    the_plot_window_of_a_run_with_its_tolerance
+    the_plot_window_of_a_run_with_its_tolerance compare_on_the_engine_rows_in_order_the_workers_and_its_progress
 """.split()
 #: the gain map's executor and grid of tests/test_theory.py (its CLI run of a 2 × 2 grid, with the theory's
 #: bounds search, is left out: tests/test_gain_tools.py runs the cells and the map on a stand-in report)
