@@ -535,7 +535,9 @@ def test_the_map_csv_row_by_row_and_the_summary_file(tmp_path):
     finally:
         atomic.savefig = real
     assert drawn == [(folder / "gains_map.png", {"dpi": 110})]
-    doc = json.loads((folder / "gains_map_summary.json").read_text())
+    text = (folder / "gains_map_summary.json").read_text()
+    assert text.startswith('{\n  "scenario": "sc",\n  "meta": {\n    "t_start": 15.0,')  # indented by 2
+    doc = json.loads(text)
     assert doc["scenario"] == "sc" and doc["meta"] == {"t_start": 15.0, "duration": 1.0}
     assert doc["summary"]["cells"] == 4 and doc["summary"]["converged"] == 1
     assert doc["theory"] == {"lambda_h": 0.9, "lambda_h_conservative": 0.85, "certified": True,
