@@ -484,3 +484,19 @@ def test_solving_ahead_falls_back_to_meanwhile_alone_with_other_threads(a465):
     finally:
         stop.set()
         t.join()
+
+
+def test_times_of_another_shape_with_the_same_bytes_are_not_served_from_the_cache(a465):
+    """The key holds the shape of the sample times, not only their bytes: after the 1-D times were solved
+    and cached, the same numbers as one row (1, N) — which a fresh reference refuses, one sample being a
+    row of N times — are refused as well instead of being handed the cached solution."""
+    path = CirclePath([0.626, 0.0, 0.535], 0.05, [0, 1, 0], [0, 0, 1], 15.0, 16.0)
+    refcache.clear()
+    row = _TIMES.reshape(1, -1)
+    with pytest.raises(TypeError):
+        JointReference(a465, path).precompute(row)  # fresh: not a list of sample times
+    JointReference(a465, path).precompute(_TIMES)
+    assert len(refcache._CACHE) == 1
+    with pytest.raises(TypeError):
+        JointReference(a465, path).precompute(row)
+    refcache.clear()

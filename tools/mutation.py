@@ -101,13 +101,28 @@ _ADAPTIVE_TESTS = """
     adaptive_variant_takes_the_robot_files_gains
 """.split()
 SW = "tests/test_sweep.py::test_"
-#: tests/test_sweep.py without the runs that kill workers and schedulers (≈ 4 s)
+#: tests/test_sweep.py without the runs that kill workers and schedulers, the CLI runs and the 4-run
+#: table test (its row-by-row re-run is the chain run_one = a direct run, table = the part files, below)
 _SWEEP_TESTS = """
     design_grid_times_lhs_samples random_draws_follow_their_distributions unknown_key_path_is_an_error_naming_it
-    table_rows_and_a_row_rerun_alone diverged_and_failed_runs_are_rows
+    a_malformed_axis_is_refused_with_its_whole_message grid_axes_at_their_bounds_and_their_values
+    draws_are_the_inverse_cdf_of_their_distribution_at_chosen_points axis_columns_name_each_entry_of_a_vector_axis
+    study_size_from_its_definitions_and_the_cap an_axis_path_is_checked_against_the_sections_of_the_base
+    a_study_file_every_message_whole_and_its_base_beside_it scalar_metrics_keep_numbers_and_flags_as_floats_only
+    run_one_never_raises_a_failure_is_its_result a_study_computes_each_content_once_and_writes_its_folder
+    the_table_marks_runs_stopped_part_way_interrupted_and_the_others_pending
+    rerun_series_is_the_run_of_the_saved_scenario_partial_when_it_diverges
+    the_default_folder_the_scheduler_and_the_time_series_of_run_study
+    a_study_made_in_python_writes_a_study_file_that_makes_the_same_runs
+    engine_durations_and_the_progress_line_of_a_log_file engine_in_this_process_order_errors_and_a_signal
+    a_task_of_a_stopped_command_is_not_started_and_a_lost_scheduler_is_told_apart
+    a_signal_during_a_study_keeps_what_finished_and_names_the_stopped_run
+    a_run_the_engine_could_not_run_is_a_failed_row_and_the_default_workers
+    the_draws_come_from_the_seeded_generator_in_their_documented_order
+    a_value_the_scenario_cannot_take_names_the_run_and_every_value
+    a_second_signal_and_a_lost_scheduler_stop_a_study_keeping_what_finished
+    ctrl_c_marks_the_study_interrupted_and_resumes
 """.split()
-#: the gain map of tests/test_theory.py (a 2 × 2 grid of short runs)
-_GAIN_MAP_TESTS = "map_executor_keeps_order parse_grid_rejects_bad_input gain_map_tiny_grid".split()
 #: tests/test_workpiece.py without its closed-loop run (the A465 on a groove, ≈ 7 s)
 _TASK_WORKPIECE_TESTS = """
     gradient_hessian_and_hessian_vector_against_finite_differences signed_distance_surfaces
@@ -187,6 +202,21 @@ _STUDY_REPORT_TESTS = """
     study_folder_errors_name_the_file success_map_counts_each_cell_and_colours_the_ok_fraction
     worst_runs_figure_draws_the_kept_series_or_the_rerun study_report_figures_are_png_images
 """.split()
+CP = "tests/test_compare.py::test_"
+#: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
+_COMPARE_TESTS = """
+    baselines_inherit_the_scenarios_gains unknown_controller_is_a_clear_error cells_of_the_csv_and_of_the_text_table
+    saturated_time_after_the_transient_from_the_actuators_or_the_flags
+    a_row_holds_every_metric_nan_when_missing_and_the_divergence the_comparison_csv_and_text_table_whole
+    controller_specs_of_the_extensions_and_unknown_names compare_in_this_process_rows_from_each_runs_metrics
+    an_interrupted_compare_keeps_the_finished_runs_and_the_partial_one
+    the_overlaid_figures_draw_each_run_over_its_plot_window a_controllers_run_as_an_engine_task_from_its_mapping
+    the_plot_window_of_a_run_with_its_tolerance compare_on_the_engine_rows_in_order_the_workers_and_its_progress
+""".split()
+#: the gain map's executor and grid of tests/test_theory.py (its CLI run of a 2 × 2 grid, with the theory's
+#: bounds search, is left out: tests/test_gain_tools.py runs the cells and the map on a stand-in report)
+_GAIN_MAP_TESTS = """map_executor_keeps_order parse_grid_rejects_bad_input
+    map_executor_runs_a_small_map_in_process_and_a_large_one_on_the_cluster""".split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
 C = "tests/test_compliant.py::test_"
@@ -315,7 +345,9 @@ GROUPS: dict[str, tuple[list[str], list[str]]] = {
     #: sweeps: the study's runs and content keys, resume, the engine (a local Dask cluster: slow)
     "studies": (["studies/sweep.py", "studies/study.py", "studies/engine.py", "studies/__init__.py"],
                 ["tests/test_study_keys.py", *(SW + t for t in _SWEEP_TESTS)]),
-    "compare": (["studies/compare.py"], ["tests/test_compare.py"]),
+    #: without the module fixture's six 1.5 s runs and the CLI runs that draw figures (≈ 5 s)
+    "compare": (["studies/compare.py"], [*(CP + t for t in _COMPARE_TESTS),
+                                         "tests/test_ident.py::test_compare_nominal_model_entry"]),
     #: the gain map: outcomes, worst cases, the CSV and the figure's limits
     "gain_map": (["studies/gain_map.py"], ["tests/test_gain_tools.py", *(TH + t for t in _GAIN_MAP_TESTS)]),
     #: the per-process cache of solved references: every field that changes the solution changes the key
