@@ -363,6 +363,8 @@ def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypa
         def draw(r):
             from matplotlib.figure import Figure
 
+            if os.environ.get("KILL_THE_DRAWER") and os.getpid() != parent:
+                os._exit(3)
             if os.environ.get("SIGNAL_THE_DRAWER") and os.getpid() != parent:
                 os.kill(os.getpid(), signal.SIGTERM)  # a Ctrl-C or kill reaching the child: it draws on
                 os.kill(os.getpid(), signal.SIGINT)
@@ -420,14 +422,7 @@ def test_save_all_writes_the_figures_of_the_run_forked_or_not(tmp_path, monkeypa
     assert [p.name for p in figures.save_all(r1, tmp_path / "e", jobs=1)] == ["fig2.png", "fig3.png", "forces.png"]
     drawn()
     # a child that dies: its figures are drawn here afterwards
-    real_draw = figures._draw
-
-    def draw_or_die(r, fn, path, dpi):
-        if os.getpid() != parent:
-            os._exit(3)
-        real_draw(r, fn, path, dpi)
-
-    monkeypatch.setattr(figures, "_draw", draw_or_die)
+    monkeypatch.setenv("KILL_THE_DRAWER", "1")  # every child dies before it draws anything
     figures.save_all(r, tmp_path / "f", dpi=20, jobs=2)
     for n in names:
         assert (tmp_path / "f" / n).read_bytes() == (tmp_path / "a" / n).read_bytes()
