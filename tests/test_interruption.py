@@ -18,14 +18,14 @@ def _send(sig=signal.SIGINT):
 
 
 def test_a_signal_outside_a_deferred_region_raises_at_once_with_its_number():
-    before = signal.getsignal(signal.SIGTERM)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with interrupt.handlers():
         with pytest.raises(Interrupted) as e:
             _send(signal.SIGTERM)
         assert e.value.signum == signal.SIGTERM
         assert interrupt.received == signal.SIGTERM
     assert interrupt.received is None  # forgotten after the command
-    assert signal.getsignal(signal.SIGTERM) is before and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {s: signal.getsignal(s) for s in before} == before  # the handlers of before the command are back
 
 
 def test_in_a_deferred_region_the_first_signal_is_recorded_and_a_second_raises():
@@ -70,16 +70,18 @@ def test_in_a_worker_only_the_signal_is_recorded_even_twice():
 
 
 def test_recorded_never_raises_and_keeps_the_first_signal():
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with interrupt.recorded():
         _send(signal.SIGTERM)
         _send(signal.SIGINT)
         assert interrupt.received == signal.SIGTERM
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {s: signal.getsignal(s) for s in before} == before
     interrupt.reset()
 
 
 def test_outside_the_main_thread_handlers_and_recorded_change_nothing():
     seen = []
+    before = signal.getsignal(signal.SIGINT)
 
     def body():
         with interrupt.handlers():
@@ -90,7 +92,7 @@ def test_outside_the_main_thread_handlers_and_recorded_change_nothing():
     t = threading.Thread(target=body)
     t.start()
     t.join()
-    assert seen == [signal.default_int_handler] * 2
+    assert seen == [before] * 2
 
 
 def test_signal_names():
