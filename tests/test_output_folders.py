@@ -240,3 +240,39 @@ def test_command_key_and_default_folder_by_hand(tmp_path):
     assert outdir.default_folder(tmp_path, "a465") == tmp_path / "a465"
     h = hashlib.sha256("kf=2\x1fm=1".encode()).hexdigest()[:8]
     assert outdir.default_folder(tmp_path, "a465", ["kf=2", "m=1"]) == tmp_path / f"a465-set-{h}"
+
+
+def test_a_forked_helper_closes_the_inherited_locks_and_asks_for_sigkill_at_its_parents_death(tmp_path,
+                                                                                              monkeypatch):
+    """prctl(2): ``PR_SET_PDEATHSIG`` is option 1 and its argument the signal (SIGKILL, 9); a child whose
+    parent is already gone leaves with status 1. The real fork-and-kill is in tests/test_trust.py; here the
+    calls are recorded in this process (prctl and _exit replaced) and the lock state read back."""
+    from forcectl.util import forked
+
+    calls = []
+
+    class _Libc:
+        def prctl(self, *args):
+            calls.append(("prctl", *args))
+            return 0
+
+    monkeypatch.setattr(forked.ctypes, "CDLL", lambda name, use_errno: calls.append(("CDLL", name, use_errno))
+                        or _Libc())
+    monkeypatch.setattr(forked.os, "_exit", lambda code: calls.append(("exit", code)))
+    out = tmp_path / "held"
+    outdir.prepare(out, key="k")
+    fd = outdir._held[out.resolve()]
+    dup = os.dup(fd)  # the parent's copy of the open file (the one a fork would keep)
+    try:
+        forked.enter_child(os.getppid())
+        assert not outdir.held(out)  # forgotten in the "child" ...
+        assert calls == [("CDLL", None, True), ("prctl", 1, 9, 0, 0, 0)]
+        with pytest.raises(OSError):
+            os.fstat(fd)  # ... by closing its descriptor,
+        assert _race(out).endswith("is in use by another forcectl process; wait for it or choose another --out")
+        calls.clear()
+        forked.enter_child(-1)  # the parent is not this process's parent any more: leave at once
+        assert calls[-1] == ("exit", 1)
+    finally:
+        os.close(dup)  # ... not by unlocking it: the lock lived on the parent's copy until here
+    assert _race(out) == "got it"
