@@ -128,6 +128,19 @@ def test_moved_modules_import_from_their_old_path_with_a_warning():
         importlib.import_module("forcectl.no_such_module")
 
 
+def test_the_finder_of_moved_paths_is_installed_once_and_first(monkeypatch):
+    from forcectl.util import moved
+
+    others = [f for f in sys.meta_path if not isinstance(f, moved._MovedFinder)]
+    monkeypatch.setattr(sys, "meta_path", list(others))
+    moved.install()
+    moved.install()
+    assert isinstance(sys.meta_path[0], moved._MovedFinder) and sys.meta_path[1:] == others
+    sys.modules.pop("forcectl.loop", None)
+    with pytest.warns(DeprecationWarning, match="forcectl.loop moved to forcectl.sim.loop"):
+        assert importlib.import_module("forcectl.loop") is importlib.import_module("forcectl.sim.loop")
+
+
 def test_the_public_api_is_where_users_find_it():
     import forcectl
 

@@ -40,3 +40,6 @@ def test_the_array_encoder_gets_every_float_array_and_only_those():
     assert out == {"f": "<3 floats>", "i": [0, 1], "nested": [{"g": "<4 floats>"}]}
     assert seen == [np.float32, np.float64]
     assert jsonable(np.array([True, False]), enc) == [True, False]
+    boxed = np.empty(2, dtype=object)  # an object array holding a float array: that one is encoded too
+    boxed[0], boxed[1] = np.ones(5), None
+    assert jsonable(boxed, enc) == ["<5 floats>", None]

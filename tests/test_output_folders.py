@@ -77,6 +77,8 @@ def _try_prepare(path: str, q) -> None:  # pragma: no cover - runs in a child pr
         q.put("got it")
     except OutputError as exc:
         q.put(str(exc))
+    except BaseException as exc:  # anything else: say so at once rather than leave the parent waiting
+        q.put(f"crashed: {exc!r}")
 
 
 def _race(path: Path) -> str:
@@ -84,8 +86,8 @@ def _race(path: Path) -> str:
     q = ctx.Queue()
     p = ctx.Process(target=_try_prepare, args=(str(path), q))
     p.start()
-    out = q.get(timeout=60)
-    p.join(60)
+    out = q.get(timeout=30)
+    p.join(30)
     return out
 
 

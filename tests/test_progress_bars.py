@@ -59,6 +59,10 @@ def test_a_bar_on_a_terminal_is_drawn_there_with_its_settings_and_leaves_no_line
     b.close()
     text = tty.getvalue()
     assert "simulating" in text and "5/10" in text and text.endswith("\r")  # cleared, no line left
+    tty = _Tty()
+    b = progress.bar(3, "now", stream=tty)  # no delay by default: drawn at once
+    assert b.delay == 0 and "now" in tty.getvalue()
+    b.close()
     monkeypatch.setattr(sys, "stderr", _Tty())
     b = progress.bar(None, "d", delay=7.0)
     assert b.fp is not None and b.delay == 7.0 and b.unit == "it"

@@ -403,3 +403,4 @@ def test_duration_text_changes_unit_at_two_minutes_and_two_hours():
 
     assert [duration_text(s) for s in (0.4, 119.4, 120.0, 7199.0, 7200.0, 36000.0)] == [
         "0 s", "119 s", "2 min", "120 min", "2.0 h", "10.0 h"]
+    assert duration_text(3_600_000.0) == "1000.0 h" and duration_text(5940.0) == "99 min"  # 1000 h by hand

@@ -39,6 +39,11 @@ def test_the_same_key_in_two_mappings_and_a_merge_key_are_not_duplicates():
     assert _load("a:\n  - {k: 1}\n  - {k: 2}\n") == {"a": [{"k": 1}, {"k": 2}]}
 
 
+def test_a_duplicate_after_an_unhashable_key_is_still_named():
+    with pytest.raises(Refused, match=r"^s\.yaml: key 'a' given twice: on line 3 and on line 4$"):
+        _load("? [1, 2]\n: x\na: 1\na: 2\n")
+
+
 def test_an_unhashable_key_is_a_yaml_error_not_a_crash():
     with pytest.raises(Refused, match=r"(?s)^s\.yaml: not valid YAML: .*found unhashable key"):
         _load("? [1, 2]\n: x\n")

@@ -84,11 +84,6 @@ def _marker(folder: Path) -> dict:
     return doc if isinstance(doc, dict) else {}
 
 
-def _marker_key(folder: Path) -> str | None:
-    key = _marker(folder).get("key")
-    return None if key is None else str(key)
-
-
 def finish(path: str | Path | None = None) -> None:
     """Record in the marker of ``path`` (every folder this process holds when None) that its command
     finished (``state: done``): from then on only the same command, or ``--overwrite``, replaces it.
