@@ -137,8 +137,12 @@ def test_the_finder_of_moved_paths_is_installed_once_and_first(monkeypatch):
     moved.install()
     assert isinstance(sys.meta_path[0], moved._MovedFinder) and sys.meta_path[1:] == others
     sys.modules.pop("forcectl.loop", None)
-    with pytest.warns(DeprecationWarning, match="forcectl.loop moved to forcectl.sim.loop"):
-        assert importlib.import_module("forcectl.loop") is importlib.import_module("forcectl.sim.loop")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        import forcectl.loop  # noqa: F401 - the warning must point at this line, the user's import
+    assert [(str(x.message), x.filename) for x in w if x.category is DeprecationWarning] == [
+        ("forcectl.loop moved to forcectl.sim.loop; the old path goes in the next release", __file__)]
+    assert sys.modules["forcectl.loop"] is importlib.import_module("forcectl.sim.loop")
 
 
 def test_the_public_api_is_where_users_find_it():

@@ -65,7 +65,9 @@ def test_savefig_writes_a_png_the_format_read_from_the_final_name(tmp_path):
     p = tmp_path / "f.png"
     assert atomic.savefig(fig, str(p), dpi=10) == p
     plt.close(fig)
-    assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    png = p.read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert int.from_bytes(png[16:20], "big") == int.from_bytes(png[20:24], "big") == 10  # 1 in at dpi=10
     assert [e.name for e in tmp_path.iterdir()] == ["f.png"]
 
 
@@ -278,3 +280,46 @@ def test_a_forked_helper_closes_the_inherited_locks_and_asks_for_sigkill_at_its_
     finally:
         os.close(dup)  # ... not by unlocking it: the lock lived on the parent's copy until here
     assert _race(out) == "got it"
+
+
+def test_finish_and_release_of_one_folder_leave_the_others_held(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    outdir.prepare(a, key="ka")
+    outdir.prepare(b, key="kb")
+    try:
+        outdir.finish(a)
+        assert json.loads((a / outdir.MARKER).read_text())["state"] == "done"
+        assert json.loads((b / outdir.MARKER).read_text())["state"] == "running"
+        outdir.release(a)
+        assert not outdir.held(a) and outdir.held(b)
+        outdir.release(tmp_path / "never-held")  # nothing to release: no error
+        assert outdir.held(b)
+    finally:
+        outdir.release()
+    assert not outdir.held(b)
+
+
+def test_a_marker_that_is_not_a_json_object_is_another_run_not_a_crash(tmp_path):
+    for text in ("[1, 2]\n", "not json", '"running"'):
+        out = tmp_path / f"m{len(text)}"
+        out.mkdir()
+        (out / outdir.MARKER).write_text(text)
+        with pytest.raises(OutputError, match=r"holds another forcectl run; pass --overwrite"):
+            outdir.prepare(out, key="k")
+        assert (out / outdir.MARKER).read_text() == text
+
+
+def test_an_old_file_that_cannot_be_removed_is_an_output_error_naming_it(tmp_path, monkeypatch):
+    out = tmp_path / "r"
+    (out / "case-1").mkdir(parents=True)
+    (out / "case-1" / outdir.MARKER).write_text("{}")
+
+    def refuse(path, *a, **k):
+        raise PermissionError(13, "Permission denied")  # what the OS says for a file it keeps
+
+    monkeypatch.setattr(outdir.shutil, "rmtree", refuse)
+    with pytest.raises(OutputError) as e:
+        outdir.prepare(out, key="k", overwrite=True)
+    assert str(e.value) == f"cannot remove the old {out / 'case-1'} from the output folder: Permission denied"
+    assert e.value.path == out / "case-1"
+    assert not outdir.held(out)
