@@ -214,6 +214,7 @@ def test_a_file_in_the_way_and_an_unwritable_folder_are_output_errors(tmp_path):
     with pytest.raises(OutputError) as e:
         outdir.prepare(f / "run", key="k")
     assert str(e.value) == f"output folder {f / 'run'}: {f} is a file, not a folder"
+    assert e.value.path == f / "run"
     if os.geteuid() != 0:
         ro = tmp_path / "ro"
         ro.mkdir()
@@ -323,3 +324,16 @@ def test_an_old_file_that_cannot_be_removed_is_an_output_error_naming_it(tmp_pat
     assert str(e.value) == f"cannot remove the old {out / 'case-1'} from the output folder: Permission denied"
     assert e.value.path == out / "case-1"
     assert not outdir.held(out)
+
+
+def test_defaults_a_named_folder_created_with_its_parents_for_a_run(tmp_path):
+    out = tmp_path / "a" / "b" / "c"
+    outdir.prepare(out, key="k")
+    outdir.release(out)
+    assert json.loads((out / outdir.MARKER).read_text()) == {"command": "run", "key": "k", "state": "running"}
+    named = tmp_path / "named"
+    named.mkdir()
+    (named / "timeseries.csv").write_text("someone's csv")  # only forcectl's names, but the user named it
+    with pytest.raises(OutputError, match="holds other files"):
+        outdir.prepare(named, key="k")
+    assert (named / "timeseries.csv").read_text() == "someone's csv"
