@@ -337,3 +337,22 @@ def test_defaults_a_named_folder_created_with_its_parents_for_a_run(tmp_path):
     with pytest.raises(OutputError, match="holds other files"):
         outdir.prepare(named, key="k")
     assert (named / "timeseries.csv").read_text() == "someone's csv"
+
+
+def test_a_folder_that_cannot_be_created_or_written_is_an_output_error_naming_it(tmp_path, monkeypatch):
+    """The OS's refusals are simulated (this may run as root, for whom permissions refuse nothing)."""
+    def refuse(self, *a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    out = tmp_path / "x"
+    with monkeypatch.context() as m:
+        m.setattr(Path, "mkdir", refuse)
+        with pytest.raises(OutputError) as e:
+            outdir.prepare(out, key="k")
+    assert str(e.value) == f"cannot create the output folder {out}: Permission denied" and e.value.path == out
+    with monkeypatch.context() as m:
+        m.setattr(Path, "write_bytes", refuse)
+        with pytest.raises(OutputError) as e:
+            outdir.prepare(out, key="k")
+    assert str(e.value) == f"the output folder {out} is not writable: Permission denied" and e.value.path == out
+    assert list(out.iterdir()) == [] and not outdir.held(out)
