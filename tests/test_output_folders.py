@@ -356,3 +356,18 @@ def test_a_folder_that_cannot_be_created_or_written_is_an_output_error_naming_it
             outdir.prepare(out, key="k")
     assert str(e.value) == f"the output folder {out} is not writable: Permission denied" and e.value.path == out
     assert list(out.iterdir()) == [] and not outdir.held(out)
+
+
+def test_a_folder_locked_by_another_open_file_is_refused_naming_it(tmp_path):
+    import fcntl
+    out = tmp_path / "taken"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held as another process's prepare would hold it
+    try:
+        with pytest.raises(OutputError) as e:
+            outdir.prepare(out, key="k")
+        assert e.value.path == out and "is in use by another forcectl process" in str(e.value)
+        assert not outdir.held(out) and list(out.iterdir()) == []
+    finally:
+        os.close(fd)
