@@ -127,6 +127,7 @@ def test_an_explicit_folder_with_other_files_is_refused_and_kept(tmp_path):
         outdir.prepare(out, key="k")
     assert str(e.value) == (f"the output folder {out} holds other files; pass --overwrite to replace its "
                             f"contents, or choose another --out")
+    assert e.value.path == out
     assert (out / "thesis.tex").read_text() == "years of work"
     assert not outdir.held(out)  # the refusal releases the lock
     outdir.prepare(out, key="k", overwrite=True)
