@@ -129,6 +129,14 @@ def test_an_explicit_folder_with_other_files_is_refused_and_kept(tmp_path):
                             f"contents, or choose another --out")
     assert e.value.path == out
     assert (out / "thesis.tex").read_text() == "years of work"
+    other = tmp_path / "held-meanwhile"
+    outdir.prepare(other, key="o")
+    try:
+        with pytest.raises(OutputError):
+            outdir.prepare(out, key="k")
+        assert outdir.held(other)  # a refusal releases its own folder only
+    finally:
+        outdir.release(other)
     assert not outdir.held(out)  # the refusal releases the lock
     outdir.prepare(out, key="k", overwrite=True)
     outdir.release(out)
