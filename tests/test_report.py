@@ -922,6 +922,27 @@ def test_decimate_minmax_keeps_first_min_and_max_of_every_bucket():
     assert td.tolist() == [0.0, 3.0] and yd.tolist() == [3.0, 0.0]
 
 
+def test_decimate_minmax_default_limit_and_float_output():
+    """The default limit is 1500 samples: 1500 are returned as given, 1501 are cut to the first, min and max of
+    500 buckets and the last; integer input (and None, a gap) comes back as float arrays (None as NaN)."""
+    from forcectl.report.plots import decimate_minmax
+
+    rng = np.random.default_rng(11)
+    y = rng.normal(size=1501)
+    td, yd = decimate_minmax(np.arange(1500.0), y[:1500])
+    assert len(td) == 1500 and np.array_equal(yd, y[:1500])
+    td, yd = decimate_minmax(np.arange(1501.0), y)
+    assert len(td) < 1501 and td[0] == 0.0 and td[-1] == 1500.0
+    for j in range(500):  # every bucket's extremes are kept (bucket j: samples ⌊1501 j/500⌋ … )
+        a, b = (1501 * j) // 500, (1501 * (j + 1)) // 500
+        assert y[a:b].min() in yd and y[a:b].max() in yd
+    ti, yi = decimate_minmax(list(range(12)), [5, 3, 9, 1, 7, 2, 8, 0, 6, 4, 11, 10], 6)
+    assert ti.dtype == np.float64 and yi.dtype == np.float64
+    assert ti.tolist() == [0.0, 2.0, 3.0, 6.0, 7.0, 10.0, 11.0]  # buckets 0–5 (min 1 at 3, max 9 at 2), 6–11
+    ts, ys = decimate_minmax([0, 1, 2], [1, None, 2])  # nothing to decimate: still float, the gap a NaN
+    assert ts.dtype == ys.dtype == np.float64 and np.isnan(ys[1]) and ys[[0, 2]].tolist() == [1.0, 2.0]
+
+
 def test_traces_are_decimated_to_at_most_1500_points_keeping_the_spike():
     from forcectl.report.plots import run_figures
 
@@ -966,6 +987,34 @@ def test_contact_and_desired_force_of_an_old_run_folder():
     r0.signals["F"][:, 0] = np.nan
     del r0.signals["F_d"]
     assert np.all(contact_force(r0)[:, 0] == 0.0) and np.all(_desired_force(r0) == 0.0)
+
+
+def test_contact_force_of_an_old_run_folder_has_the_normal_force_along_any_push_direction():
+    """F_x rebuilt from λ = F·n_push for a push direction with all three components (F·n = λ checked as a
+    dot product), n_x ≤ 1e-9 taken as 0 (F_x drawn as 0); before F_d, with two constraints the desired force
+    is the first λ_d along n, and without a constraint it is (N, 3) zeros."""
+    from forcectl.report.plots import _desired_force, contact_force
+
+    r = _hand_result(N=7, m=2, seed=4)
+    r.signals["F"][:, 0] = np.nan
+    n = np.array([0.48, 0.6, 0.64])  # |n| = 1
+    r.meta["push_direction"] = n.tolist()
+    got = contact_force(r)
+    np.testing.assert_allclose(got @ n, r["lambda"][:, 0], rtol=1e-12)
+    np.testing.assert_array_equal(got[:, 1:], r["F"][:, 1:])
+    r.meta["push_direction"] = [1e-9, 0.0, 1.0]  # at the tolerance: tangential, not divided by 1e-9
+    assert np.all(contact_force(r)[:, 0] == 0.0)
+    r.meta["push_direction"] = [2e-9, 0.0, 1.0]
+    np.testing.assert_allclose(contact_force(r)[:, 0], (r["lambda"][:, 0] - r["F"][:, 2]) / 2e-9, rtol=1e-12)
+    del r.signals["F_d"]
+    r.meta["push_direction"] = n.tolist()
+    Fd = _desired_force(r)
+    assert Fd.shape == (7, 3)
+    for k in range(7):
+        np.testing.assert_allclose(Fd[k], r["lambda_d"][k, 0] * n, rtol=1e-15)
+    r0 = _hand_result(N=6, m=0)
+    del r0.signals["F_d"]
+    assert _desired_force(r0).shape == (6, 3) and np.all(_desired_force(r0) == 0.0)
 
 
 def test_controller_colours_avoid_the_reserved_hues_and_alternate_lightness():

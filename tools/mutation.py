@@ -178,7 +178,8 @@ _REPORT_TESTS = """
     compare_traces_are_decimated_above_1200_samples plot_windows_include_samples_at_their_ends_to_1e_9
     compare_events_merge_only_the_same_kind_within_1e_9 controller_colours_past_the_eight_follow_the_golden_angle
     without_meshcat_the_report_says_how_to_install_it run_events_at_the_limit_exactly_and_of_short_runs
-    page_selector_and_missing_mesh_note
+    page_selector_and_missing_mesh_note decimate_minmax_default_limit_and_float_output
+    contact_force_of_an_old_run_folder_has_the_normal_force_along_any_push_direction
 """.split()
 #: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
 _STUDY_REPORT_TESTS = """
