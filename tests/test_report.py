@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import base64
+import csv
 import html
 import json
 import os
@@ -1316,6 +1317,37 @@ def test_run_folder_errors_name_the_file(tmp_path):
     assert rf.name == "hand" and rf.path == tmp_path / "ok" and rf.scenario.name == "a465-paper"
     rf.result.meta.pop("scenario")
     assert rf.name == "ok"
+
+
+def test_run_folder_messages_whole_and_a_one_sample_run(tmp_path):
+    """Each damaged file of a run folder is named in the message, with what is wrong in it: a binary
+    scenario.yaml, YAML that does not parse (its own path given to the parser too), a cell of
+    timeseries.csv that is not a number; a run of a single sample is a run and loads."""
+    folder = _hand_folder(tmp_path / "r")
+    sy = folder / "scenario.yaml"
+    sy.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ReportError) as info:
+        load_run(folder)
+    assert str(info.value) == f"{sy}: not a run folder's scenario.yaml file (binary content)"
+    sy.write_text("controller: [\n")
+    with pytest.raises(ReportError) as info:
+        load_run(folder)
+    assert str(info.value).startswith(f"{sy}: damaged: invalid scenario:\n  {sy}: not valid YAML: ")
+    folder = _hand_folder(tmp_path / "c")
+    ts = folder / "timeseries.csv"
+    head, first = ts.read_text().splitlines()[:2]
+    cells = first.split(",")
+    cells[2] = "x" + cells[2]
+    ts.write_text(head + "\n" + ",".join(cells) + "\n")
+    with pytest.raises(ReportError) as info:
+        load_run(folder)
+    assert str(info.value).startswith(f"{ts}: unreadable (") and f"'{cells[2]}'" in str(info.value)
+    ts.write_text(head + "\n" + first + "\n")
+    rf = load_run(folder)
+    with open(ts, newline="") as fh:
+        row = next(csv.DictReader(fh))
+    assert len(rf.result.t) == 1 and rf.result.t[0] == float(row["t"])
+    assert rf.result["q"][0, 1] == float(row["q2"]) and rf.result["lambda"][0, 0] == float(row["lambda"])
 
 
 def test_run_events_saturation_spans_per_joint_and_the_end_of_a_run():

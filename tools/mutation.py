@@ -180,6 +180,7 @@ _REPORT_TESTS = """
     without_meshcat_the_report_says_how_to_install_it run_events_at_the_limit_exactly_and_of_short_runs
     page_selector_and_missing_mesh_note decimate_minmax_default_limit_and_float_output
     contact_force_of_an_old_run_folder_has_the_normal_force_along_any_push_direction
+    run_folder_messages_whole_and_a_one_sample_run
 """.split()
 #: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
 _STUDY_REPORT_TESTS = """
