@@ -361,3 +361,39 @@ def test_study_report_figures_are_png_images(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
     assert (w, h) == (1200, 360)  # 12 × 3.6 in at 100 dpi
+
+
+def test_study_summary_table_whole_with_a_metric_no_run_has(tmp_path, quick_png):
+    """The metrics section is the one table, its rows one after another, written out here by hand from the
+    ok runs' values (0.5, 2.5, 1.5; 1e-3, 3e-3, 2e-3; 1e-4, 2e-4): a metric that is null in every run
+    (an object column of None in runs.parquet) has no row, and the rows after it are still there."""
+    df = _hand_table()
+    df["max_delta_lambda"] = None
+    page = report(_hand_study(tmp_path / "s", df=df)).read_text()
+    body = page.split("<h2>metrics</h2>")[1].split("</section>")[0]
+
+    def row(label, med, p95, worst, unit):
+        return (f"<tr><th>{label}</th><td>{med}</td><td>{p95}</td><td>{worst}</td>"
+                f"<td class='unit'>{unit}</td></tr>")
+
+    assert body == ("<table class='metrics'><caption>over the ok runs</caption><thead><tr><th></th><th>median</th>"
+                    "<th>95 %</th><th>worst</th><th></th></tr></thead><tbody>"
+                    + row("RMS Δλ", "1.5", "2.4", "2.5", "N")  # 95 %: 1.5 + 0.9 (2.5 − 1.5)
+                    + row("RMS ‖x − x_d‖", "0.002", "0.0029", "0.003", "m")
+                    + row("RMS z = q − q̂", "0.00015", "0.000195", "0.0002", "rad")  # rms z NaN in run 3
+                    + "</tbody></table>")
+
+
+def test_worst_table_of_a_key_listed_twice_shows_its_first_row(tmp_path, quick_png):
+    """A run key twice in runs.parquet (a diverged run listed again with another value): the worst-run table
+    shows one line for it, from its first row."""
+    import pandas as pd
+
+    df = _hand_table()
+    again = df[df.key == "k4"].copy()
+    again["divergence_value"] = 1.25
+    again["divergence_hint"] = "second"
+    page = report(_hand_study(tmp_path / "s", df=pd.concat([df, again], ignore_index=True))).read_text()
+    worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
+    assert "at t = 15.05 s: |q| = 9.5; </td>" in worst and "second" not in worst and "1.25" not in worst
+    assert worst.count("forcectl run scenarios/k4.yaml") == 1
