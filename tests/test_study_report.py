@@ -397,3 +397,22 @@ def test_worst_table_of_a_key_listed_twice_shows_its_first_row(tmp_path, quick_p
     worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
     assert "at t = 15.05 s: |q| = 9.5; </td>" in worst and "second" not in worst and "1.25" not in worst
     assert worst.count("forcectl run scenarios/k4.yaml") == 1
+
+
+def test_worst_table_rows_of_diverged_and_ok_runs(tmp_path, quick_png):
+    """Three worst runs of the hand table: the two diverged ones (earliest first) with their divergence and
+    no errors, then the ok run of the largest RMS Δλ (run 1: 2.5 N, 3e-3 m) with its errors and an empty
+    divergence cell."""
+    from forcectl.report.study import write_study_report
+
+    page = write_study_report(_hand_study(tmp_path / "s"), out=tmp_path / "s.html", worst=3).read_text()
+    worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
+    body = worst.split("<tbody>")[1].split("</tbody>")[0]
+
+    def row(run, status, dl, dx, what, key):
+        return (f"<tr><th>{run}</th><td>{status}</td><td>{dl}</td><td>{dx}</td><td style='text-align:left'>{what}"
+                f"</td><td style='text-align:left'><code>forcectl run scenarios/{key}.yaml</code></td></tr>")
+
+    assert body == (row(4, "diverged", "–", "–", "at t = 15.05 s: |q| = 9.5; ", "k4")
+                    + row(2, "diverged", "–", "–", "at t = 15.25 s: |z| = 0.75; observer gain &lt;low&gt;", "k2")
+                    + row(1, "ok", "2.5", "0.003", "", "k1"))
