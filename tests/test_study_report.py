@@ -407,7 +407,11 @@ def test_worst_table_rows_of_diverged_and_ok_runs(tmp_path, quick_png):
 
     page = write_study_report(_hand_study(tmp_path / "s"), out=tmp_path / "s.html", worst=3).read_text()
     worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
-    body = worst.split("<tbody>")[1].split("</tbody>")[0]
+    head, body = worst.split("<tbody>")
+    assert head == ("<table class='metrics'><thead><tr><th>run</th><th>status</th><th>RMS Δλ [N]</th>"
+                    "<th>RMS ‖x − x_d‖ [m]</th><th>divergence</th><th>re-run alone</th></tr></thead>")
+    assert body.endswith("</tbody>")
+    body = body[:-len("</tbody>")]
 
     def row(run, status, dl, dx, what, key):
         return (f"<tr><th>{run}</th><td>{status}</td><td>{dl}</td><td>{dx}</td><td style='text-align:left'>{what}"
