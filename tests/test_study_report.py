@@ -420,3 +420,39 @@ def test_worst_table_rows_of_diverged_and_ok_runs(tmp_path, quick_png):
     assert body == (row(4, "diverged", "–", "–", "at t = 15.05 s: |q| = 9.5; ", "k4")
                     + row(2, "diverged", "–", "–", "at t = 15.25 s: |z| = 0.75; observer gain &lt;low&gt;", "k2")
                     + row(1, "ok", "2.5", "0.003", "", "k1"))
+
+
+def test_study_folder_messages_whole(tmp_path):
+    """Every message names the file and says what is wrong, whole: a runs.parquet that is not Parquet (the
+    reader's own exception named), two axis columns missing (both listed), a binary study.yaml, the first
+    line of PyYAML's message for YAML that does not parse; a study.json with a byte that is not UTF-8 is
+    still read (the byte replaced by U+FFFD)."""
+    import yaml
+
+    from forcectl.report.study import load_study_folder
+
+    d = _hand_study(tmp_path / "p")
+    (d / "runs.parquet").write_bytes(b"not parquet at all")
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value).startswith(f"{d / 'runs.parquet'}: cannot be read (ArrowInvalid: ")
+    d = _hand_study(tmp_path / "a", df=_hand_table().drop(columns=["controller.k_d", "initial.observation_error"]))
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == (f"{d / 'runs.parquet'}: its columns do not match {d / 'study.yaml'} (no axis column "
+                               "controller.k_d, initial.observation_error)")
+    d = _hand_study(tmp_path / "y")
+    (d / "study.yaml").write_bytes(b"name: x\x00\n")
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == f"{d / 'study.yaml'}: not a study file (binary content)"
+    bad = "name: [unclosed\n"
+    (d / "study.yaml").write_text(bad)
+    with pytest.raises(yaml.YAMLError) as yerr:
+        yaml.safe_load(bad)
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == f"{d / 'study.yaml'}: not a valid study file ({str(yerr.value).splitlines()[0]})"
+    d = _hand_study(tmp_path / "j")
+    (d / "study.json").write_bytes(b'{"status": "complete", "engine": "loc\xe1l"}')
+    assert load_study_folder(d).doc == {"status": "complete", "engine": "loc\ufffdl"}

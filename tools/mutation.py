@@ -189,7 +189,7 @@ _STUDY_REPORT_TESTS = """
     study_folder_errors_name_the_file success_map_counts_each_cell_and_colours_the_ok_fraction
     worst_runs_figure_draws_the_kept_series_or_the_rerun study_report_figures_are_png_images
     study_summary_table_whole_with_a_metric_no_run_has worst_table_of_a_key_listed_twice_shows_its_first_row
-    worst_table_rows_of_diverged_and_ok_runs
+    worst_table_rows_of_diverged_and_ok_runs study_folder_messages_whole
 """.split()
 #: the surfaces' and controllers' value-by-value tests (≈ 4 s together)
 _CORE = ["tests/test_surfaces.py", "tests/test_controllers.py"]
