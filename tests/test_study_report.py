@@ -361,3 +361,98 @@ def test_study_report_figures_are_png_images(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     w, h = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
     assert (w, h) == (1200, 360)  # 12 × 3.6 in at 100 dpi
+
+
+def test_study_summary_table_whole_with_a_metric_no_run_has(tmp_path, quick_png):
+    """The metrics section is the one table, its rows one after another, written out here by hand from the
+    ok runs' values (0.5, 2.5, 1.5; 1e-3, 3e-3, 2e-3; 1e-4, 2e-4): a metric that is null in every run
+    (an object column of None in runs.parquet) has no row, and the rows after it are still there."""
+    df = _hand_table()
+    df["max_delta_lambda"] = None
+    page = report(_hand_study(tmp_path / "s", df=df)).read_text()
+    body = page.split("<h2>metrics</h2>")[1].split("</section>")[0]
+
+    def row(label, med, p95, worst, unit):
+        return (f"<tr><th>{label}</th><td>{med}</td><td>{p95}</td><td>{worst}</td>"
+                f"<td class='unit'>{unit}</td></tr>")
+
+    assert body == ("<table class='metrics'><caption>over the ok runs</caption><thead><tr><th></th><th>median</th>"
+                    "<th>95 %</th><th>worst</th><th></th></tr></thead><tbody>"
+                    + row("RMS Δλ", "1.5", "2.4", "2.5", "N")  # 95 %: 1.5 + 0.9 (2.5 − 1.5)
+                    + row("RMS ‖x − x_d‖", "0.002", "0.0029", "0.003", "m")
+                    + row("RMS z = q − q̂", "0.00015", "0.000195", "0.0002", "rad")  # rms z NaN in run 3
+                    + "</tbody></table>")
+
+
+def test_worst_table_of_a_key_listed_twice_shows_its_first_row(tmp_path, quick_png):
+    """A run key twice in runs.parquet (a diverged run listed again with another value): the worst-run table
+    shows one line for it, from its first row."""
+    import pandas as pd
+
+    df = _hand_table()
+    again = df[df.key == "k4"].copy()
+    again["divergence_value"] = 1.25
+    again["divergence_hint"] = "second"
+    page = report(_hand_study(tmp_path / "s", df=pd.concat([df, again], ignore_index=True))).read_text()
+    worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
+    assert "at t = 15.05 s: |q| = 9.5; </td>" in worst and "second" not in worst and "1.25" not in worst
+    assert worst.count("forcectl run scenarios/k4.yaml") == 1
+
+
+def test_worst_table_rows_of_diverged_and_ok_runs(tmp_path, quick_png):
+    """Three worst runs of the hand table: the two diverged ones (earliest first) with their divergence and
+    no errors, then the ok run of the largest RMS Δλ (run 1: 2.5 N, 3e-3 m) with its errors and an empty
+    divergence cell."""
+    from forcectl.report.study import write_study_report
+
+    page = write_study_report(_hand_study(tmp_path / "s"), out=tmp_path / "s.html", worst=3).read_text()
+    worst = page.split("<h2>worst runs</h2>")[1].split("</table>")[0]
+    head, body = worst.split("<tbody>")
+    assert head == ("<table class='metrics'><thead><tr><th>run</th><th>status</th><th>RMS Δλ [N]</th>"
+                    "<th>RMS ‖x − x_d‖ [m]</th><th>divergence</th><th>re-run alone</th></tr></thead>")
+    assert body.endswith("</tbody>")
+    body = body[:-len("</tbody>")]
+
+    def row(run, status, dl, dx, what, key):
+        return (f"<tr><th>{run}</th><td>{status}</td><td>{dl}</td><td>{dx}</td><td style='text-align:left'>{what}"
+                f"</td><td style='text-align:left'><code>forcectl run scenarios/{key}.yaml</code></td></tr>")
+
+    assert body == (row(4, "diverged", "–", "–", "at t = 15.05 s: |q| = 9.5; ", "k4")
+                    + row(2, "diverged", "–", "–", "at t = 15.25 s: |z| = 0.75; observer gain &lt;low&gt;", "k2")
+                    + row(1, "ok", "2.5", "0.003", "", "k1"))
+
+
+def test_study_folder_messages_whole(tmp_path):
+    """Every message names the file and says what is wrong, whole: a runs.parquet that is not Parquet (the
+    reader's own exception named), two axis columns missing (both listed), a binary study.yaml, the first
+    line of PyYAML's message for YAML that does not parse; a study.json with a byte that is not UTF-8 is
+    still read (the byte replaced by U+FFFD)."""
+    import yaml
+
+    from forcectl.report.study import load_study_folder
+
+    d = _hand_study(tmp_path / "p")
+    (d / "runs.parquet").write_bytes(b"not parquet at all")
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value).startswith(f"{d / 'runs.parquet'}: cannot be read (ArrowInvalid: ")
+    d = _hand_study(tmp_path / "a", df=_hand_table().drop(columns=["controller.k_d", "initial.observation_error"]))
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == (f"{d / 'runs.parquet'}: its columns do not match {d / 'study.yaml'} (no axis column "
+                               "controller.k_d, initial.observation_error)")
+    d = _hand_study(tmp_path / "y")
+    (d / "study.yaml").write_bytes(b"name: x\x00\n")
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == f"{d / 'study.yaml'}: not a study file (binary content)"
+    bad = "name: [unclosed\n"
+    (d / "study.yaml").write_text(bad)
+    with pytest.raises(yaml.YAMLError) as yerr:
+        yaml.safe_load(bad)
+    with pytest.raises(ReportError) as info:
+        load_study_folder(d)
+    assert str(info.value) == f"{d / 'study.yaml'}: not a valid study file ({str(yerr.value).splitlines()[0]})"
+    d = _hand_study(tmp_path / "j")
+    (d / "study.json").write_bytes(b'{"status": "complete", "engine": "loc\xe1l"}')
+    assert load_study_folder(d).doc == {"status": "complete", "engine": "loc\ufffdl"}

@@ -193,7 +193,9 @@ _REPORT_TESTS = """
     compare_traces_are_decimated_above_1200_samples plot_windows_include_samples_at_their_ends_to_1e_9
     compare_events_merge_only_the_same_kind_within_1e_9 controller_colours_past_the_eight_follow_the_golden_angle
     without_meshcat_the_report_says_how_to_install_it run_events_at_the_limit_exactly_and_of_short_runs
-    page_selector_and_missing_mesh_note
+    page_selector_and_missing_mesh_note decimate_minmax_default_limit_and_float_output
+    contact_force_of_an_old_run_folder_has_the_normal_force_along_any_push_direction
+    run_folder_messages_whole_and_a_one_sample_run
 """.split()
 #: tests/test_study_report.py on hand-made study folders (not the real study of its first test)
 _STUDY_REPORT_TESTS = """
@@ -201,6 +203,8 @@ _STUDY_REPORT_TESTS = """
     study_tables_are_the_values_of_runs_parquet study_status_from_the_folder_and_worst_given
     study_folder_errors_name_the_file success_map_counts_each_cell_and_colours_the_ok_fraction
     worst_runs_figure_draws_the_kept_series_or_the_rerun study_report_figures_are_png_images
+    study_summary_table_whole_with_a_metric_no_run_has worst_table_of_a_key_listed_twice_shows_its_first_row
+    worst_table_rows_of_diverged_and_ok_runs study_folder_messages_whole
 """.split()
 CP = "tests/test_compare.py::test_"
 #: tests/test_compare.py's tests of the table, the specs and compare() on 20 ms runs in this process
