@@ -443,3 +443,51 @@ def test_a_divergence_is_recorded_with_its_quantity_and_value_and_the_last_repor
     assert res.meta["deploy"]["stop"] == f"diverged at t = {d['time']:.4f} s: {d['quantity']} = {d['value']:.4g}"
     i = robot.calls.index(next(c for c in robot.calls if c[0] == "brake"))
     assert robot.calls[i + 1][0] == "read" and robot.calls[-1] == ("close",)  # the robot's report after the brake
+
+
+def test_a_torque_rule_trips_at_the_first_command_past_its_limit_and_the_brake_goes_instead(sc, offline):
+    """safety.torque_limit (8, 8, 8) N·m: the commands are the offline run's until the first sample k* with
+    max_i |τ_k,i| > 8 (found here from the offline τ); τ_k* is never written, the brake is the next call after
+    measurement k* was read, then the robot's report is read and the link closed; the trip is logged with the
+    joint's τ, the limit and the message of the supervisor; rows 0..k* are in the log (exit 4)."""
+    lim = 8.0
+    tau_off = offline.signals["tau"]
+    over = np.flatnonzero(np.max(np.abs(tau_off), axis=1) > lim)
+    ks = int(over[0])
+    i = int(np.argmax(np.abs(tau_off[ks])))
+    assert 0 < ks < N - 1  # the rule trips inside the run, not at its first sample
+    tsc = load_scenario("a465-paper", [*SETS, f"safety.torque_limit={lim}"])
+    robot = Scripted(tsc)
+    res, err = _run(tsc, robot)
+    t_k = 15.0 + ks * T
+    msg = (f"safety trip at t = {t_k:.4f} s: torque: |tau{i + 1}| = {abs(tau_off[ks, i]):.6g} N m "
+           f"(value {tau_off[ks, i]:.6g}, limit {lim:.6g}); action: brake (robot safe mode)")
+    assert res.meta["status"] == "safety_trip" and res.meta["exit_status"] == 4 and res.meta["deploy"]["stop"] == msg
+    assert err == f"forcectl deploy: stopped: {msg}\n"
+    calls = [c for c in robot.calls]
+    assert [c for c in calls if c[0] == "write"] == [("write", k) for k in range(ks)]
+    j = calls.index(("brake", msg))
+    assert calls[j - 1][0] == "read" and calls[j - 2] == ("write", ks - 1)  # braked right after reading k*
+    assert calls[j + 1][0] == "read" and calls[j + 2:] == [("close",)] and calls.count(("brake", msg)) == 1
+    trip = res.meta["safety_trip"]
+    assert trip == {"t": pytest.approx(t_k), "rule": "torque", "value": tau_off[ks, i], "limit": lim,
+                    "detail": f"|tau{i + 1}| = {abs(tau_off[ks, i]):.6g} N m", "action": "brake"}
+    assert [e["kind"] for e in res.events] == ["safety_trip"] and res.events[0]["detail"] == msg
+    assert len(res.t) == ks + 1 and res.meta["t_end"] == pytest.approx(t_k)
+    tim = res.timing
+    assert len(tim["k"]) == ks + 1 and np.isnan(tim["tau_sent1"][ks]) and np.isnan(tim["t_send"][ks])
+    assert np.array_equal(np.column_stack([tim[f"tau_sent{c}"] for c in (1, 2, 3)])[:ks], tau_off[:ks])
+    assert tim["received"].tolist() == [1.0] * (ks + 1)
+
+
+def test_contact_loss_counts_in_force_control_from_the_first_sample_at_t_i(sc):
+    """reference.t_i = t_start = 15 s and the controller has m = 1 force row: every sample is in force
+    control, so a contact-loss rule with threshold 50 N (above λ_meas(0) = 45 N) and duration 0 trips at
+    sample 0, before any command is sent."""
+    assert sc.reference.t_i == 15.0 and sc.timing.t_start == 15.0
+    csc = load_scenario("a465-paper", [*SETS, "safety.contact_loss.threshold=50", "safety.contact_loss.duration=0"])
+    robot = Scripted(csc)
+    res, _ = _run(csc, robot)
+    assert res.meta["status"] == "safety_trip" and res.meta["safety_trip"]["rule"] == "contact_loss"
+    assert res.meta["safety_trip"]["t"] == 15.0 and res.meta["safety_trip"]["limit"] == 50.0
+    assert not [c for c in robot.calls if c[0] == "write"] and len(res.t) == 1
