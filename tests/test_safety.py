@@ -287,6 +287,34 @@ def test_timing_csv_streams_one_row_per_sample_with_the_columns(tmp_path):
     assert row0[-3] == f"{1.0 / 3.0:.17g}" and float(row0[-3]) == 1.0 / 3.0  # τ sent, exactly
 
 
+
+def test_timing_csv_rows_are_written_once_a_closed_or_pathless_writer_writes_nothing(tmp_path):
+    """Rows already written are never written again, even if asked for fewer rows later; after close() (which
+    may be called twice) nothing more reaches the file; without a path nothing is written and nothing fails.
+    A command not sent is "nan" and a tiny one keeps a lower-case exponent (printf %.17g of 1e-20)."""
+    tim, _ = _timing()
+    tau = np.array([[1.0 / 3.0, -2.0, 0.1]] * 10)
+    tau[2] = [np.nan, 1e-20, -np.inf]
+    for i in range(3):
+        tim[f"tau_sent{i + 1}"] = tau[:, i]
+    path = tmp_path / "timing.csv"
+    w = _TimingWriter(path, 3)
+    w.upto(tim, 6)
+    w.upto(tim, 3)  # fewer than written: nothing, and the mark stays at 6
+    w.upto(tim, 10)
+    w.close()
+    w.close()
+    w.upto(tim, 10)  # closed: nothing more
+    lines = path.read_text().splitlines()
+    assert len(lines) == 11 and [int(ln.split(",")[0]) for ln in lines[1:]] == list(range(10))
+    assert lines[3].split(",")[-3:] == ["nan", "9.9999999999999995e-21", "-inf"]
+    blank = _TimingWriter(None, 3)
+    blank.upto(tim, 10)
+    blank.close()
+    blank.close()
+    assert blank.done == 0 and list(tmp_path.iterdir()) == [path]
+
+
 @pytest.mark.parametrize("seq", [2 ** 16 - 1, 2 ** 16, 2 ** 16 + 7, 3 * 2 ** 20 + 5, 2 ** 32 - 1])
 def test_sequence_numbers_past_16_bits_cross_the_wire_unchanged(seq):
     """A run at 7 ms passes sample 65 536 after 7.6 min: the sample index k of a command and of a
