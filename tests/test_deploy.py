@@ -491,3 +491,19 @@ def test_contact_loss_counts_in_force_control_from_the_first_sample_at_t_i(sc):
     assert res.meta["status"] == "safety_trip" and res.meta["safety_trip"]["rule"] == "contact_loss"
     assert res.meta["safety_trip"]["t"] == 15.0 and res.meta["safety_trip"]["limit"] == 50.0
     assert not [c for c in robot.calls if c[0] == "write"] and len(res.t) == 1
+
+
+def test_warm_up_runs_the_cycle_through_the_sensor_models_and_returns_its_seconds():
+    """warm_up builds its own experiment and steps the controller from the measurement the scenario's sensor
+    models give (quantised encoders, a noisy delayed force sensor): it completes and returns the seconds it
+    took, between 0 and the wall time around the call."""
+    import time
+
+    from forcectl.hardware.deploy import warm_up
+
+    ssc = load_scenario("a465-paper", [*SETS, "sensors.seed=3", "sensors.encoder.resolution=1.571e-5",
+                                       "sensors.force.noise=0.5", "sensors.force.delay=0.007"])
+    t0 = time.perf_counter()
+    s = warm_up(ssc, samples=2)
+    wall = time.perf_counter() - t0
+    assert isinstance(s, float) and 0.0 < s <= wall
