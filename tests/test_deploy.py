@@ -507,3 +507,19 @@ def test_warm_up_runs_the_cycle_through_the_sensor_models_and_returns_its_second
     s = warm_up(ssc, samples=2)
     wall = time.perf_counter() - t0
     assert isinstance(s, float) and 0.0 < s <= wall
+
+
+def test_warm_up_steps_every_mode_after_its_switch_through_every_safety_rule():
+    """a465-testbed has an approach: one scheduled switch (to force control at t = 15 s). warm_up steps the
+    controller before it and after it (at t ≥ the switch) and passes each step through the supervisor with every
+    rule on (torque, the contact-loss timer, which subtracts times, the workspace box of x(q)); none trips a
+    warm-up and it returns its seconds."""
+    from forcectl.hardware.deploy import warm_up
+    from forcectl.sim.experiment import build
+
+    wsc = load_scenario("a465-testbed", ["safety.torque_limit=1000", "safety.contact_loss.threshold=1e6",
+                                         "safety.contact_loss.duration=100", "safety.workspace.min=[-9,-9,-9]",
+                                         "safety.workspace.max=[9,9,9]"])
+    assert [s.t for s in build(wsc).switches] == [15.0]
+    s = warm_up(wsc, samples=1)
+    assert isinstance(s, float) and s > 0.0
