@@ -523,3 +523,21 @@ def test_warm_up_steps_every_mode_after_its_switch_through_every_safety_rule():
     assert [s.t for s in build(wsc).switches] == [15.0]
     s = warm_up(wsc, samples=1)
     assert isinstance(s, float) and s > 0.0
+
+
+def test_while_the_session_runs_metrics_json_says_running_and_what_a_killed_run_leaves(sc, tmp_path):
+    """During the session (read from on_cycle) metrics.json names the scenario, says "running" in meta and metrics,
+    has no events yet and its note tells a reader that a folder still holding it was not finished."""
+    seen = []
+
+    def look(k):
+        if k == 2:
+            seen.append(json.loads((tmp_path / "r" / "metrics.json").read_text()))
+
+    res = deploy(scenario=sc, robot=Scripted(sc), figures=False, out=tmp_path / "r", on_cycle=look,
+                 stream=io.StringIO())
+    assert res.meta["status"] == "ok" and len(seen) == 1
+    doc = seen[0]
+    assert set(doc) == {"meta", "metrics", "events"} and doc["events"] == [] and doc["metrics"] == {"status": "running"}
+    assert doc["meta"]["scenario"] == sc.name and doc["meta"]["status"] == "running"
+    assert "a folder that still holds this file was not finished (the process was killed)" in doc["meta"]["note"]
