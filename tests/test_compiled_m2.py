@@ -461,3 +461,113 @@ def test_m_row_blocks_handing_back_early_give_the_sample_loops_run(sizes, monkey
         assert np.array_equal(getattr(p1.truth(), name), getattr(p2.truth(), name)), name
     assert list(e1.sensors.actuator.times) == list(e2.sensors.actuator.times)
     assert np.array_equal(e1.sensors.actuator.saturated, e2.sensors.actuator.saturated)
+
+
+class _Counted:
+    """A joint or force reference that counts its evaluations, offset by a constant (cartesian passed on)."""
+
+    def __init__(self, fn, offset=0.0):
+        self.fn, self.offset, self.count = fn, offset, 0
+
+    def __call__(self, t):
+        self.count += 1
+        out = self.fn(t)
+        return (out[0] + self.offset, *out[1:]) if isinstance(out, tuple) else out + self.offset
+
+    def cartesian(self, t):
+        return self.fn.cartesian(t) + self.offset
+
+
+def _groove(ov, fast, monkeypatch):
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
+    return build(load_scenario("a465-groove", ["timing.t_end=0.3", *ov]))
+
+
+def test_m_row_loop_logs_its_own_reference_and_evaluates_a_shared_one_once(monkeypatch):
+    """The log's q_d, x_d, λ_d (m = 2) come from the reference bundle, the controller's from its own: a
+    bundle without PaperReference's attributes and a PaperReference of other functions, offset from the
+    controller's (q_d + 1e-3 rad, x_d + 1e-3 m, λ_d + 1.5 N), are logged as they are, both in the m-row
+    kernel and in the sample loop, and the controller's run is unchanged. When the bundle holds the
+    controller's own references, the kernel's blocks evaluate each once per sample (the first two
+    samples run in the sample loop, which evaluates them for the controller and for the log)."""
+    from forcectl.sim.experiment import PaperReference
+
+    class Bundle:  # the ReferenceBundle protocol only
+        def __init__(self, jr, fr):
+            self.j, self.f = _Counted(jr, 1e-3), _Counted(fr, 1.5)
+
+        def joint(self, t):
+            return self.j(t)
+
+        def cartesian(self, t):
+            return self.j.cartesian(t)
+
+        def force(self, t):
+            return self.f(t)
+
+    runs = {}
+    for kind in ("bundle", "paper", "own"):
+        for fast in (True, False):
+            e = _groove([], fast, monkeypatch)
+            jr, fr = e.controller.joint_reference, e.controller.force_reference
+            if kind != "own":
+                e.reference = Bundle(jr, fr) if kind == "bundle" else PaperReference(_Counted(jr, 1e-3),
+                                                                                     _Counted(fr, 1.5))
+            res = e.simulate()
+            assert e.controller.m == 2 and len(res.t) == 43
+            if kind != "own":
+                qd = np.array([jr(t)[0] for t in res.t]) + 1e-3
+                xd = np.array([jr.cartesian(t) for t in res.t]) + 1e-3
+                ld = np.array([fr(t) for t in res.t]) + 1.5
+                assert ld.shape == (43, 2)
+                assert np.array_equal(res["qd"], qd) and np.array_equal(res["xd"], xd)
+                assert np.array_equal(res["lambda_d"], ld)
+            runs[kind, fast] = res
+    for kind in ("bundle", "paper", "own"):
+        a, b = runs[kind, True], runs[kind, False]
+        for k in a.signals:
+            assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), (kind, k)
+        for k in ("q", "tau", "lambda", "qhat", "V"):  # the controller does not see the log's reference
+            assert np.array_equal(a[k], runs["own", True][k], equal_nan=True), (kind, k)
+    # shared: once per sample in the kernel's blocks, twice (controller, log) per sample in the sample loop
+    for fast in (True, False):
+        calls: list[int] = []
+        e = _groove([], fast, monkeypatch)
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        jr, fr = _Counted(e.controller.joint_reference), _Counted(e.controller.force_reference)
+        e.controller.joint_reference, e.controller.force_reference = jr, fr
+        e.reference = PaperReference(jr, fr)
+        res = e.simulate()
+        monkeypatch.setattr(K, "loop_samples_m", real)
+        N = len(res.t)
+        assert N == 43 and sum(calls) == (N - 2 if fast else 0)
+        assert (jr.count, fr.count) == ((N + 2, N + 2) if fast else (2 * N, 2 * N)), (fast, jr.count, fr.count)
+
+
+def test_m_row_loop_streamed_in_small_chunks_writes_the_sample_loops_rows(monkeypatch, tmp_path):
+    """A streamed m = 2 run in chunks of 50 rows (not a multiple of the 64-sample block, so blocks are cut
+    at every chunk's end) and of 1 row: the CSV and the run have every row of the sample loop's, bit for bit."""
+    from forcectl.results.result import Result
+    from forcectl.results.stream import TimeSeriesWriter
+
+    for chunk in (50, 1):
+        monkeypatch.setattr(loop, "CHUNK_ROWS", chunk)
+        out = {}
+        for fast in (True, False):
+            calls: list[int] = []
+            e = _groove(["timing.t_end=1.0"], fast, monkeypatch)
+            real = K.loop_samples_m
+            monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+            sink = TimeSeriesWriter(tmp_path / f"ts{chunk}{fast}.csv", 143)
+            res = e.simulate(sink=sink)
+            monkeypatch.setattr(K, "loop_samples_m", real)
+            out[fast] = (res, Result.from_csv(tmp_path / f"ts{chunk}{fast}.csv"), calls)
+        (fa, fa_csv, calls), (sl, sl_csv, _) = out[True], out[False]
+        assert len(fa.t) == len(sl.t) == len(fa_csv.t) == len(sl_csv.t) == 143
+        assert max(calls) <= chunk and sum(calls) > 0
+        assert np.array_equal(fa_csv.t, sl_csv.t) and np.array_equal(fa.t, sl.t)
+        for k in sl_csv.signals:
+            assert np.array_equal(fa_csv[k], sl_csv[k], equal_nan=True), (chunk, k)
+        for k in sl.signals:
+            assert np.array_equal(fa[k], sl[k], equal_nan=True), (chunk, k)
