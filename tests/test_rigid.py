@@ -281,3 +281,31 @@ def test_rigid_compiled_plant_before_its_first_step_is_the_pinocchio_plants(a465
     assert a.t == b.t and np.array_equal(a.q, b.q)
     for name in ("lam", "x", "phi", "force"):
         assert np.allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-10), name
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_rigid_two_row_separation_event_when_any_multiplier_turns_negative(a465, compiled):
+    """Two planes through the contact point, at rest: τ = g + J_φᵀc gives λ = −c exactly (γ = 0, φ = 0).
+    A push on both rows logs nothing; one row pulled and the other pushed (c = (37.1234567, −40)) is a
+    separation (any λ_i < 0): lambda_negative with both λ to 4 digits; both pushed again, lambda_positive.
+    The compiled plant (plant_rk4_m) and the Pinocchio plant alike."""
+    x0 = a465.contact_point(Q0)
+    cons = Constraint(a465, PlaneSet([[-1.0, 0.1, 0.0], [0.1, 0.2, -1.0]], [x0, x0]))
+    g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
+    J = cons.jacobian(Q0)
+    light, mixed = g - J.T @ [0.5, 0.7], g + J.T @ [37.1234567, -40.0]
+    p = RigidContactPlant(a465, cons, Q0, tau0=light, compiled=compiled)
+    assert (p._kargs is not None) == compiled and p.m == 2
+    assert np.allclose(p.truth().lam, [0.5, 0.7], rtol=1e-9) and p.events == []
+    p.step(light, 1e-3)
+    assert p.events == []
+    p.step(mixed, 1e-3)
+    lam = p.lam.copy()
+    assert lam[0] == pytest.approx(-37.1234567, rel=1e-3) and lam[1] == pytest.approx(40.0, rel=1e-3)
+    p.step(mixed, 1e-3)
+    p.step(light, 1e-3)
+    p.step(light, 1e-3)
+    assert [e.kind for e in p.events] == ["lambda_negative", "lambda_positive"]
+    e0, e1 = p.events
+    assert e0.t == pytest.approx(2e-3, abs=1e-15) and e1.t == pytest.approx(4e-3, abs=1e-15)
+    assert e0.detail == f"λ = {[round(float(v), 4) for v in lam]} N < 0: a real contact would separate"
