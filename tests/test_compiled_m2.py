@@ -571,3 +571,51 @@ def test_m_row_loop_streamed_in_small_chunks_writes_the_sample_loops_rows(monkey
             assert np.array_equal(fa_csv[k], sl_csv[k], equal_nan=True), (chunk, k)
         for k in sl.signals:
             assert np.array_equal(fa[k], sl[k], equal_nan=True), (chunk, k)
+
+
+@pytest.mark.parametrize("t_fail, block", [(0.2, 27), (0.014, None)])
+def test_m_row_loop_reference_that_cannot_be_solved_ends_the_block_before_it(t_fail, block, monkeypatch):
+    """A joint reference that raises KinematicsError from t_fail on (as one solved as the loop goes, past
+    the workspace): the kernel's block ends at the last sample before it (samples 2 … 28 for t_fail = 0.2,
+    sample 29 at 0.203 s) and the sample loop stops the run there with its divergence; when the block's first
+    sample cannot be solved (sample 2, t_fail = 0.014) the kernel is not called. The run, the error and the
+    controller are the sample loop's."""
+    from forcectl.errors import KinematicsError
+    from forcectl.sim.experiment import PaperReference
+
+    class Failing:
+        def __init__(self, jr):
+            self.jr = jr
+
+        def __call__(self, t):
+            if t >= t_fail - 1e-12:
+                raise KinematicsError(f"no solution at t = {t:.4f} s")
+            return self.jr(t)
+
+        def cartesian(self, t):
+            return self.jr.cartesian(t)
+
+    out = {}
+    for fast in (True, False):
+        calls: list[int] = []
+        e = _groove([], fast, monkeypatch)
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        w = Failing(e.controller.joint_reference)
+        e.controller.joint_reference = w
+        e.reference = PaperReference(w, e.controller.force_reference)
+        with pytest.raises(DivergenceError) as info:
+            e.simulate()
+        monkeypatch.setattr(K, "loop_samples_m", real)
+        out[fast] = (e, info.value, calls)
+    (e1, x1, calls), (e2, x2, _) = out[True], out[False]
+    k_fail = round(t_fail / 0.007)
+    assert x1.time == pytest.approx(k_fail * 0.007, abs=1e-12) and x1.quantity == "reference q_d (inverse kinematics)"
+    assert (x1.time, x1.quantity, x1.hint) == (x2.time, x2.quantity, x2.hint)
+    assert calls == ([block] if block is not None else [])
+    a, b = x1.result, x2.result
+    assert len(a.t) == len(b.t) == k_fail and np.array_equal(a.t, b.t)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    for name in ("q_hat", "tau", "delta_F", "J_phi", "_qhat", "_vo", "_dF"):
+        assert np.array_equal(getattr(e1.controller, name), getattr(e2.controller, name)), name
