@@ -619,3 +619,24 @@ def test_m_row_loop_reference_that_cannot_be_solved_ends_the_block_before_it(t_f
         assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
     for name in ("q_hat", "tau", "delta_F", "J_phi", "_qhat", "_vo", "_dF"):
         assert np.array_equal(getattr(e1.controller, name), getattr(e2.controller, name)), name
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_lyapunov_with_m_rows_is_37_and_32_by_hand(a465, rng, m):
+    """V of (37) and ‖x‖ of (32) after one update with m rows, compiled and on the general branch, against
+    the formulas written here: s = q̇ − q̇_r, r = q̇ − q̇_o, V = ½sᵀH(q)s + ½rᵀH(q)r + ½ΔFᵀ diag(ξ) ΔF and
+    ‖x‖ = √(sᵀs + rᵀr + ΔFᵀΔF), with H(q) the robot's inertia matrix (armature included)."""
+    (fast, slow), con, g, jref, fref = _controllers(a465, m, rng)
+    q = Q0 + 2e-3 * np.array([0.3, -0.4, 0.5])
+    qdot = np.array([0.04, -0.07, 0.11])
+    lam = np.linspace(31.0, 38.0, m)
+    for c in (fast, slow):
+        c.update(0.3, q, lam)
+        assert c.m == m and c.delta_F.shape == (m,) and np.abs(c.delta_F).min() >= 0.04
+        s, r, dF = qdot - c.qdot_r, qdot - c.qdot_o, np.asarray(c.delta_F)
+        H = a465.inertia(q)
+        V = 0.5 * s @ H @ s + 0.5 * r @ H @ r + 0.5 * dF @ (np.asarray(g.xi) * dF)
+        nx = np.sqrt(s @ s + r @ r + dF @ dF)
+        got_V, got_nx = c.lyapunov(q, qdot)
+        assert isinstance(got_V, float) and isinstance(got_nx, float)
+        assert got_V == pytest.approx(V, rel=1e-12) and got_nx == pytest.approx(nx, rel=1e-12), c.compiled
