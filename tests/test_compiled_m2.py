@@ -640,3 +640,25 @@ def test_lyapunov_with_m_rows_is_37_and_32_by_hand(a465, rng, m):
         got_V, got_nx = c.lyapunov(q, qdot)
         assert isinstance(got_V, float) and isinstance(got_nx, float)
         assert got_V == pytest.approx(V, rel=1e-12) and got_nx == pytest.approx(nx, rel=1e-12), c.compiled
+
+
+def test_controller_switched_from_two_rows_to_three_resizes_its_compiled_workspace(a465, rng):
+    """A compiled controller updated on an edge (m = 2), then switched to a corner (m = 3) with its ξ and
+    λ_d: its next update equals the general branch's after the same switch (τ, Δλ, J_φ, the next q̂, v_o,
+    ΔF to 1e-12 of their scale), and J_φ is the corner's 3 × 3 Jacobian."""
+    (fast, slow), con, g, jref, fref = _controllers(a465, 2, rng)
+    q = Q0 + 2e-3 * np.array([0.3, -0.4, 0.5])
+    corner = Constraint(a465, _planes(a465, 3))
+    g3 = ObserverGains(Lambda=[20.0, 15.0, 25.0], K_R=[20.0, 30.0, 10.0], k_d=60.0, k_f=10.0,
+                       xi=[1e-3, 2e-3, 3e-3], beta=10.0)
+    f3 = lambda t: np.array([30.0, 35.0, 40.0])  # noqa: E731
+    for c in (fast, slow):
+        c.update(0.3, q, np.array([31.0, 38.0]))
+        c.switch(corner, force_reference=f3, gains=g3)
+        c.update(0.307, q + 1e-4, np.array([31.0, 36.0, 41.0]))
+        assert c.m == 3
+    assert np.allclose(fast.J_phi, corner.jacobian(q + 1e-4), rtol=0, atol=1e-12)
+    for name in ("tau", "qdot_r", "qddot_r_hat", "J_phi", "delta_lambda", "_qhat", "_vo", "_dF", "delta_F"):
+        a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(slow, name))
+        assert a.shape == b.shape, name
+        assert np.allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max())), name
