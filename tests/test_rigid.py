@@ -309,3 +309,13 @@ def test_rigid_two_row_separation_event_when_any_multiplier_turns_negative(a465,
     e0, e1 = p.events
     assert e0.t == pytest.approx(2e-3, abs=1e-15) and e1.t == pytest.approx(4e-3, abs=1e-15)
     assert e0.detail == f"λ = {[round(float(v), 4) for v in lam]} N < 0: a real contact would separate"
+
+
+def test_rigid_at_rest_with_the_gravity_torque_is_in_contact_not_separating(a465):
+    """At rest on the wall (φ = 0, q̇ = 0) with τ = g(q) the wall carries nothing: the Pinocchio plant's λ is
+    0.0 exactly, and λ = 0 is contact (a separation is λ < 0): no event, before or after a step."""
+    cons = Constraint(a465, Plane([-1.0, 0.0, 0.0], a465.contact_point(Q0)))
+    g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
+    p = RigidContactPlant(a465, cons, Q0, tau0=g, compiled=False)
+    assert p.truth().lam[0] == 0.0 and p.truth().phi[0] == 0.0
+    assert p.events == [] and not p._separating
