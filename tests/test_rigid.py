@@ -313,7 +313,7 @@ def test_rigid_two_row_separation_event_when_any_multiplier_turns_negative(a465,
 
 def test_rigid_at_rest_with_the_gravity_torque_is_in_contact_not_separating(a465):
     """At rest on the wall (φ = 0, q̇ = 0) with τ = g(q) the wall carries nothing: the Pinocchio plant's λ is
-    0.0 exactly, and λ = 0 is contact (a separation is λ < 0): no event, before or after a step."""
+    0.0 exactly, and λ = 0 is contact (a separation is λ < 0): no event."""
     cons = Constraint(a465, Plane([-1.0, 0.0, 0.0], a465.contact_point(Q0)))
     g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
     p = RigidContactPlant(a465, cons, Q0, tau0=g, compiled=False)
