@@ -137,6 +137,8 @@ def test_controller_kernel_m_rows_equals_the_general_branch_and_the_paper(a465, 
     assert np.array_equal(tf, fast.tau) and np.array_equal(ts, slow.tau)
     # the paper's equations with the matrices formed
     qh, vo, dF = state["q_hat"], state["v_o"], state["delta_F"]
+    for c in (fast, slow):  # the signals report the q̂ the sample used, before its Euler step
+        assert np.array_equal(c.q_hat, qh) and np.array_equal(c.signals()["q_hat"], qh)
     q_d, qdot_d, qddot_d = jref(0.3)
     z = q - qh
     Lam = np.asarray(g.Lambda)
