@@ -642,6 +642,12 @@ def test_lyapunov_with_m_rows_is_37_and_32_by_hand(a465, rng, m):
         got_V, got_nx = c.lyapunov(q, qdot)
         assert isinstance(got_V, float) and isinstance(got_nx, float)
         assert got_V == pytest.approx(V, rel=1e-12) and got_nx == pytest.approx(nx, rel=1e-12), c.compiled
+    # the general branch (FORCECTL_COMPILED=0 runs) takes Pinocchio's kinetic energies, bit for bit
+    s, r, dF = qdot - slow.qdot_r, qdot - slow.qdot_o, slow.delta_F
+    model, data = a465.model, a465.model.createData()
+    V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
+         + 0.5 * dF.dot(np.asarray(g.xi) * dF))
+    assert slow.lyapunov(q, qdot) == (float(V), float(np.sqrt(s.dot(s) + r.dot(r) + dF.dot(dF))))
 
 
 def test_controller_switched_from_two_rows_to_three_resizes_its_compiled_workspace(a465, rng):
