@@ -141,15 +141,18 @@ def test_rigid_initial_state_defaults_and_held_torque(a465):
         RigidContactPlant(a465.copy(), cons, Q0)
 
 
-def test_rigid_separation_events_are_logged_once_per_change(a465):
+@pytest.mark.parametrize("compiled", [False, True])
+def test_rigid_separation_events_are_logged_once_per_change(a465, compiled):
     """At rest on the wall τ = g + cJ_φᵀ gives λ = −c exactly (γ = 0, φ = 0): a light push (c = −0.5)
     logs nothing, a pull (c = 37.1234567) logs lambda_negative with λ rounded to 4 digits, the push
-    back (c = −40) logs lambda_positive, and holding either logs nothing more."""
+    back (c = −40) logs lambda_positive, and holding either logs nothing more; the Pinocchio plant and the
+    compiled one alike."""
     cons = Constraint(a465, Plane([-1.0, 0.0, 0.0], a465.contact_point(Q0)))
     g = pin.computeGeneralizedGravity(a465.model, a465.model.createData(), Q0)
     J = cons.jacobian(Q0)[0]
     light, pull, push = g - 0.5 * J, g + 37.1234567 * J, g - 40.0 * J
-    p = RigidContactPlant(a465, cons, Q0, tau0=light, compiled=False)
+    p = RigidContactPlant(a465, cons, Q0, tau0=light, compiled=compiled)
+    assert (p._kargs is not None) == compiled  # the Pinocchio path, or the m = 1 kernel (plant_rk4)
     assert p.truth().lam[0] == pytest.approx(0.5, rel=1e-9) and p.events == []
     p.step(light, 1e-3)
     assert p.events == [] and 0.0 < p.lam[0] < 1.0
