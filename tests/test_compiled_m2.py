@@ -137,6 +137,8 @@ def test_controller_kernel_m_rows_equals_the_general_branch_and_the_paper(a465, 
     assert np.array_equal(tf, fast.tau) and np.array_equal(ts, slow.tau)
     # the paper's equations with the matrices formed
     qh, vo, dF = state["q_hat"], state["v_o"], state["delta_F"]
+    for c in (fast, slow):  # the signals report the q̂ the sample used, before its Euler step
+        assert np.array_equal(c.q_hat, qh) and np.array_equal(c.signals()["q_hat"], qh)
     q_d, qdot_d, qddot_d = jref(0.3)
     z = q - qh
     Lam = np.asarray(g.Lambda)
@@ -461,3 +463,210 @@ def test_m_row_blocks_handing_back_early_give_the_sample_loops_run(sizes, monkey
         assert np.array_equal(getattr(p1.truth(), name), getattr(p2.truth(), name)), name
     assert list(e1.sensors.actuator.times) == list(e2.sensors.actuator.times)
     assert np.array_equal(e1.sensors.actuator.saturated, e2.sensors.actuator.saturated)
+
+
+class _Counted:
+    """A joint or force reference that counts its evaluations, offset by a constant (cartesian passed on)."""
+
+    def __init__(self, fn, offset=0.0):
+        self.fn, self.offset, self.count = fn, offset, 0
+
+    def __call__(self, t):
+        self.count += 1
+        out = self.fn(t)
+        return (out[0] + self.offset, *out[1:]) if isinstance(out, tuple) else out + self.offset
+
+    def cartesian(self, t):
+        return self.fn.cartesian(t) + self.offset
+
+
+def _groove(ov, fast, monkeypatch):
+    monkeypatch.setenv("FORCECTL_FAST_LOOP", "1" if fast else "0")
+    return build(load_scenario("a465-groove", ["timing.t_end=0.3", *ov]))
+
+
+def test_m_row_loop_logs_its_own_reference_and_evaluates_a_shared_one_once(monkeypatch):
+    """The log's q_d, x_d, λ_d (m = 2) come from the reference bundle, the controller's from its own: a
+    bundle without PaperReference's attributes and a PaperReference of other functions, offset from the
+    controller's (q_d + 1e-3 rad, x_d + 1e-3 m, λ_d + 1.5 N), are logged as they are, both in the m-row
+    kernel and in the sample loop, and the controller's run is unchanged. When the bundle holds the
+    controller's own references, the kernel's blocks evaluate each once per sample (the first two
+    samples run in the sample loop, which evaluates them for the controller and for the log)."""
+    from forcectl.sim.experiment import PaperReference
+
+    class Bundle:  # the ReferenceBundle protocol only
+        def __init__(self, jr, fr):
+            self.j, self.f = _Counted(jr, 1e-3), _Counted(fr, 1.5)
+
+        def joint(self, t):
+            return self.j(t)
+
+        def cartesian(self, t):
+            return self.j.cartesian(t)
+
+        def force(self, t):
+            return self.f(t)
+
+    runs = {}
+    for kind in ("bundle", "paper", "own"):
+        for fast in (True, False):
+            e = _groove([], fast, monkeypatch)
+            jr, fr = e.controller.joint_reference, e.controller.force_reference
+            if kind != "own":
+                e.reference = Bundle(jr, fr) if kind == "bundle" else PaperReference(_Counted(jr, 1e-3),
+                                                                                     _Counted(fr, 1.5))
+            res = e.simulate()
+            assert e.controller.m == 2 and len(res.t) == 43
+            if kind != "own":
+                qd = np.array([jr(t)[0] for t in res.t]) + 1e-3
+                xd = np.array([jr.cartesian(t) for t in res.t]) + 1e-3
+                ld = np.array([fr(t) for t in res.t]) + 1.5
+                assert ld.shape == (43, 2)
+                assert np.array_equal(res["qd"], qd) and np.array_equal(res["xd"], xd)
+                assert np.array_equal(res["lambda_d"], ld)
+            runs[kind, fast] = res
+    for kind in ("bundle", "paper", "own"):
+        a, b = runs[kind, True], runs[kind, False]
+        for k in a.signals:
+            assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), (kind, k)
+        for k in ("q", "tau", "lambda", "qhat", "V"):  # the controller does not see the log's reference
+            assert np.array_equal(a[k], runs["own", True][k], equal_nan=True), (kind, k)
+    # shared: once per sample in the kernel's blocks, twice (controller, log) per sample in the sample loop
+    for fast in (True, False):
+        calls: list[int] = []
+        e = _groove([], fast, monkeypatch)
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        jr, fr = _Counted(e.controller.joint_reference), _Counted(e.controller.force_reference)
+        e.controller.joint_reference, e.controller.force_reference = jr, fr
+        e.reference = PaperReference(jr, fr)
+        res = e.simulate()
+        monkeypatch.setattr(K, "loop_samples_m", real)
+        N = len(res.t)
+        assert N == 43 and sum(calls) == (N - 2 if fast else 0)
+        assert (jr.count, fr.count) == ((N + 2, N + 2) if fast else (2 * N, 2 * N)), (fast, jr.count, fr.count)
+
+
+def test_m_row_loop_streamed_in_small_chunks_writes_the_sample_loops_rows(monkeypatch, tmp_path):
+    """A streamed m = 2 run in chunks of 50 rows (not a multiple of the 64-sample block, so blocks are cut
+    at every chunk's end) and of 1 row: the CSV and the run have every row of the sample loop's, bit for bit."""
+    from forcectl.results.result import Result
+    from forcectl.results.stream import TimeSeriesWriter
+
+    for chunk in (50, 1):
+        monkeypatch.setattr(loop, "CHUNK_ROWS", chunk)
+        out = {}
+        for fast in (True, False):
+            calls: list[int] = []
+            e = _groove(["timing.t_end=1.0"], fast, monkeypatch)
+            real = K.loop_samples_m
+            monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+            sink = TimeSeriesWriter(tmp_path / f"ts{chunk}{fast}.csv", 143)
+            res = e.simulate(sink=sink)
+            monkeypatch.setattr(K, "loop_samples_m", real)
+            out[fast] = (res, Result.from_csv(tmp_path / f"ts{chunk}{fast}.csv"), calls)
+        (fa, fa_csv, calls), (sl, sl_csv, _) = out[True], out[False]
+        assert len(fa.t) == len(sl.t) == len(fa_csv.t) == len(sl_csv.t) == 143
+        assert max(calls) <= chunk and sum(calls) > 0
+        assert np.array_equal(fa_csv.t, sl_csv.t) and np.array_equal(fa.t, sl.t)
+        for k in sl_csv.signals:
+            assert np.array_equal(fa_csv[k], sl_csv[k], equal_nan=True), (chunk, k)
+        for k in sl.signals:
+            assert np.array_equal(fa[k], sl[k], equal_nan=True), (chunk, k)
+
+
+@pytest.mark.parametrize("t_fail, block", [(0.2, 27), (0.014, None)])
+def test_m_row_loop_reference_that_cannot_be_solved_ends_the_block_before_it(t_fail, block, monkeypatch):
+    """A joint reference that raises KinematicsError from t_fail on (as one solved as the loop goes, past
+    the workspace): the kernel's block ends at the last sample before it (samples 2 … 28 for t_fail = 0.2,
+    sample 29 at 0.203 s) and the sample loop stops the run there with its divergence; when the block's first
+    sample cannot be solved (sample 2, t_fail = 0.014) the kernel is not called. The run, the error and the
+    controller are the sample loop's."""
+    from forcectl.errors import KinematicsError
+    from forcectl.sim.experiment import PaperReference
+
+    class Failing:
+        def __init__(self, jr):
+            self.jr = jr
+
+        def __call__(self, t):
+            if t >= t_fail - 1e-12:
+                raise KinematicsError(f"no solution at t = {t:.4f} s")
+            return self.jr(t)
+
+        def cartesian(self, t):
+            return self.jr.cartesian(t)
+
+    out = {}
+    for fast in (True, False):
+        calls: list[int] = []
+        e = _groove([], fast, monkeypatch)
+        real = K.loop_samples_m
+        monkeypatch.setattr(K, "loop_samples_m", lambda *a: calls.append(a[1]) or real(*a))
+        w = Failing(e.controller.joint_reference)
+        e.controller.joint_reference = w
+        e.reference = PaperReference(w, e.controller.force_reference)
+        with pytest.raises(DivergenceError) as info:
+            e.simulate()
+        monkeypatch.setattr(K, "loop_samples_m", real)
+        out[fast] = (e, info.value, calls)
+    (e1, x1, calls), (e2, x2, _) = out[True], out[False]
+    k_fail = round(t_fail / 0.007)
+    assert x1.time == pytest.approx(k_fail * 0.007, abs=1e-12) and x1.quantity == "reference q_d (inverse kinematics)"
+    assert (x1.time, x1.quantity, x1.hint) == (x2.time, x2.quantity, x2.hint)
+    assert calls == ([block] if block is not None else [])
+    a, b = x1.result, x2.result
+    assert len(a.t) == len(b.t) == k_fail and np.array_equal(a.t, b.t)
+    for k in a.signals:
+        assert np.array_equal(a.signals[k], b.signals[k], equal_nan=True), k
+    for name in ("q_hat", "tau", "delta_F", "J_phi", "_qhat", "_vo", "_dF"):
+        assert np.array_equal(getattr(e1.controller, name), getattr(e2.controller, name)), name
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_lyapunov_with_m_rows_is_37_and_32_by_hand(a465, rng, m):
+    """V of (37) and ‖x‖ of (32) after one update with m rows, compiled and on the general branch, against
+    the formulas written here: s = q̇ − q̇_r, r = q̇ − q̇_o, V = ½sᵀH(q)s + ½rᵀH(q)r + ½ΔFᵀ diag(ξ) ΔF and
+    ‖x‖ = √(sᵀs + rᵀr + ΔFᵀΔF), with H(q) the robot's inertia matrix (armature included)."""
+    (fast, slow), con, g, jref, fref = _controllers(a465, m, rng)
+    q = Q0 + 2e-3 * np.array([0.3, -0.4, 0.5])
+    qdot = np.array([0.04, -0.07, 0.11])
+    lam = np.linspace(31.0, 38.0, m)
+    for c in (fast, slow):
+        c.update(0.3, q, lam)
+        assert c.m == m and c.delta_F.shape == (m,) and np.abs(c.delta_F).min() >= 0.04
+        s, r, dF = qdot - c.qdot_r, qdot - c.qdot_o, np.asarray(c.delta_F)
+        H = a465.inertia(q)
+        V = 0.5 * s @ H @ s + 0.5 * r @ H @ r + 0.5 * dF @ (np.asarray(g.xi) * dF)
+        nx = np.sqrt(s @ s + r @ r + dF @ dF)
+        got_V, got_nx = c.lyapunov(q, qdot)
+        assert isinstance(got_V, float) and isinstance(got_nx, float)
+        assert got_V == pytest.approx(V, rel=1e-12) and got_nx == pytest.approx(nx, rel=1e-12), c.compiled
+    # the general branch (FORCECTL_COMPILED=0 runs) takes Pinocchio's kinetic energies, bit for bit
+    s, r, dF = qdot - slow.qdot_r, qdot - slow.qdot_o, slow.delta_F
+    model, data = a465.model, a465.model.createData()
+    V = (pin.computeKineticEnergy(model, data, q, s) + pin.computeKineticEnergy(model, data, q, r)
+         + 0.5 * dF.dot(np.asarray(g.xi) * dF))
+    assert slow.lyapunov(q, qdot) == (float(V), float(np.sqrt(s.dot(s) + r.dot(r) + dF.dot(dF))))
+
+
+def test_controller_switched_from_two_rows_to_three_resizes_its_compiled_workspace(a465, rng):
+    """A compiled controller updated on an edge (m = 2), then switched to a corner (m = 3) with its ξ and
+    λ_d: its next update equals the general branch's after the same switch (τ, Δλ, J_φ, the next q̂, v_o,
+    ΔF to 1e-12 of their scale), and J_φ is the corner's 3 × 3 Jacobian."""
+    (fast, slow), con, g, jref, fref = _controllers(a465, 2, rng)
+    q = Q0 + 2e-3 * np.array([0.3, -0.4, 0.5])
+    corner = Constraint(a465, _planes(a465, 3))
+    g3 = ObserverGains(Lambda=[20.0, 15.0, 25.0], K_R=[20.0, 30.0, 10.0], k_d=60.0, k_f=10.0,
+                       xi=[1e-3, 2e-3, 3e-3], beta=10.0)
+    f3 = lambda t: np.array([30.0, 35.0, 40.0])  # noqa: E731
+    for c in (fast, slow):
+        c.update(0.3, q, np.array([31.0, 38.0]))
+        c.switch(corner, force_reference=f3, gains=g3)
+        c.update(0.307, q + 1e-4, np.array([31.0, 36.0, 41.0]))
+        assert c.m == 3
+    assert np.allclose(fast.J_phi, corner.jacobian(q + 1e-4), rtol=0, atol=1e-12)
+    for name in ("tau", "qdot_r", "qddot_r_hat", "J_phi", "delta_lambda", "_qhat", "_vo", "_dF", "delta_F"):
+        a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(slow, name))
+        assert a.shape == b.shape, name
+        assert np.allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max())), name
