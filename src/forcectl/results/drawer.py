@@ -23,6 +23,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from forcectl.util.forked import enter_child, frame, receive
+
 __all__ = ["FigureDrawer", "fork_useful"]
 
 
@@ -65,8 +67,6 @@ class FigureDrawer:
         if pid == 0:  # the child: import, wait for the result, draw, leave at once
             code = 1
             try:
-                from forcectl.util.forked import enter_child
-
                 enter_child(parent)  # no folder lock outlives a killed parent
                 os.close(w)
                 import signal  # the parent finishes the run folder on SIGINT/SIGTERM; so does its child
@@ -75,14 +75,11 @@ class FigureDrawer:
                 signal.signal(signal.SIGTERM, signal.SIG_IGN)
                 from forcectl.results import figures  # Matplotlib, while the parent simulates
 
-                with os.fdopen(r, "rb") as f:  # a length (8 bytes), then the pickle; length 0 or EOF: let go
-                    head = f.read(8)
-                    size = int.from_bytes(head, "little") if len(head) == 8 else 0
-                    data = f.read(size) if size else b""
-                if size and len(data) == size:
-                    result, folder, dpi = pickle.loads(data)
+                whole, job = receive(r)  # nothing sent (length 0 or EOF): let go
+                if job is not None:
+                    result, folder, dpi = job
                     figures.save_all(result, folder, dpi=dpi)
-                code = 0 if len(data) == size else 1
+                code = 0 if whole else 1
             finally:
                 os._exit(code)
         os.close(r)
@@ -93,10 +90,10 @@ class FigureDrawer:
         if self._fd is None:
             return False
         try:
-            data = pickle.dumps((result, Path(folder), dpi), protocol=pickle.HIGHEST_PROTOCOL)
+            data = frame((result, Path(folder), dpi))
             with os.fdopen(self._fd, "wb") as f:
                 self._fd = None
-                f.write(len(data).to_bytes(8, "little") + data)
+                f.write(data)
         except (OSError, pickle.PicklingError, TypeError, AttributeError):
             self.close()  # a broken pipe (the child died) or an unpicklable result: drawn by the caller
             return False

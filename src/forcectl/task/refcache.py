@@ -174,9 +174,10 @@ def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
     only runs ``meanwhile()`` and the caller's ``precompute`` solves as usual, raising as usual.
     """
     import os
-    import pickle
     import sys
     import threading
+
+    from forcectl.util.forked import enter_child, frame, receive
 
     usable = (sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
               and len(os.sched_getaffinity(0)) > 1 and 0 < len(chunks) < MAX_ENTRIES
@@ -192,8 +193,6 @@ def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
     if pid == 0:  # the child: solve, send the new entries (a length, then their pickle), leave at once
         code = 1
         try:
-            from forcectl.util.forked import enter_child
-
             enter_child(parent)  # no folder lock outlives a killed parent
             os.close(r)
             import signal
@@ -203,10 +202,9 @@ def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
             before = set(_CACHE)
             for chunk in chunks:
                 ref.precompute(chunk)
-            data = pickle.dumps([(k, v) for k, v in _CACHE.items() if k not in before],
-                                protocol=pickle.HIGHEST_PROTOCOL)
+            data = frame([(k, v) for k, v in _CACHE.items() if k not in before])
             with os.fdopen(w, "wb") as f:
-                f.write(len(data).to_bytes(8, "little") + data)
+                f.write(data)
             code = 0
         except BaseException:  # noqa: BLE001 - the parent solves again and reports the error itself
             code = 1
@@ -218,12 +216,7 @@ def solve_ahead(ref: Any, chunks: list[np.ndarray], meanwhile: Any) -> bool:
     finally:
         entries = None
         try:
-            with os.fdopen(r, "rb") as f:
-                head = f.read(8)
-                size = int.from_bytes(head, "little") if len(head) == 8 else 0
-                data = f.read(size) if size else b""
-            if size and len(data) == size:
-                entries = pickle.loads(data)
+            entries = receive(r)[1]
         finally:
             _, status = os.waitpid(pid, 0)
     if entries is None or os.waitstatus_to_exitcode(status) != 0:

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import ctypes
 import os
+import pickle
 import signal
 import sys
+from typing import Any
 
 from forcectl.util import outdir
 
-__all__ = ["enter_child"]
+__all__ = ["enter_child", "frame", "receive"]
 
 #: prctl(2) option: the signal the calling process gets when its parent dies
 PR_SET_PDEATHSIG = 1
@@ -39,3 +41,30 @@ def enter_child(parent_pid: int) -> None:
             pass
     if os.getppid() != parent_pid:
         os._exit(1)
+
+
+def frame(obj: Any) -> bytes:
+    """``obj`` as a helper's pipe carries it: its pickle's length (8 bytes, little-endian), then the pickle.
+
+    The length lets the reader stop without waiting for an end of file, which never comes while a process
+    forked later still holds a copy of the pipe's write end. Pickling errors propagate before anything is written.
+    """
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return len(data).to_bytes(8, "little") + data
+
+
+def receive(fd: int) -> tuple[bool, Any]:
+    """Read one :func:`frame` from the pipe end ``fd`` (closed after).
+
+    Returns ``(True, obj)``; ``(True, None)`` when nothing was sent (an end of file or a length of 0: the
+    sender let go); ``(False, None)`` when the message was cut short (the sender died while writing).
+    """
+    with os.fdopen(fd, "rb") as f:
+        head = f.read(8)
+        size = int.from_bytes(head, "little") if len(head) == 8 else 0
+        data = f.read(size) if size else b""
+    if not size:
+        return True, None
+    if len(data) != size:
+        return False, None
+    return True, pickle.loads(data)
